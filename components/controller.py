@@ -1,0 +1,334 @@
+"""Adaptive nonsingular terminal sliding-mode controller with RBF network (ANTSMC).
+
+Cao et al. (2020), "Dynamic controller design", as corrected in ``shared/design/equations.md``:
+
+* virtual laws (10), (12), (14): :func:`components.guidance.virtual_laws`;
+* dynamic-surface command filters (18)-(20), kappa x_cf_dot + x_cf = x_c, x_cf(t0) = x_c(t0),
+  integrated exactly over a sample period with x_c held:
+  x_cf += (1 - exp(-h / kappa)) (x_c - x_cf);
+* velocity errors (21) e_i = i - i_cf and NTSM surfaces (24)
+  S_i = int(e_i) + (1/mu_i) |e_i|^(p_i/q_i) sign(e_i);
+* control law (41) with sign(e_i) restored:
+  tau_i = -mu_i (q_i/p_i) M_i |e_i|^(2 - p_i/q_i) sign(e_i) - lambda_i tanh(gamma_i S_i)
+  - k_i S_i + W_i . sigma(x_i), M_u = m11, M_q = m55, M_r = m66;
+* adaptive laws (36) and NN weight law (47) with the corrected sign, rho_i =
+  (1/mu_i) (p_i/q_i) |e_i|^(p_i/q_i - 1):
+  lambda_i_dot = gamma_lambda_i rho_i tanh(gamma_i S_i) S_i, k_i_dot = gamma_k_i rho_i S_i^2,
+  W_i_dot = -gamma_W_i rho_i S_i sigma(x_i);
+  (the exact derivation puts 1/m_ii inside rho_i; as in the paper it is absorbed into gamma);
+* RBF inputs (47): x_u = [u, v, w, q, r, u_cf_dot], x_q = [u, w, q, theta, q_cf_dot],
+  x_r = [u, v, r, r_cf_dot].
+
+Discrete-time realisation: the controller is sampled at the communication step h with its
+output held (zero-order hold). :meth:`AntsmcController.evaluate` computes the outputs at the
+current instant from the inputs and the state; :meth:`AntsmcController.advance` moves the state
+to the next instant: the filters exactly, the integral of e_i and the adaptive laws by forward
+Euler over h.
+
+Standard library only: this module is bundled into the FMUs.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+from typing import Any, List, Mapping, Optional, Sequence, Tuple
+
+from .guidance import virtual_laws
+from .rbf import RbfNetwork
+from .variables import (InputError, ParameterError, Variable, boolean, check_finite, integer,
+                        make_params, real)
+
+NAME = "controller"
+CHANNELS = ("u", "q", "r")
+_UNIT_VEL = {"u": "m/s", "q": "rad/s", "r": "rad/s"}
+_UNIT_ACC = {"u": "m/s2", "q": "rad/s2", "r": "rad/s2"}
+_UNIT_TAU = {"u": "N", "q": "N.m", "r": "N.m"}
+_NN_INPUTS = {"u": 6, "q": 5, "r": 4}
+_INERTIA = {"u": ("M_u", 83.7 + 6.76, "kg", "m11 = m - X_udot"),
+            "q": ("M_q", 22.27 + 27.84, "kg.m2", "m55 = I_y - M_qdot"),
+            "r": ("M_r", 22.16 + 27.04, "kg.m2", "m66 = I_z - N_rdot")}
+_MU = {"u": 2.0, "q": 0.4, "r": 0.4}
+
+_P = "parameter"
+
+
+def _channel_parameters(i: str) -> Tuple[Variable, ...]:
+    name, value, unit, text = _INERTIA[i]
+    pos = {"low": 0.0, "low_open": True}
+    return (
+        real(f"kappa_{i}", _P, 0.01, "s", f"DSC filter time constant for {i}_c", "(18)-(20)",
+             **pos),
+        real(f"mu_{i}", _P, _MU[i], "1", f"NTSM surface gain mu_{i}", "(24)", **pos),
+        integer(f"p_{i}", 9, f"NTSM exponent numerator p_{i} (odd, 1 < p/q < 2)", "(24)", low=1),
+        integer(f"q_{i}", 7, f"NTSM exponent denominator q_{i} (odd)", "(24)", low=1),
+        real(f"gamma_{i}", _P, 10.0, "1", f"slope gamma_{i} of tanh(gamma S) in the reaching "
+             "law", "(26), (41)", **pos),
+        real(f"gamma_lambda_{i}", _P, 0.2, "1", f"adaptation rate of lambda_hat_{i}", "(36)",
+             low=0.0),
+        real(f"gamma_k_{i}", _P, 0.2, "1", f"adaptation rate of k_hat_{i}", "(36)", low=0.0),
+        real(f"gamma_W_{i}", _P, 10.0, "1", f"adaptation rate of the {i}-network weights",
+             "(47)", low=0.0),
+        real(f"lambda_0_{i}", _P, 0.0, _UNIT_TAU[i], f"initial lambda_hat_{i} (not in the "
+             "paper)", "(36), chosen", low=0.0),
+        real(f"k_0_{i}", _P, 0.0, _UNIT_TAU[i], f"initial k_hat_{i} (not in the paper; unit "
+             "of tau per unit of S)", "(36), chosen", low=0.0),
+        real(name, _P, value, unit, f"known inertia {text}", "(41), Table 1", **pos),
+        integer(f"nn_nodes_{i}", 7, f"hidden nodes of the {i}-network", "(38), chosen",
+                low=1, high=200),
+        real(f"nn_c_min_{i}", _P, -2.0, "1", f"lowest centre of the {i}-network", "(39), chosen"),
+        real(f"nn_c_max_{i}", _P, 2.0, "1", f"highest centre of the {i}-network",
+             "(39), chosen"),
+        real(f"nn_width_{i}", _P, 2.0, "1", f"Gaussian width b of the {i}-network", "(39), chosen",
+             **pos),
+        real(f"nn_W0_{i}", _P, 0.0, _UNIT_TAU[i], f"initial weights of the {i}-network",
+             "(47), chosen"),
+    )
+
+
+PARAMETERS = (
+    real("delta_0", _P, 4.0, "m", "stand-off range delta_0", "(10), Simulation section",
+         low=0.0, low_open=True),
+    real("k_delta", _P, 1.5, "1/s", "range gain k_delta", "(10)", low=0.0, low_open=True),
+    real("k_beta", _P, 4.8, "1/s", "vertical bearing gain k_beta", "(12)", low=0.0,
+         low_open=True),
+    real("k_alpha", _P, 4.8, "1/s", "horizontal bearing gain k_alpha", "(14)", low=0.0,
+         low_open=True),
+) + sum((_channel_parameters(i) for i in CHANNELS), ()) + (
+    boolean("nn_enabled", True, "use the RBF estimate W_hat . sigma in (41)"),
+    boolean("adaptation_enabled", True, "integrate the adaptive laws (36) and (47) (off: the "
+            "gains and weights stay at their initial values)"),
+    real("d_min", _P, 0.05, "1", "floor of the trigonometric denominators of (10), (12), (14)",
+         "guard", low=0.0, high=1.0, low_open=True, high_open=True),
+    real("delta_min", _P, 0.1, "m", "floor of the range in the denominators of (12), (14)",
+         "guard", low=0.0, low_open=True),
+)
+
+_I = "input"
+INPUTS = (
+    real("delta", _I, 0.0, "m", "range to the target", "(4)"),
+    real("alpha", _I, 0.0, "rad", "horizontal bearing", "(4)"),
+    real("beta", _I, 0.0, "rad", "vertical bearing", "(4)"),
+    real("chi1", _I, 0.0, "m/s", "target velocity in {B}, x_B", "(7)"),
+    real("chi2", _I, 0.0, "m/s", "target velocity in {B}, y_B", "(7)"),
+    real("chi3", _I, 0.0, "m/s", "target velocity in {B}, z_B", "(7)"),
+    real("u", _I, 0.0, "m/s", "surge velocity over ground", "(9)"),
+    real("v", _I, 0.0, "m/s", "sway velocity over ground", "(9)"),
+    real("w", _I, 0.0, "m/s", "heave velocity over ground", "(9)"),
+    real("q", _I, 0.0, "rad/s", "pitch rate", "(11)"),
+    real("r", _I, 0.0, "rad/s", "yaw rate", "(13)"),
+    real("theta", _I, 0.0, "rad", "pitch angle", "(11), (47)"),
+)
+
+_O = "output"
+
+
+def _channel_outputs(i: str) -> Tuple[Variable, ...]:
+    return (
+        real(f"{i}_c", _O, 0.0, _UNIT_VEL[i], f"virtual command {i}_c", "(10)-(14)"),
+        real(f"{i}_cf", _O, 0.0, _UNIT_VEL[i], f"filtered command {i}_cf", "(18)-(20)"),
+        real(f"{i}_cf_dot", _O, 0.0, _UNIT_ACC[i], f"derivative of {i}_cf", "(18)-(20)"),
+        real(f"{i}_e", _O, 0.0, _UNIT_VEL[i], f"velocity error {i} - {i}_cf", "(21)"),
+        real(f"S_{i}", _O, 0.0, _UNIT_VEL[i], f"sliding surface S_{i}", "(24)"),
+        real(f"lambda_hat_{i}", _O, 0.0, _UNIT_TAU[i], f"adaptive gain lambda_hat_{i}", "(36)"),
+        real(f"k_hat_{i}", _O, 0.0, _UNIT_TAU[i], f"adaptive gain k_hat_{i}", "(36)"),
+        real(f"f_hat_{i}", _O, 0.0, _UNIT_TAU[i], f"network estimate W_hat_{i} . sigma of f_{i}",
+             "(40)"),
+    )
+
+
+OUTPUTS = (
+    real("tau_u", _O, 0.0, "N", "thrust command", "(41)"),
+    real("tau_q", _O, 0.0, "N.m", "pitch moment command", "(41)"),
+    real("tau_r", _O, 0.0, "N.m", "yaw moment command", "(41)"),
+) + sum((_channel_outputs(i) for i in CHANNELS), ()) + (
+    Variable("guard", "output", 0, "1", "bit flags of the denominators floored at this instant: "
+             "1 cb ca (10), 2 ca (12), 4 delta, 8 cb (14), 16 tan(theta)tan(beta)ca - 1 (14)",
+             "guard", "Integer"),
+)
+
+INPUT_NAMES = tuple(v.name for v in INPUTS)
+OUTPUT_NAMES = tuple(v.name for v in OUTPUTS)
+
+
+def check_params(p: Any) -> None:
+    for i in CHANNELS:
+        pi, qi = int(getattr(p, f"p_{i}")), int(getattr(p, f"q_{i}"))
+        for label, value in ((f"p_{i}", pi), (f"q_{i}", qi)):
+            if value % 2 == 0:
+                raise ParameterError(
+                    f"{NAME}: parameter {label} = {value} must be a positive odd integer (24)")
+        if not 1.0 < pi / qi < 2.0:
+            raise ParameterError(
+                f"{NAME}: parameters p_{i}/q_{i} = {pi}/{qi} = {pi / qi:.4g} must lie in the "
+                "open interval (1, 2) (24)")
+        if getattr(p, f"nn_c_max_{i}") < getattr(p, f"nn_c_min_{i}"):
+            raise ParameterError(
+                f"{NAME}: parameter nn_c_max_{i} = {getattr(p, f'nn_c_max_{i}')!r} is below "
+                f"nn_c_min_{i} = {getattr(p, f'nn_c_min_{i}')!r}")
+
+
+def make_controller_params(overrides: Optional[Mapping[str, Any]] = None) -> SimpleNamespace:
+    """Validated controller parameters (defaults: the paper's gains); see :data:`PARAMETERS`."""
+    return make_params(PARAMETERS, overrides, NAME, check_params)
+
+
+def ntsm_terms(e: float, mu: float, ratio: float) -> Tuple[float, float, float]:
+    """Terms of (24), (36) and (41) for one channel.
+
+    Parameters
+    ----------
+    e : float
+        Velocity error e_i (21).
+    mu : float
+        Surface gain mu_i.
+    ratio : float
+        p_i / q_i in (1, 2).
+
+    Returns
+    -------
+    s_term : float
+        (1/mu) |e|^(p/q) sign(e), the non-integral part of S_i (24).
+    rho : float
+        (1/mu) (p/q) |e|^(p/q - 1) >= 0, the factor of (25), (36), (47).
+    cancel : float
+        mu (q/p) |e|^(2 - p/q) sign(e), so that the first term of (41) is -M_i * cancel and
+        rho * cancel = e (the cancellation of e in (25)).
+    """
+    ae = abs(e)
+    if ae == 0.0:
+        return 0.0, 0.0, 0.0
+    sgn = 1.0 if e > 0.0 else -1.0
+    s_term = sgn * ae ** ratio / mu
+    rho = ratio * ae ** (ratio - 1.0) / mu
+    cancel = sgn * mu * ae ** (2.0 - ratio) / ratio
+    return s_term, rho, cancel
+
+
+class _Channel:
+    """State of one of the u, q, r loops."""
+
+    __slots__ = ("kappa", "mu", "ratio", "gamma", "g_lambda", "g_k", "g_W", "M", "net",
+                 "x_cf", "integral", "lam", "k")
+
+    def __init__(self, p: Any, i: str, n_inputs: int) -> None:
+        self.kappa = getattr(p, f"kappa_{i}")
+        self.mu = getattr(p, f"mu_{i}")
+        self.ratio = int(getattr(p, f"p_{i}")) / int(getattr(p, f"q_{i}"))
+        self.gamma = getattr(p, f"gamma_{i}")
+        self.g_lambda = getattr(p, f"gamma_lambda_{i}")
+        self.g_k = getattr(p, f"gamma_k_{i}")
+        self.g_W = getattr(p, f"gamma_W_{i}")
+        self.M = getattr(p, _INERTIA[i][0])
+        self.net = RbfNetwork(n_inputs, int(getattr(p, f"nn_nodes_{i}")),
+                              getattr(p, f"nn_c_min_{i}"), getattr(p, f"nn_c_max_{i}"),
+                              getattr(p, f"nn_width_{i}"), getattr(p, f"nn_W0_{i}"))
+        self.x_cf = 0.0
+        self.integral = 0.0
+        self.lam = getattr(p, f"lambda_0_{i}")
+        self.k = getattr(p, f"k_0_{i}")
+
+
+class AntsmcController:
+    """The ANTSMC target-tracking controller as a sampled-data system (pure, no FMI).
+
+    Parameters
+    ----------
+    params : mapping or namespace, optional
+        Overrides of :data:`PARAMETERS` or a validated namespace.
+
+    Notes
+    -----
+    Use: ``y = ctrl.evaluate(inputs)`` at each sample instant (any number of times; the state
+    does not change), then ``ctrl.advance(h)`` to move to the next instant. Until the first
+    :meth:`advance`, every evaluation re-initialises the filters, x_cf(t0) = x_c(t0) (18)-(20).
+    """
+
+    def __init__(self, params: Any = None) -> None:
+        if params is None or isinstance(params, Mapping):
+            params = make_controller_params(params)
+        self.p = params
+        self.channels = [_Channel(params, i, _NN_INPUTS[i]) for i in CHANNELS]
+        self.started = False
+        self._last: Optional[Tuple[Any, ...]] = None  # cached pieces of the last evaluation
+
+    def evaluate(self, inputs: Sequence[float]) -> Tuple[Any, ...]:
+        """Controller outputs at the current instant.
+
+        Parameters
+        ----------
+        inputs : sequence of float
+            Values in the order of :data:`INPUTS`: delta [m], alpha, beta [rad], chi1..3 [m/s],
+            u, v, w [m/s], q, r [rad/s], theta [rad].
+
+        Returns
+        -------
+        tuple
+            Values in the order of :data:`OUTPUTS`.
+
+        Raises
+        ------
+        InputError
+            If an input is NaN or infinite (the message names it).
+        """
+        check_finite(INPUT_NAMES, inputs, NAME)
+        p = self.p
+        delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = inputs
+        u_c, q_c, r_c, guard = virtual_laws(
+            delta, alpha, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
+            p.delta_0, p.k_delta, p.k_beta, p.k_alpha, p.d_min, p.delta_min)
+        commands = (u_c, q_c, r_c)
+        measured = (u, q, r)
+        if not self.started:
+            for ch, xc in zip(self.channels, commands):
+                ch.x_cf = xc
+        cf_dot = [(xc - ch.x_cf) / ch.kappa for ch, xc in zip(self.channels, commands)]
+        nn_inputs = ((u, v, w, q, r, cf_dot[0]), (u, w, q, theta, cf_dot[1]),
+                     (u, v, r, cf_dot[2]))
+        use_nn = bool(p.nn_enabled)
+        taus: List[float] = []
+        per_channel = []
+        pieces = []
+        for ch, xc, xm, xdot, xin in zip(self.channels, commands, measured, cf_dot, nn_inputs):
+            e = xm - ch.x_cf                                        # (21)
+            s_term, rho, cancel = ntsm_terms(e, ch.mu, ch.ratio)
+            S = ch.integral + s_term                                # (24)
+            th = math.tanh(ch.gamma * S)
+            if use_nn:
+                sigma = ch.net.activations(xin)                     # (39)
+                f_hat = ch.net.output(sigma)                        # (40)
+            else:
+                sigma, f_hat = None, 0.0
+            tau = -ch.M * cancel - ch.lam * th - ch.k * S + f_hat    # (41)
+            taus.append(tau)
+            per_channel += [xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat]
+            pieces.append((xc, e, S, th, rho, sigma))
+        self._last = tuple(pieces)
+        return tuple(taus) + tuple(per_channel) + (guard,)
+
+    def advance(self, h: float) -> None:
+        """Move the state from the current instant to the next one, ``h`` later.
+
+        Uses the pieces of the last :meth:`evaluate` (the inputs held over the step).
+
+        Raises
+        ------
+        InputError
+            If ``h`` is not positive or :meth:`evaluate` was not called.
+        """
+        if not h > 0.0:
+            raise InputError(f"{NAME}: step size h = {h!r} s must be positive")
+        if self._last is None:
+            raise InputError(f"{NAME}: advance() called before evaluate()")
+        adapt = bool(self.p.adaptation_enabled)
+        use_nn = bool(self.p.nn_enabled)
+        for ch, (xc, e, S, th, rho, sigma) in zip(self.channels, self._last):
+            ch.x_cf += (1.0 - math.exp(-h / ch.kappa)) * (xc - ch.x_cf)   # (18)-(20), exact
+            ch.integral += e * h                                            # (24)
+            if adapt:
+                ch.lam += h * ch.g_lambda * rho * th * S                    # (36)
+                ch.k += h * ch.g_k * rho * S * S                            # (36)
+                if use_nn:
+                    ch.net.update(sigma, -ch.g_W * rho * S, h)              # (47), corrected
+        self.started = True
+        self._last = None

@@ -1,0 +1,401 @@
+"""5-DOF model of the WL-4 AUV: kinematics (1) and dynamics (2) of Cao et al. (2020).
+
+Cao, Sun, Zhang, Jiao, Wang, Liu, "Target tracking control of underactuated AUV based on
+adaptive nonsingular terminal sliding mode control", Int. J. Adv. Robotic Systems 17(2), 2020,
+DOI 10.1177/1729881420919941. Equation numbers below are the paper's; corrections follow
+``shared/design/equations.md``.
+
+State and frames (SNAME notation, Fossen, *Handbook of Marine Craft Hydrodynamics and Motion
+Control*, 2nd ed., 2021): position (xi, eta, zeta) in the inertial frame {I} with zeta positive
+down, pitch theta and yaw psi (roll ignored), body velocities (u, v, w, q, r) in {B}.
+
+* Kinematics (1): p_dot = R(theta, psi) nu_lin, theta_dot = q, psi_dot = r / cos(theta), with
+  R = Rz(psi) Ry(theta).
+* Dynamics (2) with m11 = m - X_udot, m22 = m - Y_vdot, m33 = m - Z_wdot, m55 = I_y - M_qdot,
+  m66 = I_z - N_rdot (Table 1) and restoring moment m g GM_L sin(theta).
+* Damping d_i: linear + quadratic + coupling terms (below), every coefficient a parameter. The
+  paper does not publish them. Defaults: Prestero (2001) REMUS coefficients scaled to WL-4 size
+  (geometric factor 1.42) with the Munk parts removed, as derived in the design note; the
+  surge drag X_uu is chosen inside the derived range so that the steady thrust is the paper's
+  ~10 N. (Prestero, "Verification of a six-degree of freedom simulation model for the REMUS
+  AUV", MIT/WHOI MS thesis, 2001, Table 4.2.)
+* Ocean current V_c (constant, in {I}; irrotational): ``current_model = 0`` (default) is the
+  physical relative-velocity form (Fossen 2021, Sec. 10.3): (2) is integrated for
+  nu_r = nu - nu_c, nu_c = R^T V_c, and the vehicle drifts, p_dot = R nu_r + V_c.
+  ``current_model = 1`` is the paper's alternative reading "current as additive tau_e, no drift":
+  tau_e,i = d_i(nu) - d_i(nu - nu_c) enters (2) and p_dot = R nu.
+* Optional additive disturbances tau_e (inputs) enter (2) with the paper's minus sign, and
+  optional actuator limits and a first-order actuator lag (off by default, as in the paper).
+
+The integrator (RK4 with internal sub-steps) lives in :mod:`components.integrators`.
+
+Standard library only: this module is bundled into the FMUs.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+from typing import Any, List, Mapping, Optional, Sequence, Tuple
+
+from .integrators import integrate, substeps_for
+from .variables import (InputError, ParameterError, boolean, check_finite, integer,
+                        make_params, real)
+
+NAME = "plant"
+
+_P = "parameter"
+PARAMETERS = (
+    # Table 1 of the paper
+    real("m", _P, 83.7, "kg", "vehicle mass m", "Table 1", low=0.0, low_open=True),
+    real("GM_L", _P, 0.0118, "m", "metacentric height h (11.8 mm) of the restoring moment "
+         "m g h sin(theta)", "(2), Table 1", low=0.0),
+    real("g", _P, 9.81, "m/s2", "acceleration of gravity", "(2)", low=0.0, low_open=True),
+    real("I_y", _P, 22.27, "kg.m2", "moment of inertia about y_B", "Table 1",
+         low=0.0, low_open=True),
+    real("I_z", _P, 22.16, "kg.m2", "moment of inertia about z_B", "Table 1",
+         low=0.0, low_open=True),
+    real("X_udot", _P, -6.76, "kg", "added mass in surge", "Table 1"),
+    real("Y_vdot", _P, -102.8, "kg", "added mass in sway", "Table 1"),
+    real("Z_wdot", _P, -106.8, "kg", "added mass in heave", "Table 1"),
+    real("M_qdot", _P, -27.84, "kg.m2", "added inertia in pitch", "Table 1"),
+    real("N_rdot", _P, -27.04, "kg.m2", "added inertia in yaw", "Table 1"),
+    # Damping d_i(u, v, w, q, r) of (2): chosen (design note, scaled Prestero 2001)
+    real("X_u", _P, -4.5, "kg/s", "linear surge damping (d_u += X_u u)", "(2), chosen"),
+    real("X_uu", _P, -12.0, "kg/m", "quadratic surge drag (d_u += X_uu u|u|)", "(2), chosen"),
+    real("Y_v", _P, -9.3, "kg/s", "linear sway damping (d_v += Y_v v)", "(2), chosen"),
+    real("Y_vv", _P, -264.0, "kg/m", "cross-flow drag (d_v += Y_vv v|v|)", "(2), chosen"),
+    real("Y_uv", _P, -57.7, "kg/m", "body/fin lift (d_v += Y_uv u v)", "(2), chosen"),
+    real("Y_ur", _P, 17.6, "kg", "fin lift, rate (d_v += Y_ur u r)", "(2), chosen"),
+    real("Y_rr", _P, 2.6, "kg.m", "cross-flow drag (d_v += Y_rr r|r|)", "(2), chosen"),
+    real("Z_w", _P, -9.5, "kg/s", "linear heave damping (d_w += Z_w w)", "(2), chosen"),
+    real("Z_ww", _P, -264.0, "kg/m", "cross-flow drag (d_w += Z_ww w|w|)", "(2), chosen"),
+    real("Z_uw", _P, -57.7, "kg/m", "body/fin lift (d_w += Z_uw u w)", "(2), chosen"),
+    real("Z_uq", _P, -17.6, "kg", "fin lift, rate (d_w += Z_uq u q)", "(2), chosen"),
+    real("Z_qq", _P, -2.6, "kg.m", "cross-flow drag (d_w += Z_qq q|q|)", "(2), chosen"),
+    real("M_q", _P, -35.0, "kg.m2/s", "linear pitch damping (d_q += M_q q)", "(2), chosen"),
+    real("M_qq", _P, -54.0, "kg.m2", "quadratic pitch damping (d_q += M_qq q|q|)",
+         "(2), chosen"),
+    real("M_uw", _P, -30.2, "kg", "body/fin lift moment (d_q += M_uw u w)", "(2), chosen"),
+    real("M_uq", _P, -8.1, "kg.m", "fin lift moment, rate (d_q += M_uq u q)", "(2), chosen"),
+    real("M_ww", _P, 9.1, "kg", "cross-flow moment (d_q += M_ww w|w|)", "(2), chosen"),
+    real("N_r", _P, -49.0, "kg.m2/s", "linear yaw damping (d_r += N_r r)", "(2), chosen"),
+    real("N_rr", _P, -54.0, "kg.m2", "quadratic yaw damping (d_r += N_rr r|r|)", "(2), chosen"),
+    real("N_uv", _P, 30.2, "kg", "body/fin lift moment (d_r += N_uv u v)", "(2), chosen"),
+    real("N_ur", _P, -8.1, "kg.m", "fin lift moment, rate (d_r += N_ur u r)", "(2), chosen"),
+    real("N_vv", _P, -9.1, "kg", "cross-flow moment (d_r += N_vv v|v|)", "(2), chosen"),
+    # Ocean current (paper: steady, (0.5, 0, 0) m/s)
+    real("V_c_xi", _P, 0.5, "m/s", "ocean current velocity, xi component in {I}",
+         "Simulation section"),
+    real("V_c_eta", _P, 0.0, "m/s", "ocean current velocity, eta component in {I}",
+         "Simulation section"),
+    real("V_c_zeta", _P, 0.0, "m/s", "ocean current velocity, zeta component in {I}",
+         "Simulation section"),
+    integer("current_model", 0, "how the current acts: 0 physical relative velocity with "
+            "drift; 1 additive tau_e forces, no drift", "(2), design note",
+            choices={0: "relative velocity", 1: "additive tau_e"}),
+    # Actuators (not in the paper; off by default)
+    real("tau_u_max", _P, 0.0, "N", "thrust limit |tau_u| (0: no limit)", "chosen", low=0.0),
+    real("tau_q_max", _P, 0.0, "N.m", "elevator moment limit |tau_q| (0: no limit)", "chosen",
+         low=0.0),
+    real("tau_r_max", _P, 0.0, "N.m", "rudder moment limit |tau_r| (0: no limit)", "chosen",
+         low=0.0),
+    real("T_act", _P, 0.0, "s", "first-order actuator time constant (0: ideal actuators)",
+         "chosen", low=0.0),
+    # Initial conditions (paper's simulation section)
+    real("xi_0", _P, 95.0, "m", "initial xi position", "Simulation section"),
+    real("eta_0", _P, 95.0, "m", "initial eta position", "Simulation section"),
+    real("zeta_0", _P, 95.0, "m", "initial zeta position (depth)", "Simulation section"),
+    real("theta_0", _P, 0.0, "rad", "initial pitch angle", "Simulation section",
+         low=-math.pi / 2, high=math.pi / 2, low_open=True, high_open=True),
+    real("psi_0", _P, 0.0, "rad", "initial yaw angle", "Simulation section"),
+    real("u_0", _P, 0.0, "m/s", "initial surge velocity over ground", "Simulation section"),
+    real("v_0", _P, 0.0, "m/s", "initial sway velocity over ground", "Simulation section"),
+    real("w_0", _P, 0.0, "m/s", "initial heave velocity over ground", "Simulation section"),
+    real("q_0", _P, 0.0, "rad/s", "initial pitch rate", "Simulation section"),
+    real("r_0", _P, 0.0, "rad/s", "initial yaw rate", "Simulation section"),
+    # Numerics
+    real("max_substep", _P, 0.01, "s", "longest internal RK4 step; a communication step h is "
+         "split into ceil(h/max_substep) sub-steps", "chosen", low=0.0, low_open=True),
+    boolean("wrap_psi", False, "wrap the yaw output to (-pi, pi] (default: continuous yaw)"),
+)
+
+_I = "input"
+INPUTS = (
+    real("tau_u", _I, 0.0, "N", "commanded thrust", "(2)"),
+    real("tau_q", _I, 0.0, "N.m", "commanded pitch moment (elevators)", "(2)"),
+    real("tau_r", _I, 0.0, "N.m", "commanded yaw moment (rudders)", "(2)"),
+    real("tau_eu", _I, 0.0, "N", "additive disturbance force, surge (enters with minus)", "(2)"),
+    real("tau_ev", _I, 0.0, "N", "additive disturbance force, sway", "(2)"),
+    real("tau_ew", _I, 0.0, "N", "additive disturbance force, heave", "(2)"),
+    real("tau_eq", _I, 0.0, "N.m", "additive disturbance moment, pitch", "(2)"),
+    real("tau_er", _I, 0.0, "N.m", "additive disturbance moment, yaw", "(2)"),
+)
+
+_O = "output"
+OUTPUTS = (
+    real("xi", _O, 95.0, "m", "position xi in {I}", "(1)"),
+    real("eta", _O, 95.0, "m", "position eta in {I}", "(1)"),
+    real("zeta", _O, 95.0, "m", "position zeta (depth, down) in {I}", "(1)"),
+    real("theta", _O, 0.0, "rad", "pitch angle", "(1)"),
+    real("psi", _O, 0.0, "rad", "yaw angle", "(1)"),
+    real("u", _O, 0.0, "m/s", "surge velocity over ground, in {B}", "(1), (2)"),
+    real("v", _O, 0.0, "m/s", "sway velocity over ground, in {B}", "(1), (2)"),
+    real("w", _O, 0.0, "m/s", "heave velocity over ground, in {B}", "(1), (2)"),
+    real("q", _O, 0.0, "rad/s", "pitch rate", "(1), (2)"),
+    real("r", _O, 0.0, "rad/s", "yaw rate", "(1), (2)"),
+    real("u_r", _O, 0.0, "m/s", "surge velocity relative to the water", "(2), design note"),
+    real("v_r", _O, 0.0, "m/s", "sway velocity relative to the water", "(2), design note"),
+    real("w_r", _O, 0.0, "m/s", "heave velocity relative to the water", "(2), design note"),
+    real("tau_u_act", _O, 0.0, "N", "thrust applied (after limits and lag)", "(2)"),
+    real("tau_q_act", _O, 0.0, "N.m", "pitch moment applied (after limits and lag)", "(2)"),
+    real("tau_r_act", _O, 0.0, "N.m", "yaw moment applied (after limits and lag)", "(2)"),
+)
+
+INPUT_NAMES = tuple(v.name for v in INPUTS)
+OUTPUT_NAMES = tuple(v.name for v in OUTPUTS)
+
+# Indices into the state vector
+XI, ETA, ZETA, THETA, PSI, U, V, W, Q, R, TU, TQ, TR = range(13)
+COS_THETA_MIN = 1e-6  # below this |cos(theta)| the Euler kinematics (1) are singular
+
+
+class PlantDomainError(ArithmeticError):
+    """The state left the domain of the model (e.g. theta = +-pi/2 where (1) is singular)."""
+
+
+def check_params(p: Any) -> None:
+    masses = {
+        "m - X_udot (m11)": p.m - p.X_udot, "m - Y_vdot (m22)": p.m - p.Y_vdot,
+        "m - Z_wdot (m33)": p.m - p.Z_wdot, "I_y - M_qdot (m55)": p.I_y - p.M_qdot,
+        "I_z - N_rdot (m66)": p.I_z - p.N_rdot,
+    }
+    for label, value in masses.items():
+        if not value > 0.0:
+            raise ParameterError(f"{NAME}: {label} = {value!r} must be positive")
+
+
+def make_plant_params(overrides: Optional[Mapping[str, Any]] = None) -> SimpleNamespace:
+    """Validated plant parameters (defaults: the paper's case); see :data:`PARAMETERS`."""
+    return make_params(PARAMETERS, overrides, NAME, check_params)
+
+
+def rotation(theta: float, psi: float) -> Tuple[Tuple[float, float, float], ...]:
+    """R(theta, psi) = Rz(psi) Ry(theta) of (1), row-major 3x3 [-]."""
+    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    return ((cp * ct, -sp, cp * st),
+            (sp * ct, cp, sp * st),
+            (-st, 0.0, ct))
+
+
+def current_in_body(p: Any, theta: float, psi: float) -> Tuple[float, float, float]:
+    """nu_c = R^T V_c: the current expressed in {B} [m/s]."""
+    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    a, b, c = p.V_c_xi, p.V_c_eta, p.V_c_zeta
+    return (ct * cp * a + ct * sp * b - st * c,
+            -sp * a + cp * b,
+            st * cp * a + st * sp * b + ct * c)
+
+
+def damping(p: Any, u: float, v: float, w: float, q: float, r: float
+            ) -> Tuple[float, float, float, float, float]:
+    """Hydrodynamic damping d_i(u, v, w, q, r) of (2), i = u, v, w, q, r [N, N.m].
+
+    Parameters
+    ----------
+    p : namespace
+        Plant parameters (damping coefficients X_u ... N_vv).
+    u, v, w : float
+        Linear velocities relative to the water [m/s].
+    q, r : float
+        Angular rates [rad/s].
+
+    Returns
+    -------
+    tuple of float
+        (d_u, d_v, d_w [N], d_q, d_r [N.m]); the sign convention of (2): d_i is added.
+    """
+    au, av, aw, aq, ar = abs(u), abs(v), abs(w), abs(q), abs(r)
+    d_u = p.X_u * u + p.X_uu * u * au
+    d_v = p.Y_v * v + p.Y_vv * v * av + p.Y_uv * u * v + p.Y_ur * u * r + p.Y_rr * r * ar
+    d_w = p.Z_w * w + p.Z_ww * w * aw + p.Z_uw * u * w + p.Z_uq * u * q + p.Z_qq * q * aq
+    d_q = p.M_q * q + p.M_qq * q * aq + p.M_uw * u * w + p.M_uq * u * q + p.M_ww * w * aw
+    d_r = p.N_r * r + p.N_rr * r * ar + p.N_uv * u * v + p.N_ur * u * r + p.N_vv * v * av
+    return d_u, d_v, d_w, d_q, d_r
+
+
+class PlantModel:
+    """The WL-4 plant as a right-hand side and a stepper (pure, no FMI).
+
+    Parameters
+    ----------
+    params : mapping or namespace, optional
+        Overrides of :data:`PARAMETERS` (a mapping) or an already validated namespace.
+
+    Notes
+    -----
+    The state vector is ``[xi, eta, zeta, theta, psi, u_s, v_s, w_s, q, r, ta_u, ta_q, ta_r]``
+    where (u_s, v_s, w_s) are the velocities (2) is integrated for: relative to the water for
+    ``current_model = 0``, over ground for ``current_model = 1``; ta_* are the applied actuator
+    forces (states only when ``T_act > 0``).
+    """
+
+    def __init__(self, params: Any = None) -> None:
+        if params is None or isinstance(params, Mapping):
+            params = make_plant_params(params)
+        p = params
+        self.p = p
+        self.m11 = p.m - p.X_udot      # (2)
+        self.m22 = p.m - p.Y_vdot
+        self.m33 = p.m - p.Z_wdot
+        self.m55 = p.I_y - p.M_qdot
+        self.m66 = p.I_z - p.N_rdot
+        self.mgh = p.m * p.g * p.GM_L  # restoring moment coefficient [N.m]
+        self.relative = int(p.current_model) == 0
+        self.limits = (p.tau_u_max, p.tau_q_max, p.tau_r_max)
+
+    # -- state <-> outputs ---------------------------------------------------------------
+    def initial_state(self) -> List[float]:
+        """State at t0 from the initial-condition parameters (velocities over ground)."""
+        p = self.p
+        u, v, w = p.u_0, p.v_0, p.w_0
+        if self.relative:
+            cu, cv, cw = current_in_body(p, p.theta_0, p.psi_0)
+            u, v, w = u - cu, v - cv, w - cw
+        return [p.xi_0, p.eta_0, p.zeta_0, p.theta_0, p.psi_0, u, v, w, p.q_0, p.r_0,
+                0.0, 0.0, 0.0]
+
+    def outputs(self, x: Sequence[float]) -> Tuple[float, ...]:
+        """Outputs in the order of :data:`OUTPUTS` for state ``x``."""
+        theta, psi = x[THETA], x[PSI]
+        cu, cv, cw = current_in_body(self.p, theta, psi)
+        if self.relative:
+            u_r, v_r, w_r = x[U], x[V], x[W]
+            u, v, w = u_r + cu, v_r + cv, w_r + cw
+        else:
+            u, v, w = x[U], x[V], x[W]
+            u_r, v_r, w_r = u - cu, v - cv, w - cw
+        if self.p.wrap_psi:
+            psi = math.atan2(math.sin(psi), math.cos(psi))
+        return (x[XI], x[ETA], x[ZETA], theta, psi, u, v, w, x[Q], x[R], u_r, v_r, w_r,
+                x[TU], x[TQ], x[TR])
+
+    # -- dynamics ------------------------------------------------------------------------
+    def saturate(self, tau: Sequence[float]) -> Tuple[float, float, float]:
+        """Apply the actuator limits (0: none) to (tau_u, tau_q, tau_r)."""
+        out = []
+        for value, lim in zip(tau, self.limits):
+            if lim > 0.0:
+                value = min(lim, max(-lim, value))
+            out.append(value)
+        return out[0], out[1], out[2]
+
+    def derivatives(self, t: float, x: Sequence[float], tau: Sequence[float],
+                    tau_e: Sequence[float]) -> List[float]:
+        """Right-hand side of (1)-(2).
+
+        Parameters
+        ----------
+        t : float
+            Time [s] (the model is autonomous; kept for the integrator interface).
+        x : sequence of float
+            State (see the class notes).
+        tau : sequence of float
+            Commanded (tau_u [N], tau_q [N.m], tau_r [N.m]), held over the step.
+        tau_e : sequence of float
+            Additive disturbances (tau_eu, tau_ev, tau_ew [N], tau_eq, tau_er [N.m]).
+
+        Returns
+        -------
+        list of float
+            dx/dt.
+
+        Raises
+        ------
+        PlantDomainError
+            If |cos(theta)| < 1e-6, where psi_dot = r / cos(theta) of (1) is singular.
+        """
+        p = self.p
+        theta, psi = x[THETA], x[PSI]
+        us, vs, ws, q, r = x[U], x[V], x[W], x[Q], x[R]
+        ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+        if abs(ct) < COS_THETA_MIN:
+            raise PlantDomainError(
+                f"{NAME}: pitch angle theta = {theta!r} rad reached +-pi/2 at t = {t!r} s, "
+                "where the Euler-angle kinematics (1) are singular")
+        # nu_c = R^T V_c
+        a, b, c = p.V_c_xi, p.V_c_eta, p.V_c_zeta
+        cu = ct * cp * a + ct * sp * b - st * c
+        cv = -sp * a + cp * b
+        cw = st * cp * a + st * sp * b + ct * c
+        if self.relative:
+            # (2) in the relative velocity nu_r (Coriolis and damping), drift in (1)
+            uc, vc, wc = us, vs, ws
+            ud, vd, wd = us, vs, ws
+            ug, vg, wg = us + cu, vs + cv, ws + cw
+        else:
+            # current as additive tau_e = d(nu) - d(nu_r): damping sees nu_r, no drift
+            uc, vc, wc = us, vs, ws
+            ud, vd, wd = us - cu, vs - cv, ws - cw
+            ug, vg, wg = us, vs, ws
+        d_u, d_v, d_w, d_q, d_r = damping(p, ud, vd, wd, q, r)
+        # actuators
+        if p.T_act > 0.0:
+            tu, tq, tr = x[TU], x[TQ], x[TR]
+            su, sq, sr = self.saturate(tau)
+            dtu, dtq, dtr = (su - tu) / p.T_act, (sq - tq) / p.T_act, (sr - tr) / p.T_act
+        else:
+            tu, tq, tr = self.saturate(tau)
+            dtu = dtq = dtr = 0.0
+        eu, ev, ew, eq, er = tau_e
+        m11, m22, m33, m55, m66 = self.m11, self.m22, self.m33, self.m55, self.m66
+        # (2)
+        du = (m22 * vc * r - m33 * wc * q + d_u + tu - eu) / m11
+        dv = (-m11 * uc * r + d_v - ev) / m22
+        dw = (m11 * uc * q + d_w - ew) / m33
+        dq = ((m33 - m11) * uc * wc + d_q - self.mgh * st + tq - eq) / m55
+        dr = ((m11 - m22) * uc * vc + d_r + tr - er) / m66
+        # (1), plus the drift V_c in the relative form
+        dxi = cp * ct * ug - sp * vg + cp * st * wg
+        deta = sp * ct * ug + cp * vg + sp * st * wg
+        dzeta = -st * ug + ct * wg
+        return [dxi, deta, dzeta, q, r / ct, du, dv, dw, dq, dr, dtu, dtq, dtr]
+
+    def step(self, t: float, x: Sequence[float], h: float, tau: Sequence[float],
+             tau_e: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0)) -> List[float]:
+        """Advance the state from ``t`` to ``t + h`` with ``tau`` and ``tau_e`` held.
+
+        Uses RK4 with ``ceil(h / max_substep)`` equal sub-steps.
+
+        Parameters
+        ----------
+        t : float
+            Start time [s].
+        x : sequence of float
+            State at ``t`` (not modified).
+        h : float
+            Step [s], > 0.
+        tau, tau_e : sequence of float
+            Control and disturbance inputs, see :meth:`derivatives`.
+
+        Returns
+        -------
+        list of float
+            State at ``t + h``.
+        """
+        if not h > 0.0:
+            raise InputError(f"{NAME}: step size h = {h!r} s must be positive")
+        check_finite(("tau_u", "tau_q", "tau_r"), tau, NAME)
+        check_finite(("tau_eu", "tau_ev", "tau_ew", "tau_eq", "tau_er"), tau_e, NAME)
+        tau = tuple(tau)
+        tau_e = tuple(tau_e)
+        n = substeps_for(h, self.p.max_substep)
+        y = integrate(lambda s, z: self.derivatives(s, z, tau, tau_e), t, x, h, n, "rk4")
+        if self.p.T_act <= 0.0:
+            y[TU], y[TQ], y[TR] = self.saturate(tau)
+        for value in y:
+            if not math.isfinite(value):
+                raise PlantDomainError(
+                    f"{NAME}: the state became non-finite during the step from t = {t!r} s "
+                    f"(h = {h!r} s)")
+        return y

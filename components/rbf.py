@@ -1,0 +1,77 @@
+"""Gaussian radial-basis-function network (38)-(40) with the weight law (47), corrected.
+
+Cao et al. (2020), eqs. (38)-(40), (47):
+sigma_k(x) = exp(-|x - c_k|^2 / b_k^2), f_hat = W_hat . sigma(x), and, for the estimate W_hat
+(the printed (47) is the law for W_tilde = W - W_hat; the sign flips, see the design note),
+
+    W_hat_dot = -gamma_W rho S sigma(x).
+
+The paper gives neither the number of nodes nor the centres, widths or initial weights. The
+layout used here is the common one of adaptive RBF control (J. Liu, *Radial Basis Function (RBF)
+Neural Network Control for Mechanical Systems*, Springer 2013, ch. 3-4): ``n`` nodes whose
+centres are evenly spaced on the diagonal of the input box, c_k = (c_min + k (c_max - c_min) /
+(n - 1)) (1, ..., 1), one common width b, all weights starting at ``W_0``. With the inputs being
+velocities of order 1 m/s or rad/s, centres on [-2, 2] and b = 2 keep every node active over the
+operating range. All of these are parameters of the controller.
+
+Standard library only: this module is bundled into the FMUs.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import List, Sequence
+
+
+class RbfNetwork:
+    """One-output RBF network with a diagonal centre layout (pure, no FMI).
+
+    Parameters
+    ----------
+    n_inputs : int
+        Dimension of the input x.
+    n_nodes : int
+        Number of hidden nodes (>= 1).
+    c_min, c_max : float
+        Range of the centres (equal spacing; one node sits at the midpoint if ``n_nodes = 1``).
+    width : float
+        Width b > 0 of every Gaussian (same unit as x).
+    w0 : float
+        Initial value of every weight.
+    """
+
+    def __init__(self, n_inputs: int, n_nodes: int, c_min: float, c_max: float,
+                 width: float, w0: float = 0.0) -> None:
+        self.n_inputs = n_inputs
+        self.n_nodes = n_nodes
+        if n_nodes == 1:
+            self.centres = [0.5 * (c_min + c_max)]
+        else:
+            step = (c_max - c_min) / (n_nodes - 1)
+            self.centres = [c_min + k * step for k in range(n_nodes)]
+        self.inv_b2 = 1.0 / (width * width)
+        self.weights: List[float] = [float(w0)] * n_nodes
+
+    def activations(self, x: Sequence[float]) -> List[float]:
+        """sigma(x) of (39): one Gaussian per node, each in (0, 1]."""
+        inv_b2 = self.inv_b2
+        out = []
+        for c in self.centres:
+            s = 0.0
+            for xi in x:
+                d = xi - c
+                s += d * d
+            out.append(math.exp(-s * inv_b2))
+        return out
+
+    def output(self, sigma: Sequence[float]) -> float:
+        """f_hat = W_hat . sigma of (40)."""
+        return sum(w * s for w, s in zip(self.weights, sigma))
+
+    def update(self, sigma: Sequence[float], gain: float, h: float) -> None:
+        """W_hat += h * gain * sigma (forward Euler of W_hat_dot = gain * sigma).
+
+        For (47) corrected, ``gain = -gamma_W rho S``.
+        """
+        hg = h * gain
+        self.weights = [w + hg * s for w, s in zip(self.weights, sigma)]

@@ -1,0 +1,232 @@
+"""Range/bearing sensor: tracking variables (3)-(5) and target velocity in {B} (7).
+
+Cao et al. (2020), eqs. (3)-(5), (7), with atan2 in (4) as the design note prescribes:
+
+* e_B = R(theta, psi)^T (p_d - p) = (x_e, y_e, z_e)                          (3)
+* delta = |e_B|, beta = -atan2(z_e, hypot(x_e, y_e)), alpha = atan2(y_e, x_e)  (4)
+* x_e = delta cb ca, y_e = delta cb sa, z_e = -delta sb                       (5)
+* chi = R^T p_d_dot                                                            (7)
+
+:class:`SensorModel` adds what a real sonar/USBL would: Gaussian noise, a constant bias, a sample
+period with hold, and random dropouts (the last sample is held), all driven by a seeded
+``random.Random`` so a run is repeatable. Noise-free, every communication point, by default.
+
+Standard library only: this module is bundled into the FMUs.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from types import SimpleNamespace
+from typing import Any, Mapping, Optional, Sequence, Tuple
+
+from .target import PARAMETERS as TARGET_PARAMETERS
+from .target import check_params as _check_target
+from .variables import integer, make_params, real
+
+NAME = "target"
+Vec3 = Tuple[float, float, float]
+
+
+def to_body(theta: float, psi: float, a: float, b: float, c: float) -> Vec3:
+    """R(theta, psi)^T (a, b, c): an {I} vector expressed in {B}, as in (3) and (7)."""
+    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    return (ct * cp * a + ct * sp * b - st * c,
+            -sp * a + cp * b,
+            st * cp * a + st * sp * b + ct * c)
+
+
+def body_error(p: Sequence[float], theta: float, psi: float, p_d: Sequence[float]) -> Vec3:
+    """Body-frame position error (x_e, y_e, z_e) of (3) [m].
+
+    Parameters
+    ----------
+    p : sequence of float
+        AUV position (xi, eta, zeta) in {I} [m].
+    theta, psi : float
+        AUV pitch and yaw [rad].
+    p_d : sequence of float
+        Target position (xi_d, eta_d, zeta_d) in {I} [m].
+    """
+    return to_body(theta, psi, p_d[0] - p[0], p_d[1] - p[1], p_d[2] - p[2])
+
+
+def tracking_variables(x_e: float, y_e: float, z_e: float) -> Tuple[float, float, float]:
+    """(delta [m], alpha [rad], beta [rad]) of (4) from the body-frame error (3).
+
+    Uses atan2, so alpha is in (-pi, pi] and beta in [-pi/2, pi/2]; at delta = 0 both are 0.
+    """
+    delta = math.sqrt(x_e * x_e + y_e * y_e + z_e * z_e)
+    beta = -math.atan2(z_e, math.hypot(x_e, y_e))
+    alpha = math.atan2(y_e, x_e)
+    return delta, alpha, beta
+
+
+def error_from_tracking(delta: float, alpha: float, beta: float) -> Vec3:
+    """Inverse map (5): (x_e, y_e, z_e) [m] from (delta, alpha, beta)."""
+    cb = math.cos(beta)
+    return delta * cb * math.cos(alpha), delta * cb * math.sin(alpha), -delta * math.sin(beta)
+
+
+def target_velocity_body(theta: float, psi: float, v_d: Sequence[float]) -> Vec3:
+    """chi = (chi1, chi2, chi3) of (7): target velocity in {B} [m/s]."""
+    return to_body(theta, psi, v_d[0], v_d[1], v_d[2])
+
+
+def measure_true(p: Sequence[float], theta: float, psi: float, p_d: Sequence[float],
+                 v_d: Sequence[float]) -> Tuple[float, float, float, float, float, float]:
+    """Noise-free (delta, alpha, beta, chi1, chi2, chi3) from poses, (3), (4), (7)."""
+    delta, alpha, beta = tracking_variables(*body_error(p, theta, psi, p_d))
+    chi = target_velocity_body(theta, psi, v_d)
+    return delta, alpha, beta, chi[0], chi[1], chi[2]
+
+
+_P = "parameter"
+SENSOR_PARAMETERS = (
+    real("sigma_delta", _P, 0.0, "m", "std of the Gaussian range noise", "chosen", low=0.0),
+    real("sigma_alpha", _P, 0.0, "rad", "std of the Gaussian bearing noise on alpha", "chosen",
+         low=0.0),
+    real("sigma_beta", _P, 0.0, "rad", "std of the Gaussian bearing noise on beta", "chosen",
+         low=0.0),
+    real("sigma_chi", _P, 0.0, "m/s", "std of the Gaussian noise on each chi_i", "chosen",
+         low=0.0),
+    real("bias_delta", _P, 0.0, "m", "constant range bias", "chosen"),
+    real("bias_alpha", _P, 0.0, "rad", "constant bias on alpha", "chosen"),
+    real("bias_beta", _P, 0.0, "rad", "constant bias on beta", "chosen"),
+    real("T_s", _P, 0.0, "s", "sample period (0: a new sample at every communication point); "
+         "outputs are held between samples", "chosen", low=0.0),
+    real("p_dropout", _P, 0.0, "1", "probability that a sample is lost (the last one is held)",
+         "chosen", low=0.0, high=1.0, high_open=True),
+    integer("seed", 1, "seed of the noise and dropout generator", "chosen", low=0),
+)
+
+# The TargetSensor component = target trajectory + sensor
+PARAMETERS = TARGET_PARAMETERS + SENSOR_PARAMETERS
+
+_I = "input"
+INPUTS = (
+    real("xi", _I, 95.0, "m", "AUV position xi in {I}", "(3)"),
+    real("eta", _I, 95.0, "m", "AUV position eta in {I}", "(3)"),
+    real("zeta", _I, 95.0, "m", "AUV position zeta (depth) in {I}", "(3)"),
+    real("theta", _I, 0.0, "rad", "AUV pitch angle", "(3), (7)"),
+    real("psi", _I, 0.0, "rad", "AUV yaw angle", "(3), (7)"),
+)
+
+_O = "output"
+OUTPUTS = (
+    real("delta", _O, 0.0, "m", "measured range AUV-target", "(4)"),
+    real("alpha", _O, 0.0, "rad", "measured bearing in the horizontal plane", "(4)"),
+    real("beta", _O, 0.0, "rad", "measured bearing in the vertical plane", "(4)"),
+    real("chi1", _O, 0.0, "m/s", "target velocity in {B}, x_B component", "(7)"),
+    real("chi2", _O, 0.0, "m/s", "target velocity in {B}, y_B component", "(7)"),
+    real("chi3", _O, 0.0, "m/s", "target velocity in {B}, z_B component", "(7)"),
+    real("xi_d", _O, 100.0, "m", "target position xi in {I} (true)", "(49)"),
+    real("eta_d", _O, 100.0, "m", "target position eta in {I} (true)", "(49)"),
+    real("zeta_d", _O, 100.0, "m", "target position zeta in {I} (true)", "(49)"),
+    real("xi_d_dot", _O, 0.5, "m/s", "target velocity xi in {I} (true)", "(49)"),
+    real("eta_d_dot", _O, 0.5, "m/s", "target velocity eta in {I} (true)", "(49)"),
+    real("zeta_d_dot", _O, 0.5, "m/s", "target velocity zeta in {I} (true)", "(49)"),
+    real("delta_true", _O, 0.0, "m", "noise-free range", "(4)"),
+    real("alpha_true", _O, 0.0, "rad", "noise-free alpha", "(4)"),
+    real("beta_true", _O, 0.0, "rad", "noise-free beta", "(4)"),
+    real("sample_fresh", _O, 1.0, "1", "1 if the measurement was taken at this instant, 0 if "
+         "it is held (between samples or dropped)", "chosen"),
+)
+
+INPUT_NAMES = tuple(v.name for v in INPUTS)
+OUTPUT_NAMES = tuple(v.name for v in OUTPUTS)
+
+
+def make_sensor_params(overrides: Optional[Mapping[str, Any]] = None) -> SimpleNamespace:
+    """Validated target + sensor parameters; see :data:`PARAMETERS`."""
+    return make_params(PARAMETERS, overrides, NAME, _check_target)
+
+
+def sample_index(k: int, t: float, t0: float, T_s: float) -> int:
+    """Index of the sample that is current at communication point ``k`` (time ``t``).
+
+    With ``T_s = 0`` every communication point is a sample instant (index ``k``); otherwise the
+    samples are at ``t0 + j T_s`` (a tolerance of 1e-9 periods absorbs round-off).
+    """
+    if T_s <= 0.0:
+        return k
+    return int(math.floor((t - t0) / T_s + 1e-9))
+
+
+class SensorModel:
+    """Noisy, sampled measurement of (4) and (7) (pure, no FMI).
+
+    Parameters
+    ----------
+    params : namespace
+        Sensor parameters (see :data:`SENSOR_PARAMETERS`).
+
+    Notes
+    -----
+    Calling :meth:`measure` again with the same sample index (the host re-set the inputs at the
+    same instant) recomputes the sample from the new inputs with the same noise draw, so the
+    number of evaluations does not change the random sequence.
+    """
+
+    def __init__(self, params: Any) -> None:
+        self.p = params
+        self._index: Optional[int] = None
+        self._point: Optional[int] = None
+        self._noise = (0.0,) * 6
+        self._dropped = False
+        self._held: Optional[Tuple[float, ...]] = None
+        self._held_prev: Optional[Tuple[float, ...]] = None
+
+    def draws(self, index: int) -> Tuple[Tuple[float, ...], float]:
+        """Standard-normal noise (6 values) and a uniform draw for sample ``index``.
+
+        A pure function of (seed, index), so the sequence does not depend on how often or at
+        which instants the host evaluates the sensor (string seeds are hashed with SHA-512 by
+        ``random.Random``, stable across Python versions).
+        """
+        rng = random.Random(f"antsmc-sensor:{int(self.p.seed)}:{index}")
+        g = rng.gauss
+        return (g(0.0, 1.0), g(0.0, 1.0), g(0.0, 1.0), g(0.0, 1.0), g(0.0, 1.0),
+                g(0.0, 1.0)), rng.random()
+
+    def measure(self, index: int, point: int, true: Sequence[float]
+                ) -> Tuple[Tuple[float, ...], bool]:
+        """Measured (delta, alpha, beta, chi1, chi2, chi3) for sample ``index``.
+
+        Parameters
+        ----------
+        index : int
+            Sample index (:func:`sample_index`); non-decreasing between calls.
+        point : int
+            Communication-point counter: the sample is taken at the first point of its index;
+            later points with the same index hold it.
+        true : sequence of float
+            Noise-free values from :func:`measure_true`.
+
+        Returns
+        -------
+        values : tuple of float
+            The measurement (held if the sample is dropped).
+        fresh : bool
+            False if the value is a held one.
+        """
+        p = self.p
+        if index != self._index:
+            self._index = index
+            self._point = point
+            self._noise, uniform = self.draws(index)
+            self._dropped = uniform < p.p_dropout and self._held is not None
+            self._held_prev = self._held
+        elif point != self._point:
+            return self._held, False  # between two sample instants: hold
+        if self._dropped:
+            return self._held_prev, False
+        n = self._noise
+        delta = true[0] + p.bias_delta + p.sigma_delta * n[0]
+        alpha = true[1] + p.bias_alpha + p.sigma_alpha * n[1]
+        beta = true[2] + p.bias_beta + p.sigma_beta * n[2]
+        values = (max(0.0, delta), alpha, beta, true[3] + p.sigma_chi * n[3],
+                  true[4] + p.sigma_chi * n[4], true[5] + p.sigma_chi * n[5])
+        self._held = values
+        return values, True

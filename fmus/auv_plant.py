@@ -1,0 +1,43 @@
+"""FMU adapter of the WL-4 plant (1)-(2): ``AuvPlant`` (thin; the math is in components.plant).
+
+Inputs tau_u, tau_q, tau_r (and disturbances tau_e*) are held over each communication step; the
+outputs are the state at the current communication point (no direct feed-through).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Tuple
+
+from pythonfmu.default_experiment import DefaultExperiment
+
+from components import __version__
+from components import plant
+from fmus.slave_base import ComponentSlave
+
+
+class AuvPlant(ComponentSlave):
+    """WL-4 AUV, 5-DOF kinematics (1) and dynamics (2) with a steady ocean current."""
+
+    author = "ANTSMC-AUV reference implementation"
+    version = __version__
+    license = "MIT"
+    description = ("WL-4 AUV 5-DOF model, kinematics (1) and dynamics (2) of Cao et al. 2020 "
+                   "(IJARS, DOI 10.1177/1729881420919941), with a steady ocean current")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=600.0, step_size=0.01)
+    PARAMETERS = plant.PARAMETERS
+    INPUTS = plant.INPUTS
+    OUTPUTS = plant.OUTPUTS
+    COMPONENT = plant.NAME
+    extra_check = staticmethod(plant.check_params)
+
+    def build(self, params: Any) -> Any:
+        model = plant.PlantModel(params)
+        self.x = model.initial_state()
+        return model
+
+    def evaluate(self) -> Tuple[Any, ...]:
+        return self._model.outputs(self.x)
+
+    def advance(self, t: float, h: float) -> None:
+        values = self.inputs()
+        self.x = self._model.step(t, self.x, h, values[0:3], values[3:8])

@@ -1,0 +1,324 @@
+"""Build the three FMUs with pythonfmu and finish their modelDescription with lxml.
+
+Steps for each FMU (:func:`build_fmu`):
+
+1. Stage the FMU script and a copy of ``components/`` plus ``fmus/slave_base.py`` under a
+   versioned package name ``antsmc_auv_<digest>`` (digest of the bundled sources), rewriting
+   the two absolute imports of the script and the base (``from components...``,
+   ``from fmus.slave_base ...``) to that name. pythonfmu runs every FMU of a process in one
+   interpreter, so a plain ``components`` package would clash with another FMU's (or the
+   host's) module of the same name; a versioned name cannot.
+2. ``pythonfmu.FmuBuilder.build_FMU`` with a documentation folder (equations and the
+   interface table, generated from the same declarations).
+3. Post-process ``modelDescription.xml`` (pythonfmu has no unit argument and writes no initial
+   unknowns): add ``UnitDefinitions``, ``unit``, ``min``/``max`` (closed bounds only),
+   ``ModelStructure/Outputs`` dependencies (direct feed-through) and ``InitialUnknowns``.
+
+A ``manifest.json`` next to the FMUs records the digest, so that a stale build can be detected.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import html
+import json
+import logging
+import re
+import shutil
+import sys
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+
+from lxml import etree
+
+from components import __version__
+from components import controller, plant, sensor
+from components.variables import UNITS, Variable
+
+log = logging.getLogger(__name__)
+
+ROOT = Path(__file__).resolve().parent.parent
+COMPONENTS_DIR = ROOT / "components"
+FMUS_DIR = ROOT / "fmus"
+DOCS_DIR = ROOT / "docs"
+DEFAULT_OUT = Path("build") / "fmus"
+
+
+class BuildError(RuntimeError):
+    """Building or post-processing an FMU failed (names the FMU and the step)."""
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    """One FMU: its model identifier, script, declarations and feed-through structure."""
+
+    model_identifier: str
+    script: str
+    parameters: Tuple[Variable, ...]
+    inputs: Tuple[Variable, ...]
+    outputs: Tuple[Variable, ...]
+    feedthrough: Dict[str, Tuple[str, ...]]  # output name -> inputs it depends on directly
+    title: str
+
+
+def _all_depend(outputs: Sequence[Variable], inputs: Sequence[Variable],
+                except_: Iterable[str] = ()) -> Dict[str, Tuple[str, ...]]:
+    skip = set(except_)
+    names = tuple(v.name for v in inputs)
+    return {v.name: (() if v.name in skip else names) for v in outputs}
+
+
+SPECS: Tuple[FmuSpec, ...] = (
+    FmuSpec("AuvPlant", "auv_plant.py", plant.PARAMETERS, plant.INPUTS, plant.OUTPUTS,
+            {v.name: () for v in plant.OUTPUTS}, "WL-4 AUV plant, (1)-(2)"),
+    FmuSpec("TargetSensor", "target_sensor.py", sensor.PARAMETERS, sensor.INPUTS,
+            sensor.OUTPUTS,
+            _all_depend(sensor.OUTPUTS, sensor.INPUTS,
+                        except_=("xi_d", "eta_d", "zeta_d", "xi_d_dot", "eta_d_dot",
+                                 "zeta_d_dot")),
+            "Target (49) and range/bearing sensor (3)-(4), (7)"),
+    FmuSpec("AntsmcController", "antsmc_controller.py", controller.PARAMETERS,
+            controller.INPUTS, controller.OUTPUTS,
+            _all_depend(controller.OUTPUTS, controller.INPUTS), "ANTSMC controller (10)-(47)"),
+)
+SPEC_BY_ID = {s.model_identifier: s for s in SPECS}
+
+
+def source_digest() -> str:
+    """SHA-256 (first 12 hex digits) of every source file bundled into the FMUs."""
+    h = hashlib.sha256()
+    files = sorted(COMPONENTS_DIR.glob("*.py")) + sorted(FMUS_DIR.glob("*.py"))
+    files += [DOCS_DIR / "equations.md"]
+    for f in files:
+        if f.exists():
+            h.update(f.relative_to(ROOT).as_posix().encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
+def bundle_name(digest: Optional[str] = None) -> str:
+    """Versioned name of the package bundled into the FMUs' resources."""
+    return f"antsmc_auv_{digest or source_digest()}"
+
+
+_IMPORT_RE = re.compile(r"^(\s*)from (components|fmus\.slave_base)\b", re.MULTILINE)
+
+
+def rewrite_imports(text: str, package: str) -> str:
+    """Point ``from components...`` and ``from fmus.slave_base ...`` at ``package``."""
+    def repl(m: "re.Match[str]") -> str:
+        target = m.group(2).replace("fmus.", "")
+        return f"{m.group(1)}from {package}.{target}"
+    return _IMPORT_RE.sub(repl, text)
+
+
+def _stage(spec: FmuSpec, stage: Path, package: str) -> Path:
+    pkg = stage / package
+    shutil.copytree(COMPONENTS_DIR, pkg / "components",
+                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    (pkg / "__init__.py").write_text(
+        f'"""Bundled sources of the ANTSMC-AUV FMUs, version {__version__}."""\n')
+    base = (FMUS_DIR / "slave_base.py").read_text()
+    (pkg / "slave_base.py").write_text(rewrite_imports(base, package))
+    script_text = rewrite_imports((FMUS_DIR / spec.script).read_text(), package)
+    if f"from {package}." not in script_text:
+        raise BuildError(f"{spec.model_identifier}: script {spec.script} imports nothing from "
+                         "components/fmus.slave_base; the import rewrite would be a no-op")
+    # the script's module name is unique per FMU (one interpreter per process)
+    script = stage / f"antsmc_{Path(spec.script).stem}.py"
+    script.write_text(script_text)
+    return script
+
+
+def interface_rows(spec: FmuSpec) -> List[Tuple[str, ...]]:
+    """(name, causality, type, start, unit, range, equation, description) for each variable."""
+    rows = []
+    for group in (spec.inputs, spec.outputs, spec.parameters):
+        for v in group:
+            start = "" if v.causality == "output" else repr(v.start)
+            rows.append((v.name, v.causality, v.type, start, v.unit, v.range_text(),
+                         v.equation, v.description))
+    return rows
+
+
+def interface_markdown(spec: FmuSpec) -> str:
+    """Markdown interface table of one FMU (README, docs)."""
+    head = "| name | causality | type | start | unit | range | eq. | description |\n"
+    head += "|---|---|---|---|---|---|---|---|\n"
+    body = "".join("| " + " | ".join(c.replace("|", "\\|") for c in row) + " |\n"
+                   for row in interface_rows(spec))
+    return head + body
+
+
+def _documentation(spec: FmuSpec, folder: Path) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>\n"
+                   for row in interface_rows(spec))
+    eq = DOCS_DIR / "equations.md"
+    eq_text = eq.read_text() if eq.exists() else "(docs/equations.md missing at build time)"
+    (folder / "index.html").write_text(
+        "<!DOCTYPE html>\n<html><head><meta charset='utf-8'>"
+        f"<title>{spec.model_identifier}</title></head><body>\n"
+        f"<h1>{spec.model_identifier}: {html.escape(spec.title)}</h1>\n"
+        f"<p>Version {__version__}. Reference implementation of Cao, Sun, Zhang, Jiao, Wang, "
+        "Liu, Int. J. Adv. Robotic Systems 2020, DOI 10.1177/1729881420919941. Needs a Python 3 "
+        "interpreter (pythonfmu); on Linux libpython must be loaded into the host process.</p>\n"
+        "<h2>Interface</h2>\n<table border='1'><tr><th>name</th><th>causality</th><th>type</th>"
+        "<th>start</th><th>unit</th><th>range</th><th>eq.</th><th>description</th></tr>\n"
+        f"{rows}</table>\n<h2>Equations</h2>\n<pre>{html.escape(eq_text)}</pre>\n"
+        "</body></html>\n")
+    (folder / "interface.md").write_text(f"# {spec.model_identifier}\n\n"
+                                         + interface_markdown(spec))
+    (folder / "equations.md").write_text(eq_text)
+
+
+def _fmt(x: float) -> str:
+    return repr(float(x))
+
+
+def postprocess_model_description(xml: bytes, spec: FmuSpec) -> bytes:
+    """Add units, bounds, output dependencies and initial unknowns to a modelDescription.
+
+    Parameters
+    ----------
+    xml : bytes
+        The modelDescription.xml written by pythonfmu.
+    spec : FmuSpec
+        The FMU's declarations.
+
+    Returns
+    -------
+    bytes
+        The completed modelDescription.xml.
+    """
+    root = etree.fromstring(xml, etree.XMLParser(remove_blank_text=True))
+    decl = {v.name: v for v in spec.parameters + spec.inputs + spec.outputs}
+    mv = root.find("ModelVariables")
+    if mv is None:
+        raise BuildError(f"{spec.model_identifier}: modelDescription has no ModelVariables")
+    svs = mv.findall("ScalarVariable")
+    index = {sv.get("name"): i + 1 for i, sv in enumerate(svs)}
+    missing = set(decl) - set(index)
+    if missing:
+        raise BuildError(f"{spec.model_identifier}: variables declared but not registered: "
+                         f"{sorted(missing)}")
+    used_units = set()
+    for sv in svs:
+        v = decl.get(sv.get("name"))
+        if v is None or v.type != "Real":
+            continue
+        elem = sv.find("Real")
+        elem.set("unit", v.unit)
+        used_units.add(v.unit)
+        if v.low is not None and not v.low_open:
+            elem.set("min", _fmt(v.low))
+        if v.high is not None and not v.high_open:
+            elem.set("max", _fmt(v.high))
+    # UnitDefinitions right after CoSimulation (schema order)
+    units = etree.Element("UnitDefinitions")
+    for name in sorted(used_units):
+        unit = etree.SubElement(units, "Unit", name=name)
+        exps = UNITS[name]
+        if exps:
+            etree.SubElement(unit, "BaseUnit", **{k: str(e) for k, e in exps.items()})
+        else:
+            etree.SubElement(unit, "BaseUnit")
+    cs = root.find("CoSimulation")
+    cs.addnext(units)
+    # ModelStructure: outputs with their direct dependencies, and the initial unknowns
+    ms = root.find("ModelStructure")
+    for child in list(ms):
+        ms.remove(child)
+    outputs = etree.SubElement(ms, "Outputs")
+    initial = etree.Element("InitialUnknowns")
+    for v in spec.outputs:
+        deps = " ".join(str(index[n]) for n in spec.feedthrough.get(v.name, ()))
+        etree.SubElement(outputs, "Unknown", index=str(index[v.name]), dependencies=deps)
+        etree.SubElement(initial, "Unknown", index=str(index[v.name]))
+    if len(initial):
+        ms.append(initial)
+    return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
+
+
+def _rewrite_zip(path: Path, spec: FmuSpec) -> None:
+    tmp = path.with_suffix(".fmu.tmp")
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = postprocess_model_description(data, spec)
+            dst.writestr(item.filename, data)
+    tmp.replace(path)
+
+
+def _forget_modules(names: Iterable[str]) -> None:
+    """Drop staged modules from sys.modules so a loaded FMU imports its own copy."""
+    prefixes = tuple(names)
+    for mod in [m for m in sys.modules if m.startswith(prefixes)]:
+        del sys.modules[mod]
+
+
+def build_fmu(spec: FmuSpec, out: Path, digest: Optional[str] = None) -> Path:
+    """Build one FMU into ``out`` and return its path (see the module notes)."""
+    from pythonfmu import FmuBuilder  # heavy import only when building
+
+    package = bundle_name(digest)
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="antsmc_stage_") as tmp:
+        stage = Path(tmp) / "src"
+        stage.mkdir()
+        script = _stage(spec, stage, package)
+        docs = Path(tmp) / "documentation"
+        _documentation(spec, docs)
+        try:
+            path = FmuBuilder.build_FMU(script, dest=out, project_files=[stage / package],
+                                        documentation_folder=docs)
+        except Exception as exc:  # pythonfmu raises plain exceptions
+            raise BuildError(f"{spec.model_identifier}: pythonfmu build failed: {exc}") from exc
+        finally:
+            _forget_modules([package, script.stem])
+            if str(stage) in sys.path:
+                sys.path.remove(str(stage))
+    path = Path(path)
+    if path.name != f"{spec.model_identifier}.fmu":
+        raise BuildError(f"{spec.model_identifier}: pythonfmu wrote {path.name}")
+    _rewrite_zip(path, spec)
+    log.info("built %s", path)
+    return path
+
+
+def build_all(out: Path = DEFAULT_OUT) -> List[Path]:
+    """Build the three FMUs into ``out`` and write ``manifest.json``; return their paths."""
+    out = Path(out)
+    digest = source_digest()
+    paths = [build_fmu(spec, out, digest) for spec in SPECS]
+    manifest = {"version": __version__, "digest": digest,
+                "fmus": {p.stem: p.name for p in paths}}
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return paths
+
+
+def is_stale(out: Path = DEFAULT_OUT) -> bool:
+    """True if the FMUs in ``out`` are missing or were built from other sources."""
+    out = Path(out)
+    try:
+        manifest = json.loads((out / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return True
+    if manifest.get("digest") != source_digest():
+        return True
+    return not all((out / f"{s.model_identifier}.fmu").exists() for s in SPECS)
+
+
+def validate_dir(folder: Path) -> Dict[str, List[str]]:
+    """fmpy validation problems of each ``.fmu`` in ``folder`` (empty lists: valid)."""
+    from fmpy.validation import validate_fmu
+
+    folder = Path(folder)
+    fmus = sorted(folder.glob("*.fmu"))
+    if not fmus:
+        raise BuildError(f"no .fmu files in {folder}")
+    return {f.name: list(validate_fmu(str(f))) for f in fmus}

@@ -1,0 +1,197 @@
+"""Generic pythonfmu adapter: declarations in, FMI variables out, pure component in the middle.
+
+A :class:`ComponentSlave` registers one FMI variable per :class:`components.variables.Variable`
+of its component, keeps the values in a dict, and leaves the math to three hooks:
+``build(params)`` (make the pure component from the validated parameters), ``evaluate()``
+(outputs at the current instant from the current inputs) and ``advance(t, h)`` (move to
+``t + h``).
+
+Semantics (FMI 2.0 co-simulation):
+
+* Outputs are computed lazily on ``fmi2GetXXX`` from the state and the inputs set so far, so an
+  output with direct feed-through reflects inputs set at the same communication point, also
+  in initialization mode (the master can resolve the feed-through chain before the first step).
+* Parameters are checked when the component is built (at the latest in
+  ``fmi2ExitInitializationMode``). A value out of range is logged with category
+  ``logStatusError`` naming the parameter, its value and the allowed range, and the call fails.
+* ``fmi2DoStep`` never raises: a non-finite input, a model error or any exception is logged as
+  an error naming the culprit and the step returns ``False``.
+
+FMI status mapping of pythonfmu 0.7 (measured in ``tests/test_fmus.py``): a Python exception in
+any callback is reported as ``fmi2Fatal``; ``do_step`` returning ``False`` is ``fmi2Discard``
+(and ``fmi2Terminated`` becomes true). pythonfmu offers no way to return ``fmi2Error`` from
+Python, so these are the statuses a host sees; the log message always names the problem.
+
+This module is bundled into each FMU (with ``components``, under a versioned package name).
+"""
+
+from __future__ import annotations
+
+import math
+import traceback
+from types import SimpleNamespace
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
+from pythonfmu.fmi2slave import Fmi2Slave
+from pythonfmu.variables import Boolean, Integer, Real, String
+
+from components.variables import InputError, ParameterError, Variable, validate_params
+
+_CLASSES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+_CAST = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
+
+
+class ComponentSlave(Fmi2Slave):
+    """Base class of the three FMUs (see the module notes).
+
+    Subclasses set ``PARAMETERS``, ``INPUTS``, ``OUTPUTS`` (tuples of ``Variable``),
+    ``COMPONENT`` (name used in messages) and ``extra_check`` (cross-parameter check), and
+    implement :meth:`build`, :meth:`evaluate` and :meth:`advance`.
+    """
+
+    PARAMETERS: Tuple[Variable, ...] = ()
+    INPUTS: Tuple[Variable, ...] = ()
+    OUTPUTS: Tuple[Variable, ...] = ()
+    COMPONENT = "component"
+
+    @staticmethod
+    def extra_check(params: Any) -> None:
+        """Cross-parameter check; raise ``ParameterError``."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._values: Dict[str, Any] = {}
+        self._fixed: set = set()
+        self._input_names = [v.name for v in self.INPUTS]
+        self._model: Any = None
+        self._params_dirty = True
+        self._dirty = True
+        self._cache: Tuple[Any, ...] = tuple(v.start for v in self.OUTPUTS)
+        self._initialized = False
+        self.t0 = 0.0
+        self.time = 0.0
+        self.steps = 0  # communication points passed since t0
+        for v in self.PARAMETERS:
+            self._register(v, Fmi2Causality.parameter, Fmi2Variability.fixed, Fmi2Initial.exact)
+        for v in self.INPUTS:
+            variability = (Fmi2Variability.continuous if v.type == "Real"
+                           else Fmi2Variability.discrete)
+            self._register(v, Fmi2Causality.input, variability, None)
+        for index, v in enumerate(self.OUTPUTS):
+            variability = (Fmi2Variability.continuous if v.type == "Real"
+                           else Fmi2Variability.discrete)
+            self._register_output(v, index, variability)
+
+    # -- registration ----------------------------------------------------------------------
+    def _register(self, v: Variable, causality: Any, variability: Any, initial: Any) -> None:
+        name, cast = v.name, _CAST[v.type]
+        self._values[name] = v.start
+        if causality == Fmi2Causality.parameter:
+            self._fixed.add(name)
+
+        def getter(name: str = name) -> Any:
+            return self._values[name]
+
+        def setter(value: Any, name: str = name, cast: Any = cast) -> None:
+            self._set(name, cast(value))
+
+        self.register_variable(_CLASSES[v.type](
+            name, causality=causality, variability=variability, initial=initial,
+            description=v.description, start=v.start, getter=getter, setter=setter))
+
+    def _register_output(self, v: Variable, index: int, variability: Any) -> None:
+        def getter(index: int = index) -> Any:
+            return self._outputs()[index]
+
+        self.register_variable(_CLASSES[v.type](
+            v.name, causality=Fmi2Causality.output, variability=variability,
+            initial=Fmi2Initial.calculated, description=v.description, getter=getter))
+
+    def _set(self, name: str, value: Any) -> None:
+        if name in self._fixed:
+            if self._initialized:
+                self.log(f"{self.COMPONENT}: parameter {name} is fixed; the change to "
+                         f"{value!r} after initialization is ignored", Fmi2Status.warning)
+                return
+            self._params_dirty = True
+        self._values[name] = value
+        self._dirty = True
+
+    # -- hooks -----------------------------------------------------------------------------
+    def build(self, params: SimpleNamespace) -> Any:
+        """Create the pure component from validated parameters (at t0)."""
+        raise NotImplementedError
+
+    def evaluate(self) -> Tuple[Any, ...]:
+        """Outputs at ``self.time`` from the current inputs, in the order of OUTPUTS."""
+        raise NotImplementedError
+
+    def advance(self, t: float, h: float) -> None:
+        """Move the component from ``t`` to ``t + h`` with the current inputs held."""
+        raise NotImplementedError
+
+    # -- helpers for the hooks -------------------------------------------------------------
+    def inputs(self) -> List[float]:
+        """Current input values in the order of INPUTS, checked to be finite."""
+        values = [self._values[n] for n in self._input_names]
+        for name, value in zip(self._input_names, values):
+            if isinstance(value, float) and not math.isfinite(value):
+                raise InputError(f"{self.COMPONENT} (instance {self.instance_name}): input "
+                                 f"{name} = {value!r} is not finite")
+        return values
+
+    def _ensure_model(self) -> None:
+        if self._model is not None and not self._params_dirty:
+            return
+        params = SimpleNamespace(**{v.name: self._values[v.name] for v in self.PARAMETERS})
+        try:
+            validate_params(self.PARAMETERS, params, self.COMPONENT, self.extra_check)
+        except ParameterError as exc:
+            self.log(f"{exc} (instance {self.instance_name})", Fmi2Status.error)
+            raise
+        self._model = self.build(params)
+        self._params_dirty = False
+        self._dirty = True
+
+    def _outputs(self) -> Tuple[Any, ...]:
+        if self._dirty or self._params_dirty:
+            self._ensure_model()
+            try:
+                self._cache = self.evaluate()
+            except (InputError, ArithmeticError, ValueError) as exc:
+                self.log(f"{exc}", Fmi2Status.error)
+                raise
+            self._dirty = False
+        return self._cache
+
+    # -- FMI callbacks ---------------------------------------------------------------------
+    def setup_experiment(self, start_time: float, stop_time: Optional[float] = None,
+                         tolerance: Optional[float] = None) -> None:
+        self.t0 = float(start_time)
+        self.time = self.t0
+        self.steps = 0
+
+    def exit_initialization_mode(self) -> None:
+        self._ensure_model()
+        self._initialized = True
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        try:
+            if not self._initialized:
+                raise RuntimeError("doStep called before initialization")
+            if not (step_size > 0.0 and math.isfinite(step_size)):
+                raise InputError(f"{self.COMPONENT}: communication step size {step_size!r} s "
+                                 "must be positive and finite")
+            self.inputs()  # raises on a non-finite input, naming it
+            self.advance(current_time, step_size)
+        except Exception as exc:  # never let an exception reach the host
+            self.log(f"{self.COMPONENT} (instance {self.instance_name}): doStep at "
+                     f"t = {current_time!r} s failed: {exc}", Fmi2Status.error)
+            if not isinstance(exc, (InputError, ParameterError, ArithmeticError)):
+                self.log(traceback.format_exc(), Fmi2Status.error)
+            return False
+        self.steps += 1
+        self.time = current_time + step_size
+        self._dirty = True
+        return True

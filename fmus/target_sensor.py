@@ -1,0 +1,46 @@
+"""FMU adapter of the target and the range/bearing sensor: ``TargetSensor``.
+
+Thin; the math is in components.target and components.sensor. The measured outputs have direct
+feed-through from the AUV pose inputs (3)-(4), (7) at the current communication point.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Tuple
+
+from pythonfmu.default_experiment import DefaultExperiment
+
+from components import __version__
+from components import sensor, target
+from fmus.slave_base import ComponentSlave
+
+
+class TargetSensor(ComponentSlave):
+    """Target motion (49) and the range/bearing measurement (3)-(4), (7)."""
+
+    author = "ANTSMC-AUV reference implementation"
+    version = __version__
+    license = "MIT"
+    description = ("Target trajectory (law (49) and others) and the range/bearing sensor "
+                   "(3)-(4), (7) of Cao et al. 2020 (IJARS, DOI 10.1177/1729881420919941)")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=600.0, step_size=0.01)
+    PARAMETERS = sensor.PARAMETERS
+    INPUTS = sensor.INPUTS
+    OUTPUTS = sensor.OUTPUTS
+    COMPONENT = sensor.NAME
+    extra_check = staticmethod(target.check_params)
+
+    def build(self, params: Any) -> Any:
+        self.trajectory = target.Trajectory(params)
+        return sensor.SensorModel(params)
+
+    def evaluate(self) -> Tuple[Any, ...]:
+        xi, eta, zeta, theta, psi = self.inputs()
+        p_d, v_d = self.trajectory(self.time)
+        true = sensor.measure_true((xi, eta, zeta), theta, psi, p_d, v_d)
+        index = sensor.sample_index(self.steps, self.time, self.t0, self._model.p.T_s)
+        meas, fresh = self._model.measure(index, self.steps, true)
+        return meas + tuple(p_d) + tuple(v_d) + true[0:3] + (1.0 if fresh else 0.0,)
+
+    def advance(self, t: float, h: float) -> None:
+        """Nothing to integrate: the target is analytic and the sensor samples on read."""
