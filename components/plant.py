@@ -172,7 +172,7 @@ def check_params(p: Any) -> None:
     }
     for label, value in masses.items():
         if not value > 0.0:
-            raise ParameterError(f"{NAME}: {label} = {value!r} must be positive")
+            raise ParameterError(f"{NAME}: {label} = {value:.6g} must be positive")
 
 
 def make_plant_params(overrides: Optional[Mapping[str, Any]] = None) -> SimpleNamespace:

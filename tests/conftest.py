@@ -1,0 +1,35 @@
+"""Shared fixtures: FMUs built once per test session into a temporary folder."""
+
+from __future__ import annotations
+
+import math
+import random
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def built_fmus(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """Build the three FMUs once into a temporary folder; map model identifier -> path."""
+    from fmus.build import build_all
+
+    out = tmp_path_factory.mktemp("fmus")
+    paths = build_all(out)
+    return {p.stem: p for p in paths}
+
+
+@pytest.fixture
+def rng() -> random.Random:
+    return random.Random(20201)
+
+
+def rel_err(a: float, b: float) -> float:
+    return abs(a - b) / max(1.0, abs(b))
+
+
+def assert_close(a: float, b: float, tol: float, what: str = "") -> None:
+    assert math.isfinite(a), f"{what}: {a} is not finite"
+    assert abs(a - b) <= tol, f"{what}: |{a} - {b}| = {abs(a - b):.3e} > {tol:.1e}"
