@@ -36,8 +36,16 @@ from typing import Any, List, Mapping, Optional, Sequence, Tuple
 
 from .guidance import virtual_laws
 from .rbf import RbfNetwork
-from .variables import (InputError, ParameterError, Variable, boolean, check_finite, integer,
-                        make_params, real)
+from .variables import (
+    InputError,
+    ParameterError,
+    Variable,
+    boolean,
+    check_finite,
+    integer,
+    make_params,
+    real,
+)
 
 NAME = "controller"
 CHANNELS = ("u", "q", "r")
@@ -152,6 +160,7 @@ OUTPUT_NAMES = tuple(v.name for v in OUTPUTS)
 
 
 def check_params(p: Any) -> None:
+    """Cross-parameter checks: p_i, q_i odd with 1 < p_i/q_i < 2 (24); centre order (39)."""
     for i in CHANNELS:
         pi, qi = int(getattr(p, f"p_{i}")), int(getattr(p, f"q_{i}"))
         for label, value in ((f"p_{i}", pi), (f"q_{i}", qi)):

@@ -39,8 +39,7 @@ from types import SimpleNamespace
 from typing import Any, List, Mapping, Optional, Sequence, Tuple
 
 from .integrators import integrate, substeps_for
-from .variables import (InputError, ParameterError, boolean, check_finite, integer,
-                        make_params, real)
+from .variables import InputError, ParameterError, boolean, check_finite, integer, make_params, real
 
 NAME = "plant"
 
@@ -165,6 +164,7 @@ class PlantDomainError(ArithmeticError):
 
 
 def check_params(p: Any) -> None:
+    """Cross-parameter checks: the inertias m11 ... m66 of (2) must be positive."""
     masses = {
         "m - X_udot (m11)": p.m - p.X_udot, "m - Y_vdot (m22)": p.m - p.Y_vdot,
         "m - Z_wdot (m33)": p.m - p.Z_wdot, "I_y - M_qdot (m55)": p.I_y - p.M_qdot,

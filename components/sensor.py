@@ -70,7 +70,7 @@ def error_from_tracking(delta: float, alpha: float, beta: float) -> Vec3:
 
 
 def target_velocity_body(theta: float, psi: float, v_d: Sequence[float]) -> Vec3:
-    """chi = (chi1, chi2, chi3) of (7): target velocity in {B} [m/s]."""
+    """Chi = (chi1, chi2, chi3) of (7): target velocity in {B} [m/s]."""
     return to_body(theta, psi, v_d[0], v_d[1], v_d[2])
 
 

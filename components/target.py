@@ -82,6 +82,7 @@ def parse_waypoints(text: str) -> List[Vec3]:
 
 
 def check_params(p: Any) -> None:
+    """Cross-parameter checks: parseable waypoints with a path of non-zero length."""
     if int(p.trajectory) == WAYPOINTS:
         pts = parse_waypoints(p.waypoints)
         if sum(math.dist(a, b) for a, b in zip(pts, pts[1:])) <= 0.0:

@@ -12,8 +12,7 @@ from typing import Any, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment
 
-from components import __version__
-from components import controller
+from components import __version__, controller
 from fmus.slave_base import ComponentSlave
 
 

@@ -10,8 +10,7 @@ from typing import Any, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment
 
-from components import __version__
-from components import plant
+from components import __version__, plant
 from fmus.slave_base import ComponentSlave
 
 

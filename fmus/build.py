@@ -3,7 +3,7 @@
 Steps for each FMU (:func:`build_fmu`):
 
 1. Stage the FMU script and a copy of ``components/`` plus ``fmus/slave_base.py`` under a
-   versioned package name ``antsmc_auv_<digest>`` (digest of the bundled sources), rewriting
+   versioned package name ``antsmc_<fmu>_<digest>`` (digest of the bundled sources), rewriting
    the two absolute imports of the script and the base (``from components...``,
    ``from fmus.slave_base ...``) to that name. pythonfmu runs every FMU of a process in one
    interpreter, so a plain ``components`` package would clash with another FMU's (or the
@@ -34,8 +34,7 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 from lxml import etree
 
-from components import __version__
-from components import controller, plant, sensor
+from components import __version__, controller, plant, sensor
 from components.variables import UNITS, Variable
 
 log = logging.getLogger(__name__)
@@ -99,9 +98,13 @@ def source_digest() -> str:
     return h.hexdigest()[:12]
 
 
-def bundle_name(digest: Optional[str] = None) -> str:
-    """Versioned name of the package bundled into the FMUs' resources."""
-    return f"antsmc_auv_{digest or source_digest()}"
+def bundle_name(spec: FmuSpec, digest: Optional[str] = None) -> str:
+    """Versioned, per-FMU name of the package bundled into an FMU's resources.
+
+    Per FMU as well as per version: a host may delete one FMU's extracted folder while
+    another FMU is still to be loaded, so no FMU may rely on modules loaded from another's.
+    """
+    return f"antsmc_{spec.model_identifier.lower()}_{digest or source_digest()}"
 
 
 _IMPORT_RE = re.compile(r"^(\s*)from (components|fmus\.slave_base)\b", re.MULTILINE)
@@ -109,7 +112,7 @@ _IMPORT_RE = re.compile(r"^(\s*)from (components|fmus\.slave_base)\b", re.MULTIL
 
 def rewrite_imports(text: str, package: str) -> str:
     """Point ``from components...`` and ``from fmus.slave_base ...`` at ``package``."""
-    def repl(m: "re.Match[str]") -> str:
+    def repl(m: re.Match[str]) -> str:
         target = m.group(2).replace("fmus.", "")
         return f"{m.group(1)}from {package}.{target}"
     return _IMPORT_RE.sub(repl, text)
@@ -127,8 +130,8 @@ def _stage(spec: FmuSpec, stage: Path, package: str) -> Path:
     if f"from {package}." not in script_text:
         raise BuildError(f"{spec.model_identifier}: script {spec.script} imports nothing from "
                          "components/fmus.slave_base; the import rewrite would be a no-op")
-    # the script's module name is unique per FMU (one interpreter per process)
-    script = stage / f"antsmc_{Path(spec.script).stem}.py"
+    # the script's module name is unique per FMU and version (one interpreter per process)
+    script = stage / f"{Path(spec.script).stem}_{package.rsplit('_', 1)[1]}.py"
     script.write_text(script_text)
     return script
 
@@ -265,7 +268,7 @@ def build_fmu(spec: FmuSpec, out: Path, digest: Optional[str] = None) -> Path:
     """Build one FMU into ``out`` and return its path (see the module notes)."""
     from pythonfmu import FmuBuilder  # heavy import only when building
 
-    package = bundle_name(digest)
+    package = bundle_name(spec, digest)
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="antsmc_stage_") as tmp:
         stage = Path(tmp) / "src"
@@ -314,7 +317,7 @@ def is_stale(out: Path = DEFAULT_OUT) -> bool:
 
 
 def validate_dir(folder: Path) -> Dict[str, List[str]]:
-    """fmpy validation problems of each ``.fmu`` in ``folder`` (empty lists: valid)."""
+    """Fmpy validation problems of each ``.fmu`` in ``folder`` (empty lists: valid)."""
     from fmpy.validation import validate_fmu
 
     folder = Path(folder)

@@ -12,15 +12,20 @@ Semantics (FMI 2.0 co-simulation):
   output with direct feed-through reflects inputs set at the same communication point, also
   in initialization mode (the master can resolve the feed-through chain before the first step).
 * Parameters are checked when the component is built (at the latest in
-  ``fmi2ExitInitializationMode``). A value out of range is logged with category
-  ``logStatusError`` naming the parameter, its value and the allowed range, and the call fails.
-* ``fmi2DoStep`` never raises: a non-finite input, a model error or any exception is logged as
-  an error naming the culprit and the step returns ``False``.
-
-FMI status mapping of pythonfmu 0.7 (measured in ``tests/test_fmus.py``): a Python exception in
-any callback is reported as ``fmi2Fatal``; ``do_step`` returning ``False`` is ``fmi2Discard``
-(and ``fmi2Terminated`` becomes true). pythonfmu offers no way to return ``fmi2Error`` from
-Python, so these are the statuses a host sees; the log message always names the problem.
+  ``fmi2ExitInitializationMode``). A value out of range is logged with status fmi2Error
+  (category ``logStatusError``) naming the parameter, its value and the allowed range; the
+  instance is then failed and every ``fmi2DoStep`` returns ``fmi2Discard`` repeating the
+  message, so not a single step is taken with a bad parameter.
+* ``fmi2DoStep`` with a non-finite input, a model error or any other exception logs an error
+  naming the culprit (input, time) and returns ``fmi2Discard``; the state is left at the
+  last good communication point.
+* No Python exception ever leaves a callback. Reason (measured, see ``tests/test_fmus.py`` and
+  ``docs/fmu-status.md``): pythonfmu 0.7 turns an exception into ``fmi2Fatal`` and the host
+  process then crashes (segmentation fault) when it frees the instance; and pythonfmu has no
+  way to return ``fmi2Error`` from Python. So errors travel through the FMU logger (status
+  fmi2Error) and through ``fmi2Discard`` of ``fmi2DoStep``, the one non-OK status pythonfmu
+  returns safely. A getter that cannot evaluate (non-finite input) logs the error and returns
+  the last valid outputs, never NaN.
 
 This module is bundled into each FMU (with ``components``, under a versioned package name).
 """
@@ -30,7 +35,7 @@ from __future__ import annotations
 import math
 import traceback
 from types import SimpleNamespace
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.fmi2slave import Fmi2Slave
@@ -69,6 +74,7 @@ class ComponentSlave(Fmi2Slave):
         self._dirty = True
         self._cache: Tuple[Any, ...] = tuple(v.start for v in self.OUTPUTS)
         self._initialized = False
+        self._failure = ""  # message of a parameter error: every step is refused
         self.t0 = 0.0
         self.time = 0.0
         self.steps = 0  # communication points passed since t0
@@ -141,27 +147,38 @@ class ComponentSlave(Fmi2Slave):
                                  f"{name} = {value!r} is not finite")
         return values
 
-    def _ensure_model(self) -> None:
+    def _ensure_model(self) -> bool:
+        """Build the component if needed; False (error logged) if a parameter is bad."""
         if self._model is not None and not self._params_dirty:
-            return
+            return True
         params = SimpleNamespace(**{v.name: self._values[v.name] for v in self.PARAMETERS})
         try:
             validate_params(self.PARAMETERS, params, self.COMPONENT, self.extra_check)
-        except ParameterError as exc:
-            self.log(f"{exc} (instance {self.instance_name})", Fmi2Status.error)
-            raise
-        self._model = self.build(params)
+            self._model = self.build(params)
+        except Exception as exc:  # ParameterError or a bug: report, never raise to the host
+            message = f"{exc} (instance {self.instance_name})"
+            if message != self._failure:
+                self.log(message, Fmi2Status.error)
+            self._failure = message
+            self._model = None
+            return False
+        self._failure = ""
         self._params_dirty = False
         self._dirty = True
+        return True
 
     def _outputs(self) -> Tuple[Any, ...]:
+        """Outputs at the current instant; on error: logged, last valid values returned."""
         if self._dirty or self._params_dirty:
-            self._ensure_model()
+            if not self._ensure_model():
+                return self._cache
             try:
                 self._cache = self.evaluate()
-            except (InputError, ArithmeticError, ValueError) as exc:
-                self.log(f"{exc}", Fmi2Status.error)
-                raise
+            except Exception as exc:  # never raise to the host (see the module notes)
+                self.log(f"{self.COMPONENT} (instance {self.instance_name}): outputs at "
+                         f"t = {self.time!r} s could not be computed: {exc}; the last valid "
+                         "outputs are returned", Fmi2Status.error)
+                return self._cache
             self._dirty = False
         return self._cache
 
@@ -180,6 +197,8 @@ class ComponentSlave(Fmi2Slave):
         try:
             if not self._initialized:
                 raise RuntimeError("doStep called before initialization")
+            if not self._ensure_model():
+                raise ParameterError(f"refused: {self._failure}")
             if not (step_size > 0.0 and math.isfinite(step_size)):
                 raise InputError(f"{self.COMPONENT}: communication step size {step_size!r} s "
                                  "must be positive and finite")
@@ -195,3 +214,40 @@ class ComponentSlave(Fmi2Slave):
         self.time = current_time + step_size
         self._dirty = True
         return True
+
+    # -- pythonfmu's accessors, guarded: a bad value reference must not crash the host -----
+    def _guard(self, what: str, func: Any, *args: Any) -> Any:
+        try:
+            return func(*args)
+        except Exception as exc:  # noqa: BLE001 - see the module notes
+            self.log(f"{self.COMPONENT} (instance {self.instance_name}): {what} failed: {exc}",
+                     Fmi2Status.error)
+            return None
+
+    def get_real(self, vrs: List[int]) -> List[float]:
+        out = self._guard("fmi2GetReal", super().get_real, vrs)
+        return out if out is not None else [math.nan] * len(vrs)
+
+    def get_integer(self, vrs: List[int]) -> List[int]:
+        out = self._guard("fmi2GetInteger", super().get_integer, vrs)
+        return out if out is not None else [0] * len(vrs)
+
+    def get_boolean(self, vrs: List[int]) -> List[bool]:
+        out = self._guard("fmi2GetBoolean", super().get_boolean, vrs)
+        return out if out is not None else [False] * len(vrs)
+
+    def get_string(self, vrs: List[int]) -> List[str]:
+        out = self._guard("fmi2GetString", super().get_string, vrs)
+        return out if out is not None else [""] * len(vrs)
+
+    def set_real(self, vrs: List[int], values: List[float]) -> None:
+        self._guard("fmi2SetReal", super().set_real, vrs, values)
+
+    def set_integer(self, vrs: List[int], values: List[int]) -> None:
+        self._guard("fmi2SetInteger", super().set_integer, vrs, values)
+
+    def set_boolean(self, vrs: List[int], values: List[bool]) -> None:
+        self._guard("fmi2SetBoolean", super().set_boolean, vrs, values)
+
+    def set_string(self, vrs: List[int], values: List[str]) -> None:
+        self._guard("fmi2SetString", super().set_string, vrs, values)

@@ -32,7 +32,8 @@ def test_rotation_is_orthonormal_and_matches_eq1(rng):
                 assert abs(dot - (1.0 if i == j else 0.0)) < 1e-14
         # first row of (1): xi_dot = u c(psi) c(theta) - v s(psi) + w s(theta) c(psi)
         u, v, w = 0.3, -0.2, 0.1
-        xi_dot = u * math.cos(ps) * math.cos(th) - v * math.sin(ps) + w * math.sin(th) * math.cos(ps)
+        cp, sp, ct, st = math.cos(ps), math.sin(ps), math.cos(th), math.sin(th)
+        xi_dot = u * cp * ct - v * sp + w * st * cp
         assert abs(sum(R[0][k] * c for k, c in enumerate((u, v, w))) - xi_dot) < 1e-15
 
 

@@ -8,8 +8,15 @@ import statistics
 import pytest
 
 from components import sensor, target
-from components.sensor import (SensorModel, body_error, error_from_tracking, make_sensor_params,
-                               sample_index, target_velocity_body, tracking_variables)
+from components.sensor import (
+    SensorModel,
+    body_error,
+    error_from_tracking,
+    make_sensor_params,
+    sample_index,
+    target_velocity_body,
+    tracking_variables,
+)
 from components.variables import ParameterError
 
 

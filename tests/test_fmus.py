@@ -1,0 +1,301 @@
+"""FMU tier: build into a temporary folder, validate, instantiate, simulate, reject bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy import read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
+from lxml import etree
+
+from components import controller, plant
+from orchestrator.fmi import load_slave
+
+pytestmark = pytest.mark.fmu
+
+IDS = ("AuvPlant", "TargetSensor", "AntsmcController")
+
+
+@pytest.mark.parametrize("ident", IDS)
+def test_validates_with_no_problems(built_fmus, ident):
+    assert validate_fmu(str(built_fmus[ident])) == []
+
+
+@pytest.mark.parametrize("ident", IDS)
+def test_model_description_has_units_metadata_and_docs(built_fmus, ident):
+    path = built_fmus[ident]
+    with zipfile.ZipFile(path) as zf:
+        root = etree.fromstring(zf.read("modelDescription.xml"))
+        names = zf.namelist()
+    defined = {u.get("name") for u in root.iter("Unit")}
+    for sv in root.iter("ScalarVariable"):
+        real = sv.find("Real")
+        if real is not None:
+            assert real.get("unit") in defined, sv.get("name")
+    for attr in ("author", "version", "description", "license"):
+        assert root.get(attr)
+    de = root.find("DefaultExperiment")
+    assert de.get("stopTime") == "600.0" and de.get("stepSize") == "0.01"
+    assert "documentation/index.html" in names and "documentation/equations.md" in names
+    # the bundle is imported under its versioned name only
+    scripts = [n for n in names if n.startswith("resources/") and n.endswith(".py")
+               and not n.startswith("resources/pythonfmu/")]
+    assert len(scripts) > 5
+    for name in scripts:
+        with zipfile.ZipFile(path) as zf:
+            text = zf.read(name).decode()
+        assert "from components" not in text and "from fmus" not in text, name
+
+
+def test_units_of_named_variables(built_fmus):
+    md = read_model_description(str(built_fmus["AntsmcController"]))
+    units = {v.name: v.unit for v in md.modelVariables}
+    assert units["tau_u"] == "N" and units["tau_q"] == "N.m" and units["theta"] == "rad"
+    assert units["delta_0"] == "m" and units["kappa_u"] == "s"
+    md = read_model_description(str(built_fmus["AuvPlant"]))
+    units = {v.name: v.unit for v in md.modelVariables}
+    assert units["X_uu"] == "kg/m" and units["I_y"] == "kg.m2" and units["q"] == "rad/s"
+
+
+def test_feedthrough_declared_in_model_structure(built_fmus):
+    md = read_model_description(str(built_fmus["AuvPlant"]))
+    assert all(u.dependencies == [] for u in md.outputs)
+    md = read_model_description(str(built_fmus["AntsmcController"]))
+    inputs = {v.name for v in md.modelVariables if v.causality == "input"}
+    tau_u = next(u for u in md.outputs if u.variable.name == "tau_u")
+    assert {v.name for v in tau_u.dependencies} == inputs
+
+
+def run_plant_in_process(tau_u, steps, h):
+    model = plant.PlantModel()
+    x = model.initial_state()
+    out = [model.outputs(x)]
+    for k in range(steps):
+        x = model.step(k * h, x, h, (tau_u, 0.0, 0.0))
+        out.append(model.outputs(x))
+    return np.array(out)
+
+
+def test_plant_simulates_standalone_with_input_signal(built_fmus):
+    h, steps = 0.05, 40
+    signal = np.array([(0.0, 50.0), (10.0, 50.0)], dtype=[("time", float), ("tau_u", float)])
+    res = simulate_fmu(str(built_fmus["AuvPlant"]), stop_time=steps * h, step_size=h,
+                       output_interval=h, input=signal, output=["u", "xi", "theta"])
+    ref = run_plant_in_process(50.0, steps, h)
+    # same code, same order of operations: identical to round-off
+    assert len(res) == steps + 1
+    assert np.max(np.abs(res["u"] - ref[:, plant.OUTPUT_NAMES.index("u")])) < 1e-12
+    assert np.max(np.abs(res["xi"] - ref[:, plant.OUTPUT_NAMES.index("xi")])) < 1e-12
+    assert res["u"][-1] > 0.5  # 50 N of thrust against a 0.5 m/s current for 2 s
+
+
+def test_controller_simulates_standalone_from_recorded_inputs(built_fmus, tmp_path):
+    h, n = 0.01, 50
+    t = np.arange(n + 1) * h
+    cols = {name: np.zeros(n + 1) for name in controller.INPUT_NAMES}
+    cols["delta"] = 8.0 - 0.02 * t
+    cols["alpha"] = 0.3 + 0 * t
+    cols["beta"] = -0.2 + 0 * t
+    cols["chi1"] = 0.5 + 0 * t
+    cols["u"] = 0.1 * t
+    data = np.zeros(n + 1, dtype=[("time", float)] + [(c, float) for c in cols])
+    data["time"] = t
+    for c, v in cols.items():
+        data[c] = v
+    res = simulate_fmu(str(built_fmus["AntsmcController"]), stop_time=n * h, step_size=h,
+                       output_interval=h, input=data, output=["tau_u", "u_c", "S_u"])
+    assert np.all(np.isfinite(res["tau_u"]))
+    # u_c of (10) at t = 0 from the first input row
+    from components.guidance import virtual_laws
+    u_c0 = virtual_laws(8.0, 0.3, -0.2, 0.0, 0.0, 0, 0, 0, 0, 0.5, 0, 0, 4.0, 1.5, 4.8, 4.8,
+                        0.05, 0.1)[0]
+    assert abs(res["u_c"][0] - u_c0) < 1e-12
+
+
+def test_two_instances_in_one_process_are_independent(built_fmus):
+    path = built_fmus["AntsmcController"]
+    a = load_slave(path, "ctrl_a")
+    b = load_slave(path, "ctrl_b")
+    try:
+        for s in (a, b):
+            s.fmu.setupExperiment(startTime=0.0)
+            s.fmu.enterInitializationMode()
+        b.fmu.setReal([b.vr("k_delta")], [3.0])
+        for s in (a, b):
+            s.fmu.exitInitializationMode()
+            s.fmu.setReal([s.vr("delta")], [6.0])
+        ua, ub = (s.fmu.getReal([s.vr("u_c")])[0] for s in (a, b))
+        assert abs(ua - 1.5 * 2.0) < 1e-12 and abs(ub - 3.0 * 2.0) < 1e-12
+        for k in range(10):
+            a.fmu.doStep(k * 0.01, 0.01)
+        a_S = a.fmu.getReal([a.vr("S_u")])[0]
+        b_S = b.fmu.getReal([b.vr("S_u")])[0]
+        assert a_S != b_S  # a integrated its surface, b did not move
+    finally:
+        for s in (a, b):
+            s.fmu.terminate()
+            s.free()
+
+
+@pytest.mark.parametrize("ident,name,setter,value,fragment", [
+    ("AntsmcController", "p_u", "setInteger", 8, "p_u = 8 must be a positive odd integer"),
+    ("AntsmcController", "delta_0", "setReal", -1.0,
+     "delta_0 = -1.0 is outside the allowed range (0, inf)"),
+    ("AntsmcController", "nn_width_r", "setReal", 0.0,
+     "nn_width_r = 0.0 is outside the allowed range (0, inf)"),
+    ("AuvPlant", "m", "setReal", -5.0, "parameter m = -5.0 is outside the allowed range (0, inf)"),
+    ("AuvPlant", "T_act", "setReal", -0.2, "T_act = -0.2 is outside the allowed range [0, inf)"),
+    ("TargetSensor", "p_dropout", "setReal", 1.5, "p_dropout = 1.5 is outside"),
+])
+def test_bad_parameter_rejected_at_initialization(built_fmus, ident, name, setter, value,
+                                                  fragment):
+    """The parameter error is logged (status fmi2Error) at exitInitializationMode, naming the
+    parameter, value and range; every doStep is then refused with fmi2Discard.
+
+    (pythonfmu 0.7 cannot return fmi2Error, and an exception escaping to it crashes the host on
+    freeInstance; see docs/fmu-status.md.)
+    """
+    s = load_slave(built_fmus[ident], "bad")
+    try:
+        s.fmu.setupExperiment(startTime=0.0)
+        s.fmu.enterInitializationMode()
+        getattr(s.fmu, setter)([s.vr(name)], [value])
+        s.fmu.exitInitializationMode()
+        errors = [m for m in s.messages if m.status == "ERROR"]
+        assert len(errors) == 1 and fragment in errors[0].message, [m.message for m in s.messages]
+        with pytest.raises(FMICallException) as err:
+            s.fmu.doStep(0.0, 0.01)
+        assert err.value.status == 2
+        assert fragment in s.last_error() and "refused" in s.last_error()
+    finally:
+        s.free()
+
+
+def test_host_survives_many_failing_instances(built_fmus):
+    """Instantiate, fail (bad parameter, NaN input) and free repeatedly, then collect garbage:
+    pythonfmu crashes the process here if an exception ever escapes a callback."""
+    import gc
+
+    for k in range(4):
+        s = load_slave(built_fmus["AntsmcController"], f"loop{k}")
+        s.fmu.setupExperiment(startTime=0.0)
+        s.fmu.enterInitializationMode()
+        s.fmu.setInteger([s.vr("q_u")], [4 + k % 2 * 5])  # 4 (even) or 9 (ratio 1)
+        s.fmu.exitInitializationMode()
+        with pytest.raises(FMICallException):
+            s.fmu.doStep(0.0, 0.01)
+        s.fmu.setReal([s.vr("u")], [float("inf")])
+        s.fmu.getReal([s.vr("tau_u")])
+        s.fmu.getReal([10_000])  # unknown value reference: logged, not raised
+        s.free()
+        gc.collect()
+    assert True  # reaching this line is the assertion: the process is alive
+
+
+@pytest.mark.parametrize("ident,name", [("AntsmcController", "delta"), ("AuvPlant", "tau_u"),
+                                        ("TargetSensor", "psi")])
+def test_nan_input_fails_the_step_with_a_named_message(built_fmus, ident, name):
+    s = load_slave(built_fmus[ident], "nan")
+    try:
+        s.fmu.setupExperiment(startTime=0.0)
+        s.fmu.enterInitializationMode()
+        s.fmu.exitInitializationMode()
+        s.fmu.doStep(0.0, 0.01)
+        s.fmu.setReal([s.vr(name)], [float("nan")])
+        with pytest.raises(FMICallException) as err:
+            s.fmu.doStep(0.01, 0.01)
+        assert err.value.status == 2  # fmi2Discard: the step was not taken
+        assert f"input {name} = nan is not finite" in s.last_error()
+        assert "t = 0.01 s" in s.last_error()
+        s.fmu.terminate()
+    finally:
+        s.free()
+
+
+def test_fixed_parameter_change_after_init_is_ignored_with_warning(built_fmus):
+    s = load_slave(built_fmus["AntsmcController"], "fixed")
+    try:
+        s.fmu.setupExperiment(startTime=0.0)
+        s.fmu.enterInitializationMode()
+        s.fmu.exitInitializationMode()
+        s.fmu.setReal([s.vr("k_delta")], [9.0])
+        assert s.fmu.getReal([s.vr("k_delta")]) == [1.5]
+        assert "k_delta is fixed" in s.last_error()
+    finally:
+        s.free()
+
+
+OTHER_FMU = '''
+from pythonfmu.fmi2slave import Fmi2Slave, Fmi2Causality, Real
+from components.thing import VALUE
+
+
+class OtherSlave(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.y = VALUE
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, t, h):
+        return True
+'''
+
+SUBPROCESS = '''
+import json, sys
+{block}
+import numpy as np
+from fmpy import simulate_fmu
+out = {{}}
+for path in sys.argv[1:]:
+    res = simulate_fmu(path, stop_time=0.05, step_size=0.01)
+    out[path] = {{n: float(res[n][-1]) for n in res.dtype.names}}
+print(json.dumps(out))
+'''
+
+
+def _run(paths, block, cwd):
+    code = SUBPROCESS.format(block=block)
+    proc = subprocess.run([sys.executable, "-c", code, *map(str, paths)], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_fmus_work_without_the_project_importable(built_fmus, tmp_path):
+    """Imports of the project's packages are blocked: the FMUs must use their bundled copy."""
+    block = "sys.modules['components'] = None; sys.modules['fmus'] = None"
+    out = _run([built_fmus[i] for i in IDS], block, tmp_path)
+    plant_out = out[str(built_fmus["AuvPlant"])]
+    ref = run_plant_in_process(0.0, 5, 0.01)[-1]
+    for name in ("xi", "u", "u_r"):
+        assert abs(plant_out[name] - ref[plant.OUTPUT_NAMES.index(name)]) < 1e-12, name
+    sensor_out = out[str(built_fmus["TargetSensor"])]
+    assert abs(sensor_out["xi_d"] - (100.0 + 0.5 * 0.05)) < 1e-12
+
+
+def test_coexists_with_an_unrelated_pythonfmu_fmu_with_a_components_package(built_fmus,
+                                                                            tmp_path):
+    src = tmp_path / "other"
+    (src / "components").mkdir(parents=True)
+    (src / "components" / "__init__.py").write_text("")
+    (src / "components" / "thing.py").write_text("VALUE = 42.0\n")
+    script = src / "other_slave.py"
+    script.write_text(textwrap.dedent(OTHER_FMU))
+    # built in a fresh interpreter: this one already has the project's `components` loaded
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(script), "-d",
+                    str(tmp_path), str(src / "components")], check=True, cwd=src,
+                   capture_output=True, timeout=300)
+    other = tmp_path / "OtherSlave.fmu"
+    # unrelated FMU first, then ours, then the other order
+    out = _run([other, built_fmus["AntsmcController"], built_fmus["AuvPlant"]], "", tmp_path)
+    assert out[str(other)]["y"] == 42.0
+    assert np.isfinite(out[str(built_fmus["AntsmcController"])]["tau_u"])
+    out = _run([built_fmus["AntsmcController"], other], "", tmp_path)
+    assert out[str(other)]["y"] == 42.0
