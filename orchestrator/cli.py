@@ -1,7 +1,9 @@
 """Command-line interface ``auv-cosim``.
 
 Sub-commands: ``build [--out DIR]`` builds the three FMUs (default ``build/fmus/``);
-``validate [DIR]`` prints the fmpy validation of each FMU and exits non-zero on any problem.
+``validate [DIR]`` prints the fmpy validation of each FMU and exits non-zero on any problem;
+``run [SCENARIO]`` runs a scenario (default: the paper's case) and writes results, summary and
+figures; ``plot DIR`` redraws the figures of a results folder.
 """
 
 from __future__ import annotations
@@ -44,6 +46,87 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 1 if bad else 0
 
 
+def _ensure_fmus(fmu_dir: Path) -> None:
+    from fmus.build import build_all, is_stale
+
+    if is_stale(fmu_dir):
+        print(f"building the FMUs into {fmu_dir} (missing or stale) ...", file=sys.stderr)
+        build_all(fmu_dir)
+
+
+def _print_metrics(summary: dict) -> None:
+    m = summary.get("metrics") or {}
+    print(f"status: {summary['status']}; {summary['steps']} steps, "
+          f"{summary['simulated_time']:.6g} s simulated in {summary['wall_time']:.3g} s "
+          f"(real-time factor {summary['real_time_factor'] or 0:.3g})")
+    if not m:
+        return
+    st = m["settling_time"]
+    print(f"settling time (|delta-delta_0| <= {m['band']['delta_minus_delta0']} m, |alpha|, "
+          f"|beta| <= {m['band']['alpha']} rad): "
+          + ("never" if st is None else f"{st:.2f} s"))
+    after = next(k for k in m if k.startswith("max_after_") and k != "max_after_settling")
+    rows = [("|delta - delta_0| [m]", "delta_minus_delta0"), ("|alpha| [rad]", "alpha"),
+            ("|beta| [rad]", "beta")]
+    print(f"{'error':24s} {'max after settling':>20s} {after.replace('_', ' '):>20s} "
+          f"{'IAE':>12s}")
+    for label, key in rows:
+        def fmt(x):
+            return "-" if x is None else f"{x:.3e}"
+        print(f"{label:24s} {fmt(m['max_after_settling'][key]):>20s} "
+              f"{fmt(m[after][key]):>20s} {m['iae'][key]:12.4g}")
+    print(f"{'control':8s} {'max |.|':>12s} {'RMS':>12s} {'energy':>12s}")
+    for name, c in m["controls"].items():
+        print(f"{name:8s} {c['max_abs']:12.4g} {c['rms']:12.4g} {c['energy']:12.4g}")
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from orchestrator.master import MasterError
+    from orchestrator.run import run_scenario
+    from orchestrator.scenario import ScenarioError, load_scenario
+
+    overrides = {"step": args.step, "stop": args.stop, "scheme": args.scheme}
+    try:
+        scenario = load_scenario(args.scenario, overrides)
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    fmu_dir = Path(args.fmu_dir)
+    if not args.no_build:
+        _ensure_fmus(fmu_dir)
+    out = Path(args.out) if args.out else Path("results") / scenario.name
+    try:
+        result = run_scenario(scenario, out, fmu_dir, progress=not args.quiet,
+                              figures=not args.no_figures)
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except MasterError as exc:
+        print(f"error: the run failed: {exc}", file=sys.stderr)
+        print(f"partial results and summary.json are in {out}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"interrupted; partial results and summary.json are in {out}", file=sys.stderr)
+        return 130
+    _print_metrics(result.summary)
+    print(f"results in {out}/ (results.csv, summary.json"
+          + ("" if args.no_figures else ", figures/") + ")")
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from orchestrator.plots import ResultsError, plot_results
+
+    try:
+        paths = plot_results(Path(args.dir))
+    except ResultsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     """The argument parser of ``auv-cosim``."""
     parser = argparse.ArgumentParser(
@@ -57,6 +140,21 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="validate the FMUs of a folder with fmpy")
     p.add_argument("dir", nargs="?", default="build/fmus", help="folder (default build/fmus)")
     p.set_defaults(func=_cmd_validate)
+    p = sub.add_parser("run", help="run a scenario through the FMUs (default: the paper's case)")
+    p.add_argument("scenario", nargs="?", default="paper",
+                   help="scenario file, or the name of a bundled one (default: paper)")
+    p.add_argument("--out", help="results folder (default results/<scenario name>)")
+    p.add_argument("--step", type=float, help="communication step [s] (overrides the file)")
+    p.add_argument("--stop", type=float, help="stop time [s] (overrides the file)")
+    p.add_argument("--scheme", choices=["gs", "jacobi"], help="coupling scheme")
+    p.add_argument("--fmu-dir", default="build/fmus", help="folder of the built FMUs")
+    p.add_argument("--no-build", action="store_true", help="do not (re)build stale FMUs")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_run)
+    p = sub.add_parser("plot", help="redraw the figures of a results folder")
+    p.add_argument("dir", help="results folder (with results.csv)")
+    p.set_defaults(func=_cmd_plot)
     return parser
 
 

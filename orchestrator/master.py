@@ -1,0 +1,313 @@
+"""Fixed-step master algorithm over fmpy's low-level FMI 2.0 co-simulation API.
+
+Roles (as in libcosim's execution / algorithm / observer split): :mod:`orchestrator.system`
+describes and loads the system, :class:`Master` steps it, observers
+(:mod:`orchestrator.recorder`) watch it. The master never writes files.
+
+Time is counted in integer steps: t_k = t0 + k h, never accumulated.
+
+Initialization
+    Parameters are set before ``fmi2EnterInitializationMode``. In initialization mode and again
+    after ``fmi2ExitInitializationMode`` the initial outputs are propagated in the stepping
+    order, so the feed-through chain plant -> sensor -> controller is resolved before the
+    first step (every input holds its source's value at t0).
+
+Gauss-Seidel (``scheme = "gs"``)
+    Instances are stepped one after another in the stepping order; each one's inputs are set
+    just before its step from the newest outputs. With the order plant -> target ->
+    controller the plant integrates [t_k, t_k+1] with tau(t_k); the sensor and the controller
+    then see the plant at t_k+1. Delay: one step only on the edge that closes the loop
+    (controller -> plant), which is the zero-order hold of a sampled controller.
+
+Jacobi (``scheme = "jacobi"``)
+    All inputs are set from the outputs at t_k, then all instances step, then all outputs are
+    read (this is also what libcosim does: step all, then transfer). Every connection carries
+    one step of delay, so a feed-through chain of n instances lags n steps.
+
+Rates
+    An instance with ``rate = n`` steps only when k is a multiple of n, with step n h (like
+    libcosim's decimation factor); between its steps its outputs are held.
+
+Errors
+    A failing FMI call raises :class:`MasterError` naming the instance, the FMI function, the
+    time and the FMU's own log message; observers are told before it propagates.
+"""
+
+from __future__ import annotations
+
+import logging
+import time as _time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Dict, List, Optional, Sequence
+
+from orchestrator.system import RECORDED_TYPES, Instance, System
+
+log = logging.getLogger("auv_cosim.master")
+
+_GET = {"Real": "fmi2GetReal", "Integer": "fmi2GetInteger", "Boolean": "fmi2GetBoolean"}
+_SET = {"Real": "fmi2SetReal", "Integer": "fmi2SetInteger", "Boolean": "fmi2SetBoolean"}
+_STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+class MasterError(RuntimeError):
+    """An FMI call failed during the run.
+
+    Attributes
+    ----------
+    instance, call : str
+        Instance name and FMI function.
+    time : float
+        Communication point of the failure [s].
+    fmu_message : str
+        The FMU's last warning/error log message.
+    """
+
+    def __init__(self, instance: str, call: str, time: float, status: str, fmu_message: str):
+        self.instance, self.call, self.time = instance, call, time
+        self.status, self.fmu_message = status, fmu_message
+        text = f"instance {instance!r}: {call} at t = {time:.6g} s returned {status}"
+        if fmu_message:
+            text += f": {fmu_message}"
+        super().__init__(text)
+
+
+class Observer:
+    """Receives the run's communication points (subclass and override what you need)."""
+
+    def start(self, system: System, columns: Sequence[str]) -> None:
+        """Called once after initialization, before the first row."""
+
+    def observe(self, k: int, t: float, master: Master) -> None:
+        """Called at each communication point k (t = t0 + k h), k = 0 included."""
+
+    def finish(self, status: str, error: Optional[BaseException]) -> None:
+        """Called once at the end: status is 'completed', 'failed' or 'interrupted'."""
+
+
+@dataclass
+class RunInfo:
+    """What a run did: status, steps taken, wall time."""
+
+    status: str = "not started"
+    steps: int = 0
+    wall_time: float = 0.0
+    error: Optional[str] = None
+    timings: Dict[str, float] = field(default_factory=dict)
+
+
+class Master:
+    """Fixed-step Gauss-Seidel / Jacobi master for a loaded :class:`System`.
+
+    Parameters
+    ----------
+    system : System
+        Loaded system with instantiated FMUs.
+    observers : sequence of Observer
+        Recorders, metrics, progress bars.
+    """
+
+    def __init__(self, system: System, observers: Sequence[Observer] = ()) -> None:
+        self.system = system
+        self.observers = list(observers)
+        sc = system.scenario
+        self.t0, self.h, self.n_steps = sc.start, sc.step, sc.n_steps
+        self.scheme = sc.scheme
+        self.order: List[Instance] = [system.instances[n] for n in system.order]
+        self.k = 0
+        self.info = RunInfo()
+        self._prepare()
+
+    # -- low-level plumbing ----------------------------------------------------------------
+    def _prepare(self) -> None:
+        self._calls = {}
+        for inst in self.order:
+            if inst.slave is None:
+                raise RuntimeError(f"instance {inst.name!r} is not instantiated")
+            fmu = inst.slave.fmu
+            dll = fmu.dll
+            comp = fmu.component
+            reads = [(getattr(dll, _GET[t]), comp, p.vrs, len(p.names), p.values, t)
+                     for t, p in inst.outputs.items()]
+            writes = []
+            for t, (vrs, vals, sources) in inst.inputs.items():
+                pairs = [(i, src.outputs[t].values, idx) for i, (src, idx) in enumerate(sources)]
+                writes.append((getattr(dll, _SET[t]), comp, vrs, len(sources), vals, pairs, t))
+            self._calls[inst.name] = (reads, writes, dll.fmi2DoStep, comp)
+
+    def _fail(self, inst: Instance, call: str, status: int, t: float) -> None:
+        label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+        raise MasterError(inst.name, call, t, label, inst.slave.last_error() if inst.slave else "")
+
+    def read(self, inst: Instance, t: float) -> None:
+        """Read all outputs of ``inst`` into its caches."""
+        for func, comp, vrs, n, values, type_ in self._calls[inst.name][0]:
+            status = func(comp, vrs, n, values)
+            if status > 1:
+                self._fail(inst, _GET[type_], status, t)
+
+    def transfer(self, inst: Instance, t: float) -> None:
+        """Set the inputs of ``inst`` from its sources' cached outputs."""
+        for func, comp, vrs, n, vals, pairs, type_ in self._calls[inst.name][1]:
+            for i, src_values, idx in pairs:
+                vals[i] = src_values[idx]
+            status = func(comp, vrs, n, vals)
+            if status > 1:
+                self._fail(inst, _SET[type_], status, t)
+
+    def _do_step(self, inst: Instance, t: float, h: float) -> None:
+        _, _, do_step, comp = self._calls[inst.name]
+        status = do_step(comp, t, h, 1)
+        if status > 1:
+            self._fail(inst, "fmi2DoStep", status, t)
+
+    def _call(self, inst: Instance, name: str, func: Callable[[], Any], t: float) -> None:
+        try:
+            func()
+        except Exception as exc:  # fmpy raises FMICallException with a status
+            status = getattr(exc, "status", 3)
+            self._fail(inst, name, status, t)
+
+    # -- phases ----------------------------------------------------------------------------
+    def set_parameters(self) -> None:
+        """Set each instance's scenario parameters (before initialization)."""
+        for inst in self.order:
+            fmu = inst.slave.fmu
+            variables = inst.variables
+            for pname, value in self.system.scenario.instances[inst.name].parameters.items():
+                v = variables[pname]
+                setter = {"Real": lambda: fmu.setReal([v.valueReference], [float(value)]),
+                          "Integer": lambda: fmu.setInteger([v.valueReference], [int(value)]),
+                          "Boolean": lambda: fmu.setBoolean([v.valueReference], [bool(value)]),
+                          "String": lambda: fmu.setString([v.valueReference], [str(value)])
+                          }[v.type]
+                self._call(inst, f"fmi2Set{v.type}({pname})", setter, self.t0)
+
+    def propagate(self) -> None:
+        """Resolve the feed-through chain at the current point: in stepping order, set each
+        instance's inputs, then read its outputs.
+        """
+        t = self.t0 + self.k * self.h
+        for inst in self.order:
+            self.transfer(inst, t)
+            self.read(inst, t)
+        for inst in self.order:  # inputs from later instances (loop-closing edges)
+            self.transfer(inst, t)
+            self.read(inst, t)
+
+    def initialize(self) -> None:
+        """setupExperiment, parameters, initialization mode, initial propagation."""
+        sc = self.system.scenario
+        self.set_parameters()
+        for inst in self.order:
+            fmu = inst.slave.fmu
+            self._call(inst, "fmi2SetupExperiment",
+                       lambda fmu=fmu: fmu.setupExperiment(startTime=sc.start, stopTime=sc.stop),
+                       sc.start)
+            self._call(inst, "fmi2EnterInitializationMode", fmu.enterInitializationMode,
+                       sc.start)
+        self.propagate()
+        for inst in self.order:
+            self._call(inst, "fmi2ExitInitializationMode", inst.slave.fmu.exitInitializationMode,
+                       sc.start)
+            # an FMU may accept initialization and still log an error (pythonfmu cannot
+            # return fmi2Error); such a message must stop the run here
+            errors = [m for m in inst.slave.messages if m.status in ("ERROR", "FATAL")]
+            if errors:
+                raise MasterError(inst.name, "fmi2ExitInitializationMode", sc.start,
+                                  "ok with an error logged", errors[-1].message)
+        self.propagate()
+
+    def step(self) -> None:
+        """One macro step from t_k to t_{k+1}."""
+        k, h = self.k, self.h
+        t = self.t0 + k * h
+        if self.scheme == "gs":
+            for inst in self.order:
+                if k % inst.rate == 0:
+                    self.transfer(inst, t)
+                    self._do_step(inst, t, inst.rate * h)
+                    self.read(inst, self.t0 + (k + 1) * h)
+        else:
+            active = [inst for inst in self.order if k % inst.rate == 0]
+            for inst in active:
+                self.transfer(inst, t)
+            for inst in active:
+                self._do_step(inst, t, inst.rate * h)
+            t1 = self.t0 + (k + 1) * h
+            for inst in self.order:
+                self.read(inst, t1)
+        self.k = k + 1
+
+    def row(self) -> List[float]:
+        """Current cached outputs of every instance, in :meth:`System.columns` order."""
+        out: List[float] = []
+        for inst in self.order:
+            for t in RECORDED_TYPES:
+                port = inst.outputs.get(t)
+                if port is not None:
+                    out.extend(port.values)
+        return out
+
+    def value(self, column: str) -> float:
+        """Cached value of ``instance.variable``."""
+        name, var = column.split(".", 1)
+        inst = self.system.instances[name]
+        for port in inst.outputs.values():
+            if var in port.names:
+                return port.values[port.names.index(var)]
+        raise KeyError(column)
+
+    def run(self) -> RunInfo:
+        """Initialize, step to the stop time, terminate; observers see every point.
+
+        Returns
+        -------
+        RunInfo
+            Status, steps and wall time. On failure :class:`MasterError` (or
+            ``KeyboardInterrupt``) propagates after the observers have been finished.
+        """
+        start = _time.perf_counter()
+        columns = self.system.columns()
+        status, error = "failed", None
+        started = False
+        try:
+            self.initialize()
+            for obs in self.observers:
+                obs.start(self.system, columns)
+            started = True
+            t0, h = self.t0, self.h
+            for obs in self.observers:
+                obs.observe(0, t0, self)
+            observers = self.observers
+            for _ in range(self.n_steps):
+                self.step()
+                k = self.k
+                t = t0 + k * h
+                for obs in observers:
+                    obs.observe(k, t, self)
+            for inst in self.order:
+                self._call(inst, "fmi2Terminate", inst.slave.fmu.terminate, self.t0 + self.k * h)
+            status = "completed"
+        except KeyboardInterrupt as exc:
+            status, error = "interrupted", exc
+            raise
+        except Exception as exc:
+            status, error = "failed", exc
+            raise
+        finally:
+            self.info.status = status
+            self.info.steps = self.k
+            self.info.wall_time = _time.perf_counter() - start
+            self.info.error = None if error is None else (str(error) or type(error).__name__)
+            if not started:
+                for obs in self.observers:
+                    try:
+                        obs.start(self.system, columns)
+                    except Exception:  # noqa: BLE001 - report the original error
+                        log.exception("observer failed to start")
+            for obs in self.observers:
+                try:
+                    obs.finish(status, error)
+                except Exception:  # noqa: BLE001 - never hide the run's own error
+                    log.exception("observer failed to finish")
+        return self.info

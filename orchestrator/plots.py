@@ -1,0 +1,163 @@
+"""Figures 5-10 of the paper from a results folder (``auv-cosim plot DIR``)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Dict, List
+
+from orchestrator.recorder import PARTIAL, RESULTS
+
+
+class ResultsError(ValueError):
+    """A results folder is missing its files or columns (names the file and what is missing)."""
+
+
+def load_results(out_dir: Path) -> Dict[str, object]:
+    """Columns of ``results.csv`` (or ``results.partial.csv``) as numpy arrays."""
+    import numpy as np
+
+    out_dir = Path(out_dir)
+    for name in (RESULTS, PARTIAL):
+        path = out_dir / name
+        if path.exists():
+            break
+    else:
+        raise ResultsError(f"{out_dir}: no {RESULTS} or {PARTIAL}")
+    try:
+        data = np.genfromtxt(path, delimiter=",", names=True, deletechars="", ndmin=1)
+    except ValueError as exc:
+        raise ResultsError(f"{path}: not a readable results file: {exc}") from None
+    if data.dtype.names is None:
+        raise ResultsError(f"{path}: no header row")
+    return {n: np.atleast_1d(data[n]) for n in data.dtype.names}
+
+
+def _delta_0(out_dir: Path) -> float:
+    try:
+        summary = json.loads((out_dir / "summary.json").read_text())
+        for inst in summary["scenario"]["instances"].values():
+            if "delta_0" in inst["parameters"]:
+                return float(inst["parameters"]["delta_0"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return 4.0
+
+
+NEEDED = ("time", "plant.xi", "plant.eta", "plant.zeta", "target.xi_d", "target.eta_d",
+          "target.zeta_d", "plant.u", "plant.v", "plant.w", "plant.q", "plant.r",
+          "target.delta_true", "target.alpha_true", "target.beta_true", "controller.tau_u",
+          "controller.tau_q", "controller.tau_r", "controller.f_hat_u", "controller.f_hat_q",
+          "controller.f_hat_r", "controller.lambda_hat_u", "controller.lambda_hat_q",
+          "controller.lambda_hat_r", "controller.k_hat_u", "controller.k_hat_q",
+          "controller.k_hat_r")
+
+
+def plot_results(out_dir: Path) -> List[Path]:
+    """Draw Figures 5-10 into ``out_dir/figures`` and return the PNG paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    r = load_results(out_dir)
+    missing = [c for c in NEEDED if c not in r]
+    if missing:
+        raise ResultsError(f"{out_dir}: results lack the columns {', '.join(missing)}")
+    fig_dir = out_dir / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    t = r["time"]
+    paths: List[Path] = []
+
+    def save(fig: object, name: str) -> None:
+        path = fig_dir / name
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+
+    # Figure 5: trajectories
+    fig = plt.figure(figsize=(13, 4.2))
+    ax = fig.add_subplot(1, 3, 1, projection="3d")
+    ax.plot(r["plant.xi"], r["plant.eta"], r["plant.zeta"], label="AUV")
+    ax.plot(r["target.xi_d"], r["target.eta_d"], r["target.zeta_d"], "--", label="target")
+    ax.set_xlabel("xi [m]")
+    ax.set_ylabel("eta [m]")
+    ax.set_zlabel("zeta [m]")
+    ax.invert_zaxis()
+    ax.set_title("(a) 3-D space")
+    ax.legend()
+    for i, (yk, lab, title) in enumerate((("eta", "eta [m]", "(b) horizontal plane"),
+                                          ("zeta", "zeta [m] (down)", "(c) vertical plane"))):
+        ax = fig.add_subplot(1, 3, i + 2)
+        ax.plot(r["plant.xi"], r[f"plant.{yk}"], label="AUV")
+        ax.plot(r["target.xi_d"], r[f"target.{yk}_d"], "--", label="target")
+        ax.set_xlabel("xi [m]")
+        ax.set_ylabel(lab)
+        if yk == "zeta":
+            ax.invert_yaxis()
+        ax.set_title(title)
+        ax.legend()
+    save(fig, "fig5_trajectories.png")
+
+    # Figure 6: velocities
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    for name in ("u", "v", "w"):
+        axes[0].plot(t, r[f"plant.{name}"], label=name)
+    axes[0].set_ylabel("[m/s]")
+    axes[0].set_title("(a) linear velocities (over ground)")
+    for name in ("q", "r"):
+        axes[1].plot(t, r[f"plant.{name}"], label=name)
+    axes[1].set_ylabel("[rad/s]")
+    axes[1].set_title("(b) angular velocities")
+    for a in axes:
+        a.set_xlabel("t [s]")
+        a.legend()
+        a.grid(alpha=0.3)
+    save(fig, "fig6_velocities.png")
+
+    # Figure 7: tracking errors
+    d0 = _delta_0(out_dir)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for a, y, lab, title in ((axes[0], r["target.delta_true"] - d0, "delta - delta_0 [m]",
+                              "(a) distance error"),
+                             (axes[1], r["target.beta_true"], "beta [rad]",
+                              "(b) bearing, vertical plane"),
+                             (axes[2], r["target.alpha_true"], "alpha [rad]",
+                              "(c) bearing, horizontal plane")):
+        a.plot(t, y)
+        a.set_ylabel(lab)
+        a.set_title(title)
+        a.grid(alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
+    save(fig, "fig7_tracking_errors.png")
+
+    # Figures 8 and 9: control efforts and network estimates
+    for prefix, name, titles in (
+            ("tau", "fig8_control_efforts.png",
+             ("(a) thrust tau_u [N]", "(b) pitch moment tau_q [N m]",
+              "(c) yaw moment tau_r [N m]")),
+            ("f_hat", "fig9_nn_estimates.png",
+             ("(a) surge force f_hat_u [N]", "(b) pitch moment f_hat_q [N m]",
+              "(c) yaw moment f_hat_r [N m]"))):
+        fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+        for a, ch, title in zip(axes, "uqr", titles):
+            a.plot(t, r[f"controller.{prefix}_{ch}"])
+            a.set_title(title)
+            a.grid(alpha=0.3)
+        axes[-1].set_xlabel("t [s]")
+        save(fig, name)
+
+    # Figure 10: adaptive gains
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    for a, g, title in ((axes[0], "lambda_hat", "(a) lambda-gains"),
+                        (axes[1], "k_hat", "(b) k-gains")):
+        for ch in "uqr":
+            a.plot(t, r[f"controller.{g}_{ch}"], label=f"{g}_{ch}")
+        a.set_title(title)
+        a.set_xlabel("t [s]")
+        a.legend()
+        a.grid(alpha=0.3)
+    save(fig, "fig10_adaptive_gains.png")
+    return paths

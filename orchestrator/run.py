@@ -1,0 +1,112 @@
+"""The main job: run a scenario through the FMUs and write results, summary and figures."""
+
+from __future__ import annotations
+
+import logging
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Dict, Optional
+
+from components import __version__
+from orchestrator.master import Master, MasterError
+from orchestrator.recorder import CsvRecorder, MetricsObserver, ProgressObserver, write_json_atomic
+from orchestrator.scenario import Scenario
+from orchestrator.system import free_system, load_system
+
+log = logging.getLogger("auv_cosim.run")
+
+
+@dataclass
+class RunOutput:
+    """Where a run wrote its files and what it measured."""
+
+    out_dir: Path
+    status: str
+    summary: Dict[str, Any]
+    recorder: CsvRecorder
+    error: Optional[BaseException] = None
+
+
+def versions() -> Dict[str, str]:
+    """Versions of the tools involved (for summary.json)."""
+    out = {"antsmc_auv": __version__, "python": platform.python_version(),
+           "platform": platform.platform()}
+    for mod in ("fmpy", "pythonfmu", "numpy", "scipy", "matplotlib", "lxml"):
+        try:
+            out[mod] = getattr(__import__(mod), "__version__", "?")
+        except Exception:  # noqa: BLE001 - a missing optional module is just not reported
+            out[mod] = "not installed"
+    try:
+        from fmus.build import source_digest
+        out["fmu_source_digest"] = source_digest()
+    except Exception:  # noqa: BLE001
+        pass
+    return out
+
+
+def delta_0_of(scenario: Scenario) -> float:
+    """The controller's stand-off range from the scenario (default 4 m)."""
+    for spec in scenario.instances.values():
+        if "delta_0" in spec.parameters:
+            return float(spec.parameters["delta_0"])
+    return 4.0
+
+
+def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: bool = True,
+                 figures: bool = True) -> RunOutput:
+    """Run ``scenario`` with the FMUs of ``fmu_dir``; write results into ``out_dir``.
+
+    Always writes ``summary.json`` (also when the run fails or is interrupted, with the
+    reason); the results are ``results.csv`` when complete, ``results.partial.csv`` otherwise.
+    Wiring and scenario errors are raised before anything is written.
+
+    Raises
+    ------
+    MasterError
+        After the partial results and the summary are on disk.
+    """
+    out_dir = Path(out_dir)
+    system = load_system(scenario, fmu_dir)
+    recorder = CsvRecorder(out_dir, every=scenario.record_every)
+    metrics = MetricsObserver(delta_0=delta_0_of(scenario))
+    observers = [recorder, metrics]
+    if progress:
+        observers.append(ProgressObserver(scenario.n_steps, desc=scenario.name))
+    master = Master(system, observers)
+    error: Optional[BaseException] = None
+    t_wall = time.perf_counter()
+    try:
+        master.run()
+    except (MasterError, KeyboardInterrupt) as exc:
+        error = exc
+    finally:
+        free_system(system)
+    wall = time.perf_counter() - t_wall
+    info = master.info
+    simulated = info.steps * scenario.step
+    summary: Dict[str, Any] = {
+        "status": info.status,
+        "error": info.error,
+        "scenario": scenario.to_dict(),
+        "versions": versions(),
+        "steps": info.steps,
+        "simulated_time": simulated,
+        "wall_time": wall,
+        "real_time_factor": simulated / wall if wall > 0 else None,
+        "results_file": recorder.final_path.name if recorder.final_path else None,
+        "stepping_order": system.order,
+        "metrics": metrics.summary(),
+    }
+    if isinstance(error, MasterError):
+        summary["failure"] = {"instance": error.instance, "call": error.call,
+                              "time": error.time, "status": error.status,
+                              "fmu_message": error.fmu_message}
+    write_json_atomic(out_dir / "summary.json", summary)
+    if figures and info.status == "completed":
+        from orchestrator.plots import plot_results
+        plot_results(out_dir)
+    if error is not None:
+        raise error
+    return RunOutput(out_dir, info.status, summary, recorder)

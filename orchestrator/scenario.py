@@ -1,0 +1,293 @@
+"""System description: a TOML scenario file, parsed and checked before anything runs.
+
+Format (see ``scenarios/paper.toml``)::
+
+    name = "paper"                      # optional, defaults to the file stem
+
+    [simulation]
+    start = 0.0                         # s
+    stop = 600.0                        # s, > start
+    step = 0.01                         # s, > 0: the communication (macro) step h
+    scheme = "gs"                       # "gs" (Gauss-Seidel) or "jacobi"
+    record_interval = 0.1               # optional: s between recorded rows (multiple of step)
+    order = ["plant", "target", "controller"]   # optional Gauss-Seidel order
+
+    [instances.plant]
+    fmu = "AuvPlant"                    # a built FMU by model identifier, or a path to an .fmu
+    rate = 1                            # optional: step every `rate` macro steps (decimation)
+    [instances.plant.parameters]        # optional: parameter values (start values)
+    V_c_xi = 0.5
+
+    connections = [                     # top level, before the tables
+      "plant.xi -> target.xi",
+    ]
+
+Errors name the file, the line where the key is written (found in the text; TOML parsers give
+no positions for keys) and what was expected; :class:`ScenarioError` is a ``ValueError``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Optional, Tuple
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+SCHEMES = ("gs", "jacobi")
+BUILTIN_FMUS = ("AuvPlant", "TargetSensor", "AntsmcController")
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+class ScenarioError(ValueError):
+    """A scenario file is malformed or inconsistent (names the file, line and key)."""
+
+
+class WiringError(ScenarioError):
+    """A connection refers to an unknown instance or variable, or has the wrong causality/type."""
+
+
+@dataclass(frozen=True)
+class Connection:
+    """``src_instance.src_var -> dst_instance.dst_var`` and where it was written."""
+
+    src: str
+    src_var: str
+    dst: str
+    dst_var: str
+    line: int = 0
+
+    def __str__(self) -> str:
+        return f"{self.src}.{self.src_var} -> {self.dst}.{self.dst_var}"
+
+
+@dataclass
+class InstanceSpec:
+    """One FMU instance of the system."""
+
+    name: str
+    fmu: str
+    rate: int = 1
+    parameters: Dict[str, Any] = field(default_factory=dict)
+    line: int = 0
+
+
+@dataclass
+class Scenario:
+    """A parsed, self-consistent system description (FMU variables not yet checked)."""
+
+    name: str
+    path: Optional[Path]
+    start: float
+    stop: float
+    step: float
+    scheme: str
+    instances: Dict[str, InstanceSpec]
+    connections: List[Connection]
+    order: Optional[List[str]] = None
+    text: str = ""
+    record_every: int = 1
+
+    @property
+    def record_interval(self) -> float:
+        """Time between recorded rows [s]."""
+        return self.record_every * self.step
+
+    @property
+    def n_steps(self) -> int:
+        """Number of macro steps: round((stop - start) / step)."""
+        return int(round((self.stop - self.start) / self.step))
+
+    def where(self, key: str) -> str:
+        """``file:line`` of the first line that mentions ``key`` (or just the file)."""
+        return _where(self.path, self.text, key)
+
+    def to_dict(self) -> Dict[str, Any]:
+        """Plain data (for summary.json and exports)."""
+        return {
+            "name": self.name, "file": str(self.path) if self.path else None,
+            "simulation": {"start": self.start, "stop": self.stop, "step": self.step,
+                           "scheme": self.scheme, "order": self.order,
+                           "record_interval": self.record_interval},
+            "instances": {n: {"fmu": i.fmu, "rate": i.rate, "parameters": dict(i.parameters)}
+                          for n, i in self.instances.items()},
+            "connections": [str(c) for c in self.connections],
+        }
+
+
+def _line_of(text: str, key: str) -> int:
+    pattern = re.compile(r"(^|[^\w.])" + re.escape(key) + r"($|[^\w])")
+    for i, line in enumerate(text.splitlines(), 1):
+        stripped = line.split("#", 1)[0] if '"' not in line else line
+        if pattern.search(stripped):
+            return i
+    return 0
+
+
+def _where(path: Optional[Path], text: str, key: str) -> str:
+    name = str(path) if path else "<scenario>"
+    line = _line_of(text, key) if key else 0
+    return f"{name}:{line}" if line else name
+
+
+_TOP = {"name", "simulation", "instances", "connections"}
+_SIM = {"start", "stop", "step", "scheme", "order", "record_interval"}
+_INST = {"fmu", "rate", "parameters"}
+_CONN_RE = re.compile(r"^\s*([A-Za-z_]\w*)\.([\w.\[\]]+)\s*->\s*([A-Za-z_]\w*)\.([\w.\[\]]+)\s*$")
+
+
+def _unknown(where: str, keys: Any, allowed: set, section: str) -> None:
+    extra = sorted(set(keys) - allowed)
+    if extra:
+        raise ScenarioError(f"{where}: unknown key {extra[0]!r} in {section}; expected one of "
+                            f"{', '.join(sorted(allowed))}")
+
+
+def _number(value: Any, where: str, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ScenarioError(f"{where}: {key} = {value!r} must be a finite number")
+    return float(value)
+
+
+def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
+                   text: str = "") -> Scenario:
+    """Check and convert parsed TOML ``data`` into a :class:`Scenario`.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the file, line and key at fault and what was expected.
+    """
+    def at(key: str) -> str:
+        return _where(path, text, key)
+
+    _unknown(at(next(iter(set(data) - _TOP), "")), data, _TOP, "the top level")
+    sim = data.get("simulation")
+    if not isinstance(sim, Mapping):
+        raise ScenarioError(f"{at('')}: missing table [simulation] (start, stop, step, scheme)")
+    _unknown(at(next(iter(set(sim) - _SIM), "")), sim, _SIM, "[simulation]")
+    for key in ("stop", "step"):
+        if key not in sim:
+            raise ScenarioError(f"{at('[simulation]')}: [simulation] needs {key}")
+    start = _number(sim.get("start", 0.0), at("start"), "start")
+    stop = _number(sim["stop"], at("stop"), "stop")
+    step = _number(sim["step"], at("step"), "step")
+    if not step > 0.0:
+        raise ScenarioError(f"{at('step')}: step = {step!r} s must be positive")
+    if not stop > start:
+        raise ScenarioError(f"{at('stop')}: stop = {stop!r} s must be after start = {start!r} s")
+    n = (stop - start) / step
+    if abs(n - round(n)) > 1e-9 * max(1.0, n):
+        raise ScenarioError(f"{at('stop')}: stop - start = {stop - start!r} s is not a whole "
+                            f"number of steps of {step!r} s")
+    scheme = sim.get("scheme", "gs")
+    if scheme not in SCHEMES:
+        raise ScenarioError(f"{at('scheme')}: scheme = {scheme!r}; expected one of "
+                            f"{', '.join(SCHEMES)}")
+    raw_instances = data.get("instances")
+    if not isinstance(raw_instances, Mapping) or not raw_instances:
+        raise ScenarioError(f"{at('')}: no [instances.<name>] tables")
+    instances: Dict[str, InstanceSpec] = {}
+    for name, spec in raw_instances.items():
+        where = at(f"instances.{name}")
+        if not isinstance(spec, Mapping):
+            raise ScenarioError(f"{where}: [instances.{name}] must be a table")
+        _unknown(where, spec, _INST, f"[instances.{name}]")
+        if "fmu" not in spec or not isinstance(spec["fmu"], str):
+            raise ScenarioError(f"{where}: [instances.{name}] needs fmu = \"<model identifier "
+                                "or path>\"")
+        rate = spec.get("rate", 1)
+        if isinstance(rate, bool) or not isinstance(rate, int) or rate < 1:
+            raise ScenarioError(f"{at('rate')}: instances.{name}.rate = {rate!r} must be an "
+                                "integer >= 1")
+        params = spec.get("parameters", {})
+        if not isinstance(params, Mapping):
+            raise ScenarioError(f"{where}: instances.{name}.parameters must be a table")
+        instances[name] = InstanceSpec(name, spec["fmu"], rate, dict(params),
+                                       _line_of(text, f"instances.{name}"))
+    connections: List[Connection] = []
+    raw_conns = data.get("connections", [])
+    if not isinstance(raw_conns, list):
+        raise ScenarioError(f"{at('connections')}: connections must be a list of strings "
+                            "\"a.x -> b.y\"")
+    for item in raw_conns:
+        m = _CONN_RE.match(item) if isinstance(item, str) else None
+        line = _line_of(text, item) if isinstance(item, str) else 0
+        where = f"{path or '<scenario>'}:{line}" if line else at("connections")
+        if m is None:
+            raise ScenarioError(f"{where}: connection {item!r} is not of the form "
+                                "\"instance.variable -> instance.variable\"")
+        conn = Connection(m.group(1), m.group(2), m.group(3), m.group(4), line)
+        for inst in (conn.src, conn.dst):
+            if inst not in instances:
+                raise WiringError(f"{where}: connection {conn}: unknown instance {inst!r}; "
+                                  f"instances are {', '.join(instances)}")
+        connections.append(conn)
+    seen: Dict[Tuple[str, str], Connection] = {}
+    for c in connections:
+        key = (c.dst, c.dst_var)
+        if key in seen:
+            raise WiringError(f"{path or '<scenario>'}:{c.line}: input {c.dst}.{c.dst_var} is "
+                              f"driven twice ({seen[key]} and {c})")
+        seen[key] = c
+    record_every = 1
+    if "record_interval" in sim:
+        ri = _number(sim["record_interval"], at("record_interval"), "record_interval")
+        ratio = ri / step
+        if ri <= 0.0 or abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
+            raise ScenarioError(f"{at('record_interval')}: record_interval = {ri!r} s must be a "
+                                f"positive whole multiple of step = {step!r} s")
+        record_every = int(round(ratio))
+    order = sim.get("order")
+    if order is not None:
+        if (not isinstance(order, list) or sorted(order) != sorted(instances)):
+            raise ScenarioError(f"{at('order')}: order = {order!r} must list each instance "
+                                f"once: {', '.join(instances)}")
+    return Scenario(str(data.get("name", path.stem if path else "scenario")), path, start, stop,
+                    step, scheme, instances, connections, order, text, record_every)
+
+
+def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None) -> Scenario:
+    """Read and check a scenario file.
+
+    Parameters
+    ----------
+    path : Path
+        The ``.toml`` file, or a name of a bundled scenario (``paper``).
+    overrides : mapping, optional
+        ``step``, ``stop``, ``scheme`` values that replace the file's (command-line options).
+
+    Raises
+    ------
+    ScenarioError
+        If the file is missing, not TOML, or inconsistent.
+    """
+    path = resolve_scenario_path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read the scenario file: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    if overrides:
+        sim = data.setdefault("simulation", {})
+        for key, value in overrides.items():
+            if value is not None:
+                sim[key] = value
+    return parse_scenario(data, path, text)
+
+
+def resolve_scenario_path(path: Any) -> Path:
+    """A path as given, or ``scenarios/<name>.toml`` for a bare bundled name."""
+    p = Path(path)
+    if not p.exists() and p.suffix == "" and (SCENARIO_DIR / f"{p.name}.toml").exists():
+        return SCENARIO_DIR / f"{p.name}.toml"
+    return p
