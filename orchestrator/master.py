@@ -38,6 +38,7 @@ from __future__ import annotations
 import logging
 import time as _time
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
 from orchestrator.system import RECORDED_TYPES, Instance, System
@@ -47,6 +48,11 @@ log = logging.getLogger("auv_cosim.master")
 _GET = {"Real": "fmi2GetReal", "Integer": "fmi2GetInteger", "Boolean": "fmi2GetBoolean"}
 _SET = {"Real": "fmi2SetReal", "Integer": "fmi2SetInteger", "Boolean": "fmi2SetBoolean"}
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+def _set_one(fmu: Any, type_: str, vr: int, value: Any) -> None:
+    cast = {"Real": float, "Integer": int, "Boolean": bool, "String": str}[type_]
+    getattr(fmu, f"set{type_}")([vr], [cast(value)])
 
 
 class MasterError(RuntimeError):
@@ -175,16 +181,14 @@ class Master:
             variables = inst.variables
             for pname, value in self.system.scenario.instances[inst.name].parameters.items():
                 v = variables[pname]
-                setter = {"Real": lambda: fmu.setReal([v.valueReference], [float(value)]),
-                          "Integer": lambda: fmu.setInteger([v.valueReference], [int(value)]),
-                          "Boolean": lambda: fmu.setBoolean([v.valueReference], [bool(value)]),
-                          "String": lambda: fmu.setString([v.valueReference], [str(value)])
-                          }[v.type]
-                self._call(inst, f"fmi2Set{v.type}({pname})", setter, self.t0)
+                self._call(inst, f"fmi2Set{v.type}({pname})",
+                           partial(_set_one, fmu, v.type, v.valueReference, value), self.t0)
 
     def propagate(self) -> None:
-        """Resolve the feed-through chain at the current point: in stepping order, set each
-        instance's inputs, then read its outputs.
+        """Resolve the feed-through chain at the current point.
+
+        In stepping order each instance's inputs are set, then its outputs read; a second pass
+        carries the loop-closing edges (controller -> plant).
         """
         t = self.t0 + self.k * self.h
         for inst in self.order:

@@ -40,6 +40,7 @@ class Port:
 
     @classmethod
     def make(cls, type_: str, names: List[str], vrs: Sequence[int]) -> Port:
+        """A port with a zeroed value buffer for ``names`` (value references ``vrs``)."""
         ctype = {"Real": ctypes.c_double, "Integer": ctypes.c_int,
                  "Boolean": ctypes.c_int}[type_]
         n = len(names)
@@ -230,10 +231,12 @@ def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> 
 
 def stepping_order(instances: Dict[str, Instance], connections: Sequence[Connection]
                    ) -> List[str]:
-    """Gauss-Seidel order: a topological order of the connection graph in which the edges into
-    instances without direct feed-through are dropped (their outputs at t_{k+1} do not depend
-    on inputs at t_{k+1}), so the loop plant -> sensor -> controller -> plant is cut at the
-    plant. Ties keep the scenario's order.
+    """Gauss-Seidel stepping order.
+
+    A topological order of the connection graph in which the edges into instances without
+    direct feed-through are dropped (their outputs at t_{k+1} do not depend on inputs at
+    t_{k+1}), so the loop plant -> sensor -> controller -> plant is cut at the plant. Ties keep
+    the scenario's order.
     """
     names = list(instances)
     edges = {n: set() for n in names}
@@ -241,7 +244,7 @@ def stepping_order(instances: Dict[str, Instance], connections: Sequence[Connect
         if c.src != c.dst and instances[c.dst].feedthrough:
             edges[c.src].add(c.dst)
     indeg = {n: 0 for n in names}
-    for src, dsts in edges.items():
+    for dsts in edges.values():
         for d in dsts:
             indeg[d] += 1
     order: List[str] = []
