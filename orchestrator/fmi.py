@@ -53,7 +53,7 @@ class Slave:
     unzip_dir: Path
     messages: List[LogRecord] = field(default_factory=list)
     _callbacks: Any = None
-    _logger_ref: Any = None
+    _env: int = 0
 
     @property
     def variables(self) -> Dict[str, Any]:
@@ -77,30 +77,46 @@ class Slave:
             self.fmu.freeInstance()
         except Exception:  # noqa: BLE001 - freeing after a fatal error may fail
             pass
+        _SINKS.pop(self._env, None)
         shutil.rmtree(self.unzip_dir, ignore_errors=True)
 
 
-def _make_callbacks(sink: List[LogRecord]) -> Tuple[Any, Any]:
-    def logger(env: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
-        rec = LogRecord(instance.decode(errors="replace") if instance else "",
-                        STATUS[status] if 0 <= status < len(STATUS) else str(status),
-                        category.decode(errors="replace") if category else "",
-                        message.decode(errors="replace") if message else "")
-        sink.append(rec)
-        fmu_log.log(_LEVEL[status] if 0 <= status < len(_LEVEL) else logging.ERROR,
-                    "[%s] %s: %s", rec.status, rec.instance, rec.message)
+# One logger function for all FMUs: fmpy's native proxy (which formats variadic messages)
+# keeps a single Python target, so messages are routed to their Slave by componentEnvironment.
+_SINKS: Dict[int, List[LogRecord]] = {}
+_NEXT_ENV = [1]
 
-    ref = fmi2CallbackLoggerTYPE(logger)
+
+def _route(env: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
+    rec = LogRecord(instance.decode(errors="replace") if instance else "",
+                    STATUS[status] if 0 <= status < len(STATUS) else str(status),
+                    category.decode(errors="replace") if category else "",
+                    message.decode(errors="replace") if message else "")
+    sink = _SINKS.get(int(env or 0))
+    if sink is not None:
+        sink.append(rec)
+    fmu_log.log(_LEVEL[status] if 0 <= status < len(_LEVEL) else logging.ERROR,
+                "[%s] %s: %s", rec.status, rec.instance, rec.message)
+
+
+_LOGGER = fmi2CallbackLoggerTYPE(_route)
+
+
+def _make_callbacks(sink: List[LogRecord]) -> Tuple[Any, int]:
+    env = _NEXT_ENV[0]
+    _NEXT_ENV[0] += 1
+    _SINKS[env] = sink
     callbacks = fmi2CallbackFunctions()
-    callbacks.logger = ref
+    callbacks.logger = _LOGGER
     callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    callbacks.componentEnvironment = env
     try:  # fmpy's proxy formats the variadic message where the platform needs it
         from fmpy.logging import addLoggerProxy
         addLoggerProxy(byref(callbacks))
     except Exception:  # noqa: BLE001 - the plain callback still works
         pass
-    return callbacks, ref
+    return callbacks, env
 
 
 def load_slave(path: Path, instance_name: str, logging_on: bool = True,
@@ -132,7 +148,7 @@ def load_slave(path: Path, instance_name: str, logging_on: bool = True,
                     modelIdentifier=md.coSimulation.modelIdentifier,
                     instanceName=instance_name)
     slave = Slave(instance_name, path, fmu, md, Path(target))
-    callbacks, ref = _make_callbacks(slave.messages)
-    slave._callbacks, slave._logger_ref = callbacks, ref
+    callbacks, env = _make_callbacks(slave.messages)
+    slave._callbacks, slave._env = callbacks, env
     fmu.instantiate(loggingOn=logging_on, callbacks=callbacks)
     return slave

@@ -130,6 +130,25 @@ def _line_of(text: str, key: str) -> int:
     return 0
 
 
+def key_line(text: str, table: str, key: str) -> int:
+    """Line (1-based) where ``key = ...`` is written inside ``[table]`` (0 if not found).
+
+    ``table`` is the dotted table name (``""`` for the top level); the table header line
+    itself is returned for ``key = ""``.
+    """
+    current = ""
+    for i, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if s.startswith("[") and not s.startswith("[["):
+            current = s.strip("[]").replace(" ", "")
+            if not key and current == table:
+                return i
+            continue
+        if key and current == table and s.split("=", 1)[0].strip() == key:
+            return i
+    return 0
+
+
 def _where(path: Optional[Path], text: str, key: str) -> str:
     name = str(path) if path else "<scenario>"
     line = _line_of(text, key) if key else 0
@@ -171,46 +190,56 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
     sim = data.get("simulation")
     if not isinstance(sim, Mapping):
         raise ScenarioError(f"{at('')}: missing table [simulation] (start, stop, step, scheme)")
-    _unknown(at(next(iter(set(sim) - _SIM), "")), sim, _SIM, "[simulation]")
+    def at_sim(key: str) -> str:
+        line = key_line(text, "simulation", key)
+        return f"{path or '<scenario>'}:{line}" if line else at(key)
+
+    _unknown(at_sim(next(iter(set(sim) - _SIM), "")), sim, _SIM, "[simulation]")
     for key in ("stop", "step"):
         if key not in sim:
             raise ScenarioError(f"{at('[simulation]')}: [simulation] needs {key}")
-    start = _number(sim.get("start", 0.0), at("start"), "start")
-    stop = _number(sim["stop"], at("stop"), "stop")
-    step = _number(sim["step"], at("step"), "step")
+    start = _number(sim.get("start", 0.0), at_sim("start"), "start")
+    stop = _number(sim["stop"], at_sim("stop"), "stop")
+    step = _number(sim["step"], at_sim("step"), "step")
     if not step > 0.0:
-        raise ScenarioError(f"{at('step')}: step = {step!r} s must be positive")
+        raise ScenarioError(f"{at_sim('step')}: step = {step!r} s must be positive")
     if not stop > start:
-        raise ScenarioError(f"{at('stop')}: stop = {stop!r} s must be after start = {start!r} s")
+        raise ScenarioError(f"{at_sim('stop')}: stop = {stop!r} s must be after start = {start!r} s")
     n = (stop - start) / step
     if abs(n - round(n)) > 1e-9 * max(1.0, n):
-        raise ScenarioError(f"{at('stop')}: stop - start = {stop - start!r} s is not a whole "
+        raise ScenarioError(f"{at_sim('stop')}: stop - start = {stop - start!r} s is not a whole "
                             f"number of steps of {step!r} s")
     scheme = sim.get("scheme", "gs")
     if scheme not in SCHEMES:
-        raise ScenarioError(f"{at('scheme')}: scheme = {scheme!r}; expected one of "
+        raise ScenarioError(f"{at_sim('scheme')}: scheme = {scheme!r}; expected one of "
                             f"{', '.join(SCHEMES)}")
     raw_instances = data.get("instances")
     if not isinstance(raw_instances, Mapping) or not raw_instances:
         raise ScenarioError(f"{at('')}: no [instances.<name>] tables")
     instances: Dict[str, InstanceSpec] = {}
     for name, spec in raw_instances.items():
-        where = at(f"instances.{name}")
+        line = key_line(text, f"instances.{name}", "")
+        where = f"{path or '<scenario>'}:{line}" if line else at(f"instances.{name}")
         if not isinstance(spec, Mapping):
             raise ScenarioError(f"{where}: [instances.{name}] must be a table")
-        _unknown(where, spec, _INST, f"[instances.{name}]")
+        bad = sorted(set(spec) - _INST)
+        if bad:
+            kl = key_line(text, f"instances.{name}", bad[0])
+            _unknown(f"{path or '<scenario>'}:{kl}" if kl else where, spec, _INST,
+                     f"[instances.{name}]")
         if "fmu" not in spec or not isinstance(spec["fmu"], str):
             raise ScenarioError(f"{where}: [instances.{name}] needs fmu = \"<model identifier "
                                 "or path>\"")
         rate = spec.get("rate", 1)
         if isinstance(rate, bool) or not isinstance(rate, int) or rate < 1:
-            raise ScenarioError(f"{at('rate')}: instances.{name}.rate = {rate!r} must be an "
+            kl = key_line(text, f"instances.{name}", "rate")
+            raise ScenarioError(f"{path or '<scenario>'}:{kl}: instances.{name}.rate = "
+                                f"{rate!r} must be an "
                                 "integer >= 1")
         params = spec.get("parameters", {})
         if not isinstance(params, Mapping):
             raise ScenarioError(f"{where}: instances.{name}.parameters must be a table")
-        instances[name] = InstanceSpec(name, spec["fmu"], rate, dict(params),
-                                       _line_of(text, f"instances.{name}"))
+        instances[name] = InstanceSpec(name, spec["fmu"], rate, dict(params), line)
     connections: List[Connection] = []
     raw_conns = data.get("connections", [])
     if not isinstance(raw_conns, list):
@@ -238,16 +267,16 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
         seen[key] = c
     record_every = 1
     if "record_interval" in sim:
-        ri = _number(sim["record_interval"], at("record_interval"), "record_interval")
+        ri = _number(sim["record_interval"], at_sim("record_interval"), "record_interval")
         ratio = ri / step
         if ri <= 0.0 or abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
-            raise ScenarioError(f"{at('record_interval')}: record_interval = {ri!r} s must be a "
+            raise ScenarioError(f"{at_sim('record_interval')}: record_interval = {ri!r} s must be a "
                                 f"positive whole multiple of step = {step!r} s")
         record_every = int(round(ratio))
     order = sim.get("order")
     if order is not None:
         if (not isinstance(order, list) or sorted(order) != sorted(instances)):
-            raise ScenarioError(f"{at('order')}: order = {order!r} must list each instance "
+            raise ScenarioError(f"{at_sim('order')}: order = {order!r} must list each instance "
                                 f"once: {', '.join(instances)}")
     return Scenario(str(data.get("name", path.stem if path else "scenario")), path, start, stop,
                     step, scheme, instances, connections, order, text, record_every)

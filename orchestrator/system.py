@@ -18,7 +18,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 from fmpy import read_model_description
 
 from orchestrator.fmi import Slave, load_slave
-from orchestrator.scenario import Connection, Scenario, ScenarioError, WiringError
+from orchestrator.scenario import Connection, Scenario, ScenarioError, WiringError, key_line
 
 log = logging.getLogger("auv_cosim.system")
 
@@ -96,7 +96,8 @@ def resolve_fmu(spec_fmu: str, scenario: Scenario, fmu_dir: Path, instance: str)
     else:
         candidate = Path(fmu_dir) / f"{spec_fmu}.fmu"
     if not candidate.is_file():
-        raise MissingFmuError(f"{scenario.where('instances.' + instance)}: instance {instance!r}: "
+        line = scenario.instances[instance].line
+        raise MissingFmuError(f"{scenario.path or '<scenario>'}:{line}: instance {instance!r}: "
                               f"FMU file {candidate} does not exist (build it with "
                               "`auv-cosim build`)")
     return candidate
@@ -119,7 +120,8 @@ def check_parameters(scenario: Scenario, inst: Instance) -> None:
     """Each scenario parameter exists, is a parameter, and has a value of its type."""
     spec = scenario.instances[inst.name]
     for pname, value in spec.parameters.items():
-        where = f"{scenario.path or '<scenario>'}:{_param_line(scenario, inst.name, pname)}"
+        line = key_line(scenario.text, f"instances.{inst.name}.parameters", pname)
+        where = f"{scenario.path or '<scenario>'}:{line}"
         v = _variable(inst, pname, where, f"parameter instances.{inst.name}.parameters.{pname}")
         if v.causality not in ("parameter", "input") or v.variability == "constant":
             raise ScenarioError(f"{where}: instances.{inst.name}.parameters.{pname}: "
@@ -131,19 +133,6 @@ def check_parameters(scenario: Scenario, inst: Instance) -> None:
         if not ok:
             raise ScenarioError(f"{where}: instances.{inst.name}.parameters.{pname} = {value!r}:"
                                 f" expected a {v.type} value")
-
-
-def _param_line(scenario: Scenario, instance: str, pname: str) -> int:
-    lines = scenario.text.splitlines()
-    in_table = False
-    for i, line in enumerate(lines, 1):
-        s = line.strip()
-        if s.startswith("["):
-            in_table = s.replace(" ", "") in (f"[instances.{instance}.parameters]",)
-            continue
-        if in_table and s.split("=", 1)[0].strip() == pname:
-            return i
-    return 0
 
 
 def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> System:

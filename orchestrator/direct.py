@@ -1,0 +1,141 @@
+"""The direct loop: the same components stepped in-process by plain Python, no FMI in between.
+
+It mirrors, call for call, what the FMU adapters (``fmus/``) and the master
+(:mod:`orchestrator.master`) do for the paper's wiring (plant -> target -> controller ->
+plant), so the two routes must agree to round-off. It serves as the cross-check of the FMU
+co-simulation and as the speed floor of this design (benchmarks).
+"""
+
+from __future__ import annotations
+
+from array import array
+from dataclasses import dataclass, field
+from typing import Any, Dict, List
+
+from components import controller as ctrl_mod
+from components import plant as plant_mod
+from components import sensor as sensor_mod
+from components import target as target_mod
+from orchestrator.scenario import Scenario, ScenarioError
+
+POSE = ("xi", "eta", "zeta", "theta", "psi")
+MEAS = ("delta", "alpha", "beta", "chi1", "chi2", "chi3")
+VEL = ("u", "v", "w", "q", "r", "theta")
+TAU = ("tau_u", "tau_q", "tau_r")
+
+
+def paper_wiring(plant: str, target: str, controller: str) -> set:
+    """The connections the direct loop implements, as ``"a.x -> b.y"`` strings."""
+    wires = {f"{plant}.{n} -> {target}.{n}" for n in POSE}
+    wires |= {f"{target}.{n} -> {controller}.{n}" for n in MEAS}
+    wires |= {f"{plant}.{n} -> {controller}.{n}" for n in VEL}
+    wires |= {f"{controller}.{n} -> {plant}.{n}" for n in TAU}
+    return wires
+
+
+@dataclass
+class DirectResult:
+    """Recorded rows (``time`` first, then the same columns as the FMU run)."""
+
+    columns: List[str]
+    data: Any = field(default_factory=lambda: array("d"))
+
+    @property
+    def n_rows(self) -> int:
+        """Number of rows."""
+        return len(self.data) // len(self.columns)
+
+    def column(self, name: str) -> List[float]:
+        """One column as a list."""
+        i, n = self.columns.index(name), len(self.columns)
+        return list(self.data[i::n])
+
+
+def _roles(scenario: Scenario) -> Dict[str, str]:
+    roles = {}
+    for name, spec in scenario.instances.items():
+        ident = spec.fmu.rsplit("/", 1)[-1].removesuffix(".fmu")
+        roles[ident] = name
+        if spec.rate != 1:
+            raise ScenarioError(f"{scenario.where('rate')}: the direct loop supports rate = 1 "
+                                f"only (instance {name!r} has rate {spec.rate})")
+    if set(roles) != {"AuvPlant", "TargetSensor", "AntsmcController"}:
+        raise ScenarioError(f"{scenario.path}: the direct loop needs one AuvPlant, one "
+                            "TargetSensor and one AntsmcController instance")
+    return roles
+
+
+def run_direct(scenario: Scenario) -> DirectResult:
+    """Run the paper's system in-process with the scenario's parameters, step and scheme.
+
+    Raises
+    ------
+    ScenarioError
+        If the scenario is not the paper's topology (three instances, the standard wiring,
+        rate 1).
+    """
+    roles = _roles(scenario)
+    pn, tn, cn = roles["AuvPlant"], roles["TargetSensor"], roles["AntsmcController"]
+    got = {str(c) for c in scenario.connections}
+    if got != paper_wiring(pn, tn, cn):
+        raise ScenarioError(f"{scenario.path}: the direct loop implements the paper's wiring "
+                            "only; differences: "
+                            f"{sorted(got ^ paper_wiring(pn, tn, cn))[:4]}")
+    plant = plant_mod.PlantModel(dict(scenario.instances[pn].parameters))
+    sparams = sensor_mod.make_sensor_params(dict(scenario.instances[tn].parameters))
+    traj = target_mod.Trajectory(sparams)
+    sensor = sensor_mod.SensorModel(sparams)
+    ctrl = ctrl_mod.AntsmcController(dict(scenario.instances[cn].parameters))
+    t0, h, n_steps, jacobi = scenario.start, scenario.step, scenario.n_steps, \
+        scenario.scheme == "jacobi"
+    T_s = sparams.T_s
+    columns = (["time"] + [f"{pn}.{n}" for n in plant_mod.OUTPUT_NAMES]
+               + [f"{tn}.{n}" for n in sensor_mod.OUTPUT_NAMES]
+               + [f"{cn}.{n}" for n in ctrl_mod.OUTPUT_NAMES])
+    result = DirectResult(columns)
+    data = result.data
+    every = scenario.record_every
+
+    def sense(k: int, t: float, pose: Any) -> tuple:
+        p_d, v_d = traj(t)
+        true = sensor_mod.measure_true(pose[0:3], pose[3], pose[4], p_d, v_d)
+        meas, fresh = sensor.measure(sensor_mod.sample_index(k, t, t0, T_s), k, true)
+        return meas + tuple(p_d) + tuple(v_d) + true[0:3] + (1.0 if fresh else 0.0,)
+
+    def ctrl_inputs(s_out: tuple, p_out: tuple) -> List[float]:
+        # MEAS are the first six sensor outputs; u, v, w, q, r are plant outputs 5..9, theta 3
+        return list(s_out[0:6]) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9], p_out[3]]
+
+    x = plant.initial_state()
+    p_out = plant.outputs(x)
+    s_in = p_out[0:5]
+    s_out = sense(0, t0, s_in)
+    c_in = ctrl_inputs(s_out, p_out)
+    c_out = ctrl.evaluate(c_in)
+    data.append(t0)
+    data.extend(p_out + s_out + c_out)
+    for k in range(n_steps):
+        t = t0 + k * h
+        t1 = t0 + (k + 1) * h
+        if jacobi:
+            tau = c_out[0:3]
+            s_in = p_out[0:5]
+            c_in = ctrl_inputs(s_out, p_out)
+            x = plant.step(t, x, h, tau)
+            ctrl.evaluate(c_in)
+            ctrl.advance(h)
+            p_out = plant.outputs(x)
+            s_out = sense(k + 1, t1, s_in)
+            c_out = ctrl.evaluate(c_in)
+        else:
+            x = plant.step(t, x, h, c_out[0:3])
+            p_out = plant.outputs(x)
+            s_out = sense(k + 1, t1, p_out[0:5])
+            c_in = ctrl_inputs(s_out, p_out)
+            ctrl.evaluate(c_in)
+            ctrl.advance(h)
+            c_out = ctrl.evaluate(c_in)
+        if (k + 1) % every == 0:
+            data.append(t1)
+            data.extend(p_out + s_out + c_out)
+    return result

@@ -1,0 +1,308 @@
+"""The co-simulation master: scenario checks, wiring errors, failures, and closed-loop results."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.direct import run_direct
+from orchestrator.master import Master, MasterError, Observer
+from orchestrator.plots import load_results
+from orchestrator.recorder import MemoryRecorder
+from orchestrator.run import run_scenario
+from orchestrator.scenario import (
+    ScenarioError,
+    WiringError,
+    load_scenario,
+    parse_scenario,
+    resolve_scenario_path,
+)
+from orchestrator.system import MissingFmuError, free_system, load_system
+
+PAPER = resolve_scenario_path("paper")
+PAPER_TEXT = PAPER.read_text()
+
+
+def write(tmp_path: Path, text: str, name: str = "case.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def variant(tmp_path: Path, old: str, new: str) -> Path:
+    assert old in PAPER_TEXT, old
+    return write(tmp_path, PAPER_TEXT.replace(old, new, 1))
+
+
+def line_of(path: Path, fragment: str) -> int:
+    return next(i for i, ln in enumerate(path.read_text().splitlines(), 1) if fragment in ln)
+
+
+# -- scenario file errors (no FMU needed) ----------------------------------------------------
+@pytest.mark.parametrize("old,new,fragment", [
+    ("step = 0.01 ", "step = 0.0 ", "step = 0.0 s must be positive"),
+    ("step = 0.01 ", "step = -0.01 ", "step = -0.01 s must be positive"),
+    ("stop = 600.0 ", "stop = -5.0 ", "stop = -5.0 s must be after start = 0.0 s"),
+    ("scheme = \"gs\"", "scheme = \"euler\"", "scheme = 'euler'; expected one of gs, jacobi"),
+    ("start = 0.0 ", "stepp = 0.01 ", "unknown key 'stepp' in [simulation]"),
+    ("record_interval = 0.1", "record_interval = 0.015",
+     "record_interval = 0.015 s must be a positive whole multiple of step"),
+    ("fmu = \"AuvPlant\"", "fmu = \"AuvPlant\"\nrate = 0", "instances.plant.rate = 0 must be"),
+    ("fmu = \"AuvPlant\"", "fmu = \"AuvPlant\"\ncolour = 1",
+     "unknown key 'colour' in [instances.plant]"),
+])
+def test_bad_scenario_values_name_file_line_and_key(tmp_path, old, new, fragment):
+    path = variant(tmp_path, old, new)
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path)
+    msg = str(err.value)
+    assert fragment in msg
+    key = new.split("\n")[-1].split("=")[0].strip()
+    assert msg.startswith(f"{path}:{line_of(path, key)}:"), msg
+
+
+def test_unknown_instance_in_connection(tmp_path):
+    path = variant(tmp_path, '"plant.eta -> target.eta"', '"plnt.eta -> target.eta"')
+    with pytest.raises(WiringError) as err:
+        load_scenario(path)
+    assert str(err.value).startswith(f"{path}:{line_of(path, 'plnt.eta')}:")
+    assert "unknown instance 'plnt'" in str(err.value)
+
+
+def test_malformed_connection_and_double_driver(tmp_path):
+    path = variant(tmp_path, '"plant.eta -> target.eta"', '"plant.eta => target.eta"')
+    with pytest.raises(ScenarioError, match="is not of the form"):
+        load_scenario(path)
+    path = variant(tmp_path, '"plant.eta -> target.eta"', '"plant.xi -> target.xi"')
+    with pytest.raises(WiringError, match="input target.xi is driven twice"):
+        load_scenario(path)
+
+
+def test_invalid_toml_and_missing_file(tmp_path):
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario(write(tmp_path, "[simulation\nstop = 1"))
+    with pytest.raises(ScenarioError, match="cannot read the scenario file"):
+        load_scenario(tmp_path / "nope.toml")
+
+
+def test_not_a_whole_number_of_steps():
+    with pytest.raises(ScenarioError, match="not a whole number of steps"):
+        parse_scenario({"simulation": {"stop": 1.005, "step": 0.01},
+                        "instances": {"a": {"fmu": "AuvPlant"}}})
+
+
+# -- wiring errors against the FMUs' modelDescriptions ---------------------------------------
+@pytest.mark.fmu
+@pytest.mark.parametrize("old,new,cls,fragment", [
+    ('"plant.eta -> target.eta"', '"plant.etta -> target.eta"', WiringError,
+     "instance 'plant' (AuvPlant.fmu) has no variable 'etta' (did you mean 'eta'"),
+    ('"plant.eta -> target.eta"', '"controller.delta -> target.eta"', WiringError,
+     "the source controller.delta is a input, expected an output"),
+    ('"plant.eta -> target.eta"', '"plant.eta -> target.delta"', WiringError,
+     "the destination target.delta is a output, expected an input"),
+    ('"controller.tau_r -> plant.tau_r"', '"controller.guard -> plant.tau_r"', WiringError,
+     "type mismatch, controller.guard is Integer but plant.tau_r is Real"),
+    ("V_c_eta = 0.0", "V_c_etaa = 0.0", ScenarioError,
+     "parameter instances.plant.parameters.V_c_etaa: instance 'plant' (AuvPlant.fmu) has no "
+     "variable 'V_c_etaa'"),
+    ("p_u = 9", "p_u = 9.5", ScenarioError,
+     "instances.controller.parameters.p_u = 9.5: expected a Integer value"),
+    ("V_c_eta = 0.0", "xi = 1.0", ScenarioError, "'xi' is a output, not a parameter"),
+])
+def test_wiring_errors_are_caught_before_the_run(built_fmus, tmp_path, old, new, cls, fragment):
+    path = variant(tmp_path, old, new)
+    fmu_dir = built_fmus["AuvPlant"].parent
+    with pytest.raises(cls) as err:
+        load_system(load_scenario(path), fmu_dir, instantiate=False)
+    msg = str(err.value)
+    assert fragment in msg, msg
+    assert msg.startswith(f"{path}:{line_of(path, new)}:"), msg
+
+
+@pytest.mark.fmu
+def test_missing_fmu_is_named(built_fmus, tmp_path):
+    path = variant(tmp_path, 'fmu = "TargetSensor"', 'fmu = "TargetSensr"')
+    with pytest.raises(MissingFmuError) as err:
+        load_system(load_scenario(path), built_fmus["AuvPlant"].parent, instantiate=False)
+    assert "instance 'target': FMU file" in str(err.value)
+    assert "TargetSensr.fmu does not exist" in str(err.value)
+    assert str(err.value).startswith(f"{path}:{line_of(path, '[instances.target]')}:")
+
+
+# -- failures during a run --------------------------------------------------------------------
+@pytest.mark.fmu
+def test_fmu_error_mid_run_leaves_readable_partial_results(built_fmus, tmp_path):
+    # an unstable plant (positive linear surge damping) overflows after some steps
+    path = variant(tmp_path, "V_c_eta = 0.0", "X_u = 1.0e7")
+    sc = load_scenario(path, {"stop": 20.0, "record_interval": 0.01})
+    out = tmp_path / "out"
+    with pytest.raises(MasterError) as err:
+        run_scenario(sc, out, built_fmus["AuvPlant"].parent, progress=False)
+    e = err.value
+    assert e.instance == "plant" and e.call == "fmi2DoStep" and 0.0 < e.time < 20.0
+    assert "non-finite" in e.fmu_message
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed"
+    assert summary["failure"]["instance"] == "plant"
+    assert "fmi2DoStep" in summary["error"]
+    assert not (out / "results.csv").exists() and not (out / "results.csv.part").exists()
+    r = load_results(out)  # results.partial.csv
+    assert len(r["time"]) >= 2 and np.all(np.diff(r["time"]) > 0)
+    assert r["time"][-1] <= e.time + 1e-9
+    assert np.all(np.isfinite(r["plant.xi"]))
+
+
+@pytest.mark.fmu
+def test_interrupted_run_keeps_partial_results(built_fmus, tmp_path):
+    class Interrupt(Observer):
+        def observe(self, k, t, master):
+            if k == 150:
+                raise KeyboardInterrupt
+
+    sc = load_scenario("paper", {"stop": 5.0})
+    system = load_system(sc, built_fmus["AuvPlant"].parent)
+    from orchestrator.recorder import CsvRecorder
+    rec = CsvRecorder(tmp_path, every=1, flush_rows=40)
+    with pytest.raises(KeyboardInterrupt):
+        Master(system, [rec, Interrupt()]).run()
+    free_system(system)
+    r = load_results(tmp_path)
+    assert (tmp_path / "results.partial.csv").exists()
+    assert len(r["time"]) == 151 and abs(r["time"][-1] - 1.5) < 1e-12
+
+
+@pytest.mark.fmu
+def test_parameter_error_stops_the_run_at_initialization(built_fmus, tmp_path):
+    path = variant(tmp_path, "p_u = 9", "p_u = 8")
+    sc = load_scenario(path, {"stop": 1.0})
+    with pytest.raises(MasterError) as err:
+        run_scenario(sc, tmp_path / "out", built_fmus["AuvPlant"].parent, progress=False)
+    assert err.value.instance == "controller"
+    assert "p_u = 8 must be a positive odd integer" in err.value.fmu_message
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["status"] == "failed"
+
+
+# -- semantics --------------------------------------------------------------------------------
+def fmu_run(built_fmus, sc):
+    system = load_system(sc, built_fmus["AuvPlant"].parent)
+    rec = MemoryRecorder(every=sc.record_every)
+    try:
+        Master(system, [rec]).run()
+    finally:
+        free_system(system)
+    return rec
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("scheme", ["gs", "jacobi"])
+def test_fmu_cosimulation_equals_direct_loop(built_fmus, scheme):
+    """Same components, same order, same step: the two routes agree to round-off.
+
+    Measured: max |difference| 4e-11 (relative 5e-12) over 30 s. The only source is that
+    the sensor FMU's time is current_time + step_size while the direct loop counts
+    t0 + (k+1) h, an ulp apart; the closed loop carries that. Tolerance 1e-9 relative.
+    """
+    sc = load_scenario("paper", {"stop": 30.0, "scheme": scheme})
+    rec = fmu_run(built_fmus, sc)
+    direct = run_direct(sc)
+    assert rec.columns == direct.columns
+    a = np.array(rec.data).reshape(-1, len(rec.columns))
+    b = np.array(direct.data).reshape(-1, len(direct.columns))
+    assert a.shape == b.shape == (301, len(rec.columns))
+    rel = np.abs(a - b) / np.maximum(1.0, np.abs(b))
+    assert rel.max() < 1e-9, rec.columns[int(np.argmax(rel.max(axis=0)))]
+
+
+@pytest.mark.fmu
+def test_initial_outputs_are_propagated_and_times_are_counted(built_fmus):
+    sc = load_scenario("paper", {"stop": 1.0, "record_interval": 0.01})
+    rec = fmu_run(built_fmus, sc)
+    assert abs(rec.column("target.delta")[0] - math.sqrt(75.0)) < 1e-12
+    assert rec.column("controller.tau_u")[0] != 0.0       # computed from the t0 measurements
+    assert rec.column("plant.tau_u_act")[1] == rec.column("controller.tau_u")[0]
+    times = rec.column("time")
+    assert times == [0.0 + k * 0.01 for k in range(101)]  # t = t0 + k h, exactly
+
+
+@pytest.mark.fmu
+def test_rate_multiple_steps_the_controller_every_second_step(built_fmus, tmp_path):
+    path = variant(tmp_path, 'fmu = "AntsmcController"', 'fmu = "AntsmcController"\nrate = 2')
+    sc = load_scenario(path, {"stop": 1.0, "record_interval": 0.01})
+    rec = fmu_run(built_fmus, sc)
+    tau = rec.column("controller.tau_u")
+    # held between its steps: equal values in pairs after the first point
+    assert all(tau[2 * i + 1] == tau[2 * i + 2] for i in range(40))
+    assert tau[1] != tau[3]
+
+
+# -- the paper's claims (closed loop) ---------------------------------------------------------
+@pytest.mark.fmu
+@pytest.mark.closed_loop
+def test_paper_case_reproduces_the_claims(built_fmus, tmp_path):
+    """auv-cosim run on the paper's case: after 60 s |delta - delta_0| <= 0.05 m and
+    |alpha|, |beta| <= 0.01 rad for the rest of the run; thrust large at first and of the order
+    of 10 N afterwards; all figures written."""
+    sc = load_scenario("paper")
+    result = run_scenario(sc, tmp_path, built_fmus["AuvPlant"].parent, progress=False)
+    m = result.summary["metrics"]
+    after = m["max_after_60s"]
+    assert after["delta_minus_delta0"] <= 0.05
+    assert after["alpha"] <= 0.01 and after["beta"] <= 0.01
+    assert m["settling_time"] is not None and m["settling_time"] <= 60.0
+    tau_u = m["controls"]["tau_u"]
+    assert tau_u["max_abs"] > 100.0                       # large at first
+    assert 1.0 <= tau_u["mean_abs_after_60s"] <= 30.0     # "of the order of 10 N"
+    figs = sorted(p.name for p in (tmp_path / "figures").glob("*.png"))
+    assert figs == sorted(["fig5_trajectories.png", "fig6_velocities.png",
+                           "fig7_tracking_errors.png", "fig8_control_efforts.png",
+                           "fig9_nn_estimates.png", "fig10_adaptive_gains.png"])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["real_time_factor"] > 0
+    r = load_results(tmp_path)
+    assert len(r["time"]) == 6001 and r["time"][-1] == 600.0
+
+
+def _direct_metrics(sc):
+    from orchestrator.recorder import tracking_metrics
+
+    res = run_direct(sc)
+    t = res.column("time")
+    d0 = sc.instances["controller"].parameters["delta_0"]
+    errors = [[x - d0 for x in res.column("target.delta_true")],
+              res.column("target.alpha_true"), res.column("target.beta_true")]
+    taus = [res.column(f"controller.tau_{c}") for c in "uqr"]
+    return tracking_metrics(t, errors, taus, (0.05, 0.01, 0.01), 60.0)
+
+
+@pytest.mark.closed_loop
+def test_jacobi_also_converges_on_the_paper_case():
+    m = _direct_metrics(load_scenario("paper", {"scheme": "jacobi", "record_interval": 0.01}))
+    assert m["max_after_60s"]["delta_minus_delta0"] <= 0.05
+    assert m["max_after_60s"]["alpha"] <= 0.01 and m["max_after_60s"]["beta"] <= 0.01
+
+
+@pytest.mark.closed_loop
+def test_halving_the_step_changes_the_metrics_little():
+    """h = 0.01 s vs 0.005 s (Gauss-Seidel, every point recorded), paper's case, 600 s.
+
+    Measured changes: IAE 0.05 % / 1.2 % / 1.4 % (delta, alpha, beta), control energy
+    < 0.5 %, settling time 0.12 s, max |delta - delta_0| after 60 s 0.7 mm, max |alpha|,
+    |beta| after 60 s 2.3e-3 / 4.9e-3 rad. The last two are the peaks of the manoeuvre at
+    t ~ 314 s (the vehicle turns round when its motion through the water has become
+    backwards), which is sensitive to h; see README "Results". Tolerances: IAE and energy 5 %,
+    settling time 0.5 s, peak range error 0.005 m, peak bearing errors 0.01 rad (the claim's
+    band).
+    """
+    a = _direct_metrics(load_scenario("paper", {"record_interval": 0.01}))
+    b = _direct_metrics(load_scenario("paper", {"step": 0.005, "record_interval": 0.01}))
+    for key, tol in (("delta_minus_delta0", 0.005), ("alpha", 0.01), ("beta", 0.01)):
+        assert abs(a["max_after_60s"][key] - b["max_after_60s"][key]) < tol, key
+        assert abs(a["iae"][key] - b["iae"][key]) < 0.05 * abs(b["iae"][key]), key
+    assert abs(a["settling_time"] - b["settling_time"]) < 0.5
+    for c in ("tau_u", "tau_q", "tau_r"):
+        ea, eb = a["controls"][c]["energy"], b["controls"][c]["energy"]
+        assert abs(ea - eb) < 0.05 * eb, c
