@@ -204,7 +204,8 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
     if not step > 0.0:
         raise ScenarioError(f"{at_sim('step')}: step = {step!r} s must be positive")
     if not stop > start:
-        raise ScenarioError(f"{at_sim('stop')}: stop = {stop!r} s must be after start = {start!r} s")
+        raise ScenarioError(f"{at_sim('stop')}: stop = {stop!r} s must be after "
+                            f"start = {start!r} s")
     n = (stop - start) / step
     if abs(n - round(n)) > 1e-9 * max(1.0, n):
         raise ScenarioError(f"{at_sim('stop')}: stop - start = {stop - start!r} s is not a whole "
@@ -270,8 +271,8 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
         ri = _number(sim["record_interval"], at_sim("record_interval"), "record_interval")
         ratio = ri / step
         if ri <= 0.0 or abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
-            raise ScenarioError(f"{at_sim('record_interval')}: record_interval = {ri!r} s must be a "
-                                f"positive whole multiple of step = {step!r} s")
+            raise ScenarioError(f"{at_sim('record_interval')}: record_interval = {ri!r} s must "
+                                f"be a positive whole multiple of step = {step!r} s")
         record_every = int(round(ratio))
     order = sim.get("order")
     if order is not None:
