@@ -75,9 +75,12 @@ def _print_metrics(summary: dict) -> None:
             return "-" if x is None else f"{x:.3e}"
         print(f"{label:24s} {fmt(m['max_after_settling'][key]):>20s} "
               f"{fmt(m[after][key]):>20s} {m['iae'][key]:12.4g}")
-    print(f"{'control':8s} {'max |.|':>12s} {'RMS':>12s} {'energy':>12s}")
+    mean_key = next(k for k in next(iter(m["controls"].values())) if k.startswith("mean_abs"))
+    print(f"{'control':8s} {'max |.|':>12s} {'RMS':>12s} {'energy':>12s} "
+          f"{mean_key.replace('_', ' '):>22s}")
     for name, c in m["controls"].items():
-        print(f"{name:8s} {c['max_abs']:12.4g} {c['rms']:12.4g} {c['energy']:12.4g}")
+        print(f"{name:8s} {c['max_abs']:12.4g} {c['rms']:12.4g} {c['energy']:12.4g} "
+              f"{c[mean_key]:22.4g}")
 
 
 def _cmd_run(args: argparse.Namespace) -> int:

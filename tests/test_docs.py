@@ -22,5 +22,5 @@ def test_readme_commands_exist():
     ci = (ROOT / ".ci" / "run").read_text()
     assert ".venv/bin/python -m pytest" in ci
     sub = make_parser()._subparsers._group_actions[0].choices
-    for cmd in ("build", "validate"):
+    for cmd in ("build", "validate", "run", "plot"):
         assert f"auv-cosim {cmd}" in text and cmd in sub
