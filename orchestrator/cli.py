@@ -3,7 +3,8 @@
 Sub-commands: ``build [--out DIR]`` builds the three FMUs (default ``build/fmus/``);
 ``validate [DIR]`` prints the fmpy validation of each FMU and exits non-zero on any problem;
 ``run [SCENARIO]`` runs a scenario (default: the paper's case) and writes results, summary and
-figures; ``plot DIR`` redraws the figures of a results folder.
+figures; ``export [SCENARIO] --format ssp|osp`` writes it for libcosim and other tools;
+``plot DIR`` redraws the figures of a results folder.
 """
 
 from __future__ import annotations
@@ -117,6 +118,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from orchestrator.export import ExportError, export
+    from orchestrator.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario, {"scheme": args.scheme, "step": args.step,
+                                                 "stop": args.stop})
+        fmu_dir = Path(args.fmu_dir)
+        if not args.no_build:
+            _ensure_fmus(fmu_dir)
+        default = Path("build") / "export" / (f"{scenario.name}.ssp" if args.format == "ssp"
+                                              else f"{scenario.name}_osp")
+        path = export(scenario, args.format, Path(args.out) if args.out else default, fmu_dir,
+                      force=args.force)
+    except (ExportError, ScenarioError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {path}")
+    return 0
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from orchestrator.plots import ResultsError, plot_results
 
@@ -155,6 +177,19 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
+    p = sub.add_parser("export", help="write a scenario as SSP or OSP (libcosim, OMSimulator)")
+    p.add_argument("scenario", nargs="?", default="paper",
+                   help="scenario file, or the name of a bundled one (default: paper)")
+    p.add_argument("--format", choices=["ssp", "osp"], required=True, help="target format")
+    p.add_argument("--out", help="the .ssp file or the OSP folder (default build/export/...)")
+    p.add_argument("--scheme", choices=["gs", "jacobi"],
+                   help="coupling scheme (both formats carry only jacobi)")
+    p.add_argument("--step", type=float, help="communication step [s]")
+    p.add_argument("--stop", type=float, help="stop time [s]")
+    p.add_argument("--fmu-dir", default="build/fmus", help="folder of the built FMUs")
+    p.add_argument("--no-build", action="store_true", help="do not (re)build stale FMUs")
+    p.add_argument("--force", action="store_true", help="overwrite an existing target")
+    p.set_defaults(func=_cmd_export)
     p = sub.add_parser("plot", help="redraw the figures of a results folder")
     p.add_argument("dir", help="results folder (with results.csv)")
     p.set_defaults(func=_cmd_plot)

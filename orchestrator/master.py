@@ -26,7 +26,9 @@ Jacobi (``scheme = "jacobi"``)
 
 Rates
     An instance with ``rate = n`` steps only when k is a multiple of n, with step n h (like
-    libcosim's decimation factor); between its steps its outputs are held.
+    libcosim's decimation factor). Its outputs become visible at the end of its step, at
+    t_{k+n} (the time they belong to), and are held in between; this is also libcosim's
+    behaviour.
 
 Errors
     A failing FMI call raises :class:`MasterError` naming the instance, the FMI function, the
@@ -225,21 +227,23 @@ class Master:
         """One macro step from t_k to t_{k+1}."""
         k, h = self.k, self.h
         t = self.t0 + k * h
+        t1 = self.t0 + (k + 1) * h
         if self.scheme == "gs":
             for inst in self.order:
                 if k % inst.rate == 0:
                     self.transfer(inst, t)
                     self._do_step(inst, t, inst.rate * h)
-                    self.read(inst, self.t0 + (k + 1) * h)
+                if (k + 1) % inst.rate == 0:
+                    self.read(inst, t1)
         else:
             active = [inst for inst in self.order if k % inst.rate == 0]
             for inst in active:
                 self.transfer(inst, t)
             for inst in active:
                 self._do_step(inst, t, inst.rate * h)
-            t1 = self.t0 + (k + 1) * h
             for inst in self.order:
-                self.read(inst, t1)
+                if (k + 1) % inst.rate == 0:
+                    self.read(inst, t1)
         self.k = k + 1
 
     def row(self) -> List[float]:

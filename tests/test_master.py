@@ -234,9 +234,10 @@ def test_rate_multiple_steps_the_controller_every_second_step(built_fmus, tmp_pa
     sc = load_scenario(path, {"stop": 1.0, "record_interval": 0.01})
     rec = fmu_run(built_fmus, sc)
     tau = rec.column("controller.tau_u")
-    # held between its steps: equal values in pairs after the first point
-    assert all(tau[2 * i + 1] == tau[2 * i + 2] for i in range(40))
-    assert tau[1] != tau[3]
+    # its output appears at the end of each of its 0.02 s steps (points 2, 4, ...) and is held
+    # at the odd points in between
+    assert all(tau[2 * i + 1] == tau[2 * i] for i in range(50))
+    assert tau[0] != tau[2] != tau[4]
 
 
 # -- the paper's claims (closed loop) ---------------------------------------------------------

@@ -1,0 +1,273 @@
+"""Export a scenario as an SSP package or a DNV OSP system structure (for libcosim and others).
+
+* **SSP** (``--format ssp``): ``<name>.ssp``, a zip with ``SystemStructure.ssd``, the FMUs under
+  ``resources/`` and one ``resources/<instance>.ssv`` parameter set per instance (bound with
+  ``ssd:ParameterBinding source=...``). Every connection end is a declared ``ssd:Connector``
+  (libcosim requires it); the fixed base step is the OSP annotation
+  ``osp:FixedStepAlgorithm baseStepSize`` of ``ssd:DefaultExperiment`` and a rate multiple the
+  component annotation ``osp:StepSizeHint``. The element prefixes are exactly ``ssd:``, ``ssc:``,
+  ``ssv:`` and ``osp:`` (libcosim's reader matches the literal prefixes).
+* **OSP** (``--format osp``): a folder with ``OspSystemStructure.xml`` and the FMUs; parameters
+  are ``InitialValues``, a rate multiple is the simulator's ``stepSize``.
+
+Both formats describe libcosim's fixed-step algorithm, which steps all simulators and then
+transfers the values: the Jacobi scheme. A Gauss-Seidel scenario (or one with an explicit
+stepping order) cannot be expressed in them; exporting it is an error (say ``--scheme jacobi``
+to export the Jacobi version), never a silently different system.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any, Dict
+
+from lxml import etree
+
+from orchestrator.scenario import Scenario, ScenarioError
+from orchestrator.system import Instance, load_system
+
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+}
+OSP_NS = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
+OSP_ANNOTATION = "com.opensimulationplatform"
+FORMATS = ("ssp", "osp")
+
+
+class ExportError(ValueError):
+    """The scenario cannot be written in the requested format, or the target exists."""
+
+
+def _q(prefix: str, tag: str) -> str:
+    return f"{{{NS[prefix]}}}{tag}"
+
+
+def _value_text(type_: str, value: Any) -> str:
+    if type_ == "Boolean":
+        return "true" if value else "false"
+    if type_ == "Real":
+        return repr(float(value))
+    if type_ == "Integer":
+        return str(int(value))
+    return str(value)
+
+
+def check_expressible(scenario: Scenario, fmt: str) -> None:
+    """Raise :class:`ExportError` if ``scenario`` cannot be written as ``fmt`` unchanged."""
+    if fmt not in FORMATS:
+        raise ExportError(f"unknown export format {fmt!r}; expected one of {', '.join(FORMATS)}")
+    if scenario.scheme != "jacobi":
+        raise ExportError(
+            f"{scenario.where('scheme')}: scenario {scenario.name!r} uses the Gauss-Seidel "
+            f"scheme, which {fmt.upper()} cannot express: libcosim's fixed-step algorithm steps "
+            "all simulators, then transfers (Jacobi). Export with --scheme jacobi to write the "
+            "Jacobi version of the system.")
+    if scenario.order:
+        raise ExportError(f"{scenario.where('order')}: a stepping order has no meaning in "
+                          f"{fmt.upper()} (all simulators step in parallel)")
+
+
+def _prepare_out(out: Path, force: bool) -> None:
+    if out.exists():
+        if not force:
+            raise ExportError(f"{out} exists; use --force to overwrite it")
+        if out.is_dir():
+            shutil.rmtree(out)
+        else:
+            out.unlink()
+
+
+def _fmu_names(instances: Dict[str, Instance]) -> Dict[str, str]:
+    """File name of each instance's FMU inside the export (one copy per distinct FMU)."""
+    names: Dict[str, str] = {}
+    used: Dict[str, Path] = {}
+    for name, inst in instances.items():
+        fname = inst.fmu_path.name
+        if fname in used and used[fname].resolve() != inst.fmu_path.resolve():
+            fname = f"{name}_{fname}"
+        used[fname] = inst.fmu_path
+        names[name] = fname
+    return names
+
+
+def ssd_document(scenario: Scenario, instances: Dict[str, Instance],
+                 fmu_files: Dict[str, str]) -> bytes:
+    """The SystemStructure.ssd of the scenario."""
+    root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap=NS,
+                         name=scenario.name, version="1.0")
+    system = etree.SubElement(root, _q("ssd", "System"), name=scenario.name,
+                              description=f"exported from {scenario.path or scenario.name}")
+    elements = etree.SubElement(system, _q("ssd", "Elements"))
+    for name, inst in instances.items():
+        comp = etree.SubElement(elements, _q("ssd", "Component"), name=name,
+                                source=f"resources/{fmu_files[name]}",
+                                type="application/x-fmu-sharedlibrary")
+        connectors = etree.SubElement(comp, _q("ssd", "Connectors"))
+        params = scenario.instances[name].parameters
+        for v in inst.model_description.modelVariables:
+            if v.causality in ("input", "output") or (v.causality == "parameter"
+                                                      and v.name in params):
+                con = etree.SubElement(connectors, _q("ssd", "Connector"), name=v.name,
+                                       kind=v.causality)
+                attrs = {"unit": v.unit} if (v.type == "Real" and v.unit) else {}
+                etree.SubElement(con, _q("ssc", v.type), **attrs)
+        if params:
+            bindings = etree.SubElement(comp, _q("ssd", "ParameterBindings"))
+            etree.SubElement(bindings, _q("ssd", "ParameterBinding"),
+                             source=f"resources/{name}.ssv")
+        rate = scenario.instances[name].rate
+        if rate != 1:
+            ann = etree.SubElement(etree.SubElement(comp, _q("ssd", "Annotations")),
+                                   _q("ssc", "Annotation"), type=OSP_ANNOTATION)
+            etree.SubElement(ann, _q("osp", "StepSizeHint"), value=repr(rate * scenario.step))
+    connections = etree.SubElement(system, _q("ssd", "Connections"))
+    for c in scenario.connections:
+        etree.SubElement(connections, _q("ssd", "Connection"), startElement=c.src,
+                         startConnector=c.src_var, endElement=c.dst, endConnector=c.dst_var)
+    de = etree.SubElement(root, _q("ssd", "DefaultExperiment"), startTime=repr(scenario.start),
+                          stopTime=repr(scenario.stop))
+    ann = etree.SubElement(etree.SubElement(de, _q("ssd", "Annotations")),
+                           _q("ssc", "Annotation"), type=OSP_ANNOTATION)
+    alg = etree.SubElement(ann, _q("osp", "Algorithm"))
+    etree.SubElement(alg, _q("osp", "FixedStepAlgorithm"), baseStepSize=repr(scenario.step))
+    return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
+
+
+def ssv_document(name: str, inst: Instance, params: Dict[str, Any]) -> bytes:
+    """A parameter set (.ssv) with the scenario's values for one instance."""
+    root = etree.Element(_q("ssv", "ParameterSet"), nsmap={"ssv": NS["ssv"], "ssc": NS["ssc"]},
+                         version="1.0", name=name)
+    plist = etree.SubElement(root, _q("ssv", "Parameters"))
+    variables = inst.variables
+    for pname, value in params.items():
+        v = variables[pname]
+        p = etree.SubElement(plist, _q("ssv", "Parameter"), name=pname)
+        attrs = {"value": _value_text(v.type, value)}
+        if v.type == "Real" and v.unit:
+            attrs["unit"] = v.unit
+        etree.SubElement(p, _q("ssv", v.type), **attrs)
+    return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
+
+
+def osp_document(scenario: Scenario, instances: Dict[str, Instance],
+                 fmu_files: Dict[str, str]) -> bytes:
+    """OspSystemStructure.xml of the scenario."""
+    root = etree.Element(f"{{{OSP_NS}}}OspSystemStructure", nsmap={None: OSP_NS},
+                         version="0.1")
+
+    def sub(parent: Any, tag: str, **attrs: str) -> Any:
+        return etree.SubElement(parent, f"{{{OSP_NS}}}{tag}", **attrs)
+
+    sub(root, "StartTime").text = repr(scenario.start)
+    sub(root, "BaseStepSize").text = repr(scenario.step)
+    sub(root, "Algorithm").text = "fixedStep"
+    sims = sub(root, "Simulators")
+    for name, inst in instances.items():
+        spec = scenario.instances[name]
+        sim = sub(sims, "Simulator", name=name, source=fmu_files[name],
+                  stepSize=repr(spec.rate * scenario.step))
+        if spec.parameters:
+            ivs = sub(sim, "InitialValues")
+            variables = inst.variables
+            for pname, value in spec.parameters.items():
+                v = variables[pname]
+                iv = sub(ivs, "InitialValue", variable=pname)
+                sub(iv, v.type, value=_value_text(v.type, value))
+    conns = sub(root, "Connections")
+    for c in scenario.connections:
+        vc = sub(conns, "VariableConnection")
+        sub(vc, "Variable", simulator=c.src, name=c.src_var)
+        sub(vc, "Variable", simulator=c.dst, name=c.dst_var)
+    return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
+
+
+def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool = False
+           ) -> Path:
+    """Write ``scenario`` as ``fmt`` to ``out`` and return the written path.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Checked scenario (its wiring is checked again against the FMUs).
+    fmt : str
+        ``"ssp"`` (``out`` is the ``.ssp`` file; a folder gets ``<name>.ssp`` inside) or
+        ``"osp"`` (``out`` is the folder).
+    out : Path
+        Target; an existing target is an error unless ``force``.
+    fmu_dir : Path
+        Folder of the built FMUs.
+
+    Raises
+    ------
+    ExportError
+        If the scenario cannot be expressed in ``fmt`` or the target exists.
+    """
+    check_expressible(scenario, fmt)
+    system = load_system(scenario, fmu_dir, instantiate=False)
+    instances = system.instances
+    files = _fmu_names(instances)
+    out = Path(out)
+    if fmt == "ssp":
+        if out.suffix != ".ssp":
+            out = out / f"{scenario.name}.ssp"
+        _prepare_out(out, force)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(out.name + ".tmp")
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("SystemStructure.ssd", ssd_document(scenario, instances, files))
+            for name, inst in instances.items():
+                params = scenario.instances[name].parameters
+                if params:
+                    zf.writestr(f"resources/{name}.ssv", ssv_document(name, inst, params))
+            for fname in sorted(set(files.values())):
+                src = next(instances[n].fmu_path for n, f in files.items() if f == fname)
+                zf.write(src, f"resources/{fname}")
+        tmp.replace(out)
+        return out
+    _prepare_out(out, force)
+    with tempfile.TemporaryDirectory(dir=out.parent if out.parent.exists() else None) as tmpd:
+        stage = Path(tmpd) / "stage"
+        stage.mkdir()
+        (stage / "OspSystemStructure.xml").write_bytes(osp_document(scenario, instances, files))
+        for name, fname in files.items():
+            if not (stage / fname).exists():
+                shutil.copy2(instances[name].fmu_path, stage / fname)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(stage), str(out))
+    return out
+
+
+def read_ssp_parameters(path: Path) -> Dict[str, Dict[str, str]]:
+    """Parameter values of an exported ``.ssp`` as text, by instance (for round-trip checks)."""
+    out: Dict[str, Dict[str, str]] = {}
+    with zipfile.ZipFile(path) as zf:
+        ssd = etree.fromstring(zf.read("SystemStructure.ssd"))
+        for comp in ssd.iter(_q("ssd", "Component")):
+            name = comp.get("name")
+            out[name] = {}
+            for binding in comp.iter(_q("ssd", "ParameterBinding")):
+                ssv = etree.fromstring(zf.read(binding.get("source")))
+                for p in ssv.iter(_q("ssv", "Parameter")):
+                    val = p[0]
+                    out[name][p.get("name")] = val.get("value")
+    return out
+
+
+def scenario_parameter_texts(scenario: Scenario, fmu_dir: Path) -> Dict[str, Dict[str, str]]:
+    """The scenario's parameter values formatted as the export writes them."""
+    system = load_system(scenario, fmu_dir, instantiate=False)
+    out: Dict[str, Dict[str, str]] = {}
+    for name, spec in scenario.instances.items():
+        variables = system.instances[name].variables
+        out[name] = {p: _value_text(variables[p].type, v) for p, v in spec.parameters.items()}
+    return out
+
+
+__all__ = ["ExportError", "FORMATS", "check_expressible", "export", "osp_document",
+           "read_ssp_parameters", "scenario_parameter_texts", "ssd_document", "ssv_document"]
