@@ -26,7 +26,7 @@ from typing import Any, Dict
 
 from lxml import etree
 
-from orchestrator.scenario import Scenario, ScenarioError
+from orchestrator.scenario import Scenario
 from orchestrator.system import Instance, load_system
 
 NS = {
@@ -202,6 +202,8 @@ def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool =
         Target; an existing target is an error unless ``force``.
     fmu_dir : Path
         Folder of the built FMUs.
+    force : bool
+        Replace an existing target.
 
     Raises
     ------

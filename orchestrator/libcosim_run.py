@@ -119,3 +119,31 @@ def run_libcosim(path: Path, stop: float, step: float, variables: Sequence[str],
             result.columns[col] = list(values)
             result.steps = max(result.steps, len(times))
     return result
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m orchestrator.libcosim_run SYSTEM --stop T [--step H]``: run and report."""
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m orchestrator.libcosim_run",
+                                description="Run an exported .ssp or OSP folder in libcosim.")
+    p.add_argument("system", help="the .ssp file or the folder with OspSystemStructure.xml")
+    p.add_argument("--stop", type=float, required=True, help="stop time [s]")
+    p.add_argument("--step", type=float, default=0.01, help="base step [s] (default 0.01)")
+    args = p.parse_args(argv)
+    cols = ["target.delta_true", "target.alpha_true", "target.beta_true", "controller.tau_u"]
+    try:
+        res = run_libcosim(Path(args.system), args.stop, args.step, cols)
+    except LibcosimError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    last = {c: res.columns[c][-1] for c in cols}
+    print(f"libcosim ran {args.system} to {args.stop} s in {res.wall_time:.2f} s "
+          f"({res.steps} samples); at t = {res.times[cols[0]][-1]:.2f} s: "
+          + ", ".join(f"{c} = {v:.6g}" for c, v in last.items()))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

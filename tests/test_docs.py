@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
+
+import pytest
 
 from fmus.readme import BEGIN, END, interface_block
 from orchestrator.cli import make_parser
@@ -24,3 +27,32 @@ def test_readme_commands_exist():
     sub = make_parser()._subparsers._group_actions[0].choices
     for cmd in ("build", "validate", "run", "plot"):
         assert f"auv-cosim {cmd}" in text and cmd in sub
+
+
+def _recipes(path: Path) -> list:
+    text = path.read_text()
+    blocks = []
+    for part in text.split("<!-- recipe -->")[1:]:
+        start = part.index("```bash\n") + len("```bash\n")
+        blocks.append(part[start:part.index("```", start)])
+    return blocks
+
+
+@pytest.mark.fmu
+def test_controller_fmu_recipes_run_as_written():
+    """docs/controller-fmu.md's recipes, run verbatim with bash from the repository root.
+
+    They use `.venv/bin/...` as the README's set-up creates it (CI's .ci/run does).
+    """
+    if not (ROOT / ".venv" / "bin" / "auv-cosim").exists():
+        pytest.fail("the recipes need the README's set-up: .venv with the project installed")
+    blocks = _recipes(ROOT / "docs" / "controller-fmu.md")
+    assert len(blocks) == 3
+    for block in blocks:
+        proc = subprocess.run(["bash", "-euo", "pipefail", "-c", block], cwd=ROOT,
+                              capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, (block, proc.stdout[-2000:], proc.stderr[-2000:])
+    assert (ROOT / "build" / "recipe" / "controller.csv").exists()
+    out = (ROOT / "build" / "recipe" / "controller.csv").read_text().splitlines()
+    assert out[0].startswith('"time","tau_u"') or out[0].startswith("time,tau_u")
+    assert len(out) >= 1001  # 20 s at fmpy's default output interval (0.02 s here)
