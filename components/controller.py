@@ -207,10 +207,10 @@ def ntsm_terms(e: float, mu: float, ratio: float) -> Tuple[float, float, float]:
     ae = abs(e)
     if ae == 0.0:
         return 0.0, 0.0, 0.0
-    sgn = 1.0 if e > 0.0 else -1.0
-    s_term = sgn * ae ** ratio / mu
-    rho = ratio * ae ** (ratio - 1.0) / mu
-    cancel = sgn * mu * ae ** (2.0 - ratio) / ratio
+    a1 = ae ** (ratio - 1.0)              # one power: |e|^(p/q) = a1 |e|, |e|^(2-p/q) = |e| / a1
+    s_term = a1 * e / mu                  # sign(e) |e|^(p/q) / mu
+    rho = ratio * a1 / mu
+    cancel = mu * e / (a1 * ratio)        # sign(e) mu (q/p) |e|^(2 - p/q)
     return s_term, rho, cancel
 
 
@@ -258,8 +258,11 @@ class AntsmcController:
             params = make_controller_params(params)
         self.p = params
         self.channels = [_Channel(params, i, _NN_INPUTS[i]) for i in CHANNELS]
+        self.use_nn = bool(params.nn_enabled)
         self.started = False
         self._last: Optional[Tuple[Any, ...]] = None  # cached pieces of the last evaluation
+        self._laws_key: Optional[Tuple[float, ...]] = None  # inputs of the cached virtual laws
+        self._laws: Tuple[float, float, float, int] = (0.0, 0.0, 0.0, 0)
 
     def evaluate(self, inputs: Sequence[float]) -> Tuple[Any, ...]:
         """Controller outputs at the current instant.
@@ -282,10 +285,14 @@ class AntsmcController:
         """
         check_finite(INPUT_NAMES, inputs, NAME)
         p = self.p
-        delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = inputs
-        u_c, q_c, r_c, guard = virtual_laws(
-            delta, alpha, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
-            p.delta_0, p.k_delta, p.k_beta, p.k_alpha, p.d_min, p.delta_min)
+        key = tuple(inputs)
+        delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
+        if key != self._laws_key:  # (10)-(14) depend on the inputs only
+            self._laws = virtual_laws(
+                delta, alpha, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
+                p.delta_0, p.k_delta, p.k_beta, p.k_alpha, p.d_min, p.delta_min)
+            self._laws_key = key
+        u_c, q_c, r_c, guard = self._laws
         commands = (u_c, q_c, r_c)
         measured = (u, q, r)
         if not self.started:
@@ -294,9 +301,9 @@ class AntsmcController:
         cf_dot = [(xc - ch.x_cf) / ch.kappa for ch, xc in zip(self.channels, commands)]
         nn_inputs = ((u, v, w, q, r, cf_dot[0]), (u, w, q, theta, cf_dot[1]),
                      (u, v, r, cf_dot[2]))
-        use_nn = bool(p.nn_enabled)
+        use_nn = self.use_nn
         taus: List[float] = []
-        per_channel = []
+        per_channel: List[Any] = []
         pieces = []
         for ch, xc, xm, xdot, xin in zip(self.channels, commands, measured, cf_dot, nn_inputs):
             e = xm - ch.x_cf                                        # (21)
@@ -310,10 +317,12 @@ class AntsmcController:
                 sigma, f_hat = None, 0.0
             tau = -ch.M * cancel - ch.lam * th - ch.k * S + f_hat    # (41)
             taus.append(tau)
-            per_channel += [xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat]
+            per_channel += (xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat)
             pieces.append((xc, e, S, th, rho, sigma))
-        self._last = tuple(pieces)
-        return tuple(taus) + tuple(per_channel) + (guard,)
+        self._last = pieces
+        taus += per_channel
+        taus.append(guard)
+        return tuple(taus)
 
     def advance(self, h: float) -> None:
         """Move the state from the current instant to the next one, ``h`` later.

@@ -253,6 +253,7 @@ class PlantModel:
         self.mgh = p.m * p.g * p.GM_L  # restoring moment coefficient [N.m]
         self.relative = int(p.current_model) == 0
         self.limits = (p.tau_u_max, p.tau_q_max, p.tau_r_max)
+        self.limited = any(lim > 0.0 for lim in self.limits)
 
     # -- state <-> outputs ---------------------------------------------------------------
     def initial_state(self) -> List[float]:
@@ -345,7 +346,7 @@ class PlantModel:
             su, sq, sr = self.saturate(tau)
             dtu, dtq, dtr = (su - tu) / p.T_act, (sq - tq) / p.T_act, (sr - tr) / p.T_act
         else:
-            tu, tq, tr = self.saturate(tau)
+            tu, tq, tr = self.saturate(tau) if self.limited else tau
             dtu = dtq = dtr = 0.0
         eu, ev, ew, eq, er = tau_e
         m11, m22, m33, m55, m66 = self.m11, self.m22, self.m33, self.m55, self.m66

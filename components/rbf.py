@@ -53,20 +53,23 @@ class RbfNetwork:
         self.weights: List[float] = [float(w0)] * n_nodes
 
     def activations(self, x: Sequence[float]) -> List[float]:
-        """sigma(x) of (39): one Gaussian per node, each in (0, 1]."""
-        inv_b2 = self.inv_b2
-        out = []
-        for c in self.centres:
-            s = 0.0
-            for xi in x:
-                d = xi - c
-                s += d * d
-            out.append(math.exp(-s * inv_b2))
-        return out
+        """sigma(x) of (39): one Gaussian per node, each in (0, 1].
+
+        The centres lie on the diagonal, c_k (1, ..., 1), so
+        |x - c_k|^2 = sum(x_i^2) - 2 c_k sum(x_i) + n c_k^2: two sums instead of n per node.
+        """
+        s1 = 0.0
+        s2 = 0.0
+        for xi in x:
+            s1 += xi
+            s2 += xi * xi
+        n = len(x)
+        exp, inv_b2 = math.exp, self.inv_b2
+        return [exp(-(s2 - c * (2.0 * s1 - n * c)) * inv_b2) for c in self.centres]
 
     def output(self, sigma: Sequence[float]) -> float:
         """f_hat = W_hat . sigma of (40)."""
-        return sum(w * s for w, s in zip(self.weights, sigma))
+        return sum([w * s for w, s in zip(self.weights, sigma)])
 
     def update(self, sigma: Sequence[float], gain: float, h: float) -> None:
         """W_hat += h * gain * sigma (forward Euler of W_hat_dot = gain * sigma).

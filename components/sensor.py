@@ -171,6 +171,8 @@ class SensorModel:
 
     def __init__(self, params: Any) -> None:
         self.p = params
+        self.noise_free = (params.sigma_delta == params.sigma_alpha == params.sigma_beta
+                           == params.sigma_chi == params.p_dropout == 0.0)
         self._index: Optional[int] = None
         self._point: Optional[int] = None
         self._noise = (0.0,) * 6
@@ -215,7 +217,8 @@ class SensorModel:
         if index != self._index:
             self._index = index
             self._point = point
-            self._noise, uniform = self.draws(index)
+            # noise-free: skip the generator (its draws would be multiplied by 0 anyway)
+            self._noise, uniform = ((0.0,) * 6, 1.0) if self.noise_free else self.draws(index)
             self._dropped = uniform < p.p_dropout and self._held is not None
             self._held_prev = self._held
         elif point != self._point:

@@ -211,6 +211,11 @@ def validate_params(variables: Iterable[Variable], params: Any, where: str = "",
 
 def check_finite(names: Sequence[str], values: Sequence[float], where: str = "") -> None:
     """Raise :class:`InputError` naming the first non-finite value."""
+    try:
+        if math.isfinite(math.fsum(values)):
+            return  # fast path: a NaN or inf anywhere makes the exact sum non-finite
+    except OverflowError:
+        pass  # finite values whose sum overflows: look at each one
     for name, value in zip(names, values):
         if not math.isfinite(value):
             prefix = f"{where}: " if where else ""

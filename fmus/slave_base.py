@@ -67,6 +67,7 @@ class ComponentSlave(Fmi2Slave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._values: Dict[str, Any] = {}
+        self._decl: Dict[int, Variable] = {}  # value reference -> declaration
         self._fixed: set = set()
         self._input_names = [v.name for v in self.INPUTS]
         self._model: Any = None
@@ -88,6 +89,13 @@ class ComponentSlave(Fmi2Slave):
             variability = (Fmi2Variability.continuous if v.type == "Real"
                            else Fmi2Variability.discrete)
             self._register_output(v, index, variability)
+        # fast paths of fmi2GetReal / fmi2SetReal (the hot path of a co-simulation)
+        self._real_out_index = {vr: self.OUTPUTS.index(self._decl[vr]) for vr in self.vars
+                                if self._decl[vr].causality == "output"
+                                and self._decl[vr].type == "Real"}
+        self._real_in_name = {vr: self._decl[vr].name for vr in self.vars
+                              if self._decl[vr].causality == "input"
+                              and self._decl[vr].type == "Real"}
 
     # -- registration ----------------------------------------------------------------------
     def _register(self, v: Variable, causality: Any, variability: Any, initial: Any) -> None:
@@ -105,6 +113,7 @@ class ComponentSlave(Fmi2Slave):
         self.register_variable(_CLASSES[v.type](
             name, causality=causality, variability=variability, initial=initial,
             description=v.description, start=v.start, getter=getter, setter=setter))
+        self._decl[len(self.vars) - 1] = v
 
     def _register_output(self, v: Variable, index: int, variability: Any) -> None:
         def getter(index: int = index) -> Any:
@@ -113,6 +122,7 @@ class ComponentSlave(Fmi2Slave):
         self.register_variable(_CLASSES[v.type](
             v.name, causality=Fmi2Causality.output, variability=variability,
             initial=Fmi2Initial.calculated, description=v.description, getter=getter))
+        self._decl[len(self.vars) - 1] = v
 
     def _set(self, name: str, value: Any) -> None:
         if name in self._fixed:
@@ -140,7 +150,13 @@ class ComponentSlave(Fmi2Slave):
     # -- helpers for the hooks -------------------------------------------------------------
     def inputs(self) -> List[float]:
         """Current input values in the order of INPUTS, checked to be finite."""
-        values = [self._values[n] for n in self._input_names]
+        store = self._values
+        values = [store[n] for n in self._input_names]
+        try:
+            if math.isfinite(math.fsum(values)):  # NaN or inf anywhere: the sum is not finite
+                return values
+        except (OverflowError, TypeError):
+            pass
         for name, value in zip(self._input_names, values):
             if isinstance(value, float) and not math.isfinite(value):
                 raise InputError(f"{self.COMPONENT} (instance {self.instance_name}): input "
@@ -225,8 +241,14 @@ class ComponentSlave(Fmi2Slave):
             return None
 
     def get_real(self, vrs: List[int]) -> List[float]:
-        out = self._guard("fmi2GetReal", super().get_real, vrs)
-        return out if out is not None else [math.nan] * len(vrs)
+        index = self._real_out_index
+        try:
+            positions = [index[vr] for vr in vrs]
+        except KeyError:  # not only Real outputs: the generic (checked) path
+            out = self._guard("fmi2GetReal", super().get_real, vrs)
+            return out if out is not None else [math.nan] * len(vrs)
+        values = self._outputs()
+        return [values[i] for i in positions]
 
     def get_integer(self, vrs: List[int]) -> List[int]:
         out = self._guard("fmi2GetInteger", super().get_integer, vrs)
@@ -241,7 +263,16 @@ class ComponentSlave(Fmi2Slave):
         return out if out is not None else [""] * len(vrs)
 
     def set_real(self, vrs: List[int], values: List[float]) -> None:
-        self._guard("fmi2SetReal", super().set_real, vrs, values)
+        names = self._real_in_name
+        try:
+            pairs = [(names[vr], v) for vr, v in zip(vrs, values)]
+        except KeyError:  # parameters or bad references: the generic (checked) path
+            self._guard("fmi2SetReal", super().set_real, vrs, values)
+            return
+        store = self._values
+        for name, value in pairs:
+            store[name] = value
+        self._dirty = True
 
     def set_integer(self, vrs: List[int], values: List[int]) -> None:
         self._guard("fmi2SetInteger", super().set_integer, vrs, values)

@@ -88,6 +88,14 @@ class Observer:
     def observe(self, k: int, t: float, master: Master) -> None:
         """Called at each communication point k (t = t0 + k h), k = 0 included."""
 
+    def columns_every_step(self) -> Sequence[str]:
+        """``instance.variable`` outputs this observer reads at every point (kept current)."""
+        return ()
+
+    def wants_row(self, k: int) -> bool:
+        """True if the observer reads whole rows (:meth:`Master.row`) at point k."""
+        return False
+
     def finish(self, status: str, error: Optional[BaseException]) -> None:
         """Called once at the end: status is 'completed', 'failed' or 'interrupted'."""
 
@@ -127,6 +135,18 @@ class Master:
 
     # -- low-level plumbing ----------------------------------------------------------------
     def _prepare(self) -> None:
+        # outputs needed at every step: connection sources and observed signals
+        hot: Dict[str, set] = {inst.name: set() for inst in self.order}
+        for c in self.system.connections:
+            hot[c.src].add(c.src_var)
+        for obs in self.observers:
+            for col in obs.columns_every_step():
+                name, var = col.split(".", 1)
+                if name in hot:
+                    hot[name].add(var)
+        for inst in self.order:
+            for port in inst.outputs.values():
+                port.reorder(hot[inst.name])
         self._calls = {}
         for inst in self.order:
             if inst.slave is None:
@@ -134,24 +154,32 @@ class Master:
             fmu = inst.slave.fmu
             dll = fmu.dll
             comp = fmu.component
-            reads = [(getattr(dll, _GET[t]), comp, p.vrs, len(p.names), p.values, t)
+            reads = [(getattr(dll, _GET[t]), comp, p.vrs, len(p.names), p.n_hot, p.values, t)
                      for t, p in inst.outputs.items()]
             writes = []
             for t, (vrs, vals, sources) in inst.inputs.items():
-                pairs = [(i, src.outputs[t].values, idx) for i, (src, idx) in enumerate(sources)]
+                pairs = [(i, src.outputs[t].values, src.outputs[t].pos[idx])
+                         for i, (src, idx) in enumerate(sources)]
                 writes.append((getattr(dll, _SET[t]), comp, vrs, len(sources), vals, pairs, t))
             self._calls[inst.name] = (reads, writes, dll.fmi2DoStep, comp)
+        self._value_at = {}
+        for inst in self.order:
+            for port in inst.outputs.values():
+                for name, p in zip(port.names, port.pos):
+                    self._value_at[f"{inst.name}.{name}"] = (port.values, p)
 
     def _fail(self, inst: Instance, call: str, status: int, t: float) -> None:
         label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
         raise MasterError(inst.name, call, t, label, inst.slave.last_error() if inst.slave else "")
 
-    def read(self, inst: Instance, t: float) -> None:
-        """Read all outputs of ``inst`` into its caches."""
-        for func, comp, vrs, n, values, type_ in self._calls[inst.name][0]:
-            status = func(comp, vrs, n, values)
-            if status > 1:
-                self._fail(inst, _GET[type_], status, t)
+    def read(self, inst: Instance, t: float, full: bool = True) -> None:
+        """Read the outputs of ``inst`` into its caches: all of them, or the hot ones."""
+        for func, comp, vrs, n, n_hot, values, type_ in self._calls[inst.name][0]:
+            count = n if full else n_hot
+            if count:
+                status = func(comp, vrs, count, values)
+                if status > 1:
+                    self._fail(inst, _GET[type_], status, t)
 
     def transfer(self, inst: Instance, t: float) -> None:
         """Set the inputs of ``inst`` from its sources' cached outputs."""
@@ -228,13 +256,14 @@ class Master:
         k, h = self.k, self.h
         t = self.t0 + k * h
         t1 = self.t0 + (k + 1) * h
+        full = any(obs.wants_row(k + 1) for obs in self.observers)
         if self.scheme == "gs":
             for inst in self.order:
                 if k % inst.rate == 0:
                     self.transfer(inst, t)
                     self._do_step(inst, t, inst.rate * h)
                 if (k + 1) % inst.rate == 0:
-                    self.read(inst, t1)
+                    self.read(inst, t1, full)
         else:
             active = [inst for inst in self.order if k % inst.rate == 0]
             for inst in active:
@@ -243,27 +272,28 @@ class Master:
                 self._do_step(inst, t, inst.rate * h)
             for inst in self.order:
                 if (k + 1) % inst.rate == 0:
-                    self.read(inst, t1)
+                    self.read(inst, t1, full)
         self.k = k + 1
 
     def row(self) -> List[float]:
-        """Current cached outputs of every instance, in :meth:`System.columns` order."""
+        """Current cached outputs of every instance, in :meth:`System.columns` order.
+
+        Complete only at points where an observer's :meth:`Observer.wants_row` was true
+        (otherwise the outputs not needed every step hold older values).
+        """
         out: List[float] = []
         for inst in self.order:
             for t in RECORDED_TYPES:
                 port = inst.outputs.get(t)
                 if port is not None:
-                    out.extend(port.values)
+                    values = port.values
+                    out.extend([values[p] for p in port.pos])
         return out
 
     def value(self, column: str) -> float:
-        """Cached value of ``instance.variable``."""
-        name, var = column.split(".", 1)
-        inst = self.system.instances[name]
-        for port in inst.outputs.values():
-            if var in port.names:
-                return port.values[port.names.index(var)]
-        raise KeyError(column)
+        """Cached value of ``instance.variable`` (current for every-step columns)."""
+        values, p = self._value_at[column]
+        return values[p]
 
     def run(self) -> RunInfo:
         """Initialize, step to the stop time, terminate; observers see every point.

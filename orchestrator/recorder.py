@@ -45,6 +45,9 @@ class MemoryRecorder(Observer):
         self.columns = ["time"] + list(columns)
         self.data = array("d")
 
+    def wants_row(self, k: int) -> bool:
+        return k % self.every == 0
+
     def observe(self, k: int, t: float, master: Master) -> None:
         if k % self.every == 0:
             self.data.append(t)
@@ -151,6 +154,9 @@ class MetricsObserver(Observer):
         self.err = [array("d"), array("d"), array("d")]
         self.tau = [array("d"), array("d"), array("d")]
 
+    def columns_every_step(self) -> Sequence[str]:
+        return self.SIGNALS + self.CONTROLS
+
     def start(self, system: System, columns: Sequence[str]) -> None:
         self.enabled = all(c in columns for c in self.SIGNALS + self.CONTROLS)
 
@@ -158,12 +164,13 @@ class MetricsObserver(Observer):
         if not self.enabled:
             return
         self.times.append(t)
-        d, a, b = (master.value(c) for c in self.SIGNALS)
+        value = master.value
+        d, a, b = value(self.SIGNALS[0]), value(self.SIGNALS[1]), value(self.SIGNALS[2])
         self.err[0].append(d - self.delta_0)
         self.err[1].append(a)
         self.err[2].append(b)
         for arr, c in zip(self.tau, self.CONTROLS):
-            arr.append(master.value(c))
+            arr.append(value(c))
 
     def summary(self) -> Dict[str, Any]:
         """Settling time, post-settling maxima, IAE, control statistics (JSON-ready)."""

@@ -31,20 +31,49 @@ class MissingFmuError(ScenarioError, FileNotFoundError):
 
 @dataclass
 class Port:
-    """Outputs of one type of one instance, read with one FMI call into a ctypes buffer."""
+    """Outputs of one type of one instance, read with one FMI call into a ctypes buffer.
+
+    ``names`` is the recording order. The buffer order puts the ``n_hot`` outputs needed at
+    every step (connection sources, observed signals) first, so a step reads only those with
+    one short call; ``pos[i]`` is the buffer position of ``names[i]``.
+    """
 
     type: str
     names: List[str]
-    vrs: Any                      # ctypes array of value references
-    values: Any                   # ctypes array of values (the cache)
+    refs: List[int]               # value references, recording order
+    vrs: Any = None               # ctypes array of value references, buffer order
+    values: Any = None            # ctypes array of values (the cache), buffer order
+    pos: List[int] = field(default_factory=list)
+    n_hot: int = 0
 
     @classmethod
     def make(cls, type_: str, names: List[str], vrs: Sequence[int]) -> Port:
-        """A port with a zeroed value buffer for ``names`` (value references ``vrs``)."""
-        ctype = {"Real": ctypes.c_double, "Integer": ctypes.c_int,
-                 "Boolean": ctypes.c_int}[type_]
-        n = len(names)
-        return cls(type_, names, (ctypes.c_uint * n)(*vrs), (ctype * n)())
+        """A port whose every output is read at every step (until :meth:`reorder`)."""
+        port = cls(type_, list(names), list(vrs))
+        port.reorder(set(names))
+        return port
+
+    def reorder(self, hot: set) -> None:
+        """Put the outputs named in ``hot`` first (values already read are kept)."""
+        old = None if self.values is None else {n: self.values[p]
+                                                for n, p in zip(self.names, self.pos)}
+        order = ([i for i, n in enumerate(self.names) if n in hot]
+                 + [i for i, n in enumerate(self.names) if n not in hot])
+        ctype = ctypes.c_double if self.type == "Real" else ctypes.c_int
+        n = len(order)
+        self.vrs = (ctypes.c_uint * n)(*[self.refs[i] for i in order])
+        self.values = (ctype * n)()
+        self.pos = [0] * n
+        for buffer_pos, i in enumerate(order):
+            self.pos[i] = buffer_pos
+        self.n_hot = sum(1 for n_ in self.names if n_ in hot)
+        if old:
+            for name, p in zip(self.names, self.pos):
+                self.values[p] = old[name]
+
+    def value(self, name: str) -> float:
+        """Cached value of output ``name``."""
+        return self.values[self.pos[self.names.index(name)]]
 
 
 @dataclass
