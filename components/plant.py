@@ -154,6 +154,10 @@ OUTPUTS = (
 INPUT_NAMES = tuple(v.name for v in INPUTS)
 OUTPUT_NAMES = tuple(v.name for v in OUTPUTS)
 
+DAMPING_NAMES = ("X_u", "X_uu", "Y_v", "Y_vv", "Y_uv", "Y_ur", "Y_rr", "Z_w", "Z_ww", "Z_uw",
+                 "Z_uq", "Z_qq", "M_q", "M_qq", "M_uw", "M_uq", "M_ww", "N_r", "N_rr", "N_uv",
+                 "N_ur", "N_vv")
+
 # Indices into the state vector
 XI, ETA, ZETA, THETA, PSI, U, V, W, Q, R, TU, TQ, TR = range(13)
 COS_THETA_MIN = 1e-6  # below this |cos(theta)| the Euler kinematics (1) are singular
@@ -215,13 +219,20 @@ def damping(p: Any, u: float, v: float, w: float, q: float, r: float
     tuple of float
         (d_u, d_v, d_w [N], d_q, d_r [N.m]); the sign convention of (2): d_i is added.
     """
+    return damping_terms(tuple(getattr(p, n) for n in DAMPING_NAMES), u, v, w, q, r)
+
+
+def damping_terms(c: Sequence[float], u: float, v: float, w: float, q: float, r: float
+                  ) -> Tuple[float, float, float, float, float]:
+    """:func:`damping` with the coefficients as a tuple in :data:`DAMPING_NAMES` order."""
+    (X_u, X_uu, Y_v, Y_vv, Y_uv, Y_ur, Y_rr, Z_w, Z_ww, Z_uw, Z_uq, Z_qq, M_q, M_qq, M_uw,
+     M_uq, M_ww, N_r, N_rr, N_uv, N_ur, N_vv) = c
     au, av, aw, aq, ar = abs(u), abs(v), abs(w), abs(q), abs(r)
-    d_u = p.X_u * u + p.X_uu * u * au
-    d_v = p.Y_v * v + p.Y_vv * v * av + p.Y_uv * u * v + p.Y_ur * u * r + p.Y_rr * r * ar
-    d_w = p.Z_w * w + p.Z_ww * w * aw + p.Z_uw * u * w + p.Z_uq * u * q + p.Z_qq * q * aq
-    d_q = p.M_q * q + p.M_qq * q * aq + p.M_uw * u * w + p.M_uq * u * q + p.M_ww * w * aw
-    d_r = p.N_r * r + p.N_rr * r * ar + p.N_uv * u * v + p.N_ur * u * r + p.N_vv * v * av
-    return d_u, d_v, d_w, d_q, d_r
+    return (X_u * u + X_uu * u * au,
+            Y_v * v + Y_vv * v * av + Y_uv * u * v + Y_ur * u * r + Y_rr * r * ar,
+            Z_w * w + Z_ww * w * aw + Z_uw * u * w + Z_uq * u * q + Z_qq * q * aq,
+            M_q * q + M_qq * q * aq + M_uw * u * w + M_uq * u * q + M_ww * w * aw,
+            N_r * r + N_rr * r * ar + N_uv * u * v + N_ur * u * r + N_vv * v * av)
 
 
 class PlantModel:
@@ -254,6 +265,9 @@ class PlantModel:
         self.relative = int(p.current_model) == 0
         self.limits = (p.tau_u_max, p.tau_q_max, p.tau_r_max)
         self.limited = any(lim > 0.0 for lim in self.limits)
+        self.T_act = p.T_act
+        self._current = (p.V_c_xi, p.V_c_eta, p.V_c_zeta)
+        self._damping = tuple(getattr(p, n) for n in DAMPING_NAMES)
 
     # -- state <-> outputs ---------------------------------------------------------------
     def initial_state(self) -> List[float]:
@@ -316,7 +330,6 @@ class PlantModel:
         PlantDomainError
             If |cos(theta)| < 1e-6, where psi_dot = r / cos(theta) of (1) is singular.
         """
-        p = self.p
         theta, psi = x[THETA], x[PSI]
         us, vs, ws, q, r = x[U], x[V], x[W], x[Q], x[R]
         ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
@@ -325,37 +338,36 @@ class PlantModel:
                 f"{NAME}: pitch angle theta = {theta!r} rad reached +-pi/2 at t = {t!r} s, "
                 "where the Euler-angle kinematics (1) are singular")
         # nu_c = R^T V_c
-        a, b, c = p.V_c_xi, p.V_c_eta, p.V_c_zeta
+        a, b, c = self._current
         cu = ct * cp * a + ct * sp * b - st * c
         cv = -sp * a + cp * b
         cw = st * cp * a + st * sp * b + ct * c
         if self.relative:
             # (2) in the relative velocity nu_r (Coriolis and damping), drift in (1)
-            uc, vc, wc = us, vs, ws
             ud, vd, wd = us, vs, ws
             ug, vg, wg = us + cu, vs + cv, ws + cw
         else:
             # current as additive tau_e = d(nu) - d(nu_r): damping sees nu_r, no drift
-            uc, vc, wc = us, vs, ws
             ud, vd, wd = us - cu, vs - cv, ws - cw
             ug, vg, wg = us, vs, ws
-        d_u, d_v, d_w, d_q, d_r = damping(p, ud, vd, wd, q, r)
+        d_u, d_v, d_w, d_q, d_r = damping_terms(self._damping, ud, vd, wd, q, r)
         # actuators
-        if p.T_act > 0.0:
+        T_act = self.T_act
+        if T_act > 0.0:
             tu, tq, tr = x[TU], x[TQ], x[TR]
             su, sq, sr = self.saturate(tau)
-            dtu, dtq, dtr = (su - tu) / p.T_act, (sq - tq) / p.T_act, (sr - tr) / p.T_act
+            dtu, dtq, dtr = (su - tu) / T_act, (sq - tq) / T_act, (sr - tr) / T_act
         else:
             tu, tq, tr = self.saturate(tau) if self.limited else tau
             dtu = dtq = dtr = 0.0
         eu, ev, ew, eq, er = tau_e
         m11, m22, m33, m55, m66 = self.m11, self.m22, self.m33, self.m55, self.m66
-        # (2)
-        du = (m22 * vc * r - m33 * wc * q + d_u + tu - eu) / m11
-        dv = (-m11 * uc * r + d_v - ev) / m22
-        dw = (m11 * uc * q + d_w - ew) / m33
-        dq = ((m33 - m11) * uc * wc + d_q - self.mgh * st + tq - eq) / m55
-        dr = ((m11 - m22) * uc * vc + d_r + tr - er) / m66
+        # (2), Coriolis terms in the integrated velocities (us, vs, ws)
+        du = (m22 * vs * r - m33 * ws * q + d_u + tu - eu) / m11
+        dv = (-m11 * us * r + d_v - ev) / m22
+        dw = (m11 * us * q + d_w - ew) / m33
+        dq = ((m33 - m11) * us * ws + d_q - self.mgh * st + tq - eq) / m55
+        dr = ((m11 - m22) * us * vs + d_r + tr - er) / m66
         # (1), plus the drift V_c in the relative form
         dxi = cp * ct * ug - sp * vg + cp * st * wg
         deta = sp * ct * ug + cp * vg + sp * st * wg

@@ -8,7 +8,7 @@ held.
 
 from __future__ import annotations
 
-from typing import Any, Tuple
+from typing import Any, List, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -39,6 +39,6 @@ class AntsmcController(ComponentSlave):
     def evaluate(self) -> Tuple[Any, ...]:
         return self._model.evaluate(self.inputs())
 
-    def advance(self, t: float, h: float) -> None:
+    def advance(self, t: float, h: float, inputs: List[float]) -> None:
         self._outputs()  # the evaluation at the current inputs drives the update
         self._model.advance(h)

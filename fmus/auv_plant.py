@@ -6,7 +6,7 @@ outputs are the state at the current communication point (no direct feed-through
 
 from __future__ import annotations
 
-from typing import Any, Tuple
+from typing import Any, List, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -37,6 +37,5 @@ class AuvPlant(ComponentSlave):
     def evaluate(self) -> Tuple[Any, ...]:
         return self._model.outputs(self.x)
 
-    def advance(self, t: float, h: float) -> None:
-        values = self.inputs()
-        self.x = self._model.step(t, self.x, h, values[0:3], values[3:8])
+    def advance(self, t: float, h: float, inputs: List[float]) -> None:
+        self.x = self._model.step(t, self.x, h, inputs[0:3], inputs[3:8])

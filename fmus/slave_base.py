@@ -96,6 +96,8 @@ class ComponentSlave(Fmi2Slave):
         self._real_in_name = {vr: self._decl[vr].name for vr in self.vars
                               if self._decl[vr].causality == "input"
                               and self._decl[vr].type == "Real"}
+        self._get_plan: Dict[Tuple[int, ...], List[int]] = {}
+        self._set_plan: Dict[Tuple[int, ...], List[str]] = {}
 
     # -- registration ----------------------------------------------------------------------
     def _register(self, v: Variable, causality: Any, variability: Any, initial: Any) -> None:
@@ -143,15 +145,14 @@ class ComponentSlave(Fmi2Slave):
         """Outputs at ``self.time`` from the current inputs, in the order of OUTPUTS."""
         raise NotImplementedError
 
-    def advance(self, t: float, h: float) -> None:
-        """Move the component from ``t`` to ``t + h`` with the current inputs held."""
+    def advance(self, t: float, h: float, inputs: List[float]) -> None:
+        """Move the component from ``t`` to ``t + h`` with ``inputs`` (checked) held."""
         raise NotImplementedError
 
     # -- helpers for the hooks -------------------------------------------------------------
     def inputs(self) -> List[float]:
         """Current input values in the order of INPUTS, checked to be finite."""
-        store = self._values
-        values = [store[n] for n in self._input_names]
+        values = [self._values[n] for n in self._input_names]
         try:
             if math.isfinite(math.fsum(values)):  # NaN or inf anywhere: the sum is not finite
                 return values
@@ -218,8 +219,7 @@ class ComponentSlave(Fmi2Slave):
             if not (step_size > 0.0 and math.isfinite(step_size)):
                 raise InputError(f"{self.COMPONENT}: communication step size {step_size!r} s "
                                  "must be positive and finite")
-            self.inputs()  # raises on a non-finite input, naming it
-            self.advance(current_time, step_size)
+            self.advance(current_time, step_size, self.inputs())  # inputs() names a NaN
         except Exception as exc:  # never let an exception reach the host
             self.log(f"{self.COMPONENT} (instance {self.instance_name}): doStep at "
                      f"t = {current_time!r} s failed: {exc}", Fmi2Status.error)
@@ -241,12 +241,14 @@ class ComponentSlave(Fmi2Slave):
             return None
 
     def get_real(self, vrs: List[int]) -> List[float]:
-        index = self._real_out_index
-        try:
-            positions = [index[vr] for vr in vrs]
-        except KeyError:  # not only Real outputs: the generic (checked) path
-            out = self._guard("fmi2GetReal", super().get_real, vrs)
-            return out if out is not None else [math.nan] * len(vrs)
+        key = tuple(vrs)
+        positions = self._get_plan.get(key)
+        if positions is None:
+            index = self._real_out_index
+            if not all(vr in index for vr in key):  # not only Real outputs: generic path
+                out = self._guard("fmi2GetReal", super().get_real, vrs)
+                return out if out is not None else [math.nan] * len(vrs)
+            positions = self._get_plan[key] = [index[vr] for vr in key]
         values = self._outputs()
         return [values[i] for i in positions]
 
@@ -263,14 +265,16 @@ class ComponentSlave(Fmi2Slave):
         return out if out is not None else [""] * len(vrs)
 
     def set_real(self, vrs: List[int], values: List[float]) -> None:
-        names = self._real_in_name
-        try:
-            pairs = [(names[vr], v) for vr, v in zip(vrs, values)]
-        except KeyError:  # parameters or bad references: the generic (checked) path
-            self._guard("fmi2SetReal", super().set_real, vrs, values)
-            return
+        key = tuple(vrs)
+        names = self._set_plan.get(key)
+        if names is None:
+            known = self._real_in_name
+            if not all(vr in known for vr in key):  # parameters or bad references: generic
+                self._guard("fmi2SetReal", super().set_real, vrs, values)
+                return
+            names = self._set_plan[key] = [known[vr] for vr in key]
         store = self._values
-        for name, value in pairs:
+        for name, value in zip(names, values):
             store[name] = value
         self._dirty = True
 

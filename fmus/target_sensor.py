@@ -6,7 +6,7 @@ feed-through from the AUV pose inputs (3)-(4), (7) at the current communication 
 
 from __future__ import annotations
 
-from typing import Any, Tuple
+from typing import Any, List, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -41,5 +41,5 @@ class TargetSensor(ComponentSlave):
         meas, fresh = self._model.measure(index, self.steps, true)
         return meas + tuple(p_d) + tuple(v_d) + true[0:3] + (1.0 if fresh else 0.0,)
 
-    def advance(self, t: float, h: float) -> None:
+    def advance(self, t: float, h: float, inputs: List[float]) -> None:
         """Nothing to integrate: the target is analytic and the sensor samples on read."""

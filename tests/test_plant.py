@@ -197,3 +197,25 @@ def test_step_does_not_mutate_state():
     copy = list(x)
     model.step(0.0, x, 0.01, (10.0, 1.0, 1.0))
     assert x == copy
+
+
+def test_damping_terms_by_hand():
+    """Each coefficient multiplies its own term (values chosen so every term is distinct)."""
+    names = plant.DAMPING_NAMES
+    coef = {n: float(i + 1) for i, n in enumerate(names)}
+    p = plant.make_plant_params(coef)
+    u, v, w, q, r = 2.0, -3.0, 0.5, -0.25, 0.125
+    d = plant.damping(p, u, v, w, q, r)
+    c = coef
+    expected = (
+        c["X_u"] * u + c["X_uu"] * u * abs(u),
+        c["Y_v"] * v + c["Y_vv"] * v * abs(v) + c["Y_uv"] * u * v + c["Y_ur"] * u * r
+        + c["Y_rr"] * r * abs(r),
+        c["Z_w"] * w + c["Z_ww"] * w * abs(w) + c["Z_uw"] * u * w + c["Z_uq"] * u * q
+        + c["Z_qq"] * q * abs(q),
+        c["M_q"] * q + c["M_qq"] * q * abs(q) + c["M_uw"] * u * w + c["M_uq"] * u * q
+        + c["M_ww"] * w * abs(w),
+        c["N_r"] * r + c["N_rr"] * r * abs(r) + c["N_uv"] * u * v + c["N_ur"] * u * r
+        + c["N_vv"] * v * abs(v),
+    )
+    assert max(abs(a - b) for a, b in zip(d, expected)) < 1e-12

@@ -1,0 +1,1 @@
+"""Benchmarks of the ANTSMC-AUV co-simulation (run by hand: python -m benchmarks.run)."""

@@ -1,0 +1,460 @@
+"""Benchmarks: speed, where the time goes, cost growth, co-simulation accuracy, memory.
+
+``python -m benchmarks.run [--quick] [--out DIR] [--reps N]`` writes
+``DIR/<date>-<host>.json`` and ``.md`` (default ``benchmarks/results/``) and prints the table.
+Every speed figure is measured in this process, in the same command, so ratios compare like
+with like; the machine's load is whatever it is, so repetitions report medians and spreads.
+
+1. Speed on the paper's case (600 s, h = 0.01 s): (a) the project's fmpy master with the three
+   FMUs (Gauss-Seidel as in the paper's scenario, and Jacobi), (b) the direct in-process loop
+   of the same components (the floor of this design), (c) libcosim running the exported SSP
+   (its fixed-step algorithm is Jacobi). Run phase only (after loading); loading is reported
+   apart.
+2. Where the time goes: cProfile of the FMU master; time inside the components (plant step,
+   target + sensor, controller evaluate + advance) against everything else (the FMI layers:
+   master, fmpy/ctypes, pythonfmu's wrapper and the adapters), per macro step.
+3. Cost growth: wall time against simulated time and against the step; least-squares line
+   wall = a + b * steps and the log-log slope (1 = linear).
+4. Accuracy: the co-simulation against a monolithic reference of the same sampled-data
+   system: the plant integrated by scipy's DOP853 (rtol 1e-10, atol 1e-12) between samples,
+   the controller and sensor evaluated at every sample with the inputs of that sample
+   (tau_k = g(x_k, y_k), x_k+1 = F(x_k, y_k)). Error in position and in delta over the first
+   seconds, for steps 0.1 ... 0.001 s, both schemes; observed order from a log-log fit.
+5. Memory: peak RSS of one paper run (a child process), and RSS over back-to-back runs in one
+   process (instantiate, run, free).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import datetime as _dt
+import gc
+import json
+import math
+import os
+import platform
+import pstats
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "benchmarks" / "results"
+
+TARGETS = {"a_over_b_max": 1.25, "a_over_c_max": 1.0, "rtf_min": 300.0}
+
+
+# -- helpers ----------------------------------------------------------------------------------
+def _scenario(overrides: Dict[str, Any]):
+    from orchestrator.scenario import load_scenario
+
+    return load_scenario("paper", overrides)
+
+
+def _fmu_dir() -> Path:
+    from fmus.build import build_all, is_stale
+
+    out = ROOT / "build" / "fmus"
+    if is_stale(out):
+        build_all(out)
+    return out
+
+
+def time_master(sc, fmu_dir: Path, every: int = 10) -> Tuple[float, float]:
+    """(load seconds, run seconds) of the FMU master with an in-memory recorder."""
+    from orchestrator.master import Master
+    from orchestrator.recorder import MemoryRecorder
+    from orchestrator.system import free_system, load_system
+
+    t0 = time.perf_counter()
+    system = load_system(sc, fmu_dir)
+    master = Master(system, [MemoryRecorder(every=every)])
+    t1 = time.perf_counter()
+    try:
+        master.run()
+    finally:
+        t2 = time.perf_counter()
+        free_system(system)
+    return t1 - t0, t2 - t1
+
+
+def time_direct(sc) -> float:
+    """Seconds of the direct in-process loop."""
+    from orchestrator.direct import run_direct
+
+    t0 = time.perf_counter()
+    run_direct(sc)
+    return time.perf_counter() - t0
+
+
+def _stats(xs: Sequence[float]) -> Dict[str, float]:
+    return {"median": statistics.median(xs), "min": min(xs), "max": max(xs),
+            "spread_pct": 100.0 * (max(xs) - min(xs)) / statistics.median(xs), "n": len(xs)}
+
+
+# -- 1. speed ---------------------------------------------------------------------------------
+def bench_speed(fmu_dir: Path, stop: float, reps: int, work: Path) -> Dict[str, Any]:
+    """Wall time and real-time factor of (a) master GS and Jacobi, (b) direct, (c) libcosim."""
+    from orchestrator.export import export
+    from orchestrator.libcosim_run import available, run_libcosim
+
+    gs, jac = _scenario({"stop": stop}), _scenario({"stop": stop, "scheme": "jacobi"})
+    ssp = export(jac, "ssp", work / "paper.ssp", fmu_dir, force=True) if available() else None
+    runs: Dict[str, List[float]] = {"a_master_gs": [], "a_master_jacobi": [], "b_direct": [],
+                                    "c_libcosim": []}
+    loads: Dict[str, List[float]] = {"master": [], "libcosim": []}
+    for _ in range(reps):  # interleaved, so slow phases of the machine hit all variants
+        load, run = time_master(gs, fmu_dir)
+        runs["a_master_gs"].append(run)
+        loads["master"].append(load)
+        runs["a_master_jacobi"].append(time_master(jac, fmu_dir)[1])
+        runs["b_direct"].append(time_direct(gs))
+        if ssp is not None:
+            t0 = time.perf_counter()
+            res = run_libcosim(ssp, stop, jac.step, [], record=False)
+            runs["c_libcosim"].append(res.wall_time)
+            loads["libcosim"].append(time.perf_counter() - t0 - res.wall_time)
+    out: Dict[str, Any] = {"simulated_s": stop, "step_s": gs.step, "reps": reps, "runs": {}}
+    for name, xs in runs.items():
+        if xs:
+            st = _stats(xs)
+            st["real_time_factor"] = stop / st["median"]
+            st["us_per_step"] = 1e6 * st["median"] / gs.n_steps
+            out["runs"][name] = st
+    out["load_s"] = {k: statistics.median(v) for k, v in loads.items() if v}
+    med = {k: v["median"] for k, v in out["runs"].items()}
+    out["ratios"] = {"a_over_b (master GS / direct)": med["a_master_gs"] / med["b_direct"]}
+    if "c_libcosim" in med:
+        out["ratios"]["a_over_c (master Jacobi / libcosim)"] = (med["a_master_jacobi"]
+                                                                / med["c_libcosim"])
+        out["ratios"]["a_gs_over_c (master GS / libcosim)"] = (med["a_master_gs"]
+                                                               / med["c_libcosim"])
+    else:
+        out["libcosim"] = "libcosimpy not available on this machine"
+    return out
+
+
+# -- 2. profile -------------------------------------------------------------------------------
+_COMPONENT_ENTRIES = {
+    "plant (RK4 step)": ("plant.py", "step"),
+    "target + sensor": ("sensor.py", "measure"),
+    "target trajectory": ("target.py", "__call__"),
+    "sensor geometry (3)-(7)": ("sensor.py", "measure_true"),
+    "controller evaluate": ("controller.py", "evaluate"),
+    "controller advance": ("controller.py", "advance"),
+}
+
+
+def bench_profile(fmu_dir: Path, stop: float) -> Dict[str, Any]:
+    """Per macro step: time inside each component against the FMI layers (cProfile)."""
+    from orchestrator.master import Master
+    from orchestrator.recorder import MemoryRecorder
+    from orchestrator.system import free_system, load_system
+
+    sc = _scenario({"stop": stop})
+    system = load_system(sc, fmu_dir)
+    master = Master(system, [MemoryRecorder(every=10)])
+    prof = cProfile.Profile()
+    t0 = time.perf_counter()
+    prof.enable()
+    try:
+        master.run()
+    finally:
+        prof.disable()
+        wall = time.perf_counter() - t0
+        free_system(system)
+    stats = pstats.Stats(prof)
+    total = 0.0
+    parts: Dict[str, float] = {}
+    for (filename, _line, func), (_cc, _nc, _tt, ct, _callers) in stats.stats.items():
+        for label, (fname, fn) in _COMPONENT_ENTRIES.items():
+            if filename.endswith(fname) and "components" in filename and func == fn:
+                parts[label] = parts.get(label, 0.0) + ct
+    profiled_total = sum(v[3] for k, v in stats.stats.items()
+                         if k[2] == "run" and k[0].endswith("master.py"))
+    total = profiled_total or wall
+    sensor_total = parts.pop("target + sensor", 0.0) + parts.get("target trajectory", 0.0) \
+        + parts.get("sensor geometry (3)-(7)", 0.0)
+    parts.pop("target trajectory", None)
+    parts.pop("sensor geometry (3)-(7)", None)
+    parts["target + sensor"] = sensor_total
+    inside = sum(parts.values())
+    n = sc.n_steps
+    top = sorted(((v[2], f"{Path(k[0]).name}:{k[2]}") for k, v in stats.stats.items()),
+                 reverse=True)[:12]
+    return {
+        "simulated_s": stop, "steps": n,
+        "note": "cProfile inflates Python call costs; compare the shares, not the absolute us",
+        "us_per_step_profiled": 1e6 * total / n,
+        "us_per_step_by_part": {k: 1e6 * v / n for k, v in parts.items()},
+        "us_per_step_fmi_layers": 1e6 * (total - inside) / n,
+        "share_components_pct": 100.0 * inside / total,
+        "share_fmi_layers_pct": 100.0 * (total - inside) / total,
+        "top_self_time": [{"function": name, "us_per_step": 1e6 * tt / n} for tt, name in top],
+    }
+
+
+# -- 3. cost growth ---------------------------------------------------------------------------
+def _fit(xs: Sequence[float], ys: Sequence[float]) -> Dict[str, float]:
+    import numpy as np
+
+    x, y = np.asarray(xs, float), np.asarray(ys, float)
+    b, a = np.polyfit(x, y, 1)
+    resid = y - (a + b * x)
+    loglog = float(np.polyfit(np.log(x), np.log(y), 1)[0])
+    return {"intercept_s": float(a), "slope_s_per_step": float(b),
+            "us_per_step": 1e6 * float(b), "max_rel_residual": float(np.max(np.abs(resid) / y)),
+            "loglog_slope": loglog}
+
+
+def bench_growth(fmu_dir: Path, stops: Sequence[float], steps: Sequence[float],
+                 stop_for_steps: float) -> Dict[str, Any]:
+    """Wall time of the FMU master against simulated time and against the step."""
+    rows_t = []
+    for stop in stops:
+        sc = _scenario({"stop": stop})
+        rows_t.append({"simulated_s": stop, "steps": sc.n_steps,
+                       "wall_s": time_master(sc, fmu_dir)[1]})
+    rows_h = []
+    for h in steps:
+        sc = _scenario({"stop": stop_for_steps, "step": h, "record_interval": h})
+        rows_h.append({"step_s": h, "steps": sc.n_steps, "wall_s": time_master(sc, fmu_dir)[1]})
+    return {
+        "vs_simulated_time": {"rows": rows_t, "fit": _fit([r["steps"] for r in rows_t],
+                                                          [r["wall_s"] for r in rows_t])},
+        "vs_step": {"simulated_s": stop_for_steps, "rows": rows_h,
+                    "fit": _fit([r["steps"] for r in rows_h], [r["wall_s"] for r in rows_h])},
+    }
+
+
+# -- 4. accuracy ------------------------------------------------------------------------------
+def reference_run(h: float, stop: float) -> Dict[str, List[float]]:
+    """Monolithic sampled-data reference (see the module notes) on the paper's case."""
+    from scipy.integrate import solve_ivp
+
+    from components import controller as ctrl_mod
+    from components import plant as plant_mod
+    from components import sensor as sensor_mod
+    from components import target as target_mod
+
+    sc = _scenario({"stop": stop, "step": h, "record_interval": h})
+    plant = plant_mod.PlantModel(dict(sc.instances["plant"].parameters))
+    sparams = sensor_mod.make_sensor_params(dict(sc.instances["target"].parameters))
+    traj = target_mod.Trajectory(sparams)
+    ctrl = ctrl_mod.AntsmcController(dict(sc.instances["controller"].parameters))
+    x = plant.initial_state()
+    out: Dict[str, List[float]] = {"time": [], "xi": [], "eta": [], "zeta": [], "delta": []}
+    for k in range(sc.n_steps + 1):
+        t = sc.start + k * h
+        y = plant.outputs(x)
+        p_d, v_d = traj(t)
+        meas = sensor_mod.measure_true(y[0:3], y[3], y[4], p_d, v_d)
+        out["time"].append(t)
+        for i, name in enumerate(("xi", "eta", "zeta")):
+            out[name].append(y[i])
+        out["delta"].append(meas[0])
+        if k == sc.n_steps:
+            break
+        c_out = ctrl.evaluate(list(meas) + [y[5], y[6], y[7], y[8], y[9], y[3]])
+        tau = c_out[0:3]
+        ctrl.advance(h)
+        sol = solve_ivp(plant.derivatives, (t, t + h), x, method="DOP853", rtol=1e-10,
+                        atol=1e-12, args=(tau, (0.0,) * 5))
+        x = list(sol.y[:, -1])
+        x[plant_mod.TU], x[plant_mod.TQ], x[plant_mod.TR] = tau
+    return out
+
+
+def bench_accuracy(steps: Sequence[float], horizon: float) -> Dict[str, Any]:
+    """Co-simulation (direct loop = FMU route to round-off) against the reference."""
+    from orchestrator.direct import run_direct
+
+    rows = []
+    for h in steps:
+        ref = reference_run(h, horizon)
+        row: Dict[str, Any] = {"step_s": h}
+        for scheme in ("gs", "jacobi"):
+            sc = _scenario({"stop": horizon, "step": h, "record_interval": h,
+                            "scheme": scheme})
+            res = run_direct(sc)
+            pos = max(math.dist((a, b, c), (ra, rb, rc)) for a, b, c, ra, rb, rc in zip(
+                res.column("plant.xi"), res.column("plant.eta"), res.column("plant.zeta"),
+                ref["xi"], ref["eta"], ref["zeta"]))
+            dlt = max(abs(a - b) for a, b in zip(res.column("target.delta_true"), ref["delta"]))
+            finite = math.isfinite(pos) and math.isfinite(dlt)
+            row[scheme] = {"max_position_error_m": pos if finite else None,
+                           "max_delta_error_m": dlt if finite else None}
+        rows.append(row)
+    orders = {}
+    for scheme in ("gs", "jacobi"):
+        pts = [(r["step_s"], r[scheme]["max_position_error_m"]) for r in rows
+               if r[scheme]["max_position_error_m"] and r["step_s"] <= 0.02]
+        if len(pts) >= 2:
+            import numpy as np
+
+            orders[scheme] = float(np.polyfit(np.log([p[0] for p in pts]),
+                                              np.log([p[1] for p in pts]), 1)[0])
+    return {"horizon_s": horizon, "reference": "plant by DOP853 rtol 1e-10 between samples, "
+            "controller sampled at the same rate", "rows": rows,
+            "observed_order_position (fit over h <= 0.02 s)": orders}
+
+
+# -- 5. memory --------------------------------------------------------------------------------
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def bench_memory(fmu_dir: Path, stop: float, runs: int, short_stop: float) -> Dict[str, Any]:
+    """Peak RSS of one run (child process); RSS over back-to-back runs in this process."""
+    code = (f"import resource, sys; sys.path.insert(0, {str(ROOT)!r})\n"
+            "from benchmarks.run import _scenario, time_master\n"
+            "from pathlib import Path\n"
+            f"time_master(_scenario({{'stop': {stop!r}}}), Path({str(fmu_dir)!r}))\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=900, cwd=ROOT)
+    peak = float(proc.stdout.strip().splitlines()[-1]) if proc.returncode == 0 else None
+    sc = _scenario({"stop": short_stop})
+    samples = []
+    for _ in range(runs):
+        time_master(sc, fmu_dir)
+        gc.collect()
+        samples.append(_rss_mb())
+    warm = min(len(samples) - 1, max(1, runs // 10))
+    return {"peak_rss_one_run_mb": peak, "one_run_simulated_s": stop,
+            "back_to_back_runs": runs, "each_simulated_s": short_stop,
+            "rss_mb_after_run": {"first": samples[0], f"after_{warm + 1}": samples[warm],
+                                 "last": samples[-1]},
+            "growth_mb_after_warmup": samples[-1] - samples[warm],
+            "growth_kb_per_run_after_warmup": 1024 * (samples[-1] - samples[warm])
+            / max(1, len(samples) - 1 - warm)}
+
+
+# -- report -----------------------------------------------------------------------------------
+def markdown(res: Dict[str, Any]) -> str:
+    """The results as a short markdown report."""
+    s = res["speed"]
+    lines = [f"# Benchmarks {res['date']} on {res['host']} ({res['machine']})", "",
+             f"Paper's case, {s['simulated_s']:g} s simulated, h = {s['step_s']} s, "
+             f"{s['reps']} repetitions (median, spread = (max - min) / median).", "",
+             "| variant | wall [s] | spread | real-time factor | us / step |",
+             "|---|---|---|---|---|"]
+    for name, st in s["runs"].items():
+        lines.append(f"| {name} | {st['median']:.3f} | {st['spread_pct']:.0f} % | "
+                     f"{st['real_time_factor']:.0f} | {st['us_per_step']:.1f} |")
+    lines += ["", "| ratio | value | target |", "|---|---|---|"]
+    for name, val in s["ratios"].items():
+        target = ("<= 1.25" if name.startswith("a_over_b") else
+                  "<= 1.0" if name.startswith("a_over_c") else "")
+        lines.append(f"| {name} | {val:.2f} | {target} |")
+    rtf = s["runs"]["a_master_gs"]["real_time_factor"]
+    lines.append(f"| real-time factor, master GS | {rtf:.0f} | >= 300 |")
+    p = res.get("profile")
+    if p:
+        lines += ["", f"Where the time goes (cProfile, {p['simulated_s']:g} s): components "
+                  f"{p['share_components_pct']:.0f} %, FMI layers "
+                  f"{p['share_fmi_layers_pct']:.0f} % of {p['us_per_step_profiled']:.0f} "
+                  "us per profiled step.", "", "| part | us / step (profiled) |", "|---|---|"]
+        for k, v in p["us_per_step_by_part"].items():
+            lines.append(f"| {k} | {v:.1f} |")
+        lines.append(f"| FMI layers (master, fmpy, pythonfmu, adapters) | "
+                     f"{p['us_per_step_fmi_layers']:.1f} |")
+    g = res.get("growth")
+    if g:
+        ft, fh = g["vs_simulated_time"]["fit"], g["vs_step"]["fit"]
+        lines += ["", f"Cost growth: vs simulated time {ft['us_per_step']:.1f} us/step "
+                  f"(log-log slope {ft['loglog_slope']:.3f}, max residual "
+                  f"{100 * ft['max_rel_residual']:.1f} %); vs step {fh['us_per_step']:.1f} "
+                  f"us/step (log-log slope {fh['loglog_slope']:.3f})."]
+    a = res.get("accuracy")
+    if a:
+        lines += ["", f"Accuracy against the sampled-data reference over {a['horizon_s']:g} s "
+                  "(max error):", "",
+                  "| h [s] | GS position [m] | GS delta [m] | Jacobi position [m] | "
+                  "Jacobi delta [m] |", "|---|---|---|---|---|"]
+
+        def fmt(x: Optional[float]) -> str:
+            return "diverged" if x is None else f"{x:.2e}"
+
+        for r in a["rows"]:
+            lines.append(f"| {r['step_s']} | {fmt(r['gs']['max_position_error_m'])} | "
+                         f"{fmt(r['gs']['max_delta_error_m'])} | "
+                         f"{fmt(r['jacobi']['max_position_error_m'])} | "
+                         f"{fmt(r['jacobi']['max_delta_error_m'])} |")
+        orders = a["observed_order_position (fit over h <= 0.02 s)"]
+        lines.append("")
+        lines.append("Observed order (position): " + ", ".join(
+            f"{k} {v:.2f}" for k, v in orders.items()))
+    m = res.get("memory")
+    if m:
+        peak = m["peak_rss_one_run_mb"]
+        lines += ["", f"Memory: peak RSS of one {m['one_run_simulated_s']:g} s run "
+                  + (f"{peak:.0f} MB" if peak else "n/a")
+                  + f"; {m['back_to_back_runs']} back-to-back runs: growth after warm-up "
+                  f"{m['growth_mb_after_warmup']:.1f} MB "
+                  f"({m['growth_kb_per_run_after_warmup']:.1f} kB per run)."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run the benchmarks and write the results file."""
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default=str(RESULTS), help="results folder")
+    ap.add_argument("--reps", type=int, default=3, help="repetitions of the speed runs")
+    ap.add_argument("--quick", action="store_true",
+                    help="a tiny case (harness check, seconds; figures meaningless)")
+    ap.add_argument("--only", nargs="*", default=None,
+                    choices=["speed", "profile", "growth", "accuracy", "memory"])
+    args = ap.parse_args(argv)
+    if args.quick:
+        cfg = dict(stop=1.0, reps=1, prof=1.0, stops=[0.5, 1.0], steps=[0.02, 0.01],
+                   stop_steps=0.5, acc_steps=[0.02, 0.01], horizon=0.2, mem_stop=0.5,
+                   mem_runs=3, mem_short=0.1)
+    else:
+        cfg = dict(stop=600.0, reps=args.reps, prof=60.0, stops=[100, 200, 500, 1000, 2000],
+                   steps=[0.05, 0.02, 0.01, 0.005, 0.002], stop_steps=50.0,
+                   acc_steps=[0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001], horizon=10.0,
+                   mem_stop=600.0, mem_runs=200, mem_short=0.5)
+    only = set(args.only or ["speed", "profile", "growth", "accuracy", "memory"])
+    fmu_dir = _fmu_dir()
+    now = _dt.datetime.now()
+    res: Dict[str, Any] = {
+        "date": now.strftime("%Y-%m-%d %H:%M"), "host": socket.gethostname(),
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
+                   f"{platform.python_version()}", "quick": args.quick, "targets": TARGETS}
+    t_all = time.perf_counter()
+    with tempfile.TemporaryDirectory() as work:
+        if "speed" in only:
+            res["speed"] = bench_speed(fmu_dir, cfg["stop"], cfg["reps"], Path(work))
+        if "profile" in only:
+            res["profile"] = bench_profile(fmu_dir, cfg["prof"])
+        if "growth" in only:
+            res["growth"] = bench_growth(fmu_dir, cfg["stops"], cfg["steps"], cfg["stop_steps"])
+        if "accuracy" in only:
+            res["accuracy"] = bench_accuracy(cfg["acc_steps"], cfg["horizon"])
+        if "memory" in only:
+            res["memory"] = bench_memory(fmu_dir, cfg["mem_stop"], cfg["mem_runs"],
+                                         cfg["mem_short"])
+    res["benchmark_wall_s"] = time.perf_counter() - t_all
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = f"{now.strftime('%Y-%m-%d')}-{socket.gethostname()}" + ("-quick" if args.quick
+                                                                    else "")
+    (out / f"{stem}.json").write_text(json.dumps(res, indent=2) + "\n")
+    text = markdown(res) if "speed" in res else json.dumps(res, indent=2)
+    (out / f"{stem}.md").write_text(text)
+    print(text)
+    print(f"wrote {out / (stem + '.json')} and .md ({res['benchmark_wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
