@@ -22,6 +22,8 @@ with like; the machine's load is whatever it is, so repetitions report medians a
    seconds, for steps 0.1 ... 0.001 s, both schemes; observed order from a log-log fit.
 5. Memory: peak RSS of one paper run (a child process), and RSS over back-to-back runs in one
    process (instantiate, run, free).
+6. FMI floor: the cost of one call into a do-nothing pythonfmu FMU (the part of the overhead
+   that no master or adapter can remove).
 """
 
 from __future__ import annotations
@@ -200,6 +202,64 @@ def bench_profile(fmu_dir: Path, stop: float) -> Dict[str, Any]:
     }
 
 
+_FLOOR_SLAVE = '''
+from pythonfmu.fmi2slave import Fmi2Slave, Fmi2Causality, Real
+
+
+class BenchFloorSlave(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.x = 0.0
+        self.y = 0.0
+        self.register_variable(Real("x", causality=Fmi2Causality.input))
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, t, h):
+        return True
+'''
+
+
+def bench_fmi_floor(work: Path, calls: int) -> Dict[str, Any]:
+    """Cost of one FMI call into a do-nothing pythonfmu FMU (one input, one output).
+
+    This is the floor of any pythonfmu co-simulation: the master makes 9 such calls per macro
+    step here (set, doStep, get for each of the three FMUs).
+    """
+    import ctypes
+
+    from orchestrator.fmi import load_slave
+
+    src = work / "floor"
+    src.mkdir(exist_ok=True)
+    (src / "bench_floor_slave.py").write_text(_FLOOR_SLAVE)
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f",
+                    str(src / "bench_floor_slave.py"), "-d", str(src)], check=True,
+                   capture_output=True, cwd=src, timeout=300)
+    slave = load_slave(src / "BenchFloorSlave.fmu", "floor")
+    fmu = slave.fmu
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        dll, comp = fmu.dll, fmu.component
+        vr_in, vr_out = (ctypes.c_uint * 1)(0), (ctypes.c_uint * 1)(1)
+        val = (ctypes.c_double * 1)(1.0)
+        out = {}
+        for name, call in (("fmi2DoStep", lambda: dll.fmi2DoStep(comp, 0.0, 0.01, 1)),
+                           ("fmi2SetReal (1 value)", lambda: dll.fmi2SetReal(comp, vr_in, 1, val)),
+                           ("fmi2GetReal (1 value)", lambda: dll.fmi2GetReal(comp, vr_out, 1,
+                                                                             val))):
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                call()
+            out[name] = 1e6 * (time.perf_counter() - t0) / calls
+    finally:
+        slave.free()
+    per_step = 3 * sum(out.values())
+    return {"us_per_call": out, "us_per_macro_step_9_calls": per_step,
+            "max_real_time_factor_with_zero_model_time": 0.01 / (per_step * 1e-6)}
+
+
 # -- 3. cost growth ---------------------------------------------------------------------------
 def _fit(xs: Sequence[float], ys: Sequence[float]) -> Dict[str, float]:
     import numpy as np
@@ -277,12 +337,23 @@ def bench_accuracy(steps: Sequence[float], horizon: float) -> Dict[str, Any]:
 
     rows = []
     for h in steps:
-        ref = reference_run(h, horizon)
         row: Dict[str, Any] = {"step_s": h}
+        try:
+            ref = reference_run(h, horizon)
+        except (ArithmeticError, ValueError) as exc:  # the sampled-data loop itself diverges
+            row["reference"] = f"diverged: {exc}"
+            row["gs"] = row["jacobi"] = {"max_position_error_m": None, "max_delta_error_m": None}
+            rows.append(row)
+            continue
         for scheme in ("gs", "jacobi"):
             sc = _scenario({"stop": horizon, "step": h, "record_interval": h,
                             "scheme": scheme})
-            res = run_direct(sc)
+            try:
+                res = run_direct(sc)
+            except (ArithmeticError, ValueError) as exc:
+                row[scheme] = {"max_position_error_m": None, "max_delta_error_m": None,
+                               "diverged": str(exc)}
+                continue
             pos = max(math.dist((a, b, c), (ra, rb, rc)) for a, b, c, ra, rb, rc in zip(
                 res.column("plant.xi"), res.column("plant.eta"), res.column("plant.zeta"),
                 ref["xi"], ref["eta"], ref["zeta"]))
@@ -366,13 +437,22 @@ def markdown(res: Dict[str, Any]) -> str:
             lines.append(f"| {k} | {v:.1f} |")
         lines.append(f"| FMI layers (master, fmpy, pythonfmu, adapters) | "
                      f"{p['us_per_step_fmi_layers']:.1f} |")
+    f = res.get("fmi_floor")
+    if f and "us_per_call" in f:
+        calls = ", ".join(f"{k} {v:.2f} us" for k, v in f["us_per_call"].items())
+        lines += ["", f"FMI floor (a do-nothing pythonfmu FMU, raw ctypes calls): {calls}; 9 "
+                  f"calls per macro step = {f['us_per_macro_step_9_calls']:.1f} us, so even "
+                  "with zero model time the real-time factor at h = 0.01 s would be at most "
+                  f"{f['max_real_time_factor_with_zero_model_time']:.0f}."]
     g = res.get("growth")
     if g:
         ft, fh = g["vs_simulated_time"]["fit"], g["vs_step"]["fit"]
-        lines += ["", f"Cost growth: vs simulated time {ft['us_per_step']:.1f} us/step "
-                  f"(log-log slope {ft['loglog_slope']:.3f}, max residual "
-                  f"{100 * ft['max_rel_residual']:.1f} %); vs step {fh['us_per_step']:.1f} "
-                  f"us/step (log-log slope {fh['loglog_slope']:.3f})."]
+        lines += ["", f"Cost growth: against simulated time (100 ... 2000 s) the wall time is "
+                  f"linear, {ft['us_per_step']:.1f} us/step (log-log slope "
+                  f"{ft['loglog_slope']:.3f}, max residual {100 * ft['max_rel_residual']:.1f} "
+                  f"%); against the step (0.05 ... 0.002 s) {fh['us_per_step']:.1f} us/step "
+                  f"(log-log slope {fh['loglog_slope']:.3f} in the number of steps: a step "
+                  "longer than the plant's max_substep = 0.01 s costs extra RK4 sub-steps)."]
     a = res.get("accuracy")
     if a:
         lines += ["", f"Accuracy against the sampled-data reference over {a['horizon_s']:g} s "
@@ -412,18 +492,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="a tiny case (harness check, seconds; figures meaningless)")
     ap.add_argument("--only", nargs="*", default=None,
-                    choices=["speed", "profile", "growth", "accuracy", "memory"])
+                    choices=["speed", "profile", "fmi_floor", "growth", "accuracy", "memory"])
     args = ap.parse_args(argv)
     if args.quick:
         cfg = dict(stop=1.0, reps=1, prof=1.0, stops=[0.5, 1.0], steps=[0.02, 0.01],
                    stop_steps=0.5, acc_steps=[0.02, 0.01], horizon=0.2, mem_stop=0.5,
-                   mem_runs=3, mem_short=0.1)
+                   mem_runs=3, mem_short=0.1, floor_calls=200)
     else:
         cfg = dict(stop=600.0, reps=args.reps, prof=60.0, stops=[100, 200, 500, 1000, 2000],
                    steps=[0.05, 0.02, 0.01, 0.005, 0.002], stop_steps=50.0,
                    acc_steps=[0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001], horizon=10.0,
-                   mem_stop=600.0, mem_runs=200, mem_short=0.5)
-    only = set(args.only or ["speed", "profile", "growth", "accuracy", "memory"])
+                   mem_stop=600.0, mem_runs=200, mem_short=0.5, floor_calls=50_000)
+    only = set(args.only or ["speed", "profile", "fmi_floor", "growth", "accuracy", "memory"])
     fmu_dir = _fmu_dir()
     now = _dt.datetime.now()
     res: Dict[str, Any] = {
@@ -431,25 +511,34 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
                    f"{platform.python_version()}", "quick": args.quick, "targets": TARGETS}
     t_all = time.perf_counter()
+    sections = {
+        "speed": lambda work: bench_speed(fmu_dir, cfg["stop"], cfg["reps"], work),
+        "profile": lambda work: bench_profile(fmu_dir, cfg["prof"]),
+        "fmi_floor": lambda work: bench_fmi_floor(work, cfg["floor_calls"]),
+        "growth": lambda work: bench_growth(fmu_dir, cfg["stops"], cfg["steps"],
+                                            cfg["stop_steps"]),
+        "accuracy": lambda work: bench_accuracy(cfg["acc_steps"], cfg["horizon"]),
+        "memory": lambda work: bench_memory(fmu_dir, cfg["mem_stop"], cfg["mem_runs"],
+                                            cfg["mem_short"]),
+    }
     with tempfile.TemporaryDirectory() as work:
-        if "speed" in only:
-            res["speed"] = bench_speed(fmu_dir, cfg["stop"], cfg["reps"], Path(work))
-        if "profile" in only:
-            res["profile"] = bench_profile(fmu_dir, cfg["prof"])
-        if "growth" in only:
-            res["growth"] = bench_growth(fmu_dir, cfg["stops"], cfg["steps"], cfg["stop_steps"])
-        if "accuracy" in only:
-            res["accuracy"] = bench_accuracy(cfg["acc_steps"], cfg["horizon"])
-        if "memory" in only:
-            res["memory"] = bench_memory(fmu_dir, cfg["mem_stop"], cfg["mem_runs"],
-                                         cfg["mem_short"])
+        for name, func in sections.items():
+            if name in only:
+                try:
+                    res[name] = func(Path(work))
+                except Exception as exc:  # noqa: BLE001 - keep the other sections' results
+                    res[name] = {"error": f"{type(exc).__name__}: {exc}"}
+                    print(f"benchmark section {name} failed: {exc}", file=sys.stderr)
     res["benchmark_wall_s"] = time.perf_counter() - t_all
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = f"{now.strftime('%Y-%m-%d')}-{socket.gethostname()}" + ("-quick" if args.quick
                                                                     else "")
     (out / f"{stem}.json").write_text(json.dumps(res, indent=2) + "\n")
-    text = markdown(res) if "speed" in res else json.dumps(res, indent=2)
+    try:
+        text = markdown(res)
+    except (KeyError, TypeError):  # a section failed or was not run: the JSON says which
+        text = json.dumps(res, indent=2)
     (out / f"{stem}.md").write_text(text)
     print(text)
     print(f"wrote {out / (stem + '.json')} and .md ({res['benchmark_wall_s']:.0f} s)")

@@ -23,6 +23,7 @@ import hashlib
 import html
 import json
 import logging
+import os
 import re
 import shutil
 import sys
@@ -293,8 +294,14 @@ def build_fmu(spec: FmuSpec, out: Path, digest: Optional[str] = None) -> Path:
     return path
 
 
-def build_all(out: Path = DEFAULT_OUT) -> List[Path]:
-    """Build the three FMUs into ``out`` and write ``manifest.json``; return their paths."""
+def build_all_in_process(out: Path = DEFAULT_OUT) -> List[Path]:
+    """Build the three FMUs into ``out`` in this interpreter (see :func:`build_all`)."""
+    import pythonfmu
+    from pythonfmu import FmuBuilder
+
+    if not FmuBuilder.has_binary():
+        raise BuildError(f"the pythonfmu imported from {pythonfmu.__file__} has no binary for "
+                         "this platform (is it an FMU's bundled copy? build in a fresh process)")
     out = Path(out)
     digest = source_digest()
     paths = [build_fmu(spec, out, digest) for spec in SPECS]
@@ -302,6 +309,26 @@ def build_all(out: Path = DEFAULT_OUT) -> List[Path]:
                 "fmus": {p.stem: p.name for p in paths}}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return paths
+
+
+def build_all(out: Path = DEFAULT_OUT) -> List[Path]:
+    """Build the three FMUs into ``out`` and write ``manifest.json``; return their paths.
+
+    The build runs in a fresh Python process: pythonfmu's builder imports the FMU scripts and
+    their bundles as modules, and a process that has loaded a pythonfmu FMU may hold the FMU's
+    bundled copy of pythonfmu (which has no binaries) under the name ``pythonfmu``.
+    """
+    import subprocess
+
+    out = Path(out).resolve()
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]]
+                                                       if env.get("PYTHONPATH") else []))
+    proc = subprocess.run([sys.executable, "-m", "fmus.build", "--out", str(out)], cwd=ROOT,
+                          env=env, capture_output=True, text=True, timeout=600)
+    if proc.returncode != 0:
+        raise BuildError(f"building the FMUs into {out} failed:\n{proc.stderr[-3000:]}")
+    return [out / f"{spec.model_identifier}.fmu" for spec in SPECS]
 
 
 def is_stale(out: Path = DEFAULT_OUT) -> bool:
@@ -325,3 +352,24 @@ def validate_dir(folder: Path) -> Dict[str, List[str]]:
     if not fmus:
         raise BuildError(f"no .fmu files in {folder}")
     return {f.name: list(validate_fmu(str(f))) for f in fmus}
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """``python -m fmus.build --out DIR``: build in this process (used by :func:`build_all`)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m fmus.build")
+    parser.add_argument("--out", default=str(DEFAULT_OUT))
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    try:
+        for path in build_all_in_process(Path(args.out)):
+            print(path)
+    except BuildError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import master_run
 
 from orchestrator.direct import run_direct
 from orchestrator.master import Master, MasterError, Observer
 from orchestrator.plots import load_results
-from orchestrator.recorder import MemoryRecorder
 from orchestrator.run import run_scenario
 from orchestrator.scenario import (
     ScenarioError,
@@ -187,16 +187,6 @@ def test_parameter_error_stops_the_run_at_initialization(built_fmus, tmp_path):
 
 
 # -- semantics --------------------------------------------------------------------------------
-def fmu_run(built_fmus, sc):
-    system = load_system(sc, built_fmus["AuvPlant"].parent)
-    rec = MemoryRecorder(every=sc.record_every)
-    try:
-        Master(system, [rec]).run()
-    finally:
-        free_system(system)
-    return rec
-
-
 @pytest.mark.fmu
 @pytest.mark.parametrize("scheme", ["gs", "jacobi"])
 def test_fmu_cosimulation_equals_direct_loop(built_fmus, scheme):
@@ -207,7 +197,7 @@ def test_fmu_cosimulation_equals_direct_loop(built_fmus, scheme):
     t0 + (k+1) h, an ulp apart; the closed loop carries that. Tolerance 1e-9 relative.
     """
     sc = load_scenario("paper", {"stop": 30.0, "scheme": scheme})
-    rec = fmu_run(built_fmus, sc)
+    rec = master_run(built_fmus, sc)
     direct = run_direct(sc)
     assert rec.columns == direct.columns
     a = np.array(rec.data).reshape(-1, len(rec.columns))
@@ -220,7 +210,7 @@ def test_fmu_cosimulation_equals_direct_loop(built_fmus, scheme):
 @pytest.mark.fmu
 def test_initial_outputs_are_propagated_and_times_are_counted(built_fmus):
     sc = load_scenario("paper", {"stop": 1.0, "record_interval": 0.01})
-    rec = fmu_run(built_fmus, sc)
+    rec = master_run(built_fmus, sc)
     assert abs(rec.column("target.delta")[0] - math.sqrt(75.0)) < 1e-12
     assert rec.column("controller.tau_u")[0] != 0.0       # computed from the t0 measurements
     assert rec.column("plant.tau_u_act")[1] == rec.column("controller.tau_u")[0]
@@ -232,7 +222,7 @@ def test_initial_outputs_are_propagated_and_times_are_counted(built_fmus):
 def test_rate_multiple_steps_the_controller_every_second_step(built_fmus, tmp_path):
     path = variant(tmp_path, 'fmu = "AntsmcController"', 'fmu = "AntsmcController"\nrate = 2')
     sc = load_scenario(path, {"stop": 1.0, "record_interval": 0.01})
-    rec = fmu_run(built_fmus, sc)
+    rec = master_run(built_fmus, sc)
     tau = rec.column("controller.tau_u")
     # its output appears at the end of each of its 0.02 s steps (points 2, 4, ...) and is held
     # at the odd points in between

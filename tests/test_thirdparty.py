@@ -13,32 +13,16 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.util import read_csv
+from helpers import fmu_dir, master_run
 from lxml import etree
 
 from orchestrator.direct import MEAS, VEL
 from orchestrator.export import ExportError, export, read_ssp_parameters, scenario_parameter_texts
-from orchestrator.master import Master
-from orchestrator.recorder import MemoryRecorder
 from orchestrator.replay import inputs_csv
 from orchestrator.scenario import load_scenario, resolve_scenario_path
-from orchestrator.system import free_system, load_system
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def fmu_dir(built_fmus) -> Path:
-    return built_fmus["AuvPlant"].parent
-
-
-def master_run(built_fmus, sc):
-    system = load_system(sc, fmu_dir(built_fmus))
-    rec = MemoryRecorder(every=sc.record_every)
-    try:
-        Master(system, [rec]).run()
-    finally:
-        free_system(system)
-    return rec
 
 
 # -- export -----------------------------------------------------------------------------------

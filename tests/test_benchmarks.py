@@ -1,0 +1,36 @@
+"""The benchmark harness runs on a tiny case and writes a complete results file.
+
+It asserts the fields, never the timings (timings belong to benchmarks/results/).
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytestmark = pytest.mark.fmu
+
+
+def test_benchmark_harness_quick(tmp_path):
+    from benchmarks.run import main
+
+    assert main(["--quick", "--out", str(tmp_path)]) == 0
+    files = list(tmp_path.glob("*-quick.json"))
+    assert len(files) == 1 and files[0].with_suffix(".md").exists()
+    res = json.loads(files[0].read_text())
+    runs = res["speed"]["runs"]
+    for name in ("a_master_gs", "a_master_jacobi", "b_direct"):
+        assert runs[name]["median"] > 0 and runs[name]["real_time_factor"] > 0
+    assert "a_over_b (master GS / direct)" in res["speed"]["ratios"]
+    prof = res["profile"]
+    assert 0 < prof["share_components_pct"] < 100
+    assert set(prof["us_per_step_by_part"]) == {"plant (RK4 step)", "target + sensor",
+                                                "controller evaluate", "controller advance"}
+    for key in ("vs_simulated_time", "vs_step"):
+        assert res["growth"][key]["fit"]["slope_s_per_step"] > 0
+    rows = res["accuracy"]["rows"]
+    assert [r["step_s"] for r in rows] == [0.02, 0.01]
+    assert all(r[s]["max_position_error_m"] >= 0 for r in rows for s in ("gs", "jacobi"))
+    mem = res["memory"]
+    assert mem["peak_rss_one_run_mb"] > 0 and mem["back_to_back_runs"] == 3
