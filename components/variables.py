@@ -61,7 +61,7 @@ class Variable:
     name : str
         FMI variable name (Fossen/SNAME style, e.g. ``tau_u``, ``theta``).
     causality : str
-        ``"parameter"``, ``"input"`` or ``"output"``.
+        ``"parameter"``, ``"input"``, ``"output"`` (or ``"local"``, adapter-internal).
     start : float, int, bool or str
         Default (parameters, inputs) or value before the first evaluation (outputs).
     unit : str
@@ -92,7 +92,7 @@ class Variable:
     choices: Optional[Mapping[int, str]] = field(default=None)
 
     def __post_init__(self) -> None:
-        if self.causality not in ("parameter", "input", "output"):
+        if self.causality not in ("parameter", "input", "output", "local"):
             raise ValueError(f"{self.name}: unknown causality {self.causality!r}")
         if self.unit not in UNITS:
             raise ValueError(f"{self.name}: unit {self.unit!r} is not declared in UNITS")

@@ -13,6 +13,9 @@ Steps for each FMU (:func:`build_fmu`):
 3. Post-process ``modelDescription.xml`` (pythonfmu has no unit argument and writes no initial
    unknowns): add ``UnitDefinitions``, ``unit``, ``min``/``max`` (closed bounds only),
    ``ModelStructure/Outputs`` dependencies (direct feed-through) and ``InitialUnknowns``.
+4. On Linux, with a C compiler: put the status shim (``fmus/status_shim.c``) in front of
+   pythonfmu's binary, so that a rejected parameter gives fmi2Error at
+   ``fmi2ExitInitializationMode`` and a failed step fmi2Error instead of fmi2Discard.
 
 A ``manifest.json`` next to the FMUs records the digest, so that a stale build can be detected.
 """
@@ -90,7 +93,8 @@ SPEC_BY_ID = {s.model_identifier: s for s in SPECS}
 def source_digest() -> str:
     """SHA-256 (first 12 hex digits) of every source file bundled into the FMUs."""
     h = hashlib.sha256()
-    files = sorted(COMPONENTS_DIR.glob("*.py")) + sorted(FMUS_DIR.glob("*.py"))
+    files = (sorted(COMPONENTS_DIR.glob("*.py")) + sorted(FMUS_DIR.glob("*.py"))
+             + sorted(FMUS_DIR.glob("*.c")))
     files += [DOCS_DIR / "equations.md"]
     for f in files:
         if f.exists():
@@ -247,14 +251,60 @@ def postprocess_model_description(xml: bytes, spec: FmuSpec) -> bytes:
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
+SHIM_SOURCE = FMUS_DIR / "status_shim.c"
+INNER_BINARY = "pythonfmu-export.so"
+
+
+def status_vr(xml: bytes) -> int:
+    """Value reference of the adapter's ``fmi_status`` variable in a modelDescription."""
+    root = etree.fromstring(xml)
+    for sv in root.iter("ScalarVariable"):
+        if sv.get("name") == "fmi_status":
+            return int(sv.get("valueReference"))
+    raise BuildError("modelDescription has no fmi_status variable")
+
+
+def compile_shim(vr: int, out: Path) -> Optional[Path]:
+    """Compile fmus/status_shim.c for Linux; None (logged) if there is no C compiler."""
+    import shutil as _shutil
+    import subprocess
+
+    if not sys.platform.startswith("linux"):
+        return None
+    cc = os.environ.get("CC") or _shutil.which("cc") or _shutil.which("gcc")
+    if not cc:
+        log.warning("no C compiler: the FMUs keep pythonfmu's binary (fmi2Discard instead of "
+                    "fmi2Error, see docs/fmu-status.md)")
+        return None
+    cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", f"-DFMI_STATUS_VR={vr}",
+           "-o", str(out), str(SHIM_SOURCE), "-ldl"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise BuildError(f"compiling the status shim failed: {' '.join(cmd)}\n{proc.stderr}")
+    return out
+
+
 def _rewrite_zip(path: Path, spec: FmuSpec) -> None:
     tmp = path.with_suffix(".fmu.tmp")
-    with zipfile.ZipFile(path) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
-        for item in src.infolist():
-            data = src.read(item.filename)
-            if item.filename == "modelDescription.xml":
-                data = postprocess_model_description(data, spec)
-            dst.writestr(item.filename, data)
+    linux_binary = f"binaries/linux64/{spec.model_identifier}.so"
+    with zipfile.ZipFile(path) as src:
+        shim = None
+        if linux_binary in src.namelist():
+            shim = compile_shim(status_vr(src.read("modelDescription.xml")),
+                                path.with_suffix(".shim.so"))
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+            for item in src.infolist():
+                data = src.read(item.filename)
+                name = item.filename
+                if name == "modelDescription.xml":
+                    data = postprocess_model_description(data, spec)
+                elif name == linux_binary and shim is not None:
+                    # pythonfmu's binary moves aside; the shim takes its name
+                    dst.writestr("binaries/linux64/" + INNER_BINARY, data)
+                    data = shim.read_bytes()
+                dst.writestr(name, data)
+    if shim is not None:
+        shim.unlink()
     tmp.replace(path)
 
 

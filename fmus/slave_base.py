@@ -14,18 +14,17 @@ Semantics (FMI 2.0 co-simulation):
 * Parameters are checked when the component is built (at the latest in
   ``fmi2ExitInitializationMode``). A value out of range is logged with status fmi2Error
   (category ``logStatusError``) naming the parameter, its value and the allowed range; the
-  instance is then failed and every ``fmi2DoStep`` returns ``fmi2Discard`` repeating the
-  message, so not a single step is taken with a bad parameter.
+  instance is then failed (``fmi_status`` reads 3) and every ``fmi2DoStep`` fails, repeating
+  the message, so not a single step is taken with a bad parameter.
 * ``fmi2DoStep`` with a non-finite input, a model error or any other exception logs an error
-  naming the culprit (input, time) and returns ``fmi2Discard``; the state is left at the
-  last good communication point.
-* No Python exception ever leaves a callback. Reason (measured, see ``tests/test_fmus.py`` and
-  ``docs/fmu-status.md``): pythonfmu 0.7 turns an exception into ``fmi2Fatal`` and the host
-  process then crashes (segmentation fault) when it frees the instance; and pythonfmu has no
-  way to return ``fmi2Error`` from Python. So errors travel through the FMU logger (status
-  fmi2Error) and through ``fmi2Discard`` of ``fmi2DoStep``, the one non-OK status pythonfmu
-  returns safely. A getter that cannot evaluate (non-finite input) logs the error and returns
-  the last valid outputs, never NaN.
+  naming the culprit (input, time) and returns ``False``; the state is left at the last good
+  communication point.
+* No Python exception ever leaves a callback: pythonfmu 0.7 turns one into ``fmi2Fatal`` and
+  the host process then crashes (segmentation fault) when it frees the instance, and it has no
+  way to return ``fmi2Error``. The status shim (``fmus/status_shim.c``, Linux) turns the
+  failed-initialization flag and the failed steps into fmi2Error; see ``docs/fmu-status.md``.
+  A getter that cannot evaluate (non-finite input) logs the error and returns the last valid
+  outputs, never NaN.
 
 This module is bundled into each FMU (with ``components``, under a versioned package name).
 """
@@ -44,6 +43,8 @@ from pythonfmu.variables import Boolean, Integer, Real, String
 from components.variables import InputError, ParameterError, Variable, validate_params
 
 _CLASSES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+STATUS_VARIABLE = "fmi_status"
+STATUS_DECL = Variable(STATUS_VARIABLE, "local", 0, "1", "status for the shim", "", "Integer")
 _CAST = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
 
 
@@ -79,6 +80,14 @@ class ComponentSlave(Fmi2Slave):
         self.t0 = 0.0
         self.time = 0.0
         self.steps = 0  # communication points passed since t0
+        # read by the status shim (fmus/status_shim.c) after fmi2ExitInitializationMode:
+        # 3 (fmi2Error) once a parameter was rejected, else 0
+        self.register_variable(Integer(
+            STATUS_VARIABLE, causality=Fmi2Causality.local,
+            variability=Fmi2Variability.discrete, initial=Fmi2Initial.calculated,
+            description="3 (fmi2Error) if a parameter was rejected, else 0 (for the status shim)",
+            getter=lambda: 3 if self._failure else 0))
+        self._decl[len(self.vars) - 1] = STATUS_DECL
         for v in self.PARAMETERS:
             self._register(v, Fmi2Causality.parameter, Fmi2Variability.fixed, Fmi2Initial.exact)
         for v in self.INPUTS:

@@ -19,9 +19,13 @@ log = logging.getLogger("auv_cosim")
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
-    from fmus.build import build_all
+    from fmus.build import BuildError, build_all
 
-    paths = build_all(Path(args.out))
+    try:
+        paths = build_all(Path(args.out))
+    except BuildError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     for p in paths:
         print(f"built {p}")
     return 0
@@ -52,7 +56,7 @@ def _ensure_fmus(fmu_dir: Path) -> None:
 
     if is_stale(fmu_dir):
         print(f"building the FMUs into {fmu_dir} (missing or stale) ...", file=sys.stderr)
-        build_all(fmu_dir)
+        build_all(fmu_dir)  # a BuildError is reported by main()
 
 
 def _print_metrics(summary: dict) -> None:
@@ -198,10 +202,16 @@ def make_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Entry point of ``auv-cosim``; returns the exit status."""
+    from fmus.build import BuildError
+
     args = make_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-    return int(args.func(args))
+    try:
+        return int(args.func(args))
+    except BuildError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

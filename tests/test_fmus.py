@@ -23,6 +23,17 @@ pytestmark = pytest.mark.fmu
 IDS = ("AuvPlant", "TargetSensor", "AntsmcController")
 
 
+def has_shim(path) -> bool:
+    """True if the FMU carries the status shim in front of pythonfmu's Linux binary."""
+    with zipfile.ZipFile(path) as zf:
+        return "binaries/linux64/pythonfmu-export.so" in zf.namelist()
+
+
+def test_linux_fmus_carry_the_status_shim(built_fmus):
+    # the build machines of this project have a C compiler: a missing shim is a build fault
+    assert all(has_shim(built_fmus[i]) for i in IDS)
+
+
 @pytest.mark.parametrize("ident", IDS)
 def test_validates_with_no_problems(built_fmus, ident):
     assert validate_fmu(str(built_fmus[ident])) == []
@@ -156,23 +167,25 @@ def test_two_instances_in_one_process_are_independent(built_fmus):
 ])
 def test_bad_parameter_rejected_at_initialization(built_fmus, ident, name, setter, value,
                                                   fragment):
-    """The parameter error is logged (status fmi2Error) at exitInitializationMode, naming the
-    parameter, value and range; every doStep is then refused with fmi2Discard.
+    """A bad parameter: fmi2ExitInitializationMode returns fmi2Error (through the status shim)
+    and the log names the parameter, value and range; every doStep is then refused.
 
-    (pythonfmu 0.7 cannot return fmi2Error, and an exception escaping to it crashes the host on
-    freeInstance; see docs/fmu-status.md.)
+    (Without the shim, i.e. pythonfmu's binary alone, the call returns fmi2OK with the same
+    logged error and the first doStep returns fmi2Discard; see docs/fmu-status.md.)
     """
     s = load_slave(built_fmus[ident], "bad")
     try:
         s.fmu.setupExperiment(startTime=0.0)
         s.fmu.enterInitializationMode()
         getattr(s.fmu, setter)([s.vr(name)], [value])
-        s.fmu.exitInitializationMode()
+        with pytest.raises(FMICallException) as err:
+            s.fmu.exitInitializationMode()
+        assert err.value.status == 3  # fmi2Error
         errors = [m for m in s.messages if m.status == "ERROR"]
         assert len(errors) == 1 and fragment in errors[0].message, [m.message for m in s.messages]
         with pytest.raises(FMICallException) as err:
             s.fmu.doStep(0.0, 0.01)
-        assert err.value.status == 2
+        assert err.value.status == 3
         assert fragment in s.last_error() and "refused" in s.last_error()
     finally:
         s.free()
@@ -188,7 +201,8 @@ def test_host_survives_many_failing_instances(built_fmus):
         s.fmu.setupExperiment(startTime=0.0)
         s.fmu.enterInitializationMode()
         s.fmu.setInteger([s.vr("q_u")], [4 + k % 2 * 5])  # 4 (even) or 9 (ratio 1)
-        s.fmu.exitInitializationMode()
+        with pytest.raises(FMICallException):
+            s.fmu.exitInitializationMode()
         with pytest.raises(FMICallException):
             s.fmu.doStep(0.0, 0.01)
         s.fmu.setReal([s.vr("u")], [float("inf")])
@@ -211,7 +225,7 @@ def test_nan_input_fails_the_step_with_a_named_message(built_fmus, ident, name):
         s.fmu.setReal([s.vr(name)], [float("nan")])
         with pytest.raises(FMICallException) as err:
             s.fmu.doStep(0.01, 0.01)
-        assert err.value.status == 2  # fmi2Discard: the step was not taken
+        assert err.value.status == 3  # fmi2Error (the shim; pythonfmu alone: fmi2Discard)
         assert f"input {name} = nan is not finite" in s.last_error()
         assert "t = 0.01 s" in s.last_error()
         s.fmu.terminate()

@@ -200,12 +200,14 @@ def test_c_host_reproduces_the_recorded_controller_outputs(built_fmus, tmp_path,
 
 
 def test_c_host_without_libpython_preload_fails_as_documented(built_fmus, tmp_path, c_host):
+    """Without the preload the FMU's binary (the status shim) loads, but fmi2Instantiate fails:
+    the shim cannot load pythonfmu's binary, and says why through the logger."""
     binary, uri, guid, script, _ = _host_script(built_fmus, tmp_path)
     proc = subprocess.run([str(c_host), str(binary), uri, guid, "ctrl", str(script),
                            str(tmp_path / "o.txt")], env=_clean_env({}), cwd=tmp_path,
                           capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 3
-    assert "dlopen failed" in proc.stderr and "undefined symbol: _Py" in proc.stderr
+    assert proc.returncode == 5 and "fmi2Instantiate failed" in proc.stderr
+    assert "pythonfmu-export.so" in proc.stderr and "undefined symbol: _Py" in proc.stderr
 
 
 # -- fmpy from a CSV --------------------------------------------------------------------------
