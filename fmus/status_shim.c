@@ -68,6 +68,15 @@ static void* load_inner(char* err, size_t n) {
 }
 
 /* the inner function, looked up once (GNU statement expression) */
+/* When the host unloads this library (dlclose), unload pythonfmu's too: a host that loads the
+ * FMU again from another folder must not accumulate copies (and their interpreter threads). */
+__attribute__((destructor)) static void unload_inner(void) {
+    if (inner) {
+        dlclose(inner);
+        inner = NULL;
+    }
+}
+
 #define INNER(name) ({                                                    \
     static __typeof__(&name) fn_ = NULL;                                  \
     if (!fn_) fn_ = (__typeof__(&name))dlsym(inner, #name);               \
