@@ -94,7 +94,7 @@ def source_digest() -> str:
     """SHA-256 (first 12 hex digits) of every source file bundled into the FMUs."""
     h = hashlib.sha256()
     files = (sorted(COMPONENTS_DIR.glob("*.py")) + sorted(FMUS_DIR.glob("*.py"))
-             + sorted(FMUS_DIR.glob("*.c")))
+             + sorted(FMUS_DIR.glob("*.c")) + sorted(FMUS_DIR.glob("*.h")))
     files += [DOCS_DIR / "equations.md"]
     for f in files:
         if f.exists():
@@ -277,7 +277,7 @@ def compile_shim(vr: int, out: Path) -> Optional[Path]:
                     "fmi2Error, see docs/fmu-status.md)")
         return None
     cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", f"-DFMI_STATUS_VR={vr}",
-           "-o", str(out), str(SHIM_SOURCE), "-ldl"]
+           f"-I{FMUS_DIR}", "-o", str(out), str(SHIM_SOURCE), "-ldl"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise BuildError(f"compiling the status shim failed: {' '.join(cmd)}\n{proc.stderr}")

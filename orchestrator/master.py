@@ -162,7 +162,6 @@ class Master:
                          for i, (src, idx) in enumerate(sources)]
                 writes.append((getattr(dll, _SET[t]), comp, vrs, len(sources), vals, pairs, t))
             self._calls[inst.name] = (reads, writes, dll.fmi2DoStep, comp)
-        self._plan = [(inst, inst.rate, self._calls[inst.name]) for inst in self.order]
         self._row_observers = [obs for obs in self.observers
                                if type(obs).wants_row is not Observer.wants_row]
         self._value_at = {}
@@ -255,54 +254,27 @@ class Master:
         self.propagate()
 
     def step(self) -> None:
-        """One macro step from t_k to t_{k+1}.
-
-        The hot loop: plain locals, no method calls on the way but the FMI functions.
-        """
+        """One macro step from t_k to t_{k+1}."""
         k, h, t0 = self.k, self.h, self.t0
         t = t0 + k * h
         t1 = t0 + (k + 1) * h
         full = any(obs.wants_row(k + 1) for obs in self._row_observers)
         if self.scheme == "gs":
-            for inst, rate, (reads, writes, do_step, comp) in self._plan:
-                if k % rate == 0:
-                    for func, c, vrs, n, vals, pairs, type_ in writes:
-                        for i, src_values, idx in pairs:
-                            vals[i] = src_values[idx]
-                        status = func(c, vrs, n, vals)
-                        if status > 1:
-                            self._fail(inst, _SET[type_], status, t)
-                    status = do_step(comp, t, rate * h, 1)
-                    if status > 1:
-                        self._fail(inst, "fmi2DoStep", status, t)
-                if (k + 1) % rate == 0:
-                    for func, c, vrs, n, n_hot, values, type_ in reads:
-                        count = n if full else n_hot
-                        if count:
-                            status = func(c, vrs, count, values)
-                            if status > 1:
-                                self._fail(inst, _GET[type_], status, t1)
+            for inst in self.order:
+                if k % inst.rate == 0:
+                    self.transfer(inst, t)
+                    self._do_step(inst, t, inst.rate * h)
+                if (k + 1) % inst.rate == 0:
+                    self.read(inst, t1, full)
         else:
-            active = [entry for entry in self._plan if k % entry[1] == 0]
-            for inst, _, (_, writes, _, _) in active:
-                for func, c, vrs, n, vals, pairs, type_ in writes:
-                    for i, src_values, idx in pairs:
-                        vals[i] = src_values[idx]
-                    status = func(c, vrs, n, vals)
-                    if status > 1:
-                        self._fail(inst, _SET[type_], status, t)
-            for inst, rate, (_, _, do_step, comp) in active:
-                status = do_step(comp, t, rate * h, 1)
-                if status > 1:
-                    self._fail(inst, "fmi2DoStep", status, t)
-            for inst, rate, (reads, _, _, _) in self._plan:
-                if (k + 1) % rate == 0:
-                    for func, c, vrs, n, n_hot, values, type_ in reads:
-                        count = n if full else n_hot
-                        if count:
-                            status = func(c, vrs, count, values)
-                            if status > 1:
-                                self._fail(inst, _GET[type_], status, t1)
+            active = [inst for inst in self.order if k % inst.rate == 0]
+            for inst in active:
+                self.transfer(inst, t)
+            for inst in active:
+                self._do_step(inst, t, inst.rate * h)
+            for inst in self.order:
+                if (k + 1) % inst.rate == 0:
+                    self.read(inst, t1, full)
         self.k = k + 1
 
     def row(self) -> List[float]:

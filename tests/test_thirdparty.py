@@ -144,7 +144,7 @@ def c_host(tmp_path_factory):
     cc = shutil.which("cc") or shutil.which("gcc")
     assert cc, "a C compiler (cc) is needed to build the test host"
     exe = tmp_path_factory.mktemp("chost") / "fmu_host"
-    subprocess.run([cc, "-O1", "-Wall", "-Werror", "-o", str(exe),
+    subprocess.run([cc, "-O1", "-Wall", "-Werror", f"-I{ROOT / 'fmus'}", "-o", str(exe),
                     str(ROOT / "tests" / "c_host" / "fmu_host.c"), "-ldl"], check=True)
     return exe
 

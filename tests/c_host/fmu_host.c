@@ -12,28 +12,14 @@
  *           the inputs set before the step from t0 + k h.
  *   OUTPUT: n_rows lines of the n_out outputs read after initialization and after each step.
  * exit codes: 0 ok, 2 usage/IO, 3 dlopen failed, 4 missing symbol, 5 an FMI call failed.
- * The FMI 2.0 types are declared here (the ones this host needs), so no header is required.
+ * The FMI 2.0 types come from fmus/fmi2_types.h (compile with -I fmus).
  */
 #include <dlfcn.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 
-typedef void* fmi2Component;
-typedef void* fmi2ComponentEnvironment;
-typedef const char* fmi2String;
-typedef int fmi2Boolean;
-typedef double fmi2Real;
-typedef unsigned int fmi2ValueReference;
-typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
-typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
-typedef struct {
-    void (*logger)(fmi2ComponentEnvironment, fmi2String, fmi2Status, fmi2String, fmi2String, ...);
-    void* (*allocateMemory)(size_t, size_t);
-    void (*freeMemory)(void*);
-    void (*stepFinished)(fmi2ComponentEnvironment, fmi2Status);
-    fmi2ComponentEnvironment componentEnvironment;
-} fmi2CallbackFunctions;
+#include "fmi2_types.h" /* from fmus/ */
 
 typedef fmi2Component (*Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String,
                                      const fmi2CallbackFunctions*, fmi2Boolean, fmi2Boolean);
