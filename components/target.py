@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from types import SimpleNamespace
-from typing import Any, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, List, Mapping, Optional, Tuple
 
 from .variables import ParameterError, boolean, integer, make_params, real, string
 
@@ -157,8 +157,3 @@ class Trajectory:
         pos = tuple(ai + f * (bi - ai) for ai, bi in zip(a, b))
         vel = tuple(self.p.U_wp * d for d in direction)
         return (pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2])
-
-
-def positions(traj: Trajectory, times: Sequence[float]) -> List[Vec3]:
-    """Target positions at each of ``times`` [m] (a convenience for plots and tests)."""
-    return [traj(t)[0] for t in times]

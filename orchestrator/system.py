@@ -71,10 +71,6 @@ class Port:
             for name, p in zip(self.names, self.pos):
                 self.values[p] = old[name]
 
-    def value(self, name: str) -> float:
-        """Cached value of output ``name``."""
-        return self.values[self.pos[self.names.index(name)]]
-
 
 @dataclass
 class Instance:
