@@ -297,3 +297,13 @@ def test_halving_the_step_changes_the_metrics_little():
     for c in ("tau_u", "tau_q", "tau_r"):
         ea, eb = a["controls"][c]["energy"], b["controls"][c]["energy"]
         assert abs(ea - eb) < 0.05 * eb, c
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parent.parent / "scenarios")
+                                        .glob("*.toml")), ids=lambda p: p.name)
+def test_bundled_scenarios_load_and_wire(built_fmus, path):
+    sc = load_scenario(path)
+    system = load_system(sc, built_fmus["AuvPlant"].parent, instantiate=False)
+    assert system.order == ["plant", "target", "controller"]
+    assert len(system.connections) == 20
