@@ -307,12 +307,18 @@ def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None) -> 
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    if overrides:
+    given = {k: v for k, v in (overrides or {}).items() if v is not None}
+    if given:
         sim = data.setdefault("simulation", {})
-        for key, value in overrides.items():
-            if value is not None:
-                sim[key] = value
-    return parse_scenario(data, path, text)
+        sim.update(given)
+    try:
+        return parse_scenario(data, path, text)
+    except ScenarioError as exc:
+        for key in given:
+            if f" {key} = " in str(exc):
+                raise type(exc)(f"{exc} (the value of {key} was given on the command line, "
+                                "overriding the file)") from None
+        raise
 
 
 def resolve_scenario_path(path: Any) -> Path:

@@ -65,6 +65,13 @@ def test_bad_scenario_values_name_file_line_and_key(tmp_path, old, new, fragment
     assert msg.startswith(f"{path}:{line_of(path, key)}:"), msg
 
 
+def test_bad_override_says_it_came_from_the_command_line():
+    with pytest.raises(ScenarioError) as err:
+        load_scenario("paper", {"step": -0.5})
+    assert "step = -0.5 s must be positive" in str(err.value)
+    assert "given on the command line" in str(err.value)
+
+
 def test_unknown_instance_in_connection(tmp_path):
     path = variant(tmp_path, '"plant.eta -> target.eta"', '"plnt.eta -> target.eta"')
     with pytest.raises(WiringError) as err:
