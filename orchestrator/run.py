@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import platform
 import time
@@ -29,8 +30,8 @@ class RunOutput:
     error: Optional[BaseException] = None
 
 
-def versions() -> Dict[str, str]:
-    """Versions of the tools involved (for summary.json)."""
+def versions(fmu_dir: Optional[Path] = None) -> Dict[str, str]:
+    """Versions of the tools involved, and the digest the FMUs were built from."""
     out = {"antsmc_auv": __version__, "python": platform.python_version(),
            "platform": platform.platform()}
     for mod in ("fmpy", "pythonfmu", "numpy", "scipy", "matplotlib", "lxml"):
@@ -40,9 +41,15 @@ def versions() -> Dict[str, str]:
             out[mod] = "not installed"
     try:
         from fmus.build import source_digest
-        out["fmu_source_digest"] = source_digest()
-    except Exception:  # noqa: BLE001
+        out["source_digest"] = source_digest()
+    except Exception:  # noqa: BLE001 - reported as absent
         pass
+    if fmu_dir is not None:
+        try:
+            manifest = json.loads((Path(fmu_dir) / "manifest.json").read_text())
+            out["fmus_built_from_digest"] = manifest.get("digest", "?")
+        except (OSError, ValueError):
+            out["fmus_built_from_digest"] = "unknown (no manifest.json)"
     return out
 
 
@@ -90,7 +97,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
         "status": info.status,
         "error": info.error,
         "scenario": scenario.to_dict(),
-        "versions": versions(),
+        "versions": versions(fmu_dir),
         "steps": info.steps,
         "simulated_time": simulated,
         "wall_time": wall,
