@@ -12,7 +12,9 @@ with like; the machine's load is whatever it is, so repetitions report medians a
    apart.
 2. Where the time goes: cProfile of the FMU master; time inside the components (plant step,
    target + sensor, controller evaluate + advance) against everything else (the FMI layers:
-   master, fmpy/ctypes, pythonfmu's wrapper and the adapters), per macro step.
+   master, fmpy/ctypes, pythonfmu's wrapper and the adapters), per macro step; and, without a
+   profiler, the wall time of each FMI call of each instance beside the same component work
+   timed in-process.
 3. Cost growth: wall time against simulated time and against the step; least-squares line
    wall = a + b * steps and the log-log slope (1 = linear).
 4. Accuracy: the co-simulation against a monolithic reference of the same sampled-data
@@ -200,6 +202,82 @@ def bench_profile(fmu_dir: Path, stop: float) -> Dict[str, Any]:
         "share_fmi_layers_pct": 100.0 * (total - inside) / total,
         "top_self_time": [{"function": name, "us_per_step": 1e6 * tt / n} for tt, name in top],
     }
+
+
+def bench_calls(fmu_dir: Path, stop: float) -> Dict[str, Any]:
+    """Wall time of each FMI call of each instance per macro step, beside the same work.
+
+    Gauss-Seidel, no profiler; the same component work is timed in-process in the same order.
+    Per-call figures vary from run to run on a shared machine (the aggregate much less).
+    """
+    from components import controller as ctrl_mod
+    from components import plant as plant_mod
+    from components import sensor as sensor_mod
+    from components import target as target_mod
+    from orchestrator.master import Master
+    from orchestrator.system import free_system, load_system
+
+    sc = _scenario({"stop": stop})
+    n = sc.n_steps
+    system = load_system(sc, fmu_dir)
+    master = Master(system, [])
+    pc = time.perf_counter
+    fmi: Dict[str, float] = {}
+    try:
+        master.initialize()
+        for k in range(n):
+            t = sc.start + k * sc.step
+            for inst in master.order:
+                a = pc()
+                master.transfer(inst, t)
+                b = pc()
+                master._do_step(inst, t, sc.step)
+                c = pc()
+                master.read(inst, t + sc.step, False)
+                d = pc()
+                for call, dt in (("set", b - a), ("doStep", c - b), ("get", d - c)):
+                    key = f"{inst.name} {call}"
+                    fmi[key] = fmi.get(key, 0.0) + dt
+            master.k += 1
+    finally:
+        free_system(system)
+    # the same work in-process, in the same order
+    plant = plant_mod.PlantModel(dict(sc.instances["plant"].parameters))
+    sp = sensor_mod.make_sensor_params(dict(sc.instances["target"].parameters))
+    traj, sensor = target_mod.Trajectory(sp), sensor_mod.SensorModel(sp)
+    ctrl = ctrl_mod.AntsmcController(dict(sc.instances["controller"].parameters))
+    x = plant.initial_state()
+    c_out = None
+    direct = {"plant step + outputs": 0.0, "target + sensor": 0.0,
+              "controller evaluate + advance": 0.0, "controller evaluate (outputs)": 0.0}
+    p_out = plant.outputs(x)
+    for k in range(n + 1):
+        t = sc.start + k * sc.step
+        a = pc()
+        if c_out is not None:
+            x = plant.step(t - sc.step, x, sc.step, c_out[0:3])
+            p_out = plant.outputs(x)
+        b = pc()
+        p_d, v_d = traj(t)
+        true = sensor_mod.measure_true(p_out[0:3], p_out[3], p_out[4], p_d, v_d)
+        meas, _ = sensor.measure(k, k, true)
+        c = pc()
+        c_in = list(meas) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9], p_out[3]]
+        ctrl.evaluate(c_in)
+        ctrl.advance(sc.step)
+        d = pc()
+        c_out = ctrl.evaluate(c_in)
+        e = pc()
+        if k:
+            for key, dt in zip(direct, (b - a, c - b, d - c, e - d)):
+                direct[key] += dt
+    fmi_us = {k: 1e6 * v / n for k, v in fmi.items()}
+    direct_us = {k: 1e6 * v / n for k, v in direct.items()}
+    return {"simulated_s": stop, "fmu_us_per_step": fmi_us,
+            "fmu_total_us": sum(fmi_us.values()),
+            "in_process_us_per_step": direct_us,
+            "in_process_total_us": sum(direct_us.values()),
+            "overhead_us": sum(fmi_us.values()) - sum(direct_us.values())}
 
 
 _FLOOR_SLAVE = '''
@@ -437,6 +515,17 @@ def markdown(res: Dict[str, Any]) -> str:
             lines.append(f"| {k} | {v:.1f} |")
         lines.append(f"| FMI layers (master, fmpy, pythonfmu, adapters) | "
                      f"{p['us_per_step_fmi_layers']:.1f} |")
+    cl = res.get("calls")
+    if cl and "fmu_us_per_step" in cl:
+        lines += ["", f"FMI calls per macro step (no profiler, {cl['simulated_s']:g} s, "
+                  f"Gauss-Seidel): {cl['fmu_total_us']:.1f} us in all, against "
+                  f"{cl['in_process_total_us']:.1f} us for the same component work in-process "
+                  f"(overhead {cl['overhead_us']:.1f} us).", "",
+                  "| call | us / step |", "|---|---|"]
+        for k, v in cl["fmu_us_per_step"].items():
+            lines.append(f"| {k} | {v:.1f} |")
+        for k, v in cl["in_process_us_per_step"].items():
+            lines.append(f"| in-process: {k} | {v:.1f} |")
     f = res.get("fmi_floor")
     if f and "us_per_call" in f:
         calls = ", ".join(f"{k} {v:.2f} us" for k, v in f["us_per_call"].items())
@@ -492,7 +581,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="a tiny case (harness check, seconds; figures meaningless)")
     ap.add_argument("--only", nargs="*", default=None,
-                    choices=["speed", "profile", "fmi_floor", "growth", "accuracy", "memory"])
+                    choices=["speed", "profile", "calls", "fmi_floor", "growth", "accuracy",
+                             "memory"])
     args = ap.parse_args(argv)
     if args.quick:
         cfg = dict(stop=1.0, reps=1, prof=1.0, stops=[0.5, 1.0], steps=[0.02, 0.01],
@@ -503,7 +593,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    steps=[0.05, 0.02, 0.01, 0.005, 0.002], stop_steps=50.0,
                    acc_steps=[0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001], horizon=10.0,
                    mem_stop=600.0, mem_runs=200, mem_short=0.5, floor_calls=50_000)
-    only = set(args.only or ["speed", "profile", "fmi_floor", "growth", "accuracy", "memory"])
+    only = set(args.only or ["speed", "profile", "calls", "fmi_floor", "growth", "accuracy",
+                             "memory"])
     fmu_dir = _fmu_dir()
     now = _dt.datetime.now()
     res: Dict[str, Any] = {
@@ -515,6 +606,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         "speed": lambda work: bench_speed(fmu_dir, cfg["stop"], cfg["reps"], work),
         "profile": lambda work: bench_profile(fmu_dir, cfg["prof"]),
         "fmi_floor": lambda work: bench_fmi_floor(work, cfg["floor_calls"]),
+        "calls": lambda work: bench_calls(fmu_dir, cfg["prof"]),
         "growth": lambda work: bench_growth(fmu_dir, cfg["stops"], cfg["steps"],
                                             cfg["stop_steps"]),
         "accuracy": lambda work: bench_accuracy(cfg["acc_steps"], cfg["horizon"]),

@@ -27,6 +27,10 @@ def test_benchmark_harness_quick(tmp_path):
     assert 0 < prof["share_components_pct"] < 100
     assert set(prof["us_per_step_by_part"]) == {"plant (RK4 step)", "target + sensor",
                                                 "controller evaluate", "controller advance"}
+    calls = res["calls"]
+    assert set(calls["fmu_us_per_step"]) == {f"{i} {c}" for i in ("plant", "target", "controller")
+                                             for c in ("set", "doStep", "get")}
+    assert calls["in_process_total_us"] > 0
     for key in ("vs_simulated_time", "vs_step"):
         assert res["growth"][key]["fit"]["slope_s_per_step"] > 0
     rows = res["accuracy"]["rows"]
