@@ -19,26 +19,18 @@ log = logging.getLogger("auv_cosim")
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
-    from fmus.build import BuildError, build_all
+    from fmus.build import build_all
 
-    try:
-        paths = build_all(Path(args.out))
-    except BuildError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    paths = build_all(Path(args.out))
     for p in paths:
         print(f"built {p}")
     return 0
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from fmus.build import BuildError, validate_dir
+    from fmus.build import validate_dir
 
-    try:
-        results = validate_dir(Path(args.dir))
-    except BuildError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    results = validate_dir(Path(args.dir))
     bad = 0
     for name, problems in results.items():
         if problems:
@@ -91,14 +83,10 @@ def _print_metrics(summary: dict) -> None:
 def _cmd_run(args: argparse.Namespace) -> int:
     from orchestrator.master import MasterError
     from orchestrator.run import run_scenario
-    from orchestrator.scenario import ScenarioError, load_scenario
+    from orchestrator.scenario import load_scenario
 
     overrides = {"step": args.step, "stop": args.stop, "scheme": args.scheme}
-    try:
-        scenario = load_scenario(args.scenario, overrides)
-    except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    scenario = load_scenario(args.scenario, overrides)
     fmu_dir = Path(args.fmu_dir)
     if not args.no_build:
         _ensure_fmus(fmu_dir)
@@ -106,9 +94,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         result = run_scenario(scenario, out, fmu_dir, progress=not args.quiet,
                               figures=not args.no_figures)
-    except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
     except MasterError as exc:
         print(f"error: the run failed: {exc}", file=sys.stderr)
         print(f"partial results and summary.json are in {out}", file=sys.stderr)
@@ -123,34 +108,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from orchestrator.export import ExportError, export
-    from orchestrator.scenario import ScenarioError, load_scenario
+    from orchestrator.export import export
+    from orchestrator.scenario import load_scenario
 
-    try:
-        scenario = load_scenario(args.scenario, {"scheme": args.scheme, "step": args.step,
-                                                 "stop": args.stop})
-        fmu_dir = Path(args.fmu_dir)
-        if not args.no_build:
-            _ensure_fmus(fmu_dir)
-        default = Path("build") / "export" / (f"{scenario.name}.ssp" if args.format == "ssp"
-                                              else f"{scenario.name}_osp")
-        path = export(scenario, args.format, Path(args.out) if args.out else default, fmu_dir,
-                      force=args.force)
-    except (ExportError, ScenarioError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    scenario = load_scenario(args.scenario, {"scheme": args.scheme, "step": args.step,
+                                             "stop": args.stop})
+    fmu_dir = Path(args.fmu_dir)
+    if not args.no_build:
+        _ensure_fmus(fmu_dir)
+    default = Path("build") / "export" / (f"{scenario.name}.ssp" if args.format == "ssp"
+                                          else f"{scenario.name}_osp")
+    path = export(scenario, args.format, Path(args.out) if args.out else default, fmu_dir,
+                  force=args.force)
     print(f"wrote {path}")
     return 0
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from orchestrator.plots import ResultsError, plot_results
+    from orchestrator.plots import plot_results
 
-    try:
-        paths = plot_results(Path(args.dir))
-    except ResultsError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    paths = plot_results(Path(args.dir))
     for p in paths:
         print(f"wrote {p}")
     return 0
@@ -203,15 +180,21 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[List[str]] = None) -> int:
     """Entry point of ``auv-cosim``; returns the exit status."""
     from fmus.build import BuildError
+    from orchestrator.export import ExportError
+    from orchestrator.plots import ResultsError
+    from orchestrator.scenario import ScenarioError
 
     args = make_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args))
-    except BuildError as exc:
+    except BuildError as exc:  # the FMUs could not be built or found
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    except (ScenarioError, ExportError, ResultsError) as exc:  # bad input, named in the text
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -314,3 +314,14 @@ def test_bundled_scenarios_load_and_wire(built_fmus, path):
     system = load_system(sc, built_fmus["AuvPlant"].parent, instantiate=False)
     assert system.order == ["plant", "target", "controller"]
     assert len(system.connections) == 20
+
+
+def test_cli_reports_bad_input_with_exit_code_2(tmp_path, capsys):
+    from orchestrator.cli import main
+
+    assert main(["run", str(tmp_path / "missing.toml")]) == 2
+    assert "cannot read the scenario file" in capsys.readouterr().err
+    assert main(["plot", str(tmp_path)]) == 2
+    assert "no results.csv" in capsys.readouterr().err
+    assert main(["validate", str(tmp_path)]) == 1
+    assert "no .fmu files" in capsys.readouterr().err
