@@ -8,7 +8,7 @@ held.
 
 from __future__ import annotations
 
-from typing import Any, List, Tuple
+from typing import Any, List, Optional, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -36,9 +36,9 @@ class AntsmcController(ComponentSlave):
     def build(self, params: Any) -> Any:
         return controller.AntsmcController(params)
 
-    def evaluate(self) -> Tuple[Any, ...]:
-        return self._model.evaluate(self.inputs())
+    def evaluate(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
+        return self._model.evaluate(self.inputs() if inputs is None else inputs)
 
     def advance(self, t: float, h: float, inputs: List[float]) -> None:
-        self._outputs()  # the evaluation at the current inputs drives the update
+        self._outputs(inputs)  # the evaluation at the current inputs drives the update
         self._model.advance(h)

@@ -6,7 +6,7 @@ outputs are the state at the current communication point (no direct feed-through
 
 from __future__ import annotations
 
-from typing import Any, List, Tuple
+from typing import Any, List, Optional, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -34,7 +34,7 @@ class AuvPlant(ComponentSlave):
         self.x = model.initial_state()
         return model
 
-    def evaluate(self) -> Tuple[Any, ...]:
+    def evaluate(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
         return self._model.outputs(self.x)
 
     def advance(self, t: float, h: float, inputs: List[float]) -> None:

@@ -69,6 +69,7 @@ class ComponentSlave(Fmi2Slave):
         super().__init__(**kwargs)
         self._values: Dict[str, Any] = {}
         self._decl: Dict[int, Variable] = {}  # value reference -> declaration
+        self._real_out_index: Dict[int, int] = {}  # value reference -> index in OUTPUTS
         self._fixed: set = set()
         self._input_names = [v.name for v in self.INPUTS]
         self._model: Any = None
@@ -99,9 +100,6 @@ class ComponentSlave(Fmi2Slave):
                            else Fmi2Variability.discrete)
             self._register_output(v, index, variability)
         # fast paths of fmi2GetReal / fmi2SetReal (the hot path of a co-simulation)
-        self._real_out_index = {vr: self.OUTPUTS.index(self._decl[vr]) for vr in self.vars
-                                if self._decl[vr].causality == "output"
-                                and self._decl[vr].type == "Real"}
         self._real_in_name = {vr: self._decl[vr].name for vr in self.vars
                               if self._decl[vr].causality == "input"
                               and self._decl[vr].type == "Real"}
@@ -133,7 +131,10 @@ class ComponentSlave(Fmi2Slave):
         self.register_variable(_CLASSES[v.type](
             v.name, causality=Fmi2Causality.output, variability=variability,
             initial=Fmi2Initial.calculated, description=v.description, getter=getter))
-        self._decl[len(self.vars) - 1] = v
+        vr = len(self.vars) - 1
+        self._decl[vr] = v
+        if v.type == "Real":
+            self._real_out_index[vr] = index
 
     def _set(self, name: str, value: Any) -> None:
         if name in self._fixed:
@@ -150,8 +151,12 @@ class ComponentSlave(Fmi2Slave):
         """Create the pure component from validated parameters (at t0)."""
         raise NotImplementedError
 
-    def evaluate(self) -> Tuple[Any, ...]:
-        """Outputs at ``self.time`` from the current inputs, in the order of OUTPUTS."""
+    def evaluate(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
+        """Outputs at ``self.time``, in the order of OUTPUTS.
+
+        ``inputs`` are the current inputs when the caller already has them (checked);
+        ``None``: read them with :meth:`inputs` if the component needs them.
+        """
         raise NotImplementedError
 
     def advance(self, t: float, h: float, inputs: List[float]) -> None:
@@ -193,13 +198,13 @@ class ComponentSlave(Fmi2Slave):
         self._dirty = True
         return True
 
-    def _outputs(self) -> Tuple[Any, ...]:
+    def _outputs(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
         """Outputs at the current instant; on error: logged, last valid values returned."""
         if self._dirty or self._params_dirty:
             if not self._ensure_model():
                 return self._cache
             try:
-                self._cache = self.evaluate()
+                self._cache = self.evaluate(inputs)
             except Exception as exc:  # never raise to the host (see the module notes)
                 self.log(f"{self.COMPONENT} (instance {self.instance_name}): outputs at "
                          f"t = {self.time!r} s could not be computed: {exc}; the last valid "

@@ -6,7 +6,7 @@ feed-through from the AUV pose inputs (3)-(4), (7) at the current communication 
 
 from __future__ import annotations
 
-from typing import Any, List, Tuple
+from typing import Any, List, Optional, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -33,8 +33,8 @@ class TargetSensor(ComponentSlave):
         self.trajectory = target.Trajectory(params)
         return sensor.SensorModel(params)
 
-    def evaluate(self) -> Tuple[Any, ...]:
-        xi, eta, zeta, theta, psi = self.inputs()
+    def evaluate(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
+        xi, eta, zeta, theta, psi = self.inputs() if inputs is None else inputs
         p_d, v_d = self.trajectory(self.time)
         true = sensor.measure_true((xi, eta, zeta), theta, psi, p_d, v_d)
         index = sensor.sample_index(self.steps, self.time, self.t0, self._model.p.T_s)
