@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import logging
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
@@ -108,7 +108,6 @@ class RunInfo:
     steps: int = 0
     wall_time: float = 0.0
     error: Optional[str] = None
-    timings: Dict[str, float] = field(default_factory=dict)
 
 
 class Master:

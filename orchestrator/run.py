@@ -27,7 +27,6 @@ class RunOutput:
     status: str
     summary: Dict[str, Any]
     recorder: CsvRecorder
-    error: Optional[BaseException] = None
 
 
 def versions(fmu_dir: Optional[Path] = None) -> Dict[str, str]:
