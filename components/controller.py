@@ -34,6 +34,7 @@ import math
 from types import SimpleNamespace
 from typing import Any, List, Mapping, Optional, Sequence, Tuple
 
+from . import robust as rb
 from .guidance import virtual_laws
 from .rbf import RbfNetwork
 from .variables import (
@@ -57,6 +58,16 @@ _INERTIA = {"u": ("M_u", 83.7 + 6.76, "kg", "m11 = m - X_udot"),
             "q": ("M_q", 22.27 + 27.84, "kg.m2", "m55 = I_y - M_qdot"),
             "r": ("M_r", 22.16 + 27.04, "kg.m2", "m66 = I_z - N_rdot")}
 _MU = {"u": 2.0, "q": 0.4, "r": 0.4}
+# Defaults of the robust mode's per-channel parameters (chosen; docs/robust-mode.md)
+_ROBUST_DEFAULTS = {
+    "u": {"rate": 1.0, "rho_min": 0.1, "S_dead": 0.002, "lambda_min": 2.0, "lambda_max": 50.0,
+          "k_min": 100.0, "k_max": 400.0, "W_max": 50.0},
+    "q": {"rate": 1.0, "rho_min": 0.1, "S_dead": 0.002, "lambda_min": 1.0, "lambda_max": 20.0,
+          "k_min": 50.0, "k_max": 200.0, "W_max": 20.0},
+    "r": {"rate": 1.0, "rho_min": 0.1, "S_dead": 0.002, "lambda_min": 1.0, "lambda_max": 20.0,
+          "k_min": 50.0, "k_max": 200.0, "W_max": 20.0},
+}
+MODES = {0: "paper", 1: "robust"}
 
 _P = "parameter"
 
@@ -94,6 +105,33 @@ def _channel_parameters(i: str) -> Tuple[Variable, ...]:
     )
 
 
+def _robust_channel_parameters(i: str) -> Tuple[Variable, ...]:
+    d = _ROBUST_DEFAULTS[i]
+    tau, vel = _UNIT_TAU[i], _UNIT_VEL[i]
+    return (
+        real(f"tau_{i}_max", _P, 0.0, tau, f"actuator limit |tau_{i}| known to the controller "
+             "(robust mode; 0: none)", "(R3)", low=0.0),
+        real(f"{i}_cf_rate_max", _P, d["rate"], _UNIT_ACC[i], f"rate limit of the {i} command "
+             "filter (robust mode; 0: none)", "(R2)", low=0.0),
+        real(f"rho_min_{i}", _P, d["rho_min"], "1", f"floor of rho_{i} in the adaptive laws "
+             "(robust mode; unit of |e|^(p/q-1)/mu)", "(R5)", low=0.0),
+        real(f"S_dead_{i}", _P, d["S_dead"], vel, f"dead zone of the {i} adaptation: no "
+             "learning while |S| <= S_dead (robust mode)", "(R8)", low=0.0),
+        real(f"lambda_min_{i}", _P, d["lambda_min"], tau, f"lower projection bound of "
+             f"lambda_hat_{i}, the guaranteed reaching gain (robust mode; lambda_hat starts at "
+             "max(lambda_0, lambda_min))", "(R7)", low=0.0),
+        real(f"lambda_max_{i}", _P, d["lambda_max"], tau, f"projection bound of lambda_hat_{i} "
+             "(robust mode; 0: none)", "(R7)", low=0.0),
+        real(f"k_min_{i}", _P, d["k_min"], tau, f"lower projection bound of k_hat_{i}, the "
+             "guaranteed linear gain (robust mode; k_hat starts at max(k_0, k_min))", "(R7)",
+             low=0.0),
+        real(f"k_max_{i}", _P, d["k_max"], tau, f"projection bound of k_hat_{i} "
+             "(robust mode; 0: none)", "(R7)", low=0.0),
+        real(f"W_max_{i}", _P, d["W_max"], tau, f"projection bound of each {i}-network weight "
+             "(robust mode; 0: none)", "(R7)", low=0.0),
+    )
+
+
 PARAMETERS = (
     real("delta_0", _P, 4.0, "m", "stand-off range delta_0", "(10), Simulation section",
          low=0.0, low_open=True),
@@ -110,7 +148,29 @@ PARAMETERS = (
          "guard", low=0.0, high=1.0, low_open=True, high_open=True),
     real("delta_min", _P, 0.1, "m", "floor of the range in the denominators of (12), (14)",
          "guard", low=0.0, low_open=True),
-)
+    # Robust mode (docs/equations.md, R1-R8); ignored in the paper mode
+    integer("mode", 0, "control law: 0 the paper's (10)-(47) as published (corrected); "
+            "1 the robust mode (R1)-(R8)", "(41), (R1)-(R8)", choices=MODES),
+    boolean("anti_windup", True, "robust mode: conditional integration of the NTSM integral "
+            "and of the adaptive laws while a command saturates (R4)"),
+    real("sigma_leak", _P, 0.05, "1/s", "robust mode: leakage rate of lambda_hat and k_hat "
+         "towards their initial values (sigma-modification)", "(R6)", low=0.0),
+    real("sigma_leak_W", _P, 0.005, "1/s", "robust mode: leakage rate of the network weights "
+         "towards nn_W0 (sigma-modification)", "(R6)", low=0.0),
+    real("u_c_min", _P, -1.0, "m/s", "robust mode: lowest surge command (negative: backing "
+         "through the water is allowed)", "(R1)"),
+    real("u_c_max", _P, 2.0, "m/s", "robust mode: highest surge command", "(R1)"),
+    real("q_c_max", _P, 0.5, "rad/s", "robust mode: largest |q_c| (0: none)", "(R1)", low=0.0),
+    real("r_c_max", _P, 0.5, "rad/s", "robust mode: largest |r_c| (0: none)", "(R1)", low=0.0),
+    real("theta_max", _P, math.radians(60.0), "rad", "robust mode: pitch envelope "
+         "|theta| <= theta_max", "(R1)", low=0.0, high=math.pi / 2, low_open=True,
+         high_open=True),
+    real("theta_margin", _P, math.radians(5.0), "rad", "robust mode: the pitch barrier steers "
+         "to theta_max - theta_margin, leaving theta_margin for the inner loop's overshoot",
+         "(R1)", low=0.0),
+    real("k_theta", _P, 1.0, "1/s", "robust mode: gain of the pitch-envelope barrier on q_c",
+         "(R1)", low=0.0, low_open=True),
+) + sum((_robust_channel_parameters(i) for i in CHANNELS), ())
 
 _I = "input"
 INPUTS = (
@@ -146,13 +206,28 @@ def _channel_outputs(i: str) -> Tuple[Variable, ...]:
 
 
 OUTPUTS = (
-    real("tau_u", _O, 0.0, "N", "thrust command", "(41)"),
-    real("tau_q", _O, 0.0, "N.m", "pitch moment command", "(41)"),
-    real("tau_r", _O, 0.0, "N.m", "yaw moment command", "(41)"),
+    real("tau_u", _O, 0.0, "N", "thrust command (robust mode: saturated at tau_u_max)",
+         "(41), (R3)"),
+    real("tau_q", _O, 0.0, "N.m", "pitch moment command (robust mode: saturated at tau_q_max)",
+         "(41), (R3)"),
+    real("tau_r", _O, 0.0, "N.m", "yaw moment command (robust mode: saturated at tau_r_max)",
+         "(41), (R3)"),
 ) + sum((_channel_outputs(i) for i in CHANNELS), ()) + (
     Variable("guard", "output", 0, "1", "bit flags of the denominators floored at this instant: "
              "1 cb ca (10), 2 ca (12), 4 delta, 8 cb (14), 16 tan(theta)tan(beta)ca - 1 (14)",
              "guard", "Integer"),
+    real("tau_u_demand", _O, 0.0, "N", "unsaturated thrust demand of (41)", "(41), (R3)"),
+    real("tau_q_demand", _O, 0.0, "N.m", "unsaturated pitch moment demand of (41)",
+         "(41), (R3)"),
+    real("tau_r_demand", _O, 0.0, "N.m", "unsaturated yaw moment demand of (41)",
+         "(41), (R3)"),
+    real("W_norm_u", _O, 0.0, "N", "Euclidean norm of the u-network weights", "(47)"),
+    real("W_norm_q", _O, 0.0, "N.m", "Euclidean norm of the q-network weights", "(47)"),
+    real("W_norm_r", _O, 0.0, "N.m", "Euclidean norm of the r-network weights", "(47)"),
+    Variable("envelope", "output", 0, "1", "bit flags of the robust-mode limits active at this "
+             "instant: 1/2/4 tau_u/tau_q/tau_r saturated (R3), 8/16/32 u_c/q_c/r_c clipped "
+             "(R1), 64 pitch envelope (R1), 128 a filter at its rate limit (R2)", "(R1)-(R3)",
+             "Integer"),
 )
 
 INPUT_NAMES = tuple(v.name for v in INPUTS)
@@ -160,7 +235,17 @@ OUTPUT_NAMES = tuple(v.name for v in OUTPUTS)
 
 
 def check_params(p: Any) -> None:
-    """Cross-parameter checks: p_i, q_i odd with 1 < p_i/q_i < 2 (24); centre order (39)."""
+    """Cross-parameter checks: exponents (24), centres (39), robust-mode bounds (R1), (R7).
+
+    p_i, q_i odd with 1 < p_i/q_i < 2; nn_c_min_i <= nn_c_max_i; u_c_min < u_c_max;
+    lambda_min_i <= lambda_max_i and k_min_i <= k_max_i where the upper bound is set.
+    """
+    if not p.theta_margin < p.theta_max:
+        raise ParameterError(f"{NAME}: parameter theta_margin = {p.theta_margin!r} must be below "
+                             f"theta_max = {p.theta_max!r} (R1)")
+    if not p.u_c_min < p.u_c_max:
+        raise ParameterError(f"{NAME}: parameter u_c_min = {p.u_c_min!r} must be below u_c_max "
+                             f"= {p.u_c_max!r} (R1)")
     for i in CHANNELS:
         pi, qi = int(getattr(p, f"p_{i}")), int(getattr(p, f"q_{i}"))
         for label, value in ((f"p_{i}", pi), (f"q_{i}", qi)):
@@ -171,6 +256,11 @@ def check_params(p: Any) -> None:
             raise ParameterError(
                 f"{NAME}: parameters p_{i}/q_{i} = {pi}/{qi} = {pi / qi:.4g} must lie in the "
                 "open interval (1, 2) (24)")
+        for lo, hi in ((f"lambda_min_{i}", f"lambda_max_{i}"), (f"k_min_{i}", f"k_max_{i}")):
+            if 0.0 < getattr(p, hi) < getattr(p, lo):
+                raise ParameterError(
+                    f"{NAME}: parameter {hi} = {getattr(p, hi)!r} is below {lo} = "
+                    f"{getattr(p, lo)!r} (R7)")
         if getattr(p, f"nn_c_max_{i}") < getattr(p, f"nn_c_min_{i}"):
             raise ParameterError(
                 f"{NAME}: parameter nn_c_max_{i} = {getattr(p, f'nn_c_max_{i}')!r} is below "
@@ -218,7 +308,8 @@ class _Channel:
     """State of one of the u, q, r loops."""
 
     __slots__ = ("kappa", "mu", "ratio", "gamma", "g_lambda", "g_k", "g_W", "M", "net",
-                 "x_cf", "integral", "lam", "k")
+                 "x_cf", "integral", "lam", "k", "lam0", "k0", "W0", "tau_max", "rate_max",
+                 "rho_min", "S_dead", "lam_min", "lam_max", "k_min", "k_max", "W_max", "W_norm")
 
     def __init__(self, p: Any, i: str, n_inputs: int) -> None:
         self.kappa = getattr(p, f"kappa_{i}")
@@ -234,8 +325,23 @@ class _Channel:
                               getattr(p, f"nn_width_{i}"), getattr(p, f"nn_W0_{i}"))
         self.x_cf = 0.0
         self.integral = 0.0
-        self.lam = getattr(p, f"lambda_0_{i}")
-        self.k = getattr(p, f"k_0_{i}")
+        self.lam = self.lam0 = getattr(p, f"lambda_0_{i}")
+        self.k = self.k0 = getattr(p, f"k_0_{i}")
+        self.W0 = getattr(p, f"nn_W0_{i}")
+        self.W_norm = abs(self.W0) * math.sqrt(self.net.n_nodes)
+        self.tau_max = getattr(p, f"tau_{i}_max")
+        self.rate_max = getattr(p, f"{i}_cf_rate_max")
+        self.rho_min = getattr(p, f"rho_min_{i}")
+        self.S_dead = getattr(p, f"S_dead_{i}")
+        self.lam_min = getattr(p, f"lambda_min_{i}")
+        self.lam_max = getattr(p, f"lambda_max_{i}")
+        if int(p.mode) == 1 and self.lam < self.lam_min:
+            self.lam = self.lam0 = self.lam_min    # (R7): lambda_hat in [lambda_min, lambda_max]
+        self.k_min = getattr(p, f"k_min_{i}")
+        self.k_max = getattr(p, f"k_max_{i}")
+        if int(p.mode) == 1 and self.k < self.k_min:
+            self.k = self.k0 = self.k_min          # (R7): k_hat in [k_min, k_max] from t0
+        self.W_max = getattr(p, f"W_max_{i}")
 
 
 class AntsmcController:
@@ -259,6 +365,7 @@ class AntsmcController:
         self.p = params
         self.channels = [_Channel(params, i, _NN_INPUTS[i]) for i in CHANNELS]
         self.use_nn = bool(params.nn_enabled)
+        self.robust = int(params.mode) == 1
         self.started = False
         self._last: Optional[Tuple[Any, ...]] = None  # cached pieces of the last evaluation
         self._laws_key: Optional[Tuple[float, ...]] = None  # inputs of the cached virtual laws
@@ -284,6 +391,8 @@ class AntsmcController:
             If an input is NaN or infinite (the message names it).
         """
         check_finite(INPUT_NAMES, inputs, NAME)
+        if self.robust:
+            return self._evaluate_robust(inputs)
         p = self.p
         key = tuple(inputs)
         delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
@@ -320,9 +429,10 @@ class AntsmcController:
             per_channel += (xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat)
             pieces.append((xc, e, S, th, rho, sigma))
         self._last = pieces
+        extras = (taus[0], taus[1], taus[2]) + tuple(ch.W_norm for ch in self.channels) + (0,)
         taus += per_channel
         taus.append(guard)
-        return tuple(taus)
+        return tuple(taus) + extras
 
     def advance(self, h: float) -> None:
         """Move the state from the current instant to the next one, ``h`` later.
@@ -338,6 +448,9 @@ class AntsmcController:
             raise InputError(f"{NAME}: step size h = {h!r} s must be positive")
         if self._last is None:
             raise InputError(f"{NAME}: advance() called before evaluate()")
+        if self.robust:
+            self._advance_robust(h)
+            return
         adapt = bool(self.p.adaptation_enabled)
         use_nn = bool(self.p.nn_enabled)
         for ch, (xc, e, S, th, rho, sigma) in zip(self.channels, self._last):
@@ -348,5 +461,100 @@ class AntsmcController:
                 ch.k += h * ch.g_k * rho * S * S                            # (36)
                 if use_nn:
                     ch.net.update(sigma, -ch.g_W * rho * S, h)              # (47), corrected
+                    ch.W_norm = math.sqrt(sum([w * w for w in ch.net.weights]))
+        self.started = True
+        self._last = None
+
+    # -- robust mode (R1)-(R8) ---------------------------------------------------------------
+    def _evaluate_robust(self, inputs: Sequence[float]) -> Tuple[Any, ...]:
+        """:meth:`evaluate` of the robust mode: (10)-(41) with (R1)-(R3)."""
+        p = self.p
+        key = tuple(inputs)
+        delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
+        if key != self._laws_key:
+            self._laws = virtual_laws(
+                delta, alpha, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
+                p.delta_0, p.k_delta, p.k_beta, p.k_alpha, p.d_min, p.delta_min)
+            self._laws_key = key
+        u_c0, q_c0, r_c0, guard = self._laws
+        flags = 0
+        # (R1) command envelope, pitch envelope first
+        q_c, active = rb.pitch_envelope(q_c0, theta, p.theta_max - p.theta_margin, p.k_theta)
+        if active:
+            flags |= 64
+        u_c = rb.clip(u_c0, p.u_c_min, p.u_c_max)
+        q_c = rb.sat(q_c, p.q_c_max)
+        r_c = rb.sat(r_c0, p.r_c_max)
+        for bit, a, b in ((8, u_c, u_c0), (16, q_c, q_c0), (32, r_c, r_c0)):
+            if a != b and not (bit == 16 and active):
+                flags |= bit
+        commands = (u_c, q_c, r_c)
+        measured = (u, q, r)
+        if not self.started:
+            for ch, xc in zip(self.channels, commands):
+                ch.x_cf = xc
+        cf_dot = []
+        for ch, xc in zip(self.channels, commands):
+            rate = rb.filter_rate(ch.x_cf, xc, ch.kappa, ch.rate_max)   # (R2)
+            if ch.rate_max > 0.0 and abs(rate) >= ch.rate_max:
+                flags |= 128
+            cf_dot.append(rate)
+        nn_inputs = ((u, v, w, q, r, cf_dot[0]), (u, w, q, theta, cf_dot[1]),
+                     (u, v, r, cf_dot[2]))
+        use_nn = self.use_nn
+        taus: List[float] = []
+        demands: List[float] = []
+        per_channel: List[Any] = []
+        pieces = []
+        for j, (ch, xc, xm, xdot, xin) in enumerate(
+                zip(self.channels, commands, measured, cf_dot, nn_inputs)):
+            e = xm - ch.x_cf                                        # (21)
+            s_term, rho, cancel = ntsm_terms(e, ch.mu, ch.ratio)
+            S = ch.integral + s_term                                # (24)
+            th = math.tanh(ch.gamma * S)
+            if use_nn:
+                sigma = ch.net.activations(xin)                     # (39)
+                f_hat = ch.net.output(sigma)                        # (40)
+            else:
+                sigma, f_hat = None, 0.0
+            demand = -ch.M * cancel - ch.lam * th - ch.k * S + f_hat   # (41)
+            tau = rb.sat(demand, ch.tau_max)                        # (R3)
+            if tau != demand:
+                flags |= 1 << j
+            taus.append(tau)
+            demands.append(demand)
+            per_channel += (xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat)
+            pieces.append((xc, e, S, th, rho, sigma, demand))
+        self._last = pieces
+        extras = tuple(demands) + tuple(ch.W_norm for ch in self.channels) + (flags,)
+        taus += per_channel
+        taus.append(guard)
+        return tuple(taus) + extras
+
+    def _advance_robust(self, h: float) -> None:
+        """:meth:`advance` of the robust mode: (18)-(20), (24), (36), (47) with (R2), (R4)-(R8)."""
+        p = self.p
+        adapt = bool(p.adaptation_enabled)
+        use_nn = self.use_nn
+        aw = bool(p.anti_windup)
+        leak = p.sigma_leak
+        for ch, (xc, e, S, th, rho, sigma, demand) in zip(self.channels, self._last):
+            ch.x_cf = rb.filter_step(ch.x_cf, xc, h, ch.kappa, ch.rate_max)        # (R2)
+            ch.integral = rb.integral_step(ch.integral, e, h, demand, ch.tau_max,
+                                           aw)[0]                                  # (24), (R4)
+            if not adapt:
+                continue
+            saturated = 0.0 < ch.tau_max < abs(demand)
+            learn = not (aw and saturated) and abs(S) > ch.S_dead                  # (R4), (R8)
+            rho_a = rb.rho_adapt(rho, ch.rho_min) if learn else 0.0               # (R5)
+            # (36) with (R6), (R7)
+            ch.lam = rb.adapt_gain(ch.lam, ch.g_lambda, rho_a * th * S, h, leak, ch.lam0,
+                                   ch.lam_min, ch.lam_max)
+            ch.k = rb.adapt_gain(ch.k, ch.g_k, rho_a * S * S, h, leak, ch.k0, ch.k_min,
+                                 ch.k_max)
+            if use_nn:  # (47) with (R6), (R7)
+                ch.net.weights = rb.adapt_weights(ch.net.weights, sigma, -ch.g_W * rho_a * S,
+                                                  h, p.sigma_leak_W, ch.W0, ch.W_max)
+                ch.W_norm = math.sqrt(sum([w * w for w in ch.net.weights]))
         self.started = True
         self._last = None
