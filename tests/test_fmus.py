@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import textwrap
@@ -164,6 +165,11 @@ def test_two_instances_in_one_process_are_independent(built_fmus):
     ("AuvPlant", "m", "setReal", -5.0, "parameter m = -5.0 is outside the allowed range (0, inf)"),
     ("AuvPlant", "T_act", "setReal", -0.2, "T_act = -0.2 is outside the allowed range [0, inf)"),
     ("TargetSensor", "p_dropout", "setReal", 1.5, "p_dropout = 1.5 is outside"),
+    ("AntsmcController", "tau_q_max", "setReal", -50.0,
+     "tau_q_max = -50.0 is outside the allowed range [0, inf)"),
+    ("AntsmcController", "theta_max", "setReal", math.pi / 2,
+     "theta_max = 1.5707963267948966 is outside the allowed range (0, 1.5708)"),
+    ("AntsmcController", "mode", "setInteger", 2, "mode = 2 is not one of {0: paper, 1: robust}"),
 ])
 def test_bad_parameter_rejected_at_initialization(built_fmus, ident, name, setter, value,
                                                   fragment):
@@ -313,3 +319,30 @@ def test_coexists_with_an_unrelated_pythonfmu_fmu_with_a_components_package(buil
     assert np.isfinite(out[str(built_fmus["AntsmcController"])]["tau_u"])
     out = _run([built_fmus["AntsmcController"], other], "", tmp_path)
     assert out[str(other)]["y"] == 42.0
+
+
+def test_plant_pitch_limit_fails_the_step_with_a_named_message(built_fmus):
+    """theta_0 = -1.4 rad, q = -2 rad/s with no pitch damping or restoring (theta linear in t):
+    the second 0.05 s doStep passes theta_limit = 89 deg at t = 0.0767 s. The doStep returns
+    fmi2Error with the plant's message (angle, limit, "pi/2", sub-step time) and the outputs
+    stay at the last communication point."""
+    s = load_slave(built_fmus["AuvPlant"], "pitch")
+    try:
+        s.fmu.setupExperiment(startTime=0.0)
+        s.fmu.enterInitializationMode()
+        for name, value in (("theta_0", -1.4), ("q_0", -2.0), ("V_c_xi", 0.0), ("GM_L", 0.0),
+                            ("M_q", 0.0), ("M_qq", 0.0), ("Z_qq", 0.0)):
+            s.fmu.setReal([s.vr(name)], [value])
+        s.fmu.exitInitializationMode()
+        s.fmu.doStep(0.0, 0.05)
+        with pytest.raises(FMICallException) as err:
+            s.fmu.doStep(0.05, 0.05)
+        assert err.value.status == 3  # fmi2Error (the shim; pythonfmu alone: fmi2Discard)
+        message = s.last_error()
+        assert "doStep at t = 0.05 s failed" in message
+        assert "theta = -1.5600 rad (-89.38 deg) passed the limit theta_limit" in message
+        assert "pi/2 at t = 0.08 s" in message
+        assert abs(s.fmu.getReal([s.vr("theta")])[0] + 1.5) < 1e-12
+        s.fmu.terminate()
+    finally:
+        s.free()

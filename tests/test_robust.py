@@ -1,0 +1,215 @@
+"""Unit tests of the robust mode's laws (R1)-(R8) and of the robust mode of the controller.
+
+Hand-derived values: each law is a few arithmetic operations, so the expected numbers are
+written out and compared with a tolerance of a few ulps (1e-12 relative), the round-off of
+those operations.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+
+from components import controller
+from components import robust as rb
+from components.controller import AntsmcController
+from components.variables import ParameterError
+
+OUT = {name: i for i, name in enumerate(controller.OUTPUT_NAMES)}
+LIMITS = {"tau_u_max": 100.0, "tau_q_max": 50.0, "tau_r_max": 50.0}
+
+
+def inputs(delta=10.0, alpha=0.0, beta=0.0, chi=(0.0, 0.0, 0.0), u=0.0, v=0.0, w=0.0, q=0.0,
+           r=0.0, theta=0.0):
+    return [delta, alpha, beta, *chi, u, v, w, q, r, theta]
+
+
+# -- the laws -------------------------------------------------------------------------------
+def test_saturation_R3():
+    assert rb.sat(150.0, 100.0) == 100.0
+    assert rb.sat(-150.0, 100.0) == -100.0
+    assert rb.sat(42.0, 100.0) == 42.0
+    assert rb.sat(1e13, 0.0) == 1e13          # 0: no limit
+
+
+def test_pitch_envelope_R1():
+    """q_c in [-k (theta_max + theta), k (theta_max - theta)]."""
+    th_max, k = math.radians(55.0), 1.0
+    q, active = rb.pitch_envelope(0.3, math.radians(50.0), th_max, k)
+    assert active and q == pytest.approx(k * math.radians(5.0), rel=1e-12)
+    q, active = rb.pitch_envelope(-0.3, math.radians(-54.0), th_max, k)
+    assert active and q == pytest.approx(-k * math.radians(1.0), rel=1e-12)
+    q, active = rb.pitch_envelope(0.05, 0.0, th_max, k)
+    assert not active and q == 0.05
+    # beyond the envelope the barrier commands the way back
+    q, active = rb.pitch_envelope(0.0, math.radians(58.0), th_max, k)
+    assert active and q == pytest.approx(-k * math.radians(3.0), rel=1e-12)
+
+
+def test_rate_limited_filter_R2():
+    """Exact first-order step, then the increment limited to rate_max h."""
+    h, kappa = 0.01, 0.1
+    free = rb.filter_step(0.0, 0.5, h, kappa, 0.0)
+    assert free == pytest.approx(0.5 * (1.0 - math.exp(-0.1)), rel=1e-12)   # 0.04758
+    limited = rb.filter_step(0.0, 0.5, h, kappa, 1.0)
+    assert limited == pytest.approx(0.01, rel=1e-12)                      # 1 rad/s2 * 0.01 s
+    assert rb.filter_rate(0.0, 0.5, kappa, 1.0) == 1.0
+    assert rb.filter_rate(0.0, 0.05, kappa, 1.0) == pytest.approx(0.5, rel=1e-12)
+
+
+def test_conditional_integration_R4():
+    """Held only while saturated and only when e would push the demand further out."""
+    # demand above +limit, e < 0 would raise the demand (tau ~ -k S): held
+    assert rb.integral_step(0.2, -0.1, 0.01, 150.0, 100.0, True) == (0.2, True)
+    # e > 0 brings the demand back: integrates
+    i, held = rb.integral_step(0.2, 0.1, 0.01, 150.0, 100.0, True)
+    assert not held and i == pytest.approx(0.201, rel=1e-12)
+    # not saturated, or anti-windup off, or no limit: plain Euler
+    assert rb.integral_step(0.2, -0.1, 0.01, 50.0, 100.0, True)[0] == pytest.approx(0.199)
+    assert rb.integral_step(0.2, -0.1, 0.01, 150.0, 100.0, False)[0] == pytest.approx(0.199)
+    assert rb.integral_step(0.2, -0.1, 0.01, 150.0, 0.0, True)[0] == pytest.approx(0.199)
+
+
+def test_adaptive_gain_leakage_and_projection_R6_R7():
+    # value + h (rate drive - leak (value - initial)) = 3 + 0.01 (0.2 * 5 - 0.05 * 2) = 3.009
+    assert rb.adapt_gain(3.0, 0.2, 5.0, 0.01, 0.05, 1.0, 0.0, 0.0) == pytest.approx(3.009,
+                                                                                     rel=1e-12)
+    assert rb.adapt_gain(3.0, 0.2, 5e6, 0.01, 0.05, 1.0, 0.0, 20.0) == 20.0    # upper bound
+    assert rb.adapt_gain(1.0, 0.2, 0.0, 0.01, 50.0, 0.0, 0.5, 20.0) == 0.5     # lower bound
+    # with no drive, leakage alone decays towards the initial value: (1 - h sigma)^n
+    v = 3.0
+    for _ in range(100):
+        v = rb.adapt_gain(v, 0.2, 0.0, 0.01, 0.05, 1.0, 0.0, 0.0)
+    assert v - 1.0 == pytest.approx(2.0 * (1.0 - 0.0005) ** 100, rel=1e-12)
+
+
+def test_adaptive_weights_R6_R7():
+    w = rb.adapt_weights([1.0, -2.0], [0.5, 0.25], gain=4.0, h=0.01, leak=0.1, initial=0.0,
+                         bound=0.0)
+    # W_j + h gain sigma_j - h leak W_j
+    assert w == pytest.approx([1.0 + 0.02 - 0.001, -2.0 + 0.01 + 0.002], rel=1e-12)
+    w = rb.adapt_weights([1.0, -2.0], [0.5, 0.25], gain=1e6, h=0.01, leak=0.0, initial=0.0,
+                         bound=3.0)
+    assert w == [3.0, 3.0]
+
+
+def test_rho_floor_R5():
+    assert rb.rho_adapt(0.0, 0.1) == 0.1
+    assert rb.rho_adapt(0.3, 0.1) == 0.3
+
+
+# -- the robust mode of the controller --------------------------------------------------------
+def test_paper_mode_is_the_default_and_ignores_robust_parameters():
+    """mode = 0 gives the same outputs whatever the robust parameters (limits ignored)."""
+    a = AntsmcController()
+    b = AntsmcController(dict(LIMITS, theta_max=0.3, u_c_max=0.5))
+    for _ in range(5):
+        ya, yb = a.evaluate(inputs(delta=30.0)), b.evaluate(inputs(delta=30.0))
+        assert ya == yb
+        a.advance(0.01)
+        b.advance(0.01)
+    assert abs(ya[OUT["tau_u"]]) > 100.0      # the paper's law does not saturate
+
+
+def test_robust_mode_outputs_saturated_commands_and_the_demand():
+    ctrl = AntsmcController(dict(LIMITS, mode=1, u_c_max=10.0))
+    y = ctrl.evaluate(inputs(delta=30.0))
+    ctrl.advance(0.01)
+    y = ctrl.evaluate(inputs(delta=30.0))
+    assert abs(y[OUT["tau_u_demand"]]) > 100.0
+    assert y[OUT["tau_u"]] == math.copysign(100.0, y[OUT["tau_u_demand"]])
+    assert y[OUT["envelope"]] & 1                    # tau_u saturated flag
+
+
+def test_robust_mode_commands_stay_in_their_envelope():
+    """u_c, q_c, r_c clipped (R1); far from the target, nose up at 57 deg: q_c <= barrier."""
+    p = dict(mode=1, u_c_max=2.0, q_c_max=0.5, r_c_max=0.5)
+    ctrl = AntsmcController(p)
+    y = ctrl.evaluate(inputs(delta=100.0, alpha=1.0, beta=-1.0, theta=math.radians(57.0)))
+    pp = ctrl.p
+    assert y[OUT["u_c"]] == 2.0
+    assert abs(y[OUT["r_c"]]) <= 0.5
+    barrier = pp.k_theta * (pp.theta_max - pp.theta_margin - math.radians(57.0))
+    assert y[OUT["q_c"]] <= barrier + 1e-15
+    assert y[OUT["envelope"]] & 64
+
+
+def test_anti_windup_freezes_adaptation_while_saturated():
+    """A constant error that saturates tau_u: the gains and weights do not move (R4), the
+    integral does not wind up; with anti_windup off they do."""
+    def run(aw):
+        ctrl = AntsmcController(dict(LIMITS, mode=1, anti_windup=aw, sigma_leak=0.0,
+                                     sigma_leak_W=0.0, u_c_max=10.0))
+        for _ in range(200):
+            y = ctrl.evaluate(inputs(delta=30.0))    # u = 0, u_c = 10 m/s: e_u = -10
+            ctrl.advance(0.01)
+        return ctrl, y
+    held, y_held = run(True)
+    free, y_free = run(False)
+    ch_h, ch_f = held.channels[0], free.channels[0]
+    assert ch_h.integral == 0.0 and ch_h.lam == held.p.lambda_min_u
+    assert ch_h.k == held.p.k_min_u and ch_h.net.weights == [0.0] * 7
+    assert ch_f.integral == pytest.approx(-20.0, rel=1e-9)   # 200 steps of -10 * 0.01
+    assert ch_f.lam > ch_h.lam and ch_f.k > ch_h.k
+    assert y_held[OUT["tau_u"]] == y_free[OUT["tau_u"]] == 100.0
+
+
+def test_projection_bounds_the_gains_under_noise():
+    """Random errors for 100 s: lambda_hat, k_hat and every weight reach their bounds and never
+    pass them (R7); in the paper mode the same inputs drive lambda_hat and the weights past
+    those bounds (the monotone laws (36), (47) have no bound)."""
+    rng = random.Random(3)
+    robust = AntsmcController(dict(mode=1, lambda_max_u=3.0, k_max_u=101.0, W_max_u=2.0))
+    paper = AntsmcController()
+    peak = [0.0, 0.0, 0.0]
+    for _ in range(10000):
+        x = inputs(delta=4.0 + rng.gauss(0.0, 0.5), alpha=rng.gauss(0.0, 0.1),
+                   beta=rng.gauss(0.0, 0.1), u=rng.gauss(0.0, 0.5))
+        for c in (robust, paper):
+            c.evaluate(x)
+            c.advance(0.01)
+        ch = robust.channels[0]
+        peak = [max(peak[0], ch.lam), max(peak[1], ch.k),
+                max(peak[2], max(abs(w) for w in ch.net.weights))]
+        assert ch.lam >= robust.p.lambda_min_u and ch.k >= robust.p.k_min_u
+    assert peak == [3.0, 101.0, 2.0]          # the bounds were reached, never passed
+    assert paper.channels[0].lam > 3.0
+    assert max(abs(w) for w in paper.channels[0].net.weights) > 2.0
+
+
+def test_rho_floor_cures_the_adaptation_stall():
+    """e = 0 with S != 0 (the integral part): the paper's laws stop (rho = 0), the robust
+    mode keeps adapting (rho_a = rho_min) in the direction that reduces S (W_dot ~ -S)."""
+    for mode, moves in ((0, False), (1, True)):
+        ctrl = AntsmcController(dict(mode=mode, sigma_leak_W=0.0, u_c_min=-10.0))
+        y = ctrl.evaluate(inputs(delta=4.0))          # u_c = 0 = u: e_u = 0
+        ctrl.channels[0].integral = 0.5               # S_u = 0.5
+        y = ctrl.evaluate(inputs(delta=4.0))
+        assert y[OUT["u_e"]] == 0.0 and y[OUT["S_u"]] == 0.5
+        w0 = list(ctrl.channels[0].net.weights)
+        ctrl.advance(0.01)
+        dw = [a - b for a, b in zip(ctrl.channels[0].net.weights, w0)]
+        if moves:
+            assert all(d < 0.0 for d in dw)           # -gamma_W rho_min S sigma < 0
+            assert dw[3] == pytest.approx(-10.0 * 0.1 * 0.5 * 0.01 * ctrl.channels[0].net
+                                          .activations((0, 0, 0, 0, 0, 0))[3], rel=1e-12)
+        else:
+            assert dw == [0.0] * 7
+
+
+@pytest.mark.parametrize("override,fragment", [
+    ({"tau_u_max": -1.0}, "tau_u_max = -1.0 is outside the allowed range [0, inf)"),
+    ({"theta_max": math.radians(90.0)}, "theta_max = 1.5707963267948966 is outside"),
+    ({"theta_max": 0.5, "theta_margin": 0.6}, "theta_margin = 0.6 must be below theta_max"),
+    ({"u_c_min": 1.0, "u_c_max": 0.5}, "u_c_min = 1.0 must be below u_c_max"),
+    ({"k_min_q": 80.0, "k_max_q": 60.0}, "k_max_q = 60.0 is below k_min_q = 80.0"),
+    ({"mode": 3}, "mode = 3 is not one of {0: paper, 1: robust}"),
+    ({"sigma_leak": -0.1}, "sigma_leak = -0.1 is outside the allowed range [0, inf)"),
+])
+def test_bad_robust_parameters_are_named(override, fragment):
+    with pytest.raises(ParameterError, match=".*" + fragment.replace("(", r"\(").replace(
+            ")", r"\)").replace("[", r"\[").replace("{", r"\{").replace("}", r"\}")
+            .replace("+", r"\+")):
+        AntsmcController(override)
