@@ -213,9 +213,6 @@ OUTPUTS = (
     real("tau_r", _O, 0.0, "N.m", "yaw moment command (robust mode: saturated at tau_r_max)",
          "(41), (R3)"),
 ) + sum((_channel_outputs(i) for i in CHANNELS), ()) + (
-    Variable("guard", "output", 0, "1", "bit flags of the denominators floored at this instant: "
-             "1 cb ca (10), 2 ca (12), 4 delta, 8 cb (14), 16 tan(theta)tan(beta)ca - 1 (14)",
-             "guard", "Integer"),
     real("tau_u_demand", _O, 0.0, "N", "unsaturated thrust demand of (41)", "(41), (R3)"),
     real("tau_q_demand", _O, 0.0, "N.m", "unsaturated pitch moment demand of (41)",
          "(41), (R3)"),
@@ -224,6 +221,10 @@ OUTPUTS = (
     real("W_norm_u", _O, 0.0, "N", "Euclidean norm of the u-network weights", "(47)"),
     real("W_norm_q", _O, 0.0, "N.m", "Euclidean norm of the q-network weights", "(47)"),
     real("W_norm_r", _O, 0.0, "N.m", "Euclidean norm of the r-network weights", "(47)"),
+    # Integer outputs last (hosts and recorders list them after the Reals)
+    Variable("guard", "output", 0, "1", "bit flags of the denominators floored at this instant: "
+             "1 cb ca (10), 2 ca (12), 4 delta, 8 cb (14), 16 tan(theta)tan(beta)ca - 1 (14)",
+             "guard", "Integer"),
     Variable("envelope", "output", 0, "1", "bit flags of the robust-mode limits active at this "
              "instant: 1/2/4 tau_u/tau_q/tau_r saturated (R3), 8/16/32 u_c/q_c/r_c clipped "
              "(R1), 64 pitch envelope (R1), 128 a filter at its rate limit (R2)", "(R1)-(R3)",
@@ -429,10 +430,9 @@ class AntsmcController:
             per_channel += (xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat)
             pieces.append((xc, e, S, th, rho, sigma))
         self._last = pieces
-        extras = (taus[0], taus[1], taus[2]) + tuple(ch.W_norm for ch in self.channels) + (0,)
+        extras = (taus[0], taus[1], taus[2]) + tuple(ch.W_norm for ch in self.channels)
         taus += per_channel
-        taus.append(guard)
-        return tuple(taus) + extras
+        return tuple(taus) + extras + (guard, 0)
 
     def advance(self, h: float) -> None:
         """Move the state from the current instant to the next one, ``h`` later.
@@ -526,10 +526,9 @@ class AntsmcController:
             per_channel += (xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat)
             pieces.append((xc, e, S, th, rho, sigma, demand))
         self._last = pieces
-        extras = tuple(demands) + tuple(ch.W_norm for ch in self.channels) + (flags,)
+        extras = tuple(demands) + tuple(ch.W_norm for ch in self.channels)
         taus += per_channel
-        taus.append(guard)
-        return tuple(taus) + extras
+        return tuple(taus) + extras + (guard, flags)
 
     def _advance_robust(self, h: float) -> None:
         """:meth:`advance` of the robust mode: (18)-(20), (24), (36), (47) with (R2), (R4)-(R8)."""

@@ -5,6 +5,12 @@ Sub-commands: ``build [--out DIR]`` builds the three FMUs (default ``build/fmus/
 ``run [SCENARIO]`` runs a scenario (default: the paper's case) and writes results, summary and
 figures; ``export [SCENARIO] --format ssp|osp`` writes it for libcosim and other tools;
 ``plot DIR`` redraws the figures of a results folder.
+
+Exit statuses (docs/verdicts.md): 0 success (for ``run``: completed and the verdict is
+``tracked``, or there was nothing to judge); 1 the run failed (an FMU error; also a failed
+build or an invalid FMU); 2 bad input (scenario, results folder, export target); 3 the run
+completed but its verdict is not ``tracked`` (not settled, lost, diverged); 130 interrupted
+(Ctrl-C).
 """
 
 from __future__ import annotations
@@ -16,6 +22,12 @@ from pathlib import Path
 from typing import List, Optional
 
 log = logging.getLogger("auv_cosim")
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
+EXIT_NOT_TRACKED = 3
+EXIT_INTERRUPTED = 130
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -76,8 +88,42 @@ def _print_metrics(summary: dict) -> None:
     print(f"{'control':8s} {'max |.|':>12s} {'RMS':>12s} {'energy':>12s} "
           f"{mean_key.replace('_', ' '):>22s}")
     for name, c in m["controls"].items():
+        mean = "-" if c[mean_key] is None else f"{c[mean_key]:.4g}"
         print(f"{name:8s} {c['max_abs']:12.4g} {c['rms']:12.4g} {c['energy']:12.4g} "
-              f"{c[mean_key]:22.4g}")
+              f"{mean:>22s}")
+
+
+def _verdict_line(summary: Optional[dict]) -> str:
+    """``verdict: <verdict> (<reason>)`` from a summary (``verdict: none (...)`` if absent)."""
+    v = (summary or {}).get("verdict")
+    if not v:
+        return "verdict: none (no tracking signals to judge)"
+    return f"verdict: {v['verdict']} ({v['reason']})"
+
+
+def exit_status(summary: dict) -> int:
+    """Exit status of ``auv-cosim run`` from a run's summary (see the module notes).
+
+    Failed: :data:`EXIT_FAILED`; interrupted: :data:`EXIT_INTERRUPTED`; completed:
+    :data:`EXIT_OK` if the verdict is ``tracked`` (or there is none, nothing to judge),
+    :data:`EXIT_NOT_TRACKED` otherwise.
+    """
+    status = summary.get("status")
+    if status == "interrupted":
+        return EXIT_INTERRUPTED
+    if status != "completed":
+        return EXIT_FAILED
+    verdict = summary.get("verdict")
+    return EXIT_OK if verdict is None or verdict["verdict"] == "tracked" else EXIT_NOT_TRACKED
+
+
+def _read_summary(out: Path) -> Optional[dict]:
+    import json
+
+    try:
+        return json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -96,15 +142,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
                               figures=not args.no_figures)
     except MasterError as exc:
         print(f"error: the run failed: {exc}", file=sys.stderr)
+        print(_verdict_line(_read_summary(out)))
         print(f"partial results and summary.json are in {out}", file=sys.stderr)
-        return 1
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print(f"interrupted; partial results and summary.json are in {out}", file=sys.stderr)
-        return 130
+        print(_verdict_line(_read_summary(out)))
+        return EXIT_INTERRUPTED
     _print_metrics(result.summary)
+    print(_verdict_line(result.summary))
     print(f"results in {out}/ (results.csv, summary.json"
           + ("" if args.no_figures else ", figures/") + ")")
-    return 0
+    return exit_status(result.summary)
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
@@ -191,10 +240,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         return int(args.func(args))
     except BuildError as exc:  # the FMUs could not be built or found
         print(f"error: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_FAILED
     except (ScenarioError, ExportError, ResultsError) as exc:  # bad input, named in the text
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":  # pragma: no cover

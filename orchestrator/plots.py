@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Dict, List
+from typing import Any, Dict, List
 
-from orchestrator.recorder import PARTIAL, RESULTS
+from orchestrator.recorder import PARTIAL, RESULTS, extreme_columns
 
 
 class ResultsError(ValueError):
@@ -51,6 +51,18 @@ NEEDED = ("time", "plant.xi", "plant.eta", "plant.zeta", "target.xi_d", "target.
           "controller.f_hat_r", "controller.lambda_hat_u", "controller.lambda_hat_q",
           "controller.lambda_hat_r", "controller.k_hat_u", "controller.k_hat_q",
           "controller.k_hat_r")
+
+
+def _envelope(ax: Any, t: Any, r: Dict[str, Any], column: str) -> None:
+    """Shade the per-row min/max of ``column`` (the recorder's ``:min``/``:max`` columns).
+
+    Each row's extremes cover the points since the previous row, so the band is drawn as a
+    step that ends at the row's time (``step="pre"``). Results without them: nothing drawn.
+    """
+    lo, hi = extreme_columns(column)
+    if lo in r and hi in r:
+        ax.fill_between(t, r[lo], r[hi], step="pre", color="C0", alpha=0.3, lw=0,
+                        label="min/max between rows")
 
 
 def plot_results(out_dir: Path) -> List[Path]:
@@ -143,7 +155,15 @@ def plot_results(out_dir: Path) -> List[Path]:
               "(c) yaw moment f_hat_r [N m]"))):
         fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
         for a, ch, title in zip(axes, "uqr", titles):
-            a.plot(t, r[f"controller.{prefix}_{ch}"])
+            column = f"controller.{prefix}_{ch}"
+            if prefix == "tau":
+                _envelope(a, t, r, column)
+                demand = f"controller.tau_{ch}_demand"
+                if demand in r:
+                    a.plot(t, r[demand], "--", lw=0.8, color="C1", label="demand")
+            a.plot(t, r[column], color="C0", label="recorded")
+            if prefix == "tau" and len(a.get_legend_handles_labels()[0]) > 1:
+                a.legend(loc="upper right", fontsize="small")
             a.set_title(title)
             a.grid(alpha=0.3)
         axes[-1].set_xlabel("t [s]")

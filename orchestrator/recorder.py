@@ -1,10 +1,17 @@
-"""Observers of a run: recorder (memory and CSV), tracking metrics, progress bar.
+"""Observers of a run: recorder (memory and CSV), tracking metrics and verdict, progress bar.
 
 File safety: the CSV is streamed to ``results.csv.part`` and flushed every ``flush_rows`` rows.
 A completed run renames it to ``results.csv``; a failed or interrupted one to
 ``results.partial.csv`` (readable, every row complete). A run killed hard leaves only the
 ``.part`` file, which no reader mistakes for a complete result. ``summary.json`` is written
 atomically (temporary file, then rename).
+
+Per-interval extremes: a row is written every ``every`` communication points, so a peak
+between two rows would be invisible. For each signal in ``extremes`` the recorder reads the
+signal at every point and adds two columns, ``<column>:min`` and ``<column>:max`` (e.g.
+``controller.tau_u:min``): the minimum and maximum over the points since the previous row,
+this row's point included (points k - every + 1 .. k; the first row, k = 0, covers only
+itself). A NaN in the interval makes both NaN.
 """
 
 from __future__ import annotations
@@ -13,14 +20,28 @@ import json
 import math
 import os
 from array import array
+from dataclasses import replace
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from orchestrator.master import Master, Observer
+from orchestrator.kpis import TrackingAccumulator, tracking_metrics
+from orchestrator.master import Master, MasterError, Observer
 from orchestrator.system import System
+from orchestrator.verdict import Evidence, VerdictCriteria, decide
+
+__all__ = ["CsvRecorder", "MemoryRecorder", "MetricsObserver", "ProgressObserver",
+           "tracking_metrics", "write_json_atomic", "EXTREMES", "PARTIAL", "RESULTS"]
 
 RESULTS = "results.csv"
 PARTIAL = "results.partial.csv"
+# control inputs (and the robust mode's unsaturated demands) whose per-row extremes are kept
+EXTREMES = ("controller.tau_u", "controller.tau_q", "controller.tau_r",
+            "controller.tau_u_demand", "controller.tau_q_demand", "controller.tau_r_demand")
+
+
+def extreme_columns(column: str) -> Tuple[str, str]:
+    """Names of the per-interval minimum and maximum columns of ``column``."""
+    return f"{column}:min", f"{column}:max"
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
@@ -32,26 +53,68 @@ def write_json_atomic(path: Path, data: Any) -> None:
 
 
 class MemoryRecorder(Observer):
-    """Keeps every ``every``-th row in memory (``time`` first, then :meth:`System.columns`)."""
+    """Keeps every ``every``-th row in memory (``time`` first, then :meth:`System.columns`).
 
-    def __init__(self, every: int = 1) -> None:
+    Parameters
+    ----------
+    every : int
+        Record one row every ``every`` communication points (>= 1).
+    extremes : sequence of str
+        ``instance.variable`` columns whose per-interval minimum and maximum are appended to
+        each row (see the module notes); names absent from the system are skipped.
+    """
+
+    def __init__(self, every: int = 1, extremes: Sequence[str] = ()) -> None:
         if every < 1:
             raise ValueError(f"record every {every} steps: must be >= 1")
         self.every = every
+        self.extremes_wanted = tuple(extremes)
+        self.extremes: Tuple[str, ...] = ()
         self.columns: List[str] = []
         self.data = array("d")
+        self._lo: List[float] = []
+        self._hi: List[float] = []
+        self._nan: List[bool] = []
+
+    def columns_every_step(self) -> Sequence[str]:
+        return self.extremes_wanted
 
     def start(self, system: System, columns: Sequence[str]) -> None:
+        present = set(columns)
+        self.extremes = tuple(c for c in self.extremes_wanted if c in present)
         self.columns = ["time"] + list(columns)
+        for c in self.extremes:
+            self.columns.extend(extreme_columns(c))
         self.data = array("d")
+        self._reset_extremes()
+
+    def _reset_extremes(self) -> None:
+        n = len(self.extremes)
+        self._lo, self._hi, self._nan = [math.inf] * n, [-math.inf] * n, [False] * n
 
     def wants_row(self, k: int) -> bool:
         return k % self.every == 0
 
     def observe(self, k: int, t: float, master: Master) -> None:
+        if self.extremes:
+            lo, hi, nan = self._lo, self._hi, self._nan
+            value = master.value
+            for i, c in enumerate(self.extremes):
+                v = value(c)
+                if v < lo[i]:
+                    lo[i] = v
+                if v > hi[i]:
+                    hi[i] = v
+                if v != v:
+                    nan[i] = True
         if k % self.every == 0:
             self.data.append(t)
             self.data.extend(master.row())
+            if self.extremes:
+                for lo_i, hi_i, nan_i in zip(self._lo, self._hi, self._nan):
+                    self.data.append(math.nan if nan_i else lo_i)
+                    self.data.append(math.nan if nan_i else hi_i)
+                self._reset_extremes()
 
     @property
     def n_rows(self) -> int:
@@ -75,10 +138,24 @@ class MemoryRecorder(Observer):
 
 
 class CsvRecorder(MemoryRecorder):
-    """Streams the recorded rows to ``out_dir/results.csv`` (see the module notes)."""
+    """Streams the recorded rows to ``out_dir/results.csv`` (see the module notes).
 
-    def __init__(self, out_dir: Path, every: int = 1, flush_rows: int = 500) -> None:
-        super().__init__(every)
+    Parameters
+    ----------
+    out_dir : Path
+        Results folder (created).
+    every : int
+        Record one row every ``every`` communication points.
+    flush_rows : int
+        Rows buffered between writes to disk.
+    extremes : sequence of str
+        Columns with per-interval ``:min`` / ``:max`` columns (default: the control inputs
+        and their demands, :data:`EXTREMES`).
+    """
+
+    def __init__(self, out_dir: Path, every: int = 1, flush_rows: int = 500,
+                 extremes: Sequence[str] = EXTREMES) -> None:
+        super().__init__(every, extremes)
         self.out_dir = Path(out_dir)
         self.flush_rows = flush_rows
         self.final_path: Optional[Path] = None
@@ -126,123 +203,146 @@ class CsvRecorder(MemoryRecorder):
         os.replace(self.part_path, self.final_path)
 
 
+def parameter_value(system: Any, instance: str, name: str) -> Optional[float]:
+    """A Real parameter of an instance: the scenario's value, else the FMU's start value.
+
+    ``None`` if the instance or the parameter does not exist (or is not a number).
+    """
+    instances = getattr(system, "instances", None) or {}
+    inst = instances.get(instance)
+    if inst is None:
+        return None
+    spec = system.scenario.instances.get(instance)
+    if spec is not None and name in spec.parameters:
+        value = spec.parameters[name]
+    else:
+        var = inst.variables.get(name)
+        if var is None or var.causality != "parameter":
+            return None
+        value = var.start
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None
+
+
 class MetricsObserver(Observer):
-    """Tracking metrics of the paper's case, computed at every communication point.
+    """Tracking metrics and verdict of the paper's case, streamed at every communication point.
 
     The signals are the noise-free tracking variables of the sensor (``target.delta_true``,
-    ``target.alpha_true``, ``target.beta_true``) and the commands ``controller.tau_*``.
+    ``target.alpha_true``, ``target.beta_true``), the commands ``controller.tau_*`` and, when
+    the controller has them, the unsaturated demands ``controller.tau_*_demand``. Memory is
+    constant (:class:`orchestrator.kpis.TrackingAccumulator`).
 
     Parameters
     ----------
     delta_0 : float
         Stand-off range [m].
-    band : tuple of float
-        Tolerance band (|delta - delta_0| [m], |alpha| [rad], |beta| [rad]) that defines
-        settling: the paper's claim of 0.05 m and 0.01 rad by default.
+    criteria : VerdictCriteria, optional
+        Band and thresholds of the verdict (default: :class:`VerdictCriteria` defaults).
+    after : float
+        Time [s] after which the "claim" maxima are reported (the paper: 60 s).
+    band : three floats, optional
+        Settling band; overrides ``criteria.band`` (kept for callers of the old signature).
     """
 
     SIGNALS = ("target.delta_true", "target.alpha_true", "target.beta_true")
     CONTROLS = ("controller.tau_u", "controller.tau_q", "controller.tau_r")
+    DEMANDS = ("controller.tau_u_demand", "controller.tau_q_demand", "controller.tau_r_demand")
+    LIMITS = ("tau_u_max", "tau_q_max", "tau_r_max")  # controller parameters [N, N m]
 
-    def __init__(self, delta_0: float = 4.0, band: Sequence[float] = (0.05, 0.01, 0.01),
-                 after: float = 60.0) -> None:
+    def __init__(self, delta_0: float = 4.0, criteria: Optional[VerdictCriteria] = None,
+                 after: float = 60.0, band: Optional[Sequence[float]] = None) -> None:
+        criteria = criteria or VerdictCriteria()
+        if band is not None:
+            criteria = replace(criteria, band=tuple(band))
         self.delta_0 = delta_0
-        self.band = tuple(band)
+        self.criteria = criteria
+        self.band = tuple(criteria.band)
         self.after = after
         self.enabled = False
-        self.times = array("d")
-        self.err = [array("d"), array("d"), array("d")]
-        self.tau = [array("d"), array("d"), array("d")]
+        self.demands: Tuple[str, ...] = ()
+        self.limits: Tuple[Optional[float], ...] = (None, None, None)
+        self.kpis = TrackingAccumulator(self.band, after)
+        self.lost_range: Optional[float] = None
+        self.t_last: Optional[float] = None
+        self.status = "not started"
+        self.error: Optional[BaseException] = None
 
     def columns_every_step(self) -> Sequence[str]:
-        return self.SIGNALS + self.CONTROLS
+        return self.SIGNALS + self.CONTROLS + self.DEMANDS
 
     def start(self, system: System, columns: Sequence[str]) -> None:
-        self.enabled = all(c in columns for c in self.SIGNALS + self.CONTROLS)
+        present = set(columns)
+        self.enabled = all(c in present for c in self.SIGNALS + self.CONTROLS)
+        self.demands = tuple(c for c in self.DEMANDS if c in present)
+        self.limits = tuple(parameter_value(system, "controller", p) for p in self.LIMITS)
+        names = tuple(c.split(".", 1)[1][:-len("_demand")] for c in self.demands)
+        self.kpis = TrackingAccumulator(self.band, self.after, self.limits,
+                                        self.criteria.diverged_command, names)
+        self.lost_range = None
+        self.t_last = None
 
     def observe(self, k: int, t: float, master: Master) -> None:
+        self.t_last = t
         if not self.enabled:
             return
-        self.times.append(t)
         value = master.value
-        d, a, b = value(self.SIGNALS[0]), value(self.SIGNALS[1]), value(self.SIGNALS[2])
-        self.err[0].append(d - self.delta_0)
-        self.err[1].append(a)
-        self.err[2].append(b)
-        for arr, c in zip(self.tau, self.CONTROLS):
-            arr.append(value(c))
+        s, c = self.SIGNALS, self.CONTROLS
+        d = value(s[0])
+        if self.lost_range is None:  # first point: the default lost range needs delta(t0)
+            self.lost_range = self.criteria.lost_range_for(self.delta_0, d)
+            self.kpis.range_alarm = self.lost_range
+        self.kpis.update(t, (d - self.delta_0, value(s[1]), value(s[2])),
+                         (value(c[0]), value(c[1]), value(c[2])),
+                         [value(x) for x in self.demands], d)
+
+    def finish(self, status: str, error: Optional[BaseException]) -> None:
+        self.status, self.error = status, error
 
     def summary(self) -> Dict[str, Any]:
-        """Settling time, post-settling maxima, IAE, control statistics (JSON-ready)."""
-        if not self.enabled or len(self.times) < 2:
+        """Settling time, maxima, IAE/ISE/ITAE, range and control statistics (JSON-ready).
+
+        ``{}`` when the tracking signals were not observed.
+        """
+        if not self.enabled or self.kpis.n == 0:
             return {}
-        return tracking_metrics(list(self.times), [list(e) for e in self.err],
-                                [list(x) for x in self.tau], self.band, self.after)
+        return self.kpis.summary()
 
+    def evidence(self) -> Evidence:
+        """What the run showed (for :func:`orchestrator.verdict.decide`)."""
+        ev = Evidence(self.status, self.t_last, judged=self.enabled and self.kpis.n > 0)
+        err = self.error
+        if isinstance(err, MasterError):
+            ev.failure_time, ev.failure_instance = err.time, err.instance
+            ev.failure_message = err.fmu_message or str(err)
+        elif err is not None and self.status == "failed":
+            ev.failure_time = self.t_last
+            ev.failure_message = str(err) or type(err).__name__
+        if ev.judged:
+            e, k = self.kpis.errors, self.kpis
+            ev.settling_time, ev.last_exit_time = e.entry_time, e.last_exit_time
+            ev.ever_inside = e.ever_inside
+            ev.command_alarm = k.command_alarm()
+            ev.lost_time, ev.lost_value = k.range_alarm_time, k.range_alarm_value
+            ev.lost_range = self.lost_range
+        return ev
 
-def tracking_metrics(times: Sequence[float], errors: Sequence[Sequence[float]],
-                     taus: Sequence[Sequence[float]], band: Sequence[float],
-                     after: float) -> Dict[str, Any]:
-    """Metrics of a tracking run.
+    def verdict(self) -> Optional[Dict[str, Any]]:
+        """The run's verdict (docs/verdicts.md), JSON-ready.
 
-    Parameters
-    ----------
-    times : sequence of float
-        Communication points [s].
-    errors : three sequences
-        delta - delta_0 [m], alpha [rad], beta [rad] at each point.
-    taus : three sequences
-        tau_u [N], tau_q, tau_r [N m].
-    band : three floats
-        Settling band of each error.
-    after : float
-        Time [s] after which the "claim" maxima are reported (the paper: 60 s).
-
-    Returns
-    -------
-    dict
-        ``settling_time`` [s] (first time after which all three errors stay in the band; None
-        if they never do), ``max_after_settling`` and ``max_after_<after>s`` of each |error|,
-        ``iae`` (trapezoidal integral of |error|), and per control input ``max_abs``, ``rms``,
-        ``energy`` (integral of tau^2) and ``mean_abs_after_<after>s``.
-    """
-    n = len(times)
-    names = ("delta_minus_delta0", "alpha", "beta")
-    inside = [all(abs(e[i]) <= b for e, b in zip(errors, band)) for i in range(n)]
-    settle_index: Optional[int] = None
-    for i in range(n - 1, -1, -1):
-        if not inside[i]:
-            settle_index = i + 1 if i + 1 < n else None
-            break
-    else:
-        settle_index = 0
-    out: Dict[str, Any] = {"band": dict(zip(names, band)),
-                           "settling_time": None if settle_index is None else times[settle_index]}
-
-    def trap(values: Sequence[float]) -> float:
-        return sum(0.5 * (values[i] + values[i + 1]) * (times[i + 1] - times[i])
-                   for i in range(n - 1))
-
-    i_after = next((i for i, t in enumerate(times) if t >= after - 1e-9), n)
-    key_after = f"max_after_{after:g}s"
-    out["max_after_settling"] = {
-        nm: (max(abs(x) for x in e[settle_index:]) if settle_index is not None else None)
-        for nm, e in zip(names, errors)}
-    out[key_after] = {nm: (max(abs(x) for x in e[i_after:]) if i_after < n else None)
-                      for nm, e in zip(names, errors)}
-    out["iae"] = {nm: trap([abs(x) for x in e]) for nm, e in zip(names, errors)}
-    duration = times[-1] - times[0]
-    controls = {}
-    for nm, x in zip(("tau_u", "tau_q", "tau_r"), taus):
-        energy = trap([v * v for v in x])
-        controls[nm] = {"max_abs": max(abs(v) for v in x),
-                        "rms": math.sqrt(energy / duration) if duration > 0 else abs(x[0]),
-                        "energy": energy,
-                        f"mean_abs_after_{after:g}s": (sum(abs(v) for v in x[i_after:])
-                                                       / max(1, n - i_after))}
-    out["controls"] = controls
-    return out
-
+        ``{"verdict", "time", "reason", "criteria"}``, or None when there is nothing to judge
+        (no tracking signals and no failure rule applies). Call after the run.
+        """
+        v = decide(self.evidence(), self.criteria)
+        if v is None:
+            return None
+        out = v.to_dict()
+        criteria = self.criteria.to_dict()
+        if self.lost_range is not None:  # the lost range actually used (default resolved)
+            criteria["lost_range"] = self.lost_range
+        out["criteria"] = criteria
+        return out
 
 class ProgressObserver(Observer):
     """A tqdm progress bar updated every 1 % of the run."""

@@ -8,10 +8,10 @@ import platform
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, Optional
+from typing import Any, Dict, Optional, Sequence
 
 from components import __version__
-from orchestrator.master import Master, MasterError
+from orchestrator.master import Master, MasterError, Observer
 from orchestrator.recorder import CsvRecorder, MetricsObserver, ProgressObserver, write_json_atomic
 from orchestrator.scenario import Scenario
 from orchestrator.system import free_system, load_system
@@ -61,12 +61,14 @@ def delta_0_of(scenario: Scenario) -> float:
 
 
 def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: bool = True,
-                 figures: bool = True) -> RunOutput:
+                 figures: bool = True, observers: Sequence[Observer] = ()) -> RunOutput:
     """Run ``scenario`` with the FMUs of ``fmu_dir``; write results into ``out_dir``.
 
     Always writes ``summary.json`` (also when the run fails or is interrupted, with the
-    reason); the results are ``results.csv`` when complete, ``results.partial.csv`` otherwise.
-    Wiring and scenario errors are raised before anything is written.
+    reason, and with the run's ``verdict``, see docs/verdicts.md); the results are
+    ``results.csv`` when complete, ``results.partial.csv`` otherwise. Wiring and scenario
+    errors are raised before anything is written. ``observers`` are extra observers (e.g. a
+    benchmark's), called after the recorder and the metrics at every point.
 
     Raises
     ------
@@ -76,8 +78,8 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
     out_dir = Path(out_dir)
     system = load_system(scenario, fmu_dir)
     recorder = CsvRecorder(out_dir, every=scenario.record_every)
-    metrics = MetricsObserver(delta_0=delta_0_of(scenario))
-    observers = [recorder, metrics]
+    metrics = MetricsObserver(delta_0=delta_0_of(scenario), criteria=scenario.verdict)
+    observers = [recorder, metrics, *observers]
     if progress:
         observers.append(ProgressObserver(scenario.n_steps, desc=scenario.name))
     master = Master(system, observers)
@@ -104,6 +106,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
         "results_file": recorder.final_path.name if recorder.final_path else None,
         "stepping_order": system.order,
         "metrics": metrics.summary(),
+        "verdict": metrics.verdict(),
     }
     if isinstance(error, MasterError):
         summary["failure"] = {"instance": error.instance, "call": error.call,

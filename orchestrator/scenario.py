@@ -12,6 +12,12 @@ Format (see ``scenarios/paper.toml``)::
     record_interval = 0.1               # optional: s between recorded rows (multiple of step)
     order = ["plant", "target", "controller"]   # optional Gauss-Seidel order
 
+    [verdict]                           # optional: thresholds of the verdict (docs/verdicts.md)
+    band = [0.05, 0.01, 0.01]           # m, rad, rad: settling band
+    settle_within = 60.0                # s: latest acceptable settling time
+    lost_range = 50.0                   # m: range beyond which the target is lost
+    diverged_command = 1.0e6            # N or N.m: command magnitude that is divergence
+
     [instances.plant]
     fmu = "AuvPlant"                    # a built FMU by model identifier, or a path to an .fmu
     rate = 1                            # optional: step every `rate` macro steps (decimation)
@@ -28,12 +34,15 @@ no positions for keys) and what was expected; :class:`ScenarioError` is a ``Valu
 
 from __future__ import annotations
 
+import difflib
 import math
 import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple
+
+from orchestrator.verdict import VerdictCriteria
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -93,6 +102,7 @@ class Scenario:
     order: Optional[List[str]] = None
     text: str = ""
     record_every: int = 1
+    verdict: VerdictCriteria = field(default_factory=VerdictCriteria)
 
     @property
     def record_interval(self) -> float:
@@ -118,6 +128,7 @@ class Scenario:
             "instances": {n: {"fmu": i.fmu, "rate": i.rate, "parameters": dict(i.parameters)}
                           for n, i in self.instances.items()},
             "connections": [str(c) for c in self.connections],
+            "verdict": self.verdict.to_dict(),
         }
 
 
@@ -155,7 +166,7 @@ def _where(path: Optional[Path], text: str, key: str) -> str:
     return f"{name}:{line}" if line else name
 
 
-_TOP = {"name", "simulation", "instances", "connections"}
+_TOP = {"name", "simulation", "instances", "connections", "verdict"}
 _SIM = {"start", "stop", "step", "scheme", "order", "record_interval"}
 _INST = {"fmu", "rate", "parameters"}
 _CONN_RE = re.compile(r"^\s*([A-Za-z_]\w*)\.([\w.\[\]]+)\s*->\s*([A-Za-z_]\w*)\.([\w.\[\]]+)\s*$")
@@ -164,8 +175,10 @@ _CONN_RE = re.compile(r"^\s*([A-Za-z_]\w*)\.([\w.\[\]]+)\s*->\s*([A-Za-z_]\w*)\.
 def _unknown(where: str, keys: Any, allowed: set, section: str) -> None:
     extra = sorted(set(keys) - allowed)
     if extra:
-        raise ScenarioError(f"{where}: unknown key {extra[0]!r} in {section}; expected one of "
-                            f"{', '.join(sorted(allowed))}")
+        close = difflib.get_close_matches(extra[0], sorted(allowed), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ScenarioError(f"{where}: unknown key {extra[0]!r} in {section}{hint}; expected "
+                            f"one of {', '.join(sorted(allowed))}")
 
 
 def _number(value: Any, where: str, key: str) -> float:
@@ -279,8 +292,48 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
         if (not isinstance(order, list) or sorted(order) != sorted(instances)):
             raise ScenarioError(f"{at_sim('order')}: order = {order!r} must list each instance "
                                 f"once: {', '.join(instances)}")
+    verdict = _verdict(data.get("verdict"), path, text, at, start)
     return Scenario(str(data.get("name", path.stem if path else "scenario")), path, start, stop,
-                    step, scheme, instances, connections, order, text, record_every)
+                    step, scheme, instances, connections, order, text, record_every, verdict)
+
+
+def _verdict(raw: Any, path: Optional[Path], text: str, at: Any,
+             start: float) -> VerdictCriteria:
+    """Check the optional ``[verdict]`` table (keys: the fields of :class:`VerdictCriteria`)."""
+    if raw is None:
+        return VerdictCriteria()
+    if not isinstance(raw, Mapping):
+        raise ScenarioError(f"{at('verdict')}: verdict must be a table [verdict]")
+
+    def at_v(key: str) -> str:
+        line = key_line(text, "verdict", key)
+        return f"{path or '<scenario>'}:{line}" if line else at("verdict")
+
+    allowed = set(VerdictCriteria.keys())
+    _unknown(at_v(next(iter(sorted(set(raw) - allowed)), "")), raw, allowed, "[verdict]")
+    values: Dict[str, Any] = {}
+    if "band" in raw:
+        band = raw["band"]
+        if not isinstance(band, list) or len(band) != 3:
+            raise ScenarioError(f"{at_v('band')}: verdict.band = {band!r} must be a list of "
+                                "three numbers [|delta - delta_0| m, |alpha| rad, |beta| rad]")
+        nums = tuple(_number(b, at_v("band"), "verdict.band") for b in band)
+        if not all(b > 0.0 for b in nums):
+            raise ScenarioError(f"{at_v('band')}: verdict.band = {band!r}: each value must be "
+                                "positive")
+        values["band"] = nums
+    for key in ("settle_within", "lost_range", "diverged_command"):
+        if key in raw:
+            x = _number(raw[key], at_v(key), f"verdict.{key}")
+            unit = VerdictCriteria.__dataclass_fields__[key].metadata["unit"]
+            if key == "settle_within" and not x > start:
+                raise ScenarioError(f"{at_v(key)}: verdict.{key} = {raw[key]!r} s must be "
+                                    f"after start = {start!r} s")
+            if not x > 0.0:
+                raise ScenarioError(f"{at_v(key)}: verdict.{key} = {raw[key]!r} {unit} must "
+                                    "be positive")
+            values[key] = x
+    return VerdictCriteria(**values)
 
 
 def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None) -> Scenario:

@@ -156,6 +156,11 @@ def test_fmu_error_mid_run_leaves_readable_partial_results(built_fmus, tmp_path)
     assert summary["status"] == "failed"
     assert summary["failure"]["instance"] == "plant"
     assert "fmi2DoStep" in summary["error"]
+    # docs/verdicts.md: a failure with a non-finite state is "diverged", one whose message says
+    # the pitch reached +-pi/2 is "singular" (the plant may report the blow-up either way)
+    expected = "singular" if "pi/2" in e.fmu_message else "diverged"
+    assert summary["verdict"]["verdict"] == expected
+    assert summary["verdict"]["time"] == e.time
     assert not (out / "results.csv").exists() and not (out / "results.csv.part").exists()
     r = load_results(out)  # results.partial.csv
     assert len(r["time"]) >= 2 and np.all(np.diff(r["time"]) > 0)
@@ -190,7 +195,10 @@ def test_parameter_error_stops_the_run_at_initialization(built_fmus, tmp_path):
         run_scenario(sc, tmp_path / "out", built_fmus["AuvPlant"].parent, progress=False)
     assert err.value.instance == "controller"
     assert "p_u = 8 must be a positive odd integer" in err.value.fmu_message
-    assert json.loads((tmp_path / "out" / "summary.json").read_text())["status"] == "failed"
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["status"] == "failed"
+    assert summary["verdict"]["verdict"] == "not settled"  # failed, for a reason it names
+    assert "p_u = 8" in summary["verdict"]["reason"]
 
 
 # -- semantics --------------------------------------------------------------------------------

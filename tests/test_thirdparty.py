@@ -16,6 +16,7 @@ from fmpy.util import read_csv
 from helpers import fmu_dir, master_run
 from lxml import etree
 
+from components import controller
 from orchestrator.direct import MEAS, VEL
 from orchestrator.export import ExportError, export, read_ssp_parameters, scenario_parameter_texts
 from orchestrator.replay import inputs_csv
@@ -110,7 +111,8 @@ def test_libcosim_agrees_with_the_master(built_fmus, tmp_path, fmt):
     rec = master_run(built_fmus, sc)
     path = export(sc, fmt, tmp_path / ("paper.ssp" if fmt == "ssp" else "osp"),
                   fmu_dir(built_fmus))
-    cols = [c for c in rec.columns if c != "time" and not c.endswith(".guard")]
+    integers = {f"controller.{v.name}" for v in controller.OUTPUTS if v.type != "Real"}
+    cols = [c for c in rec.columns if c != "time" and c not in integers]  # Real outputs
     res = run_libcosim(path, 30.0, 0.01, cols)
     assert res.steps >= 3000
     assert compare(rec, res, cols) < 1e-9

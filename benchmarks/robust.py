@@ -1,0 +1,408 @@
+"""Robust-mode results (issue #8): acceptance runs, the reversal case, variants, ablation.
+
+``python -m benchmarks.robust [--quick] [--only SECTION ...] [--out DIR]`` runs the cases
+through the FMUs (the project's master, as ``auv-cosim run`` does) and writes
+``DIR/robust.json`` and ``DIR/robust.md`` (default ``benchmarks/results/``) plus figures in
+``DIR/figures/``. Every figure in the tables is measured at every communication point (the
+run's streaming metrics and :class:`Peaks` below), not from the recorded rows.
+
+Sections:
+
+1. ``acceptance``: scenarios/robust.toml (3000 s) at h = 0.001 ... 0.05 s: verdict, settling
+   time, max error after settling, max |theta|, max |tau| against the limits, and the change
+   of every adaptive gain (lambda_hat, k_hat) and of each network's weight norm over the last
+   1000 s.
+2. ``reversal``: scenarios/robust-reversal.toml (3000 s): the band actually held in each
+   half-period between reversals of the target's motion through the water, and a figure.
+3. ``variants``: the other robust-*.toml scenarios (600 s, settle within 120 s).
+4. ``ablation``: the paper's case (scenarios/paper.toml, 600 s, no limits) with the paper mode
+   and the robust mode, network on/off, adaptation on/off: settling time, IAE, control
+   energy, max error after settling.
+
+``--quick`` shortens every run (for a smoke test of the harness; its numbers mean nothing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+from orchestrator.master import Master, Observer
+from orchestrator.run import run_scenario
+from orchestrator.scenario import load_scenario
+from orchestrator.system import System
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "benchmarks" / "results"
+SCEN = ROOT / "scenarios"
+STEPS = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.05)
+GAINS = tuple(f"controller.{g}_{i}" for g in ("lambda_hat", "k_hat", "W_norm")
+              for i in ("u", "q", "r"))
+REVERSAL_PERIOD = math.pi / 0.01          # s: cos(0.01 t) changes sign every pi/0.01 s
+FIRST_REVERSAL = 0.5 * REVERSAL_PERIOD    # s: the first sign change, t = 157.08 s
+SECTIONS = ("acceptance", "reversal", "variants", "ablation")
+
+log = logging.getLogger("benchmarks.robust")
+
+
+class Peaks(Observer):
+    """Every-step extremes for the robust-mode criteria.
+
+    Tracks max |plant.theta|, max |controller.tau_*| and, per time window, the max of each
+    |tracking error| and the fraction of points inside the band; and samples the adaptive gains
+    at given times.
+
+    Parameters
+    ----------
+    windows : sequence of (t_start, t_end)
+        Windows [s] of the per-window statistics.
+    gain_times : sequence of float
+        Times [s] at which the adaptive gains are sampled (nearest point at or after).
+    delta_0 : float
+        Stand-off range [m].
+    band : three floats
+        |delta - delta_0| [m], |alpha|, |beta| [rad].
+    """
+
+    SIGNALS = ("target.delta_true", "target.alpha_true", "target.beta_true")
+    TAUS = ("controller.tau_u", "controller.tau_q", "controller.tau_r")
+
+    def __init__(self, windows: Sequence[Tuple[float, float]] = (),
+                 gain_times: Sequence[float] = (), delta_0: float = 4.0,
+                 band: Sequence[float] = (0.05, 0.01, 0.01)) -> None:
+        self.windows = list(windows)
+        self.win = [{"max": [0.0, 0.0, 0.0], "inside": 0, "n": 0, "theta": 0.0}
+                    for _ in self.windows]
+        self.gain_times = sorted(gain_times)
+        self.gains: Dict[float, Dict[str, float]] = {}
+        self.delta_0, self.band = delta_0, tuple(band)
+        self.theta_max = 0.0
+        self.theta_max_time = 0.0
+        self.tau_max = [0.0, 0.0, 0.0]
+        self.gain_cols: List[str] = []
+
+    def columns_every_step(self) -> Sequence[str]:
+        """The signals read at every point."""
+        return ("plant.theta",) + self.SIGNALS + self.TAUS + tuple(self.gain_cols)
+
+    def start(self, system: System, columns: Sequence[str]) -> None:
+        """Find which adaptive gains the controller outputs."""
+        self.gain_cols = [c for c in GAINS if c in columns]
+
+    def observe(self, k: int, t: float, master: Master) -> None:
+        """Update the extremes with point k."""
+        value = master.value
+        th = abs(value("plant.theta"))
+        if th > self.theta_max:
+            self.theta_max, self.theta_max_time = th, t
+        for j, c in enumerate(self.TAUS):
+            self.tau_max[j] = max(self.tau_max[j], abs(value(c)))
+        if self.windows:
+            e = (abs(value(self.SIGNALS[0]) - self.delta_0), abs(value(self.SIGNALS[1])),
+                 abs(value(self.SIGNALS[2])))
+            inside = all(x <= b for x, b in zip(e, self.band))
+            for (a, b), w in zip(self.windows, self.win):
+                if a <= t < b:
+                    w["max"] = [max(m, x) for m, x in zip(w["max"], e)]
+                    w["inside"] += inside
+                    w["n"] += 1
+                    w["theta"] = max(w["theta"], th)
+        while self.gain_times and t >= self.gain_times[0] - 1e-9:
+            self.gains[self.gain_times.pop(0)] = {c: value(c) for c in self.gain_cols}
+
+    def window_table(self) -> List[Dict[str, Any]]:
+        """Per window: its times, the max of each |error|, the fraction inside the band."""
+        out = []
+        for (a, b), w in zip(self.windows, self.win):
+            if w["n"]:
+                out.append({"from": a, "to": b, "max_abs_delta_err": w["max"][0],
+                            "max_abs_alpha": w["max"][1], "max_abs_beta": w["max"][2],
+                            "fraction_in_band": w["inside"] / w["n"],
+                            "max_abs_theta_deg": math.degrees(w["theta"])})
+        return out
+
+
+def _run(path: Path, fmu_dir: Path, overrides: Dict[str, Any], params: Dict[str, Dict[str, Any]],
+         peaks: Peaks, verdict: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
+    scenario = load_scenario(path, overrides)
+    for inst, values in params.items():
+        scenario.instances[inst].parameters.update(values)
+    if verdict:
+        from dataclasses import replace
+        scenario.verdict = replace(scenario.verdict, **verdict)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        try:
+            out = run_scenario(scenario, Path(tmp), fmu_dir, progress=False, figures=False,
+                               observers=[peaks])
+            summary = out.summary
+        except Exception as exc:  # noqa: BLE001 - a failed case is a row with its reason
+            summary = json.loads((Path(tmp) / "summary.json").read_text())
+            log.info("%s failed: %s", path.name, exc)
+        wall = time.perf_counter() - t0
+    m = summary.get("metrics") or {}
+    row = {"scenario": path.stem, "step": scenario.step, "stop": scenario.stop,
+           "status": summary["status"], "verdict": summary.get("verdict"),
+           "settling_time": m.get("settling_time"),
+           "max_after_settling": m.get("max_after_settling"), "iae": m.get("iae"),
+           "energy": {k: v.get("energy") for k, v in (m.get("controls") or {}).items()},
+           "max_abs_theta_deg": math.degrees(peaks.theta_max),
+           "max_abs_theta_time": peaks.theta_max_time,
+           "max_abs_tau": dict(zip(("tau_u", "tau_q", "tau_r"), peaks.tau_max)),
+           "wall_time": wall}
+    return row
+
+
+def _gain_change(peaks: Peaks, t_a: float, t_b: float) -> Dict[str, Dict[str, float]]:
+    a, b = peaks.gains.get(t_a), peaks.gains.get(t_b)
+    if not a or not b:
+        return {}
+    return {c.split(".", 1)[1]: {"at_start": a[c], "at_end": b[c],
+                                 "relative_change": abs(b[c] - a[c]) / max(abs(b[c]), 1e-300)}
+            for c in a}
+
+
+def acceptance(fmu_dir: Path, quick: bool) -> List[Dict[str, Any]]:
+    """scenarios/robust.toml at every step of :data:`STEPS`."""
+    rows = []
+    stop = 200.0 if quick else 3000.0
+    for h in ((0.01, 0.05) if quick else STEPS):
+        t_a, t_b = stop - (100.0 if quick else 1000.0), stop
+        peaks = Peaks(gain_times=(t_a, t_b))
+        row = _run(SCEN / "robust.toml", fmu_dir, {"step": h, "stop": stop}, {}, peaks)
+        row["gain_change_last_1000s"] = _gain_change(peaks, t_a, t_b)
+        rows.append(row)
+        log.info("acceptance h=%g: %s", h, row["verdict"])
+    return rows
+
+
+def reversal(fmu_dir: Path, quick: bool, fig_dir: Path) -> Dict[str, Any]:
+    """scenarios/robust-reversal.toml: the band held between reversals, with a figure."""
+    stop = 400.0 if quick else 3000.0
+    edges = [0.0] + [FIRST_REVERSAL + k * REVERSAL_PERIOD
+                     for k in range(int(stop / REVERSAL_PERIOD) + 2)
+                     if FIRST_REVERSAL + k * REVERSAL_PERIOD < stop] + [stop + 1e-9]
+    windows = list(zip(edges[:-1], edges[1:]))
+    peaks = Peaks(windows=windows, gain_times=(stop - min(1000.0, stop / 2), stop))
+    path = SCEN / "robust-reversal.toml"
+    scenario = load_scenario(path, {"stop": stop})
+    with tempfile.TemporaryDirectory() as tmp:
+        out = run_scenario(scenario, Path(tmp), fmu_dir, progress=False, figures=False,
+                           observers=[peaks])
+        _reversal_figure(Path(tmp), fig_dir / "robust_reversal.png", edges[1:-1])
+    m = out.summary["metrics"]
+    return {"scenario": path.stem, "stop": stop, "status": out.summary["status"],
+            "verdict": out.summary["verdict"], "reversal_times": edges[1:-1],
+            "windows": peaks.window_table(),
+            "max_abs_theta_deg": math.degrees(peaks.theta_max),
+            "max_abs_tau": dict(zip(("tau_u", "tau_q", "tau_r"), peaks.tau_max)),
+            "min_range": m.get("min_range"),
+            "gain_change_last_1000s": _gain_change(peaks, *sorted(peaks.gains))
+            if len(peaks.gains) == 2 else {}}
+
+
+def _reversal_figure(out_dir: Path, png: Path, reversals: Sequence[float]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from orchestrator.plots import load_results
+
+    d = load_results(out_dir)
+    t = d["time"]
+    fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
+    series = [("target.delta_true", 4.0, 0.05, "|delta - delta_0| [m]"),
+              ("target.alpha_true", 0.0, 0.01, "|alpha| [rad]"),
+              ("target.beta_true", 0.0, 0.01, "|beta| [rad]")]
+    for ax, (col, ref, band, label) in zip(axes, series):
+        ax.semilogy(t, abs(d[col] - ref) + 1e-12, lw=0.7)
+        ax.axhline(band, color="r", ls="--", lw=0.8, label="paper's band")
+        ax.set_ylabel(label)
+        ax.set_ylim(1e-7, 10.0)
+    axes[3].plot(t, [math.degrees(x) for x in d["plant.theta"]], lw=0.8, label="theta")
+    axes[3].plot(t, d["plant.u_r"] * 50.0, lw=0.8, label="u_r x 50 [m/s]")
+    axes[3].axhline(60.0, color="r", ls="--", lw=0.8)
+    axes[3].axhline(-60.0, color="r", ls="--", lw=0.8)
+    axes[3].set_ylabel("theta [deg]")
+    axes[3].legend(loc="upper right", fontsize=8)
+    for ax in axes:
+        for tr in reversals:
+            ax.axvline(tr, color="k", lw=0.5, alpha=0.5)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title("robust-reversal.toml: errors (log scale), pitch and surge through the "
+                      "water; vertical lines: reversals of the target's motion through the water",
+                      fontsize=9)
+    axes[3].set_xlabel("t [s]")
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
+def variants(fmu_dir: Path, quick: bool) -> List[Dict[str, Any]]:
+    """The other robust-*.toml scenarios, judged with settle_within = 120 s."""
+    rows = []
+    for path in sorted(SCEN.glob("robust-*.toml")):
+        if path.stem == "robust-reversal":
+            continue
+        peaks = Peaks()
+        row = _run(path, fmu_dir, {"stop": 150.0} if quick else {}, {}, peaks,
+                   verdict={"settle_within": 120.0})
+        rows.append(row)
+        log.info("variant %s: %s", path.stem, row["verdict"])
+    return rows
+
+
+ABLATION = (
+    ("paper", {"mode": 0}),
+    ("paper, no network", {"mode": 0, "nn_enabled": False}),
+    ("paper, no adaptation", {"mode": 0, "adaptation_enabled": False}),
+    ("paper, neither", {"mode": 0, "nn_enabled": False, "adaptation_enabled": False}),
+    ("robust", {"mode": 1}),
+    ("robust, no network", {"mode": 1, "nn_enabled": False}),
+    ("robust, no adaptation", {"mode": 1, "adaptation_enabled": False}),
+    ("robust, neither", {"mode": 1, "nn_enabled": False, "adaptation_enabled": False}),
+)
+
+
+def ablation(fmu_dir: Path, quick: bool) -> List[Dict[str, Any]]:
+    """The paper's case with each controller configuration of :data:`ABLATION`."""
+    rows = []
+    for label, params in ABLATION:
+        peaks = Peaks()
+        row = _run(SCEN / "paper.toml", fmu_dir, {"stop": 100.0} if quick else {},
+                   {"controller": params}, peaks)
+        row["configuration"] = label
+        rows.append(row)
+        log.info("ablation %s: %s", label, row["verdict"])
+    return rows
+
+
+def _f(x: Any, fmt: str = ".3g") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def _verdict(v: Optional[Dict[str, Any]]) -> str:
+    return "-" if not v else v["verdict"]
+
+
+def write_markdown(res: Dict[str, Any], path: Path) -> None:
+    """The tables of ``res`` as Markdown."""
+    lines = [f"# Robust-mode results ({res['date']}, {res['host']})", "",
+             f"Command: `{res['command']}`. Every figure is measured at every communication "
+             "point. Band: |delta - delta_0| <= 0.05 m, |alpha|, |beta| <= 0.01 rad.", ""]
+    if "acceptance" in res:
+        lines += ["## scenarios/robust.toml (3000 s) at each step", "",
+                  "| h [s] | verdict | settled [s] | max after settling: delta-delta_0 [m], "
+                  "alpha, beta [rad] | max abs(theta) [deg] | max abs(tau_u, tau_q, tau_r) | "
+                  "largest relative change of lambda_hat, k_hat over the last 1000 s | "
+                  "wall [s] |", "|---|---|---|---|---|---|---|---|"]
+        for r in res["acceptance"]:
+            ms = r["max_after_settling"] or {}
+            gc = r.get("gain_change_last_1000s") or {}
+            gains = [v["relative_change"] for k, v in gc.items() if not k.startswith("W_norm")]
+            lines.append(
+                f"| {r['step']:g} | {_verdict(r['verdict'])} | {_f(r['settling_time'], '.2f')} "
+                f"| {_f(ms.get('delta_minus_delta0'))}, {_f(ms.get('alpha'))}, "
+                f"{_f(ms.get('beta'))} | {r['max_abs_theta_deg']:.1f} | "
+                + ", ".join(f"{v:.4g}" for v in r["max_abs_tau"].values())
+                + f" | {_f(max(gains) if gains else None, '.2%')} | {r['wall_time']:.0f} |")
+        lines += ["", "Adaptive gains and network weight norms at t = 2000 s and 3000 s "
+                  "(h = 0.01 s):"]
+        for r in res["acceptance"]:
+            if abs(r["step"] - 0.01) < 1e-12:
+                for k, v in (r.get("gain_change_last_1000s") or {}).items():
+                    lines.append(f"- {k}: {v['at_start']:.4g} -> {v['at_end']:.4g}")
+        lines.append("")
+    if "reversal" in res:
+        r = res["reversal"]
+        lines += ["## scenarios/robust-reversal.toml (3000 s): band held between reversals", "",
+                  f"Verdict: {_verdict(r['verdict'])} ({(r['verdict'] or {}).get('reason')}); "
+                  f"max abs(theta) {r['max_abs_theta_deg']:.1f} deg; max abs(tau) "
+                  + ", ".join(f"{v:.4g}" for v in r["max_abs_tau"].values())
+                  + f"; min range {_f(r['min_range'])} m.", "",
+                  "| from [s] | to [s] | max abs(delta-delta_0) [m] | max abs(alpha) [rad] | "
+                  "max abs(beta) [rad] | time in band | max abs(theta) [deg] |",
+                  "|---|---|---|---|---|---|---|"]
+        for w in r["windows"]:
+            lines.append(f"| {w['from']:.1f} | {w['to']:.1f} | {w['max_abs_delta_err']:.3g} | "
+                         f"{w['max_abs_alpha']:.3g} | {w['max_abs_beta']:.3g} | "
+                         f"{w['fraction_in_band']:.1%} | {w['max_abs_theta_deg']:.1f} |")
+        lines += ["", "![reversal](figures/robust_reversal.png)", ""]
+    if "variants" in res:
+        lines += ["## Variants (600 s, settle within 120 s)", "",
+                  "| scenario | verdict | settled [s] | max after settling: delta-delta_0 [m], "
+                  "alpha, beta [rad] | max abs(theta) [deg] | max abs(tau_u, tau_q, tau_r) |",
+                  "|---|---|---|---|---|---|"]
+        for r in res["variants"]:
+            ms = r["max_after_settling"] or {}
+            lines.append(
+                f"| {r['scenario']} | {_verdict(r['verdict'])} | "
+                f"{_f(r['settling_time'], '.2f')} | {_f(ms.get('delta_minus_delta0'))}, "
+                f"{_f(ms.get('alpha'))}, {_f(ms.get('beta'))} | {r['max_abs_theta_deg']:.1f} | "
+                + ", ".join(f"{v:.4g}" for v in r["max_abs_tau"].values()) + " |")
+        lines.append("")
+    if "ablation" in res:
+        lines += ["## Ablation on the paper's case (scenarios/paper.toml, 600 s, no limits)", "",
+                  "| configuration | verdict | settled [s] | IAE delta, alpha, beta | energy "
+                  "tau_u [N2 s] | max after settling: delta-delta_0 [m], alpha, beta [rad] | "
+                  "max abs(theta) [deg] |", "|---|---|---|---|---|---|---|"]
+        for r in res["ablation"]:
+            ms, iae = r["max_after_settling"] or {}, r["iae"] or {}
+            lines.append(
+                f"| {r['configuration']} | {_verdict(r['verdict'])} | "
+                f"{_f(r['settling_time'], '.2f')} | {_f(iae.get('delta_minus_delta0'))}, "
+                f"{_f(iae.get('alpha'))}, {_f(iae.get('beta'))} | "
+                f"{_f(r['energy'].get('tau_u'))} | {_f(ms.get('delta_minus_delta0'))}, "
+                f"{_f(ms.get('alpha'))}, {_f(ms.get('beta'))} | {r['max_abs_theta_deg']:.1f} |")
+        lines.append("")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point; returns 0."""
+    import datetime as _dt
+    import socket
+    import sys
+
+    from fmus.build import build_all, is_stale
+
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.robust", description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="short runs (harness smoke test)")
+    ap.add_argument("--only", nargs="*", choices=SECTIONS, help="sections to run")
+    ap.add_argument("--out", default=str(RESULTS), help="results folder")
+    ap.add_argument("--fmu-dir", default=str(ROOT / "build" / "fmus"))
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    fmu_dir = Path(args.fmu_dir)
+    if is_stale(fmu_dir):
+        build_all(fmu_dir)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    res: Dict[str, Any] = {"date": _dt.date.today().isoformat(), "host": socket.gethostname(),
+                           "command": "python -m benchmarks.robust " + " ".join(sys.argv[1:]),
+                           "quick": args.quick}
+    todo = args.only or SECTIONS
+    if "acceptance" in todo:
+        res["acceptance"] = acceptance(fmu_dir, args.quick)
+    if "reversal" in todo:
+        res["reversal"] = reversal(fmu_dir, args.quick, out / "figures")
+    if "variants" in todo:
+        res["variants"] = variants(fmu_dir, args.quick)
+    if "ablation" in todo:
+        res["ablation"] = ablation(fmu_dir, args.quick)
+    (out / "robust.json").write_text(json.dumps(res, indent=2, default=str) + "\n")
+    write_markdown(res, out / "robust.md")
+    print(f"wrote {out / 'robust.json'} and {out / 'robust.md'}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

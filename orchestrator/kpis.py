@@ -1,0 +1,367 @@
+"""Streaming key performance indicators of a tracking run (pure Python, constant memory).
+
+One accumulator, :class:`TrackingAccumulator`, is updated at every communication point with
+the three tracking errors (delta - delta_0 [m], alpha [rad], beta [rad]) and the control
+inputs; its :meth:`~TrackingAccumulator.summary` gives every metric of the run. Memory does not
+grow with the run's length: each quantity is a running sum, maximum or remembered time.
+
+Definitions (samples (t_k, x_k), k = 0 .. n-1)
+
+Settling time
+    The time after which all three |errors| stay inside the band (each <= its band value) to
+    the end: the time of the last entry into the band, or ``None`` if the last sample is
+    outside. Streaming: the time of the latest entry is remembered, and forgotten at each exit.
+Integrals
+    Trapezoidal: IAE = int |e| dt, ISE = int e^2 dt, ITAE = int (t - t_0) |e| dt; per control
+    input the energy int tau^2 dt and RMS = sqrt(energy / (t_n-1 - t_0)).
+Total variation
+    sum_k |tau_k+1 - tau_k| [N or N m]: how much the command moves (chattering).
+At the limit
+    A sample counts at the limit if |tau| >= 0.999 tau_max (only when a limit > 0 is given).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Dict, Optional, Sequence, Tuple
+
+ERROR_NAMES = ("delta_minus_delta0", "alpha", "beta")
+CONTROL_NAMES = ("tau_u", "tau_q", "tau_r")
+AT_LIMIT = 0.999       # |tau| >= AT_LIMIT * tau_max counts as saturated
+TIME_EPS = 1e-9        # s: a sample at t >= after - TIME_EPS counts as "after"
+_INF = math.inf
+
+
+def after_key(prefix: str, after: float) -> str:
+    """Summary key of a quantity taken after ``after`` seconds, e.g. ``max_after_60s``."""
+    return f"{prefix}_after_{after:g}s"
+
+
+class SignalStats:
+    """Running statistics of one control input tau(t).
+
+    Parameters
+    ----------
+    after : float
+        Time [s] from which ``mean_abs_after_<after>s`` is averaged.
+    limit : float, optional
+        Saturation limit [N or N m]; if > 0, the fraction of samples at the limit is kept.
+    alarm : float, optional
+        Magnitude [N or N m] whose first exceedance (or the first non-finite sample) is
+        remembered (:attr:`alarm_time`, :attr:`alarm_value`); default: only non-finite.
+    """
+
+    __slots__ = ("after", "limit", "alarm", "n", "t_first", "t_last", "x_last", "max_abs",
+                 "energy", "total_variation", "sum_abs_after", "n_after", "n_at_limit",
+                 "n_nonfinite", "alarm_time", "alarm_value", "_at_limit", "_after")
+
+    def __init__(self, after: float = 60.0, limit: Optional[float] = None,
+                 alarm: Optional[float] = None) -> None:
+        self.after = after
+        self.limit = limit if limit is not None and limit > 0.0 else None
+        self.alarm = _INF if alarm is None else float(alarm)
+        self._at_limit = _INF if self.limit is None else AT_LIMIT * self.limit
+        self._after = after - TIME_EPS
+        self.n = 0
+        self.t_first = self.t_last = self.x_last = 0.0
+        self.max_abs = 0.0
+        self.energy = self.total_variation = self.sum_abs_after = 0.0
+        self.n_after = self.n_at_limit = self.n_nonfinite = 0
+        self.alarm_time: Optional[float] = None
+        self.alarm_value: Optional[float] = None
+
+    def update(self, t: float, x: float) -> None:
+        """Add the sample tau(t) = x (times strictly increasing)."""
+        a = abs(x)
+        if self.n:
+            xp = self.x_last
+            self.energy += 0.5 * (xp * xp + x * x) * (t - self.t_last)
+            self.total_variation += abs(x - xp)
+        else:
+            self.t_first = t
+        self.n += 1
+        self.t_last, self.x_last = t, x
+        if a > self.max_abs:
+            self.max_abs = a
+        if t >= self._after:
+            self.sum_abs_after += a
+            self.n_after += 1
+        if a >= self._at_limit:
+            self.n_at_limit += 1
+        if not a <= self.alarm or a == _INF:  # above the alarm level, infinite or NaN
+            if a != a or a == _INF:
+                self.n_nonfinite += 1
+            if self.alarm_time is None:
+                self.alarm_time, self.alarm_value = t, x
+
+    def summary(self) -> Dict[str, Any]:
+        """Statistics so far (JSON-ready).
+
+        Keys: ``max_abs``, ``rms``, ``energy``, ``mean_abs_after_<after>s`` (None if no sample
+        is that late), ``total_variation``, ``non_finite_samples``, and ``limit`` and
+        ``fraction_at_limit`` when a limit is set. ``max_abs`` is NaN if a NaN was seen.
+        """
+        duration = self.t_last - self.t_first
+        out: Dict[str, Any] = {
+            "max_abs": self.max_abs if self.n_nonfinite == 0 or self.max_abs == _INF
+            else math.nan,
+            "rms": (math.sqrt(self.energy / duration) if duration > 0
+                    else abs(self.x_last)),
+            "energy": self.energy,
+            after_key("mean_abs", self.after): (self.sum_abs_after / self.n_after
+                                                if self.n_after else None),
+            "total_variation": self.total_variation,
+            "non_finite_samples": self.n_nonfinite,
+        }
+        if self.limit is not None:
+            out["limit"] = self.limit
+            out["fraction_at_limit"] = self.n_at_limit / self.n if self.n else None
+        return out
+
+
+class ErrorStats:
+    """Running settling, maxima and integrals of the three tracking errors.
+
+    Parameters
+    ----------
+    band : three floats
+        Settling band: |delta - delta_0| [m], |alpha| [rad], |beta| [rad].
+    after : float
+        Time [s] after which ``max_after_<after>s`` is taken.
+    """
+
+    def __init__(self, band: Sequence[float], after: float = 60.0) -> None:
+        if len(band) != 3:
+            raise ValueError(f"band {tuple(band)!r}: expected three values")
+        self.band: Tuple[float, float, float] = (float(band[0]), float(band[1]),
+                                                 float(band[2]))
+        self.after = after
+        self._after = after - TIME_EPS
+        self.n = 0
+        self.t_first = self.t_last = 0.0
+        self.abs_last = (0.0, 0.0, 0.0)
+        self.iae = [0.0, 0.0, 0.0]
+        self.ise = [0.0, 0.0, 0.0]
+        self.itae = [0.0, 0.0, 0.0]
+        self.entry_time: Optional[float] = None      # latest entry into the band (None: out)
+        self.max_since_entry = [0.0, 0.0, 0.0]
+        self.max_after: Optional[list] = None
+        self.ever_inside = False
+        self.last_exit_time: Optional[float] = None  # latest sample outside after one inside
+
+    def update(self, t: float, e0: float, e1: float, e2: float) -> None:
+        """Add the errors at time t [s] (times strictly increasing)."""
+        a0, a1, a2 = abs(e0), abs(e1), abs(e2)
+        if self.n:
+            dt = t - self.t_last
+            p0, p1, p2 = self.abs_last
+            s, tp = t - self.t_first, self.t_last - self.t_first
+            iae, ise, itae = self.iae, self.ise, self.itae
+            iae[0] += 0.5 * (p0 + a0) * dt
+            iae[1] += 0.5 * (p1 + a1) * dt
+            iae[2] += 0.5 * (p2 + a2) * dt
+            ise[0] += 0.5 * (p0 * p0 + a0 * a0) * dt
+            ise[1] += 0.5 * (p1 * p1 + a1 * a1) * dt
+            ise[2] += 0.5 * (p2 * p2 + a2 * a2) * dt
+            itae[0] += 0.5 * (tp * p0 + s * a0) * dt
+            itae[1] += 0.5 * (tp * p1 + s * a1) * dt
+            itae[2] += 0.5 * (tp * p2 + s * a2) * dt
+        else:
+            self.t_first = t
+        self.n += 1
+        self.t_last, self.abs_last = t, (a0, a1, a2)
+        b0, b1, b2 = self.band
+        if a0 <= b0 and a1 <= b1 and a2 <= b2:
+            if self.entry_time is None:
+                self.entry_time = t
+                self.max_since_entry = [a0, a1, a2]
+            else:
+                m = self.max_since_entry
+                if a0 > m[0]:
+                    m[0] = a0
+                if a1 > m[1]:
+                    m[1] = a1
+                if a2 > m[2]:
+                    m[2] = a2
+            self.ever_inside = True
+        elif self.entry_time is not None:
+            self.entry_time = None
+            self.last_exit_time = t
+        if t >= self._after:
+            m = self.max_after
+            if m is None:
+                self.max_after = [a0, a1, a2]
+            else:
+                if a0 > m[0] or a0 != a0:
+                    m[0] = a0
+                if a1 > m[1] or a1 != a1:
+                    m[1] = a1
+                if a2 > m[2] or a2 != a2:
+                    m[2] = a2
+
+    def summary(self) -> Dict[str, Any]:
+        """Error metrics so far (JSON-ready).
+
+        Keys: ``band``, ``settling_time``, ``last_exit_time``, and per error
+        ``max_after_settling``, ``max_after_<after>s`` (values None when there is no such
+        sample), ``iae``, ``ise``, ``itae``.
+        """
+        settled = self.entry_time is not None
+
+        def per(values: Optional[Sequence[float]]) -> Dict[str, Optional[float]]:
+            return {nm: (None if values is None else values[i])
+                    for i, nm in enumerate(ERROR_NAMES)}
+
+        return {
+            "band": dict(zip(ERROR_NAMES, self.band)),
+            "settling_time": self.entry_time,
+            "last_exit_time": self.last_exit_time,
+            "max_after_settling": per(self.max_since_entry if settled else None),
+            after_key("max", self.after): per(self.max_after),
+            "iae": per(self.iae),
+            "ise": per(self.ise),
+            "itae": per(self.itae),
+        }
+
+
+class TrackingAccumulator:
+    """All metrics of a tracking run, updated at each communication point.
+
+    Parameters
+    ----------
+    band : three floats
+        Settling band (|delta - delta_0| [m], |alpha| [rad], |beta| [rad]).
+    after : float
+        Time [s] after which the "claim" maxima and mean commands are taken (paper: 60 s).
+    limits : three floats, optional
+        Saturation limits of tau_u [N], tau_q, tau_r [N m] (0 or None: no limit).
+    command_alarm : float, optional
+        Magnitude [N or N m] of a command (or demand) whose first exceedance is remembered.
+    demands : sequence of str
+        Names of the demand signals fed to :meth:`update` (e.g. ``("tau_u", "tau_q")`` for
+        ``tau_u_demand``, ``tau_q_demand``); their ``max_abs`` is reported beside the command.
+    range_alarm : float, optional
+        Range [m] whose first exceedance by delta is remembered (may be set before the first
+        update, see :attr:`range_alarm`).
+    """
+
+    def __init__(self, band: Sequence[float] = (0.05, 0.01, 0.01), after: float = 60.0,
+                 limits: Optional[Sequence[Optional[float]]] = None,
+                 command_alarm: Optional[float] = None, demands: Sequence[str] = (),
+                 range_alarm: Optional[float] = None) -> None:
+        limits = tuple(limits) if limits is not None else (None, None, None)
+        self.after = after
+        self.errors = ErrorStats(band, after)
+        self.controls = [SignalStats(after, lim, command_alarm)
+                         for lim in limits]
+        self.demand_names = tuple(demands)
+        self.demands = [SignalStats(after, None, command_alarm) for _ in self.demand_names]
+        self.range_alarm = range_alarm
+        self.min_range: Optional[float] = None
+        self.min_range_time: Optional[float] = None
+        self.range_alarm_time: Optional[float] = None
+        self.range_alarm_value: Optional[float] = None
+
+    @property
+    def n(self) -> int:
+        """Number of samples so far."""
+        return self.errors.n
+
+    def update(self, t: float, errors: Sequence[float], taus: Sequence[float],
+               demands: Sequence[float] = (), delta: Optional[float] = None) -> None:
+        """Add one communication point.
+
+        Parameters
+        ----------
+        t : float
+            Time [s], strictly increasing from call to call.
+        errors : three floats
+            delta - delta_0 [m], alpha [rad], beta [rad].
+        taus : three floats
+            tau_u [N], tau_q, tau_r [N m].
+        demands : floats
+            The demand signals named at construction, in that order.
+        delta : float, optional
+            Range [m] (for ``min_range`` and the range alarm).
+        """
+        self.errors.update(t, errors[0], errors[1], errors[2])
+        c = self.controls
+        c[0].update(t, taus[0])
+        c[1].update(t, taus[1])
+        c[2].update(t, taus[2])
+        for stats, x in zip(self.demands, demands):
+            stats.update(t, x)
+        if delta is not None:
+            if self.min_range is None or delta < self.min_range:
+                self.min_range, self.min_range_time = delta, t
+            alarm = self.range_alarm
+            if (alarm is not None and self.range_alarm_time is None
+                    and not delta <= alarm):  # beyond the alarm range, or NaN
+                self.range_alarm_time, self.range_alarm_value = t, delta
+
+    def command_alarm(self) -> Optional[Tuple[float, str, float]]:
+        """The first command or demand beyond the alarm level, or non-finite.
+
+        Returns
+        -------
+        (float, str, float) or None
+            Time [s], signal (``tau_u``, ``tau_u_demand``, ...) and its value; None if none.
+        """
+        first: Optional[Tuple[float, str, float]] = None
+        signals = list(zip(CONTROL_NAMES, self.controls))
+        signals += [(f"{nm}_demand", s) for nm, s in zip(self.demand_names, self.demands)]
+        for name, stats in signals:
+            if stats.alarm_time is not None and (first is None or stats.alarm_time < first[0]):
+                first = (stats.alarm_time, name, stats.alarm_value)
+        return first
+
+    def summary(self) -> Dict[str, Any]:
+        """Every metric (JSON-ready).
+
+        The keys of :meth:`ErrorStats.summary`, ``min_range`` [m] and ``min_range_time`` [s]
+        (None if no range was given), and ``controls``: per input the keys of
+        :meth:`SignalStats.summary`, plus ``demand_max_abs`` when the input's demand was fed.
+        """
+        out = self.errors.summary()
+        out["min_range"] = self.min_range
+        out["min_range_time"] = self.min_range_time
+        controls: Dict[str, Any] = {nm: s.summary() for nm, s in zip(CONTROL_NAMES,
+                                                                      self.controls)}
+        for nm, s in zip(self.demand_names, self.demands):
+            controls[nm]["demand_max_abs"] = s.summary()["max_abs"]
+        out["controls"] = controls
+        return out
+
+
+def tracking_metrics(times: Sequence[float], errors: Sequence[Sequence[float]],
+                     taus: Sequence[Sequence[float]], band: Sequence[float],
+                     after: float, delta_0: Optional[float] = None) -> Dict[str, Any]:
+    """Metrics of recorded tracking signals, through :class:`TrackingAccumulator`.
+
+    Parameters
+    ----------
+    times : sequence of float
+        Communication points [s], strictly increasing.
+    errors : three sequences
+        delta - delta_0 [m], alpha [rad], beta [rad] at each point.
+    taus : three sequences
+        tau_u [N], tau_q, tau_r [N m] at each point.
+    band : three floats
+        Settling band of each error.
+    after : float
+        Time [s] after which the "claim" maxima are reported (the paper: 60 s).
+    delta_0 : float, optional
+        Stand-off range [m]; if given, ``min_range`` is min(delta_0 + errors[0]).
+
+    Returns
+    -------
+    dict
+        :meth:`TrackingAccumulator.summary`.
+    """
+    acc = TrackingAccumulator(band, after)
+    e0, e1, e2 = errors
+    t0, t1, t2 = taus
+    for i, t in enumerate(times):
+        acc.update(t, (e0[i], e1[i], e2[i]), (t0[i], t1[i], t2[i]),
+                   delta=None if delta_0 is None else delta_0 + e0[i])
+    return acc.summary()

@@ -1,0 +1,359 @@
+"""Verdict rules (orchestrator/verdict.py) on synthetic observer feeds, without FMUs.
+
+A fake master hands :class:`MetricsObserver` prescribed signals at each point; the observer is
+finished with the run's status and error as the master would, and its verdict checked. The
+signals are exact (no tolerance needed): times are k * 1.0 s.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from orchestrator.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_TRACKED, EXIT_OK, exit_status
+from orchestrator.master import MasterError
+from orchestrator.recorder import MetricsObserver
+from orchestrator.scenario import ScenarioError, load_scenario, resolve_scenario_path
+from orchestrator.verdict import VERDICTS, Evidence, VerdictCriteria, decide
+
+ROOT = Path(__file__).resolve().parent.parent
+BASE = ("target.delta_true", "target.alpha_true", "target.beta_true", "controller.tau_u",
+        "controller.tau_q", "controller.tau_r")
+DEMANDS = ("controller.tau_u_demand", "controller.tau_q_demand", "controller.tau_r_demand")
+
+
+class FakeMaster:
+    """Only what observers use: value(column)."""
+
+    def __init__(self) -> None:
+        self.values: dict = {}
+
+    def value(self, column: str) -> float:
+        return self.values[column]
+
+
+def fake_system(controller_params=None, fmu_starts=None):
+    """A system with (optionally) a controller whose parameters the observer can look up."""
+    if controller_params is None and fmu_starts is None:
+        return SimpleNamespace(instances={}, scenario=SimpleNamespace(instances={}))
+    variables = {n: SimpleNamespace(causality="parameter", start=str(v))
+                 for n, v in (fmu_starts or {}).items()}
+    inst = SimpleNamespace(variables=variables)
+    spec = SimpleNamespace(parameters=dict(controller_params or {}))
+    return SimpleNamespace(instances={"controller": inst},
+                           scenario=SimpleNamespace(instances={"controller": spec}))
+
+
+def sample(delta=4.0, alpha=0.0, beta=0.0, tau=(1.0, 1.0, 1.0), demand=None):
+    row = dict(zip(BASE, (delta, alpha, beta) + tuple(tau)))
+    if demand is not None:
+        row.update(zip(DEMANDS, demand))
+    return row
+
+
+def feed(rows, status="completed", error=None, criteria=None, columns=BASE, system=None,
+         delta_0=4.0):
+    """Run a MetricsObserver over rows (one per second from t = 0); return it."""
+    obs = MetricsObserver(delta_0=delta_0, criteria=criteria)
+    obs.start(system or fake_system(), list(columns))
+    master = FakeMaster()
+    for k, row in enumerate(rows):
+        master.values = row
+        obs.observe(k, float(k), master)
+    obs.finish(status, error)
+    return obs
+
+
+def settling(n_out=2, n_in=4, **kw):
+    """Outside the band for n_out points, then inside for n_in points."""
+    return [sample(delta=5.0, **kw)] * n_out + [sample(delta=4.01, **kw)] * n_in
+
+
+def plant_error(t, message):
+    return MasterError("plant", "fmi2DoStep", t, "error", message)
+
+
+# -- the five outcomes of a judged run --------------------------------------------------------
+def test_tracked():
+    v = feed(settling()).verdict()
+    assert v["verdict"] == "tracked" and v["time"] == 2.0
+    assert v["reason"] == "settled at 2 s, band held to 5 s"
+    assert v["criteria"]["band"] == [0.05, 0.01, 0.01]
+
+
+def test_not_settled_never_entered():
+    v = feed([sample(delta=5.0)] * 3).verdict()
+    assert v["verdict"] == "not settled" and v["time"] is None
+    assert "never entered the band" in v["reason"]
+
+
+def test_not_settled_left_the_band():
+    rows = settling() + [sample(alpha=0.5)] * 2
+    v = feed(rows).verdict()
+    assert v["verdict"] == "not settled" and v["time"] == 6.0   # the last exit
+    assert "left the band at 6 s" in v["reason"]
+
+
+def test_not_settled_when_later_than_settle_within():
+    v = feed(settling(n_out=4), criteria=VerdictCriteria(settle_within=3.0)).verdict()
+    assert v["verdict"] == "not settled" and v["time"] == 4.0
+    assert "later than settle_within = 3 s" in v["reason"]
+    assert feed(settling(n_out=3), criteria=VerdictCriteria(settle_within=3.0)
+                ).verdict()["verdict"] == "tracked"
+
+
+def test_band_comes_from_the_criteria():
+    crit = VerdictCriteria(band=(2.0, 0.01, 0.01))
+    assert feed([sample(delta=5.0)] * 3, criteria=crit).verdict()["verdict"] == "tracked"
+
+
+def test_lost_by_default_range():
+    # delta_0 = 4 m, delta(t0) = 8.66 m: default lost range max(50, 40, 17.3) = 50 m
+    rows = [sample(delta=8.66), sample(delta=49.9), sample(delta=50.1)] + settling()
+    obs = feed(rows)
+    v = obs.verdict()
+    assert v["verdict"] == "lost" and v["time"] == 2.0    # lost beats a later settling
+    assert v["criteria"]["lost_range"] == 50.0
+    assert "exceeded the lost range 50 m" in v["reason"]
+
+
+def test_default_lost_range_grows_with_the_initial_range_and_stand_off():
+    assert VerdictCriteria().lost_range_for(4.0, 8.66) == 50.0
+    assert VerdictCriteria().lost_range_for(8.0, 1.0) == 80.0
+    assert VerdictCriteria().lost_range_for(4.0, 40.0) == 80.0
+    assert VerdictCriteria(lost_range=12.0).lost_range_for(4.0, 40.0) == 12.0
+    far = [sample(delta=40.0), sample(delta=70.0)] + settling()
+    assert feed(far).verdict()["verdict"] == "tracked"     # 70 < 2 * 40
+
+
+def test_diverged_command_beats_lost_and_names_the_signal():
+    rows = settling() + [sample(delta=80.0), sample(tau=(1.0, -2e6, 1.0))]
+    v = feed(rows).verdict()
+    assert v["verdict"] == "diverged" and v["time"] == 7.0
+    assert v["reason"].startswith("tau_q = -2e+06 exceeded 1e+06 in magnitude at 7 s")
+
+
+def test_diverged_on_a_non_finite_command():
+    v = feed(settling() + [sample(tau=(math.nan, 0.0, 0.0))]).verdict()
+    assert v["verdict"] == "diverged" and v["time"] == 6.0
+    assert "became non-finite" in v["reason"]
+
+
+def test_diverged_on_a_demand_when_the_controller_has_them():
+    rows = [sample(demand=(1.0, 1.0, 1.0))] * 2 + [sample(tau=(100.0, 0, 0),
+                                                          demand=(5e6, 1.0, 1.0))]
+    obs = feed(rows, columns=BASE + DEMANDS)
+    assert obs.demands == DEMANDS
+    v = obs.verdict()
+    assert v["verdict"] == "diverged" and "tau_u_demand" in v["reason"] and v["time"] == 2.0
+    assert obs.summary()["controls"]["tau_u"]["demand_max_abs"] == 5e6
+
+
+def test_diverged_when_the_run_failed_with_a_non_finite_state():
+    err = plant_error(3.5, "AuvPlant: the state became non-finite during the step from t = 3.5")
+    v = feed(settling(), status="failed", error=err).verdict()
+    assert v["verdict"] == "diverged" and v["time"] == 3.5
+    assert "non-finite" in v["reason"]
+
+
+def test_singular_beats_everything():
+    err = plant_error(5.0, "AuvPlant: pitch angle theta = 1.5707 rad reached +-pi/2 at t = 5")
+    rows = settling() + [sample(delta=80.0, tau=(2e6, 0, 0))]
+    v = feed(rows, status="failed", error=err).verdict()
+    assert v["verdict"] == "singular" and v["time"] == 5.0
+    assert "plant: " in v["reason"] and "pi/2" in v["reason"]
+
+
+def test_other_failure_is_not_settled_and_says_so():
+    err = MasterError("controller", "fmi2ExitInitializationMode", 0.0, "error",
+                      "p_u = 8 must be a positive odd integer")
+    v = feed([], status="failed", error=err).verdict()
+    assert v["verdict"] == "not settled" and v["time"] == 0.0
+    assert v["reason"].startswith("the run failed at 0 s: controller: p_u = 8")
+
+
+def test_interrupted_unless_divergence_was_already_seen():
+    v = feed(settling(), status="interrupted", error=KeyboardInterrupt()).verdict()
+    assert v["verdict"] == "interrupted" and v["time"] == 5.0
+    rows = settling() + [sample(tau=(math.inf, 0, 0))]
+    assert feed(rows, status="interrupted").verdict()["verdict"] == "diverged"
+
+
+def test_without_tracking_signals_only_failure_rules_apply():
+    obs = feed([{}] * 3, columns=("plant.xi",))
+    assert not obs.enabled and obs.summary() == {} and obs.verdict() is None
+    err = plant_error(1.0, "pitch reached +-pi/2")
+    assert feed([{}], status="failed", error=err, columns=()).verdict()["verdict"] == "singular"
+
+
+def test_fraction_at_limit_only_for_controller_limits_above_zero():
+    # tau_u_max from the scenario (10 N), tau_q_max from the FMU's start value (5 N m),
+    # tau_r_max = 0 (no limit)
+    system = fake_system({"tau_u_max": 10.0}, {"tau_q_max": 5.0, "tau_r_max": 0.0})
+    rows = [sample(tau=(10.0, 5.0, 3.0)), sample(tau=(1.0, -5.0, 3.0))]
+    c = feed(rows, system=system).summary()["controls"]
+    assert c["tau_u"]["fraction_at_limit"] == 0.5 and c["tau_u"]["limit"] == 10.0
+    assert c["tau_q"]["fraction_at_limit"] == 1.0
+    assert "fraction_at_limit" not in c["tau_r"]
+    assert "demand_max_abs" not in c["tau_u"]                 # no demand columns
+
+
+def test_every_verdict_is_reachable_and_precedence_is_documented():
+    """decide() alone, one Evidence per rule; docs/verdicts.md lists each verdict."""
+    crit = VerdictCriteria()
+    cases = {
+        "singular": Evidence("failed", 1.0, failure_time=1.0, failure_message="+-pi/2",
+                             command_alarm=(0.5, "tau_u", 1e7)),
+        "diverged": Evidence("completed", 9.0, command_alarm=(0.5, "tau_u", 1e7),
+                             lost_time=0.2, lost_value=99.0, lost_range=50.0),
+        "lost": Evidence("interrupted", 9.0, lost_time=0.2, lost_value=99.0, lost_range=50.0),
+        "interrupted": Evidence("interrupted", 9.0),
+        "not settled": Evidence("completed", 9.0, ever_inside=True, last_exit_time=8.0),
+        "tracked": Evidence("completed", 9.0, settling_time=1.0, ever_inside=True),
+    }
+    assert set(cases) == set(VERDICTS)
+    doc = (ROOT / "docs" / "verdicts.md").read_text()
+    for name, ev in cases.items():
+        assert decide(ev, crit).verdict == name
+        assert f"`{name}`" in doc, name
+    for key in VerdictCriteria.keys():
+        assert f"`{key}`" in doc, key
+
+
+# -- exit statuses ----------------------------------------------------------------------------
+@pytest.mark.parametrize("status,verdict,code", [
+    ("completed", "tracked", EXIT_OK),
+    ("completed", None, EXIT_OK),
+    ("completed", "not settled", EXIT_NOT_TRACKED),
+    ("completed", "lost", EXIT_NOT_TRACKED),
+    ("completed", "diverged", EXIT_NOT_TRACKED),
+    ("failed", "singular", EXIT_FAILED),
+    ("interrupted", "interrupted", EXIT_INTERRUPTED),
+])
+def test_exit_status(status, verdict, code):
+    summary = {"status": status, "verdict": None if verdict is None else {"verdict": verdict}}
+    assert exit_status(summary) == code
+    assert str(code) in (ROOT / "docs" / "verdicts.md").read_text()
+
+
+# -- the [verdict] table of a scenario --------------------------------------------------------
+PAPER_TEXT = resolve_scenario_path("paper").read_text()
+
+
+def with_verdict(tmp_path, table: str) -> Path:
+    path = tmp_path / "case.toml"
+    path.write_text(PAPER_TEXT + "\n[verdict]\n" + table)
+    return path
+
+
+def line_of(path: Path, fragment: str) -> int:
+    return next(i for i, ln in enumerate(path.read_text().splitlines(), 1) if fragment in ln)
+
+
+def test_scenario_verdict_table_is_read_and_reported(tmp_path):
+    path = with_verdict(tmp_path, "band = [0.1, 0.02, 0.02]\nsettle_within = 60.0\n"
+                                  "lost_range = 30\ndiverged_command = 1e5\n")
+    sc = load_scenario(path)
+    assert sc.verdict == VerdictCriteria((0.1, 0.02, 0.02), 60.0, 30.0, 1e5)
+    assert sc.to_dict()["verdict"] == {"band": [0.1, 0.02, 0.02], "settle_within": 60.0,
+                                       "lost_range": 30.0, "diverged_command": 1e5}
+    assert load_scenario("paper").verdict == VerdictCriteria()
+    assert load_scenario("paper").to_dict()["verdict"]["lost_range"] is None
+
+
+@pytest.mark.parametrize("table,key,fragment", [
+    ("settle_witin = 60.0\n", "settle_witin",
+     "unknown key 'settle_witin' in [verdict] (did you mean 'settle_within'?)"),
+    ("band = [0.1, 0.02]\n", "band", "verdict.band = [0.1, 0.02] must be a list of three"),
+    ("band = [0.1, -0.02, 0.02]\n", "band", "each value must be positive"),
+    ("band = [0.1, \"x\", 0.02]\n", "band", "verdict.band = 'x' must be a finite number"),
+    ("lost_range = -3.0\n", "lost_range", "verdict.lost_range = -3.0 m must be positive"),
+    ("diverged_command = 0\n", "diverged_command", "verdict.diverged_command = 0 N or N.m"),
+    ("settle_within = -1.0\n", "settle_within",
+     "verdict.settle_within = -1.0 s must be after start = 0.0 s"),
+    ("lost_range = \"far\"\n", "lost_range", "verdict.lost_range = 'far' must be a finite"),
+])
+def test_bad_verdict_values_name_file_line_and_key(tmp_path, table, key, fragment):
+    path = with_verdict(tmp_path, "band = [0.05, 0.01, 0.01]\n" * (key != "band") + table)
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path)
+    msg = str(err.value)
+    assert fragment in msg, msg
+    assert msg.startswith(f"{path}:{line_of(path, key + ' =')}:"), msg
+
+
+def test_verdict_must_be_a_table(tmp_path):
+    path = tmp_path / "case.toml"
+    path.write_text("verdict = 3\n" + PAPER_TEXT)
+    with pytest.raises(ScenarioError, match="verdict must be a table"):
+        load_scenario(path)
+
+
+# -- through the FMUs -------------------------------------------------------------------------
+@pytest.mark.fmu
+def test_paper_run_verdict_and_per_interval_extremes(built_fmus, tmp_path):
+    """30 s of the paper's case (rows every 0.1 s, h = 0.01 s): tracked, settling at 15.8 s
+    (measured; 15-17 s accepted); the :min/:max columns bracket every recorded value and hold
+    the peak thrust that falls between the first two rows. Extremes and metrics come from the
+    same every-step samples, and the reference run repeats the same arithmetic, so those
+    comparisons are exact."""
+    from helpers import fmu_dir, master_run
+
+    from orchestrator.plots import load_results, plot_results
+    from orchestrator.run import run_scenario
+
+    sc = load_scenario("paper", {"stop": 30.0})
+    result = run_scenario(sc, tmp_path, fmu_dir(built_fmus), progress=False)
+    v = result.summary["verdict"]
+    assert v["verdict"] == "tracked" and 15.0 < v["time"] < 17.0, v
+    assert v["reason"].endswith("band held to 30 s")
+    r = load_results(tmp_path)
+    assert len(r["time"]) == 301
+    metrics = result.summary["metrics"]
+    names = [f"controller.tau_{c}" for c in "uqr"]
+    names += [f"{n}_demand" for n in names if f"{n}_demand" in r]
+    for name in names:
+        lo, hi, x = r[f"{name}:min"], r[f"{name}:max"], r[name]
+        assert (lo <= x).all() and (x <= hi).all(), name
+        assert lo[0] == hi[0] == x[0], name                 # the first row is t0 alone
+        peak = max(abs(lo).max(), abs(hi).max())
+        key = name.split(".")[1]
+        if key.endswith("_demand"):
+            assert peak == metrics["controls"][key[:-len("_demand")]]["demand_max_abs"]
+        else:
+            assert peak == metrics["controls"][key]["max_abs"], name
+    # every point of the first 0.1 s, from a run that records them all
+    ref = master_run(built_fmus, load_scenario("paper", {"stop": 1.0,
+                                                         "record_interval": 0.01}))
+    tau_u = ref.column("controller.tau_u")
+    assert r["controller.tau_u:max"][1] == max(tau_u[1:11])
+    assert r["controller.tau_u:min"][1] == min(tau_u[1:11])
+    # the thrust peak lies between the rows at 0 and 0.1 s: the recorded rows miss it
+    assert r["controller.tau_u:max"][1] > max(r["controller.tau_u"][0], r["controller.tau_u"][1])
+    assert metrics["controls"]["tau_u"]["max_abs"] == r["controller.tau_u:max"][1]
+    assert (tmp_path / "figures" / "fig8_control_efforts.png").exists()
+    # an old results folder without the extremes columns still plots
+    lines = (tmp_path / "results.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    keep = [i for i, c in enumerate(header) if ":" not in c]
+    (tmp_path / "results.csv").write_text("\n".join(
+        ",".join(ln.split(",")[i] for i in keep) for ln in lines) + "\n")
+    assert "controller.tau_u:max" not in load_results(tmp_path)
+    assert len(plot_results(tmp_path)) == 6
+
+
+@pytest.mark.fmu
+def test_cli_run_not_tracked_exits_3(built_fmus, tmp_path, capsys):
+    """10 s of the paper's case: completes, but the errors settle only at 15.8 s."""
+    from helpers import fmu_dir
+
+    from orchestrator.cli import main
+
+    code = main(["run", "paper", "--stop", "10", "--out", str(tmp_path), "--fmu-dir",
+                 str(fmu_dir(built_fmus)), "--no-build", "--no-figures", "-q"])
+    out = capsys.readouterr().out
+    assert code == EXIT_NOT_TRACKED, out
+    assert "verdict: not settled (" in out
