@@ -27,7 +27,11 @@ down, pitch theta and yaw psi (roll ignored), body velocities (u, v, w, q, r) in
 * Optional additive disturbances tau_e (inputs) enter (2) with the paper's minus sign, and
   optional actuator limits and a first-order actuator lag (off by default, as in the paper).
 
-The integrator (RK4 with internal sub-steps) lives in :mod:`components.integrators`.
+The integrator (RK4, :func:`components.integrators.rk4_step`) lives in
+:mod:`components.integrators`; :meth:`PlantModel.step` runs its sub-steps (the same ones as
+``integrate``) and checks |theta| < theta_limit after each (one comparison): the kinematics (1)
+are singular at theta = +-pi/2, and a sub-step can step over the singular point without any
+stage landing near it, so the run stops with :class:`PlantDomainError` at the limit instead.
 
 Standard library only: this module is bundled into the FMUs.
 """
@@ -38,7 +42,7 @@ import math
 from types import SimpleNamespace
 from typing import Any, List, Mapping, Optional, Sequence, Tuple
 
-from .integrators import integrate, substeps_for
+from .integrators import rk4_step, substeps_for
 from .variables import InputError, ParameterError, boolean, check_finite, integer, make_params, real
 
 NAME = "plant"
@@ -116,6 +120,15 @@ PARAMETERS = (
     # Numerics
     real("max_substep", _P, 0.01, "s", "longest internal RK4 step; a communication step h is "
          "split into ceil(h/max_substep) sub-steps", "chosen", low=0.0, low_open=True),
+    # theta_limit = 89 deg: RK4's error in psi grows with |q| dt / cos(theta); integrating
+    # psi_dot = r / cos(theta) of (1) up to the limit (q = 0.15 rad/s, dt = 0.01 s) gives 1e-7 rad
+    # at 89 deg but 2e-4 rad at 89.9 deg. Within the limit the model is trustworthy; the check
+    # stops the run there. paper.toml peaks at 78.8 deg, paper-prestero-mqq.toml at 85.0 deg;
+    # paper-additive-current.toml reaches 89.48 deg and stops at the limit (docs/plant.md).
+    real("theta_limit", _P, math.radians(89.0), "rad", "pitch limit of the model (89 deg): a "
+         "sub-step that ends with |theta| >= theta_limit stops the run with an error, before "
+         "the singularity of (1) at +-pi/2", "(1), chosen",
+         low=0.0, high=math.pi / 2, low_open=True, high_open=True),
     boolean("wrap_psi", False, "wrap the yaw output to (-pi, pi] (default: continuous yaw)"),
 )
 
@@ -167,8 +180,24 @@ class PlantDomainError(ArithmeticError):
     """The state left the domain of the model (e.g. theta = +-pi/2 where (1) is singular)."""
 
 
+class SingularPitchError(PlantDomainError):
+    """A right-hand-side evaluation met |cos(theta)| < :data:`COS_THETA_MIN` (a stage value).
+
+    Parameters
+    ----------
+    message : str
+        The message.
+    theta : float
+        The pitch angle of the evaluation [rad].
+    """
+
+    def __init__(self, message: str, theta: float) -> None:
+        super().__init__(message)
+        self.theta = theta
+
+
 def check_params(p: Any) -> None:
-    """Cross-parameter checks: the inertias m11 ... m66 of (2) must be positive."""
+    """Cross-parameter checks: m11 ... m66 of (2) positive, |theta_0| < theta_limit."""
     masses = {
         "m - X_udot (m11)": p.m - p.X_udot, "m - Y_vdot (m22)": p.m - p.Y_vdot,
         "m - Z_wdot (m33)": p.m - p.Z_wdot, "I_y - M_qdot (m55)": p.I_y - p.M_qdot,
@@ -177,6 +206,10 @@ def check_params(p: Any) -> None:
     for label, value in masses.items():
         if not value > 0.0:
             raise ParameterError(f"{NAME}: {label} = {value:.6g} must be positive")
+    if not abs(p.theta_0) < p.theta_limit:
+        raise ParameterError(
+            f"{NAME}: |theta_0| = {abs(p.theta_0):.6g} rad must be below theta_limit = "
+            f"{p.theta_limit:.6g} rad ({math.degrees(p.theta_limit):.2f} deg)")
 
 
 def make_plant_params(overrides: Optional[Mapping[str, Any]] = None) -> SimpleNamespace:
@@ -268,6 +301,7 @@ class PlantModel:
         self.T_act = p.T_act
         self._current = (p.V_c_xi, p.V_c_eta, p.V_c_zeta)
         self._damping = tuple(getattr(p, n) for n in DAMPING_NAMES)
+        self.theta_limit = p.theta_limit
 
     # -- state <-> outputs ---------------------------------------------------------------
     def initial_state(self) -> List[float]:
@@ -327,16 +361,19 @@ class PlantModel:
 
         Raises
         ------
-        PlantDomainError
-            If |cos(theta)| < 1e-6, where psi_dot = r / cos(theta) of (1) is singular.
+        SingularPitchError
+            (a :class:`PlantDomainError`) if |cos(theta)| < 1e-6, where psi_dot = r / cos(theta)
+            of (1) is singular. Inside :meth:`step` ``x`` is an RK4 stage value, which may be far
+            off the trajectory; :meth:`step` then reports the last accepted sub-step instead.
         """
         theta, psi = x[THETA], x[PSI]
         us, vs, ws, q, r = x[U], x[V], x[W], x[Q], x[R]
         ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
         if abs(ct) < COS_THETA_MIN:
-            raise PlantDomainError(
-                f"{NAME}: pitch angle theta = {theta!r} rad reached +-pi/2 at t = {t!r} s, "
-                "where the Euler-angle kinematics (1) are singular")
+            raise SingularPitchError(
+                f"{NAME}: pitch angle theta = {theta!r} rad ({math.degrees(theta):.2f} deg) "
+                f"reached +-pi/2 at t = {t!r} s, where the Euler-angle kinematics (1) are "
+                "singular", theta)
         # nu_c = R^T V_c
         a, b, c = self._current
         cu = ct * cp * a + ct * sp * b - st * c
@@ -378,7 +415,8 @@ class PlantModel:
              tau_e: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0)) -> List[float]:
         """Advance the state from ``t`` to ``t + h`` with ``tau`` and ``tau_e`` held.
 
-        Uses RK4 with ``ceil(h / max_substep)`` equal sub-steps.
+        Uses RK4 with ``ceil(h / max_substep)`` equal sub-steps and checks the pitch limit
+        |theta| < theta_limit at the start of the step and after every sub-step.
 
         Parameters
         ----------
@@ -395,6 +433,17 @@ class PlantModel:
         -------
         list of float
             State at ``t + h``.
+
+        Raises
+        ------
+        PlantDomainError
+            If a sub-step ends with |theta| >= theta_limit (the message names theta in rad and
+            deg, the sub-step's end time, the last accepted sub-step and the interpolated
+            crossing time), if an RK4 stage meets |cos(theta)| < 1e-6 (the message names the
+            last accepted sub-step), or if the state blows up or becomes non-finite (the
+            message then says "non-finite" and not "pi/2": a divergence, not the singularity).
+        InputError
+            If ``h`` is not positive or an input is not finite.
         """
         if not h > 0.0:
             raise InputError(f"{NAME}: step size h = {h!r} s must be positive")
@@ -403,7 +452,25 @@ class PlantModel:
         tau = tuple(tau)
         tau_e = tuple(tau_e)
         n = substeps_for(h, self.p.max_substep)
-        y = integrate(lambda s, z: self.derivatives(s, z, tau, tau_e), t, x, h, n, "rk4")
+        limit = self.theta_limit
+        if abs(x[THETA]) >= limit:
+            raise PlantDomainError(
+                f"{NAME}: pitch angle theta = {_angle(x[THETA])} at the start of the step at "
+                f"t = {t:.10g} s is beyond theta_limit = {_angle(limit)}, near +-pi/2 where the "
+                "Euler-angle kinematics (1) are singular")
+        f = lambda s, z: self.derivatives(s, z, tau, tau_e)  # noqa: E731
+        dt = h / n
+        y = x  # the last accepted sub-step; rk4_step returns a new list, x is not modified
+        j = 0
+        try:
+            # the sub-steps of integrators.integrate (times t + j*dt), checked one by one
+            for j in range(n):
+                y_b = rk4_step(f, t + j * dt, y, dt)
+                if abs(y_b[THETA]) >= limit:  # the pitch limit: one comparison per sub-step
+                    raise self._limit_error(t + j * dt, y, t + (j + 1) * dt, y_b)
+                y = y_b
+        except SingularPitchError as exc:  # a stage value, possibly far off: not reported
+            raise self._stage_error(t + j * dt, y, exc.theta) from exc
         if self.p.T_act <= 0.0:
             y[TU], y[TQ], y[TR] = self.saturate(tau)
         for value in y:
@@ -412,3 +479,54 @@ class PlantModel:
                     f"{NAME}: the state became non-finite during the step from t = {t!r} s "
                     f"(h = {h!r} s)")
         return y
+
+    def _limit_error(self, t_a: float, y_a: Sequence[float], t_b: float,
+                     y_b: Sequence[float]) -> PlantDomainError:
+        """The error of a sub-step from (t_a, y_a) to (t_b, y_b) that passed theta_limit.
+
+        A sub-step that ends non-finite or with |theta| > pi did not approach +-pi/2, the state
+        blew up (e.g. an unstable parameter set): that is reported as such, without "pi/2".
+        """
+        theta_a, theta_b = y_a[THETA], y_b[THETA]
+        if _blown_up(theta_b) or not all(math.isfinite(v) for v in y_b):
+            return PlantDomainError(
+                f"{NAME}: the state blew up (overflow towards non-finite values) in the RK4 "
+                f"sub-step from t = {t_a:.10g} s to t = {t_b:.10g} s: theta went from "
+                f"{_angle(theta_a)} to {theta_b:.6g} rad, largest |state| "
+                f"{max(abs(v) for v in y_b):.3g}")
+        limit = math.copysign(self.theta_limit, theta_b)
+        # |theta_a| < theta_limit <= |theta_b|: the fraction is in (0, 1]
+        t_c = t_a + (t_b - t_a) * (limit - theta_a) / (theta_b - theta_a)
+        return PlantDomainError(
+            f"{NAME}: pitch angle theta = {_angle(theta_b)} passed the limit theta_limit = "
+            f"{_angle(self.theta_limit)} on the way to +-pi/2 at t = {t_b:.10g} s, where the "
+            f"Euler-angle kinematics (1) are singular (the RK4 sub-step from t = {t_a:.10g} s, "
+            f"theta = {_angle(theta_a)}; linear interpolation puts the crossing at "
+            f"t = {t_c:.10g} s)")
+
+    def _stage_error(self, t_a: float, y_a: Sequence[float], theta: float) -> PlantDomainError:
+        """The error of an RK4 stage at ``theta`` with |cos(theta)| < 1e-6.
+
+        The stage lies in the sub-step after the last accepted one (t_a, y_a); the stage value
+        itself is named only if it blew up (|theta| > pi), as a blow-up, not as +-pi/2.
+        """
+        if _blown_up(theta):
+            return PlantDomainError(
+                f"{NAME}: the state blew up (overflow towards non-finite values) in the RK4 "
+                f"sub-step after t = {t_a:.10g} s: a stage had theta = {theta:.6g} rad; theta "
+                f"at t = {t_a:.10g} s was {_angle(y_a[THETA])}")
+        return PlantDomainError(
+            f"{NAME}: pitch angle theta reached +-pi/2 (|cos(theta)| < {COS_THETA_MIN:g} at an "
+            f"RK4 stage, where the Euler-angle kinematics (1) are singular) in the sub-step "
+            f"after t = {t_a:.10g} s; theta there was {_angle(y_a[THETA])}, theta_limit = "
+            f"{_angle(self.theta_limit)}")
+
+
+def _blown_up(theta: float) -> bool:
+    """True if ``theta`` [rad] is non-finite or more than half a turn: a blow-up, not a pitch."""
+    return not abs(theta) <= math.pi
+
+
+def _angle(theta: float) -> str:
+    """``'-1.5533 rad (-89.00 deg)'``: an angle for error messages."""
+    return f"{theta:.4f} rad ({math.degrees(theta):.2f} deg)"

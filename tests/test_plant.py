@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 from scipy.integrate import solve_ivp
 
 from components import plant
-from components.plant import PlantDomainError, PlantModel
+from components.integrators import integrate
+from components.plant import PlantDomainError, PlantModel, SingularPitchError
 from components.variables import InputError, ParameterError
 
 
@@ -143,6 +145,12 @@ def test_one_communication_step_is_accurate(h):
     ("current_model", 2, "parameter current_model = 2 is not one of"),
     ("X_udot", 100.0, "m - X_udot (m11) = -16.3"),
     ("theta_0", 2.0, "parameter theta_0 = 2.0 is outside the allowed range (-1.5708, 1.5708)"),
+    ("theta_limit", 0.0, "parameter theta_limit = 0.0 is outside the allowed range (0, 1.5708)"),
+    ("theta_limit", math.pi / 2,
+     "parameter theta_limit = 1.5707963267948966 is outside the allowed range (0, 1.5708)"),
+    ("theta_limit", -0.5, "parameter theta_limit = -0.5 is outside the allowed range"),
+    ("theta_limit", float("nan"), "parameter theta_limit = nan is not finite"),
+    ("theta_0", -1.56, "|theta_0| = 1.56 rad must be below theta_limit = 1.55334 rad (89.00 deg)"),
     ("g", float("nan"), "parameter g = nan is not finite"),
 ])
 def test_bad_parameters_are_named(name, value, fragment):
@@ -161,8 +169,144 @@ def test_singular_pitch_is_reported():
     model = PlantModel()
     x = model.initial_state()
     x[plant.THETA] = math.pi / 2
-    with pytest.raises(PlantDomainError, match="theta = 1.5707963267948966 rad reached"):
+    with pytest.raises(SingularPitchError) as err:
         model.derivatives(0.0, x, (0, 0, 0), (0,) * 5)
+    assert "theta = 1.5707963267948966 rad (90.00 deg) reached +-pi/2" in str(err.value)
+    assert isinstance(err.value, PlantDomainError)
+
+
+# -- the pitch limit theta_limit: the approach to the singularity of (1) at +-pi/2 ---------------
+
+LIMIT = math.radians(89.0)  # the default theta_limit
+
+
+def linear_pitch_plant(theta_0, q_0, max_substep):
+    """No pitch damping, restoring moment or current, at rest: q stays q_0, theta = theta_0 + q t
+    exactly (RK4 integrates a linear function exactly), so the crossing time is analytic."""
+    return PlantModel({"theta_0": theta_0, "q_0": q_0, "max_substep": max_substep, "V_c_xi": 0.0,
+                       "GM_L": 0.0, "M_q": 0.0, "M_qq": 0.0, "Z_qq": 0.0})
+
+
+def parse(message):
+    """(theta [rad], theta [deg], t [s], interpolated crossing [s]) from a limit message."""
+    theta, deg = re.search(r"theta = (-?[0-9.]+) rad \((-?[0-9.]+) deg\)", message).groups()
+    t = re.search(r"on the way to \+-pi/2 at t = ([0-9.e+-]+) s", message).group(1)
+    t_c = re.search(r"crossing at t = ([0-9.e+-]+) s", message).group(1)
+    return float(theta), float(deg), float(t), float(t_c)
+
+
+def run_until_error(model, h, steps):
+    x = model.initial_state()
+    for k in range(steps):
+        before = list(x)
+        try:
+            x = model.step(k * h, x, h, (0.0, 0.0, 0.0))
+        except PlantDomainError as exc:
+            assert x == before  # the caller's state is not modified
+            return k, str(exc)
+    raise AssertionError(f"no PlantDomainError in {steps} steps; theta = {x[plant.THETA]}")
+
+
+def test_pitch_limit_is_detected_within_one_substep():
+    """theta_0 = -1.4 rad, q = -2 rad/s: theta passes -89 deg at t* = (89 deg - 1.4)/2 = 0.0767 s,
+    inside the second communication step (h = 0.05 s, five 0.01 s sub-steps).
+
+    Measured: detected at the end of the sub-step 0.07 .. 0.08 s with theta = -1.5600 rad
+    (-89.38 deg); the interpolated crossing is t* to round-off (linear motion).
+    """
+    q, dt = -2.0, 0.01
+    model = linear_pitch_plant(-1.4, q, dt)
+    k, message = run_until_error(model, 0.05, 10)
+    t_star = (LIMIT - 1.4) / abs(q)
+    theta, deg, t, t_c = parse(message)
+    assert k == 1
+    assert 0.0 <= t - t_star <= dt, message
+    assert abs(t - 0.08) < 1e-12
+    assert LIMIT <= abs(theta) <= LIMIT + abs(q) * dt + 1e-4, message  # 1e-4: 4 decimals printed
+    assert abs(deg - math.degrees(theta)) < 0.01
+    assert abs(t_c - t_star) < 1e-9, message
+    assert "pi/2" in message and "theta_limit = 1.5533 rad (89.00 deg)" in message
+    assert message.startswith("plant: pitch angle theta = -1.5600 rad (-89.38 deg) passed")
+
+
+def test_pitch_limit_is_not_stepped_over_by_a_huge_substep():
+    """q = -30 rad/s, one 0.05 s sub-step moves theta by 1.5 rad: the RK4 stages sample
+    theta = -1.4, -2.15, -2.15, -2.9 rad, none near -pi/2, so the stage check alone steps over
+    the singular point; the sub-step check does not."""
+    q, dt = -30.0, 0.05
+    model = linear_pitch_plant(-1.4, q, dt)
+    x0 = model.initial_state()
+    f = lambda s, z: model.derivatives(s, z, (0.0, 0.0, 0.0), (0.0,) * 5)  # noqa: E731
+    stepped_over = integrate(f, 0.0, x0, 0.1, 2, "rk4")  # the route without the limit check
+    assert stepped_over[plant.THETA] < -math.pi  # no error: passed -pi/2 unnoticed
+    k, message = run_until_error(model, 0.1, 1)
+    theta, _, t, t_c = parse(message)
+    t_star = (LIMIT - 1.4) / abs(q)
+    assert k == 0 and t == 0.05 and 0.0 <= t - t_star <= dt, message
+    assert LIMIT <= abs(theta) <= LIMIT + abs(q) * dt
+    assert abs(t_c - t_star) < 1e-9, message
+    assert "theta = -1.4000 rad (-80.21 deg)" in message  # the last accepted sub-step
+    assert "pi/2" in message
+
+
+def test_stage_at_the_singularity_reports_the_last_accepted_substep():
+    """A stage sample lands on -pi/2 (|cos| < 1e-6): the message names the last accepted
+    sub-step (t = 0, theta = -1.4 rad), not the stage value."""
+    dt = 0.05
+    q = -(math.pi / 2 - 1.4) / (0.5 * dt)  # the second RK4 stage lands on theta = -pi/2
+    model = linear_pitch_plant(-1.4, q, dt)
+    with pytest.raises(PlantDomainError) as err:
+        model.step(0.0, model.initial_state(), dt, (0.0, 0.0, 0.0))
+    message = str(err.value)
+    assert isinstance(err.value.__cause__, SingularPitchError)
+    assert "in the sub-step after t = 0 s; theta there was -1.4000 rad (-80.21 deg)" in message
+    assert "pi/2" in message
+
+
+def test_a_blow_up_is_not_reported_as_the_pitch_singularity():
+    """An unstable plant (X_u > 0) overflows; theta jumps from 8 deg to -1e73 rad in one sub-step.
+    That is a divergence (orchestrator verdict "diverged": "non-finite", no "pi/2"), not an
+    approach to +-pi/2."""
+    model = PlantModel({"X_u": 1e7, "u_0": 1.0, "w_0": 0.1, "q_0": 0.01})
+    k, message = run_until_error(model, 0.01, 10)
+    assert "the state blew up (overflow towards non-finite values)" in message
+    assert "pi/2" not in message and "t = 0.01 s to t = 0.02 s" in message
+    # the same for an RK4 stage with a blown-up theta (the "theta = -86.39 rad" report)
+    x = model.initial_state()
+    message = str(model._stage_error(1.5, x, -86.39))
+    assert "pi/2" not in message and "non-finite" in message and "-86.39 rad" in message
+    message = str(model._stage_error(1.5, x, -math.pi / 2))
+    assert "reached +-pi/2" in message
+    assert "after t = 1.5 s; theta there was 0.0000 rad (0.00 deg)" in message
+
+
+def test_state_beyond_the_limit_at_the_start_of_a_step_is_refused():
+    model = PlantModel()
+    x = model.initial_state()
+    x[plant.THETA] = -1.56
+    with pytest.raises(PlantDomainError, match=r"theta = -1.5600 rad \(-89.38 deg\) at the "
+                       r"start of the step at t = 2.5 s is beyond theta_limit"):
+        model.step(2.5, x, 0.01, (0.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("theta_0,q_0", [(0.2, 0.05), (1.5, 0.04), (-1.5, -0.04)])
+def test_pitch_check_leaves_the_trajectory_bit_identical(theta_0, q_0):
+    """Below the limit, step() is exactly integrate() (the check adds no floating-point
+    operation to the trajectory). theta_0 = +-1.5 rad with q_0 = +-0.04 rad/s rises to
+    |theta| = 1.5010 rad (86.0 deg) and turns back (restoring moment and damping)."""
+    model = PlantModel({"theta_0": theta_0, "q_0": q_0, "u_0": 0.8, "v_0": 0.1, "r_0": -0.1})
+    h = 0.05
+    x = y = model.initial_state()
+    peak = 0.0
+    for k in range(100):
+        tau = (80.0, 3.0 * math.sin(0.2 * k), -2.0)
+        x = model.step(k * h, x, h, tau)
+        f = lambda s, z, tau=tau: model.derivatives(s, z, tau, (0.0,) * 5)  # noqa: E731
+        y = integrate(f, k * h, y, h, 5)
+        y[plant.TU:] = tau
+        assert x == y
+        peak = max(peak, abs(x[plant.THETA]))
+    assert peak < LIMIT
 
 
 def test_nan_input_is_named():

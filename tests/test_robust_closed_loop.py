@@ -1,0 +1,73 @@
+"""Closed-loop tier of the robust mode (issue #8): the bundled robust scenarios, shortened.
+
+Each case runs through the FMUs with the project's master, as ``auv-cosim run`` does, and is
+judged by the run's verdict (docs/verdicts.md), the pitch envelope and the actuator limits,
+all measured at every communication point (benchmarks.robust.Peaks). The full-length runs
+(3000 s, every step size) are in benchmarks/results/robust.md (``python -m benchmarks.robust``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from helpers import fmu_dir
+
+from benchmarks.robust import Peaks
+from orchestrator.run import run_scenario
+from orchestrator.scenario import load_scenario
+
+pytestmark = pytest.mark.closed_loop
+SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+LIMITS = (100.0, 50.0, 50.0)          # N, N m, N m: the robust scenarios' actuator limits
+THETA_MAX = math.radians(60.0)        # rad: the pitch envelope of issue #8
+
+
+def run(built_fmus, tmp_path, name, stop, settle_within=120.0, **overrides):
+    sc = load_scenario(SCEN / f"{name}.toml", dict(stop=stop, **overrides))
+    sc.verdict = replace(sc.verdict, settle_within=settle_within)
+    peaks = Peaks()
+    out = run_scenario(sc, tmp_path, fmu_dir(built_fmus), progress=False, figures=False,
+                       observers=[peaks])
+    return out.summary, peaks
+
+
+@pytest.mark.parametrize("name", ["robust", "robust-lateral-current", "robust-3d-current",
+                                  "robust-target-behind", "robust-helix",
+                                  "robust-model-mismatch", "robust-sensor-noise"])
+def test_robust_scenarios_track_within_the_envelope(built_fmus, tmp_path, name):
+    """Settled within 120 s, band held to 200 s, |theta| <= 60 deg, commands within limits.
+
+    The limits are exact (the controller saturates its own output), so the tolerance on them
+    is zero.
+    """
+    summary, peaks = run(built_fmus, tmp_path, name, stop=200.0)
+    assert summary["verdict"]["verdict"] == "tracked", summary["verdict"]
+    assert summary["metrics"]["settling_time"] <= 120.0
+    assert peaks.theta_max <= THETA_MAX
+    assert all(m <= lim for m, lim in zip(peaks.tau_max, LIMITS)), peaks.tau_max
+
+
+def test_robust_case_holds_at_a_coarse_and_a_fine_step(built_fmus, tmp_path):
+    """robust.toml at h = 0.05 s and 0.0025 s (the long runs at every step are benchmarked)."""
+    for h in (0.05, 0.0025):
+        summary, peaks = run(built_fmus, tmp_path / str(h), "robust", stop=60.0 if h < 0.01
+                             else 200.0, settle_within=None, step=h, record_interval=0.05)
+        assert summary["verdict"]["verdict"] == "tracked", (h, summary["verdict"])
+        assert peaks.theta_max <= THETA_MAX
+
+
+def test_paper_mode_with_actuator_limits_is_judged_not_tracked(built_fmus, tmp_path):
+    """The paper's law on robust.toml's vehicle (limits, lag, mode = 0): not "tracked"; the
+    verdict names what happened (diverged, lost or singular), never just "completed"."""
+    sc = load_scenario(SCEN / "robust.toml", {"stop": 300.0})
+    sc.instances["controller"].parameters["mode"] = 0
+    try:
+        out = run_scenario(sc, tmp_path, fmu_dir(built_fmus), progress=False, figures=False)
+        verdict = out.summary["verdict"]
+    except Exception:  # the run may fail (singular pitch); the summary is on disk
+        import json
+        verdict = json.loads((tmp_path / "summary.json").read_text())["verdict"]
+    assert verdict["verdict"] in ("diverged", "lost", "singular"), verdict
