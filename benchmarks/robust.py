@@ -46,7 +46,8 @@ GAINS = tuple(f"controller.{g}_{i}" for g in ("lambda_hat", "k_hat", "W_norm")
               for i in ("u", "q", "r"))
 REVERSAL_PERIOD = math.pi / 0.01          # s: cos(0.01 t) changes sign every pi/0.01 s
 FIRST_REVERSAL = 0.5 * REVERSAL_PERIOD    # s: the first sign change, t = 157.08 s
-SECTIONS = ("acceptance", "reversal", "variants", "ablation")
+SECTIONS = ("acceptance", "reversal", "variants", "ablation", "network")
+M_II = {"u": 83.7 + 6.76, "q": 22.27 + 27.84, "r": 22.16 + 27.04}  # m11, m55, m66 of Table 1
 
 log = logging.getLogger("benchmarks.robust")
 
@@ -285,6 +286,75 @@ def ablation(fmu_dir: Path, quick: bool) -> List[Dict[str, Any]]:
     return rows
 
 
+def direct_columns(path: Path, stop: float, controller: Optional[Dict[str, Any]] = None
+                   ) -> Dict[str, Any]:
+    """Every-step columns of the direct in-process loop (numpy arrays) for a scenario."""
+    import numpy as np
+
+    from orchestrator.direct import run_direct
+
+    sc = load_scenario(path, {"stop": stop})
+    sc.record_every = 1
+    sc.instances["controller"].parameters.update(controller or {})
+    res = run_direct(sc)
+    d = np.frombuffer(res.data, dtype=float).reshape(-1, len(res.columns))
+    return {c: d[:, i] for i, c in enumerate(res.columns)}
+
+
+def true_f(d: Dict[str, Any], channel: str) -> Any:
+    """The true f_i of (22)-(23) that f_hat_i estimates, from every-step columns.
+
+    From the channel's equation m_ii i_dot = tau_i,applied - f_i + m_ii i_cf_dot (the form
+    (22) takes with the control law (41)): f_i = tau_i,applied - m_ii (i_dot - i_cf_dot), with
+    i the over-ground velocity the controller sees and i_dot by central differences (error
+    O(h^2): below 1e-3 N at h = 0.01 s for these smooth signals). Uses the *plant's* inertia
+    m_ii (Table 1), which is what the controller assumes as M_i.
+    """
+    import numpy as np
+
+    x = d[f"plant.{channel}"]
+    xd = np.gradient(x, d["time"])
+    return d[f"plant.tau_{channel}_act"] - M_II[channel] * (xd - d[f"controller.{channel}_cf_dot"])
+
+
+def network(quick: bool, fig_dir: Path) -> Dict[str, Any]:
+    """f_hat against the true f (robust.toml, robust mode; paper.toml, both modes), a figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    stop = 100.0 if quick else 300.0
+    cases = (("robust.toml, robust mode", SCEN / "robust.toml", {}),
+             ("paper.toml, paper mode", SCEN / "paper.toml", {}),
+             ("paper.toml, robust mode", SCEN / "paper.toml", {"mode": 1}))
+    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
+    out = []
+    for row, (label, path, ctrl) in zip(axes, cases):
+        d = direct_columns(path, stop, ctrl)
+        t = d["time"]
+        m = t >= stop / 3
+        rec = {"case": label, "from": float(t[m][0])}
+        for ax, ch in zip(row, ("u", "q")):
+            f, fh = true_f(d, ch), d[f"controller.f_hat_{ch}"]
+            rec[ch] = {"rms_f": float(np.sqrt(np.mean(f[m] ** 2))),
+                       "rms_f_minus_f_hat": float(np.sqrt(np.mean((f[m] - fh[m]) ** 2)))}
+            ax.plot(t, f, lw=0.8, label=f"true f_{ch}")
+            ax.plot(t, fh, lw=0.8, label=f"f_hat_{ch}")
+            ax.set_title(f"{label}: channel {ch}", fontsize=9)
+            ax.set_ylim(-40, 40)
+            ax.legend(fontsize=8, loc="upper right")
+        out.append(rec)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    fig.tight_layout()
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    fig.savefig(fig_dir / "robust_fhat.png", dpi=110)
+    plt.close(fig)
+    return {"stop": stop, "cases": out}
+
+
 def _f(x: Any, fmt: str = ".3g") -> str:
     return "-" if x is None else format(x, fmt)
 
@@ -363,6 +433,17 @@ def write_markdown(res: Dict[str, Any], path: Path) -> None:
                 f"{_f(r['energy'].get('tau_u'))} | {_f(ms.get('delta_minus_delta0'))}, "
                 f"{_f(ms.get('alpha'))}, {_f(ms.get('beta'))} | {r['max_abs_theta_deg']:.1f} |")
         lines.append("")
+    if "network" in res:
+        lines += ["## What the network estimates (direct loop, every step)", "",
+                  "RMS of the true f_i of (22) and of f_i - f_hat_i after the first third of "
+                  f"{res['network']['stop']:g} s (benchmarks.robust.true_f).", "",
+                  "| case | f_u: rms f, rms (f - f_hat) [N] | f_q: rms f, rms (f - f_hat) [N m] |",
+                  "|---|---|---|"]
+        for c in res["network"]["cases"]:
+            lines.append(f"| {c['case']} | {c['u']['rms_f']:.3g}, "
+                         f"{c['u']['rms_f_minus_f_hat']:.3g} | {c['q']['rms_f']:.3g}, "
+                         f"{c['q']['rms_f_minus_f_hat']:.3g} |")
+        lines += ["", "![f_hat against f](figures/robust_fhat.png)", ""]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -398,6 +479,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         res["variants"] = variants(fmu_dir, args.quick)
     if "ablation" in todo:
         res["ablation"] = ablation(fmu_dir, args.quick)
+    if "network" in todo:
+        res["network"] = network(args.quick, out / "figures")
     (out / "robust.json").write_text(json.dumps(res, indent=2, default=str) + "\n")
     write_markdown(res, out / "robust.md")
     print(f"wrote {out / 'robust.json'} and {out / 'robust.md'}")

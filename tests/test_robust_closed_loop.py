@@ -71,3 +71,32 @@ def test_paper_mode_with_actuator_limits_is_judged_not_tracked(built_fmus, tmp_p
         import json
         verdict = json.loads((tmp_path / "summary.json").read_text())["verdict"]
     assert verdict["verdict"] in ("diverged", "lost", "singular"), verdict
+
+
+def test_the_network_estimates_f_in_the_robust_mode_and_stalls_in_the_paper_mode():
+    """f_hat against the true f of (22) (benchmarks.robust.true_f), paper.toml, 100-300 s.
+
+    Measured (direct loop, every step): channel u, rms f 4.83 N; rms (f - f_hat) 18.5 N in the
+    paper mode (the rho = 0 stall: f_hat_u ~ 37 N is carried against f_u ~ 4 N) and 4.07 N in
+    the robust mode; channel q 6.85 N m, residual 0.47 / 1.03 N m. Bounds: the robust mode's
+    u-residual is below rms f (the network helps, where the paper's makes it 3.8 x worse) and
+    below a third of the paper mode's; q-residual below a quarter of rms f in both modes.
+    """
+    import numpy as np
+
+    from benchmarks.robust import SCEN as BSCEN
+    from benchmarks.robust import direct_columns, true_f
+
+    res = {}
+    for mode in (0, 1):
+        d = direct_columns(BSCEN / "paper.toml", 300.0, {"mode": mode})
+        m = d["time"] >= 100.0
+        for ch in ("u", "q"):
+            f, fh = true_f(d, ch)[m], d[f"controller.f_hat_{ch}"][m]
+            res[mode, ch] = (np.sqrt(np.mean(f ** 2)), np.sqrt(np.mean((f - fh) ** 2)))
+    (fu, paper_u), (_, robust_u) = res[0, "u"], res[1, "u"]
+    assert robust_u < fu < paper_u
+    assert robust_u < paper_u / 3.0
+    for mode in (0, 1):
+        fq, rq = res[mode, "q"]
+        assert rq < 0.25 * fq
