@@ -15,6 +15,9 @@ Sections:
 2. ``reversal``: scenarios/robust-reversal.toml (3000 s): the band actually held in each
    half-period between reversals of the target's motion through the water, and a figure.
 3. ``variants``: the other robust-*.toml scenarios (600 s, settle within 120 s).
+5. ``paper_variants``: the paper mode on the variants of scenarios/paper.toml that fail on a
+   vehicle (issue #8): actuator limits, lag, a long run, small steps; their verdicts.
+6. ``network``: f_hat against the true f of (22) (direct loop), with a figure.
 4. ``ablation``: the paper's case (scenarios/paper.toml, 600 s, no limits) with the paper mode
    and the robust mode, network on/off, adaptation on/off: settling time, IAE, control
    energy, max error after settling.
@@ -46,7 +49,8 @@ GAINS = tuple(f"controller.{g}_{i}" for g in ("lambda_hat", "k_hat", "W_norm")
               for i in ("u", "q", "r"))
 REVERSAL_PERIOD = math.pi / 0.01          # s: cos(0.01 t) changes sign every pi/0.01 s
 FIRST_REVERSAL = 0.5 * REVERSAL_PERIOD    # s: the first sign change, t = 157.08 s
-SECTIONS = ("acceptance", "reversal", "variants", "ablation", "network")
+SECTIONS = ("acceptance", "reversal", "variants", "ablation", "ablation_vehicle", "network",
+            "paper_variants")
 M_II = {"u": 83.7 + 6.76, "q": 22.27 + 27.84, "r": 22.16 + 27.04}  # m11, m55, m66 of Table 1
 
 log = logging.getLogger("benchmarks.robust")
@@ -273,13 +277,15 @@ ABLATION = (
 )
 
 
-def ablation(fmu_dir: Path, quick: bool) -> List[Dict[str, Any]]:
-    """The paper's case with each controller configuration of :data:`ABLATION`."""
+def ablation(fmu_dir: Path, quick: bool, path: Path = SCEN / "paper.toml",
+             configurations: Sequence[Tuple[str, Dict[str, Any]]] = ABLATION,
+             stop: Optional[float] = None) -> List[Dict[str, Any]]:
+    """A scenario (default the paper's case) with each controller configuration."""
     rows = []
-    for label, params in ABLATION:
+    for label, params in configurations:
         peaks = Peaks()
-        row = _run(SCEN / "paper.toml", fmu_dir, {"stop": 100.0} if quick else {},
-                   {"controller": params}, peaks)
+        ov = {"stop": 100.0} if quick else ({"stop": stop} if stop else {})
+        row = _run(path, fmu_dir, ov, {"controller": params}, peaks)
         row["configuration"] = label
         rows.append(row)
         log.info("ablation %s: %s", label, row["verdict"])
@@ -355,6 +361,31 @@ def network(quick: bool, fig_dir: Path) -> Dict[str, Any]:
     return {"stop": stop, "cases": out}
 
 
+PAPER_VARIANTS = (
+    ("limits 100 N / 50 N m", {}, {"tau_u_max": 100.0, "tau_q_max": 50.0, "tau_r_max": 50.0}),
+    ("limits and T_act = 0.2 s", {}, {"tau_u_max": 100.0, "tau_q_max": 50.0, "tau_r_max": 50.0,
+                                      "T_act": 0.2}),
+    ("T_act = 0.2 s", {}, {"T_act": 0.2}),
+    ("stop = 3000 s", {"stop": 3000.0}, {}),
+    ("step = 0.0025 s", {"step": 0.0025}, {}),
+)
+
+
+def paper_variants(fmu_dir: Path, quick: bool) -> List[Dict[str, Any]]:
+    """scenarios/paper.toml (paper mode) with the changes of :data:`PAPER_VARIANTS`."""
+    rows = []
+    for label, overrides, plant in PAPER_VARIANTS:
+        peaks = Peaks()
+        ov = dict(overrides)
+        if quick:
+            ov["stop"] = 50.0
+        row = _run(SCEN / "paper.toml", fmu_dir, ov, {"plant": plant}, peaks)
+        row["configuration"] = label
+        rows.append(row)
+        log.info("paper variant %s: %s", label, row["verdict"])
+    return rows
+
+
 def _f(x: Any, fmt: str = ".3g") -> str:
     return "-" if x is None else format(x, fmt)
 
@@ -368,6 +399,10 @@ def write_markdown(res: Dict[str, Any], path: Path) -> None:
     lines = [f"# Robust-mode results ({res['date']}, {res['host']})", "",
              f"Command: `{res['command']}`. Every figure is measured at every communication "
              "point. Band: |delta - delta_0| <= 0.05 m, |alpha|, |beta| <= 0.01 rad.", ""]
+    for e in res.get("earlier", []):
+        if e.get("sections"):
+            lines += [f"Sections {', '.join(e['sections'])}: from `{e['command']}` "
+                      f"({e['date']}).", ""]
     if "acceptance" in res:
         lines += ["## scenarios/robust.toml (3000 s) at each step", "",
                   "| h [s] | verdict | settled [s] | max after settling: delta-delta_0 [m], "
@@ -419,12 +454,17 @@ def write_markdown(res: Dict[str, Any], path: Path) -> None:
                 f"{_f(ms.get('alpha'))}, {_f(ms.get('beta'))} | {r['max_abs_theta_deg']:.1f} | "
                 + ", ".join(f"{v:.4g}" for v in r["max_abs_tau"].values()) + " |")
         lines.append("")
-    if "ablation" in res:
-        lines += ["## Ablation on the paper's case (scenarios/paper.toml, 600 s, no limits)", "",
+    for key, title in (("ablation", "## Ablation on the paper's case (scenarios/paper.toml, "
+                        "600 s, no limits)"),
+                       ("ablation_vehicle", "## Ablation of the robust mode on the vehicle "
+                        "(scenarios/robust.toml, 600 s)")):
+        if key not in res:
+            continue
+        lines += [title, "",
                   "| configuration | verdict | settled [s] | IAE delta, alpha, beta | energy "
                   "tau_u [N2 s] | max after settling: delta-delta_0 [m], alpha, beta [rad] | "
                   "max abs(theta) [deg] |", "|---|---|---|---|---|---|---|"]
-        for r in res["ablation"]:
+        for r in res[key]:
             ms, iae = r["max_after_settling"] or {}, r["iae"] or {}
             lines.append(
                 f"| {r['configuration']} | {_verdict(r['verdict'])} | "
@@ -432,6 +472,19 @@ def write_markdown(res: Dict[str, Any], path: Path) -> None:
                 f"{_f(iae.get('alpha'))}, {_f(iae.get('beta'))} | "
                 f"{_f(r['energy'].get('tau_u'))} | {_f(ms.get('delta_minus_delta0'))}, "
                 f"{_f(ms.get('alpha'))}, {_f(ms.get('beta'))} | {r['max_abs_theta_deg']:.1f} |")
+        lines.append("")
+    if "paper_variants" in res:
+        lines += ["## The paper mode on a vehicle (scenarios/paper.toml with one change)", "",
+                  "| change | status | verdict | reason | max abs(theta) [deg] | max abs(tau_u, "
+                  "tau_q, tau_r) commanded |", "|---|---|---|---|---|---|"]
+        for r in res["paper_variants"]:
+            v = r["verdict"] or {}
+            reason = str(v.get("reason", "-")).replace("|", "/")
+            if len(reason) > 160:
+                reason = reason[:157] + "..."
+            lines.append(f"| {r['configuration']} | {r['status']} | {_verdict(v)} | {reason} | "
+                         f"{r['max_abs_theta_deg']:.1f} | "
+                         + ", ".join(f"{x:.3g}" for x in r["max_abs_tau"].values()) + " |")
         lines.append("")
     if "network" in res:
         lines += ["## What the network estimates (direct loop, every step)", "",
@@ -460,10 +513,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--only", nargs="*", choices=SECTIONS, help="sections to run")
     ap.add_argument("--out", default=str(RESULTS), help="results folder")
     ap.add_argument("--fmu-dir", default=str(ROOT / "build" / "fmus"))
+    ap.add_argument("--no-build", action="store_true", help="use the FMUs of --fmu-dir as they are")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     fmu_dir = Path(args.fmu_dir)
-    if is_stale(fmu_dir):
+    if not args.no_build and is_stale(fmu_dir):
         build_all(fmu_dir)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -479,8 +533,24 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         res["variants"] = variants(fmu_dir, args.quick)
     if "ablation" in todo:
         res["ablation"] = ablation(fmu_dir, args.quick)
+    if "ablation_vehicle" in todo:
+        res["ablation_vehicle"] = ablation(fmu_dir, args.quick, SCEN / "robust.toml",
+                                           ABLATION[4:], stop=600.0)
     if "network" in todo:
         res["network"] = network(args.quick, out / "figures")
+    if "paper_variants" in todo:
+        res["paper_variants"] = paper_variants(fmu_dir, args.quick)
+    old = out / "robust.json"
+    if args.only and old.exists():  # keep the sections not rerun
+        try:
+            prev = json.loads(old.read_text())
+        except ValueError:
+            prev = {}
+        if prev.get("quick") == args.quick:
+            kept = [k for k in prev if k in SECTIONS and k not in res]
+            res = {**{k: prev[k] for k in kept}, **res}
+            res["earlier"] = prev.get("earlier", []) + [
+                {"command": prev.get("command"), "date": prev.get("date"), "sections": kept}]
     (out / "robust.json").write_text(json.dumps(res, indent=2, default=str) + "\n")
     write_markdown(res, out / "robust.md")
     print(f"wrote {out / 'robust.json'} and {out / 'robust.md'}")

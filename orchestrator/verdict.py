@@ -36,8 +36,9 @@ class VerdictCriteria:
         Settling band: |delta - delta_0| [m], |alpha| [rad], |beta| [rad]. Default: the
         paper's claim, (0.05 m, 0.01 rad, 0.01 rad).
     settle_within : float or None
-        Latest acceptable settling time [s] (simulation time). Default None: any time before
-        the end.
+        Latest acceptable settling time [s] (simulation time). Default None: the middle of
+        the run (settled in the first half and held through the second), so that a run that
+        enters the band only near its end is not called tracked.
     lost_range : float or None
         Range delta [m] beyond which the target is lost. Default None: max(50 m,
         10 delta_0, 2 delta(t0)), see :meth:`lost_range_for`.
@@ -53,7 +54,7 @@ class VerdictCriteria:
     settle_within: Optional[float] = field(
         default=None,
         metadata={"unit": "s", "kind": "time",
-                  "doc": "latest acceptable settling time (default: any time before the end)"})
+                  "doc": "latest acceptable settling time (default: the middle of the run)"})
     lost_range: Optional[float] = field(
         default=None,
         metadata={"unit": "m", "kind": "positive",
@@ -99,6 +100,8 @@ class Evidence:
         ``completed``, ``failed`` or ``interrupted``.
     end_time : float or None
         Last communication point observed [s] (None: none was).
+    start_time : float
+        First communication point [s] (for the default settle_within).
     judged : bool
         The tracking signals and commands were observed (otherwise only the failure rules
         apply).
@@ -122,6 +125,7 @@ class Evidence:
     status: str
     end_time: Optional[float] = None
     judged: bool = True
+    start_time: float = 0.0
     settling_time: Optional[float] = None
     last_exit_time: Optional[float] = None
     ever_inside: bool = False
@@ -200,9 +204,12 @@ def decide(ev: Evidence, criteria: VerdictCriteria) -> Optional[Verdict]:
         return Verdict("not settled", ev.last_exit_time,
                        f"left the band at {_s(ev.last_exit_time)} and was outside at the end "
                        f"({_s(ev.end_time)})")
-    if criteria.settle_within is not None and ev.settling_time > criteria.settle_within:
+    limit, which = criteria.settle_within, "settle_within"
+    if limit is None and ev.end_time is not None:
+        limit, which = 0.5 * (ev.start_time + ev.end_time), "the middle of the run"
+    if limit is not None and ev.settling_time > limit:
         return Verdict("not settled", ev.settling_time,
-                       f"settled at {_s(ev.settling_time)}, later than settle_within = "
-                       f"{criteria.settle_within:g} s")
+                       f"settled at {_s(ev.settling_time)}, later than {which} = "
+                       f"{limit:g} s")
     return Verdict("tracked", ev.settling_time,
                    f"settled at {_s(ev.settling_time)}, band held to {_s(ev.end_time)}")

@@ -97,6 +97,15 @@ def test_not_settled_left_the_band():
     assert "left the band at 6 s" in v["reason"]
 
 
+def test_default_settle_within_is_the_middle_of_the_run():
+    """No settle_within given: settling after the middle of the run is "not settled"."""
+    late = feed(settling(n_out=4, n_in=2)).verdict()      # settles at 4 s of 0..5 s
+    assert late["verdict"] == "not settled"
+    assert "later than the middle of the run = 2.5 s" in late["reason"]
+    early = feed(settling(n_out=2, n_in=6)).verdict()     # settles at 2 s of 0..7 s
+    assert early["verdict"] == "tracked"
+
+
 def test_not_settled_when_later_than_settle_within():
     v = feed(settling(n_out=4), criteria=VerdictCriteria(settle_within=3.0)).verdict()
     assert v["verdict"] == "not settled" and v["time"] == 4.0
@@ -126,7 +135,8 @@ def test_default_lost_range_grows_with_the_initial_range_and_stand_off():
     assert VerdictCriteria().lost_range_for(4.0, 40.0) == 80.0
     assert VerdictCriteria(lost_range=12.0).lost_range_for(4.0, 40.0) == 12.0
     far = [sample(delta=40.0), sample(delta=70.0)] + settling()
-    assert feed(far).verdict()["verdict"] == "tracked"     # 70 < 2 * 40
+    late_ok = VerdictCriteria(settle_within=1e9)            # only the lost-range rule here
+    assert feed(far, criteria=late_ok).verdict()["verdict"] == "tracked"     # 70 < 2 * 40
 
 
 def test_diverged_command_beats_lost_and_names_the_signal():
