@@ -251,6 +251,7 @@ def test_exit_status(status, verdict, code):
 
 # -- the [verdict] table of a scenario --------------------------------------------------------
 PAPER_TEXT = resolve_scenario_path("paper").read_text()
+PAPER_TEXT = PAPER_TEXT[:PAPER_TEXT.index("\n[verdict]")]  # the tests write their own table
 
 
 def with_verdict(tmp_path, table: str) -> Path:
