@@ -271,7 +271,7 @@ def test_scenario_verdict_table_is_read_and_reported(tmp_path):
     assert sc.verdict == VerdictCriteria((0.1, 0.02, 0.02), 60.0, 30.0, 1e5)
     assert sc.to_dict()["verdict"] == {"band": [0.1, 0.02, 0.02], "settle_within": 60.0,
                                        "lost_range": 30.0, "diverged_command": 1e5}
-    assert load_scenario("paper").verdict == VerdictCriteria()
+    assert load_scenario("paper").verdict == VerdictCriteria(settle_within=60.0)  # its table
     assert load_scenario("paper").to_dict()["verdict"]["lost_range"] is None
 
 
