@@ -170,6 +170,13 @@ PARAMETERS = (
          "(R1)", low=0.0),
     real("k_theta", _P, 1.0, "1/s", "robust mode: gain of the pitch-envelope barrier on q_c",
          "(R1)", low=0.0, low_open=True),
+    real("turn_bias", _P, 0.002, "rad", "robust mode: horizontal bearing set-point alpha_d while "
+         "backing through the water; seeds the turn round in yaw (its sign: which way round; "
+         "0: off)", "(R9)", low=-0.1, high=0.1),
+    real("backing_tau", _P, 1.0, "N", "robust mode: backing through the water is detected when "
+         "the low-passed thrust is below -backing_tau", "(R9)", low=0.0, low_open=True),
+    real("backing_T", _P, 5.0, "s", "robust mode: time constant of the thrust low-pass of the "
+         "backing detector", "(R9)", low=0.0, low_open=True),
 ) + sum((_robust_channel_parameters(i) for i in CHANNELS), ())
 
 _I = "input"
@@ -227,7 +234,8 @@ OUTPUTS = (
              "guard", "Integer"),
     Variable("envelope", "output", 0, "1", "bit flags of the robust-mode limits active at this "
              "instant: 1/2/4 tau_u/tau_q/tau_r saturated (R3), 8/16/32 u_c/q_c/r_c clipped "
-             "(R1), 64 pitch envelope (R1), 128 a filter at its rate limit (R2)", "(R1)-(R3)",
+             "(R1), 64 pitch envelope (R1), 128 a filter at its rate limit (R2), 256 backing: turn "
+             "bias on (R9)", "(R1)-(R3), (R9)",
              "Integer"),
 )
 
@@ -367,10 +375,12 @@ class AntsmcController:
         self.channels = [_Channel(params, i, _NN_INPUTS[i]) for i in CHANNELS]
         self.use_nn = bool(params.nn_enabled)
         self.robust = int(params.mode) == 1
+        self.tau_u_lp = 0.0  # low-passed thrust of the backing detector (R9) [N]
         self.started = False
         self._last: Optional[Tuple[Any, ...]] = None  # cached pieces of the last evaluation
         self._laws_key: Optional[Tuple[float, ...]] = None  # inputs of the cached virtual laws
         self._laws: Tuple[float, float, float, int] = (0.0, 0.0, 0.0, 0)
+        self._laws_alpha_d = 0.0  # the bearing set-point the cached laws were computed for
 
     def evaluate(self, inputs: Sequence[float]) -> Tuple[Any, ...]:
         """Controller outputs at the current instant.
@@ -471,13 +481,16 @@ class AntsmcController:
         p = self.p
         key = tuple(inputs)
         delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
-        if key != self._laws_key:
+        backing = self.tau_u_lp < -p.backing_tau                   # (R9)
+        alpha_d = p.turn_bias if backing else 0.0
+        if key != self._laws_key or alpha_d != self._laws_alpha_d:
             self._laws = virtual_laws(
-                delta, alpha, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
+                delta, alpha - alpha_d, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
                 p.delta_0, p.k_delta, p.k_beta, p.k_alpha, p.d_min, p.delta_min)
             self._laws_key = key
+            self._laws_alpha_d = alpha_d
         u_c0, q_c0, r_c0, guard = self._laws
-        flags = 0
+        flags = 256 if alpha_d else 0
         # (R1) command envelope, pitch envelope first
         q_c, active = rb.pitch_envelope(q_c0, theta, p.theta_max - p.theta_margin, p.k_theta)
         if active:
@@ -537,6 +550,8 @@ class AntsmcController:
         use_nn = self.use_nn
         aw = bool(p.anti_windup)
         leak = p.sigma_leak
+        tau_u = rb.sat(self._last[0][6], self.channels[0].tau_max)   # thrust held over h
+        self.tau_u_lp += (1.0 - math.exp(-h / p.backing_T)) * (tau_u - self.tau_u_lp)  # (R9)
         for ch, (xc, e, S, th, rho, sigma, demand) in zip(self.channels, self._last):
             ch.x_cf = rb.filter_step(ch.x_cf, xc, h, ch.kappa, ch.rate_max)        # (R2)
             ch.integral = rb.integral_step(ch.integral, e, h, demand, ch.tau_max,

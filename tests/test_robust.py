@@ -213,3 +213,33 @@ def test_bad_robust_parameters_are_named(override, fragment):
             ")", r"\)").replace("[", r"\[").replace("{", r"\{").replace("}", r"\}")
             .replace("+", r"\+")):
         AntsmcController(override)
+
+
+def test_backing_detector_and_turn_bias_R9():
+    """The thrust low-pass follows tau_lp = tau (1 - exp(-t/T)) for a held thrust; below
+    -backing_tau the laws (10)-(14) see alpha - turn_bias (the vehicle aims off by turn_bias)."""
+    from components.guidance import virtual_laws
+
+    p = dict(mode=1, backing_T=5.0, backing_tau=1.0, turn_bias=0.002, u_c_min=-10.0)
+    ctrl = AntsmcController(p)
+    # u = 1 m/s over ground with u_c = 0 (delta = delta_0): the demand is negative thrust
+    x = inputs(delta=4.0, u=1.0)
+    for n in range(1, 301):
+        y = ctrl.evaluate(x)
+        tau = y[OUT["tau_u"]]
+        lp0 = ctrl.tau_u_lp
+        ctrl.advance(0.01)
+        assert ctrl.tau_u_lp == pytest.approx(lp0 + (1 - math.exp(-0.002)) * (tau - lp0),
+                                              rel=1e-12)
+    assert ctrl.tau_u_lp < -1.0
+    x = inputs(delta=4.0, alpha=0.001, u=1.0)
+    y = ctrl.evaluate(x)
+    assert y[OUT["envelope"]] & 256
+    pp = ctrl.p
+    expected = virtual_laws(4.0, 0.001 - 0.002, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                            0.0, pp.delta_0, pp.k_delta, pp.k_beta, pp.k_alpha, pp.d_min,
+                            pp.delta_min)
+    assert y[OUT["r_c"]] == pytest.approx(expected[2], rel=1e-12)
+    # not backing: no bias
+    fresh = AntsmcController(p)
+    assert not fresh.evaluate(x)[OUT["envelope"]] & 256
