@@ -224,7 +224,7 @@ def test_backing_detector_and_turn_bias_R9():
     ctrl = AntsmcController(p)
     # u = 1 m/s over ground with u_c = 0 (delta = delta_0): the demand is negative thrust
     x = inputs(delta=4.0, u=1.0)
-    for n in range(1, 301):
+    for _ in range(300):
         y = ctrl.evaluate(x)
         tau = y[OUT["tau_u"]]
         lp0 = ctrl.tau_u_lp
