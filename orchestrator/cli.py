@@ -7,10 +7,11 @@ figures; ``export [SCENARIO] --format ssp|osp`` writes it for libcosim and other
 ``plot DIR`` redraws the figures of a results folder.
 
 Exit statuses (docs/verdicts.md): 0 success (for ``run``: completed and the verdict is
-``tracked``, or there was nothing to judge); 1 the run failed (an FMU error; also a failed
-build or an invalid FMU); 2 bad input (scenario, results folder, export target); 3 the run
-completed but its verdict is not ``tracked`` (not settled, lost, diverged); 130 interrupted
-(Ctrl-C).
+``tracked``, or there was nothing to judge); 1 the run failed (an FMU error, a full disk; also
+a failed build, or ``validate`` found problems); 2 bad input (scenario, an unusable .fmu file,
+an output folder that cannot be written, export target); 3 the run completed but its verdict
+is not ``tracked`` (not settled, lost, diverged); 130 interrupted (Ctrl-C). Every error is one
+line on stderr naming the file and the problem (docs/errors.md).
 """
 
 from __future__ import annotations
@@ -32,7 +33,9 @@ EXIT_INTERRUPTED = 130
 
 def _cmd_build(args: argparse.Namespace) -> int:
     from fmus.build import build_all
+    from orchestrator.recorder import prepare_output_dir
 
+    prepare_output_dir(Path(args.out))  # an unwritable folder: one line, before building
     paths = build_all(Path(args.out))
     for p in paths:
         print(f"built {p}")
@@ -40,25 +43,41 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from fmus.build import validate_dir
+    from fmpy.validation import validate_fmu
 
-    results = validate_dir(Path(args.dir))
-    bad = 0
-    for name, problems in results.items():
+    from fmus.build import BuildError
+    from orchestrator.fmi import FmuFileError, read_fmu
+
+    folder = Path(args.dir)
+    fmus = [folder] if folder.suffix == ".fmu" and folder.is_file() else sorted(
+        folder.glob("*.fmu"))
+    if not fmus:
+        raise BuildError(f"no .fmu files in {folder}")
+    bad = unusable = 0
+    for fmu in fmus:
+        try:  # an unusable file (not a zip, no modelDescription, no binary): one line, status 2
+            read_fmu(fmu, schema=False)
+        except FmuFileError as exc:
+            unusable += 1
+            print(f"error: {exc}", file=sys.stderr)
+            continue
+        problems = validate_fmu(str(fmu))
         if problems:
             bad += 1
-            print(f"{name}: {len(problems)} problem(s)")
+            print(f"{fmu.name}: {len(problems)} problem(s)")
             for problem in problems:
                 print(f"  - {problem}")
         else:
-            print(f"{name}: valid (0 problems)")
-    return 1 if bad else 0
+            print(f"{fmu.name}: valid (0 problems)")
+    return EXIT_BAD_INPUT if unusable else EXIT_FAILED if bad else EXIT_OK
 
 
 def _ensure_fmus(fmu_dir: Path) -> None:
     from fmus.build import build_all, is_stale
+    from orchestrator.recorder import prepare_output_dir
 
     if is_stale(fmu_dir):
+        prepare_output_dir(fmu_dir)  # an unwritable --fmu-dir: one line, before building
         print(f"building the FMUs into {fmu_dir} (missing or stale) ...", file=sys.stderr)
         build_all(fmu_dir)  # a BuildError is reported by main()
 
@@ -128,8 +147,14 @@ def _read_summary(out: Path) -> Optional[dict]:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from orchestrator.master import MasterError
+    from orchestrator.recorder import (
+        OutputDirError,
+        OutputWriteError,
+        prepare_output_dir,
+        remove_created,
+    )
     from orchestrator.run import run_scenario
-    from orchestrator.scenario import load_scenario
+    from orchestrator.scenario import ScenarioError, load_scenario
 
     overrides = {"step": args.step, "stop": args.stop, "scheme": args.scheme}
     scenario = load_scenario(args.scenario, overrides)
@@ -137,9 +162,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not args.no_build:
         _ensure_fmus(fmu_dir)
     out = Path(args.out) if args.out else Path("results") / scenario.name
+    created = prepare_output_dir(out)  # OutputDirError (status 2) before anything runs
     try:
         result = run_scenario(scenario, out, fmu_dir, progress=not args.quiet,
                               figures=not args.no_figures)
+    except ScenarioError:  # found while loading (a bad FMU, wiring): nothing was written
+        remove_created(created)
+        raise
     except MasterError as exc:
         print(f"error: the run failed: {exc}", file=sys.stderr)
         print(_verdict_line(_read_summary(out)))
@@ -149,11 +178,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"interrupted; partial results and summary.json are in {out}", file=sys.stderr)
         print(_verdict_line(_read_summary(out)))
         return EXIT_INTERRUPTED
+    except (OutputWriteError, OutputDirError) as exc:  # a full disk during or after the run
+        print(f"error: the run failed: {_kept(exc, out)}", file=sys.stderr)
+        return EXIT_FAILED
     _print_metrics(result.summary)
     print(_verdict_line(result.summary))
+    if result.recorder.write_error is not None:  # the last flush of a completed run failed
+        print(f"error: {result.recorder.write_error}", file=sys.stderr)
+        return EXIT_FAILED
     print(f"results in {out}/ (results.csv, summary.json"
           + ("" if args.no_figures else ", figures/") + ")")
     return exit_status(result.summary)
+
+
+def _kept(exc: BaseException, out: Path) -> str:
+    """One line: what failed to be written, and what of the run is on disk."""
+    from orchestrator.recorder import PARTIAL, RESULTS, SUMMARY, OutputWriteError
+
+    text = str(exc)
+    if isinstance(exc, OutputWriteError) and exc.kept:  # the results file itself failed
+        return f"{text}; {SUMMARY} was not written"
+    on_disk = [n for n in (RESULTS, PARTIAL, SUMMARY) if (out / n).exists()]
+    return f"{text}; on disk in {out}: {', '.join(on_disk) or 'nothing'}"
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
@@ -227,10 +273,12 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    """Entry point of ``auv-cosim``; returns the exit status."""
+    """Entry point of ``auv-cosim``; returns the exit status (see the module notes)."""
     from fmus.build import BuildError
     from orchestrator.export import ExportError
+    from orchestrator.fmi import FmuFileError
     from orchestrator.plots import ResultsError
+    from orchestrator.recorder import OutputDirError
     from orchestrator.scenario import ScenarioError
 
     args = make_parser().parse_args(argv)
@@ -241,9 +289,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     except BuildError as exc:  # the FMUs could not be built or found
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_FAILED
-    except (ScenarioError, ExportError, ResultsError) as exc:  # bad input, named in the text
-        print(f"error: {exc}", file=sys.stderr)
+    except (ScenarioError, ExportError, ResultsError, FmuFileError, OutputDirError) as exc:
+        print(f"error: {exc}", file=sys.stderr)  # bad input, named in the text
         return EXIT_BAD_INPUT
+    except OSError as exc:  # the environment: a full disk, a vanished file; one line
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -18,6 +18,7 @@ to export the Jacobi version), never a silently different system.
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 import zipfile
@@ -26,6 +27,7 @@ from typing import Any, Dict
 
 from lxml import etree
 
+from orchestrator.recorder import OutputDirError, prepare_output_dir, remove_created
 from orchestrator.scenario import Scenario
 from orchestrator.system import Instance, load_system
 
@@ -41,7 +43,11 @@ FORMATS = ("ssp", "osp")
 
 
 class ExportError(ValueError):
-    """The scenario cannot be written in the requested format, or the target exists."""
+    """The scenario cannot be exported: format, existing target, or an unwritable location.
+
+    One line naming the target and the reason. Nothing is left behind: the export is staged
+    beside the target and moved in place only when complete.
+    """
 
 
 def _q(prefix: str, tag: str) -> str:
@@ -73,14 +79,11 @@ def check_expressible(scenario: Scenario, fmt: str) -> None:
                           f"{fmt.upper()} (all simulators step in parallel)")
 
 
-def _prepare_out(out: Path, force: bool) -> None:
-    if out.exists():
-        if not force:
-            raise ExportError(f"{out} exists; use --force to overwrite it")
-        if out.is_dir():
-            shutil.rmtree(out)
-        else:
-            out.unlink()
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
 
 
 def _fmu_names(instances: Dict[str, Instance]) -> Dict[str, str]:
@@ -208,19 +211,41 @@ def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool =
     Raises
     ------
     ExportError
-        If the scenario cannot be expressed in ``fmt`` or the target exists.
+        If the scenario cannot be expressed in ``fmt``, the target exists, or it cannot be
+        written (an existing target is then unchanged).
+    BadFmuError, ScenarioError
+        An FMU is not a usable .fmu file, or the wiring is wrong (before anything is written).
     """
     check_expressible(scenario, fmt)
     system = load_system(scenario, fmu_dir, instantiate=False)
     instances = system.instances
     files = _fmu_names(instances)
     out = Path(out)
-    if fmt == "ssp":
-        if out.suffix != ".ssp":
-            out = out / f"{scenario.name}.ssp"
-        _prepare_out(out, force)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
+    if fmt == "ssp" and out.suffix != ".ssp":
+        out = out / f"{scenario.name}.ssp"
+    if (out.exists() or out.is_symlink()) and not force:
+        raise ExportError(f"{out} exists; use --force to overwrite it")
+    try:
+        created = prepare_output_dir(out.parent)
+    except OutputDirError as exc:
+        raise ExportError(f"cannot export to {out}: {exc}") from None
+    try:
+        if fmt == "ssp":
+            _write_ssp(scenario, instances, files, out)
+        else:
+            _write_osp(scenario, instances, files, out)
+    except OSError as exc:
+        remove_created(created)
+        raise ExportError(f"{out}: cannot write the export: {exc.strerror or exc} (nothing "
+                          "written; an existing target is unchanged)") from None
+    return out
+
+
+def _write_ssp(scenario: Scenario, instances: Dict[str, Instance], files: Dict[str, str],
+               out: Path) -> None:
+    """Write the .ssp next to ``out``, then put it in place (replacing an old target)."""
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    try:
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
             zf.writestr("SystemStructure.ssd", ssd_document(scenario, instances, files))
             for name, inst in instances.items():
@@ -230,19 +255,25 @@ def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool =
             for fname in sorted(set(files.values())):
                 src = next(instances[n].fmu_path for n, f in files.items() if f == fname)
                 zf.write(src, f"resources/{fname}")
+        if out.is_dir() and not out.is_symlink():
+            shutil.rmtree(out)
         tmp.replace(out)
-        return out
-    _prepare_out(out, force)
-    with tempfile.TemporaryDirectory(dir=out.parent if out.parent.exists() else None) as tmpd:
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _write_osp(scenario: Scenario, instances: Dict[str, Instance], files: Dict[str, str],
+               out: Path) -> None:
+    """Stage the OSP folder beside ``out``, then move it in place (replacing an old target)."""
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmpd:
         stage = Path(tmpd) / "stage"
         stage.mkdir()
         (stage / "OspSystemStructure.xml").write_bytes(osp_document(scenario, instances, files))
         for name, fname in files.items():
             if not (stage / fname).exists():
                 shutil.copy2(instances[name].fmu_path, stage / fname)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        shutil.move(str(stage), str(out))
-    return out
+        _remove(out)
+        os.replace(stage, out)
 
 
 def read_ssp_parameters(path: Path) -> Dict[str, Dict[str, str]]:

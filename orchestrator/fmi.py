@@ -1,21 +1,32 @@
 """Thin helpers over fmpy's low-level FMI 2.0 co-simulation API.
 
-:func:`load_slave` extracts an FMU, reads its modelDescription and instantiates it with a
-logger that keeps every message the FMU sends (instance, status, category, text) and forwards
-it to :mod:`logging` (logger ``auv_cosim.fmu``), so a failing call can be reported with the
-FMU's own explanation.
+:func:`read_fmu` checks an ``.fmu`` file before anything uses it (a zip archive whose members
+are intact, a well-formed modelDescription.xml of FMI 2.0 co-simulation, a binary for this
+platform) and raises :class:`FmuFileError`, one line naming the file and the problem, instead
+of fmpy's BadZipFile / KeyError / XMLSyntaxError.
+
+:func:`load_slave` extracts an FMU into a new temporary folder (prefix ``auv_cosim_``),
+instantiates it with a logger that keeps the FMU's recent messages (instance, status,
+category, text) and forwards them to :mod:`logging` (logger ``auv_cosim.fmu``), so a failing
+call can be reported with the FMU's own explanation. The folder is deleted by
+:meth:`Slave.free`, and on every error path of :func:`load_slave` itself.
 """
 
 from __future__ import annotations
 
+import atexit
 import logging
+import os
 import shutil
+import tempfile
+import zipfile
+from collections import deque
 from ctypes import byref
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Deque, Dict, Optional, Set, Tuple
 
-from fmpy import extract, read_model_description
+from fmpy import extract, platform, read_model_description, sharedLibraryExtension
 from fmpy.fmi1 import calloc, free
 from fmpy.fmi2 import (
     FMU2Slave,
@@ -26,6 +37,118 @@ from fmpy.fmi2 import (
 )
 
 fmu_log = logging.getLogger("auv_cosim.fmu")
+
+EXTRACT_PREFIX = "auv_cosim_"   # prefix of the temporary folders FMUs are extracted into
+KEEP_MESSAGES = 1000            # FMU log messages kept per instance (older ones: logging only)
+
+
+class FmuFileError(ValueError):
+    """An ``.fmu`` file cannot be used; ``str()`` is one line naming the file and the problem.
+
+    Not a zip, a damaged archive, no or a broken modelDescription.xml, no binary for this
+    platform, a binary that does not load, a failed ``fmi2Instantiate``.
+    """
+
+    def __init__(self, path: Path, problem: str) -> None:
+        self.path, self.problem = Path(path), _one_line(problem)
+        super().__init__(f"{self.path}: {self.problem}")
+
+
+def _one_line(text: Any, limit: int = 300) -> str:
+    s = " ".join(str(text).split())
+    return s if len(s) <= limit else s[:limit - 3] + "..."
+
+
+def binary_path(model_identifier: str) -> str:
+    """The archive member of an FMU's binary for this platform (``binaries/linux64/X.so``)."""
+    return f"binaries/{platform}/{model_identifier}{sharedLibraryExtension}"
+
+
+def read_fmu(path: Path, schema: bool = True, need_binary: bool = True) -> Any:
+    """Check an ``.fmu`` file and return its model description.
+
+    Parameters
+    ----------
+    path : Path
+        The ``.fmu`` file.
+    schema : bool
+        Also validate modelDescription.xml against the FMI schema (fmpy's check).
+    need_binary : bool
+        Require the co-simulation binary for this platform.
+
+    Raises
+    ------
+    FmuFileError
+        Naming the file and the first problem found.
+    """
+    path = Path(path)
+    try:
+        if path.is_dir():
+            raise FmuFileError(path, "is a folder, not an .fmu file")
+        size = path.stat().st_size
+    except OSError as exc:
+        raise FmuFileError(path, f"cannot read the FMU: {exc.strerror}") from None
+    if size == 0:
+        raise FmuFileError(path, "is empty (0 bytes), not an FMU")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = zf.namelist()
+            damaged = zf.testzip()
+    except zipfile.BadZipFile as exc:
+        raise FmuFileError(path, f"is not a zip archive ({size} bytes: truncated, or not an "
+                                 f"FMU): {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - zlib.error, EOFError, NotImplementedError, ...
+        raise FmuFileError(path, f"is a damaged zip archive: {exc}") from None
+    if damaged is not None:
+        raise FmuFileError(path, f"is a damaged zip archive: member {damaged!r} fails its "
+                                 "CRC check (truncated or corrupted)")
+    for name in names:
+        if "\\" in name or ":" in name or name.startswith("/") or ".." in name.split("/"):
+            raise FmuFileError(path, f"has an illegal member path {name!r} in its archive")
+    if "modelDescription.xml" not in names:
+        raise FmuFileError(path, "has no modelDescription.xml in its archive")
+    md = _model_description(path, schema)
+    if md.fmiVersion != "2.0":
+        raise FmuFileError(path, f"is an FMI {md.fmiVersion} FMU; only FMI 2.0 is supported")
+    if md.coSimulation is None:
+        raise FmuFileError(path, "is not a co-simulation FMU (its modelDescription.xml has no "
+                                 "<CoSimulation>)")
+    if need_binary:
+        binary = binary_path(md.coSimulation.modelIdentifier)
+        if binary not in names:
+            found = sorted({n.split("/")[1] for n in names
+                            if n.startswith("binaries/") and n.count("/") >= 2})
+            raise FmuFileError(path, f"has no binary for this platform: {binary} is missing "
+                                     f"(binaries for: {', '.join(found) or 'none'})")
+        magic = _MAGIC.get(sharedLibraryExtension)
+        if magic:
+            with zipfile.ZipFile(path) as zf, zf.open(binary) as fh:
+                head = fh.read(4)
+            if not head.startswith(magic):
+                raise FmuFileError(path, f"its binary {binary} is not a shared library of this "
+                                         f"platform (starts with {head!r})")
+    return md
+
+
+_MAGIC = {".so": b"\x7fELF", ".dll": b"MZ"}  # first bytes of a shared library
+
+
+def _model_description(path: Path, schema: bool) -> Any:
+    from fmpy.model_description import ValidationError
+    from lxml import etree
+
+    try:
+        return read_model_description(str(path), validate=schema)
+    except etree.XMLSyntaxError as exc:
+        raise FmuFileError(path, f"modelDescription.xml is not well-formed XML: {exc}") from None
+    except ValidationError as exc:
+        problems = list(getattr(exc, "problems", []) or [str(exc)])
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise FmuFileError(path, "modelDescription.xml does not match the FMI 2.0 schema: "
+                                 f"{problems[0]}{more}") from None
+    except Exception as exc:  # noqa: BLE001 - fmpy raises plain exceptions (version, attributes)
+        raise FmuFileError(path, f"modelDescription.xml cannot be read: "
+                                 f"{type(exc).__name__}: {exc}") from None
 
 STATUS = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")
 _LEVEL = (logging.DEBUG, logging.WARNING, logging.WARNING, logging.ERROR, logging.CRITICAL,
@@ -51,7 +174,7 @@ class Slave:
     fmu: FMU2Slave
     model_description: Any
     unzip_dir: Path
-    messages: List[LogRecord] = field(default_factory=list)
+    messages: Deque[LogRecord] = field(default_factory=lambda: deque(maxlen=KEEP_MESSAGES))
     _callbacks: Any = None
     _env: int = 0
 
@@ -79,11 +202,12 @@ class Slave:
             pass
         _SINKS.pop(self._env, None)
         shutil.rmtree(self.unzip_dir, ignore_errors=True)
+        _LIVE.discard(str(self.unzip_dir))
 
 
 # One logger function for all FMUs: fmpy's native proxy (which formats variadic messages)
 # keeps a single Python target, so messages are routed to their Slave by componentEnvironment.
-_SINKS: Dict[int, List[LogRecord]] = {}
+_SINKS: Dict[int, Deque[LogRecord]] = {}
 _NEXT_ENV = [1]
 
 
@@ -102,7 +226,7 @@ def _route(env: Any, instance: bytes, status: int, category: bytes, message: byt
 _LOGGER = fmi2CallbackLoggerTYPE(_route)
 
 
-def _make_callbacks(sink: List[LogRecord]) -> Tuple[Any, int]:
+def _make_callbacks(sink: Deque[LogRecord]) -> Tuple[Any, int]:
     env = _NEXT_ENV[0]
     _NEXT_ENV[0] += 1
     _SINKS[env] = sink
@@ -120,7 +244,7 @@ def _make_callbacks(sink: List[LogRecord]) -> Tuple[Any, int]:
 
 
 def load_slave(path: Path, instance_name: str, logging_on: bool = True,
-               unzip_dir: Optional[Path] = None) -> Slave:
+               unzip_dir: Optional[Path] = None, model_description: Any = None) -> Slave:
     """Extract, read and instantiate a co-simulation FMU.
 
     Parameters
@@ -132,23 +256,81 @@ def load_slave(path: Path, instance_name: str, logging_on: bool = True,
     logging_on : bool
         Passed to ``fmi2Instantiate``.
     unzip_dir : Path, optional
-        Where to extract (default: a new temporary folder).
+        Where to extract (default: a new temporary folder, deleted by :meth:`Slave.free`).
+    model_description : optional
+        The FMU's model description if already read with :func:`read_fmu`.
 
     Returns
     -------
     Slave
         The instantiated FMU (call :meth:`Slave.free` when done).
+
+    Raises
+    ------
+    FmuFileError
+        The file is not a usable FMU, its binary cannot be loaded, or ``fmi2Instantiate``
+        failed. Nothing is left behind: a temporary folder made here is deleted.
     """
     path = Path(path)
-    md = read_model_description(str(path))
-    if md.coSimulation is None:
-        raise ValueError(f"{path}: not a co-simulation FMU")
-    target = extract(str(path), unzipdir=None if unzip_dir is None else str(unzip_dir))
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=target,
-                    modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName=instance_name)
-    slave = Slave(instance_name, path, fmu, md, Path(target))
-    callbacks, env = _make_callbacks(slave.messages)
-    slave._callbacks, slave._env = callbacks, env
-    fmu.instantiate(loggingOn=logging_on, callbacks=callbacks)
+    md = model_description if model_description is not None else read_fmu(path)
+    own = unzip_dir is None
+    target = Path(tempfile.mkdtemp(prefix=f"{EXTRACT_PREFIX}{instance_name}_") if own
+                  else unzip_dir)
+    if own:
+        _LIVE.add(str(target))
+    cwd = os.getcwd()
+    env = 0
+    try:
+        try:
+            extract(str(path), unzipdir=str(target))
+        except OSError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - zipfile / fmpy errors: a damaged archive
+            raise FmuFileError(path, f"cannot be extracted: {exc}") from None
+        try:
+            fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(target),
+                            modelIdentifier=md.coSimulation.modelIdentifier,
+                            instanceName=instance_name)
+        except Exception as exc:  # noqa: BLE001 - fmpy: "Failed to load shared library ..."
+            binary = binary_path(md.coSimulation.modelIdentifier)
+            why = str(exc).replace(f"{target}/", "")
+            why = why.replace(f"Failed to load shared library {binary}. ", "")
+            raise FmuFileError(path, f"its binary {binary} cannot be loaded: "
+                                     f"{why.replace(f'{binary}: ', '')}") from None
+        slave = Slave(instance_name, path, fmu, md, target)
+        callbacks, env = _make_callbacks(slave.messages)
+        slave._callbacks, slave._env = callbacks, env
+        try:
+            fmu.instantiate(loggingOn=logging_on, callbacks=callbacks)
+        except Exception:  # noqa: BLE001 - fmpy: "Failed to instantiate model"
+            why = slave.last_error() or "no message from the FMU"
+            raise FmuFileError(path, f"fmi2Instantiate failed for instance {instance_name!r}: "
+                                     f"{why}") from None
+    except BaseException:
+        _restore_cwd(cwd)   # fmpy changes into the binary's folder and stays on failure
+        _SINKS.pop(env, None)
+        if own:
+            shutil.rmtree(target, ignore_errors=True)
+            _LIVE.discard(str(target))
+        raise
     return slave
+
+
+# extraction folders made by load_slave and not yet freed: removed when the process exits
+# normally, so a caller that never frees its slaves leaves nothing behind either
+_LIVE: Set[str] = set()
+
+
+@atexit.register
+def _remove_leftovers() -> None:
+    for folder in list(_LIVE):
+        shutil.rmtree(folder, ignore_errors=True)
+    _LIVE.clear()
+
+
+def _restore_cwd(cwd: str) -> None:
+    try:
+        if os.getcwd() != cwd:
+            os.chdir(cwd)
+    except OSError:  # the current folder was deleted
+        os.chdir(cwd)

@@ -6,7 +6,13 @@ import json
 from pathlib import Path
 from typing import Any, Dict, List
 
-from orchestrator.recorder import PARTIAL, RESULTS, extreme_columns
+from orchestrator.recorder import (
+    PARTIAL,
+    RESULTS,
+    OutputWriteError,
+    extreme_columns,
+    prepare_output_dir,
+)
 
 
 class ResultsError(ValueError):
@@ -66,7 +72,15 @@ def _envelope(ax: Any, t: Any, r: Dict[str, Any], column: str) -> None:
 
 
 def plot_results(out_dir: Path) -> List[Path]:
-    """Draw Figures 5-10 into ``out_dir/figures`` and return the PNG paths."""
+    """Draw Figures 5-10 into ``out_dir/figures`` and return the PNG paths.
+
+    Raises
+    ------
+    ResultsError
+        No readable results, or columns missing.
+    OutputDirError, OutputWriteError
+        The figures folder cannot be written, or a figure could not be saved.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -78,15 +92,20 @@ def plot_results(out_dir: Path) -> List[Path]:
     if missing:
         raise ResultsError(f"{out_dir}: results lack the columns {', '.join(missing)}")
     fig_dir = out_dir / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
+    prepare_output_dir(fig_dir)  # OutputDirError: one line naming the folder
     t = r["time"]
     paths: List[Path] = []
 
     def save(fig: object, name: str) -> None:
         path = fig_dir / name
         fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        try:
+            fig.savefig(path, dpi=110)
+        except OSError as exc:  # a full disk: no half-written figure stays
+            path.unlink(missing_ok=True)
+            raise OutputWriteError(path, exc) from None
+        finally:
+            plt.close(fig)
         paths.append(path)
 
     # Figure 5: trajectories

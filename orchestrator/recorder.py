@@ -1,10 +1,21 @@
 """Observers of a run: recorder (memory and CSV), tracking metrics and verdict, progress bar.
 
-File safety: the CSV is streamed to ``results.csv.part`` and flushed every ``flush_rows`` rows.
-A completed run renames it to ``results.csv``; a failed or interrupted one to
-``results.partial.csv`` (readable, every row complete). A run killed hard leaves only the
-``.part`` file, which no reader mistakes for a complete result. ``summary.json`` is written
-atomically (temporary file, then rename).
+File safety: the CSV is streamed to ``results.csv.part`` and flushed every ``flush_rows`` rows;
+the recorder keeps only those unflushed rows, so its memory does not grow with the run's length
+(:class:`MemoryRecorder` keeps every row, for tests and direct comparisons). A completed run
+renames the file to ``results.csv``; a failed or interrupted one to ``results.partial.csv``
+(readable, every row complete). A run killed hard leaves only the ``.part`` file, which no
+reader mistakes for a complete result. ``summary.json`` is written atomically (temporary file,
+then rename).
+
+Write errors (a full disk, ENOSPC): the recorder stops the run with :class:`OutputWriteError`
+(an ``OSError``), cuts the file back to the last complete row it flushed and renames it to
+``results.partial.csv``; the error's text names the file, the reason and what was kept. A
+failure of the last flush, at the end of a completed run, is kept in
+:attr:`CsvRecorder.write_error` (observers' ``finish`` must not raise). Output locations are
+checked before a run by :func:`prepare_output_dir` (:class:`OutputDirError`). A run whose
+``results.csv`` would exceed :data:`WARN_BYTES` (estimated: rows x columns x
+:data:`BYTES_PER_VALUE`) is logged as a warning at its start; nothing is refused.
 
 Per-interval extremes: a row is written every ``every`` communication points, so a peak
 between two rows would be invisible. For each signal in ``extremes`` the recorder reads the
@@ -17,6 +28,7 @@ itself). A NaN in the interval makes both NaN.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 from array import array
@@ -29,14 +41,47 @@ from orchestrator.master import Master, MasterError, Observer
 from orchestrator.system import System
 from orchestrator.verdict import Evidence, VerdictCriteria, decide
 
-__all__ = ["CsvRecorder", "MemoryRecorder", "MetricsObserver", "ProgressObserver",
-           "tracking_metrics", "write_json_atomic", "EXTREMES", "PARTIAL", "RESULTS"]
+__all__ = ["CsvRecorder", "MemoryRecorder", "MetricsObserver", "OutputDirError",
+           "OutputWriteError", "ProgressObserver", "prepare_output_dir", "remove_created",
+           "tracking_metrics", "write_json_atomic", "EXTREMES", "PARTIAL", "RESULTS",
+           "SUMMARY"]
+
+log = logging.getLogger("auv_cosim.recorder")
 
 RESULTS = "results.csv"
 PARTIAL = "results.partial.csv"
+SUMMARY = "summary.json"
+FLUSH_ROWS = 500          # rows buffered between writes of the CSV
+WARN_BYTES = 2e9          # warn when results.csv would exceed this size [bytes]
+BYTES_PER_VALUE = 20      # estimate of one CSV value (repr of a double and a comma)
 # control inputs (and the robust mode's unsaturated demands) whose per-row extremes are kept
 EXTREMES = ("controller.tau_u", "controller.tau_q", "controller.tau_r",
             "controller.tau_u_demand", "controller.tau_q_demand", "controller.tau_r_demand")
+
+
+class OutputDirError(ValueError):
+    """An output folder cannot be created or written (names the folder and the reason)."""
+
+
+class OutputWriteError(OSError):
+    """Writing an output file failed (a full disk, ...); names the file and what was kept.
+
+    ``str()`` is one line: ``cannot write <file>: <reason>[; <kept>]``; :attr:`kept` says
+    what is on disk (set by the writer when it knows).
+    """
+
+    def __init__(self, path: Path, cause: OSError, kept: str = "") -> None:
+        super().__init__(cause.errno, cause.strerror or str(cause), str(path))
+        self.path, self.kept = Path(path), kept
+
+    def __str__(self) -> str:
+        text = f"cannot write {self.path}: {self.strerror}"
+        return f"{text}; {self.kept}" if self.kept else text
+
+
+def _open_text(path: Path) -> Any:
+    """Open ``path`` for writing text (one place, so tests can simulate a full disk)."""
+    return open(path, "w", newline="", encoding="utf-8")
 
 
 def extreme_columns(column: str) -> Tuple[str, str]:
@@ -45,23 +90,103 @@ def extreme_columns(column: str) -> Tuple[str, str]:
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
-    """Write JSON to ``path`` via a temporary file and an atomic rename."""
+    """Write JSON to ``path`` via a temporary file and an atomic rename.
+
+    Raises
+    ------
+    OutputWriteError
+        The file could not be written; the temporary file is removed, ``path`` is unchanged.
+    """
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
-    os.replace(tmp, path)
+    text = json.dumps(data, indent=2, default=str) + "\n"
+    try:
+        with _open_text(tmp) as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise OutputWriteError(path, exc) from None
 
 
-class MemoryRecorder(Observer):
-    """Keeps every ``every``-th row in memory (``time`` first, then :meth:`System.columns`).
+def prepare_output_dir(out: Path) -> List[Path]:
+    """Create the folder ``out`` (and missing parents) and check that a file can be written.
 
-    Parameters
-    ----------
-    every : int
-        Record one row every ``every`` communication points (>= 1).
-    extremes : sequence of str
-        ``instance.variable`` columns whose per-interval minimum and maximum are appended to
-        each row (see the module notes); names absent from the system are skipped.
+    Returns the folders created, innermost first (for :func:`remove_created` if nothing is
+    written after all).
+
+    Raises
+    ------
+    OutputDirError
+        ``out`` or a parent is a file, a folder cannot be created, or ``out`` is not writable
+        (read-only, no permission); one line naming the folder and the reason. Folders created
+        by the attempt are removed.
+    """
+    out = Path(out)
+    missing: List[Path] = []
+    p = out
+    while not p.exists() and not p.is_symlink() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    if p.exists() and not p.is_dir():
+        raise OutputDirError(f"{out}: is a file, not a folder" if p == out else
+                             f"{out}: cannot create the folder: {p} is a file")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        remove_created(missing)
+        raise OutputDirError(f"{out}: cannot create the folder: "
+                             f"{exc.strerror or exc}") from None
+    probe = out / f".auv-cosim-probe-{os.getpid()}"
+    try:
+        with open(probe, "w") as fh:
+            fh.write("probe\n")
+    except OSError as exc:
+        remove_created(missing)
+        raise OutputDirError(f"{out}: cannot write into the folder: "
+                             f"{exc.strerror or exc}") from None
+    finally:
+        try:
+            probe.unlink(missing_ok=True)
+        except OSError:
+            pass
+    return missing
+
+
+def remove_created(folders: Sequence[Path]) -> None:
+    """Remove the folders :func:`prepare_output_dir` created, innermost first, if empty."""
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:
+            break
+
+
+def output_size_warning(n_rows: int, n_columns: int, limit: float = WARN_BYTES
+                        ) -> Optional[str]:
+    """The warning for a ``results.csv`` estimated above ``limit`` bytes (None: below)."""
+    size = float(n_rows) * n_columns * BYTES_PER_VALUE
+    if size <= limit:
+        return None
+    return (f"{RESULTS} will be about {_bytes(size)} ({n_rows:.4g} rows x {n_columns} columns "
+            f"x ~{BYTES_PER_VALUE} bytes), more than {_bytes(limit)}; a larger record_interval "
+            "writes fewer rows")
+
+
+def _bytes(n: float) -> str:
+    for unit, scale in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n:.0f} bytes"
+
+
+class _RowObserver(Observer):
+    """Assembles the recorded rows (``time``, :meth:`System.columns`, extremes) for a sink.
+
+    Subclasses receive each row, a sequence of floats, in :meth:`_row`.
     """
 
     def __init__(self, every: int = 1, extremes: Sequence[str] = ()) -> None:
@@ -71,7 +196,6 @@ class MemoryRecorder(Observer):
         self.extremes_wanted = tuple(extremes)
         self.extremes: Tuple[str, ...] = ()
         self.columns: List[str] = []
-        self.data = array("d")
         self._lo: List[float] = []
         self._hi: List[float] = []
         self._nan: List[bool] = []
@@ -85,7 +209,6 @@ class MemoryRecorder(Observer):
         self.columns = ["time"] + list(columns)
         for c in self.extremes:
             self.columns.extend(extreme_columns(c))
-        self.data = array("d")
         self._reset_extremes()
 
     def _reset_extremes(self) -> None:
@@ -108,13 +231,44 @@ class MemoryRecorder(Observer):
                 if v != v:
                     nan[i] = True
         if k % self.every == 0:
-            self.data.append(t)
-            self.data.extend(master.row())
+            row = [t]
+            row.extend(master.row())
             if self.extremes:
                 for lo_i, hi_i, nan_i in zip(self._lo, self._hi, self._nan):
-                    self.data.append(math.nan if nan_i else lo_i)
-                    self.data.append(math.nan if nan_i else hi_i)
+                    row.append(math.nan if nan_i else lo_i)
+                    row.append(math.nan if nan_i else hi_i)
                 self._reset_extremes()
+            self._row(row)
+
+    def _row(self, row: List[float]) -> None:
+        raise NotImplementedError
+
+
+class MemoryRecorder(_RowObserver):
+    """Keeps every ``every``-th row in memory (``time`` first, then :meth:`System.columns`).
+
+    For tests and direct comparisons; its memory grows with the run (``auv-cosim run`` uses
+    :class:`CsvRecorder`, which does not).
+
+    Parameters
+    ----------
+    every : int
+        Record one row every ``every`` communication points (>= 1).
+    extremes : sequence of str
+        ``instance.variable`` columns whose per-interval minimum and maximum are appended to
+        each row (see the module notes); names absent from the system are skipped.
+    """
+
+    def __init__(self, every: int = 1, extremes: Sequence[str] = ()) -> None:
+        super().__init__(every, extremes)
+        self.data = array("d")
+
+    def start(self, system: System, columns: Sequence[str]) -> None:
+        super().start(system, columns)
+        self.data = array("d")
+
+    def _row(self, row: List[float]) -> None:
+        self.data.extend(row)
 
     @property
     def n_rows(self) -> int:
@@ -137,8 +291,11 @@ class MemoryRecorder(Observer):
         return list(self.data[i::n])
 
 
-class CsvRecorder(MemoryRecorder):
+class CsvRecorder(_RowObserver):
     """Streams the recorded rows to ``out_dir/results.csv`` (see the module notes).
+
+    Keeps only the rows not yet flushed (at most ``flush_rows``); read the results with
+    :func:`orchestrator.plots.load_results`. One recorder per run.
 
     Parameters
     ----------
@@ -146,21 +303,42 @@ class CsvRecorder(MemoryRecorder):
         Results folder (created).
     every : int
         Record one row every ``every`` communication points.
-    flush_rows : int
-        Rows buffered between writes to disk.
+    flush_rows : int, optional
+        Rows buffered between writes to disk (default :data:`FLUSH_ROWS`).
     extremes : sequence of str
         Columns with per-interval ``:min`` / ``:max`` columns (default: the control inputs
         and their demands, :data:`EXTREMES`).
+    warn_bytes : float
+        Log a warning at the start when the file would exceed this size (estimated).
+
+    Attributes
+    ----------
+    n_rows, rows_written : int
+        Rows recorded, rows on disk.
+    final_path : Path or None
+        ``results.csv`` or ``results.partial.csv`` after the run.
+    write_error : OutputWriteError or None
+        The write that failed, if one did (its ``kept`` says what is on disk).
+    size_warning : str or None
+        The size warning logged at the start, if any.
     """
 
-    def __init__(self, out_dir: Path, every: int = 1, flush_rows: int = 500,
-                 extremes: Sequence[str] = EXTREMES) -> None:
+    def __init__(self, out_dir: Path, every: int = 1, flush_rows: Optional[int] = None,
+                 extremes: Sequence[str] = EXTREMES, warn_bytes: float = WARN_BYTES) -> None:
         super().__init__(every, extremes)
         self.out_dir = Path(out_dir)
-        self.flush_rows = flush_rows
+        self.flush_rows = flush_rows or FLUSH_ROWS
+        self.warn_bytes = warn_bytes
         self.final_path: Optional[Path] = None
+        self.write_error: Optional[OutputWriteError] = None
+        self.size_warning: Optional[str] = None
+        self.n_rows = 0
+        self.rows_written = 0
+        self.t_written: Optional[float] = None
+        self._buffer = array("d")
         self._fh: Any = None
-        self._written = 0
+        self._opened = False
+        self._good = 0   # bytes of the header and the complete rows on disk
 
     @property
     def part_path(self) -> Path:
@@ -168,39 +346,97 @@ class CsvRecorder(MemoryRecorder):
         return self.out_dir / (RESULTS + ".part")
 
     def start(self, system: System, columns: Sequence[str]) -> None:
+        if self._opened:  # the master calls start again after a failed start: once only
+            return
         super().start(system, columns)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        for stale in (RESULTS, PARTIAL):
-            (self.out_dir / stale).unlink(missing_ok=True)
-        self._fh = open(self.part_path, "w", newline="")
-        self._fh.write(",".join(self.columns) + "\n")
-        self._written = 0
+        self._opened = True
+        self._buffer = array("d")
+        self.n_rows = self.rows_written = 0
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            for stale in (RESULTS, PARTIAL, SUMMARY):  # of an earlier run into this folder
+                (self.out_dir / stale).unlink(missing_ok=True)
+            self._fh = _open_text(self.part_path)
+            self._write(",".join(self.columns) + "\n")
+        except OSError as exc:
+            raise self._failed(exc) from None
+        scenario = getattr(system, "scenario", None)
+        if scenario is not None:
+            rows = scenario.n_steps // self.every + 1
+            self.size_warning = output_size_warning(rows, len(self.columns), self.warn_bytes)
+            if self.size_warning:
+                log.warning("%s", self.size_warning)
 
-    def _flush(self) -> None:
-        n = len(self.columns)
-        rows = self.n_rows
-        lines = []
-        data = self.data
-        for r in range(self._written, rows):
-            lines.append(",".join(repr(x) for x in data[r * n:(r + 1) * n]))
-        if lines:
-            self._fh.write("\n".join(lines) + "\n")
-            self._fh.flush()
-        self._written = rows
+    def _write(self, text: str) -> None:
+        self._fh.write(text)
+        self._fh.flush()
+        self._good += len(text) if text.isascii() else len(text.encode("utf-8"))
 
-    def observe(self, k: int, t: float, master: Master) -> None:
-        super().observe(k, t, master)
-        if self.n_rows - self._written >= self.flush_rows:
+    def _row(self, row: List[float]) -> None:
+        self._buffer.extend(row)
+        self.n_rows += 1
+        if self.n_rows - self.rows_written >= self.flush_rows:
             self._flush()
 
-    def finish(self, status: str, error: Optional[BaseException]) -> None:
+    def _flush(self) -> None:
         if self._fh is None:
             return
-        self._flush()
-        self._fh.close()
-        self._fh = None
-        self.final_path = self.out_dir / (RESULTS if status == "completed" else PARTIAL)
-        os.replace(self.part_path, self.final_path)
+        n = len(self.columns)
+        data = self._buffer
+        rows = len(data) // n
+        if not rows:
+            return
+        text = "\n".join(",".join(map(repr, data[r * n:(r + 1) * n])) for r in range(rows))
+        try:
+            self._write(text + "\n")
+        except OSError as exc:
+            raise self._failed(exc) from None
+        self.rows_written += rows
+        self.t_written = data[(rows - 1) * n]
+        del data[:]
+
+    def _failed(self, exc: OSError) -> OutputWriteError:
+        """Record a failed write, close the file and cut it back to its complete rows."""
+        err = exc if isinstance(exc, OutputWriteError) else OutputWriteError(self.part_path, exc)
+        if self.write_error is None:
+            self.write_error = err
+        fh, self._fh = self._fh, None
+        if fh is not None:
+            try:
+                fh.close()
+            except OSError:  # flushing the rest fails again; the file is closed anyway
+                pass
+        try:
+            if self.part_path.exists():
+                os.truncate(self.part_path, self._good)
+        except OSError:
+            pass
+        self._buffer = array("d")
+        return self.write_error
+
+    def finish(self, status: str, error: Optional[BaseException]) -> None:
+        if not self._opened:
+            return
+        if self._fh is not None:
+            try:
+                self._flush()
+                fh, self._fh = self._fh, None
+                fh.close()
+            except OSError as exc:
+                self._failed(exc)
+        complete = status == "completed" and self.write_error is None
+        final = self.out_dir / (RESULTS if complete else PARTIAL)
+        try:
+            os.replace(self.part_path, final)
+            self.final_path = final
+        except OSError as exc:
+            if self.write_error is None:
+                self.write_error = OutputWriteError(final, exc)
+        if self.write_error is not None:
+            where = self.final_path or self.part_path
+            self.write_error.kept = (
+                f"the {self.rows_written} rows up to t = {self.t_written:.6g} s are kept in "
+                f"{where}" if self.rows_written else f"no rows reached {where}")
 
 
 def parameter_value(system: Any, instance: str, name: str) -> Optional[float]:
@@ -266,6 +502,7 @@ class MetricsObserver(Observer):
         self.kpis = TrackingAccumulator(self.band, after)
         self.lost_range: Optional[float] = None
         self.t_last: Optional[float] = None
+        self.t_first: Optional[float] = None
         self.status = "not started"
         self.error: Optional[BaseException] = None
 
@@ -282,9 +519,12 @@ class MetricsObserver(Observer):
                                         self.criteria.diverged_command, names)
         self.lost_range = None
         self.t_last = None
+        self.t_first = None
 
     def observe(self, k: int, t: float, master: Master) -> None:
         self.t_last = t
+        if self.t_first is None:
+            self.t_first = t
         if not self.enabled:
             return
         value = master.value
@@ -311,7 +551,8 @@ class MetricsObserver(Observer):
 
     def evidence(self) -> Evidence:
         """What the run showed (for :func:`orchestrator.verdict.decide`)."""
-        ev = Evidence(self.status, self.t_last, judged=self.enabled and self.kpis.n > 0)
+        ev = Evidence(self.status, self.t_last, judged=self.enabled and self.kpis.n > 0,
+                      start_time=self.t_first if self.t_first is not None else 0.0)
         err = self.error
         if isinstance(err, MasterError):
             ev.failure_time, ev.failure_instance = err.time, err.instance

@@ -30,6 +30,13 @@ Format (see ``scenarios/paper.toml``)::
 
 Errors name the file, the line where the key is written (found in the text; TOML parsers give
 no positions for keys) and what was expected; :class:`ScenarioError` is a ``ValueError``.
+
+Names: an instance name must be an identifier (ASCII letters, digits and ``_``, not starting
+with a digit): it is the FMI instance name, which FMUs and hosts put into log messages (a
+``%`` there crashes hosts that pass the text as a printf format) and the prefix of the result
+columns. The scenario ``name`` names the default results folder, so it must be a plain file
+name (letters, digits, ``_ . + -``, not starting with ``.`` or ``-``). The file must be UTF-8
+(TOML requires it).
 """
 
 from __future__ import annotations
@@ -169,7 +176,23 @@ def _where(path: Optional[Path], text: str, key: str) -> str:
 _TOP = {"name", "simulation", "instances", "connections", "verdict"}
 _SIM = {"start", "stop", "step", "scheme", "order", "record_interval"}
 _INST = {"fmu", "rate", "parameters"}
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+_FILE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]*\Z")
+IDENTIFIER_RULE = ("an identifier: ASCII letters, digits and '_', not starting with a digit (it "
+                   "is the FMI instance name, which FMUs and hosts log; e.g. a '%' crashes "
+                   "hosts that log it as a printf format)")
 _CONN_RE = re.compile(r"^\s*([A-Za-z_]\w*)\.([\w.\[\]]+)\s*->\s*([A-Za-z_]\w*)\.([\w.\[\]]+)\s*$")
+
+
+def _table_line(text: str, table: str, name: str) -> int:
+    """Line of the header ``[table.name]`` with ``name`` bare or quoted (0 if not found)."""
+    wanted = {f"{table}.{q}{name}{q}".replace(" ", "") for q in ("", '"', "'")}
+    for i, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if s.startswith("[") and not s.startswith("[[") and "]" in s:
+            if s[1:s.rfind("]")].replace(" ", "") in wanted:
+                return i
+    return 0
 
 
 def _unknown(where: str, keys: Any, allowed: set, section: str) -> None:
@@ -232,8 +255,10 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
         raise ScenarioError(f"{at('')}: no [instances.<name>] tables")
     instances: Dict[str, InstanceSpec] = {}
     for name, spec in raw_instances.items():
-        line = key_line(text, f"instances.{name}", "")
+        line = key_line(text, f"instances.{name}", "") or _table_line(text, "instances", name)
         where = f"{path or '<scenario>'}:{line}" if line else at(f"instances.{name}")
+        if not _IDENTIFIER.match(name):
+            raise ScenarioError(f"{where}: instance name {name!r} must be {IDENTIFIER_RULE}")
         if not isinstance(spec, Mapping):
             raise ScenarioError(f"{where}: [instances.{name}] must be a table")
         bad = sorted(set(spec) - _INST)
@@ -293,8 +318,14 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
             raise ScenarioError(f"{at_sim('order')}: order = {order!r} must list each instance "
                                 f"once: {', '.join(instances)}")
     verdict = _verdict(data.get("verdict"), path, text, at, start)
-    return Scenario(str(data.get("name", path.stem if path else "scenario")), path, start, stop,
-                    step, scheme, instances, connections, order, text, record_every, verdict)
+    name = data.get("name", path.stem if path else "scenario")
+    if "name" in data and (not isinstance(name, str) or not _FILE_NAME.match(name)):
+        line = key_line(text, "", "name")
+        raise ScenarioError(f"{path or '<scenario>'}:{line}: name = {name!r} must be a plain "
+                            "file name (it names the default results folder): ASCII letters, "
+                            "digits and '_ . + -', not starting with '.' or '-'")
+    return Scenario(str(name), path, start, stop, step, scheme, instances, connections, order,
+                    text, record_every, verdict)
 
 
 def _verdict(raw: Any, path: Optional[Path], text: str, at: Any,
@@ -353,9 +384,15 @@ def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None) -> 
     """
     path = resolve_scenario_path(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read the scenario file: {exc.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise ScenarioError(f"{path}:{line}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at "
+                            f"offset {exc.start}); a scenario file must be UTF-8 TOML") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -3,7 +3,10 @@
 Everything here happens before the first FMI call that changes state: a wrong instance,
 variable, causality or type, a missing FMU or a bad parameter value is reported with the
 scenario file and line (:class:`~orchestrator.scenario.WiringError`,
-:class:`~orchestrator.scenario.ScenarioError`).
+:class:`~orchestrator.scenario.ScenarioError`). A damaged or unusable ``.fmu`` file (not a
+zip, no or broken modelDescription.xml, no binary for this platform, a binary that does not
+load) is :class:`BadFmuError`, also with the instance and the scenario line; every FMU already
+extracted is freed and its folder deleted.
 """
 
 from __future__ import annotations
@@ -15,9 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from fmpy import read_model_description
-
-from orchestrator.fmi import Slave, load_slave
+from orchestrator.fmi import FmuFileError, Slave, load_slave, read_fmu
 from orchestrator.scenario import Connection, Scenario, ScenarioError, WiringError, key_line
 
 log = logging.getLogger("auv_cosim.system")
@@ -27,6 +28,15 @@ RECORDED_TYPES = ("Real", "Integer", "Boolean")
 
 class MissingFmuError(ScenarioError, FileNotFoundError):
     """An FMU named by the scenario does not exist (names the file and the instance)."""
+
+
+class BadFmuError(ScenarioError):
+    """An FMU named by the scenario is not a usable .fmu file (names the file, instance, why)."""
+
+
+def _article(word: str) -> str:
+    """``a`` or ``an`` for ``word`` (causalities and types: an input, an Integer, a Real)."""
+    return "an" if word[:1].lower() in "aeiou" else "a"
 
 
 @dataclass
@@ -122,9 +132,14 @@ def resolve_fmu(spec_fmu: str, scenario: Scenario, fmu_dir: Path, instance: str)
         candidate = Path(fmu_dir) / f"{spec_fmu}.fmu"
     if not candidate.is_file():
         line = scenario.instances[instance].line
+        if candidate.exists():
+            what = "is not a file"
+        elif Path(spec_fmu).suffix == ".fmu":
+            what = "does not exist"
+        else:
+            what = "does not exist (build it with `auv-cosim build`)"
         raise MissingFmuError(f"{scenario.path or '<scenario>'}:{line}: instance {instance!r}: "
-                              f"FMU file {candidate} does not exist (build it with "
-                              "`auv-cosim build`)")
+                              f"FMU file {candidate} {what}")
     return candidate
 
 
@@ -150,14 +165,15 @@ def check_parameters(scenario: Scenario, inst: Instance) -> None:
         v = _variable(inst, pname, where, f"parameter instances.{inst.name}.parameters.{pname}")
         if v.causality not in ("parameter", "input") or v.variability == "constant":
             raise ScenarioError(f"{where}: instances.{inst.name}.parameters.{pname}: "
-                                f"{pname!r} is a {v.causality}, not a parameter")
+                                f"{pname!r} is {_article(v.causality)} {v.causality}, not a "
+                                "parameter")
         ok = {"Real": lambda x: isinstance(x, (int, float)) and not isinstance(x, bool),
               "Integer": lambda x: isinstance(x, int) and not isinstance(x, bool),
               "Boolean": lambda x: isinstance(x, bool),
               "String": lambda x: isinstance(x, str)}[v.type](value)
         if not ok:
             raise ScenarioError(f"{where}: instances.{inst.name}.parameters.{pname} = {value!r}:"
-                                f" expected a {v.type} value")
+                                f" expected {_article(v.type)} {v.type} value")
 
 
 def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> System:
@@ -180,10 +196,11 @@ def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> 
     instances: Dict[str, Instance] = {}
     for name, spec in scenario.instances.items():
         path = resolve_fmu(spec.fmu, scenario, fmu_dir, name)
-        md = read_model_description(str(path))
-        if md.coSimulation is None:
-            raise ScenarioError(f"{scenario.where('instances.' + name)}: {path} is not a "
-                                "co-simulation FMU")
+        try:
+            md = read_fmu(path)
+        except FmuFileError as exc:
+            raise BadFmuError(f"{_instance_where(scenario, name)}: instance {name!r}: {exc}"
+                              ) from None
         inst = Instance(name, path, spec.rate, md)
         by_type: Dict[str, List[Any]] = {t: [] for t in RECORDED_TYPES}
         for v in md.modelVariables:
@@ -205,10 +222,10 @@ def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> 
         dv = _variable(dst, c.dst_var, where, f"connection {c}")
         if sv.causality != "output":
             raise WiringError(f"{where}: connection {c}: the source {c.src}.{c.src_var} is "
-                              f"a {sv.causality}, expected an output")
+                              f"{_article(sv.causality)} {sv.causality}, expected an output")
         if dv.causality != "input":
             raise WiringError(f"{where}: connection {c}: the destination {c.dst}.{c.dst_var} "
-                              f"is a {dv.causality}, expected an input")
+                              f"is {_article(dv.causality)} {dv.causality}, expected an input")
         if sv.type != dv.type:
             raise WiringError(f"{where}: connection {c}: type mismatch, {c.src}.{c.src_var} is "
                               f"{sv.type} but {c.dst}.{c.dst_var} is {dv.type}")
@@ -234,13 +251,27 @@ def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> 
     order = scenario.order or stepping_order(instances, scenario.connections)
     system = System(scenario, instances, order, list(scenario.connections))
     if instantiate:
+        name = ""
         try:
             for name in order:
-                instances[name].slave = load_slave(instances[name].fmu_path, name)
-        except Exception:
+                inst = instances[name]
+                inst.slave = load_slave(inst.fmu_path, name,
+                                        model_description=inst.model_description)
+        except FmuFileError as exc:
+            free_system(system)
+            raise BadFmuError(f"{_instance_where(scenario, name)}: instance {name!r}: {exc}"
+                              ) from None
+        except BaseException:
             free_system(system)
             raise
     return system
+
+
+def _instance_where(scenario: Scenario, name: str) -> str:
+    """``file:line`` of an instance's table (or just the file)."""
+    line = scenario.instances[name].line if name in scenario.instances else 0
+    file = scenario.path or "<scenario>"
+    return f"{file}:{line}" if line else str(file)
 
 
 def stepping_order(instances: Dict[str, Instance], connections: Sequence[Connection]

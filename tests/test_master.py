@@ -108,17 +108,17 @@ def test_not_a_whole_number_of_steps():
     ('"plant.eta -> target.eta"', '"plant.etta -> target.eta"', WiringError,
      "instance 'plant' (AuvPlant.fmu) has no variable 'etta' (did you mean 'eta'"),
     ('"plant.eta -> target.eta"', '"controller.delta -> target.eta"', WiringError,
-     "the source controller.delta is a input, expected an output"),
+     "the source controller.delta is an input, expected an output"),
     ('"plant.eta -> target.eta"', '"plant.eta -> target.delta"', WiringError,
-     "the destination target.delta is a output, expected an input"),
+     "the destination target.delta is an output, expected an input"),
     ('"controller.tau_r -> plant.tau_r"', '"controller.guard -> plant.tau_r"', WiringError,
      "type mismatch, controller.guard is Integer but plant.tau_r is Real"),
     ("V_c_eta = 0.0", "V_c_etaa = 0.0", ScenarioError,
      "parameter instances.plant.parameters.V_c_etaa: instance 'plant' (AuvPlant.fmu) has no "
      "variable 'V_c_etaa'"),
     ("p_u = 9", "p_u = 9.5", ScenarioError,
-     "instances.controller.parameters.p_u = 9.5: expected a Integer value"),
-    ("V_c_eta = 0.0", "xi = 1.0", ScenarioError, "'xi' is a output, not a parameter"),
+     "instances.controller.parameters.p_u = 9.5: expected an Integer value"),
+    ("V_c_eta = 0.0", "xi = 1.0", ScenarioError, "'xi' is an output, not a parameter"),
 ])
 def test_wiring_errors_are_caught_before_the_run(built_fmus, tmp_path, old, new, cls, fragment):
     path = variant(tmp_path, old, new)
