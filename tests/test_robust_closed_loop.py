@@ -100,3 +100,24 @@ def test_the_network_estimates_f_in_the_robust_mode_and_stalls_in_the_paper_mode
     for mode in (0, 1):
         fq, rq = res[mode, "q"]
         assert rq < 0.25 * fq
+
+
+def test_reversal_turns_round_in_yaw_inside_the_band(built_fmus, tmp_path):
+    """robust-reversal.toml to 350 s: the target's motion through the water reverses at
+    157 s, the vehicle backs, detects it (R9) and turns round through level pitch (theta
+    passes 0 while psi turns by about 180 deg) without leaving the paper's band."""
+    import numpy as np
+
+    from orchestrator.plots import load_results
+
+    summary, peaks = run(built_fmus, tmp_path, "robust-reversal", stop=350.0)
+    assert summary["verdict"]["verdict"] == "tracked", summary["verdict"]
+    assert peaks.theta_max <= math.radians(50.0)      # it never went near the envelope
+    d = load_results(tmp_path)
+    t, theta, psi = d["time"], d["plant.theta"], d["plant.psi"]
+    before, after = t < 150.0, t > 330.0
+    assert abs(np.degrees(theta[before][-1]) + 45.0) < 1.0     # trailing: pitched -45 deg
+    assert abs(np.degrees(theta[after][-1]) - 45.0) < 1.0      # trailing on the other side
+    turn = (t > 157.0) & (t < 330.0)
+    assert np.min(np.abs(theta[turn])) < math.radians(2.0)     # through level pitch
+    assert abs(abs(psi[after][-1] - psi[before][-1]) - math.pi) < math.radians(2.0)
