@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional, Tuple
 
 from orchestrator.recorder import (
     PARTIAL,
@@ -53,10 +53,12 @@ def _delta_0(out_dir: Path) -> float:
 NEEDED = ("time", "plant.xi", "plant.eta", "plant.zeta", "target.xi_d", "target.eta_d",
           "target.zeta_d", "plant.u", "plant.v", "plant.w", "plant.q", "plant.r",
           "target.delta_true", "target.alpha_true", "target.beta_true", "controller.tau_u",
-          "controller.tau_q", "controller.tau_r", "controller.f_hat_u", "controller.f_hat_q",
-          "controller.f_hat_r", "controller.lambda_hat_u", "controller.lambda_hat_q",
-          "controller.lambda_hat_r", "controller.k_hat_u", "controller.k_hat_q",
-          "controller.k_hat_r")
+          "controller.tau_q", "controller.tau_r")
+# Figures 9 and 10 (network estimates, adaptive gains): drawn when the controller has them
+# (AntsmcController; the baselines of docs/baselines.md do not)
+ADAPTIVE = ("controller.f_hat_u", "controller.f_hat_q", "controller.f_hat_r",
+            "controller.lambda_hat_u", "controller.lambda_hat_q", "controller.lambda_hat_r",
+            "controller.k_hat_u", "controller.k_hat_q", "controller.k_hat_r")
 
 
 def _envelope(ax: Any, t: Any, r: Dict[str, Any], column: str) -> None:
@@ -69,6 +71,19 @@ def _envelope(ax: Any, t: Any, r: Dict[str, Any], column: str) -> None:
     if lo in r and hi in r:
         ax.fill_between(t, r[lo], r[hi], step="pre", color="C0", alpha=0.3, lw=0,
                         label="min/max between rows")
+
+
+def _band_and_settling(out_dir: Path) -> Tuple[Tuple[float, float, float], Optional[float]]:
+    """The run's band (|delta - delta_0|, |alpha|, |beta|) and settling time from summary.json.
+
+    The paper's band and no settling time if the summary is missing or has no metrics.
+    """
+    try:
+        m = json.loads((Path(out_dir) / "summary.json").read_text())["metrics"]
+        b = m["band"]
+        return (b["delta_minus_delta0"], b["alpha"], b["beta"]), m.get("settling_time")
+    except (OSError, ValueError, KeyError, TypeError):
+        return (0.05, 0.01, 0.01), None
 
 
 def plot_results(out_dir: Path) -> List[Path]:
@@ -109,7 +124,7 @@ def plot_results(out_dir: Path) -> List[Path]:
         paths.append(path)
 
     # Figure 5: trajectories
-    fig = plt.figure(figsize=(13, 4.2))
+    fig = plt.figure(figsize=(14.5, 4.6))
     ax = fig.add_subplot(1, 3, 1, projection="3d")
     ax.plot(r["plant.xi"], r["plant.eta"], r["plant.zeta"], label="AUV")
     ax.plot(r["target.xi_d"], r["target.eta_d"], r["target.zeta_d"], "--", label="target")
@@ -117,7 +132,11 @@ def plot_results(out_dir: Path) -> List[Path]:
     ax.set_ylabel("eta [m]")
     ax.set_zlabel("zeta [m]")
     ax.invert_zaxis()
-    ax.set_title("(a) 3-D space")
+    spans = [max(max(r[f"plant.{k}"].max(), r[f"target.{k}_d"].max())
+                 - min(r[f"plant.{k}"].min(), r[f"target.{k}_d"].min()), 1e-3)
+             for k in ("xi", "eta", "zeta")]
+    ax.set_box_aspect(spans)  # equal scales: the 3-D geometry is not distorted
+    ax.set_title("(a) 3-D space (equal scales)")
     ax.legend()
     for i, (yk, lab, title) in enumerate((("eta", "eta [m]", "(b) horizontal plane"),
                                           ("zeta", "zeta [m] (down)", "(c) vertical plane"))):
@@ -148,30 +167,42 @@ def plot_results(out_dir: Path) -> List[Path]:
         a.grid(alpha=0.3)
     save(fig, "fig6_velocities.png")
 
-    # Figure 7: tracking errors
+    # Figure 7: tracking errors; left as the paper draws them, right |error| on a log scale
+    # with the paper's band and the settling time, so that the band is seen to hold
     d0 = _delta_0(out_dir)
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    for a, y, lab, title in ((axes[0], r["target.delta_true"] - d0, "delta - delta_0 [m]",
-                              "(a) distance error"),
-                             (axes[1], r["target.beta_true"], "beta [rad]",
-                              "(b) bearing, vertical plane"),
-                             (axes[2], r["target.alpha_true"], "alpha [rad]",
-                              "(c) bearing, horizontal plane")):
+    band, settled = _band_and_settling(out_dir)
+    fig, axes = plt.subplots(3, 2, figsize=(12, 7), sharex=True)
+    for row, (y, lab, title, b) in enumerate((
+            (r["target.delta_true"] - d0, "delta - delta_0 [m]", "(a) distance error", band[0]),
+            (r["target.beta_true"], "beta [rad]", "(b) bearing, vertical plane", band[2]),
+            (r["target.alpha_true"], "alpha [rad]", "(c) bearing, horizontal plane", band[1]))):
+        a, z = axes[row]
         a.plot(t, y)
         a.set_ylabel(lab)
         a.set_title(title)
         a.grid(alpha=0.3)
-    axes[-1].set_xlabel("t [s]")
+        z.semilogy(t, [abs(v) + 1e-12 for v in y], lw=0.8)
+        z.axhline(b, color="r", ls="--", lw=0.8, label=f"band {b:g}")
+        if settled is not None:
+            z.axvline(settled, color="k", ls=":", lw=0.8, label=f"settled {settled:.1f} s")
+        z.set_ylim(1e-7, max(10.0 * b, 1e-6))
+        z.set_ylabel(f"|{lab.split(' [')[0]}|")
+        z.set_title(f"{title}: magnitude and the paper's band", fontsize=9)
+        z.legend(loc="upper right", fontsize="small")
+        z.grid(alpha=0.3, which="both")
+    for a in axes[-1]:
+        a.set_xlabel("t [s]")
     save(fig, "fig7_tracking_errors.png")
 
     # Figures 8 and 9: control efforts and network estimates
+    adaptive = all(c in r for c in ADAPTIVE)
     for prefix, name, titles in (
             ("tau", "fig8_control_efforts.png",
              ("(a) thrust tau_u [N]", "(b) pitch moment tau_q [N m]",
               "(c) yaw moment tau_r [N m]")),
             ("f_hat", "fig9_nn_estimates.png",
              ("(a) surge force f_hat_u [N]", "(b) pitch moment f_hat_q [N m]",
-              "(c) yaw moment f_hat_r [N m]"))):
+              "(c) yaw moment f_hat_r [N m]")))[:2 if adaptive else 1]:
         fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
         for a, ch, title in zip(axes, "uqr", titles):
             column = f"controller.{prefix}_{ch}"
@@ -188,6 +219,8 @@ def plot_results(out_dir: Path) -> List[Path]:
         axes[-1].set_xlabel("t [s]")
         save(fig, name)
 
+    if not adaptive:
+        return paths
     # Figure 10: adaptive gains
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
     for a, g, title in ((axes[0], "lambda_hat", "(a) lambda-gains"),
