@@ -74,8 +74,10 @@ def time_master(sc, fmu_dir: Path, every: int = 10) -> Tuple[float, float]:
     """(load seconds, run seconds) of the FMU master with an in-memory recorder."""
     from orchestrator.master import Master
     from orchestrator.recorder import MemoryRecorder
+    from orchestrator.signals import reset_pythonfmu_at_exit
     from orchestrator.system import free_system, load_system
 
+    reset_pythonfmu_at_exit()  # pythonfmu's at-exit use-after-free (orchestrator/signals.py)
     t0 = time.perf_counter()
     system = load_system(sc, fmu_dir)
     master = Master(system, [MemoryRecorder(every=every)])

@@ -39,6 +39,7 @@ from .guidance import virtual_laws
 from .rbf import RbfNetwork
 from .variables import (
     InputError,
+    OutputError,
     ParameterError,
     Variable,
     boolean,
@@ -453,7 +454,40 @@ class AntsmcController:
         ------
         InputError
             If ``h`` is not positive or :meth:`evaluate` was not called.
+        OutputError
+            If the step would make a state non-finite (it overflowed; every state is an
+            output or part of one: x_cf, lambda_hat, k_hat, W_norm, the integral in S). The
+            message names that output; the state stays at the last good instant.
         """
+        chans = self.channels
+        saved = [(ch.x_cf, ch.integral, ch.lam, ch.k, ch.W_norm, ch.net.weights)
+                 for ch in chans]
+        last, started, lp = self._last, self.started, self.tau_u_lp
+        self._advance(h)
+        # one sum: a NaN or an infinity in any state makes it non-finite
+        if not math.isfinite(sum([ch.x_cf + ch.integral + ch.lam + ch.k + ch.W_norm
+                                  for ch in chans])):
+            bad = self._non_finite_state()  # "" if only the sum overflowed
+            if bad:
+                for ch, old in zip(chans, saved):  # back to the last good instant
+                    ch.x_cf, ch.integral, ch.lam, ch.k, ch.W_norm, ch.net.weights = old
+                self._last, self.started, self.tau_u_lp = last, started, lp
+                raise OutputError(f"{NAME}: the step of h = {h!r} s would make {bad} "
+                                  "non-finite (overflow); the state stays at the last good "
+                                  "instant")
+
+    def _non_finite_state(self) -> str:
+        """The first non-finite state, named as the output that shows it."""
+        for i, ch in zip(CHANNELS, self.channels):
+            for name, value in ((f"{i}_cf", ch.x_cf), (f"S_{i}", ch.integral),
+                                (f"lambda_hat_{i}", ch.lam), (f"k_hat_{i}", ch.k),
+                                (f"W_norm_{i}", ch.W_norm)):
+                if not math.isfinite(value):
+                    return f"output {name} ({value!r})"
+        return ""
+
+    def _advance(self, h: float) -> None:
+        """:meth:`advance` without the finiteness check of the new state."""
         if not h > 0.0:
             raise InputError(f"{NAME}: step size h = {h!r} s must be positive")
         if self._last is None:

@@ -120,6 +120,9 @@ PARAMETERS = (
     # Numerics
     real("max_substep", _P, 0.01, "s", "longest internal RK4 step; a communication step h is "
          "split into ceil(h/max_substep) sub-steps", "chosen", low=0.0, low_open=True),
+    integer("max_substeps_per_step", 100000, "bound on the RK4 sub-steps of one communication "
+            "step: a step with ceil(h/max_substep) above it is refused (bounded work per "
+            "doStep; the paper's case takes 1)", "chosen", low=1),
     # theta_limit = 89 deg: RK4's error in psi grows with |q| dt / cos(theta); integrating
     # psi_dot = r / cos(theta) of (1) up to the limit (q = 0.15 rad/s, dt = 0.01 s) gives 1e-7 rad
     # at 89 deg but 2e-4 rad at 89.9 deg. Within the limit the model is trustworthy; the check
@@ -443,7 +446,8 @@ class PlantModel:
             last accepted sub-step), or if the state blows up or becomes non-finite (the
             message then says "non-finite" and not "pi/2": a divergence, not the singularity).
         InputError
-            If ``h`` is not positive or an input is not finite.
+            If ``h`` is not positive, an input is not finite, or the step needs more than
+            ``max_substeps_per_step`` sub-steps (refused before integrating).
         """
         if not h > 0.0:
             raise InputError(f"{NAME}: step size h = {h!r} s must be positive")
@@ -451,6 +455,13 @@ class PlantModel:
         check_finite(("tau_eu", "tau_ev", "tau_ew", "tau_eq", "tau_er"), tau_e, NAME)
         tau = tuple(tau)
         tau_e = tuple(tau_e)
+        bound = self.p.max_substeps_per_step
+        if not h / self.p.max_substep - 1e-9 <= bound:  # before integrating (also NaN, inf)
+            raise InputError(
+                f"{NAME}: the step h = {h!r} s needs ceil(h/max_substep) = "
+                f"ceil({h!r} / {self.p.max_substep!r}) sub-steps, more than "
+                f"max_substeps_per_step = {bound}; refused before integrating (shorten the "
+                "communication step, raise max_substep or the bound)")
         n = substeps_for(h, self.p.max_substep)
         limit = self.theta_limit
         if abs(x[THETA]) >= limit:

@@ -52,6 +52,10 @@ class InputError(ValueError):
     """An input value is not finite (names the input)."""
 
 
+class OutputError(ValueError):
+    """An output value would be non-finite (names the output)."""
+
+
 @dataclass(frozen=True)
 class Variable:
     """One interface variable of a component.
@@ -220,3 +224,21 @@ def check_finite(names: Sequence[str], values: Sequence[float], where: str = "")
         if not math.isfinite(value):
             prefix = f"{where}: " if where else ""
             raise InputError(f"{prefix}input {name} = {value!r} is not finite")
+
+
+def check_outputs(names: Sequence[str], values: Sequence[Any], where: str = "") -> None:
+    """Raise :class:`OutputError` naming the first non-finite (Real) output.
+
+    One ``sum`` on the success path (~0.2 us for the controller's 32 outputs): a NaN or an
+    infinity anywhere makes the sum non-finite; a sum that overflows from finite values, or
+    values that cannot be summed, fall back to looking at each one.
+    """
+    try:
+        if math.isfinite(sum(values)):
+            return
+    except (OverflowError, TypeError):
+        pass
+    for name, value in zip(names, values):
+        if isinstance(value, float) and not math.isfinite(value):
+            prefix = f"{where}: " if where else ""
+            raise OutputError(f"{prefix}output {name} = {value!r} is not finite")

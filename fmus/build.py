@@ -13,9 +13,11 @@ Steps for each FMU (:func:`build_fmu`):
 3. Post-process ``modelDescription.xml`` (pythonfmu has no unit argument and writes no initial
    unknowns): add ``UnitDefinitions``, ``unit``, ``min``/``max`` (closed bounds only),
    ``ModelStructure/Outputs`` dependencies (direct feed-through) and ``InitialUnknowns``.
-4. On Linux, with a C compiler: put the status shim (``fmus/status_shim.c``) in front of
-   pythonfmu's binary, so that a rejected parameter gives fmi2Error at
-   ``fmi2ExitInitializationMode`` and a failed step fmi2Error instead of fmi2Discard.
+4. On Linux, with a C compiler: put the status shim (``fmus/status_shim.c``, compiled with the
+   modelDescription's GUID and the value reference of ``fmi_status``) in front of pythonfmu's
+   binary: every call that logged an error returns fmi2Error, fmi2Instantiate checks the GUID
+   and the resource location, messages reach the host verbatim (docs/fmu-status.md). On
+   Windows (and without a C compiler) the binary stays pythonfmu's.
 
 A ``manifest.json`` next to the FMUs records the digest, so that a stale build can be detected.
 """
@@ -264,8 +266,23 @@ def status_vr(xml: bytes) -> int:
     raise BuildError("modelDescription has no fmi_status variable")
 
 
-def compile_shim(vr: int, out: Path) -> Optional[Path]:
-    """Compile fmus/status_shim.c for Linux; None (logged) if there is no C compiler."""
+_GUID_RE = re.compile(r"^[0-9A-Za-z{}-]{1,64}$")
+
+
+def model_guid(xml: bytes) -> str:
+    """The ``guid`` of a modelDescription (checked to be safe as a C string literal)."""
+    guid = etree.fromstring(xml).get("guid") or ""
+    if not _GUID_RE.match(guid):
+        raise BuildError(f"modelDescription guid {guid!r} is not a plain GUID")
+    return guid
+
+
+def compile_shim(vr: int, out: Path, guid: str) -> Optional[Path]:
+    """Compile fmus/status_shim.c for Linux; None (logged) if there is no C compiler.
+
+    ``vr`` is the value reference of ``fmi_status``, ``guid`` the modelDescription's GUID,
+    which ``fmi2Instantiate`` compares with the host's (both baked in with ``-D``).
+    """
     import shutil as _shutil
     import subprocess
 
@@ -276,8 +293,11 @@ def compile_shim(vr: int, out: Path) -> Optional[Path]:
         log.warning("no C compiler: the FMUs keep pythonfmu's binary (fmi2Discard instead of "
                     "fmi2Error, see docs/fmu-status.md)")
         return None
-    cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", f"-DFMI_STATUS_VR={vr}",
-           f"-I{FMUS_DIR}", "-o", str(out), str(SHIM_SOURCE), "-ldl"]
+    if not _GUID_RE.match(guid):
+        raise BuildError(f"GUID {guid!r} is not a plain GUID")
+    cmd = [cc, "-shared", "-fPIC", "-O2", "-Wall", "-fvisibility=hidden",
+           f"-DFMI_STATUS_VR={vr}", f'-DFMU_GUID="{guid}"', f"-I{FMUS_DIR}", "-o", str(out),
+           str(SHIM_SOURCE), "-ldl", "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise BuildError(f"compiling the status shim failed: {' '.join(cmd)}\n{proc.stderr}")
@@ -290,8 +310,8 @@ def _rewrite_zip(path: Path, spec: FmuSpec) -> None:
     with zipfile.ZipFile(path) as src:
         shim = None
         if linux_binary in src.namelist():
-            shim = compile_shim(status_vr(src.read("modelDescription.xml")),
-                                path.with_suffix(".shim.so"))
+            xml = src.read("modelDescription.xml")
+            shim = compile_shim(status_vr(xml), path.with_suffix(".shim.so"), model_guid(xml))
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
             for item in src.infolist():
                 data = src.read(item.filename)

@@ -1,7 +1,7 @@
-"""Regenerate the interface tables of README.md from the declarations (``python -m fmus.readme``).
+"""Generate docs/interfaces.md, the FMUs' interface tables, from the declarations.
 
-The tables sit between ``<!-- interface:BEGIN -->`` and ``<!-- interface:END -->``;
-``tests/test_docs.py`` fails when they are out of date.
+``python -m fmus.readme`` rewrites the file; ``tests/test_docs.py`` fails when it is out of
+date. The tables sit between ``<!-- interface:BEGIN -->`` and ``<!-- interface:END -->``.
 """
 
 from __future__ import annotations
@@ -37,17 +37,32 @@ def interface_block() -> str:
     return BEGIN + "\n" + "\n".join(fmu_section(s) for s in SPECS) + END
 
 
-def update(readme: Path = ROOT / "README.md") -> bool:
-    """Rewrite the block in ``readme``; return True if it changed."""
-    text = readme.read_text()
-    start, end = text.index(BEGIN), text.index(END) + len(END)
-    new = text[:start] + interface_block() + text[end:]
-    if new != text:
-        readme.write_text(new)
-    return new != text
+INTERFACES = ROOT / "docs" / "interfaces.md"
+HEADER = """# FMU interfaces
+
+Generated from the declarations in `components/` by `python -m fmus.readme` (do not edit by
+hand; `tests/test_docs.py` fails when this file is out of date). Units are also in each
+FMU's modelDescription.xml; "eq." is the paper's equation, (R1)-(R9) the robust mode's
+(docs/equations.md).
+
+"""
+
+
+def document() -> str:
+    """The whole text of docs/interfaces.md."""
+    return HEADER + interface_block() + "\n"
+
+
+def update(path: Path = INTERFACES) -> bool:
+    """Rewrite ``path`` (default docs/interfaces.md); return True if it changed."""
+    new = document()
+    old = path.read_text() if path.exists() else ""
+    if new != old:
+        path.write_text(new)
+    return new != old
 
 
 if __name__ == "__main__":  # pragma: no cover
     changed = update()
-    print("README.md updated" if changed else "README.md already current")
+    print(f"{INTERFACES} updated" if changed else f"{INTERFACES} already current")
     sys.exit(0)

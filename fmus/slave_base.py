@@ -16,15 +16,27 @@ Semantics (FMI 2.0 co-simulation):
   (category ``logStatusError``) naming the parameter, its value and the allowed range; the
   instance is then failed (``fmi_status`` reads 3) and every ``fmi2DoStep`` fails, repeating
   the message, so not a single step is taken with a bad parameter.
-* ``fmi2DoStep`` with a non-finite input, a model error or any other exception logs an error
-  naming the culprit (input, time) and returns ``False``; the state is left at the last good
-  communication point.
+* ``fmi2DoStep`` with a non-finite input, an output that would be non-finite, a bad
+  communication point or step size, a model error or any other exception logs an error
+  naming the culprit (input, output, time) and returns ``False``; the state is left at the
+  last good communication point.
 * No Python exception ever leaves a callback: pythonfmu 0.7 turns one into ``fmi2Fatal`` and
   the host process then crashes (segmentation fault) when it frees the instance, and it has no
-  way to return ``fmi2Error``. The status shim (``fmus/status_shim.c``, Linux) turns the
+  way to return ``fmi2Error``. Every misuse is logged with status fmi2Error instead; the status
+  shim (``fmus/status_shim.c``, Linux) turns a call that logged an error, the
   failed-initialization flag and the failed steps into fmi2Error; see ``docs/fmu-status.md``.
-  A getter that cannot evaluate (non-finite input) logs the error and returns the last valid
-  outputs, never NaN.
+  A getter that cannot evaluate (non-finite input or output, rejected parameter) logs the
+  error and returns the last valid outputs, never NaN; a bad value reference or type, or a
+  fixed parameter set after initialization, is logged (and the value left unchanged).
+* pythonfmu passes each message as the printf format of the host's logger: :meth:`log`
+  doubles every ``%`` (the shim renders the text verbatim for the host).
+* Not even a ``KeyboardInterrupt`` (Ctrl-C in a Python host: Python's SIGINT handler raises it
+  wherever the main thread is, usually inside an FMU): the callback logs it as an error (the
+  call fails: fmi2Error with the shim, ``doStep`` returns ``False``) and raises a new
+  ``KeyboardInterrupt`` in the host's own Python frame once the FMI call has returned there
+  (:func:`_reraise_in_host`). Left open (docs/fmu-status.md, "Ctrl-C"): an interrupt raised
+  at the first instruction of a callback, before its ``try``, or while pythonfmu imports the
+  FMU's modules at the first instantiation, is still pythonfmu's fmi2Fatal.
 
 This module is bundled into each FMU (with ``components``, under a versioned package name).
 """
@@ -32,6 +44,7 @@ This module is bundled into each FMU (with ``components``, under a versioned pac
 from __future__ import annotations
 
 import math
+import sys
 import traceback
 from types import SimpleNamespace
 from typing import Any, Dict, List, Optional, Tuple
@@ -40,12 +53,56 @@ from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variabil
 from pythonfmu.fmi2slave import Fmi2Slave
 from pythonfmu.variables import Boolean, Integer, Real, String
 
-from components.variables import InputError, ParameterError, Variable, validate_params
+from components.variables import (
+    InputError,
+    OutputError,
+    ParameterError,
+    Variable,
+    check_outputs,
+    validate_params,
+)
 
 _CLASSES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 STATUS_VARIABLE = "fmi_status"
 STATUS_DECL = Variable(STATUS_VARIABLE, "local", 0, "1", "status for the shim", "", "Integer")
 _CAST = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
+
+
+def _a(word: str) -> str:
+    """``word`` with its indefinite article ("an Integer", "a Real", "an input")."""
+    return ("an " if word[:1].lower() in "aeiou" else "a ") + word
+
+
+def _str(value: Any) -> str:
+    if value is None:
+        raise TypeError("NULL is not a String value")
+    return str(value)
+
+
+_CAST_SET = dict(_CAST, String=_str)
+
+
+def _reraise_in_host(host: Any) -> bool:
+    """Raise ``KeyboardInterrupt`` in ``host`` once the current FMI call has returned there.
+
+    ``host`` is the Python frame that called the FMU (the callback frame's ``f_back``). A
+    profile function (``sys.setprofile``, this thread only) waits for the next event of that
+    frame itself, which comes after the FMI call: its next call of a builtin or its return
+    (events of FMU frames and of the host's logger callbacks are other frames), removes itself
+    and raises there, so the interrupt surfaces in the host's code, at the FMI call. False
+    (nothing done) for a host without a Python frame (a C host) or with a profiler installed
+    (it is not replaced); the host then sees only the failed call.
+    """
+    if host is None or sys.getprofile() is not None:
+        return False
+
+    def hook(frame: Any, event: str, arg: Any) -> None:
+        if frame is host:
+            sys.setprofile(None)
+            raise KeyboardInterrupt
+
+    sys.setprofile(hook)
+    return True
 
 
 class ComponentSlave(Fmi2Slave):
@@ -78,6 +135,8 @@ class ComponentSlave(Fmi2Slave):
         self._cache: Tuple[Any, ...] = tuple(v.start for v in self.OUTPUTS)
         self._initialized = False
         self._failure = ""  # message of a parameter error: every step is refused
+        self._stepping = False  # in do_step: an output that cannot be computed fails the step
+        self._output_names = [v.name for v in self.OUTPUTS]
         self.t0 = 0.0
         self.time = 0.0
         self.steps = 0  # communication points passed since t0
@@ -108,7 +167,7 @@ class ComponentSlave(Fmi2Slave):
 
     # -- registration ----------------------------------------------------------------------
     def _register(self, v: Variable, causality: Any, variability: Any, initial: Any) -> None:
-        name, cast = v.name, _CAST[v.type]
+        name, cast = v.name, _CAST_SET[v.type]
         self._values[name] = v.start
         if causality == Fmi2Causality.parameter:
             self._fixed.add(name)
@@ -139,8 +198,9 @@ class ComponentSlave(Fmi2Slave):
     def _set(self, name: str, value: Any) -> None:
         if name in self._fixed:
             if self._initialized:
-                self.log(f"{self.COMPONENT}: parameter {name} is fixed; the change to "
-                         f"{value!r} after initialization is ignored", Fmi2Status.warning)
+                self.log(f"{self.COMPONENT} (instance {self.instance_name}): parameter {name} "
+                         f"is fixed after initialization; the change to {value!r} is refused "
+                         "(the value stays as initialized)", Fmi2Status.error)
                 return
             self._params_dirty = True
         self._values[name] = value
@@ -199,13 +259,25 @@ class ComponentSlave(Fmi2Slave):
         return True
 
     def _outputs(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
-        """Outputs at the current instant; on error: logged, last valid values returned."""
+        """Outputs at the current instant; on error: logged, last valid values returned.
+
+        A non-finite output is an error (named). Within ``do_step`` the error is raised
+        instead, so that the step fails before the model moves.
+        """
         if self._dirty or self._params_dirty:
+            failure = self._failure
             if not self._ensure_model():
+                if self._failure == failure:  # not logged again by _ensure_model: say it here
+                    self.log(f"{self.COMPONENT} (instance {self.instance_name}): outputs "
+                             f"refused: {self._failure}", Fmi2Status.error)
                 return self._cache
             try:
-                self._cache = self.evaluate(inputs)
+                out = self.evaluate(inputs)
+                check_outputs(self._output_names, out)
+                self._cache = out
             except Exception as exc:  # never raise to the host (see the module notes)
+                if self._stepping:
+                    raise
                 self.log(f"{self.COMPONENT} (instance {self.instance_name}): outputs at "
                          f"t = {self.time!r} s could not be computed: {exc}; the last valid "
                          "outputs are returned", Fmi2Status.error)
@@ -216,13 +288,19 @@ class ComponentSlave(Fmi2Slave):
     # -- FMI callbacks ---------------------------------------------------------------------
     def setup_experiment(self, start_time: float, stop_time: Optional[float] = None,
                          tolerance: Optional[float] = None) -> None:
-        self.t0 = float(start_time)
-        self.time = self.t0
-        self.steps = 0
+        try:
+            self.t0 = float(start_time)
+            self.time = self.t0
+            self.steps = 0
+        except BaseException as exc:  # noqa: BLE001 - see _interrupted
+            self._interrupted("fmi2SetupExperiment", exc, sys._getframe())
 
     def exit_initialization_mode(self) -> None:
-        self._ensure_model()
-        self._initialized = True
+        try:
+            self._ensure_model()
+            self._initialized = True
+        except BaseException as exc:  # noqa: BLE001 - see _interrupted
+            self._interrupted("fmi2ExitInitializationMode", exc, sys._getframe())
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         try:
@@ -230,41 +308,97 @@ class ComponentSlave(Fmi2Slave):
                 raise RuntimeError("doStep called before initialization")
             if not self._ensure_model():
                 raise ParameterError(f"refused: {self._failure}")
-            if not (step_size > 0.0 and math.isfinite(step_size)):
-                raise InputError(f"{self.COMPONENT}: communication step size {step_size!r} s "
-                                 "must be positive and finite")
+            if not (step_size > 0.0 and math.isfinite(step_size)
+                    and math.isfinite(current_time + step_size)):
+                raise InputError(f"{self.COMPONENT}: communication point {current_time!r} s "
+                                 f"and step size {step_size!r} s: the point must be finite, "
+                                 "the step size positive and finite")
+            self._stepping = True
             self.advance(current_time, step_size, self.inputs())  # inputs() names a NaN
         except Exception as exc:  # never let an exception reach the host
             self.log(f"{self.COMPONENT} (instance {self.instance_name}): doStep at "
                      f"t = {current_time!r} s failed: {exc}", Fmi2Status.error)
-            if not isinstance(exc, (InputError, ParameterError, ArithmeticError)):
+            if not isinstance(exc, (InputError, OutputError, ParameterError, ArithmeticError)):
                 self.log(traceback.format_exc(), Fmi2Status.error)
             return False
+        except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
+            self._interrupted(f"doStep at t = {current_time!r} s", exc, sys._getframe())
+            return False
+        finally:
+            self._stepping = False
         self.steps += 1
         self.time = current_time + step_size
         self._dirty = True
         return True
+
+    def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: Optional[str] = None,
+            debug: Any = None) -> None:
+        """Log through pythonfmu (``Fmi2Slave.log``), with ``%`` escaped as ``%%``.
+
+        pythonfmu passes the text as the printf format of the host's logger, so a ``%`` in a
+        value or an instance name would crash the host; the status shim renders ``%%`` back.
+        """
+        super().log(msg.replace("%", "%%"), status, category)
+
+    def _interrupted(self, what: str, exc: BaseException, frame: Any) -> None:
+        """A ``BaseException`` reached callback ``frame``: log it (the call fails), pass it on.
+
+        A ``KeyboardInterrupt`` is raised again in the host's frame after the call returns
+        (:func:`_reraise_in_host`); other kinds (``SystemExit``) are only logged.
+        """
+        passed = isinstance(exc, KeyboardInterrupt) and _reraise_in_host(frame.f_back)
+        self.log(f"{self.COMPONENT} (instance {self.instance_name}): {what} interrupted by "
+                 f"{type(exc).__name__}; the call fails"
+                 + ("; the interrupt is raised again in the host's code" if passed else ""),
+                 Fmi2Status.error)
 
     # -- pythonfmu's accessors, guarded: a bad value reference must not crash the host -----
     def _guard(self, what: str, func: Any, *args: Any) -> Any:
         try:
             return func(*args)
         except Exception as exc:  # noqa: BLE001 - see the module notes
-            self.log(f"{self.COMPONENT} (instance {self.instance_name}): {what} failed: {exc}",
+            reason = self._misuse(what, args[0]) or f"failed: {exc}"
+            self.log(f"{self.COMPONENT} (instance {self.instance_name}): {what} {reason}",
                      Fmi2Status.error)
             return None
+        except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
+            self._interrupted(what, exc, sys._getframe(1))
+            return None
+
+    def _misuse(self, what: str, vrs: List[int]) -> str:
+        """Why ``what`` (e.g. ``fmi2SetReal``) cannot use ``vrs``, or "" if they are fine."""
+        expected = what[7:]  # fmi2GetReal -> Real
+        setting = what.startswith("fmi2Set")
+        for vr in vrs:
+            var = self.vars.get(vr)
+            if var is None:
+                return (f"failed: unknown value reference {vr} (this FMU has 0 to "
+                        f"{len(self.vars) - 1})")
+            decl = self._decl[vr]
+            if decl.type != expected:
+                return (f"failed: value reference {vr} ({decl.name}) is {_a(decl.type)} "
+                        f"{decl.causality}, not {_a(expected)}")
+            if setting and decl.causality in ("output", "local"):
+                return (f"failed: value reference {vr} ({decl.name}) is {_a(decl.causality)} "
+                        "and cannot be set")
+        return ""
 
     def get_real(self, vrs: List[int]) -> List[float]:
-        key = tuple(vrs)
-        positions = self._get_plan.get(key)
-        if positions is None:
-            index = self._real_out_index
-            if not all(vr in index for vr in key):  # not only Real outputs: generic path
-                out = self._guard("fmi2GetReal", super().get_real, vrs)
-                return out if out is not None else [math.nan] * len(vrs)
-            positions = self._get_plan[key] = [index[vr] for vr in key]
-        values = self._outputs()
-        return [values[i] for i in positions]
+        try:
+            key = tuple(vrs)
+            positions = self._get_plan.get(key)
+            if positions is None:
+                index = self._real_out_index
+                if not all(vr in index for vr in key):  # not only Real outputs: generic path
+                    out = self._guard("fmi2GetReal", super().get_real, vrs)
+                    return out if out is not None else [math.nan] * len(vrs)
+                positions = self._get_plan[key] = [index[vr] for vr in key]
+            values = self._outputs()
+            return [values[i] for i in positions]
+        except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
+            self._interrupted("fmi2GetReal", exc, sys._getframe())
+            index = self._real_out_index  # the last valid outputs
+            return [self._cache[index[vr]] if vr in index else math.nan for vr in vrs]
 
     def get_integer(self, vrs: List[int]) -> List[int]:
         out = self._guard("fmi2GetInteger", super().get_integer, vrs)
@@ -279,18 +413,21 @@ class ComponentSlave(Fmi2Slave):
         return out if out is not None else [""] * len(vrs)
 
     def set_real(self, vrs: List[int], values: List[float]) -> None:
-        key = tuple(vrs)
-        names = self._set_plan.get(key)
-        if names is None:
-            known = self._real_in_name
-            if not all(vr in known for vr in key):  # parameters or bad references: generic
-                self._guard("fmi2SetReal", super().set_real, vrs, values)
-                return
-            names = self._set_plan[key] = [known[vr] for vr in key]
-        store = self._values
-        for name, value in zip(names, values):
-            store[name] = value
-        self._dirty = True
+        try:
+            key = tuple(vrs)
+            names = self._set_plan.get(key)
+            if names is None:
+                known = self._real_in_name
+                if not all(vr in known for vr in key):  # parameters or bad references
+                    self._guard("fmi2SetReal", super().set_real, vrs, values)
+                    return
+                names = self._set_plan[key] = [known[vr] for vr in key]
+            store = self._values
+            for name, value in zip(names, values):
+                store[name] = value
+            self._dirty = True
+        except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
+            self._interrupted("fmi2SetReal", exc, sys._getframe())
 
     def set_integer(self, vrs: List[int], values: List[int]) -> None:
         self._guard("fmi2SetInteger", super().set_integer, vrs, values)

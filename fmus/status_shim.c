@@ -1,33 +1,61 @@
 /*
  * FMI 2.0 status shim for the pythonfmu FMUs of this project (Linux).
  *
- * pythonfmu 0.7 cannot return fmi2Error from Python (a Python exception becomes fmi2Fatal and
- * crashes the host when the instance is freed). This shared library is the FMU's binary
- * (binaries/linux64/<modelIdentifier>.so): it loads pythonfmu's own binary, shipped next to it
- * as pythonfmu-export.so, forwards every FMI 2.0 function to it unchanged, and corrects two
- * statuses:
- *   - fmi2ExitInitializationMode: if the Python adapter rejected a parameter, its Integer
- *     variable `fmi_status` (value reference FMI_STATUS_VR, set at compile time) reads 3 and
- *     the call returns fmi2Error instead of fmi2OK (the message is already in the FMU log);
- *   - fmi2DoStep: the adapters return False only for errors (a non-finite input, a bad
- *     parameter, the model leaving its domain), which pythonfmu reports as fmi2Discard; the
- *     shim returns fmi2Error.
- * Everything else is passed through. Built by fmus/build.py with the system C compiler.
+ * This shared library is the FMU's binary (binaries/linux64/<modelIdentifier>.so). It loads
+ * pythonfmu's own binary, shipped next to it as pythonfmu-export.so, and stands between the
+ * host and it, because pythonfmu 0.7 cannot return fmi2Error from Python and crashes on several
+ * kinds of host input. What it adds (docs/fmu-status.md lists every status):
+ *
+ *   - fmi2Instantiate: checks what pythonfmu would crash on or ignore, and returns NULL with a
+ *     logged reason: the instance name (non-empty UTF-8), the FMU type, the GUID (FMU_GUID,
+ *     baked in at build time from modelDescription.xml), the resource location (every file:
+ *     URI form of FMI 2.0 and RFC 8089 is accepted: file:///abs, file:/abs,
+ *     file://localhost/abs, percent-encoded characters; it is decoded, the folder must exist
+ *     and hold the FMU's slave module, and pythonfmu gets the file:///abs form it
+ *     understands).
+ *   - Logging: pythonfmu passes every message as the printf *format* of the host's logger, so a
+ *     '%' in a message (a parameter value, an instance name) crashed the host. The shim hands
+ *     pythonfmu its own logger, which renders the text ("%%" -> '%', nothing else is a
+ *     conversion) and calls the host's logger with the format "%s". Errors and fatal messages
+ *     always reach the host (they are the reasons of failed calls); others follow loggingOn and
+ *     fmi2SetDebugLogging, which the shim implements (pythonfmu always logs to the shim).
+ *   - Statuses: a call during which the FMU logged an error returns fmi2Error (pythonfmu returns
+ *     fmi2OK: the Python adapters never raise, they log; see fmus/slave_base.py). The shim
+ *     counts the error messages its logger sees, so the success path costs one comparison and
+ *     no extra call into Python. fmi2ExitInitializationMode also reads the adapter's Integer
+ *     `fmi_status` (value reference FMI_STATUS_VR). fmi2DoStep returns fmi2Error where pythonfmu
+ *     returns fmi2Discard (the adapters fail a step only for errors), and refuses a
+ *     non-finite communication point or a step size that is not positive and finite.
+ *   - fmi2GetFMUstate and the other FMU-state functions: the FMU declares
+ *     canGetAndSetFMUstate = false; pythonfmu would answer fmi2OK with a state that does not
+ *     restore the model. The shim returns fmi2Error with a reason.
+ *   - NULL instance, NULL arrays with n > 0, NULL out-pointers, a NULL or non-UTF-8 string in
+ *     fmi2SetString: fmi2Error (logged when the instance is known) instead of a crash.
+ * Built by fmus/build.py with the system C compiler.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <math.h>
+#include <stdarg.h>
 #include <stddef.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
+#include <strings.h>
+#include <sys/stat.h>
 
 #ifndef FMI_STATUS_VR
 #error "FMI_STATUS_VR must be defined"
+#endif
+#ifndef FMU_GUID
+#error "FMU_GUID must be defined (the guid of modelDescription.xml, as a string literal)"
 #endif
 
 #define EXPORT __attribute__((visibility("default")))
 
 #include "fmi2_types.h"
 
+/* ---- pythonfmu's binary ------------------------------------------------------------------- */
 static void* inner = NULL;
 
 static void* load_inner(char* err, size_t n) {
@@ -47,7 +75,6 @@ static void* load_inner(char* err, size_t n) {
     return inner;
 }
 
-/* the inner function, looked up once (GNU statement expression) */
 /* When the host unloads this library (dlclose), unload pythonfmu's too: a host that loads the
  * FMU again from another folder must not accumulate copies (and their interpreter threads). */
 __attribute__((destructor)) static void unload_inner(void) {
@@ -57,97 +84,500 @@ __attribute__((destructor)) static void unload_inner(void) {
     }
 }
 
+/* the inner function, looked up once (GNU statement expression) */
 #define INNER(name) ({                                                    \
     static __typeof__(&name) fn_ = NULL;                                  \
     if (!fn_) fn_ = (__typeof__(&name))dlsym(inner, #name);               \
     fn_; })
 
-/* ---- functions with a corrected status ---------------------------------------------------- */
-EXPORT fmi2Status fmi2GetInteger(fmi2Component, const fmi2ValueReference[], size_t, fmi2Integer[]);
+/* ---- one instance ---------------------------------------------------------------------------- */
+#define MAGIC 0x53484d31u /* "SHM1" */
 
+typedef struct {
+    unsigned magic;
+    fmi2Component inner;          /* pythonfmu's instance */
+    fmi2CallbackFunctions host;   /* the host's callbacks (a copy) */
+    fmi2CallbackFunctions wrapped; /* given to pythonfmu: our logger, this struct as environment */
+    char* name;
+    int logging_on;               /* fmi2Instantiate's loggingOn / fmi2SetDebugLogging */
+    size_t n_categories;          /* 0: all categories */
+    char** categories;
+    unsigned long errors;         /* error and fatal messages pythonfmu logged so far */
+} Instance;
+
+static const char* default_category(fmi2Status s) {
+    switch (s) {
+        case fmi2OK: return "logAll";
+        case fmi2Warning: return "logStatusWarning";
+        case fmi2Discard: return "logStatusDiscard";
+        case fmi2Error: return "logStatusError";
+        default: return "logStatusFatal";
+    }
+}
+
+static int category_enabled(const Instance* s, fmi2Status status, const char* category) {
+    if (status >= fmi2Error) return 1; /* the reason of a failed call always reaches the host */
+    if (!s->logging_on) return 0;
+    if (s->n_categories == 0) return 1;
+    for (size_t i = 0; i < s->n_categories; i++)
+        if (strcmp(s->categories[i], category) == 0 || strcmp(s->categories[i], "logAll") == 0)
+            return 1;
+    return 0;
+}
+
+/* Send text to the host's logger verbatim (as the argument of "%s", never as a format). */
+static void emit(const Instance* s, fmi2Status status, const char* category, const char* text) {
+    if (!s->host.logger) return;
+    if (!category || !*category) category = default_category(status);
+    if (!category_enabled(s, status, category)) return;
+    s->host.logger(s->host.componentEnvironment, s->name, status, category, "%s", text);
+}
+
+/* A message of the shim itself (formatted here, then sent verbatim). */
+static void shim_log(Instance* s, fmi2Status status, const char* fmt, ...)
+    __attribute__((format(printf, 3, 4)));
+static void shim_log(Instance* s, fmi2Status status, const char* fmt, ...) {
+    char text[1024];
+    va_list args;
+    va_start(args, fmt);
+    vsnprintf(text, sizeof text, fmt, args);
+    va_end(args);
+    if (status >= fmi2Error) s->errors++;
+    emit(s, status, default_category(status), text);
+}
+
+/* The logger pythonfmu calls: its messages are printf formats without arguments (the adapters
+ * escape '%' as "%%"); render them ("%%" -> '%', any other '%' kept as it is). */
+static void shim_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
+                        fmi2String category, fmi2String message, ...) {
+    Instance* s = (Instance*)env;
+    (void)name;
+    if (!s) return;
+    if (status >= fmi2Error) s->errors++;
+    if (!message) message = "";
+    size_t n = strlen(message);
+    char* text = (char*)malloc(n + 1);
+    if (!text) {
+        emit(s, status, category, message);
+        return;
+    }
+    size_t j = 0;
+    for (size_t i = 0; i < n; i++) {
+        text[j++] = message[i];
+        if (message[i] == '%' && message[i + 1] == '%') i++;
+    }
+    text[j] = '\0';
+    emit(s, status, category, text);
+    free(text);
+}
+
+static Instance* get(fmi2Component c) {
+    Instance* s = (Instance*)c;
+    return (s && s->magic == MAGIC && s->inner) ? s : NULL;
+}
+
+static void free_instance_struct(Instance* s) {
+    if (!s) return;
+    s->magic = 0;
+    for (size_t i = 0; i < s->n_categories; i++) free(s->categories[i]);
+    free(s->categories);
+    free(s->name);
+    free(s);
+}
+
+/* pythonfmu converts names, paths and String values to Python str without checking: text that
+ * is not UTF-8 crashes fmi2Instantiate and makes fmi2SetString fatal. Strict UTF-8 (RFC 3629). */
+static int is_utf8(const char* text) {
+    const unsigned char* p = (const unsigned char*)text;
+    while (*p) {
+        unsigned c = *p++;
+        int more;
+        unsigned min;
+        if (c < 0x80) continue;
+        if ((c & 0xE0) == 0xC0) more = 1, min = 0x80, c &= 0x1F;
+        else if ((c & 0xF0) == 0xE0) more = 2, min = 0x800, c &= 0x0F;
+        else if ((c & 0xF8) == 0xF0) more = 3, min = 0x10000, c &= 0x07;
+        else return 0;
+        while (more--) {
+            if ((*p & 0xC0) != 0x80) return 0;
+            c = (c << 6) | (*p++ & 0x3F);
+        }
+        if (c < min || c > 0x10FFFF || (c >= 0xD800 && c <= 0xDFFF)) return 0;
+    }
+    return 1;
+}
+
+/* ---- the resource location ------------------------------------------------------------------ */
+static int hex(int c) {
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+/* The local folder of a resource location (malloc'ed, no trailing '/'), or NULL and the reason.
+ * Accepted: file:///abs, file://localhost/abs, file:/abs (scheme in any case), with
+ * percent-encoding; a plain absolute path (no scheme) is tolerated as it is. */
+static char* resource_folder(const char* uri, char* err, size_t n) {
+    const char* path;
+    int decode = 1;
+    if (!uri || !*uri) {
+        snprintf(err, n, "fmuResourceLocation is %s; expected a file: URI of the FMU's "
+                 "resources folder", uri ? "empty" : "NULL");
+        return NULL;
+    }
+    if (strncasecmp(uri, "file:", 5) == 0) {
+        const char* rest = uri + 5;
+        if (rest[0] == '/' && rest[1] == '/') {
+            const char* auth = rest + 2;
+            const char* end = strchr(auth, '/');
+            size_t len = end ? (size_t)(end - auth) : strlen(auth);
+            if (!end) {
+                snprintf(err, n, "fmuResourceLocation '%s' has no path after the host part",
+                         uri);
+                return NULL;
+            }
+            if (len != 0 && !(len == 9 && strncasecmp(auth, "localhost", 9) == 0)) {
+                snprintf(err, n, "fmuResourceLocation '%s' names the host '%.*s'; only local "
+                         "file URIs (file:///path, file://localhost/path) are supported", uri,
+                         (int)len, auth);
+                return NULL;
+            }
+            path = end;
+        } else if (rest[0] == '/') {
+            path = rest;
+        } else {
+            snprintf(err, n, "fmuResourceLocation '%s' is not an absolute file URI (expected "
+                     "file:///absolute/path)", uri);
+            return NULL;
+        }
+    } else if (uri[0] == '/') {
+        path = uri; /* not a URI: tolerated as a plain absolute path, not decoded */
+        decode = 0;
+    } else {
+        snprintf(err, n, "fmuResourceLocation '%s' is not a file URI (expected "
+                 "file:///absolute/path/resources)", uri);
+        return NULL;
+    }
+    size_t len = strlen(path);
+    char* out = (char*)malloc(len + 1);
+    if (!out) {
+        snprintf(err, n, "out of memory");
+        return NULL;
+    }
+    size_t j = 0;
+    for (size_t i = 0; i < len; i++) {
+        if (decode && path[i] == '%') {
+            int hi = hex((unsigned char)path[i + 1]), lo = hi < 0 ? -1 : hex((unsigned char)path[i + 2]);
+            if (hi < 0 || lo < 0 || (hi == 0 && lo == 0)) {
+                snprintf(err, n, "fmuResourceLocation '%s' has an invalid percent-encoding at "
+                         "position %zu", uri, (size_t)(path - uri) + i);
+                free(out);
+                return NULL;
+            }
+            out[j++] = (char)(hi * 16 + lo);
+            i += 2;
+        } else {
+            out[j++] = path[i];
+        }
+    }
+    out[j] = '\0';
+    while (j > 1 && out[j - 1] == '/') out[--j] = '\0';
+    if (!is_utf8(out)) {
+        snprintf(err, n, "fmuResourceLocation '%s' is not UTF-8 text (after decoding)", uri);
+        free(out);
+        return NULL;
+    }
+    struct stat st;
+    if (stat(out, &st) != 0 || !S_ISDIR(st.st_mode)) {
+        snprintf(err, n, "the resources folder '%s' (fmuResourceLocation '%s') %s", out, uri,
+                 stat(out, &st) != 0 ? "does not exist" : "is not a folder");
+        free(out);
+        return NULL;
+    }
+    if (strstr(out, "%20")) { /* pythonfmu replaces "%20" by a space in what it is given */
+        snprintf(err, n, "the resources folder '%s' has \"%%20\" in its path, which pythonfmu "
+                 "cannot load from; move the FMU", out);
+        free(out);
+        return NULL;
+    }
+    /* pythonfmu reads <folder>/slavemodule.txt and <folder>/<module>.py (it crashes without) */
+    char file[4096], module[512] = "";
+    snprintf(file, sizeof file, "%s/slavemodule.txt", out);
+    FILE* f = fopen(file, "r");
+    if (f) {
+        if (!fgets(module, sizeof module, f)) module[0] = '\0';
+        fclose(f);
+    }
+    module[strcspn(module, "\r\n")] = '\0';
+    snprintf(file, sizeof file, "%s/%s.py", out, module);
+    if (!module[0] || stat(file, &st) != 0) {
+        snprintf(err, n, "the folder '%s' (fmuResourceLocation '%s') is not this FMU's "
+                 "resources folder: %s", out, uri,
+                 module[0] ? "the slave module named in slavemodule.txt is missing"
+                           : "slavemodule.txt is missing or empty");
+        free(out);
+        return NULL;
+    }
+    return out;
+}
+
+/* ---- instantiation ------------------------------------------------------------------------- */
 EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
                                      fmi2String resources, const fmi2CallbackFunctions* cb,
                                      fmi2Boolean visible, fmi2Boolean logging) {
     char err[4200] = "";
-    if (!load_inner(err, sizeof err)) {
-        if (cb && cb->logger) cb->logger(cb->componentEnvironment, name, fmi2Fatal, "", "%s", err);
+    Instance* s = (Instance*)calloc(1, sizeof *s);
+    if (!s) return NULL;
+    s->magic = MAGIC;
+    if (cb) s->host = *cb;
+    s->logging_on = logging != fmi2False;
+    s->name = strdup(name ? name : "");
+    char* folder = NULL;
+    if (!s->name) {
+        free(s);
         return NULL;
     }
-    return INNER(fmi2Instantiate)(name, type, guid, resources, cb, visible, logging);
+    if (!name || !*name || !is_utf8(name)) {
+        shim_log(s, fmi2Error, "fmi2Instantiate: the instance name is %s",
+                 !name ? "NULL" : *name ? "not UTF-8 text" : "empty");
+        goto fail;
+    }
+    if (type != fmi2CoSimulation) {
+        shim_log(s, fmi2Error, "fmi2Instantiate: fmuType %d is not supported: this FMU "
+                 "implements co-simulation (fmi2CoSimulation = 1) only", (int)type);
+        goto fail;
+    }
+    if (!guid || strcmp(guid, FMU_GUID) != 0) {
+        shim_log(s, fmi2Error, "fmi2Instantiate: GUID '%s' does not match this FMU's GUID '%s' "
+                 "(modelDescription.xml); the binary and the model description belong to "
+                 "different FMUs or versions", guid ? guid : "(NULL)", FMU_GUID);
+        goto fail;
+    }
+    folder = resource_folder(resources, err, sizeof err);
+    if (!folder) {
+        shim_log(s, fmi2Error, "fmi2Instantiate: %s", err);
+        goto fail;
+    }
+    if (!load_inner(err, sizeof err)) {
+        shim_log(s, fmi2Fatal, "%s", err);
+        goto fail;
+    }
+    size_t len = strlen(folder) + 8;
+    char* location = (char*)malloc(len);
+    if (!location) goto fail;
+    snprintf(location, len, "file://%s", folder);
+    s->wrapped.logger = shim_logger;
+    s->wrapped.allocateMemory = s->host.allocateMemory;
+    s->wrapped.freeMemory = s->host.freeMemory;
+    s->wrapped.stepFinished = s->host.stepFinished;
+    s->wrapped.componentEnvironment = s;
+    /* pythonfmu always logs to the shim, which filters (see category_enabled) */
+    s->inner = INNER(fmi2Instantiate)(name, type, guid, location, &s->wrapped, visible, fmi2True);
+    free(location);
+    free(folder);
+    if (!s->inner) goto fail;
+    return s;
+fail:
+    free(folder);
+    free_instance_struct(s);
+    return NULL;
+}
+
+EXPORT void fmi2FreeInstance(fmi2Component c) {
+    Instance* s = get(c);
+    if (!s) return;
+    INNER(fmi2FreeInstance)(s->inner);
+    s->inner = NULL;
+    free_instance_struct(s);
+}
+
+EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
+                                      const fmi2String cat[]) {
+    Instance* s = get(c);
+    if (!s) return fmi2Error;
+    if (n > 0 && !cat) {
+        shim_log(s, fmi2Error, "fmi2SetDebugLogging: categories is NULL with nCategories = %zu",
+                 n);
+        return fmi2Error;
+    }
+    char** copy = n ? (char**)calloc(n, sizeof *copy) : NULL;
+    if (n && !copy) return fmi2Error;
+    for (size_t i = 0; i < n; i++) {
+        copy[i] = strdup(cat[i] ? cat[i] : "");
+        if (!copy[i]) {
+            for (size_t k = 0; k < i; k++) free(copy[k]);
+            free(copy);
+            return fmi2Error;
+        }
+    }
+    for (size_t i = 0; i < s->n_categories; i++) free(s->categories[i]);
+    free(s->categories);
+    s->categories = copy;
+    s->n_categories = n;
+    s->logging_on = on != fmi2False;
+    return fmi2OK;
+}
+
+/* ---- calls whose status follows the messages logged during the call ------------------------ */
+EXPORT fmi2Status fmi2GetInteger(fmi2Component, const fmi2ValueReference[], size_t, fmi2Integer[]);
+
+/* A call that logged an error (the adapters log instead of raising) returns fmi2Error. */
+#define CHECKED(s, call) ({                                               \
+    unsigned long before_ = (s)->errors;                                  \
+    fmi2Status st_ = (call);                                              \
+    (st_ <= fmi2Warning && (s)->errors != before_) ? fmi2Error : st_; })
+
+#define GET_INSTANCE(c) \
+    Instance* s = get(c); \
+    if (!s) return fmi2Error
+
+#define NEED(cond, fn, what)                                                      \
+    do {                                                                          \
+        if (!(cond)) {                                                            \
+            shim_log(s, fmi2Error, "%s: %s is NULL", fn, what);                   \
+            return fmi2Error;                                                     \
+        }                                                                         \
+    } while (0)
+
+EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean td, fmi2Real tol,
+                                      fmi2Real t0, fmi2Boolean sd, fmi2Real t1) {
+    GET_INSTANCE(c);
+    if (!isfinite(t0)) {
+        shim_log(s, fmi2Error, "fmi2SetupExperiment: startTime = %g is not finite", t0);
+        return fmi2Error;
+    }
+    return CHECKED(s, INNER(fmi2SetupExperiment)(s->inner, td, tol, t0, sd, t1));
+}
+
+EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    GET_INSTANCE(c);
+    return CHECKED(s, INNER(fmi2EnterInitializationMode)(s->inner));
 }
 
 EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
-    fmi2Status s = INNER(fmi2ExitInitializationMode)(c);
-    if (s <= fmi2Warning) {
+    GET_INSTANCE(c);
+    fmi2Status st = CHECKED(s, INNER(fmi2ExitInitializationMode)(s->inner));
+    if (st <= fmi2Warning) {
+        /* the adapter's flag: 3 once a parameter was rejected (also from an earlier call) */
         const fmi2ValueReference vr = FMI_STATUS_VR;
         fmi2Integer flag = 0;
-        if (INNER(fmi2GetInteger)(c, &vr, 1, &flag) <= fmi2Warning && flag >= fmi2Error)
+        if (INNER(fmi2GetInteger)(s->inner, &vr, 1, &flag) <= fmi2Warning && flag >= fmi2Error)
             return fmi2Error;
     }
-    return s;
+    return st;
+}
+
+EXPORT fmi2Status fmi2Terminate(fmi2Component c) {
+    GET_INSTANCE(c);
+    return CHECKED(s, INNER(fmi2Terminate)(s->inner));
+}
+
+EXPORT fmi2Status fmi2Reset(fmi2Component c) {
+    GET_INSTANCE(c);
+    return CHECKED(s, INNER(fmi2Reset)(s->inner));
 }
 
 EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_set) {
-    fmi2Status s = INNER(fmi2DoStep)(c, t, h, no_set);
-    return s == fmi2Discard ? fmi2Error : s;
+    GET_INSTANCE(c);
+    if (!isfinite(t) || !(h > 0.0) || !isfinite(h) || !isfinite(t + h)) {
+        shim_log(s, fmi2Error, "fmi2DoStep: currentCommunicationPoint = %.17g s, "
+                 "communicationStepSize = %.17g s: the point must be finite and the step size "
+                 "positive and finite", t, h);
+        return fmi2Error;
+    }
+    fmi2Status st = CHECKED(s, INNER(fmi2DoStep)(s->inner, t, h, no_set));
+    return st == fmi2Discard ? fmi2Error : st;
 }
 
-/* ---- plain forwarding ---------------------------------------------------------------------- */
+#define GETSET(name, ctype)                                                              \
+    EXPORT fmi2Status name(fmi2Component c, const fmi2ValueReference vr[], size_t n,     \
+                           ctype v[]) {                                                  \
+        GET_INSTANCE(c);                                                                 \
+        if (n) {                                                                         \
+            NEED(vr, #name, "the value reference array");                                \
+            NEED(v, #name, "the value array");                                           \
+        }                                                                                \
+        return CHECKED(s, INNER(name)(s->inner, vr, n, v));                              \
+    }
+
+GETSET(fmi2GetReal, fmi2Real)
+GETSET(fmi2GetInteger, fmi2Integer)
+GETSET(fmi2GetBoolean, fmi2Boolean)
+GETSET(fmi2GetString, fmi2String)
+GETSET(fmi2SetReal, const fmi2Real)
+GETSET(fmi2SetInteger, const fmi2Integer)
+GETSET(fmi2SetBoolean, const fmi2Boolean)
+
+EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                const fmi2String v[]) {
+    GET_INSTANCE(c);
+    if (n) {
+        NEED(vr, "fmi2SetString", "the value reference array");
+        NEED(v, "fmi2SetString", "the value array");
+        for (size_t i = 0; i < n; i++)
+            if (!v[i] || !is_utf8(v[i])) {
+                shim_log(s, fmi2Error, "fmi2SetString: value %zu (value reference %u) is %s",
+                         i, vr[i], v[i] ? "not UTF-8 text" : "a NULL string");
+                return fmi2Error;
+            }
+    }
+    return CHECKED(s, INNER(fmi2SetString)(s->inner, vr, n, v));
+}
+
+/* ---- FMU state: declared unsupported (canGetAndSetFMUstate = false) ------------------------- */
+#define NO_STATE(name, params)                                                           \
+    EXPORT fmi2Status name params {                                                      \
+        GET_INSTANCE(c);                                                                 \
+        shim_log(s, fmi2Error, "%s is not supported: this FMU declares "                 \
+                 "canGetAndSetFMUstate = false and canSerializeFMUstate = false", #name);\
+        return fmi2Error;                                                                \
+    }
+
+NO_STATE(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate* st))
+NO_STATE(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate st))
+NO_STATE(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate* st))
+NO_STATE(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate st, size_t* n))
+NO_STATE(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate st, fmi2Byte b[], size_t n))
+NO_STATE(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t n,
+                                   fmi2FMUstate* st))
+
+/* ---- plain forwarding (pythonfmu answers these itself) -------------------------------------- */
 EXPORT const char* fmi2GetTypesPlatform(void) { return "default"; }
 EXPORT const char* fmi2GetVersion(void) { return "2.0"; }
 
-#define FWD(ret, name, params, args) \
-    EXPORT ret name params { return INNER(name) args; }
+#define FWD(name, params, args)                                                          \
+    EXPORT fmi2Status name params {                                                      \
+        GET_INSTANCE(c);                                                                 \
+        return CHECKED(s, INNER(name) args);                                             \
+    }
 
-FWD(fmi2Status, fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n,
-    const fmi2String cat[]), (c, on, n, cat))
-EXPORT void fmi2FreeInstance(fmi2Component c) { INNER(fmi2FreeInstance)(c); }
-FWD(fmi2Status, fmi2SetupExperiment, (fmi2Component c, fmi2Boolean td, fmi2Real tol,
-    fmi2Real t0, fmi2Boolean sd, fmi2Real t1), (c, td, tol, t0, sd, t1))
-FWD(fmi2Status, fmi2EnterInitializationMode, (fmi2Component c), (c))
-FWD(fmi2Status, fmi2Terminate, (fmi2Component c), (c))
-FWD(fmi2Status, fmi2Reset, (fmi2Component c), (c))
-FWD(fmi2Status, fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
-    fmi2Real v[]), (c, vr, n, v))
-FWD(fmi2Status, fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
-    fmi2Integer v[]), (c, vr, n, v))
-FWD(fmi2Status, fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
-    fmi2Boolean v[]), (c, vr, n, v))
-FWD(fmi2Status, fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
-    fmi2String v[]), (c, vr, n, v))
-FWD(fmi2Status, fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
-    const fmi2Real v[]), (c, vr, n, v))
-FWD(fmi2Status, fmi2SetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
-    const fmi2Integer v[]), (c, vr, n, v))
-FWD(fmi2Status, fmi2SetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
-    const fmi2Boolean v[]), (c, vr, n, v))
-FWD(fmi2Status, fmi2SetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
-    const fmi2String v[]), (c, vr, n, v))
-FWD(fmi2Status, fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate* s), (c, s))
-FWD(fmi2Status, fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))
-FWD(fmi2Status, fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate* s), (c, s))
-FWD(fmi2Status, fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t* n),
-    (c, s, n))
-FWD(fmi2Status, fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[],
-    size_t n), (c, s, b, n))
-FWD(fmi2Status, fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t n,
-    fmi2FMUstate* s), (c, b, n, s))
-FWD(fmi2Status, fmi2GetDirectionalDerivative, (fmi2Component c,
+FWD(fmi2GetDirectionalDerivative, (fmi2Component c,
     const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[], size_t nz,
-    const fmi2Real dv[], fmi2Real dz[]), (c, u, nu, z, nz, dv, dz))
-FWD(fmi2Status, fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference vr[],
-    size_t n, const fmi2Integer o[], const fmi2Real v[]), (c, vr, n, o, v))
-FWD(fmi2Status, fmi2GetRealOutputDerivatives, (fmi2Component c,
+    const fmi2Real dv[], fmi2Real dz[]), (s->inner, u, nu, z, nz, dv, dz))
+FWD(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference vr[],
+    size_t n, const fmi2Integer o[], const fmi2Real v[]), (s->inner, vr, n, o, v))
+FWD(fmi2GetRealOutputDerivatives, (fmi2Component c,
     const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], fmi2Real v[]),
-    (c, vr, n, o, v))
-FWD(fmi2Status, fmi2CancelStep, (fmi2Component c), (c))
-FWD(fmi2Status, fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status* v),
-    (c, k, v))
-FWD(fmi2Status, fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Real* v),
-    (c, k, v))
-FWD(fmi2Status, fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k,
-    fmi2Integer* v), (c, k, v))
-FWD(fmi2Status, fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind k,
-    fmi2Boolean* v), (c, k, v))
-FWD(fmi2Status, fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind k,
-    fmi2String* v), (c, k, v))
+    (s->inner, vr, n, o, v))
+FWD(fmi2CancelStep, (fmi2Component c), (s->inner))
+FWD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status* v),
+    (s->inner, k, v))
+FWD(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Integer* v),
+    (s->inner, k, v))
+FWD(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String* v),
+    (s->inner, k, v))
+
+/* these two write through the pointer: NULL is refused */
+EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real* v) {
+    GET_INSTANCE(c);
+    NEED(v, "fmi2GetRealStatus", "the value pointer");
+    return CHECKED(s, INNER(fmi2GetRealStatus)(s->inner, k, v));
+}
+
+EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k,
+                                       fmi2Boolean* v) {
+    GET_INSTANCE(c);
+    NEED(v, "fmi2GetBooleanStatus", "the value pointer");
+    return CHECKED(s, INNER(fmi2GetBooleanStatus)(s->inner, k, v));
+}

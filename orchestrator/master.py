@@ -33,6 +33,13 @@ Rates
 Errors
     A failing FMI call raises :class:`MasterError` naming the instance, the FMI function, the
     time and the FMU's own log message; observers are told before it propagates.
+
+Interrupts
+    With a :class:`~orchestrator.signals.StopRequest` (``stop_request``, set by the signal
+    handlers of :func:`orchestrator.signals.deferred_interrupts`) the master reads its
+    ``signum`` before each macro step, outside every FMU call, and raises
+    :class:`~orchestrator.signals.Interrupted` (a ``KeyboardInterrupt``) there; the run ends
+    as ``interrupted`` through the same finish path as an error.
 """
 
 from __future__ import annotations
@@ -43,6 +50,7 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
+from orchestrator.signals import NEVER, StopRequest
 from orchestrator.system import RECORDED_TYPES, Instance, System
 
 log = logging.getLogger("auv_cosim.master")
@@ -119,11 +127,16 @@ class Master:
         Loaded system with instantiated FMUs.
     observers : sequence of Observer
         Recorders, metrics, progress bars.
+    stop_request : StopRequest, optional
+        Read before each macro step: once its ``signum`` is set the run stops as
+        ``interrupted`` (see the module notes). Default: never set.
     """
 
-    def __init__(self, system: System, observers: Sequence[Observer] = ()) -> None:
+    def __init__(self, system: System, observers: Sequence[Observer] = (),
+                 stop_request: Optional[StopRequest] = None) -> None:
         self.system = system
         self.observers = list(observers)
+        self.stop_request = NEVER if stop_request is None else stop_request
         sc = system.scenario
         self.t0, self.h, self.n_steps = sc.start, sc.step, sc.n_steps
         self.scheme = sc.scheme
@@ -303,7 +316,8 @@ class Master:
         -------
         RunInfo
             Status, steps and wall time. On failure :class:`MasterError` (or
-            ``KeyboardInterrupt``) propagates after the observers have been finished.
+            ``KeyboardInterrupt``, e.g. :class:`~orchestrator.signals.Interrupted`) propagates
+            after the observers have been finished.
         """
         start = _time.perf_counter()
         columns = self.system.columns()
@@ -318,7 +332,10 @@ class Master:
             for obs in self.observers:
                 obs.observe(0, t0, self)
             observers = self.observers
+            stop = self.stop_request
             for _ in range(self.n_steps):
+                if stop.signum:  # a signal was recorded: stop here, outside every FMU call
+                    raise stop.interrupt(t0 + self.k * h)
                 self.step()
                 k = self.k
                 t = t0 + k * h

@@ -14,6 +14,7 @@ from components import __version__
 from orchestrator.master import Master, MasterError, Observer
 from orchestrator.recorder import CsvRecorder, MetricsObserver, ProgressObserver, write_json_atomic
 from orchestrator.scenario import Scenario
+from orchestrator.signals import deferred_interrupts, reset_pythonfmu_at_exit
 from orchestrator.system import free_system, load_system
 
 log = logging.getLogger("auv_cosim.run")
@@ -70,28 +71,53 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
     errors are raised before anything is written. ``observers`` are extra observers (e.g. a
     benchmark's), called after the recorder and the metrics at every point.
 
+    Called from the main thread, SIGINT and SIGTERM are deferred until ``summary.json`` is
+    written (:func:`orchestrator.signals.deferred_interrupts`): the master stops between two
+    steps, the FMUs are freed, the summary says ``interrupted``, and
+    :class:`~orchestrator.signals.Interrupted` is raised. From another thread nothing changes.
+
     Raises
     ------
     MasterError
         After the partial results and the summary are on disk.
+    KeyboardInterrupt
+        (:class:`~orchestrator.signals.Interrupted` for a signal) likewise.
     """
     out_dir = Path(out_dir)
-    system = load_system(scenario, fmu_dir)
-    recorder = CsvRecorder(out_dir, every=scenario.record_every)
-    metrics = MetricsObserver(delta_0=delta_0_of(scenario), criteria=scenario.verdict)
-    observers = [recorder, metrics, *observers]
-    if progress:
-        observers.append(ProgressObserver(scenario.n_steps, desc=scenario.name))
-    master = Master(system, observers)
-    error: Optional[BaseException] = None
-    t_wall = time.perf_counter()
-    try:
-        master.run()
-    except (MasterError, KeyboardInterrupt) as exc:
-        error = exc
-    finally:
-        free_system(system)
-    wall = time.perf_counter() - t_wall
+    reset_pythonfmu_at_exit()  # pythonfmu's at-exit use-after-free (orchestrator/signals.py)
+    # SIGINT/SIGTERM only set a flag until the summary is written (orchestrator/signals.py):
+    # a KeyboardInterrupt raised inside an FMU's Python code would crash the process
+    with deferred_interrupts() as stop_request:
+        system = load_system(scenario, fmu_dir)
+        recorder = CsvRecorder(out_dir, every=scenario.record_every)
+        metrics = MetricsObserver(delta_0=delta_0_of(scenario), criteria=scenario.verdict)
+        observers = [recorder, metrics, *observers]
+        if progress:
+            observers.append(ProgressObserver(scenario.n_steps, desc=scenario.name))
+        master = Master(system, observers, stop_request=stop_request)
+        error: Optional[BaseException] = None
+        t_wall = time.perf_counter()
+        try:
+            master.run()
+        except (MasterError, KeyboardInterrupt) as exc:
+            error = exc
+        finally:
+            free_system(system)
+        wall = time.perf_counter() - t_wall
+        summary = _summary(scenario, fmu_dir, master, recorder, metrics, wall, error)
+        write_json_atomic(out_dir / "summary.json", summary)
+        if error is not None:
+            raise error
+    if figures and master.info.status == "completed":
+        from orchestrator.plots import plot_results
+        plot_results(out_dir)
+    return RunOutput(out_dir, master.info.status, summary, recorder)
+
+
+def _summary(scenario: Scenario, fmu_dir: Path, master: Master, recorder: CsvRecorder,
+             metrics: MetricsObserver, wall: float,
+             error: Optional[BaseException]) -> Dict[str, Any]:
+    """The content of ``summary.json`` (see :func:`run_scenario`)."""
     info = master.info
     simulated = info.steps * scenario.step
     summary: Dict[str, Any] = {
@@ -104,7 +130,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
         "wall_time": wall,
         "real_time_factor": simulated / wall if wall > 0 else None,
         "results_file": recorder.final_path.name if recorder.final_path else None,
-        "stepping_order": system.order,
+        "stepping_order": master.system.order,
         "metrics": metrics.summary(),
         "verdict": metrics.verdict(),
     }
@@ -112,10 +138,4 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
         summary["failure"] = {"instance": error.instance, "call": error.call,
                               "time": error.time, "status": error.status,
                               "fmu_message": error.fmu_message}
-    write_json_atomic(out_dir / "summary.json", summary)
-    if figures and info.status == "completed":
-        from orchestrator.plots import plot_results
-        plot_results(out_dir)
-    if error is not None:
-        raise error
-    return RunOutput(out_dir, info.status, summary, recorder)
+    return summary

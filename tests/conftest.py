@@ -11,6 +11,15 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _pythonfmu_exit_guard() -> None:
+    """Protect the test process from pythonfmu 0.7's at-exit use-after-free
+    (orchestrator/signals.py: reset_pythonfmu_at_exit)."""
+    from orchestrator.signals import reset_pythonfmu_at_exit
+
+    reset_pythonfmu_at_exit()
+
+
 @pytest.fixture(scope="session")
 def built_fmus(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """Build the three FMUs once into a temporary folder; map model identifier -> path."""

@@ -7,16 +7,16 @@ from pathlib import Path
 
 import pytest
 
-from fmus.readme import BEGIN, END, interface_block
+from fmus.readme import INTERFACES, document
 from orchestrator.cli import make_parser
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def test_readme_interface_tables_are_current():
-    text = (ROOT / "README.md").read_text()
-    block = text[text.index(BEGIN):text.index(END) + len(END)]
-    assert block == interface_block(), "run: python -m fmus.readme"
+def test_interface_tables_are_current():
+    """docs/interfaces.md is what the declarations generate, and the README links to it."""
+    assert INTERFACES.read_text() == document(), "run: python -m fmus.readme"
+    assert "docs/interfaces.md" in (ROOT / "README.md").read_text()
 
 
 def test_readme_commands_exist():

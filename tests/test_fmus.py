@@ -212,8 +212,10 @@ def test_host_survives_many_failing_instances(built_fmus):
         with pytest.raises(FMICallException):
             s.fmu.doStep(0.0, 0.01)
         s.fmu.setReal([s.vr("u")], [float("inf")])
-        s.fmu.getReal([s.vr("tau_u")])
-        s.fmu.getReal([10_000])  # unknown value reference: logged, not raised
+        with pytest.raises(FMICallException):  # fmi2Error (the shim), the reason logged
+            s.fmu.getReal([s.vr("tau_u")])
+        with pytest.raises(FMICallException):  # unknown value reference: fmi2Error, logged
+            s.fmu.getReal([10_000])
         s.free()
         gc.collect()
     assert True  # reaching this line is the assertion: the process is alive
@@ -239,15 +241,17 @@ def test_nan_input_fails_the_step_with_a_named_message(built_fmus, ident, name):
         s.free()
 
 
-def test_fixed_parameter_change_after_init_is_ignored_with_warning(built_fmus):
+def test_fixed_parameter_change_after_init_is_refused_with_error(built_fmus):
     s = load_slave(built_fmus["AntsmcController"], "fixed")
     try:
         s.fmu.setupExperiment(startTime=0.0)
         s.fmu.enterInitializationMode()
         s.fmu.exitInitializationMode()
-        s.fmu.setReal([s.vr("k_delta")], [9.0])
+        with pytest.raises(FMICallException) as err:
+            s.fmu.setReal([s.vr("k_delta")], [9.0])
+        assert err.value.status == 3  # fmi2Error (the shim; pythonfmu alone: fmi2OK)
         assert s.fmu.getReal([s.vr("k_delta")]) == [1.5]
-        assert "k_delta is fixed" in s.last_error()
+        assert "k_delta is fixed after initialization" in s.last_error()
     finally:
         s.free()
 
