@@ -257,6 +257,8 @@ def variants(fmu_dir: Path, quick: bool) -> List[Dict[str, Any]]:
     for path in sorted(SCEN.glob("robust-*.toml")):
         if path.stem == "robust-reversal":
             continue
+        if load_scenario(path).instances["controller"].fmu != "AntsmcController":
+            continue  # the baselines' own scenarios (docs/baselines.md)
         peaks = Peaks()
         row = _run(path, fmu_dir, {"stop": 150.0} if quick else {}, {}, peaks,
                    verdict={"settle_within": 120.0})

@@ -40,7 +40,7 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 from lxml import etree
 
-from components import __version__, controller, plant, sensor
+from components import __version__, controller, pid, plant, sensor, smc
 from components.variables import UNITS, Variable
 
 log = logging.getLogger(__name__)
@@ -88,6 +88,11 @@ SPECS: Tuple[FmuSpec, ...] = (
     FmuSpec("AntsmcController", "antsmc_controller.py", controller.PARAMETERS,
             controller.INPUTS, controller.OUTPUTS,
             _all_depend(controller.OUTPUTS, controller.INPUTS), "ANTSMC controller (10)-(47)"),
+    # baselines with AntsmcController's interface (docs/baselines.md)
+    FmuSpec("PidController", "pid_controller.py", pid.PARAMETERS, pid.INPUTS, pid.OUTPUTS,
+            _all_depend(pid.OUTPUTS, pid.INPUTS), "baseline: LOS guidance + PID, (B1)-(B3)"),
+    FmuSpec("SmcController", "smc_controller.py", smc.PARAMETERS, smc.INPUTS, smc.OUTPUTS,
+            _all_depend(smc.OUTPUTS, smc.INPUTS), "baseline: LOS guidance + SMC, (B3)-(B5)"),
 )
 SPEC_BY_ID = {s.model_identifier: s for s in SPECS}
 

@@ -57,7 +57,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 SCHEMES = ("gs", "jacobi")
-BUILTIN_FMUS = ("AuvPlant", "TargetSensor", "AntsmcController")
+BUILTIN_FMUS = ("AuvPlant", "TargetSensor", "AntsmcController", "PidController", "SmcController")
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 
 

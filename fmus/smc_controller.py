@@ -1,0 +1,46 @@
+"""FMU adapter of the sliding-mode baseline: ``SmcController``.
+
+Thin; the math is in components.smc (and components.baselines, components.guidance,
+components.robust). The interface of ``AntsmcController``: the same inputs and the same
+tau_u, tau_q, tau_r outputs, so a scenario swaps the two by the ``fmu`` key (and the
+controller's parameter table). Sampled-data semantics as there: the outputs at a communication
+point come from the inputs set at that point (direct feed-through), and ``doStep`` moves the
+filters and integrals to the next point with the inputs held.
+"""
+
+from __future__ import annotations
+
+from typing import Any, List, Optional, Tuple
+
+from pythonfmu.default_experiment import DefaultExperiment
+
+from components import __version__, smc
+from fmus.slave_base import ComponentSlave
+
+
+class SmcController(ComponentSlave):
+    """Baseline: LOS virtual laws (10)-(14), the robust envelope, sliding-mode velocity loops."""
+
+    author = "ANTSMC-AUV reference implementation"
+    version = __version__
+    license = "MIT"
+    description = ("Baseline for the ANTSMC controller of Cao et al. 2020 (IJARS, DOI "
+                   "10.1177/1729881420919941): LOS virtual laws (10), (12), (14), command "
+                   "envelope and rate-limited filters (R1), (R2), sliding-mode velocity loops "
+                   "(B4), (B5) with actuator limits (R3) and anti-windup (B3); docs/baselines.md")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=600.0, step_size=0.01)
+    PARAMETERS = smc.PARAMETERS
+    INPUTS = smc.INPUTS
+    OUTPUTS = smc.OUTPUTS
+    COMPONENT = smc.NAME
+    extra_check = staticmethod(smc.check_params)
+
+    def build(self, params: Any) -> Any:
+        return smc.SmcController(params)
+
+    def evaluate(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
+        return self._model.evaluate(self.inputs() if inputs is None else inputs)
+
+    def advance(self, t: float, h: float, inputs: List[float]) -> None:
+        self._outputs(inputs)  # the evaluation at the current inputs drives the update
+        self._model.advance(h)
