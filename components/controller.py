@@ -248,7 +248,8 @@ def check_params(p: Any) -> None:
     """Cross-parameter checks: exponents (24), centres (39), robust-mode bounds (R1), (R7).
 
     p_i, q_i odd with 1 < p_i/q_i < 2; nn_c_min_i <= nn_c_max_i; u_c_min < u_c_max;
-    lambda_min_i <= lambda_max_i and k_min_i <= k_max_i where the upper bound is set.
+    lambda_min_i <= lambda_max_i and k_min_i <= k_max_i where the upper bound is set;
+    nn_width_i not so small that 1 / nn_width_i^2 of (39) is not finite (below ~1e-154).
     """
     if not p.theta_margin < p.theta_max:
         raise ParameterError(f"{NAME}: parameter theta_margin = {p.theta_margin!r} must be below "
@@ -271,6 +272,11 @@ def check_params(p: Any) -> None:
                 raise ParameterError(
                     f"{NAME}: parameter {hi} = {getattr(p, hi)!r} is below {lo} = "
                     f"{getattr(p, lo)!r} (R7)")
+        width = getattr(p, f"nn_width_{i}")
+        if not (width * width > 0.0 and math.isfinite(1.0 / (width * width))):
+            raise ParameterError(
+                f"{NAME}: parameter nn_width_{i} = {width!r} is too small: 1 / nn_width_{i}^2 "
+                "of (39) is not finite (the Gaussian width must be above about 1e-154)")
         if getattr(p, f"nn_c_max_{i}") < getattr(p, f"nn_c_min_{i}"):
             raise ParameterError(
                 f"{NAME}: parameter nn_c_max_{i} = {getattr(p, f'nn_c_max_{i}')!r} is below "

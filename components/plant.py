@@ -482,6 +482,11 @@ class PlantModel:
                 y = y_b
         except SingularPitchError as exc:  # a stage value, possibly far off: not reported
             raise self._stage_error(t + j * dt, y, exc.theta) from exc
+        except ValueError as exc:  # math.sin/cos of an infinite stage angle: a blow-up
+            raise PlantDomainError(
+                f"{NAME}: the state blew up (overflow towards non-finite values) in the RK4 "
+                f"sub-step after t = {t + j * dt:.10g} s: a stage had a non-finite angle; "
+                f"theta at t = {t + j * dt:.10g} s was {_angle(y[THETA])}") from exc
         if self.p.T_act <= 0.0:
             y[TU], y[TQ], y[TR] = self.saturate(tau)
         for value in y:

@@ -81,8 +81,23 @@ def parse_waypoints(text: str) -> List[Vec3]:
     return points
 
 
+# Smallest positive sample period T_s of the TargetSensor (components.sensor): below it
+# (t - t0) / T_s overflows towards inf in sensor.sample_index for ordinary times.
+T_S_MIN = 1e-9
+
+
 def check_params(p: Any) -> None:
-    """Cross-parameter checks: parseable waypoints with a path of non-zero length."""
+    """Cross-parameter checks: parseable waypoints with a path of non-zero length.
+
+    Also the cross-check of the TargetSensor FMU (target + sensor parameters): there the
+    sample period must be ``T_s = 0`` or ``T_s >= T_S_MIN`` (1e-9 s).
+    """
+    T_s = getattr(p, "T_s", None)
+    if T_s is not None and 0.0 < T_s < T_S_MIN:
+        raise ParameterError(
+            f"{NAME}: parameter T_s = {T_s!r} must be 0 (a sample at every communication "
+            f"point) or at least {T_S_MIN:g} s: a shorter sample period makes the sample index "
+            "(t - t0) / T_s overflow")
     if int(p.trajectory) == WAYPOINTS:
         pts = parse_waypoints(p.waypoints)
         if sum(math.dist(a, b) for a, b in zip(pts, pts[1:])) <= 0.0:

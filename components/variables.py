@@ -218,8 +218,8 @@ def check_finite(names: Sequence[str], values: Sequence[float], where: str = "")
     try:
         if math.isfinite(math.fsum(values)):
             return  # fast path: a NaN or inf anywhere makes the exact sum non-finite
-    except OverflowError:
-        pass  # finite values whose sum overflows: look at each one
+    except (OverflowError, ValueError):
+        pass  # finite values whose sum overflows, or +inf and -inf together: look at each one
     for name, value in zip(names, values):
         if not math.isfinite(value):
             prefix = f"{where}: " if where else ""

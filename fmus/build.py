@@ -282,11 +282,12 @@ def model_guid(xml: bytes) -> str:
     return guid
 
 
-def compile_shim(vr: int, out: Path, guid: str) -> Optional[Path]:
+def compile_shim(vr: int, out: Path, guid: str, max_vr: int) -> Optional[Path]:
     """Compile fmus/status_shim.c for Linux; None (logged) if there is no C compiler.
 
     ``vr`` is the value reference of ``fmi_status``, ``guid`` the modelDescription's GUID,
-    which ``fmi2Instantiate`` compares with the host's (both baked in with ``-D``).
+    which ``fmi2Instantiate`` compares with the host's, ``max_vr`` its largest value
+    reference (beyond it the shim refuses a reference itself); all baked in with ``-D``.
     """
     import shutil as _shutil
     import subprocess
@@ -301,8 +302,8 @@ def compile_shim(vr: int, out: Path, guid: str) -> Optional[Path]:
     if not _GUID_RE.match(guid):
         raise BuildError(f"GUID {guid!r} is not a plain GUID")
     cmd = [cc, "-shared", "-fPIC", "-O2", "-Wall", "-fvisibility=hidden",
-           f"-DFMI_STATUS_VR={vr}", f'-DFMU_GUID="{guid}"', f"-I{FMUS_DIR}", "-o", str(out),
-           str(SHIM_SOURCE), "-ldl", "-lm"]
+           f"-DFMI_STATUS_VR={vr}", f"-DFMU_MAX_VR={int(max_vr)}u", f'-DFMU_GUID="{guid}"',
+           f"-I{FMUS_DIR}", "-o", str(out), str(SHIM_SOURCE), "-ldl", "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise BuildError(f"compiling the status shim failed: {' '.join(cmd)}\n{proc.stderr}")
@@ -316,7 +317,10 @@ def _rewrite_zip(path: Path, spec: FmuSpec) -> None:
         shim = None
         if linux_binary in src.namelist():
             xml = src.read("modelDescription.xml")
-            shim = compile_shim(status_vr(xml), path.with_suffix(".shim.so"), model_guid(xml))
+            max_vr = max(int(v.get("valueReference"))
+                         for v in etree.fromstring(xml).iter("ScalarVariable"))
+            shim = compile_shim(status_vr(xml), path.with_suffix(".shim.so"), model_guid(xml),
+                                max_vr)
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
             for item in src.infolist():
                 data = src.read(item.filename)

@@ -230,7 +230,7 @@ class ComponentSlave(Fmi2Slave):
         try:
             if math.isfinite(math.fsum(values)):  # NaN or inf anywhere: the sum is not finite
                 return values
-        except (OverflowError, TypeError):
+        except (OverflowError, TypeError, ValueError):  # ValueError: +inf and -inf together
             pass
         for name, value in zip(self._input_names, values):
             if isinstance(value, float) and not math.isfinite(value):
@@ -383,6 +383,27 @@ class ComponentSlave(Fmi2Slave):
                         "and cannot be set")
         return ""
 
+    def _fallback(self, vrs: List[int], kind: str, bad: Any) -> List[Any]:
+        """Values of a failed fmi2GetXXX (the error is logged): ``bad`` for a bad reference.
+
+        A valid reference (declared, of type ``kind``) keeps its value: the last valid
+        outputs for an output (never recomputed here), the current value of a parameter or an
+        input, the status for ``fmi_status``.
+        """
+        out: List[Any] = []
+        names = self._output_names
+        for vr in vrs:
+            decl = self._decl.get(vr) if isinstance(vr, int) else None
+            if decl is None or decl.type != kind:
+                out.append(bad)
+            elif decl.causality == "output":
+                out.append(self._cache[names.index(decl.name)])
+            elif decl.causality == "local":
+                out.append(3 if self._failure else 0)
+            else:
+                out.append(self._values[decl.name])
+        return out
+
     def get_real(self, vrs: List[int]) -> List[float]:
         try:
             key = tuple(vrs)
@@ -391,7 +412,7 @@ class ComponentSlave(Fmi2Slave):
                 index = self._real_out_index
                 if not all(vr in index for vr in key):  # not only Real outputs: generic path
                     out = self._guard("fmi2GetReal", super().get_real, vrs)
-                    return out if out is not None else [math.nan] * len(vrs)
+                    return out if out is not None else self._fallback(vrs, "Real", math.nan)
                 positions = self._get_plan[key] = [index[vr] for vr in key]
             values = self._outputs()
             return [values[i] for i in positions]
@@ -402,15 +423,15 @@ class ComponentSlave(Fmi2Slave):
 
     def get_integer(self, vrs: List[int]) -> List[int]:
         out = self._guard("fmi2GetInteger", super().get_integer, vrs)
-        return out if out is not None else [0] * len(vrs)
+        return out if out is not None else self._fallback(vrs, "Integer", 0)
 
     def get_boolean(self, vrs: List[int]) -> List[bool]:
         out = self._guard("fmi2GetBoolean", super().get_boolean, vrs)
-        return out if out is not None else [False] * len(vrs)
+        return out if out is not None else self._fallback(vrs, "Boolean", False)
 
     def get_string(self, vrs: List[int]) -> List[str]:
         out = self._guard("fmi2GetString", super().get_string, vrs)
-        return out if out is not None else [""] * len(vrs)
+        return out if out is not None else self._fallback(vrs, "String", "")
 
     def set_real(self, vrs: List[int], values: List[float]) -> None:
         try:

@@ -29,6 +29,9 @@
  *   - fmi2GetFMUstate and the other FMU-state functions: the FMU declares
  *     canGetAndSetFMUstate = false; pythonfmu would answer fmi2OK with a state that does not
  *     restore the model. The shim returns fmi2Error with a reason.
+ *   - Value references beyond the FMU's largest (FMU_MAX_VR, baked in at build time): named
+ *     by the shim (pythonfmu would name one >= 2**31 as a negative number) and never
+ *     forwarded; a getter still reads the valid references of the same call.
  *   - NULL instance, NULL arrays with n > 0, NULL out-pointers, a NULL or non-UTF-8 string in
  *     fmi2SetString: fmi2Error (logged when the instance is known) instead of a crash.
  * Built by fmus/build.py with the system C compiler.
@@ -46,6 +49,9 @@
 
 #ifndef FMI_STATUS_VR
 #error "FMI_STATUS_VR must be defined"
+#endif
+#ifndef FMU_MAX_VR
+#error "FMU_MAX_VR must be defined (the largest value reference of modelDescription.xml)"
 #endif
 #ifndef FMU_GUID
 #error "FMU_GUID must be defined (the guid of modelDescription.xml, as a string literal)"
@@ -490,7 +496,23 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolea
     return st == fmi2Discard ? fmi2Error : st;
 }
 
-#define GETSET(name, ctype)                                                              \
+/* The index of the first value reference beyond this FMU's largest (FMU_MAX_VR), or n if none.
+ * pythonfmu converts a value reference to a signed int: 4294967295 would be named as -1, so
+ * the shim names it itself (unsigned) and never forwards it. */
+static size_t first_unknown_vr(Instance* s, const char* fn, const fmi2ValueReference vr[],
+                               size_t n) {
+    for (size_t i = 0; i < n; i++)
+        if (vr[i] > (fmi2ValueReference)FMU_MAX_VR) {
+            shim_log(s, fmi2Error, "%s failed: unknown value reference %u (this FMU has 0 to %u)",
+                     fn, vr[i], (unsigned)FMU_MAX_VR);
+            return i;
+        }
+    return n;
+}
+
+/* A getter with an unknown value reference: fmi2Error; the valid references are read (their
+ * values as without the bad ones: outputs keep their values), the bad ones get `bad`. */
+#define GETTER(name, ctype, bad)                                                         \
     EXPORT fmi2Status name(fmi2Component c, const fmi2ValueReference vr[], size_t n,     \
                            ctype v[]) {                                                  \
         GET_INSTANCE(c);                                                                 \
@@ -498,16 +520,68 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolea
             NEED(vr, #name, "the value reference array");                                \
             NEED(v, #name, "the value array");                                           \
         }                                                                                \
-        return CHECKED(s, INNER(name)(s->inner, vr, n, v));                              \
+        size_t bad_ = 0;                                                                 \
+        for (size_t i = 0; i < n; i++) bad_ += vr[i] > (fmi2ValueReference)FMU_MAX_VR;   \
+        if (!bad_) return CHECKED(s, INNER(name)(s->inner, vr, n, v));                   \
+        fmi2ValueReference* good_vr = malloc(n * sizeof *good_vr);                       \
+        ctype* good_v = malloc(n * sizeof *good_v);                                      \
+        size_t m = 0;                                                                    \
+        if (!good_vr || !good_v) {                                                       \
+            free(good_vr);                                                               \
+            free(good_v);                                                                \
+            for (size_t i = 0; i < n; i++) v[i] = (bad);                                 \
+            return fmi2Error;                                                            \
+        }                                                                                \
+        for (size_t i = 0; i < n; i++)                                                   \
+            if (vr[i] <= (fmi2ValueReference)FMU_MAX_VR) good_vr[m++] = vr[i];           \
+        fmi2Status st = fmi2OK;                                                          \
+        if (m) st = CHECKED(s, INNER(name)(s->inner, good_vr, m, good_v));               \
+        for (size_t i = 0, j = 0; i < n; i++)                                            \
+            v[i] = vr[i] <= (fmi2ValueReference)FMU_MAX_VR ? good_v[j++] : (bad);        \
+        free(good_vr);                                                                   \
+        free(good_v);                                                                    \
+        first_unknown_vr(s, #name, vr, n);                                               \
+        return st > fmi2Error ? st : fmi2Error;                                          \
     }
 
-GETSET(fmi2GetReal, fmi2Real)
-GETSET(fmi2GetInteger, fmi2Integer)
-GETSET(fmi2GetBoolean, fmi2Boolean)
-GETSET(fmi2GetString, fmi2String)
-GETSET(fmi2SetReal, const fmi2Real)
-GETSET(fmi2SetInteger, const fmi2Integer)
-GETSET(fmi2SetBoolean, const fmi2Boolean)
+/* A setter with an unknown value reference: fmi2Error; the valid references are forwarded
+ * (pythonfmu names their own problems first), the unknown ones are dropped. */
+#define SETTER(name, ctype)                                                              \
+    EXPORT fmi2Status name(fmi2Component c, const fmi2ValueReference vr[], size_t n,     \
+                           const ctype v[]) {                                                  \
+        GET_INSTANCE(c);                                                                 \
+        if (n) {                                                                         \
+            NEED(vr, #name, "the value reference array");                                \
+            NEED(v, #name, "the value array");                                           \
+        }                                                                                \
+        size_t m = 0;                                                                    \
+        for (size_t i = 0; i < n; i++) m += vr[i] <= (fmi2ValueReference)FMU_MAX_VR;    \
+        if (m == n) return CHECKED(s, INNER(name)(s->inner, vr, n, v));                  \
+        fmi2ValueReference* good_vr = malloc(n * sizeof *good_vr);                       \
+        ctype* good_v  = malloc(n * sizeof *good_v);                                 \
+        fmi2Status st = fmi2OK;                                                          \
+        if (good_vr && good_v && m) {                                                    \
+            for (size_t i = 0, j = 0; i < n; i++)                                        \
+                if (vr[i] <= (fmi2ValueReference)FMU_MAX_VR) {                           \
+                    good_vr[j] = vr[i];                                                  \
+                    good_v[j++] = v[i];                                                  \
+                }                                                                        \
+            st = CHECKED(s, INNER(name)(s->inner, good_vr, m, good_v));                  \
+        }                                                                                \
+        free(good_vr);                                                                   \
+        free(good_v);                                                                    \
+        first_unknown_vr(s, #name, vr, n);                                               \
+        return st > fmi2Error ? st : fmi2Error;                                          \
+    }
+
+
+GETTER(fmi2GetReal, fmi2Real, NAN)
+GETTER(fmi2GetInteger, fmi2Integer, 0)
+GETTER(fmi2GetBoolean, fmi2Boolean, fmi2False)
+GETTER(fmi2GetString, fmi2String, "")
+SETTER(fmi2SetReal, fmi2Real)
+SETTER(fmi2SetInteger, fmi2Integer)
+SETTER(fmi2SetBoolean, fmi2Boolean)
 
 EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                 const fmi2String v[]) {
@@ -522,7 +596,25 @@ EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], 
                 return fmi2Error;
             }
     }
-    return CHECKED(s, INNER(fmi2SetString)(s->inner, vr, n, v));
+    size_t m = 0;
+    for (size_t i = 0; i < n; i++) m += vr[i] <= (fmi2ValueReference)FMU_MAX_VR;
+    if (m == n) return CHECKED(s, INNER(fmi2SetString)(s->inner, vr, n, v));
+    /* unknown value references: forward the valid ones (named first), drop the others */
+    fmi2ValueReference* good_vr = malloc(n * sizeof *good_vr);
+    fmi2String* good_v = malloc(n * sizeof *good_v);
+    fmi2Status st = fmi2OK;
+    if (good_vr && good_v && m) {
+        for (size_t i = 0, j = 0; i < n; i++)
+            if (vr[i] <= (fmi2ValueReference)FMU_MAX_VR) {
+                good_vr[j] = vr[i];
+                good_v[j++] = v[i];
+            }
+        st = CHECKED(s, INNER(fmi2SetString)(s->inner, good_vr, m, good_v));
+    }
+    free(good_vr);
+    free(good_v);
+    first_unknown_vr(s, "fmi2SetString", vr, n);
+    return st > fmi2Error ? st : fmi2Error;
 }
 
 /* ---- FMU state: declared unsupported (canGetAndSetFMUstate = false) ------------------------- */

@@ -169,14 +169,7 @@ DOC_FRAGMENT = {
 }
 # Bugs the tier found, tolerated by the property tests: (a fragment of the violation's text,
 # the xfail test that reproduces it). Remove an entry when its test passes (XPASS fails).
-KNOWN: List[Tuple[str, str]] = [
-    ("-inf + inf in fsum", "test_opposite_infinite_inputs_are_named_bug"),
-    ("ValueError: math domain error", "test_a_plant_state_that_blows_up_in_a_stage_bug"),
-    ("unknown value reference -", "test_a_value_reference_above_2_31_is_named_bug"),
-    ("float division by zero (instance", "test_a_tiny_rbf_width_is_named_bug"),
-    ("with fmi2Error in a request with a bad reference",
-     "test_a_mixed_get_real_keeps_the_outputs_bug"),
-]
+KNOWN: List[Tuple[str, str]] = []
 # Not in KNOWN but worked around: the child leaves with os._exit (fuzz_child.main), because
 # pythonfmu's binary corrupts the heap at process exit (test_exit_after_an_fmu_is_clean_bug).
 
@@ -938,9 +931,6 @@ def _texts(rec: dict) -> str:
     return "\n".join(m[3] for m in rec["msgs"])
 
 
-@pytest.mark.xfail(strict=True, reason="inputs +inf and -inf at once: math.fsum raises "
-                   "ValueError in ComponentSlave.inputs(), so the message says '-inf + inf in "
-                   "fsum' (with a traceback) instead of naming the input")
 def test_opposite_infinite_inputs_are_named_bug(built_fmus, ifaces, tmp_path):
     cases = [{"instances": [{"fmu": ident, "name": "x"}],
               "ops": INIT + [[0, "set", "Real", names, [INF, -INF]], outputs_op(0, ident),
@@ -959,10 +949,6 @@ def test_opposite_infinite_inputs_are_named_bug(built_fmus, ifaces, tmp_path):
             assert f"input {first} = inf is not finite" in _texts(recs[-2]), (ident, recs[-2])
 
 
-@pytest.mark.xfail(strict=True, reason="AuvPlant: an RK4 stage whose psi or theta is no longer "
-                   "finite raises ValueError('math domain error') from math.sin/cos in "
-                   "derivatives(); doStep fails with that text and a traceback instead of the "
-                   "documented 'the state became non-finite' PlantDomainError")
 def test_a_plant_state_that_blows_up_in_a_stage_bug(built_fmus, ifaces, tmp_path):
     cases = [{"instances": [{"fmu": "AuvPlant", "name": "p"}],
               "ops": [[0, "setup", 0.0], [0, "enter"]] + params + [[0, "exit"]] + inputs
@@ -978,9 +964,6 @@ def test_a_plant_state_that_blows_up_in_a_stage_bug(built_fmus, ifaces, tmp_path
         assert "non-finite" in _texts(step) or "blew up" in _texts(step), step
 
 
-@pytest.mark.xfail(strict=True, reason="a value reference >= 2**31 is named as a negative number "
-                   "('unknown value reference -1' for 4294967295): pythonfmu converts the "
-                   "unsigned fmi2ValueReference to a signed int")
 def test_a_value_reference_above_2_31_is_named_bug(built_fmus, ifaces, tmp_path):
     case = {"instances": [{"fmu": "AntsmcController", "name": "c"}],
             "ops": INIT + [[0, "get", "Real", [2 ** 32 - 1]], [0, "set", "Real", [2 ** 31], [1.0]],
@@ -991,10 +974,6 @@ def test_a_value_reference_above_2_31_is_named_bug(built_fmus, ifaces, tmp_path)
         assert f"unknown value reference {vr} (this FMU has 0 to " in _texts(rec), rec
 
 
-@pytest.mark.xfail(strict=True, reason="AntsmcController: nn_width_u = 1e-200 is inside its "
-                   "declared range (0, inf), but width*width underflows to 0 in RbfNetwork: "
-                   "fmi2ExitInitializationMode fails with 'float division by zero', naming no "
-                   "parameter")
 def test_a_tiny_rbf_width_is_named_bug(built_fmus, ifaces, tmp_path):
     cases = [{"instances": [{"fmu": "AntsmcController", "name": "c"}],
               "ops": [[0, "setup", 0.0], [0, "enter"], [0, "set", "Real", [name], [value]],
@@ -1007,9 +986,6 @@ def test_a_tiny_rbf_width_is_named_bug(built_fmus, ifaces, tmp_path):
         assert exit_["status"] == OK or f"parameter {name}" in _texts(exit_), exit_
 
 
-@pytest.mark.xfail(strict=True, reason="fmi2GetReal of a valid Real output together with an "
-                   "unknown value reference returns NaN for the output too; docs/fmu-status.md: "
-                   "the last valid outputs (never NaN), NaN only for the bad reference")
 def test_a_mixed_get_real_keeps_the_outputs_bug(built_fmus, ifaces, tmp_path):
     case = {"instances": [{"fmu": "AntsmcController", "name": "c"}],
             "ops": INIT + [[0, "get", "Real", ["tau_u", "u_c"]],
@@ -1020,10 +996,6 @@ def test_a_mixed_get_real_keeps_the_outputs_bug(built_fmus, ifaces, tmp_path):
     assert [mixed["value"][0], mixed["value"][2]] == good["value"], mixed
 
 
-@pytest.mark.xfail(strict=True, reason="TargetSensor: T_s = 5e-324 is inside its declared range "
-                   "[0, inf), but sample_index() floors (t - t0) / T_s = inf: every output read "
-                   "after a step fails with 'cannot convert float infinity to integer', naming "
-                   "no parameter, while fmi2DoStep returns fmi2OK")
 def test_a_tiny_sample_period_is_named_bug(built_fmus, ifaces, tmp_path):
     case = {"instances": [{"fmu": "TargetSensor", "name": "s"}],
             "ops": [[0, "setup", 0.0], [0, "enter"], [0, "set", "Real", ["T_s"], [5e-324]],
