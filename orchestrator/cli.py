@@ -4,7 +4,9 @@ Sub-commands: ``build [--out DIR]`` builds the three FMUs (default ``build/fmus/
 ``validate [DIR]`` prints the fmpy validation of each FMU and exits non-zero on any problem;
 ``run [SCENARIO]`` runs a scenario (default: the paper's case) and writes results, summary and
 figures; ``export [SCENARIO] --format ssp|osp`` writes it for libcosim and other tools;
-``plot DIR`` redraws the figures of a results folder.
+``plot DIR`` redraws the figures of a results folder; ``study STUDY.toml --out DIR`` runs a
+study's cases in parallel (local processes or Dask) into DIR/kpis.csv and DIR/report.md
+(docs/studies.md).
 
 Exit statuses (docs/verdicts.md): 0 success (for ``run``: completed and the verdict is
 ``tracked``, or there was nothing to judge); 1 the run failed (an FMU error, a full disk; also
@@ -219,6 +221,61 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_study(args: argparse.Namespace) -> int:
+    from orchestrator.recorder import prepare_output_dir, remove_created
+    from orchestrator.scenario import ScenarioError
+    from orchestrator.study.cases import check_cases, expand
+    from orchestrator.study.execute import DaskBackend, LocalBackend, SchedulerError
+    from orchestrator.study.run import run_study
+    from orchestrator.study.spec import load_study
+
+    if args.workers is not None and args.workers < 1:
+        print(f"error: --workers {args.workers}: must be at least 1", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        study = load_study(args.study)
+        cases = expand(study)  # every case's scenario loads, before the FMUs are built
+        out = Path(args.out) if args.out else Path("results") / study.name
+        if args.scheduler:
+            backend = DaskBackend(args.scheduler)
+            try:
+                backend.connect()
+            except SchedulerError as exc:
+                print(f"error: {exc}", file=sys.stderr)
+                return EXIT_BAD_INPUT
+        else:
+            backend = LocalBackend(args.workers)
+        try:
+            created = prepare_output_dir(out)
+            fmu_dir = Path(args.fmu_dir) if args.fmu_dir else out / "fmus"
+            if not args.no_build:
+                _ensure_fmus(fmu_dir)
+            try:
+                check_cases(study, cases, fmu_dir)  # FMUs, parameters, wiring: before any run
+            except ScenarioError:
+                remove_created(created)  # nothing ran: no empty study folder stays (its
+                raise                    # built FMUs do, for the next attempt)
+            run = run_study(study, cases, out, fmu_dir, backend, keep_results=args.keep_results,
+                            progress=not args.quiet)
+        finally:
+            backend.close()
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    counts = ", ".join(f"{k} {n}" for k, n in sorted(run.counts.items()))
+    print(f"study {study.name}: {run.total} case{'s' if run.total != 1 else ''}, {run.ran} "
+          f"run, {run.skipped} already in "
+          f"{out / 'kpis.csv'}" + (f"; {counts}" if counts else ""))
+    if run.interrupted:
+        done = run.skipped + run.ran
+        print(f"interrupted: {done} of {run.total} cases finished (in {out / 'kpis.csv'}); "
+              "rerun the same command to run the others", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(f"wrote {out / 'kpis.csv'}, {out / 'report.md'}, {out / 'figures'}/"
+          + (f", {out / 'cases'}/" if args.keep_results else ""))
+    return EXIT_OK
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from orchestrator.plots import plot_results
 
@@ -266,6 +323,20 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-build", action="store_true", help="do not (re)build stale FMUs")
     p.add_argument("--force", action="store_true", help="overwrite an existing target")
     p.set_defaults(func=_cmd_export)
+    p = sub.add_parser("study", help="run a study: many cases in parallel, kpis.csv and a "
+                                     "report (docs/studies.md)")
+    p.add_argument("study", help="study file (.toml)")
+    p.add_argument("--out", help="study folder (default results/<study name>)")
+    p.add_argument("--workers", type=int,
+                   help="local worker processes (default: the number of CPUs)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on this Dask scheduler (e.g. tcp://host:8786) instead")
+    p.add_argument("--keep-results", action="store_true",
+                   help="keep each case's results folder in DIR/cases/<id>/")
+    p.add_argument("--fmu-dir", help="folder of the built FMUs (default DIR/fmus)")
+    p.add_argument("--no-build", action="store_true", help="do not (re)build stale FMUs")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_study)
     p = sub.add_parser("plot", help="redraw the figures of a results folder")
     p.add_argument("dir", help="results folder (with results.csv)")
     p.set_defaults(func=_cmd_plot)

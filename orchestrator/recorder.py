@@ -485,7 +485,7 @@ class MetricsObserver(Observer):
     SIGNALS = ("target.delta_true", "target.alpha_true", "target.beta_true")
     CONTROLS = ("controller.tau_u", "controller.tau_q", "controller.tau_r")
     DEMANDS = ("controller.tau_u_demand", "controller.tau_q_demand", "controller.tau_r_demand")
-    LIMITS = ("tau_u_max", "tau_q_max", "tau_r_max")  # controller parameters [N, N m]
+    LIMITS = ("tau_u_max", "tau_q_max", "tau_r_max")  # controller (else plant) parameters
 
     def __init__(self, delta_0: float = 4.0, criteria: Optional[VerdictCriteria] = None,
                  after: float = 60.0, band: Optional[Sequence[float]] = None) -> None:
@@ -513,7 +513,9 @@ class MetricsObserver(Observer):
         present = set(columns)
         self.enabled = all(c in present for c in self.SIGNALS + self.CONTROLS)
         self.demands = tuple(c for c in self.DEMANDS if c in present)
-        self.limits = tuple(parameter_value(system, "controller", p) for p in self.LIMITS)
+        # the limits known to the controller, else the plant's (a controller without them)
+        self.limits = tuple(parameter_value(system, "controller", p)
+                            or parameter_value(system, "plant", p) for p in self.LIMITS)
         names = tuple(c.split(".", 1)[1][:-len("_demand")] for c in self.demands)
         self.kpis = TrackingAccumulator(self.band, self.after, self.limits,
                                         self.criteria.diverged_command, names)

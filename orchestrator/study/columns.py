@@ -1,0 +1,204 @@
+"""The columns of kpis.csv, declared once, and the file itself (written row by row).
+
+One row per case: ``case`` (the case id), the factor columns of the study
+(:meth:`Study.factor_columns`), ``status``, ``verdict``, ``verdict_time``, ``reason``, the KPI
+columns of :data:`KPIS` and ``wall_time``. Every KPI is taken from the run's streaming metrics
+(``summary["metrics"]``, :mod:`orchestrator.kpis`, computed at every communication point),
+never recomputed from recorded rows. Numbers are written with ``repr`` (exact); an absent
+value (no settling, no limit, a case that died) is an empty cell.
+
+:class:`KpiFile` appends each finished row at once (flushed to disk), so an interrupted study
+keeps its finished cases; :meth:`KpiFile.finish` rewrites the file sorted by case id, so the
+same study gives the same file whatever the order the cases finished in.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
+
+from orchestrator.kpis import CONTROL_NAMES
+
+__all__ = ["Column", "KPIS", "MAIN_KPIS", "RESULT_COLUMNS", "FINISHED", "KpiFile", "columns",
+           "fmt", "kpi_values", "read_rows", "result_row"]
+
+
+@dataclass(frozen=True)
+class Column:
+    """A KPI column: its name, where it is in ``summary["metrics"]``, unit and meaning."""
+
+    name: str
+    path: Tuple[str, ...]
+    unit: str
+    meaning: str
+    main: bool = False   # in report.md and the figures
+
+
+_ERRORS = (("delta", "delta_minus_delta0", "m", "|delta - delta_0|"),
+           ("alpha", "alpha", "rad", "|alpha|"), ("beta", "beta", "rad", "|beta|"))
+_INPUT_UNIT = {"tau_u": "N", "tau_q": "N.m", "tau_r": "N.m"}
+_ENERGY_UNIT = {"N": "N2.s", "N.m": "N2.m2.s"}
+
+
+def _kpis() -> Tuple[Column, ...]:
+    out = [Column("settling_time", ("settling_time",), "s",
+                  "time of the last entry into the band, held to the end (empty: not settled)",
+                  True)]
+    for short, key, unit, what in _ERRORS:
+        out.append(Column(f"max_after_settling_{short}", ("max_after_settling", key), unit,
+                          f"max {what} after the settling time", True))
+    for kind, unit_of, main, meaning in (("iae", "{}.s", True, "int |e| dt"),
+                                         ("ise", "{}2.s", False, "int e^2 dt"),
+                                         ("itae", "{}.s2", False, "int (t - t0) |e| dt")):
+        for short, key, unit, what in _ERRORS:
+            out.append(Column(f"{kind}_{short}", (kind, key), unit_of.format(unit),
+                              f"{meaning} of e = {what.strip('|')}", main))
+    for name in CONTROL_NAMES:
+        u = _INPUT_UNIT[name]
+        out += [
+            Column(f"max_abs_{name}", ("controls", name, "max_abs"), u, f"max |{name}|"),
+            Column(f"rms_{name}", ("controls", name, "rms"), u, f"RMS of {name}"),
+            Column(f"energy_{name}", ("controls", name, "energy"), _ENERGY_UNIT[u],
+                   f"control energy int {name}^2 dt", True),
+            Column(f"tv_{name}", ("controls", name, "total_variation"), u,
+                   f"total variation sum |{name}_k+1 - {name}_k| (chattering)", True),
+            Column(f"at_limit_{name}", ("controls", name, "fraction_at_limit"), "1",
+                   f"fraction of points with |{name}| >= 0.999 of its limit (empty: no "
+                   "limit)", True),
+        ]
+    out.append(Column("min_range", ("min_range",), "m", "minimum range to the target", True))
+    return tuple(out)
+
+
+#: Every KPI column of kpis.csv, in order.
+KPIS: Tuple[Column, ...] = _kpis()
+MAIN_KPIS: Tuple[Column, ...] = tuple(c for c in KPIS if c.main)
+RESULT_COLUMNS = ("status", "verdict", "verdict_time", "reason")
+TIMING_COLUMNS = ("wall_time",)
+#: Statuses of a case that is done (kept on a rerun); ``interrupted`` cases run again.
+FINISHED = ("completed", "failed")
+
+
+def columns(factor_columns: Sequence[str]) -> List[str]:
+    """The header of kpis.csv for a study with these factor columns."""
+    return (["case", *factor_columns, *RESULT_COLUMNS, *(c.name for c in KPIS),
+             *TIMING_COLUMNS])
+
+
+def kpi_values(metrics: Optional[Dict[str, Any]]) -> Dict[str, Any]:
+    """The KPI columns from a run's ``summary["metrics"]`` (None where absent)."""
+    out: Dict[str, Any] = {}
+    for col in KPIS:
+        node: Any = metrics or {}
+        for p in col.path:
+            node = node.get(p) if isinstance(node, dict) else None
+        out[col.name] = node
+    return out
+
+
+def result_row(case_id: str, factors: Dict[str, Any], result: Dict[str, Any]) -> Dict[str, Any]:
+    """The kpis.csv row of a case from its factors and the worker's result dict."""
+    verdict = result.get("verdict") or {}
+    reason = verdict.get("reason") or result.get("error") or ""
+    row: Dict[str, Any] = {"case": case_id, **factors, "status": result.get("status"),
+                           "verdict": verdict.get("verdict"),
+                           "verdict_time": verdict.get("time"), "reason": reason}
+    row.update(kpi_values(result.get("metrics")))
+    row["wall_time"] = result.get("wall_time")
+    return row
+
+
+def fmt(value: Any) -> str:
+    """A cell: ``repr`` of a float (exact), ``true``/``false``, empty for None."""
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else str(value)
+    return " ".join(str(value).split())  # one line
+
+
+def read_rows(path: Path) -> List[Dict[str, str]]:
+    """The rows of a kpis.csv (strings; complete rows only)."""
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            header = reader.fieldnames or []
+            return [r for r in reader
+                    if None not in r and all(r.get(h) is not None for h in header)]
+    except FileNotFoundError:
+        return []
+
+
+class KpiFile:
+    """kpis.csv of a study: earlier rows kept, new rows appended and flushed, sorted at the end.
+
+    Parameters
+    ----------
+    path : Path
+        The file (``DIR/kpis.csv``).
+    header : sequence of str
+        Its columns (:func:`columns`).
+    """
+
+    def __init__(self, path: Path, header: Sequence[str]) -> None:
+        self.path = Path(path)
+        self.header = list(header)
+        self.rows: Dict[str, Dict[str, str]] = {}
+        self._fh: Any = None
+        self._writer: Any = None
+
+    def earlier(self, factors_by_id: Dict[str, Dict[str, Any]]) -> Dict[str, Dict[str, str]]:
+        """Rows of finished cases (status in :data:`FINISHED`) already in the file.
+
+        Only cases of this study are kept; their factor columns are rewritten from
+        ``factors_by_id`` (a label may have changed, the case is the same simulation).
+        """
+        kept: Dict[str, Dict[str, str]] = {}
+        for r in read_rows(self.path):
+            cid = r.get("case", "")
+            if cid in factors_by_id and r.get("status") in FINISHED:
+                row = {h: r.get(h, "") for h in self.header}
+                row.update({k: fmt(v) for k, v in factors_by_id[cid].items()})
+                kept[cid] = row
+        return kept
+
+    def start(self, kept: Dict[str, Dict[str, str]]) -> None:
+        """Rewrite the file with the ``kept`` rows, then open it to append."""
+        self.rows = dict(kept)
+        self._rewrite()
+        self._fh = open(self.path, "a", newline="", encoding="utf-8")
+        self._writer = csv.writer(self._fh, lineterminator="\n")
+
+    def add(self, row: Dict[str, Any]) -> None:
+        """Append one row and flush it to disk."""
+        cells = {h: fmt(row.get(h)) for h in self.header}
+        self.rows[cells["case"]] = cells
+        self._writer.writerow([cells[h] for h in self.header])
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def finish(self) -> None:
+        """Close the file and rewrite it sorted by case id."""
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+        self._rewrite()
+
+    def _rewrite(self) -> None:
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with open(tmp, "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh, lineterminator="\n")
+            w.writerow(self.header)
+            for cid in sorted(self.rows):
+                w.writerow([self.rows[cid].get(h, "") for h in self.header])
+        os.replace(tmp, self.path)
+
+    def sorted_rows(self) -> Iterable[Dict[str, str]]:
+        """The rows so far, sorted by case id."""
+        return (self.rows[c] for c in sorted(self.rows))

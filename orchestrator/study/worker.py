@@ -1,0 +1,176 @@
+"""One case, run where a worker runs it: a pool process, an isolated process, a Dask task.
+
+:func:`run_case` takes a case's payload (plain data: the case id, the scenario's TOML data with
+the study's overrides and absolute FMU paths, the scenario file's path and text, the results
+folder or None) and returns a result dict (plain data): ``id``, ``status`` (completed, failed,
+interrupted), ``verdict`` (the run's verdict dict or None), ``error``, ``metrics`` (the run's
+``summary["metrics"]``, streamed at every step by :mod:`orchestrator.kpis`), ``wall_time``
+(the whole case in the worker [s]) and ``run_time`` (the master's loop alone [s]). A failed,
+diverged or singular run is a result like any other; it never raises.
+
+On Dask, :func:`run_case_in_subprocess` runs the case in a fresh ``python -m
+orchestrator.study.worker IN.json OUT.json`` process: Dask's worker processes are daemonic
+(they cannot start multiprocessing children) and run tasks in threads, while pythonfmu wants the
+FMUs' Python code in a process of its own; a crash of that process is a failed row, the Dask
+worker lives on. The FMU files arrive as bytes (scattered once to every worker) and are written
+once per worker machine into ``$TMPDIR/auv_cosim_study_fmus/<sha256>/``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Dict, Optional
+
+__all__ = ["died", "failed_result", "init_worker", "run_case", "run_case_in_subprocess"]
+
+
+def init_worker(log_file: Optional[str] = None) -> None:
+    """Initializer of a worker process: signals and where its log messages go.
+
+    The terminal sends SIGINT to every process of the foreground group; a worker ignores it
+    (so :func:`orchestrator.signals.deferred_interrupts` leaves it alone) and is stopped by
+    the main process with SIGTERM, which the run handles between two steps. Log messages
+    (warnings and the FMUs' errors, which the rows quote too) go to ``log_file`` (appended),
+    not to the terminal under the progress bar; without a file they are dropped.
+    """
+    import logging
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    root = logging.getLogger()
+    if log_file:
+        handler: logging.Handler = logging.FileHandler(log_file, encoding="utf-8")
+        handler.setFormatter(logging.Formatter(
+            "%(asctime)s pid %(process)d %(levelname)s %(name)s: %(message)s"))
+        root.setLevel(logging.WARNING)
+    else:
+        handler = logging.NullHandler()
+    root.addHandler(handler)
+
+
+def failed_result(case_id: str, error: str, wall_time: Optional[float] = None) -> Dict[str, Any]:
+    """The result of a case that produced no summary (its worker died, its task failed)."""
+    return {"id": case_id, "status": "failed", "verdict": None, "error": error, "metrics": {},
+            "wall_time": wall_time, "run_time": None}
+
+
+def died(exitcode: Optional[int]) -> str:
+    """The reason of a case whose process ended with ``exitcode`` without a result."""
+    if exitcode is None:
+        how = "no exit status"
+    elif exitcode < 0:
+        try:
+            how = f"killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            how = f"killed by signal {-exitcode}"
+    else:
+        how = f"exit status {exitcode}"
+    return f"the worker process died ({how}) while running the case"
+
+
+def _read_summary(out: Path) -> Optional[Dict[str, Any]]:
+    try:
+        return json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def run_case(payload: Dict[str, Any]) -> Dict[str, Any]:
+    """Run one case (see the module notes); results into ``payload["out"]`` or a temp folder."""
+    from orchestrator.master import MasterError
+    from orchestrator.run import run_scenario
+    from orchestrator.scenario import parse_scenario
+
+    t0 = time.perf_counter()
+    keep = payload.get("out")
+    out = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="auv_cosim_case_"))
+    result: Dict[str, Any] = {"id": payload["id"], "status": "failed", "verdict": None,
+                              "error": None, "metrics": {}, "run_time": None}
+    try:
+        scenario = parse_scenario(payload["data"], Path(payload["path"]), payload["text"])
+        out.mkdir(parents=True, exist_ok=True)
+        try:
+            summary: Optional[Dict[str, Any]] = run_scenario(
+                scenario, out, Path(payload.get("fmu_dir") or "."), progress=False,
+                figures=False).summary
+        except (MasterError, KeyboardInterrupt, OSError) as exc:
+            summary = _read_summary(out) or {
+                "status": "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed",
+                "error": str(exc) or type(exc).__name__}
+        result.update(status=summary.get("status", "failed"), verdict=summary.get("verdict"),
+                      error=summary.get("error"), metrics=summary.get("metrics") or {},
+                      run_time=summary.get("wall_time"))
+    except Exception as exc:  # noqa: BLE001 - a case that cannot run is a row with its reason
+        result["error"] = f"{type(exc).__name__}: {exc}"
+    finally:
+        if not keep:
+            shutil.rmtree(out, ignore_errors=True)
+    result["wall_time"] = time.perf_counter() - t0
+    return result
+
+
+# -- Dask -------------------------------------------------------------------------------------
+FMU_CACHE = "auv_cosim_study_fmus"
+
+
+def _materialize(fmus: Dict[str, Dict[str, str]], blobs: Dict[str, bytes]) -> Dict[str, Path]:
+    """Write each FMU once into this machine's cache; instance -> local path."""
+    root = Path(tempfile.gettempdir()) / FMU_CACHE
+    paths: Dict[str, Path] = {}
+    for instance, info in fmus.items():
+        path = root / info["sha"] / info["name"]
+        if not path.is_file():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            tmp.write_bytes(blobs[info["sha"]])
+            os.replace(tmp, path)
+        paths[instance] = path
+    return paths
+
+
+def run_case_in_subprocess(payload: Dict[str, Any], blobs: Dict[str, bytes]) -> Dict[str, Any]:
+    """A Dask task: the case in a fresh Python process, with the FMUs from ``blobs``."""
+    t0 = time.perf_counter()
+    payload = dict(payload, data=json.loads(json.dumps(payload["data"])))
+    for instance, path in _materialize(payload["fmus"], blobs).items():
+        payload["data"]["instances"][instance]["fmu"] = str(path)
+    root = str(Path(__file__).resolve().parents[2])
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH")
+                                                  else []))
+    with tempfile.TemporaryDirectory(prefix="auv_cosim_task_") as tmp:
+        src, dst = Path(tmp) / "case.json", Path(tmp) / "result.json"
+        src.write_text(json.dumps(payload))
+        proc = subprocess.run([sys.executable, "-m", "orchestrator.study.worker", str(src),
+                               str(dst)], env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True)
+        try:
+            result = json.loads(dst.read_text())
+        except (OSError, ValueError):
+            return failed_result(payload["id"], died(proc.returncode),
+                                 time.perf_counter() - t0)
+    result["wall_time"] = time.perf_counter() - t0  # with the process start: the task's cost
+    return result
+
+
+def main(argv: Optional[list] = None) -> int:
+    """``python -m orchestrator.study.worker CASE.json RESULT.json``: run one case."""
+    args = sys.argv[1:] if argv is None else argv
+    init_worker()
+    payload = json.loads(Path(args[0]).read_text())
+    result = run_case(payload)
+    tmp = Path(args[1] + ".tmp")
+    tmp.write_text(json.dumps(result))
+    os.replace(tmp, args[1])
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
