@@ -360,6 +360,25 @@ class _Channel:
         self.W_max = getattr(p, f"W_max_{i}")
 
 
+def _channel_law(ch: _Channel, x: float, x_nn: Sequence[float], use_nn: bool
+                 ) -> Tuple[float, float, float, float, Optional[List[float]], float, float]:
+    """One channel's error (21), surface (24), network (39)-(40) and law (41).
+
+    Returns ``(e, S, tanh(gamma S), rho, sigma, f_hat, tau_demand)`` for the measured
+    velocity ``x`` and the network inputs ``x_nn`` (``sigma`` is None without the network).
+    """
+    e = x - ch.x_cf                                             # (21)
+    s_term, rho, cancel = ntsm_terms(e, ch.mu, ch.ratio)
+    S = ch.integral + s_term                                    # (24)
+    th = math.tanh(ch.gamma * S)
+    if use_nn:
+        sigma = ch.net.activations(x_nn)                        # (39)
+        f_hat = ch.net.output(sigma)                            # (40)
+    else:
+        sigma, f_hat = None, 0.0
+    return e, S, th, rho, sigma, f_hat, -ch.M * cancel - ch.lam * th - ch.k * S + f_hat  # (41)
+
+
 class AntsmcController:
     """The ANTSMC target-tracking controller as a sampled-data system (pure, no FMI).
 
@@ -389,6 +408,22 @@ class AntsmcController:
         self._laws: Tuple[float, float, float, int] = (0.0, 0.0, 0.0, 0)
         self._laws_alpha_d = 0.0  # the bearing set-point the cached laws were computed for
 
+    def _virtual_laws(self, key: Tuple[float, ...], alpha_d: float
+                      ) -> Tuple[float, float, float, int]:
+        """(10), (12), (14) for the inputs ``key`` and the bearing set-point ``alpha_d`` (R9).
+
+        Cached: they depend on the inputs only, and the master reads the outputs more than
+        once per point.
+        """
+        if key != self._laws_key or alpha_d != self._laws_alpha_d:
+            p = self.p
+            delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
+            self._laws = virtual_laws(
+                delta, alpha - alpha_d, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
+                p.delta_0, p.k_delta, p.k_beta, p.k_alpha, p.d_min, p.delta_min)
+            self._laws_key, self._laws_alpha_d = key, alpha_d
+        return self._laws
+
     def evaluate(self, inputs: Sequence[float]) -> Tuple[Any, ...]:
         """Controller outputs at the current instant.
 
@@ -411,15 +446,9 @@ class AntsmcController:
         check_finite(INPUT_NAMES, inputs, NAME)
         if self.robust:
             return self._evaluate_robust(inputs)
-        p = self.p
         key = tuple(inputs)
         delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
-        if key != self._laws_key:  # (10)-(14) depend on the inputs only
-            self._laws = virtual_laws(
-                delta, alpha, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
-                p.delta_0, p.k_delta, p.k_beta, p.k_alpha, p.d_min, p.delta_min)
-            self._laws_key = key
-        u_c, q_c, r_c, guard = self._laws
+        u_c, q_c, r_c, guard = self._virtual_laws(key, 0.0)
         commands = (u_c, q_c, r_c)
         measured = (u, q, r)
         if not self.started:
@@ -433,16 +462,7 @@ class AntsmcController:
         per_channel: List[Any] = []
         pieces = []
         for ch, xc, xm, xdot, xin in zip(self.channels, commands, measured, cf_dot, nn_inputs):
-            e = xm - ch.x_cf                                        # (21)
-            s_term, rho, cancel = ntsm_terms(e, ch.mu, ch.ratio)
-            S = ch.integral + s_term                                # (24)
-            th = math.tanh(ch.gamma * S)
-            if use_nn:
-                sigma = ch.net.activations(xin)                     # (39)
-                f_hat = ch.net.output(sigma)                        # (40)
-            else:
-                sigma, f_hat = None, 0.0
-            tau = -ch.M * cancel - ch.lam * th - ch.k * S + f_hat    # (41)
+            e, S, th, rho, sigma, f_hat, tau = _channel_law(ch, xm, xin, use_nn)   # (21)-(41)
             taus.append(tau)
             per_channel += (xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat)
             pieces.append((xc, e, S, th, rho, sigma))
@@ -523,13 +543,7 @@ class AntsmcController:
         delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
         backing = self.tau_u_lp < -p.backing_tau                   # (R9)
         alpha_d = p.turn_bias if backing else 0.0
-        if key != self._laws_key or alpha_d != self._laws_alpha_d:
-            self._laws = virtual_laws(
-                delta, alpha - alpha_d, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
-                p.delta_0, p.k_delta, p.k_beta, p.k_alpha, p.d_min, p.delta_min)
-            self._laws_key = key
-            self._laws_alpha_d = alpha_d
-        u_c0, q_c0, r_c0, guard = self._laws
+        u_c0, q_c0, r_c0, guard = self._virtual_laws(key, alpha_d)
         flags = 256 if alpha_d else 0
         # (R1) command envelope, pitch envelope first
         q_c, active = rb.pitch_envelope(q_c0, theta, p.theta_max - p.theta_margin, p.k_theta)
@@ -561,16 +575,7 @@ class AntsmcController:
         pieces = []
         for j, (ch, xc, xm, xdot, xin) in enumerate(
                 zip(self.channels, commands, measured, cf_dot, nn_inputs)):
-            e = xm - ch.x_cf                                        # (21)
-            s_term, rho, cancel = ntsm_terms(e, ch.mu, ch.ratio)
-            S = ch.integral + s_term                                # (24)
-            th = math.tanh(ch.gamma * S)
-            if use_nn:
-                sigma = ch.net.activations(xin)                     # (39)
-                f_hat = ch.net.output(sigma)                        # (40)
-            else:
-                sigma, f_hat = None, 0.0
-            demand = -ch.M * cancel - ch.lam * th - ch.k * S + f_hat   # (41)
+            e, S, th, rho, sigma, f_hat, demand = _channel_law(ch, xm, xin, use_nn)  # (21)-(41)
             tau = rb.sat(demand, ch.tau_max)                        # (R3)
             if tau != demand:
                 flags |= 1 << j
