@@ -149,9 +149,9 @@ PARAMETERS = (
          "guard", low=0.0, high=1.0, low_open=True, high_open=True),
     real("delta_min", _P, 0.1, "m", "floor of the range in the denominators of (12), (14)",
          "guard", low=0.0, low_open=True),
-    # Robust mode (docs/equations.md, R1-R8); ignored in the paper mode
+    # Robust mode (docs/equations.md, R1-R9); ignored in the paper mode
     integer("mode", 0, "control law: 0 the paper's (10)-(47) as published (corrected); "
-            "1 the robust mode (R1)-(R8)", "(41), (R1)-(R8)", choices=MODES),
+            "1 the robust mode (R1)-(R9)", "(41), (R1)-(R9)", choices=MODES),
     boolean("anti_windup", True, "robust mode: conditional integration of the NTSM integral "
             "and of the adaptive laws while a command saturates (R4)"),
     real("sigma_leak", _P, 0.05, "1/s", "robust mode: leakage rate of lambda_hat and k_hat "
@@ -535,7 +535,7 @@ class AntsmcController:
         self.started = True
         self._last = None
 
-    # -- robust mode (R1)-(R8) ---------------------------------------------------------------
+    # -- robust mode (R1)-(R9) ---------------------------------------------------------------
     def _evaluate_robust(self, inputs: Sequence[float]) -> Tuple[Any, ...]:
         """:meth:`evaluate` of the robust mode: (10)-(41) with (R1)-(R3)."""
         p = self.p
@@ -589,7 +589,7 @@ class AntsmcController:
         return tuple(taus) + extras + (guard, flags)
 
     def _advance_robust(self, h: float) -> None:
-        """:meth:`advance` of the robust mode: (18)-(20), (24), (36), (47) with (R2), (R4)-(R8)."""
+        """:meth:`advance` of the robust mode: (18)-(20), (24), (36), (47) with (R2), (R4)-(R9)."""
         p = self.p
         adapt = bool(p.adaptation_enabled)
         use_nn = self.use_nn
