@@ -367,6 +367,40 @@ def _verdict(raw: Any, path: Optional[Path], text: str, at: Any,
     return VerdictCriteria(**values)
 
 
+def read_toml(path: Path, kind: str, error: type = ScenarioError) -> Tuple[Dict[str, Any], str]:
+    """The parsed content and the text of a UTF-8 TOML file (a scenario or a study).
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+    kind : str
+        What it is, for the messages ("scenario", "study").
+    error : type
+        The exception to raise (a :class:`ScenarioError` subclass).
+
+    Raises
+    ------
+    ScenarioError
+        (``error``) One line naming the file: unreadable, not UTF-8 (with line, byte and
+        offset), or not valid TOML.
+    """
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise error(f"{path}: cannot read the {kind} file: {exc.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise error(f"{path}:{line}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at "
+                    f"offset {exc.start}); a {kind} file must be UTF-8 TOML") from None
+    try:
+        return tomllib.loads(text), text
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML: {exc}") from None
+
+
 def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None) -> Scenario:
     """Read and check a scenario file.
 
@@ -383,20 +417,7 @@ def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None) -> 
         If the file is missing, not TOML, or inconsistent.
     """
     path = resolve_scenario_path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read the scenario file: {exc.strerror}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = raw.count(b"\n", 0, exc.start) + 1
-        raise ScenarioError(f"{path}:{line}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at "
-                            f"offset {exc.start}); a scenario file must be UTF-8 TOML") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    data, text = read_toml(path, "scenario")
     given = {k: v for k, v in (overrides or {}).items() if v is not None}
     if given:
         sim = data.setdefault("simulation", {})

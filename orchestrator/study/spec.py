@@ -43,7 +43,6 @@ import difflib
 import glob
 import math
 import os
-import sys
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple
 
@@ -53,6 +52,7 @@ from orchestrator.scenario import (
     SCENARIO_DIR,
     ScenarioError,
     _unknown,
+    read_toml,
     resolve_scenario_path,
 )
 from orchestrator.study.locate import Located
@@ -66,11 +66,6 @@ from orchestrator.study.model import (
     Study,
 )
 from orchestrator.verdict import VerdictCriteria
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 __all__ = ["StudyError", "check_key", "load_study", "parse_study", "DISTRIBUTIONS",
            "SEED_KEY"]
@@ -508,18 +503,5 @@ def load_study(path: Any) -> Study:
         If the file is missing, not UTF-8 TOML, or malformed.
     """
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise StudyError(f"{path}: cannot read the study file: {exc.strerror}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = raw.count(b"\n", 0, exc.start) + 1
-        raise StudyError(f"{path}:{line}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at "
-                         f"offset {exc.start}); a study file must be UTF-8 TOML") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"{path}: not valid TOML: {exc}") from None
+    data, text = read_toml(path, "study", StudyError)
     return parse_study(data, path, text)
