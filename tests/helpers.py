@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 from orchestrator.master import Master
@@ -23,3 +24,13 @@ def master_run(built_fmus: dict, scenario) -> MemoryRecorder:
     finally:
         free_system(system)
     return rec
+
+
+def signal_text(rc: int) -> str:
+    """How a child process ended, from its return code ("died with signal SIGSEGV", ...)."""
+    if rc < 0:
+        try:
+            return f"died with signal {signal.Signals(-rc).name}"
+        except ValueError:
+            return f"died with signal {-rc}"
+    return f"exited with code {rc}"

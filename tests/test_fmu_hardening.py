@@ -14,7 +14,6 @@ import json
 import math
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import sysconfig
@@ -25,6 +24,7 @@ from typing import Dict, List, Optional
 
 import pytest
 from fmpy import extract, read_model_description
+from helpers import signal_text
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parent.parent
@@ -34,15 +34,6 @@ NAME = "c%s%n%s%s"  # %n makes a printf that formats it write to memory
 needs_libpython = pytest.mark.skipif(
     not sysconfig.get_config_var("Py_ENABLE_SHARED"),
     reason="the C host needs a Python built with --enable-shared (libpython.so)")
-
-
-def _signal_text(rc: int) -> str:
-    if rc < 0:
-        try:
-            return f"died with signal {signal.Signals(-rc).name}"
-        except ValueError:
-            return f"died with signal {-rc}"
-    return f"exited with code {rc}"
 
 
 # -- the C host -------------------------------------------------------------------------------
@@ -114,7 +105,7 @@ def host(c_host: Path, u: Unpacked, calls: List[str], tmp_path: Path,
         capture_output=True, text=True, errors="surrogateescape", timeout=120)
     lines = proc.stdout.splitlines()
     assert proc.returncode == 0 and lines[-1:] == ["end"], (
-        f"the C host {_signal_text(proc.returncode)} after:\n{proc.stdout[-3000:]}\n"
+        f"the C host {signal_text(proc.returncode)} after:\n{proc.stdout[-3000:]}\n"
         f"stderr:\n{proc.stderr[-3000:]}")
     return HostRun(lines, proc.stderr)
 
@@ -172,7 +163,7 @@ def child(built_fmus, body: str, timeout: float = 120) -> Dict[str, dict]:
                           capture_output=True, text=True, timeout=timeout)
     records = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
     assert proc.returncode == 0, (
-        f"the fmpy child {_signal_text(proc.returncode)} after "
+        f"the fmpy child {signal_text(proc.returncode)} after "
         f"{[r['label'] for r in records]}:\n{proc.stderr[-3000:]}")
     return {r["label"]: r for r in records}
 

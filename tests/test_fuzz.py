@@ -64,7 +64,6 @@ import math
 import os
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -75,6 +74,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import pytest
 from fmpy import extract, read_model_description
+from helpers import signal_text
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
@@ -491,15 +491,6 @@ def _utf8(b: bytes) -> bool:
 
 
 # -- running a batch in child processes ---------------------------------------------------------
-def _signal_text(rc: int) -> str:
-    if rc < 0:
-        try:
-            return f"died with signal {signal.Signals(-rc).name}"
-        except ValueError:
-            return f"died with signal {-rc}"
-    return f"exited with code {rc}"
-
-
 def _chunks(cases: List[dict]) -> List[List[dict]]:
     n = max(1, min(2, os.cpu_count() or 1, len(cases)))  # two children: both cores
     return [cases[i::n] for i in range(n)]
@@ -538,7 +529,7 @@ def run_batch(built_fmus, cases: List[dict], tmp: Path) -> List[List[dict]]:
         calls = [r for r in lines if "op" in r]
         if hung or rc != 0 or not lines or "end" not in lines[-1]:
             i = started[-1] if started else None
-            what = f"hung (more than {BATCH_TIMEOUT:.0f} s)" if hung else _signal_text(rc)
+            what = f"hung (more than {BATCH_TIMEOUT:.0f} s)" if hung else signal_text(rc)
             last = calls[-1] if calls else None
             pytest.fail(f"the fuzz child {what} in case {i} of {chunk_file}, call {last} (-1: "
                         "instantiate, -2: free); the case:\n"
