@@ -10,9 +10,10 @@ glibc's "corrupted double-linked list", SIGSEGV -11, another status) is counted 
 its last stderr line is shown.
 
 The cause this checks for is pythonfmu 0.7's use-after-free at process exit (see
-``orchestrator/signals.py``, "Exit"); ``time_master`` registers the fix
-(:func:`orchestrator.signals.reset_pythonfmu_at_exit`), ``--without-fix`` unregisters it in the
-child, to compare. The corruption only sometimes makes glibc abort, so ``--valgrind N`` also
+``fmus/python_host.py``, "Exit"); ``time_master`` registers the fix
+(:func:`orchestrator.signals.reset_pythonfmu_at_exit`; the FMUs would register it too, once per
+process), ``--without-fix`` unregisters it in the child, to compare. The corruption only
+sometimes makes glibc abort, so ``--valgrind N`` also
 runs N children under valgrind (memcheck, ``PYTHONMALLOC=malloc``) and counts those whose
 report has an invalid access in ``finalizePythonInterpreter``: every process shows it without
 the fix.

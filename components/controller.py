@@ -99,8 +99,8 @@ def _channel_parameters(i: str) -> Tuple[Variable, ...]:
         real(f"nn_c_min_{i}", _P, -2.0, "1", f"lowest centre of the {i}-network", "(39), chosen"),
         real(f"nn_c_max_{i}", _P, 2.0, "1", f"highest centre of the {i}-network",
              "(39), chosen"),
-        real(f"nn_width_{i}", _P, 2.0, "1", f"Gaussian width b of the {i}-network", "(39), chosen",
-             **pos),
+        real(f"nn_width_{i}", _P, 2.0, "1", f"Gaussian width b of the {i}-network (above about "
+             "1e-154, so that 1/b^2 is finite)", "(39), chosen", **pos),
         real(f"nn_W0_{i}", _P, 0.0, _UNIT_TAU[i], f"initial weights of the {i}-network",
              "(47), chosen"),
     )

@@ -94,8 +94,8 @@ SENSOR_PARAMETERS = (
     real("bias_delta", _P, 0.0, "m", "constant range bias", "chosen"),
     real("bias_alpha", _P, 0.0, "rad", "constant bias on alpha", "chosen"),
     real("bias_beta", _P, 0.0, "rad", "constant bias on beta", "chosen"),
-    real("T_s", _P, 0.0, "s", "sample period (0: a new sample at every communication point); "
-         "outputs are held between samples", "chosen", low=0.0),
+    real("T_s", _P, 0.0, "s", "sample period (0: a new sample at every communication point, "
+         "else at least 1e-9 s); outputs are held between samples", "chosen", low=0.0),
     real("p_dropout", _P, 0.0, "1", "probability that a sample is lost (the last one is held)",
          "chosen", low=0.0, high=1.0, high_open=True),
     integer("seed", 1, "seed of the noise and dropout generator", "chosen", low=0),

@@ -6,6 +6,10 @@ outputs are the state at the current communication point (no direct feed-through
 
 from __future__ import annotations
 
+# first: in the FMU this imports the bundle's package, whose guards (Ctrl-C, exit) must be in
+# place before anything else runs (fmus/python_host.py)
+from fmus.python_host import GUARDED  # noqa: F401  # isort: skip
+
 from typing import Any, List, Optional, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment

@@ -2,12 +2,12 @@
 
 Steps for each FMU (:func:`build_fmu`):
 
-1. Stage the FMU script and a copy of ``components/`` plus ``fmus/slave_base.py`` under a
-   versioned package name ``antsmc_<fmu>_<digest>`` (digest of the bundled sources), rewriting
-   the two absolute imports of the script and the base (``from components...``,
-   ``from fmus.slave_base ...``) to that name. pythonfmu runs every FMU of a process in one
-   interpreter, so a plain ``components`` package would clash with another FMU's (or the
-   host's) module of the same name; a versioned name cannot.
+1. Stage the FMU script and a copy of ``components/`` plus ``fmus/slave_base.py`` and
+   ``fmus/python_host.py`` under a versioned package name ``antsmc_<fmu>_<digest>`` (digest
+   of the bundled sources), rewriting their absolute imports (``from components...``,
+   ``from fmus.slave_base ...``, ``from fmus.python_host ...``) to that name. pythonfmu runs
+   every FMU of a process in one interpreter, so a plain ``components`` package would
+   clash with another FMU's (or the host's) module of the same name; a versioned name cannot.
 2. ``pythonfmu.FmuBuilder.build_FMU`` with a documentation folder (equations and the
    interface table, generated from the same declarations).
 3. Post-process ``modelDescription.xml`` (pythonfmu has no unit argument and writes no initial
@@ -119,25 +119,43 @@ def bundle_name(spec: FmuSpec, digest: Optional[str] = None) -> str:
     return f"antsmc_{spec.model_identifier.lower()}_{digest or source_digest()}"
 
 
-_IMPORT_RE = re.compile(r"^(\s*)from (components|fmus\.slave_base)\b", re.MULTILINE)
+_IMPORT_RE = re.compile(r"^(\s*)from (components|fmus\.slave_base|fmus\.python_host)\b",
+                        re.MULTILINE)
 
 
 def rewrite_imports(text: str, package: str) -> str:
-    """Point ``from components...`` and ``from fmus.slave_base ...`` at ``package``."""
+    """Point ``from components...`` and ``from fmus.<bundled module> ...`` at ``package``."""
     def repl(m: re.Match[str]) -> str:
         target = m.group(2).replace("fmus.", "")
         return f"{m.group(1)}from {package}.{target}"
     return _IMPORT_RE.sub(repl, text)
 
 
+BUNDLED_FMUS_MODULES = ("slave_base.py", "python_host.py")  # of fmus/, beside components/
+# The bundle's package: imported first by the FMU script (its first import is
+# ``from fmus.python_host ...``), so the guards of fmus/python_host.py are in place before the
+# rest of the FMU's code is imported; the resources folder (this file's grandparent) holds
+# every file of FMU code.
+BUNDLE_INIT = '''"""Bundled sources of the ANTSMC-AUV FMUs, version {version}."""
+
+import os as _os
+
+from .python_host import guard_exit as _guard_exit, guard_interrupts as _guard_interrupts
+
+_guard_exit()
+_guard_interrupts(_os.path.dirname(_os.path.dirname(_os.path.abspath(__file__))))
+'''
+
+
+
 def _stage(spec: FmuSpec, stage: Path, package: str) -> Path:
     pkg = stage / package
     shutil.copytree(COMPONENTS_DIR, pkg / "components",
                     ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-    (pkg / "__init__.py").write_text(
-        f'"""Bundled sources of the ANTSMC-AUV FMUs, version {__version__}."""\n')
-    base = (FMUS_DIR / "slave_base.py").read_text()
-    (pkg / "slave_base.py").write_text(rewrite_imports(base, package))
+    (pkg / "__init__.py").write_text(BUNDLE_INIT.format(version=__version__))
+    for module in BUNDLED_FMUS_MODULES:
+        text = (FMUS_DIR / module).read_text()
+        (pkg / module).write_text(rewrite_imports(text, package))
     script_text = rewrite_imports((FMUS_DIR / spec.script).read_text(), package)
     if f"from {package}." not in script_text:
         raise BuildError(f"{spec.model_identifier}: script {spec.script} imports nothing from "

@@ -10,6 +10,10 @@ filters and integrals to the next point with the inputs held.
 
 from __future__ import annotations
 
+# first: in the FMU this imports the bundle's package, whose guards (Ctrl-C, exit) must be in
+# place before anything else runs (fmus/python_host.py)
+from fmus.python_host import GUARDED  # noqa: F401  # isort: skip
+
 from typing import Any, List, Optional, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment

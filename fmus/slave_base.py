@@ -30,13 +30,14 @@ Semantics (FMI 2.0 co-simulation):
   fixed parameter set after initialization, is logged (and the value left unchanged).
 * pythonfmu passes each message as the printf format of the host's logger: :meth:`log`
   doubles every ``%`` (the shim renders the text verbatim for the host).
-* Not even a ``KeyboardInterrupt`` (Ctrl-C in a Python host: Python's SIGINT handler raises it
-  wherever the main thread is, usually inside an FMU): the callback logs it as an error (the
-  call fails: fmi2Error with the shim, ``doStep`` returns ``False``) and raises a new
-  ``KeyboardInterrupt`` in the host's own Python frame once the FMI call has returned there
-  (:func:`_reraise_in_host`). Left open (docs/fmu-status.md, "Ctrl-C"): an interrupt raised
-  at the first instruction of a callback, before its ``try``, or while pythonfmu imports the
-  FMU's modules at the first instantiation, is still pythonfmu's fmi2Fatal.
+* Not even a ``KeyboardInterrupt`` (Ctrl-C in a Python host). In an FMU, the process's SIGINT
+  handler (if it is Python's default) is replaced, before the FMU's code is imported, by one
+  that never raises inside FMU code: it raises in the host's frame after the FMI call
+  (``fmus/python_host.py``, installed by the bundle's ``__init__``, fmus/build.py). Where an
+  interrupt still reaches a callback (a profiler is installed, or the host's own handler
+  raises), the callback logs it as an error (the call fails: fmi2Error with the shim, ``doStep``
+  returns ``False``) and raises a new ``KeyboardInterrupt`` in the host's frame once the call
+  has returned (:func:`fmus.python_host.raise_in_host`).
 
 This module is bundled into each FMU (with ``components``, under a versioned package name).
 """
@@ -61,6 +62,7 @@ from components.variables import (
     check_outputs,
     validate_params,
 )
+from fmus.python_host import raise_in_host
 
 _CLASSES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 STATUS_VARIABLE = "fmi_status"
@@ -80,29 +82,6 @@ def _str(value: Any) -> str:
 
 
 _CAST_SET = dict(_CAST, String=_str)
-
-
-def _reraise_in_host(host: Any) -> bool:
-    """Raise ``KeyboardInterrupt`` in ``host`` once the current FMI call has returned there.
-
-    ``host`` is the Python frame that called the FMU (the callback frame's ``f_back``). A
-    profile function (``sys.setprofile``, this thread only) waits for the next event of that
-    frame itself, which comes after the FMI call: its next call of a builtin or its return
-    (events of FMU frames and of the host's logger callbacks are other frames), removes itself
-    and raises there, so the interrupt surfaces in the host's code, at the FMI call. False
-    (nothing done) for a host without a Python frame (a C host) or with a profiler installed
-    (it is not replaced); the host then sees only the failed call.
-    """
-    if host is None or sys.getprofile() is not None:
-        return False
-
-    def hook(frame: Any, event: str, arg: Any) -> None:
-        if frame is host:
-            sys.setprofile(None)
-            raise KeyboardInterrupt
-
-    sys.setprofile(hook)
-    return True
 
 
 class ComponentSlave(Fmi2Slave):
@@ -344,9 +323,9 @@ class ComponentSlave(Fmi2Slave):
         """A ``BaseException`` reached callback ``frame``: log it (the call fails), pass it on.
 
         A ``KeyboardInterrupt`` is raised again in the host's frame after the call returns
-        (:func:`_reraise_in_host`); other kinds (``SystemExit``) are only logged.
+        (:func:`fmus.python_host.raise_in_host`); other kinds (``SystemExit``) are only logged.
         """
-        passed = isinstance(exc, KeyboardInterrupt) and _reraise_in_host(frame.f_back)
+        passed = isinstance(exc, KeyboardInterrupt) and raise_in_host(frame.f_back)
         self.log(f"{self.COMPONENT} (instance {self.instance_name}): {what} interrupted by "
                  f"{type(exc).__name__}; the call fails"
                  + ("; the interrupt is raised again in the host's code" if passed else ""),

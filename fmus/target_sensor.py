@@ -6,6 +6,10 @@ feed-through from the AUV pose inputs (3)-(4), (7) at the current communication 
 
 from __future__ import annotations
 
+# first: in the FMU this imports the bundle's package, whose guards (Ctrl-C, exit) must be in
+# place before anything else runs (fmus/python_host.py)
+from fmus.python_host import GUARDED  # noqa: F401  # isort: skip
+
 from typing import Any, List, Optional, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment

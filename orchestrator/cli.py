@@ -182,6 +182,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return EXIT_INTERRUPTED
     except (OutputWriteError, OutputDirError) as exc:  # a full disk during or after the run
         print(f"error: the run failed: {_kept(exc, out)}", file=sys.stderr)
+        if getattr(exc, "summary_written", False):
+            print(_verdict_line(_read_summary(out)))
         return EXIT_FAILED
     _print_metrics(result.summary)
     print(_verdict_line(result.summary))
@@ -199,6 +201,8 @@ def _kept(exc: BaseException, out: Path) -> str:
 
     text = str(exc)
     if isinstance(exc, OutputWriteError) and exc.kept:  # the results file itself failed
+        if exc.summary_written:
+            return f"{text}; {SUMMARY} (status failed, with the verdict so far) is in {out}"
         return f"{text}; {SUMMARY} was not written"
     on_disk = [n for n in (RESULTS, PARTIAL, SUMMARY) if (out / n).exists()]
     return f"{text}; on disk in {out}: {', '.join(on_disk) or 'nothing'}"

@@ -67,12 +67,14 @@ class OutputWriteError(OSError):
     """Writing an output file failed (a full disk, ...); names the file and what was kept.
 
     ``str()`` is one line: ``cannot write <file>: <reason>[; <kept>]``; :attr:`kept` says
-    what is on disk (set by the writer when it knows).
+    what is on disk (set by the writer when it knows); :attr:`summary_written` whether the
+    run's ``summary.json`` could still be written after it (None: not attempted).
     """
 
     def __init__(self, path: Path, cause: OSError, kept: str = "") -> None:
         super().__init__(cause.errno, cause.strerror or str(cause), str(path))
         self.path, self.kept = Path(path), kept
+        self.summary_written: Optional[bool] = None
 
     def __str__(self) -> str:
         text = f"cannot write {self.path}: {self.strerror}"

@@ -12,7 +12,13 @@ from typing import Any, Dict, Optional, Sequence
 
 from components import __version__
 from orchestrator.master import Master, MasterError, Observer
-from orchestrator.recorder import CsvRecorder, MetricsObserver, ProgressObserver, write_json_atomic
+from orchestrator.recorder import (
+    CsvRecorder,
+    MetricsObserver,
+    OutputWriteError,
+    ProgressObserver,
+    write_json_atomic,
+)
 from orchestrator.scenario import Scenario
 from orchestrator.signals import deferred_interrupts, reset_pythonfmu_at_exit
 from orchestrator.system import free_system, load_system
@@ -80,6 +86,11 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
     ------
     MasterError
         After the partial results and the summary are on disk.
+    OutputWriteError
+        The results file could not be written (a full disk): the rows already written are kept
+        (``results.partial.csv``) and ``summary.json`` is still attempted, with status
+        ``failed`` and the reason (``summary_written`` on the exception says whether it
+        could be written). Also raised when only ``summary.json`` could not be written.
     KeyboardInterrupt
         (:class:`~orchestrator.signals.Interrupted` for a signal) likewise.
     """
@@ -99,13 +110,22 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
         t_wall = time.perf_counter()
         try:
             master.run()
-        except (MasterError, KeyboardInterrupt) as exc:
-            error = exc
+        except (MasterError, KeyboardInterrupt, OutputWriteError) as exc:
+            error = exc  # OutputWriteError: the results file could not be written (full disk)
         finally:
             free_system(system)
         wall = time.perf_counter() - t_wall
         summary = _summary(scenario, fmu_dir, master, recorder, metrics, wall, error)
-        write_json_atomic(out_dir / "summary.json", summary)
+        written = False
+        try:  # also after a full disk: the summary is small and says what happened
+            write_json_atomic(out_dir / "summary.json", summary)
+            written = True
+        except OutputWriteError as exc:
+            if error is None:
+                raise
+            log.error("%s", exc)  # the run's own error is the one raised
+        if isinstance(error, OutputWriteError):
+            error.summary_written = written
         if error is not None:
             raise error
     if figures and master.info.status == "completed":
@@ -138,4 +158,8 @@ def _summary(scenario: Scenario, fmu_dir: Path, master: Master, recorder: CsvRec
         summary["failure"] = {"instance": error.instance, "call": error.call,
                               "time": error.time, "status": error.status,
                               "fmu_message": error.fmu_message}
+    elif isinstance(error, OutputWriteError):
+        summary["failure"] = {"file": error.path.name, "reason": error.strerror,
+                              "time": info.steps * scenario.step + scenario.start,
+                              "kept": error.kept}
     return summary

@@ -25,32 +25,20 @@ there; a run in a worker thread keeps Python's behaviour, and a ``KeyboardInterr
 raised in a worker thread anyway), nor for a signal whose current handler is ignored
 (``SIG_IGN``, e.g. a background job) or was not installed from Python.
 
-Exit (:func:`reset_pythonfmu_at_exit`). pythonfmu 0.7's binary holds a C++ global
-``std::shared_ptr<PyState> pyState`` and an ELF destructor (``onLibraryUnload``) that assigns
-``pyState = nullptr``. At process exit the C++ static destructors run first (exit's
-``__cxa_atexit`` handlers) and free the shared pointer's control block; ``_dl_fini`` then runs
-the ELF destructor, which releases the dangling pointer again: a read and a decrement in freed
-heap memory (valgrind: "Invalid read of size 4 in finalizePythonInterpreter ... inside a block
-of size 128 free'd ... by __run_exit_handlers"). Usually harmless; depending on where malloc
-put the freed chunk, glibc aborts ("corrupted double-linked list", status -6). Every
-process that ever loaded a pythonfmu FMU is exposed, even after freeing every instance: the
-first copy of the library loaded stays mapped (it defines STB_GNU_UNIQUE symbols, so
-``dlclose`` cannot unload it). The fix: before the interpreter finalizes, call the library's
-exported ``finalizePythonInterpreter`` (the function the destructor calls) in every loaded copy,
-so ``pyState`` is empty and both destructors find nothing to free. Safe in a Python host
-(pythonfmu did not initialize the interpreter there: its PyState thread has already ended).
+Exit (:func:`reset_pythonfmu_at_exit`): pythonfmu 0.7's at-exit use-after-free, and its cure,
+are described in ``fmus/python_host.py`` (every FMU of this project applies the cure itself in
+a Python host; the orchestrator registers it too, before any FMU is loaded).
 """
 
 from __future__ import annotations
 
-import atexit
-import ctypes
 import os
 import signal
-import sys
 import threading
 from contextlib import contextmanager
-from typing import Any, Dict, Iterator, List, Optional, Sequence
+from typing import Any, Dict, Iterator, Optional, Sequence
+
+from fmus.python_host import guard_exit, reset_pythonfmu_state
 
 __all__ = ["Interrupted", "StopRequest", "deferred_interrupts", "NEVER",
            "reset_pythonfmu_at_exit", "reset_pythonfmu_state"]
@@ -142,79 +130,10 @@ def deferred_interrupts(signals: Sequence[int] = SIGNALS) -> Iterator[StopReques
 
 
 # -- exit ---------------------------------------------------------------------------------------
-class _DlPhdrInfo(ctypes.Structure):  # the leading fields of struct dl_phdr_info
-    _fields_ = [("dlpi_addr", ctypes.c_void_p), ("dlpi_name", ctypes.c_char_p)]
-
-
-class _DlInfo(ctypes.Structure):  # Dl_info of dladdr
-    _fields_ = [("dli_fname", ctypes.c_char_p), ("dli_fbase", ctypes.c_void_p),
-                ("dli_sname", ctypes.c_char_p), ("dli_saddr", ctypes.c_void_p)]
-
-
-_PHDR_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(_DlPhdrInfo), ctypes.c_size_t,
-                                  ctypes.c_void_p)
-
-
-def _loaded_objects() -> List[bytes]:
-    """Names of the shared objects loaded in this process, as the loader knows them."""
-    libc = ctypes.CDLL(None)
-    names: List[bytes] = []
-
-    def collect(info: Any, size: int, data: Any) -> int:
-        name = info.contents.dlpi_name
-        if name:
-            names.append(name)
-        return 0
-
-    libc.dl_iterate_phdr(_PHDR_CALLBACK(collect), None)
-    return names
-
-
-def reset_pythonfmu_state() -> int:
-    """Empty pythonfmu's ``pyState`` in every loaded copy of its binary (see the module notes).
-
-    Calls ``finalizePythonInterpreter`` of each loaded shared object that defines it (checked
-    with ``dladdr``: the symbol must belong to that very object). Linux only; never raises.
-
-    Returns
-    -------
-    int
-        How many copies were reset.
-    """
-    if not sys.platform.startswith("linux"):
-        return 0
-    count = 0
-    try:
-        libc = ctypes.CDLL(None)
-        libc.dladdr.argtypes = [ctypes.c_void_p, ctypes.POINTER(_DlInfo)]
-        for name in _loaded_objects():
-            if not name.endswith(b".so"):  # pythonfmu's binary, whatever the FMU named it
-                continue
-            try:
-                lib = ctypes.CDLL(name.decode(errors="surrogateescape"),
-                                  mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
-                func = lib.finalizePythonInterpreter
-            except (OSError, AttributeError):
-                continue
-            info = _DlInfo()
-            addr = ctypes.cast(func, ctypes.c_void_p).value
-            if libc.dladdr(addr, ctypes.byref(info)) and info.dli_fname == name:
-                func.restype = None
-                func()
-                count += 1
-    except Exception:  # noqa: BLE001 - at exit: never fail, the reset is a precaution
-        pass
-    return count
-
-
-_REGISTERED = []
-
-
 def reset_pythonfmu_at_exit() -> None:
     """Register :func:`reset_pythonfmu_state` to run when the interpreter exits (once).
 
-    Call it in any process that loads pythonfmu FMUs (it is cheap and idempotent).
+    Call it in any process that loads pythonfmu FMUs (it is cheap and idempotent; the FMUs of
+    this project call it too, :func:`fmus.python_host.guard_exit`).
     """
-    if not _REGISTERED:
-        atexit.register(reset_pythonfmu_state)
-        _REGISTERED.append(True)
+    guard_exit()

@@ -12,14 +12,14 @@ the values of a failed getter are still read), then every instance is freed. Ops
     ["get", type, vrs]  ["set", type, vrs, values]  ["realstatus", kind]  ["boolstatus", kind]
 
 ``type`` is Real, Integer, Boolean or String; a String value ``["bytes", hex]`` is passed as
-raw bytes (not UTF-8). Output: JSON lines, each flushed before the next call, so that what
-was started survives a crash of this process: ``{"start": i}`` before case ``i``,
-``{"op": j}`` before its op ``j`` (``-1``: instantiation, ``-2``: freeing), ``{"case": i,
-"calls": [...]}`` after it and ``{"end": n}`` at the end (then the process leaves with
-``os._exit(0)``, see ``main``). A call record is ``{"k", "op",
-"status" (int, "NULL" for a failed fmi2Instantiate, "skip" on a missing instance), "value",
-"msgs": [[instance, status, category, text], ...], "stray": [...]}``; ``stray`` holds the
-messages that other instances' loggers received during the call (there should be none).
+raw bytes (not UTF-8). Output: JSON lines, each flushed before the next call, so that what was
+started survives a crash of this process: ``{"start": i}`` before case ``i``, ``{"op": j}``
+before its op ``j`` (``-1``: instantiation, ``-2``: freeing), ``{"case": i, "calls": [...]}``
+after it and ``{"end": n}`` at the end (then the process exits normally, with status 0). A call
+record is ``{"k", "op", "status" (int, "NULL" for a failed fmi2Instantiate, "skip" on a missing
+instance), "value", "msgs": [[instance, status, category, text], ...], "stray": [...]}``;
+``stray`` holds the messages that other instances' loggers received during the call (there
+should be none).
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ from __future__ import annotations
 import ctypes
 import gc
 import json
-import os
 import sys
 import tempfile
 from typing import Any, Dict, List
@@ -203,10 +202,9 @@ def main() -> None:
         env0 += len(case["instances"])
     emit({"end": len(cases)})
     sys.stderr.flush()
-    # Leave without the exit handlers: pythonfmu's binary touches freed memory at process exit
-    # and now and then aborts the process then (test_fuzz.py, test_exit_after_an_fmu_is_clean_bug);
-    # what this process is for, the calls above, is done and reported.
-    os._exit(0)
+    # A normal exit: the FMUs registered the cure of pythonfmu's at-exit use-after-free
+    # (fmus/python_host.py; test_fuzz.py, test_exit_after_an_fmu_is_clean), so an abnormal exit
+    # status here is a failure of the batch.
 
 
 if __name__ == "__main__":

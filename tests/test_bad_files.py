@@ -9,6 +9,7 @@ project's ``auv_cosim_*``) leaves behind shows up, whatever other processes do i
 from __future__ import annotations
 
 import errno
+import json
 import os
 import random
 import re
@@ -300,7 +301,9 @@ def test_export_below_a_file(fmt, built_fmus, tmp_path, capsys):
 
 # -- a full disk during the run ---------------------------------------------------------------
 def full_disk_after(monkeypatch, name: str, ok_writes: int) -> None:
-    """Files called ``name`` accept ``ok_writes`` writes; the next writes half, then ENOSPC."""
+    """Files called ``name`` accept ``ok_writes`` writes; the next writes half, then ENOSPC.
+
+    Calls for several names chain (each wraps the opener in place)."""
     real = recorder_mod._open_text
 
     def opener(path):
@@ -346,7 +349,25 @@ def test_disk_full_during_the_run_keeps_the_flushed_rows(built_fmus, tmp_path, m
     assert _run_paper(built_fmus, out, 6.0) == 1                   # 61 rows at 0.1 s
     one_error_line(capsys, f"cannot write {out / 'results.csv.part'}: No space left on device",
                    f"the 20 rows up to t = 1.9 s are kept in {out / 'results.partial.csv'}",
-                   "summary.json was not written")
+                   f"summary.json (status failed, with the verdict so far) is in {out}")
+    assert sorted(p.name for p in out.iterdir()) == ["results.partial.csv", "summary.json"]
+    _assert_rows(out, 20, 1.9)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and "No space left on device" in summary["error"]
+    assert summary["failure"]["file"] == "results.csv.part"
+    assert "20 rows up to t = 1.9 s" in summary["failure"]["kept"]
+    assert summary["verdict"]["verdict"] and summary["results_file"] == "results.partial.csv"
+
+
+@pytest.mark.fmu
+def test_disk_full_for_results_and_summary(built_fmus, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(recorder_mod, "FLUSH_ROWS", 20)
+    full_disk_after(monkeypatch, "results.csv.part", ok_writes=2)
+    full_disk_after(monkeypatch, "summary.json.tmp", ok_writes=0)
+    out = tmp_path / "out"
+    assert _run_paper(built_fmus, out, 6.0) == 1
+    one_error_line(capsys, f"cannot write {out / 'results.csv.part'}: No space left on device",
+                   "the 20 rows up to t = 1.9 s are kept", "summary.json was not written")
     assert sorted(p.name for p in out.iterdir()) == ["results.partial.csv"]
     _assert_rows(out, 20, 1.9)
 

@@ -52,9 +52,10 @@ number of batches of each of the four property tests, e.g. ``FUZZ_EXAMPLES=60 py
 tests/test_fuzz.py`` (5760 cases, 96000 calls, ~6 min); ``FUZZ_SHRINK=1`` turns hypothesis'
 shrinking on (slow: one child process per shrink step).
 
-A bug the tier found is reproduced by an ``xfail(strict=True)`` test at the end of this module
-and tolerated by the property tests through :data:`KNOWN`, which names that test; remove both
-when the bug is fixed (the strict xfail then fails as XPASS).
+A bug the tier finds is to be reproduced by an ``xfail(strict=True)`` test at the end of this
+module and tolerated by the property tests through :data:`KNOWN`, which names that test; remove
+both when the bug is fixed (the strict xfail then fails as XPASS). None is open: the last one,
+pythonfmu's at-exit use-after-free, is cured (``test_exit_after_an_fmu_is_clean``).
 """
 
 from __future__ import annotations
@@ -170,8 +171,6 @@ DOC_FRAGMENT = {
 # Bugs the tier found, tolerated by the property tests: (a fragment of the violation's text,
 # the xfail test that reproduces it). Remove an entry when its test passes (XPASS fails).
 KNOWN: List[Tuple[str, str]] = []
-# Not in KNOWN but worked around: the child leaves with os._exit (fuzz_child.main), because
-# pythonfmu's binary corrupts the heap at process exit (test_exit_after_an_fmu_is_clean_bug).
 
 
 def known(text: str) -> Optional[str]:
@@ -1023,13 +1022,17 @@ print("freed", flush=True)
 
 
 @pytest.mark.skipif(not shutil.which("valgrind"), reason="needs valgrind")
-@pytest.mark.xfail(strict=True, reason="pythonfmu-export.so is never unloaded (its STB_GNU_UNIQUE "
-                   "symbols make it NODELETE, the shim's dlclose does nothing): at process exit "
-                   "its destructor finalizePythonInterpreter() assigns to the static pyState "
-                   "after that shared_ptr was destroyed, a use-after-free that corrupts the heap; "
-                   "hosts abort at exit now and then (SIGABRT, 'corrupted double-linked list')")
-def test_exit_after_an_fmu_is_clean_bug(built_fmus, tmp_path):
-    """Instantiate and free one FMU (ctypes, no fmpy), exit normally, under valgrind."""
+def test_exit_after_an_fmu_is_clean(built_fmus, tmp_path):
+    """Instantiate and free one FMU (ctypes, no fmpy, no project code), exit normally, under
+    valgrind: no invalid access in pythonfmu's ``finalizePythonInterpreter``.
+
+    pythonfmu-export.so is never unloaded (its STB_GNU_UNIQUE symbols make it NODELETE); at
+    process exit its destructor assigns to the static ``pyState`` after that shared_ptr was
+    destroyed, a use-after-free that corrupts the heap (hosts aborted now and then with
+    "corrupted double-linked list"). The FMU's own code now empties ``pyState`` first, from an
+    ``atexit`` hook it registers in a Python host (fmus/python_host.py); this probe is such a
+    host that registers nothing itself. Before that cure every such process had the record.
+    """
     folder = Path(extract(str(built_fmus["AuvPlant"]), unzipdir=str(tmp_path / "fmu")))
     (tmp_path / "probe.py").write_text(EXIT_PROBE, encoding="utf-8")
     env = dict(os.environ, PYTHONMALLOC="malloc")

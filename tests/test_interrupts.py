@@ -284,20 +284,23 @@ simulate_fmu(sys.argv[1], stop_time=1e5, step_size=0.01, output_interval=0.01,
 """
 
 
+PLAIN_FMPY_DELAYS = (0.0, 0.003, 0.01, 0.03, 0.07, 0.15, 0.3, 0.6, 0.9, 1.2)  # [s]
+
+
 @pytest.mark.fmu
 @pytest.mark.parametrize("model", ["AuvPlant", "AntsmcController"])
 def test_plain_fmpy_interrupted_does_not_crash(built_fmus, model):
-    """``fmpy.simulate_fmu`` (no deferral), SIGINT 0.2 ... 1 s into stepping, three trials.
+    """``fmpy.simulate_fmu`` (no deferral in the host), SIGINT 0 ... 1.2 s into stepping, ten
+    trials: every one ends as Python ends on Ctrl-C (killed by SIGINT: status -2, 130 in a
+    shell) with the KeyboardInterrupt raised in fmpy's code, never pythonfmu's fmi2Fatal.
 
-    The interrupt normally lands inside the FMU's Python code: the callback fails and the
-    KeyboardInterrupt surfaces in fmpy's frame, so the process ends as Python ends on an
-    uncaught KeyboardInterrupt (killed by SIGINT: status -2, 130 in a shell). In the
-    microseconds between fmpy's last bytecode and the first instruction of a callback (before
-    its ``try``) it still becomes pythonfmu's fmi2Fatal (docs/fmu-status.md): fmpy raises
-    FMICallException and exits with 1; nothing crashes, since fmpy never frees the instance.
+    The FMU replaced Python's default SIGINT handler when its code was imported by one that
+    never raises inside FMU code (fmus/python_host.py): an interrupt that lands in a callback
+    is raised in fmpy's frame once the call has returned. Before that handler, about one trial
+    in ten hit the first instruction of a callback and ended in fmi2Fatal (status 1).
     """
     outcomes = []
-    for delay in (0.2, 0.6, 1.0):
+    for delay in PLAIN_FMPY_DELAYS:
         proc = subprocess.Popen([sys.executable, "-c", FMPY_HOST, str(built_fmus[model])],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         assert proc.stdout.readline().strip() == "stepping"
@@ -309,11 +312,8 @@ def test_plain_fmpy_interrupted_does_not_crash(built_fmus, model):
             proc.kill()
             output, _ = proc.communicate()
             pytest.fail(f"the interrupt was lost: still running 30 s later\n{output[-2000:]}")
-        assert proc.returncode not in CRASH, output[-2000:]
-        assert proc.returncode in (-signal.SIGINT, 1), output[-2000:]
-        if proc.returncode == 1:
-            assert "FMICallException" in output and "(fatal)" in output, output[-2000:]
-        else:
-            assert "KeyboardInterrupt" in output and "Fatal" not in output, output[-2000:]
+        assert proc.returncode == -signal.SIGINT, (delay, output[-2000:])
+        assert "KeyboardInterrupt" in output and "Fatal" not in output, output[-2000:]
+        assert "interrupted by KeyboardInterrupt" not in output, output[-2000:]  # not in a call
         outcomes.append(proc.returncode)
     print(f"{model}: exit statuses {outcomes}")
