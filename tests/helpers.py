@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import signal
 from pathlib import Path
+from typing import Dict, List, Sequence
+
+import numpy as np
 
 from orchestrator.master import Master
 from orchestrator.recorder import MemoryRecorder
@@ -24,6 +27,61 @@ def master_run(built_fmus: dict, scenario) -> MemoryRecorder:
     finally:
         free_system(system)
     return rec
+
+
+class FmpyStartMaster(Master):
+    """Our Jacobi master started the way fmpy's ``simulate_ssp`` starts (the matching scheme).
+
+    Every FMU goes through initialization mode without an input being set or an output read
+    (no initial propagation), and every connected input is 0.0 during the first step, as in
+    ``fmpy.ssp.simulation.simulate_ssp`` (orchestrator/fmpy_ssp_run.py); the stepping is the
+    unchanged Jacobi step. The row recorded at t0 holds zeros (fmpy records no t0 row).
+    """
+
+    def initialize(self) -> None:
+        """setupExperiment, parameters, initialization mode; no propagation, inputs 0.0."""
+        sc = self.system.scenario
+        self.set_parameters()
+        for inst in self.order:
+            fmu = inst.slave.fmu
+            self._call(inst, "fmi2SetupExperiment",
+                       lambda fmu=fmu: fmu.setupExperiment(startTime=sc.start), sc.start)
+            self._call(inst, "fmi2EnterInitializationMode", fmu.enterInitializationMode,
+                       sc.start)
+            self._call(inst, "fmi2ExitInitializationMode", fmu.exitInitializationMode,
+                       sc.start)
+        for inst in self.order:
+            for port in inst.outputs.values():
+                for i in range(len(port.values)):
+                    port.values[i] = 0
+
+
+def fmpy_start_run(built_fmus: dict, scenario) -> MemoryRecorder:
+    """Run ``scenario`` (Jacobi) with :class:`FmpyStartMaster`; return the recorder."""
+    assert scenario.scheme == "jacobi"
+    system = load_system(scenario, fmu_dir(built_fmus))
+    rec = MemoryRecorder(every=scenario.record_every)
+    try:
+        FmpyStartMaster(system, [rec]).run()
+    finally:
+        free_system(system)
+    return rec
+
+
+def max_rel_diff(rec: MemoryRecorder, times: Dict[str, List[float]],
+                 columns: Dict[str, List[float]], cols: Sequence[str]) -> float:
+    """Max relative difference, ``|a - b| / max(1, |a|)``, between a recording and another
+    master's samples of ``cols`` (``times``/``columns`` by column), aligned on time."""
+    t_ours = np.array(rec.column("time"))
+    worst = 0.0
+    for c in cols:
+        t_other = np.array(times[c])
+        idx = np.searchsorted(t_ours, t_other - 1e-9)
+        assert np.allclose(t_ours[idx], t_other, atol=1e-9, rtol=0), c
+        ours = np.array(rec.column(c))[idx]
+        theirs = np.array(columns[c])
+        worst = max(worst, float(np.max(np.abs(ours - theirs) / np.maximum(1.0, np.abs(ours)))))
+    return worst
 
 
 def signal_text(rc: int) -> str:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.util import read_csv
-from helpers import fmu_dir, master_run
+from helpers import fmu_dir, master_run, max_rel_diff
 from lxml import etree
 
 from components import controller
@@ -85,16 +85,7 @@ libcosim = pytest.importorskip("libcosimpy.CosimExecution",
 
 def compare(rec, res, cols):
     """Max relative difference between our recording and libcosim's, aligned on time."""
-    t_ours = np.array(rec.column("time"))
-    worst = 0.0
-    for c in cols:
-        t_lc = np.array(res.times[c])
-        idx = np.searchsorted(t_ours, t_lc - 1e-9)
-        assert np.allclose(t_ours[idx], t_lc, atol=1e-9, rtol=0), c
-        ours = np.array(rec.column(c))[idx]
-        theirs = np.array(res.columns[c])
-        worst = max(worst, float(np.max(np.abs(ours - theirs) / np.maximum(1.0, np.abs(ours)))))
-    return worst
+    return max_rel_diff(rec, res.times, res.columns, cols)
 
 
 @pytest.mark.parametrize("fmt", ["ssp", "osp"])
