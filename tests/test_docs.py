@@ -47,7 +47,7 @@ def test_controller_fmu_recipes_run_as_written():
     if not (ROOT / ".venv" / "bin" / "auv-cosim").exists():
         pytest.fail("the recipes need the README's set-up: .venv with the project installed")
     blocks = _recipes(ROOT / "docs" / "controller-fmu.md")
-    assert len(blocks) == 3
+    assert len(blocks) == 4
     for block in blocks:
         proc = subprocess.run(["bash", "-euo", "pipefail", "-c", block], cwd=ROOT,
                               capture_output=True, text=True, timeout=600)
