@@ -62,7 +62,7 @@ import zipfile
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence
+from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Set
 
 
 class FmpySspError(RuntimeError):
@@ -224,7 +224,7 @@ def initial_propagation() -> Iterator[None]:
     import fmpy.ssp.simulation as sim
 
     original: Callable[..., None] = sim.do_step
-    done: set = set()
+    done: Set[int] = set()
 
     def do_step(component: Any, time: float, step_size: float) -> None:
         root = component.parent

@@ -50,15 +50,31 @@ def paper(built_fmus, tmp_path_factory):
     return SimpleNamespace(scenario=sc, rec=rec, path=path, cols=cols)
 
 
-def test_three_masters_agree_to_round_off(paper):
+@pytest.fixture(scope="module")
+def fmpy_run(paper):
+    """The SSP in fmpy's simulate_ssp with the workarounds (orchestrator/fmpy_ssp_run.py)."""
+    return run_fmpy_ssp(paper.path, STOP, STEP, paper.cols)
+
+
+@pytest.fixture(scope="module")
+def fmpy_zero_start(paper):
+    """The same, but with fmpy's own start (every input 0.0 during the first step)."""
+    return run_fmpy_ssp(paper.path, STOP, STEP, paper.cols, propagate=False)
+
+
+def test_fmpy_agrees_with_our_jacobi_master(paper, fmpy_run):
+    assert fmpy_run.steps == round(STOP / STEP)
+    assert fmpy_run.times[paper.cols[0]][0] == pytest.approx(STEP)
+    assert max_rel_diff(paper.rec, fmpy_run.times, fmpy_run.columns, paper.cols) < ROUND_OFF
+
+
+def test_three_masters_agree_to_round_off(paper, fmpy_run):
     """Ours (Jacobi), fmpy's simulate_ssp (with the workarounds) and libcosim, same SSP."""
     pytest.importorskip("libcosimpy.CosimExecution",
                         reason="libcosimpy has wheels for Linux x86_64, Python >= 3.10")
     from orchestrator.libcosim_run import run_libcosim
 
-    fm = run_fmpy_ssp(paper.path, STOP, STEP, paper.cols)
-    assert fm.steps == round(STOP / STEP)
-    assert fm.times[paper.cols[0]][0] == pytest.approx(STEP)
+    fm = fmpy_run
     lc = run_libcosim(paper.path, STOP, STEP, paper.cols)
     assert len(lc.times[paper.cols[0]]) >= round(STOP / STEP)
     assert max_rel_diff(paper.rec, fm.times, fm.columns, paper.cols) < ROUND_OFF
@@ -67,20 +83,21 @@ def test_three_masters_agree_to_round_off(paper):
     worst = 0.0
     for c in paper.cols:
         n = min(len(fm.times[c]), len(lc.times[c]) - 1)
+        assert n >= round(STOP / STEP) - 1
         assert np.allclose(lc.times[c][1:n + 1], fm.times[c][:n], rtol=0, atol=1e-9)
         a, b = np.array(fm.columns[c][:n]), np.array(lc.columns[c][1:n + 1])
         worst = max(worst, float(np.max(np.abs(a - b) / np.maximum(1.0, np.abs(a)))))
     assert worst < ROUND_OFF
 
 
-def test_fmpys_own_start_is_our_jacobi_on_zero_inputs(built_fmus, paper):
+def test_fmpys_own_start_is_our_jacobi_on_zero_inputs(built_fmus, paper, fmpy_zero_start):
     """simulate_ssp's start (no propagation, every input 0.0 in the first step), reproduced.
 
     fmpy run without the propagation workaround agrees to round-off with our Jacobi master
     started the same way (helpers.FmpyStartMaster), so its stepping is exactly our Jacobi
     step; against the propagated start it is a different trajectory.
     """
-    fm = run_fmpy_ssp(paper.path, STOP, STEP, paper.cols, propagate=False)
+    fm = fmpy_zero_start
     ours = fmpy_start_run(built_fmus, paper.scenario)
     assert max_rel_diff(ours, fm.times, fm.columns, paper.cols) < ROUND_OFF
     assert max_rel_diff(paper.rec, fm.times, fm.columns, paper.cols) > DIFFERENT
@@ -89,8 +106,8 @@ def test_fmpys_own_start_is_our_jacobi_on_zero_inputs(built_fmus, paper):
 @pytest.mark.xfail(strict=True, raises=AssertionError,
                    reason="fmpy 0.3.32 simulate_ssp sets every input to 0.0 for the first step "
                    "instead of its source's initial output (no initial propagation)")
-def test_fmpy_starts_from_the_initial_outputs(paper):
-    fm = run_fmpy_ssp(paper.path, STOP, STEP, paper.cols, propagate=False)
+def test_fmpy_starts_from_the_initial_outputs(paper, fmpy_zero_start):
+    fm = fmpy_zero_start
     assert max_rel_diff(paper.rec, fm.times, fm.columns, paper.cols) < ROUND_OFF
 
 
