@@ -199,3 +199,12 @@ def test_fmpy_takes_whole_steps_to_the_stop_time(paper):
     rows = simulate_ssp(str(paper.path), stop_time=0.1, step_size=STEP,
                         parameter_set=binding_parameter_set(paper.path))
     assert len(rows) == 10  # 11: one step past 0.1 s
+
+
+def test_run_fmpy_ssp_refuses_what_it_cannot_run(paper):
+    from orchestrator.fmpy_ssp_run import FmpySspError
+
+    with pytest.raises(FmpySspError, match="not a whole number of 0.01 s steps"):
+        run_fmpy_ssp(paper.path, 0.015, STEP)
+    with pytest.raises(FmpySspError, match="no connector plant.nope"):
+        run_fmpy_ssp(paper.path, 0.02, STEP, ["plant.xi", "plant.nope"])
