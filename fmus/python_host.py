@@ -15,12 +15,14 @@ is the main thread, the FMU replaces it by a handler that looks at the interrupt
 
 * no FMU frame on it (the main thread is in the host's code): the default handler's
   behaviour, ``KeyboardInterrupt`` raised there;
-* an FMU frame on it (code under a registered FMU resources folder: the adapters, the
-  bundled components, the FMU's copy of pythonfmu): nothing is raised inside the FMU; the
-  ``KeyboardInterrupt`` is raised in the host's frame that made the FMI call, once the call
-  has returned there (a one-shot ``sys.setprofile`` hook, :func:`raise_in_host`), and the call
-  itself completes normally. With a profiler installed (the hook cannot be placed), it is
-  raised at once as before: the adapters' ``try`` turns it into a failed call.
+* an FMU frame on it (code under a registered FMU resources folder: the adapters, the bundled
+  components, the FMU's copy of pythonfmu; also while the first ``fmi2Instantiate`` imports
+  them): nothing is raised inside the FMU; the ``KeyboardInterrupt`` is raised in the host's
+  frame that made the FMI call (the first frame below the FMU's that is not the import
+  machinery's), once the call has returned there (a one-shot ``sys.setprofile`` hook,
+  :func:`raise_in_host`), and the call itself completes normally. With a profiler installed (the
+  hook cannot be placed), it is raised at once as before: the adapters' ``try`` turns it into a
+  failed call.
 
 A host that installs its own SIGINT handler (before or after) keeps it: only Python's default
 is replaced, and a handler installed later replaces this one. Every FMU of the process shares
@@ -100,8 +102,14 @@ def _fmu_aware_sigint(signum: int, frame: Any) -> None:
         if f.f_code.co_filename.startswith(roots):
             outermost = f
         f = f.f_back
-    if outermost is not None and raise_in_host(outermost.f_back):
-        return  # raised when the FMI call has returned to the host
+    if outermost is not None:
+        host = outermost.f_back
+        # the first fmi2Instantiate imports the FMU's script: skip the import machinery's
+        # frames between it and the host (raised there, the interrupt would fail the import)
+        while host is not None and host.f_code.co_filename.startswith("<frozen importlib"):
+            host = host.f_back
+        if raise_in_host(host):
+            return  # raised when the FMI call has returned to the host
     raise KeyboardInterrupt
 
 

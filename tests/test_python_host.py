@@ -8,6 +8,7 @@ host, interrupted; valgrind at exit) is in tests/test_interrupts.py and tests/te
 from __future__ import annotations
 
 import atexit
+import importlib
 import signal
 import sys
 import threading
@@ -128,3 +129,22 @@ def test_guards_do_nothing_in_an_interpreter_pythonfmu_started(tmp_path, monkeyp
 
 def test_reset_pythonfmu_state_never_raises():
     assert python_host.reset_pythonfmu_state() >= 0
+
+
+def test_interrupt_while_fmu_code_is_imported_is_raised_after_the_import(tmp_path,
+                                                                         restore_sigint,
+                                                                         monkeypatch):
+    """The first fmi2Instantiate imports the FMU's script: the import machinery's frames lie
+    between it and the host; raised there the interrupt would fail the import (pythonfmu's
+    fmi2Fatal). It is raised in the importing frame, after the import completed."""
+    name = "fake_fmu_script_sigint"
+    (tmp_path / f"{name}.py").write_text(
+        "import signal\nsignal.raise_signal(signal.SIGINT)\nDONE = True\n", encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, name, raising=False)
+    python_host.guard_interrupts(str(tmp_path))
+    got = []
+    with pytest.raises(KeyboardInterrupt):
+        got.append(importlib.import_module(name))
+    assert got == [] and sys.modules[name].DONE is True
+    sys.modules.pop(name)
