@@ -34,7 +34,7 @@ import shutil
 import sys
 import tempfile
 import zipfile
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
@@ -95,6 +95,67 @@ SPECS: Tuple[FmuSpec, ...] = (
             _all_depend(smc.OUTPUTS, smc.INPUTS), "baseline: LOS guidance + SMC, (B3)-(B5)"),
 )
 SPEC_BY_ID = {s.model_identifier: s for s in SPECS}
+
+
+@dataclass(frozen=True)
+class PythonRuntime:
+    """The Python an FMU's status shim loads into a native host (baked in with ``-D``).
+
+    Attributes
+    ----------
+    version : str
+        ``major.minor`` of the interpreter the FMU's Python code runs under (``"3.11"``); the
+        shim accepts only a libpython of this version (``PY_BUILD_VERSION``).
+    libpython : str
+        Absolute path of that interpreter's shared library, ``""`` if it has none
+        (``PY_BUILD_LIBPYTHON``); tried after ``$AUV_FMU_LIBPYTHON`` and before the sonames.
+    home : str
+        Its installation prefix, ``sys.base_prefix`` (``PY_BUILD_HOME``): the PYTHONHOME the
+        shim sets when it runs that library and no home is given.
+    """
+
+    version: str
+    libpython: str
+    home: str
+
+
+def build_python_runtime() -> PythonRuntime:
+    """The :class:`PythonRuntime` of this interpreter (the one that builds the FMUs).
+
+    The library is ``LIBDIR/INSTSONAME`` (``libpython3.11.so.1.0``), else ``LIBDIR/LDLIBRARY``
+    (``libpython3.11.so``), whichever exists; ``""`` for a Python without a shared library
+    (``Py_ENABLE_SHARED`` = 0), whose FMUs then rely on the sonames or on the override.
+    """
+    import sysconfig
+
+    version = f"{sys.version_info.major}.{sys.version_info.minor}"
+    libdir = sysconfig.get_config_var("LIBDIR") or ""
+    libpython = ""
+    if sysconfig.get_config_var("Py_ENABLE_SHARED") and libdir:
+        for key in ("INSTSONAME", "LDLIBRARY"):
+            name = sysconfig.get_config_var(key) or ""
+            candidate = Path(libdir) / name
+            if name and ".so" in name and candidate.is_file():
+                libpython = str(candidate)
+                break
+    return PythonRuntime(version, libpython, sys.base_prefix)
+
+
+def c_string(text: str) -> str:
+    """Quote ``text`` as a C string literal (for a ``-D`` define).
+
+    Printable ASCII stays as it is; every other byte of the UTF-8 encoding, the quote, the
+    backslash and the question mark (which could start a trigraph) become three-digit octal
+    escapes.
+    """
+    out = []
+    for b in text.encode("utf-8", "surrogateescape"):
+        ch = chr(b)
+        out.append(ch if 32 <= b < 127 and ch not in '"\\?' else f"\\{b:03o}")
+    return '"' + "".join(out) + '"'
+
+
+_VERSION_RE = re.compile(r"^[0-9]+\.[0-9]+$")
 
 
 def source_digest() -> str:
@@ -168,7 +229,22 @@ def interface_markdown(spec: FmuSpec) -> str:
     return head + body
 
 
-def _documentation(spec: FmuSpec, folder: Path) -> None:
+def _runtime_text(runtime: PythonRuntime) -> str:
+    """What the FMU needs from its host's machine (the documentation's sentence)."""
+    lib = runtime.libpython or f"libpython{runtime.version}.so (none was found at build time)"
+    return (f"Runs its model in CPython {runtime.version} (pythonfmu), standard library only. A "
+            "Python host (fmpy, libcosimpy) lends the FMU its own interpreter. In a native host "
+            f"on Linux the FMU's binary loads a CPython {runtime.version} shared library into "
+            "the host process itself: $AUV_FMU_LIBPYTHON if set, else the build's "
+            f"({lib}), else libpython{runtime.version}.so.1.0 from the loader's search path, "
+            "and sets PYTHONHOME if it is unset ($AUV_FMU_PYTHONHOME, else the library's "
+            "prefix); without one fmi2Instantiate fails with a message that says so. On "
+            f"Windows python{runtime.version.replace('.', '')}.dll must be on the PATH.")
+
+
+def _documentation(spec: FmuSpec, folder: Path,
+                   runtime: Optional[PythonRuntime] = None) -> None:
+    runtime = runtime or build_python_runtime()
     folder.mkdir(parents=True, exist_ok=True)
     rows = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>\n"
                    for row in interface_rows(spec))
@@ -179,8 +255,8 @@ def _documentation(spec: FmuSpec, folder: Path) -> None:
         f"<title>{spec.model_identifier}</title></head><body>\n"
         f"<h1>{spec.model_identifier}: {html.escape(spec.title)}</h1>\n"
         f"<p>Version {__version__}. Reference implementation of Cao, Sun, Zhang, Jiao, Wang, "
-        "Liu, Int. J. Adv. Robotic Systems 2020, DOI 10.1177/1729881420919941. Needs a Python 3 "
-        "interpreter (pythonfmu); on Linux libpython must be loaded into the host process.</p>\n"
+        "Liu, Int. J. Adv. Robotic Systems 2020, DOI 10.1177/1729881420919941. "
+        f"{html.escape(_runtime_text(runtime))}</p>\n"
         "<h2>Interface</h2>\n<table border='1'><tr><th>name</th><th>causality</th><th>type</th>"
         "<th>start</th><th>unit</th><th>range</th><th>eq.</th><th>description</th></tr>\n"
         f"{rows}</table>\n<h2>Equations</h2>\n<pre>{html.escape(eq_text)}</pre>\n"
@@ -271,6 +347,11 @@ def status_vr(xml: bytes) -> int:
     raise BuildError("modelDescription has no fmi_status variable")
 
 
+def max_value_reference(xml: bytes) -> int:
+    """The largest value reference of a modelDescription (the shim's ``FMU_MAX_VR``)."""
+    return max(int(v.get("valueReference")) for v in etree.fromstring(xml).iter("ScalarVariable"))
+
+
 _GUID_RE = re.compile(r"^[0-9A-Za-z{}-]{1,64}$")
 
 
@@ -282,18 +363,24 @@ def model_guid(xml: bytes) -> str:
     return guid
 
 
-def compile_shim(vr: int, out: Path, guid: str, max_vr: int) -> Optional[Path]:
+def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
+                 runtime: Optional[PythonRuntime] = None) -> Optional[Path]:
     """Compile fmus/status_shim.c for Linux; None (logged) if there is no C compiler.
 
     ``vr`` is the value reference of ``fmi_status``, ``guid`` the modelDescription's GUID,
     which ``fmi2Instantiate`` compares with the host's, ``max_vr`` its largest value
-    reference (beyond it the shim refuses a reference itself); all baked in with ``-D``.
+    reference (beyond it the shim refuses a reference itself), ``runtime`` the Python the shim
+    loads into a host that has none (default: :func:`build_python_runtime`); all baked in
+    with ``-D``.
     """
     import shutil as _shutil
     import subprocess
 
     if not sys.platform.startswith("linux"):
         return None
+    runtime = runtime or build_python_runtime()
+    if not _VERSION_RE.match(runtime.version):
+        raise BuildError(f"Python version {runtime.version!r} is not major.minor")
     cc = os.environ.get("CC") or _shutil.which("cc") or _shutil.which("gcc")
     if not cc:
         log.warning("no C compiler: the FMUs keep pythonfmu's binary (fmi2Discard instead of "
@@ -303,6 +390,9 @@ def compile_shim(vr: int, out: Path, guid: str, max_vr: int) -> Optional[Path]:
         raise BuildError(f"GUID {guid!r} is not a plain GUID")
     cmd = [cc, "-shared", "-fPIC", "-O2", "-Wall", "-fvisibility=hidden",
            f"-DFMI_STATUS_VR={vr}", f"-DFMU_MAX_VR={int(max_vr)}u", f'-DFMU_GUID="{guid}"',
+           f'-DPY_BUILD_VERSION="{runtime.version}"',
+           f"-DPY_BUILD_LIBPYTHON={c_string(runtime.libpython)}",
+           f"-DPY_BUILD_HOME={c_string(runtime.home)}",
            f"-I{FMUS_DIR}", "-o", str(out), str(SHIM_SOURCE), "-ldl", "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
@@ -317,10 +407,8 @@ def _rewrite_zip(path: Path, spec: FmuSpec) -> None:
         shim = None
         if linux_binary in src.namelist():
             xml = src.read("modelDescription.xml")
-            max_vr = max(int(v.get("valueReference"))
-                         for v in etree.fromstring(xml).iter("ScalarVariable"))
             shim = compile_shim(status_vr(xml), path.with_suffix(".shim.so"), model_guid(xml),
-                                max_vr)
+                                max_value_reference(xml))
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
             for item in src.infolist():
                 data = src.read(item.filename)
@@ -385,6 +473,7 @@ def build_all_in_process(out: Path = DEFAULT_OUT) -> List[Path]:
     digest = source_digest()
     paths = [build_fmu(spec, out, digest) for spec in SPECS]
     manifest = {"version": __version__, "digest": digest,
+                "python": asdict(build_python_runtime()),
                 "fmus": {p.stem: p.name for p in paths}}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return paths
@@ -419,6 +508,8 @@ def is_stale(out: Path = DEFAULT_OUT) -> bool:
         return True
     if manifest.get("digest") != source_digest():
         return True
+    if manifest.get("python", asdict(build_python_runtime())) != asdict(build_python_runtime()):
+        return True  # built for another Python: the shims would load that one
     return not all((out / f"{s.model_identifier}.fmu").exists() for s in SPECS)
 
 
