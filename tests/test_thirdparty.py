@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import ctypes.util
+import glob
 import os
+import platform
 import shutil
 import subprocess
-import sysconfig
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 import pytest
@@ -17,6 +21,14 @@ from helpers import fmu_dir, master_run
 from lxml import etree
 
 from components import controller
+from fmus.build import (
+    PythonRuntime,
+    build_python_runtime,
+    compile_shim,
+    max_value_reference,
+    model_guid,
+    status_vr,
+)
 from orchestrator.direct import MEAS, VEL
 from orchestrator.export import ExportError, export, read_ssp_parameters, scenario_parameter_texts
 from orchestrator.replay import inputs_csv
@@ -137,8 +149,40 @@ def test_libcosim_step_multiple(built_fmus, tmp_path):
 
 
 # -- a non-Python host ------------------------------------------------------------------------
-def libpython() -> str:
-    return os.path.join(sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("INSTSONAME"))
+# The C host (tests/c_host/fmu_host.c) drives one FMU through the inputs its instance received in
+# a recorded co-simulation and writes the outputs it reads back. It runs in an environment with
+# nothing that helps it find Python (_native_env): the FMU's binary (the status shim) loads the
+# build's libpython itself and sets PYTHONHOME (fmus/status_shim.c, docs/controller-fmu.md).
+RUNTIME = build_python_runtime()
+# Gauss-Seidel order of the paper's case. An input from an instance stepped earlier in the same
+# macro step carries that source's outputs at t_{k+1} (recorded row k+1); an input from one
+# stepped later (controller -> plant: the loop's zero-order hold) those at t_k, one row back.
+GS_ORDER = ("plant", "target", "controller")
+HOSTED = {"AuvPlant": "plant", "TargetSensor": "target", "AntsmcController": "controller"}
+# variables of the host's environment that point a process at a Python or a library
+_PYTHON_ENV = ("PYTHON", "VIRTUAL_ENV", "CONDA", "PYENV", "LD_", "AUV_FMU_")
+
+
+def _native_env(extra: Dict[str, str]) -> Dict[str, str]:
+    """The test's environment without any Python set-up, PATH reduced to /usr/bin:/bin (no
+    pyenv shims, no venv), plus ``extra``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(_PYTHON_ENV)}
+    env["PATH"] = "/usr/bin:/bin"
+    env.update(extra)
+    return env
+
+
+@dataclass(frozen=True)
+class HostCase:
+    """One FMU extracted for the C host: its binary, resources URI, GUID, script, outputs."""
+
+    ident: str
+    fmu: Path
+    binary: Path
+    uri: str
+    guid: str
+    script: Path
+    expected: np.ndarray  # the recorded outputs, one row per point
 
 
 @pytest.fixture(scope="module")
@@ -151,65 +195,226 @@ def c_host(tmp_path_factory):
     return exe
 
 
-def _host_script(built_fmus, tmp_path):
+@pytest.fixture(scope="module")
+def host_cases(built_fmus, tmp_path_factory) -> Dict[str, HostCase]:
+    """The paper's case, 5 s recorded at every step (Gauss-Seidel), and a host script per FMU."""
     sc = load_scenario("paper", {"stop": 5.0, "record_interval": 0.01})
+    assert [sc.instances[i].fmu for i in GS_ORDER] == ["AuvPlant", "TargetSensor",
+                                                       "AntsmcController"]
     rec = master_run(built_fmus, sc)
-    fmu = built_fmus["AntsmcController"]
-    md = read_model_description(str(fmu))
-    unzipped = Path(extract(str(fmu), unzipdir=str(tmp_path / "ctrl")))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    ins = list(MEAS) + list(VEL)
-    sources = [f"target.{n}" for n in MEAS] + [f"plant.{n}" for n in VEL]
-    outs = [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
-    rows = np.array([rec.column(c) for c in sources]).T
-    lines = [f"{len(ins)} {len(outs)} 0.01 0.0 {len(rows)}",
-             " ".join(str(vr[n]) for n in ins), " ".join(str(vr[n]) for n in outs)]
-    lines += [" ".join(repr(float(x)) for x in r) for r in rows]
-    script = tmp_path / "script.txt"
-    script.write_text("\n".join(lines) + "\n")
-    expected = np.array([rec.column(f"controller.{n}") for n in outs]).T
-    binary = unzipped / "binaries" / "linux64" / "AntsmcController.so"
-    return binary, (unzipped / "resources").as_uri(), md.guid, script, expected
+    folder = tmp_path_factory.mktemp("hosted")
+    cases = {}
+    for ident, inst in HOSTED.items():
+        md = read_model_description(str(built_fmus[ident]))
+        unzipped = Path(extract(str(built_fmus[ident]), unzipdir=str(folder / inst)))
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        wires = [c for c in sc.connections if c.dst == inst]
+        columns = []
+        for w in wires:
+            delay = int(GS_ORDER.index(w.src) > GS_ORDER.index(inst))
+            values = np.array(rec.column(f"{w.src}.{w.src_var}"))
+            columns.append(np.concatenate([values[:1], values[:-1]]) if delay else values)
+        rows = np.array(columns).T
+        outs = [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+        lines = [f"{len(wires)} {len(outs)} 0.01 0.0 {len(rows)}",
+                 " ".join(str(vr[w.dst_var]) for w in wires), " ".join(str(vr[n]) for n in outs)]
+        lines += [" ".join(repr(float(x)) for x in r) for r in rows]
+        script = folder / f"{inst}.txt"
+        script.write_text("\n".join(lines) + "\n")
+        expected = np.array([rec.column(f"{inst}.{n}") for n in outs]).T
+        binary = unzipped / "binaries" / "linux64" / f"{ident}.so"
+        cases[ident] = HostCase(ident, built_fmus[ident], binary,
+                                (unzipped / "resources").as_uri(), md.guid, script, expected)
+    return cases
 
 
-def _clean_env(extra):
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME", "LD_PRELOAD")}
-    env.update(extra)
-    return env
+def run_host(c_host: Path, case: HostCase, out: Path, env: Dict[str, str],
+             binary: Optional[Path] = None) -> subprocess.CompletedProcess:
+    """Run the C host on ``case`` (with another FMU binary if given) in ``env``."""
+    return subprocess.run([str(c_host), str(binary or case.binary), case.uri, case.guid,
+                           HOSTED[case.ident], str(case.script), str(out)], env=env,
+                          cwd=out.parent, capture_output=True, text=True, timeout=300)
 
 
-@pytest.mark.skipif(not sysconfig.get_config_var("Py_ENABLE_SHARED"),
-                    reason="needs a Python built with --enable-shared (libpython.so)")
-def test_c_host_reproduces_the_recorded_controller_outputs(built_fmus, tmp_path, c_host):
-    """The C host drives the controller through the inputs of a Gauss-Seidel co-simulation
-    (5 s, 501 points): its outputs equal the recorded ones. The host's embedded Python has
-    only the standard library and the FMU's resources on its path (not this project).
+def assert_reproduces(proc: subprocess.CompletedProcess, case: HostCase, out: Path) -> None:
+    """The host ran to its end and its outputs are the recorded ones, bit for bit.
 
-    Same code, same inputs (written with 17 significant digits): identical up to round-off;
-    tolerance 1e-12 relative.
+    Same code, same inputs (written with 17 significant digits, which round-trip a double),
+    the same interpreter: no tolerance.
     """
-    binary, uri, guid, script, expected = _host_script(built_fmus, tmp_path)
-    out = tmp_path / "out.txt"
-    proc = subprocess.run([str(c_host), str(binary), uri, guid, "ctrl", str(script), str(out)],
-                          env=_clean_env({"LD_PRELOAD": libpython()}), cwd=tmp_path,
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    got = np.loadtxt(out)
-    assert got.shape == expected.shape == (501, expected.shape[1])
-    rel = np.abs(got - expected) / np.maximum(1.0, np.abs(expected))
-    assert rel.max() < 1e-12
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got = np.loadtxt(out, ndmin=2)
+    assert got.shape == case.expected.shape == (501, case.expected.shape[1])
+    rel = np.abs(got - case.expected) / np.maximum(1.0, np.abs(case.expected))
+    assert np.array_equal(got, case.expected), f"max relative difference {rel.max():.3e}"
 
 
-def test_c_host_without_libpython_preload_fails_as_documented(built_fmus, tmp_path, c_host):
-    """Without the preload the FMU's binary (the status shim) loads, but fmi2Instantiate fails:
-    the shim cannot load pythonfmu's binary, and says why through the logger."""
-    binary, uri, guid, script, _ = _host_script(built_fmus, tmp_path)
-    proc = subprocess.run([str(c_host), str(binary), uri, guid, "ctrl", str(script),
-                           str(tmp_path / "o.txt")], env=_clean_env({}), cwd=tmp_path,
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 5 and "fmi2Instantiate failed" in proc.stderr
-    assert "pythonfmu-export.so" in proc.stderr and "undefined symbol: _Py" in proc.stderr
+needs_shared_libpython = pytest.mark.skipif(
+    not RUNTIME.libpython, reason="the build Python has no shared library (libpython.so)")
+
+
+@needs_shared_libpython
+@pytest.mark.parametrize("ident", list(HOSTED))
+def test_c_host_with_no_set_up_reproduces_the_recorded_outputs(host_cases, c_host, tmp_path,
+                                                               ident):
+    """Each FMU in the C host, with no Python set-up at all (no LD_PRELOAD, PYTHONHOME,
+    PYTHONPATH, VIRTUAL_ENV, PATH /usr/bin:/bin): the shim loads the build's libpython and sets
+    the build's home, and the outputs over 5 s (501 points) equal the recorded co-simulation's.
+    The embedded Python has only the standard library and the FMU's resources on its path.
+    """
+    case = host_cases[ident]
+    proc = run_host(c_host, case, tmp_path / "out.txt", _native_env({}))
+    assert_reproduces(proc, case, tmp_path / "out.txt")
+    assert (f"Python runtime: {RUNTIME.libpython} (Python {platform.python_version()}), loaded "
+            "by the FMU (the build's libpython); "
+            f"PYTHONHOME={RUNTIME.home} set by the FMU (the build's home)") in proc.stderr
+
+
+@needs_shared_libpython
+def test_c_host_with_libpython_preloaded_still_works(host_cases, c_host, tmp_path):
+    """The old route: a host started with LD_PRELOAD=libpython (no PYTHONHOME): the shim uses
+    the preloaded library and gives it the build's home."""
+    case = host_cases["AntsmcController"]
+    proc = run_host(c_host, case, tmp_path / "out.txt",
+                    _native_env({"LD_PRELOAD": RUNTIME.libpython}))
+    assert_reproduces(proc, case, tmp_path / "out.txt")
+    assert ("already in the process (preloaded or linked into the host); "
+            f"PYTHONHOME={RUNTIME.home} set by the FMU (the build's home)") in proc.stderr
+
+
+def _compile(tmp_path: Path, name: str, source: str) -> Path:
+    """A shared library compiled from ``source`` (C)."""
+    src = tmp_path / f"{name}.c"
+    src.write_text(source)
+    lib = tmp_path / f"{name}.so"
+    subprocess.run([shutil.which("cc") or "gcc", "-shared", "-fPIC", "-o", str(lib), str(src)],
+                   check=True)
+    return lib
+
+
+def _other_libpython() -> Optional[Tuple[Path, str]]:
+    """A real libpython of another version than the build's on this machine, and its version
+    (pyenv's siblings of the build Python, the system's library folders), or None."""
+    found = []
+    for pattern in (str(Path(RUNTIME.home).parent / "*" / "lib" / "libpython3.*.so.1.0"),
+                    "/usr/lib/*/libpython3.*.so.1.0", "/usr/lib64/libpython3.*.so.1.0"):
+        found += sorted(glob.glob(pattern))
+    for lib in found:
+        version = Path(lib).name[len("libpython"):-len(".so.1.0")].rstrip("m")
+        if version != RUNTIME.version:
+            return Path(lib), version
+    return None
+
+
+def _bad_override(kind: str, tmp_path: Path) -> Tuple[Path, str]:
+    """A path that AUV_FMU_LIBPYTHON must refuse, and the reason the message must give."""
+    if kind == "missing":
+        return tmp_path / "nowhere" / f"libpython{RUNTIME.version}.so", "No such file or directory"
+    if kind == "not-a-library":
+        path = tmp_path / f"libpython{RUNTIME.version}.so"
+        path.write_text("this is a text file, not an ELF shared library\n" * 4)
+        return path, "invalid ELF header"
+    if kind == "no-python-symbols":
+        path = _compile(tmp_path, "libnotpython", "int not_python(void) { return 1; }\n")
+        return path, ("is not a Python runtime library (it does not export Py_GetVersion, "
+                      "Py_IsInitialized and Py_Initialize)")
+    if kind == "wrong-version-fake":  # a stand-in with Python's entry points, version 2.7
+        path = _compile(tmp_path, "libpython2.7", (
+            'const char* Py_GetVersion(void) { return "2.7.18 (fake)"; }\n'
+            "int Py_IsInitialized(void) { return 0; }\n"
+            "void Py_Initialize(void) {}\n"))
+        return path, f"is Python 2.7, but this FMU needs Python {RUNTIME.version}"
+    other = _other_libpython()
+    if other is None:
+        pytest.skip("no libpython of another version on this machine")
+    return other[0], f"is Python {other[1]}, but this FMU needs Python {RUNTIME.version}"
+
+
+@pytest.mark.parametrize("kind", ["missing", "not-a-library", "no-python-symbols",
+                                  "wrong-version-fake", "wrong-version-installed"])
+def test_c_host_refuses_an_unusable_libpython_override(host_cases, c_host, tmp_path, kind):
+    """AUV_FMU_LIBPYTHON pointing at something that is not a libpython of the build's version:
+    fmi2Instantiate returns NULL with the reason in the log, nothing else is tried, and the host
+    ends normally (its exit code 5: an FMI call failed)."""
+    path, reason = _bad_override(kind, tmp_path)
+    case = host_cases["AntsmcController"]
+    proc = run_host(c_host, case, tmp_path / "out.txt",
+                    _native_env({"AUV_FMU_LIBPYTHON": str(path)}))
+    assert proc.returncode == 5 and "fmi2Instantiate failed" in proc.stderr, proc.stderr
+    assert f"(logStatusError): fmi2Instantiate: AUV_FMU_LIBPYTHON={path} cannot be used" in \
+        proc.stderr and reason in proc.stderr, proc.stderr
+    assert f"Set AUV_FMU_LIBPYTHON to the shared library of a CPython {RUNTIME.version}" in \
+        proc.stderr
+
+
+@pytest.mark.parametrize("variable", ["PYTHONHOME", "AUV_FMU_PYTHONHOME"])
+def test_c_host_refuses_a_home_without_a_standard_library(host_cases, c_host, tmp_path,
+                                                          variable):
+    """A PYTHONHOME (or AUV_FMU_PYTHONHOME) without lib/pythonX.Y/os.py would make Py_Initialize
+    abort the host; the shim refuses it in fmi2Instantiate instead."""
+    case = host_cases["AntsmcController"]
+    proc = run_host(c_host, case, tmp_path / "out.txt", _native_env({variable: str(tmp_path)}))
+    assert proc.returncode == 5 and "fmi2Instantiate failed" in proc.stderr, proc.stderr
+    assert (f"fmi2Instantiate: {variable}={tmp_path} is not the home of the Python "
+            f"{RUNTIME.version} runtime") in proc.stderr
+    assert f"it has no lib/python{RUNTIME.version}/os.py" in proc.stderr
+
+
+def _shim_for(case: HostCase, runtime: PythonRuntime, folder: Path) -> Path:
+    """The FMU's shim compiled for another recorded Python, next to a copy of pythonfmu's
+    binary (the shim loads the one in its own folder)."""
+    folder.mkdir()
+    shutil.copy(case.binary.parent / "pythonfmu-export.so", folder)
+    with zipfile.ZipFile(case.fmu) as zf:
+        xml = zf.read("modelDescription.xml")
+    out = compile_shim(status_vr(xml), folder / f"{case.ident}.so", model_guid(xml),
+                       max_value_reference(xml), runtime)
+    assert out is not None
+    return out
+
+
+def test_c_host_without_a_suitable_python_says_which_one_is_needed(host_cases, c_host,
+                                                                   tmp_path):
+    """A shim recorded for a Python this machine does not have (3.99, a library path with a
+    space, a quote and a non-ASCII letter, which also checks the build's C quoting): NULL and
+    a message naming the version, the recorded library, what was tried and the variable."""
+    recorded = '/nonexistent/py "3.99" é/lib/libpython3.99.so.1.0'
+    shim = _shim_for(host_cases["AntsmcController"],
+                     PythonRuntime("3.99", recorded, "/nonexistent/py"), tmp_path / "bin")
+    proc = run_host(c_host, host_cases["AntsmcController"], tmp_path / "out.txt",
+                    _native_env({}), binary=shim)
+    assert proc.returncode == 5 and "fmi2Instantiate failed" in proc.stderr, proc.stderr
+    log = proc.stderr
+    assert ("fmi2Instantiate: no Python 3.99 runtime: this FMU runs its model in CPython 3.99 "
+            f"(pythonfmu) and needs that Python's shared library (built with {recorded})") in log
+    assert f"Tried: {recorded} does not exist; libpython3.99.so.1.0: cannot open shared " in log
+    assert "AUV_FMU_LIBPYTHON=/path/to/libpython3.99.so" in log
+
+
+# The same Python version from another build (the system's instead of the recorded one): the same
+# model code on another interpreter binary and libm; measured bit-identical here, but nothing
+# guarantees that across builds, so the bound is round-off over 500 steps of a smooth system.
+FALLBACK_RTOL = 1e-9
+
+
+@pytest.mark.skipif(ctypes.util.find_library(f"python{RUNTIME.version}") is None,
+                    reason=f"no libpython{RUNTIME.version} on the dynamic loader's path")
+def test_c_host_falls_back_to_the_loaders_libpython(host_cases, c_host, tmp_path):
+    """The recorded library gone (the build's Python uninstalled): the shim takes
+    libpythonX.Y.so.1.0 from the loader's path and the home above it, and the FMU runs."""
+    shim = _shim_for(host_cases["AntsmcController"],
+                     PythonRuntime(RUNTIME.version, "/nonexistent/libpython.so", "/nonexistent"),
+                     tmp_path / "bin")
+    proc = run_host(c_host, host_cases["AntsmcController"], tmp_path / "out.txt",
+                    _native_env({}), binary=shim)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (f"loaded by the FMU (libpython{RUNTIME.version}.so.1.0 from the loader's path); "
+            "PYTHONHOME=") in proc.stderr
+    case = host_cases["AntsmcController"]
+    got = np.loadtxt(tmp_path / "out.txt", ndmin=2)
+    assert got.shape == case.expected.shape
+    rel = np.abs(got - case.expected) / np.maximum(1.0, np.abs(case.expected))
+    assert rel.max() < FALLBACK_RTOL
 
 
 # -- fmpy from a CSV --------------------------------------------------------------------------
