@@ -148,6 +148,43 @@ def test_libcosim_step_multiple(built_fmus, tmp_path):
         assert compare(rec, res, cols) < 1e-9, fmt
 
 
+def test_libcosim_as_a_native_host_needs_no_set_up(built_fmus, tmp_path):
+    """libcosim's C library (the one libcosimpy ships) in a C program, no Python in the process
+    and none in the environment: the FMUs' shims load the build's libpython, and the system
+    (OSP, Jacobi, 10 s) ends where libcosim inside this Python process ends, bit for bit (same
+    library, same FMUs, same interpreter)."""
+    import libcosimpy
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimObserver import CosimObserver
+
+    lib = Path(libcosimpy.__file__).parent / "libcosimc" / "libcosimc.so"
+    if not lib.exists():
+        pytest.skip(f"libcosimpy has no {lib.name} at {lib.parent}")
+    cc = shutil.which("cc") or shutil.which("gcc")
+    exe = tmp_path / "cosim_host"
+    subprocess.run([cc, "-O1", "-Wall", "-Werror", "-o", str(exe),
+                    str(ROOT / "tests" / "c_host" / "cosim_host.c"), "-ldl"], check=True)
+    sc = load_scenario("paper", {"stop": 10.0, "scheme": "jacobi"})
+    osp = export(sc, "osp", tmp_path / "osp", fmu_dir(built_fmus))
+    watched = {"plant": ["xi", "eta", "zeta", "theta", "psi", "u"],
+               "controller": ["tau_u", "tau_q", "tau_r"]}
+    execution = CosimExecution.from_osp_config_file(str(osp))  # in this (Python) process
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer)
+    assert execution.simulate_until(10 * 10**9)
+    index = {s.name.decode(): s.index for s in execution.slave_infos()}
+    for inst, names in watched.items():
+        md = read_model_description(str(built_fmus[sc.instances[inst].fmu]))
+        vrs = [{v.name: v.valueReference for v in md.modelVariables}[n] for n in names]
+        expected = observer.last_real_values(index[inst], vrs)
+        proc = subprocess.run([str(exe), str(lib), str(osp), "10", inst]
+                              + [str(vr) for vr in vrs], env=_native_env({}),
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        got = [float(x) for x in proc.stdout.split()]
+        assert got == list(expected), (inst, names)
+
+
 # -- a non-Python host ------------------------------------------------------------------------
 # The C host (tests/c_host/fmu_host.c) drives one FMU through the inputs its instance received in
 # a recorded co-simulation and writes the outputs it reads back. It runs in an environment with
