@@ -13,6 +13,14 @@
  *     file://localhost/abs, percent-encoded characters; it is decoded, the folder must exist
  *     and hold the FMU's slave module, and pythonfmu gets the file:///abs form it
  *     understands).
+ *   - The Python runtime (native hosts need no LD_PRELOAD, no PYTHONHOME): before loading
+ *     pythonfmu's binary, whose Py* symbols are undefined, fmi2Instantiate makes sure a
+ *     libpython is in the process: the host's if it has one, else $AUV_FMU_LIBPYTHON, the
+ *     build interpreter's (PY_BUILD_LIBPYTHON) or libpythonX.Y.so.1.0 / .so from the loader's
+ *     path, of version PY_BUILD_VERSION, loaded RTLD_GLOBAL; and it sets PYTHONHOME for the
+ *     process when none is given ($AUV_FMU_PYTHONHOME, PY_BUILD_HOME, the library's prefix).
+ *     Without one, or with an unusable override or home: NULL and a logged reason that names
+ *     the Python needed and the variables (see "the Python runtime" below).
  *   - Logging: pythonfmu passes every message as the printf *format* of the host's logger, so a
  *     '%' in a message (a parameter value, an instance name) crashed the host. The shim hands
  *     pythonfmu its own logger, which renders the text ("%%" -> '%', nothing else is a
