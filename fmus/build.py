@@ -16,10 +16,13 @@ Steps for each FMU (:func:`build_fmu`):
 4. On Linux, with a C compiler: put the status shim (``fmus/status_shim.c``, compiled with the
    modelDescription's GUID and the value reference of ``fmi_status``) in front of pythonfmu's
    binary: every call that logged an error returns fmi2Error, fmi2Instantiate checks the GUID
-   and the resource location, messages reach the host verbatim (docs/fmu-status.md). On
+   and the resource location, messages reach the host verbatim (docs/fmu-status.md). The
+   shim also gets this interpreter's Python (:class:`PythonRuntime`: version, libpython,
+   home), which it loads into a native host that has no Python (docs/controller-fmu.md). On
    Windows (and without a C compiler) the binary stays pythonfmu's.
 
-A ``manifest.json`` next to the FMUs records the digest, so that a stale build can be detected.
+A ``manifest.json`` next to the FMUs records the digest and the Python, so that a stale build
+can be detected.
 """
 
 from __future__ import annotations
@@ -388,7 +391,7 @@ def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
         return None
     if not _GUID_RE.match(guid):
         raise BuildError(f"GUID {guid!r} is not a plain GUID")
-    cmd = [cc, "-shared", "-fPIC", "-O2", "-Wall", "-fvisibility=hidden",
+    cmd = [cc, "-shared", "-fPIC", "-O2", "-Wall", "-pthread", "-fvisibility=hidden",
            f"-DFMI_STATUS_VR={vr}", f"-DFMU_MAX_VR={int(max_vr)}u", f'-DFMU_GUID="{guid}"',
            f'-DPY_BUILD_VERSION="{runtime.version}"',
            f"-DPY_BUILD_LIBPYTHON={c_string(runtime.libpython)}",

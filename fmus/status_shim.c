@@ -48,6 +48,7 @@
 #include <ctype.h>
 #include <dlfcn.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdio.h>
@@ -305,8 +306,8 @@ static int python_home(const char* lib_file, const char* mm, char* info, size_t 
 
 /* The Python runtime pythonfmu's binary needs, in the process (see the notes above): 1 if it
  * is there, else 0 and the reason. `info` (empty if there was nothing to do: a Python host)
- * says which runtime and home, for the log. */
-static int ensure_python(char* info, size_t ni, char* err, size_t n) {
+ * says which runtime and home, for the log. Called under python_lock. */
+static int ensure_python_locked(char* info, size_t ni, char* err, size_t n) {
     info[0] = '\0';
     if (python_ready) return 1;
     PyIsInitializedFn is_initialized =
@@ -342,6 +343,17 @@ static int ensure_python(char* info, size_t ni, char* err, size_t n) {
     }
     python_ready = 1;
     return 1;
+}
+
+/* Instances may be created from several threads at once: one of them looks for Python (dlopen,
+ * setenv), the others wait for its answer. */
+static pthread_mutex_t python_lock = PTHREAD_MUTEX_INITIALIZER;
+
+static int ensure_python(char* info, size_t ni, char* err, size_t n) {
+    pthread_mutex_lock(&python_lock);
+    int ok = ensure_python_locked(info, ni, err, n);
+    pthread_mutex_unlock(&python_lock);
+    return ok;
 }
 
 /* ---- pythonfmu's binary ------------------------------------------------------------------- */

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import ctypes.util
 import glob
+import json
 import os
 import platform
 import shutil
 import subprocess
+import sys
 import zipfile
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Dict, Optional, Tuple
 
@@ -25,6 +27,7 @@ from fmus.build import (
     PythonRuntime,
     build_python_runtime,
     compile_shim,
+    is_stale,
     max_value_reference,
     model_guid,
     status_vr,
@@ -288,6 +291,24 @@ def assert_reproduces(proc: subprocess.CompletedProcess, case: HostCase, out: Pa
 
 needs_shared_libpython = pytest.mark.skipif(
     not RUNTIME.libpython, reason="the build Python has no shared library (libpython.so)")
+
+
+def test_the_build_records_its_python_and_a_build_for_another_is_stale(built_fmus, tmp_path):
+    """manifest.json records the Python the shims load (version, library, home); FMUs built for
+    another Python count as stale, so `auv-cosim run` rebuilds them."""
+    manifest = json.loads((fmu_dir(built_fmus) / "manifest.json").read_text())
+    assert manifest["python"] == asdict(RUNTIME)
+    assert RUNTIME.version == f"{sys.version_info.major}.{sys.version_info.minor}"
+    assert RUNTIME.home == sys.base_prefix
+    with zipfile.ZipFile(built_fmus["AntsmcController"]) as zf:
+        assert RUNTIME.home in zf.read("documentation/index.html").decode()
+    for name in list(manifest["fmus"].values()):
+        (tmp_path / name).write_bytes(b"")
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    assert not is_stale(tmp_path)
+    manifest["python"]["version"] = "3.99"
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    assert is_stale(tmp_path)
 
 
 @needs_shared_libpython
