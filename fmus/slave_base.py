@@ -30,6 +30,11 @@ Semantics (FMI 2.0 co-simulation):
   fixed parameter set after initialization, is logged (and the value left unchanged).
 * pythonfmu passes each message as the printf format of the host's logger: :meth:`log`
   doubles every ``%`` (the shim renders the text verbatim for the host).
+* FMU state (``fmi2GetFMUstate`` and the five others; pythonfmu calls ``_get_fmu_state``,
+  ``_set_fmu_state`` and the static ``_fmu_state_to_bytes`` / ``_fmu_state_from_bytes``): the
+  state is every attribute of the adapter but the derivable ones (``_STATE_EXCLUDE``), with
+  the whole component model, as a plain-data tree (:mod:`components.state`); see the section
+  "FMU state" below and docs/controller-fmu.md.
 * Not even a ``KeyboardInterrupt`` (Ctrl-C in a Python host: Python's SIGINT handler raises it
   wherever the main thread is, usually inside an FMU): the callback logs it as an error (the
   call fails: fmi2Error with the shim, ``doStep`` returns ``False``) and raises a new
@@ -53,6 +58,7 @@ from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variabil
 from pythonfmu.fmi2slave import Fmi2Slave
 from pythonfmu.variables import Boolean, Integer, Real, String
 
+from components import state as fmu_state
 from components.variables import (
     InputError,
     OutputError,
@@ -458,3 +464,128 @@ class ComponentSlave(Fmi2Slave):
 
     def set_string(self, vrs: List[int], values: List[str]) -> None:
         self._guard("fmi2SetString", super().set_string, vrs, values)
+
+    # -- FMU state (fmi2GetFMUstate, fmi2SetFMUstate and serialization) ---------------------
+    #: adapter attributes that are not state: pythonfmu's own (variables with their getter
+    #: closures, the instance name, the log queue, model metadata) and what ``__init__``
+    #: derives from the class's declarations (value-reference tables and plans). Every
+    #: other attribute, present or added later, is saved: a value that cannot be saved is an
+    #: error naming it (then derivable: add it here; state: make it plain data).
+    _STATE_EXCLUDE = frozenset({
+        "vars", "instance_name", "resources", "visible", "log_queue", "guid", "author",
+        "license", "version", "copyright", "modelName", "description", "default_experiment",
+        "_decl", "_real_out_index", "_fixed", "_input_names", "_output_names", "_real_in_name",
+        "_get_plan", "_set_plan", "_stepping"})
+    STATE_FORMAT = "antsmc-auv fmu state"
+    STATE_VERSION = 1
+
+    def _state_attributes(self) -> Dict[str, Any]:
+        """The adapter's state: its attributes but :attr:`_STATE_EXCLUDE`, in order."""
+        exclude = self._STATE_EXCLUDE
+        return {k: v for k, v in self.__dict__.items() if k not in exclude}
+
+    def _get_fmu_state(self) -> Any:
+        """fmi2GetFMUstate: the state as a plain-data tree (a new object; never raises).
+
+        On failure (a value that cannot be saved) the error is logged, so the call fails
+        (fmi2Error with the shim, which frees the returned marker), and a :class:`BadState`
+        is returned.
+        """
+        try:
+            return {"format": self.STATE_FORMAT, "version": self.STATE_VERSION,
+                    "fmu": type(self).__name__, "package": fmu_state.PACKAGE,
+                    "attributes": fmu_state.snapshot(self._state_attributes())}
+        except Exception as exc:  # noqa: BLE001 - never raise to the host
+            self.log(f"{self.COMPONENT} (instance {self.instance_name}): fmi2GetFMUstate "
+                     f"failed: {exc}", Fmi2Status.error)
+            return BadState(str(exc))
+        except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
+            self._interrupted("fmi2GetFMUstate", exc, sys._getframe())
+            return BadState("interrupted")
+
+    def _state_problem(self, state: Any) -> str:
+        """Why ``state`` is not a state of this FMU, or "" if it is one."""
+        if isinstance(state, BadState):
+            return state.reason
+        if not isinstance(state, dict) or state.get("format") != self.STATE_FORMAT:
+            return "it is not an FMU state of this project"
+        if state.get("version") != self.STATE_VERSION:
+            return (f"its format version {state.get('version')!r} is not this FMU's "
+                    f"{self.STATE_VERSION}")
+        if state.get("fmu") != type(self).__name__:
+            return f"it is a state of {state.get('fmu')!r}, not of {type(self).__name__}"
+        if state.get("package") != fmu_state.PACKAGE:
+            return (f"it was saved by another build ({state.get('package')!r}, this FMU is "
+                    f"{fmu_state.PACKAGE!r})")
+        return ""
+
+    def _set_fmu_state(self, state: Any) -> None:
+        """fmi2SetFMUstate: restore the whole adapter from ``state`` (never raises).
+
+        The tree is decoded completely before anything changes: a bad state is logged as an
+        error and the instance keeps its current state.
+        """
+        try:
+            problem = self._state_problem(state)
+            if not problem:
+                try:
+                    attributes = fmu_state.restore(state["attributes"])
+                except fmu_state.StateError as exc:
+                    attributes, problem = None, str(exc)
+                if not problem and type(attributes) is not dict:
+                    problem = "its attributes are not a mapping"
+            if problem:
+                self.log(f"{self.COMPONENT} (instance {self.instance_name}): fmi2SetFMUstate "
+                         f"refused: {problem}; the state is unchanged", Fmi2Status.error)
+                return
+            for name in [k for k in self._state_attributes() if k not in attributes]:
+                delattr(self, name)
+            for name, value in attributes.items():
+                if name not in self._STATE_EXCLUDE:
+                    setattr(self, name, value)
+        except Exception as exc:  # noqa: BLE001 - never raise to the host
+            self.log(f"{self.COMPONENT} (instance {self.instance_name}): fmi2SetFMUstate "
+                     f"failed: {exc}", Fmi2Status.error)
+        except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
+            self._interrupted("fmi2SetFMUstate", exc, sys._getframe())
+
+    @staticmethod
+    def _fmu_state_to_bytes(state: Any) -> bytes:
+        """fmi2SerializeFMUstate's payload: UTF-8 JSON; ``b""`` if ``state`` is not a state.
+
+        Static (pythonfmu calls it on the class), so it cannot log: the shim refuses an empty
+        payload with fmi2Error and wraps a good one in its checked header.
+        """
+        try:
+            if not isinstance(state, dict) or state.get("format") != ComponentSlave.STATE_FORMAT:
+                return b""
+            return fmu_state.to_bytes(state)
+        except BaseException:  # noqa: BLE001 - never raise to the host (static: cannot log)
+            return b""
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: bytes) -> Any:
+        """fmi2DeSerializeFMUstate: the state from its payload, or a :class:`BadState`.
+
+        Never raises; an undecodable payload becomes a :class:`BadState` that
+        :meth:`_set_fmu_state` reports as an error (static: cannot log here).
+        """
+        try:
+            tree = fmu_state.from_bytes(data)
+            if not isinstance(tree, dict) or tree.get("format") != ComponentSlave.STATE_FORMAT:
+                return BadState("the payload is not an FMU state of this project")
+            return tree
+        except BaseException as exc:  # noqa: BLE001 - never raise to the host
+            return BadState(f"the payload cannot be decoded: {exc}")
+
+
+class BadState:
+    """An FMU state that failed to be taken or decoded.
+
+    :meth:`ComponentSlave._set_fmu_state` refuses it, with ``reason``.
+    """
+
+    __slots__ = ("reason",)
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason

@@ -1,0 +1,300 @@
+"""Snapshots of a component's object graph as plain data (the FMU state of the adapters).
+
+:func:`snapshot` turns a value (typically a dict of an adapter's attributes, holding the pure
+component model) into a tree of JSON types only: ``None``, ``bool``, ``int``, ``float``,
+``str``, lists and dicts with string keys. :func:`restore` builds a new, independent object
+graph from such a tree; :func:`to_bytes` / :func:`from_bytes` are its serialized form (UTF-8
+JSON). Nothing is listed by hand: every attribute of every object is saved, so a state that a
+component adds later cannot be forgotten; what cannot be saved is an error that names it.
+
+What may appear in the graph (an allow-list):
+
+* ``None``, ``bool``, ``int``, ``float`` (every value, ``-0.0``, ``inf`` and ``nan``
+  included: JSON numbers are written with ``repr``, which round-trips exactly, and inf/nan as
+  ``Infinity`` / ``NaN``), ``str``;
+* ``list``, ``tuple``, ``dict`` (any keys of these types), ``set``, ``frozenset``,
+  ``types.SimpleNamespace`` (the parameter objects);
+* instances of classes defined in this package (the bundled ``components``: the plant model,
+  the target and sensor, the controllers, their channels and networks), with their
+  ``__dict__`` and ``__slots__``; the class is recorded by module and qualified name relative
+  to the package and, on restore, must resolve to a class of the same package. Nothing else
+  is ever imported or called: no pickle, no ``__reduce__``, no ``__init__``.
+
+Shared references and cycles are kept: a mutable container or an object seen again is
+written as a reference to its first occurrence, so two parts of a model that share a list
+still share it after :func:`restore`. Order is kept (dicts, object attributes).
+
+Tree encoding (tags are single-key-sorted JSON objects; ``"i"`` is the id of a mutable node,
+``{"r": id}`` a reference to it)::
+
+    {"l": [...], "i": n}          list
+    {"t": [...]}                   tuple
+    {"d": [[k, v], ...], "i": n}   dict
+    {"s": [...], "i": n}           set        {"fs": [...]} frozenset
+    {"ns": [[name, v], ...], "i": n}          SimpleNamespace
+    {"o": "module:Qual.Name", "a": [[name, v], ...], "i": n}   object of this package
+
+Standard library only: this module is bundled into the FMUs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+from types import SimpleNamespace
+from typing import Any, Dict, List, Tuple
+
+PACKAGE = __name__.rsplit(".", 1)[0]  # "components", or the FMU's bundled name
+MAX_DEPTH = 200  # nesting of the tree (the models nest a few levels deep)
+
+_SCALARS = (type(None), bool, int, float, str)
+
+
+class StateError(ValueError):
+    """A value cannot be saved, or a tree cannot be restored (names the path and the reason)."""
+
+
+def _class_name(cls: type) -> str:
+    module = cls.__module__
+    if not (module == PACKAGE or module.startswith(PACKAGE + ".")):
+        raise StateError(f"class {module}.{cls.__qualname__} is not one of the {PACKAGE} "
+                         "package")
+    return f"{module[len(PACKAGE):].lstrip('.')}:{cls.__qualname__}"
+
+
+def _resolve(name: Any, path: str) -> type:
+    if not isinstance(name, str) or name.count(":") != 1:
+        raise StateError(f"{path}: class name {name!r} is not 'module:Qualified.Name'")
+    module, qual = name.split(":")
+    if not all(part.isidentifier() for part in (module.split(".") if module else [])):
+        raise StateError(f"{path}: module name {module!r} is not a dotted identifier")
+    if not all(part.isidentifier() and not part.startswith("__") for part in qual.split(".")):
+        raise StateError(f"{path}: class name {qual!r} is not a qualified identifier")
+    full = f"{PACKAGE}.{module}" if module else PACKAGE
+    try:
+        obj: Any = importlib.import_module(full)
+        for part in qual.split("."):
+            obj = getattr(obj, part)
+    except (ImportError, AttributeError) as exc:
+        raise StateError(f"{path}: class {full}.{qual} not found ({exc})") from None
+    if not isinstance(obj, type) or _class_name(obj) != name:
+        raise StateError(f"{path}: {full}.{qual} is not a class of the {PACKAGE} package")
+    return obj
+
+
+def _attributes(obj: Any) -> List[Tuple[str, Any]]:
+    """The instance attributes of ``obj``: its ``__slots__`` (set ones) then ``__dict__``."""
+    out: List[Tuple[str, Any]] = []
+    seen = set()
+    for cls in type(obj).__mro__:
+        slots = cls.__dict__.get("__slots__", ())
+        for name in (slots,) if isinstance(slots, str) else slots:
+            if name in ("__dict__", "__weakref__") or name in seen:
+                continue
+            seen.add(name)
+            try:
+                out.append((name, object.__getattribute__(obj, name)))
+            except AttributeError:  # an unset slot stays unset
+                pass
+    out.extend(getattr(obj, "__dict__", {}).items())
+    return out
+
+
+def snapshot(value: Any) -> Any:
+    """The plain-data tree of ``value`` (see the module notes).
+
+    Parameters
+    ----------
+    value : object
+        A value made of the allowed types.
+
+    Returns
+    -------
+    object
+        A tree of JSON types; :func:`restore` makes an equal, independent copy of ``value``.
+
+    Raises
+    ------
+    StateError
+        For a value of a type that is not allowed, named by its path (``x._model.p.seed``).
+    """
+    memo: Dict[int, int] = {}
+    keep: List[Any] = []  # the originals stay alive while ids are compared
+
+    def enc(v: Any, path: str, depth: int) -> Any:
+        t = type(v)
+        if t in _SCALARS:
+            return v
+        if depth > MAX_DEPTH:
+            raise StateError(f"{path}: nested deeper than {MAX_DEPTH} levels")
+        if t is tuple:
+            return {"t": [enc(x, f"{path}[{j}]", depth + 1) for j, x in enumerate(v)]}
+        if t is frozenset:
+            return {"fs": [enc(x, f"{path}{{}}", depth + 1) for x in v]}
+        ref = memo.get(id(v))
+        if ref is not None:
+            return {"r": ref}
+        node_id = memo[id(v)] = len(memo)
+        keep.append(v)
+        if t is list:
+            return {"l": [enc(x, f"{path}[{j}]", depth + 1) for j, x in enumerate(v)],
+                    "i": node_id}
+        if t is dict:
+            return {"d": [[enc(k, f"{path} key", depth + 1), enc(x, f"{path}[{k!r}]", depth + 1)]
+                          for k, x in v.items()], "i": node_id}
+        if t is set:
+            return {"s": [enc(x, f"{path}{{}}", depth + 1) for x in v], "i": node_id}
+        if t is SimpleNamespace:
+            return {"ns": [[k, enc(x, f"{path}.{k}", depth + 1)] for k, x in vars(v).items()],
+                    "i": node_id}
+        try:
+            name = _class_name(t)
+        except StateError as exc:
+            raise StateError(f"{path}: a {t.__module__}.{t.__qualname__} cannot be saved "
+                             f"({exc}; allowed: plain data and classes of {PACKAGE})") from None
+        return {"o": name, "a": [[k, enc(x, f"{path}.{k}", depth + 1)]
+                                 for k, x in _attributes(v)], "i": node_id}
+
+    return enc(value, "state", 0)
+
+
+def restore(tree: Any) -> Any:
+    """A new object graph from a tree of :func:`snapshot` (see the module notes).
+
+    Raises
+    ------
+    StateError
+        If the tree is malformed (an unknown tag, a reference before its node, a class that is
+        not one of this package), named by its path; nothing is half-restored for the caller,
+        who gets either the whole graph or the exception.
+    """
+    nodes: Dict[int, Any] = {}
+
+    def register(node: Dict[str, Any], obj: Any, path: str) -> None:
+        node_id = node.get("i")
+        if type(node_id) is not int or node_id in nodes:
+            raise StateError(f"{path}: missing or repeated node id {node_id!r}")
+        nodes[node_id] = obj
+
+    def pairs(items: Any, path: str) -> List[Any]:
+        if type(items) is not list or not all(type(p) is list and len(p) == 2 for p in items):
+            raise StateError(f"{path}: expected a list of [key, value] pairs")
+        return items
+
+    def items_of(node: Dict[str, Any], key: str, path: str) -> List[Any]:
+        items = node[key]
+        if type(items) is not list:
+            raise StateError(f"{path}: {key!r} must hold a list")
+        return items
+
+    def dec(v: Any, path: str, depth: int) -> Any:
+        t = type(v)
+        if t in _SCALARS:
+            return v
+        if depth > MAX_DEPTH:
+            raise StateError(f"{path}: nested deeper than {MAX_DEPTH} levels")
+        if t is not dict or not v:
+            raise StateError(f"{path}: a {t.__name__} is not a node of a state tree")
+        keys = set(v)
+        if keys == {"r"}:
+            ref = v["r"]
+            if type(ref) is not int or ref not in nodes:
+                raise StateError(f"{path}: reference {ref!r} to no earlier node")
+            return nodes[ref]
+        if keys == {"t"}:
+            return tuple(dec(x, f"{path}[{j}]", depth + 1)
+                         for j, x in enumerate(items_of(v, "t", path)))
+        if keys == {"fs"}:
+            return frozenset(dec(x, f"{path}{{}}", depth + 1) for x in items_of(v, "fs", path))
+        if keys == {"l", "i"}:
+            out: Any = []
+            register(v, out, path)
+            out.extend(dec(x, f"{path}[{j}]", depth + 1)
+                       for j, x in enumerate(items_of(v, "l", path)))
+            return out
+        if keys == {"d", "i"}:
+            out = {}
+            register(v, out, path)
+            for k, x in pairs(v["d"], path):
+                key = dec(k, f"{path} key", depth + 1)
+                try:
+                    out[key] = dec(x, f"{path}[{key!r}]", depth + 1)
+                except TypeError:  # an unhashable key
+                    raise StateError(f"{path}: key {key!r} is not hashable") from None
+            return out
+        if keys == {"s", "i"}:
+            out = set()
+            register(v, out, path)
+            try:
+                out.update(dec(x, f"{path}{{}}", depth + 1) for x in items_of(v, "s", path))
+            except TypeError:
+                raise StateError(f"{path}: a set member is not hashable") from None
+            return out
+        if keys == {"ns", "i"}:
+            out = SimpleNamespace()
+            register(v, out, path)
+            for k, x in pairs(v["ns"], path):
+                if type(k) is not str:
+                    raise StateError(f"{path}: attribute name {k!r} is not a string")
+                setattr(out, k, dec(x, f"{path}.{k}", depth + 1))
+            return out
+        if keys == {"o", "a", "i"}:
+            cls = _resolve(v["o"], path)
+            try:
+                out = object.__new__(cls)
+            except TypeError as exc:
+                raise StateError(f"{path}: cannot make a {v['o']}: {exc}") from None
+            register(v, out, path)
+            for k, x in pairs(v["a"], path):
+                if type(k) is not str or not k.isidentifier():
+                    raise StateError(f"{path}: attribute name {k!r} is not an identifier")
+                try:  # object.__setattr__: also frozen dataclasses
+                    object.__setattr__(out, k, dec(x, f"{path}.{k}", depth + 1))
+                except AttributeError as exc:
+                    raise StateError(f"{path}.{k}: {exc}") from None
+            return out
+        raise StateError(f"{path}: unknown node with keys {sorted(keys)}")
+
+    try:
+        return dec(tree, "state", 0)
+    except RecursionError:
+        raise StateError(f"state: nested too deeply (more than {MAX_DEPTH} levels)") from None
+
+
+def to_bytes(tree: Any) -> bytes:
+    """UTF-8 JSON of a tree (floats by ``repr``: exact; ``NaN`` and ``Infinity`` included)."""
+    return json.dumps(tree, separators=(",", ":"), allow_nan=True,
+                      ensure_ascii=False).encode("utf-8")
+
+
+def from_bytes(data: bytes) -> Any:
+    """The tree of :func:`to_bytes`.
+
+    Raises
+    ------
+    StateError
+        If ``data`` is not UTF-8 JSON.
+    """
+    try:
+        return json.loads(bytes(data).decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise StateError(f"the state is not UTF-8 JSON: {exc}") from None
+
+
+def same(a: Any, b: Any) -> bool:
+    """True if two trees are equal, floats compared bit for bit (``nan`` equals ``nan``).
+
+    Useful in tests: ``snapshot(x) == snapshot(y)`` is False for a ``nan`` anywhere, and
+    True for ``0.0`` against ``-0.0``.
+    """
+    if type(a) is not type(b):
+        return False
+    if type(a) is float:
+        return (math.copysign(1.0, a) == math.copysign(1.0, b)
+                and (a == b or (math.isnan(a) and math.isnan(b))))
+    if type(a) is list:
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    if type(a) is dict:
+        return list(a) == list(b) and all(same(a[k], b[k]) for k in a)
+    return a == b

@@ -1,0 +1,183 @@
+"""Snapshot and restore of every component's whole state (components/state.py), fast tier.
+
+The bit-identical claims use exact comparison (``==`` on tuples of floats, and
+:func:`components.state.same` for trees, which compares floats bit for bit).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from types import SimpleNamespace
+from typing import Any, Dict, List, Tuple
+
+import pytest
+
+from components import controller as ctrl_mod
+from components import pid, plant, sensor, smc, target
+from components import state as st
+
+ROBUST_PLANT = {"tau_u_max": 100.0, "tau_q_max": 50.0, "tau_r_max": 50.0, "T_act": 0.1,
+                "V_c_xi": 0.25, "V_c_eta": 0.1}
+ROBUST_CTRL = {"mode": 1, "tau_u_max": 100.0, "tau_q_max": 50.0, "tau_r_max": 50.0}
+BASELINE_LIMITS = {"tau_u_max": 100.0, "tau_q_max": 50.0, "tau_r_max": 50.0}
+H = 0.01
+
+
+def make_loop(controller: Any, plant_params: Dict[str, Any],
+              sensor_params: Dict[str, Any]) -> Dict[str, Any]:
+    """A closed loop (plant -> target/sensor -> controller) as one object graph."""
+    model = plant.PlantModel(plant_params)
+    sp = sensor.make_sensor_params(sensor_params)
+    loop = {"plant": model, "x": model.initial_state(), "traj": target.Trajectory(sp),
+            "sensor": sensor.SensorModel(sp), "ctrl": controller, "k": 0, "tau": (0.0,) * 3}
+    return loop
+
+
+def step_loop(loop: Dict[str, Any], n: int) -> List[Tuple[float, ...]]:
+    """``n`` Gauss-Seidel steps of ``loop``; the outputs of every component at every step."""
+    rows = []
+    for _ in range(n):
+        k = loop["k"]
+        t = k * H
+        model, ctrl = loop["plant"], loop["ctrl"]
+        loop["x"] = model.step(t, loop["x"], H, loop["tau"])
+        p_out = model.outputs(loop["x"])
+        p_d, v_d = loop["traj"]((k + 1) * H)
+        true = sensor.measure_true(p_out[0:3], p_out[3], p_out[4], p_d, v_d)
+        index = sensor.sample_index(k + 1, (k + 1) * H, 0.0, loop["sensor"].p.T_s)
+        meas, _ = loop["sensor"].measure(index, k + 1, true)
+        c_in = list(meas) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9], p_out[3]]
+        c_out = ctrl.evaluate(c_in)
+        ctrl.advance(H)
+        loop["tau"] = tuple(c_out[0:3])
+        loop["k"] = k + 1
+        rows.append(tuple(p_out) + tuple(meas) + tuple(c_out))
+    return rows
+
+
+CASES = {
+    "antsmc-paper": (lambda: ctrl_mod.AntsmcController(), {}, {}),
+    "antsmc-robust": (lambda: ctrl_mod.AntsmcController(ROBUST_CTRL), ROBUST_PLANT,
+                      {"sigma_delta": 0.1, "sigma_alpha": 0.01, "p_dropout": 0.1,
+                       "T_s": 0.05, "seed": 7}),
+    "pid": (lambda: pid.PidController(BASELINE_LIMITS), ROBUST_PLANT, {}),
+    "smc": (lambda: smc.SmcController(BASELINE_LIMITS), ROBUST_PLANT, {"trajectory": 2}),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_restored_loop_continues_bit_for_bit(case: str) -> None:
+    make_ctrl, plant_params, sensor_params = CASES[case]
+    loop = make_loop(make_ctrl(), plant_params, sensor_params)
+    step_loop(loop, 200)                       # t = 2 s: filters, integrals, gains moving
+    tree = st.snapshot(loop)
+    blob = st.to_bytes(tree)
+    reference = step_loop(loop, 300)
+    in_memory = st.restore(tree)
+    assert step_loop(in_memory, 300) == reference
+    from_json = st.restore(st.from_bytes(blob))
+    assert step_loop(from_json, 300) == reference
+    # the state object graph is independent of the original
+    assert from_json["ctrl"] is not loop["ctrl"]
+    assert st.same(st.snapshot(from_json), st.snapshot(loop))
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_snapshot_misses_nothing(case: str) -> None:
+    """Restored, every attribute of every object equals the original's (nothing forgotten)."""
+    make_ctrl, plant_params, sensor_params = CASES[case]
+    loop = make_loop(make_ctrl(), plant_params, sensor_params)
+    step_loop(loop, 50)
+    loop["ctrl"].evaluate([4.0, 0.1, -0.1, 0.5, 0.0, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
+    copy = st.restore(st.from_bytes(st.to_bytes(st.snapshot(loop))))
+
+    def attrs(obj: Any) -> Dict[str, Any]:
+        return dict(st._attributes(obj))
+
+    for name in ("plant", "traj", "sensor", "ctrl"):
+        a, b = attrs(loop[name]), attrs(copy[name])
+        assert list(a) == list(b), name
+        assert st.same(st.snapshot(a), st.snapshot(b)), name
+    assert type(copy["ctrl"]) is type(loop["ctrl"])
+
+
+def test_floats_round_trip_exactly() -> None:
+    values = [0.1, -0.0, 0.0, math.inf, -math.inf, math.nan, 5e-324, 1.7976931348623157e308,
+              1 / 3, 2.0 ** 60, 123456789.123456789]
+    rng = random.Random(11)
+    values += [rng.uniform(-1e6, 1e6) for _ in range(1000)]
+    back = st.restore(st.from_bytes(st.to_bytes(st.snapshot(values))))
+    assert len(back) == len(values)
+    for a, b in zip(values, back):
+        assert math.copysign(1.0, a) == math.copysign(1.0, b)
+        assert a == b or (math.isnan(a) and math.isnan(b))
+
+
+def test_types_shared_references_and_cycles() -> None:
+    shared = [1.0, 2.0]
+    ns = SimpleNamespace(a=1, b="x", c=None, d=True)
+    value: Dict[Any, Any] = {"a": shared, "b": shared, (1, 2): {3, 4}, 5: frozenset({6}),
+                             "t": (shared, 1), "ns": ns, "ns2": ns}
+    value["self"] = value
+    back = st.restore(st.from_bytes(st.to_bytes(st.snapshot(value))))
+    assert back["a"] is back["b"] and back["t"][0] is back["a"]
+    assert back["self"] is back
+    assert back["ns"] is back["ns2"] and vars(back["ns"]) == vars(ns)
+    assert back[(1, 2)] == {3, 4} and back[5] == frozenset({6})
+    assert type(back[(1, 2)]) is set and type(back["t"]) is tuple
+    assert list(back) == list(value)
+    back["a"].append(3.0)
+    assert shared == [1.0, 2.0]  # independent of the original
+
+
+@pytest.mark.parametrize("bad, where", [
+    (random.Random(1), "state['rng']"),
+    (len, "state['rng']"),
+    (lambda: 0, "state['rng']"),
+    (bytearray(b"x"), "state['rng']"),
+    (Exception("x"), "state['rng']"),
+])
+def test_values_outside_the_allow_list_are_named(bad: Any, where: str) -> None:
+    with pytest.raises(st.StateError, match=r"cannot be saved") as info:
+        st.snapshot({"ok": 1.0, "rng": bad})
+    assert str(info.value).startswith(where)
+
+
+def test_nested_path_is_named() -> None:
+    ctrl = ctrl_mod.AntsmcController()
+    ctrl.channels[1].net.weights = [0.0, random.Random(2)]
+    with pytest.raises(st.StateError, match=r"state\.channels\[1\]\.net\.weights\[1\]"):
+        st.snapshot(ctrl)
+
+
+@pytest.mark.parametrize("tree, message", [
+    ({"o": "os:system", "a": [], "i": 0}, "not found|not a class"),
+    ({"o": "..x:Y", "a": [], "i": 0}, "dotted identifier"),
+    ({"o": "controller:AntsmcController.__class__", "a": [], "i": 0}, "qualified identifier"),
+    ({"o": "variables:make_params", "a": [], "i": 0}, "not a class"),
+    ({"r": 3}, "reference 3 to no earlier node"),
+    ({"l": [1], "i": 0, "x": 1}, "unknown node"),
+    ({"l": 5, "i": 0}, "must hold a list"),
+    ({"l": [], "i": "a"}, "node id"),
+    ({"t": [{"l": [], "i": 0}, {"l": [], "i": 0}]}, "repeated node id"),
+    ({"d": [[{"l": [], "i": 1}, 2]], "i": 0}, "not hashable"),
+    ({"ns": [[1, 2]], "i": 0}, "not a string"),
+    ({"o": "rbf:RbfNetwork", "a": [["not an identifier", 1]], "i": 0}, "not an identifier"),
+    ([1, 2], "not a node"),
+    ({}, "not a node"),
+])
+def test_malformed_trees_are_refused(tree: Any, message: str) -> None:
+    with pytest.raises(st.StateError, match=message):
+        st.restore(tree)
+
+
+def test_deep_nesting_and_bad_json_are_state_errors() -> None:
+    tree: Any = 1.0
+    for _ in range(st.MAX_DEPTH + 5):
+        tree = {"t": [tree]}
+    with pytest.raises(st.StateError, match="nested"):
+        st.restore(tree)
+    for data in (b"", b"\xff\xfe", b"{", b"[" * 100000):
+        with pytest.raises(st.StateError, match="not UTF-8 JSON"):
+            st.from_bytes(data)
