@@ -242,6 +242,9 @@ def postprocess_model_description(xml: bytes, spec: FmuSpec) -> bytes:
         else:
             etree.SubElement(unit, "BaseUnit")
     cs = root.find("CoSimulation")
+    # the adapters save and restore their whole state (fmus/slave_base.py, "FMU state")
+    cs.set("canGetAndSetFMUstate", "true")
+    cs.set("canSerializeFMUstate", "true")
     cs.addnext(units)
     # ModelStructure: outputs with their direct dependencies, and the initial unknowns
     ms = root.find("ModelStructure")
@@ -282,12 +285,14 @@ def model_guid(xml: bytes) -> str:
     return guid
 
 
-def compile_shim(vr: int, out: Path, guid: str, max_vr: int) -> Optional[Path]:
+def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
+                 model_identifier: str = "?") -> Optional[Path]:
     """Compile fmus/status_shim.c for Linux; None (logged) if there is no C compiler.
 
     ``vr`` is the value reference of ``fmi_status``, ``guid`` the modelDescription's GUID,
     which ``fmi2Instantiate`` compares with the host's, ``max_vr`` its largest value
-    reference (beyond it the shim refuses a reference itself); all baked in with ``-D``.
+    reference (beyond it the shim refuses a reference itself), ``model_identifier`` the
+    name written into and checked in serialized FMU states; all baked in with ``-D``.
     """
     import shutil as _shutil
     import subprocess
@@ -301,8 +306,11 @@ def compile_shim(vr: int, out: Path, guid: str, max_vr: int) -> Optional[Path]:
         return None
     if not _GUID_RE.match(guid):
         raise BuildError(f"GUID {guid!r} is not a plain GUID")
-    cmd = [cc, "-shared", "-fPIC", "-O2", "-Wall", "-fvisibility=hidden",
+    if not model_identifier.isidentifier() and model_identifier != "?":
+        raise BuildError(f"model identifier {model_identifier!r} is not an identifier")
+    cmd = [cc, "-shared", "-fPIC", "-O2", "-Wall", "-fvisibility=hidden", "-pthread",
            f"-DFMI_STATUS_VR={vr}", f"-DFMU_MAX_VR={int(max_vr)}u", f'-DFMU_GUID="{guid}"',
+           f'-DFMU_MODEL_ID="{model_identifier}"',
            f"-I{FMUS_DIR}", "-o", str(out), str(SHIM_SOURCE), "-ldl", "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
@@ -320,7 +328,7 @@ def _rewrite_zip(path: Path, spec: FmuSpec) -> None:
             max_vr = max(int(v.get("valueReference"))
                          for v in etree.fromstring(xml).iter("ScalarVariable"))
             shim = compile_shim(status_vr(xml), path.with_suffix(".shim.so"), model_guid(xml),
-                                max_vr)
+                                max_vr, spec.model_identifier)
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
             for item in src.infolist():
                 data = src.read(item.filename)

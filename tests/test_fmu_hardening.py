@@ -449,19 +449,22 @@ def test_do_step_refuses_a_bad_point_or_step_size(c_host, unpacked, tmp_path):
 
 
 @needs_libpython
-def test_fmu_state_functions_are_refused(c_host, unpacked, tmp_path):
+def test_fmu_state_functions_from_a_c_host(c_host, unpacked, tmp_path):
+    """The six FMU-state calls in a native host: a good state works, a NULL, freed or
+    too-short one is fmi2Error with the reason (tests/test_fmu_state.py has the rest)."""
     u = unpacked["AntsmcController"]
     with open(u.binary.parent.parent.parent / "modelDescription.xml") as f:
-        assert 'canGetAndSetFMUstate="false"' in f.read()
-    calls = ["getstate", "setstate", "freestate", "statesize", "serialize", "deserialize"]
-    run = host(c_host, u, ["instantiate", "setup 0", "enter", "exit"] + calls
-               + ["step 0 0.01", "free"], tmp_path)
-    assert all(run.status(c) == "Error" for c in calls), run.lines
-    for name in ("fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate",
-                 "fmi2SerializedFMUstateSize", "fmi2SerializeFMUstate",
-                 "fmi2DeSerializeFMUstate"):
-        assert f"{name} is not supported: this FMU declares canGetAndSetFMUstate = false" \
-            in run.log
+        text = f.read()
+    assert 'canGetAndSetFMUstate="true"' in text and 'canSerializeFMUstate="true"' in text
+    good = ["getstate", "setstate", "statesize", "freestate"]
+    bad = ["setstate", "statesize", "serialize", "deserialize"]  # the state is NULL now
+    run = host(c_host, u, ["instantiate", "setup 0", "enter", "exit"] + good + bad
+               + ["freestate", "step 0 0.01", "free"], tmp_path)
+    statuses = [line.split(" -> ")[1] for line in run.lines[4:4 + len(good) + len(bad) + 1]]
+    assert statuses == ["OK"] * 4 + ["Error"] * 4 + ["OK"], run.lines  # free(NULL): ignored
+    assert run.log.count("the FMU state is NULL") == 3
+    assert ("fmi2DeSerializeFMUstate: 2 bytes is shorter than the 32-byte header of a "
+            "serialized FMU state (empty or truncated)") in run.log
     assert run.status("step 0 0.01") == "OK"
 
 

@@ -1,0 +1,191 @@
+"""FMU state of the built FMUs (fmi2Get/Set/FreeFMUstate and serialization), FMU tier.
+
+Each case runs in a child process (tests/fmu_state_child.py, fmpy's FMU2Slave through
+orchestrator.fmi.load_slave), so a crash shows as the child's signal, not as a dead test
+run. Bit-identical claims use ``np.array_equal`` on the recorded outputs (every Real and
+Integer output at every communication point).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import subprocess
+import sys
+import zlib
+from pathlib import Path
+from typing import Any, Dict
+
+import numpy as np
+import pytest
+from helpers import signal_text
+
+pytestmark = pytest.mark.fmu
+
+ROOT = Path(__file__).resolve().parent.parent
+CHILD = Path(__file__).with_name("fmu_state_child.py")
+HEADER = 32  # bytes of the shim's header of a serialized state (fmus/status_shim.c)
+
+# parameters that give each FMU's state something to hold: actuator lag, sampled noisy sensor
+# with dropouts, the robust mode's detectors and projections, the baselines' limits
+CASES: Dict[str, tuple] = {
+    "AuvPlant": ("AuvPlant", {"T_act": 0.1, "tau_u_max": 100.0, "V_c_xi": 0.25}),
+    "TargetSensor": ("TargetSensor", {"sigma_delta": 0.1, "sigma_alpha": 0.01,
+                                      "p_dropout": 0.2, "T_s": 0.05, "seed": 3}),
+    "AntsmcController": ("AntsmcController", {}),
+    "AntsmcController-robust": ("AntsmcController", {"mode": 1, "tau_u_max": 100.0,
+                                                     "tau_q_max": 50.0, "tau_r_max": 50.0}),
+    "PidController": ("PidController", {"tau_u_max": 100.0}),
+    "SmcController": ("SmcController", {"tau_u_max": 100.0}),
+}
+
+# bounds of the leak check, over 1000 cycles after a warm-up of 100: a leaked state tree is
+# hundreds of Python objects (the controller's: ~700) and a leaked blob its size (~20 kB), so
+# 1000 leaks would be >= 1e5 objects or >= 1e7 bytes; a leaked shim wrapper alone is 48 bytes
+# (64 with malloc's header), 64 kB over 1000 cycles, which MAX_HEAP_GROWTH still catches
+CYCLES, WARMUP = 1000, 100
+MAX_OBJECT_GROWTH = 100        # Python objects (gc-tracked) per 1000 cycles
+MAX_HEAP_GROWTH = 32 * 1024    # bytes in use by malloc per 1000 cycles
+MAX_RSS_GROWTH = 2 * 1024**2   # bytes of RSS per 1000 cycles (pages: coarse)
+
+
+def run_child(built_fmus: Dict[str, Path], tmp_path: Path, **job: Any) -> Dict[str, Any]:
+    """Run one task of the child; its result (the child must end normally)."""
+    out = tmp_path / f"out_{job['task']}_{os.getpid()}_{len(list(tmp_path.iterdir()))}.json"
+    job.update(fmus={k: str(v) for k, v in built_fmus.items()}, out=str(out))
+    spec = tmp_path / f"job_{len(list(tmp_path.iterdir()))}.json"
+    spec.write_text(json.dumps(job))
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]]
+                                                       if env.get("PYTHONPATH") else []))
+    proc = subprocess.run([sys.executable, str(CHILD), str(spec)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and out.exists(), (
+        f"the child {signal_text(proc.returncode)}:\n{proc.stderr[-3000:]}")
+    return json.loads(out.read_text())
+
+
+@pytest.fixture(scope="module")
+def saved(built_fmus, tmp_path_factory) -> Dict[str, Dict[str, Any]]:
+    """The ``save`` task of every case (state at t = 5 s, 10 s run twice)."""
+    tmp = tmp_path_factory.mktemp("state_save")
+    return {case: run_child(built_fmus, tmp, task="save", ident=ident, params=params)
+            for case, (ident, params) in CASES.items()}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_restore_repeats_the_run_bit_for_bit(saved, case):
+    result = saved[case]
+    unbroken = np.array(result["unbroken"])
+    assert unbroken.shape[0] == 1001 and np.isfinite(unbroken).all()
+    assert np.ptp(unbroken, axis=0).max() > 0.0  # the outputs move: the check can fail
+    assert np.array_equal(np.array(result["restored"]), unbroken)
+    assert np.array_equal(np.array(result["restored_again"]), unbroken)
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_deserialized_in_another_process_continues_identically(saved, built_fmus, tmp_path,
+                                                               case):
+    ident, _ = CASES[case]
+    result = run_child(built_fmus, tmp_path, task="load", ident=ident,
+                       blob=saved[case]["blob"])
+    assert np.array_equal(np.array(result["loaded"]), np.array(saved[case]["unbroken"]))
+
+
+def _blob(saved: Dict[str, Any], case: str) -> bytes:
+    return bytes.fromhex(saved[case]["blob"])
+
+
+def test_serialized_header(saved, built_fmus):
+    """Magic, version, GUID, model identifier, lengths and zlib's CRC-32 (docs)."""
+    from fmpy import read_model_description
+
+    blob = _blob(saved, "AntsmcController")
+    magic, version, guid_n, id_n, payload_n, crc, zero = struct.unpack_from("<8sIHHQII", blob)
+    guid = read_model_description(str(built_fmus["AntsmcController"])).guid
+    assert (magic, version, zero) == (b"AUVFMUST", 1, 0)
+    assert blob[HEADER:HEADER + guid_n].decode() == guid
+    assert blob[HEADER + guid_n:HEADER + guid_n + id_n] == b"AntsmcController"
+    assert len(blob) == HEADER + guid_n + id_n + payload_n
+    assert crc == zlib.crc32(blob[:24] + blob[28:])
+    payload = json.loads(blob[HEADER + guid_n + id_n:])
+    assert payload["fmu"] == "AntsmcController" and payload["version"] == 1
+
+
+def _with_payload(blob: bytes, payload: bytes) -> bytes:
+    """``blob`` with another payload and a correct header (length and CRC)."""
+    _, version, guid_n, id_n, _, _, _ = struct.unpack_from("<8sIHHQII", blob)
+    ids = blob[HEADER:HEADER + guid_n + id_n]
+    head = struct.pack("<8sIHHQ", b"AUVFMUST", version, guid_n, id_n, len(payload))
+    body = b"\0\0\0\0" + ids + payload
+    crc = zlib.crc32(head + body)
+    return head + struct.pack("<I", crc) + body
+
+
+@pytest.mark.parametrize("case, foreign", [("AntsmcController", "AuvPlant"),
+                                           ("AuvPlant", "TargetSensor")])
+def test_bad_states_are_errors_and_the_fmu_goes_on(saved, built_fmus, tmp_path, case,
+                                                   foreign):
+    ident, params = CASES[case]
+    blob = _blob(saved, case)
+    flipped = bytearray(blob)
+    flipped[len(blob) // 2] ^= 0x01
+    magic = bytearray(blob)
+    magic[0] ^= 0x20
+    payload_at = len(blob) - struct.unpack_from("<Q", blob, 16)[0]
+    other_type = json.loads(blob[payload_at:])
+    other_type["fmu"] = foreign
+    blobs = {
+        "another FMU": _blob(saved, foreign),
+        "truncated": blob[:-7],
+        "extended": blob + b"\0",
+        "flipped byte": bytes(flipped),
+        "bad magic": bytes(magic),
+        "empty": b"",
+        "header only": blob[:HEADER],
+        "undecodable payload": _with_payload(blob, b"{not json"),
+        "payload of another type": _with_payload(blob, json.dumps(other_type).encode()),
+    }
+    result = run_child(built_fmus, tmp_path, task="bad", ident=ident, params=params,
+                       foreign=foreign, blobs={k: v.hex() for k, v in blobs.items()})
+    calls = result["calls"]
+    expected = {
+        "another FMU": f"it is a state of the FMU {foreign}",
+        "truncated": "but %d were given (truncated or extended)" % (len(blob) - 7),
+        "extended": "but %d were given (truncated or extended)" % (len(blob) + 1),
+        "flipped byte": "the CRC-32 check fails",
+        "bad magic": "not a serialized FMU state of this project (bad magic)",
+        "empty": "0 bytes is shorter than the 32-byte header",
+        "header only": "the header announces",
+    }
+    for label, text in expected.items():
+        rec = calls[label]
+        assert rec["status"] == 3, (label, rec)  # fmi2Error
+        assert any(text in m for m in rec["messages"]), (label, rec["messages"])
+        assert rec["step"] == 0, label  # the FMU still steps
+    for label, text in (("undecodable payload", "the payload cannot be decoded"),
+                        ("payload of another type", f"it is a state of '{foreign}'")):
+        rec = calls[label]  # the shim's checks pass (a valid header): the adapter refuses
+        assert rec["status"] == 0 and rec["set"]["status"] == 3, (label, rec)
+        assert any(text in m and "the state is unchanged" in m
+                   for m in rec["set"]["messages"]), (label, rec)
+    for method in ("setFMUstate", "serializeFMUstate", "freeFMUstate"):
+        rec = calls[f"foreign {method}"]
+        assert rec["status"] == 3, (method, rec)
+        assert any("the FMU state is not one of this FMU" in m for m in rec["messages"])
+    # the good state still restores exactly: the failed calls changed nothing
+    assert np.array_equal(np.array(result["after"]), np.array(saved[case]["unbroken"]))
+
+
+@pytest.mark.parametrize("ident", ["AntsmcController", "TargetSensor"])
+def test_state_cycles_do_not_leak(built_fmus, tmp_path, ident):
+    result = run_child(built_fmus, tmp_path, task="leak", ident=ident,
+                       params=dict(CASES[ident][1]), cycles=CYCLES, warmup=WARMUP)
+    assert result["blob_size"] > HEADER
+    for label in ("get_free", "serialize"):
+        growth = result[label]
+        assert growth["objects"] <= MAX_OBJECT_GROWTH, (label, growth)
+        if growth["heap"] != -1:  # glibc's mallinfo2 present
+            assert growth["heap"] <= MAX_HEAP_GROWTH, (label, growth)
+        assert growth["rss"] <= MAX_RSS_GROWTH, (label, growth)
