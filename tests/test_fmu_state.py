@@ -152,8 +152,8 @@ def test_bad_states_are_errors_and_the_fmu_goes_on(saved, built_fmus, tmp_path, 
     calls = result["calls"]
     expected = {
         "another FMU": f"it is a state of the FMU {foreign}",
-        "truncated": "but %d were given (truncated or extended)" % (len(blob) - 7),
-        "extended": "but %d were given (truncated or extended)" % (len(blob) + 1),
+        "truncated": f"but {len(blob) - 7} were given (truncated or extended)",
+        "extended": f"but {len(blob) + 1} were given (truncated or extended)",
         "flipped byte": "the CRC-32 check fails",
         "bad magic": "not a serialized FMU state of this project (bad magic)",
         "empty": "0 bytes is shorter than the 32-byte header",

@@ -181,3 +181,74 @@ def test_deep_nesting_and_bad_json_are_state_errors() -> None:
     for data in (b"", b"\xff\xfe", b"{", b"[" * 100000):
         with pytest.raises(st.StateError, match="not UTF-8 JSON"):
             st.from_bytes(data)
+
+
+# -- the adapters' side (fmus/slave_base.py), in-process without the FMU's binary ------------
+def _adapter(cls_name: str) -> Any:
+    from fmus.antsmc_controller import AntsmcController
+    from fmus.auv_plant import AuvPlant
+    from fmus.target_sensor import TargetSensor
+
+    cls = {"AuvPlant": AuvPlant, "TargetSensor": TargetSensor,
+           "AntsmcController": AntsmcController}[cls_name]
+    slave = cls(instance_name="s", resources=None)
+    slave.setup_experiment(0.0)
+    slave.exit_initialization_mode()
+    return slave
+
+
+def _errors(slave: Any) -> List[str]:
+    return [m.msg for m in slave.log_queue if int(m.status) >= 3]
+
+
+@pytest.mark.parametrize("cls_name", ["AuvPlant", "TargetSensor", "AntsmcController"])
+def test_adapter_state_round_trip(cls_name: str) -> None:
+    a = _adapter(cls_name)
+    for k in range(20):
+        a.get_real(sorted(a._real_out_index))
+        assert a.do_step(k * H, H)
+    state = a._get_fmu_state()
+    blob = type(a)._fmu_state_to_bytes(state)
+    assert isinstance(blob, bytes) and blob
+    outs = sorted(a._real_out_index)
+    ref = []
+    for k in range(20, 40):
+        ref.append(tuple(a.get_real(outs)))
+        a.do_step(k * H, H)
+    b = _adapter(cls_name)
+    b._set_fmu_state(type(b)._fmu_state_from_bytes(blob))
+    got = []
+    for k in range(20, 40):
+        got.append(tuple(b.get_real(outs)))
+        b.do_step(k * H, H)
+    assert got == ref and not _errors(a) and not _errors(b)
+    assert (b.time, b.steps) == (a.time, a.steps)
+
+
+def test_adapter_names_what_cannot_be_saved_and_never_raises() -> None:
+    from fmus.slave_base import BadState
+
+    a = _adapter("AntsmcController")
+    a.rng = random.Random(1)
+    state = a._get_fmu_state()
+    assert isinstance(state, BadState)
+    assert any("fmi2GetFMUstate failed: state['rng']: a random.Random cannot be saved" in m
+               for m in _errors(a))
+    assert type(a)._fmu_state_to_bytes(state) == b""
+    assert type(a)._fmu_state_to_bytes(object()) == b""
+    del a.rng
+    good = a._get_fmu_state()
+    before = st.snapshot(a._state_attributes())
+    a.log_queue.clear()
+    for bad, text in ((state, "cannot be saved"), (None, "not an FMU state of this project"),
+                      (type(a)._fmu_state_from_bytes(b"\xff"), "cannot be decoded"),
+                      (dict(good, fmu="AuvPlant"), "it is a state of 'AuvPlant'"),
+                      (dict(good, version=2), "format version 2"),
+                      (dict(good, package="antsmc_x.components"), "another build"),
+                      (dict(good, attributes={"r": 9}), "reference 9 to no earlier node")):
+        a._set_fmu_state(bad)
+        assert any(text in m and "the state is unchanged" in m for m in _errors(a)), text
+        a.log_queue.clear()
+    assert st.same(st.snapshot(a._state_attributes()), before)  # nothing half-restored
+    a._set_fmu_state(good)
+    assert not _errors(a)
