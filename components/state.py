@@ -33,6 +33,7 @@ Tree encoding (tags are single-key-sorted JSON objects; ``"i"`` is the id of a m
     {"s": [...], "i": n}           set        {"fs": [...]} frozenset
     {"ns": [[name, v], ...], "i": n}          SimpleNamespace
     {"o": "module:Qual.Name", "a": [[name, v], ...], "i": n}   object of this package
+    {"O": "package.module:Qual.Name", ...}   object of a further ``allowed`` package
 
 Standard library only: this module is bundled into the FMUs.
 """
@@ -43,7 +44,7 @@ import importlib
 import json
 import math
 from types import SimpleNamespace
-from typing import Any, Dict, List, Tuple
+from typing import Any, Dict, List, Sequence, Tuple
 
 PACKAGE = __name__.rsplit(".", 1)[0]  # "components", or the FMU's bundled name
 MAX_DEPTH = 200  # nesting of the tree (the models nest a few levels deep)
@@ -55,15 +56,23 @@ class StateError(ValueError):
     """A value cannot be saved, or a tree cannot be restored (names the path and the reason)."""
 
 
-def _class_name(cls: type) -> str:
+def _within(module: str, package: str) -> bool:
+    return module == package or module.startswith(package + ".")
+
+
+def _class_name(cls: type, allowed: Sequence[str] = ()) -> Tuple[str, str]:
+    """(tag, name) of an allowed class: ``("o", "module:Qual")`` relative to :data:`PACKAGE`,
+    ``("O", "package.module:Qual")`` for a class of one of the ``allowed`` packages."""
     module = cls.__module__
-    if not (module == PACKAGE or module.startswith(PACKAGE + ".")):
-        raise StateError(f"class {module}.{cls.__qualname__} is not one of the {PACKAGE} "
-                         "package")
-    return f"{module[len(PACKAGE):].lstrip('.')}:{cls.__qualname__}"
+    if _within(module, PACKAGE):
+        return "o", f"{module[len(PACKAGE):].lstrip('.')}:{cls.__qualname__}"
+    if any(_within(module, p) for p in allowed):
+        return "O", f"{module}:{cls.__qualname__}"
+    raise StateError(f"class {module}.{cls.__qualname__} is not one of the "
+                     f"{', '.join((PACKAGE,) + tuple(allowed))} package")
 
 
-def _resolve(name: Any, path: str) -> type:
+def _resolve(tag: str, name: Any, path: str, allowed: Sequence[str]) -> type:
     if not isinstance(name, str) or name.count(":") != 1:
         raise StateError(f"{path}: class name {name!r} is not 'module:Qualified.Name'")
     module, qual = name.split(":")
@@ -71,15 +80,21 @@ def _resolve(name: Any, path: str) -> type:
         raise StateError(f"{path}: module name {module!r} is not a dotted identifier")
     if not all(part.isidentifier() and not part.startswith("__") for part in qual.split(".")):
         raise StateError(f"{path}: class name {qual!r} is not a qualified identifier")
-    full = f"{PACKAGE}.{module}" if module else PACKAGE
+    if tag == "o":
+        full = f"{PACKAGE}.{module}" if module else PACKAGE
+    elif any(_within(module, p) for p in allowed):
+        full = module
+    else:
+        raise StateError(f"{path}: module {module!r} is not in the allowed packages "
+                         f"{', '.join((PACKAGE,) + tuple(allowed))}")
     try:
         obj: Any = importlib.import_module(full)
         for part in qual.split("."):
             obj = getattr(obj, part)
     except (ImportError, AttributeError) as exc:
         raise StateError(f"{path}: class {full}.{qual} not found ({exc})") from None
-    if not isinstance(obj, type) or _class_name(obj) != name:
-        raise StateError(f"{path}: {full}.{qual} is not a class of the {PACKAGE} package")
+    if not isinstance(obj, type) or _class_name(obj, allowed) != (tag, name):
+        raise StateError(f"{path}: {full}.{qual} is not a class of the allowed packages")
     return obj
 
 
@@ -101,13 +116,16 @@ def _attributes(obj: Any) -> List[Tuple[str, Any]]:
     return out
 
 
-def snapshot(value: Any) -> Any:
+def snapshot(value: Any, allowed: Sequence[str] = ()) -> Any:
     """The plain-data tree of ``value`` (see the module notes).
 
     Parameters
     ----------
     value : object
         A value made of the allowed types.
+    allowed : sequence of str
+        Further packages whose classes may appear (e.g. ``("orchestrator.kpis",)``; the
+        master's observers), besides :data:`PACKAGE`.
 
     Returns
     -------
@@ -149,18 +167,20 @@ def snapshot(value: Any) -> Any:
             return {"ns": [[k, enc(x, f"{path}.{k}", depth + 1)] for k, x in vars(v).items()],
                     "i": node_id}
         try:
-            name = _class_name(t)
+            tag, name = _class_name(t, allowed)
         except StateError as exc:
             raise StateError(f"{path}: a {t.__module__}.{t.__qualname__} cannot be saved "
-                             f"({exc}; allowed: plain data and classes of {PACKAGE})") from None
-        return {"o": name, "a": [[k, enc(x, f"{path}.{k}", depth + 1)]
+                             f"({exc}; allowed: plain data and classes of those)") from None
+        return {tag: name, "a": [[k, enc(x, f"{path}.{k}", depth + 1)]
                                  for k, x in _attributes(v)], "i": node_id}
 
     return enc(value, "state", 0)
 
 
-def restore(tree: Any) -> Any:
+def restore(tree: Any, allowed: Sequence[str] = ()) -> Any:
     """A new object graph from a tree of :func:`snapshot` (see the module notes).
+
+    ``allowed``: the further packages whose classes may be made (as for :func:`snapshot`).
 
     Raises
     ------
@@ -239,12 +259,13 @@ def restore(tree: Any) -> Any:
                     raise StateError(f"{path}: attribute name {k!r} is not a string")
                 setattr(out, k, dec(x, f"{path}.{k}", depth + 1))
             return out
-        if keys == {"o", "a", "i"}:
-            cls = _resolve(v["o"], path)
+        if keys == {"o", "a", "i"} or keys == {"O", "a", "i"}:
+            tag = "o" if "o" in keys else "O"
+            cls = _resolve(tag, v[tag], path, allowed)
             try:
                 out = object.__new__(cls)
             except TypeError as exc:
-                raise StateError(f"{path}: cannot make a {v['o']}: {exc}") from None
+                raise StateError(f"{path}: cannot make a {v[tag]}: {exc}") from None
             register(v, out, path)
             for k, x in pairs(v["a"], path):
                 if type(k) is not str or not k.isidentifier():

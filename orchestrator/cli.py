@@ -4,7 +4,9 @@ Sub-commands: ``build [--out DIR]`` builds the three FMUs (default ``build/fmus/
 ``validate [DIR]`` prints the fmpy validation of each FMU and exits non-zero on any problem;
 ``run [SCENARIO]`` runs a scenario (default: the paper's case) and writes results, summary and
 figures; ``export [SCENARIO] --format ssp|osp`` writes it for libcosim and other tools;
-``plot DIR`` redraws the figures of a results folder; ``study STUDY.toml --out DIR`` runs a
+``plot DIR`` redraws the figures of a results folder; ``run --save-state T FILE`` and
+``run --from-state FILE`` save the system at a communication point and go on from it
+(orchestrator/state.py); ``study STUDY.toml --out DIR`` runs a
 study's cases in parallel (local processes or Dask) into DIR/kpis.csv and DIR/report.md
 (docs/studies.md).
 
@@ -157,9 +159,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
     )
     from orchestrator.run import run_scenario
     from orchestrator.scenario import ScenarioError, load_scenario
+    from orchestrator.state import StateFileError, point_index, read_state
 
     overrides = {"step": args.step, "stop": args.stop, "scheme": args.scheme}
     scenario = load_scenario(args.scenario, overrides)
+    save_state = None
+    if args.save_state:
+        text, path = args.save_state
+        try:
+            t_save = float(text)
+        except ValueError:
+            raise StateFileError(f"--save-state {text!r}: T is not a number (a time in "
+                                 "seconds)") from None
+        point_index(scenario, t_save, "--save-state")  # a communication point, or status 2
+        save_state = (t_save, Path(path))
+    resume = read_state(Path(args.from_state), scenario) if args.from_state else None
     fmu_dir = Path(args.fmu_dir)
     if not args.no_build:
         _ensure_fmus(fmu_dir)
@@ -167,7 +181,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     created = prepare_output_dir(out)  # OutputDirError (status 2) before anything runs
     try:
         result = run_scenario(scenario, out, fmu_dir, progress=not args.quiet,
-                              figures=not args.no_figures)
+                              figures=not args.no_figures, save_state=save_state,
+                              resume=resume)
     except ScenarioError:  # found while loading (a bad FMU, wiring): nothing was written
         remove_created(created)
         raise
@@ -185,6 +200,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     _print_metrics(result.summary)
     print(_verdict_line(result.summary))
+    saved = result.summary.get("state_saved")
+    if saved:
+        print(f"state at t = {saved['time']:.6g} s saved in {saved['file']}")
     if result.recorder.write_error is not None:  # the last flush of a completed run failed
         print(f"error: {result.recorder.write_error}", file=sys.stderr)
         return EXIT_FAILED
@@ -309,6 +327,12 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-build", action="store_true", help="do not (re)build stale FMUs")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--save-state", nargs=2, metavar=("T", "FILE"),
+                   help="write the whole system's state at the communication point T [s] "
+                        "into FILE and go on (docs/errors.md, 'State files')")
+    p.add_argument("--from-state", metavar="FILE",
+                   help="start from a state file of --save-state (same scenario and "
+                        "settings; the stop may differ) and go on from its time")
     p.set_defaults(func=_cmd_run)
     p = sub.add_parser("export", help="write a scenario as SSP or OSP (libcosim, OMSimulator)")
     p.add_argument("scenario", nargs="?", default="paper",

@@ -34,6 +34,15 @@ Errors
     A failing FMI call raises :class:`MasterError` naming the instance, the FMI function, the
     time and the FMU's own log message; observers are told before it propagates.
 
+State
+    :meth:`Master.capture_state` gives every instance's serialized FMU state and the cached
+    outputs held between the instances at the current point (the observer
+    :class:`orchestrator.state.StateSaver` writes them with the observers' states into a state
+    file); a master made with ``resume`` (a :class:`~orchestrator.state.SystemState`) sets
+    them after initialization and goes on from that point, t = t0 + k h with the saved k,
+    exactly as the run that saved them went on. Observers get :meth:`Observer.resume` at that
+    point instead of :meth:`Observer.observe`.
+
 Interrupts
     With a :class:`~orchestrator.signals.StopRequest` (``stop_request``, set by the signal
     handlers of :func:`orchestrator.signals.deferred_interrupts`) the master reads its
@@ -51,6 +60,7 @@ from functools import partial
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
 from orchestrator.signals import NEVER, StopRequest
+from orchestrator.state import StateFileError, SystemState
 from orchestrator.system import RECORDED_TYPES, Instance, System
 
 log = logging.getLogger("auv_cosim.master")
@@ -107,13 +117,28 @@ class Observer:
     def finish(self, status: str, error: Optional[BaseException]) -> None:
         """Called once at the end: status is 'completed', 'failed' or 'interrupted'."""
 
+    def state(self) -> Optional[Any]:
+        """The observer's running state as plain JSON data, or None (nothing to carry).
+
+        Saved in a state file (``--save-state``) after the observer has seen the point.
+        """
+        return None
+
+    def resume(self, k: int, t: float, master: Master, state: Optional[Any]) -> None:
+        """The first point of a run resumed at point k, with the observer's saved ``state``.
+
+        Default: :meth:`observe` (an observer without state sees the point as a first one).
+        """
+        self.observe(k, t, master)
+
 
 @dataclass
 class RunInfo:
     """What a run did: status, steps taken, wall time."""
 
     status: str = "not started"
-    steps: int = 0
+    steps: int = 0          # steps taken by this run (from first_step)
+    first_step: int = 0     # k at which it started: 0, or the state's k when resumed
     wall_time: float = 0.0
     error: Optional[str] = None
 
@@ -130,10 +155,14 @@ class Master:
     stop_request : StopRequest, optional
         Read before each macro step: once its ``signum`` is set the run stops as
         ``interrupted`` (see the module notes). Default: never set.
+    resume : SystemState, optional
+        Start from this saved point instead of t0 (see the module notes).
     """
 
     def __init__(self, system: System, observers: Sequence[Observer] = (),
-                 stop_request: Optional[StopRequest] = None) -> None:
+                 stop_request: Optional[StopRequest] = None,
+                 resume: Optional[SystemState] = None) -> None:
+        self.resume_from = resume
         self.system = system
         self.observers = list(observers)
         self.stop_request = NEVER if stop_request is None else stop_request
@@ -325,15 +354,23 @@ class Master:
         started = False
         try:
             self.initialize()
+            resume = self.resume_from
+            if resume is not None:
+                self.restore_state(resume)
+            self.info.first_step = self.k
             for obs in self.observers:
                 obs.start(self.system, columns)
             started = True
             t0, h = self.t0, self.h
             for obs in self.observers:
-                obs.observe(0, t0, self)
+                if resume is None:
+                    obs.observe(0, t0, self)
+                else:
+                    obs.resume(self.k, t0 + self.k * h, self,
+                               resume.observer(type(obs).__name__))
             observers = self.observers
             stop = self.stop_request
-            for _ in range(self.n_steps):
+            for _ in range(self.n_steps - self.k):
                 if stop.signum:  # a signal was recorded: stop here, outside every FMU call
                     raise stop.interrupt(t0 + self.k * h)
                 self.step()
@@ -352,18 +389,122 @@ class Master:
             raise
         finally:
             self.info.status = status
-            self.info.steps = self.k
+            self.info.steps = self.k - self.info.first_step
             self.info.wall_time = _time.perf_counter() - start
             self.info.error = None if error is None else (str(error) or type(error).__name__)
-            if not started:
+            bad_state = isinstance(error, StateFileError)  # bad input: nothing observed
+            if not started and not bad_state:
                 for obs in self.observers:
                     try:
                         obs.start(self.system, columns)
                     except Exception:  # noqa: BLE001 - report the original error
                         log.exception("observer failed to start")
-            for obs in self.observers:
+            for obs in self.observers if not bad_state else ():
                 try:
                     obs.finish(status, error)
                 except Exception:  # noqa: BLE001 - never hide the run's own error
                     log.exception("observer failed to finish")
         return self.info
+
+    # -- state (--save-state, --from-state) --------------------------------------------------
+    def _fmi(self, inst: Instance, call: str, func: Callable[[], Any], t: float) -> Any:
+        """``func()`` (an fmpy call) with its value; :class:`MasterError` if it fails."""
+        try:
+            return func()
+        except Exception as exc:  # fmpy raises FMICallException with a status
+            self._fail(inst, call, getattr(exc, "status", 3), t)
+
+    def _save_instance(self, inst: Instance, t: float) -> bytes:
+        """The serialized FMU state of ``inst`` (the state is freed again)."""
+        fmu = inst.slave.fmu
+        state = self._fmi(inst, "fmi2GetFMUstate", fmu.getFMUstate, t)
+        try:
+            return bytes(self._fmi(inst, "fmi2SerializeFMUstate",
+                                   partial(fmu.serializeFMUstate, state), t))
+        finally:
+            self._fmi(inst, "fmi2FreeFMUstate", partial(fmu.freeFMUstate, state), t)
+
+    def _load_instance(self, inst: Instance, blob: bytes, t: float) -> None:
+        """Deserialize ``blob`` into ``inst`` and set it (the state is freed again)."""
+        fmu = inst.slave.fmu
+        state = self._fmi(inst, "fmi2DeSerializeFMUstate",
+                          partial(fmu.deSerializeFMUstate, blob), t)
+        try:
+            self._fmi(inst, "fmi2SetFMUstate", partial(fmu.setFMUstate, state), t)
+        finally:
+            self._fmi(inst, "fmi2FreeFMUstate", partial(fmu.freeFMUstate, state), t)
+
+    def capture_state(self) -> Dict[str, Any]:
+        """The system at the current point: FMU states and the outputs held between instances.
+
+        Returns
+        -------
+        dict
+            ``{"time", "k", "instances": {name: {"fmu", "guid", "state" (base64),
+            "outputs": {type: {name: value}}}}}`` (see :mod:`orchestrator.state`).
+
+        Raises
+        ------
+        MasterError
+            An FMU refused ``fmi2GetFMUstate`` or the serialization (its message named).
+        """
+        import base64
+
+        t = self.t0 + self.k * self.h
+        instances: Dict[str, Any] = {}
+        for inst in self.order:
+            blob = self._save_instance(inst, t)
+            md = inst.model_description
+            instances[inst.name] = {
+                "fmu": md.coSimulation.modelIdentifier, "guid": md.guid,
+                "state": base64.b64encode(blob).decode("ascii"),
+                "outputs": {type_: {name: port.values[p] for name, p in zip(port.names, port.pos)}
+                            for type_, port in inst.outputs.items()}}
+        return {"time": t, "k": self.k, "instances": instances}
+
+    def restore_state(self, state: SystemState) -> None:
+        """Set every instance to ``state`` (after initialization) and the master to its point.
+
+        Raises
+        ------
+        StateFileError
+            The file does not fit this system: other instances, another FMU or build (GUID),
+            other outputs, or an FMU refused its state (the FMU's message named).
+        """
+        saved = state.data["instances"]
+        names = [inst.name for inst in self.order]
+        if sorted(saved) != sorted(names):
+            raise state.fail(f"has the instances {sorted(saved)}, the system has {sorted(names)}")
+        t = state.time
+        for inst in self.order:
+            entry = state.instance(inst.name)
+            md = inst.model_description
+            ident = md.coSimulation.modelIdentifier
+            if not isinstance(entry, dict) or entry.get("fmu") != ident \
+                    or entry.get("guid") != md.guid:
+                got = entry.get("fmu") if isinstance(entry, dict) else None
+                guid = entry.get("guid") if isinstance(entry, dict) else None
+                raise state.fail(
+                    f"instance {inst.name!r} was saved with FMU {got} (GUID {guid}); "
+                    f"{inst.fmu_path} is {ident} (GUID {md.guid}): a state needs the same "
+                    "FMU build (rebuilt FMUs get new GUIDs)")
+            try:
+                self._load_instance(inst, state.blob(inst.name), t)
+            except MasterError as exc:
+                raise state.fail(f"instance {inst.name!r}: {exc.call} refused the saved "
+                                 f"state: {exc.fmu_message or exc.status}") from None
+            outputs = entry.get("outputs")
+            for type_, port in inst.outputs.items():
+                values = outputs.get(type_) if isinstance(outputs, dict) else None
+                if not isinstance(values, dict) or sorted(values) != sorted(port.names):
+                    raise state.fail(f"instance {inst.name!r}: the saved {type_} outputs are "
+                                     "not this FMU's")
+                cast = float if type_ == "Real" else int if type_ == "Integer" else bool
+                try:
+                    for name, p in zip(port.names, port.pos):
+                        port.values[p] = cast(values[name])
+                except (TypeError, ValueError):
+                    raise state.fail(f"instance {inst.name!r}: a saved {type_} output is not "
+                                     f"{'a number' if type_ != 'Boolean' else 'a boolean'}") \
+                        from None
+        self.k = state.k

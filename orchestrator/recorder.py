@@ -27,6 +27,7 @@ itself). A NaN in the interval makes both NaN.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -199,6 +200,7 @@ class _RowObserver(Observer):
         self._lo: List[float] = []
         self._hi: List[float] = []
         self._nan: List[bool] = []
+        self._last_row: Tuple[int, List[float]] = (-1, [])  # (k, row) of the newest row
 
     def columns_every_step(self) -> Sequence[str]:
         return self.extremes_wanted
@@ -238,10 +240,44 @@ class _RowObserver(Observer):
                     row.append(math.nan if nan_i else lo_i)
                     row.append(math.nan if nan_i else hi_i)
                 self._reset_extremes()
+            self._last_row = (k, row)
             self._row(row)
 
     def _row(self, row: List[float]) -> None:
         raise NotImplementedError
+
+    def state(self) -> Optional[Any]:
+        """The extremes since the last row, and that row with its k (``--save-state``)."""
+        k, row = self._last_row
+        return {"lo": list(self._lo), "hi": list(self._hi), "nan": list(self._nan),
+                "row_k": k, "row": list(row)}
+
+    def resume(self, k: int, t: float, master: Master, state: Optional[Any]) -> None:
+        """Resumed at point k: the extremes as saved, and the row of k again if it had one.
+
+        The point itself was observed by the run that saved it; the row of k is written
+        again, so the results of the resumed run start at k as the unbroken run's rows do.
+        """
+        if state is None:
+            self.observe(k, t, master)
+            return
+        from orchestrator.state import StateFileError
+
+        n = len(self.extremes)
+        try:
+            lo, hi, nan = ([float(x) for x in state["lo"]], [float(x) for x in state["hi"]],
+                           [bool(x) for x in state["nan"]])
+            row = [float(x) for x in state["row"]]
+            row_k = int(state["row_k"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise StateFileError(f"the recorder's saved state is incomplete ({exc})") from None
+        if not len(lo) == len(hi) == len(nan) == n or (row_k == k and
+                                                      len(row) != len(self.columns)):
+            raise StateFileError("the recorder's saved state has other columns than this run")
+        self._lo, self._hi, self._nan = lo, hi, nan
+        if row_k == k:
+            self._last_row = (k, row)
+            self._row(row)
 
 
 class MemoryRecorder(_RowObserver):
@@ -542,6 +578,37 @@ class MetricsObserver(Observer):
     def finish(self, status: str, error: Optional[BaseException]) -> None:
         self.status, self.error = status, error
 
+    _STATE = ("kpis", "lost_range", "t_first", "t_last")
+    _STATE_PACKAGES = ("orchestrator.kpis",)
+
+    def state(self) -> Optional[Any]:
+        """The running KPIs and evidence (``--save-state``): a plain-data tree."""
+        from components import state as snap
+
+        return snap.snapshot({name: getattr(self, name) for name in self._STATE},
+                             self._STATE_PACKAGES)
+
+    def resume(self, k: int, t: float, master: Master, state: Optional[Any]) -> None:
+        """Resumed at point k: the KPIs as saved (they include point k already).
+
+        Without a saved state the KPIs start at k (and cover only the resumed part).
+        """
+        if state is None:
+            self.observe(k, t, master)
+            return
+        from components import state as snap
+        from orchestrator.state import StateFileError
+
+        try:
+            values = snap.restore(state, self._STATE_PACKAGES)
+        except snap.StateError as exc:
+            raise StateFileError(f"the metrics' saved state: {exc}") from None
+        if not isinstance(values, dict) or sorted(values) != sorted(self._STATE) \
+                or not isinstance(values["kpis"], TrackingAccumulator):
+            raise StateFileError("the metrics' saved state is incomplete")
+        for name in self._STATE:
+            setattr(self, name, values[name])
+
     def summary(self) -> Dict[str, Any]:
         """Settling time, maxima, IAE/ISE/ITAE, range and control statistics (JSON-ready).
 
@@ -609,3 +676,46 @@ class ProgressObserver(Observer):
     def finish(self, status: str, error: Optional[BaseException]) -> None:
         if self.bar is not None:
             self.bar.close()
+
+
+class StateSaver(Observer):
+    """Writes the system's state file at one communication point (``--save-state T FILE``).
+
+    Put it last among the observers: the file carries the others' states after they have
+    seen the point (:meth:`Observer.state`). The format is described in
+    :mod:`orchestrator.state`.
+
+    Parameters
+    ----------
+    path : Path
+        The state file (written atomically; an existing file is replaced).
+    k : int
+        The master's step counter of the point (t = t0 + k h).
+    scenario : Scenario
+        The run's scenario (its identity goes into the file).
+    """
+
+    def __init__(self, path: Path, k: int, scenario: Any) -> None:
+        self.path, self.k, self.scenario = Path(path), k, scenario
+        self.saved_time: Optional[float] = None
+
+    def observe(self, k: int, t: float, master: Master) -> None:
+        if k != self.k:
+            return
+        from orchestrator.state import canonical, scenario_identity, write_state
+
+        data = master.capture_state()
+        identity = scenario_identity(self.scenario)
+        data["scenario"] = {"name": self.scenario.name, "identity": identity,
+                            "sha256": hashlib.sha256(canonical(identity)).hexdigest()}
+        states = {}
+        for obs in master.observers:
+            if obs is self:
+                continue
+            state = obs.state()
+            if state is not None:
+                states[type(obs).__name__] = state
+        data["observers"] = states
+        write_state(self.path, data)
+        self.saved_time = t
+        log.info("state at t = %.6g s saved in %s", t, self.path)

@@ -8,13 +8,20 @@ import platform
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, Optional, Sequence
+from typing import Any, Dict, Optional, Sequence, Tuple
 
 from components import __version__
 from orchestrator.master import Master, MasterError, Observer
-from orchestrator.recorder import CsvRecorder, MetricsObserver, ProgressObserver, write_json_atomic
+from orchestrator.recorder import (
+    CsvRecorder,
+    MetricsObserver,
+    ProgressObserver,
+    StateSaver,
+    write_json_atomic,
+)
 from orchestrator.scenario import Scenario
 from orchestrator.signals import deferred_interrupts, reset_pythonfmu_at_exit
+from orchestrator.state import StateFileError, SystemState, point_index
 from orchestrator.system import free_system, load_system
 
 log = logging.getLogger("auv_cosim.run")
@@ -62,7 +69,9 @@ def delta_0_of(scenario: Scenario) -> float:
 
 
 def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: bool = True,
-                 figures: bool = True, observers: Sequence[Observer] = ()) -> RunOutput:
+                 figures: bool = True, observers: Sequence[Observer] = (),
+                 save_state: Optional[Tuple[float, Path]] = None,
+                 resume: Optional[SystemState] = None) -> RunOutput:
     """Run ``scenario`` with the FMUs of ``fmu_dir``; write results into ``out_dir``.
 
     Always writes ``summary.json`` (also when the run fails or is interrupted, with the
@@ -70,6 +79,12 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
     ``results.csv`` when complete, ``results.partial.csv`` otherwise. Wiring and scenario
     errors are raised before anything is written. ``observers`` are extra observers (e.g. a
     benchmark's), called after the recorder and the metrics at every point.
+
+    ``save_state = (T, FILE)`` writes the system's state file at the communication point T and
+    goes on; ``resume`` (:func:`orchestrator.state.read_state`) starts from a saved point
+    instead of the start, so the run goes on exactly as the one that saved it (its results
+    start at that point). A bad T or a state file that does not fit the system raises
+    :class:`~orchestrator.state.StateFileError` before anything is written.
 
     Called from the main thread, SIGINT and SIGTERM are deferred until ``summary.json`` is
     written (:func:`orchestrator.signals.deferred_interrupts`): the master stops between two
@@ -84,6 +99,14 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
         (:class:`~orchestrator.signals.Interrupted` for a signal) likewise.
     """
     out_dir = Path(out_dir)
+    saver = None
+    if save_state is not None:
+        t_save, state_path = save_state
+        k_save = point_index(scenario, float(t_save), "--save-state")
+        if resume is not None and k_save < resume.k:
+            raise StateFileError(f"--save-state {t_save!r}: before the time of --from-state "
+                                 f"({resume.time!r} s)")
+        saver = StateSaver(Path(state_path), k_save, scenario)
     reset_pythonfmu_at_exit()  # pythonfmu's at-exit use-after-free (orchestrator/signals.py)
     # SIGINT/SIGTERM only set a flag until the summary is written (orchestrator/signals.py):
     # a KeyboardInterrupt raised inside an FMU's Python code would crash the process
@@ -94,7 +117,9 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
         observers = [recorder, metrics, *observers]
         if progress:
             observers.append(ProgressObserver(scenario.n_steps, desc=scenario.name))
-        master = Master(system, observers, stop_request=stop_request)
+        if saver is not None:
+            observers.append(saver)  # last: it saves the others' states at its point
+        master = Master(system, observers, stop_request=stop_request, resume=resume)
         error: Optional[BaseException] = None
         t_wall = time.perf_counter()
         try:
@@ -105,6 +130,12 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
             free_system(system)
         wall = time.perf_counter() - t_wall
         summary = _summary(scenario, fmu_dir, master, recorder, metrics, wall, error)
+        if resume is not None:
+            summary["resumed_from"] = {"file": str(resume.path), "time": resume.time,
+                                       "k": resume.k}
+        if saver is not None:
+            summary["state_saved"] = ({"file": str(saver.path), "time": saver.saved_time}
+                                      if saver.saved_time is not None else None)
         write_json_atomic(out_dir / "summary.json", summary)
         if error is not None:
             raise error

@@ -1,0 +1,212 @@
+"""System state files: the whole co-simulation at one communication point (``--save-state``).
+
+``auv-cosim run SCENARIO --save-state T FILE`` writes, at the communication point T, what the
+run needs to go on from there exactly as it would have gone on; ``--from-state FILE`` starts
+from it. The file (UTF-8 JSON, written atomically) holds:
+
+* ``format`` (``"auv-cosim system state"``) and ``version`` (1);
+* ``time`` T and ``k``, the master's step counter (T = t0 + k h; the master never adds up
+  time);
+* ``scenario``: its ``name``, the ``identity`` (the scenario's plain data without the stop
+  time and the file name: start, step, scheme, order, record interval, instances with their
+  FMU, rate and parameters, connections, verdict criteria) and its SHA-256. A run from the file
+  must have the same identity (its stop may differ, at or after T);
+* ``instances``: for each one its FMU's model identifier and GUID, its serialized FMU state
+  (``fmi2SerializeFMUstate``, base64; the FMU's own checked format, docs/controller-fmu.md
+  "FMU state") and the master's cached outputs of that instance by name (the values held
+  between the instances: what the next steps transfer, also the held outputs of an instance
+  with ``rate`` > 1);
+* ``observers``: the running state of the observers that have one, by class name: the metrics
+  (settling, maxima, IAE, ..., the verdict's evidence: the summary of the resumed run is the
+  unbroken run's) and the recorder's per-row extremes and row at T (``results.csv`` of the
+  resumed run starts with the row at T, as in the unbroken run);
+* ``sha256``: of the canonical JSON (sorted keys, no spaces) of all other keys.
+
+Floats are written with ``repr`` (exact); ``Infinity`` and ``NaN`` as Python's json writes them.
+Every problem with a file is a :class:`StateFileError` (a :class:`ScenarioError`: bad input,
+exit status 2), one line naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Dict, Optional
+
+from orchestrator.scenario import Scenario, ScenarioError
+
+FORMAT = "auv-cosim system state"
+VERSION = 1
+POINT_TOLERANCE = 1e-9  # of a step: how far a requested time may be from t0 + k h (round-off)
+
+
+class StateFileError(ScenarioError):
+    """A state file cannot be written, read or used (one line naming the file)."""
+
+
+def canonical(data: Any) -> bytes:
+    """Canonical JSON of ``data`` (sorted keys, no spaces; floats by ``repr``)."""
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=True).encode()
+
+
+def scenario_identity(scenario: Scenario) -> Dict[str, Any]:
+    """What a state file must match: the scenario's plain data without the stop and the file."""
+    data = scenario.to_dict()
+    data.pop("file", None)
+    data["simulation"] = {k: v for k, v in data["simulation"].items() if k != "stop"}
+    return json.loads(canonical(data))  # tuples -> lists, as read back from a file
+
+
+def point_index(scenario: Scenario, t: float, what: str) -> int:
+    """The step counter k of the communication point ``t`` (t = t0 + k h).
+
+    Raises
+    ------
+    StateFileError
+        If ``t`` is not a communication point of ``scenario`` between its start and stop.
+    """
+    t0, h = scenario.start, scenario.step
+    if not math.isfinite(t):
+        raise StateFileError(f"{what} {t!r}: not a finite time")
+    k = round((t - t0) / h)
+    if abs(t0 + k * h - t) > POINT_TOLERANCE * h:
+        lo = math.floor((t - t0) / h)
+        raise StateFileError(
+            f"{what} {t!r}: not a communication point of {scenario.name} (t0 = {t0!r} s, "
+            f"h = {h!r} s; the nearest are {t0 + lo * h:.12g} s and {t0 + (lo + 1) * h:.12g} s)")
+    if not 0 <= k <= scenario.n_steps:
+        raise StateFileError(f"{what} {t!r}: outside the run ({t0!r} s to "
+                             f"{scenario.stop!r} s)")
+    return k
+
+
+@dataclass
+class SystemState:
+    """A state file's content, checked (see the module notes)."""
+
+    path: Path
+    data: Dict[str, Any]
+
+    @property
+    def k(self) -> int:
+        """The master's step counter at the saved point."""
+        return int(self.data["k"])
+
+    @property
+    def time(self) -> float:
+        """The saved communication point [s]."""
+        return float(self.data["time"])
+
+    def instance(self, name: str) -> Dict[str, Any]:
+        """The saved entry of instance ``name``."""
+        return self.data["instances"][name]
+
+    def blob(self, name: str) -> bytes:
+        """The serialized FMU state of instance ``name``."""
+        text = self.instance(name)["state"]
+        try:
+            return base64.b64decode(text.encode("ascii"), validate=True)
+        except (binascii.Error, ValueError, AttributeError):
+            raise StateFileError(f"{self.path}: the FMU state of instance {name!r} is not "
+                                 "base64 text") from None
+
+    def observer(self, name: str) -> Optional[Any]:
+        """The saved state of the observer class ``name``, or None."""
+        return self.data.get("observers", {}).get(name)
+
+    def fail(self, problem: str) -> StateFileError:
+        """A :class:`StateFileError` naming this file."""
+        return StateFileError(f"{self.path}: {problem}")
+
+
+def write_state(path: Path, data: Dict[str, Any]) -> None:
+    """Write ``data`` (without ``sha256``) as a state file, with its checksum, atomically.
+
+    Raises
+    ------
+    OutputWriteError
+        The file could not be written (the previous file, if any, is unchanged).
+    """
+    from orchestrator.recorder import write_json_atomic
+
+    body = dict(data, format=FORMAT, version=VERSION)
+    body["sha256"] = hashlib.sha256(canonical(body)).hexdigest()
+    write_json_atomic(Path(path), body)
+
+
+def _first_difference(a: Any, b: Any, where: str = "") -> str:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for key in list(a) + [k for k in b if k not in a]:
+            if key not in a or key not in b:
+                return f"{where}{key}"
+            diff = _first_difference(a[key], b[key], f"{where}{key}.")
+            if diff:
+                return diff
+        return ""
+    return "" if a == b else where.rstrip(".") or "(top level)"
+
+
+def read_state(path: Path, scenario: Scenario) -> SystemState:
+    """Read and check a state file against ``scenario`` (its FMUs are checked by the master).
+
+    Raises
+    ------
+    StateFileError
+        The file is missing, unreadable, not UTF-8 JSON, not a state file, of another version,
+        altered (checksum), of another scenario or settings, or at a time the scenario does
+        not have.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise StateFileError(f"{path}: cannot read the state file: "
+                             f"{exc.strerror or exc}") from None
+    if not raw:
+        raise StateFileError(f"{path}: is empty (0 bytes), not a state file")
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise StateFileError(f"{path}: not UTF-8 text (byte {exc.start}): not a state "
+                             "file") from None
+    except (ValueError, RecursionError) as exc:
+        raise StateFileError(f"{path}: not JSON ({exc}; truncated, or not a state "
+                             "file)") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise StateFileError(f"{path}: not an auv-cosim state file (no format "
+                             f"{FORMAT!r})")
+    if data.get("version") != VERSION:
+        raise StateFileError(f"{path}: state file version {data.get('version')!r}; this "
+                             f"auv-cosim reads version {VERSION}")
+    body = {k: v for k, v in data.items() if k != "sha256"}
+    if data.get("sha256") != hashlib.sha256(canonical(body)).hexdigest():
+        raise StateFileError(f"{path}: the checksum does not match: the file was altered "
+                             "or damaged")
+    state = SystemState(path, data)
+    try:
+        saved = data["scenario"]
+        t, k = float(data["time"]), int(data["k"])
+        instances = data["instances"]
+        if not isinstance(instances, dict) or not isinstance(saved, dict):
+            raise TypeError("instances and scenario must be tables")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise state.fail(f"incomplete state file ({exc})") from None
+    identity = scenario_identity(scenario)
+    if saved.get("identity") != identity:
+        diff = _first_difference(saved.get("identity") or {}, identity)
+        raise state.fail(f"was saved from scenario {saved.get('name')!r} with other settings "
+                         f"than {scenario.name!r} (first difference: {diff}); a run from a "
+                         "state must have the same scenario, step, scheme and parameters "
+                         "(the stop may differ)")
+    try:
+        index = point_index(scenario, t, "its time")
+    except StateFileError as exc:
+        raise state.fail(str(exc)) from None
+    if index != k:
+        raise state.fail(f"its time {t!r} s and step counter {k} disagree")
+    return state
