@@ -61,8 +61,11 @@ def _within(module: str, package: str) -> bool:
 
 
 def _class_name(cls: type, allowed: Sequence[str] = ()) -> Tuple[str, str]:
-    """(tag, name) of an allowed class: ``("o", "module:Qual")`` relative to :data:`PACKAGE`,
-    ``("O", "package.module:Qual")`` for a class of one of the ``allowed`` packages."""
+    """The tag and the recorded name of an allowed class.
+
+    ``("o", "module:Qual")`` relative to :data:`PACKAGE`, ``("O", "package.module:Qual")`` for
+    a class of one of the ``allowed`` packages.
+    """
     module = cls.__module__
     if _within(module, PACKAGE):
         return "o", f"{module[len(PACKAGE):].lstrip('.')}:{cls.__qualname__}"

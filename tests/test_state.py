@@ -252,3 +252,20 @@ def test_adapter_names_what_cannot_be_saved_and_never_raises() -> None:
     assert st.same(st.snapshot(a._state_attributes()), before)  # nothing half-restored
     a._set_fmu_state(good)
     assert not _errors(a)
+
+
+def test_further_packages_only_when_allowed() -> None:
+    """The master's observers save orchestrator.kpis objects: allowed only when named."""
+    from orchestrator.kpis import TrackingAccumulator
+
+    acc = TrackingAccumulator()
+    acc.update(0.0, (0.1, 0.2, 0.3), (1.0, 2.0, 3.0), [], 4.0)
+    with pytest.raises(st.StateError, match="cannot be saved"):
+        st.snapshot(acc)
+    tree = st.snapshot(acc, ("orchestrator.kpis",))
+    assert tree["O"] == "orchestrator.kpis:TrackingAccumulator"
+    with pytest.raises(st.StateError, match="not in the allowed packages"):
+        st.restore(tree)
+    back = st.restore(st.from_bytes(st.to_bytes(tree)), ("orchestrator.kpis",))
+    assert back.summary() == acc.summary()
+    assert st.same(st.snapshot(back, ("orchestrator.kpis",)), tree)

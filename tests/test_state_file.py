@@ -1,0 +1,269 @@
+"""``auv-cosim run --save-state T FILE`` and ``--from-state FILE`` (orchestrator/state.py).
+
+A run split at T (0..stop saving at T, then from the state T..stop) must equal the unbroken
+run bit for bit in every recorded column from T on (``np.array_equal``), and its summary's
+metrics and verdict must be the unbroken run's. Bad state files: one line, exit status 2,
+nothing written (docs/errors.md). Every command goes through ``orchestrator.cli.main``.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+from pathlib import Path
+from typing import Any, Dict, Tuple
+
+import numpy as np
+import pytest
+
+from orchestrator.cli import main
+from orchestrator.plots import load_results
+from orchestrator.state import canonical
+
+pytestmark = pytest.mark.fmu
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / "scenarios" / "paper.toml"
+STOP = "10"
+
+
+def scenario_file(tmp_path: Path, case: str) -> Path:
+    """The paper's or the robust scenario, or the paper's with the sensor at rate 2."""
+    if case == "robust":
+        return ROOT / "scenarios" / "robust.toml"
+    if case != "rate2":
+        return PAPER
+    path = tmp_path / "rate2.toml"
+    text = PAPER.read_text().replace('name = "paper"', 'name = "rate2"')
+    path.write_text(text.replace('[instances.target]\nfmu = "TargetSensor"\n',
+                                 '[instances.target]\nfmu = "TargetSensor"\nrate = 2\n'))
+    return path
+
+
+def run(args: list, fmus: Path) -> int:
+    return main(["run", *args, "--fmu-dir", str(fmus), "--no-build", "-q", "--no-figures"])
+
+
+def results(folder: Path) -> Tuple[list, np.ndarray]:
+    data = load_results(folder)
+    names = list(data)
+    return names, np.column_stack([np.asarray(data[n], dtype=float) for n in names])
+
+
+def summary(folder: Path) -> Dict[str, Any]:
+    return json.loads((folder / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def fmus(built_fmus) -> Path:
+    return built_fmus["AuvPlant"].parent
+
+
+# case, scheme, T: on a row (0.1 s) or between rows, inside a rate-2 macro step (k odd)
+SPLITS = [("paper", "gs", "5"), ("paper", "jacobi", "5.03"), ("robust", "gs", "4"),
+          ("rate2", "gs", "5.01"), ("rate2", "jacobi", "3")]
+
+
+@pytest.mark.parametrize("case, scheme, t_save", SPLITS)
+def test_split_run_equals_the_unbroken_run(case, scheme, t_save, fmus, tmp_path, capsys):
+    sc = scenario_file(tmp_path, case)
+    state = tmp_path / "state.json"
+    common = [str(sc), "--stop", STOP, "--scheme", scheme]
+    rc_full = run(common + ["--out", str(tmp_path / "full"), "--save-state", t_save,
+                            str(state)], fmus)
+    assert f"state at t = {float(t_save):.6g} s saved in {state}" in capsys.readouterr().out
+    rc_resumed = run(common + ["--out", str(tmp_path / "resumed"), "--from-state", str(state)],
+                     fmus)
+    assert rc_full == rc_resumed
+    names, full = results(tmp_path / "full")
+    names_r, resumed = results(tmp_path / "resumed")
+    assert names == names_r
+    t = float(t_save)
+    tail = full[full[:, 0] >= t - 1e-9]
+    assert resumed.shape == tail.shape and resumed.shape[0] > 10
+    assert np.array_equal(resumed, tail, equal_nan=True)
+    assert np.ptp(tail[:, 1:], axis=0).max() > 0.0  # the signals move: the check can fail
+    s_full, s_resumed = summary(tmp_path / "full"), summary(tmp_path / "resumed")
+    assert s_resumed["metrics"] == s_full["metrics"]
+    assert s_resumed["verdict"] == s_full["verdict"]
+    assert s_resumed["resumed_from"]["time"] == t
+    assert s_full["state_saved"] == {"file": str(state), "time": s_resumed["resumed_from"]
+                                     ["time"]}
+    assert s_resumed["steps"] + s_resumed["resumed_from"]["k"] == s_full["steps"]
+
+
+def test_a_resumed_run_can_save_again_and_a_longer_stop(fmus, tmp_path):
+    """From 3 s (saving at 6 s) to 8 s, then from 6 s to 10 s: the 0..10 s run from 6 s."""
+    s3, s6 = tmp_path / "s3.json", tmp_path / "s6.json"
+    run([str(PAPER), "--stop", "10", "--out", str(tmp_path / "full")], fmus)
+    run([str(PAPER), "--stop", "4", "--out", str(tmp_path / "a"), "--save-state", "3",
+         str(s3)], fmus)
+    run([str(PAPER), "--stop", "8", "--out", str(tmp_path / "b"), "--from-state", str(s3),
+         "--save-state", "6", str(s6)], fmus)
+    run([str(PAPER), "--stop", "10", "--out", str(tmp_path / "c"), "--from-state", str(s6)],
+        fmus)
+    _, full = results(tmp_path / "full")
+    _, c = results(tmp_path / "c")
+    assert np.array_equal(c, full[full[:, 0] >= 6.0 - 1e-9], equal_nan=True)
+    assert summary(tmp_path / "c")["metrics"] == summary(tmp_path / "full")["metrics"]
+
+
+def test_state_file_contents(fmus, tmp_path, built_fmus):
+    from fmpy import read_model_description
+
+    state = tmp_path / "s.json"
+    run([str(PAPER), "--stop", "2", "--out", str(tmp_path / "o"), "--save-state", "1",
+         str(state)], fmus)
+    data = json.loads(state.read_text())
+    assert (data["format"], data["version"], data["time"], data["k"]) == (
+        "auv-cosim system state", 1, 1.0, 100)
+    body = {k: v for k, v in data.items() if k != "sha256"}
+    assert data["sha256"] == hashlib.sha256(canonical(body)).hexdigest()
+    assert data["scenario"]["name"] == "paper"
+    assert "stop" not in data["scenario"]["identity"]["simulation"]
+    assert data["scenario"]["sha256"] == hashlib.sha256(
+        canonical(data["scenario"]["identity"])).hexdigest()
+    for name, ident in (("plant", "AuvPlant"), ("target", "TargetSensor"),
+                        ("controller", "AntsmcController")):
+        entry = data["instances"][name]
+        assert entry["fmu"] == ident
+        assert entry["guid"] == read_model_description(str(built_fmus[ident])).guid
+        assert base64.b64decode(entry["state"])[:8] == b"AUVFMUST"
+        assert "tau_u" in entry["outputs"]["Real"] or name != "controller"
+    assert set(data["observers"]) == {"CsvRecorder", "MetricsObserver"}
+
+
+# -- bad state files and bad --save-state times: one line, exit status 2, nothing written ----
+def _resave(data: Dict[str, Any]) -> str:
+    body = {k: v for k, v in data.items() if k != "sha256"}
+    data["sha256"] = hashlib.sha256(canonical(body)).hexdigest()
+    return json.dumps(data)
+
+
+def _altered_blob(data: Dict[str, Any]) -> str:
+    blob = bytearray(base64.b64decode(data["instances"]["controller"]["state"]))
+    blob[len(blob) // 2] ^= 0x04
+    data["instances"]["controller"]["state"] = base64.b64encode(bytes(blob)).decode()
+    return _resave(data)
+
+
+def _swap_guid(data: Dict[str, Any]) -> str:
+    data["instances"]["plant"]["guid"] = "00000000-0000-0000-0000-000000000000"
+    return _resave(data)
+
+
+def _other_fmu_blob(data: Dict[str, Any]) -> str:
+    data["instances"]["controller"]["state"] = data["instances"]["plant"]["state"]
+    return _resave(data)
+
+
+BAD_FILES = {
+    "missing": (None, ["cannot read the state file"]),
+    "empty": (lambda d, text: "", ["is empty (0 bytes), not a state file"]),
+    "not JSON": (lambda d, text: "no json", ["not JSON"]),
+    "truncated": (lambda d, text: text[:len(text) // 2], ["not JSON", "truncated"]),
+    "not UTF-8": (lambda d, text: b"\xff\xfe", ["not UTF-8 text"]),
+    "not a state file": (lambda d, text: json.dumps({"a": 1}),
+                         ["not an auv-cosim state file"]),
+    "other version": (lambda d, text: json.dumps(dict(d, version=9)),
+                      ["state file version 9"]),
+    "altered": (lambda d, text: text.replace('"k": 150', '"k": 151'),
+                ["the checksum does not match"]),
+    "inconsistent time": (lambda d, text: _resave(dict(d, k=151)),
+                          ["its time 1.5 s and step counter 151 disagree"]),
+    "other FMU build": (lambda d, text: _swap_guid(d),
+                        ["instance 'plant' was saved with FMU AuvPlant (GUID 00000000-",
+                         "a state needs the same FMU build"]),
+    "altered FMU state": (lambda d, text: _altered_blob(d),
+                          ["instance 'controller': fmi2DeSerializeFMUstate refused the saved "
+                           "state", "CRC-32"]),
+    "FMU state of another type": (lambda d, text: _other_fmu_blob(d),
+                                  ["instance 'controller': fmi2DeSerializeFMUstate refused",
+                                   "it is a state of the FMU AuvPlant"]),
+}
+
+
+@pytest.fixture(scope="module")
+def good_state(fmus, tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("good_state")
+    state = folder / "s.json"
+    assert run([str(PAPER), "--stop", "2", "--out", str(folder / "o"), "--save-state", "1.5",
+                str(state)], fmus) == 3  # completed, not settled by 2 s
+    return state
+
+
+def one_error_line(capsys: pytest.CaptureFixture, *fragments: str) -> str:
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error: "), lines[0]
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+@pytest.mark.parametrize("case", sorted(BAD_FILES))
+def test_bad_state_files(case, good_state, fmus, tmp_path, capsys):
+    change, fragments = BAD_FILES[case]
+    path = tmp_path / "bad.json"
+    if change is not None:
+        text = good_state.read_text()
+        out = change(json.loads(text), text)
+        path.write_bytes(out if isinstance(out, bytes) else out.encode())
+    capsys.readouterr()
+    out_dir = tmp_path / "out"
+    rc = run([str(PAPER), "--stop", "2", "--out", str(out_dir), "--from-state", str(path)],
+             fmus)
+    assert rc == 2
+    one_error_line(capsys, str(path), *fragments)
+    assert not out_dir.exists()  # nothing written
+
+
+@pytest.mark.parametrize("args, fragments", [
+    (["--step", "0.005"], ["other settings", "first difference: simulation.step"]),
+    (["--scheme", "jacobi"], ["first difference: simulation.scheme"]),
+    (["--stop", "1"], ["its time 1.5: outside the run (0.0 s to 1.0 s)"]),
+])
+def test_a_state_of_other_settings_is_refused(args, fragments, good_state, fmus, tmp_path,
+                                              capsys):
+    capsys.readouterr()
+    rc = run([str(PAPER), "--stop", "2", *args, "--out", str(tmp_path / "o"), "--from-state",
+              str(good_state)], fmus)
+    assert rc == 2
+    one_error_line(capsys, *fragments)
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_state_of_another_scenario_is_refused(good_state, fmus, tmp_path, capsys):
+    capsys.readouterr()
+    rc = run([str(ROOT / "scenarios" / "robust.toml"), "--stop", "2", "--out",
+              str(tmp_path / "o"), "--from-state", str(good_state)], fmus)
+    assert rc == 2
+    one_error_line(capsys, "was saved from scenario 'paper' with other settings than 'robust'")
+
+
+@pytest.mark.parametrize("t_save, fragments", [
+    ("5.005", ["--save-state 5.005: not a communication point of paper (t0 = 0.0 s, "
+               "h = 0.01 s; the nearest are 5 s and 5.01 s)"]),
+    ("11", ["--save-state 11.0: outside the run (0.0 s to 10.0 s)"]),
+    ("-1", ["outside the run"]),
+    ("abc", ["--save-state 'abc': T is not a number"]),
+    ("nan", ["not a finite time"]),
+])
+def test_save_state_at_a_time_that_is_not_a_communication_point(t_save, fragments, fmus,
+                                                                 tmp_path, capsys):
+    capsys.readouterr()
+    rc = run([str(PAPER), "--stop", "10", "--out", str(tmp_path / "o"), "--save-state", t_save,
+              str(tmp_path / "s.json")], fmus)
+    assert rc == 2
+    one_error_line(capsys, *fragments)
+    assert not (tmp_path / "o").exists() and not (tmp_path / "s.json").exists()
+
+
+def test_save_state_before_the_resumed_point_is_refused(good_state, fmus, tmp_path, capsys):
+    capsys.readouterr()
+    rc = run([str(PAPER), "--stop", "2", "--out", str(tmp_path / "o"), "--from-state",
+              str(good_state), "--save-state", "1", str(tmp_path / "s.json")], fmus)
+    assert rc == 2
+    one_error_line(capsys, "--save-state 1.0: before the time of --from-state (1.5 s)")
