@@ -796,6 +796,7 @@ EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate* st) {
     if (old) {
         fmi2FMUstate previous = old->inner;
         old->inner = inner_state;
+        old->owner = s; /* now this instance's state (freed with it) */
         free(old->blob);
         old->blob = NULL;
         old->blob_n = 0;

@@ -3,7 +3,8 @@
 ``python tests/fmu_state_child.py JOB_JSON`` with ``JOB_JSON`` a file holding
 ``{"fmus": {ident: path}, "ident": ..., "params": {name: value}, "task": ..., ...}``. Tasks:
 
-* ``save``: initialize with ``params``, run to ``t_save``, take the state, run ``n`` steps
+* ``save``: initialize with ``params``, run to 1 s, take a state, run to ``t_save``, take
+  the state into the same ``fmi2FMUstate`` (FMI 2.0's reuse of ``*FMUstate``), run ``n`` steps
   (the unbroken run), restore the state, run the same ``n`` steps again; write the two
   recordings and the serialized state (hex) of ``t_save``.
 * ``load``: a fresh instance, initialized with the default parameters, deserializes ``blob``,
@@ -132,9 +133,15 @@ def main() -> None:
     k_save, n = job.get("k_save", 500), job.get("n", 1000)
     if task == "save":
         d.start(params)
-        d.run(0, k_save)
-        state = d.f.getFMUstate()
+        d.run(0, 100)
+        state = d.f.getFMUstate()  # at t = 1 s; overwritten at t_save (FMI 2.0 reuse)
+        early = d.f.serializeFMUstate(state)
+        pointer = state.value
+        d.run(100, k_save - 100)
+        d.f.fmi2GetFMUstate(d.f.component, ctypes.byref(state))
+        result["reused"] = state.value == pointer
         blob = d.f.serializeFMUstate(state)
+        result["early_differs"] = bytes(early) != bytes(blob)
         result["unbroken"] = d.run(k_save, n)
         d.f.setFMUstate(state)
         result["restored"] = d.run(k_save, n)

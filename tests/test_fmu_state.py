@@ -82,6 +82,7 @@ def test_restore_repeats_the_run_bit_for_bit(saved, case):
     assert np.ptp(unbroken, axis=0).max() > 0.0  # the outputs move: the check can fail
     assert np.array_equal(np.array(result["restored"]), unbroken)
     assert np.array_equal(np.array(result["restored_again"]), unbroken)
+    assert result["reused"] and result["early_differs"]  # overwritten in place
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
@@ -178,7 +179,7 @@ def test_bad_states_are_errors_and_the_fmu_goes_on(saved, built_fmus, tmp_path, 
     assert np.array_equal(np.array(result["after"]), np.array(saved[case]["unbroken"]))
 
 
-@pytest.mark.parametrize("ident", ["AntsmcController", "TargetSensor"])
+@pytest.mark.parametrize("ident", ["AntsmcController", "TargetSensor", "AuvPlant"])
 def test_state_cycles_do_not_leak(built_fmus, tmp_path, ident):
     result = run_child(built_fmus, tmp_path, task="leak", ident=ident,
                        params=dict(CASES[ident][1]), cycles=CYCLES, warmup=WARMUP)
