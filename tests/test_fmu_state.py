@@ -41,9 +41,12 @@ CASES: Dict[str, tuple] = {
 }
 
 # bounds of the leak check, over 1000 cycles after a warm-up of 100: a leaked state tree is
-# hundreds of Python objects (the controller's: ~700) and a leaked blob its size (~20 kB), so
-# 1000 leaks would be >= 1e5 objects or >= 1e7 bytes; a leaked shim wrapper alone is 48 bytes
-# (64 with malloc's header), 64 kB over 1000 cycles, which MAX_HEAP_GROWTH still catches
+# tens to hundreds of gc-tracked Python objects (the plant's ~60, the controller's ~400) and a
+# leaked blob its size (2.5 to 9 kB), so 1000 leaks would be >= 6e4 objects or >= 2.5e6
+# bytes; a leaked shim wrapper alone is 48 bytes (64 with malloc's header), 64 kB over 1000
+# cycles, which MAX_HEAP_GROWTH still catches (checked by removing its free(): +66 kB for
+# get/free, +181 kB for get/serialize/deserialize/free). Measured with the frees in place:
+# 0 objects, <= 1.1 kB of heap, <= 24 kB of RSS (page granularity)
 CYCLES, WARMUP = 1000, 100
 MAX_OBJECT_GROWTH = 100        # Python objects (gc-tracked) per 1000 cycles
 MAX_HEAP_GROWTH = 32 * 1024    # bytes in use by malloc per 1000 cycles
