@@ -5,13 +5,15 @@
 
 * ``save``: initialize with ``params``, run to 1 s, take a state, run to ``t_save``, take
   the state into the same ``fmi2FMUstate`` (FMI 2.0's reuse of ``*FMUstate``), run ``n`` steps
-  (the unbroken run), restore the state, run the same ``n`` steps again; write the two
-  recordings and the serialized state (hex) of ``t_save``.
+  (the unbroken run), restore the state, run the same ``n`` steps again (twice), and in a
+  second instance of the same loaded binary; write the recordings and the serialized state
+  (hex) of ``t_save``.
 * ``load``: a fresh instance, initialized with the default parameters, deserializes ``blob``,
   sets it and runs the same ``n`` steps from ``t_save``; writes the recording.
 * ``bad``: the restores that must fail (``blobs``: label -> hex; plus an in-memory state of
-  ``foreign``), each call's status and messages; then the good state again and the ``n`` steps
-  (the FMU still works, and nothing of the failed calls stayed).
+  ``foreign`` and one of another copy of the same FMU), each call's status and messages;
+  then the good state again and the ``n`` steps (the FMU still works, and nothing of the
+  failed calls stayed).
 * ``leak``: ``cycles`` get/free cycles and ``cycles`` get/serialize/deserialize/free cycles
   after ``warmup`` of each; writes the growth of the Python object count, of the bytes in use
   by malloc (glibc ``mallinfo2``) and of the RSS.
@@ -23,6 +25,7 @@ at-exit problem, orchestrator/signals.py).
 
 from __future__ import annotations
 
+import copy
 import ctypes
 import gc
 import json
@@ -147,6 +150,20 @@ def main() -> None:
         result["restored"] = d.run(k_save, n)
         d.f.setFMUstate(state)  # a state can be set again
         result["restored_again"] = d.run(k_save, n)
+        # another instance of the same loaded binary (the same extracted folder)
+        from fmpy.fmi2 import FMU2Slave
+
+        b = copy.copy(d)
+        md = d.s.model_description
+        b.f = FMU2Slave(guid=md.guid, unzipDirectory=str(d.s.unzip_dir),
+                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName="b")
+        b.f.instantiate()
+        b.f.setupExperiment(startTime=0.0)
+        b.f.enterInitializationMode()
+        b.f.exitInitializationMode()
+        b.f.setFMUstate(state)
+        result["other_instance"] = b.run(k_save, n)
+        b.f.freeInstance()
         d.f.freeFMUstate(state)
         result["blob"] = bytes(blob).hex()
     elif task == "load":
@@ -178,6 +195,14 @@ def main() -> None:
             rec.pop("value", None)
             calls[f"foreign {method}"] = rec
         other.f.freeFMUstate(foreign)
+        copy_ = Driver(fmus, ident, "copy")  # the same FMU, extracted (and loaded) again
+        copy_.start({})
+        twin = copy_.f.getFMUstate()
+        rec = d.call("setFMUstate", twin)
+        rec.pop("value", None)
+        calls["other copy setFMUstate"] = rec
+        copy_.f.freeFMUstate(twin)
+        copy_.s.free()
         d.f.setFMUstate(good)
         result["calls"] = calls
         result["after"] = d.run(k_save, n)

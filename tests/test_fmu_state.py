@@ -86,6 +86,7 @@ def test_restore_repeats_the_run_bit_for_bit(saved, case):
     assert np.array_equal(np.array(result["restored"]), unbroken)
     assert np.array_equal(np.array(result["restored_again"]), unbroken)
     assert result["reused"] and result["early_differs"]  # overwritten in place
+    assert np.array_equal(np.array(result["other_instance"]), unbroken)
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
@@ -174,8 +175,9 @@ def test_bad_states_are_errors_and_the_fmu_goes_on(saved, built_fmus, tmp_path, 
         assert rec["status"] == 0 and rec["set"]["status"] == 3, (label, rec)
         assert any(text in m and "the state is unchanged" in m
                    for m in rec["set"]["messages"]), (label, rec)
-    for method in ("setFMUstate", "serializeFMUstate", "freeFMUstate"):
-        rec = calls[f"foreign {method}"]
+    for method in ("foreign setFMUstate", "foreign serializeFMUstate", "foreign freeFMUstate",
+                   "other copy setFMUstate"):
+        rec = calls[method]
         assert rec["status"] == 3, (method, rec)
         assert any("the FMU state is not one of this FMU" in m for m in rec["messages"])
     # the good state still restores exactly: the failed calls changed nothing
