@@ -8,7 +8,8 @@ DOI 10.1177/1729881420919941; equations as corrected in ``shared/design/equation
 Modules: :mod:`.plant` (WL-4 model (1)-(2)), :mod:`.target` (law (49) and other trajectories),
 :mod:`.sensor` (tracking variables (3)-(7)), :mod:`.guidance` (virtual laws (9)-(14)),
 :mod:`.rbf` (network (38)-(40), (47)), :mod:`.controller` (ANTSMC (18)-(47)),
-:mod:`.integrators` (fixed-step RK schemes), :mod:`.variables` (declarations and checks).
+:mod:`.integrators` (fixed-step RK schemes), :mod:`.variables` (declarations and checks),
+:mod:`.state` (plain-data snapshots of a component's whole state: the FMU state).
 
 Standard library only, relative imports only: the package is bundled, under a versioned name,
 into each FMU's resources.
