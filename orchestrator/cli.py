@@ -172,6 +172,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise StateFileError(f"--save-state {text!r}: T is not a number (a time in "
                                  "seconds)") from None
         point_index(scenario, t_save, "--save-state")  # a communication point, or status 2
+        folder = Path(path).parent
+        if Path(path).is_dir() or not folder.is_dir():
+            raise StateFileError(f"--save-state {path}: " + (
+                "is a folder, not a file" if Path(path).is_dir()
+                else f"the folder {folder} does not exist"))
         save_state = (t_save, Path(path))
     resume = read_state(Path(args.from_state), scenario) if args.from_state else None
     fmu_dir = Path(args.fmu_dir)

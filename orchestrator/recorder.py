@@ -673,6 +673,11 @@ class ProgressObserver(Observer):
         if k and k % self.chunk == 0 and self.bar is not None:
             self.bar.update(self.chunk)
 
+    def resume(self, k: int, t: float, master: Master, state: Optional[Any]) -> None:
+        """A resumed run: the bar starts where the point k is."""
+        if self.bar is not None:
+            self.bar.update(k - k % self.chunk)
+
     def finish(self, status: str, error: Optional[BaseException]) -> None:
         if self.bar is not None:
             self.bar.close()

@@ -261,6 +261,17 @@ def test_save_state_at_a_time_that_is_not_a_communication_point(t_save, fragment
     assert not (tmp_path / "o").exists() and not (tmp_path / "s.json").exists()
 
 
+def test_save_state_into_a_missing_folder_or_a_folder(fmus, tmp_path, capsys):
+    capsys.readouterr()
+    for target, text in ((tmp_path / "no" / "s.json", f"the folder {tmp_path / 'no'} does not "
+                          "exist"), (tmp_path, "is a folder, not a file")):
+        rc = run([str(PAPER), "--stop", "2", "--out", str(tmp_path / "o"), "--save-state", "1",
+                  str(target)], fmus)
+        assert rc == 2
+        one_error_line(capsys, f"--save-state {target}: {text}")
+        assert not (tmp_path / "o").exists()
+
+
 def test_save_state_before_the_resumed_point_is_refused(good_state, fmus, tmp_path, capsys):
     capsys.readouterr()
     rc = run([str(PAPER), "--stop", "2", "--out", str(tmp_path / "o"), "--from-state",
