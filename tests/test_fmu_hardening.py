@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -456,12 +457,15 @@ def test_fmu_state_functions_from_a_c_host(c_host, unpacked, tmp_path):
     with open(u.binary.parent.parent.parent / "modelDescription.xml") as f:
         text = f.read()
     assert 'canGetAndSetFMUstate="true"' in text and 'canSerializeFMUstate="true"' in text
-    good = ["getstate", "setstate", "statesize", "freestate"]
+    good = ["getstate", "setstate", "statesize", "serialize", "freestate"]
     bad = ["setstate", "statesize", "serialize", "deserialize"]  # the state is NULL now
     run = host(c_host, u, ["instantiate", "setup 0", "enter", "exit"] + good + bad
                + ["freestate", "step 0 0.01", "free"], tmp_path)
     statuses = [line.split(" -> ")[1] for line in run.lines[4:4 + len(good) + len(bad) + 1]]
-    assert statuses == ["OK"] * 4 + ["Error"] * 4 + ["OK"], run.lines  # free(NULL): ignored
+    # the host's serialize passes a 64-byte buffer: not the state's size; free(NULL): ignored
+    assert statuses == ["OK"] * 3 + ["Error", "OK"] + ["Error"] * 4 + ["OK"], run.lines
+    assert re.search(r"fmi2SerializeFMUstate: size 64 is not the state's serialized size "
+                     r"\d+ \(fmi2SerializedFMUstateSize\)", run.log), run.log
     assert run.log.count("the FMU state is NULL") == 3
     assert ("fmi2DeSerializeFMUstate: 2 bytes is shorter than the 32-byte header of a "
             "serialized FMU state (empty or truncated)") in run.log
