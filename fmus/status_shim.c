@@ -637,7 +637,8 @@ EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], 
  *     pointer that is not in the registry (NULL, freed, of another FMU or library) is refused
  *     with fmi2Error without being dereferenced;
  *   - a state belongs to the instance that made it and is freed with it (fmi2FreeInstance);
- *     any instance of the same FMU binary may set it;
+ *     any instance of this loaded binary may set it (a copy of the FMU extracted elsewhere
+ *     is another library with its own registry: there, serialize);
  *   - the serialized form is the adapter's JSON payload behind a header the shim writes and
  *     checks itself (the static Python methods cannot log):
  *         0  8  magic "AUVFMUST"
