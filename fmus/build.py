@@ -339,6 +339,9 @@ def postprocess_model_description(xml: bytes, spec: FmuSpec) -> bytes:
         else:
             etree.SubElement(unit, "BaseUnit")
     cs = root.find("CoSimulation")
+    # the adapters save and restore their whole state (fmus/slave_base.py, "FMU state")
+    cs.set("canGetAndSetFMUstate", "true")
+    cs.set("canSerializeFMUstate", "true")
     cs.addnext(units)
     # ModelStructure: outputs with their direct dependencies, and the initial unknowns
     ms = root.find("ModelStructure")
@@ -385,14 +388,16 @@ def model_guid(xml: bytes) -> str:
 
 
 def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
-                 runtime: Optional[PythonRuntime] = None) -> Optional[Path]:
+                 runtime: Optional[PythonRuntime] = None,
+                 model_identifier: str = "?") -> Optional[Path]:
     """Compile fmus/status_shim.c for Linux; None (logged) if there is no C compiler.
 
     ``vr`` is the value reference of ``fmi_status``, ``guid`` the modelDescription's GUID,
     which ``fmi2Instantiate`` compares with the host's, ``max_vr`` its largest value
     reference (beyond it the shim refuses a reference itself), ``runtime`` the Python the shim
-    loads into a host that has none (default: :func:`build_python_runtime`); all baked in
-    with ``-D``.
+    loads into a host that has none (default: :func:`build_python_runtime`),
+    ``model_identifier`` the name written into and checked in serialized FMU states; all baked
+    in with ``-D``.
     """
     import shutil as _shutil
     import subprocess
@@ -409,8 +414,11 @@ def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
         return None
     if not _GUID_RE.match(guid):
         raise BuildError(f"GUID {guid!r} is not a plain GUID")
+    if not model_identifier.isidentifier() and model_identifier != "?":
+        raise BuildError(f"model identifier {model_identifier!r} is not an identifier")
     cmd = [cc, "-shared", "-fPIC", "-O2", "-Wall", "-pthread", "-fvisibility=hidden",
            f"-DFMI_STATUS_VR={vr}", f"-DFMU_MAX_VR={int(max_vr)}u", f'-DFMU_GUID="{guid}"',
+           f'-DFMU_MODEL_ID="{model_identifier}"',
            f'-DPY_BUILD_VERSION="{runtime.version}"',
            f"-DPY_BUILD_LIBPYTHON={c_string(runtime.libpython)}",
            f"-DPY_BUILD_HOME={c_string(runtime.home)}",
@@ -429,7 +437,7 @@ def _rewrite_zip(path: Path, spec: FmuSpec) -> None:
         if linux_binary in src.namelist():
             xml = src.read("modelDescription.xml")
             shim = compile_shim(status_vr(xml), path.with_suffix(".shim.so"), model_guid(xml),
-                                max_value_reference(xml))
+                                max_value_reference(xml), model_identifier=spec.model_identifier)
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
             for item in src.infolist():
                 data = src.read(item.filename)
