@@ -540,3 +540,55 @@ def test_keep_results_keeps_each_case_folder(tmp_path, built_fmus):
     (row,) = read_rows(tmp_path / "out" / "kpis.csv")
     folder = tmp_path / "out" / "cases" / row["case"]
     assert (folder / "results.csv").exists() and (folder / "summary.json").exists()
+
+
+class _FakePool:
+    """A stand-in for ProcessPoolExecutor: runs cases at submit; broken after ``breaks_at``
+    submits of its lifetime (None: never), as a pool is when a worker died between two waits."""
+
+    plan: list = []  # breaks_at of each pool made, in order
+    made: list = []
+
+    def __init__(self, *args, **kwargs):
+        self.breaks_at = _FakePool.plan.pop(0) if _FakePool.plan else None
+        self.count = 0
+        _FakePool.made.append(self)
+
+    def submit(self, fn, payload):
+        from concurrent.futures import Future
+        from concurrent.futures.process import BrokenProcessPool
+
+        if self.breaks_at is not None and self.count >= self.breaks_at:
+            raise BrokenProcessPool("a worker died")
+        self.count += 1
+        fut = Future()
+        fut.set_result(fn(payload))
+        return fut
+
+    def shutdown(self, wait=True, cancel_futures=False):
+        pass
+
+
+def _echo(payload):
+    return {"id": payload["id"], "status": "completed"}
+
+
+@pytest.mark.parametrize("plan, pools, failed", [
+    ([1, None], 2, []),        # broke at the 2nd submit: that case runs in the next pool
+    ([0, 0, 0], 1, ["a", "b", "c"]),  # broken before any case: each case fails, no retry loop
+])
+def test_a_pool_that_breaks_at_submit(monkeypatch, plan, pools, failed):
+    """BrokenProcessPool raised by ``submit`` (the pool broke since the last wait) is not an
+    error of the study: the case was never started and goes to a fresh pool; a pool that is
+    broken before its first case (a failing worker initializer) fails the cases instead of
+    starting pools forever."""
+    from orchestrator.study import execute
+
+    _FakePool.plan, _FakePool.made = list(plan), []
+    monkeypatch.setattr(execute, "ProcessPoolExecutor", _FakePool)
+    backend = LocalBackend(1, case_function=_echo)
+    results = []
+    backend.run([{"id": i} for i in "abc"], results.append, lambda: False)
+    assert sorted(r["id"] for r in results) == ["a", "b", "c"]  # each case once
+    assert sorted(r["id"] for r in results if r["status"] == "failed") == failed
+    assert backend.pools == len(_FakePool.made) == pools

@@ -116,13 +116,25 @@ class LocalBackend(Backend):
         pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self.context,
                                    initializer=init_worker, initargs=(self._log(),))
         in_flight: Dict[Any, Dict[str, Any]] = {}
+        submitted = 0
         try:
             while queue or in_flight:
                 if should_stop():
                     raise KeyboardInterrupt
                 while queue and len(in_flight) < self.workers:
                     p = queue.popleft()
-                    in_flight[pool.submit(self.case_function, p)] = p
+                    try:
+                        in_flight[pool.submit(self.case_function, p)] = p
+                        submitted += 1
+                    except BrokenProcessPool:  # broke since the last wait: p never started
+                        if not submitted:  # a pool that breaks before any case: no retry
+                            on_result(failed_result(p["id"], "the worker pool broke before "
+                                                             "the case started"))
+                            continue
+                        queue.appendleft(p)
+                        suspects = list(in_flight.values())
+                        in_flight.clear()
+                        return suspects
                 done, _ = wait(list(in_flight), timeout=POLL, return_when=FIRST_COMPLETED)
                 if should_stop():
                     raise KeyboardInterrupt
