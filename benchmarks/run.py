@@ -107,8 +107,8 @@ def _stats(xs: Sequence[float]) -> Dict[str, float]:
 # -- 1. speed ---------------------------------------------------------------------------------
 def bench_speed(fmu_dir: Path, stop: float, reps: int, work: Path) -> Dict[str, Any]:
     """Wall time and real-time factor of (a) master GS and Jacobi, (b) direct, (c) libcosim."""
-    from orchestrator.export import export
-    from orchestrator.libcosim_run import available, run_libcosim
+    from orchestrator.interop.export import export
+    from orchestrator.interop.libcosim_run import available, run_libcosim
 
     gs, jac = _scenario({"stop": stop}), _scenario({"stop": stop, "scheme": "jacobi"})
     ssp = export(jac, "ssp", work / "paper.ssp", fmu_dir, force=True) if available() else None

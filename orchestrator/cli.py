@@ -232,7 +232,7 @@ def _kept(exc: BaseException, out: Path) -> str:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from orchestrator.export import export
+    from orchestrator.interop.export import export
     from orchestrator.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, {"scheme": args.scheme, "step": args.step,
@@ -379,8 +379,8 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[List[str]] = None) -> int:
     """Entry point of ``auv-cosim``; returns the exit status (see the module notes)."""
     from fmus.build import BuildError
-    from orchestrator.export import ExportError
     from orchestrator.fmi import FmuFileError
+    from orchestrator.interop.export import ExportError
     from orchestrator.plots import ResultsError
     from orchestrator.recorder import OutputDirError
     from orchestrator.scenario import ScenarioError

@@ -34,7 +34,7 @@ class FmpyStartMaster(Master):
 
     Every FMU goes through initialization mode without an input being set or an output read
     (no initial propagation), and every connected input is 0.0 during the first step, as in
-    ``fmpy.ssp.simulation.simulate_ssp`` (orchestrator/fmpy_ssp_run.py); the stepping is the
+    ``fmpy.ssp.simulation.simulate_ssp`` (orchestrator/interop/fmpy_ssp_run.py); the stepping is the
     unchanged Jacobi step. The row recorded at t0 holds zeros (fmpy records no t0 row).
     """
 

@@ -2,7 +2,7 @@
 
 The paper's scenario, 5 s at h = 0.01 s, Jacobi, exported as SSP 1.0 and run in
 ``fmpy.ssp.simulation.simulate_ssp`` and in libcosim; our master runs the scenario itself.
-fmpy's limitations found on the way (orchestrator/fmpy_ssp_run.py, docs/controller-fmu.md
+fmpy's limitations found on the way (orchestrator/interop/fmpy_ssp_run.py, docs/controller-fmu.md
 "Three masters") are pinned by strict xfails, each with the workaround next to it.
 """
 
@@ -15,8 +15,8 @@ import pytest
 from helpers import fmpy_start_run, fmu_dir, master_run, max_rel_diff
 
 from components import controller
-from orchestrator.export import export
-from orchestrator.fmpy_ssp_run import (
+from orchestrator.interop.export import export
+from orchestrator.interop.fmpy_ssp_run import (
     binding_parameter_set,
     run_fmpy_ssp,
     without_unconnected_inputs,
@@ -52,7 +52,7 @@ def paper(built_fmus, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def fmpy_run(paper):
-    """The SSP in fmpy's simulate_ssp with the workarounds (orchestrator/fmpy_ssp_run.py)."""
+    """The SSP in simulate_ssp with the workarounds (orchestrator/interop/fmpy_ssp_run.py)."""
     return run_fmpy_ssp(paper.path, STOP, STEP, paper.cols)
 
 
@@ -72,7 +72,7 @@ def test_three_masters_agree_to_round_off(paper, fmpy_run):
     """Ours (Jacobi), fmpy's simulate_ssp (with the workarounds) and libcosim, same SSP."""
     pytest.importorskip("libcosimpy.CosimExecution",
                         reason="libcosimpy has wheels for Linux x86_64, Python >= 3.10")
-    from orchestrator.libcosim_run import run_libcosim
+    from orchestrator.interop.libcosim_run import run_libcosim
 
     fm = fmpy_run
     lc = run_libcosim(paper.path, STOP, STEP, paper.cols)
@@ -202,7 +202,7 @@ def test_fmpy_takes_whole_steps_to_the_stop_time(paper):
 
 
 def test_run_fmpy_ssp_refuses_what_it_cannot_run(paper):
-    from orchestrator.fmpy_ssp_run import FmpySspError
+    from orchestrator.interop.fmpy_ssp_run import FmpySspError
 
     with pytest.raises(FmpySspError, match="not a whole number of 0.01 s steps"):
         run_fmpy_ssp(paper.path, 0.015, STEP)

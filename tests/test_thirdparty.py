@@ -33,8 +33,13 @@ from fmus.build import (
     status_vr,
 )
 from orchestrator.direct import MEAS, VEL
-from orchestrator.export import ExportError, export, read_ssp_parameters, scenario_parameter_texts
-from orchestrator.replay import inputs_csv
+from orchestrator.interop.export import (
+    ExportError,
+    export,
+    read_ssp_parameters,
+    scenario_parameter_texts,
+)
+from orchestrator.interop.replay import inputs_csv
 from orchestrator.scenario import load_scenario, resolve_scenario_path
 
 pytestmark = pytest.mark.fmu
@@ -111,7 +116,7 @@ def test_libcosim_agrees_with_the_master(built_fmus, tmp_path, fmt):
     libcosim passes as integer nanoseconds converted to double (an ulp away from ours) into the
     target law (49). Tolerance 1e-9 relative; a one-step delay anywhere would give ~1e-2.
     """
-    from orchestrator.libcosim_run import run_libcosim
+    from orchestrator.interop.libcosim_run import run_libcosim
 
     sc = load_scenario("paper", {"stop": 30.0, "scheme": "jacobi", "record_interval": 0.01})
     rec = master_run(built_fmus, sc)
@@ -126,7 +131,7 @@ def test_libcosim_agrees_with_the_master(built_fmus, tmp_path, fmt):
 
 def test_libcosim_step_multiple(built_fmus, tmp_path):
     """A controller stepping every 0.02 s (rate 2): OSP stepSize / SSP osp:StepSizeHint."""
-    from orchestrator.libcosim_run import run_libcosim
+    from orchestrator.interop.libcosim_run import run_libcosim
 
     text = resolve_scenario_path("paper").read_text().replace(
         'fmu = "AntsmcController"', 'fmu = "AntsmcController"\nrate = 2')

@@ -122,11 +122,11 @@ def run_libcosim(path: Path, stop: float, step: float, variables: Sequence[str],
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m orchestrator.libcosim_run SYSTEM --stop T [--step H]``: run and report."""
+    """``python -m orchestrator.interop.libcosim_run SYSTEM --stop T [--step H]``: run, report."""
     import argparse
     import sys
 
-    p = argparse.ArgumentParser(prog="python -m orchestrator.libcosim_run",
+    p = argparse.ArgumentParser(prog="python -m orchestrator.interop.libcosim_run",
                                 description="Run an exported .ssp or OSP folder in libcosim.")
     p.add_argument("system", help="the .ssp file or the folder with OspSystemStructure.xml")
     p.add_argument("--stop", type=float, required=True, help="stop time [s]")

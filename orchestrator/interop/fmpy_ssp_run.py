@@ -160,7 +160,7 @@ def without_unconnected_inputs(path: Path, out: Path) -> int:
     """
     from lxml import etree
 
-    from orchestrator.export import NS
+    from orchestrator.interop.export import NS
 
     removed = 0
     with zipfile.ZipFile(path) as src:
@@ -321,11 +321,11 @@ def run_fmpy_ssp(path: Path, stop: float, step: float, variables: Sequence[str] 
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """``python -m orchestrator.fmpy_ssp_run SYSTEM.ssp --stop T [--step H]``: run, report."""
+    """``python -m orchestrator.interop.fmpy_ssp_run SYSTEM.ssp --stop T [--step H]``."""
     import argparse
     import sys
 
-    p = argparse.ArgumentParser(prog="python -m orchestrator.fmpy_ssp_run",
+    p = argparse.ArgumentParser(prog="python -m orchestrator.interop.fmpy_ssp_run",
                                 description="Run an exported .ssp in fmpy's simulate_ssp.")
     p.add_argument("system", help="the .ssp file")
     p.add_argument("--stop", type=float, required=True, help="stop time [s]")

@@ -1,6 +1,6 @@
 """Replay recorded signals into one FMU: the inputs of an instance as an fmpy input CSV.
 
-``python -m orchestrator.replay RESULTS_DIR INSTANCE OUT.csv`` writes, from a results folder
+``python -m orchestrator.interop.replay RESULTS_DIR INSTANCE OUT.csv`` writes, from a results folder
 (``results.csv`` and ``summary.json``), a CSV with ``time`` and one column per input of
 ``INSTANCE`` named after the input, filled from the output each input was connected to. fmpy
 reads it (``fmpy.util.read_csv``) and drives the FMU alone with ``simulate_fmu(input=...)``,
@@ -57,7 +57,7 @@ def inputs_csv(results_dir: Path, instance: str, out: Path) -> List[str]:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Command-line entry point."""
-    p = argparse.ArgumentParser(prog="python -m orchestrator.replay", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m orchestrator.interop.replay", description=__doc__)
     p.add_argument("results_dir")
     p.add_argument("instance")
     p.add_argument("out")

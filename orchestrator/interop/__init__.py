@@ -1,0 +1,10 @@
+"""Interoperability: the system in other tools and other masters.
+
+* :mod:`.export`: the scenario as an SSP package or a DNV OSP system structure;
+* :mod:`.libcosim_run`: an exported system in libcosim (libcosimpy);
+* :mod:`.fmpy_ssp_run`: an exported SSP in fmpy's own SSP master, with the workarounds for its
+  limitations;
+* :mod:`.replay`: the recorded inputs of one instance as an fmpy input CSV (one FMU alone).
+
+The core (scenario, system, master, recorder, run) does not import this package.
+"""
