@@ -32,7 +32,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from multiprocessing.connection import wait as wait_ready
 from pathlib import Path
-from typing import Any, Callable, Deque, Dict, List, Optional
+from typing import Any, Callable, Deque, Dict, List, Optional, Sequence
 
 from orchestrator.study.worker import died, failed_result, init_worker, run_case
 
@@ -43,6 +43,7 @@ log = logging.getLogger("auv_cosim.study")
 OnResult = Callable[[Dict[str, Any]], None]
 ShouldStop = Callable[[], bool]
 POLL = 0.2            # s between two looks at the stop request
+TERMINATE_GRACE = 10.0  # s for the cases in flight to stop between two steps after SIGTERM
 CONNECT_TIMEOUT = 10.0  # s to reach a Dask scheduler
 
 
@@ -157,7 +158,7 @@ class LocalBackend(Backend):
                     return suspects
             return []
         except BaseException:
-            _terminate(pool)
+            _terminate(pool, list(in_flight))
             raise
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
@@ -215,12 +216,30 @@ def _run_alone(case_function: Callable[[Dict[str, Any]], Dict[str, Any]],
     conn.close()
 
 
-def _terminate(pool: ProcessPoolExecutor) -> None:
-    """SIGTERM to the pool's worker processes: a running case stops between two steps."""
-    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+def _terminate(pool: ProcessPoolExecutor, in_flight: Sequence[Any] = (),
+               grace: float = TERMINATE_GRACE) -> None:
+    """Stop the pool's worker processes, so that shutting the pool down cannot hang.
+
+    SIGTERM first: a running case stops between two steps (its run defers the signal) and
+    returns; an idle worker dies. Once the futures ``in_flight`` are done (at most ``grace``
+    seconds), every worker still alive is killed (SIGKILL): a worker that died inside the
+    call queue's ``get`` may hold its lock, and a live worker waiting for that lock would
+    never see the pool's shutdown sentinel (``shutdown(wait=True)`` then waits forever).
+    """
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in processes:
         try:
             proc.terminate()
         except (OSError, AttributeError):
+            pass
+    if in_flight:
+        wait(in_flight, timeout=grace)
+    for proc in processes:
+        try:
+            if proc.is_alive():
+                proc.kill()
+            proc.join(timeout=grace)
+        except (OSError, AttributeError, ValueError):
             pass
 
 
