@@ -35,6 +35,7 @@ import cProfile
 import datetime as _dt
 import gc
 import json
+import logging
 import math
 import os
 import platform
@@ -49,6 +50,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 ROOT = Path(__file__).resolve().parent.parent
+log = logging.getLogger("benchmarks.run")
 RESULTS = ROOT / "benchmarks" / "results"
 
 TARGETS = {"a_over_b_max": 1.25, "a_over_c_max": 1.0, "rtf_min": 300.0}
@@ -471,7 +473,16 @@ def bench_memory(fmu_dir: Path, stop: float, runs: int, short_stop: float) -> Di
             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=900, cwd=ROOT)
-    peak = float(proc.stdout.strip().splitlines()[-1]) if proc.returncode == 0 else None
+    peak: Optional[float] = None
+    child_error: Optional[str] = None
+    try:
+        if proc.returncode != 0:
+            raise ValueError(f"exit status {proc.returncode}")
+        peak = float(proc.stdout.strip().splitlines()[-1])
+    except (ValueError, IndexError) as exc:  # the child failed, or printed no figure
+        last = (proc.stderr.strip().splitlines() or ["(no stderr)"])[-1]
+        child_error = f"the memory child process failed ({exc}): {last}"
+        log.warning("%s", child_error)
     sc = _scenario({"stop": short_stop})
     samples = []
     for _ in range(runs):
@@ -479,7 +490,7 @@ def bench_memory(fmu_dir: Path, stop: float, runs: int, short_stop: float) -> Di
         gc.collect()
         samples.append(_rss_mb())
     warm = min(len(samples) - 1, max(1, runs // 10))
-    return {"peak_rss_one_run_mb": peak, "one_run_simulated_s": stop,
+    return {"peak_rss_one_run_mb": peak, "child_error": child_error, "one_run_simulated_s": stop,
             "back_to_back_runs": runs, "each_simulated_s": short_stop,
             "rss_mb_after_run": {"first": samples[0], f"after_{warm + 1}": samples[warm],
                                  "last": samples[-1]},
@@ -567,7 +578,7 @@ def markdown(res: Dict[str, Any]) -> str:
     if m:
         peak = m["peak_rss_one_run_mb"]
         lines += ["", f"Memory: peak RSS of one {m['one_run_simulated_s']:g} s run "
-                  + (f"{peak:.0f} MB" if peak else "n/a")
+                  + (f"{peak:.0f} MB" if peak else f"n/a ({m.get('child_error')})")
                   + f"; {m['back_to_back_runs']} back-to-back runs: growth after warm-up "
                   f"{m['growth_mb_after_warmup']:.1f} MB "
                   f"({m['growth_kb_per_run_after_warmup']:.1f} kB per run)."]

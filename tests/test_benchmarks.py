@@ -37,4 +37,5 @@ def test_benchmark_harness_quick(tmp_path):
     assert [r["step_s"] for r in rows] == [0.02, 0.01]
     assert all(r[s]["max_position_error_m"] >= 0 for r in rows for s in ("gs", "jacobi"))
     mem = res["memory"]
-    assert mem["peak_rss_one_run_mb"] > 0 and mem["back_to_back_runs"] == 3
+    assert mem["child_error"] is None, mem["child_error"]  # names the child's status
+    assert isinstance(mem["peak_rss_one_run_mb"], float) and mem["back_to_back_runs"] == 3
