@@ -449,27 +449,27 @@ class AntsmcController:
         key = tuple(inputs)
         delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
         u_c, q_c, r_c, guard = self._virtual_laws(key, 0.0)
-        commands = (u_c, q_c, r_c)
-        measured = (u, q, r)
+        cu, cq, cr = self.channels
         if not self.started:
-            for ch, xc in zip(self.channels, commands):
-                ch.x_cf = xc
-        cf_dot = [(xc - ch.x_cf) / ch.kappa for ch, xc in zip(self.channels, commands)]
-        nn_inputs = ((u, v, w, q, r, cf_dot[0]), (u, w, q, theta, cf_dot[1]),
-                     (u, v, r, cf_dot[2]))
+            cu.x_cf, cq.x_cf, cr.x_cf = u_c, q_c, r_c
+        # (18)-(20): the filter derivatives
+        du = (u_c - cu.x_cf) / cu.kappa
+        dq = (q_c - cq.x_cf) / cq.kappa
+        dr = (r_c - cr.x_cf) / cr.kappa
         use_nn = self.use_nn
-        taus: List[float] = []
-        per_channel: List[Any] = []
-        pieces = []
-        for ch, xc, xm, xdot, xin in zip(self.channels, commands, measured, cf_dot, nn_inputs):
-            e, S, th, rho, sigma, f_hat, tau = _channel_law(ch, xm, xin, use_nn)   # (21)-(41)
-            taus.append(tau)
-            per_channel += (xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat)
-            pieces.append((xc, e, S, th, rho, sigma))
-        self._last = pieces
-        extras = (taus[0], taus[1], taus[2]) + tuple(ch.W_norm for ch in self.channels)
-        taus += per_channel
-        return tuple(taus) + extras + (guard, 0)
+        # (21)-(41) per channel, network inputs (47)
+        e_u, S_u, th_u, rho_u, sig_u, f_u, tau_u = _channel_law(cu, u, (u, v, w, q, r, du),
+                                                                use_nn)
+        e_q, S_q, th_q, rho_q, sig_q, f_q, tau_q = _channel_law(cq, q, (u, w, q, theta, dq),
+                                                                use_nn)
+        e_r, S_r, th_r, rho_r, sig_r, f_r, tau_r = _channel_law(cr, r, (u, v, r, dr), use_nn)
+        self._last = ((u_c, e_u, S_u, th_u, rho_u, sig_u), (q_c, e_q, S_q, th_q, rho_q, sig_q),
+                      (r_c, e_r, S_r, th_r, rho_r, sig_r))
+        return (tau_u, tau_q, tau_r,
+                u_c, cu.x_cf, du, e_u, S_u, cu.lam, cu.k, f_u,
+                q_c, cq.x_cf, dq, e_q, S_q, cq.lam, cq.k, f_q,
+                r_c, cr.x_cf, dr, e_r, S_r, cr.lam, cr.k, f_r,
+                tau_u, tau_q, tau_r, cu.W_norm, cq.W_norm, cr.W_norm, guard, 0)
 
     def advance(self, h: float) -> None:
         """Move the state from the current instant to the next one, ``h`` later.
@@ -531,7 +531,7 @@ class AntsmcController:
                 ch.k += h * ch.g_k * rho * S * S                            # (36)
                 if use_nn:
                     ch.net.update(sigma, -ch.g_W * rho * S, h)              # (47), corrected
-                    ch.W_norm = math.sqrt(sum([w * w for w in ch.net.weights]))
+                    ch.W_norm = ch.net.weight_norm()
         self.started = True
         self._last = None
 
@@ -614,6 +614,6 @@ class AntsmcController:
             if use_nn:  # (47) with (R6), (R7)
                 ch.net.weights = rb.adapt_weights(ch.net.weights, sigma, -ch.g_W * rho_a * S,
                                                   h, p.sigma_leak_W, ch.W0, ch.W_max)
-                ch.W_norm = math.sqrt(sum([w * w for w in ch.net.weights]))
+                ch.W_norm = ch.net.weight_norm()
         self.started = True
         self._last = None

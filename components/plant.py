@@ -40,9 +40,9 @@ from __future__ import annotations
 
 import math
 from types import SimpleNamespace
-from typing import Any, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Callable, List, Mapping, Optional, Sequence, Tuple
 
-from .integrators import rk4_step, substeps_for
+from .integrators import substeps_for
 from .variables import InputError, ParameterError, boolean, check_finite, integer, make_params, real
 
 NAME = "plant"
@@ -369,50 +369,86 @@ class PlantModel:
             of (1) is singular. Inside :meth:`step` ``x`` is an RK4 stage value, which may be far
             off the trajectory; :meth:`step` then reports the last accepted sub-step instead.
         """
-        theta, psi = x[THETA], x[PSI]
-        us, vs, ws, q, r = x[U], x[V], x[W], x[Q], x[R]
-        ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
-        if abs(ct) < COS_THETA_MIN:
-            raise SingularPitchError(
-                f"{NAME}: pitch angle theta = {theta!r} rad ({math.degrees(theta):.2f} deg) "
-                f"reached +-pi/2 at t = {t!r} s, where the Euler-angle kinematics (1) are "
-                "singular", theta)
-        # nu_c = R^T V_c
+        rhs = self.rhs(tau, tau_e)
+        return list(rhs(t, x[THETA], x[PSI], x[U], x[V], x[W], x[Q], x[R], x[TU], x[TQ],
+                        x[TR]))
+
+    def rhs(self, tau: Sequence[float], tau_e: Sequence[float]
+            ) -> Callable[..., Tuple[float, ...]]:
+        """The right-hand side of (1)-(2) for inputs held over a step, on scalars.
+
+        Parameters
+        ----------
+        tau, tau_e : sequence of float
+            As in :meth:`derivatives` [N, N.m].
+
+        Returns
+        -------
+        callable
+            ``f(t, theta, psi, u_s, v_s, w_s, q, r, ta_u, ta_q, ta_r)`` -> dx/dt as a tuple in
+            state order (the positions do not enter (1)-(2)); the one implementation of the
+            right-hand side, :meth:`derivatives` and :meth:`step` both use it.
+        """
+        # constants of the step, bound once (the stages below only read locals)
         a, b, c = self._current
-        cu = ct * cp * a + ct * sp * b - st * c
-        cv = -sp * a + cp * b
-        cw = st * cp * a + st * sp * b + ct * c
-        if self.relative:
-            # (2) in the relative velocity nu_r (Coriolis and damping), drift in (1)
-            ud, vd, wd = us, vs, ws
-            ug, vg, wg = us + cu, vs + cv, ws + cw
-        else:
-            # current as additive tau_e = d(nu) - d(nu_r): damping sees nu_r, no drift
-            ud, vd, wd = us - cu, vs - cv, ws - cw
-            ug, vg, wg = us, vs, ws
-        d_u, d_v, d_w, d_q, d_r = damping_terms(self._damping, ud, vd, wd, q, r)
-        # actuators
-        T_act = self.T_act
-        if T_act > 0.0:
-            tu, tq, tr = x[TU], x[TQ], x[TR]
-            su, sq, sr = self.saturate(tau)
-            dtu, dtq, dtr = (su - tu) / T_act, (sq - tq) / T_act, (sr - tr) / T_act
-        else:
-            tu, tq, tr = self.saturate(tau) if self.limited else tau
-            dtu = dtq = dtr = 0.0
-        eu, ev, ew, eq, er = tau_e
+        (X_u, X_uu, Y_v, Y_vv, Y_uv, Y_ur, Y_rr, Z_w, Z_ww, Z_uw, Z_uq, Z_qq, M_q, M_qq, M_uw,
+         M_uq, M_ww, N_r, N_rr, N_uv, N_ur, N_vv) = self._damping
         m11, m22, m33, m55, m66 = self.m11, self.m22, self.m33, self.m55, self.m66
-        # (2), Coriolis terms in the integrated velocities (us, vs, ws)
-        du = (m22 * vs * r - m33 * ws * q + d_u + tu - eu) / m11
-        dv = (-m11 * us * r + d_v - ev) / m22
-        dw = (m11 * us * q + d_w - ew) / m33
-        dq = ((m33 - m11) * us * ws + d_q - self.mgh * st + tq - eq) / m55
-        dr = ((m11 - m22) * us * vs + d_r + tr - er) / m66
-        # (1), plus the drift V_c in the relative form
-        dxi = cp * ct * ug - sp * vg + cp * st * wg
-        deta = sp * ct * ug + cp * vg + sp * st * wg
-        dzeta = -st * ug + ct * wg
-        return [dxi, deta, dzeta, q, r / ct, du, dv, dw, dq, dr, dtu, dtq, dtr]
+        mgh, relative, T_act = self.mgh, self.relative, self.T_act
+        eu, ev, ew, eq, er = tau_e
+        if T_act > 0.0:
+            su, sq, sr = self.saturate(tau)
+        else:
+            su, sq, sr = self.saturate(tau) if self.limited else tau
+        cos, sin = math.cos, math.sin
+
+        def f(t: float, theta: float, psi: float, us: float, vs: float, ws: float, q: float,
+              r: float, tu: float, tq: float, tr: float) -> Tuple[float, ...]:
+            ct, st, cp, sp = cos(theta), sin(theta), cos(psi), sin(psi)
+            if abs(ct) < COS_THETA_MIN:
+                raise SingularPitchError(
+                    f"{NAME}: pitch angle theta = {theta!r} rad ({math.degrees(theta):.2f} deg) "
+                    f"reached +-pi/2 at t = {t!r} s, where the Euler-angle kinematics (1) are "
+                    "singular", theta)
+            ctcp, ctsp, stcp, stsp = ct * cp, ct * sp, st * cp, st * sp  # entries of R
+            # nu_c = R^T V_c
+            cu = ctcp * a + ctsp * b - st * c
+            cv = -sp * a + cp * b
+            cw = stcp * a + stsp * b + ct * c
+            if relative:
+                # (2) in the relative velocity nu_r (Coriolis and damping), drift in (1)
+                u, v, w = us, vs, ws
+                ug, vg, wg = us + cu, vs + cv, ws + cw
+            else:
+                # current as additive tau_e = d(nu) - d(nu_r): damping sees nu_r, no drift
+                u, v, w = us - cu, vs - cv, ws - cw
+                ug, vg, wg = us, vs, ws
+            # damping d_i of (2), as in damping_terms
+            au, av, aw, aq, ar = abs(u), abs(v), abs(w), abs(q), abs(r)
+            d_u = X_u * u + X_uu * u * au
+            d_v = Y_v * v + Y_vv * v * av + Y_uv * u * v + Y_ur * u * r + Y_rr * r * ar
+            d_w = Z_w * w + Z_ww * w * aw + Z_uw * u * w + Z_uq * u * q + Z_qq * q * aq
+            d_q = M_q * q + M_qq * q * aq + M_uw * u * w + M_uq * u * q + M_ww * w * aw
+            d_r = N_r * r + N_rr * r * ar + N_uv * u * v + N_ur * u * r + N_vv * v * av
+            # actuators
+            if T_act > 0.0:
+                dtu, dtq, dtr = (su - tu) / T_act, (sq - tq) / T_act, (sr - tr) / T_act
+            else:
+                tu, tq, tr = su, sq, sr
+                dtu = dtq = dtr = 0.0
+            # (2), Coriolis terms in the integrated velocities (us, vs, ws)
+            du = (m22 * vs * r - m33 * ws * q + d_u + tu - eu) / m11
+            dv = (-m11 * us * r + d_v - ev) / m22
+            dw = (m11 * us * q + d_w - ew) / m33
+            dq = ((m33 - m11) * us * ws + d_q - mgh * st + tq - eq) / m55
+            dr = ((m11 - m22) * us * vs + d_r + tr - er) / m66
+            # (1), plus the drift V_c in the relative form
+            dxi = ctcp * ug - sp * vg + stcp * wg
+            deta = ctsp * ug + cp * vg + stsp * wg
+            dzeta = -st * ug + ct * wg
+            return dxi, deta, dzeta, q, r / ct, du, dv, dw, dq, dr, dtu, dtq, dtr
+
+        return f
 
     def step(self, t: float, x: Sequence[float], h: float, tau: Sequence[float],
              tau_e: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0)) -> List[float]:
@@ -469,14 +505,14 @@ class PlantModel:
                 f"{NAME}: pitch angle theta = {_angle(x[THETA])} at the start of the step at "
                 f"t = {t:.10g} s is beyond theta_limit = {_angle(limit)}, near +-pi/2 where the "
                 "Euler-angle kinematics (1) are singular")
-        f = lambda s, z: self.derivatives(s, z, tau, tau_e)  # noqa: E731
+        f = self.rhs(tau, tau_e)
         dt = h / n
-        y = x  # the last accepted sub-step; rk4_step returns a new list, x is not modified
+        y = x  # the last accepted sub-step; rk4_substep returns a new list, x is not modified
         j = 0
         try:
             # the sub-steps of integrators.integrate (times t + j*dt), checked one by one
             for j in range(n):
-                y_b = rk4_step(f, t + j * dt, y, dt)
+                y_b = rk4_substep(f, t + j * dt, y, dt)
                 if abs(y_b[THETA]) >= limit:  # the pitch limit: one comparison per sub-step
                     raise self._limit_error(t + j * dt, y, t + (j + 1) * dt, y_b)
                 y = y_b
@@ -488,12 +524,13 @@ class PlantModel:
                 f"sub-step after t = {t + j * dt:.10g} s: a stage had a non-finite angle; "
                 f"theta at t = {t + j * dt:.10g} s was {_angle(y[THETA])}") from exc
         if self.p.T_act <= 0.0:
-            y[TU], y[TQ], y[TR] = self.saturate(tau)
-        for value in y:
-            if not math.isfinite(value):
-                raise PlantDomainError(
-                    f"{NAME}: the state became non-finite during the step from t = {t!r} s "
-                    f"(h = {h!r} s)")
+            y[TU], y[TQ], y[TR] = self.saturate(tau) if self.limited else tau
+        if not math.isfinite(sum(y)):  # one sum: a NaN or an infinity anywhere makes it so
+            for value in y:
+                if not math.isfinite(value):
+                    raise PlantDomainError(
+                        f"{NAME}: the state became non-finite during the step from t = {t!r} s "
+                        f"(h = {h!r} s)")
         return y
 
     def _limit_error(self, t_a: float, y_a: Sequence[float], t_b: float,
@@ -536,6 +573,47 @@ class PlantModel:
             f"RK4 stage, where the Euler-angle kinematics (1) are singular) in the sub-step "
             f"after t = {t_a:.10g} s; theta there was {_angle(y_a[THETA])}, theta_limit = "
             f"{_angle(self.theta_limit)}")
+
+
+def rk4_substep(f: Callable[..., Tuple[float, ...]], t: float, x: Sequence[float],
+                h: float) -> List[float]:
+    """One classical RK4 step of the plant, on its scalar right-hand side.
+
+    The operations of :func:`components.integrators.rk4_step` (Butcher (235a)) with the
+    right-hand side ``f`` of :meth:`PlantModel.rhs`, in the same order, so the result is the
+    same to the bit; the stage values are scalars (no lists) and the positions, which do not
+    enter (1)-(2), get no stage values.
+
+    Parameters
+    ----------
+    f : callable
+        :meth:`PlantModel.rhs` for the inputs held over the step.
+    t : float
+        Time at the start of the step [s].
+    x : sequence of float
+        State at ``t`` (13 values, not modified).
+    h : float
+        Step size [s].
+
+    Returns
+    -------
+    list of float
+        State at ``t + h``.
+    """
+    _, _, _, th, ps, us, vs, ws, q, r, tu, tq, tr = x
+    hh = 0.5 * h
+    k1 = f(t, th, ps, us, vs, ws, q, r, tu, tq, tr)
+    _, _, _, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12 = k1
+    k2 = f(t + hh, th + hh * a3, ps + hh * a4, us + hh * a5, vs + hh * a6, ws + hh * a7,
+           q + hh * a8, r + hh * a9, tu + hh * a10, tq + hh * a11, tr + hh * a12)
+    _, _, _, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12 = k2
+    k3 = f(t + hh, th + hh * a3, ps + hh * a4, us + hh * a5, vs + hh * a6, ws + hh * a7,
+           q + hh * a8, r + hh * a9, tu + hh * a10, tq + hh * a11, tr + hh * a12)
+    _, _, _, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12 = k3
+    k4 = f(t + h, th + h * a3, ps + h * a4, us + h * a5, vs + h * a6, ws + h * a7,
+           q + h * a8, r + h * a9, tu + h * a10, tq + h * a11, tr + h * a12)
+    h6 = h / 6.0
+    return [xi + h6 * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)]
 
 
 def _blown_up(theta: float) -> bool:

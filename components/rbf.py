@@ -20,7 +20,8 @@ Standard library only: this module is bundled into the FMUs.
 from __future__ import annotations
 
 import math
-from typing import List, Sequence
+from operator import mul
+from typing import List, Sequence, Tuple
 
 
 class RbfNetwork:
@@ -51,25 +52,38 @@ class RbfNetwork:
             self.centres = [c_min + k * step for k in range(n_nodes)]
         self.inv_b2 = 1.0 / (width * width)
         self.weights: List[float] = [float(w0)] * n_nodes
+        # (c_k, n c_k) per node: the constant part of |x - c_k|^2 in activations (immutable)
+        self.nodes: Tuple[Tuple[float, float], ...] = tuple((c, n_inputs * c)
+                                                           for c in self.centres)
 
     def activations(self, x: Sequence[float]) -> List[float]:
         """sigma(x) of (39): one Gaussian per node, each in (0, 1].
 
         The centres lie on the diagonal, c_k (1, ..., 1), so
-        |x - c_k|^2 = sum(x_i^2) - 2 c_k sum(x_i) + n c_k^2: two sums instead of n per node.
+        |x - c_k|^2 = sum(x_i^2) - 2 c_k sum(x_i) + n c_k^2: two sums instead of n per node;
+        the exponent -(s2 - c (2 s1 - n c)) / b^2 is computed as (c (2 s1 - n c) - s2) / b^2,
+        the same number (IEEE negation of a difference is exact).
         """
         s1 = 0.0
         s2 = 0.0
         for xi in x:
             s1 += xi
             s2 += xi * xi
-        n = len(x)
         exp, inv_b2 = math.exp, self.inv_b2
-        return [exp(-(s2 - c * (2.0 * s1 - n * c)) * inv_b2) for c in self.centres]
+        s1_2 = 2.0 * s1
+        if len(x) == self.n_inputs:
+            return [exp((c * (s1_2 - nc) - s2) * inv_b2) for c, nc in self.nodes]   # (39)
+        n = len(x)
+        return [exp((c * (s1_2 - n * c) - s2) * inv_b2) for c in self.centres]     # (39)
 
     def output(self, sigma: Sequence[float]) -> float:
         """f_hat = W_hat . sigma of (40)."""
-        return sum([w * s for w, s in zip(self.weights, sigma)])
+        return sum(map(mul, self.weights, sigma))
+
+    def weight_norm(self) -> float:
+        """|W_hat|, the Euclidean norm of the weights."""
+        w = self.weights
+        return math.sqrt(sum(map(mul, w, w)))
 
     def update(self, sigma: Sequence[float], gain: float, h: float) -> None:
         """W_hat += h * gain * sigma (forward Euler of W_hat_dot = gain * sigma).
