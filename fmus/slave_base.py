@@ -226,7 +226,7 @@ class ComponentSlave(Fmi2Slave):
     # -- helpers for the hooks -------------------------------------------------------------
     def inputs(self) -> List[float]:
         """Current input values in the order of INPUTS, checked to be finite."""
-        values = [self._values[n] for n in self._input_names]
+        values = list(map(self._values.__getitem__, self._input_names))
         try:
             if math.isfinite(math.fsum(values)):  # NaN or inf anywhere: the sum is not finite
                 return values
@@ -414,8 +414,7 @@ class ComponentSlave(Fmi2Slave):
                     out = self._guard("fmi2GetReal", super().get_real, vrs)
                     return out if out is not None else self._fallback(vrs, "Real", math.nan)
                 positions = self._get_plan[key] = [index[vr] for vr in key]
-            values = self._outputs()
-            return [values[i] for i in positions]
+            return list(map(self._outputs().__getitem__, positions))
         except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
             self._interrupted("fmi2GetReal", exc, sys._getframe())
             index = self._real_out_index  # the last valid outputs
@@ -443,9 +442,7 @@ class ComponentSlave(Fmi2Slave):
                     self._guard("fmi2SetReal", super().set_real, vrs, values)
                     return
                 names = self._set_plan[key] = [known[vr] for vr in key]
-            store = self._values
-            for name, value in zip(names, values):
-                store[name] = value
+            self._values.update(zip(names, values))
             self._dirty = True
         except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
             self._interrupted("fmi2SetReal", exc, sys._getframe())

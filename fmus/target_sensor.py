@@ -39,7 +39,7 @@ class TargetSensor(ComponentSlave):
         true = sensor.measure_true((xi, eta, zeta), theta, psi, p_d, v_d)
         index = sensor.sample_index(self.steps, self.time, self.t0, self._model.p.T_s)
         meas, fresh = self._model.measure(index, self.steps, true)
-        return meas + tuple(p_d) + tuple(v_d) + true[0:3] + (1.0 if fresh else 0.0,)
+        return (*meas, *p_d, *v_d, true[0], true[1], true[2], 1.0 if fresh else 0.0)
 
     def advance(self, t: float, h: float, inputs: List[float]) -> None:
         """Nothing to integrate: the target is analytic and the sensor samples on read."""

@@ -100,7 +100,7 @@ def run_direct(scenario: Scenario) -> DirectResult:
         p_d, v_d = traj(t)
         true = sensor_mod.measure_true(pose[0:3], pose[3], pose[4], p_d, v_d)
         meas, fresh = sensor.measure(sensor_mod.sample_index(k, t, t0, T_s), k, true)
-        return meas + tuple(p_d) + tuple(v_d) + true[0:3] + (1.0 if fresh else 0.0,)
+        return (*meas, *p_d, *v_d, true[0], true[1], true[2], 1.0 if fresh else 0.0)
 
     def ctrl_inputs(s_out: tuple, p_out: tuple) -> List[float]:
         # MEAS are the first six sensor outputs; u, v, w, q, r are plant outputs 5..9, theta 3

@@ -44,11 +44,12 @@ Interrupts
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import time as _time
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, Callable, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 from orchestrator.signals import NEVER, StopRequest
 from orchestrator.system import RECORDED_TYPES, Instance, System
@@ -63,6 +64,48 @@ _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 def _set_one(fmu: Any, type_: str, vr: int, value: Any) -> None:
     cast = {"Real": float, "Integer": int, "Boolean": bool, "String": str}[type_]
     getattr(fmu, f"set{type_}")([vr], [cast(value)])
+
+
+def _input_runs(type_: str, vals: Any, sources: Sequence[Tuple[Instance, int]]
+                ) -> Tuple[Any, List[Tuple[int, int, Any, int, int]]]:
+    """How the master fills one instance's input buffer of one type from the output caches.
+
+    The inputs are cut into runs whose sources are consecutive entries of one output cache;
+    each run is one slice copy ``vals[a:b] = source[p:q]`` (in C) instead of a Python loop
+    over the values. When one run covers every input, the input buffer is a view of the
+    source's cache (no copy at all; the FMU reads the values during the set call).
+
+    Parameters
+    ----------
+    type_ : str
+        FMI type of the inputs ("Real", "Integer", "Boolean").
+    vals : ctypes array
+        The input buffer (in the order of the destination value references).
+    sources : sequence of (Instance, int)
+        Per input, the source instance and the index of the output in its port.
+
+    Returns
+    -------
+    vals : ctypes array
+        The buffer to pass to fmi2SetXXX (``vals`` or a view of a source cache).
+    runs : list of (a, b, source values, p, q)
+        The slice copies to do before the call (none for a view).
+    """
+    runs: List[List[Any]] = []
+    for i, (src, idx) in enumerate(sources):
+        port = src.outputs[type_]
+        p = port.pos[idx]
+        last = runs[-1] if runs else None
+        if last is not None and last[2] is port.values and last[4] == p and last[1] == i:
+            last[1], last[4] = i + 1, p + 1
+        else:
+            runs.append([i, i + 1, port.values, p, p + 1])
+    if len(runs) == 1 and runs[0][1] - runs[0][0] == len(vals):
+        _, _, src_values, p, _ = runs[0]
+        view = (src_values._type_ * len(vals)).from_buffer(src_values,
+                                                           p * ctypes.sizeof(src_values._type_))
+        return view, []
+    return vals, [tuple(r) for r in runs]
 
 
 class MasterError(RuntimeError):
@@ -170,9 +213,8 @@ class Master:
                      for t, p in inst.outputs.items()]
             writes = []
             for t, (vrs, vals, sources) in inst.inputs.items():
-                pairs = [(i, src.outputs[t].values, src.outputs[t].pos[idx])
-                         for i, (src, idx) in enumerate(sources)]
-                writes.append((getattr(dll, _SET[t]), comp, vrs, len(sources), vals, pairs, t))
+                vals, runs = _input_runs(t, vals, sources)
+                writes.append((getattr(dll, _SET[t]), comp, vrs, len(sources), vals, runs, t))
             self._calls[inst.name] = (reads, writes, dll.fmi2DoStep, comp)
         self._row_observers = [obs for obs in self.observers
                                if type(obs).wants_row is not Observer.wants_row]
@@ -197,9 +239,9 @@ class Master:
 
     def transfer(self, inst: Instance, t: float) -> None:
         """Set the inputs of ``inst`` from its sources' cached outputs."""
-        for func, comp, vrs, n, vals, pairs, type_ in self._calls[inst.name][1]:
-            for i, src_values, idx in pairs:
-                vals[i] = src_values[idx]
+        for func, comp, vrs, n, vals, runs, type_ in self._calls[inst.name][1]:
+            for a, b, src_values, p, q in runs:
+                vals[a:b] = src_values[p:q]
             status = func(comp, vrs, n, vals)
             if status > 1:
                 self._fail(inst, _SET[type_], status, t)
