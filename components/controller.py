@@ -424,7 +424,7 @@ class AntsmcController:
             self._laws_key, self._laws_alpha_d = key, alpha_d
         return self._laws
 
-    def evaluate(self, inputs: Sequence[float]) -> Tuple[Any, ...]:
+    def evaluate(self, inputs: Sequence[float], check: bool = True) -> Tuple[Any, ...]:
         """Controller outputs at the current instant.
 
         Parameters
@@ -432,6 +432,9 @@ class AntsmcController:
         inputs : sequence of float
             Values in the order of :data:`INPUTS`: delta [m], alpha, beta [rad], chi1..3 [m/s],
             u, v, w [m/s], q, r [rad/s], theta [rad].
+        check : bool
+            Check that every input is finite (False: the caller has checked them, as the FMU
+            adapter does).
 
         Returns
         -------
@@ -443,7 +446,8 @@ class AntsmcController:
         InputError
             If an input is NaN or infinite (the message names it).
         """
-        check_finite(INPUT_NAMES, inputs, NAME)
+        if check:
+            check_finite(INPUT_NAMES, inputs, NAME)
         if self.robust:
             return self._evaluate_robust(inputs)
         key = tuple(inputs)

@@ -451,7 +451,8 @@ class PlantModel:
         return f
 
     def step(self, t: float, x: Sequence[float], h: float, tau: Sequence[float],
-             tau_e: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0)) -> List[float]:
+             tau_e: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0), check: bool = True
+             ) -> List[float]:
         """Advance the state from ``t`` to ``t + h`` with ``tau`` and ``tau_e`` held.
 
         Uses RK4 with ``ceil(h / max_substep)`` equal sub-steps and checks the pitch limit
@@ -467,6 +468,9 @@ class PlantModel:
             Step [s], > 0.
         tau, tau_e : sequence of float
             Control and disturbance inputs, see :meth:`derivatives`.
+        check : bool
+            Check that the inputs are finite (False: the caller has checked them, as the FMU
+            adapter does).
 
         Returns
         -------
@@ -487,8 +491,9 @@ class PlantModel:
         """
         if not h > 0.0:
             raise InputError(f"{NAME}: step size h = {h!r} s must be positive")
-        check_finite(("tau_u", "tau_q", "tau_r"), tau, NAME)
-        check_finite(("tau_eu", "tau_ev", "tau_ew", "tau_eq", "tau_er"), tau_e, NAME)
+        if check:
+            check_finite(("tau_u", "tau_q", "tau_r"), tau, NAME)
+            check_finite(("tau_eu", "tau_ev", "tau_ew", "tau_eq", "tau_er"), tau_e, NAME)
         tau = tuple(tau)
         tau_e = tuple(tau_e)
         bound = self.p.max_substeps_per_step

@@ -76,10 +76,21 @@ def target_velocity_body(theta: float, psi: float, v_d: Sequence[float]) -> Vec3
 
 def measure_true(p: Sequence[float], theta: float, psi: float, p_d: Sequence[float],
                  v_d: Sequence[float]) -> Tuple[float, float, float, float, float, float]:
-    """Noise-free (delta, alpha, beta, chi1, chi2, chi3) from poses, (3), (4), (7)."""
-    delta, alpha, beta = tracking_variables(*body_error(p, theta, psi, p_d))
-    chi = target_velocity_body(theta, psi, v_d)
-    return delta, alpha, beta, chi[0], chi[1], chi[2]
+    """Noise-free (delta, alpha, beta, chi1, chi2, chi3) from poses, (3), (4), (7).
+
+    The same numbers as :func:`body_error`, :func:`tracking_variables` and
+    :func:`target_velocity_body`, with R(theta, psi) evaluated once for (3) and (7).
+    """
+    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    ctcp, ctsp, stcp, stsp = ct * cp, ct * sp, st * cp, st * sp
+    a, b, c = p_d[0] - p[0], p_d[1] - p[1], p_d[2] - p[2]
+    x_e = ctcp * a + ctsp * b - st * c                                  # (3)
+    y_e = -sp * a + cp * b
+    z_e = stcp * a + stsp * b + ct * c
+    delta, alpha, beta = tracking_variables(x_e, y_e, z_e)              # (4)
+    a, b, c = v_d[0], v_d[1], v_d[2]
+    return (delta, alpha, beta, ctcp * a + ctsp * b - st * c,           # (7)
+            -sp * a + cp * b, stcp * a + stsp * b + ct * c)
 
 
 _P = "parameter"

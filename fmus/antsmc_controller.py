@@ -37,7 +37,8 @@ class AntsmcController(ComponentSlave):
         return controller.AntsmcController(params)
 
     def evaluate(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
-        return self._model.evaluate(self.inputs() if inputs is None else inputs)
+        # the inputs are checked by inputs() (do_step passes inputs() too)
+        return self._model.evaluate(self.inputs() if inputs is None else inputs, check=False)
 
     def advance(self, t: float, h: float, inputs: List[float]) -> None:
         self._outputs(inputs)  # the evaluation at the current inputs drives the update

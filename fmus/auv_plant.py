@@ -38,4 +38,4 @@ class AuvPlant(ComponentSlave):
         return self._model.outputs(self.x)
 
     def advance(self, t: float, h: float, inputs: List[float]) -> None:
-        self.x = self._model.step(t, self.x, h, inputs[0:3], inputs[3:8])
+        self.x = self._model.step(t, self.x, h, inputs[0:3], inputs[3:8], check=False)
