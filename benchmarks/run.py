@@ -584,7 +584,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     help="a tiny case (harness check, seconds; figures meaningless)")
     ap.add_argument("--only", nargs="*", default=None,
                     choices=["speed", "profile", "calls", "fmi_floor", "growth", "accuracy",
-                             "memory"])
+                             "memory", "speed_ab"])
+    ap.add_argument("--baseline", default=None,
+                    help="source tree of the code before (e.g. `git archive cb6bd84 | tar -x "
+                         "-C DIR`): section speed_ab (benchmarks/speed_ab.py) times it against "
+                         "this tree and writes speed.json / speed.md; selected by default when "
+                         "given")
+    ap.add_argument("--ab-reps", type=int, default=5,
+                    help="repetitions per tree of section speed_ab")
     args = ap.parse_args(argv)
     if args.quick:
         cfg = dict(stop=1.0, reps=1, prof=1.0, stops=[0.5, 1.0], steps=[0.02, 0.01],
@@ -596,13 +603,32 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    acc_steps=[0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001], horizon=10.0,
                    mem_stop=600.0, mem_runs=200, mem_short=0.5, floor_calls=50_000)
     only = set(args.only or ["speed", "profile", "calls", "fmi_floor", "growth", "accuracy",
-                             "memory"])
-    fmu_dir = _fmu_dir()
+                             "memory"] + (["speed_ab"] if args.baseline else []))
     now = _dt.datetime.now()
-    res: Dict[str, Any] = {
-        "date": now.strftime("%Y-%m-%d %H:%M"), "host": socket.gethostname(),
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
-                   f"{platform.python_version()}", "quick": args.quick, "targets": TARGETS}
+    header = {"date": now.strftime("%Y-%m-%d %H:%M"), "host": socket.gethostname(),
+              "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
+                         f"{platform.python_version()}", "quick": args.quick}
+    out = Path(args.out)
+    if "speed_ab" in only:
+        from benchmarks import speed_ab
+
+        ab_cfg = (dict(reps=1, stop=1.0, calls_stop=1.0, floor_calls=200, identity_stop=1.0)
+                  if args.quick else dict(reps=args.ab_reps, stop=600.0, calls_stop=60.0,
+                                          floor_calls=50_000, identity_stop=600.0))
+        ab = speed_ab.bench_speed_ab(Path(args.baseline) if args.baseline else None, **ab_cfg)
+        ab = {**header, **ab}
+        out.mkdir(parents=True, exist_ok=True)
+        stem = "speed" + ("-quick" if args.quick else "")
+        (out / f"{stem}.json").write_text(json.dumps(ab, indent=2) + "\n")
+        text = speed_ab.markdown(ab)
+        (out / f"{stem}.md").write_text(text)
+        print(text)
+        print(f"wrote {out / (stem + '.json')} and .md ({ab['timing_wall_s']:.0f} s of timing)")
+        only.discard("speed_ab")
+        if not only:
+            return 0
+    fmu_dir = _fmu_dir()
+    res: Dict[str, Any] = {**header, "targets": TARGETS}
     t_all = time.perf_counter()
     sections = {
         "speed": lambda work: bench_speed(fmu_dir, cfg["stop"], cfg["reps"], work),
@@ -624,7 +650,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     res[name] = {"error": f"{type(exc).__name__}: {exc}"}
                     print(f"benchmark section {name} failed: {exc}", file=sys.stderr)
     res["benchmark_wall_s"] = time.perf_counter() - t_all
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = f"{now.strftime('%Y-%m-%d')}-{socket.gethostname()}" + ("-quick" if args.quick
                                                                     else "")

@@ -1,0 +1,326 @@
+"""Before/after speed of the FMU route (issue #12): per FMI call, the three targets, identity.
+
+Used by ``python -m benchmarks.run --only speed_ab --baseline DIR`` (DIR: the code before, e.g.
+``git archive cb6bd84 | tar -x -C DIR``); writes ``speed.json`` and ``speed.md`` in the
+results folder. Every figure is measured in child processes, the baseline tree and this tree
+alternating (ABBA order over the repetitions), so a slow phase of a shared machine hits both;
+the tables give medians. Per repetition and tree, one child runs:
+
+* the per-call timing of :func:`benchmarks.run.bench_calls` (Gauss-Seidel, no profiler): each
+  FMI call of each instance per macro step, and the same component work in-process;
+* the master (Gauss-Seidel and Jacobi) and the direct loop over the paper's case (600 s);
+* the FMI floor of :func:`benchmarks.run.bench_fmi_floor` (one call into a do-nothing
+  pythonfmu FMU per call type).
+
+Targets (benchmark figures, not tests), paper's case, h = 0.01 s, one process:
+
+1. FMI overhead per macro step <= 2 x the floor of the 9 calls of a step. Measured as the
+   harness has always measured it (the per-call sum through the master minus the same
+   component work in-process, Gauss-Seidel), and for each scheme over a whole run (master
+   wall time per step minus the in-process component work per step).
+2. The components' own cost per step in-process <= 40 us.
+3. Real-time factor of the master >= 150, both schemes.
+
+Identity: the direct loop and the master, both schemes, 600 s recorded at every step, this
+tree against the baseline: the number of values that differ and the largest relative
+difference (the changes keep every floating-point operation, so both are expected to be 0).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from array import array
+from pathlib import Path
+from typing import Any, Dict, List, Optional
+
+ROOT = Path(__file__).resolve().parent.parent
+
+TARGETS = {"overhead_over_floor_max": 2.0, "components_us_max": 40.0, "rtf_min": 150.0}
+
+# what one repetition measures in one tree (only API that the baseline has too)
+_TIMING_CHILD = """
+import json, sys, tempfile
+from pathlib import Path
+from benchmarks.run import (_fmu_dir, _scenario, bench_calls, bench_fmi_floor, time_direct,
+                            time_master)
+stop, calls_stop, floor_calls = {stop!r}, {calls_stop!r}, {floor_calls!r}
+fmu_dir = _fmu_dir()
+out = {{"calls": bench_calls(fmu_dir, calls_stop)}}
+gs, jac = _scenario({{"stop": stop}}), _scenario({{"stop": stop, "scheme": "jacobi"}})
+out["steps"] = gs.n_steps
+out["master_gs_s"] = time_master(gs, fmu_dir)[1]
+out["master_jacobi_s"] = time_master(jac, fmu_dir)[1]
+out["direct_gs_s"] = time_direct(gs)
+out["direct_jacobi_s"] = time_direct(jac)
+with tempfile.TemporaryDirectory() as work:
+    out["floor"] = bench_fmi_floor(Path(work), floor_calls)
+print("RESULT " + json.dumps(out))
+"""
+
+# the recorded runs of the identity check, written as raw doubles into a folder
+_IDENTITY_CHILD = """
+import sys
+from pathlib import Path
+from benchmarks.run import _fmu_dir, _scenario
+from orchestrator.direct import run_direct
+from orchestrator.master import Master
+from orchestrator.recorder import MemoryRecorder
+from orchestrator.signals import reset_pythonfmu_at_exit
+from orchestrator.system import free_system, load_system
+stop, out = {stop!r}, Path({out!r})
+fmu_dir = _fmu_dir()
+reset_pythonfmu_at_exit()
+for scheme in ("gs", "jacobi"):
+    sc = _scenario({{"stop": stop, "scheme": scheme, "record_interval": 0.01}})
+    with open(out / f"direct_{{scheme}}.bin", "wb") as fh:
+        run_direct(sc).data.tofile(fh)
+    system = load_system(sc, fmu_dir)
+    rec = MemoryRecorder(every=1)
+    try:
+        Master(system, [rec]).run()
+    finally:
+        free_system(system)
+    with open(out / f"master_{{scheme}}.bin", "wb") as fh:
+        rec.data.tofile(fh)
+print("RESULT done")
+"""
+
+
+def _child(tree: Path, code: str, timeout: float = 1800.0) -> str:
+    """Run ``code`` with ``tree`` first on the path and as the working folder; its RESULT."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tree, env=env, capture_output=True,
+                          text=True, timeout=timeout)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"benchmark child in {tree} failed ({proc.returncode}): "
+                           f"{proc.stderr.strip()[-2000:]}")
+    return lines[-1][len("RESULT "):]
+
+
+def _median(xs: List[float]) -> float:
+    return statistics.median(xs)
+
+
+def _summary(runs: List[Dict[str, Any]], stop: float) -> Dict[str, Any]:
+    """Medians over the repetitions of one tree."""
+    steps = runs[0]["steps"]
+    calls = {k: _median([r["calls"]["fmu_us_per_step"][k] for r in runs])
+             for k in runs[0]["calls"]["fmu_us_per_step"]}
+    inproc = {k: _median([r["calls"]["in_process_us_per_step"][k] for r in runs])
+              for k in runs[0]["calls"]["in_process_us_per_step"]}
+    floor = {k: _median([r["floor"]["us_per_call"][k] for r in runs])
+             for k in runs[0]["floor"]["us_per_call"]}
+    out: Dict[str, Any] = {
+        "fmu_us_per_step": calls,
+        "in_process_us_per_step": inproc,
+        # medians of the per-repetition totals (not sums of medians)
+        "fmu_total_us": _median([r["calls"]["fmu_total_us"] for r in runs]),
+        "in_process_total_us": _median([r["calls"]["in_process_total_us"] for r in runs]),
+        "overhead_us": _median([r["calls"]["overhead_us"] for r in runs]),
+        "floor_us_per_call": floor,
+        "floor_9_calls_us": _median([r["floor"]["us_per_macro_step_9_calls"] for r in runs]),
+        "runs_s": {}, "reps": len(runs),
+    }
+    for key in ("master_gs", "master_jacobi", "direct_gs", "direct_jacobi"):
+        xs = [r[f"{key}_s"] for r in runs]
+        med = _median(xs)
+        out["runs_s"][key] = {"median": med, "min": min(xs), "max": max(xs),
+                              "real_time_factor": stop / med, "us_per_step": 1e6 * med / steps}
+    for scheme in ("gs", "jacobi"):
+        # whole run: master time per step minus the in-process component work per step
+        per_rep = [1e6 * r[f"master_{scheme}_s"] / steps - r["calls"]["in_process_total_us"]
+                   for r in runs]
+        out[f"overhead_run_{scheme}_us"] = _median(per_rep)
+    return out
+
+
+def _targets(after: Dict[str, Any]) -> List[Dict[str, Any]]:
+    """The three targets with their measured values and pass/fail."""
+    floor = after["floor_9_calls_us"]
+    limit = TARGETS["overhead_over_floor_max"] * floor
+    rows = [
+        {"target": "FMI overhead per step, per-call sum (GS)", "value_us": after["overhead_us"],
+         "limit": f"<= {TARGETS['overhead_over_floor_max']:g} x floor = {limit:.1f} us",
+         "ratio_to_floor": after["overhead_us"] / floor, "pass": after["overhead_us"] <= limit},
+    ]
+    for scheme, label in (("gs", "Gauss-Seidel"), ("jacobi", "Jacobi")):
+        v = after[f"overhead_run_{scheme}_us"]
+        rows.append({"target": f"FMI overhead per step, whole run ({label})", "value_us": v,
+                     "limit": f"<= {limit:.1f} us", "ratio_to_floor": v / floor,
+                     "pass": v <= limit})
+    comp = after["in_process_total_us"]
+    rows.append({"target": "components' own cost per step, in-process", "value_us": comp,
+                 "limit": f"<= {TARGETS['components_us_max']:g} us",
+                 "pass": comp <= TARGETS["components_us_max"]})
+    for scheme, label in (("gs", "Gauss-Seidel"), ("jacobi", "Jacobi")):
+        rtf = after["runs_s"][f"master_{scheme}"]["real_time_factor"]
+        rows.append({"target": f"real-time factor, master {label}", "value": rtf,
+                     "limit": f">= {TARGETS['rtf_min']:g}", "pass": rtf >= TARGETS["rtf_min"]})
+    return rows
+
+
+def _compare(a: Path, b: Path) -> Dict[str, Any]:
+    """Values of two raw double files: how many differ, and the largest relative difference."""
+    x, y = array("d"), array("d")
+    x.frombytes(a.read_bytes())
+    y.frombytes(b.read_bytes())
+    if len(x) != len(y):
+        return {"values": [len(x), len(y)], "same_length": False}
+    differ, worst = 0, 0.0
+    for u, v in zip(x, y):
+        if u == v or (math.isnan(u) and math.isnan(v)):
+            continue
+        differ += 1
+        worst = max(worst, abs(u - v) / max(abs(u), abs(v)))
+    return {"values": len(x), "same_length": True, "differ": differ,
+            "max_relative_difference": worst}
+
+
+def identity(baseline: Path, stop: float) -> Dict[str, Any]:
+    """Direct loop and master, both schemes, recorded at every step: this tree vs baseline."""
+    with tempfile.TemporaryDirectory() as work:
+        dirs = {}
+        for label, tree in (("before", baseline), ("after", ROOT)):
+            d = Path(work) / label
+            d.mkdir()
+            _child(tree, _IDENTITY_CHILD.format(stop=stop, out=str(d)))
+            dirs[label] = d
+        return {"simulated_s": stop, "recorded": "every step (h = 0.01 s)",
+                **{name: _compare(dirs["before"] / f"{name}.bin", dirs["after"] / f"{name}.bin")
+                   for name in ("direct_gs", "direct_jacobi", "master_gs", "master_jacobi")}}
+
+
+def bench_speed_ab(baseline: Optional[Path], reps: int, stop: float, calls_stop: float,
+                   floor_calls: int, identity_stop: float) -> Dict[str, Any]:
+    """Before/after timings (alternating children), the targets, the identity check.
+
+    Parameters
+    ----------
+    baseline : Path, optional
+        Source tree of the code before (None: this tree only, no before column).
+    reps : int
+        Repetitions per tree.
+    stop : float
+        Simulated time of the master and direct runs [s].
+    calls_stop : float
+        Simulated time of the per-call timing [s].
+    floor_calls : int
+        Calls per call type of the floor measurement.
+    identity_stop : float
+        Simulated time of the identity check [s] (0: skipped).
+    """
+    code = _TIMING_CHILD.format(stop=stop, calls_stop=calls_stop, floor_calls=floor_calls)
+    trees = {"after": ROOT} if baseline is None else {"before": baseline, "after": ROOT}
+    runs: Dict[str, List[Dict[str, Any]]] = {k: [] for k in trees}
+    load = []
+    t0 = time.perf_counter()
+    for rep in range(reps):
+        order = list(trees) if rep % 2 == 0 else list(reversed(trees))  # ABBA
+        for label in order:
+            load.append(os.getloadavg()[0])
+            runs[label].append(json.loads(_child(trees[label], code)))
+    res: Dict[str, Any] = {
+        "baseline": None if baseline is None else str(baseline), "reps": reps,
+        "simulated_s": stop, "calls_simulated_s": calls_stop, "step_s": 0.01,
+        "load_average_1min": {"min": min(load), "median": _median(load), "max": max(load)},
+        "cores": os.cpu_count(), "targets": TARGETS,
+    }
+    for label, rs in runs.items():
+        res[label] = _summary(rs, stop)
+    res["target_rows"] = _targets(res["after"])
+    res["timing_wall_s"] = time.perf_counter() - t0
+    if baseline is not None and identity_stop > 0:
+        res["identity"] = identity(baseline, identity_stop)
+    return res
+
+
+def _call_type(key: str) -> str:
+    return {"set": "fmi2SetReal (1 value)", "doStep": "fmi2DoStep",
+            "get": "fmi2GetReal (1 value)"}[key.rsplit(" ", 1)[1]]
+
+
+def markdown(res: Dict[str, Any]) -> str:
+    """The before/after report."""
+    after, before = res["after"], res.get("before")
+    floor = after["floor_us_per_call"]
+    ld = res["load_average_1min"]
+    lines = [
+        "# Speed of the FMU route, before and after (issue #12)", "",
+        f"{res['date']} on {res['host']} ({res['machine']}); load average (1 min) while "
+        f"measuring {ld['min']:.2f} ... {ld['max']:.2f} (median {ld['median']:.2f}) on "
+        f"{res['cores']} cores shared with other work, so single figures are noisy: medians of "
+        f"{res['reps']} repetitions per tree, the trees alternating (ABBA). Paper's case, "
+        f"h = {res['step_s']} s; per-call timing over {res['calls_simulated_s']:g} s "
+        f"(Gauss-Seidel, no profiler); runs over {res['simulated_s']:g} s.",
+        "", f"Before: `{res['baseline']}` (the code at the start of the issue). After: this "
+        "tree. Made with `python -m benchmarks.run --only speed_ab --baseline DIR` (see "
+        "`benchmarks/speed_ab.py`).", "",
+        "## Per FMI call (us per macro step)", "",
+        "The floor is one call of that type into a do-nothing pythonfmu FMU (one value; "
+        "raw ctypes call): what no master or adapter can remove.", "",
+        "| call | before | after | floor | after - floor |", "|---|---|---|---|---|"]
+    for key, v in after["fmu_us_per_step"].items():
+        b = f"{before['fmu_us_per_step'][key]:.1f}" if before else "-"
+        fl = floor[_call_type(key)]
+        lines.append(f"| {key} | {b} | {v:.1f} | {fl:.2f} | {v - fl:.1f} |")
+    b = f"{before['fmu_total_us']:.1f}" if before else "-"
+    lines.append(f"| **all 9 calls** | {b} | {after['fmu_total_us']:.1f} | "
+                 f"{after['floor_9_calls_us']:.1f} | "
+                 f"{after['fmu_total_us'] - after['floor_9_calls_us']:.1f} |")
+    lines += ["", "The same component work in-process (us per step):", "",
+              "| part | before | after |", "|---|---|---|"]
+    for key, v in after["in_process_us_per_step"].items():
+        b = f"{before['in_process_us_per_step'][key]:.1f}" if before else "-"
+        lines.append(f"| {key} | {b} | {v:.1f} |")
+    b = f"{before['in_process_total_us']:.1f}" if before else "-"
+    lines.append(f"| **components, total** | {b} | {after['in_process_total_us']:.1f} |")
+    lines += ["", "## Whole runs (600 s simulated)", "",
+              "| run | before [s] | after [s] | before RTF | after RTF | after us/step |",
+              "|---|---|---|---|---|---|"]
+    for key, st in after["runs_s"].items():
+        bs = before["runs_s"][key] if before else None
+        lines.append(f"| {key} | {bs['median']:.2f} | " if bs else f"| {key} | - | ")
+        lines[-1] += (f"{st['median']:.2f} | {bs['real_time_factor']:.0f} | " if bs else
+                      f"{st['median']:.2f} | - | ")
+        lines[-1] += f"{st['real_time_factor']:.0f} | {st['us_per_step']:.1f} |"
+    lines += ["", "## Targets", "", "| target | before | after | limit | |",
+              "|---|---|---|---|---|"]
+    before_rows = _targets(before) if before else None
+    for i, row in enumerate(res["target_rows"]):
+        unit = " us" if "value_us" in row else ""
+        val = row.get("value_us", row.get("value"))
+        bval = (before_rows[i].get("value_us", before_rows[i].get("value"))
+                if before_rows else None)
+        ratio = f" ({row['ratio_to_floor']:.2f} x floor)" if "ratio_to_floor" in row else ""
+        lines.append(f"| {row['target']} | {'-' if bval is None else f'{bval:.1f}{unit}'} | "
+                     f"{val:.1f}{unit}{ratio} | {row['limit']} | "
+                     f"{'pass' if row['pass'] else 'FAIL'} |")
+    comp, fl9 = after["in_process_total_us"], after["floor_9_calls_us"]
+    lines += ["", f"Floor of the 9 calls of a macro step: {fl9:.1f} us (fmi2DoStep "
+              f"{floor['fmi2DoStep']:.2f}, fmi2SetReal {floor['fmi2SetReal (1 value)']:.2f}, "
+              f"fmi2GetReal {floor['fmi2GetReal (1 value)']:.2f} us per call). With the "
+              f"components as measured ({comp:.1f} us) and nothing but that floor on top, the "
+              f"real-time factor would be at most {0.01 / ((comp + fl9) * 1e-6):.0f}; with an "
+              f"overhead of exactly 2 x floor, {0.01 / ((comp + 2 * fl9) * 1e-6):.0f}."]
+    ident = res.get("identity")
+    if ident:
+        lines += ["", f"## Results unchanged ({ident['simulated_s']:g} s, recorded at every "
+                  "step, this tree against the baseline)", "",
+                  "| run | values | differing | largest relative difference |",
+                  "|---|---|---|---|"]
+        for name in ("direct_gs", "direct_jacobi", "master_gs", "master_jacobi"):
+            c = ident[name]
+            if not c.get("same_length"):
+                lines.append(f"| {name} | {c['values']} | lengths differ | - |")
+            else:
+                lines.append(f"| {name} | {c['values']} | {c['differ']} | "
+                             f"{c['max_relative_difference']:.1e} |")
+    return "\n".join(lines) + "\n"
