@@ -206,11 +206,13 @@ def bench_profile(fmu_dir: Path, stop: float) -> Dict[str, Any]:
     }
 
 
-def bench_calls(fmu_dir: Path, stop: float) -> Dict[str, Any]:
+def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100) -> Dict[str, Any]:
     """Wall time of each FMI call of each instance per macro step, beside the same work.
 
-    Gauss-Seidel, no profiler; the same component work is timed in-process in the same order.
-    Per-call figures vary from run to run on a shared machine (the aggregate much less).
+    Gauss-Seidel, no profiler. The FMU route and the same component work in-process, in the
+    same order, run in lock-step: ``chunk`` macro steps of one, then the same steps of the
+    other, so that a slow phase of a shared machine hits both (the overhead is their
+    difference). Per-call figures still vary from run to run (the aggregate much less).
     """
     from components import controller as ctrl_mod
     from components import plant as plant_mod
@@ -224,58 +226,69 @@ def bench_calls(fmu_dir: Path, stop: float) -> Dict[str, Any]:
     system = load_system(sc, fmu_dir)
     master = Master(system, [])
     pc = time.perf_counter
-    fmi: Dict[str, float] = {}
-    try:
-        master.initialize()
-        for k in range(n):
-            t = sc.start + k * sc.step
-            for inst in master.order:
-                a = pc()
-                master.transfer(inst, t)
-                b = pc()
-                master._do_step(inst, t, sc.step)
-                c = pc()
-                master.read(inst, t + sc.step, False)
-                d = pc()
-                for call, dt in (("set", b - a), ("doStep", c - b), ("get", d - c)):
-                    key = f"{inst.name} {call}"
-                    fmi[key] = fmi.get(key, 0.0) + dt
-            master.k += 1
-    finally:
-        free_system(system)
+    fmi: Dict[str, float] = {f"{inst.name} {call}": 0.0 for inst in master.order
+                             for call in ("set", "doStep", "get")}
     # the same work in-process, in the same order
     plant = plant_mod.PlantModel(dict(sc.instances["plant"].parameters))
     sp = sensor_mod.make_sensor_params(dict(sc.instances["target"].parameters))
     traj, sensor = target_mod.Trajectory(sp), sensor_mod.SensorModel(sp)
     ctrl = ctrl_mod.AntsmcController(dict(sc.instances["controller"].parameters))
     x = plant.initial_state()
-    c_out = None
+    p_out = plant.outputs(x)
     direct = {"plant step + outputs": 0.0, "target + sensor": 0.0,
               "controller evaluate + advance": 0.0, "controller evaluate (outputs)": 0.0}
-    p_out = plant.outputs(x)
-    for k in range(n + 1):
-        t = sc.start + k * sc.step
-        a = pc()
-        if c_out is not None:
-            x = plant.step(t - sc.step, x, sc.step, c_out[0:3])
-            p_out = plant.outputs(x)
-        b = pc()
-        p_d, v_d = traj(t)
-        true = sensor_mod.measure_true(p_out[0:3], p_out[3], p_out[4], p_d, v_d)
-        meas, _ = sensor.measure(k, k, true)
-        c = pc()
-        c_in = list(meas) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9], p_out[3]]
-        ctrl.evaluate(c_in)
-        ctrl.advance(sc.step)
-        d = pc()
-        c_out = ctrl.evaluate(c_in)
-        e = pc()
-        if k:
-            for key, dt in zip(direct, (b - a, c - b, d - c, e - d)):
-                direct[key] += dt
+    # the state at t0, as the master's initialization leaves it: outputs for the inputs at t0
+    p_d, v_d = traj(sc.start)
+    meas, _ = sensor.measure(0, 0, sensor_mod.measure_true(p_out[0:3], p_out[3], p_out[4],
+                                                           p_d, v_d))
+    c_out = ctrl.evaluate(list(meas) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9],
+                                        p_out[3]])
+    keys = [(inst, tuple(f"{inst.name} {c}" for c in ("set", "doStep", "get")))
+            for inst in master.order]
+    try:
+        master.initialize()
+        k = 0
+        while k < n:
+            m = min(chunk, n - k)
+            for j in range(k, k + m):  # the FMU route
+                t = sc.start + j * sc.step
+                for inst, (k_set, k_do, k_get) in keys:
+                    a = pc()
+                    master.transfer(inst, t)
+                    b = pc()
+                    master._do_step(inst, t, sc.step)
+                    c = pc()
+                    master.read(inst, t + sc.step, False)
+                    d = pc()
+                    fmi[k_set] += b - a
+                    fmi[k_do] += c - b
+                    fmi[k_get] += d - c
+                master.k += 1
+            for j in range(k + 1, k + m + 1):  # the same steps in-process
+                t = sc.start + j * sc.step
+                a = pc()
+                x = plant.step(t - sc.step, x, sc.step, c_out[0:3])
+                p_out = plant.outputs(x)
+                b = pc()
+                p_d, v_d = traj(t)
+                true = sensor_mod.measure_true(p_out[0:3], p_out[3], p_out[4], p_d, v_d)
+                meas, _ = sensor.measure(j, j, true)
+                c = pc()
+                c_in = list(meas) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9],
+                                     p_out[3]]
+                ctrl.evaluate(c_in)
+                ctrl.advance(sc.step)
+                d = pc()
+                c_out = ctrl.evaluate(c_in)
+                e = pc()
+                for key, dt in zip(direct, (b - a, c - b, d - c, e - d)):
+                    direct[key] += dt
+            k += m
+    finally:
+        free_system(system)
     fmi_us = {k: 1e6 * v / n for k, v in fmi.items()}
     direct_us = {k: 1e6 * v / n for k, v in direct.items()}
-    return {"simulated_s": stop, "fmu_us_per_step": fmi_us,
+    return {"simulated_s": stop, "chunk_steps": chunk, "fmu_us_per_step": fmi_us,
             "fmu_total_us": sum(fmi_us.values()),
             "in_process_us_per_step": direct_us,
             "in_process_total_us": sum(direct_us.values()),

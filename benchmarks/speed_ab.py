@@ -4,10 +4,13 @@ Used by ``python -m benchmarks.run --only speed_ab --baseline DIR`` (DIR: the co
 ``git archive cb6bd84 | tar -x -C DIR``); writes ``speed.json`` and ``speed.md`` in the
 results folder. Every figure is measured in child processes, the baseline tree and this tree
 alternating (ABBA order over the repetitions), so a slow phase of a shared machine hits both;
-the tables give medians. Per repetition and tree, one child runs:
+the tables give medians. Both trees are timed by this tree's harness (``benchmarks/run.py``,
+run from its path on the other tree's packages), so they are measured alike. Per repetition
+and tree, one child runs:
 
 * the per-call timing of :func:`benchmarks.run.bench_calls` (Gauss-Seidel, no profiler): each
-  FMI call of each instance per macro step, and the same component work in-process;
+  FMI call of each instance per macro step, and the same component work in-process, the two
+  in lock-step chunks of 100 steps;
 * the master (Gauss-Seidel and Jacobi) and the direct loop over the paper's case (600 s);
 * the FMI floor of :func:`benchmarks.run.bench_fmi_floor` (one call into a do-nothing
   pythonfmu FMU per call type).
@@ -44,23 +47,27 @@ ROOT = Path(__file__).resolve().parent.parent
 
 TARGETS = {"overhead_over_floor_max": 2.0, "components_us_max": 40.0, "rtf_min": 150.0}
 
-# what one repetition measures in one tree (only API that the baseline has too)
+# what one repetition measures in one tree: the harness of this tree (benchmarks/run.py, run
+# from its path) on the tree's components, adapters, master and FMUs (first on sys.path)
 _TIMING_CHILD = """
-import json, sys, tempfile
+import json, runpy, tempfile
 from pathlib import Path
-from benchmarks.run import (_fmu_dir, _scenario, bench_calls, bench_fmi_floor, time_direct,
-                            time_master)
+from fmus.build import build_all, is_stale
+fmu_dir = Path({tree!r}) / "build" / "fmus"
+if is_stale(fmu_dir):
+    build_all(fmu_dir)
+h = runpy.run_path({harness!r})
 stop, calls_stop, floor_calls = {stop!r}, {calls_stop!r}, {floor_calls!r}
-fmu_dir = _fmu_dir()
-out = {{"calls": bench_calls(fmu_dir, calls_stop)}}
-gs, jac = _scenario({{"stop": stop}}), _scenario({{"stop": stop, "scheme": "jacobi"}})
+out = {{"calls": h["bench_calls"](fmu_dir, calls_stop)}}
+gs = h["_scenario"]({{"stop": stop}})
+jac = h["_scenario"]({{"stop": stop, "scheme": "jacobi"}})
 out["steps"] = gs.n_steps
-out["master_gs_s"] = time_master(gs, fmu_dir)[1]
-out["master_jacobi_s"] = time_master(jac, fmu_dir)[1]
-out["direct_gs_s"] = time_direct(gs)
-out["direct_jacobi_s"] = time_direct(jac)
+out["master_gs_s"] = h["time_master"](gs, fmu_dir)[1]
+out["master_jacobi_s"] = h["time_master"](jac, fmu_dir)[1]
+out["direct_gs_s"] = h["time_direct"](gs)
+out["direct_jacobi_s"] = h["time_direct"](jac)
 with tempfile.TemporaryDirectory() as work:
-    out["floor"] = bench_fmi_floor(Path(work), floor_calls)
+    out["floor"] = h["bench_fmi_floor"](Path(work), floor_calls)
 print("RESULT " + json.dumps(out))
 """
 
@@ -68,17 +75,20 @@ print("RESULT " + json.dumps(out))
 _IDENTITY_CHILD = """
 import sys
 from pathlib import Path
-from benchmarks.run import _fmu_dir, _scenario
+from fmus.build import build_all, is_stale
 from orchestrator.direct import run_direct
+from orchestrator.scenario import load_scenario
 from orchestrator.master import Master
 from orchestrator.recorder import MemoryRecorder
 from orchestrator.signals import reset_pythonfmu_at_exit
 from orchestrator.system import free_system, load_system
 stop, out = {stop!r}, Path({out!r})
-fmu_dir = _fmu_dir()
+fmu_dir = Path({tree!r}) / "build" / "fmus"
+if is_stale(fmu_dir):
+    build_all(fmu_dir)
 reset_pythonfmu_at_exit()
 for scheme in ("gs", "jacobi"):
-    sc = _scenario({{"stop": stop, "scheme": scheme, "record_interval": 0.01}})
+    sc = load_scenario("paper", {{"stop": stop, "scheme": scheme, "record_interval": 0.01}})
     with open(out / f"direct_{{scheme}}.bin", "wb") as fh:
         run_direct(sc).data.tofile(fh)
     system = load_system(sc, fmu_dir)
@@ -191,7 +201,7 @@ def identity(baseline: Path, stop: float) -> Dict[str, Any]:
         for label, tree in (("before", baseline), ("after", ROOT)):
             d = Path(work) / label
             d.mkdir()
-            _child(tree, _IDENTITY_CHILD.format(stop=stop, out=str(d)))
+            _child(tree, _IDENTITY_CHILD.format(stop=stop, out=str(d), tree=str(tree)))
             dirs[label] = d
         return {"simulated_s": stop, "recorded": "every step (h = 0.01 s)",
                 **{name: _compare(dirs["before"] / f"{name}.bin", dirs["after"] / f"{name}.bin")
@@ -217,8 +227,8 @@ def bench_speed_ab(baseline: Optional[Path], reps: int, stop: float, calls_stop:
     identity_stop : float
         Simulated time of the identity check [s] (0: skipped).
     """
-    code = _TIMING_CHILD.format(stop=stop, calls_stop=calls_stop, floor_calls=floor_calls)
     trees = {"after": ROOT} if baseline is None else {"before": baseline, "after": ROOT}
+    harness = str(ROOT / "benchmarks" / "run.py")
     runs: Dict[str, List[Dict[str, Any]]] = {k: [] for k in trees}
     load = []
     t0 = time.perf_counter()
@@ -226,6 +236,8 @@ def bench_speed_ab(baseline: Optional[Path], reps: int, stop: float, calls_stop:
         order = list(trees) if rep % 2 == 0 else list(reversed(trees))  # ABBA
         for label in order:
             load.append(os.getloadavg()[0])
+            code = _TIMING_CHILD.format(tree=str(trees[label]), harness=harness, stop=stop,
+                                        calls_stop=calls_stop, floor_calls=floor_calls)
             runs[label].append(json.loads(_child(trees[label], code)))
     res: Dict[str, Any] = {
         "baseline": None if baseline is None else str(baseline), "reps": reps,

@@ -216,10 +216,11 @@ def validate_params(variables: Iterable[Variable], params: Any, where: str = "",
 def check_finite(names: Sequence[str], values: Sequence[float], where: str = "") -> None:
     """Raise :class:`InputError` naming the first non-finite value."""
     try:
-        if math.isfinite(math.fsum(values)):
-            return  # fast path: a NaN or inf anywhere makes the exact sum non-finite
-    except (OverflowError, ValueError):
-        pass  # finite values whose sum overflows, or +inf and -inf together: look at each one
+        if math.isfinite(sum(values)):
+            return  # fast path: a NaN or inf anywhere makes the sum non-finite
+    except OverflowError:
+        pass  # an integer too large for a float: look at each one (finite values whose sum
+        # overflows, or +inf and -inf together, make the sum non-finite: also looked at)
     for name, value in zip(names, values):
         if not math.isfinite(value):
             prefix = f"{where}: " if where else ""

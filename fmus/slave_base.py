@@ -228,7 +228,7 @@ class ComponentSlave(Fmi2Slave):
         """Current input values in the order of INPUTS, checked to be finite."""
         values = list(map(self._values.__getitem__, self._input_names))
         try:
-            if math.isfinite(math.fsum(values)):  # NaN or inf anywhere: the sum is not finite
+            if math.isfinite(sum(values)):  # NaN or inf anywhere: the sum is not finite
                 return values
         except (OverflowError, TypeError, ValueError):  # ValueError: +inf and -inf together
             pass
@@ -266,7 +266,7 @@ class ComponentSlave(Fmi2Slave):
         """
         if self._dirty or self._params_dirty:
             failure = self._failure
-            if not self._ensure_model():
+            if (self._model is None or self._params_dirty) and not self._ensure_model():
                 if self._failure == failure:  # not logged again by _ensure_model: say it here
                     self.log(f"{self.COMPONENT} (instance {self.instance_name}): outputs "
                              f"refused: {self._failure}", Fmi2Status.error)
