@@ -490,13 +490,16 @@ class AntsmcController:
             message names that output; the state stays at the last good instant.
         """
         chans = self.channels
-        saved = [(ch.x_cf, ch.integral, ch.lam, ch.k, ch.W_norm, ch.net.weights)
-                 for ch in chans]
+        cu, cq, cr = chans
+        saved = ((cu.x_cf, cu.integral, cu.lam, cu.k, cu.W_norm, cu.net.weights),
+                 (cq.x_cf, cq.integral, cq.lam, cq.k, cq.W_norm, cq.net.weights),
+                 (cr.x_cf, cr.integral, cr.lam, cr.k, cr.W_norm, cr.net.weights))
         last, started, lp = self._last, self.started, self.tau_u_lp
         self._advance(h)
         # one sum: a NaN or an infinity in any state makes it non-finite
-        if not math.isfinite(sum([ch.x_cf + ch.integral + ch.lam + ch.k + ch.W_norm
-                                  for ch in chans])):
+        if not math.isfinite(cu.x_cf + cu.integral + cu.lam + cu.k + cu.W_norm
+                             + cq.x_cf + cq.integral + cq.lam + cq.k + cq.W_norm
+                             + cr.x_cf + cr.integral + cr.lam + cr.k + cr.W_norm):
             bad = self._non_finite_state()  # "" if only the sum overflowed
             if bad:
                 for ch, old in zip(chans, saved):  # back to the last good instant
@@ -526,9 +529,10 @@ class AntsmcController:
             self._advance_robust(h)
             return
         adapt = bool(self.p.adaptation_enabled)
-        use_nn = bool(self.p.nn_enabled)
+        use_nn = self.use_nn
+        exp = math.exp
         for ch, (xc, e, S, th, rho, sigma) in zip(self.channels, self._last):
-            ch.x_cf += (1.0 - math.exp(-h / ch.kappa)) * (xc - ch.x_cf)   # (18)-(20), exact
+            ch.x_cf += (1.0 - exp(-h / ch.kappa)) * (xc - ch.x_cf)        # (18)-(20), exact
             ch.integral += e * h                                            # (24)
             if adapt:
                 ch.lam += h * ch.g_lambda * rho * th * S                    # (36)

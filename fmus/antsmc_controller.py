@@ -8,7 +8,7 @@ held.
 
 from __future__ import annotations
 
-from typing import Any, List, Optional, Tuple
+from typing import Any, Optional, Sequence, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -36,10 +36,10 @@ class AntsmcController(ComponentSlave):
     def build(self, params: Any) -> Any:
         return controller.AntsmcController(params)
 
-    def evaluate(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
+    def evaluate(self, inputs: Optional[Sequence[float]] = None) -> Tuple[Any, ...]:
         # the inputs are checked by inputs() (do_step passes inputs() too)
         return self._model.evaluate(self.inputs() if inputs is None else inputs, check=False)
 
-    def advance(self, t: float, h: float, inputs: List[float]) -> None:
+    def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
         self._outputs(inputs)  # the evaluation at the current inputs drives the update
         self._model.advance(h)

@@ -6,7 +6,7 @@ outputs are the state at the current communication point (no direct feed-through
 
 from __future__ import annotations
 
-from typing import Any, List, Optional, Tuple
+from typing import Any, Optional, Sequence, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -34,8 +34,8 @@ class AuvPlant(ComponentSlave):
         self.x = model.initial_state()
         return model
 
-    def evaluate(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
+    def evaluate(self, inputs: Optional[Sequence[float]] = None) -> Tuple[Any, ...]:
         return self._model.outputs(self.x)
 
-    def advance(self, t: float, h: float, inputs: List[float]) -> None:
+    def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
         self.x = self._model.step(t, self.x, h, inputs[0:3], inputs[3:8], check=False)

@@ -10,7 +10,7 @@ filters and integrals to the next point with the inputs held.
 
 from __future__ import annotations
 
-from typing import Any, List, Optional, Tuple
+from typing import Any, Optional, Sequence, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -38,9 +38,9 @@ class PidController(ComponentSlave):
     def build(self, params: Any) -> Any:
         return pid.PidController(params)
 
-    def evaluate(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
+    def evaluate(self, inputs: Optional[Sequence[float]] = None) -> Tuple[Any, ...]:
         return self._model.evaluate(self.inputs() if inputs is None else inputs)
 
-    def advance(self, t: float, h: float, inputs: List[float]) -> None:
+    def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
         self._outputs(inputs)  # the evaluation at the current inputs drives the update
         self._model.advance(h)

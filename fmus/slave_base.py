@@ -46,8 +46,10 @@ from __future__ import annotations
 import math
 import sys
 import traceback
+from functools import partial
+from operator import itemgetter
 from types import SimpleNamespace
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.fmi2slave import Fmi2Slave
@@ -80,6 +82,11 @@ def _str(value: Any) -> str:
 
 
 _CAST_SET = dict(_CAST, String=_str)
+
+
+def _pick(names: Tuple[str, ...], values: Dict[str, Any]) -> Tuple[Any, ...]:
+    """``values[n]`` for each of ``names``, as a tuple (itemgetter for fewer than 2 names)."""
+    return tuple(values[n] for n in names)
 
 
 def _reraise_in_host(host: Any) -> bool:
@@ -129,6 +136,9 @@ class ComponentSlave(Fmi2Slave):
         self._real_out_index: Dict[int, int] = {}  # value reference -> index in OUTPUTS
         self._fixed: set = set()
         self._input_names = [v.name for v in self.INPUTS]
+        # the current inputs as a tuple, in one C call (immutable; derived from INPUTS)
+        self._input_getter = (itemgetter(*self._input_names) if len(self._input_names) > 1
+                              else partial(_pick, tuple(self._input_names)))
         self._model: Any = None
         self._params_dirty = True
         self._dirty = True
@@ -211,7 +221,7 @@ class ComponentSlave(Fmi2Slave):
         """Create the pure component from validated parameters (at t0)."""
         raise NotImplementedError
 
-    def evaluate(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
+    def evaluate(self, inputs: Optional[Sequence[float]] = None) -> Tuple[Any, ...]:
         """Outputs at ``self.time``, in the order of OUTPUTS.
 
         ``inputs`` are the current inputs when the caller already has them (checked);
@@ -219,14 +229,14 @@ class ComponentSlave(Fmi2Slave):
         """
         raise NotImplementedError
 
-    def advance(self, t: float, h: float, inputs: List[float]) -> None:
+    def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
         """Move the component from ``t`` to ``t + h`` with ``inputs`` (checked) held."""
         raise NotImplementedError
 
     # -- helpers for the hooks -------------------------------------------------------------
-    def inputs(self) -> List[float]:
+    def inputs(self) -> Tuple[Any, ...]:
         """Current input values in the order of INPUTS, checked to be finite."""
-        values = list(map(self._values.__getitem__, self._input_names))
+        values = self._input_getter(self._values)
         try:
             if math.isfinite(sum(values)):  # NaN or inf anywhere: the sum is not finite
                 return values
@@ -258,7 +268,7 @@ class ComponentSlave(Fmi2Slave):
         self._dirty = True
         return True
 
-    def _outputs(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
+    def _outputs(self, inputs: Optional[Sequence[float]] = None) -> Tuple[Any, ...]:
         """Outputs at the current instant; on error: logged, last valid values returned.
 
         A non-finite output is an error (named). Within ``do_step`` the error is raised

@@ -6,7 +6,7 @@ feed-through from the AUV pose inputs (3)-(4), (7) at the current communication 
 
 from __future__ import annotations
 
-from typing import Any, List, Optional, Tuple
+from typing import Any, Optional, Sequence, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -33,7 +33,7 @@ class TargetSensor(ComponentSlave):
         self.trajectory = target.Trajectory(params)
         return sensor.SensorModel(params)
 
-    def evaluate(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
+    def evaluate(self, inputs: Optional[Sequence[float]] = None) -> Tuple[Any, ...]:
         xi, eta, zeta, theta, psi = self.inputs() if inputs is None else inputs
         p_d, v_d = self.trajectory(self.time)
         true = sensor.measure_true((xi, eta, zeta), theta, psi, p_d, v_d)
@@ -41,5 +41,5 @@ class TargetSensor(ComponentSlave):
         meas, fresh = self._model.measure(index, self.steps, true)
         return (*meas, *p_d, *v_d, true[0], true[1], true[2], 1.0 if fresh else 0.0)
 
-    def advance(self, t: float, h: float, inputs: List[float]) -> None:
+    def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
         """Nothing to integrate: the target is analytic and the sensor samples on read."""
