@@ -316,7 +316,7 @@ class ComponentSlave(Fmi2Slave):
         try:
             if not self._initialized:
                 raise RuntimeError("doStep called before initialization")
-            if not self._ensure_model():
+            if (self._model is None or self._params_dirty) and not self._ensure_model():
                 raise ParameterError(f"refused: {self._failure}")
             if not (step_size > 0.0 and math.isfinite(step_size)
                     and math.isfinite(current_time + step_size)):

@@ -38,3 +38,23 @@ def test_benchmark_harness_quick(tmp_path):
     assert all(r[s]["max_position_error_m"] >= 0 for r in rows for s in ("gs", "jacobi"))
     mem = res["memory"]
     assert mem["peak_rss_one_run_mb"] > 0 and mem["back_to_back_runs"] == 3
+
+
+def test_speed_ab_harness_quick(tmp_path):
+    """Section speed_ab on a tiny case, with this tree as its own baseline (fields only)."""
+    from benchmarks.run import ROOT, main
+
+    assert main(["--quick", "--only", "speed_ab", "--baseline", str(ROOT),
+                 "--out", str(tmp_path)]) == 0
+    res = json.loads((tmp_path / "speed-quick.json").read_text())
+    assert (tmp_path / "speed-quick.md").exists()
+    for label in ("before", "after"):
+        calls = res[label]["fmu_us_per_step"]
+        assert set(calls) == {f"{i} {c}" for i in ("plant", "target", "controller")
+                              for c in ("set", "doStep", "get")}
+        assert res[label]["floor_9_calls_us"] > 0 and res[label]["in_process_total_us"] > 0
+    assert [r["target"] for r in res["target_rows"]][:1] == [
+        "FMI overhead per step, per-call sum (GS)"]
+    assert all(isinstance(r["pass"], bool) for r in res["target_rows"])
+    for run in ("direct_gs", "direct_jacobi", "master_gs", "master_jacobi"):
+        assert res["identity"][run]["differ"] == 0  # the same tree: the same numbers
