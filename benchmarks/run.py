@@ -206,13 +206,16 @@ def bench_profile(fmu_dir: Path, stop: float) -> Dict[str, Any]:
     }
 
 
-def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100) -> Dict[str, Any]:
+def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100, scheme: str = "gs"
+                ) -> Dict[str, Any]:
     """Wall time of each FMI call of each instance per macro step, beside the same work.
 
-    Gauss-Seidel, no profiler. The FMU route and the same component work in-process, in the
-    same order, run in lock-step: ``chunk`` macro steps of one, then the same steps of the
-    other, so that a slow phase of a shared machine hits both (the overhead is their
-    difference). Per-call figures still vary from run to run (the aggregate much less).
+    No profiler; ``scheme`` "gs" (Gauss-Seidel: set, doStep, get instance by instance) or
+    "jacobi" (all sets, all doSteps, all gets). The FMU route and the same component work
+    in-process, in the same order, run in lock-step: ``chunk`` macro steps of one, then the
+    same steps of the other, so that a slow phase of a shared machine hits both (the overhead
+    is their difference). Per-call figures still vary from run to run (the aggregate much
+    less).
     """
     from components import controller as ctrl_mod
     from components import plant as plant_mod
@@ -221,8 +224,9 @@ def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100) -> Dict[str, Any]:
     from orchestrator.master import Master
     from orchestrator.system import free_system, load_system
 
-    sc = _scenario({"stop": stop})
-    n = sc.n_steps
+    sc = _scenario({"stop": stop, "scheme": scheme})
+    jacobi = scheme == "jacobi"
+    n, h = sc.n_steps, sc.step
     system = load_system(sc, fmu_dir)
     master = Master(system, [])
     pc = time.perf_counter
@@ -237,12 +241,18 @@ def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100) -> Dict[str, Any]:
     p_out = plant.outputs(x)
     direct = {"plant step + outputs": 0.0, "target + sensor": 0.0,
               "controller evaluate + advance": 0.0, "controller evaluate (outputs)": 0.0}
+
+    def sense(j: int, t: float, pose: Sequence[float]) -> Tuple[float, ...]:
+        p_d, v_d = traj(t)
+        true = sensor_mod.measure_true(pose[0:3], pose[3], pose[4], p_d, v_d)
+        return sensor.measure(j, j, true)[0]
+
+    def ctrl_in(meas: Sequence[float], p: Sequence[float]) -> List[float]:
+        return list(meas) + [p[5], p[6], p[7], p[8], p[9], p[3]]
+
     # the state at t0, as the master's initialization leaves it: outputs for the inputs at t0
-    p_d, v_d = traj(sc.start)
-    meas, _ = sensor.measure(0, 0, sensor_mod.measure_true(p_out[0:3], p_out[3], p_out[4],
-                                                           p_d, v_d))
-    c_out = ctrl.evaluate(list(meas) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9],
-                                        p_out[3]])
+    meas = sense(0, sc.start, p_out)
+    c_out = ctrl.evaluate(ctrl_in(meas, p_out))
     keys = [(inst, tuple(f"{inst.name} {c}" for c in ("set", "doStep", "get")))
             for inst in master.order]
     try:
@@ -251,33 +261,48 @@ def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100) -> Dict[str, Any]:
         while k < n:
             m = min(chunk, n - k)
             for j in range(k, k + m):  # the FMU route
-                t = sc.start + j * sc.step
-                for inst, (k_set, k_do, k_get) in keys:
-                    a = pc()
-                    master.transfer(inst, t)
-                    b = pc()
-                    master._do_step(inst, t, sc.step)
-                    c = pc()
-                    master.read(inst, t + sc.step, False)
-                    d = pc()
-                    fmi[k_set] += b - a
-                    fmi[k_do] += c - b
-                    fmi[k_get] += d - c
+                t = sc.start + j * h
+                if jacobi:
+                    for inst, (k_set, _, _) in keys:
+                        a = pc()
+                        master.transfer(inst, t)
+                        fmi[k_set] += pc() - a
+                    for inst, (_, k_do, _) in keys:
+                        a = pc()
+                        master._do_step(inst, t, h)
+                        fmi[k_do] += pc() - a
+                    for inst, (_, _, k_get) in keys:
+                        a = pc()
+                        master.read(inst, t + h, False)
+                        fmi[k_get] += pc() - a
+                else:
+                    for inst, (k_set, k_do, k_get) in keys:
+                        a = pc()
+                        master.transfer(inst, t)
+                        b = pc()
+                        master._do_step(inst, t, h)
+                        c = pc()
+                        master.read(inst, t + h, False)
+                        d = pc()
+                        fmi[k_set] += b - a
+                        fmi[k_do] += c - b
+                        fmi[k_get] += d - c
                 master.k += 1
             for j in range(k + 1, k + m + 1):  # the same steps in-process
-                t = sc.start + j * sc.step
+                t = sc.start + j * h
+                if jacobi:  # every input from the outputs at t_{j-1}
+                    c_in = ctrl_in(meas, p_out)
+                    pose = p_out
                 a = pc()
-                x = plant.step(t - sc.step, x, sc.step, c_out[0:3])
+                x = plant.step(t - h, x, h, c_out[0:3])
                 p_out = plant.outputs(x)
                 b = pc()
-                p_d, v_d = traj(t)
-                true = sensor_mod.measure_true(p_out[0:3], p_out[3], p_out[4], p_d, v_d)
-                meas, _ = sensor.measure(j, j, true)
+                meas = sense(j, t, pose if jacobi else p_out)
                 c = pc()
-                c_in = list(meas) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9],
-                                     p_out[3]]
+                if not jacobi:
+                    c_in = ctrl_in(meas, p_out)
                 ctrl.evaluate(c_in)
-                ctrl.advance(sc.step)
+                ctrl.advance(h)
                 d = pc()
                 c_out = ctrl.evaluate(c_in)
                 e = pc()
@@ -288,8 +313,8 @@ def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100) -> Dict[str, Any]:
         free_system(system)
     fmi_us = {k: 1e6 * v / n for k, v in fmi.items()}
     direct_us = {k: 1e6 * v / n for k, v in direct.items()}
-    return {"simulated_s": stop, "chunk_steps": chunk, "fmu_us_per_step": fmi_us,
-            "fmu_total_us": sum(fmi_us.values()),
+    return {"simulated_s": stop, "scheme": scheme, "chunk_steps": chunk,
+            "fmu_us_per_step": fmi_us, "fmu_total_us": sum(fmi_us.values()),
             "in_process_us_per_step": direct_us,
             "in_process_total_us": sum(direct_us.values()),
             "overhead_us": sum(fmi_us.values()) - sum(direct_us.values())}

@@ -8,20 +8,21 @@ the tables give medians. Both trees are timed by this tree's harness (``benchmar
 run from its path on the other tree's packages), so they are measured alike. Per repetition
 and tree, one child runs:
 
-* the per-call timing of :func:`benchmarks.run.bench_calls` (Gauss-Seidel, no profiler): each
-  FMI call of each instance per macro step, and the same component work in-process, the two
-  in lock-step chunks of 100 steps;
+* the per-call timing of :func:`benchmarks.run.bench_calls` (no profiler), Gauss-Seidel and
+  Jacobi: each FMI call of each instance per macro step, and the same component work
+  in-process, the two in lock-step chunks of 100 steps;
 * the master (Gauss-Seidel and Jacobi) and the direct loop over the paper's case (600 s);
 * the FMI floor of :func:`benchmarks.run.bench_fmi_floor` (one call into a do-nothing
   pythonfmu FMU per call type).
 
 Targets (benchmark figures, not tests), paper's case, h = 0.01 s, one process:
 
-1. FMI overhead per macro step <= 2 x the floor of the 9 calls of a step. Measured as the
-   harness has always measured it (the per-call sum through the master minus the same
-   component work in-process, Gauss-Seidel), and for each scheme over a whole run (master
-   wall time per step minus the in-process component work per step).
-2. The components' own cost per step in-process <= 40 us.
+1. FMI overhead per macro step <= 2 x the floor of the 9 calls of a step, measured as the
+   harness has always measured it: the per-call sum through the master minus the same
+   component work in-process, for each scheme. For comparison (not the target), the same
+   difference over a whole run: master wall time per step (with its recorder, the full reads
+   every 10th step and the step loop) minus the in-process component work per step.
+2. The components' own cost per step in-process <= 40 us (each scheme).
 3. Real-time factor of the master >= 150, both schemes.
 
 Identity: the direct loop and the master, both schemes, 600 s recorded at every step, this
@@ -58,7 +59,8 @@ if is_stale(fmu_dir):
     build_all(fmu_dir)
 h = runpy.run_path({harness!r})
 stop, calls_stop, floor_calls = {stop!r}, {calls_stop!r}, {floor_calls!r}
-out = {{"calls": h["bench_calls"](fmu_dir, calls_stop)}}
+out = {{"calls": h["bench_calls"](fmu_dir, calls_stop),
+        "calls_jacobi": h["bench_calls"](fmu_dir, calls_stop, scheme="jacobi")}}
 gs = h["_scenario"]({{"stop": stop}})
 jac = h["_scenario"]({{"stop": stop, "scheme": "jacobi"}})
 out["steps"] = gs.n_steps
@@ -119,22 +121,30 @@ def _median(xs: List[float]) -> float:
     return statistics.median(xs)
 
 
+def _calls_summary(runs: List[Dict[str, Any]], key: str) -> Dict[str, Any]:
+    """Medians of one per-call timing (``key``: calls, calls_jacobi) over the repetitions."""
+    first = runs[0][key]
+    return {
+        "fmu_us_per_step": {k: _median([r[key]["fmu_us_per_step"][k] for r in runs])
+                            for k in first["fmu_us_per_step"]},
+        "in_process_us_per_step": {
+            k: _median([r[key]["in_process_us_per_step"][k] for r in runs])
+            for k in first["in_process_us_per_step"]},
+        # medians of the per-repetition totals (not sums of medians)
+        "fmu_total_us": _median([r[key]["fmu_total_us"] for r in runs]),
+        "in_process_total_us": _median([r[key]["in_process_total_us"] for r in runs]),
+        "overhead_us": _median([r[key]["overhead_us"] for r in runs]),
+    }
+
+
 def _summary(runs: List[Dict[str, Any]], stop: float) -> Dict[str, Any]:
     """Medians over the repetitions of one tree."""
     steps = runs[0]["steps"]
-    calls = {k: _median([r["calls"]["fmu_us_per_step"][k] for r in runs])
-             for k in runs[0]["calls"]["fmu_us_per_step"]}
-    inproc = {k: _median([r["calls"]["in_process_us_per_step"][k] for r in runs])
-              for k in runs[0]["calls"]["in_process_us_per_step"]}
     floor = {k: _median([r["floor"]["us_per_call"][k] for r in runs])
              for k in runs[0]["floor"]["us_per_call"]}
     out: Dict[str, Any] = {
-        "fmu_us_per_step": calls,
-        "in_process_us_per_step": inproc,
-        # medians of the per-repetition totals (not sums of medians)
-        "fmu_total_us": _median([r["calls"]["fmu_total_us"] for r in runs]),
-        "in_process_total_us": _median([r["calls"]["in_process_total_us"] for r in runs]),
-        "overhead_us": _median([r["calls"]["overhead_us"] for r in runs]),
+        **_calls_summary(runs, "calls"),   # Gauss-Seidel at the top level
+        "jacobi": _calls_summary(runs, "calls_jacobi"),
         "floor_us_per_call": floor,
         "floor_9_calls_us": _median([r["floor"]["us_per_macro_step_9_calls"] for r in runs]),
         "runs_s": {}, "reps": len(runs),
@@ -144,9 +154,9 @@ def _summary(runs: List[Dict[str, Any]], stop: float) -> Dict[str, Any]:
         med = _median(xs)
         out["runs_s"][key] = {"median": med, "min": min(xs), "max": max(xs),
                               "real_time_factor": stop / med, "us_per_step": 1e6 * med / steps}
-    for scheme in ("gs", "jacobi"):
+    for scheme, key in (("gs", "calls"), ("jacobi", "calls_jacobi")):
         # whole run: master time per step minus the in-process component work per step
-        per_rep = [1e6 * r[f"master_{scheme}_s"] / steps - r["calls"]["in_process_total_us"]
+        per_rep = [1e6 * r[f"master_{scheme}_s"] / steps - r[key]["in_process_total_us"]
                    for r in runs]
         out[f"overhead_run_{scheme}_us"] = _median(per_rep)
     return out
@@ -156,24 +166,28 @@ def _targets(after: Dict[str, Any]) -> List[Dict[str, Any]]:
     """The three targets with their measured values and pass/fail."""
     floor = after["floor_9_calls_us"]
     limit = TARGETS["overhead_over_floor_max"] * floor
-    rows = [
-        {"target": "FMI overhead per step, per-call sum (GS)", "value_us": after["overhead_us"],
-         "limit": f"<= {TARGETS['overhead_over_floor_max']:g} x floor = {limit:.1f} us",
-         "ratio_to_floor": after["overhead_us"] / floor, "pass": after["overhead_us"] <= limit},
-    ]
-    for scheme, label in (("gs", "Gauss-Seidel"), ("jacobi", "Jacobi")):
-        v = after[f"overhead_run_{scheme}_us"]
-        rows.append({"target": f"FMI overhead per step, whole run ({label})", "value_us": v,
-                     "limit": f"<= {limit:.1f} us", "ratio_to_floor": v / floor,
+    rows = []
+    for calls, label in ((after, "Gauss-Seidel"), (after["jacobi"], "Jacobi")):
+        v = calls["overhead_us"]
+        rows.append({"target": f"FMI overhead per step, per-call sum ({label})", "value_us": v,
+                     "limit": f"<= {TARGETS['overhead_over_floor_max']:g} x floor = "
+                              f"{limit:.1f} us", "ratio_to_floor": v / floor,
                      "pass": v <= limit})
-    comp = after["in_process_total_us"]
-    rows.append({"target": "components' own cost per step, in-process", "value_us": comp,
-                 "limit": f"<= {TARGETS['components_us_max']:g} us",
-                 "pass": comp <= TARGETS["components_us_max"]})
+    for calls, label in ((after, "Gauss-Seidel"), (after["jacobi"], "Jacobi")):
+        comp = calls["in_process_total_us"]
+        rows.append({"target": f"components' own cost per step, in-process ({label})",
+                     "value_us": comp, "limit": f"<= {TARGETS['components_us_max']:g} us",
+                     "pass": comp <= TARGETS["components_us_max"]})
     for scheme, label in (("gs", "Gauss-Seidel"), ("jacobi", "Jacobi")):
         rtf = after["runs_s"][f"master_{scheme}"]["real_time_factor"]
         rows.append({"target": f"real-time factor, master {label}", "value": rtf,
                      "limit": f">= {TARGETS['rtf_min']:g}", "pass": rtf >= TARGETS["rtf_min"]})
+    for scheme, label in (("gs", "Gauss-Seidel"), ("jacobi", "Jacobi")):
+        v = after[f"overhead_run_{scheme}_us"]
+        rows.append({"target": f"(for comparison) FMI overhead per step, whole run ({label}): "
+                               "master us/step - components", "value_us": v,
+                     "limit": f"<= {limit:.1f} us", "ratio_to_floor": v / floor,
+                     "pass": v <= limit})
     return rows
 
 
@@ -271,29 +285,48 @@ def markdown(res: Dict[str, Any]) -> str:
         f"{res['cores']} cores shared with other work, so single figures are noisy: medians of "
         f"{res['reps']} repetitions per tree, the trees alternating (ABBA). Paper's case, "
         f"h = {res['step_s']} s; per-call timing over {res['calls_simulated_s']:g} s "
-        f"(Gauss-Seidel, no profiler); runs over {res['simulated_s']:g} s.",
+        f"(no profiler); runs over {res['simulated_s']:g} s.",
         "", f"Before: `{res['baseline']}` (the code at the start of the issue). After: this "
         "tree. Made with `python -m benchmarks.run --only speed_ab --baseline DIR` (see "
         "`benchmarks/speed_ab.py`).", "",
         "## Per FMI call (us per macro step)", "",
         "The floor is one call of that type into a do-nothing pythonfmu FMU (one value; "
         "raw ctypes call): what no master or adapter can remove.", "",
-        "| call | before | after | floor | after - floor |", "|---|---|---|---|---|"]
+        "| call | GS before | GS after | Jacobi before | Jacobi after | floor | "
+        "GS after - floor |", "|---|---|---|---|---|---|---|"]
+
+    def fmt(d: Optional[Dict[str, Any]], *path: str) -> str:
+        if d is None:
+            return "-"
+        for p in path:
+            d = d[p]
+        return f"{d:.1f}"
+
+    bj = before["jacobi"] if before else None
     for key, v in after["fmu_us_per_step"].items():
-        b = f"{before['fmu_us_per_step'][key]:.1f}" if before else "-"
         fl = floor[_call_type(key)]
-        lines.append(f"| {key} | {b} | {v:.1f} | {fl:.2f} | {v - fl:.1f} |")
-    b = f"{before['fmu_total_us']:.1f}" if before else "-"
-    lines.append(f"| **all 9 calls** | {b} | {after['fmu_total_us']:.1f} | "
-                 f"{after['floor_9_calls_us']:.1f} | "
+        lines.append(f"| {key} | {fmt(before, 'fmu_us_per_step', key)} | {v:.1f} | "
+                     f"{fmt(bj, 'fmu_us_per_step', key)} | "
+                     f"{after['jacobi']['fmu_us_per_step'][key]:.1f} | {fl:.2f} | "
+                     f"{v - fl:.1f} |")
+    lines.append(f"| **all 9 calls** | {fmt(before, 'fmu_total_us')} | "
+                 f"{after['fmu_total_us']:.1f} | {fmt(bj, 'fmu_total_us')} | "
+                 f"{after['jacobi']['fmu_total_us']:.1f} | {after['floor_9_calls_us']:.1f} | "
                  f"{after['fmu_total_us'] - after['floor_9_calls_us']:.1f} |")
-    lines += ["", "The same component work in-process (us per step):", "",
-              "| part | before | after |", "|---|---|---|"]
+    lines += ["", "The same component work in-process (us per step), timed in lock-step with "
+              "the calls above:", "",
+              "| part | GS before | GS after | Jacobi before | Jacobi after |",
+              "|---|---|---|---|---|"]
     for key, v in after["in_process_us_per_step"].items():
-        b = f"{before['in_process_us_per_step'][key]:.1f}" if before else "-"
-        lines.append(f"| {key} | {b} | {v:.1f} |")
-    b = f"{before['in_process_total_us']:.1f}" if before else "-"
-    lines.append(f"| **components, total** | {b} | {after['in_process_total_us']:.1f} |")
+        lines.append(f"| {key} | {fmt(before, 'in_process_us_per_step', key)} | {v:.1f} | "
+                     f"{fmt(bj, 'in_process_us_per_step', key)} | "
+                     f"{after['jacobi']['in_process_us_per_step'][key]:.1f} |")
+    lines.append(f"| **components, total** | {fmt(before, 'in_process_total_us')} | "
+                 f"{after['in_process_total_us']:.1f} | {fmt(bj, 'in_process_total_us')} | "
+                 f"{after['jacobi']['in_process_total_us']:.1f} |")
+    lines.append(f"| **overhead (calls - components)** | {fmt(before, 'overhead_us')} | "
+                 f"{after['overhead_us']:.1f} | {fmt(bj, 'overhead_us')} | "
+                 f"{after['jacobi']['overhead_us']:.1f} |")
     lines += ["", "## Whole runs (600 s simulated)", "",
               "| run | before [s] | after [s] | before RTF | after RTF | after us/step |",
               "|---|---|---|---|---|---|"]

@@ -360,19 +360,39 @@ class _Channel:
         self.W_max = getattr(p, f"W_max_{i}")
 
 
-def _channel_law(ch: _Channel, x: float, x_nn: Sequence[float], use_nn: bool
+def _nn_sums(u: float, v: float, w: float, q: float, r: float, theta: float, du: float,
+             dq: float, dr: float) -> Tuple[float, float, float, float, float, float]:
+    """sum(x_i) and sum(x_i^2) of the three networks' inputs (47), for (39).
+
+    x_u = [u, v, w, q, r, u_cf_dot], x_q = [u, w, q, theta, q_cf_dot], x_r = [u, v, r,
+    r_cf_dot]; summed left to right as :meth:`RbfNetwork.activations` sums them, so
+    :meth:`RbfNetwork.activations_from_sums` gives the same sigma to the bit.
+
+    Returns
+    -------
+    tuple of float
+        (s1_u, s2_u, s1_q, s2_q, s1_r, s2_r).
+    """
+    uv, uu_vv = u + v, u * u + v * v
+    return (uv + w + q + r + du, uu_vv + w * w + q * q + r * r + du * du,
+            u + w + q + theta + dq, u * u + w * w + q * q + theta * theta + dq * dq,
+            uv + r + dr, uu_vv + r * r + dr * dr)
+
+
+def _channel_law(ch: _Channel, x: float, s1: float, s2: float, use_nn: bool
                  ) -> Tuple[float, float, float, float, Optional[List[float]], float, float]:
     """One channel's error (21), surface (24), network (39)-(40) and law (41).
 
     Returns ``(e, S, tanh(gamma S), rho, sigma, f_hat, tau_demand)`` for the measured
-    velocity ``x`` and the network inputs ``x_nn`` (``sigma`` is None without the network).
+    velocity ``x`` and the sums ``s1``, ``s2`` of the network inputs (:func:`_nn_sums`;
+    ``sigma`` is None without the network).
     """
     e = x - ch.x_cf                                             # (21)
     s_term, rho, cancel = ntsm_terms(e, ch.mu, ch.ratio)
     S = ch.integral + s_term                                    # (24)
     th = math.tanh(ch.gamma * S)
     if use_nn:
-        sigma = ch.net.activations(x_nn)                        # (39)
+        sigma = ch.net.activations_from_sums(s1, s2)            # (39)
         f_hat = ch.net.output(sigma)                            # (40)
     else:
         sigma, f_hat = None, 0.0
@@ -461,12 +481,11 @@ class AntsmcController:
         dq = (q_c - cq.x_cf) / cq.kappa
         dr = (r_c - cr.x_cf) / cr.kappa
         use_nn = self.use_nn
-        # (21)-(41) per channel, network inputs (47)
-        e_u, S_u, th_u, rho_u, sig_u, f_u, tau_u = _channel_law(cu, u, (u, v, w, q, r, du),
-                                                                use_nn)
-        e_q, S_q, th_q, rho_q, sig_q, f_q, tau_q = _channel_law(cq, q, (u, w, q, theta, dq),
-                                                                use_nn)
-        e_r, S_r, th_r, rho_r, sig_r, f_r, tau_r = _channel_law(cr, r, (u, v, r, dr), use_nn)
+        s1u, s2u, s1q, s2q, s1r, s2r = _nn_sums(u, v, w, q, r, theta, du, dq, dr)  # (47)
+        # (21)-(41) per channel
+        e_u, S_u, th_u, rho_u, sig_u, f_u, tau_u = _channel_law(cu, u, s1u, s2u, use_nn)
+        e_q, S_q, th_q, rho_q, sig_q, f_q, tau_q = _channel_law(cq, q, s1q, s2q, use_nn)
+        e_r, S_r, th_r, rho_r, sig_r, f_r, tau_r = _channel_law(cr, r, s1r, s2r, use_nn)
         self._last = ((u_c, e_u, S_u, th_u, rho_u, sig_u), (q_c, e_q, S_q, th_q, rho_q, sig_q),
                       (r_c, e_r, S_r, th_r, rho_r, sig_r))
         return (tau_u, tau_q, tau_r,
@@ -574,8 +593,8 @@ class AntsmcController:
             if ch.rate_max > 0.0 and abs(rate) >= ch.rate_max:
                 flags |= 128
             cf_dot.append(rate)
-        nn_inputs = ((u, v, w, q, r, cf_dot[0]), (u, w, q, theta, cf_dot[1]),
-                     (u, v, r, cf_dot[2]))
+        sums = _nn_sums(u, v, w, q, r, theta, cf_dot[0], cf_dot[1], cf_dot[2])  # (47)
+        nn_inputs = ((sums[0], sums[1]), (sums[2], sums[3]), (sums[4], sums[5]))
         use_nn = self.use_nn
         taus: List[float] = []
         demands: List[float] = []
@@ -583,7 +602,8 @@ class AntsmcController:
         pieces = []
         for j, (ch, xc, xm, xdot, xin) in enumerate(
                 zip(self.channels, commands, measured, cf_dot, nn_inputs)):
-            e, S, th, rho, sigma, f_hat, demand = _channel_law(ch, xm, xin, use_nn)  # (21)-(41)
+            e, S, th, rho, sigma, f_hat, demand = _channel_law(ch, xm, xin[0], xin[1],
+                                                               use_nn)  # (21)-(41)
             tau = rb.sat(demand, ch.tau_max)                        # (R3)
             if tau != demand:
                 flags |= 1 << j

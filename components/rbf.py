@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from operator import mul
-from typing import List, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 
 class RbfNetwork:
@@ -69,11 +69,19 @@ class RbfNetwork:
         for xi in x:
             s1 += xi
             s2 += xi * xi
+        return self.activations_from_sums(s1, s2, len(x))
+
+    def activations_from_sums(self, s1: float, s2: float, n: Optional[int] = None
+                              ) -> List[float]:
+        """sigma(x) of (39) from s1 = sum(x_i) and s2 = sum(x_i^2) (x of ``n`` inputs).
+
+        With the sums taken left to right, as :meth:`activations` takes them (the sign of a
+        zero sum does not matter: it cannot change an exponent), sigma is the same to the bit.
+        """
         exp, inv_b2 = math.exp, self.inv_b2
         s1_2 = 2.0 * s1
-        if len(x) == self.n_inputs:
+        if n is None or n == self.n_inputs:
             return [exp((c * (s1_2 - nc) - s2) * inv_b2) for c, nc in self.nodes]   # (39)
-        n = len(x)
         return [exp((c * (s1_2 - n * c) - s2) * inv_b2) for c in self.centres]     # (39)
 
     def output(self, sigma: Sequence[float]) -> float:

@@ -124,6 +124,15 @@ class ComponentSlave(Fmi2Slave):
     INPUTS: Tuple[Variable, ...] = ()
     OUTPUTS: Tuple[Variable, ...] = ()
     COMPONENT = "component"
+    #: the current inputs as a tuple from the value store, in one C call (set per class from
+    #: INPUTS by ``__init_subclass__``: derived, not state, and no instance attribute)
+    INPUT_GETTER: Any = staticmethod(partial(_pick, ()))
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        names = tuple(v.name for v in cls.INPUTS)
+        cls.INPUT_GETTER = staticmethod(itemgetter(*names) if len(names) > 1
+                                        else partial(_pick, names))
 
     @staticmethod
     def extra_check(params: Any) -> None:
@@ -136,9 +145,6 @@ class ComponentSlave(Fmi2Slave):
         self._real_out_index: Dict[int, int] = {}  # value reference -> index in OUTPUTS
         self._fixed: set = set()
         self._input_names = [v.name for v in self.INPUTS]
-        # the current inputs as a tuple, in one C call (immutable; derived from INPUTS)
-        self._input_getter = (itemgetter(*self._input_names) if len(self._input_names) > 1
-                              else partial(_pick, tuple(self._input_names)))
         self._model: Any = None
         self._params_dirty = True
         self._dirty = True
@@ -236,7 +242,7 @@ class ComponentSlave(Fmi2Slave):
     # -- helpers for the hooks -------------------------------------------------------------
     def inputs(self) -> Tuple[Any, ...]:
         """Current input values in the order of INPUTS, checked to be finite."""
-        values = self._input_getter(self._values)
+        values = self.INPUT_GETTER(self._values)
         try:
             if math.isfinite(sum(values)):  # NaN or inf anywhere: the sum is not finite
                 return values
