@@ -605,20 +605,28 @@ def rk4_substep(f: Callable[..., Tuple[float, ...]], t: float, x: Sequence[float
     list of float
         State at ``t + h``.
     """
-    _, _, _, th, ps, us, vs, ws, q, r, tu, tq, tr = x
+    x0, x1, x2, th, ps, us, vs, ws, q, r, tu, tq, tr = x
     hh = 0.5 * h
-    k1 = f(t, th, ps, us, vs, ws, q, r, tu, tq, tr)
-    _, _, _, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12 = k1
-    k2 = f(t + hh, th + hh * a3, ps + hh * a4, us + hh * a5, vs + hh * a6, ws + hh * a7,
-           q + hh * a8, r + hh * a9, tu + hh * a10, tq + hh * a11, tr + hh * a12)
-    _, _, _, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12 = k2
-    k3 = f(t + hh, th + hh * a3, ps + hh * a4, us + hh * a5, vs + hh * a6, ws + hh * a7,
-           q + hh * a8, r + hh * a9, tu + hh * a10, tq + hh * a11, tr + hh * a12)
-    _, _, _, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12 = k3
-    k4 = f(t + h, th + h * a3, ps + h * a4, us + h * a5, vs + h * a6, ws + h * a7,
-           q + h * a8, r + h * a9, tu + h * a10, tq + h * a11, tr + h * a12)
+    a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12 = f(
+        t, th, ps, us, vs, ws, q, r, tu, tq, tr)
+    b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11, b12 = f(
+        t + hh, th + hh * a3, ps + hh * a4, us + hh * a5, vs + hh * a6, ws + hh * a7,
+        q + hh * a8, r + hh * a9, tu + hh * a10, tq + hh * a11, tr + hh * a12)
+    c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11, c12 = f(
+        t + hh, th + hh * b3, ps + hh * b4, us + hh * b5, vs + hh * b6, ws + hh * b7,
+        q + hh * b8, r + hh * b9, tu + hh * b10, tq + hh * b11, tr + hh * b12)
+    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12 = f(
+        t + h, th + h * c3, ps + h * c4, us + h * c5, vs + h * c6, ws + h * c7,
+        q + h * c8, r + h * c9, tu + h * c10, tq + h * c11, tr + h * c12)
     h6 = h / 6.0
-    return [xi + h6 * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)]
+    return [x0 + h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0), x1 + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+            x2 + h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2), th + h6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3),
+            ps + h6 * (a4 + 2.0 * b4 + 2.0 * c4 + d4), us + h6 * (a5 + 2.0 * b5 + 2.0 * c5 + d5),
+            vs + h6 * (a6 + 2.0 * b6 + 2.0 * c6 + d6), ws + h6 * (a7 + 2.0 * b7 + 2.0 * c7 + d7),
+            q + h6 * (a8 + 2.0 * b8 + 2.0 * c8 + d8), r + h6 * (a9 + 2.0 * b9 + 2.0 * c9 + d9),
+            tu + h6 * (a10 + 2.0 * b10 + 2.0 * c10 + d10),
+            tq + h6 * (a11 + 2.0 * b11 + 2.0 * c11 + d11),
+            tr + h6 * (a12 + 2.0 * b12 + 2.0 * c12 + d12)]
 
 
 def _blown_up(theta: float) -> bool:
