@@ -134,6 +134,9 @@ def _calls_summary(runs: List[Dict[str, Any]], key: str) -> Dict[str, Any]:
         "fmu_total_us": _median([r[key]["fmu_total_us"] for r in runs]),
         "in_process_total_us": _median([r[key]["in_process_total_us"] for r in runs]),
         "overhead_us": _median([r[key]["overhead_us"] for r in runs]),
+        # the least loaded repetition's figures (noise only adds time): for reading the medians
+        "best_overhead_us": min(r[key]["overhead_us"] for r in runs),
+        "best_in_process_total_us": min(r[key]["in_process_total_us"] for r in runs),
     }
 
 
@@ -147,7 +150,7 @@ def _summary(runs: List[Dict[str, Any]], stop: float) -> Dict[str, Any]:
         "jacobi": _calls_summary(runs, "calls_jacobi"),
         "floor_us_per_call": floor,
         "floor_9_calls_us": _median([r["floor"]["us_per_macro_step_9_calls"] for r in runs]),
-        "runs_s": {}, "reps": len(runs),
+        "runs_s": {}, "reps": len(runs), "simulated_s": stop,
     }
     for key in ("master_gs", "master_jacobi", "direct_gs", "direct_jacobi"):
         xs = [r[f"{key}_s"] for r in runs]
@@ -163,24 +166,31 @@ def _summary(runs: List[Dict[str, Any]], stop: float) -> Dict[str, Any]:
 
 
 def _targets(after: Dict[str, Any]) -> List[Dict[str, Any]]:
-    """The three targets with their measured values and pass/fail."""
+    """The three targets with their measured values (medians) and pass/fail.
+
+    ``best`` is the same figure from the least loaded repetition (lowest value; for the
+    real-time factor, the fastest run), for reading the medians of a shared machine.
+    """
     floor = after["floor_9_calls_us"]
     limit = TARGETS["overhead_over_floor_max"] * floor
     rows = []
     for calls, label in ((after, "Gauss-Seidel"), (after["jacobi"], "Jacobi")):
         v = calls["overhead_us"]
         rows.append({"target": f"FMI overhead per step, per-call sum ({label})", "value_us": v,
+                     "best": calls["best_overhead_us"],
                      "limit": f"<= {TARGETS['overhead_over_floor_max']:g} x floor = "
                               f"{limit:.1f} us", "ratio_to_floor": v / floor,
                      "pass": v <= limit})
     for calls, label in ((after, "Gauss-Seidel"), (after["jacobi"], "Jacobi")):
         comp = calls["in_process_total_us"]
         rows.append({"target": f"components' own cost per step, in-process ({label})",
-                     "value_us": comp, "limit": f"<= {TARGETS['components_us_max']:g} us",
+                     "value_us": comp, "best": calls["best_in_process_total_us"],
+                     "limit": f"<= {TARGETS['components_us_max']:g} us",
                      "pass": comp <= TARGETS["components_us_max"]})
     for scheme, label in (("gs", "Gauss-Seidel"), ("jacobi", "Jacobi")):
         rtf = after["runs_s"][f"master_{scheme}"]["real_time_factor"]
-        rows.append({"target": f"real-time factor, master {label}", "value": rtf,
+        best = after["simulated_s"] / after["runs_s"][f"master_{scheme}"]["min"]
+        rows.append({"target": f"real-time factor, master {label}", "value": rtf, "best": best,
                      "limit": f">= {TARGETS['rtf_min']:g}", "pass": rtf >= TARGETS["rtf_min"]})
     for scheme, label in (("gs", "Gauss-Seidel"), ("jacobi", "Jacobi")):
         v = after[f"overhead_run_{scheme}_us"]
@@ -336,8 +346,10 @@ def markdown(res: Dict[str, Any]) -> str:
         lines[-1] += (f"{st['median']:.2f} | {bs['real_time_factor']:.0f} | " if bs else
                       f"{st['median']:.2f} | - | ")
         lines[-1] += f"{st['real_time_factor']:.0f} | {st['us_per_step']:.1f} |"
-    lines += ["", "## Targets", "", "| target | before | after | limit | |",
-              "|---|---|---|---|---|"]
+    lines += ["", "## Targets", "", "Medians (pass/fail on them); \"best\": the least "
+              "loaded of the repetitions.", "",
+              "| target | before | after | after, best | limit | |",
+              "|---|---|---|---|---|---|"]
     before_rows = _targets(before) if before else None
     for i, row in enumerate(res["target_rows"]):
         unit = " us" if "value_us" in row else ""
@@ -345,8 +357,9 @@ def markdown(res: Dict[str, Any]) -> str:
         bval = (before_rows[i].get("value_us", before_rows[i].get("value"))
                 if before_rows else None)
         ratio = f" ({row['ratio_to_floor']:.2f} x floor)" if "ratio_to_floor" in row else ""
+        best = f"{row['best']:.1f}{unit}" if "best" in row else "-"
         lines.append(f"| {row['target']} | {'-' if bval is None else f'{bval:.1f}{unit}'} | "
-                     f"{val:.1f}{unit}{ratio} | {row['limit']} | "
+                     f"{val:.1f}{unit}{ratio} | {best} | {row['limit']} | "
                      f"{'pass' if row['pass'] else 'FAIL'} |")
     comp, fl9 = after["in_process_total_us"], after["floor_9_calls_us"]
     lines += ["", f"Floor of the 9 calls of a macro step: {fl9:.1f} us (fmi2DoStep "
