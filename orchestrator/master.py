@@ -312,7 +312,11 @@ class Master:
         k, h, t0 = self.k, self.h, self.t0
         t = t0 + k * h
         t1 = t0 + (k + 1) * h
-        full = any(obs.wants_row(k + 1) for obs in self._row_observers)
+        full = False
+        for obs in self._row_observers:  # (a loop: no generator object per step)
+            if obs.wants_row(k + 1):
+                full = True
+                break
         if self.scheme == "gs":
             for inst in self.order:
                 if k % inst.rate == 0:
