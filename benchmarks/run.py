@@ -26,6 +26,10 @@ with like; the machine's load is whatever it is, so repetitions report medians a
    process (instantiate, run, free).
 6. FMI floor: the cost of one call into a do-nothing pythonfmu FMU (the part of the overhead
    that no master or adapter can remove).
+7. ``--only speed_ab --baseline DIR`` (:mod:`benchmarks.speed_ab`): the code in DIR against
+   this tree, alternating child processes: each FMI call against the floor, the component
+   work in-process, whole runs, the targets of issue #12, and an identity check of the results;
+   writes ``speed.json`` and ``speed.md``.
 """
 
 from __future__ import annotations
