@@ -53,8 +53,10 @@ def test_speed_ab_harness_quick(tmp_path):
         assert set(calls) == {f"{i} {c}" for i in ("plant", "target", "controller")
                               for c in ("set", "doStep", "get")}
         assert res[label]["floor_9_calls_us"] > 0 and res[label]["in_process_total_us"] > 0
-    assert [r["target"] for r in res["target_rows"]][:1] == [
-        "FMI overhead per step, per-call sum (GS)"]
+    assert [r["target"] for r in res["target_rows"]][:2] == [
+        "FMI overhead per step, per-call sum (Gauss-Seidel)",
+        "FMI overhead per step, per-call sum (Jacobi)"]
+    assert set(res["after"]["jacobi"]["fmu_us_per_step"]) == set(res["after"]["fmu_us_per_step"])
     assert all(isinstance(r["pass"], bool) for r in res["target_rows"])
     for run in ("direct_gs", "direct_jacobi", "master_gs", "master_jacobi"):
         assert res["identity"][run]["differ"] == 0  # the same tree: the same numbers
