@@ -26,6 +26,10 @@ with like; the machine's load is whatever it is, so repetitions report medians a
    process (instantiate, run, free).
 6. FMI floor: the cost of one call into a do-nothing pythonfmu FMU (the part of the overhead
    that no master or adapter can remove).
+7. ``--only speed_ab --baseline DIR`` (:mod:`benchmarks.speed_ab`): the code in DIR against
+   this tree, alternating child processes: each FMI call against the floor, the component
+   work in-process, whole runs, the targets of issue #12, and an identity check of the results;
+   writes ``speed.json`` and ``speed.md``.
 """
 
 from __future__ import annotations
@@ -208,11 +212,16 @@ def bench_profile(fmu_dir: Path, stop: float) -> Dict[str, Any]:
     }
 
 
-def bench_calls(fmu_dir: Path, stop: float) -> Dict[str, Any]:
+def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100, scheme: str = "gs"
+                ) -> Dict[str, Any]:
     """Wall time of each FMI call of each instance per macro step, beside the same work.
 
-    Gauss-Seidel, no profiler; the same component work is timed in-process in the same order.
-    Per-call figures vary from run to run on a shared machine (the aggregate much less).
+    No profiler; ``scheme`` "gs" (Gauss-Seidel: set, doStep, get instance by instance) or
+    "jacobi" (all sets, all doSteps, all gets). The FMU route and the same component work
+    in-process, in the same order, run in lock-step: ``chunk`` macro steps of one, then the
+    same steps of the other, so that a slow phase of a shared machine hits both (the overhead
+    is their difference). Per-call figures still vary from run to run (the aggregate much
+    less).
     """
     from components import controller as ctrl_mod
     from components import plant as plant_mod
@@ -221,64 +230,97 @@ def bench_calls(fmu_dir: Path, stop: float) -> Dict[str, Any]:
     from orchestrator.master import Master
     from orchestrator.system import free_system, load_system
 
-    sc = _scenario({"stop": stop})
-    n = sc.n_steps
+    sc = _scenario({"stop": stop, "scheme": scheme})
+    jacobi = scheme == "jacobi"
+    n, h = sc.n_steps, sc.step
     system = load_system(sc, fmu_dir)
     master = Master(system, [])
     pc = time.perf_counter
-    fmi: Dict[str, float] = {}
-    try:
-        master.initialize()
-        for k in range(n):
-            t = sc.start + k * sc.step
-            for inst in master.order:
-                a = pc()
-                master.transfer(inst, t)
-                b = pc()
-                master._do_step(inst, t, sc.step)
-                c = pc()
-                master.read(inst, t + sc.step, False)
-                d = pc()
-                for call, dt in (("set", b - a), ("doStep", c - b), ("get", d - c)):
-                    key = f"{inst.name} {call}"
-                    fmi[key] = fmi.get(key, 0.0) + dt
-            master.k += 1
-    finally:
-        free_system(system)
+    fmi: Dict[str, float] = {f"{inst.name} {call}": 0.0 for inst in master.order
+                             for call in ("set", "doStep", "get")}
     # the same work in-process, in the same order
     plant = plant_mod.PlantModel(dict(sc.instances["plant"].parameters))
     sp = sensor_mod.make_sensor_params(dict(sc.instances["target"].parameters))
     traj, sensor = target_mod.Trajectory(sp), sensor_mod.SensorModel(sp)
     ctrl = ctrl_mod.AntsmcController(dict(sc.instances["controller"].parameters))
     x = plant.initial_state()
-    c_out = None
+    p_out = plant.outputs(x)
     direct = {"plant step + outputs": 0.0, "target + sensor": 0.0,
               "controller evaluate + advance": 0.0, "controller evaluate (outputs)": 0.0}
-    p_out = plant.outputs(x)
-    for k in range(n + 1):
-        t = sc.start + k * sc.step
-        a = pc()
-        if c_out is not None:
-            x = plant.step(t - sc.step, x, sc.step, c_out[0:3])
-            p_out = plant.outputs(x)
-        b = pc()
+
+    def sense(j: int, t: float, pose: Sequence[float]) -> Tuple[float, ...]:
         p_d, v_d = traj(t)
-        true = sensor_mod.measure_true(p_out[0:3], p_out[3], p_out[4], p_d, v_d)
-        meas, _ = sensor.measure(k, k, true)
-        c = pc()
-        c_in = list(meas) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9], p_out[3]]
-        ctrl.evaluate(c_in)
-        ctrl.advance(sc.step)
-        d = pc()
-        c_out = ctrl.evaluate(c_in)
-        e = pc()
-        if k:
-            for key, dt in zip(direct, (b - a, c - b, d - c, e - d)):
-                direct[key] += dt
+        true = sensor_mod.measure_true(pose[0:3], pose[3], pose[4], p_d, v_d)
+        return sensor.measure(j, j, true)[0]
+
+    def ctrl_in(meas: Sequence[float], p: Sequence[float]) -> List[float]:
+        return list(meas) + [p[5], p[6], p[7], p[8], p[9], p[3]]
+
+    # the state at t0, as the master's initialization leaves it: outputs for the inputs at t0
+    meas = sense(0, sc.start, p_out)
+    c_out = ctrl.evaluate(ctrl_in(meas, p_out))
+    keys = [(inst, tuple(f"{inst.name} {c}" for c in ("set", "doStep", "get")))
+            for inst in master.order]
+    try:
+        master.initialize()
+        k = 0
+        while k < n:
+            m = min(chunk, n - k)
+            for j in range(k, k + m):  # the FMU route
+                t = sc.start + j * h
+                if jacobi:
+                    for inst, (k_set, _, _) in keys:
+                        a = pc()
+                        master.transfer(inst, t)
+                        fmi[k_set] += pc() - a
+                    for inst, (_, k_do, _) in keys:
+                        a = pc()
+                        master._do_step(inst, t, h)
+                        fmi[k_do] += pc() - a
+                    for inst, (_, _, k_get) in keys:
+                        a = pc()
+                        master.read(inst, t + h, False)
+                        fmi[k_get] += pc() - a
+                else:
+                    for inst, (k_set, k_do, k_get) in keys:
+                        a = pc()
+                        master.transfer(inst, t)
+                        b = pc()
+                        master._do_step(inst, t, h)
+                        c = pc()
+                        master.read(inst, t + h, False)
+                        d = pc()
+                        fmi[k_set] += b - a
+                        fmi[k_do] += c - b
+                        fmi[k_get] += d - c
+                master.k += 1
+            for j in range(k + 1, k + m + 1):  # the same steps in-process
+                t = sc.start + j * h
+                if jacobi:  # every input from the outputs at t_{j-1}
+                    c_in = ctrl_in(meas, p_out)
+                    pose = p_out
+                a = pc()
+                x = plant.step(t - h, x, h, c_out[0:3])
+                p_out = plant.outputs(x)
+                b = pc()
+                meas = sense(j, t, pose if jacobi else p_out)
+                c = pc()
+                if not jacobi:
+                    c_in = ctrl_in(meas, p_out)
+                ctrl.evaluate(c_in)
+                ctrl.advance(h)
+                d = pc()
+                c_out = ctrl.evaluate(c_in)
+                e = pc()
+                for key, dt in zip(direct, (b - a, c - b, d - c, e - d)):
+                    direct[key] += dt
+            k += m
+    finally:
+        free_system(system)
     fmi_us = {k: 1e6 * v / n for k, v in fmi.items()}
     direct_us = {k: 1e6 * v / n for k, v in direct.items()}
-    return {"simulated_s": stop, "fmu_us_per_step": fmi_us,
-            "fmu_total_us": sum(fmi_us.values()),
+    return {"simulated_s": stop, "scheme": scheme, "chunk_steps": chunk,
+            "fmu_us_per_step": fmi_us, "fmu_total_us": sum(fmi_us.values()),
             "in_process_us_per_step": direct_us,
             "in_process_total_us": sum(direct_us.values()),
             "overhead_us": sum(fmi_us.values()) - sum(direct_us.values())}
@@ -595,7 +637,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     help="a tiny case (harness check, seconds; figures meaningless)")
     ap.add_argument("--only", nargs="*", default=None,
                     choices=["speed", "profile", "calls", "fmi_floor", "growth", "accuracy",
-                             "memory"])
+                             "memory", "speed_ab"])
+    ap.add_argument("--baseline", default=None,
+                    help="source tree of the code before (e.g. `git archive cb6bd84 | tar -x "
+                         "-C DIR`): section speed_ab (benchmarks/speed_ab.py) times it against "
+                         "this tree and writes speed.json / speed.md; selected by default when "
+                         "given")
+    ap.add_argument("--ab-reps", type=int, default=5,
+                    help="repetitions per tree of section speed_ab")
     args = ap.parse_args(argv)
     if args.quick:
         cfg = dict(stop=1.0, reps=1, prof=1.0, stops=[0.5, 1.0], steps=[0.02, 0.01],
@@ -607,13 +656,32 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    acc_steps=[0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001], horizon=10.0,
                    mem_stop=600.0, mem_runs=200, mem_short=0.5, floor_calls=50_000)
     only = set(args.only or ["speed", "profile", "calls", "fmi_floor", "growth", "accuracy",
-                             "memory"])
-    fmu_dir = _fmu_dir()
+                             "memory"] + (["speed_ab"] if args.baseline else []))
     now = _dt.datetime.now()
-    res: Dict[str, Any] = {
-        "date": now.strftime("%Y-%m-%d %H:%M"), "host": socket.gethostname(),
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
-                   f"{platform.python_version()}", "quick": args.quick, "targets": TARGETS}
+    header = {"date": now.strftime("%Y-%m-%d %H:%M"), "host": socket.gethostname(),
+              "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
+                         f"{platform.python_version()}", "quick": args.quick}
+    out = Path(args.out)
+    if "speed_ab" in only:
+        from benchmarks import speed_ab
+
+        ab_cfg = (dict(reps=1, stop=1.0, calls_stop=1.0, floor_calls=200, identity_stop=1.0)
+                  if args.quick else dict(reps=args.ab_reps, stop=600.0, calls_stop=60.0,
+                                          floor_calls=50_000, identity_stop=600.0))
+        ab = speed_ab.bench_speed_ab(Path(args.baseline) if args.baseline else None, **ab_cfg)
+        ab = {**header, **ab}
+        out.mkdir(parents=True, exist_ok=True)
+        stem = "speed" + ("-quick" if args.quick else "")
+        (out / f"{stem}.json").write_text(json.dumps(ab, indent=2) + "\n")
+        text = speed_ab.markdown(ab)
+        (out / f"{stem}.md").write_text(text)
+        print(text)
+        print(f"wrote {out / (stem + '.json')} and .md ({ab['timing_wall_s']:.0f} s of timing)")
+        only.discard("speed_ab")
+        if not only:
+            return 0
+    fmu_dir = _fmu_dir()
+    res: Dict[str, Any] = {**header, "targets": TARGETS}
     t_all = time.perf_counter()
     sections = {
         "speed": lambda work: bench_speed(fmu_dir, cfg["stop"], cfg["reps"], work),
@@ -635,7 +703,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     res[name] = {"error": f"{type(exc).__name__}: {exc}"}
                     print(f"benchmark section {name} failed: {exc}", file=sys.stderr)
     res["benchmark_wall_s"] = time.perf_counter() - t_all
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = f"{now.strftime('%Y-%m-%d')}-{socket.gethostname()}" + ("-quick" if args.quick
                                                                     else "")

@@ -360,19 +360,39 @@ class _Channel:
         self.W_max = getattr(p, f"W_max_{i}")
 
 
-def _channel_law(ch: _Channel, x: float, x_nn: Sequence[float], use_nn: bool
+def _nn_sums(u: float, v: float, w: float, q: float, r: float, theta: float, du: float,
+             dq: float, dr: float) -> Tuple[float, float, float, float, float, float]:
+    """sum(x_i) and sum(x_i^2) of the three networks' inputs (47), for (39).
+
+    x_u = [u, v, w, q, r, u_cf_dot], x_q = [u, w, q, theta, q_cf_dot], x_r = [u, v, r,
+    r_cf_dot]; summed left to right as :meth:`RbfNetwork.activations` sums them, so
+    :meth:`RbfNetwork.activations_from_sums` gives the same sigma to the bit.
+
+    Returns
+    -------
+    tuple of float
+        (s1_u, s2_u, s1_q, s2_q, s1_r, s2_r).
+    """
+    uv, uu_vv = u + v, u * u + v * v
+    return (uv + w + q + r + du, uu_vv + w * w + q * q + r * r + du * du,
+            u + w + q + theta + dq, u * u + w * w + q * q + theta * theta + dq * dq,
+            uv + r + dr, uu_vv + r * r + dr * dr)
+
+
+def _channel_law(ch: _Channel, x: float, s1: float, s2: float, use_nn: bool
                  ) -> Tuple[float, float, float, float, Optional[List[float]], float, float]:
     """One channel's error (21), surface (24), network (39)-(40) and law (41).
 
     Returns ``(e, S, tanh(gamma S), rho, sigma, f_hat, tau_demand)`` for the measured
-    velocity ``x`` and the network inputs ``x_nn`` (``sigma`` is None without the network).
+    velocity ``x`` and the sums ``s1``, ``s2`` of the network inputs (:func:`_nn_sums`;
+    ``sigma`` is None without the network).
     """
     e = x - ch.x_cf                                             # (21)
     s_term, rho, cancel = ntsm_terms(e, ch.mu, ch.ratio)
     S = ch.integral + s_term                                    # (24)
     th = math.tanh(ch.gamma * S)
     if use_nn:
-        sigma = ch.net.activations(x_nn)                        # (39)
+        sigma = ch.net.activations_from_sums(s1, s2)            # (39)
         f_hat = ch.net.output(sigma)                            # (40)
     else:
         sigma, f_hat = None, 0.0
@@ -424,7 +444,7 @@ class AntsmcController:
             self._laws_key, self._laws_alpha_d = key, alpha_d
         return self._laws
 
-    def evaluate(self, inputs: Sequence[float]) -> Tuple[Any, ...]:
+    def evaluate(self, inputs: Sequence[float], check: bool = True) -> Tuple[Any, ...]:
         """Controller outputs at the current instant.
 
         Parameters
@@ -432,6 +452,9 @@ class AntsmcController:
         inputs : sequence of float
             Values in the order of :data:`INPUTS`: delta [m], alpha, beta [rad], chi1..3 [m/s],
             u, v, w [m/s], q, r [rad/s], theta [rad].
+        check : bool
+            Check that every input is finite (False: the caller has checked them, as the FMU
+            adapter does).
 
         Returns
         -------
@@ -443,33 +466,33 @@ class AntsmcController:
         InputError
             If an input is NaN or infinite (the message names it).
         """
-        check_finite(INPUT_NAMES, inputs, NAME)
+        if check:
+            check_finite(INPUT_NAMES, inputs, NAME)
         if self.robust:
             return self._evaluate_robust(inputs)
         key = tuple(inputs)
         delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
         u_c, q_c, r_c, guard = self._virtual_laws(key, 0.0)
-        commands = (u_c, q_c, r_c)
-        measured = (u, q, r)
+        cu, cq, cr = self.channels
         if not self.started:
-            for ch, xc in zip(self.channels, commands):
-                ch.x_cf = xc
-        cf_dot = [(xc - ch.x_cf) / ch.kappa for ch, xc in zip(self.channels, commands)]
-        nn_inputs = ((u, v, w, q, r, cf_dot[0]), (u, w, q, theta, cf_dot[1]),
-                     (u, v, r, cf_dot[2]))
+            cu.x_cf, cq.x_cf, cr.x_cf = u_c, q_c, r_c
+        # (18)-(20): the filter derivatives
+        du = (u_c - cu.x_cf) / cu.kappa
+        dq = (q_c - cq.x_cf) / cq.kappa
+        dr = (r_c - cr.x_cf) / cr.kappa
         use_nn = self.use_nn
-        taus: List[float] = []
-        per_channel: List[Any] = []
-        pieces = []
-        for ch, xc, xm, xdot, xin in zip(self.channels, commands, measured, cf_dot, nn_inputs):
-            e, S, th, rho, sigma, f_hat, tau = _channel_law(ch, xm, xin, use_nn)   # (21)-(41)
-            taus.append(tau)
-            per_channel += (xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat)
-            pieces.append((xc, e, S, th, rho, sigma))
-        self._last = pieces
-        extras = (taus[0], taus[1], taus[2]) + tuple(ch.W_norm for ch in self.channels)
-        taus += per_channel
-        return tuple(taus) + extras + (guard, 0)
+        s1u, s2u, s1q, s2q, s1r, s2r = _nn_sums(u, v, w, q, r, theta, du, dq, dr)  # (47)
+        # (21)-(41) per channel
+        e_u, S_u, th_u, rho_u, sig_u, f_u, tau_u = _channel_law(cu, u, s1u, s2u, use_nn)
+        e_q, S_q, th_q, rho_q, sig_q, f_q, tau_q = _channel_law(cq, q, s1q, s2q, use_nn)
+        e_r, S_r, th_r, rho_r, sig_r, f_r, tau_r = _channel_law(cr, r, s1r, s2r, use_nn)
+        self._last = ((u_c, e_u, S_u, th_u, rho_u, sig_u), (q_c, e_q, S_q, th_q, rho_q, sig_q),
+                      (r_c, e_r, S_r, th_r, rho_r, sig_r))
+        return (tau_u, tau_q, tau_r,
+                u_c, cu.x_cf, du, e_u, S_u, cu.lam, cu.k, f_u,
+                q_c, cq.x_cf, dq, e_q, S_q, cq.lam, cq.k, f_q,
+                r_c, cr.x_cf, dr, e_r, S_r, cr.lam, cr.k, f_r,
+                tau_u, tau_q, tau_r, cu.W_norm, cq.W_norm, cr.W_norm, guard, 0)
 
     def advance(self, h: float) -> None:
         """Move the state from the current instant to the next one, ``h`` later.
@@ -486,13 +509,16 @@ class AntsmcController:
             message names that output; the state stays at the last good instant.
         """
         chans = self.channels
-        saved = [(ch.x_cf, ch.integral, ch.lam, ch.k, ch.W_norm, ch.net.weights)
-                 for ch in chans]
+        cu, cq, cr = chans
+        saved = ((cu.x_cf, cu.integral, cu.lam, cu.k, cu.W_norm, cu.net.weights),
+                 (cq.x_cf, cq.integral, cq.lam, cq.k, cq.W_norm, cq.net.weights),
+                 (cr.x_cf, cr.integral, cr.lam, cr.k, cr.W_norm, cr.net.weights))
         last, started, lp = self._last, self.started, self.tau_u_lp
         self._advance(h)
         # one sum: a NaN or an infinity in any state makes it non-finite
-        if not math.isfinite(sum([ch.x_cf + ch.integral + ch.lam + ch.k + ch.W_norm
-                                  for ch in chans])):
+        if not math.isfinite(cu.x_cf + cu.integral + cu.lam + cu.k + cu.W_norm
+                             + cq.x_cf + cq.integral + cq.lam + cq.k + cq.W_norm
+                             + cr.x_cf + cr.integral + cr.lam + cr.k + cr.W_norm):
             bad = self._non_finite_state()  # "" if only the sum overflowed
             if bad:
                 for ch, old in zip(chans, saved):  # back to the last good instant
@@ -522,16 +548,17 @@ class AntsmcController:
             self._advance_robust(h)
             return
         adapt = bool(self.p.adaptation_enabled)
-        use_nn = bool(self.p.nn_enabled)
+        use_nn = self.use_nn
+        exp = math.exp
         for ch, (xc, e, S, th, rho, sigma) in zip(self.channels, self._last):
-            ch.x_cf += (1.0 - math.exp(-h / ch.kappa)) * (xc - ch.x_cf)   # (18)-(20), exact
+            ch.x_cf += (1.0 - exp(-h / ch.kappa)) * (xc - ch.x_cf)        # (18)-(20), exact
             ch.integral += e * h                                            # (24)
             if adapt:
                 ch.lam += h * ch.g_lambda * rho * th * S                    # (36)
                 ch.k += h * ch.g_k * rho * S * S                            # (36)
                 if use_nn:
                     ch.net.update(sigma, -ch.g_W * rho * S, h)              # (47), corrected
-                    ch.W_norm = math.sqrt(sum([w * w for w in ch.net.weights]))
+                    ch.W_norm = ch.net.weight_norm()
         self.started = True
         self._last = None
 
@@ -566,8 +593,8 @@ class AntsmcController:
             if ch.rate_max > 0.0 and abs(rate) >= ch.rate_max:
                 flags |= 128
             cf_dot.append(rate)
-        nn_inputs = ((u, v, w, q, r, cf_dot[0]), (u, w, q, theta, cf_dot[1]),
-                     (u, v, r, cf_dot[2]))
+        sums = _nn_sums(u, v, w, q, r, theta, cf_dot[0], cf_dot[1], cf_dot[2])  # (47)
+        nn_inputs = ((sums[0], sums[1]), (sums[2], sums[3]), (sums[4], sums[5]))
         use_nn = self.use_nn
         taus: List[float] = []
         demands: List[float] = []
@@ -575,7 +602,8 @@ class AntsmcController:
         pieces = []
         for j, (ch, xc, xm, xdot, xin) in enumerate(
                 zip(self.channels, commands, measured, cf_dot, nn_inputs)):
-            e, S, th, rho, sigma, f_hat, demand = _channel_law(ch, xm, xin, use_nn)  # (21)-(41)
+            e, S, th, rho, sigma, f_hat, demand = _channel_law(ch, xm, xin[0], xin[1],
+                                                               use_nn)  # (21)-(41)
             tau = rb.sat(demand, ch.tau_max)                        # (R3)
             if tau != demand:
                 flags |= 1 << j
@@ -614,6 +642,6 @@ class AntsmcController:
             if use_nn:  # (47) with (R6), (R7)
                 ch.net.weights = rb.adapt_weights(ch.net.weights, sigma, -ch.g_W * rho_a * S,
                                                   h, p.sigma_leak_W, ch.W0, ch.W_max)
-                ch.W_norm = math.sqrt(sum([w * w for w in ch.net.weights]))
+                ch.W_norm = ch.net.weight_norm()
         self.started = True
         self._last = None

@@ -52,8 +52,10 @@ from __future__ import annotations
 import math
 import sys
 import traceback
+from functools import partial
+from operator import itemgetter
 from types import SimpleNamespace
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.fmi2slave import Fmi2Slave
@@ -90,6 +92,11 @@ def _str(value: Any) -> str:
 _CAST_SET = dict(_CAST, String=_str)
 
 
+def _pick(names: Tuple[str, ...], values: Dict[str, Any]) -> Tuple[Any, ...]:
+    """``values[n]`` for each of ``names``, as a tuple (itemgetter for fewer than 2 names)."""
+    return tuple(values[n] for n in names)
+
+
 class ComponentSlave(Fmi2Slave):
     """Base class of the three FMUs (see the module notes).
 
@@ -102,6 +109,15 @@ class ComponentSlave(Fmi2Slave):
     INPUTS: Tuple[Variable, ...] = ()
     OUTPUTS: Tuple[Variable, ...] = ()
     COMPONENT = "component"
+    #: the current inputs as a tuple from the value store, in one C call (set per class from
+    #: INPUTS by ``__init_subclass__``: derived, not state, and no instance attribute)
+    INPUT_GETTER: Any = staticmethod(partial(_pick, ()))
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        names = tuple(v.name for v in cls.INPUTS)
+        cls.INPUT_GETTER = staticmethod(itemgetter(*names) if len(names) > 1
+                                        else partial(_pick, names))
 
     @staticmethod
     def extra_check(params: Any) -> None:
@@ -196,7 +212,7 @@ class ComponentSlave(Fmi2Slave):
         """Create the pure component from validated parameters (at t0)."""
         raise NotImplementedError
 
-    def evaluate(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
+    def evaluate(self, inputs: Optional[Sequence[float]] = None) -> Tuple[Any, ...]:
         """Outputs at ``self.time``, in the order of OUTPUTS.
 
         ``inputs`` are the current inputs when the caller already has them (checked);
@@ -204,16 +220,16 @@ class ComponentSlave(Fmi2Slave):
         """
         raise NotImplementedError
 
-    def advance(self, t: float, h: float, inputs: List[float]) -> None:
+    def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
         """Move the component from ``t`` to ``t + h`` with ``inputs`` (checked) held."""
         raise NotImplementedError
 
     # -- helpers for the hooks -------------------------------------------------------------
-    def inputs(self) -> List[float]:
+    def inputs(self) -> Tuple[Any, ...]:
         """Current input values in the order of INPUTS, checked to be finite."""
-        values = [self._values[n] for n in self._input_names]
+        values = self.INPUT_GETTER(self._values)
         try:
-            if math.isfinite(math.fsum(values)):  # NaN or inf anywhere: the sum is not finite
+            if math.isfinite(sum(values)):  # NaN or inf anywhere: the sum is not finite
                 return values
         except (OverflowError, TypeError, ValueError):  # ValueError: +inf and -inf together
             pass
@@ -243,7 +259,7 @@ class ComponentSlave(Fmi2Slave):
         self._dirty = True
         return True
 
-    def _outputs(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
+    def _outputs(self, inputs: Optional[Sequence[float]] = None) -> Tuple[Any, ...]:
         """Outputs at the current instant; on error: logged, last valid values returned.
 
         A non-finite output is an error (named). Within ``do_step`` the error is raised
@@ -251,7 +267,7 @@ class ComponentSlave(Fmi2Slave):
         """
         if self._dirty or self._params_dirty:
             failure = self._failure
-            if not self._ensure_model():
+            if (self._model is None or self._params_dirty) and not self._ensure_model():
                 if self._failure == failure:  # not logged again by _ensure_model: say it here
                     self.log(f"{self.COMPONENT} (instance {self.instance_name}): outputs "
                              f"refused: {self._failure}", Fmi2Status.error)
@@ -291,7 +307,7 @@ class ComponentSlave(Fmi2Slave):
         try:
             if not self._initialized:
                 raise RuntimeError("doStep called before initialization")
-            if not self._ensure_model():
+            if (self._model is None or self._params_dirty) and not self._ensure_model():
                 raise ParameterError(f"refused: {self._failure}")
             if not (step_size > 0.0 and math.isfinite(step_size)
                     and math.isfinite(current_time + step_size)):
@@ -399,8 +415,7 @@ class ComponentSlave(Fmi2Slave):
                     out = self._guard("fmi2GetReal", super().get_real, vrs)
                     return out if out is not None else self._fallback(vrs, "Real", math.nan)
                 positions = self._get_plan[key] = [index[vr] for vr in key]
-            values = self._outputs()
-            return [values[i] for i in positions]
+            return list(map(self._outputs().__getitem__, positions))
         except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
             self._interrupted("fmi2GetReal", exc, sys._getframe())
             index = self._real_out_index  # the last valid outputs
@@ -428,9 +443,7 @@ class ComponentSlave(Fmi2Slave):
                     self._guard("fmi2SetReal", super().set_real, vrs, values)
                     return
                 names = self._set_plan[key] = [known[vr] for vr in key]
-            store = self._values
-            for name, value in zip(names, values):
-                store[name] = value
+            self._values.update(zip(names, values))
             self._dirty = True
         except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
             self._interrupted("fmi2SetReal", exc, sys._getframe())

@@ -10,7 +10,7 @@ from __future__ import annotations
 # place before anything else runs (fmus/python_host.py)
 from fmus.python_host import GUARDED  # noqa: F401  # isort: skip
 
-from typing import Any, List, Optional, Tuple
+from typing import Any, Optional, Sequence, Tuple
 
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -37,13 +37,13 @@ class TargetSensor(ComponentSlave):
         self.trajectory = target.Trajectory(params)
         return sensor.SensorModel(params)
 
-    def evaluate(self, inputs: Optional[List[float]] = None) -> Tuple[Any, ...]:
+    def evaluate(self, inputs: Optional[Sequence[float]] = None) -> Tuple[Any, ...]:
         xi, eta, zeta, theta, psi = self.inputs() if inputs is None else inputs
         p_d, v_d = self.trajectory(self.time)
         true = sensor.measure_true((xi, eta, zeta), theta, psi, p_d, v_d)
         index = sensor.sample_index(self.steps, self.time, self.t0, self._model.p.T_s)
         meas, fresh = self._model.measure(index, self.steps, true)
-        return meas + tuple(p_d) + tuple(v_d) + true[0:3] + (1.0 if fresh else 0.0,)
+        return (*meas, *p_d, *v_d, true[0], true[1], true[2], 1.0 if fresh else 0.0)
 
-    def advance(self, t: float, h: float, inputs: List[float]) -> None:
+    def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
         """Nothing to integrate: the target is analytic and the sensor samples on read."""

@@ -39,3 +39,25 @@ def test_benchmark_harness_quick(tmp_path):
     mem = res["memory"]
     assert mem["child_error"] is None, mem["child_error"]  # names the child's status
     assert isinstance(mem["peak_rss_one_run_mb"], float) and mem["back_to_back_runs"] == 3
+
+
+def test_speed_ab_harness_quick(tmp_path):
+    """Section speed_ab on a tiny case, with this tree as its own baseline (fields only)."""
+    from benchmarks.run import ROOT, main
+
+    assert main(["--quick", "--only", "speed_ab", "--baseline", str(ROOT),
+                 "--out", str(tmp_path)]) == 0
+    res = json.loads((tmp_path / "speed-quick.json").read_text())
+    assert (tmp_path / "speed-quick.md").exists()
+    for label in ("before", "after"):
+        calls = res[label]["fmu_us_per_step"]
+        assert set(calls) == {f"{i} {c}" for i in ("plant", "target", "controller")
+                              for c in ("set", "doStep", "get")}
+        assert res[label]["floor_9_calls_us"] > 0 and res[label]["in_process_total_us"] > 0
+    assert [r["target"] for r in res["target_rows"]][:2] == [
+        "FMI overhead per step, per-call sum (Gauss-Seidel)",
+        "FMI overhead per step, per-call sum (Jacobi)"]
+    assert set(res["after"]["jacobi"]["fmu_us_per_step"]) == set(res["after"]["fmu_us_per_step"])
+    assert all(isinstance(r["pass"], bool) for r in res["target_rows"])
+    for run in ("direct_gs", "direct_jacobi", "master_gs", "master_jacobi"):
+        assert res["identity"][run]["differ"] == 0  # the same tree: the same numbers
