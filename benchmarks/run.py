@@ -16,7 +16,8 @@ with like; the machine's load is whatever it is, so repetitions report medians a
    profiler, the wall time of each FMI call of each instance beside the same component work
    timed in-process.
 3. Cost growth: wall time against simulated time and against the step; least-squares line
-   wall = a + b * steps and the log-log slope (1 = linear).
+   wall = a + b * steps and the log-log slope (1 = linear). On scenarios/robust.toml (the
+   paper's law is singular at 628.68 s on the paper's case, so it cannot run 2000 s).
 4. Accuracy: the co-simulation against a monolithic reference of the same sampled-data
    system: the plant integrated by scipy's DOP853 (rtol 1e-10, atol 1e-12) between samples,
    the controller and sensor evaluated at every sample with the inputs of that sample
@@ -61,10 +62,16 @@ TARGETS = {"a_over_b_max": 1.25, "a_over_c_max": 1.0, "rtf_min": 300.0}
 
 
 # -- helpers ----------------------------------------------------------------------------------
-def _scenario(overrides: Dict[str, Any]):
+def _scenario(overrides: Dict[str, Any], name: str = "paper"):
     from orchestrator.scenario import load_scenario
 
-    return load_scenario("paper", overrides)
+    return load_scenario(name, overrides)
+
+
+# The cost-growth runs go to 2000 s: the paper's law on the paper's case pitches through the
+# Euler singularity at 628.68 s (a `singular` run, docs/robust-mode.md), so they run the robust
+# mode on a vehicle (scenarios/robust.toml, tracked to 3000 s at every step size used here).
+GROWTH_SCENARIO = "robust"
 
 
 def _fmu_dir() -> Path:
@@ -402,14 +409,16 @@ def bench_growth(fmu_dir: Path, stops: Sequence[float], steps: Sequence[float],
     """Wall time of the FMU master against simulated time and against the step."""
     rows_t = []
     for stop in stops:
-        sc = _scenario({"stop": stop})
+        sc = _scenario({"stop": stop}, GROWTH_SCENARIO)
         rows_t.append({"simulated_s": stop, "steps": sc.n_steps,
                        "wall_s": time_master(sc, fmu_dir)[1]})
     rows_h = []
     for h in steps:
-        sc = _scenario({"stop": stop_for_steps, "step": h, "record_interval": h})
+        sc = _scenario({"stop": stop_for_steps, "step": h, "record_interval": h},
+                       GROWTH_SCENARIO)
         rows_h.append({"step_s": h, "steps": sc.n_steps, "wall_s": time_master(sc, fmu_dir)[1]})
     return {
+        "scenario": GROWTH_SCENARIO,
         "vs_simulated_time": {"rows": rows_t, "fit": _fit([r["steps"] for r in rows_t],
                                                           [r["wall_s"] for r in rows_t])},
         "vs_step": {"simulated_s": stop_for_steps, "rows": rows_h,
@@ -591,7 +600,8 @@ def markdown(res: Dict[str, Any]) -> str:
     g = res.get("growth")
     if g:
         ft, fh = g["vs_simulated_time"]["fit"], g["vs_step"]["fit"]
-        lines += ["", f"Cost growth: against simulated time (100 ... 2000 s) the wall time is "
+        lines += ["", f"Cost growth ({g.get('scenario', 'paper')}.toml): against simulated time "
+                  "(100 ... 2000 s) the wall time is "
                   f"linear, {ft['us_per_step']:.1f} us/step (log-log slope "
                   f"{ft['loglog_slope']:.3f}, max residual {100 * ft['max_rel_residual']:.1f} "
                   f"%); against the step (0.05 ... 0.002 s) {fh['us_per_step']:.1f} us/step "
@@ -707,10 +717,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     stem = f"{now.strftime('%Y-%m-%d')}-{socket.gethostname()}" + ("-quick" if args.quick
                                                                     else "")
     (out / f"{stem}.json").write_text(json.dumps(res, indent=2) + "\n")
+    failed = {k: v["error"] for k, v in res.items() if isinstance(v, dict) and set(v) == {"error"}}
     try:
-        text = markdown(res)
-    except (KeyError, TypeError):  # a section failed or was not run: the JSON says which
+        text = markdown({k: v for k, v in res.items() if k not in failed})
+    except (KeyError, TypeError):  # a section's results lack a figure: the JSON has them all
         text = json.dumps(res, indent=2)
+    if failed:
+        text += "\nFailed sections (no figures; the JSON has the error):\n" + "".join(
+            f"- {k}: {v}\n" for k, v in failed.items())
     (out / f"{stem}.md").write_text(text)
     print(text)
     print(f"wrote {out / (stem + '.json')} and .md ({res['benchmark_wall_s']:.0f} s)")
