@@ -18,7 +18,8 @@
  *     libpython is in the process: the host's if it has one, else $AUV_FMU_LIBPYTHON, the
  *     build interpreter's (PY_BUILD_LIBPYTHON) or libpythonX.Y.so.1.0 / .so from the loader's
  *     path, of version PY_BUILD_VERSION, loaded RTLD_GLOBAL; and it sets PYTHONHOME for the
- *     process when none is given ($AUV_FMU_PYTHONHOME, PY_BUILD_HOME, the library's prefix).
+ *     interpreter's start when none is given ($AUV_FMU_PYTHONHOME, PY_BUILD_HOME, the
+ *     library's prefix), putting the host's environment back once the interpreter runs.
  *     Without one, or with an unusable override or home: NULL and a logged reason that names
  *     the Python needed and the variables (see "the Python runtime" below).
  *   - Logging: pythonfmu passes every message as the printf *format* of the host's logger, so a
@@ -98,7 +99,8 @@
  *      checked: a home without a standard library makes Py_Initialize abort the process);
  *      else $AUV_FMU_PYTHONHOME, else PY_BUILD_HOME when the library is the build's, else the
  *      prefix above the library that holds lib/pythonX.Y/os.py. The shim sets PYTHONHOME for
- *      the process (setenv).
+ *      the interpreter's start (setenv; Py_Initialize reads it once) and puts the host's
+ *      environment back once the interpreter has started.
  */
 #ifndef PY_BUILD_VERSION
 #error "PY_BUILD_VERSION must be defined (major.minor of the Python that built the FMU)"
@@ -117,6 +119,18 @@ typedef int (*PyIsInitializedFn)(void);
 typedef const char* (*PyGetVersionFn)(void);
 
 static int python_ready = 0; /* the runtime is in the process and has its home */
+/* PYTHONHOME as the host had it, while the shim's own value is set for Py_Initialize (which
+ * reads it once); put back once the interpreter has started (restore_python_home) */
+static int home_set = 0, home_was_set = 0;
+static char home_before[4096];
+
+static void set_python_home(const char* home) {
+    const char* before = getenv("PYTHONHOME");
+    home_was_set = before != NULL;
+    snprintf(home_before, sizeof home_before, "%s", before ? before : "");
+    setenv("PYTHONHOME", home, 1);
+    home_set = 1;
+}
 
 /* "3.11" of a version text such as "3.11.7 (main, ...)" (at most 15 characters) */
 static void major_minor(const char* version, char out[16]) {
@@ -293,7 +307,7 @@ static int python_home(const char* lib_file, const char* mm, char* info, size_t 
                      "Python's own search)", mm);
             return 1;
         }
-        setenv("PYTHONHOME", home, 1);
+        set_python_home(home);
         snprintf(info, ni, "PYTHONHOME=%.1500s set by the FMU (%s)", home, source);
         return 1;
     }
@@ -306,7 +320,7 @@ static int python_home(const char* lib_file, const char* mm, char* info, size_t 
         return 0;
     }
     if (from_ours) {
-        setenv("PYTHONHOME", home, 1);
+        set_python_home(home);
         snprintf(info, ni, "PYTHONHOME=%.1500s set by the FMU (from " PYTHONHOME_ENV ")", home);
     } else {
         snprintf(info, ni, "PYTHONHOME=%.1500s (given)", home);
@@ -364,6 +378,21 @@ static int ensure_python(char* info, size_t ni, char* err, size_t n) {
     int ok = ensure_python_locked(info, ni, err, n);
     pthread_mutex_unlock(&python_lock);
     return ok;
+}
+
+/* After pythonfmu's fmi2Instantiate: once the interpreter has started, the environment is the
+ * host's again (a PYTHONHOME left set would reach the host's child processes, e.g. another
+ * Python). */
+static void restore_python_home(void) {
+    pthread_mutex_lock(&python_lock);
+    PyIsInitializedFn is_initialized =
+        (PyIsInitializedFn)dlsym(RTLD_DEFAULT, "Py_IsInitialized");
+    if (home_set && is_initialized && is_initialized()) {
+        if (home_was_set) setenv("PYTHONHOME", home_before, 1);
+        else unsetenv("PYTHONHOME");
+        home_set = 0;
+    }
+    pthread_mutex_unlock(&python_lock);
 }
 
 /* ---- pythonfmu's binary ------------------------------------------------------------------- */
@@ -693,6 +722,8 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     s->inner = INNER(fmi2Instantiate)(name, type, guid, location, &s->wrapped, visible, fmi2True);
     free(location);
     free(folder);
+    folder = NULL;
+    restore_python_home();
     if (!s->inner) goto fail;
     return s;
 fail:

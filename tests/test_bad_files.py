@@ -156,6 +156,41 @@ def test_an_fmu_never_freed_leaves_nothing_at_exit(built_fmus, tmp_path):
     assert list(tmp.iterdir()) == []
 
 
+BROKEN_CODE_HOST = """
+import sys
+from fmpy import read_model_description
+from fmpy.fmi2 import FMU2Slave
+md = read_model_description(sys.argv[1])
+s = FMU2Slave(guid=md.guid, unzipDirectory=sys.argv[1], modelIdentifier="AuvPlant",
+              instanceName="p")
+try:
+    s.instantiate()
+    print("instantiated")
+except Exception as exc:
+    print("refused:", exc)
+"""
+
+
+@pytest.mark.fmu
+def test_an_fmu_whose_python_code_fails_to_import_is_refused_cleanly(built_fmus, tmp_path):
+    """pythonfmu's fmi2Instantiate fails (its script raises on import): the shim returns NULL
+    with pythonfmu's reason logged, and the host lives on (the shim freed the resource path
+    twice on this path, and glibc aborted the host: "double free or corruption")."""
+    import subprocess
+    import sys
+
+    from fmpy import extract
+
+    folder = Path(extract(str(built_fmus["AuvPlant"]), unzipdir=str(tmp_path / "fmu")))
+    script = next(p for p in (folder / "resources").glob("*.py"))
+    script.write_text(script.read_text() + "\nraise RuntimeError('broken on purpose')\n")
+    proc = subprocess.run([sys.executable, "-c", BROKEN_CODE_HOST, str(folder)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "refused: Failed to instantiate model" in proc.stdout, proc.stdout
+    assert "broken on purpose" in proc.stdout + proc.stderr  # pythonfmu's reason, logged
+
+
 @pytest.mark.fmu
 @pytest.mark.parametrize("case", list(CASES))
 def test_validate_a_broken_fmu(case, bad_fmus, tempdir, capsys):

@@ -322,6 +322,8 @@ def test_c_host_with_no_set_up_reproduces_the_recorded_outputs(host_cases, c_hos
     assert (f"Python runtime: {RUNTIME.libpython} (Python {platform.python_version()}), loaded "
             "by the FMU (the build's libpython); "
             f"PYTHONHOME={RUNTIME.home} set by the FMU (the build's home)") in proc.stderr
+    # set for Py_Initialize only: the host's environment is its own again afterwards
+    assert "PYTHONHOME after fmi2Instantiate: (unset)" in proc.stderr
 
 
 @needs_shared_libpython

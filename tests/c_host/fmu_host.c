@@ -280,6 +280,10 @@ int main(int argc, char** argv) {
         fprintf(stderr, "fmi2Instantiate failed\n");
         return 5;
     }
+    {
+        const char* home = getenv("PYTHONHOME"); /* the FMU must leave the environment alone */
+        fprintf(stderr, "PYTHONHOME after fmi2Instantiate: %s\n", home ? home : "(unset)");
+    }
     CHECK(setup(c, 0, 0.0, t0, 0, 0.0), "fmi2SetupExperiment");
     CHECK(enter(c), "fmi2EnterInitializationMode");
     for (int k = 0; k < n_rows; k++) {
