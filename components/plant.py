@@ -305,6 +305,7 @@ class PlantModel:
         self._current = (p.V_c_xi, p.V_c_eta, p.V_c_zeta)
         self._damping = tuple(getattr(p, n) for n in DAMPING_NAMES)
         self.theta_limit = p.theta_limit
+        self._substeps = (0.0, 1)  # (h, ceil(h / max_substep)) of the last step
 
     # -- state <-> outputs ---------------------------------------------------------------
     def initial_state(self) -> List[float]:
@@ -386,23 +387,53 @@ class PlantModel:
         -------
         callable
             ``f(t, theta, psi, u_s, v_s, w_s, q, r, ta_u, ta_q, ta_r)`` -> dx/dt as a tuple in
-            state order (the positions do not enter (1)-(2)); the one implementation of the
-            right-hand side, :meth:`derivatives` and :meth:`step` both use it.
+            state order (the positions do not enter (1)-(2)): :meth:`dynamics` (the one
+            implementation of (1)-(2), which :meth:`step` integrates) with the actuator
+            states.
+        """
+        g = self.dynamics(tau_e)
+        T_act = self.T_act
+        su, sq, sr = self.saturate(tau) if (T_act > 0.0 or self.limited) else tau
+        if T_act > 0.0:
+            def f(t: float, theta: float, psi: float, us: float, vs: float, ws: float,
+                  q: float, r: float, tu: float, tq: float, tr: float) -> Tuple[float, ...]:
+                # the applied forces are states: first-order lag towards the commands
+                return g(t, theta, psi, us, vs, ws, q, r, tu, tq, tr) + (
+                    (su - tu) / T_act, (sq - tq) / T_act, (sr - tr) / T_act)
+        else:
+            def f(t: float, theta: float, psi: float, us: float, vs: float, ws: float,
+                  q: float, r: float, tu: float, tq: float, tr: float) -> Tuple[float, ...]:
+                # ideal actuators: the applied forces are the (limited) commands
+                return g(t, theta, psi, us, vs, ws, q, r, su, sq, sr) + (0.0, 0.0, 0.0)
+        return f
+
+    def dynamics(self, tau_e: Sequence[float]) -> Callable[..., Tuple[float, ...]]:
+        """(1)-(2) on scalars, with the disturbances ``tau_e`` held over a step.
+
+        Parameters
+        ----------
+        tau_e : sequence of float
+            Additive disturbances (tau_eu, tau_ev, tau_ew [N], tau_eq, tau_er [N.m]).
+
+        Returns
+        -------
+        callable
+            ``g(t, theta, psi, u_s, v_s, w_s, q, r, ta_u, ta_q, ta_r)`` -> the derivatives of
+            (xi, eta, zeta, theta, psi, u_s, v_s, w_s, q, r) as a tuple, for the applied forces
+            ta_u [N], ta_q, ta_r [N.m] (:meth:`rhs` adds the actuator states; :meth:`step`
+            with ideal actuators holds the forces and integrates ``g`` alone).
         """
         # constants of the step, bound once (the stages below only read locals)
         a, b, c = self._current
         (X_u, X_uu, Y_v, Y_vv, Y_uv, Y_ur, Y_rr, Z_w, Z_ww, Z_uw, Z_uq, Z_qq, M_q, M_qq, M_uw,
          M_uq, M_ww, N_r, N_rr, N_uv, N_ur, N_vv) = self._damping
         m11, m22, m33, m55, m66 = self.m11, self.m22, self.m33, self.m55, self.m66
-        mgh, relative, T_act = self.mgh, self.relative, self.T_act
+        m33_11, m11_22, neg_m11 = m33 - m11, m11 - m22, -m11  # Coriolis coefficients of (2)
+        mgh, relative = self.mgh, self.relative
         eu, ev, ew, eq, er = tau_e
-        if T_act > 0.0:
-            su, sq, sr = self.saturate(tau)
-        else:
-            su, sq, sr = self.saturate(tau) if self.limited else tau
         cos, sin = math.cos, math.sin
 
-        def f(t: float, theta: float, psi: float, us: float, vs: float, ws: float, q: float,
+        def g(t: float, theta: float, psi: float, us: float, vs: float, ws: float, q: float,
               r: float, tu: float, tq: float, tr: float) -> Tuple[float, ...]:
             ct, st, cp, sp = cos(theta), sin(theta), cos(psi), sin(psi)
             if abs(ct) < COS_THETA_MIN:
@@ -430,25 +461,19 @@ class PlantModel:
             d_w = Z_w * w + Z_ww * w * aw + Z_uw * u * w + Z_uq * u * q + Z_qq * q * aq
             d_q = M_q * q + M_qq * q * aq + M_uw * u * w + M_uq * u * q + M_ww * w * aw
             d_r = N_r * r + N_rr * r * ar + N_uv * u * v + N_ur * u * r + N_vv * v * av
-            # actuators
-            if T_act > 0.0:
-                dtu, dtq, dtr = (su - tu) / T_act, (sq - tq) / T_act, (sr - tr) / T_act
-            else:
-                tu, tq, tr = su, sq, sr
-                dtu = dtq = dtr = 0.0
             # (2), Coriolis terms in the integrated velocities (us, vs, ws)
             du = (m22 * vs * r - m33 * ws * q + d_u + tu - eu) / m11
-            dv = (-m11 * us * r + d_v - ev) / m22
+            dv = (neg_m11 * us * r + d_v - ev) / m22
             dw = (m11 * us * q + d_w - ew) / m33
-            dq = ((m33 - m11) * us * ws + d_q - mgh * st + tq - eq) / m55
-            dr = ((m11 - m22) * us * vs + d_r + tr - er) / m66
+            dq = (m33_11 * us * ws + d_q - mgh * st + tq - eq) / m55
+            dr = (m11_22 * us * vs + d_r + tr - er) / m66
             # (1), plus the drift V_c in the relative form
             dxi = ctcp * ug - sp * vg + stcp * wg
             deta = ctsp * ug + cp * vg + stsp * wg
             dzeta = -st * ug + ct * wg
-            return dxi, deta, dzeta, q, r / ct, du, dv, dw, dq, dr, dtu, dtq, dtr
+            return dxi, deta, dzeta, q, r / ct, du, dv, dw, dq, dr
 
-        return f
+        return g
 
     def step(self, t: float, x: Sequence[float], h: float, tau: Sequence[float],
              tau_e: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0), check: bool = True
@@ -503,21 +528,32 @@ class PlantModel:
                 f"ceil({h!r} / {self.p.max_substep!r}) sub-steps, more than "
                 f"max_substeps_per_step = {bound}; refused before integrating (shorten the "
                 "communication step, raise max_substep or the bound)")
-        n = substeps_for(h, self.p.max_substep)
+        if h == self._substeps[0]:
+            n = self._substeps[1]
+        else:
+            n = substeps_for(h, self.p.max_substep)
+            self._substeps = (h, n)
         limit = self.theta_limit
         if abs(x[THETA]) >= limit:
             raise PlantDomainError(
                 f"{NAME}: pitch angle theta = {_angle(x[THETA])} at the start of the step at "
                 f"t = {t:.10g} s is beyond theta_limit = {_angle(limit)}, near +-pi/2 where the "
                 "Euler-angle kinematics (1) are singular")
-        f = self.rhs(tau, tau_e)
+        if self.T_act > 0.0:
+            f, forces = self.rhs(tau, tau_e), None
+        else:  # ideal actuators: (1)-(2) alone, the applied forces held over the step
+            f = self.dynamics(tau_e)
+            forces = self.saturate(tau) if self.limited else tau
         dt = h / n
         y = x  # the last accepted sub-step; rk4_substep returns a new list, x is not modified
         j = 0
         try:
             # the sub-steps of integrators.integrate (times t + j*dt), checked one by one
             for j in range(n):
-                y_b = rk4_substep(f, t + j * dt, y, dt)
+                if forces is None:
+                    y_b = rk4_substep(f, t + j * dt, y, dt)
+                else:
+                    y_b = rk4_substep_held(f, t + j * dt, y, dt, forces)
                 if abs(y_b[THETA]) >= limit:  # the pitch limit: one comparison per sub-step
                     raise self._limit_error(t + j * dt, y, t + (j + 1) * dt, y_b)
                 y = y_b
@@ -627,6 +663,52 @@ def rk4_substep(f: Callable[..., Tuple[float, ...]], t: float, x: Sequence[float
             tu + h6 * (a10 + 2.0 * b10 + 2.0 * c10 + d10),
             tq + h6 * (a11 + 2.0 * b11 + 2.0 * c11 + d11),
             tr + h6 * (a12 + 2.0 * b12 + 2.0 * c12 + d12)]
+
+
+def rk4_substep_held(g: Callable[..., Tuple[float, ...]], t: float, x: Sequence[float],
+                     h: float, forces: Tuple[float, float, float]) -> List[float]:
+    """:func:`rk4_substep` with ideal actuators: the applied forces held, no actuator states.
+
+    The actuator states have zero derivatives; their RK4 update would leave them unchanged
+    (x + h/6 (0 + 0 + 0 + 0) = x), so they are copied. The other states get the operations
+    of :func:`rk4_substep`, in the same order (the same numbers as
+    :func:`components.integrators.rk4_step` on :meth:`PlantModel.derivatives`).
+
+    Parameters
+    ----------
+    g : callable
+        :meth:`PlantModel.dynamics` for the disturbances held over the step.
+    t, x, h
+        As in :func:`rk4_substep`.
+    forces : tuple of float
+        The applied forces (ta_u [N], ta_q, ta_r [N.m]) of :meth:`PlantModel.dynamics`,
+        held over the step.
+
+    Returns
+    -------
+    list of float
+        State at ``t + h`` (the actuator states copied from ``x``).
+    """
+    x0, x1, x2, th, ps, us, vs, ws, q, r, tu, tq, tr = x
+    fu, fq, fr = forces  # held: ideal actuators
+    hh = 0.5 * h
+    a0, a1, a2, a3, a4, a5, a6, a7, a8, a9 = g(t, th, ps, us, vs, ws, q, r, fu, fq, fr)
+    b0, b1, b2, b3, b4, b5, b6, b7, b8, b9 = g(
+        t + hh, th + hh * a3, ps + hh * a4, us + hh * a5, vs + hh * a6, ws + hh * a7,
+        q + hh * a8, r + hh * a9, fu, fq, fr)
+    c0, c1, c2, c3, c4, c5, c6, c7, c8, c9 = g(
+        t + hh, th + hh * b3, ps + hh * b4, us + hh * b5, vs + hh * b6, ws + hh * b7,
+        q + hh * b8, r + hh * b9, fu, fq, fr)
+    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9 = g(
+        t + h, th + h * c3, ps + h * c4, us + h * c5, vs + h * c6, ws + h * c7,
+        q + h * c8, r + h * c9, fu, fq, fr)
+    h6 = h / 6.0
+    return [x0 + h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0), x1 + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+            x2 + h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2), th + h6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3),
+            ps + h6 * (a4 + 2.0 * b4 + 2.0 * c4 + d4), us + h6 * (a5 + 2.0 * b5 + 2.0 * c5 + d5),
+            vs + h6 * (a6 + 2.0 * b6 + 2.0 * c6 + d6), ws + h6 * (a7 + 2.0 * b7 + 2.0 * c7 + d7),
+            q + h6 * (a8 + 2.0 * b8 + 2.0 * c8 + d8), r + h6 * (a9 + 2.0 * b9 + 2.0 * c9 + d9),
+            tu, tq, tr]
 
 
 def _blown_up(theta: float) -> bool:
