@@ -325,7 +325,8 @@ class _Channel:
 
     __slots__ = ("kappa", "mu", "ratio", "gamma", "g_lambda", "g_k", "g_W", "M", "net",
                  "x_cf", "integral", "lam", "k", "lam0", "k0", "W0", "tau_max", "rate_max",
-                 "rho_min", "S_dead", "lam_min", "lam_max", "k_min", "k_max", "W_max", "W_norm")
+                 "rho_min", "S_dead", "lam_min", "lam_max", "k_min", "k_max", "W_max", "W_norm",
+                 "cf_gain")
 
     def __init__(self, p: Any, i: str, n_inputs: int) -> None:
         self.kappa = getattr(p, f"kappa_{i}")
@@ -358,25 +359,42 @@ class _Channel:
         if int(p.mode) == 1 and self.k < self.k_min:
             self.k = self.k0 = self.k_min          # (R7): k_hat in [k_min, k_max] from t0
         self.W_max = getattr(p, f"W_max_{i}")
+        self.cf_gain = (0.0, 0.0, 0.0)  # (h, kappa, 1 - exp(-h / kappa)) of (18)-(20)
 
 
-def _nn_sums(u: float, v: float, w: float, q: float, r: float, theta: float, du: float,
-             dq: float, dr: float) -> Tuple[float, float, float, float, float, float]:
-    """sum(x_i) and sum(x_i^2) of the three networks' inputs (47), for (39).
+def _nn_input_sums(u: float, v: float, w: float, q: float, r: float, theta: float
+                   ) -> Tuple[float, float, float, float, float, float]:
+    """sum(x_i) and sum(x_i^2) of the three networks' inputs (47), but the last input, for (39).
 
     x_u = [u, v, w, q, r, u_cf_dot], x_q = [u, w, q, theta, q_cf_dot], x_r = [u, v, r,
-    r_cf_dot]; summed left to right as :meth:`RbfNetwork.activations` sums them, so
-    :meth:`RbfNetwork.activations_from_sums` gives the same sigma to the bit.
+    r_cf_dot]: these sums depend on the controller's inputs only (cached with the virtual
+    laws); :func:`_nn_sums` adds the filter derivatives. Summed left to right as
+    :meth:`RbfNetwork.activations` sums them, so :meth:`RbfNetwork.activations_from_sums`
+    gives the same sigma to the bit.
+
+    Returns
+    -------
+    tuple of float
+        (s1_u, s2_u, s1_q, s2_q, s1_r, s2_r) without the last inputs.
+    """
+    uv, uu_vv = u + v, u * u + v * v
+    return (uv + w + q + r, uu_vv + w * w + q * q + r * r,
+            u + w + q + theta, u * u + w * w + q * q + theta * theta,
+            uv + r, uu_vv + r * r)
+
+
+def _nn_sums(base: Sequence[float], du: float, dq: float, dr: float
+             ) -> Tuple[float, float, float, float, float, float]:
+    """The sums of (47) for (39): :func:`_nn_input_sums` ``base`` with the last inputs
+    u_cf_dot, q_cf_dot, r_cf_dot added (the last terms of the left-to-right sums).
 
     Returns
     -------
     tuple of float
         (s1_u, s2_u, s1_q, s2_q, s1_r, s2_r).
     """
-    uv, uu_vv = u + v, u * u + v * v
-    return (uv + w + q + r + du, uu_vv + w * w + q * q + r * r + du * du,
-            u + w + q + theta + dq, u * u + w * w + q * q + theta * theta + dq * dq,
-            uv + r + dr, uu_vv + r * r + dr * dr)
+    s1u, s2u, s1q, s2q, s1r, s2r = base
+    return s1u + du, s2u + du * du, s1q + dq, s2q + dq * dq, s1r + dr, s2r + dr * dr
 
 
 def _channel_law(ch: _Channel, x: float, s1: float, s2: float, use_nn: bool
@@ -427,13 +445,16 @@ class AntsmcController:
         self._laws_key: Optional[Tuple[float, ...]] = None  # inputs of the cached virtual laws
         self._laws: Tuple[float, float, float, int] = (0.0, 0.0, 0.0, 0)
         self._laws_alpha_d = 0.0  # the bearing set-point the cached laws were computed for
+        self._sums_in = (0.0,) * 6  # _nn_input_sums of the cached inputs (47)
 
     def _virtual_laws(self, key: Tuple[float, ...], alpha_d: float
                       ) -> Tuple[float, float, float, int]:
         """(10), (12), (14) for the inputs ``key`` and the bearing set-point ``alpha_d`` (R9).
 
         Cached: they depend on the inputs only, and the master reads the outputs more than
-        once per point.
+        once per point (and the controller evaluates twice per step). The sums of the network
+        inputs (47) that depend on the inputs only (:func:`_nn_input_sums`) are cached with
+        them, in ``_sums_in``.
         """
         if key != self._laws_key or alpha_d != self._laws_alpha_d:
             p = self.p
@@ -442,6 +463,7 @@ class AntsmcController:
                 delta, alpha - alpha_d, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
                 p.delta_0, p.k_delta, p.k_beta, p.k_alpha, p.d_min, p.delta_min)
             self._laws_key, self._laws_alpha_d = key, alpha_d
+            self._sums_in = _nn_input_sums(u, v, w, q, r, theta)
         return self._laws
 
     def evaluate(self, inputs: Sequence[float], check: bool = True) -> Tuple[Any, ...]:
@@ -481,7 +503,7 @@ class AntsmcController:
         dq = (q_c - cq.x_cf) / cq.kappa
         dr = (r_c - cr.x_cf) / cr.kappa
         use_nn = self.use_nn
-        s1u, s2u, s1q, s2q, s1r, s2r = _nn_sums(u, v, w, q, r, theta, du, dq, dr)  # (47)
+        s1u, s2u, s1q, s2q, s1r, s2r = _nn_sums(self._sums_in, du, dq, dr)  # (47)
         # (21)-(41) per channel
         e_u, S_u, th_u, rho_u, sig_u, f_u, tau_u = _channel_law(cu, u, s1u, s2u, use_nn)
         e_q, S_q, th_q, rho_q, sig_q, f_q, tau_q = _channel_law(cq, q, s1q, s2q, use_nn)
@@ -549,9 +571,12 @@ class AntsmcController:
             return
         adapt = bool(self.p.adaptation_enabled)
         use_nn = self.use_nn
-        exp = math.exp
         for ch, (xc, e, S, th, rho, sigma) in zip(self.channels, self._last):
-            ch.x_cf += (1.0 - exp(-h / ch.kappa)) * (xc - ch.x_cf)        # (18)-(20), exact
+            h_gain, kappa, gain = ch.cf_gain
+            if h != h_gain or kappa != ch.kappa:  # 1 - exp(-h / kappa), once per step size
+                gain = 1.0 - math.exp(-h / ch.kappa)
+                ch.cf_gain = (h, ch.kappa, gain)
+            ch.x_cf += gain * (xc - ch.x_cf)                                # (18)-(20), exact
             ch.integral += e * h                                            # (24)
             if adapt:
                 ch.lam += h * ch.g_lambda * rho * th * S                    # (36)
@@ -593,7 +618,7 @@ class AntsmcController:
             if ch.rate_max > 0.0 and abs(rate) >= ch.rate_max:
                 flags |= 128
             cf_dot.append(rate)
-        sums = _nn_sums(u, v, w, q, r, theta, cf_dot[0], cf_dot[1], cf_dot[2])  # (47)
+        sums = _nn_sums(self._sums_in, cf_dot[0], cf_dot[1], cf_dot[2])  # (47)
         nn_inputs = ((sums[0], sums[1]), (sums[2], sums[3]), (sums[4], sums[5]))
         use_nn = self.use_nn
         taus: List[float] = []

@@ -305,7 +305,7 @@ class PlantModel:
         self._current = (p.V_c_xi, p.V_c_eta, p.V_c_zeta)
         self._damping = tuple(getattr(p, n) for n in DAMPING_NAMES)
         self.theta_limit = p.theta_limit
-        self._substeps = (0.0, 1)  # (h, ceil(h / max_substep)) of the last step
+        self._substeps = (0.0, 0.0, 1)  # (h, max_substep, ceil(h / max_substep)), last step
 
     # -- state <-> outputs ---------------------------------------------------------------
     def initial_state(self) -> List[float]:
@@ -521,18 +521,17 @@ class PlantModel:
             check_finite(("tau_eu", "tau_ev", "tau_ew", "tau_eq", "tau_er"), tau_e, NAME)
         tau = tuple(tau)
         tau_e = tuple(tau_e)
-        bound = self.p.max_substeps_per_step
-        if not h / self.p.max_substep - 1e-9 <= bound:  # before integrating (also NaN, inf)
+        bound, max_substep = self.p.max_substeps_per_step, self.p.max_substep
+        if not h / max_substep - 1e-9 <= bound:  # before integrating (also NaN, inf)
             raise InputError(
                 f"{NAME}: the step h = {h!r} s needs ceil(h/max_substep) = "
-                f"ceil({h!r} / {self.p.max_substep!r}) sub-steps, more than "
+                f"ceil({h!r} / {max_substep!r}) sub-steps, more than "
                 f"max_substeps_per_step = {bound}; refused before integrating (shorten the "
                 "communication step, raise max_substep or the bound)")
-        if h == self._substeps[0]:
-            n = self._substeps[1]
-        else:
-            n = substeps_for(h, self.p.max_substep)
-            self._substeps = (h, n)
+        cached_h, cached_max, n = self._substeps
+        if h != cached_h or max_substep != cached_max:
+            n = substeps_for(h, max_substep)
+            self._substeps = (h, max_substep, n)
         limit = self.theta_limit
         if abs(x[THETA]) >= limit:
             raise PlantDomainError(
