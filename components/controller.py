@@ -385,8 +385,10 @@ def _nn_input_sums(u: float, v: float, w: float, q: float, r: float, theta: floa
 
 def _nn_sums(base: Sequence[float], du: float, dq: float, dr: float
              ) -> Tuple[float, float, float, float, float, float]:
-    """The sums of (47) for (39): :func:`_nn_input_sums` ``base`` with the last inputs
-    u_cf_dot, q_cf_dot, r_cf_dot added (the last terms of the left-to-right sums).
+    """The sums of (47) for (39): :func:`_nn_input_sums` with the filter derivatives added.
+
+    ``base`` from :func:`_nn_input_sums`; u_cf_dot, q_cf_dot, r_cf_dot are the last terms of
+    the left-to-right sums.
 
     Returns
     -------
