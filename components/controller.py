@@ -412,8 +412,7 @@ def _channel_law(ch: _Channel, x: float, s1: float, s2: float, use_nn: bool
     S = ch.integral + s_term                                    # (24)
     th = math.tanh(ch.gamma * S)
     if use_nn:
-        sigma = ch.net.activations_from_sums(s1, s2)            # (39)
-        f_hat = ch.net.output(sigma)                            # (40)
+        sigma, f_hat = ch.net.estimate(s1, s2)                  # (39), (40)
     else:
         sigma, f_hat = None, 0.0
     return e, S, th, rho, sigma, f_hat, -ch.M * cancel - ch.lam * th - ch.k * S + f_hat  # (41)
@@ -584,8 +583,7 @@ class AntsmcController:
                 ch.lam += h * ch.g_lambda * rho * th * S                    # (36)
                 ch.k += h * ch.g_k * rho * S * S                            # (36)
                 if use_nn:
-                    ch.net.update(sigma, -ch.g_W * rho * S, h)              # (47), corrected
-                    ch.W_norm = ch.net.weight_norm()
+                    ch.W_norm = ch.net.update(sigma, -ch.g_W * rho * S, h)  # (47), corrected
         self.started = True
         self._last = None
 

@@ -20,7 +20,6 @@ Standard library only: this module is bundled into the FMUs.
 from __future__ import annotations
 
 import math
-from operator import mul
 from typing import List, Optional, Sequence, Tuple
 
 
@@ -52,17 +51,18 @@ class RbfNetwork:
             self.centres = [c_min + k * step for k in range(n_nodes)]
         self.inv_b2 = 1.0 / (width * width)
         self.weights: List[float] = [float(w0)] * n_nodes
-        # (c_k, n c_k) per node: the constant part of |x - c_k|^2 in activations (immutable)
-        self.nodes: Tuple[Tuple[float, float], ...] = tuple((c, n_inputs * c)
-                                                           for c in self.centres)
+        # (2 c_k / b^2, n c_k^2 / b^2) per node: the constant parts of -|x - c_k|^2 / b^2 in
+        # activations (immutable)
+        self.nodes: Tuple[Tuple[float, float], ...] = tuple(
+            (2.0 * c * self.inv_b2, n_inputs * c * c * self.inv_b2) for c in self.centres)
 
     def activations(self, x: Sequence[float]) -> List[float]:
         """sigma(x) of (39): one Gaussian per node, each in (0, 1].
 
         The centres lie on the diagonal, c_k (1, ..., 1), so
-        |x - c_k|^2 = sum(x_i^2) - 2 c_k sum(x_i) + n c_k^2: two sums instead of n per node;
-        the exponent -(s2 - c (2 s1 - n c)) / b^2 is computed as (c (2 s1 - n c) - s2) / b^2,
-        the same number (IEEE negation of a difference is exact).
+        |x - c_k|^2 = sum(x_i^2) - 2 c_k sum(x_i) + n c_k^2: two sums instead of n per node,
+        and the exponent -|x - c_k|^2 / b^2 = (2 c_k / b^2) s1 - s2 / b^2 - n c_k^2 / b^2 takes
+        three operations per node (the node constants from the constructor).
         """
         s1 = 0.0
         s2 = 0.0
@@ -79,24 +79,56 @@ class RbfNetwork:
         zero sum does not matter: it cannot change an exponent), sigma is the same to the bit.
         """
         exp, inv_b2 = math.exp, self.inv_b2
-        s1_2 = 2.0 * s1
+        s2_b2 = s2 * inv_b2
         if n is None or n == self.n_inputs:
-            return [exp((c * (s1_2 - nc) - s2) * inv_b2) for c, nc in self.nodes]   # (39)
-        return [exp((c * (s1_2 - n * c) - s2) * inv_b2) for c in self.centres]     # (39)
+            # exp(-|x - c_k|^2 / b^2) with the node constants (a_k, b_k) = (2 c_k, n c_k^2) / b^2
+            return [exp(a_k * s1 - s2_b2 - b_k) for a_k, b_k in self.nodes]           # (39)
+        return [exp((2.0 * c * s1 - n * c * c) * inv_b2 - s2_b2) for c in self.centres]  # (39)
+
+    def estimate(self, s1: float, s2: float) -> Tuple[List[float], float]:
+        """The activations sigma (39) and f_hat = W_hat . sigma (40) in one pass, from s1, s2.
+
+        The same numbers as :meth:`activations_from_sums` (``n`` the network's inputs) and
+        :meth:`output`.
+        """
+        exp = math.exp
+        s2_b2 = s2 * self.inv_b2
+        sigma: List[float] = []
+        append = sigma.append
+        f_hat = 0.0
+        for (a_k, b_k), w in zip(self.nodes, self.weights):
+            s = exp(a_k * s1 - s2_b2 - b_k)                                   # (39)
+            append(s)
+            f_hat += w * s                                                    # (40)
+        return sigma, f_hat
 
     def output(self, sigma: Sequence[float]) -> float:
-        """f_hat = W_hat . sigma of (40)."""
-        return sum(map(mul, self.weights, sigma))
+        """f_hat = W_hat . sigma of (40) (summed left to right, as :meth:`estimate` sums)."""
+        f_hat = 0.0
+        for w, s in zip(self.weights, sigma):
+            f_hat += w * s
+        return f_hat
 
     def weight_norm(self) -> float:
-        """|W_hat|, the Euclidean norm of the weights."""
-        w = self.weights
-        return math.sqrt(sum(map(mul, w, w)))
+        """|W_hat|, the Euclidean norm of the weights (summed left to right)."""
+        acc = 0.0
+        for w in self.weights:
+            acc += w * w
+        return math.sqrt(acc)
 
-    def update(self, sigma: Sequence[float], gain: float, h: float) -> None:
+    def update(self, sigma: Sequence[float], gain: float, h: float) -> float:
         """W_hat += h * gain * sigma (forward Euler of W_hat_dot = gain * sigma).
 
-        For (47) corrected, ``gain = -gamma_W rho S``.
+        For (47) corrected, ``gain = -gamma_W rho S``. Returns the new |W_hat| (the same
+        number as :meth:`weight_norm`, summed in the same pass).
         """
         hg = h * gain
-        self.weights = [w + hg * s for w, s in zip(self.weights, sigma)]
+        weights: List[float] = []
+        append = weights.append
+        acc = 0.0
+        for w, s in zip(self.weights, sigma):
+            w += hg * s
+            append(w)
+            acc += w * w
+        self.weights = weights
+        return math.sqrt(acc)
