@@ -111,19 +111,28 @@ def virtual_laws(delta: float, alpha: float, beta: float, theta: float,
     """
     cb, sb, ca, sa = math.cos(beta), math.sin(beta), math.cos(alpha), math.sin(alpha)
     flags = 0
-    if abs(cb * ca) < d_min:
-        flags |= Guard.COS_BETA_COS_ALPHA
-    if abs(ca) < d_min:
-        flags |= Guard.COS_ALPHA
+    # the guarded denominators: safe_den written out (the same comparisons; a NaN is floored
+    # but not flagged, as before)
+    den_u = cb * ca
+    if not abs(den_u) >= d_min:
+        if abs(den_u) < d_min:
+            flags |= Guard.COS_BETA_COS_ALPHA
+        den_u = d_min if den_u >= 0.0 else -d_min
+    den_q = ca
+    if not abs(ca) >= d_min:
+        if abs(ca) < d_min:
+            flags |= Guard.COS_ALPHA
+        den_q = d_min if ca >= 0.0 else -d_min
     if delta < delta_min:
         flags |= Guard.DELTA
-    if abs(cb) < d_min:
-        flags |= Guard.COS_BETA
-    den_u = safe_den(cb * ca, d_min)
-    den_q = safe_den(ca, d_min)
+    den_cb = cb
+    if not abs(cb) >= d_min:
+        if abs(cb) < d_min:
+            flags |= Guard.COS_BETA
+        den_cb = d_min if cb >= 0.0 else -d_min
     dl = delta if delta >= delta_min else delta_min
-    dlcb = dl * safe_den(cb, d_min)
-    tb = sb / safe_den(cb, d_min)
+    dlcb = dl * den_cb
+    tb = sb / den_cb
     tt = math.tan(theta)
     # (10)
     u_c = (k_delta * (delta - delta_0) - v * cb * sa + w * sb

@@ -184,6 +184,9 @@ class SensorModel:
         self.p = params
         self.noise_free = (params.sigma_delta == params.sigma_alpha == params.sigma_beta
                            == params.sigma_chi == params.p_dropout == 0.0)
+        # noise-free and unbiased: the measurement is the true value (no per-sample arithmetic)
+        self.exact = self.noise_free and (params.bias_delta == params.bias_alpha
+                                          == params.bias_beta == 0.0)
         self._index: Optional[int] = None
         self._point: Optional[int] = None
         self._noise = (0.0,) * 6
@@ -236,6 +239,13 @@ class SensorModel:
             return self._held, False  # between two sample instants: hold
         if self._dropped:
             return self._held_prev, False
+        if self.exact:
+            # the general formula below with zero bias and noise: + 0.0 (turns -0.0 into 0.0)
+            delta, alpha, beta, chi1, chi2, chi3 = true
+            values = (max(0.0, delta + 0.0), alpha + 0.0, beta + 0.0, chi1 + 0.0, chi2 + 0.0,
+                      chi3 + 0.0)
+            self._held = values
+            return values, True
         n = self._noise
         delta = true[0] + p.bias_delta + p.sigma_delta * n[0]
         alpha = true[1] + p.bias_alpha + p.sigma_alpha * n[1]

@@ -132,14 +132,21 @@ class Trajectory:
             self.cum = [0.0]
             for seg in lengths:
                 self.cum.append(self.cum[-1] + seg)
+        # the constants of (49), bound once: (xi_d0, U_d, eta_d0, A_eta, zeta_d0, A_zeta,
+        # omega_d, A_eta omega_d, A_zeta omega_d)
+        self.paper = (params.xi_d0, params.U_d, params.eta_d0, params.A_eta, params.zeta_d0,
+                      params.A_zeta, params.omega_d, params.A_eta * params.omega_d,
+                      params.A_zeta * params.omega_d)
 
     def __call__(self, t: float) -> Tuple[Vec3, Vec3]:
         """Position [m] and velocity [m/s] of the target at time ``t`` [s]."""
         p = self.p
         if self.kind == PAPER:  # (49)
-            s, c = math.sin(p.omega_d * t), math.cos(p.omega_d * t)
-            pos = (p.xi_d0 + p.U_d * t, p.eta_d0 + p.A_eta * s, p.zeta_d0 + p.A_zeta * s)
-            vel = (p.U_d, p.A_eta * p.omega_d * c, p.A_zeta * p.omega_d * c)
+            xi_d0, U_d, eta_d0, A_eta, zeta_d0, A_zeta, omega_d, A_eta_w, A_zeta_w = self.paper
+            wt = omega_d * t
+            s, c = math.sin(wt), math.cos(wt)
+            pos = (xi_d0 + U_d * t, eta_d0 + A_eta * s, zeta_d0 + A_zeta * s)
+            vel = (U_d, A_eta_w * c, A_zeta_w * c)
             return pos, vel
         if self.kind == LINE:
             vel = (p.V_xi, p.V_eta, p.V_zeta)
