@@ -504,11 +504,15 @@ class AntsmcController:
         dq = (q_c - cq.x_cf) / cq.kappa
         dr = (r_c - cr.x_cf) / cr.kappa
         use_nn = self.use_nn
-        s1u, s2u, s1q, s2q, s1r, s2r = _nn_sums(self._sums_in, du, dq, dr)  # (47)
+        # (47): the sums of the network inputs, the filter derivatives added last (_nn_sums)
+        s1u, s2u, s1q, s2q, s1r, s2r = self._sums_in
         # (21)-(41) per channel
-        e_u, S_u, th_u, rho_u, sig_u, f_u, tau_u = _channel_law(cu, u, s1u, s2u, use_nn)
-        e_q, S_q, th_q, rho_q, sig_q, f_q, tau_q = _channel_law(cq, q, s1q, s2q, use_nn)
-        e_r, S_r, th_r, rho_r, sig_r, f_r, tau_r = _channel_law(cr, r, s1r, s2r, use_nn)
+        e_u, S_u, th_u, rho_u, sig_u, f_u, tau_u = _channel_law(cu, u, s1u + du, s2u + du * du,
+                                                                use_nn)
+        e_q, S_q, th_q, rho_q, sig_q, f_q, tau_q = _channel_law(cq, q, s1q + dq, s2q + dq * dq,
+                                                                use_nn)
+        e_r, S_r, th_r, rho_r, sig_r, f_r, tau_r = _channel_law(cr, r, s1r + dr, s2r + dr * dr,
+                                                                use_nn)
         self._last = ((u_c, e_u, S_u, th_u, rho_u, sig_u), (q_c, e_q, S_q, th_q, rho_q, sig_q),
                       (r_c, e_r, S_r, th_r, rho_r, sig_r))
         return (tau_u, tau_q, tau_r,

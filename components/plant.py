@@ -335,7 +335,11 @@ class PlantModel:
     def outputs(self, x: Sequence[float]) -> Tuple[float, ...]:
         """Outputs in the order of :data:`OUTPUTS` for state ``x``."""
         theta, psi = x[THETA], x[PSI]
-        cu, cv, cw = current_in_body(self.p, theta, psi)
+        ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+        a, b, c = self._current
+        # nu_c = R^T V_c, as in current_in_body
+        cu, cv, cw = (ct * cp * a + ct * sp * b - st * c, -sp * a + cp * b,
+                      st * cp * a + st * sp * b + ct * c)
         if self.relative:
             u_r, v_r, w_r = x[U], x[V], x[W]
             u, v, w = u_r + cu, v_r + cv, w_r + cw
