@@ -306,20 +306,6 @@ class PlantModel:
         self._damping = tuple(getattr(p, n) for n in DAMPING_NAMES)
         self.theta_limit = p.theta_limit
         self._substeps = (0.0, 0.0, 1)  # (h, max_substep, ceil(h / max_substep)), last step
-        # (2) divided by m_ii, once: the right-hand side multiplies by these (each a parameter
-        # over m_ii, in the order of the terms of dynamics()) instead of dividing by m_ii
-        (X_u, X_uu, Y_v, Y_vv, Y_uv, Y_ur, Y_rr, Z_w, Z_ww, Z_uw, Z_uq, Z_qq, M_q, M_qq, M_uw,
-         M_uq, M_ww, N_r, N_rr, N_uv, N_ur, N_vv) = self._damping
-        m11, m22, m33 = self.m11, self.m22, self.m33
-        i11, i22, i33, i55, i66 = 1.0 / m11, 1.0 / m22, 1.0 / m33, 1.0 / self.m55, 1.0 / self.m66
-        self._inv_mass = (i11, i22, i33, i55, i66)
-        self._scaled = (
-            X_u * i11, X_uu * i11, m22 * i11, m33 * i11,                                # u_dot
-            Y_v * i22, Y_vv * i22, Y_uv * i22, Y_ur * i22, Y_rr * i22, m11 * i22,       # v_dot
-            Z_w * i33, Z_ww * i33, Z_uw * i33, Z_uq * i33, Z_qq * i33, m11 * i33,       # w_dot
-            M_q * i55, M_qq * i55, M_uq * i55, M_uw * i55, M_ww * i55, (m33 - m11) * i55,
-            self.mgh * i55,                                                             # q_dot
-            N_r * i66, N_rr * i66, N_ur * i66, N_uv * i66, N_vv * i66, (m11 - m22) * i66)  # r_dot
 
     # -- state <-> outputs ---------------------------------------------------------------
     def initial_state(self) -> List[float]:
@@ -412,30 +398,18 @@ class PlantModel:
         g = self.dynamics(tau_e)
         T_act = self.T_act
         su, sq, sr = self.saturate(tau) if (T_act > 0.0 or self.limited) else tau
-        i11, _, _, i55, i66 = self._inv_mass
-        eu, _, _, eq, er = tau_e
         if T_act > 0.0:
             def f(t: float, theta: float, psi: float, us: float, vs: float, ws: float,
                   q: float, r: float, tu: float, tq: float, tr: float) -> Tuple[float, ...]:
                 # the applied forces are states: first-order lag towards the commands
-                return g(t, theta, psi, us, vs, ws, q, r, (tu - eu) * i11, (tq - eq) * i55,
-                         (tr - er) * i66) + ((su - tu) / T_act, (sq - tq) / T_act,
-                                             (sr - tr) / T_act)
+                return g(t, theta, psi, us, vs, ws, q, r, tu, tq, tr) + (
+                    (su - tu) / T_act, (sq - tq) / T_act, (sr - tr) / T_act)
         else:
-            fu, fq, fr = self.held_forces((su, sq, sr), tau_e)
-
             def f(t: float, theta: float, psi: float, us: float, vs: float, ws: float,
                   q: float, r: float, tu: float, tq: float, tr: float) -> Tuple[float, ...]:
                 # ideal actuators: the applied forces are the (limited) commands
-                return g(t, theta, psi, us, vs, ws, q, r, fu, fq, fr) + (0.0, 0.0, 0.0)
+                return g(t, theta, psi, us, vs, ws, q, r, su, sq, sr) + (0.0, 0.0, 0.0)
         return f
-
-    def held_forces(self, applied: Sequence[float], tau_e: Sequence[float]
-                    ) -> Tuple[float, float, float]:
-        """(f_u, f_q, f_r) of :meth:`dynamics` for the applied forces and ``tau_e`` held."""
-        i11, _, _, i55, i66 = self._inv_mass
-        return ((applied[0] - tau_e[0]) * i11, (applied[1] - tau_e[3]) * i55,
-                (applied[2] - tau_e[4]) * i66)
 
     def dynamics(self, tau_e: Sequence[float]) -> Callable[..., Tuple[float, ...]]:
         """(1)-(2) on scalars, with the disturbances ``tau_e`` held over a step.
@@ -448,24 +422,23 @@ class PlantModel:
         Returns
         -------
         callable
-            ``g(t, theta, psi, u_s, v_s, w_s, q, r, f_u, f_q, f_r)`` -> the derivatives of
-            (xi, eta, zeta, theta, psi, u_s, v_s, w_s, q, r) as a tuple, where
-            f_i = (ta_i - tau_ei) / m_ii (i = u, q, r) are the applied forces ta_i less the
-            disturbances, per unit inertia (:meth:`held_forces`; :meth:`rhs` adds the
-            actuator states, :meth:`step` with ideal actuators holds the forces).
+            ``g(t, theta, psi, u_s, v_s, w_s, q, r, ta_u, ta_q, ta_r)`` -> the derivatives of
+            (xi, eta, zeta, theta, psi, u_s, v_s, w_s, q, r) as a tuple, for the applied forces
+            ta_u [N], ta_q, ta_r [N.m] (:meth:`rhs` adds the actuator states; :meth:`step`
+            with ideal actuators holds the forces and integrates ``g`` alone).
         """
-        # constants of the step, bound once (the stages below only read locals); lower case:
-        # the coefficients of (2) divided by m_ii (see __init__)
+        # constants of the step, bound once (the stages below only read locals)
         a, b, c = self._current
-        (xu, xuu, m22_u, m33_u, yv, yvv, yuv, yur, yrr, m11_v, zw, zww, zuw, zuq, zqq, m11_w,
-         mq, mqq, muq, muw, mww, m31_q, mgh_q, nr, nrr, nur, nuv, nvv, m12_r) = self._scaled
-        _, i22, i33, _, _ = self._inv_mass
-        fv, fw = -tau_e[1] * i22, -tau_e[2] * i33
-        relative = self.relative
+        (X_u, X_uu, Y_v, Y_vv, Y_uv, Y_ur, Y_rr, Z_w, Z_ww, Z_uw, Z_uq, Z_qq, M_q, M_qq, M_uw,
+         M_uq, M_ww, N_r, N_rr, N_uv, N_ur, N_vv) = self._damping
+        m11, m22, m33, m55, m66 = self.m11, self.m22, self.m33, self.m55, self.m66
+        m33_11, m11_22, neg_m11 = m33 - m11, m11 - m22, -m11  # Coriolis coefficients of (2)
+        mgh, relative = self.mgh, self.relative
+        eu, ev, ew, eq, er = tau_e
         cos, sin = math.cos, math.sin
 
         def g(t: float, theta: float, psi: float, us: float, vs: float, ws: float, q: float,
-              r: float, fu: float, fq: float, fr: float) -> Tuple[float, ...]:
+              r: float, tu: float, tq: float, tr: float) -> Tuple[float, ...]:
             ct, st, cp, sp = cos(theta), sin(theta), cos(psi), sin(psi)
             if abs(ct) < COS_THETA_MIN:
                 raise SingularPitchError(
@@ -473,34 +446,36 @@ class PlantModel:
                     f"reached +-pi/2 at t = {t!r} s, where the Euler-angle kinematics (1) are "
                     "singular", theta)
             ctcp, ctsp, stcp, stsp = ct * cp, ct * sp, st * cp, st * sp  # entries of R
-            # (1): p_dot = R (us, vs, ws)
-            dxi = ctcp * us - sp * vs + stcp * ws
-            deta = ctsp * us + cp * vs + stsp * ws
-            dzeta = ct * ws - st * us
+            # nu_c = R^T V_c
+            cu = ctcp * a + ctsp * b - st * c
+            cv = -sp * a + cp * b
+            cw = stcp * a + stsp * b + ct * c
             if relative:
-                # (2) in the relative velocity nu_r (Coriolis and damping); in (1) the drift,
-                # R (nu_r + R^T V_c) = R nu_r + V_c
+                # (2) in the relative velocity nu_r (Coriolis and damping), drift in (1)
                 u, v, w = us, vs, ws
-                dxi += a
-                deta += b
-                dzeta += c
+                ug, vg, wg = us + cu, vs + cv, ws + cw
             else:
-                # current as additive tau_e = d(nu) - d(nu_r): damping sees nu_r = nu - R^T V_c,
-                # no drift
-                u = us - (ctcp * a + ctsp * b - st * c)
-                v = vs - (cp * b - sp * a)
-                w = ws - (stcp * a + stsp * b + ct * c)
-            # (2) divided by m_ii: Coriolis terms in the integrated velocities (us, vs, ws),
-            # damping d_i / m_ii (the terms of damping_terms grouped by the velocity they
-            # multiply), restoring moment, applied forces less disturbances
+                # current as additive tau_e = d(nu) - d(nu_r): damping sees nu_r, no drift
+                u, v, w = us - cu, vs - cv, ws - cw
+                ug, vg, wg = us, vs, ws
+            # damping d_i of (2), as in damping_terms
             au, av, aw, aq, ar = abs(u), abs(v), abs(w), abs(q), abs(r)
-            du = (xu + xuu * au) * u + m22_u * vs * r - m33_u * ws * q + fu
-            dv = (yv + yvv * av + yuv * u) * v + (yur * u + yrr * ar) * r - m11_v * us * r + fv
-            dw = (zw + zww * aw + zuw * u) * w + (zuq * u + zqq * aq) * q + m11_w * us * q + fw
-            dq = ((mq + mqq * aq + muq * u) * q + (muw * u + mww * aw) * w + m31_q * us * ws
-                  - mgh_q * st + fq)
-            dr = (nr + nrr * ar + nur * u) * r + (nuv * u + nvv * av) * v + m12_r * us * vs + fr
-            return dxi, deta, dzeta, q, r / ct, du, dv, dw, dq, dr  # (1), (2)
+            d_u = X_u * u + X_uu * u * au
+            d_v = Y_v * v + Y_vv * v * av + Y_uv * u * v + Y_ur * u * r + Y_rr * r * ar
+            d_w = Z_w * w + Z_ww * w * aw + Z_uw * u * w + Z_uq * u * q + Z_qq * q * aq
+            d_q = M_q * q + M_qq * q * aq + M_uw * u * w + M_uq * u * q + M_ww * w * aw
+            d_r = N_r * r + N_rr * r * ar + N_uv * u * v + N_ur * u * r + N_vv * v * av
+            # (2), Coriolis terms in the integrated velocities (us, vs, ws)
+            du = (m22 * vs * r - m33 * ws * q + d_u + tu - eu) / m11
+            dv = (neg_m11 * us * r + d_v - ev) / m22
+            dw = (m11 * us * q + d_w - ew) / m33
+            dq = (m33_11 * us * ws + d_q - mgh * st + tq - eq) / m55
+            dr = (m11_22 * us * vs + d_r + tr - er) / m66
+            # (1), plus the drift V_c in the relative form
+            dxi = ctcp * ug - sp * vg + stcp * wg
+            deta = ctsp * ug + cp * vg + stsp * wg
+            dzeta = -st * ug + ct * wg
+            return dxi, deta, dzeta, q, r / ct, du, dv, dw, dq, dr
 
         return g
 
@@ -571,7 +546,7 @@ class PlantModel:
             f, forces = self.rhs(tau, tau_e), None
         else:  # ideal actuators: (1)-(2) alone, the applied forces held over the step
             f = self.dynamics(tau_e)
-            forces = self.held_forces(self.saturate(tau) if self.limited else tau, tau_e)
+            forces = self.saturate(tau) if self.limited else tau
         dt = h / n
         y = x  # the last accepted sub-step; rk4_substep returns a new list, x is not modified
         j = 0
@@ -709,8 +684,8 @@ def rk4_substep_held(g: Callable[..., Tuple[float, ...]], t: float, x: Sequence[
     t, x, h
         As in :func:`rk4_substep`.
     forces : tuple of float
-        (f_u, f_q, f_r) of :meth:`PlantModel.dynamics` (:meth:`PlantModel.held_forces`), held
-        over the step.
+        The applied forces (ta_u [N], ta_q, ta_r [N.m]) of :meth:`PlantModel.dynamics`,
+        held over the step.
 
     Returns
     -------

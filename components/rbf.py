@@ -51,18 +51,17 @@ class RbfNetwork:
             self.centres = [c_min + k * step for k in range(n_nodes)]
         self.inv_b2 = 1.0 / (width * width)
         self.weights: List[float] = [float(w0)] * n_nodes
-        # (2 c_k / b^2, n c_k^2 / b^2) per node: the constant parts of -|x - c_k|^2 / b^2 in
-        # activations (immutable)
-        self.nodes: Tuple[Tuple[float, float], ...] = tuple(
-            (2.0 * c * self.inv_b2, n_inputs * c * c * self.inv_b2) for c in self.centres)
+        # (c_k, n c_k) per node: the constant part of |x - c_k|^2 in activations (immutable)
+        self.nodes: Tuple[Tuple[float, float], ...] = tuple((c, n_inputs * c)
+                                                           for c in self.centres)
 
     def activations(self, x: Sequence[float]) -> List[float]:
         """sigma(x) of (39): one Gaussian per node, each in (0, 1].
 
         The centres lie on the diagonal, c_k (1, ..., 1), so
-        |x - c_k|^2 = sum(x_i^2) - 2 c_k sum(x_i) + n c_k^2: two sums instead of n per node,
-        and the exponent -|x - c_k|^2 / b^2 = (2 c_k / b^2) s1 - s2 / b^2 - n c_k^2 / b^2 takes
-        three operations per node (the node constants from the constructor).
+        |x - c_k|^2 = sum(x_i^2) - 2 c_k sum(x_i) + n c_k^2: two sums instead of n per node;
+        the exponent -(s2 - c (2 s1 - n c)) / b^2 is computed as (c (2 s1 - n c) - s2) / b^2,
+        the same number (IEEE negation of a difference is exact).
         """
         s1 = 0.0
         s2 = 0.0
@@ -79,11 +78,10 @@ class RbfNetwork:
         zero sum does not matter: it cannot change an exponent), sigma is the same to the bit.
         """
         exp, inv_b2 = math.exp, self.inv_b2
-        s2_b2 = s2 * inv_b2
+        s1_2 = 2.0 * s1
         if n is None or n == self.n_inputs:
-            # exp(-|x - c_k|^2 / b^2) with the node constants (a_k, b_k) = (2 c_k, n c_k^2) / b^2
-            return [exp(a_k * s1 - s2_b2 - b_k) for a_k, b_k in self.nodes]           # (39)
-        return [exp((2.0 * c * s1 - n * c * c) * inv_b2 - s2_b2) for c in self.centres]  # (39)
+            return [exp((c * (s1_2 - nc) - s2) * inv_b2) for c, nc in self.nodes]   # (39)
+        return [exp((c * (s1_2 - n * c) - s2) * inv_b2) for c in self.centres]     # (39)
 
     def estimate(self, s1: float, s2: float) -> Tuple[List[float], float]:
         """The activations sigma (39) and f_hat = W_hat . sigma (40) in one pass, from s1, s2.
@@ -91,13 +89,13 @@ class RbfNetwork:
         The same numbers as :meth:`activations_from_sums` (``n`` the network's inputs) and
         :meth:`output`.
         """
-        exp = math.exp
-        s2_b2 = s2 * self.inv_b2
+        exp, inv_b2 = math.exp, self.inv_b2
+        s1_2 = 2.0 * s1
         sigma: List[float] = []
         append = sigma.append
         f_hat = 0.0
-        for (a_k, b_k), w in zip(self.nodes, self.weights):
-            s = exp(a_k * s1 - s2_b2 - b_k)                                   # (39)
+        for (c, nc), w in zip(self.nodes, self.weights):
+            s = exp((c * (s1_2 - nc) - s2) * inv_b2)                          # (39)
             append(s)
             f_hat += w * s                                                    # (40)
         return sigma, f_hat
