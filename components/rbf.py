@@ -20,7 +20,6 @@ Standard library only: this module is bundled into the FMUs.
 from __future__ import annotations
 
 import math
-from operator import mul
 from typing import List, Optional, Sequence, Tuple
 
 
@@ -84,19 +83,50 @@ class RbfNetwork:
             return [exp((c * (s1_2 - nc) - s2) * inv_b2) for c, nc in self.nodes]   # (39)
         return [exp((c * (s1_2 - n * c) - s2) * inv_b2) for c in self.centres]     # (39)
 
+    def estimate(self, s1: float, s2: float) -> Tuple[List[float], float]:
+        """The activations sigma (39) and f_hat = W_hat . sigma (40) in one pass, from s1, s2.
+
+        The same numbers as :meth:`activations_from_sums` (``n`` the network's inputs) and
+        :meth:`output`.
+        """
+        exp, inv_b2 = math.exp, self.inv_b2
+        s1_2 = 2.0 * s1
+        sigma: List[float] = []
+        append = sigma.append
+        f_hat = 0.0
+        for (c, nc), w in zip(self.nodes, self.weights):
+            s = exp((c * (s1_2 - nc) - s2) * inv_b2)                          # (39)
+            append(s)
+            f_hat += w * s                                                    # (40)
+        return sigma, f_hat
+
     def output(self, sigma: Sequence[float]) -> float:
-        """f_hat = W_hat . sigma of (40)."""
-        return sum(map(mul, self.weights, sigma))
+        """f_hat = W_hat . sigma of (40) (summed left to right, as :meth:`estimate` sums)."""
+        f_hat = 0.0
+        for w, s in zip(self.weights, sigma):
+            f_hat += w * s
+        return f_hat
 
     def weight_norm(self) -> float:
-        """|W_hat|, the Euclidean norm of the weights."""
-        w = self.weights
-        return math.sqrt(sum(map(mul, w, w)))
+        """|W_hat|, the Euclidean norm of the weights (summed left to right)."""
+        acc = 0.0
+        for w in self.weights:
+            acc += w * w
+        return math.sqrt(acc)
 
-    def update(self, sigma: Sequence[float], gain: float, h: float) -> None:
+    def update(self, sigma: Sequence[float], gain: float, h: float) -> float:
         """W_hat += h * gain * sigma (forward Euler of W_hat_dot = gain * sigma).
 
-        For (47) corrected, ``gain = -gamma_W rho S``.
+        For (47) corrected, ``gain = -gamma_W rho S``. Returns the new |W_hat| (the same
+        number as :meth:`weight_norm`, summed in the same pass).
         """
         hg = h * gain
-        self.weights = [w + hg * s for w, s in zip(self.weights, sigma)]
+        weights: List[float] = []
+        append = weights.append
+        acc = 0.0
+        for w, s in zip(self.weights, sigma):
+            w += hg * s
+            append(w)
+            acc += w * w
+        self.weights = weights
+        return math.sqrt(acc)
