@@ -84,11 +84,18 @@ class StopRequest:
 NEVER = StopRequest()
 
 
+#: Whether a second signal exits without its message on stderr: set in a study's worker
+#: processes (orchestrator/study/worker.py), whose signals come from the study's main
+#: process tearing its pool down, not from a user who insists.
+QUIET_SECOND_SIGNAL = [False]
+
+
 def _handler(stop: StopRequest):
     def handle(signum: int, frame: Any) -> None:
         if stop.signum:  # second signal: the run did not stop (or the user insists)
-            os.write(2, f"\nsecond {signal.Signals(signum).name}: exiting at once, "
-                        "summary.json is not written\n".encode())
+            if not QUIET_SECOND_SIGNAL[0]:
+                os.write(2, f"\nsecond {signal.Signals(signum).name}: exiting at once, "
+                            "summary.json is not written\n".encode())
             os._exit(128 + signum)
         stop.signum = signum
 

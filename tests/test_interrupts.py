@@ -156,6 +156,14 @@ def test_second_signal_exits_at_once():
     assert proc.returncode == 128 + signal.SIGTERM
     assert proc.stdout.strip() == "recorded"
     assert "second SIGTERM: exiting at once" in proc.stderr
+    # in a study's worker (init_worker) the same exit, without the message meant for a user
+    quiet = code.replace("with deferred_interrupts()",
+                         "from orchestrator.study.worker import init_worker\n"
+                         "init_worker()\nwith deferred_interrupts()")
+    proc = subprocess.run([sys.executable, "-c", quiet], capture_output=True, text=True,
+                          timeout=30, cwd=ROOT)
+    assert proc.returncode == 128 + signal.SIGTERM and proc.stdout.strip() == "recorded"
+    assert "second SIGTERM" not in proc.stderr, proc.stderr
 
 
 @pytest.mark.fmu

@@ -35,15 +35,19 @@ __all__ = ["died", "failed_result", "init_worker", "run_case", "run_case_in_subp
 def init_worker(log_file: Optional[str] = None) -> None:
     """Initializer of a worker process: signals and where its log messages go.
 
-    The terminal sends SIGINT to every process of the foreground group; a worker ignores it
-    (so :func:`orchestrator.signals.deferred_interrupts` leaves it alone) and is stopped by
-    the main process with SIGTERM, which the run handles between two steps. Log messages
+    The terminal sends SIGINT to every process of the foreground group; a worker ignores it (so
+    :func:`orchestrator.signals.deferred_interrupts` leaves it alone) and is stopped by the
+    main process with SIGTERM, which the run handles between two steps (a second SIGTERM, from
+    the pool's teardown, ends the worker at once without the interactive message). Log messages
     (warnings and the FMUs' errors, which the rows quote too) go to ``log_file`` (appended),
     not to the terminal under the progress bar; without a file they are dropped.
     """
     import logging
 
+    from orchestrator.signals import QUIET_SECOND_SIGNAL
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    QUIET_SECOND_SIGNAL[0] = True  # the pool's teardown may send SIGTERM twice: no message
     root = logging.getLogger()
     if log_file:
         handler: logging.Handler = logging.FileHandler(log_file, encoding="utf-8")
