@@ -567,8 +567,8 @@ class PlantModel:
                 f"{NAME}: the state blew up (overflow towards non-finite values) in the RK4 "
                 f"sub-step after t = {t + j * dt:.10g} s: a stage had a non-finite angle; "
                 f"theta at t = {t + j * dt:.10g} s was {_angle(y[THETA])}") from exc
-        if self.p.T_act <= 0.0:
-            y[TU], y[TQ], y[TR] = self.saturate(tau) if self.limited else tau
+        if forces is not None:  # ideal actuators: the applied forces are the actuator states
+            y[TU], y[TQ], y[TR] = forces
         if not math.isfinite(sum(y)):  # one sum: a NaN or an infinity anywhere makes it so
             for value in y:
                 if not math.isfinite(value):
