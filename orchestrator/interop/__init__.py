@@ -4,6 +4,7 @@
 * :mod:`.libcosim_run`: an exported system in libcosim (libcosimpy);
 * :mod:`.fmpy_ssp_run`: an exported SSP in fmpy's own SSP master, with the workarounds for its
   limitations;
+* :mod:`.sampled`: what the other masters give back (:class:`~.sampled.SampledRun`);
 * :mod:`.replay`: the recorded inputs of one instance as an fmpy input CSV (one FMU alone).
 
 The core (scenario, system, master, recorder, run) does not import this package.

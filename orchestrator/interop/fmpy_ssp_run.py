@@ -60,27 +60,14 @@ import tempfile
 import time as _time
 import zipfile
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Set
+from typing import Any, Callable, Iterator, Optional, Sequence, Set
+
+from orchestrator.interop.sampled import REPORT_COLUMNS, SampledRun, report_line
 
 
 class FmpySspError(RuntimeError):
     """fmpy's SSP master could not read or run the system (names the file and the reason)."""
-
-
-@dataclass
-class FmpySspResult:
-    """Outputs by ``instance.variable`` with their sample times [s] (t_1 ... t_n).
-
-    ``steps`` is the number of steps fmpy took, ``wall_time`` the time of the
-    ``simulate_ssp`` call [s].
-    """
-
-    columns: Dict[str, List[float]] = field(default_factory=dict)
-    times: Dict[str, List[float]] = field(default_factory=dict)
-    steps: int = 0
-    wall_time: float = 0.0
 
 
 def _typed(type_: Optional[str], text: str, where: str) -> Any:
@@ -244,7 +231,7 @@ def initial_propagation() -> Iterator[None]:
 
 def run_fmpy_ssp(path: Path, stop: float, step: float, variables: Sequence[str] = (),
                  start: float = 0.0, bindings: bool = True, propagate: bool = True,
-                 connected_only: bool = True) -> FmpySspResult:
+                 connected_only: bool = True) -> SampledRun:
     """Simulate an exported ``.ssp`` with ``fmpy.ssp.simulation.simulate_ssp``.
 
     Parameters
@@ -268,7 +255,7 @@ def run_fmpy_ssp(path: Path, stop: float, step: float, variables: Sequence[str] 
 
     Returns
     -------
-    FmpySspResult
+    SampledRun
         Values at t_1 ... t_n (t_k = start + k step).
 
     Raises
@@ -313,7 +300,7 @@ def run_fmpy_ssp(path: Path, stop: float, step: float, variables: Sequence[str] 
     if missing:
         raise FmpySspError(f"{path}: no connector {', '.join(missing)} in the system")
     times = [start + (k + 1) * step for k in range(n)]
-    result = FmpySspResult(steps=n, wall_time=wall)
+    result = SampledRun(steps=n, wall_time=wall)
     for c in cols:
         result.columns[c] = rows[c].tolist()
         result.times[c] = times
@@ -336,17 +323,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--fmpy-start", action="store_true",
                    help="fmpy's own start: inputs 0.0 during the first step (no propagation)")
     args = p.parse_args(argv)
-    cols = ["target.delta_true", "target.alpha_true", "target.beta_true", "controller.tau_u"]
     try:
-        res = run_fmpy_ssp(Path(args.system), args.stop, args.step, cols,
+        res = run_fmpy_ssp(Path(args.system), args.stop, args.step, REPORT_COLUMNS,
                            propagate=not args.fmpy_start, connected_only=not args.as_is)
     except FmpySspError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    last = {c: res.columns[c][-1] for c in cols}
-    print(f"fmpy simulate_ssp ran {args.system} to {args.stop} s in {res.wall_time:.2f} s "
-          f"({res.steps} steps); at t = {res.times[cols[0]][-1]:.2f} s: "
-          + ", ".join(f"{c} = {v:.6g}" for c, v in last.items()))
+    print(report_line("fmpy simulate_ssp", args.system, args.stop, res, "steps"))
     return 0
 
 

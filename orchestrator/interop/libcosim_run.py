@@ -9,9 +9,10 @@ connected inputs (Jacobi). Times are integer nanoseconds. libcosimpy is optional
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Sequence
+from typing import Sequence
+
+from orchestrator.interop.sampled import REPORT_COLUMNS, SampledRun, report_line
 
 NS_PER_S = 1_000_000_000
 
@@ -34,21 +35,8 @@ def to_ns(seconds: float) -> int:
     return int(round(seconds * NS_PER_S))
 
 
-@dataclass
-class LibcosimResult:
-    """Sampled outputs by ``instance.variable``, with the sample times [s] of each.
-
-    A simulator with a step multiple (decimation) is sampled at its own steps only.
-    """
-
-    columns: Dict[str, List[float]] = field(default_factory=dict)
-    times: Dict[str, List[float]] = field(default_factory=dict)
-    wall_time: float = 0.0
-    steps: int = 0
-
-
 def run_libcosim(path: Path, stop: float, step: float, variables: Sequence[str],
-                 pass_step_size: bool = False, record: bool = True) -> LibcosimResult:
+                 pass_step_size: bool = False, record: bool = True) -> SampledRun:
     """Load ``path`` (``.ssp`` file or OSP folder) in libcosim and simulate to ``stop``.
 
     Parameters
@@ -110,7 +98,7 @@ def run_libcosim(path: Path, stop: float, step: float, variables: Sequence[str],
 
         raise LibcosimError(f"{path}: simulate_until({stop} s) failed: "
                             f"{get_last_error_message()}")
-    result = LibcosimResult(wall_time=wall)
+    result = SampledRun(wall_time=wall)
     if record:
         for col, index, ref in refs:
             times, steps, values = observer.time_series_real_samples(index, ref, from_step=0,
@@ -132,16 +120,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--stop", type=float, required=True, help="stop time [s]")
     p.add_argument("--step", type=float, default=0.01, help="base step [s] (default 0.01)")
     args = p.parse_args(argv)
-    cols = ["target.delta_true", "target.alpha_true", "target.beta_true", "controller.tau_u"]
     try:
-        res = run_libcosim(Path(args.system), args.stop, args.step, cols)
+        res = run_libcosim(Path(args.system), args.stop, args.step, REPORT_COLUMNS)
     except LibcosimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    last = {c: res.columns[c][-1] for c in cols}
-    print(f"libcosim ran {args.system} to {args.stop} s in {res.wall_time:.2f} s "
-          f"({res.steps} samples); at t = {res.times[cols[0]][-1]:.2f} s: "
-          + ", ".join(f"{c} = {v:.6g}" for c, v in last.items()))
+    print(report_line("libcosim", args.system, args.stop, res, "samples"))
     return 0
 
 
