@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import random
+import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -28,6 +30,17 @@ def built_fmus(tmp_path_factory: pytest.TempPathFactory) -> dict:
     out = tmp_path_factory.mktemp("fmus")
     paths = build_all(out)
     return {p.stem: p for p in paths}
+
+
+@pytest.fixture(scope="session")
+def c_host(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """tests/c_host/fmu_host.c compiled once: a native host that drives one FMU's binary."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    assert cc, "a C compiler (cc) is needed to build the test host"
+    exe = tmp_path_factory.mktemp("chost") / "fmu_host"
+    subprocess.run([cc, "-O1", "-Wall", "-Werror", f"-I{ROOT / 'fmus'}", "-o", str(exe),
+                    str(ROOT / "tests" / "c_host" / "fmu_host.c"), "-ldl"], check=True)
+    return exe
 
 
 @pytest.fixture

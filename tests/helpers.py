@@ -18,12 +18,13 @@ def fmu_dir(built_fmus: dict) -> Path:
     return built_fmus["AuvPlant"].parent
 
 
-def master_run(built_fmus: dict, scenario) -> MemoryRecorder:
-    """Run ``scenario`` through the FMUs with an in-memory recorder; return it."""
+def master_run(built_fmus: dict, scenario, master: type = Master) -> MemoryRecorder:
+    """Run ``scenario`` through the FMUs (with ``master``, a :class:`Master` class) and an
+    in-memory recorder; return the recorder."""
     system = load_system(scenario, fmu_dir(built_fmus))
     rec = MemoryRecorder(every=scenario.record_every)
     try:
-        Master(system, [rec]).run()
+        master(system, [rec]).run()
     finally:
         free_system(system)
     return rec
@@ -59,13 +60,7 @@ class FmpyStartMaster(Master):
 def fmpy_start_run(built_fmus: dict, scenario) -> MemoryRecorder:
     """Run ``scenario`` (Jacobi) with :class:`FmpyStartMaster`; return the recorder."""
     assert scenario.scheme == "jacobi"
-    system = load_system(scenario, fmu_dir(built_fmus))
-    rec = MemoryRecorder(every=scenario.record_every)
-    try:
-        FmpyStartMaster(system, [rec]).run()
-    finally:
-        free_system(system)
-    return rec
+    return master_run(built_fmus, scenario, FmpyStartMaster)
 
 
 def max_rel_diff(rec: MemoryRecorder, times: Dict[str, List[float]],

@@ -47,16 +47,6 @@ class Unpacked:
 
 
 @pytest.fixture(scope="module")
-def c_host(tmp_path_factory) -> Path:
-    cc = shutil.which("cc") or shutil.which("gcc")
-    assert cc, "a C compiler (cc) is needed to build the test host"
-    exe = tmp_path_factory.mktemp("chost") / "fmu_host"
-    subprocess.run([cc, "-O1", "-Wall", "-Werror", f"-I{ROOT / 'fmus'}", "-o", str(exe),
-                    str(ROOT / "tests" / "c_host" / "fmu_host.c"), "-ldl"], check=True)
-    return exe
-
-
-@pytest.fixture(scope="module")
 def unpacked(built_fmus, tmp_path_factory) -> Dict[str, Unpacked]:
     out = {}
     for ident, path in built_fmus.items():

@@ -222,16 +222,6 @@ class HostCase:
 
 
 @pytest.fixture(scope="module")
-def c_host(tmp_path_factory):
-    cc = shutil.which("cc") or shutil.which("gcc")
-    assert cc, "a C compiler (cc) is needed to build the test host"
-    exe = tmp_path_factory.mktemp("chost") / "fmu_host"
-    subprocess.run([cc, "-O1", "-Wall", "-Werror", f"-I{ROOT / 'fmus'}", "-o", str(exe),
-                    str(ROOT / "tests" / "c_host" / "fmu_host.c"), "-ldl"], check=True)
-    return exe
-
-
-@pytest.fixture(scope="module")
 def host_cases(built_fmus, tmp_path_factory) -> Dict[str, HostCase]:
     """The paper's case, 5 s recorded at every step (Gauss-Seidel), and a host script per FMU."""
     sc = load_scenario("paper", {"stop": 5.0, "record_interval": 0.01})
