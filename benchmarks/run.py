@@ -51,6 +51,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
@@ -268,6 +269,11 @@ def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100, scheme: str = "gs"
     c_out = ctrl.evaluate(ctrl_in(meas, p_out))
     keys = [(inst, tuple(f"{inst.name} {c}" for c in ("set", "doStep", "get")))
             for inst in master.order]
+    values = {}  # values moved per call at a step: every connected input, the hot outputs
+    for inst, (k_set, k_do, k_get) in keys:
+        values[k_set] = sum(len(sources) for _, _, sources in inst.inputs.values())
+        values[k_do] = 0
+        values[k_get] = sum(port.n_hot for port in inst.outputs.values())
     try:
         master.initialize()
         k = 0
@@ -327,7 +333,8 @@ def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100, scheme: str = "gs"
     fmi_us = {k: 1e6 * v / n for k, v in fmi.items()}
     direct_us = {k: 1e6 * v / n for k, v in direct.items()}
     return {"simulated_s": stop, "scheme": scheme, "chunk_steps": chunk,
-            "fmu_us_per_step": fmi_us, "fmu_total_us": sum(fmi_us.values()),
+            "values_per_call": values, "fmu_us_per_step": fmi_us,
+            "fmu_total_us": sum(fmi_us.values()),
             "in_process_us_per_step": direct_us,
             "in_process_total_us": sum(direct_us.values()),
             "overhead_us": sum(fmi_us.values()) - sum(direct_us.values())}
@@ -349,24 +356,81 @@ class BenchFloorSlave(Fmi2Slave):
         return True
 '''
 
+# The pythonfmu bridge alone: 16 inputs and 16 outputs whose accessors do no work (a slice of
+# a list of zeros; a set that keeps nothing). What a call with n values costs in pythonfmu's
+# C++ (a Python int and float per value, the call, the conversion back, the log-buffer check)
+# and in ctypes: the floor of any adapter, at any number of values.
+_BRIDGE_SLAVE = '''
+from pythonfmu.fmi2slave import Fmi2Slave, Fmi2Causality, Real
+
+N = 16
+
+
+class BenchBridgeSlave(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.zeros = [0.0] * N
+        for i in range(N):
+            setattr(self, f"x{i}", 0.0)
+            setattr(self, f"y{i}", 0.0)
+            self.register_variable(Real(f"x{i}", causality=Fmi2Causality.input))
+        for i in range(N):
+            self.register_variable(Real(f"y{i}", causality=Fmi2Causality.output))
+
+    def get_real(self, vrs):
+        return self.zeros[:len(vrs)]
+
+    def set_real(self, vrs, values):
+        pass
+
+    def do_step(self, t, h):
+        return True
+'''
+
+BRIDGE_COUNTS = (1, 3, 5, 6, 10, 12, 16)  # values per call measured on the bridge
+
+
+def _build_bench_fmu(src: Path, script: str, text: str) -> Path:
+    src.mkdir(exist_ok=True)
+    (src / script).write_text(text)
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(src / script), "-d",
+                    str(src)], check=True, capture_output=True, cwd=src, timeout=300)
+    return next(src.glob("*.fmu"))
+
+
+def _time_calls(calls: int, named: Sequence[Tuple[str, Any]], rounds: int = 7
+                ) -> Dict[str, float]:
+    """Time per call [us] of each ``(name, call)``: the median of ``rounds`` interleaved rounds.
+
+    Each round times every call ``calls // rounds`` times in turn, so a slow phase of a
+    shared machine hits all of them, and the median drops the rounds it hit hardest.
+    """
+    per = max(1, calls // rounds)
+    times: Dict[str, List[float]] = {name: [] for name, _ in named}
+    for _ in range(rounds):
+        for name, call in named:
+            t0 = time.perf_counter()
+            for _ in range(per):
+                call()
+            times[name].append(1e6 * (time.perf_counter() - t0) / per)
+    return {name: statistics.median(ts) for name, ts in times.items()}
+
 
 def bench_fmi_floor(work: Path, calls: int) -> Dict[str, Any]:
     """Cost of one FMI call into a do-nothing pythonfmu FMU (one input, one output).
 
     This is the floor of any pythonfmu co-simulation: the master makes 9 such calls per macro
-    step here (set, doStep, get for each of the three FMUs).
+    step here (set, doStep, get for each of the three FMUs). ``bridge_us_per_call``: the same
+    calls with n values (:data:`BRIDGE_COUNTS`) into an FMU whose accessors do no work at all
+    (pythonfmu's C++ bridge and ctypes alone), the floor at the numbers of values the real
+    calls move.
     """
     import ctypes
 
     from orchestrator.fmi import load_slave
 
-    src = work / "floor"
-    src.mkdir(exist_ok=True)
-    (src / "bench_floor_slave.py").write_text(_FLOOR_SLAVE)
-    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f",
-                    str(src / "bench_floor_slave.py"), "-d", str(src)], check=True,
-                   capture_output=True, cwd=src, timeout=300)
-    slave = load_slave(src / "BenchFloorSlave.fmu", "floor")
+    slave = load_slave(_build_bench_fmu(work / "floor", "bench_floor_slave.py", _FLOOR_SLAVE),
+                       "floor")
     fmu = slave.fmu
     try:
         fmu.setupExperiment(startTime=0.0)
@@ -375,20 +439,71 @@ def bench_fmi_floor(work: Path, calls: int) -> Dict[str, Any]:
         dll, comp = fmu.dll, fmu.component
         vr_in, vr_out = (ctypes.c_uint * 1)(0), (ctypes.c_uint * 1)(1)
         val = (ctypes.c_double * 1)(1.0)
-        out = {}
-        for name, call in (("fmi2DoStep", lambda: dll.fmi2DoStep(comp, 0.0, 0.01, 1)),
-                           ("fmi2SetReal (1 value)", lambda: dll.fmi2SetReal(comp, vr_in, 1, val)),
-                           ("fmi2GetReal (1 value)", lambda: dll.fmi2GetReal(comp, vr_out, 1,
-                                                                             val))):
-            t0 = time.perf_counter()
-            for _ in range(calls):
-                call()
-            out[name] = 1e6 * (time.perf_counter() - t0) / calls
+        out = _time_calls(calls, (
+            ("fmi2DoStep", partial(dll.fmi2DoStep, comp, 0.0, 0.01, 1)),
+            ("fmi2SetReal (1 value)", partial(dll.fmi2SetReal, comp, vr_in, 1, val)),
+            ("fmi2GetReal (1 value)", partial(dll.fmi2GetReal, comp, vr_out, 1, val))))
     finally:
         slave.free()
+    bridge = load_slave(_build_bench_fmu(work / "bridge", "bench_bridge_slave.py",
+                                         _BRIDGE_SLAVE), "bridge")
+    fmu = bridge.fmu
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        dll, comp = fmu.dll, fmu.component
+        n_max = max(BRIDGE_COUNTS)
+        vr_in = (ctypes.c_uint * n_max)(*range(n_max))
+        vr_out = (ctypes.c_uint * n_max)(*range(n_max, 2 * n_max))
+        vals = (ctypes.c_double * n_max)()
+        named = [("fmi2DoStep", partial(dll.fmi2DoStep, comp, 0.0, 0.01, 1))]
+        for n in BRIDGE_COUNTS:
+            named.append((f"fmi2SetReal {n}", partial(dll.fmi2SetReal, comp, vr_in, n, vals)))
+            named.append((f"fmi2GetReal {n}", partial(dll.fmi2GetReal, comp, vr_out, n, vals)))
+        bridge_us = _time_calls(calls, named)
+    finally:
+        bridge.free()
     per_step = 3 * sum(out.values())
     return {"us_per_call": out, "us_per_macro_step_9_calls": per_step,
-            "max_real_time_factor_with_zero_model_time": 0.01 / (per_step * 1e-6)}
+            "max_real_time_factor_with_zero_model_time": 0.01 / (per_step * 1e-6),
+            "bridge_us_per_call": bridge_us}
+
+
+def bridge_floor(floor: Dict[str, Any], values: Dict[str, int]) -> Dict[str, float]:
+    """The bridge's cost of each call of a macro step, at the number of values it moves.
+
+    Parameters
+    ----------
+    floor : dict
+        :func:`bench_fmi_floor`'s result.
+    values : dict
+        ``"<instance> <set|doStep|get>"`` -> values per call (:func:`bench_calls`).
+
+    Returns
+    -------
+    dict
+        The same keys -> us per call: for sets and gets the least-squares line a + b n over
+        the measured counts (the bridge makes one Python object per value, so the cost grows
+        by a constant per value; a line smooths the noise of single counts).
+    """
+    import numpy as np
+
+    bridge = floor["bridge_us_per_call"]
+    lines = {}
+    for name in ("fmi2SetReal", "fmi2GetReal"):
+        pts = [(int(k.rsplit(" ", 1)[1]), v) for k, v in bridge.items() if k.startswith(name)]
+        b, a = np.polyfit([n for n, _ in pts], [v for _, v in pts], 1)
+        lines[name] = (float(a), float(b))
+    out = {}
+    for key, n in values.items():
+        kind = key.rsplit(" ", 1)[1]
+        if kind == "doStep":
+            out[key] = bridge["fmi2DoStep"]
+        else:
+            a, b = lines["fmi2SetReal" if kind == "set" else "fmi2GetReal"]
+            out[key] = a + b * n
+    return out
 
 
 # -- 3. cost growth ---------------------------------------------------------------------------

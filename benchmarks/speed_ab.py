@@ -150,6 +150,9 @@ def _summary(runs: List[Dict[str, Any]], stop: float) -> Dict[str, Any]:
         "jacobi": _calls_summary(runs, "calls_jacobi"),
         "floor_us_per_call": floor,
         "floor_9_calls_us": _median([r["floor"]["us_per_macro_step_9_calls"] for r in runs]),
+        "values_per_call": runs[0]["calls"]["values_per_call"],
+        "bridge_us_per_call": {k: _median([r["floor"]["bridge_us_per_call"][k] for r in runs])
+                               for k in runs[0]["floor"]["bridge_us_per_call"]},
         "runs_s": {}, "reps": len(runs), "simulated_s": stop,
     }
     for key in ("master_gs", "master_jacobi", "direct_gs", "direct_jacobi"):
@@ -162,6 +165,11 @@ def _summary(runs: List[Dict[str, Any]], stop: float) -> Dict[str, Any]:
         per_rep = [1e6 * r[f"master_{scheme}_s"] / steps - r[key]["in_process_total_us"]
                    for r in runs]
         out[f"overhead_run_{scheme}_us"] = _median(per_rep)
+    from benchmarks.run import bridge_floor
+
+    out["bridge_floor_us"] = bridge_floor({"bridge_us_per_call": out["bridge_us_per_call"]},
+                                          out["values_per_call"])
+    out["bridge_floor_9_calls_us"] = sum(out["bridge_floor_us"].values())
     return out
 
 
@@ -301,9 +309,13 @@ def markdown(res: Dict[str, Any]) -> str:
         "`benchmarks/speed_ab.py`).", "",
         "## Per FMI call (us per macro step)", "",
         "The floor is one call of that type into a do-nothing pythonfmu FMU (one value; "
-        "raw ctypes call): what no master or adapter can remove.", "",
-        "| call | GS before | GS after | Jacobi before | Jacobi after | floor | "
-        "GS after - floor |", "|---|---|---|---|---|---|---|"]
+        "raw ctypes call; pythonfmu's own accessors), the basis of the targets. The bridge "
+        "floor is the same call with the number of values the real call moves (n) into an "
+        "FMU whose accessors do no work at all: pythonfmu's C++ bridge and ctypes alone, "
+        "what no master or adapter can remove (a line a + b n fitted over 1 to 16 values).",
+        "",
+        "| call | n | GS before | GS after | Jacobi before | Jacobi after | floor | "
+        "bridge floor (n) | GS after - bridge floor |", "|---|---|---|---|---|---|---|---|---|"]
 
     def fmt(d: Optional[Dict[str, Any]], *path: str) -> str:
         if d is None:
@@ -313,16 +325,19 @@ def markdown(res: Dict[str, Any]) -> str:
         return f"{d:.1f}"
 
     bj = before["jacobi"] if before else None
+    bridge = after["bridge_floor_us"]
     for key, v in after["fmu_us_per_step"].items():
         fl = floor[_call_type(key)]
-        lines.append(f"| {key} | {fmt(before, 'fmu_us_per_step', key)} | {v:.1f} | "
-                     f"{fmt(bj, 'fmu_us_per_step', key)} | "
+        n = after["values_per_call"][key]
+        lines.append(f"| {key} | {n if n else '-'} | {fmt(before, 'fmu_us_per_step', key)} | "
+                     f"{v:.1f} | {fmt(bj, 'fmu_us_per_step', key)} | "
                      f"{after['jacobi']['fmu_us_per_step'][key]:.1f} | {fl:.2f} | "
-                     f"{v - fl:.1f} |")
-    lines.append(f"| **all 9 calls** | {fmt(before, 'fmu_total_us')} | "
+                     f"{bridge[key]:.2f} | {v - bridge[key]:.1f} |")
+    fb9 = after["bridge_floor_9_calls_us"]
+    lines.append(f"| **all 9 calls** | | {fmt(before, 'fmu_total_us')} | "
                  f"{after['fmu_total_us']:.1f} | {fmt(bj, 'fmu_total_us')} | "
                  f"{after['jacobi']['fmu_total_us']:.1f} | {after['floor_9_calls_us']:.1f} | "
-                 f"{after['fmu_total_us'] - after['floor_9_calls_us']:.1f} |")
+                 f"{fb9:.1f} | {after['fmu_total_us'] - fb9:.1f} |")
     lines += ["", "The same component work in-process (us per step), timed in lock-step with "
               "the calls above:", "",
               "| part | GS before | GS after | Jacobi before | Jacobi after |",
@@ -367,7 +382,13 @@ def markdown(res: Dict[str, Any]) -> str:
               f"fmi2GetReal {floor['fmi2GetReal (1 value)']:.2f} us per call). With the "
               f"components as measured ({comp:.1f} us) and nothing but that floor on top, the "
               f"real-time factor would be at most {0.01 / ((comp + fl9) * 1e-6):.0f}; with an "
-              f"overhead of exactly 2 x floor, {0.01 / ((comp + 2 * fl9) * 1e-6):.0f}."]
+              f"overhead of exactly 2 x floor, {0.01 / ((comp + 2 * fl9) * 1e-6):.0f}. "
+              f"The bridge floor of the same 9 calls at the numbers of values they move: "
+              f"{fb9:.1f} us; the components and that alone: a real-time factor of at most "
+              f"{0.01 / ((comp + fb9) * 1e-6):.0f}. What the calls cost above the bridge floor "
+              f"and the components ({after['fmu_total_us'] - fb9 - comp:.1f} us, Gauss-Seidel) "
+              "is the adapters' Python (copying values in and out, the output cache, the "
+              "checks) and the master's call wrappers."]
     ident = res.get("identity")
     if ident:
         lines += ["", f"## Results unchanged ({ident['simulated_s']:g} s, recorded at every "

@@ -39,6 +39,7 @@ Standard library only: this module is bundled into the FMUs.
 from __future__ import annotations
 
 import math
+import struct
 from types import SimpleNamespace
 from typing import Any, Callable, List, Mapping, Optional, Sequence, Tuple
 
@@ -287,6 +288,9 @@ class PlantModel:
     forces (states only when ``T_act > 0``).
     """
 
+    #: caches rebuilt on demand: saved as None in an FMU state (:mod:`components.state`)
+    STATE_DERIVED = frozenset({"_dynamics"})
+
     def __init__(self, params: Any = None) -> None:
         if params is None or isinstance(params, Mapping):
             params = make_plant_params(params)
@@ -306,6 +310,7 @@ class PlantModel:
         self._damping = tuple(getattr(p, n) for n in DAMPING_NAMES)
         self.theta_limit = p.theta_limit
         self._substeps = (0.0, 0.0, 1)  # (h, max_substep, ceil(h / max_substep)), last step
+        self._dynamics: Any = None  # (bytes of tau_e, g): dynamics() of the last disturbances
 
     # -- state <-> outputs ---------------------------------------------------------------
     def initial_state(self) -> List[float]:
@@ -340,12 +345,11 @@ class PlantModel:
     # -- dynamics ------------------------------------------------------------------------
     def saturate(self, tau: Sequence[float]) -> Tuple[float, float, float]:
         """Apply the actuator limits (0: none) to (tau_u, tau_q, tau_r)."""
-        out = []
-        for value, lim in zip(tau, self.limits):
-            if lim > 0.0:
-                value = min(lim, max(-lim, value))
-            out.append(value)
-        return out[0], out[1], out[2]
+        lu, lq, lr = self.limits
+        tu, tq, tr = tau
+        return (min(lu, max(-lu, tu)) if lu > 0.0 else tu,
+                min(lq, max(-lq, tq)) if lq > 0.0 else tq,
+                min(lr, max(-lr, tr)) if lr > 0.0 else tr)
 
     def derivatives(self, t: float, x: Sequence[float], tau: Sequence[float],
                     tau_e: Sequence[float]) -> List[float]:
@@ -427,6 +431,16 @@ class PlantModel:
             ta_u [N], ta_q, ta_r [N.m] (:meth:`rhs` adds the actuator states; :meth:`step`
             with ideal actuators holds the forces and integrates ``g`` alone).
         """
+        # the closure depends on tau_e only (the other constants are fixed at build): kept for
+        # the next step while the disturbances are the same to the bit (a -0.0 is not a 0.0)
+        key = _PACK_TAU_E(*tau_e)
+        cached = self._dynamics
+        if cached is None or cached[0] != key:
+            cached = self._dynamics = (key, self._make_dynamics(tau_e))
+        return cached[1]
+
+    def _make_dynamics(self, tau_e: Sequence[float]) -> Callable[..., Tuple[float, ...]]:
+        """The closure of :meth:`dynamics` for ``tau_e`` (built anew: not cached here)."""
         # constants of the step, bound once (the stages below only read locals)
         a, b, c = self._current
         (X_u, X_uu, Y_v, Y_vv, Y_uv, Y_ur, Y_rr, Z_w, Z_ww, Z_uw, Z_uq, Z_qq, M_q, M_qq, M_uw,
@@ -712,6 +726,9 @@ def rk4_substep_held(g: Callable[..., Tuple[float, ...]], t: float, x: Sequence[
             vs + h6 * (a6 + 2.0 * b6 + 2.0 * c6 + d6), ws + h6 * (a7 + 2.0 * b7 + 2.0 * c7 + d7),
             q + h6 * (a8 + 2.0 * b8 + 2.0 * c8 + d8), r + h6 * (a9 + 2.0 * b9 + 2.0 * c9 + d9),
             tu, tq, tr]
+
+
+_PACK_TAU_E = struct.Struct("5d").pack  # the 5 disturbances as bytes: the key of dynamics()
 
 
 def _blown_up(theta: float) -> bool:

@@ -18,7 +18,9 @@ What may appear in the graph (an allow-list):
   the target and sensor, the controllers, their channels and networks), with their
   ``__dict__`` and ``__slots__``; the class is recorded by module and qualified name relative
   to the package and, on restore, must resolve to a class of the same package. Nothing else
-  is ever imported or called: no pickle, no ``__reduce__``, no ``__init__``.
+  is ever imported or called: no pickle, no ``__reduce__``, no ``__init__``. A class may
+  name caches it rebuilds on demand in ``STATE_DERIVED`` (the plant's closure of (1)-(2) for
+  the last disturbances): they are saved as None, so the restored object rebuilds them.
 
 Shared references and cycles are kept: a mutable container or an object seen again is
 written as a reference to its first occurrence, so two parts of a model that share a list
@@ -102,7 +104,19 @@ def _resolve(tag: str, name: Any, path: str, allowed: Sequence[str]) -> type:
 
 
 def _attributes(obj: Any) -> List[Tuple[str, Any]]:
-    """The instance attributes of ``obj``: its ``__slots__`` (set ones) then ``__dict__``."""
+    """The instance attributes of ``obj``: its ``__slots__`` (set ones) then ``__dict__``.
+
+    Attributes its class names in ``STATE_DERIVED`` (caches the object rebuilds on demand,
+    such as a closure) are given as None.
+    """
+    derived = getattr(type(obj), "STATE_DERIVED", ())
+    if derived:
+        return [(name, None if name in derived else value)
+                for name, value in _attributes_of(obj)]
+    return _attributes_of(obj)
+
+
+def _attributes_of(obj: Any) -> List[Tuple[str, Any]]:
     out: List[Tuple[str, Any]] = []
     seen = set()
     for cls in type(obj).__mro__:

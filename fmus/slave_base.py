@@ -1,7 +1,9 @@
 """Generic pythonfmu adapter: declarations in, FMI variables out, pure component in the middle.
 
 A :class:`ComponentSlave` registers one FMI variable per :class:`components.variables.Variable`
-of its component, keeps the values in a dict, and leaves the math to three hooks:
+of its component, keeps the parameters in a dict and the inputs in a list (in the order of
+``INPUTS``: a set of consecutive inputs is one slice assignment), and leaves the math to three
+hooks:
 ``build(params)`` (make the pure component from the validated parameters), ``evaluate()``
 (outputs at the current instant from the current inputs) and ``advance(t, h)`` (move to
 ``t + h``).
@@ -52,7 +54,6 @@ from __future__ import annotations
 import math
 import sys
 import traceback
-from functools import partial
 from operator import itemgetter
 from types import SimpleNamespace
 from typing import Any, Dict, List, Optional, Sequence, Tuple
@@ -92,9 +93,18 @@ def _str(value: Any) -> str:
 _CAST_SET = dict(_CAST, String=_str)
 
 
-def _pick(names: Tuple[str, ...], values: Dict[str, Any]) -> Tuple[Any, ...]:
-    """``values[n]`` for each of ``names``, as a tuple (itemgetter for fewer than 2 names)."""
-    return tuple(values[n] for n in names)
+def _picker(positions: Sequence[int]) -> Any:
+    """``f(values)`` -> the tuple ``values[p]`` for each of ``positions``, in one C call."""
+    if len(positions) == 1:
+        return itemgetter(slice(positions[0], positions[0] + 1))
+    return itemgetter(*positions) if positions else itemgetter(slice(0, 0))
+
+
+def _set_plan(positions: Sequence[int]) -> Any:
+    """How a set writes ``positions`` of the input list: a slice if they are consecutive."""
+    if positions and list(positions) == list(range(positions[0], positions[0] + len(positions))):
+        return slice(positions[0], positions[0] + len(positions))
+    return tuple(positions)
 
 
 class ComponentSlave(Fmi2Slave):
@@ -109,15 +119,6 @@ class ComponentSlave(Fmi2Slave):
     INPUTS: Tuple[Variable, ...] = ()
     OUTPUTS: Tuple[Variable, ...] = ()
     COMPONENT = "component"
-    #: the current inputs as a tuple from the value store, in one C call (set per class from
-    #: INPUTS by ``__init_subclass__``: derived, not state, and no instance attribute)
-    INPUT_GETTER: Any = staticmethod(partial(_pick, ()))
-
-    def __init_subclass__(cls, **kwargs: Any) -> None:
-        super().__init_subclass__(**kwargs)
-        names = tuple(v.name for v in cls.INPUTS)
-        cls.INPUT_GETTER = staticmethod(itemgetter(*names) if len(names) > 1
-                                        else partial(_pick, names))
 
     @staticmethod
     def extra_check(params: Any) -> None:
@@ -125,10 +126,11 @@ class ComponentSlave(Fmi2Slave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self._values: Dict[str, Any] = {}
+        self._values: Dict[str, Any] = {}  # parameters by name
+        self._inputs: List[Any] = [v.start for v in self.INPUTS]  # inputs, in INPUTS order
+        self._input_index = {v.name: i for i, v in enumerate(self.INPUTS)}
         self._decl: Dict[int, Variable] = {}  # value reference -> declaration
         self._real_out_index: Dict[int, int] = {}  # value reference -> index in OUTPUTS
-        self._fixed: set = set()
         self._input_names = [v.name for v in self.INPUTS]
         self._model: Any = None
         self._params_dirty = True
@@ -160,24 +162,32 @@ class ComponentSlave(Fmi2Slave):
                            else Fmi2Variability.discrete)
             self._register_output(v, index, variability)
         # fast paths of fmi2GetReal / fmi2SetReal (the hot path of a co-simulation)
-        self._real_in_name = {vr: self._decl[vr].name for vr in self.vars
-                              if self._decl[vr].causality == "input"
-                              and self._decl[vr].type == "Real"}
-        self._get_plan: Dict[Tuple[int, ...], List[int]] = {}
-        self._set_plan: Dict[Tuple[int, ...], List[str]] = {}
+        self._real_in_pos = {vr: self._input_index[self._decl[vr].name] for vr in self.vars
+                             if self._decl[vr].causality == "input"
+                             and self._decl[vr].type == "Real"}
+        self._get_plan: Dict[Tuple[int, ...], Any] = {}  # references -> _picker of outputs
+        self._set_plan: Dict[Tuple[int, ...], Any] = {}  # references -> _set_plan of inputs
 
     # -- registration ----------------------------------------------------------------------
     def _register(self, v: Variable, causality: Any, variability: Any, initial: Any) -> None:
         name, cast = v.name, _CAST_SET[v.type]
-        self._values[name] = v.start
-        if causality == Fmi2Causality.parameter:
-            self._fixed.add(name)
+        if causality == Fmi2Causality.input:
+            index = self._input_index[name]
 
-        def getter(name: str = name) -> Any:
-            return self._values[name]
+            def getter(index: int = index) -> Any:
+                return self._inputs[index]
 
-        def setter(value: Any, name: str = name, cast: Any = cast) -> None:
-            self._set(name, cast(value))
+            def setter(value: Any, index: int = index, cast: Any = cast) -> None:
+                self._inputs[index] = cast(value)
+                self._dirty = True
+        else:
+            self._values[name] = v.start  # a parameter
+
+            def getter(name: str = name) -> Any:
+                return self._values[name]
+
+            def setter(value: Any, name: str = name, cast: Any = cast) -> None:
+                self._set(name, cast(value))
 
         self.register_variable(_CLASSES[v.type](
             name, causality=causality, variability=variability, initial=initial,
@@ -197,13 +207,13 @@ class ComponentSlave(Fmi2Slave):
             self._real_out_index[vr] = index
 
     def _set(self, name: str, value: Any) -> None:
-        if name in self._fixed:
-            if self._initialized:
-                self.log(f"{self.COMPONENT} (instance {self.instance_name}): parameter {name} "
-                         f"is fixed after initialization; the change to {value!r} is refused "
-                         "(the value stays as initialized)", Fmi2Status.error)
-                return
-            self._params_dirty = True
+        """Set parameter ``name`` (refused after initialization: the parameters are fixed)."""
+        if self._initialized:
+            self.log(f"{self.COMPONENT} (instance {self.instance_name}): parameter {name} "
+                     f"is fixed after initialization; the change to {value!r} is refused "
+                     "(the value stays as initialized)", Fmi2Status.error)
+            return
+        self._params_dirty = True
         self._values[name] = value
         self._dirty = True
 
@@ -227,7 +237,7 @@ class ComponentSlave(Fmi2Slave):
     # -- helpers for the hooks -------------------------------------------------------------
     def inputs(self) -> Tuple[Any, ...]:
         """Current input values in the order of INPUTS, checked to be finite."""
-        values = self.INPUT_GETTER(self._values)
+        values = tuple(self._inputs)
         try:
             if math.isfinite(sum(values)):  # NaN or inf anywhere: the sum is not finite
                 return values
@@ -401,6 +411,8 @@ class ComponentSlave(Fmi2Slave):
                 out.append(self._cache[names.index(decl.name)])
             elif decl.causality == "local":
                 out.append(3 if self._failure else 0)
+            elif decl.causality == "input":
+                out.append(self._inputs[self._input_index[decl.name]])
             else:
                 out.append(self._values[decl.name])
         return out
@@ -408,14 +420,14 @@ class ComponentSlave(Fmi2Slave):
     def get_real(self, vrs: List[int]) -> List[float]:
         try:
             key = tuple(vrs)
-            positions = self._get_plan.get(key)
-            if positions is None:
+            pick = self._get_plan.get(key)
+            if pick is None:
                 index = self._real_out_index
                 if not all(vr in index for vr in key):  # not only Real outputs: generic path
                     out = self._guard("fmi2GetReal", super().get_real, vrs)
                     return out if out is not None else self._fallback(vrs, "Real", math.nan)
-                positions = self._get_plan[key] = [index[vr] for vr in key]
-            return list(map(self._outputs().__getitem__, positions))
+                pick = self._get_plan[key] = _picker([index[vr] for vr in key])
+            return list(pick(self._outputs()))
         except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
             self._interrupted("fmi2GetReal", exc, sys._getframe())
             index = self._real_out_index  # the last valid outputs
@@ -436,14 +448,19 @@ class ComponentSlave(Fmi2Slave):
     def set_real(self, vrs: List[int], values: List[float]) -> None:
         try:
             key = tuple(vrs)
-            names = self._set_plan.get(key)
-            if names is None:
-                known = self._real_in_name
+            plan = self._set_plan.get(key)
+            if plan is None:
+                known = self._real_in_pos
                 if not all(vr in known for vr in key):  # parameters or bad references
                     self._guard("fmi2SetReal", super().set_real, vrs, values)
                     return
-                names = self._set_plan[key] = [known[vr] for vr in key]
-            self._values.update(zip(names, values))
+                plan = self._set_plan[key] = _set_plan([known[vr] for vr in key])
+            if plan.__class__ is slice:
+                self._inputs[plan] = values
+            else:
+                inputs = self._inputs
+                for p, value in zip(plan, values):
+                    inputs[p] = value
             self._dirty = True
         except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
             self._interrupted("fmi2SetReal", exc, sys._getframe())
@@ -466,7 +483,8 @@ class ComponentSlave(Fmi2Slave):
     _STATE_EXCLUDE = frozenset({
         "vars", "instance_name", "resources", "visible", "log_queue", "guid", "author",
         "license", "version", "copyright", "modelName", "description", "default_experiment",
-        "_decl", "_real_out_index", "_fixed", "_input_names", "_output_names", "_real_in_name",
+        "_decl", "_real_out_index", "_input_names", "_output_names", "_real_in_pos",
+        "_input_index",
         "_get_plan", "_set_plan", "_stepping"})
     STATE_FORMAT = "antsmc-auv fmu state"
     STATE_VERSION = 1
