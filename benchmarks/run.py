@@ -26,11 +26,14 @@ with like; the machine's load is whatever it is, so repetitions report medians a
 5. Memory: peak RSS of one paper run (a child process), and RSS over back-to-back runs in one
    process (instantiate, run, free).
 6. FMI floor: the cost of one call into a do-nothing pythonfmu FMU (the part of the overhead
-   that no master or adapter can remove).
+   that no master or adapter can remove), and the same calls with 1 to 16 values into an FMU
+   whose accessors do no work (pythonfmu's bridge alone: the floor at any number of values).
 7. ``--only speed_ab --baseline DIR`` (:mod:`benchmarks.speed_ab`): the code in DIR against
    this tree, alternating child processes: each FMI call against the floor, the component
-   work in-process, whole runs, the targets of issue #12, and an identity check of the results;
-   writes ``speed.json`` and ``speed.md``.
+   work in-process, whole runs, the targets of issue #12, an identity check of the results
+   and the instructions per step counted by callgrind (:mod:`benchmarks.instructions`, not
+   moved by the machine's load; ``--no-instructions`` leaves them out); writes ``speed.json``
+   and ``speed.md``.
 """
 
 from __future__ import annotations
@@ -770,6 +773,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                          "given")
     ap.add_argument("--ab-reps", type=int, default=5,
                     help="repetitions per tree of section speed_ab")
+    ap.add_argument("--no-instructions", action="store_true",
+                    help="section speed_ab without the instruction counts (callgrind, "
+                         "benchmarks/instructions.py; about two minutes)")
     args = ap.parse_args(argv)
     if args.quick:
         cfg = dict(stop=1.0, reps=1, prof=1.0, stops=[0.5, 1.0], steps=[0.02, 0.01],
@@ -790,9 +796,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if "speed_ab" in only:
         from benchmarks import speed_ab
 
-        ab_cfg = (dict(reps=1, stop=1.0, calls_stop=1.0, floor_calls=200, identity_stop=1.0)
+        ab_cfg = (dict(reps=1, stop=1.0, calls_stop=1.0, floor_calls=200, identity_stop=1.0,
+                       count_instructions=False)
                   if args.quick else dict(reps=args.ab_reps, stop=600.0, calls_stop=60.0,
-                                          floor_calls=50_000, identity_stop=600.0))
+                                          floor_calls=50_000, identity_stop=600.0,
+                                          count_instructions=not args.no_instructions))
         ab = speed_ab.bench_speed_ab(Path(args.baseline) if args.baseline else None, **ab_cfg)
         ab = {**header, **ab}
         out.mkdir(parents=True, exist_ok=True)

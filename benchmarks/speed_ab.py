@@ -240,8 +240,29 @@ def identity(baseline: Path, stop: float) -> Dict[str, Any]:
                    for name in ("direct_gs", "direct_jacobi", "master_gs", "master_jacobi")}}
 
 
+def _instructions(trees: Dict[str, Path], values: Dict[str, int]) -> Dict[str, Any]:
+    """Section "instructions" (:mod:`benchmarks.instructions`), or why it could not run."""
+    from benchmarks import instructions
+    from benchmarks.run import _BRIDGE_SLAVE, _build_bench_fmu
+
+    why = instructions.available()
+    if why:
+        return {"skipped": why}
+    names = list(dict.fromkeys(key.rsplit(" ", 1)[0] for key in values))
+    counts = [[values[f"{n} set"], values[f"{n} get"]] for n in names]
+    try:
+        with tempfile.TemporaryDirectory() as work:
+            bridge = _build_bench_fmu(Path(work) / "bridge", "bench_bridge_slave.py",
+                                      _BRIDGE_SLAVE)
+            return instructions.count_instructions(
+                trees, {k: t / "build" / "fmus" for k, t in trees.items()}, counts, bridge)
+    except Exception as exc:  # noqa: BLE001 - the timings are kept; the report names why
+        return {"error": f"{type(exc).__name__}: {exc}"}
+
+
 def bench_speed_ab(baseline: Optional[Path], reps: int, stop: float, calls_stop: float,
-                   floor_calls: int, identity_stop: float) -> Dict[str, Any]:
+                   floor_calls: int, identity_stop: float, count_instructions: bool = True
+                   ) -> Dict[str, Any]:
     """Before/after timings (alternating children), the targets, the identity check.
 
     Parameters
@@ -258,6 +279,9 @@ def bench_speed_ab(baseline: Optional[Path], reps: int, stop: float, calls_stop:
         Calls per call type of the floor measurement.
     identity_stop : float
         Simulated time of the identity check [s] (0: skipped).
+    count_instructions : bool
+        Also count the instructions per step with callgrind (:mod:`benchmarks.instructions`;
+        about a minute per tree).
     """
     trees = {"after": ROOT} if baseline is None else {"before": baseline, "after": ROOT}
     harness = str(ROOT / "benchmarks" / "run.py")
@@ -281,6 +305,8 @@ def bench_speed_ab(baseline: Optional[Path], reps: int, stop: float, calls_stop:
         res[label] = _summary(rs, stop)
     res["target_rows"] = _targets(res["after"])
     res["timing_wall_s"] = time.perf_counter() - t0
+    if count_instructions:
+        res["instructions"] = _instructions(trees, res["after"]["values_per_call"])
     if baseline is not None and identity_stop > 0:
         res["identity"] = identity(baseline, identity_stop)
     return res
@@ -389,6 +415,14 @@ def markdown(res: Dict[str, Any]) -> str:
               f"and the components ({after['fmu_total_us'] - fb9 - comp:.1f} us, Gauss-Seidel) "
               "is the adapters' Python (copying values in and out, the output cache, the "
               "checks) and the master's call wrappers."]
+    ins = res.get("instructions")
+    if ins and "after" in ins:
+        from benchmarks import instructions
+
+        lines += [""] + instructions.markdown(ins)
+    elif ins:
+        lines += ["", f"Instructions per step were not counted: "
+                  f"{ins.get('skipped') or ins.get('error')}."]
     ident = res.get("identity")
     if ident:
         lines += ["", f"## Results unchanged ({ident['simulated_s']:g} s, recorded at every "

@@ -118,6 +118,22 @@ def _input_runs(type_: str, vals: Any, sources: Sequence[Tuple[Instance, int]]
     return vals, [tuple(r) for r in runs]
 
 
+@dataclass
+class _Plan:
+    """One instance's FMI calls of a step, with their arguments bound (:meth:`Master._prepare`).
+
+    ``sets``: (call, input buffer, slice copies of :func:`_input_runs`, FMI name) per type;
+    ``hot`` / ``full``: (call, FMI name) reading the hot outputs / all of them, per type.
+    """
+
+    inst: Instance
+    rate: int
+    sets: List[Tuple[Any, Any, List[Tuple[int, int, Any, int, int]], str]]
+    do_step: Any
+    hot: List[Tuple[Any, str]]
+    full: List[Tuple[Any, str]]
+
+
 class MasterError(RuntimeError):
     """An FMI call failed during the run.
 
@@ -231,20 +247,28 @@ class Master:
         for inst in self.order:
             for port in inst.outputs.values():
                 port.reorder(hot[inst.name])
-        self._calls = {}
+        # per instance, the calls of a step with their arguments bound once (partial objects:
+        # a call is one C-level call, no argument tuple built in Python per step)
+        self._plans: Dict[str, _Plan] = {}
         for inst in self.order:
             if inst.slave is None:
                 raise RuntimeError(f"instance {inst.name!r} is not instantiated")
             fmu = inst.slave.fmu
-            dll = fmu.dll
-            comp = fmu.component
-            reads = [(getattr(dll, _GET[t]), comp, p.vrs, len(p.names), p.n_hot, p.values, t)
-                     for t, p in inst.outputs.items()]
-            writes = []
+            dll, comp = fmu.dll, fmu.component
+            sets, hot, full = [], [], []
             for t, (vrs, vals, sources) in inst.inputs.items():
                 vals, runs = _input_runs(t, vals, sources)
-                writes.append((getattr(dll, _SET[t]), comp, vrs, len(sources), vals, runs, t))
-            self._calls[inst.name] = (reads, writes, dll.fmi2DoStep, comp)
+                sets.append((partial(getattr(dll, _SET[t]), comp, vrs, len(sources), vals),
+                             vals, runs, _SET[t]))
+            for t, p in inst.outputs.items():
+                func = getattr(dll, _GET[t])
+                if p.n_hot:
+                    hot.append((partial(func, comp, p.vrs, p.n_hot, p.values), _GET[t]))
+                if p.names:
+                    full.append((partial(func, comp, p.vrs, len(p.names), p.values), _GET[t]))
+            self._plans[inst.name] = _Plan(inst, inst.rate, sets,
+                                           partial(dll.fmi2DoStep, comp), hot, full)
+        self._plan_order = [self._plans[inst.name] for inst in self.order]
         self._row_observers = [obs for obs in self.observers
                                if type(obs).wants_row is not Observer.wants_row]
         self._value_at = {}
@@ -259,25 +283,23 @@ class Master:
 
     def read(self, inst: Instance, t: float, full: bool = True) -> None:
         """Read the outputs of ``inst`` into its caches: all of them, or the hot ones."""
-        for func, comp, vrs, n, n_hot, values, type_ in self._calls[inst.name][0]:
-            count = n if full else n_hot
-            if count:
-                status = func(comp, vrs, count, values)
-                if status > 1:
-                    self._fail(inst, _GET[type_], status, t)
+        plan = self._plans[inst.name]
+        for call, name in plan.full if full else plan.hot:
+            status = call()
+            if status > 1:
+                self._fail(inst, name, status, t)
 
     def transfer(self, inst: Instance, t: float) -> None:
         """Set the inputs of ``inst`` from its sources' cached outputs."""
-        for func, comp, vrs, n, vals, runs, type_ in self._calls[inst.name][1]:
+        for call, vals, runs, name in self._plans[inst.name].sets:
             for a, b, src_values, p, q in runs:
                 vals[a:b] = src_values[p:q]
-            status = func(comp, vrs, n, vals)
+            status = call()
             if status > 1:
-                self._fail(inst, _SET[type_], status, t)
+                self._fail(inst, name, status, t)
 
     def _do_step(self, inst: Instance, t: float, h: float) -> None:
-        _, _, do_step, comp = self._calls[inst.name]
-        status = do_step(comp, t, h, 1)
+        status = self._plans[inst.name].do_step(t, h, 1)
         if status > 1:
             self._fail(inst, "fmi2DoStep", status, t)
 
@@ -346,22 +368,43 @@ class Master:
             if obs.wants_row(k + 1):
                 full = True
                 break
+        # the loops of transfer, _do_step and read, inlined (the hot path of a run)
         if self.scheme == "gs":
-            for inst in self.order:
-                if k % inst.rate == 0:
-                    self.transfer(inst, t)
-                    self._do_step(inst, t, inst.rate * h)
-                if (k + 1) % inst.rate == 0:
-                    self.read(inst, t1, full)
+            for plan in self._plan_order:
+                if k % plan.rate == 0:
+                    for call, vals, runs, name in plan.sets:
+                        for a, b, src_values, p, q in runs:
+                            vals[a:b] = src_values[p:q]
+                        status = call()
+                        if status > 1:
+                            self._fail(plan.inst, name, status, t)
+                    status = plan.do_step(t, plan.rate * h, 1)
+                    if status > 1:
+                        self._fail(plan.inst, "fmi2DoStep", status, t)
+                if (k + 1) % plan.rate == 0:
+                    for call, name in plan.full if full else plan.hot:
+                        status = call()
+                        if status > 1:
+                            self._fail(plan.inst, name, status, t1)
         else:
-            active = [inst for inst in self.order if k % inst.rate == 0]
-            for inst in active:
-                self.transfer(inst, t)
-            for inst in active:
-                self._do_step(inst, t, inst.rate * h)
-            for inst in self.order:
-                if (k + 1) % inst.rate == 0:
-                    self.read(inst, t1, full)
+            active = [plan for plan in self._plan_order if k % plan.rate == 0]
+            for plan in active:
+                for call, vals, runs, name in plan.sets:
+                    for a, b, src_values, p, q in runs:
+                        vals[a:b] = src_values[p:q]
+                    status = call()
+                    if status > 1:
+                        self._fail(plan.inst, name, status, t)
+            for plan in active:
+                status = plan.do_step(t, plan.rate * h, 1)
+                if status > 1:
+                    self._fail(plan.inst, "fmi2DoStep", status, t)
+            for plan in self._plan_order:
+                if (k + 1) % plan.rate == 0:
+                    for call, name in plan.full if full else plan.hot:
+                        status = call()
+                        if status > 1:
+                            self._fail(plan.inst, name, status, t1)
         self.k = k + 1
 
     def row(self) -> List[float]:

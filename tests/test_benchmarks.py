@@ -61,3 +61,26 @@ def test_speed_ab_harness_quick(tmp_path):
     assert all(isinstance(r["pass"], bool) for r in res["target_rows"])
     for run in ("direct_gs", "direct_jacobi", "master_gs", "master_jacobi"):
         assert res["identity"][run]["differ"] == 0  # the same tree: the same numbers
+
+
+def test_instruction_counts_are_per_step_and_repeatable():
+    """Two callgrind counts of the same tiny component loop agree (the figure is not load-bound).
+
+    Tolerance 1 %: the instructions depend on the binary and the inputs only (hash seed fixed);
+    what varies is allocator and address-layout detail, measured at 0.03 % per 1000 steps.
+    """
+    from benchmarks import instructions
+    from benchmarks.run import ROOT
+
+    why = instructions.available()
+    if why:
+        pytest.skip(f"cannot count instructions here: {why}")
+    fmu_dir = ROOT / "build" / "fmus"
+    res = instructions.count_instructions({"after": ROOT, "again": ROOT},
+                                          {"after": fmu_dir, "again": fmu_dir},
+                                          [], None, k_on=5, k_off=25,
+                                          whats=("components",))
+    assert res["steps"] == 20 and "bridge_floor" not in res
+    a, b = res["after"]["components"], res["again"]["components"]
+    assert a > 1000  # a step of the components is thousands of instructions, not a start-up
+    assert abs(a - b) <= 0.01 * a
