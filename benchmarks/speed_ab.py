@@ -11,9 +11,16 @@ and tree, one child runs:
 * the per-call timing of :func:`benchmarks.run.bench_calls` (no profiler), Gauss-Seidel and
   Jacobi: each FMI call of each instance per macro step, and the same component work
   in-process, the two in lock-step chunks of 100 steps;
-* the master (Gauss-Seidel and Jacobi) and the direct loop over the paper's case (600 s);
 * the FMI floor of :func:`benchmarks.run.bench_fmi_floor` (one call into a do-nothing
-  pythonfmu FMU per call type).
+  pythonfmu FMU per call type, and the bridge at 1 to 16 values);
+
+and then four children time one whole run each over the paper's case (600 s): the master
+(Gauss-Seidel, Jacobi) and the direct loop (both schemes), in an order that alternates with
+the repetition: one run per process, as ``auv-cosim run`` does, so that no run inherits the
+heap, the loaded modules or the extracted FMUs of the timings before it, and neither scheme
+is always timed first. (Checked on this machine: the Jacobi master timed after a
+Gauss-Seidel run in the same process and alone in its process gave the same real-time factor
+within the noise, medians 168 and 164 of 6.)
 
 Targets (benchmark figures, not tests), paper's case, h = 0.01 s, one process:
 
@@ -64,14 +71,23 @@ out = {{"calls": h["bench_calls"](fmu_dir, calls_stop),
 gs = h["_scenario"]({{"stop": stop}})
 jac = h["_scenario"]({{"stop": stop, "scheme": "jacobi"}})
 out["steps"] = gs.n_steps
-out["master_gs_s"] = h["time_master"](gs, fmu_dir)[1]
-out["master_jacobi_s"] = h["time_master"](jac, fmu_dir)[1]
-out["direct_gs_s"] = h["time_direct"](gs)
-out["direct_jacobi_s"] = h["time_direct"](jac)
 with tempfile.TemporaryDirectory() as work:
     out["floor"] = h["bench_fmi_floor"](Path(work), floor_calls)
 print("RESULT " + json.dumps(out))
 """
+
+# one whole run in a process of its own (as ``auv-cosim run``): its run phase [s]
+_RUN_CHILD = """
+import json, runpy
+from pathlib import Path
+fmu_dir = Path({tree!r}) / "build" / "fmus"
+h = runpy.run_path({harness!r})
+kind, scheme = {kind!r}.split("_")
+sc = h["_scenario"]({{"stop": {stop!r}, "scheme": scheme}})
+seconds = (h["time_master"](sc, fmu_dir)[1] if kind == "master" else h["time_direct"](sc))
+print("RESULT " + json.dumps(seconds))
+"""
+RUNS = ("master_gs", "master_jacobi", "direct_gs", "direct_jacobi")
 
 # the recorded runs of the identity check, written as raw doubles into a folder
 _IDENTITY_CHILD = """
@@ -294,7 +310,11 @@ def bench_speed_ab(baseline: Optional[Path], reps: int, stop: float, calls_stop:
             load.append(os.getloadavg()[0])
             code = _TIMING_CHILD.format(tree=str(trees[label]), harness=harness, stop=stop,
                                         calls_stop=calls_stop, floor_calls=floor_calls)
-            runs[label].append(json.loads(_child(trees[label], code)))
+            result = json.loads(_child(trees[label], code))
+            for kind in (RUNS if rep % 2 == 0 else tuple(reversed(RUNS))):
+                result[f"{kind}_s"] = json.loads(_child(trees[label], _RUN_CHILD.format(
+                    tree=str(trees[label]), harness=harness, kind=kind, stop=stop)))
+            runs[label].append(result)
     res: Dict[str, Any] = {
         "baseline": None if baseline is None else str(baseline), "reps": reps,
         "simulated_s": stop, "calls_simulated_s": calls_stop, "step_s": 0.01,
