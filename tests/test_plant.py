@@ -363,3 +363,29 @@ def test_damping_terms_by_hand():
         + c["N_vv"] * v * abs(v),
     )
     assert max(abs(a - b) for a, b in zip(d, expected)) < 1e-12
+
+
+def test_dynamics_closure_follows_the_disturbances_to_the_bit():
+    """The closure of (1)-(2) kept between steps is the one of the current disturbances.
+
+    It is rebuilt whenever tau_e changes in any bit (a -0.0 is another key than 0.0), kept
+    while tau_e is the same, and never serves a stale tau_e: stepping with disturbances that
+    change from step to step is exactly integrate() on derivatives() with the same tau_e.
+    """
+    model = PlantModel({"u_0": 0.8, "v_0": 0.1, "r_0": -0.1, "V_c_xi": 0.2})
+    zero, neg_zero = (0.0,) * 5, (-0.0,) + (0.0,) * 4
+    g = model.dynamics(zero)
+    assert model.dynamics((0.0, 0.0, 0.0, 0.0, 0.0)) is g          # same bits: kept
+    assert model.dynamics(neg_zero) is not g                       # -0.0: rebuilt
+    assert model.dynamics(zero) is not g                           # and again for 0.0
+    h = 0.05
+    x = y = model.initial_state()
+    schedule = [zero, zero, (5.0, 0.0, 0.0, 0.0, 0.0), (5.0, 0.0, 0.0, 0.0, 0.0), neg_zero,
+                (0.0, -2.0, 1.0, 0.5, -0.5), zero]
+    for k in range(35):
+        tau, tau_e = (60.0, 2.0 * math.sin(0.3 * k), -1.0), schedule[k % len(schedule)]
+        x = model.step(k * h, x, h, tau, tau_e)
+        f = lambda s, z, tau=tau, te=tau_e: model.derivatives(s, z, tau, te)  # noqa: E731
+        y = integrate(f, k * h, y, h, 5)
+        y[plant.TU:] = tau
+        assert x == y, k

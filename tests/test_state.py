@@ -269,3 +269,24 @@ def test_further_packages_only_when_allowed() -> None:
     back = st.restore(st.from_bytes(st.to_bytes(tree)), ("orchestrator.kpis",))
     assert back.summary() == acc.summary()
     assert st.same(st.snapshot(back, ("orchestrator.kpis",)), tree)
+
+
+class _Cached:
+    """A component with a cache it rebuilds on demand (as the plant's closure of (1)-(2))."""
+
+    STATE_DERIVED = frozenset({"_cache"})
+
+    def __init__(self) -> None:
+        self.value = 1.5
+        self._cache = (b"key", lambda: None)  # a closure: not plain data
+
+
+def test_derived_caches_are_saved_as_none() -> None:
+    """An attribute named in STATE_DERIVED is saved as None (the rest as always)."""
+    obj = _Cached()
+    tree = st.snapshot(obj, allowed=(__name__,))
+    copy = st.restore(st.from_bytes(st.to_bytes(tree)), allowed=(__name__,))
+    assert type(copy) is _Cached and copy.value == 1.5 and copy._cache is None
+    assert obj._cache is not None  # the original keeps its cache
+    with pytest.raises(st.StateError, match=r"state\['cache'\]: a builtins.function"):
+        st.snapshot({"cache": obj._cache[1]}, allowed=(__name__,))  # undeclared: refused
