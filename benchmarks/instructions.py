@@ -18,8 +18,8 @@ valgrind's ``callgrind.h``) switches it on after macro step :data:`K_ON` and off
   outputs, target and sensor, controller evaluate, advance, evaluate), as
   :func:`benchmarks.run.bench_calls` times it;
 * ``bridge_floor``: the 9 calls of a step (set, doStep, get per instance, at the numbers of
-  values the master's calls move) into the do-nothing bridge FMU of
-  :func:`benchmarks.run.bench_fmi_floor`: the floor in instructions.
+  values the master's calls move, called as the master calls them) into the do-nothing bridge
+  FMU of :func:`benchmarks.run.bench_fmi_floor`: the floor in instructions.
 
 Instructions are not time (cache misses, branch mispredictions and the CPU's clock are not in
 them), so these figures accompany the timings; they do not replace the real-time factor.
@@ -115,9 +115,12 @@ else:  # bridge_floor: the 9 calls of a step into the do-nothing bridge FMU
     vr_in = (ctypes.c_uint * 16)(*range(16))
     vr_out = (ctypes.c_uint * 16)(*range(16, 32))
     vals = (ctypes.c_double * 16)()
-    plan = [(partial(dll.fmi2SetReal, comp, vr_in, n_set, vals),
+    bare = lambda f: ctypes.CFUNCTYPE(ctypes.c_int)(ctypes.cast(f, ctypes.c_void_p).value)
+    cp, size = ctypes.c_void_p(comp), ctypes.c_size_t  # as the master calls them
+    plan = [(partial(bare(dll.fmi2SetReal), cp, vr_in, size(n_set), vals),
              partial(dll.fmi2DoStep, comp),
-             partial(dll.fmi2GetReal, comp, vr_out, n_get, vals)) for n_set, n_get in counts]
+             partial(bare(dll.fmi2GetReal), cp, vr_out, size(n_get), vals))
+            for n_set, n_get in counts]
     for k in range(1, k_off + 2):
         t = (k - 1) * h
         for set_, do, get in plan:

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import ctypes
 import datetime as _dt
 import gc
 import json
@@ -419,17 +420,29 @@ def _time_calls(calls: int, named: Sequence[Tuple[str, Any]], rounds: int = 7
     return {name: statistics.median(ts) for name, ts in times.items()}
 
 
+def bare_call(func: Any, comp: int, *args: Any) -> Any:
+    """``func(comp, *args)`` as the master calls a getter or setter: no ctypes prototype.
+
+    The C function behind fmpy's prototype with the instance as ``c_void_p`` and counts as
+    ``c_size_t`` bound once (as :func:`orchestrator.fmi.bare_function` and the master do; here
+    inline, since a baseline tree timed by this harness may have no such function).
+    """
+    bare = ctypes.CFUNCTYPE(ctypes.c_int)(ctypes.cast(func, ctypes.c_void_p).value)
+    conv = [ctypes.c_size_t(a) if isinstance(a, int) else a for a in args]
+    return partial(bare, ctypes.c_void_p(comp), *conv)
+
+
 def bench_fmi_floor(work: Path, calls: int) -> Dict[str, Any]:
     """Cost of one FMI call into a do-nothing pythonfmu FMU (one input, one output).
 
     This is the floor of any pythonfmu co-simulation: the master makes 9 such calls per macro
-    step here (set, doStep, get for each of the three FMUs). ``bridge_us_per_call``: the same
+    step here (set, doStep, get for each of the three FMUs). Each call is made as the master
+    makes it: fmi2DoStep through fmpy's prototype, the getters and setters through
+    :func:`bare_call` (no per-call ctypes conversion). ``bridge_us_per_call``: the same
     calls with n values (:data:`BRIDGE_COUNTS`) into an FMU whose accessors do no work at all
     (pythonfmu's C++ bridge and ctypes alone), the floor at the numbers of values the real
     calls move.
     """
-    import ctypes
-
     from orchestrator.fmi import load_slave
 
     slave = load_slave(_build_bench_fmu(work / "floor", "bench_floor_slave.py", _FLOOR_SLAVE),
@@ -444,8 +457,8 @@ def bench_fmi_floor(work: Path, calls: int) -> Dict[str, Any]:
         val = (ctypes.c_double * 1)(1.0)
         out = _time_calls(calls, (
             ("fmi2DoStep", partial(dll.fmi2DoStep, comp, 0.0, 0.01, 1)),
-            ("fmi2SetReal (1 value)", partial(dll.fmi2SetReal, comp, vr_in, 1, val)),
-            ("fmi2GetReal (1 value)", partial(dll.fmi2GetReal, comp, vr_out, 1, val))))
+            ("fmi2SetReal (1 value)", bare_call(dll.fmi2SetReal, comp, vr_in, 1, val)),
+            ("fmi2GetReal (1 value)", bare_call(dll.fmi2GetReal, comp, vr_out, 1, val))))
     finally:
         slave.free()
     bridge = load_slave(_build_bench_fmu(work / "bridge", "bench_bridge_slave.py",
@@ -462,8 +475,8 @@ def bench_fmi_floor(work: Path, calls: int) -> Dict[str, Any]:
         vals = (ctypes.c_double * n_max)()
         named = [("fmi2DoStep", partial(dll.fmi2DoStep, comp, 0.0, 0.01, 1))]
         for n in BRIDGE_COUNTS:
-            named.append((f"fmi2SetReal {n}", partial(dll.fmi2SetReal, comp, vr_in, n, vals)))
-            named.append((f"fmi2GetReal {n}", partial(dll.fmi2GetReal, comp, vr_out, n, vals)))
+            named.append((f"fmi2SetReal {n}", bare_call(dll.fmi2SetReal, comp, vr_in, n, vals)))
+            named.append((f"fmi2GetReal {n}", bare_call(dll.fmi2GetReal, comp, vr_out, n, vals)))
         bridge_us = _time_calls(calls, named)
     finally:
         bridge.free()

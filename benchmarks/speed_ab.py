@@ -355,7 +355,9 @@ def markdown(res: Dict[str, Any]) -> str:
         "`benchmarks/speed_ab.py`).", "",
         "## Per FMI call (us per macro step)", "",
         "The floor is one call of that type into a do-nothing pythonfmu FMU (one value; "
-        "raw ctypes call; pythonfmu's own accessors), the basis of the targets. The bridge "
+        "pythonfmu's own accessors; called as the master calls: fmi2DoStep through fmpy's "
+        "ctypes prototype, the getters and setters bare, their arguments converted once), "
+        "the basis of the targets. The bridge "
         "floor is the same call with the number of values the real call moves (n) into an "
         "FMU whose accessors do no work at all: pythonfmu's C++ bridge and ctypes alone, "
         "what no master or adapter can remove (a line a + b n fitted over 1 to 16 values).",

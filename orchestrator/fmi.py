@@ -15,6 +15,7 @@ call can be reported with the FMU's own explanation. The folder is deleted by
 from __future__ import annotations
 
 import atexit
+import ctypes
 import logging
 import os
 import shutil
@@ -57,6 +58,29 @@ class FmuFileError(ValueError):
 def _one_line(text: Any, limit: int = 300) -> str:
     s = " ".join(str(text).split())
     return s if len(s) <= limit else s[:limit - 3] + "..."
+
+
+_BARE = ctypes.CFUNCTYPE(ctypes.c_int)  # an int-returning C function, no argument prototype
+
+
+def bare_function(func: Any) -> Any:
+    """The C function behind one of fmpy's FMI prototypes, called without argument checks.
+
+    fmpy declares ``argtypes`` on every FMI function, so ctypes checks and converts each
+    argument on each call (measured: 0.3-0.4 us of a 1.1-1.5 us call into pythonfmu). The
+    master's hot path calls the same C function through this pointer with arguments that are
+    already what the C side receives: ``c_void_p`` for the instance, ctypes arrays for the
+    vectors (passed as pointers) and ``c_size_t`` for counts (fmi2GetXXX, fmi2SetXXX).
+    Anything else is the caller's error: without a prototype ctypes cannot catch it (a Python
+    int is passed as a C int, a float is refused), so only code that builds its arguments
+    once, as the master does, uses this.
+
+    Returns
+    -------
+    ctypes function pointer
+        Same address as ``func``, restype ``c_int`` (fmi2Status), no argtypes.
+    """
+    return _BARE(ctypes.cast(func, ctypes.c_void_p).value)
 
 
 def binary_path(model_identifier: str) -> str:

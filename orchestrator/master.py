@@ -60,6 +60,7 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
+from orchestrator.fmi import bare_function
 from orchestrator.signals import NEVER, StopRequest
 from orchestrator.state import StateFileError, SystemState
 from orchestrator.system import RECORDED_TYPES, Instance, System
@@ -248,26 +249,32 @@ class Master:
             for port in inst.outputs.values():
                 port.reorder(hot[inst.name])
         # per instance, the calls of a step with their arguments bound once (partial objects:
-        # a call is one C-level call, no argument tuple built in Python per step)
+        # one C-level call each, no argument tuple built per step); the getters and setters
+        # over the bare C functions, their arguments already the C types the FMU receives (no
+        # ctypes conversion per call; see bare_function)
         self._plans: Dict[str, _Plan] = {}
+        size = ctypes.c_size_t
         for inst in self.order:
             if inst.slave is None:
                 raise RuntimeError(f"instance {inst.name!r} is not instantiated")
             fmu = inst.slave.fmu
-            dll, comp = fmu.dll, fmu.component
+            dll, comp = fmu.dll, ctypes.c_void_p(fmu.component)
             sets, hot, full = [], [], []
             for t, (vrs, vals, sources) in inst.inputs.items():
                 vals, runs = _input_runs(t, vals, sources)
-                sets.append((partial(getattr(dll, _SET[t]), comp, vrs, len(sources), vals),
-                             vals, runs, _SET[t]))
+                sets.append((partial(bare_function(getattr(dll, _SET[t])), comp, vrs,
+                                     size(len(sources)), vals), vals, runs, _SET[t]))
             for t, p in inst.outputs.items():
-                func = getattr(dll, _GET[t])
+                func = bare_function(getattr(dll, _GET[t]))
                 if p.n_hot:
-                    hot.append((partial(func, comp, p.vrs, p.n_hot, p.values), _GET[t]))
+                    hot.append((partial(func, comp, p.vrs, size(p.n_hot), p.values), _GET[t]))
                 if p.names:
-                    full.append((partial(func, comp, p.vrs, len(p.names), p.values), _GET[t]))
-            self._plans[inst.name] = _Plan(inst, inst.rate, sets,
-                                           partial(dll.fmi2DoStep, comp), hot, full)
+                    full.append((partial(func, comp, p.vrs, size(len(p.names)), p.values),
+                                 _GET[t]))
+            # fmpy's prototype: it converts the times to C doubles (a bare call would need a
+            # c_double object per time and call, which costs what the prototype does)
+            do_step = partial(dll.fmi2DoStep, fmu.component)
+            self._plans[inst.name] = _Plan(inst, inst.rate, sets, do_step, hot, full)
         self._plan_order = [self._plans[inst.name] for inst in self.order]
         self._row_observers = [obs for obs in self.observers
                                if type(obs).wants_row is not Observer.wants_row]

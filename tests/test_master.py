@@ -333,3 +333,40 @@ def test_cli_reports_bad_input_with_exit_code_2(tmp_path, capsys):
     assert "no results.csv" in capsys.readouterr().err
     assert main(["validate", str(tmp_path)]) == 1
     assert "no .fmu files" in capsys.readouterr().err
+
+
+@pytest.mark.fmu
+def test_bare_getter_and_setter_are_the_same_c_calls(built_fmus):
+    """orchestrator.fmi.bare_function calls the FMU's own fmi2GetReal / fmi2SetReal.
+
+    The master's hot path uses it (no ctypes prototype: arguments converted once). A value set
+    through the bare setter is read back exactly through fmpy's prototype and through the
+    bare getter; a Python float, which only a prototype converts, is refused by ctypes (no
+    value reaches the FMU).
+    """
+    import ctypes
+
+    from orchestrator.fmi import bare_function, load_slave
+
+    slave = load_slave(built_fmus["AuvPlant"], "plant")
+    try:
+        fmu = slave.fmu
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        vr_in, vr_out = slave.vr("tau_u"), slave.vr("tau_u_act")
+        comp = ctypes.c_void_p(fmu.component)
+        vrs, one = (ctypes.c_uint * 1)(vr_in), ctypes.c_size_t(1)
+        setter = bare_function(fmu.dll.fmi2SetReal)
+        getter = bare_function(fmu.dll.fmi2GetReal)
+        assert setter(comp, vrs, one, (ctypes.c_double * 1)(12.5)) == 0   # fmi2OK
+        out = (ctypes.c_double * 1)()
+        assert getter(comp, vrs, one, out) == 0 and out[0] == 12.5      # the input, read back
+        assert fmu.getReal([vr_in]) == [12.5]
+        fmu.exitInitializationMode()
+        assert getter(comp, (ctypes.c_uint * 1)(vr_out), one, out) == 0
+        assert out[0] == fmu.getReal([vr_out])[0]
+        with pytest.raises(ctypes.ArgumentError):
+            setter(comp, vrs, one, 3.0)
+        assert fmu.getReal([vr_in]) == [12.5]
+    finally:
+        slave.free()
