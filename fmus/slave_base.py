@@ -91,6 +91,7 @@ def _str(value: Any) -> str:
 
 
 _CAST_SET = dict(_CAST, String=_str)
+_INF = math.inf
 
 
 def _picker(positions: Sequence[int]) -> Any:
@@ -167,6 +168,8 @@ class ComponentSlave(Fmi2Slave):
                              and self._decl[vr].type == "Real"}
         self._get_plan: Dict[Tuple[int, ...], Any] = {}  # references -> _picker of outputs
         self._set_plan: Dict[Tuple[int, ...], Any] = {}  # references -> _set_plan of inputs
+        self._last_get: Tuple[Any, Any] = (None, None)  # (references, plan) of the last call
+        self._last_set: Tuple[Any, Any] = (None, None)
 
     # -- registration ----------------------------------------------------------------------
     def _register(self, v: Variable, causality: Any, variability: Any, initial: Any) -> None:
@@ -276,15 +279,21 @@ class ComponentSlave(Fmi2Slave):
         instead, so that the step fails before the model moves.
         """
         if self._dirty or self._params_dirty:
-            failure = self._failure
-            if (self._model is None or self._params_dirty) and not self._ensure_model():
-                if self._failure == failure:  # not logged again by _ensure_model: say it here
-                    self.log(f"{self.COMPONENT} (instance {self.instance_name}): outputs "
-                             f"refused: {self._failure}", Fmi2Status.error)
-                return self._cache
+            if self._params_dirty or self._model is None:
+                failure = self._failure
+                if not self._ensure_model():
+                    if self._failure == failure:  # not logged by _ensure_model: say it here
+                        self.log(f"{self.COMPONENT} (instance {self.instance_name}): outputs "
+                                 f"refused: {self._failure}", Fmi2Status.error)
+                    return self._cache
             try:
                 out = self.evaluate(inputs)
-                check_outputs(self._output_names, out)
+                try:  # check_outputs' one sum, inline (a call per evaluation saved)
+                    finite = math.isfinite(sum(out))
+                except (OverflowError, TypeError):
+                    finite = False
+                if not finite:
+                    check_outputs(self._output_names, out)  # names a non-finite output
                 self._cache = out
             except Exception as exc:  # never raise to the host (see the module notes)
                 if self._stepping:
@@ -319,8 +328,8 @@ class ComponentSlave(Fmi2Slave):
                 raise RuntimeError("doStep called before initialization")
             if (self._model is None or self._params_dirty) and not self._ensure_model():
                 raise ParameterError(f"refused: {self._failure}")
-            if not (step_size > 0.0 and math.isfinite(step_size)
-                    and math.isfinite(current_time + step_size)):
+            # comparisons, no calls: NaN fails each of them
+            if not (0.0 < step_size < _INF and -_INF < current_time + step_size < _INF):
                 raise InputError(f"{self.COMPONENT}: communication point {current_time!r} s "
                                  f"and step size {step_size!r} s: the point must be finite, "
                                  "the step size positive and finite")
@@ -419,14 +428,17 @@ class ComponentSlave(Fmi2Slave):
 
     def get_real(self, vrs: List[int]) -> List[float]:
         try:
-            key = tuple(vrs)
-            pick = self._get_plan.get(key)
-            if pick is None:
-                index = self._real_out_index
-                if not all(vr in index for vr in key):  # not only Real outputs: generic path
-                    out = self._guard("fmi2GetReal", super().get_real, vrs)
-                    return out if out is not None else self._fallback(vrs, "Real", math.nan)
-                pick = self._get_plan[key] = _picker([index[vr] for vr in key])
+            last_vrs, pick = self._last_get  # the plan of the last call: the same references?
+            if vrs != last_vrs:
+                key = tuple(vrs)
+                pick = self._get_plan.get(key)
+                if pick is None:
+                    index = self._real_out_index
+                    if not all(vr in index for vr in key):  # not only Real outputs: generic
+                        out = self._guard("fmi2GetReal", super().get_real, vrs)
+                        return out if out is not None else self._fallback(vrs, "Real", math.nan)
+                    pick = self._get_plan[key] = _picker([index[vr] for vr in key])
+                self._last_get = (vrs, pick)
             return list(pick(self._outputs()))
         except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
             self._interrupted("fmi2GetReal", exc, sys._getframe())
@@ -447,14 +459,17 @@ class ComponentSlave(Fmi2Slave):
 
     def set_real(self, vrs: List[int], values: List[float]) -> None:
         try:
-            key = tuple(vrs)
-            plan = self._set_plan.get(key)
-            if plan is None:
-                known = self._real_in_pos
-                if not all(vr in known for vr in key):  # parameters or bad references
-                    self._guard("fmi2SetReal", super().set_real, vrs, values)
-                    return
-                plan = self._set_plan[key] = _set_plan([known[vr] for vr in key])
+            last_vrs, plan = self._last_set  # the plan of the last call: the same references?
+            if vrs != last_vrs:
+                key = tuple(vrs)
+                plan = self._set_plan.get(key)
+                if plan is None:
+                    known = self._real_in_pos
+                    if not all(vr in known for vr in key):  # parameters or bad references
+                        self._guard("fmi2SetReal", super().set_real, vrs, values)
+                        return
+                    plan = self._set_plan[key] = _set_plan([known[vr] for vr in key])
+                self._last_set = (vrs, plan)
             if plan.__class__ is slice:
                 self._inputs[plan] = values
             else:
@@ -485,7 +500,7 @@ class ComponentSlave(Fmi2Slave):
         "license", "version", "copyright", "modelName", "description", "default_experiment",
         "_decl", "_real_out_index", "_input_names", "_output_names", "_real_in_pos",
         "_input_index",
-        "_get_plan", "_set_plan", "_stepping"})
+        "_get_plan", "_set_plan", "_last_get", "_last_set", "_stepping"})
     STATE_FORMAT = "antsmc-auv fmu state"
     STATE_VERSION = 1
 
