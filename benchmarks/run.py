@@ -334,10 +334,22 @@ def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100, scheme: str = "gs"
             k += m
     finally:
         free_system(system)
+    # what the timing of one call adds by itself: a perf_counter pair around a Python method
+    # call that does nothing (in the sums above, not subtracted from them)
+    class _Empty:
+        def call(self, inst: Any, t: float) -> None:
+            pass
+
+    empty, acc = _Empty(), 0.0
+    for _ in range(20000):
+        a = pc()
+        empty.call(None, 0.0)
+        acc += pc() - a
     fmi_us = {k: 1e6 * v / n for k, v in fmi.items()}
     direct_us = {k: 1e6 * v / n for k, v in direct.items()}
     return {"simulated_s": stop, "scheme": scheme, "chunk_steps": chunk,
-            "values_per_call": values, "fmu_us_per_step": fmi_us,
+            "values_per_call": values, "timing_us_per_call": 1e6 * acc / 20000,
+            "fmu_us_per_step": fmi_us,
             "fmu_total_us": sum(fmi_us.values()),
             "in_process_us_per_step": direct_us,
             "in_process_total_us": sum(direct_us.values()),

@@ -167,6 +167,7 @@ def _summary(runs: List[Dict[str, Any]], stop: float) -> Dict[str, Any]:
         "floor_us_per_call": floor,
         "floor_9_calls_us": _median([r["floor"]["us_per_macro_step_9_calls"] for r in runs]),
         "values_per_call": runs[0]["calls"]["values_per_call"],
+        "timing_us_per_call": _median([r["calls"]["timing_us_per_call"] for r in runs]),
         "bridge_us_per_call": {k: _median([r["floor"]["bridge_us_per_call"][k] for r in runs])
                                for k in runs[0]["floor"]["bridge_us_per_call"]},
         "runs_s": {}, "reps": len(runs), "simulated_s": stop,
@@ -436,7 +437,11 @@ def markdown(res: Dict[str, Any]) -> str:
               f"{0.01 / ((comp + fb9) * 1e-6):.0f}. What the calls cost above the bridge floor "
               f"and the components ({after['fmu_total_us'] - fb9 - comp:.1f} us, Gauss-Seidel) "
               "is the adapters' Python (copying values in and out, the output cache, the "
-              "checks) and the master's call wrappers."]
+              "checks) and the master's call wrappers. The per-call sums also hold the "
+              f"harness's own timing of each call ({after['timing_us_per_call']:.2f} us per "
+              f"call, {9 * after['timing_us_per_call']:.1f} us per step: a perf_counter pair "
+              "around a Python method call that does nothing), not subtracted; the floors "
+              "are timed in plain loops."]
     ins = res.get("instructions")
     if ins and "after" in ins:
         from benchmarks import instructions
