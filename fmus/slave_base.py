@@ -438,7 +438,7 @@ class ComponentSlave(Fmi2Slave):
                         out = self._guard("fmi2GetReal", super().get_real, vrs)
                         return out if out is not None else self._fallback(vrs, "Real", math.nan)
                     pick = self._get_plan[key] = _picker([index[vr] for vr in key])
-                self._last_get = (vrs, pick)
+                self._last_get = (vrs[:], pick)  # a copy: the caller may reuse its list
             return list(pick(self._outputs()))
         except BaseException as exc:  # noqa: BLE001 - KeyboardInterrupt: see _interrupted
             self._interrupted("fmi2GetReal", exc, sys._getframe())
@@ -469,7 +469,7 @@ class ComponentSlave(Fmi2Slave):
                         self._guard("fmi2SetReal", super().set_real, vrs, values)
                         return
                     plan = self._set_plan[key] = _set_plan([known[vr] for vr in key])
-                self._last_set = (vrs, plan)
+                self._last_set = (vrs[:], plan)
             if plan.__class__ is slice:
                 self._inputs[plan] = values
             else:

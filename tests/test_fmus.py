@@ -350,3 +350,30 @@ def test_plant_pitch_limit_fails_the_step_with_a_named_message(built_fmus):
         s.fmu.terminate()
     finally:
         s.free()
+
+
+def test_a_reused_reference_list_is_read_afresh():
+    """The adapters try the last call's plan first; a caller that changes its list in place
+    between two calls still gets the values of the references it passes now."""
+    from fmus.auv_plant import AuvPlant
+
+    slave = AuvPlant(instance_name="p")
+    slave.setup_experiment(0.0)
+    slave.exit_initialization_mode()
+    index = slave._real_out_index
+    value = dict(zip(index, (slave._outputs()[i] for i in index.values())))
+    first_of = {}  # one reference per distinct value
+    for vr in sorted(value):
+        first_of.setdefault(value[vr], vr)
+    a, b, c = list(first_of.values())[:3]
+    vrs = [a, b]
+    assert slave.get_real(vrs) == [value[a], value[b]]
+    vrs[0] = c                            # the same list object, other references
+    assert slave.get_real(vrs) == [value[c], value[b]]
+    ins = sorted(slave._real_in_pos)
+    refs = [ins[0]]
+    slave.set_real(refs, [1.5])
+    refs[0] = ins[1]
+    slave.set_real(refs, [2.5])
+    assert slave._inputs[slave._real_in_pos[ins[0]]] == 1.5
+    assert slave._inputs[slave._real_in_pos[ins[1]]] == 2.5
