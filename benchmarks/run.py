@@ -736,10 +736,10 @@ def markdown(res: Dict[str, Any]) -> str:
     f = res.get("fmi_floor")
     if f and "us_per_call" in f:
         calls = ", ".join(f"{k} {v:.2f} us" for k, v in f["us_per_call"].items())
-        lines += ["", f"FMI floor (a do-nothing pythonfmu FMU, raw ctypes calls): {calls}; 9 "
-                  f"calls per macro step = {f['us_per_macro_step_9_calls']:.1f} us, so even "
-                  "with zero model time the real-time factor at h = 0.01 s would be at most "
-                  f"{f['max_real_time_factor_with_zero_model_time']:.0f}."]
+        lines += ["", "FMI floor (a do-nothing pythonfmu FMU, called as the master calls): "
+                  f"{calls}; 9 calls per macro step = {f['us_per_macro_step_9_calls']:.1f} us, "
+                  "so even with zero model time the real-time factor at h = 0.01 s would be "
+                  f"at most {f['max_real_time_factor_with_zero_model_time']:.0f}."]
     g = res.get("growth")
     if g:
         ft, fh = g["vs_simulated_time"]["fit"], g["vs_step"]["fit"]
