@@ -40,6 +40,8 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
 K_ON, K_OFF = 100, 1100  # counted: the macro steps after K_ON up to K_OFF (1000 steps)
+# this tree's harness (benchmarks/run.py): the children of every tree count the same loops
+HARNESS = str(Path(__file__).resolve().parent / "run.py")
 
 _TOGGLE_C = """
 #include <valgrind/callgrind.h>
@@ -72,55 +74,37 @@ if what.startswith("master"):
         Master(system, [MemoryRecorder(every=10), Toggle()]).run()
     finally:
         free_system(system)
-elif what == "components":
-    from components import controller as ctrl_mod, plant as plant_mod
-    from components import sensor as sensor_mod, target as target_mod
-    sc = load_scenario("paper", {{"stop": stop}})
-    plant = plant_mod.PlantModel(dict(sc.instances["plant"].parameters))
-    sp = sensor_mod.make_sensor_params(dict(sc.instances["target"].parameters))
-    traj, sensor = target_mod.Trajectory(sp), sensor_mod.SensorModel(sp)
-    ctrl = ctrl_mod.AntsmcController(dict(sc.instances["controller"].parameters))
-    x = plant.initial_state()
-    p_out = plant.outputs(x)
-
-    def sense(j, t, pose):
-        p_d, v_d = traj(t)
-        true = sensor_mod.measure_true(pose[0:3], pose[3], pose[4], p_d, v_d)
-        return sensor.measure(j, j, true)[0]
-
-    meas = sense(0, 0.0, p_out)
-    c_out = ctrl.evaluate(list(meas) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9],
-                                         p_out[3]])
+elif what == "components":  # the in-process loop of benchmarks.run.bench_calls
+    import runpy
+    harness = runpy.run_path({harness!r})
+    loop = harness["in_process_loop"](load_scenario("paper", {{"stop": stop}}))
+    plant, ctrl, x, p_out = loop.plant, loop.ctrl, loop.x, loop.p_out
+    sense, ctrl_in = loop.sense, loop.ctrl_in
+    c_out = ctrl.evaluate(ctrl_in(sense(0, 0.0, p_out), p_out))
     for j in range(1, k_off + 2):
         t = j * h
         x = plant.step(t - h, x, h, c_out[0:3])
         p_out = plant.outputs(x)
-        meas = sense(j, t, p_out)
-        c_in = list(meas) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9], p_out[3]]
+        c_in = ctrl_in(sense(j, t, p_out), p_out)
         ctrl.evaluate(c_in)
         ctrl.advance(h)
         c_out = ctrl.evaluate(c_in)
         if j == k_on or j == k_off:
             toggle()
-else:  # bridge_floor: the 9 calls of a step into the do-nothing bridge FMU
+else:  # bridge_floor: the 9 calls of a step into the do-nothing bridge FMU, as the master
+    import runpy
     from functools import partial
-    from orchestrator.fmi import load_slave
+    harness = runpy.run_path({harness!r})
     counts = {counts!r}  # (set values, get values) per instance
-    slave = load_slave(Path({bridge!r}), "bridge")
-    fmu = slave.fmu
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    dll, comp = fmu.dll, fmu.component
+    slave = harness["started_slave"](Path({bridge!r}), "bridge")
+    dll, comp = slave.fmu.dll, slave.fmu.component
     vr_in = (ctypes.c_uint * 16)(*range(16))
     vr_out = (ctypes.c_uint * 16)(*range(16, 32))
     vals = (ctypes.c_double * 16)()
-    bare = lambda f: ctypes.CFUNCTYPE(ctypes.c_int)(ctypes.cast(f, ctypes.c_void_p).value)
-    cp, size = ctypes.c_void_p(comp), ctypes.c_size_t  # as the master calls them
-    plan = [(partial(bare(dll.fmi2SetReal), cp, vr_in, size(n_set), vals),
+    bare_call = harness["bare_call"]
+    plan = [(bare_call(dll.fmi2SetReal, comp, vr_in, n_set, vals),
              partial(dll.fmi2DoStep, comp),
-             partial(bare(dll.fmi2GetReal), cp, vr_out, size(n_get), vals))
-            for n_set, n_get in counts]
+             bare_call(dll.fmi2GetReal, comp, vr_out, n_get, vals)) for n_set, n_get in counts]
     for k in range(1, k_off + 2):
         t = (k - 1) * h
         for set_, do, get in plan:
@@ -211,11 +195,11 @@ def count_instructions(trees: Dict[str, Path], fmu_dirs: Dict[str, Path],
             for what in whats:
                 jobs.append((label, what, tree, _CHILD.format(
                     lib=str(lib), what=what, fmu_dir=str(fmu_dirs[label]), k_on=k_on,
-                    k_off=k_off, counts=counts, bridge="")))
+                    k_off=k_off, counts=counts, bridge="", harness=HARNESS)))
         if bridge_fmu is not None:
             jobs.append(("floor", "bridge_floor", next(iter(trees.values())), _CHILD.format(
                 lib=str(lib), what="bridge_floor", fmu_dir="", k_on=k_on, k_off=k_off,
-                counts=counts, bridge=str(bridge_fmu))))
+                counts=counts, bridge=str(bridge_fmu), harness=HARNESS)))
         # callgrind's counts do not depend on what else runs: use both cores
         with ThreadPoolExecutor(max_workers=max(1, min(2, os.cpu_count() or 1))) as pool:
             got = list(pool.map(lambda j: _count(j[2], j[3], work, f"{j[0]}-{j[1]}"), jobs))

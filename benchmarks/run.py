@@ -224,6 +224,56 @@ def bench_profile(fmu_dir: Path, stop: float) -> Dict[str, Any]:
     }
 
 
+def in_process_loop(sc: Any) -> Any:
+    """The paper's three components in-process, as the timed loops step them.
+
+    Returns a namespace: ``plant``, ``ctrl`` (the pure models with the scenario's
+    parameters), ``x`` and ``p_out`` (the plant's state and outputs at t0), ``sense(j, t,
+    pose)`` (target (49) and sensor (3)-(4), (7) at point j: the six measurements) and
+    ``ctrl_in(meas, p_out)`` (the controller's 12 inputs). Used by :func:`bench_calls` and the
+    instruction counts (:mod:`benchmarks.instructions`), so both count the same work.
+    """
+    from types import SimpleNamespace
+
+    from components import controller as ctrl_mod
+    from components import plant as plant_mod
+    from components import sensor as sensor_mod
+    from components import target as target_mod
+
+    plant = plant_mod.PlantModel(dict(sc.instances["plant"].parameters))
+    sp = sensor_mod.make_sensor_params(dict(sc.instances["target"].parameters))
+    traj, sensor = target_mod.Trajectory(sp), sensor_mod.SensorModel(sp)
+    ctrl = ctrl_mod.AntsmcController(dict(sc.instances["controller"].parameters))
+    x = plant.initial_state()
+
+    def sense(j: int, t: float, pose: Sequence[float]) -> Tuple[float, ...]:
+        p_d, v_d = traj(t)
+        true = sensor_mod.measure_true(pose[0:3], pose[3], pose[4], p_d, v_d)
+        return sensor.measure(j, j, true)[0]
+
+    def ctrl_in(meas: Sequence[float], p: Sequence[float]) -> List[float]:
+        return list(meas) + [p[5], p[6], p[7], p[8], p[9], p[3]]
+
+    return SimpleNamespace(plant=plant, ctrl=ctrl, x=x, p_out=plant.outputs(x), sense=sense,
+                           ctrl_in=ctrl_in)
+
+
+def started_slave(path: Path, name: str) -> Any:
+    """:func:`orchestrator.fmi.load_slave` of ``path``, set up at t = 0 and initialized."""
+    from orchestrator.fmi import load_slave
+
+    slave = load_slave(path, name)
+    fmu = slave.fmu
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+    except BaseException:
+        slave.free()
+        raise
+    return slave
+
+
 def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100, scheme: str = "gs"
                 ) -> Dict[str, Any]:
     """Wall time of each FMI call of each instance per macro step, beside the same work.
@@ -235,10 +285,6 @@ def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100, scheme: str = "gs"
     is their difference). Per-call figures still vary from run to run (the aggregate much
     less).
     """
-    from components import controller as ctrl_mod
-    from components import plant as plant_mod
-    from components import sensor as sensor_mod
-    from components import target as target_mod
     from orchestrator.master import Master
     from orchestrator.system import free_system, load_system
 
@@ -251,22 +297,11 @@ def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100, scheme: str = "gs"
     fmi: Dict[str, float] = {f"{inst.name} {call}": 0.0 for inst in master.order
                              for call in ("set", "doStep", "get")}
     # the same work in-process, in the same order
-    plant = plant_mod.PlantModel(dict(sc.instances["plant"].parameters))
-    sp = sensor_mod.make_sensor_params(dict(sc.instances["target"].parameters))
-    traj, sensor = target_mod.Trajectory(sp), sensor_mod.SensorModel(sp)
-    ctrl = ctrl_mod.AntsmcController(dict(sc.instances["controller"].parameters))
-    x = plant.initial_state()
-    p_out = plant.outputs(x)
+    loop = in_process_loop(sc)
+    plant, ctrl, x, p_out = loop.plant, loop.ctrl, loop.x, loop.p_out
+    sense, ctrl_in = loop.sense, loop.ctrl_in
     direct = {"plant step + outputs": 0.0, "target + sensor": 0.0,
               "controller evaluate + advance": 0.0, "controller evaluate (outputs)": 0.0}
-
-    def sense(j: int, t: float, pose: Sequence[float]) -> Tuple[float, ...]:
-        p_d, v_d = traj(t)
-        true = sensor_mod.measure_true(pose[0:3], pose[3], pose[4], p_d, v_d)
-        return sensor.measure(j, j, true)[0]
-
-    def ctrl_in(meas: Sequence[float], p: Sequence[float]) -> List[float]:
-        return list(meas) + [p[5], p[6], p[7], p[8], p[9], p[3]]
 
     # the state at t0, as the master's initialization leaves it: outputs for the inputs at t0
     meas = sense(0, sc.start, p_out)
@@ -455,16 +490,10 @@ def bench_fmi_floor(work: Path, calls: int) -> Dict[str, Any]:
     (pythonfmu's C++ bridge and ctypes alone), the floor at the numbers of values the real
     calls move.
     """
-    from orchestrator.fmi import load_slave
-
-    slave = load_slave(_build_bench_fmu(work / "floor", "bench_floor_slave.py", _FLOOR_SLAVE),
-                       "floor")
-    fmu = slave.fmu
+    slave = started_slave(_build_bench_fmu(work / "floor", "bench_floor_slave.py",
+                                           _FLOOR_SLAVE), "floor")
     try:
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        dll, comp = fmu.dll, fmu.component
+        dll, comp = slave.fmu.dll, slave.fmu.component
         vr_in, vr_out = (ctypes.c_uint * 1)(0), (ctypes.c_uint * 1)(1)
         val = (ctypes.c_double * 1)(1.0)
         out = _time_calls(calls, (
@@ -473,14 +502,10 @@ def bench_fmi_floor(work: Path, calls: int) -> Dict[str, Any]:
             ("fmi2GetReal (1 value)", bare_call(dll.fmi2GetReal, comp, vr_out, 1, val))))
     finally:
         slave.free()
-    bridge = load_slave(_build_bench_fmu(work / "bridge", "bench_bridge_slave.py",
-                                         _BRIDGE_SLAVE), "bridge")
-    fmu = bridge.fmu
+    bridge = started_slave(_build_bench_fmu(work / "bridge", "bench_bridge_slave.py",
+                                            _BRIDGE_SLAVE), "bridge")
     try:
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        dll, comp = fmu.dll, fmu.component
+        dll, comp = bridge.fmu.dll, bridge.fmu.component
         n_max = max(BRIDGE_COUNTS)
         vr_in = (ctypes.c_uint * n_max)(*range(n_max))
         vr_out = (ctypes.c_uint * n_max)(*range(n_max, 2 * n_max))
