@@ -78,7 +78,8 @@ def _channel_parameters(i: str) -> Tuple[Variable, ...]:
 SHARED_PARAMETERS = tuple(shared(n) for n in (
     "delta_0", "k_delta", "k_beta", "k_alpha", "d_min", "delta_min", "u_c_min", "u_c_max",
     "q_c_max", "r_c_max", "theta_max", "theta_margin", "k_theta")) + sum(
-    (_channel_parameters(i) for i in CHANNELS), ())
+    (_channel_parameters(i) for i in CHANNELS), ()) + tuple(
+    shared(v.name) for v in _antsmc.VEHICLE_PARAMETERS)  # the declared vehicle (R10), (R11)
 #: ... and the anti-windup switch of (B3)
 PARAMETERS = SHARED_PARAMETERS + (
     boolean("anti_windup", True, "conditional integration: the integral of e_i is held while "
@@ -169,7 +170,10 @@ class Baseline:
     OUTPUT_NAMES: Tuple[str, ...] = ()
     EXTRA_STATES: Tuple[str, ...] = ()  # output names of further states, per channel ("{i}")
 
-    def __init__(self, params: Any) -> None:
+    def __init__(self, params: Any, explicit: Sequence[str] = ()) -> None:
+        # the outer loop knows the declared vehicle as the ANTSMC robust mode does (R10), (R11)
+        params, self.derived = _antsmc.with_vehicle_facts(
+            params, explicit, check=lambda q: check_params(q, self.NAME))
         self.p = params
         self.channels = [Channel(params, i) for i in CHANNELS]
         for ch in self.channels:

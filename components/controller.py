@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from types import SimpleNamespace
-from typing import Any, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 from . import robust as rb
 from .guidance import virtual_laws
@@ -180,6 +180,32 @@ PARAMETERS = (
          "backing detector", "(R9)", low=0.0, low_open=True),
 ) + sum((_robust_channel_parameters(i) for i in CHANNELS), ())
 
+#: What the user declares of the vehicle and its sensors, from which the robust mode derives
+#: the guidance gains (R10) and the speed envelope (R11) (docs/robust-mode.md, "A robust mode
+#: that knows its vehicle"); every fact defaults to "not declared", which derives nothing.
+VEHICLE_PARAMETERS = (
+    real("T_act", _P, 0.0, "s", "robust mode: the vehicle's first-order actuator lag, declared "
+         "(0: not declared); with T_meas and T_delay it caps k_delta, k_beta, k_alpha", "(R10)",
+         low=0.0, high=10.0),
+    real("T_meas", _P, 0.0, "s", "robust mode: the period at which delta, alpha, beta are "
+         "refreshed (a sensor's T_s fed directly; 0: at every step, e.g. behind the "
+         "estimator); counted as a delay of T_meas / 2 in (R10)", "(R10)", low=0.0, high=10.0),
+    real("T_delay", _P, 0.0, "s", "robust mode: the uncompensated delay of delta, alpha, beta "
+         "(a sensor's latency fed directly; 0 behind the estimator, which compensates it)",
+         "(R10)", low=0.0, high=10.0),
+    real("phi_lag", _P, math.radians(25.0), "rad", "robust mode: phase budget of the lags at "
+         "the guidance loop's crossover (R10)", "(R10)", low=0.0, high=math.pi / 2,
+         low_open=True, high_open=True),
+    real("X_u", _P, 0.0, "kg/s", "robust mode: the vehicle's linear surge damping, declared "
+         "(<= 0; X_u = X_uu = 0: not declared); with tau_u_max it sets u_c_max", "(R11), (2)",
+         high=0.0),
+    real("X_uu", _P, 0.0, "kg/m", "robust mode: the vehicle's quadratic surge drag, declared "
+         "(<= 0; X_u = X_uu = 0: not declared)", "(R11), (2)", high=0.0),
+)
+PARAMETERS = PARAMETERS + VEHICLE_PARAMETERS
+#: The parameters (R10), (R11) derive from the declared facts unless given explicitly
+DERIVED_PARAMETERS = ("k_delta", "k_beta", "k_alpha", "u_c_max")
+
 _I = "input"
 INPUTS = (
     real("delta", _I, 0.0, "m", "range to the target", "(4)"),
@@ -286,6 +312,73 @@ def check_params(p: Any) -> None:
 def make_controller_params(overrides: Optional[Mapping[str, Any]] = None) -> SimpleNamespace:
     """Validated controller parameters (defaults: the paper's gains); see :data:`PARAMETERS`."""
     return make_params(PARAMETERS, overrides, NAME, check_params)
+
+
+def derive_from_vehicle(p: Any, explicit: Iterable[str] = ()) -> Dict[str, float]:
+    """The values (R10), (R11) give the :data:`DERIVED_PARAMETERS` not set explicitly.
+
+    (R10): with a declared lag (``T_act``, ``T_meas``, ``T_delay``), each of k_delta, k_beta,
+    k_alpha becomes min(its value, k_lag), k_lag from
+    :func:`components.robust.lag_limited_gain` (never above the value it replaces).
+    (R11): with a declared drag (``X_u``, ``X_uu``) and thrust limit ``tau_u_max``,
+    u_c_max becomes U_max of :func:`components.robust.top_speed`.
+
+    Parameters
+    ----------
+    p : namespace
+        Validated parameters (:func:`make_controller_params`).
+    explicit : iterable of str
+        Names the user set; they keep their values (an explicit parameter overrides).
+
+    Returns
+    -------
+    dict
+        Name -> derived value, only for the parameters that change (empty if no fact is
+        declared).
+    """
+    given = set(explicit)
+    out: Dict[str, float] = {}
+    k_lag = rb.lag_limited_gain(p.T_act, 0.5 * p.T_meas + p.T_delay, p.phi_lag)
+    for name in ("k_delta", "k_beta", "k_alpha"):
+        if name not in given and k_lag < getattr(p, name):
+            out[name] = k_lag
+    u_max = rb.top_speed(p.tau_u_max, p.X_u, p.X_uu)
+    if "u_c_max" not in given and math.isfinite(u_max):
+        out["u_c_max"] = u_max
+    return out
+
+
+def with_vehicle_facts(p: Any, explicit: Iterable[str] = (),
+                       check: Any = None) -> Tuple[Any, Dict[str, float]]:
+    """``p`` with :func:`derive_from_vehicle` applied (a new namespace; ``p`` is unchanged).
+
+    Parameters
+    ----------
+    p : namespace
+        Validated parameters.
+    explicit : iterable of str
+        Names the user set (kept).
+    check : callable, optional
+        Cross-parameter check run again on the result (default :func:`check_params`), so that
+        a derived u_c_max below u_c_min is a :class:`ParameterError` naming both.
+
+    Returns
+    -------
+    (namespace, dict)
+        The parameters in use and the derived values.
+    """
+    derived = derive_from_vehicle(p, explicit)
+    if not derived:
+        return p, derived
+    out = SimpleNamespace(**vars(p))
+    for name, value in derived.items():
+        setattr(out, name, value)
+    try:
+        (check or check_params)(out)
+    except ParameterError as exc:
+        raise ParameterError(f"{exc}, with the values derived from the declared vehicle "
+                             f"(R10), (R11): {derived}") from None
+    return out, derived
 
 
 def ntsm_terms(e: float, mu: float, ratio: float) -> Tuple[float, float, float]:
@@ -425,6 +518,9 @@ class AntsmcController:
     ----------
     params : mapping or namespace, optional
         Overrides of :data:`PARAMETERS` or a validated namespace.
+    explicit : iterable of str, optional
+        The parameters the user set, which keep their values against (R10), (R11)
+        (default: the keys of a mapping ``params``; none for a namespace).
 
     Notes
     -----
@@ -433,9 +529,15 @@ class AntsmcController:
     :meth:`advance`, every evaluation re-initialises the filters, x_cf(t0) = x_c(t0) (18)-(20).
     """
 
-    def __init__(self, params: Any = None) -> None:
+    def __init__(self, params: Any = None, explicit: Optional[Iterable[str]] = None) -> None:
         if params is None or isinstance(params, Mapping):
+            if explicit is None:
+                explicit = tuple(params or ())
             params = make_controller_params(params)
+        #: values derived from the declared vehicle (R10), (R11), robust mode only
+        self.derived: Dict[str, float] = {}
+        if int(params.mode) == 1:
+            params, self.derived = with_vehicle_facts(params, explicit or ())
         self.p = params
         self.channels = [_Channel(params, i, _NN_INPUTS[i]) for i in CHANNELS]
         self.use_nn = bool(params.nn_enabled)

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from types import SimpleNamespace
-from typing import Any, Mapping, Optional, Tuple
+from typing import Any, Mapping, Optional, Sequence, Tuple
 
 from . import baselines as bl
 from .variables import Variable, make_params, real
@@ -123,6 +123,9 @@ class PidController(bl.Baseline):
     ----------
     params : mapping or namespace, optional
         Overrides of :data:`PARAMETERS` or a validated namespace.
+    explicit : sequence of str, optional
+        The parameters the user set, kept against (R10), (R11) (default: the keys of a
+        mapping ``params``).
 
     Notes
     -----
@@ -134,11 +137,13 @@ class PidController(bl.Baseline):
     OUTPUT_NAMES = OUTPUT_NAMES
     EXTRA_STATES = ("{i}_e_dot",)
 
-    def __init__(self, params: Any = None) -> None:
+    def __init__(self, params: Any = None, explicit: Optional[Sequence[str]] = None) -> None:
         if params is None or isinstance(params, Mapping):
+            if explicit is None:
+                explicit = tuple(params or ())
             params = make_pid_params(params)
         self.N_d = params.N_d
-        super().__init__(params)
+        super().__init__(params, explicit or ())
 
     def gains(self, p: Any, i: str) -> Tuple[float, ...]:
         """(Kp_i, Ti_i, Td_i)."""

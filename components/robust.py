@@ -22,7 +22,16 @@ here, composed by :class:`components.controller.AntsmcController`:
   Adaptive Control*, 1996, Sec. 8.4.1);
 * (R7) projection onto declared bounds (Ioannou and Sun, Sec. 8.4.3; discrete form: clip
   after the update);
-* (R8) a dead zone |S| <= S_dead in which nothing is learnt (noise).
+* (R8) a dead zone |S| <= S_dead in which nothing is learnt (noise);
+* (R10) guidance gains from the loop's lags: the largest outer-loop gain k whose crossover
+  (at about k rad/s) keeps the actuator's and the measurement's phase lag within a budget,
+  atan(k T_act) + k (T_meas / 2 + T_delay) <= phi_lag (a first-order lag T gives atan(w T),
+  a delay D gives w D and a sample-and-hold of period T_s acts as a delay of T_s / 2;
+  Astrom and Murray, *Feedback Systems*, 2nd ed., 2021, Sec. 10.3 and 11.4 on phase margin
+  and time delay; Franklin, Powell and Workman, *Digital Control of Dynamic Systems*, 3rd ed.,
+  1998, Sec. 4.5 on the hold);
+* (R11) the speed envelope from the thrust: u_c_max = U_max, the steady surge speed at which
+  the thrust limit equals the declared drag, -X_u U - X_uu U |U| = tau_u_max.
 
 Standard library only: this module is bundled into the FMUs.
 """
@@ -181,3 +190,72 @@ def adapt_weights(weights: Sequence[float], sigma: Sequence[float], gain: float,
 def rho_adapt(rho: float, rho_min: float) -> float:
     """rho_a = max(rho, rho_min), the factor of the adaptive laws in the robust mode (R5)."""
     return rho if rho >= rho_min else rho_min
+
+
+def lag_limited_gain(T_act: float, delay: float, phi_lag: float) -> float:
+    """The largest outer-loop gain k [1/s] the loop's lags allow (R10).
+
+    Solves ``atan(k T_act) + k delay = phi_lag`` for k (the left side grows with k): at the
+    outer loop's crossover, about k rad/s for the first-order error dynamics
+    x_dot = -k x of (10)-(14), the actuator's first-order lag and the measurement's delay
+    together take at most ``phi_lag`` of the phase margin.
+
+    Parameters
+    ----------
+    T_act : float
+        First-order actuator lag [s] (0: none).
+    delay : float
+        Delay of the measurements in the loop [s]: T_meas / 2 for a sample-and-hold of period
+        T_meas, plus an uncompensated latency.
+    phi_lag : float
+        Phase budget [rad], in (0, pi/2).
+
+    Returns
+    -------
+    float
+        k [1/s]; ``inf`` if there is neither lag nor delay.
+    """
+    if T_act <= 0.0 and delay <= 0.0:
+        return math.inf
+    if delay <= 0.0:
+        return math.tan(phi_lag) / T_act
+    if T_act <= 0.0:
+        return phi_lag / delay
+    lo, hi = 0.0, phi_lag / delay  # the phase at hi is at least phi_lag
+    for _ in range(200):  # bisection to round-off (the function is monotone)
+        mid = 0.5 * (lo + hi)
+        if math.atan(mid * T_act) + mid * delay > phi_lag:
+            hi = mid
+        else:
+            lo = mid
+        if hi - lo <= 1e-15 * hi:
+            break
+    return lo
+
+
+def top_speed(tau_max: float, X_u: float, X_uu: float) -> float:
+    """The steady surge speed [m/s] at which the thrust limit equals the drag (R11).
+
+    Solves ``-X_u U - X_uu U^2 = tau_max`` for U > 0 (the surge drag d_u = X_u u + X_uu u|u|
+    of (2), with X_u, X_uu <= 0).
+
+    Parameters
+    ----------
+    tau_max : float
+        Thrust limit [N] (> 0).
+    X_u : float
+        Linear surge damping [kg/s] (<= 0).
+    X_uu : float
+        Quadratic surge drag [kg/m] (<= 0).
+
+    Returns
+    -------
+    float
+        U_max [m/s]; ``inf`` when there is no limit or no declared drag.
+    """
+    a, b = -X_uu, -X_u
+    if tau_max <= 0.0 or (a <= 0.0 and b <= 0.0):
+        return math.inf
+    if a <= 0.0:
+        return tau_max / b
+    return 2.0 * tau_max / (b + math.sqrt(b * b + 4.0 * a * tau_max))  # no cancellation

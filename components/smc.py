@@ -22,7 +22,7 @@ Standard library only: this module is bundled into the FMUs.
 from __future__ import annotations
 
 from types import SimpleNamespace
-from typing import Any, Mapping, Optional, Tuple
+from typing import Any, Mapping, Optional, Sequence, Tuple
 
 from . import baselines as bl
 from .robust import clip
@@ -105,6 +105,9 @@ class SmcController(bl.Baseline):
     ----------
     params : mapping or namespace, optional
         Overrides of :data:`PARAMETERS` or a validated namespace.
+    explicit : sequence of str, optional
+        The parameters the user set, kept against (R10), (R11) (default: the keys of a
+        mapping ``params``).
 
     Notes
     -----
@@ -115,10 +118,12 @@ class SmcController(bl.Baseline):
     NAME = NAME
     OUTPUT_NAMES = OUTPUT_NAMES
 
-    def __init__(self, params: Any = None) -> None:
+    def __init__(self, params: Any = None, explicit: Optional[Sequence[str]] = None) -> None:
         if params is None or isinstance(params, Mapping):
+            if explicit is None:
+                explicit = tuple(params or ())
             params = make_smc_params(params)
-        super().__init__(params)
+        super().__init__(params, explicit or ())
 
     def gains(self, p: Any, i: str) -> Tuple[float, ...]:
         """(c_i, K_i, phi_i)."""

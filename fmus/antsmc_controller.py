@@ -38,7 +38,13 @@ class AntsmcController(ComponentSlave):
     extra_check = staticmethod(controller.check_params)
 
     def build(self, params: Any) -> Any:
-        return controller.AntsmcController(params)
+        # the parameters the host set keep their values against (R10), (R11)
+        model = controller.AntsmcController(params, explicit=self._explicit)
+        if model.derived:
+            self.log(f"{self.COMPONENT} (instance {self.instance_name}): from the declared "
+                     "vehicle (R10), (R11): " + ", ".join(
+                         f"{k} = {v:.6g}" for k, v in model.derived.items()))
+        return model
 
     def evaluate(self, inputs: Optional[Sequence[float]] = None) -> Tuple[Any, ...]:
         # the inputs are checked by inputs() (do_step passes inputs() too)

@@ -128,6 +128,7 @@ class ComponentSlave(Fmi2Slave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._values: Dict[str, Any] = {}  # parameters by name
+        self._explicit: List[str] = []  # parameters the host set, in order (explicit values)
         self._inputs: List[Any] = [v.start for v in self.INPUTS]  # inputs, in INPUTS order
         self._input_index = {v.name: i for i, v in enumerate(self.INPUTS)}
         self._decl: Dict[int, Variable] = {}  # value reference -> declaration
@@ -218,6 +219,8 @@ class ComponentSlave(Fmi2Slave):
             return
         self._params_dirty = True
         self._values[name] = value
+        if name not in self._explicit:
+            self._explicit.append(name)
         self._dirty = True
 
     # -- hooks -----------------------------------------------------------------------------

@@ -40,7 +40,7 @@ class SmcController(ComponentSlave):
     extra_check = staticmethod(smc.check_params)
 
     def build(self, params: Any) -> Any:
-        return smc.SmcController(params)
+        return smc.SmcController(params, explicit=self._explicit)  # explicit: kept (R10), (R11)
 
     def evaluate(self, inputs: Optional[Sequence[float]] = None) -> Tuple[Any, ...]:
         return self._model.evaluate(self.inputs() if inputs is None else inputs)
