@@ -7,10 +7,28 @@ grow with the run's length: each quantity is a running sum, maximum or remembere
 
 Definitions (samples (t_k, x_k), k = 0 .. n-1)
 
+Inside the band
+    A sample is inside if all three |errors| are <= their band values (a NaN is outside).
+    Between samples the state of a sample holds until the next one (zero-order hold): an
+    entry or exit happens at the time of the first sample inside or outside.
 Settling time
     The time after which all three |errors| stay inside the band (each <= its band value) to
     the end: the time of the last entry into the band, or ``None`` if the last sample is
     outside. Streaming: the time of the latest entry is remembered, and forgotten at each exit.
+First settling time and excursions
+    ``first_settling_time``: the time of the first sample inside the band (``None``: never
+    inside). An *excursion* is a run of samples outside the band after the first settling: it
+    starts at its exit (the first sample outside, at t_exit) and ends at its re-entry (the
+    next sample inside, at t_in); by the zero-order hold it lasts t_in - t_exit. After the
+    first settling: ``band_exits`` is the number of excursions; ``time_out_of_band`` their
+    total duration, the one still open at the end counted up to the last sample;
+    ``worst_excursion`` per error the max |error| over the samples of the excursions (None
+    per error if the band was never left; a NaN sticks); ``longest_recovery`` the longest
+    closed excursion t_in - t_exit (None if none closed); ``open_excursion`` whether the last
+    sample is outside (an excursion still open), ``open_excursion_duration`` its duration so
+    far, t_last - t_exit (None if not open). Before the first settling nothing is counted;
+    if the errors never entered the band, ``band_exits``, ``time_out_of_band`` and
+    ``open_excursion`` are None too.
 Integrals
     Trapezoidal: IAE = int |e| dt, ISE = int e^2 dt, ITAE = int (t - t_0) |e| dt; per control
     input the energy int tau^2 dt and RMS = sqrt(energy / (t_n-1 - t_0)).
@@ -148,6 +166,12 @@ class ErrorStats:
         self.max_after: Optional[list] = None
         self.ever_inside = False
         self.last_exit_time: Optional[float] = None  # latest sample outside after one inside
+        # excursions after the first settling (module notes)
+        self.first_entry_time: Optional[float] = None  # first sample inside (None: never)
+        self.band_exits = 0
+        self.time_out_closed = 0.0                   # s: total of the closed excursions
+        self.longest_recovery: Optional[float] = None  # s: longest closed excursion
+        self.worst_excursion: Optional[list] = None  # max |e| over the excursions' samples
 
     def update(self, t: float, e0: float, e1: float, e2: float) -> None:
         """Add the errors at time t [s] (times strictly increasing)."""
@@ -175,6 +199,13 @@ class ErrorStats:
             if self.entry_time is None:
                 self.entry_time = t
                 self.max_since_entry = [a0, a1, a2]
+                if self.first_entry_time is None:
+                    self.first_entry_time = t
+                elif self.last_exit_time is not None:  # re-entry: an excursion closes
+                    d = t - self.last_exit_time
+                    self.time_out_closed += d
+                    if self.longest_recovery is None or d > self.longest_recovery:
+                        self.longest_recovery = d
             else:
                 m = self.max_since_entry
                 if a0 > m[0]:
@@ -184,9 +215,17 @@ class ErrorStats:
                 if a2 > m[2]:
                     m[2] = a2
             self.ever_inside = True
-        elif self.entry_time is not None:
+        elif self.entry_time is not None:  # an exit: an excursion opens
             self.entry_time = None
             self.last_exit_time = t
+            self.band_exits += 1
+            w = self.worst_excursion
+            if w is None:
+                self.worst_excursion = [a0, a1, a2]
+            else:
+                self._worse(w, a0, a1, a2)
+        elif self.first_entry_time is not None:  # still outside, in an excursion
+            self._worse(self.worst_excursion, a0, a1, a2)
         if t >= self._after:
             m = self.max_after
             if m is None:
@@ -199,14 +238,40 @@ class ErrorStats:
                 if a2 > m[2] or a2 != a2:
                     m[2] = a2
 
+    @staticmethod
+    def _worse(w: list, a0: float, a1: float, a2: float) -> None:
+        """Raise the maxima ``w`` to the |errors| a0, a1, a2 (a NaN sticks)."""
+        if a0 > w[0] or a0 != a0:
+            w[0] = a0
+        if a1 > w[1] or a1 != a1:
+            w[1] = a1
+        if a2 > w[2] or a2 != a2:
+            w[2] = a2
+
+    def open_excursion_duration(self) -> Optional[float]:
+        """Duration so far [s] of the excursion open at the last sample (None: none open)."""
+        if self.entry_time is None and self.first_entry_time is not None:
+            return self.t_last - self.last_exit_time
+        return None
+
+    def time_out_of_band(self) -> Optional[float]:
+        """Total time [s] outside the band after the first settling (None: never inside)."""
+        if self.first_entry_time is None:
+            return None
+        return self.time_out_closed + (self.open_excursion_duration() or 0.0)
+
     def summary(self) -> Dict[str, Any]:
         """Error metrics so far (JSON-ready).
 
-        Keys: ``band``, ``settling_time``, ``last_exit_time``, and per error
+        Keys: ``band``, ``settling_time``, ``last_exit_time``, ``first_settling_time``,
+        ``band_exits``, ``time_out_of_band``, ``longest_recovery``, ``open_excursion``,
+        ``open_excursion_duration`` (module notes), and per error ``worst_excursion``,
         ``max_after_settling``, ``max_after_<after>s`` (values None when there is no such
         sample), ``iae``, ``ise``, ``itae``.
         """
         settled = self.entry_time is not None
+        first = self.first_entry_time is not None
+        open_for = self.open_excursion_duration()
 
         def per(values: Optional[Sequence[float]]) -> Dict[str, Optional[float]]:
             return {nm: (None if values is None else values[i])
@@ -216,6 +281,13 @@ class ErrorStats:
             "band": dict(zip(ERROR_NAMES, self.band)),
             "settling_time": self.entry_time,
             "last_exit_time": self.last_exit_time,
+            "first_settling_time": self.first_entry_time,
+            "band_exits": self.band_exits if first else None,
+            "time_out_of_band": self.time_out_of_band(),
+            "worst_excursion": per(self.worst_excursion),
+            "longest_recovery": self.longest_recovery,
+            "open_excursion": (open_for is not None) if first else None,
+            "open_excursion_duration": open_for,
             "max_after_settling": per(self.max_since_entry if settled else None),
             after_key("max", self.after): per(self.max_after),
             "iae": per(self.iae),

@@ -582,6 +582,9 @@ class MetricsObserver(Observer):
 
     _STATE = ("kpis", "lost_range", "t_first", "t_last")
     _STATE_PACKAGES = ("orchestrator.kpis",)
+    # ErrorStats attributes added with the excursion metrics (absent from older state files)
+    _ERROR_STATE = ("first_entry_time", "band_exits", "time_out_closed", "longest_recovery",
+                    "worst_excursion")
 
     def state(self) -> Optional[Any]:
         """The running KPIs and evidence (``--save-state``): a plain-data tree."""
@@ -608,6 +611,9 @@ class MetricsObserver(Observer):
         if not isinstance(values, dict) or sorted(values) != sorted(self._STATE) \
                 or not isinstance(values["kpis"], TrackingAccumulator):
             raise StateFileError("the metrics' saved state is incomplete")
+        if not all(hasattr(values["kpis"].errors, name) for name in self._ERROR_STATE):
+            raise StateFileError("the metrics' saved state has no excursion counts (saved by "
+                                 "an older auv-cosim): save the state again")
         for name in self._STATE:
             setattr(self, name, values[name])
 
@@ -635,6 +641,13 @@ class MetricsObserver(Observer):
             e, k = self.kpis.errors, self.kpis
             ev.settling_time, ev.last_exit_time = e.entry_time, e.last_exit_time
             ev.ever_inside = e.ever_inside
+            ev.first_settling_time = e.first_entry_time
+            ev.band_exits = e.band_exits
+            ev.time_out_of_band = e.time_out_of_band() or 0.0
+            ev.worst_excursion = (None if e.worst_excursion is None
+                                  else tuple(e.worst_excursion))
+            ev.longest_recovery = e.longest_recovery
+            ev.open_excursion_duration = e.open_excursion_duration()
             ev.command_alarm = k.command_alarm()
             ev.lost_time, ev.lost_value = k.range_alarm_time, k.range_alarm_value
             ev.lost_range = self.lost_range

@@ -17,6 +17,7 @@ Format (see ``scenarios/paper.toml``)::
     settle_within = 60.0                # s: latest acceptable settling time
     lost_range = 50.0                   # m: range beyond which the target is lost
     diverged_command = 1.0e6            # N or N.m: command magnitude that is divergence
+    recover_within = 10.0               # s: optional, longest excursion of a "recovered" run
 
     [instances.plant]
     fmu = "AuvPlant"                    # a built FMU by model identifier, or a path to an .fmu
@@ -57,7 +58,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 SCHEMES = ("gs", "jacobi")
-BUILTIN_FMUS = ("AuvPlant", "TargetSensor", "AntsmcController", "PidController", "SmcController")
+BUILTIN_FMUS = ("AuvPlant", "TargetSensor", "TargetEstimator", "AntsmcController", "PidController",
+                "SmcController")
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 
 
@@ -353,7 +355,7 @@ def _verdict(raw: Any, path: Optional[Path], text: str, at: Any,
             raise ScenarioError(f"{at_v('band')}: verdict.band = {band!r}: each value must be "
                                 "positive")
         values["band"] = nums
-    for key in ("settle_within", "lost_range", "diverged_command"):
+    for key in ("settle_within", "lost_range", "diverged_command", "recover_within"):
         if key in raw:
             x = _number(raw[key], at_v(key), f"verdict.{key}")
             unit = VerdictCriteria.__dataclass_fields__[key].metadata["unit"]

@@ -5,7 +5,10 @@ overrides them), :class:`Evidence` what a run showed (filled by
 :class:`orchestrator.recorder.MetricsObserver` from its streaming KPIs and the run's end), and
 :func:`decide` applies the rules in their order of precedence::
 
-    singular > diverged > lost > interrupted > not settled > tracked
+    singular > diverged > lost > interrupted > not settled > recovered > tracked
+
+(``tracked`` and ``recovered`` are disjoint: a run whose band held from its settling time on
+is ``tracked``; ``recovered`` is only tried for a run that is not.)
 
 Pure Python, no FMI.
 """
@@ -16,7 +19,8 @@ import re
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Dict, Optional, Tuple
 
-VERDICTS = ("tracked", "not settled", "lost", "diverged", "singular", "interrupted")
+VERDICTS = ("tracked", "recovered", "not settled", "lost", "diverged", "singular",
+            "interrupted")
 
 LOST_RANGE_MIN = 50.0        # m: the default lost range is at least this ...
 LOST_RANGE_PER_DELTA_0 = 10.0  # ... and at least this many stand-off ranges ...
@@ -45,6 +49,11 @@ class VerdictCriteria:
     diverged_command : float
         Magnitude [N or N m] of a command tau_* or demand tau_*_demand that counts as
         divergence. Default 1e6.
+    recover_within : float or None
+        Longest acceptable excursion out of the band after the first settling [s]: a run that
+        first settled by ``settle_within``, came back into the band within this time after
+        each exit and is inside at the end is ``recovered``. Default None: ``recovered`` is
+        never given (the verdicts are those of the runs before the key existed).
     """
 
     band: Tuple[float, float, float] = field(
@@ -64,6 +73,11 @@ class VerdictCriteria:
         default=1.0e6,
         metadata={"unit": "N or N.m", "kind": "positive",
                   "doc": "command or demand magnitude that counts as divergence"})
+    recover_within: Optional[float] = field(
+        default=None,
+        metadata={"unit": "s", "kind": "positive",
+                  "doc": "longest acceptable excursion out of the band after the first "
+                         "settling (default: none, the verdict recovered is not given)"})
 
     @staticmethod
     def keys() -> Tuple[str, ...]:
@@ -110,6 +124,20 @@ class Evidence:
         the band [s].
     ever_inside : bool
         The errors were inside the band at some point.
+    first_settling_time : float or None
+        First entry into the band [s] (None: never inside, or not known).
+    band_exits : int
+        Exits from the band after the first settling.
+    time_out_of_band : float
+        Total time [s] outside the band after the first settling (the open excursion counted
+        to the end).
+    worst_excursion : three floats or None
+        Max |delta - delta_0| [m], |alpha|, |beta| [rad] outside the band after the first
+        settling (None: never left).
+    longest_recovery : float or None
+        Longest time [s] from an exit to the next re-entry (None: no excursion closed).
+    open_excursion_duration : float or None
+        Duration [s] of the excursion still open at the end (None: inside at the end).
     command_alarm : (time, signal, value) or None
         First command or demand beyond ``diverged_command`` or non-finite.
     lost_time, lost_value : float or None
@@ -129,6 +157,12 @@ class Evidence:
     settling_time: Optional[float] = None
     last_exit_time: Optional[float] = None
     ever_inside: bool = False
+    first_settling_time: Optional[float] = None
+    band_exits: int = 0
+    time_out_of_band: float = 0.0
+    worst_excursion: Optional[Tuple[float, float, float]] = None
+    longest_recovery: Optional[float] = None
+    open_excursion_duration: Optional[float] = None
     command_alarm: Optional[Tuple[float, str, float]] = None
     lost_time: Optional[float] = None
     lost_value: Optional[float] = None
@@ -159,6 +193,53 @@ def _s(t: Optional[float]) -> str:
     return "?" if t is None else f"{t:.4g} s"
 
 
+def distinct(a: float, b: float, digits: int = 4) -> Tuple[str, str]:
+    """``a`` and ``b`` as text that differs when the numbers do (50.01 vs 50, 60.004 vs 60).
+
+    Both in ``%g`` with the same number of significant digits: at least ``digits``, more
+    until the two texts differ (``repr`` if 17 digits do not tell them apart).
+
+    A value compared with a limit in a reason is written with this, so that rounding never
+    makes it look equal to (or on the wrong side of) the limit.
+    """
+    for p in range(digits, 18):
+        sa, sb = f"{a:.{p}g}", f"{b:.{p}g}"
+        if sa != sb or a == b or a != a or b != b:
+            return sa, sb
+    return repr(a), repr(b)
+
+
+def _exits(n: int) -> str:
+    return f"{n} exit{'s' * (n != 1)}"
+
+
+def _worst(ev: Evidence, band: Tuple[float, float, float]) -> str:
+    """``worst 0.71 m / 0.12 rad / 0.03 rad`` (each shown distinct from its band value)."""
+    if ev.worst_excursion is None:
+        return "worst ?"
+    parts = [f"{distinct(w, b, 3)[0]} {u}"
+             for w, b, u in zip(ev.worst_excursion, band, ("m", "rad", "rad"))]
+    return "worst " + " / ".join(parts)
+
+
+def _excursions(ev: Evidence, criteria: VerdictCriteria, count: bool = True) -> str:
+    """What the excursions were, as a phrase for a reason.
+
+    ``9 exits, 22 s out of band, worst 0.71 m / 0.12 rad / 0.03 rad, longest recovery 6.8 s``
+    (without the number of exits if not ``count``; the longest recovery written against
+    ``recover_within`` when one is declared).
+    """
+    text = (f"{_exits(ev.band_exits) + ', ' if count else ''}{_s(ev.time_out_of_band)} out "
+            f"of band, {_worst(ev, criteria.band)}")
+    if ev.longest_recovery is not None:
+        r = ev.longest_recovery
+        if criteria.recover_within is not None:
+            text += f", longest recovery {distinct(r, criteria.recover_within)[0]} s"
+        else:
+            text += f", longest recovery {_s(r)}"
+    return text
+
+
 def _failure(ev: Evidence) -> str:
     who = f"{ev.failure_instance}: " if ev.failure_instance else ""
     return f"{who}{ev.failure_message}" if ev.failure_message else who.rstrip(": ") or "error"
@@ -187,9 +268,10 @@ def decide(ev: Evidence, criteria: VerdictCriteria) -> Optional[Verdict]:
                        f"the run failed with a non-finite value at {_s(ev.failure_time)}: "
                        f"{_failure(ev)}")
     if ev.lost_time is not None:
+        value, limit = distinct(ev.lost_value, ev.lost_range)
         return Verdict("lost", ev.lost_time,
-                       f"range {ev.lost_value:.4g} m exceeded the lost range "
-                       f"{ev.lost_range:.4g} m at {_s(ev.lost_time)}")
+                       f"range {value} m exceeded the lost range {limit} m at "
+                       f"{_s(ev.lost_time)}")
     if ev.status == "interrupted":
         return Verdict("interrupted", ev.end_time, f"interrupted at {_s(ev.end_time)}")
     if failed:
@@ -197,19 +279,51 @@ def decide(ev: Evidence, criteria: VerdictCriteria) -> Optional[Verdict]:
         return Verdict("not settled", t, f"the run failed at {_s(t)}: {_failure(ev)}")
     if not ev.judged:
         return None
+    return _settling(ev, criteria)
+
+
+def _settling(ev: Evidence, criteria: VerdictCriteria) -> Verdict:
+    """``tracked``, ``recovered`` or ``not settled``: a completed run, judged on its band."""
+    first = ev.first_settling_time
+    excursions = first is not None and ev.band_exits > 0
+    limit, which = criteria.settle_within, "settle_within"
+    if limit is None and ev.end_time is not None:
+        limit, which = 0.5 * (ev.start_time + ev.end_time), "the middle of the run"
     if ev.settling_time is None:
         if not ev.ever_inside:
             return Verdict("not settled", None,
                            f"the errors never entered the band by {_s(ev.end_time)}")
-        return Verdict("not settled", ev.last_exit_time,
-                       f"left the band at {_s(ev.last_exit_time)} and was outside at the end "
-                       f"({_s(ev.end_time)})")
-    limit, which = criteria.settle_within, "settle_within"
-    if limit is None and ev.end_time is not None:
-        limit, which = 0.5 * (ev.start_time + ev.end_time), "the middle of the run"
-    if limit is not None and ev.settling_time > limit:
+        reason = (f"left the band at {_s(ev.last_exit_time)} and was outside at the end "
+                  f"({_s(ev.end_time)})")
+        if excursions:
+            reason += f"; after settling at {_s(first)}: {_excursions(ev, criteria)}"
+        return Verdict("not settled", ev.last_exit_time, reason)
+    late = limit is not None and ev.settling_time > limit
+    if not late:
+        return Verdict("tracked", ev.settling_time,
+                       f"settled at {_s(ev.settling_time)}, band held to {_s(ev.end_time)}")
+    if not excursions:  # settled once, too late, and held
+        t, lim = distinct(ev.settling_time, limit)
         return Verdict("not settled", ev.settling_time,
-                       f"settled at {_s(ev.settling_time)}, later than {which} = "
-                       f"{limit:g} s")
-    return Verdict("tracked", ev.settling_time,
-                   f"settled at {_s(ev.settling_time)}, band held to {_s(ev.end_time)}")
+                       f"settled at {t} s, later than {which} = {lim} s")
+    # settled first at `first`, left the band, and is inside again at the end
+    first_late = first > limit
+    recover = criteria.recover_within
+    in_time = (recover is not None and ev.longest_recovery is not None
+               and ev.longest_recovery <= recover)
+    if not first_late and in_time:
+        return Verdict("recovered", first,
+                       f"settled at {_s(first)}, then {_excursions(ev, criteria)} "
+                       f"(recover_within = {distinct(recover, ev.longest_recovery)[0]} s)")
+    t, lim = distinct(ev.settling_time, limit)
+    back = f"back in the band for good at {t} s, later than {which} = {lim} s"
+    if first_late:
+        f, lim = distinct(first, limit)
+        return Verdict("not settled", ev.settling_time,
+                       f"settled first at {f} s, later than {which} = {lim} s, then "
+                       f"{_excursions(ev, criteria)}; {back}")
+    why = ("no recover_within declared" if recover is None else
+           f"longer than recover_within = {distinct(recover, ev.longest_recovery)[0]} s")
+    return Verdict("not settled", ev.settling_time,
+                   f"left the band {ev.band_exits} time{'s' * (ev.band_exits != 1)} after "
+                   f"settling at {_s(first)}: {_excursions(ev, criteria, False)} ({why}); {back}")

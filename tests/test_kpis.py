@@ -215,3 +215,96 @@ def test_memory_does_not_grow_with_the_run():
 
     # the pickled state holds floats and counters only; counters grow by a few bytes
     assert size_after(20_000) - size_after(10) < 64
+
+
+# -- excursions after the first settling ---------------------------------------------------
+NO_EXCURSION = {"delta_minus_delta0": None, "alpha": None, "beta": None}
+
+
+def test_three_excursions_of_known_length_and_depth():
+    # t:     0    1    2    3    4    5    6     7    8    9    10   11   12   13
+    e0 = [1.0, 0.0, 0.2, 0.3, 0.0, 0.0, -0.4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    e1 = [0.9, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.05, -0.02, 0.03, 0.0, 0.0]
+    # before the first settling (t = 0) nothing counts: 1.0 m and 0.9 rad are not excursions
+    s = feed_errors(list(range(14)), e0, e1).summary()
+    assert s["first_settling_time"] == 1
+    assert s["band_exits"] == 3                   # at t = 2, 6, 9
+    assert s["time_out_of_band"] == 6.0           # (4 - 2) + (7 - 6) + (12 - 9)
+    assert s["longest_recovery"] == 3.0           # the third: out 9, 10, 11, back at 12
+    assert s["worst_excursion"] == {"delta_minus_delta0": 0.4, "alpha": 0.05, "beta": 0.0}
+    assert s["open_excursion"] is False and s["open_excursion_duration"] is None
+    # the existing keys keep their meaning: the last entry, held to the end
+    assert s["settling_time"] == 12 and s["last_exit_time"] == 9
+
+
+def test_an_excursion_open_at_the_end():
+    s = feed_errors([0, 1, 2, 3, 4, 5], [0.0, 0.0, 0.2, 0.0, 0.3, 0.7]).summary()
+    assert s["settling_time"] is None and s["first_settling_time"] == 0
+    assert s["band_exits"] == 2
+    assert s["open_excursion"] is True and s["open_excursion_duration"] == 1.0   # 5 - 4
+    assert s["time_out_of_band"] == 2.0           # (3 - 2) closed + (5 - 4) so far
+    assert s["longest_recovery"] == 1.0           # the closed one only
+    assert s["worst_excursion"]["delta_minus_delta0"] == 0.7
+    # an exit at the very last sample: open, for 0 s so far; nothing closed yet
+    s = feed_errors([0, 1, 2], [0.0, 0.0, 0.2]).summary()
+    assert s["band_exits"] == 1 and s["open_excursion_duration"] == 0.0
+    assert s["time_out_of_band"] == 0.0 and s["longest_recovery"] is None
+
+
+def test_a_run_that_never_leaves_has_the_none_values():
+    s = feed_errors([0, 1, 2, 3], [1.0, 0.04, 0.0, -0.05]).summary()
+    assert s["first_settling_time"] == s["settling_time"] == 1
+    assert s["band_exits"] == 0 and s["time_out_of_band"] == 0.0
+    assert s["worst_excursion"] == NO_EXCURSION and s["longest_recovery"] is None
+    assert s["open_excursion"] is False and s["open_excursion_duration"] is None
+
+
+def test_never_inside_has_no_excursion_metrics():
+    s = feed_errors([0, 1, 2], [1.0, 0.5, 0.2]).summary()
+    for key in ("first_settling_time", "band_exits", "time_out_of_band", "longest_recovery",
+                "open_excursion", "open_excursion_duration"):
+        assert s[key] is None, key
+    assert s["worst_excursion"] == NO_EXCURSION
+
+
+def test_excursion_time_is_zero_order_hold_on_unequal_steps():
+    # out from the sample at 0.5 s to the sample inside at 2.25 s: 1.75 s
+    s = feed_errors([0.0, 0.5, 2.0, 2.25], [0.0, 1.0, 1.0, 0.0]).summary()
+    assert s["time_out_of_band"] == 1.75 and s["longest_recovery"] == 1.75
+
+
+def test_nan_in_an_excursion_sticks_in_the_worst():
+    s = feed_errors([0, 1, 2, 3], [0.0, 1.0, math.nan, 0.0]).summary()
+    assert s["band_exits"] == 1 and s["longest_recovery"] == 2
+    assert math.isnan(s["worst_excursion"]["delta_minus_delta0"])
+
+
+def test_excursions_agree_with_a_direct_computation(rng: random.Random):
+    """Random walks crossing the band often, on random steps, against a list-based count."""
+    for _ in range(20):
+        n = 300
+        times = [0.0]
+        for _ in range(n - 1):
+            times.append(times[-1] + rng.choice((0.01, 0.02, 0.05)))
+        errors = [[rng.gauss(0.0, 0.06) for _ in times], [rng.gauss(0.0, 0.004) for _ in times],
+                  [0.0] * n]
+        s = feed_errors(times, *errors).summary()
+        inside = [all(abs(e[i]) <= b for e, b in zip(errors, BAND)) for i in range(n)]
+        first = inside.index(True)
+        exits = [i for i in range(first + 1, n) if inside[i - 1] and not inside[i]]
+        spans = []
+        for i in exits:
+            j = next((j for j in range(i, n) if inside[j]), None)
+            spans.append((i, j))
+        closed = [times[j] - times[i] for i, j in spans if j is not None]
+        out_samples = [k for i, j in spans for k in range(i, n if j is None else j)]
+        assert s["first_settling_time"] == times[first]
+        assert s["band_exits"] == len(exits)
+        open_for = times[-1] - times[spans[-1][0]] if spans and spans[-1][1] is None else None
+        assert s["open_excursion_duration"] == pytest.approx(open_for)
+        assert s["time_out_of_band"] == pytest.approx(sum(closed) + (open_for or 0.0),
+                                                      rel=1e-9)
+        assert s["longest_recovery"] == (max(closed) if closed else None)
+        for nm, e in zip(("delta_minus_delta0", "alpha", "beta"), errors):
+            assert s["worst_excursion"][nm] == (max(abs(e[k]) for k in out_samples)
+                                                if out_samples else None)

@@ -17,7 +17,7 @@ from orchestrator.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_TRACKED, EX
 from orchestrator.master import MasterError
 from orchestrator.recorder import MetricsObserver
 from orchestrator.scenario import ScenarioError, load_scenario, resolve_scenario_path
-from orchestrator.verdict import VERDICTS, Evidence, VerdictCriteria, decide
+from orchestrator.verdict import VERDICTS, Evidence, VerdictCriteria, decide, distinct
 
 ROOT = Path(__file__).resolve().parent.parent
 BASE = ("target.delta_true", "target.alpha_true", "target.beta_true", "controller.tau_u",
@@ -213,7 +213,6 @@ def test_fraction_at_limit_only_for_controller_limits_above_zero():
 
 def test_every_verdict_is_reachable_and_precedence_is_documented():
     """decide() alone, one Evidence per rule; docs/verdicts.md lists each verdict."""
-    crit = VerdictCriteria()
     cases = {
         "singular": Evidence("failed", 1.0, failure_time=1.0, failure_message="+-pi/2",
                              command_alarm=(0.5, "tau_u", 1e7)),
@@ -222,8 +221,12 @@ def test_every_verdict_is_reachable_and_precedence_is_documented():
         "lost": Evidence("interrupted", 9.0, lost_time=0.2, lost_value=99.0, lost_range=50.0),
         "interrupted": Evidence("interrupted", 9.0),
         "not settled": Evidence("completed", 9.0, ever_inside=True, last_exit_time=8.0),
+        "recovered": Evidence("completed", 9.0, settling_time=5.0, ever_inside=True,
+                              first_settling_time=1.0, band_exits=1, time_out_of_band=2.0,
+                              worst_excursion=(0.1, 0.0, 0.0), longest_recovery=2.0),
         "tracked": Evidence("completed", 9.0, settling_time=1.0, ever_inside=True),
     }
+    crit = VerdictCriteria(settle_within=2.0, recover_within=3.0)
     assert set(cases) == set(VERDICTS)
     doc = (ROOT / "docs" / "verdicts.md").read_text()
     for name, ev in cases.items():
@@ -233,11 +236,117 @@ def test_every_verdict_is_reachable_and_precedence_is_documented():
         assert f"`{key}`" in doc, key
 
 
+# -- excursions after settling: recovered or not settled ---------------------------------------
+def excursions():
+    """Settles at 2 s, out at 5-6 s (0.5 m) and at 10 s (0.2 rad), inside from 11 s to 19 s."""
+    return (settling(n_out=2, n_in=3) + [sample(delta=4.5)] * 2 + [sample(delta=4.01)] * 3
+            + [sample(delta=4.01, alpha=0.2)] + [sample(delta=4.01)] * 9)
+
+
+def test_a_run_that_never_leaves_stays_tracked_with_the_same_reason():
+    for recover in (None, 0.5):
+        obs = feed(settling(), criteria=VerdictCriteria(recover_within=recover))
+        v = obs.verdict()
+        assert v["verdict"] == "tracked" and v["time"] == 2.0
+        assert v["reason"] == "settled at 2 s, band held to 5 s"
+        assert v["criteria"]["recover_within"] == recover
+        m = obs.summary()
+        assert m["first_settling_time"] == 2.0 and m["band_exits"] == 0
+        assert m["time_out_of_band"] == 0.0 and m["longest_recovery"] is None
+        assert set(m["worst_excursion"].values()) == {None} and m["open_excursion"] is False
+
+
+def test_exits_before_settle_within_are_still_tracked():
+    """The last entry (10 s... 11 s) is by settle_within: tracked, whatever recover_within."""
+    v = feed(excursions(), criteria=VerdictCriteria(settle_within=12.0,
+                                                    recover_within=0.5)).verdict()
+    assert v["verdict"] == "tracked" and v["reason"] == "settled at 11 s, band held to 19 s"
+
+
+def test_recovered_when_every_excursion_came_back_within_recover_within():
+    crit = VerdictCriteria(settle_within=3.0, recover_within=2.0)
+    obs = feed(excursions(), criteria=crit)
+    m = obs.summary()
+    assert (m["band_exits"], m["time_out_of_band"], m["longest_recovery"]) == (2, 3.0, 2.0)
+    assert m["worst_excursion"]["delta_minus_delta0"] == pytest.approx(0.5)
+    v = obs.verdict()
+    assert v["verdict"] == "recovered" and v["time"] == 2.0     # the first settling
+    assert v["reason"] == ("settled at 2 s, then 2 exits, 3 s out of band, worst 0.5 m / "
+                           "0.2 rad / 0 rad, longest recovery 2 s (recover_within = 2 s)")
+    assert v["criteria"]["recover_within"] == 2.0
+
+
+def test_not_settled_when_an_excursion_took_longer_than_recover_within():
+    crit = VerdictCriteria(settle_within=3.0, recover_within=1.5)
+    v = feed(excursions(), criteria=crit).verdict()
+    assert v["verdict"] == "not settled" and v["time"] == 11.0   # the settling time
+    assert v["reason"] == ("left the band 2 times after settling at 2 s: 3 s out of band, "
+                           "worst 0.5 m / 0.2 rad / 0 rad, longest recovery 2 s (longer than "
+                           "recover_within = 1.5 s); back in the band for good at 11 s, later "
+                           "than settle_within = 3 s")
+
+
+def test_without_recover_within_the_reason_gives_the_counts():
+    v = feed(excursions(), criteria=VerdictCriteria(settle_within=3.0)).verdict()
+    assert v["verdict"] == "not settled" and v["time"] == 11.0
+    assert v["reason"].startswith("left the band 2 times after settling at 2 s: 3 s out of "
+                                  "band, worst 0.5 m / 0.2 rad / 0 rad, longest recovery 2 s "
+                                  "(no recover_within declared); back in the band for good at "
+                                  "11 s, later than settle_within = 3 s")
+
+
+def test_first_settling_after_settle_within_is_not_recovered():
+    crit = VerdictCriteria(settle_within=1.0, recover_within=100.0)
+    v = feed(excursions(), criteria=crit).verdict()
+    assert v["verdict"] == "not settled"
+    assert v["reason"].startswith("settled first at 2 s, later than settle_within = 1 s, "
+                                  "then 2 exits, 3 s out of band")
+
+
+def test_outside_at_the_end_is_not_settled_whatever_recover_within():
+    rows = excursions() + [sample(beta=0.3)] * 2                 # out at 20 s to the end 21 s
+    v = feed(rows, criteria=VerdictCriteria(settle_within=3.0, recover_within=100.0)).verdict()
+    assert v["verdict"] == "not settled" and v["time"] == 20.0
+    assert v["reason"] == ("left the band at 20 s and was outside at the end (21 s); after "
+                           "settling at 2 s: 3 exits, 4 s out of band, worst 0.5 m / 0.2 rad / "
+                           "0.3 rad, longest recovery 2 s")
+
+
+def test_numbers_in_reasons_are_never_rounded_onto_their_limit():
+    assert distinct(50.01, 50.0) == ("50.01", "50")
+    assert distinct(50.00001, 50.0) == ("50.00001", "50")
+    assert distinct(60.004, 60.0) == ("60.004", "60")
+    assert distinct(2.0, 2.0) == ("2", "2")
+    assert distinct(1.0 + 2 ** -52, 1.0)[0] == repr(1.0 + 2 ** -52)
+    rows = [sample(delta=8.66), sample(delta=50.01)] + settling()
+    v = feed(rows, criteria=VerdictCriteria(lost_range=50.0)).verdict()
+    assert v["verdict"] == "lost"
+    assert v["reason"] == "range 50.01 m exceeded the lost range 50 m at 1 s"
+    rows = [sample(delta=8.66), sample(delta=50.0000001)]
+    v = feed(rows, criteria=VerdictCriteria(lost_range=50.0)).verdict()
+    assert v["reason"] == "range 50.0000001 m exceeded the lost range 50 m at 1 s"
+    # a settling time just after settle_within
+    ev = Evidence("completed", 120.0, settling_time=60.004, ever_inside=True,
+                  first_settling_time=60.004)
+    v = decide(ev, VerdictCriteria(settle_within=60.0))
+    assert v.verdict == "not settled"
+    assert v.reason == "settled at 60.004 s, later than settle_within = 60 s"
+    # a recovery just longer than recover_within
+    ev = Evidence("completed", 120.0, settling_time=90.0, ever_inside=True,
+                  first_settling_time=10.0, band_exits=1, time_out_of_band=10.0001,
+                  worst_excursion=(0.0500001, 0.0, 0.0), longest_recovery=10.0001)
+    v = decide(ev, VerdictCriteria(settle_within=60.0, recover_within=10.0))
+    assert v.verdict == "not settled"
+    assert "worst 0.0500001 m / 0 rad / 0 rad" in v.reason
+    assert "longest recovery 10.0001 s (longer than recover_within = 10 s)" in v.reason
+
+
 # -- exit statuses ----------------------------------------------------------------------------
 @pytest.mark.parametrize("status,verdict,code", [
     ("completed", "tracked", EXIT_OK),
     ("completed", None, EXIT_OK),
     ("completed", "not settled", EXIT_NOT_TRACKED),
+    ("completed", "recovered", EXIT_NOT_TRACKED),
     ("completed", "lost", EXIT_NOT_TRACKED),
     ("completed", "diverged", EXIT_NOT_TRACKED),
     ("failed", "singular", EXIT_FAILED),
@@ -270,7 +379,12 @@ def test_scenario_verdict_table_is_read_and_reported(tmp_path):
     sc = load_scenario(path)
     assert sc.verdict == VerdictCriteria((0.1, 0.02, 0.02), 60.0, 30.0, 1e5)
     assert sc.to_dict()["verdict"] == {"band": [0.1, 0.02, 0.02], "settle_within": 60.0,
-                                       "lost_range": 30.0, "diverged_command": 1e5}
+                                       "lost_range": 30.0, "diverged_command": 1e5,
+                                       "recover_within": None}
+    sc = load_scenario(with_verdict(tmp_path, "recover_within = 10\n"))
+    assert sc.verdict == VerdictCriteria(recover_within=10.0)
+    assert sc.to_dict()["verdict"]["recover_within"] == 10.0
+    assert load_scenario("paper").verdict.recover_within is None
     assert load_scenario("paper").verdict == VerdictCriteria(settle_within=60.0)  # its table
     assert load_scenario("paper").to_dict()["verdict"]["lost_range"] is None
 
@@ -286,6 +400,15 @@ def test_scenario_verdict_table_is_read_and_reported(tmp_path):
     ("settle_within = -1.0\n", "settle_within",
      "verdict.settle_within = -1.0 s must be after start = 0.0 s"),
     ("lost_range = \"far\"\n", "lost_range", "verdict.lost_range = 'far' must be a finite"),
+    ("recover_within = -1.0\n", "recover_within",
+     "verdict.recover_within = -1.0 s must be positive"),
+    ("recover_within = 0\n", "recover_within", "verdict.recover_within = 0 s must be positive"),
+    ("recover_within = inf\n", "recover_within",
+     "verdict.recover_within = inf must be a finite number"),
+    ("recover_within = \"10 s\"\n", "recover_within",
+     "verdict.recover_within = '10 s' must be a finite number"),
+    ("recover_witin = 10\n", "recover_witin",
+     "unknown key 'recover_witin' in [verdict] (did you mean 'recover_within'?)"),
 ])
 def test_bad_verdict_values_name_file_line_and_key(tmp_path, table, key, fragment):
     path = with_verdict(tmp_path, "band = [0.05, 0.01, 0.01]\n" * (key != "band") + table)

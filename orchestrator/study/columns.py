@@ -51,6 +51,22 @@ def _kpis() -> Tuple[Column, ...]:
     for short, key, unit, what in _ERRORS:
         out.append(Column(f"max_after_settling_{short}", ("max_after_settling", key), unit,
                           f"max {what} after the settling time", True))
+    out += [
+        Column("first_settling_time", ("first_settling_time",), "s",
+               "time of the first entry into the band (empty: never inside)"),
+        Column("band_exits", ("band_exits",), "1",
+               "exits from the band after the first settling (empty: never inside)"),
+        Column("time_out_of_band", ("time_out_of_band",), "s",
+               "total time outside the band after the first settling, an excursion open at "
+               "the end counted to the end (empty: never inside)"),
+    ]
+    for short, key, unit, what in _ERRORS:
+        out.append(Column(f"worst_excursion_{short}", ("worst_excursion", key), unit,
+                          f"max {what} outside the band after the first settling (empty: "
+                          "never left)"))
+    out.append(Column("longest_recovery", ("longest_recovery",), "s",
+                      "longest time from an exit to the next re-entry (empty: no excursion "
+                      "came back)"))
     for kind, unit_of, main, meaning in (("iae", "{}.s", True, "int |e| dt"),
                                          ("ise", "{}2.s", False, "int e^2 dt"),
                                          ("itae", "{}.s2", False, "int (t - t0) |e| dt")):

@@ -23,7 +23,8 @@ from orchestrator.study.model import Study
 
 __all__ = ["group_rows", "quartiles", "write_report", "FIGURE_GROUPS"]
 
-VERDICT_ORDER = ("tracked", "not settled", "lost", "diverged", "singular", "interrupted")
+VERDICT_ORDER = ("tracked", "recovered", "not settled", "lost", "diverged", "singular",
+                 "interrupted")
 #: file stem -> (title, KPI column names)
 FIGURE_GROUPS: Dict[str, Tuple[str, Tuple[str, ...]]] = dict([
     ("settling_time", ("settling time", ("settling_time",))),
