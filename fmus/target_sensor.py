@@ -1,7 +1,10 @@
 """FMU adapter of the target and the range/bearing sensor: ``TargetSensor``.
 
-Thin; the math is in components.target and components.sensor. The measured outputs have direct
-feed-through from the AUV pose inputs (3)-(4), (7) at the current communication point.
+Thin; the math is in components.target and components.sensor (``SensorModel.sample``, the same
+call as the direct loop's). The measured outputs have direct feed-through from the AUV pose
+inputs (3)-(4), (7) at the current communication point (with a latency, the sample taken at
+this point is shown later, but a re-set of the inputs still replaces it); the noise-free
+outputs (``delta_true``, ...) are those of the current point.
 """
 
 from __future__ import annotations
@@ -41,9 +44,11 @@ class TargetSensor(ComponentSlave):
         xi, eta, zeta, theta, psi = self.inputs() if inputs is None else inputs
         p_d, v_d = self.trajectory(self.time)
         true = sensor.measure_true((xi, eta, zeta), theta, psi, p_d, v_d)
-        index = sensor.sample_index(self.steps, self.time, self.t0, self._model.p.T_s)
-        meas, fresh = self._model.measure(index, self.steps, true)
+        meas, fresh = self._model.sample(self.steps, self.time, self.t0, true)
         return (*meas, *p_d, *v_d, true[0], true[1], true[2], 1.0 if fresh else 0.0)
 
     def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
-        """Nothing to integrate: the target is analytic and the sensor samples on read."""
+        """Nothing to integrate: the target is analytic and the sensor samples on read.
+
+        The sensor's queue of delayed samples moves on at the next point's evaluation.
+        """

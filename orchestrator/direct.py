@@ -88,7 +88,6 @@ def run_direct(scenario: Scenario) -> DirectResult:
     ctrl = ctrl_mod.AntsmcController(dict(scenario.instances[cn].parameters))
     t0, h, n_steps, jacobi = scenario.start, scenario.step, scenario.n_steps, \
         scenario.scheme == "jacobi"
-    T_s = sparams.T_s
     columns = (["time"] + [f"{pn}.{n}" for n in plant_mod.OUTPUT_NAMES]
                + [f"{tn}.{n}" for n in sensor_mod.OUTPUT_NAMES]
                + [f"{cn}.{n}" for n in ctrl_mod.OUTPUT_NAMES])
@@ -99,7 +98,7 @@ def run_direct(scenario: Scenario) -> DirectResult:
     def sense(k: int, t: float, pose: Any) -> tuple:
         p_d, v_d = traj(t)
         true = sensor_mod.measure_true(pose[0:3], pose[3], pose[4], p_d, v_d)
-        meas, fresh = sensor.measure(sensor_mod.sample_index(k, t, t0, T_s), k, true)
+        meas, fresh = sensor.sample(k, t, t0, true)  # the FMU adapter's call
         return (*meas, *p_d, *v_d, true[0], true[1], true[2], 1.0 if fresh else 0.0)
 
     def ctrl_inputs(s_out: tuple, p_out: tuple) -> List[float]:
