@@ -1,4 +1,4 @@
-"""Build the three FMUs with pythonfmu and finish their modelDescription with lxml.
+"""Build the FMUs with pythonfmu and finish their modelDescription with lxml.
 
 Steps for each FMU (:func:`build_fmu`):
 
@@ -43,7 +43,7 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 from lxml import etree
 
-from components import __version__, controller, pid, plant, sensor, smc
+from components import __version__, controller, estimator, pid, plant, sensor, smc
 from components.variables import UNITS, Variable
 
 log = logging.getLogger(__name__)
@@ -88,6 +88,10 @@ SPECS: Tuple[FmuSpec, ...] = (
                         except_=("xi_d", "eta_d", "zeta_d", "xi_d_dot", "eta_d_dot",
                                  "zeta_d_dot")),
             "Target (49) and range/bearing sensor (3)-(4), (7)"),
+    FmuSpec("TargetEstimator", "target_estimator.py", estimator.PARAMETERS,
+            estimator.INPUTS, estimator.OUTPUTS,
+            _all_depend(estimator.OUTPUTS, estimator.INPUTS),
+            "Target estimator: EKF from range and bearings"),
     FmuSpec("AntsmcController", "antsmc_controller.py", controller.PARAMETERS,
             controller.INPUTS, controller.OUTPUTS,
             _all_depend(controller.OUTPUTS, controller.INPUTS), "ANTSMC controller (10)-(47)"),
@@ -491,7 +495,7 @@ def build_fmu(spec: FmuSpec, out: Path, digest: Optional[str] = None) -> Path:
 
 
 def build_all_in_process(out: Path = DEFAULT_OUT) -> List[Path]:
-    """Build the three FMUs into ``out`` in this interpreter (see :func:`build_all`)."""
+    """Build every FMU of SPECS into ``out`` in this interpreter (see :func:`build_all`)."""
     import pythonfmu
     from pythonfmu import FmuBuilder
 
@@ -509,7 +513,7 @@ def build_all_in_process(out: Path = DEFAULT_OUT) -> List[Path]:
 
 
 def build_all(out: Path = DEFAULT_OUT) -> List[Path]:
-    """Build the three FMUs into ``out`` and write ``manifest.json``; return their paths.
+    """Build every FMU of SPECS into ``out`` and write ``manifest.json``; return their paths.
 
     The build runs in a fresh Python process: pythonfmu's builder imports the FMU scripts and
     their bundles as modules, and a process that has loaded a pythonfmu FMU may hold the FMU's

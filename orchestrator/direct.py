@@ -2,8 +2,10 @@
 
 It mirrors, call for call, what the FMU adapters (``fmus/``) and the master
 (:mod:`orchestrator.master`) do for the paper's wiring (plant -> target -> controller ->
-plant), so the two routes must agree to round-off. It serves as the cross-check of the FMU
-co-simulation and as the speed floor of this design (benchmarks).
+plant), and for the same wiring with the target estimator between the sensor and the
+controller (plant -> target -> estimator -> controller -> plant, scenarios/vehicles/), so the
+two routes must agree to round-off. It serves as the cross-check of the FMU co-simulation and
+as the speed floor of this design (benchmarks).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any, Dict, List
 
 from components import controller as ctrl_mod
+from components import estimator as est_mod
 from components import plant as plant_mod
 from components import sensor as sensor_mod
 from components import target as target_mod
@@ -22,12 +25,26 @@ POSE = ("xi", "eta", "zeta", "theta", "psi")
 MEAS = ("delta", "alpha", "beta", "chi1", "chi2", "chi3")
 VEL = ("u", "v", "w", "q", "r", "theta")
 TAU = ("tau_u", "tau_q", "tau_r")
+EST_MEAS = (("delta", "delta_meas"), ("alpha", "alpha_meas"), ("beta", "beta_meas"),
+            ("sample_fresh", "sample_fresh"))   # sensor output -> estimator input
+EST_OWN = ("u", "v", "w", "theta", "psi")      # plant output -> estimator input
 
 
 def paper_wiring(plant: str, target: str, controller: str) -> set:
     """The connections the direct loop implements, as ``"a.x -> b.y"`` strings."""
     wires = {f"{plant}.{n} -> {target}.{n}" for n in POSE}
     wires |= {f"{target}.{n} -> {controller}.{n}" for n in MEAS}
+    wires |= {f"{plant}.{n} -> {controller}.{n}" for n in VEL}
+    wires |= {f"{controller}.{n} -> {plant}.{n}" for n in TAU}
+    return wires
+
+
+def estimator_wiring(plant: str, target: str, estimator: str, controller: str) -> set:
+    """The paper's wiring with the estimator between the sensor and the controller."""
+    wires = {f"{plant}.{n} -> {target}.{n}" for n in POSE}
+    wires |= {f"{target}.{a} -> {estimator}.{b}" for a, b in EST_MEAS}
+    wires |= {f"{plant}.{n} -> {estimator}.{n}" for n in EST_OWN}
+    wires |= {f"{estimator}.{n} -> {controller}.{n}" for n in MEAS}
     wires |= {f"{plant}.{n} -> {controller}.{n}" for n in VEL}
     wires |= {f"{controller}.{n} -> {plant}.{n}" for n in TAU}
     return wires
@@ -59,9 +76,11 @@ def _roles(scenario: Scenario) -> Dict[str, str]:
         if spec.rate != 1:
             raise ScenarioError(f"{scenario.where('rate')}: the direct loop supports rate = 1 "
                                 f"only (instance {name!r} has rate {spec.rate})")
-    if set(roles) != {"AuvPlant", "TargetSensor", "AntsmcController"}:
+    if set(roles) - {"TargetEstimator"} != {"AuvPlant", "TargetSensor", "AntsmcController"} \
+            or len(roles) != len(scenario.instances):
         raise ScenarioError(f"{scenario.path}: the direct loop needs one AuvPlant, one "
-                            "TargetSensor and one AntsmcController instance")
+                            "TargetSensor, one AntsmcController and at most one "
+                            "TargetEstimator instance")
     return roles
 
 
@@ -76,11 +95,15 @@ def run_direct(scenario: Scenario) -> DirectResult:
     """
     roles = _roles(scenario)
     pn, tn, cn = roles["AuvPlant"], roles["TargetSensor"], roles["AntsmcController"]
+    en = roles.get("TargetEstimator")
     got = {str(c) for c in scenario.connections}
-    if got != paper_wiring(pn, tn, cn):
+    want = paper_wiring(pn, tn, cn) if en is None else estimator_wiring(pn, tn, en, cn)
+    if got != want:
         raise ScenarioError(f"{scenario.path}: the direct loop implements the paper's wiring "
-                            "only; differences: "
-                            f"{sorted(got ^ paper_wiring(pn, tn, cn))[:4]}")
+                            "(with or without the estimator) only; differences: "
+                            f"{sorted(got ^ want)[:4]}")
+    if en is not None:
+        return _run_with_estimator(scenario, pn, tn, en, cn)
     plant = plant_mod.PlantModel(dict(scenario.instances[pn].parameters))
     sparams = sensor_mod.make_sensor_params(dict(scenario.instances[tn].parameters))
     traj = target_mod.Trajectory(sparams)
@@ -137,4 +160,87 @@ def run_direct(scenario: Scenario) -> DirectResult:
         if (k + 1) % every == 0:
             data.append(t1)
             data.extend(p_out + s_out + c_out)
+    return result
+
+
+def _run_with_estimator(scenario: Scenario, pn: str, tn: str, en: str, cn: str
+                        ) -> DirectResult:
+    """:func:`run_direct` for plant -> target -> estimator -> controller -> plant.
+
+    The estimator is stepped as the FMU adapter steps it (``evaluate`` at the inputs of its
+    step, ``advance``, then read again), between the sensor and the controller.
+    """
+    plant = plant_mod.PlantModel(dict(scenario.instances[pn].parameters))
+    sparams = sensor_mod.make_sensor_params(dict(scenario.instances[tn].parameters))
+    traj = target_mod.Trajectory(sparams)
+    sensor = sensor_mod.SensorModel(sparams)
+    est = est_mod.TargetEstimator(dict(scenario.instances[en].parameters))
+    ctrl = ctrl_mod.AntsmcController(dict(scenario.instances[cn].parameters))
+    t0, h, n_steps, jacobi = scenario.start, scenario.step, scenario.n_steps, \
+        scenario.scheme == "jacobi"
+    columns = (["time"] + [f"{pn}.{n}" for n in plant_mod.OUTPUT_NAMES]
+               + [f"{tn}.{n}" for n in sensor_mod.OUTPUT_NAMES]
+               + [f"{en}.{n}" for n in est_mod.OUTPUT_NAMES]
+               + [f"{cn}.{n}" for n in ctrl_mod.OUTPUT_NAMES])
+    result = DirectResult(columns)
+    data = result.data
+    every = scenario.record_every
+    fresh_at = sensor_mod.OUTPUT_NAMES.index("sample_fresh")
+
+    def sense(k: int, t: float, pose: Any) -> tuple:
+        p_d, v_d = traj(t)
+        true = sensor_mod.measure_true(pose[0:3], pose[3], pose[4], p_d, v_d)
+        meas, fresh = sensor.sample(k, t, t0, true)  # the FMU adapter's call
+        return (*meas, *p_d, *v_d, true[0], true[1], true[2], 1.0 if fresh else 0.0)
+
+    def est_inputs(s_out: tuple, p_out: tuple) -> List[float]:
+        # delta, alpha, beta, sample_fresh of the sensor; u, v, w (5..7), theta, psi (3, 4)
+        return [s_out[0], s_out[1], s_out[2], s_out[fresh_at], p_out[5], p_out[6], p_out[7],
+                p_out[3], p_out[4]]
+
+    def ctrl_inputs(e_out: tuple, p_out: tuple) -> List[float]:
+        return list(e_out[0:6]) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9], p_out[3]]
+
+    x = plant.initial_state()
+    p_out = plant.outputs(x)
+    s_in = p_out[0:5]
+    s_out = sense(0, t0, s_in)
+    e_in = est_inputs(s_out, p_out)
+    e_out = est.evaluate(e_in)
+    c_in = ctrl_inputs(e_out, p_out)
+    c_out = ctrl.evaluate(c_in)
+    data.append(t0)
+    data.extend(p_out + s_out + e_out + c_out)
+    for k in range(n_steps):
+        t = t0 + k * h
+        t1 = t0 + (k + 1) * h
+        if jacobi:
+            tau = c_out[0:3]
+            s_in = p_out[0:5]
+            e_in = est_inputs(s_out, p_out)
+            c_in = ctrl_inputs(e_out, p_out)
+            x = plant.step(t, x, h, tau)
+            est.evaluate(e_in)
+            est.advance(h)
+            ctrl.evaluate(c_in)
+            ctrl.advance(h)
+            p_out = plant.outputs(x)
+            s_out = sense(k + 1, t1, s_in)
+            e_out = est.evaluate(e_in)
+            c_out = ctrl.evaluate(c_in)
+        else:
+            x = plant.step(t, x, h, c_out[0:3])
+            p_out = plant.outputs(x)
+            s_out = sense(k + 1, t1, p_out[0:5])
+            e_in = est_inputs(s_out, p_out)
+            est.evaluate(e_in)
+            est.advance(h)
+            e_out = est.evaluate(e_in)
+            c_in = ctrl_inputs(e_out, p_out)
+            ctrl.evaluate(c_in)
+            ctrl.advance(h)
+            c_out = ctrl.evaluate(c_in)
+        if (k + 1) % every == 0:
+            data.append(t1)
+            data.extend(p_out + s_out + e_out + c_out)
     return result

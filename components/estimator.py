@@ -1,0 +1,643 @@
+"""Target estimator: an extended Kalman filter of the target's relative position and velocity.
+
+Turns the sensor's noisy, sampled, possibly delayed range/bearing measurements (delta, alpha,
+beta) of (4) into the controller's inputs (delta, alpha, beta, chi1, chi2, chi3) of (4), (7) at
+every communication point. References: Bar-Shalom, Li and Kirubarajan, "Estimation with
+Applications to Tracking and Navigation", Wiley 2001 (BLK below): Kalman filter Sec. 5.2,
+continuous white-noise acceleration (CWNA) model Sec. 6.2.2, extended Kalman filter Sec. 10.3,
+consistency tests (NEES, NIS, chi-square bounds) Sec. 5.4 and 11.2; delayed measurements by
+"rollback and re-predict" (store the past priors, update at the measurement's time, propagate
+again to the present).
+
+State x = (r_xi, r_eta, r_zeta, vd_xi, vd_eta, vd_zeta): the target's position relative to the
+vehicle, r = p_d - p, and the target's velocity v_d, both in {I} (NED-like, zeta = depth, down).
+R = R(theta, psi) maps {B} to {I} (roll = 0; :func:`to_inertial`), R^T = :func:`to_body`.
+
+* (E1) model (CWNA, BLK 6.2.2): r_dot = v_d - v_I, v_d_dot = white noise of power spectral
+  density q_a per axis, with v_I = R (u, v, w) the vehicle's over-ground velocity (DVL, AHRS),
+  held over a step;
+* (E2) exact discretisation over h: x+ = F x - (h v_I, 0), F = [[I, h I], [0, I]],
+  P+ = F P F^T + Q, Q = q_a [[h^3/3 I, h^2/2 I], [h^2/2 I, h I]];
+* (E3) measurement z = (delta, alpha, beta) = g(R^T r) by (3)-(4); Jacobian
+  H = [G(e_B) R^T, 0] with G = d(delta, alpha, beta)/d e_B (analytic; rho = hypot(x_e, y_e)):
+  d delta/d e = e / delta, d alpha/d e = (-y_e, x_e, 0) / rho^2,
+  d beta/d e = (z_e x_e / rho, z_e y_e / rho, -rho) / delta^2;
+* (E4) innovation nu = z - g(R^T r), nu_alpha wrapped to (-pi, pi]; S = H P H^T + R_z,
+  R_z = diag(sigma_delta^2, sigma_alpha^2, sigma_beta^2); NIS = nu^T S^-1 nu (BLK 5.4.2);
+* (E5) update (BLK 5.2, 10.3): K = P H^T S^-1, x += K nu, Joseph form
+  P = (I - K H) P (I - K H)^T + K R_z K^T, then P = (P + P^T) / 2;
+* (E6) gate: a measurement with NIS > gate is rejected (gate 0: none). After max_rejects
+  consecutive rejections the next measurement is taken as a manoeuvre, not an outlier: the
+  position restarts from it by (E7), the velocity mean is kept and its covariance re-inflated
+  to sigma_v0^2 I (cross-covariances 0);
+* (E7) single-point initialisation from the first measurement: r = R e_B(z) by (5),
+  P_rr = J R_z J^T with J = R d e_B/d z, v_d = 0 (chosen: nothing is known of the target's
+  velocity), P_vv = sigma_v0^2 I, P_rv = 0;
+* (E8) outputs at the current instant, with the current theta, psi: (delta, alpha, beta) =
+  g(R^T r) (3)-(4), chi = R^T v_d (7);
+* (E9) latency L: a measurement arriving at t was taken at t_m = t - L. The filter keeps, for
+  the last ``history`` seconds, each instant's estimate (the posterior of that instant: every
+  measurement taken up to it that has arrived), its held inputs (v_I, theta, psi) and its step
+  h. A fresh measurement is applied at the stored instant nearest t_m (with that instant's
+  theta, psi), and the estimate is predicted again by (E2) through the stored inputs to t,
+  rewriting the stored estimates on the way. Exact when L is a whole number of steps; else the
+  measurement time is rounded to the nearest instant (error up to h/2). If the history does not
+  reach back to t_m the oldest stored instant is used (the measurement is treated as younger
+  than it is). Measurements must arrive in the order they were taken (a constant latency).
+  With L = 0 nothing is stored. A fresh flag at consecutive instants with the same
+  (delta, alpha, beta) is one measurement seen twice (a Gauss-Seidel master gives a
+  feed-through instance the inputs of t_k+1 for its step from t_k, and they are read again
+  at t_k+1); it is used once;
+* (E10) ``mode = 1`` (raw): no filter; the measured delta, alpha, beta pass through (held
+  between samples) and chi = 0, for a controller fed the raw measurements in the same wiring.
+
+Discrete-time realisation as :class:`components.controller.AntsmcController`:
+:meth:`TargetEstimator.evaluate` computes the posterior at the current instant from the
+committed prior and the measurement (if fresh) without changing the state;
+:meth:`TargetEstimator.advance` commits it and predicts to the next instant.
+
+Standard library only: this module is bundled into the FMUs.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+from typing import Any, List, Mapping, Optional, Sequence, Tuple
+
+from .sensor import error_from_tracking, to_body, tracking_variables
+from .variables import (
+    InputError,
+    OutputError,
+    ParameterError,
+    check_finite,
+    integer,
+    make_params,
+    real,
+)
+
+NAME = "estimator"
+Vec3 = Tuple[float, float, float]
+Matrix = List[List[float]]
+STATE_NAMES = ("r_xi", "r_eta", "r_zeta", "vd_xi", "vd_eta", "vd_zeta")
+_TWO_PI = 2.0 * math.pi
+_RHO2_MIN = 1e-12  # floor of x_e^2 + y_e^2 [m2] in (E3): the bearings are singular on the z_B axis
+
+_P = "parameter"
+_POS = {"low": 0.0, "low_open": True}
+MODES = {0: "ekf", 1: "raw"}
+PARAMETERS = (
+    real("sigma_delta", _P, 0.1, "m", "range noise std the filter assumes (R_z)", "(E4)", **_POS),
+    real("sigma_alpha", _P, 0.01, "rad", "horizontal bearing noise std the filter assumes (R_z)",
+         "(E4)", **_POS),
+    real("sigma_beta", _P, 0.01, "rad", "vertical bearing noise std the filter assumes (R_z)",
+         "(E4)", **_POS),
+    real("q_a", _P, 0.01, "m2/s3", "power spectral density of the target's acceleration per "
+         "axis (manoeuvre intensity of the CWNA model)", "(E1), (E2); BLK 6.2.2", low=0.0),
+    real("latency", _P, 0.0, "s", "known measurement delay: a sample arriving at t was taken at "
+         "t - latency (at most history)", "(E9)", low=0.0),
+    real("gate", _P, 16.27, "1", "NIS above which a measurement is rejected (16.27: chi-square "
+         "3 dof, 99.9 %; 0: no gate)", "(E6); BLK 5.4", low=0.0),
+    integer("max_rejects", 5, "consecutive rejections after which the next measurement is "
+            "accepted anyway (restart of the position, velocity covariance re-inflated)",
+            "(E6)", low=0),
+    real("sigma_v0", _P, 1.0, "m/s", "std of the target velocity at initialisation (mean 0) and "
+         "after a restart", "(E6), (E7)", **_POS),
+    real("timeout", _P, 2.0, "s", "valid drops to 0 when no measurement was accepted for longer "
+         "than this", "chosen", **_POS),
+    real("history", _P, 1.0, "s", "how far back estimates and inputs are kept for the latency "
+         "rollback (at least latency; not used with latency 0)", "(E9)", low=0.0),
+    integer("mode", 0, "0: the EKF (E1)-(E9); 1: raw, the measurements passed through as they "
+            "come (held between samples, chi = 0: nothing is known of the target's velocity), "
+            "to compare a controller with and without the filter", "(E10)", choices=MODES),
+)
+
+_I = "input"
+INPUTS = (
+    real("delta_meas", _I, 0.0, "m", "measured range (the sensor's delta)", "(4)"),
+    real("alpha_meas", _I, 0.0, "rad", "measured horizontal bearing (the sensor's alpha)", "(4)"),
+    real("beta_meas", _I, 0.0, "rad", "measured vertical bearing (the sensor's beta)", "(4)"),
+    real("sample_fresh", _I, 0.0, "1", "1 if the measurement arrived at this instant (taken "
+         "latency earlier), 0 if it is a held value (ignored); threshold 0.5", "(E9)"),
+    real("u", _I, 0.0, "m/s", "vehicle surge velocity over ground (DVL)", "(E1)"),
+    real("v", _I, 0.0, "m/s", "vehicle sway velocity over ground (DVL)", "(E1)"),
+    real("w", _I, 0.0, "m/s", "vehicle heave velocity over ground (DVL)", "(E1)"),
+    real("theta", _I, 0.0, "rad", "vehicle pitch angle (AHRS)", "(3), (7), (E1)"),
+    real("psi", _I, 0.0, "rad", "vehicle yaw angle (AHRS)", "(3), (7), (E1)"),
+)
+
+_O = "output"
+OUTPUTS = (
+    real("delta", _O, 0.0, "m", "estimated range at this instant (before initialisation: the "
+         "measured one)", "(4), (E8)"),
+    real("alpha", _O, 0.0, "rad", "estimated horizontal bearing at this instant", "(4), (E8)"),
+    real("beta", _O, 0.0, "rad", "estimated vertical bearing at this instant", "(4), (E8)"),
+    real("chi1", _O, 0.0, "m/s", "estimated target velocity in {B}, x_B (0 before "
+         "initialisation)", "(7), (E8)"),
+    real("chi2", _O, 0.0, "m/s", "estimated target velocity in {B}, y_B", "(7), (E8)"),
+    real("chi3", _O, 0.0, "m/s", "estimated target velocity in {B}, z_B", "(7), (E8)"),
+    real("nu_delta", _O, 0.0, "m", "range innovation of the last processed measurement "
+         "(held; 0 at initialisation)", "(E4)"),
+    real("nu_alpha", _O, 0.0, "rad", "horizontal bearing innovation of the last processed "
+         "measurement, in (-pi, pi]", "(E4)"),
+    real("nu_beta", _O, 0.0, "rad", "vertical bearing innovation of the last processed "
+         "measurement", "(E4)"),
+    real("nis", _O, 0.0, "1", "normalised innovation squared of the last processed measurement "
+         "(chi-square, 3 dof, when the filter is consistent)", "(E4); BLK 5.4"),
+    real("var_r_xi", _O, 0.0, "m2", "variance of r_xi at this instant (0 before "
+         "initialisation)", "(E2), (E5)"),
+    real("var_r_eta", _O, 0.0, "m2", "variance of r_eta at this instant", "(E2), (E5)"),
+    real("var_r_zeta", _O, 0.0, "m2", "variance of r_zeta at this instant", "(E2), (E5)"),
+    real("var_vd_xi", _O, 0.0, "m2/s2", "variance of vd_xi at this instant", "(E2), (E5)"),
+    real("var_vd_eta", _O, 0.0, "m2/s2", "variance of vd_eta at this instant", "(E2), (E5)"),
+    real("var_vd_zeta", _O, 0.0, "m2/s2", "variance of vd_zeta at this instant", "(E2), (E5)"),
+    real("valid", _O, 0.0, "1", "1 when initialised and a measurement was accepted (arrived) "
+         "no more than timeout ago, else 0", "chosen"),
+    real("rejected", _O, 0.0, "1", "1 if the measurement of this instant was gated out", "(E6)"),
+    real("n_rejected", _O, 0.0, "1", "consecutive rejections so far (0 after an accepted "
+         "measurement)", "(E6)"),
+)
+
+INPUT_NAMES = tuple(v.name for v in INPUTS)
+OUTPUT_NAMES = tuple(v.name for v in OUTPUTS)
+
+
+def check_params(p: Any) -> None:
+    """Cross-parameter check: latency <= history (E9)."""
+    if p.latency > p.history:
+        raise ParameterError(f"{NAME}: parameter history = {p.history!r} s must be at least "
+                             f"latency = {p.latency!r} s (E9)")
+
+
+def make_estimator_params(overrides: Optional[Mapping[str, Any]] = None) -> SimpleNamespace:
+    """Validated estimator parameters; see :data:`PARAMETERS`."""
+    return make_params(PARAMETERS, overrides, NAME, check_params)
+
+
+# -- frames ---------------------------------------------------------------------------------
+def to_inertial(theta: float, psi: float, a: float, b: float, c: float) -> Vec3:
+    """R(theta, psi) (a, b, c): a {B} vector expressed in {I}; the inverse of ``to_body``."""
+    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    return (ct * cp * a - sp * b + st * cp * c,
+            ct * sp * a + cp * b + st * sp * c,
+            -st * a + ct * c)
+
+
+def _body_matrix(theta: float, psi: float) -> Matrix:
+    """R(theta, psi)^T as rows (the matrix of ``to_body``)."""
+    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    return [[ct * cp, ct * sp, -st], [-sp, cp, 0.0], [st * cp, st * sp, ct]]
+
+
+def wrap_angle(a: float) -> float:
+    """``a`` wrapped to (-pi, pi] [rad]."""
+    if -math.pi < a <= math.pi:
+        return a
+    return a - _TWO_PI * math.ceil((a - math.pi) / _TWO_PI)
+
+
+# -- small dense-matrix helpers (lists of rows) ----------------------------------------------
+def _matmul(a: Matrix, b: Matrix) -> Matrix:
+    """A B."""
+    bt = list(zip(*b))
+    return [[sum(x * y for x, y in zip(row, col)) for col in bt] for row in a]
+
+
+def _symmetric(a: Matrix) -> Matrix:
+    """(A + A^T) / 2, exactly symmetric."""
+    n = len(a)
+    out = [row[:] for row in a]
+    for i in range(n):
+        for j in range(i + 1, n):
+            m = 0.5 * (a[i][j] + a[j][i])
+            out[i][j] = out[j][i] = m
+    return out
+
+
+def _inv3(a: Matrix) -> Matrix:
+    """Inverse of a 3x3 matrix by cofactors.
+
+    Raises
+    ------
+    ZeroDivisionError
+        If the matrix is singular (its determinant is 0).
+    """
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    c00 = a11 * a22 - a12 * a21
+    c01 = a12 * a20 - a10 * a22
+    c02 = a10 * a21 - a11 * a20
+    d = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+    return [[c00 * d, (a02 * a21 - a01 * a22) * d, (a01 * a12 - a02 * a11) * d],
+            [c01 * d, (a00 * a22 - a02 * a20) * d, (a02 * a10 - a00 * a12) * d],
+            [c02 * d, (a01 * a20 - a00 * a21) * d, (a00 * a11 - a01 * a10) * d]]
+
+
+# -- the filter's equations -------------------------------------------------------------------
+def transition(h: float) -> Matrix:
+    """F of (E2): [[I, h I], [0, I]]."""
+    f = [[1.0 if i == j else 0.0 for j in range(6)] for i in range(6)]
+    for i in range(3):
+        f[i][i + 3] = h
+    return f
+
+
+def process_noise(q_a: float, h: float) -> Matrix:
+    """Q of (E2): q_a [[h^3/3 I, h^2/2 I], [h^2/2 I, h I]] (CWNA, BLK 6.2.2)."""
+    q3, q2, q1 = q_a * h * h * h / 3.0, q_a * h * h / 2.0, q_a * h
+    q = [[0.0] * 6 for _ in range(6)]
+    for i in range(3):
+        q[i][i], q[i][i + 3], q[i + 3][i], q[i + 3][i + 3] = q3, q2, q2, q1
+    return q
+
+
+def predict(x: Sequence[float], P: Matrix, v_I: Sequence[float], h: float, q_a: float
+            ) -> Tuple[List[float], Matrix]:
+    """(E2): the mean and covariance ``h`` later, the vehicle velocity ``v_I`` held.
+
+    F P F^T is written out by blocks (F is sparse) and computed on the upper triangle only, so
+    the result is exactly symmetric. New lists are returned; the arguments are not changed.
+    """
+    q3, q2, q1 = q_a * h * h * h / 3.0, q_a * h * h / 2.0, q_a * h
+    xn = [x[0] + h * (x[3] - v_I[0]), x[1] + h * (x[4] - v_I[1]), x[2] + h * (x[5] - v_I[2]),
+          x[3], x[4], x[5]]
+    # M = F P: rows 0-2 are P_i + h P_(i+3), rows 3-5 unchanged
+    m = [[a + h * b for a, b in zip(P[i], P[i + 3])] for i in range(3)] + [P[3], P[4], P[5]]
+    pn = [[0.0] * 6 for _ in range(6)]
+    for i in range(6):
+        mi = m[i]
+        for j in range(i, 6):
+            v = mi[j] + h * mi[j + 3] if j < 3 else mi[j]   # (M F^T)_ij
+            if j - i == 3:
+                v += q2
+            elif i == j:
+                v += q3 if i < 3 else q1
+            pn[i][j] = pn[j][i] = v
+    return xn, pn
+
+
+def measurement_jacobian(r: Sequence[float], theta: float, psi: float
+                         ) -> Tuple[Vec3, Matrix]:
+    """g(R^T r) of (3)-(4) and the position block G R^T of H (E3).
+
+    Parameters
+    ----------
+    r : sequence of float
+        Relative position p_d - p in {I} [m] (the first three states).
+    theta, psi : float
+        Vehicle pitch and yaw [rad].
+
+    Returns
+    -------
+    z_hat : tuple of float
+        (delta [m], alpha [rad], beta [rad]) predicted.
+    H_r : list of list of float
+        3x3 Jacobian d z / d r (H = [H_r, 0]); x_e^2 + y_e^2 is floored at 1e-12 m2.
+    """
+    mb = _body_matrix(theta, psi)
+    x_e = mb[0][0] * r[0] + mb[0][1] * r[1] + mb[0][2] * r[2]           # (3)
+    y_e = mb[1][0] * r[0] + mb[1][1] * r[1]
+    z_e = mb[2][0] * r[0] + mb[2][1] * r[1] + mb[2][2] * r[2]
+    z_hat = tracking_variables(x_e, y_e, z_e)                            # (4)
+    rho2 = max(x_e * x_e + y_e * y_e, _RHO2_MIN)
+    rho = math.sqrt(rho2)
+    d2 = rho2 + z_e * z_e
+    d = math.sqrt(d2)
+    g = ((x_e / d, y_e / d, z_e / d),                                     # (E3)
+         (-y_e / rho2, x_e / rho2, 0.0),
+         (z_e * x_e / (rho * d2), z_e * y_e / (rho * d2), -rho / d2))
+    h_r = [[gk[0] * mb[0][j] + gk[1] * mb[1][j] + gk[2] * mb[2][j] for j in range(3)]
+           for gk in g]
+    return z_hat, h_r
+
+
+def initial_estimate(z: Sequence[float], theta: float, psi: float, r_diag: Sequence[float],
+                     v_d: Sequence[float], sigma_v0: float) -> Tuple[List[float], Matrix]:
+    """(E7): single-point initialisation from one measurement ``z`` = (delta, alpha, beta).
+
+    r = R e_B(z) by (5), P_rr = J R_z J^T with J = R d e_B / d z; the velocity mean ``v_d``
+    with covariance sigma_v0^2 I, uncorrelated with r.
+    """
+    delta, alpha, beta = z
+    ca, sa, cb, sb = math.cos(alpha), math.sin(alpha), math.cos(beta), math.sin(beta)
+    e = error_from_tracking(delta, alpha, beta)                          # (5)
+    r = to_inertial(theta, psi, *e)
+    # columns of d e_B / d (delta, alpha, beta), each mapped to {I}
+    cols = (to_inertial(theta, psi, cb * ca, cb * sa, -sb),
+            to_inertial(theta, psi, -delta * cb * sa, delta * cb * ca, 0.0),
+            to_inertial(theta, psi, -delta * sb * ca, -delta * sb * sa, -delta * cb))
+    P = [[0.0] * 6 for _ in range(6)]
+    for i in range(3):
+        for j in range(i, 3):
+            v = sum(r_diag[k] * cols[k][i] * cols[k][j] for k in range(3))
+            P[i][j] = P[j][i] = v
+    s2 = sigma_v0 * sigma_v0
+    for i in range(3, 6):
+        P[i][i] = s2
+    return [r[0], r[1], r[2], float(v_d[0]), float(v_d[1]), float(v_d[2])], P
+
+
+def innovation(x: Sequence[float], P: Matrix, z: Sequence[float], theta: float, psi: float,
+               r_diag: Sequence[float]) -> Tuple[Vec3, float, Matrix, Matrix, Matrix]:
+    """(E3)-(E4): innovation, NIS and the pieces of the update.
+
+    Returns
+    -------
+    nu : tuple of float
+        z - g(R^T r), the bearing alpha wrapped to (-pi, pi].
+    nis : float
+        nu^T S^-1 nu.
+    H_r : list of list of float
+        Position block of H (3x3).
+    PHt : list of list of float
+        P H^T (6x3).
+    S_inv : list of list of float
+        S^-1 (3x3), S = H P H^T + R_z.
+    """
+    z_hat, h_r = measurement_jacobian(x, theta, psi)
+    nu = (z[0] - z_hat[0], wrap_angle(z[1] - z_hat[1]), z[2] - z_hat[2])
+    # P H^T = P[:, 0:3] H_r^T (H's velocity block is zero)
+    pht = [[row[0] * hk[0] + row[1] * hk[1] + row[2] * hk[2] for hk in h_r] for row in P]
+    s = [[sum(h_r[k][n] * pht[n][m] for n in range(3)) for m in range(3)] for k in range(3)]
+    for k in range(3):
+        s[k][k] += r_diag[k]
+    s_inv = _inv3(_symmetric(s))
+    nis = sum(nu[k] * s_inv[k][m] * nu[m] for k in range(3) for m in range(3))
+    return nu, nis, h_r, pht, s_inv
+
+
+def correct(x: Sequence[float], P: Matrix, nu: Sequence[float], h_r: Matrix, pht: Matrix,
+            s_inv: Matrix, r_diag: Sequence[float]) -> Tuple[List[float], Matrix]:
+    """(E5): K = P H^T S^-1, x + K nu and the Joseph form of the covariance.
+
+    With H = [H_r, 0] and A = I - K H: A P = P - K (H_r P[0:3, :]), and
+    A P A^T + K R_z K^T = A P + W K^T with W = K R_z - (A P)[:, 0:3] H_r^T (6x3). Computed on
+    the upper triangle and mirrored, so P stays exactly symmetric.
+    """
+    k = _matmul(pht, s_inv)                                              # 6x3
+    xn = [x[i] + k[i][0] * nu[0] + k[i][1] * nu[1] + k[i][2] * nu[2] for i in range(6)]
+    p0, p1, p2 = P[0], P[1], P[2]
+    hp = [[hk[0] * a + hk[1] * b + hk[2] * c for a, b, c in zip(p0, p1, p2)]
+          for hk in h_r]                                                 # H_r P[0:3, :], 3x6
+    h0, h1, h2 = hp
+    ap = [[pij - ki[0] * a - ki[1] * b - ki[2] * c
+           for pij, a, b, c in zip(P[i], h0, h1, h2)]
+          for i, ki in enumerate(k)]                                     # A P, 6x6
+    r0, r1, r2 = r_diag
+    hr0, hr1, hr2 = h_r
+    w = [[ki[m] * rm - (api[0] * hm[0] + api[1] * hm[1] + api[2] * hm[2])
+          for m, rm, hm in ((0, r0, hr0), (1, r1, hr1), (2, r2, hr2))]
+         for ki, api in zip(k, ap)]                                      # 6x3
+    pn = [[0.0] * 6 for _ in range(6)]
+    for i in range(6):
+        api, wi = ap[i], w[i]
+        for j in range(i, 6):
+            kj = k[j]
+            pn[i][j] = pn[j][i] = api[j] + wi[0] * kj[0] + wi[1] * kj[1] + wi[2] * kj[2]
+    return xn, pn
+
+
+def _restart(x: Sequence[float], z: Sequence[float], theta: float, psi: float,
+             r_diag: Sequence[float], sigma_v0: float) -> Tuple[List[float], Matrix]:
+    """(E6): the position from ``z`` by (E7), the velocity mean of ``x`` kept, P_vv re-inflated."""
+    return initial_estimate(z, theta, psi, r_diag, x[3:6], sigma_v0)
+
+
+class TargetEstimator:
+    """The EKF (E1)-(E9) as a sampled-data system (pure, no FMI).
+
+    Parameters
+    ----------
+    params : mapping or namespace, optional
+        Overrides of :data:`PARAMETERS` or a validated namespace.
+
+    Notes
+    -----
+    Use: ``y = est.evaluate(inputs)`` at each communication point (any number of times; the
+    state does not change), then ``est.advance(h)`` to move to the next one. The committed
+    state: the time ``t`` since the start [s]; the prior ``x``, ``P`` at ``t`` (None before
+    initialisation); the bounded ``history`` list of past instants (E9) as tuples
+    (t, h, x, P, v_I, theta, psi) (x and P None before initialisation); the diagnostics of
+    the last processed measurement. Matrices are lists of rows and are never changed in place
+    once made (new ones replace them), so history entries may share them.
+    :meth:`posterior` gives the mean and covariance of the last evaluation (for diagnosis and
+    the consistency tests).
+    """
+
+    def __init__(self, params: Any = None) -> None:
+        if params is None or isinstance(params, Mapping):
+            params = make_estimator_params(params)
+        self.p = params
+        self.r_diag = (params.sigma_delta ** 2, params.sigma_alpha ** 2, params.sigma_beta ** 2)
+        self.t = 0.0
+        self.x: Optional[List[float]] = None  # prior mean at t (None: not initialised)
+        self.P: Optional[Matrix] = None       # prior covariance at t
+        self.history: List[Tuple[Any, ...]] = []
+        self.t_accept: Optional[float] = None  # arrival time of the last accepted measurement
+        self.n_rejected = 0
+        self.nu: Vec3 = (0.0, 0.0, 0.0)
+        self.nis = 0.0
+        self.raw = int(params.mode) == 1                  # (E10)
+        self.z_used: Optional[Vec3] = None  # the fresh measurement of the last instant
+        self._key: Optional[Tuple[float, ...]] = None  # inputs of the cached evaluation
+        self._pending: Optional[Tuple[Any, ...]] = None  # what advance() commits
+        self._outputs: Tuple[float, ...] = ()
+
+    # -- evaluate ------------------------------------------------------------------------------
+    def evaluate(self, inputs: Sequence[float], check: bool = True) -> Tuple[float, ...]:
+        """Estimator outputs at the current instant.
+
+        Parameters
+        ----------
+        inputs : sequence of float
+            Values in the order of :data:`INPUTS`: delta_meas [m], alpha_meas, beta_meas [rad],
+            sample_fresh [1], u, v, w [m/s], theta, psi [rad].
+        check : bool
+            Check that every input is finite (False: the caller has checked them).
+
+        Returns
+        -------
+        tuple of float
+            Values in the order of :data:`OUTPUTS`.
+
+        Raises
+        ------
+        InputError
+            If an input is NaN or infinite (the message names it).
+        """
+        key = tuple(inputs)
+        if key == self._key and self._pending is not None:
+            return self._outputs
+        if check:
+            check_finite(INPUT_NAMES, key, NAME)
+        delta, alpha, beta, fresh, u, v, w, theta, psi = key
+        v_I = to_inertial(theta, psi, u, v, w)                          # (E1)
+        x, P, tail = self.x, self.P, None
+        nu, nis, n_rej, t_acc = self.nu, self.nis, self.n_rejected, self.t_accept
+        rejected = False
+        z = (delta, alpha, beta)
+        if self.raw:                                                     # (E10)
+            return self._raw(key, z, fresh)
+        # a fresh flag with the measurement used at the previous instant is that measurement
+        # seen again, not a new one (a Gauss-Seidel master hands a feed-through instance the
+        # inputs of t_k+1 for its step from t_k, and the same inputs are read at t_k+1)
+        if fresh >= 0.5 and z != self.z_used:
+            j, x0, P0, th, ps = self._measurement_instant(theta, psi)
+            accepted = True
+            if x0 is None:                                               # (E7)
+                x1, P1 = initial_estimate(z, th, ps, self.r_diag, (0.0, 0.0, 0.0),
+                                          self.p.sigma_v0)
+                nu, nis = (0.0, 0.0, 0.0), 0.0
+            else:
+                nu, nis, h_r, pht, s_inv = innovation(x0, P0, z, th, ps, self.r_diag)  # (E4)
+                gate = self.p.gate
+                if gate > 0.0 and nis > gate:                            # (E6)
+                    if n_rej < int(self.p.max_rejects):
+                        accepted = False
+                        rejected = True
+                        n_rej += 1
+                        x1, P1 = x0, P0
+                    else:
+                        x1, P1 = _restart(x0, z, th, ps, self.r_diag, self.p.sigma_v0)
+                else:
+                    x1, P1 = correct(x0, P0, nu, h_r, pht, s_inv, self.r_diag)  # (E5)
+            if accepted:
+                n_rej, t_acc = 0, self.t
+                if j < len(self.history):                                # (E9) re-predict
+                    x, P, tail = self._repredict(j, x1, P1)
+                else:
+                    x, P = x1, P1
+        z_used = z if fresh >= 0.5 else None
+        self._pending = (x, P, v_I, theta, psi, tail, nu, nis, n_rej, t_acc, z_used)
+        self._key = key
+        self._outputs = self._make_outputs(key, x, P, nu, nis, n_rej, t_acc, rejected)
+        return self._outputs
+
+    def _raw(self, key: Tuple[float, ...], z: Vec3, fresh: float) -> Tuple[float, ...]:
+        """(E10): the measurement passed through; valid while samples keep arriving."""
+        t_acc = self.t if fresh >= 0.5 else self.t_accept
+        valid = t_acc is not None and self.t - t_acc <= self.p.timeout
+        self._pending = (None, None, None, key[7], key[8], None, self.nu, self.nis, 0, t_acc,
+                         None)
+        self._key = key
+        self._outputs = (z[0], z[1], z[2]) + (0.0,) * 13 + (1.0 if valid else 0.0, 0.0, 0.0)
+        return self._outputs
+
+    def _measurement_instant(self, theta: float, psi: float
+                             ) -> Tuple[int, Optional[List[float]], Optional[Matrix], float, float]:
+        """(E9): the instant the fresh measurement was taken at, nearest t - latency.
+
+        Returns its index (``len(history)``: the current instant), the estimate there before
+        the measurement (None: not initialised) and that instant's theta, psi.
+        """
+        hist = self.history
+        if self.p.latency > 0.0 and hist:
+            t_m = self.t - self.p.latency
+            best, err = len(hist), abs(self.t - t_m)
+            for j in range(len(hist) - 1, -1, -1):       # newest first; times increase with j
+                e = abs(hist[j][0] - t_m)
+                if e > err:
+                    break
+                best, err = j, e
+            if best < len(hist):
+                entry = hist[best]
+                return best, entry[2], entry[3], entry[5], entry[6]
+        return len(hist), self.x, self.P, theta, psi
+
+    def _repredict(self, j: int, x: List[float], P: Matrix
+                   ) -> Tuple[List[float], Matrix, List[Tuple[Any, ...]]]:
+        """(E9): the estimate ``x``, ``P`` at history instant ``j`` predicted to the present.
+
+        Returns the estimate now and the rewritten history entries j, j+1, ...
+        """
+        q_a = self.p.q_a
+        tail = []
+        for entry in self.history[j:]:
+            t, h, _, _, v_I, th, ps = entry
+            tail.append((t, h, x, P, v_I, th, ps))
+            x, P = predict(x, P, v_I, h, q_a)                           # (E2)
+        return x, P, tail
+
+    def _make_outputs(self, key: Tuple[float, ...], x: Optional[List[float]],
+                      P: Optional[Matrix], nu: Vec3, nis: float, n_rej: int,
+                      t_acc: Optional[float], rejected: bool) -> Tuple[float, ...]:
+        """(E8) and the diagnostics."""
+        theta, psi = key[7], key[8]
+        if x is None:
+            return (key[0], key[1], key[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                    0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0 if rejected else 0.0, float(n_rej))
+        delta, alpha, beta = tracking_variables(*to_body(theta, psi, x[0], x[1], x[2]))
+        chi1, chi2, chi3 = to_body(theta, psi, x[3], x[4], x[5])        # (7)
+        valid = t_acc is not None and self.t - t_acc <= self.p.timeout
+        return (delta, alpha, beta, chi1, chi2, chi3, nu[0], nu[1], nu[2], nis,
+                P[0][0], P[1][1], P[2][2], P[3][3], P[4][4], P[5][5],
+                1.0 if valid else 0.0, 1.0 if rejected else 0.0, float(n_rej))
+
+    def posterior(self) -> Tuple[Optional[List[float]], Optional[Matrix]]:
+        """Copies of the mean and covariance of the last :meth:`evaluate`.
+
+        (None, None) before initialisation.
+
+        Raises
+        ------
+        InputError
+            If :meth:`evaluate` was not called at this instant.
+        """
+        if self._pending is None:
+            raise InputError(f"{NAME}: posterior() called before evaluate()")
+        x, P = self._pending[0], self._pending[1]
+        if x is None:
+            return None, None
+        return list(x), [row[:] for row in P]
+
+    # -- advance -------------------------------------------------------------------------------
+    def advance(self, h: float) -> None:
+        """Commit the last evaluation and predict to the next instant, ``h`` later (E2).
+
+        Raises
+        ------
+        InputError
+            If ``h`` is not positive or :meth:`evaluate` was not called at this instant.
+        OutputError
+            If the prediction is not finite (the message names the state); the state stays
+            at the current instant.
+        """
+        if not h > 0.0:
+            raise InputError(f"{NAME}: step size h = {h!r} s must be positive")
+        if self._pending is None:
+            raise InputError(f"{NAME}: advance() called before evaluate()")
+        x, P, v_I, theta, psi, tail, nu, nis, n_rej, t_acc, z_used = self._pending
+        if x is not None:
+            xn, Pn = predict(x, P, v_I, h, self.p.q_a)                  # (E2)
+            if not math.isfinite(sum(xn) + sum(map(sum, Pn))):
+                raise OutputError(f"{NAME}: the step of h = {h!r} s would make "
+                                  f"{_non_finite(xn, Pn)} non-finite; the state stays at the "
+                                  "current instant")
+        else:
+            xn, Pn = None, None
+        if self.p.latency > 0.0:                                         # (E9)
+            hist = self.history
+            if tail is not None:
+                hist[len(hist) - len(tail):] = tail
+            hist.append((self.t, h, x, P, v_I, theta, psi))
+            t_new = self.t + h
+            keep = t_new - self.p.history
+            while hist and hist[0][0] < keep - 0.5 * hist[0][1]:
+                del hist[0]
+        self.t += h
+        self.x, self.P = xn, Pn
+        self.nu, self.nis, self.n_rejected, self.t_accept = nu, nis, n_rej, t_acc
+        self.z_used = z_used
+        self._pending = None
+        self._key = None
+
+
+def _non_finite(x: Sequence[float], P: Matrix) -> str:
+    """The first non-finite state (or covariance entry) of ``x``, ``P``, by name."""
+    for name, value in zip(STATE_NAMES, x):
+        if not math.isfinite(value):
+            return f"state {name} ({value!r})"
+    for i in range(6):
+        for j in range(6):
+            if not math.isfinite(P[i][j]):
+                return f"covariance P[{STATE_NAMES[i]}, {STATE_NAMES[j]}] ({P[i][j]!r})"
+    return "the state (an overflowing sum)"
