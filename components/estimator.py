@@ -48,6 +48,19 @@ R = R(theta, psi) maps {B} to {I} (roll = 0; :func:`to_inertial`), R^T = :func:`
   (delta, alpha, beta) is one measurement seen twice (a Gauss-Seidel master gives a
   feed-through instance the inputs of t_k+1 for its step from t_k, and they are read again
   at t_k+1); it is used once;
+* (E11) ``model = 1``: the nearly-constant-acceleration (Wiener-process acceleration) model
+  (BLK 6.2.3): the state gains a_d, the target's acceleration in {I}; r_dot = v_d - v_I,
+  v_d_dot = a_d, a_d_dot = white noise of density q_j per axis; F and Q of
+  :func:`transition`, :func:`process_noise` with order 3. A CV filter lags a target whose
+  velocity changes (for an acceleration a, by about a / w_n^2 with w_n = (q_a / (sigma^2
+  T_s))^(1/4)); the CA model has no such lag, so it can average longer;
+* (E12) ``own_motion = 1`` (default): the vehicle's displacement over a step is h v_m with
+  v_m = (3 v_I(t_k) - v_I(t_k-1)) / 2, the mid-step velocity extrapolated from the last two
+  instants (the Adams-Bashforth step of order 2), instead of h v_I(t_k) held; the held form
+  errs by (h^2/2) a_v per step, a_v the vehicle's own acceleration in {I} (0.2-0.3 m/s2
+  while it turns round the target), which a filter with a low q_a or q_j reads as target
+  motion and lags (measured: about 1.3 cm of range bias, noise-free). Only the inputs of
+  consecutive instants are used, so the rule is the same under any master's scheme;
 * (E10) ``mode = 1`` (raw): no filter; the measured delta, alpha, beta pass through (held
   between samples) and chi = 0, for a controller fed the raw measurements in the same wiring.
 
@@ -79,13 +92,16 @@ from .variables import (
 NAME = "estimator"
 Vec3 = Tuple[float, float, float]
 Matrix = List[List[float]]
-STATE_NAMES = ("r_xi", "r_eta", "r_zeta", "vd_xi", "vd_eta", "vd_zeta")
+STATE_NAMES = ("r_xi", "r_eta", "r_zeta", "vd_xi", "vd_eta", "vd_zeta", "ad_xi", "ad_eta",
+               "ad_zeta")
 _TWO_PI = 2.0 * math.pi
 _RHO2_MIN = 1e-12  # floor of x_e^2 + y_e^2 [m2] in (E3): the bearings are singular on the z_B axis
 
 _P = "parameter"
 _POS = {"low": 0.0, "low_open": True}
 MODES = {0: "ekf", 1: "raw"}
+MODELS = {0: "cv", 1: "ca"}
+OWN_MOTION = {0: "hold", 1: "extrapolated"}
 PARAMETERS = (
     real("sigma_delta", _P, 0.1, "m", "range noise std the filter assumes (R_z)", "(E4)", **_POS),
     real("sigma_alpha", _P, 0.01, "rad", "horizontal bearing noise std the filter assumes (R_z)",
@@ -107,6 +123,18 @@ PARAMETERS = (
          "than this", "chosen", **_POS),
     real("history", _P, 1.0, "s", "how far back estimates and inputs are kept for the latency "
          "rollback (at least latency; not used with latency 0)", "(E9)", low=0.0),
+    integer("model", 0, "target motion model: 0 nearly constant velocity (CWNA, density q_a); "
+            "1 nearly constant acceleration (Wiener-process acceleration, density q_j): no lag "
+            "behind a steadily accelerating or turning target", "(E1), (E11); BLK 6.2.2, 6.2.3",
+            choices=MODELS),
+    real("q_j", _P, 1e-6, "m2/s5", "power spectral density of the target's jerk per axis "
+         "(model 1)", "(E11); BLK 6.2.3", low=0.0),
+    real("sigma_a0", _P, 0.1, "m/s2", "std of the target acceleration at initialisation (mean 0) "
+         "and after a restart (model 1)", "(E7), (E11)", **_POS),
+    integer("own_motion", 1, "the vehicle's displacement over a step: 0 h v_I with v_I of the "
+            "step's inputs held (the model (E1) as written); 1 h v_I at mid-step, extrapolated "
+            "from this and the previous instant's v_I (second order: a turning vehicle's own "
+            "acceleration is not mistaken for the target's)", "(E12)", choices=OWN_MOTION),
     integer("mode", 0, "0: the EKF (E1)-(E9); 1: raw, the measurements passed through as they "
             "come (held between samples, chi = 0: nothing is known of the target's velocity), "
             "to compare a controller with and without the filter", "(E10)", choices=MODES),
@@ -233,21 +261,40 @@ def _inv3(a: Matrix) -> Matrix:
 
 
 # -- the filter's equations -------------------------------------------------------------------
-def transition(h: float) -> Matrix:
-    """F of (E2): [[I, h I], [0, I]]."""
-    f = [[1.0 if i == j else 0.0 for j in range(6)] for i in range(6)]
-    for i in range(3):
+def transition(h: float, order: int = 2) -> Matrix:
+    """F of (E2) (order 2, CV) or of (E11) (order 3, CA).
+
+    [[I, h I], [0, I]], or [[I, h I, h^2/2 I], [0, I, h I], [0, 0, I]].
+    """
+    n = 3 * order
+    f = [[1.0 if i == j else 0.0 for j in range(n)] for i in range(n)]
+    for i in range(n - 3):
         f[i][i + 3] = h
+    if order == 3:
+        for i in range(3):
+            f[i][i + 6] = 0.5 * h * h
     return f
 
 
-def process_noise(q_a: float, h: float) -> Matrix:
-    """Q of (E2): q_a [[h^3/3 I, h^2/2 I], [h^2/2 I, h I]] (CWNA, BLK 6.2.2)."""
-    q3, q2, q1 = q_a * h * h * h / 3.0, q_a * h * h / 2.0, q_a * h
-    q = [[0.0] * 6 for _ in range(6)]
-    for i in range(3):
-        q[i][i], q[i][i + 3], q[i + 3][i], q[i + 3][i + 3] = q3, q2, q2, q1
-    return q
+def process_noise(q: float, h: float, order: int = 2) -> Matrix:
+    """Q of (E2) (order 2, CWNA, BLK 6.2.2) or of (E11) (order 3, BLK 6.2.3).
+
+    q_a [[h^3/3 I, h^2/2 I], [h^2/2 I, h I]], or q_j [[h^5/20 I, h^4/8 I, h^3/6 I],
+    [h^4/8 I, h^3/3 I, h^2/2 I], [h^3/6 I, h^2/2 I, h I]] (Wiener-process acceleration).
+    """
+    if order == 3:
+        blocks = ((h ** 5 / 20.0, h ** 4 / 8.0, h ** 3 / 6.0),
+                  (h ** 4 / 8.0, h ** 3 / 3.0, h * h / 2.0),
+                  (h ** 3 / 6.0, h * h / 2.0, h))
+    else:
+        blocks = ((h * h * h / 3.0, h * h / 2.0), (h * h / 2.0, h))
+    n = 3 * order
+    out = [[0.0] * n for _ in range(n)]
+    for a in range(order):
+        for b in range(order):
+            for i in range(3):
+                out[3 * a + i][3 * b + i] = q * blocks[a][b]
+    return out
 
 
 def predict(x: Sequence[float], P: Matrix, v_I: Sequence[float], h: float, q_a: float
@@ -256,7 +303,10 @@ def predict(x: Sequence[float], P: Matrix, v_I: Sequence[float], h: float, q_a: 
 
     F P F^T is written out by blocks (F is sparse) and computed on the upper triangle only, so
     the result is exactly symmetric. New lists are returned; the arguments are not changed.
+    A 9-state ``x`` is the CA model (E11), ``q_a`` then the jerk's density q_j.
     """
+    if len(x) == 9:
+        return _predict_ca(x, P, v_I, h, q_a)
     q3, q2, q1 = q_a * h * h * h / 3.0, q_a * h * h / 2.0, q_a * h
     xn = [x[0] + h * (x[3] - v_I[0]), x[1] + h * (x[4] - v_I[1]), x[2] + h * (x[5] - v_I[2]),
           x[3], x[4], x[5]]
@@ -272,6 +322,31 @@ def predict(x: Sequence[float], P: Matrix, v_I: Sequence[float], h: float, q_a: 
             elif i == j:
                 v += q3 if i < 3 else q1
             pn[i][j] = pn[j][i] = v
+    return xn, pn
+
+
+def _predict_ca(x: Sequence[float], P: Matrix, v_I: Sequence[float], h: float, q_j: float
+                ) -> Tuple[List[float], Matrix]:
+    """(E11): :func:`predict` of the nearly-constant-acceleration model (9 states)."""
+    h2 = 0.5 * h * h
+    xn = [x[i] + h * (x[i + 3] - v_I[i]) + h2 * x[i + 6] for i in range(3)]
+    xn += [x[i + 3] + h * x[i + 6] for i in range(3)] + [x[6], x[7], x[8]]
+    q = process_noise(q_j, h, 3)
+    # M = F P by block rows, then (M F^T) on the upper triangle
+    m = ([[a + h * b + h2 * c for a, b, c in zip(P[i], P[i + 3], P[i + 6])] for i in range(3)]
+         + [[b + h * c for b, c in zip(P[i + 3], P[i + 6])] for i in range(3)]
+         + [P[6], P[7], P[8]])
+    pn = [[0.0] * 9 for _ in range(9)]
+    for i in range(9):
+        mi, qi = m[i], q[i]
+        for j in range(i, 9):
+            if j < 3:
+                v = mi[j] + h * mi[j + 3] + h2 * mi[j + 6]
+            elif j < 6:
+                v = mi[j] + h * mi[j + 3]
+            else:
+                v = mi[j]
+            pn[i][j] = pn[j][i] = v + qi[j]
     return xn, pn
 
 
@@ -311,11 +386,13 @@ def measurement_jacobian(r: Sequence[float], theta: float, psi: float
 
 
 def initial_estimate(z: Sequence[float], theta: float, psi: float, r_diag: Sequence[float],
-                     v_d: Sequence[float], sigma_v0: float) -> Tuple[List[float], Matrix]:
+                     v_d: Sequence[float], sigma_v0: float, a_d: Optional[Sequence[float]] = None,
+                     sigma_a0: float = 0.0) -> Tuple[List[float], Matrix]:
     """(E7): single-point initialisation from one measurement ``z`` = (delta, alpha, beta).
 
     r = R e_B(z) by (5), P_rr = J R_z J^T with J = R d e_B / d z; the velocity mean ``v_d``
-    with covariance sigma_v0^2 I, uncorrelated with r.
+    with covariance sigma_v0^2 I, uncorrelated with r; with ``a_d`` (the CA model, (E11)) the
+    acceleration mean ``a_d`` with covariance sigma_a0^2 I.
     """
     delta, alpha, beta = z
     ca, sa, cb, sb = math.cos(alpha), math.sin(alpha), math.cos(beta), math.sin(beta)
@@ -325,7 +402,8 @@ def initial_estimate(z: Sequence[float], theta: float, psi: float, r_diag: Seque
     cols = (to_inertial(theta, psi, cb * ca, cb * sa, -sb),
             to_inertial(theta, psi, -delta * cb * sa, delta * cb * ca, 0.0),
             to_inertial(theta, psi, -delta * sb * ca, -delta * sb * sa, -delta * cb))
-    P = [[0.0] * 6 for _ in range(6)]
+    n = 6 if a_d is None else 9
+    P = [[0.0] * n for _ in range(n)]
     for i in range(3):
         for j in range(i, 3):
             v = sum(r_diag[k] * cols[k][i] * cols[k][j] for k in range(3))
@@ -333,7 +411,12 @@ def initial_estimate(z: Sequence[float], theta: float, psi: float, r_diag: Seque
     s2 = sigma_v0 * sigma_v0
     for i in range(3, 6):
         P[i][i] = s2
-    return [r[0], r[1], r[2], float(v_d[0]), float(v_d[1]), float(v_d[2])], P
+    x = [r[0], r[1], r[2], float(v_d[0]), float(v_d[1]), float(v_d[2])]
+    if a_d is not None:
+        for i in range(6, 9):
+            P[i][i] = sigma_a0 * sigma_a0
+        x += [float(a_d[0]), float(a_d[1]), float(a_d[2])]
+    return x, P
 
 
 def innovation(x: Sequence[float], P: Matrix, z: Sequence[float], theta: float, psi: float,
@@ -373,8 +456,9 @@ def correct(x: Sequence[float], P: Matrix, nu: Sequence[float], h_r: Matrix, pht
     A P A^T + K R_z K^T = A P + W K^T with W = K R_z - (A P)[:, 0:3] H_r^T (6x3). Computed on
     the upper triangle and mirrored, so P stays exactly symmetric.
     """
-    k = _matmul(pht, s_inv)                                              # 6x3
-    xn = [x[i] + k[i][0] * nu[0] + k[i][1] * nu[1] + k[i][2] * nu[2] for i in range(6)]
+    n = len(x)
+    k = _matmul(pht, s_inv)                                              # n x 3
+    xn = [x[i] + k[i][0] * nu[0] + k[i][1] * nu[1] + k[i][2] * nu[2] for i in range(n)]
     p0, p1, p2 = P[0], P[1], P[2]
     hp = [[hk[0] * a + hk[1] * b + hk[2] * c for a, b, c in zip(p0, p1, p2)]
           for hk in h_r]                                                 # H_r P[0:3, :], 3x6
@@ -387,19 +471,25 @@ def correct(x: Sequence[float], P: Matrix, nu: Sequence[float], h_r: Matrix, pht
     w = [[ki[m] * rm - (api[0] * hm[0] + api[1] * hm[1] + api[2] * hm[2])
           for m, rm, hm in ((0, r0, hr0), (1, r1, hr1), (2, r2, hr2))]
          for ki, api in zip(k, ap)]                                      # 6x3
-    pn = [[0.0] * 6 for _ in range(6)]
-    for i in range(6):
+    pn = [[0.0] * n for _ in range(n)]
+    for i in range(n):
         api, wi = ap[i], w[i]
-        for j in range(i, 6):
+        for j in range(i, n):
             kj = k[j]
             pn[i][j] = pn[j][i] = api[j] + wi[0] * kj[0] + wi[1] * kj[1] + wi[2] * kj[2]
     return xn, pn
 
 
 def _restart(x: Sequence[float], z: Sequence[float], theta: float, psi: float,
-             r_diag: Sequence[float], sigma_v0: float) -> Tuple[List[float], Matrix]:
-    """(E6): the position from ``z`` by (E7), the velocity mean of ``x`` kept, P_vv re-inflated."""
-    return initial_estimate(z, theta, psi, r_diag, x[3:6], sigma_v0)
+             r_diag: Sequence[float], sigma_v0: float, sigma_a0: float = 0.0
+             ) -> Tuple[List[float], Matrix]:
+    """(E6): the position from ``z`` by (E7), the velocity mean of ``x`` kept, P_vv re-inflated.
+
+    In the CA model (E11) the acceleration restarts at 0 with covariance sigma_a0^2 I (a
+    manoeuvre ended the old one).
+    """
+    a_d = None if len(x) == 6 else (0.0, 0.0, 0.0)
+    return initial_estimate(z, theta, psi, r_diag, x[3:6], sigma_v0, a_d, sigma_a0)
 
 
 class TargetEstimator:
@@ -437,7 +527,12 @@ class TargetEstimator:
         self.nu: Vec3 = (0.0, 0.0, 0.0)
         self.nis = 0.0
         self.raw = int(params.mode) == 1                  # (E10)
+        ca = int(params.model) == 1                        # (E11)
+        self.q = params.q_j if ca else params.q_a          # the process noise's density
+        self.a0: Optional[Vec3] = (0.0, 0.0, 0.0) if ca else None
         self.z_used: Optional[Vec3] = None  # the fresh measurement of the last instant
+        self.trapezoid = int(params.own_motion) == 1       # (E12)
+        self.v_prev: Optional[Vec3] = None  # v_I of the last committed instant (E12)
         self._key: Optional[Tuple[float, ...]] = None  # inputs of the cached evaluation
         self._pending: Optional[Tuple[Any, ...]] = None  # what advance() commits
         self._outputs: Tuple[float, ...] = ()
@@ -485,7 +580,7 @@ class TargetEstimator:
             accepted = True
             if x0 is None:                                               # (E7)
                 x1, P1 = initial_estimate(z, th, ps, self.r_diag, (0.0, 0.0, 0.0),
-                                          self.p.sigma_v0)
+                                          self.p.sigma_v0, self.a0, self.p.sigma_a0)
                 nu, nis = (0.0, 0.0, 0.0), 0.0
             else:
                 nu, nis, h_r, pht, s_inv = innovation(x0, P0, z, th, ps, self.r_diag)  # (E4)
@@ -497,7 +592,8 @@ class TargetEstimator:
                         n_rej += 1
                         x1, P1 = x0, P0
                     else:
-                        x1, P1 = _restart(x0, z, th, ps, self.r_diag, self.p.sigma_v0)
+                        x1, P1 = _restart(x0, z, th, ps, self.r_diag, self.p.sigma_v0,
+                                          self.p.sigma_a0)
                 else:
                     x1, P1 = correct(x0, P0, nu, h_r, pht, s_inv, self.r_diag)  # (E5)
             if accepted:
@@ -549,12 +645,12 @@ class TargetEstimator:
 
         Returns the estimate now and the rewritten history entries j, j+1, ...
         """
-        q_a = self.p.q_a
+        q_a = self.q
         tail = []
         for entry in self.history[j:]:
             t, h, _, _, v_I, th, ps = entry
             tail.append((t, h, x, P, v_I, th, ps))
-            x, P = predict(x, P, v_I, h, q_a)                           # (E2)
+            x, P = predict(x, P, v_I, h, q_a)                           # (E2), (E11)
         return x, P, tail
 
     def _make_outputs(self, key: Tuple[float, ...], x: Optional[List[float]],
@@ -606,8 +702,13 @@ class TargetEstimator:
         if self._pending is None:
             raise InputError(f"{NAME}: advance() called before evaluate()")
         x, P, v_I, theta, psi, tail, nu, nis, n_rej, t_acc, z_used = self._pending
+        v_now = v_I
+        if self.trapezoid and v_I is not None and self.v_prev is not None:  # (E12)
+            vp = self.v_prev          # v_I at mid-step, extrapolated from the last two
+            v_I = (1.5 * v_I[0] - 0.5 * vp[0], 1.5 * v_I[1] - 0.5 * vp[1],
+                   1.5 * v_I[2] - 0.5 * vp[2])
         if x is not None:
-            xn, Pn = predict(x, P, v_I, h, self.p.q_a)                  # (E2)
+            xn, Pn = predict(x, P, v_I, h, self.q)                      # (E2), (E11)
             if not math.isfinite(sum(xn) + sum(map(sum, Pn))):
                 raise OutputError(f"{NAME}: the step of h = {h!r} s would make "
                                   f"{_non_finite(xn, Pn)} non-finite; the state stays at the "
@@ -627,6 +728,7 @@ class TargetEstimator:
         self.x, self.P = xn, Pn
         self.nu, self.nis, self.n_rejected, self.t_accept = nu, nis, n_rej, t_acc
         self.z_used = z_used
+        self.v_prev = v_now
         self._pending = None
         self._key = None
 
@@ -636,8 +738,8 @@ def _non_finite(x: Sequence[float], P: Matrix) -> str:
     for name, value in zip(STATE_NAMES, x):
         if not math.isfinite(value):
             return f"state {name} ({value!r})"
-    for i in range(6):
-        for j in range(6):
+    for i in range(len(x)):
+        for j in range(len(x)):
             if not math.isfinite(P[i][j]):
                 return f"covariance P[{STATE_NAMES[i]}, {STATE_NAMES[j]}] ({P[i][j]!r})"
     return "the state (an overflowing sum)"

@@ -205,7 +205,7 @@ def test_agrees_with_filterpy_extended_kalman_filter():
     estimator symmetrises P and sums in another order: tolerance 1e-9 relative to the largest
     entry (the differences are round-off, ~1e-14 relative, growing slowly over 800 steps).
     """
-    p = es.make_estimator_params({"gate": 0.0, "q_a": 0.05})
+    p = es.make_estimator_params({"gate": 0.0, "q_a": 0.05, "own_motion": 0})  # v_I held
     est = TargetEstimator(p)
     gen = np.random.default_rng(11)
     n = 800
@@ -271,7 +271,7 @@ def test_monte_carlo_consistency_nees_and_nis():
     their dof (a biased filter fails both). Measured with this seed: NEES 95.9 % inside (mean
     6.18), NIS 92.4 % (mean 3.10); over 8 seeds 89-96 % and 92-99 %, means within 3.5 %.
     """
-    p = es.make_estimator_params({"sigma_v0": 0.3, "q_a": 0.01})
+    p = es.make_estimator_params({"sigma_v0": 0.3, "q_a": 0.01, "own_motion": 0})  # as truth
     gen = np.random.default_rng(2020)
     n_steps = 1500
     updates = list(range(0, n_steps, EVERY))
@@ -377,7 +377,7 @@ def test_a_persistent_jump_is_accepted_after_max_rejects():
 
 # -- 5. dropouts --------------------------------------------------------------------------------
 def test_dropout_predicts_with_the_cv_model_and_valid_drops_after_timeout():
-    est = TargetEstimator({"timeout": 1.0})
+    est = TargetEstimator({"timeout": 1.0, "own_motion": 0})   # the closed form holds v_I
     run_exact(est, 301)                                             # last measurement at k = 300
     body = (0.4, 0.05, -0.02, 0.1, 0.7)                             # held vehicle inputs
     y0 = est.evaluate(inputs((0.0, 0.0, 0.0), False, body))
@@ -488,7 +488,7 @@ def test_latency_longer_than_the_sample_period():
     Tolerance 1e-12 relative, as above.
     """
     L = 25
-    post_a, post_b, v_I, p = _delayed_run(L, 500, {"history": 0.3})
+    post_a, post_b, v_I, p = _delayed_run(L, 500, {"history": 0.3, "own_motion": 0})
     worst = 0.0
     for k in range(L, 500):
         x, P = post_a[k - L]
@@ -661,3 +661,28 @@ def test_raw_mode_passes_the_measurement_through():
     assert y[OUT["valid"]] == 0.0 and est.x is None
     with pytest.raises(es.ParameterError, match="mode"):
         es.TargetEstimator({"mode": 2})
+
+
+def test_extrapolated_dead_reckoning_removes_the_turning_vehicles_bias():
+    """(E12): a vehicle on a circle (R = 5 m, 0.2 rad/s: own acceleration 0.2 m/s2) and a
+    target at rest, exact measurements at 10 Hz, CA model with a small q_j (long averaging).
+
+    Holding v_I over a step misses (h^2/2) a_v of the displacement per step, which the filter
+    reads as target motion; the mid-step velocity extrapolated from two instants misses
+    O(h^3). Asserted: after 60 s the held form's range error exceeds 1 mm while the
+    extrapolated form's stays below a tenth of it.
+    """
+    R, om = 5.0, 0.2
+    p_d = np.array([3.0, 8.0, 1.0])
+    errors = {}
+    for own in (0, 1):
+        est = TargetEstimator({"model": 1, "q_j": 1e-8, "own_motion": own})
+        for k in range(6001):
+            t = k * H
+            p = np.array([R * math.sin(om * t), R * (1.0 - math.cos(om * t)), 0.0])
+            body = (R * om, 0.0, 0.0, 0.0, om * t)            # surge only, yaw = om t
+            z = measure(p_d - p, 0.0, om * t)
+            y = est.evaluate(inputs(z, k % EVERY == 0, body))
+            est.advance(H)
+        errors[own] = abs(y[OUT["delta"]] - z[0])
+    assert errors[0] > 1e-3 and errors[1] < 0.1 * errors[0], errors
