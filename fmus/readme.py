@@ -42,8 +42,8 @@ HEADER = """# FMU interfaces
 
 Generated from the declarations in `components/` by `python -m fmus.readme` (do not edit by
 hand; `tests/test_docs.py` fails when this file is out of date). Units are also in each
-FMU's modelDescription.xml; "eq." is the paper's equation, (R1)-(R9) the robust mode's
-(docs/equations.md).
+FMU's modelDescription.xml; "eq." is the paper's equation, (R1)-(R11) the robust mode's,
+(E1)-(E12) the estimator's (docs/equations.md).
 
 """
 

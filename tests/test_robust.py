@@ -243,3 +243,89 @@ def test_backing_detector_and_turn_bias_R9():
     # not backing: no bias
     fresh = AntsmcController(p)
     assert not fresh.evaluate(x)[OUT["envelope"]] & 256
+
+
+# -- (R10), (R11): what the controller derives from the declared vehicle -----------------------
+def test_lag_limited_gain_R10_solves_the_phase_budget():
+    """k with atan(k T_act) + k delay = phi_lag; the closed forms without one of the lags.
+
+    Tolerance 1e-12 on the phase: the bisection runs to a relative 1e-15 in k.
+    """
+    phi = math.radians(25.0)
+    for T, d in ((0.1, 0.0), (0.3, 0.0), (0.0, 0.25), (0.1, 0.45), (0.5, 0.05)):
+        k = rb.lag_limited_gain(T, d, phi)
+        assert abs(math.atan(k * T) + k * d - phi) < 1e-12, (T, d, k)
+    assert rb.lag_limited_gain(0.3, 0.0, phi) == pytest.approx(math.tan(phi) / 0.3, rel=1e-15)
+    assert rb.lag_limited_gain(0.0, 0.25, phi) == pytest.approx(phi / 0.25, rel=1e-15)
+    assert rb.lag_limited_gain(0.0, 0.0, phi) == math.inf
+    ks = [rb.lag_limited_gain(T, 0.0, phi) for T in (0.1, 0.2, 0.3, 0.5)]
+    assert ks == sorted(ks, reverse=True)              # a longer lag, a lower gain
+
+
+def test_top_speed_R11_balances_thrust_and_drag():
+    """-X_u U - X_uu U^2 = tau_max (the WL-4's drag: 2.705 m/s at 100 N); no drag: none."""
+    U = rb.top_speed(100.0, -4.5, -12.0)
+    assert 4.5 * U + 12.0 * U * U == pytest.approx(100.0, rel=1e-14)
+    assert U == pytest.approx(2.7053, abs=1e-4)
+    assert rb.top_speed(100.0, -5.0, 0.0) == pytest.approx(20.0, rel=1e-15)   # linear only
+    assert rb.top_speed(100.0, 0.0, 0.0) == math.inf
+    assert rb.top_speed(0.0, -4.5, -12.0) == math.inf                          # no limit
+
+
+def test_vehicle_facts_derive_gains_and_speed_unless_explicit():
+    """(R10), (R11) in the robust mode: derived values replace the defaults, never explicit
+    values, never in the paper mode, and nothing changes when no fact is declared."""
+    facts = {"mode": 1, "T_act": 0.3, "tau_u_max": 100.0, "X_u": -4.5, "X_uu": -12.0}
+    c = AntsmcController(facts)
+    k = rb.lag_limited_gain(0.3, 0.0, math.radians(25.0))
+    # k_delta's default 1.5 is below the cap 1.554: kept (a derived gain never raises one)
+    assert c.derived == {"k_beta": k, "k_alpha": k, "u_c_max": rb.top_speed(100.0, -4.5, -12.0)}
+    assert c.p.k_alpha == k and c.p.k_delta == 1.5
+    assert AntsmcController({**facts, "T_act": 0.5}).p.k_delta == pytest.approx(0.9326, abs=1e-4)
+    c = AntsmcController({**facts, "k_alpha": 4.8, "u_c_max": 2.0})     # explicit: kept
+    assert set(c.derived) == {"k_beta"} and c.p.k_alpha == 4.8
+    assert c.p.u_c_max == 2.0
+    assert AntsmcController({**facts, "mode": 0}).derived == {}          # the paper's law
+    robust_toml = {"mode": 1, "tau_u_max": 100.0, "tau_q_max": 50.0, "tau_r_max": 50.0}
+    assert AntsmcController(robust_toml).derived == {}                   # no fact declared
+    # a derived gain is never above the value it replaces (T_act = 0.05: cap 9.3 > 4.8)
+    assert "k_alpha" not in AntsmcController({"mode": 1, "T_act": 0.05}).derived
+    # the sensor's period and latency count as delay (T_meas / 2 + T_delay)
+    c = AntsmcController({"mode": 1, "T_act": 0.1, "T_meas": 0.5, "T_delay": 0.2})
+    assert c.p.k_beta == pytest.approx(rb.lag_limited_gain(0.1, 0.45, math.radians(25.0)))
+
+
+def test_a_derived_speed_below_u_c_min_is_named():
+    with pytest.raises(ParameterError, match=r"u_c_min .* derived from the declared vehicle"):
+        AntsmcController({"mode": 1, "tau_u_max": 0.001, "X_uu": -12.0, "u_c_min": 0.5})
+
+
+def test_baselines_derive_the_same_outer_loop():
+    """PID and SMC are told the same facts and derive the same gains and envelope."""
+    from components.pid import PidController
+    from components.smc import SmcController
+
+    facts = {"T_act": 0.3, "tau_u_max": 100.0, "X_u": -4.5, "X_uu": -12.0}
+    ref = AntsmcController({**facts, "mode": 1}).derived
+    assert PidController(facts).derived == ref
+    assert SmcController({**facts, "k_beta": 2.0}).derived == {
+        k: v for k, v in ref.items() if k != "k_beta"}
+
+
+@pytest.mark.fmu
+def test_the_fmu_keeps_what_the_host_set(built_fmus):
+    """The FMU derives (R10), (R11) for the parameters the host did not set, and logs them."""
+    from orchestrator.fmi import load_slave
+
+    s = load_slave(built_fmus["AntsmcController"], "facts")
+    try:
+        s.fmu.setupExperiment(startTime=0.0)
+        s.fmu.enterInitializationMode()
+        s.fmu.setInteger([s.vr("mode")], [1])
+        s.fmu.setReal([s.vr("T_act"), s.vr("k_alpha")], [0.3, 4.8])
+        s.fmu.exitInitializationMode()
+        text = " ".join(m.message for m in s.messages)
+        assert "k_beta = 1.55436" in text, text
+        assert "k_alpha" not in text                 # set by the host: kept at 4.8
+    finally:
+        s.free()

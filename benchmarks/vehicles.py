@@ -1,0 +1,289 @@
+"""The controller on the vehicles people have (issue #17): lags, real sensors, fast targets.
+
+``python -m benchmarks.vehicles [--quick] [--only SECTION ...] [--out DIR]`` runs the cases
+through the FMUs (the project's master, as ``auv-cosim run`` does) and writes
+``DIR/vehicles.json`` and ``DIR/vehicles.md`` (default ``benchmarks/results/``). Verdicts,
+settling, band exits, time out of band, worst excursions and recoveries are the run's own
+(its streaming metrics, docs/verdicts.md); the 95th percentiles of the true errors are taken
+at every communication point by :class:`ErrorSampler`.
+
+Sections:
+
+1. ``lag``: scenarios/robust.toml's vehicle with a fin and thruster lag of 0.2, 0.3 and 0.5 s,
+   the ideal sensor, no estimator: the robust mode with the paper's guidance gains (as
+   robust.toml gives them) and with the lag declared (T_act, the gains derived by (R10)).
+2. ``matrix``: every scenario of scenarios/vehicles/ (seed 1) with the robust mode, once with
+   the estimator (estimator.mode = 0) and once with the raw measurements passed through
+   (estimator.mode = 1): the band achieved (95th percentile of each true error after the
+   first settling, or after 60 s when the run never settled) and the ratio raw / estimator.
+3. ``envelope``: the 2.5 m/s line with the old fixed u_c_max = 2 m/s and with u_c_max
+   derived from the thrust and drag (R11).
+
+``--quick`` shortens every run (a smoke test of the harness; its numbers mean nothing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence
+
+from orchestrator.master import Master, Observer
+from orchestrator.run import run_scenario
+from orchestrator.scenario import load_scenario
+from orchestrator.system import System
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "benchmarks" / "results"
+SCEN = ROOT / "scenarios"
+SECTIONS = ("lag", "matrix", "envelope")
+LAGS = (0.2, 0.3, 0.5)
+GUIDANCE = ("k_delta", "k_beta", "k_alpha")
+ERRORS = ("delta", "alpha", "beta")
+
+log = logging.getLogger("benchmarks.vehicles")
+
+
+class ErrorSampler(Observer):
+    """The three true tracking errors and |theta| at every communication point.
+
+    Parameters
+    ----------
+    delta_0 : float
+        Stand-off range [m].
+    """
+
+    SIGNALS = ("target.delta_true", "target.alpha_true", "target.beta_true")
+
+    def __init__(self, delta_0: float = 4.0) -> None:
+        self.delta_0 = delta_0
+        self.t: List[float] = []
+        self.e: List[List[float]] = [[], [], []]
+        self.theta_max = 0.0
+
+    def columns_every_step(self) -> Sequence[str]:
+        """The signals read at every point."""
+        return ("plant.theta",) + self.SIGNALS
+
+    def start(self, system: System, columns: Sequence[str]) -> None:
+        """Nothing to prepare."""
+
+    def observe(self, k: int, t: float, master: Master) -> None:
+        """Record point k."""
+        value = master.value
+        self.t.append(t)
+        self.e[0].append(abs(value(self.SIGNALS[0]) - self.delta_0))
+        self.e[1].append(abs(value(self.SIGNALS[1])))
+        self.e[2].append(abs(value(self.SIGNALS[2])))
+        self.theta_max = max(self.theta_max, abs(value("plant.theta")))
+
+    def p95(self, after: float) -> Optional[List[float]]:
+        """The 95th percentile of each |error| over the points at t > ``after`` [s]."""
+        first = next((i for i, t in enumerate(self.t) if t > after), None)
+        if first is None:
+            return None
+        out = []
+        for e in self.e:
+            tail = sorted(x for x in e[first:] if x == x)
+            out.append(tail[int(0.95 * (len(tail) - 1))] if tail else math.nan)
+        return out
+
+
+def run_case(path: Path, fmu_dir: Path, params: Dict[str, Dict[str, Any]],
+             drop: Dict[str, Sequence[str]], stop: Optional[float] = None,
+             label: str = "") -> Dict[str, Any]:
+    """One run: the scenario with ``params`` set and ``drop`` removed; its row.
+
+    Parameters
+    ----------
+    path : Path
+        Scenario file.
+    fmu_dir : Path
+        Built FMUs.
+    params : dict
+        Instance -> parameters to set.
+    drop : dict
+        Instance -> parameters to remove (so that they are not explicit and (R10), (R11)
+        derive them).
+    stop : float, optional
+        Stop time [s] (default: the scenario's).
+    label : str
+        Name of the row.
+    """
+    scenario = load_scenario(path, {"stop": stop} if stop else None)
+    for inst, names in drop.items():
+        for name in names:
+            scenario.instances[inst].parameters.pop(name, None)
+    for inst, values in params.items():
+        scenario.instances[inst].parameters.update(values)
+    d0 = scenario.instances["controller"].parameters.get("delta_0", 4.0)
+    sampler = ErrorSampler(d0)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        try:
+            out = run_scenario(scenario, Path(tmp), fmu_dir, progress=False, figures=False,
+                               observers=[sampler])
+            summary = out.summary
+        except Exception as exc:  # noqa: BLE001 - a failed case is a row with its reason
+            summary = json.loads((Path(tmp) / "summary.json").read_text())
+            log.info("%s failed: %s", label or path.stem, exc)
+        wall = time.perf_counter() - t0
+    m = summary.get("metrics") or {}
+    first = m.get("first_settling_time")
+    after = first if first is not None else 60.0
+    row = {"case": label or path.stem, "scenario": str(path.relative_to(ROOT)),
+           "params": params, "dropped": {k: list(v) for k, v in drop.items()},
+           "stop": scenario.stop, "status": summary["status"],
+           "verdict": summary.get("verdict"), "first_settling_time": first,
+           "settling_time": m.get("settling_time"), "band_exits": m.get("band_exits"),
+           "time_out_of_band": m.get("time_out_of_band"),
+           "worst_excursion": m.get("worst_excursion"),
+           "longest_recovery": m.get("longest_recovery"),
+           "p95_from": after, "p95": sampler.p95(after),
+           "max_abs_theta_deg": math.degrees(sampler.theta_max), "wall_time": wall}
+    log.info("%s: %s", row["case"], (row["verdict"] or {}).get("reason"))
+    return row
+
+
+def lag(fmu_dir: Path, quick: bool) -> List[Dict[str, Any]]:
+    """Section 1: robust.toml's vehicle with longer lags, without and with (R10)."""
+    stop = 30.0 if quick else 600.0
+    rows = []
+    for T in LAGS:
+        rows.append(run_case(SCEN / "robust.toml", fmu_dir, {"plant": {"T_act": T}}, {},
+                             stop, f"T_act {T} s, gains as robust.toml (4.8 1/s)"))
+        rows.append(run_case(SCEN / "robust.toml", fmu_dir,
+                             {"plant": {"T_act": T}, "controller": {"T_act": T}},
+                             {"controller": GUIDANCE}, stop,
+                             f"T_act {T} s declared, gains by (R10)"))
+    return rows
+
+
+def matrix(fmu_dir: Path, quick: bool) -> List[Dict[str, Any]]:
+    """Section 2: scenarios/vehicles/, robust mode, with the estimator and with raw data."""
+    rows = []
+    for path in sorted((SCEN / "vehicles").glob("*.toml")):
+        stop = 30.0 if quick else None
+        for mode, what in ((0, "estimator"), (1, "raw")):
+            rows.append(run_case(path, fmu_dir, {"estimator": {"mode": mode}}, {}, stop,
+                                 f"{path.stem}, {what}"))
+    return rows
+
+
+def envelope(fmu_dir: Path, quick: bool) -> List[Dict[str, Any]]:
+    """Section 3: the 2.5 m/s line with u_c_max = 2 m/s fixed and derived by (R11)."""
+    stop = 30.0 if quick else None
+    path = SCEN / "vehicles" / "line-fast.toml"
+    return [run_case(path, fmu_dir, {"controller": {"u_c_max": 2.0}}, {}, stop,
+                     "line-fast, u_c_max = 2 m/s given"),
+            run_case(path, fmu_dir, {}, {}, stop, "line-fast, u_c_max by (R11)")]
+
+
+def _f(x: Any, fmt: str = ".3g") -> str:
+    return "" if x is None else format(x, fmt)
+
+
+def _triple(v: Any, fmt: str = ".3g") -> str:
+    if v is None:
+        return ""
+    if isinstance(v, dict):
+        v = [v.get("delta_minus_delta0"), v.get("alpha"), v.get("beta")]
+    return " / ".join(_f(x, fmt) for x in v)
+
+
+def _verdict(v: Optional[Dict[str, Any]]) -> str:
+    return "" if not v else f"`{v['verdict']}`"
+
+
+def _table(rows: List[Dict[str, Any]]) -> List[str]:
+    out = ["| case | verdict | first settled [s] | exits | out of band [s] | worst excursion "
+           "(m / rad / rad) | band achieved: p95 (m / rad / rad) | max abs(theta) [deg] |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['case']} | {_verdict(r['verdict'])} | "
+                   f"{_f(r['first_settling_time'], '.4g')} | {_f(r['band_exits'], 'd')} | "
+                   f"{_f(r['time_out_of_band'], '.4g')} | {_triple(r['worst_excursion'])} | "
+                   f"{_triple(r['p95'])} | {_f(r['max_abs_theta_deg'], '.3g')} |")
+    return out
+
+
+def write_markdown(res: Dict[str, Any], path: Path) -> None:
+    """The results file."""
+    lines = ["# The controller on the vehicles people have (issue #17)", "",
+             f"Made with `{res['command']}` on {res['date']} ({res['host']}), through the FMUs "
+             "and the project's master (Gauss-Seidel, h = 0.01 s). Band: the paper's, "
+             "abs(delta - delta_0) <= 0.05 m, abs(alpha), abs(beta) <= 0.01 rad, judged on the "
+             "true (noise-free) signals; settle within 120 s; `recovered`: left the band after "
+             "settling and came back each time within 10 s (docs/verdicts.md). p95: the 95th "
+             "percentile of each true error at every step after the first settling (after "
+             "60 s for a run that never settled).", ""]
+    if res.get("quick"):
+        lines += ["**--quick: shortened runs, the numbers mean nothing.**", ""]
+    if "lag" in res:
+        lines += ["## Fin and thruster lag (robust.toml's vehicle, ideal sensor, no estimator)",
+                  ""] + _table(res["lag"]) + [""]
+    if "matrix" in res:
+        lines += ["## The vehicle matrix (scenarios/vehicles/, seed 1), robust mode", "",
+                  "Each scenario with the estimator, then the same wiring with the raw "
+                  "measurements passed through (estimator.mode = 1: held samples, chi = 0).",
+                  ""] + _table(res["matrix"]) + [""]
+        lines += ["Raw against estimator, p95 of the true errors (ratio raw / estimator; "
+                  "above 1: the estimator is better):", "",
+                  "| scenario | delta | alpha | beta |", "|---|---|---|---|"]
+        by = {r["case"]: r for r in res["matrix"]}
+        for name in sorted({c.rsplit(", ", 1)[0] for c in by}):
+            a, b = by.get(f"{name}, estimator"), by.get(f"{name}, raw")
+            if a and b and a["p95"] and b["p95"]:
+                ratios = [(y / x if x else math.inf) for x, y in zip(a["p95"], b["p95"])]
+                lines.append(f"| {name} | " + " | ".join(_f(q, ".3g") for q in ratios) + " |")
+        lines.append("")
+    if "envelope" in res:
+        lines += ["## The speed envelope (R11): a 2.5 m/s line", ""] + _table(res["envelope"])
+        lines.append("")
+    lines += ["Verdict reasons:", ""]
+    for sec in SECTIONS:
+        for r in res.get(sec, []):
+            v = r.get("verdict") or {}
+            lines.append(f"* {r['case']}: {v.get('verdict')} ({v.get('reason')})")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point; returns 0."""
+    import datetime as _dt
+    import socket
+    import sys
+
+    from fmus.build import build_all, is_stale
+
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.vehicles", description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="short runs (harness smoke test)")
+    ap.add_argument("--only", nargs="*", choices=SECTIONS, help="sections to run")
+    ap.add_argument("--out", default=str(RESULTS), help="results folder")
+    ap.add_argument("--fmu-dir", default=str(ROOT / "build" / "fmus"))
+    ap.add_argument("--no-build", action="store_true", help="use the FMUs of --fmu-dir as they are")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    fmu_dir = Path(args.fmu_dir)
+    if not args.no_build and is_stale(fmu_dir):
+        build_all(fmu_dir)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    res: Dict[str, Any] = {"date": _dt.date.today().isoformat(), "host": socket.gethostname(),
+                           "command": "python -m benchmarks.vehicles " + " ".join(sys.argv[1:]),
+                           "quick": args.quick}
+    for sec in args.only or SECTIONS:
+        res[sec] = {"lag": lag, "matrix": matrix, "envelope": envelope}[sec](fmu_dir, args.quick)
+    (out / "vehicles.json").write_text(json.dumps(res, indent=2, default=str) + "\n")
+    write_markdown(res, out / "vehicles.md")
+    print(f"wrote {out / 'vehicles.json'} and {out / 'vehicles.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
