@@ -191,10 +191,21 @@ OUTPUT_NAMES = tuple(v.name for v in OUTPUTS)
 
 
 def check_params(p: Any) -> None:
-    """Cross-parameter check: latency <= history (E9)."""
+    """Cross-parameter checks: latency <= history (E9); noise variances finite and positive.
+
+    R_z = diag(sigma^2) (E4) must be finite and invertible: a sigma above about 1.3e154 (its
+    square overflows) or below about 1.5e-154 (its square is 0) is refused, naming it.
+    """
     if p.latency > p.history:
         raise ParameterError(f"{NAME}: parameter history = {p.history!r} s must be at least "
                              f"latency = {p.latency!r} s (E9)")
+    for name in ("sigma_delta", "sigma_alpha", "sigma_beta"):
+        sigma = float(getattr(p, name))
+        var = sigma * sigma
+        if not (var > 0.0 and math.isfinite(var)):
+            raise ParameterError(f"{NAME}: parameter {name} = {sigma!r}: its square, a "
+                                 "variance of R_z (E4), must be finite and positive (sigma "
+                                 "between about 1.5e-154 and 1.3e154)")
 
 
 def make_estimator_params(overrides: Optional[Mapping[str, Any]] = None) -> SimpleNamespace:
@@ -708,7 +719,12 @@ class TargetEstimator:
             v_I = (1.5 * v_I[0] - 0.5 * vp[0], 1.5 * v_I[1] - 0.5 * vp[1],
                    1.5 * v_I[2] - 0.5 * vp[2])
         if x is not None:
-            xn, Pn = predict(x, P, v_I, h, self.q)                      # (E2), (E11)
+            try:
+                xn, Pn = predict(x, P, v_I, h, self.q)                  # (E2), (E11)
+            except OverflowError:  # h ** 5 of Q (E11) beyond the float range
+                raise OutputError(f"{NAME}: the step of h = {h!r} s overflows the prediction "
+                                  "(E2), (E11): the covariance would be non-finite; the state "
+                                  "stays at the current instant") from None
             if not math.isfinite(sum(xn) + sum(map(sum, Pn))):
                 raise OutputError(f"{NAME}: the step of h = {h!r} s would make "
                                   f"{_non_finite(xn, Pn)} non-finite; the state stays at the "

@@ -40,14 +40,21 @@ H = 0.01
 
 
 def inputs_at(names: List[str], t: float) -> List[float]:
-    """Deterministic input values at time ``t`` [s] (a few slow sines per input)."""
-    base = {"tau_u": 20.0, "delta": 4.5, "u": 0.4, "xi": 95.0, "eta": 95.0, "zeta": 95.0}
-    scale = {"tau_u": 10.0, "tau_q": 2.0, "tau_r": 2.0, "delta": 1.0, "xi": 2.0, "eta": 2.0,
-             "zeta": 2.0}
+    """Deterministic input values at time ``t`` [s] (a few slow sines per input).
+
+    The estimator's ``sample_fresh`` is 1 at every fifth point (a 20 Hz sensor), 0 between.
+    """
+    base = {"tau_u": 20.0, "delta": 4.5, "delta_meas": 4.5, "u": 0.4, "xi": 95.0, "eta": 95.0,
+            "zeta": 95.0}
+    scale = {"tau_u": 10.0, "tau_q": 2.0, "tau_r": 2.0, "delta": 1.0, "delta_meas": 1.0,
+             "xi": 2.0, "eta": 2.0, "zeta": 2.0}
     out = []
     for j, name in enumerate(names):
         if name.startswith("tau_e"):
             out.append(0.0)
+            continue
+        if name == "sample_fresh":
+            out.append(1.0 if round(t / H) % 5 == 0 else 0.0)
             continue
         a = scale.get(name, 0.1)
         out.append(base.get(name, 0.0) + a * math.sin(0.7 * (j + 1) * t + j))

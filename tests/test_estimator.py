@@ -569,8 +569,8 @@ def test_errors_name_the_culprit():
 
 def test_declarations():
     assert es.NAME == "estimator"
-    assert es.INPUT_NAMES == ("delta_meas", "alpha_meas", "beta_meas", "sample_fresh", "u", "v", "w", "theta",
-                              "psi")
+    assert es.INPUT_NAMES == ("delta_meas", "alpha_meas", "beta_meas", "sample_fresh", "u", "v",
+                              "w", "theta", "psi")
     from components import controller
     assert es.OUTPUT_NAMES[:6] == controller.INPUT_NAMES[:6]
     units = {v.name: v.unit for v in controller.INPUTS}
@@ -686,3 +686,17 @@ def test_extrapolated_dead_reckoning_removes_the_turning_vehicles_bias():
             est.advance(H)
         errors[own] = abs(y[OUT["delta"]] - z[0])
     assert errors[0] > 1e-3 and errors[1] < 0.1 * errors[0], errors
+
+
+def test_extreme_noise_and_steps_are_named():
+    """A noise std whose square overflows or underflows is refused naming it; a step so long
+    that the prediction overflows fails as an OutputError, the state unchanged (fuzz tier)."""
+    for name, value in (("sigma_delta", 1e200), ("sigma_beta", 1e-200)):
+        with pytest.raises(es.ParameterError, match=f"parameter {name} = "):
+            TargetEstimator({name: value})
+    est = TargetEstimator({"model": 1})
+    est.evaluate([5.0, 0.0, 0.0, 1.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    x_before = list(est.posterior()[0])
+    with pytest.raises(es.OutputError, match="h = 1e[+]?70 s overflows the prediction"):
+        est.advance(1e70)
+    assert est.posterior()[0] == x_before and est.t == 0.0

@@ -314,7 +314,16 @@ cases = [("AntsmcController", "delta=1e200", [], [("delta", 1e200)]),
          ("AntsmcController", "robust, u=1e300", [("mode", 1)], [("u", 1e300)]),
          ("TargetSensor", "xi_d0=1e155", [("xi_d0", 1e155)], []),
          ("TargetSensor", "xi=1e155", [], [("xi", 1e155)]),
-         ("AuvPlant", "xi_0=1e308, u_0=1e308", [("xi_0", 1e308), ("u_0", 1e308)], [])]
+         ("AuvPlant", "xi_0=1e308, u_0=1e308", [("xi_0", 1e308), ("u_0", 1e308)], []),
+         ("TargetEstimator", "fresh delta_meas=1e200", [],
+          [("delta_meas", 1e200), ("sample_fresh", 1.0)]),
+         ("TargetEstimator", "fresh, u=1e300", [],
+          [("delta_meas", 5.0), ("sample_fresh", 1.0), ("u", 1e300)]),
+         ("TargetEstimator", "CA, latency, q_j=1e300", [("model", 1), ("latency", 0.5),
+                                                        ("q_j", 1e300)],
+          [("delta_meas", 5.0), ("sample_fresh", 1.0)]),
+         ("TargetEstimator", "raw, delta_meas=1e308", [("mode", 1)],
+          [("delta_meas", 1e308), ("sample_fresh", 1.0)])]
 for ident, label, params, inputs in cases:
     p = Probe(ident, "big")
     p.start(params)
@@ -329,7 +338,7 @@ for ident, label, params, inputs in cases:
     p.call(label + ": get after step", "getReal", vrs)
     p.s.free()
 ''')
-    assert len(got) == 7 * 4
+    assert len(got) == 11 * 4
     for label, rec in got.items():
         if rec["status"] == 0 and isinstance(rec["value"], list):
             assert all(isinstance(x, float) and abs(x) < float("inf") for x in rec["value"]), \
@@ -350,6 +359,15 @@ for ident, label, params, inputs in cases:
     # the state was restored: the outputs at the same point are those before the step
     assert got["delta=1e200: get after step"]["status"] == 0
     assert got["delta=1e200: get after step"]["value"] == got["delta=1e200: get"]["value"]
+    # the estimator: a range that overflows in (E8) is named, the step refused; the raw mode
+    # passes a huge finite value through; a huge process noise is finite covariances
+    rec = got["fresh delta_meas=1e200: get"]
+    assert rec["status"] == 3 and "output delta = inf is not finite" in rec["messages"][0]
+    assert "doStep at t = 0.0 s failed: output delta = inf is not finite" in \
+        got["fresh delta_meas=1e200: step"]["messages"][0]
+    assert got["raw, delta_meas=1e308: get after step"]["status"] == 0
+    assert got["raw, delta_meas=1e308: get after step"]["value"][0] == 1e308
+    assert got["CA, latency, q_j=1e300: get after step"]["status"] == 0
 
 
 @pytest.mark.parametrize("mode,big,steps,output", [(0, 0, 0, "lambda_hat_u"),
@@ -440,10 +458,11 @@ def test_do_step_refuses_a_bad_point_or_step_size(c_host, unpacked, tmp_path):
 
 
 @needs_libpython
-def test_fmu_state_functions_from_a_c_host(c_host, unpacked, tmp_path):
+@pytest.mark.parametrize("ident", ["AntsmcController", "TargetEstimator"])
+def test_fmu_state_functions_from_a_c_host(c_host, unpacked, tmp_path, ident):
     """The six FMU-state calls in a native host: a good state works, a NULL, freed or
     too-short one is fmi2Error with the reason (tests/test_fmu_state.py has the rest)."""
-    u = unpacked["AntsmcController"]
+    u = unpacked[ident]
     with open(u.binary.parent.parent.parent / "modelDescription.xml") as f:
         text = f.read()
     assert 'canGetAndSetFMUstate="true"' in text and 'canSerializeFMUstate="true"' in text

@@ -33,6 +33,17 @@ CASES: Dict[str, tuple] = {
     "AuvPlant": ("AuvPlant", {"T_act": 0.1, "tau_u_max": 100.0, "V_c_xi": 0.25}),
     "TargetSensor": ("TargetSensor", {"sigma_delta": 0.1, "sigma_alpha": 0.01,
                                       "p_dropout": 0.2, "T_s": 0.05, "seed": 3}),
+    # a latency of 0.12 s at 0.05 s samples: two or three pending samples in every state
+    "TargetSensor-latency": ("TargetSensor", {"sigma_delta": 0.1, "sigma_alpha": 0.01,
+                                              "p_dropout": 0.2, "T_s": 0.05, "seed": 3,
+                                              "latency": 0.12, "measure_chi": False}),
+    # latency > 0: the history list (E9) of 0.3 s (30 instants of 9x9 covariances) is in the
+    # state; the CA model (E11); noise std declared so the gate both accepts and rejects
+    "TargetEstimator": ("TargetEstimator", {"latency": 0.1, "history": 0.3, "model": 1,
+                                            "q_j": 1e-3, "sigma_delta": 0.2,
+                                            "sigma_alpha": 0.05, "sigma_beta": 0.05,
+                                            "max_rejects": 2}),
+    "TargetEstimator-cv": ("TargetEstimator", {"own_motion": 0, "q_a": 0.5}),
     "AntsmcController": ("AntsmcController", {}),
     "AntsmcController-robust": ("AntsmcController", {"mode": 1, "tau_u_max": 100.0,
                                                      "tau_q_max": 50.0, "tau_r_max": 50.0}),
@@ -102,6 +113,38 @@ def _blob(saved: Dict[str, Any], case: str) -> bytes:
     return bytes.fromhex(saved[case]["blob"])
 
 
+def _attributes(saved: Dict[str, Any], case: str) -> Dict[str, Any]:
+    """The adapter attributes of a saved state, decoded in this process (components.state)."""
+    from components import state as fmu_state
+
+    blob = _blob(saved, case)
+    payload = json.loads(blob[len(blob) - struct.unpack_from("<Q", blob, 16)[0]:])
+    return fmu_state.restore(payload["attributes"])
+
+
+def test_the_states_hold_the_history_and_the_pending_samples(saved):
+    """The cases exercise what they are there for: the estimator's state at t = 5 s holds its
+    latency history (E9) of 0.3 s with the CA model's 9 states, and the filter was initialised
+    and gated measurements out (up to max_rejects in a row) in the recorded run; the
+    sensor's state with a latency holds samples taken and not yet shown."""
+    from components.estimator import OUTPUT_NAMES
+
+    est = _attributes(saved, "TargetEstimator")["_model"]
+    assert abs(est.t - 5.0) < 1e-9 and len(est.x) == 9 and len(est.P) == 9
+    assert 29 <= len(est.history) <= 31
+    assert all(len(entry[2]) == 9 for entry in est.history)
+    assert abs(est.history[-1][0] - (5.0 - 0.01)) < 1e-9
+    unbroken = np.array(saved["TargetEstimator"]["unbroken"])
+    rejected = unbroken[:, OUTPUT_NAMES.index("rejected")]
+    assert rejected.max() == 1.0 and unbroken[:, OUTPUT_NAMES.index("valid")].min() == 1.0
+    assert unbroken[:, OUTPUT_NAMES.index("n_rejected")].max() == 2.0  # max_rejects: restart
+    cv = _attributes(saved, "TargetEstimator-cv")["_model"]
+    assert len(cv.x) == 6 and cv.history == []  # latency 0: nothing stored
+    sensor = _attributes(saved, "TargetSensor-latency")["_model"]
+    assert sensor.latency == 0.12 and not sensor.measure_chi
+    assert 1 <= len(sensor._pending) <= 3
+
+
 def test_serialized_header(saved, built_fmus):
     """Magic, version, GUID, model identifier, lengths and zlib's CRC-32 (docs)."""
     from fmpy import read_model_description
@@ -129,7 +172,8 @@ def _with_payload(blob: bytes, payload: bytes) -> bytes:
 
 
 @pytest.mark.parametrize("case, foreign", [("AntsmcController", "AuvPlant"),
-                                           ("AuvPlant", "TargetSensor")])
+                                           ("AuvPlant", "TargetSensor"),
+                                           ("TargetEstimator", "TargetSensor")])
 def test_bad_states_are_errors_and_the_fmu_goes_on(saved, built_fmus, tmp_path, case,
                                                    foreign):
     ident, params = CASES[case]
@@ -184,10 +228,18 @@ def test_bad_states_are_errors_and_the_fmu_goes_on(saved, built_fmus, tmp_path, 
     assert np.array_equal(np.array(result["after"]), np.array(saved[case]["unbroken"]))
 
 
-@pytest.mark.parametrize("ident", ["AntsmcController", "TargetSensor", "AuvPlant"])
+# the leak check's estimator keeps a short history (5 instants of the CA model at t = 0.5 s):
+# the same tree with fewer matrices (the 0.3 s history of CASES makes a 100 kB state and the
+# 2 x 1100 cycles take 20 s instead of 4 s)
+LEAK_PARAMS = {"TargetEstimator": {"latency": 0.02, "history": 0.05, "model": 1}}
+
+
+@pytest.mark.parametrize("ident", ["AntsmcController", "TargetSensor", "AuvPlant",
+                                   "TargetEstimator"])
 def test_state_cycles_do_not_leak(built_fmus, tmp_path, ident):
-    result = run_child(built_fmus, tmp_path, task="leak", ident=ident,
-                       params=dict(CASES[ident][1]), cycles=CYCLES, warmup=WARMUP)
+    params = LEAK_PARAMS.get(ident, CASES[ident][1])
+    result = run_child(built_fmus, tmp_path, task="leak", ident=ident, params=dict(params),
+                       cycles=CYCLES, warmup=WARMUP)
     assert result["blob_size"] > HEADER
     for label in ("get_free", "serialize"):
         growth = result[label]

@@ -16,12 +16,12 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from lxml import etree
 
-from components import controller, plant
+from components import controller, estimator, plant, sensor
 from orchestrator.fmi import load_slave
 
 pytestmark = pytest.mark.fmu
 
-IDS = ("AuvPlant", "TargetSensor", "AntsmcController")
+IDS = ("AuvPlant", "TargetSensor", "TargetEstimator", "AntsmcController")
 
 
 def has_shim(path) -> bool:
@@ -74,6 +74,69 @@ def test_units_of_named_variables(built_fmus):
     md = read_model_description(str(built_fmus["AuvPlant"]))
     units = {v.name: v.unit for v in md.modelVariables}
     assert units["X_uu"] == "kg/m" and units["I_y"] == "kg.m2" and units["q"] == "rad/s"
+    md = read_model_description(str(built_fmus["TargetEstimator"]))
+    units = {v.name: v.unit for v in md.modelVariables}
+    assert units["delta_meas"] == "m" and units["alpha_meas"] == "rad" and units["u"] == "m/s"
+    assert units["q_a"] == "m2/s3" and units["q_j"] == "m2/s5" and units["sigma_a0"] == "m/s2"
+    assert units["latency"] == "s" and units["history"] == "s" and units["gate"] == "1"
+    assert units["chi1"] == "m/s" and units["var_r_xi"] == "m2" and units["var_vd_xi"] == "m2/s2"
+    assert units["nis"] == "1" and units["sample_fresh"] == "1"
+    md = read_model_description(str(built_fmus["TargetSensor"]))
+    units = {v.name: v.unit for v in md.modelVariables}
+    assert units["latency"] == "s" and units["sample_fresh"] == "1"
+
+
+def _scalar_variables(path) -> dict:
+    with zipfile.ZipFile(path) as zf:
+        root = etree.fromstring(zf.read("modelDescription.xml"))
+    return {sv.get("name"): sv for sv in root.iter("ScalarVariable")}
+
+
+@pytest.mark.parametrize("ident,module", [("TargetEstimator", estimator),
+                                          ("TargetSensor", sensor)])
+def test_declared_bounds_and_types_reach_the_model_description(built_fmus, ident, module):
+    """Every declaration of the estimator and the sensor appears with its type, start, unit and
+    bounds: a closed bound of a Real is min/max, an open one (sigma_delta > 0) none."""
+    svs = _scalar_variables(built_fmus[ident])
+    for v in module.PARAMETERS + module.INPUTS + module.OUTPUTS:
+        sv = svs[v.name]
+        assert sv.get("causality") == v.causality, v.name
+        elem = sv.find(v.type)
+        assert elem is not None, (v.name, v.type)
+        if v.causality != "output":
+            start = elem.get("start")
+            if v.type == "Boolean":
+                assert start == str(v.start).lower(), v.name
+            elif v.type == "String":
+                assert (start or "") == v.start, v.name
+            else:
+                assert float(start) == float(v.start), v.name
+        if v.type != "Real":
+            continue
+        assert elem.get("unit") == v.unit, v.name
+        low = None if v.low is None or v.low_open else float(v.low)
+        high = None if v.high is None or v.high_open else float(v.high)
+        assert (None if elem.get("min") is None else float(elem.get("min"))) == low, v.name
+        assert (None if elem.get("max") is None else float(elem.get("max"))) == high, v.name
+
+
+def test_the_new_variables_declare_what_the_docs_say(built_fmus):
+    est = _scalar_variables(built_fmus["TargetEstimator"])
+    assert est["latency"].find("Real").get("min") == "0.0"
+    assert est["latency"].find("Real").get("max") is None   # bounded by history (E9) instead
+    assert est["history"].find("Real").get("min") == "0.0"
+    assert est["sigma_delta"].find("Real").get("min") is None   # open bound: > 0
+    for name in ("model", "mode", "own_motion", "max_rejects"):
+        assert est[name].find("Integer") is not None, name
+    inputs = [n for n, sv in est.items() if sv.get("causality") == "input"]
+    assert inputs == ["delta_meas", "alpha_meas", "beta_meas", "sample_fresh", "u", "v", "w",
+                      "theta", "psi"]
+    outputs = [n for n, sv in est.items() if sv.get("causality") == "output"]
+    assert outputs[:6] == ["delta", "alpha", "beta", "chi1", "chi2", "chi3"]
+    sen = _scalar_variables(built_fmus["TargetSensor"])
+    assert sen["measure_chi"].find("Boolean").get("start") == "true"
+    latency = sen["latency"].find("Real")
+    assert (latency.get("min"), latency.get("max"), latency.get("start")) == ("0.0", "60.0", "0")
 
 
 def test_feedthrough_declared_in_model_structure(built_fmus):
@@ -83,6 +146,9 @@ def test_feedthrough_declared_in_model_structure(built_fmus):
     inputs = {v.name for v in md.modelVariables if v.causality == "input"}
     tau_u = next(u for u in md.outputs if u.variable.name == "tau_u")
     assert {v.name for v in tau_u.dependencies} == inputs
+    md = read_model_description(str(built_fmus["TargetEstimator"]))  # direct feed-through
+    inputs = {v.name for v in md.modelVariables if v.causality == "input"}
+    assert all({v.name for v in u.dependencies} == inputs for u in md.outputs)
 
 
 def run_plant_in_process(tau_u, steps, h):
@@ -170,6 +236,16 @@ def test_two_instances_in_one_process_are_independent(built_fmus):
     ("AntsmcController", "theta_max", "setReal", math.pi / 2,
      "theta_max = 1.5707963267948966 is outside the allowed range (0, 1.5708)"),
     ("AntsmcController", "mode", "setInteger", 2, "mode = 2 is not one of {0: paper, 1: robust}"),
+    ("TargetEstimator", "sigma_delta", "setReal", 0.0,
+     "estimator: parameter sigma_delta = 0.0 is outside the allowed range (0, inf)"),
+    ("TargetEstimator", "latency", "setReal", 2.0,  # the cross-check: history 1 s by default
+     "estimator: parameter history = 1.0 s must be at least latency = 2.0 s (E9)"),
+    ("TargetEstimator", "model", "setInteger", 3, "model = 3 is not one of {0: cv, 1: ca}"),
+    ("TargetEstimator", "mode", "setInteger", 2, "mode = 2 is not one of {0: ekf, 1: raw}"),
+    ("TargetEstimator", "max_rejects", "setInteger", -1,
+     "max_rejects = -1 is outside the allowed range [0, inf)"),
+    ("TargetSensor", "latency", "setReal", 61.0,
+     "target: parameter latency = 61.0 is outside the allowed range [0, 60]"),
 ])
 def test_bad_parameter_rejected_at_initialization(built_fmus, ident, name, setter, value,
                                                   fragment):
@@ -222,7 +298,9 @@ def test_host_survives_many_failing_instances(built_fmus):
 
 
 @pytest.mark.parametrize("ident,name", [("AntsmcController", "delta"), ("AuvPlant", "tau_u"),
-                                        ("TargetSensor", "psi")])
+                                        ("TargetSensor", "psi"),
+                                        ("TargetEstimator", "delta_meas"),
+                                        ("TargetEstimator", "psi")])
 def test_nan_input_fails_the_step_with_a_named_message(built_fmus, ident, name):
     s = load_slave(built_fmus[ident], "nan")
     try:
@@ -302,6 +380,8 @@ def test_fmus_work_without_the_project_importable(built_fmus, tmp_path):
         assert abs(plant_out[name] - ref[plant.OUTPUT_NAMES.index(name)]) < 1e-12, name
     sensor_out = out[str(built_fmus["TargetSensor"])]
     assert abs(sensor_out["xi_d"] - (100.0 + 0.5 * 0.05)) < 1e-12
+    est_out = out[str(built_fmus["TargetEstimator"])]  # no fresh sample: not initialised
+    assert est_out["valid"] == 0.0 and est_out["delta"] == 0.0 and est_out["var_r_xi"] == 0.0
 
 
 def test_coexists_with_an_unrelated_pythonfmu_fmu_with_a_components_package(built_fmus,

@@ -54,8 +54,10 @@ shrinking on (slow: one child process per shrink step).
 
 A bug the tier finds is to be reproduced by an ``xfail(strict=True)`` test at the end of this
 module and tolerated by the property tests through :data:`KNOWN`, which names that test; remove
-both when the bug is fixed (the strict xfail then fails as XPASS). None is open: the last one,
-pythonfmu's at-exit use-after-free, is cured (``test_exit_after_an_fmu_is_clean``).
+both when the bug is fixed (the strict xfail then fails as XPASS). None is open: the
+estimator's overflow on a noise std above 1.3e154 is cured (refused, naming the parameter:
+``test_a_huge_estimator_noise_std_is_accepted_or_named``), as is pythonfmu's at-exit
+use-after-free (``test_exit_after_an_fmu_is_clean``).
 """
 
 from __future__ import annotations
@@ -79,7 +81,7 @@ from helpers import signal_text
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from components import controller, plant, sensor, target
+from components import controller, estimator, plant, sensor, target
 from components.variables import ParameterError, Variable
 
 pytestmark = [pytest.mark.fmu,
@@ -123,6 +125,9 @@ COMPONENTS = {
     "AntsmcController": Component("AntsmcController", controller.NAME, controller.PARAMETERS,
                                   controller.INPUTS, controller.OUTPUTS, controller.check_params,
                                   True),
+    "TargetEstimator": Component("TargetEstimator", estimator.NAME, estimator.PARAMETERS,
+                                 estimator.INPUTS, estimator.OUTPUTS, estimator.check_params,
+                                 True),
 }
 IDS = tuple(COMPONENTS)
 
@@ -691,11 +696,23 @@ step_arg = st.one_of(st.floats(1e-6, 5.0), st.sampled_from(
     [0.0, -0.0, -0.01, NAN, INF, -INF, 1e308, 5e-324, 1e6, 1e300]))
 
 
+# The estimator's filter runs only on fresh measurements (sample_fresh >= 0.5) of a range and
+# bearings that make sense; half of its input sets are drawn so (the threshold's edges
+# included), so the filter's update, gate, restart and latency rollback meet fuzzed parameters.
+PLAUSIBLE = {"delta_meas": st.floats(1e-3, 200.0), "alpha_meas": st.floats(-7.0, 7.0),
+             "beta_meas": st.floats(-1.6, 1.6),
+             "sample_fresh": st.sampled_from([1.0, 1.0, 0.0, 0.5, 0.49999999999999994]),
+             "theta": st.floats(-1.6, 1.6)}
+
+
 @st.composite
 def input_ops(draw, ident: str, k: int):
     names = [v.name for v in COMPONENTS[ident].inputs]
     chosen = draw(st.lists(st.sampled_from(names), min_size=1, max_size=len(names), unique=True))
-    values = [draw(any_float) for _ in chosen]
+    if ident == "TargetEstimator" and draw(st.booleans()):
+        values = [draw(PLAUSIBLE.get(name, st.floats(-5.0, 5.0))) for name in chosen]
+    else:
+        values = [draw(any_float) for _ in chosen]
     return [[k, "set", "Real", chosen, values]]
 
 
@@ -995,6 +1012,23 @@ def test_a_tiny_sample_period_is_named_bug(built_fmus, ifaces, tmp_path):
         assert step["status"] == OK and get["status"] == OK, get
     else:  # or refused at initialization by a check that names it
         assert "parameter T_s" in _texts(exit_), exit_
+
+
+def test_a_huge_estimator_noise_std_is_accepted_or_named(built_fmus, ifaces, tmp_path):
+    """sigma_delta = 1e200 lies in its declared range (0, inf): initialization must accept it
+    (the filter then outputs what it can, or a step fails naming an output) or refuse it with
+    a message naming the parameter. Found by the fuzz tier (then fmi2ExitInitializationMode
+    returned fmi2Error with "(34, 'Numerical result out of range') (instance e)", ``1e200 ** 2``
+    in TargetEstimator.__init__); now check_params refuses it, naming the parameter."""
+    names = ("sigma_delta", "sigma_alpha", "sigma_beta")
+    cases = [{"instances": [{"fmu": "TargetEstimator", "name": "e"}],
+              "ops": [[0, "setup", 0.0], [0, "enter"], [0, "set", "Real", [name], [1e200]],
+                      [0, "exit"], [0, "get", "Integer", ["fmi_status"]]]}
+             for name in names]
+    for name, recs in zip(names, run_named(built_fmus, ifaces, cases, tmp_path)):
+        exit_ = recs[3]
+        assert exit_["status"] == OK or f"parameter {name}" in _texts(exit_), (name, exit_)
+        assert "Numerical result out of range" not in _texts(exit_), (name, exit_)
 
 
 EXIT_PROBE = '''

@@ -222,6 +222,63 @@ def test_fmu_cosimulation_equals_direct_loop(built_fmus, scheme):
     assert rel.max() < 1e-9, rec.columns[int(np.argmax(rel.max(axis=0)))]
 
 
+VEHICLES = Path(__file__).resolve().parent.parent / "scenarios" / "vehicles"
+
+
+def _as_arrays(rec, direct):
+    """The FMU recording and the direct loop's rows as two arrays of the same columns."""
+    assert rec.columns == direct.columns
+    a = np.array(rec.data).reshape(-1, len(rec.columns))
+    b = np.array(direct.data).reshape(-1, len(direct.columns))
+    return a, b
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("scheme", ["gs", "jacobi"])
+@pytest.mark.parametrize("name", ["sensor-b", "lag-0.3"])
+def test_fmu_cosimulation_with_the_estimator_equals_direct_loop(built_fmus, name, scheme):
+    """plant -> target -> estimator -> controller: the FMUs and run_direct agree to round-off.
+
+    sensor-b: latency 0.2 s (the estimator's rollback), 10 % dropouts, 2 Hz, no chi measured;
+    lag-0.3: sensor A at 10 Hz, a 0.3 s actuator lag; in both the CA model (E11) and the
+    robust controller. Every column (plant, sensor, estimator, controller) is compared.
+    Measured over 30 s: relative 1.0e-12 (gs) and 1.2e-12 (jacobi) on sensor-b, 4.4e-12 and
+    6.8e-12 on lag-0.3. Why a tolerance at all: as for the paper's wiring, the sensor FMU's
+    time is current_time + step_size, an ulp away from the direct loop's t0 + (k+1) h; that
+    round-off enters the target law and is amplified by the closed loop (controller, plant,
+    estimator). Tolerance 1e-9 relative: over two orders of magnitude above round-off.
+    """
+    sc = load_scenario(VEHICLES / f"{name}.toml", {"stop": 30.0, "scheme": scheme})
+    assert "estimator" in sc.instances
+    rec = master_run(built_fmus, sc)
+    a, b = _as_arrays(rec, run_direct(sc))
+    assert a.shape == b.shape and a.shape[0] == 301
+    assert {"estimator.delta", "estimator.chi1", "estimator.nis"} <= set(rec.columns)
+    rel = np.abs(a - b) / np.maximum(1.0, np.abs(b))
+    worst = rec.columns[int(np.argmax(rel.max(axis=0)))]
+    assert rel.max() < 1e-9, (worst, rel.max())
+
+
+@pytest.mark.fmu
+def test_raw_estimator_fmu_passes_the_measurements_through(built_fmus):
+    """estimator.mode = 1 (E10) in a 2 s FMU run (Gauss-Seidel, every point recorded): its
+    delta, alpha, beta are the sensor's, exactly, at every point (held between samples as the
+    sensor holds them), chi1..chi3 are 0, no covariance is reported."""
+    sc = load_scenario(VEHICLES / "sensor-b.toml", {"stop": 2.0, "record_interval": 0.01})
+    sc.instances["estimator"].parameters["mode"] = 1
+    rec = master_run(built_fmus, sc)
+    assert len(rec.column("time")) == 201
+    for name in ("delta", "alpha", "beta"):
+        assert rec.column(f"estimator.{name}") == rec.column(f"target.{name}"), name
+    for name in ("chi1", "chi2", "chi3"):
+        assert set(rec.column(f"estimator.{name}")) == {0.0}, name
+    # the sensor measured something: 2 Hz, the first due at 0.2 s (latency), 10 % dropouts
+    fresh = rec.column("target.sample_fresh")
+    assert 2 <= sum(fresh) <= 4 and len(set(rec.column("target.delta"))) >= 3
+    assert set(rec.column("estimator.var_r_xi")) == {0.0}  # no filter: no covariance
+    assert rec.column("estimator.valid")[-1] == 1.0
+
+
 @pytest.mark.fmu
 def test_initial_outputs_are_propagated_and_times_are_counted(built_fmus):
     sc = load_scenario("paper", {"stop": 1.0, "record_interval": 0.01})
@@ -322,6 +379,19 @@ def test_bundled_scenarios_load_and_wire(built_fmus, path):
     system = load_system(sc, built_fmus["AuvPlant"].parent, instantiate=False)
     assert system.order == ["plant", "target", "controller"]
     assert len(system.connections) == 20
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("path", sorted(VEHICLES.glob("*.toml")), ids=lambda p: p.name)
+def test_vehicle_scenarios_wire_the_estimator_as_the_direct_loop_does(built_fmus, path):
+    from orchestrator.direct import estimator_wiring
+
+    sc = load_scenario(path)
+    system = load_system(sc, built_fmus["AuvPlant"].parent, instantiate=False)
+    assert system.order == ["plant", "target", "estimator", "controller"]
+    assert sc.instances["estimator"].fmu == "TargetEstimator"
+    assert {str(c) for c in sc.connections} == estimator_wiring("plant", "target", "estimator",
+                                                                "controller")
 
 
 def test_cli_reports_bad_input_with_exit_code_2(tmp_path, capsys):

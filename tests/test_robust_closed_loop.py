@@ -127,3 +127,62 @@ def test_reversal_turns_round_in_yaw_inside_the_band(built_fmus, tmp_path):
     turn = (t > 157.0) & (t < 330.0)
     assert np.min(np.abs(theta[turn])) < math.radians(2.0)     # through level pitch
     assert abs(abs(psi[after][-1] - psi[before][-1]) - math.pi) < math.radians(2.0)
+
+
+def _direct_every_step(path, stop, estimator=None):
+    """The direct loop's every-step columns (numpy) and the run's verdict (docs/verdicts.md).
+
+    The verdict comes from the MetricsObserver an FMU run uses, fed the direct loop's rows
+    (the limits from the scenario's controller parameters).
+    """
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from orchestrator.direct import run_direct
+    from orchestrator.recorder import MetricsObserver
+    from orchestrator.run import delta_0_of
+
+    sc = load_scenario(path, {"stop": stop})
+    sc.record_every = 1
+    sc.instances["estimator"].parameters.update(estimator or {})
+    res = run_direct(sc)
+    d = np.frombuffer(res.data, dtype=float).reshape(-1, len(res.columns))
+    metrics = MetricsObserver(delta_0=delta_0_of(sc), criteria=sc.verdict)
+    system = SimpleNamespace(scenario=sc, instances={n: SimpleNamespace(variables={})
+                                                     for n in sc.instances})
+    metrics.start(system, res.columns)
+    index = {c: i for i, c in enumerate(res.columns)}
+    for k, row in enumerate(d):
+        metrics.observe(k, float(row[0]), SimpleNamespace(value=lambda c, r=row: r[index[c]]))
+    metrics.finish("completed", None)
+    return {c: d[:, i] for i, c in enumerate(res.columns)}, metrics.verdict(), delta_0_of(sc)
+
+
+def test_robust_mode_with_the_estimator_on_a_lagging_vehicle():
+    """scenarios/vehicles/lag-0.3.toml (0.3 s actuator lag, sensor A: range and bearings only,
+    10 Hz) for 120 s through the direct loop: the robust controller fed by the estimator.
+
+    Loose behavioural bounds on the true errors after 60 s (target.delta_true - delta_0,
+    target.alpha_true, target.beta_true): range below 0.15 m, bearings below 0.03 rad
+    (measured: 0.058 m, 0.0062 and 0.0068 rad; the paper's band is not the claim here, sensor
+    A's noise does not hold it everywhere), and the verdict none of singular, diverged, lost
+    (measured: tracked). With estimator.mode = 1 (the raw measurements, chi = 0) the same
+    case is clearly worse: p95 of the range error after 60 s measured 0.578 m against 0.040 m
+    with the filter; asserted: above 3 times the filter's and above 0.15 m.
+    """
+    import numpy as np
+
+    path = SCEN / "vehicles" / "lag-0.3.toml"
+    d, verdict, delta_0 = _direct_every_step(path, 120.0)
+    assert verdict["verdict"] not in ("singular", "diverged", "lost"), verdict
+    after = d["time"] >= 60.0
+    e_delta = np.abs(d["target.delta_true"][after] - delta_0)
+    assert delta_0 == 4.0 and e_delta.max() < 0.15
+    assert np.abs(d["target.alpha_true"][after]).max() < 0.03
+    assert np.abs(d["target.beta_true"][after]).max() < 0.03
+    raw, _, _ = _direct_every_step(path, 120.0, {"mode": 1})
+    assert set(raw["estimator.chi1"]) == {0.0}  # the raw mode indeed ran
+    e_raw = np.abs(raw["target.delta_true"][raw["time"] >= 60.0] - delta_0)
+    p95, p95_raw = np.percentile(e_delta, 95), np.percentile(e_raw, 95)
+    assert p95_raw > 3.0 * p95 and p95_raw > 0.15, (p95, p95_raw)

@@ -41,9 +41,11 @@ from orchestrator.interop.export import (
 )
 from orchestrator.interop.replay import inputs_csv
 from orchestrator.scenario import load_scenario, resolve_scenario_path
+from orchestrator.system import load_system
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parent.parent
+VEHICLES = ROOT / "scenarios" / "vehicles"
 
 
 # -- export -----------------------------------------------------------------------------------
@@ -129,6 +131,28 @@ def test_libcosim_agrees_with_the_master(built_fmus, tmp_path, fmt):
     assert compare(rec, res, cols) < 1e-9
 
 
+@pytest.mark.parametrize("fmt", ["ssp", "osp"])
+def test_libcosim_agrees_with_the_master_with_the_estimator(built_fmus, tmp_path, fmt):
+    """sensor-b.toml (plant -> target -> estimator -> controller; the sensor's 0.2 s latency
+    and dropouts, the estimator's rollback and CA model) in libcosim against our Jacobi master,
+    0.01 s, 20 s. Measured: relative 1.2e-11 over all Real outputs, both formats; the same
+    residual as the paper's case (libcosim's integer-nanosecond time, an ulp from ours, in the
+    target law), carried by the closed loop. Tolerance 1e-9 relative."""
+    from orchestrator.interop.libcosim_run import run_libcosim
+
+    sc = load_scenario(VEHICLES / "sensor-b.toml", {"stop": 20.0, "scheme": "jacobi",
+                                                    "record_interval": 0.01})
+    rec = master_run(built_fmus, sc)
+    path = export(sc, fmt, tmp_path / ("sensor-b.ssp" if fmt == "ssp" else "osp"),
+                  fmu_dir(built_fmus))
+    integers = {f"controller.{v.name}" for v in controller.OUTPUTS if v.type != "Real"}
+    cols = [c for c in rec.columns if c != "time" and c not in integers]
+    assert "estimator.chi1" in cols and "estimator.nis" in cols
+    res = run_libcosim(path, 20.0, 0.01, cols)
+    assert res.steps >= 2000
+    assert compare(rec, res, cols) < 1e-9
+
+
 def test_libcosim_step_multiple(built_fmus, tmp_path):
     """A controller stepping every 0.02 s (rate 2): OSP stepSize / SSP osp:StepSizeHint."""
     from orchestrator.interop.libcosim_run import run_libcosim
@@ -194,7 +218,8 @@ RUNTIME = build_python_runtime()
 # macro step carries that source's outputs at t_{k+1} (recorded row k+1); an input from one
 # stepped later (controller -> plant: the loop's zero-order hold) those at t_k, one row back.
 GS_ORDER = ("plant", "target", "controller")
-HOSTED = {"AuvPlant": "plant", "TargetSensor": "target", "AntsmcController": "controller"}
+HOSTED = {"AuvPlant": "plant", "TargetSensor": "target", "AntsmcController": "controller",
+          "TargetEstimator": "estimator"}
 # variables of the host's environment that point a process at a Python or a library
 _PYTHON_ENV = ("PYTHON", "VIRTUAL_ENV", "CONDA", "PYENV", "LD_", "AUV_FMU_")
 
@@ -221,23 +246,44 @@ class HostCase:
     expected: np.ndarray  # the recorded outputs, one row per point
 
 
+def _hosted_scenario(ident: str):
+    """The recorded co-simulation an FMU is hosted from, 5 s at every step (Gauss-Seidel).
+
+    The paper's case for its three FMUs; lag-0.3.toml (sensor A at 10 Hz) for the estimator,
+    with the estimator at its defaults, since the C host sets no parameter (the defaults'
+    declared noise is sensor A's; the CV model instead of the file's CA model).
+    """
+    overrides = {"stop": 5.0, "record_interval": 0.01}
+    if ident != "TargetEstimator":
+        sc = load_scenario("paper", overrides)
+        assert [sc.instances[i].fmu for i in GS_ORDER] == ["AuvPlant", "TargetSensor",
+                                                           "AntsmcController"]
+        return sc
+    sc = load_scenario(VEHICLES / "lag-0.3.toml", overrides)
+    sc.instances["estimator"].parameters.clear()
+    return sc
+
+
 @pytest.fixture(scope="module")
 def host_cases(built_fmus, tmp_path_factory) -> Dict[str, HostCase]:
-    """The paper's case, 5 s recorded at every step (Gauss-Seidel), and a host script per FMU."""
-    sc = load_scenario("paper", {"stop": 5.0, "record_interval": 0.01})
-    assert [sc.instances[i].fmu for i in GS_ORDER] == ["AuvPlant", "TargetSensor",
-                                                       "AntsmcController"]
-    rec = master_run(built_fmus, sc)
+    """A recorded co-simulation (:func:`_hosted_scenario`) and a host script per FMU."""
+    recordings: Dict[str, tuple] = {}
     folder = tmp_path_factory.mktemp("hosted")
     cases = {}
     for ident, inst in HOSTED.items():
+        sc = _hosted_scenario(ident)
+        if sc.name not in recordings:
+            order = tuple(load_system(sc, fmu_dir(built_fmus), instantiate=False).order)
+            recordings[sc.name] = (order, master_run(built_fmus, sc))
+        order, rec = recordings[sc.name]
+        assert sc.instances[inst].fmu == ident
         md = read_model_description(str(built_fmus[ident]))
         unzipped = Path(extract(str(built_fmus[ident]), unzipdir=str(folder / inst)))
         vr = {v.name: v.valueReference for v in md.modelVariables}
         wires = [c for c in sc.connections if c.dst == inst]
         columns = []
         for w in wires:
-            delay = int(GS_ORDER.index(w.src) > GS_ORDER.index(inst))
+            delay = int(order.index(w.src) > order.index(inst))
             values = np.array(rec.column(f"{w.src}.{w.src_var}"))
             columns.append(np.concatenate([values[:1], values[:-1]]) if delay else values)
         rows = np.array(columns).T
@@ -486,5 +532,35 @@ def test_controller_alone_from_a_csv_of_recorded_inputs(built_fmus, tmp_path):
                         deletechars="")
     for name in ("tau_u", "tau_q"):
         a, b = res[name], ref[f"controller.{name}"]
+        assert len(a) == len(b) == 501
+        assert np.max(np.abs(a - b) / np.maximum(1.0, np.abs(b))) < 1e-9, name
+
+
+def test_estimator_alone_from_a_csv_of_recorded_inputs(built_fmus, tmp_path):
+    """The estimator FMU in fmpy's simulate_fmu, fed the recorded inputs of a Jacobi run of
+    sensor-b.toml (0.2 s latency, dropouts, 2 Hz, no chi measured) and given that run's
+    parameters as start values (latency, model = 1, q_j, the declared noise): it reproduces
+    the run's estimates (fmpy's Jacobi-like replay, as for the controller). Measured: relative
+    1.4e-14 (with the defaults instead of the start values: 78); tolerance 1e-9."""
+    from orchestrator.run import run_scenario
+
+    sc = load_scenario(VEHICLES / "sensor-b.toml", {"stop": 5.0, "record_interval": 0.01,
+                                                    "scheme": "jacobi"})
+    run_scenario(sc, tmp_path / "run", fmu_dir(built_fmus), progress=False, figures=False)
+    csv = tmp_path / "inputs.csv"
+    names = inputs_csv(tmp_path / "run", "estimator", csv)
+    assert names == ["delta_meas", "alpha_meas", "beta_meas", "sample_fresh", "u", "v", "w",
+                     "theta", "psi"]
+    params = dict(sc.instances["estimator"].parameters)
+    assert params["latency"] == 0.2 and params["model"] == 1
+    outputs = ["delta", "alpha", "beta", "chi1", "chi2", "chi3", "nis", "valid"]
+    res = simulate_fmu(str(built_fmus["TargetEstimator"]), input=read_csv(str(csv)),
+                       step_size=0.01, stop_time=5.0, output_interval=0.01,
+                       start_values=params, output=outputs)
+    ref = np.genfromtxt(tmp_path / "run" / "results.csv", delimiter=",", names=True,
+                        deletechars="")
+    assert np.ptp(ref["estimator.chi1"]) > 0.0 and ref["estimator.valid"][-1] == 1.0
+    for name in outputs:
+        a, b = res[name], ref[f"estimator.{name}"]
         assert len(a) == len(b) == 501
         assert np.max(np.abs(a - b) / np.maximum(1.0, np.abs(b))) < 1e-9, name
