@@ -253,6 +253,47 @@ def write_markdown(res: Dict[str, Any], path: Path) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+def study_summary(kpis: Path) -> str:
+    """A study's kpis.csv (scenarios/studies/vehicles.toml) by controller and estimator mode.
+
+    Per controller, with the estimator (mode 0) and with the raw measurements (mode 1): the
+    number of cases of each verdict, and over the cases that settled at least once the
+    medians of the band exits, the time out of band, the integral of abs(delta - delta_0)
+    and the worst excursion in range. Every failed or unsettled case is counted.
+    """
+    import csv
+    import statistics
+
+    rows = list(csv.DictReader(kpis.open()))
+    mode_col = "instances.estimator.parameters.mode"
+    verdicts = ("tracked", "recovered", "not settled", "lost", "diverged", "singular")
+    out = [f"# Study `vehicles`: by controller and estimator ({len(rows)} cases)", "",
+           "From `kpis.csv` (written by `auv-cosim study scenarios/studies/vehicles.toml`); "
+           "`python -m benchmarks.vehicles --summarize-study DIR` writes this file. Medians over "
+           "the cases that entered the band at least once (their number in brackets).", "",
+           "| controller | measurements | cases | " + " | ".join(verdicts)
+           + " | band exits | time out of band [s] | IAE of delta [m s] | worst range "
+           "excursion [m] |", "|---|---|---|" + "---|" * (len(verdicts) + 4)]
+
+    def med(values: List[float]) -> str:
+        return f"{statistics.median(values):.3g} ({len(values)})" if values else "-"
+
+    for ctrl in sorted({r["controller"] for r in rows}):
+        for mode, what in (("0", "estimator"), ("1", "raw")):
+            sel = [r for r in rows if r["controller"] == ctrl and r[mode_col] == mode]
+            if not sel:
+                continue
+            counts = [sum(r["verdict"] == v for r in sel) for v in verdicts]
+            settled = [r for r in sel if r["first_settling_time"]]
+            cols = [med([float(r[c]) for r in settled if r[c]])
+                    for c in ("band_exits", "time_out_of_band", "iae_delta",
+                              "worst_excursion_delta")]
+            out.append(f"| `{ctrl}` | {what} | {len(sel)} | "
+                       + " | ".join(str(c) for c in counts) + " | " + " | ".join(cols) + " |")
+    out.append("")
+    return "\n".join(out)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point; returns 0."""
     import datetime as _dt
@@ -267,8 +308,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--out", default=str(RESULTS), help="results folder")
     ap.add_argument("--fmu-dir", default=str(ROOT / "build" / "fmus"))
     ap.add_argument("--no-build", action="store_true", help="use the FMUs of --fmu-dir as they are")
+    ap.add_argument("--summarize-study", metavar="DIR",
+                    help="only write DIR/summary.md from the study's DIR/kpis.csv")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    if args.summarize_study:
+        target = Path(args.summarize_study) / "summary.md"
+        target.write_text(study_summary(Path(args.summarize_study) / "kpis.csv"))
+        print(f"wrote {target}")
+        return 0
     fmu_dir = Path(args.fmu_dir)
     if not args.no_build and is_stale(fmu_dir):
         build_all(fmu_dir)
