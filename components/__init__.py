@@ -2,7 +2,7 @@
 
 Cao, Sun, Zhang, Jiao, Wang, Liu, "Target tracking control of underactuated AUV based on
 adaptive nonsingular terminal sliding mode control", Int. J. Adv. Robotic Systems, 2020,
-DOI 10.1177/1729881420919941; equations as corrected in ``shared/design/equations.md``
+DOI 10.1177/1729881420919941; equations as corrected in ``docs/equations.md``
 (summarised in ``docs/equations.md``).
 
 Modules: :mod:`.plant` (WL-4 model (1)-(2)), :mod:`.target` (law (49) and other trajectories),

@@ -1,6 +1,6 @@
 """Adaptive nonsingular terminal sliding-mode controller with RBF network (ANTSMC).
 
-Cao et al. (2020), "Dynamic controller design", as corrected in ``shared/design/equations.md``:
+Cao et al. (2020), "Dynamic controller design", as corrected in ``docs/equations.md``:
 
 * virtual laws (10), (12), (14): :func:`components.guidance.virtual_laws`;
 * dynamic-surface command filters (18)-(20), kappa x_cf_dot + x_cf = x_c, x_cf(t0) = x_c(t0),
@@ -151,7 +151,7 @@ PARAMETERS = (
          "guard", low=0.0, low_open=True),
     # Robust mode (docs/equations.md, R1-R9); ignored in the paper mode
     integer("mode", 0, "control law: 0 the paper's (10)-(47) as published (corrected); "
-            "1 the robust mode (R1)-(R9)", "(41), (R1)-(R9)", choices=MODES),
+            "1 the robust mode (R1)-(R11)", "(41), (R1)-(R11)", choices=MODES),
     boolean("anti_windup", True, "robust mode: conditional integration of the NTSM integral "
             "and of the adaptive laws while a command saturates (R4)"),
     real("sigma_leak", _P, 0.05, "1/s", "robust mode: leakage rate of lambda_hat and k_hat "
@@ -693,7 +693,7 @@ class AntsmcController:
         self.started = True
         self._last = None
 
-    # -- robust mode (R1)-(R9) ---------------------------------------------------------------
+    # -- robust mode (R1)-(R11) --------------------------------------------------------------
     def _evaluate_robust(self, inputs: Sequence[float]) -> Tuple[Any, ...]:
         """:meth:`evaluate` of the robust mode: (10)-(41) with (R1)-(R3)."""
         p = self.p

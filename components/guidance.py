@@ -1,6 +1,6 @@
 """Line-of-sight guidance: error dynamics (9), (11), (13) and virtual laws (10), (12), (14).
 
-Cao et al. (2020), "Kinematic controller design", as corrected in ``shared/design/equations.md``:
+Cao et al. (2020), "Kinematic controller design", as corrected in ``docs/equations.md``:
 (10) as printed has wrong signs and (14) closes its bracket too early; the forms below follow from
 (9), (11), (13) with delta_dot = -k_delta (delta - delta_0), beta_dot = -k_beta beta and
 alpha_dot = -k_alpha alpha. Here u, v, w are the over-ground body velocities and chi is the target

@@ -3,7 +3,7 @@
 Cao, Sun, Zhang, Jiao, Wang, Liu, "Target tracking control of underactuated AUV based on
 adaptive nonsingular terminal sliding mode control", Int. J. Adv. Robotic Systems 17(2), 2020,
 DOI 10.1177/1729881420919941. Equation numbers below are the paper's; corrections follow
-``shared/design/equations.md``.
+``docs/equations.md``.
 
 State and frames (SNAME notation, Fossen, *Handbook of Marine Craft Hydrodynamics and Motion
 Control*, 2nd ed., 2021): position (xi, eta, zeta) in the inertial frame {I} with zeta positive
