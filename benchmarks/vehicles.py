@@ -12,11 +12,14 @@ Sections:
 1. ``lag``: scenarios/robust.toml's vehicle with a fin and thruster lag of 0.2, 0.3 and 0.5 s,
    the ideal sensor, no estimator: the robust mode with the paper's guidance gains (as
    robust.toml gives them) and with the lag declared (T_act, the gains derived by (R10)).
-2. ``matrix``: every scenario of scenarios/vehicles/ (seed 1) with the robust mode, once with
+2. ``noise_free``: scenarios/vehicles/lag-0.2 and lag-0.3 with the sensor's noise set to 0:
+   range and bearings only at 10 Hz, chi from the estimator; what the lag and the estimator
+   leave when the noise is gone.
+3. ``matrix``: every scenario of scenarios/vehicles/ (seed 1) with the robust mode, once with
    the estimator (estimator.mode = 0) and once with the raw measurements passed through
    (estimator.mode = 1): the band achieved (95th percentile of each true error after the
    first settling, or after 60 s when the run never settled) and the ratio raw / estimator.
-3. ``envelope``: the 2.5 m/s line with the old fixed u_c_max = 2 m/s and with u_c_max
+4. ``envelope``: the 2.5 m/s line with the old fixed u_c_max = 2 m/s and with u_c_max
    derived from the thrust and drag (R11).
 
 ``--quick`` shortens every run (a smoke test of the harness; its numbers mean nothing).
@@ -41,7 +44,7 @@ from orchestrator.system import System
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
 SCEN = ROOT / "scenarios"
-SECTIONS = ("lag", "matrix", "envelope")
+SECTIONS = ("lag", "noise_free", "matrix", "envelope")
 LAGS = (0.2, 0.3, 0.5)
 GUIDANCE = ("k_delta", "k_beta", "k_alpha")
 ERRORS = ("delta", "alpha", "beta")
@@ -164,6 +167,15 @@ def lag(fmu_dir: Path, quick: bool) -> List[Dict[str, Any]]:
     return rows
 
 
+def noise_free(fmu_dir: Path, quick: bool) -> List[Dict[str, Any]]:
+    """Section 2: lag 0.2 and 0.3 s, the estimator fed noise-free range and bearings at 10 Hz."""
+    stop = 30.0 if quick else None
+    quiet = {"sigma_delta": 0.0, "sigma_alpha": 0.0, "sigma_beta": 0.0}
+    return [run_case(SCEN / "vehicles" / f"{name}.toml", fmu_dir, {"target": quiet}, {}, stop,
+                     f"{name}, noise-free range and bearings at 10 Hz, estimator")
+            for name in ("lag-0.2", "lag-0.3")]
+
+
 def matrix(fmu_dir: Path, quick: bool) -> List[Dict[str, Any]]:
     """Section 2: scenarios/vehicles/, robust mode, with the estimator and with raw data."""
     rows = []
@@ -222,11 +234,17 @@ def write_markdown(res: Dict[str, Any], path: Path) -> None:
              "settling and came back each time within 10 s (docs/verdicts.md). p95: the 95th "
              "percentile of each true error at every step after the first settling (after "
              "60 s for a run that never settled).", ""]
+    for e in res.get("earlier", []):
+        lines += [f"Sections {', '.join(e['sections'])}: made earlier with `{e['command']}` "
+                  f"on {e['date']}.", ""]
     if res.get("quick"):
         lines += ["**--quick: shortened runs, the numbers mean nothing.**", ""]
     if "lag" in res:
         lines += ["## Fin and thruster lag (robust.toml's vehicle, ideal sensor, no estimator)",
                   ""] + _table(res["lag"]) + [""]
+    if "noise_free" in res:
+        lines += ["## The estimator without noise (range and bearings only, 10 Hz)", ""]
+        lines += _table(res["noise_free"]) + [""]
     if "matrix" in res:
         lines += ["## The vehicle matrix (scenarios/vehicles/, seed 1), robust mode", "",
                   "Each scenario with the estimator, then the same wiring with the raw "
@@ -326,7 +344,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                            "command": "python -m benchmarks.vehicles " + " ".join(sys.argv[1:]),
                            "quick": args.quick}
     for sec in args.only or SECTIONS:
-        res[sec] = {"lag": lag, "matrix": matrix, "envelope": envelope}[sec](fmu_dir, args.quick)
+        res[sec] = {"lag": lag, "noise_free": noise_free, "matrix": matrix,
+                    "envelope": envelope}[sec](fmu_dir, args.quick)
+    old = out / "vehicles.json"
+    if args.only and old.exists():  # keep the sections not rerun, with their command
+        try:
+            prev = json.loads(old.read_text())
+        except ValueError:
+            prev = {}
+        if prev.get("quick") == args.quick:
+            kept = [k for k in SECTIONS if k in prev and k not in res]
+            res = {**res, **{k: prev[k] for k in kept}}
+            res["earlier"] = prev.get("earlier", []) + [
+                {"command": prev.get("command"), "date": prev.get("date"), "sections": kept}]
     (out / "vehicles.json").write_text(json.dumps(res, indent=2, default=str) + "\n")
     write_markdown(res, out / "vehicles.md")
     print(f"wrote {out / 'vehicles.json'} and {out / 'vehicles.md'}")
