@@ -84,3 +84,32 @@ def test_instruction_counts_are_per_step_and_repeatable():
     a, b = res["after"]["components"], res["again"]["components"]
     assert a > 1000  # a step of the components is thousands of instructions, not a start-up
     assert abs(a - b) <= 0.01 * a
+
+
+def test_vehicles_harness_quick(tmp_path, built_fmus):
+    """benchmarks/vehicles.py (issue #17's acceptance runs): the envelope section in quick
+    mode writes both files with the verdicts and the band achieved; --summarize-study counts
+    every case of a kpis.csv by controller and estimator mode."""
+    from benchmarks.vehicles import main
+
+    fmu_dir = next(iter(built_fmus.values())).parent
+    assert main(["--quick", "--only", "envelope", "--out", str(tmp_path), "--fmu-dir",
+                 str(fmu_dir), "--no-build"]) == 0
+    res = json.loads((tmp_path / "vehicles.json").read_text())
+    rows = res["envelope"]
+    assert [r["case"] for r in rows] == ["line-fast, u_c_max = 2 m/s given",
+                                         "line-fast, u_c_max by (R11)"]
+    for r in rows:
+        assert r["status"] == "completed" and r["verdict"]["verdict"] and r["p95_from"] > 0
+    text = (tmp_path / "vehicles.md").read_text()
+    assert "--quick: shortened runs" in text and "The speed envelope (R11)" in text
+    head = ("case,scenario,controller,instances.estimator.parameters.mode,seed,status,verdict,"
+            "first_settling_time,band_exits,time_out_of_band,iae_delta,worst_excursion_delta\n")
+    (tmp_path / "kpis.csv").write_text(
+        head + "a,s,pid,0,1,completed,recovered,3.0,2,1.5,4.0,0.1\n"
+        "b,s,pid,1,1,completed,not settled,,,,9.0,\n"
+        "c,s,pid,0,2,completed,tracked,2.0,0,0.0,3.0,\n")
+    assert main(["--summarize-study", str(tmp_path)]) == 0
+    summary = (tmp_path / "summary.md").read_text()
+    assert "| `pid` | estimator | 2 | 1 | 1 | 0 |" in summary
+    assert "| `pid` | raw | 1 | 0 | 0 | 1 |" in summary
