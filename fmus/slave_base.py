@@ -108,6 +108,83 @@ def _set_plan(positions: Sequence[int]) -> Any:
     return tuple(positions)
 
 
+def _kind(value: Any) -> str:
+    """The kind of a state value for :func:`_shape_problem` (numbers of any type are one)."""
+    if value is None:
+        return "None"
+    if isinstance(value, (bool, int, float)):
+        return "number"
+    if isinstance(value, str):
+        return "str"
+    if isinstance(value, (list, tuple)):
+        return "sequence"
+    if isinstance(value, dict):
+        return "mapping"
+    return "object"
+
+
+def _names(obj: Any) -> set:
+    """The attribute names an object holds (its ``__dict__`` and the ``__slots__`` set)."""
+    names = set(getattr(obj, "__dict__", {}))
+    for cls in type(obj).__mro__:
+        for slot in getattr(cls, "__slots__", ()):
+            if hasattr(obj, slot):
+                names.add(slot)
+    return names
+
+
+def _shape_problem(current: Any, restored: Any, path: str) -> str:
+    """Why ``restored`` does not have the shape of ``current``, or "" if it has.
+
+    A state is data, never code: a restored tree must hold the same kinds of values as the
+    instance's own state where both have them (numbers, strings, sequences, mappings,
+    objects), objects of the same classes with the same attribute names (so no attribute can
+    be added that shadows a method, e.g. ``do_step``, or removed), and the adapter the same
+    attributes. ``None`` on either side is accepted (a state not yet built); elements of a
+    sequence beyond the current one's length are compared with its last element; mappings
+    are compared on their common keys.
+    """
+    if current is None or restored is None:
+        return ""
+    kc, kr = _kind(current), _kind(restored)
+    if kc != kr:
+        return f"{path} is a {type(restored).__name__}, where this FMU holds a {kc}"
+    if kc == "object":
+        if type(restored) is not type(current):
+            return (f"{path} is a {type(restored).__qualname__}, not a "
+                    f"{type(current).__qualname__}")
+        have, got = _names(current), _names(restored)
+        if have != got:
+            extra, missing = sorted(got - have), sorted(have - got)
+            what = (f"unknown attributes {extra}" if extra else "") + (
+                "; " if extra and missing else "") + (
+                f"missing attributes {missing}" if missing else "")
+            return f"{path} has {what}"
+        for name in sorted(have):
+            problem = _shape_problem(getattr(current, name), getattr(restored, name),
+                                     f"{path}.{name}")
+            if problem:
+                return problem
+    elif kc == "sequence":
+        if current:
+            for i, item in enumerate(restored):
+                problem = _shape_problem(current[min(i, len(current) - 1)], item,
+                                         f"{path}[{i}]")
+                if problem:
+                    return problem
+    elif kc == "mapping":
+        if path == "state" and set(restored) != set(current):
+            extra, missing = sorted(set(restored) - set(current)), sorted(set(current) -
+                                                                          set(restored))
+            return (f"the adapter's attributes differ: unknown {extra}, missing {missing}")
+        for key in current:
+            if key in restored:
+                problem = _shape_problem(current[key], restored[key], f"{path}[{key!r}]")
+                if problem:
+                    return problem
+    return ""
+
+
 class ComponentSlave(Fmi2Slave):
     """Base class of the three FMUs (see the module notes).
 
@@ -562,6 +639,8 @@ class ComponentSlave(Fmi2Slave):
                     attributes, problem = None, str(exc)
                 if not problem and type(attributes) is not dict:
                     problem = "its attributes are not a mapping"
+            if not problem:  # data, never code: the shape of this instance's own state
+                problem = _shape_problem(self._state_attributes(), attributes, "state")
             if problem:
                 self.log(f"{self.COMPONENT} (instance {self.instance_name}): fmi2SetFMUstate "
                          f"refused: {problem}; the state is unchanged", Fmi2Status.error)

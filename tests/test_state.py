@@ -290,3 +290,50 @@ def test_derived_caches_are_saved_as_none() -> None:
     assert obj._cache is not None  # the original keeps its cache
     with pytest.raises(st.StateError, match=r"state\['cache'\]: a builtins.function"):
         st.snapshot({"cache": obj._cache[1]}, allowed=(__name__,))  # undeclared: refused
+
+
+def test_a_state_is_data_never_code() -> None:
+    """A payload that adds an attribute (shadowing a method: ``do_step``, or the model's
+    ``evaluate``), removes one, or changes a value's kind is refused whole, naming where, and
+    the instance steps on unchanged (issue #18, S1/S2: such payloads, with their checksums
+    recomputed, were accepted and the next call crashed the host)."""
+    a = _adapter("AntsmcController")
+    for k in range(5):
+        a.get_real(sorted(a._real_out_index))
+        assert a.do_step(k * H, H)
+    good = a._get_fmu_state()
+    before = st.snapshot(a._state_attributes())
+
+    def tampered(change: Any) -> dict:
+        attrs = st.restore(good["attributes"])
+        change(attrs)
+        return dict(good, attributes=st.snapshot(attrs))
+
+    def add_do_step(x: dict) -> None:
+        x["do_step"] = 1
+
+    def shadow_evaluate(x: dict) -> None:
+        x["_model"].evaluate = 1
+
+    def drop_time(x: dict) -> None:
+        del x["time"]
+
+    def text_time(x: dict) -> None:
+        x["time"] = "soon"
+
+    def swap_class(x: dict) -> None:
+        x["_model"].p = [1.0]
+
+    for change, text in ((add_do_step, "unknown ['do_step']"),
+                         (shadow_evaluate, "state['_model'] has unknown attributes ['evaluate']"),
+                         (drop_time, "missing ['time']"),
+                         (text_time, "state['time'] is a str, where this FMU holds a number"),
+                         (swap_class, "state['_model'].p is a list, where this FMU holds a")):
+        a.log_queue.clear()
+        a._set_fmu_state(tampered(change))
+        errors = _errors(a)
+        assert any(text in m and "refused" in m and "the state is unchanged" in m
+                   for m in errors), (text, errors)
+        assert st.same(st.snapshot(a._state_attributes()), before)   # nothing half-applied
+    a.log_queue.clear()
+    assert a.do_step(5 * H, H) and not _errors(a)                     # and it steps on
