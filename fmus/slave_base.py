@@ -186,7 +186,7 @@ def _shape_problem(current: Any, restored: Any, path: str) -> str:
 
 
 class ComponentSlave(Fmi2Slave):
-    """Base class of the three FMUs (see the module notes).
+    """Base class of the FMUs (see the module notes).
 
     Subclasses set ``PARAMETERS``, ``INPUTS``, ``OUTPUTS`` (tuples of ``Variable``),
     ``COMPONENT`` (name used in messages) and ``extra_check`` (cross-parameter check), and

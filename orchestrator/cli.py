@@ -1,6 +1,6 @@
 """Command-line interface ``auv-cosim``.
 
-Sub-commands: ``build [--out DIR]`` builds the three FMUs (default ``build/fmus/``);
+Sub-commands: ``build [--out DIR]`` builds the FMUs (default ``build/fmus/``);
 ``validate [DIR]`` prints the fmpy validation of each FMU and exits non-zero on any problem;
 ``run [SCENARIO]`` runs a scenario (default: the paper's case) and writes results, summary and
 figures; ``export [SCENARIO] --format ssp|osp`` writes it for libcosim and other tools;
@@ -319,7 +319,7 @@ def make_parser() -> argparse.ArgumentParser:
         description="ANTSMC AUV target tracking (Cao et al. 2020) as FMI 2.0 co-simulation FMUs")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("build", help="build the three FMUs")
+    p = sub.add_parser("build", help="build the FMUs")
     p.add_argument("--out", default="build/fmus", help="output folder (default build/fmus)")
     p.set_defaults(func=_cmd_build)
     p = sub.add_parser("validate", help="validate the FMUs of a folder with fmpy")
