@@ -84,6 +84,33 @@ def _roles(scenario: Scenario) -> Dict[str, str]:
     return roles
 
 
+class _Parts:
+    """The components of a direct run and the calls both wirings share."""
+
+    def __init__(self, scenario: Scenario, pn: str, tn: str, cn: str) -> None:
+        self.plant = plant_mod.PlantModel(dict(scenario.instances[pn].parameters))
+        sparams = sensor_mod.make_sensor_params(dict(scenario.instances[tn].parameters))
+        self.traj = target_mod.Trajectory(sparams)
+        self.sensor = sensor_mod.SensorModel(sparams)
+        self.ctrl = ctrl_mod.AntsmcController(dict(scenario.instances[cn].parameters))
+        self.t0 = scenario.start
+
+    def sense(self, k: int, t: float, pose: Any) -> tuple:
+        """The TargetSensor adapter's outputs at point k (time t) for the AUV ``pose``."""
+        p_d, v_d = self.traj(t)
+        true = sensor_mod.measure_true(pose[0:3], pose[3], pose[4], p_d, v_d)
+        meas, fresh = self.sensor.sample(k, t, self.t0, true)  # the FMU adapter's call
+        return (*meas, *p_d, *v_d, true[0], true[1], true[2], 1.0 if fresh else 0.0)
+
+
+def ctrl_inputs(meas: tuple, p_out: tuple) -> List[float]:
+    """The controller's inputs from ``meas`` (sensor or estimator) and the plant's outputs.
+
+    MEAS are the first six outputs of ``meas``; u, v, w, q, r are plant outputs 5..9, theta 3.
+    """
+    return list(meas[0:6]) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9], p_out[3]]
+
+
 def run_direct(scenario: Scenario) -> DirectResult:
     """Run the paper's system in-process with the scenario's parameters, step and scheme.
 
@@ -102,13 +129,10 @@ def run_direct(scenario: Scenario) -> DirectResult:
         raise ScenarioError(f"{scenario.path}: the direct loop implements the paper's wiring "
                             "(with or without the estimator) only; differences: "
                             f"{sorted(got ^ want)[:4]}")
+    parts = _Parts(scenario, pn, tn, cn)
     if en is not None:
-        return _run_with_estimator(scenario, pn, tn, en, cn)
-    plant = plant_mod.PlantModel(dict(scenario.instances[pn].parameters))
-    sparams = sensor_mod.make_sensor_params(dict(scenario.instances[tn].parameters))
-    traj = target_mod.Trajectory(sparams)
-    sensor = sensor_mod.SensorModel(sparams)
-    ctrl = ctrl_mod.AntsmcController(dict(scenario.instances[cn].parameters))
+        return _run_with_estimator(scenario, parts, pn, tn, en, cn)
+    plant, ctrl, sense = parts.plant, parts.ctrl, parts.sense
     t0, h, n_steps, jacobi = scenario.start, scenario.step, scenario.n_steps, \
         scenario.scheme == "jacobi"
     columns = (["time"] + [f"{pn}.{n}" for n in plant_mod.OUTPUT_NAMES]
@@ -117,16 +141,6 @@ def run_direct(scenario: Scenario) -> DirectResult:
     result = DirectResult(columns)
     data = result.data
     every = scenario.record_every
-
-    def sense(k: int, t: float, pose: Any) -> tuple:
-        p_d, v_d = traj(t)
-        true = sensor_mod.measure_true(pose[0:3], pose[3], pose[4], p_d, v_d)
-        meas, fresh = sensor.sample(k, t, t0, true)  # the FMU adapter's call
-        return (*meas, *p_d, *v_d, true[0], true[1], true[2], 1.0 if fresh else 0.0)
-
-    def ctrl_inputs(s_out: tuple, p_out: tuple) -> List[float]:
-        # MEAS are the first six sensor outputs; u, v, w, q, r are plant outputs 5..9, theta 3
-        return list(s_out[0:6]) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9], p_out[3]]
 
     x = plant.initial_state()
     p_out = plant.outputs(x)
@@ -163,19 +177,15 @@ def run_direct(scenario: Scenario) -> DirectResult:
     return result
 
 
-def _run_with_estimator(scenario: Scenario, pn: str, tn: str, en: str, cn: str
-                        ) -> DirectResult:
+def _run_with_estimator(scenario: Scenario, parts: _Parts, pn: str, tn: str, en: str,
+                        cn: str) -> DirectResult:
     """:func:`run_direct` for plant -> target -> estimator -> controller -> plant.
 
     The estimator is stepped as the FMU adapter steps it (``evaluate`` at the inputs of its
     step, ``advance``, then read again), between the sensor and the controller.
     """
-    plant = plant_mod.PlantModel(dict(scenario.instances[pn].parameters))
-    sparams = sensor_mod.make_sensor_params(dict(scenario.instances[tn].parameters))
-    traj = target_mod.Trajectory(sparams)
-    sensor = sensor_mod.SensorModel(sparams)
+    plant, ctrl, sense = parts.plant, parts.ctrl, parts.sense
     est = est_mod.TargetEstimator(dict(scenario.instances[en].parameters))
-    ctrl = ctrl_mod.AntsmcController(dict(scenario.instances[cn].parameters))
     t0, h, n_steps, jacobi = scenario.start, scenario.step, scenario.n_steps, \
         scenario.scheme == "jacobi"
     columns = (["time"] + [f"{pn}.{n}" for n in plant_mod.OUTPUT_NAMES]
@@ -187,19 +197,10 @@ def _run_with_estimator(scenario: Scenario, pn: str, tn: str, en: str, cn: str
     every = scenario.record_every
     fresh_at = sensor_mod.OUTPUT_NAMES.index("sample_fresh")
 
-    def sense(k: int, t: float, pose: Any) -> tuple:
-        p_d, v_d = traj(t)
-        true = sensor_mod.measure_true(pose[0:3], pose[3], pose[4], p_d, v_d)
-        meas, fresh = sensor.sample(k, t, t0, true)  # the FMU adapter's call
-        return (*meas, *p_d, *v_d, true[0], true[1], true[2], 1.0 if fresh else 0.0)
-
     def est_inputs(s_out: tuple, p_out: tuple) -> List[float]:
         # delta, alpha, beta, sample_fresh of the sensor; u, v, w (5..7), theta, psi (3, 4)
         return [s_out[0], s_out[1], s_out[2], s_out[fresh_at], p_out[5], p_out[6], p_out[7],
                 p_out[3], p_out[4]]
-
-    def ctrl_inputs(e_out: tuple, p_out: tuple) -> List[float]:
-        return list(e_out[0:6]) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9], p_out[3]]
 
     x = plant.initial_state()
     p_out = plant.outputs(x)
