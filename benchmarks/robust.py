@@ -27,22 +27,19 @@ Sections:
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
 import tempfile
-import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from benchmarks.harness import ROOT, keep_earlier, prepare, results_parser, run_to_summary
 from orchestrator.master import Master, Observer
 from orchestrator.run import run_scenario
 from orchestrator.scenario import load_scenario
 from orchestrator.system import System
 
-ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "benchmarks" / "results"
 SCEN = ROOT / "scenarios"
 STEPS = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.05)
 GAINS = tuple(f"controller.{g}_{i}" for g in ("lambda_hat", "k_hat", "W_norm")
@@ -141,16 +138,7 @@ def _run(path: Path, fmu_dir: Path, overrides: Dict[str, Any], params: Dict[str,
     if verdict:
         from dataclasses import replace
         scenario.verdict = replace(scenario.verdict, **verdict)
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        try:
-            out = run_scenario(scenario, Path(tmp), fmu_dir, progress=False, figures=False,
-                               observers=[peaks])
-            summary = out.summary
-        except Exception as exc:  # noqa: BLE001 - a failed case is a row with its reason
-            summary = json.loads((Path(tmp) / "summary.json").read_text())
-            log.info("%s failed: %s", path.name, exc)
-        wall = time.perf_counter() - t0
+    summary, wall = run_to_summary(scenario, fmu_dir, [peaks], path.name, log)
     m = summary.get("metrics") or {}
     row = {"scenario": path.stem, "step": scenario.step, "stop": scenario.stop,
            "status": summary["status"], "verdict": summary.get("verdict"),
@@ -504,28 +492,8 @@ def write_markdown(res: Dict[str, Any], path: Path) -> None:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point; returns 0."""
-    import datetime as _dt
-    import socket
-    import sys
-
-    from fmus.build import build_all, is_stale
-
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.robust", description=__doc__)
-    ap.add_argument("--quick", action="store_true", help="short runs (harness smoke test)")
-    ap.add_argument("--only", nargs="*", choices=SECTIONS, help="sections to run")
-    ap.add_argument("--out", default=str(RESULTS), help="results folder")
-    ap.add_argument("--fmu-dir", default=str(ROOT / "build" / "fmus"))
-    ap.add_argument("--no-build", action="store_true", help="use the FMUs of --fmu-dir as they are")
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    fmu_dir = Path(args.fmu_dir)
-    if not args.no_build and is_stale(fmu_dir):
-        build_all(fmu_dir)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    res: Dict[str, Any] = {"date": _dt.date.today().isoformat(), "host": socket.gethostname(),
-                           "command": "python -m benchmarks.robust " + " ".join(sys.argv[1:]),
-                           "quick": args.quick}
+    args = results_parser("python -m benchmarks.robust", __doc__, SECTIONS).parse_args(argv)
+    fmu_dir, out, res = prepare(args, "python -m benchmarks.robust")
     todo = args.only or SECTIONS
     if "acceptance" in todo:
         res["acceptance"] = acceptance(fmu_dir, args.quick)
@@ -542,21 +510,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         res["network"] = network(args.quick, out / "figures")
     if "paper_variants" in todo:
         res["paper_variants"] = paper_variants(fmu_dir, args.quick)
-    old = out / "robust.json"
-    if args.only and old.exists():  # keep the sections not rerun
-        try:
-            prev = json.loads(old.read_text())
-        except ValueError:
-            prev = {}
-        if prev.get("quick") == args.quick:
-            kept = [k for k in prev if k in SECTIONS and k not in res]
-            res = {**{k: prev[k] for k in kept}, **res}
-            res["earlier"] = prev.get("earlier", []) + [
-                {"command": prev.get("command"), "date": prev.get("date"), "sections": kept}]
+    if args.only:  # keep the sections not rerun
+        res = keep_earlier(res, out / "robust.json", SECTIONS)
     (out / "robust.json").write_text(json.dumps(res, indent=2, default=str) + "\n")
     write_markdown(res, out / "robust.md")
     print(f"wrote {out / 'robust.json'} and {out / 'robust.md'}")
     return 0
+
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -27,22 +27,17 @@ Sections:
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
-import tempfile
-import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
+from benchmarks.harness import ROOT, keep_earlier, prepare, results_parser, run_to_summary
 from orchestrator.master import Master, Observer
-from orchestrator.run import run_scenario
 from orchestrator.scenario import load_scenario
 from orchestrator.system import System
 
-ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "benchmarks" / "results"
 SCEN = ROOT / "scenarios"
 SECTIONS = ("lag", "noise_free", "matrix", "envelope")
 LAGS = (0.2, 0.3, 0.5)
@@ -126,16 +121,7 @@ def run_case(path: Path, fmu_dir: Path, params: Dict[str, Dict[str, Any]],
         scenario.instances[inst].parameters.update(values)
     d0 = scenario.instances["controller"].parameters.get("delta_0", 4.0)
     sampler = ErrorSampler(d0)
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        try:
-            out = run_scenario(scenario, Path(tmp), fmu_dir, progress=False, figures=False,
-                               observers=[sampler])
-            summary = out.summary
-        except Exception as exc:  # noqa: BLE001 - a failed case is a row with its reason
-            summary = json.loads((Path(tmp) / "summary.json").read_text())
-            log.info("%s failed: %s", label or path.stem, exc)
-        wall = time.perf_counter() - t0
+    summary, wall = run_to_summary(scenario, fmu_dir, [sampler], label or path.stem, log)
     m = summary.get("metrics") or {}
     first = m.get("first_settling_time")
     after = first if first is not None else 60.0
@@ -314,53 +300,26 @@ def study_summary(kpis: Path) -> str:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point; returns 0."""
-    import datetime as _dt
-    import socket
-    import sys
-
-    from fmus.build import build_all, is_stale
-
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.vehicles", description=__doc__)
-    ap.add_argument("--quick", action="store_true", help="short runs (harness smoke test)")
-    ap.add_argument("--only", nargs="*", choices=SECTIONS, help="sections to run")
-    ap.add_argument("--out", default=str(RESULTS), help="results folder")
-    ap.add_argument("--fmu-dir", default=str(ROOT / "build" / "fmus"))
-    ap.add_argument("--no-build", action="store_true", help="use the FMUs of --fmu-dir as they are")
+    ap = results_parser("python -m benchmarks.vehicles", __doc__, SECTIONS)
     ap.add_argument("--summarize-study", metavar="DIR",
                     help="only write DIR/summary.md from the study's DIR/kpis.csv")
     args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
     if args.summarize_study:
         target = Path(args.summarize_study) / "summary.md"
         target.write_text(study_summary(Path(args.summarize_study) / "kpis.csv"))
         print(f"wrote {target}")
         return 0
-    fmu_dir = Path(args.fmu_dir)
-    if not args.no_build and is_stale(fmu_dir):
-        build_all(fmu_dir)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    res: Dict[str, Any] = {"date": _dt.date.today().isoformat(), "host": socket.gethostname(),
-                           "command": "python -m benchmarks.vehicles " + " ".join(sys.argv[1:]),
-                           "quick": args.quick}
+    fmu_dir, out, res = prepare(args, "python -m benchmarks.vehicles")
     for sec in args.only or SECTIONS:
         res[sec] = {"lag": lag, "noise_free": noise_free, "matrix": matrix,
                     "envelope": envelope}[sec](fmu_dir, args.quick)
-    old = out / "vehicles.json"
-    if args.only and old.exists():  # keep the sections not rerun, with their command
-        try:
-            prev = json.loads(old.read_text())
-        except ValueError:
-            prev = {}
-        if prev.get("quick") == args.quick:
-            kept = [k for k in SECTIONS if k in prev and k not in res]
-            res = {**res, **{k: prev[k] for k in kept}}
-            res["earlier"] = prev.get("earlier", []) + [
-                {"command": prev.get("command"), "date": prev.get("date"), "sections": kept}]
+    if args.only:  # keep the sections not rerun, with their command
+        res = keep_earlier(res, out / "vehicles.json", SECTIONS)
     (out / "vehicles.json").write_text(json.dumps(res, indent=2, default=str) + "\n")
     write_markdown(res, out / "vehicles.md")
     print(f"wrote {out / 'vehicles.json'} and {out / 'vehicles.md'}")
     return 0
+
 
 
 if __name__ == "__main__":
