@@ -645,11 +645,9 @@ class ComponentSlave(Fmi2Slave):
                 self.log(f"{self.COMPONENT} (instance {self.instance_name}): fmi2SetFMUstate "
                          f"refused: {problem}; the state is unchanged", Fmi2Status.error)
                 return
-            for name in [k for k in self._state_attributes() if k not in attributes]:
-                delattr(self, name)
+            # the same names as _state_attributes() (checked above): set each, none to delete
             for name, value in attributes.items():
-                if name not in self._STATE_EXCLUDE:
-                    setattr(self, name, value)
+                setattr(self, name, value)
         except Exception as exc:  # noqa: BLE001 - never raise to the host
             self.log(f"{self.COMPONENT} (instance {self.instance_name}): fmi2SetFMUstate "
                      f"failed: {exc}", Fmi2Status.error)
