@@ -145,6 +145,11 @@ class Channel:
     __slots__ = ("name", "kappa", "rate_max", "tau_max", "M", "x_cf", "integral", "gains",
                  "e_f")
 
+    #: FMU state schema (components.state.shape_problem): attributes that a restored state
+    #: holds exactly as this FMU builds them (made from the parameters)
+    STATE_FIXED = frozenset({
+        "name", "kappa", "rate_max", "tau_max", "M", "gains"})
+
     def __init__(self, p: Any, i: str) -> None:
         self.name = i
         self.kappa = getattr(p, f"kappa_{i}")
@@ -169,6 +174,11 @@ class Baseline:
     NAME = "baseline"
     OUTPUT_NAMES: Tuple[str, ...] = ()
     EXTRA_STATES: Tuple[str, ...] = ()  # output names of further states, per channel ("{i}")
+
+    #: FMU state schema (components.state.shape_problem): attributes that a restored state
+    #: holds exactly as this FMU builds them (made from the parameters)
+    STATE_FIXED = frozenset({
+        "derived", "anti_windup"})
 
     def __init__(self, params: Any, explicit: Sequence[str] = ()) -> None:
         # the outer loop knows the declared vehicle as the ANTSMC robust mode does (R10), (R11)

@@ -421,6 +421,13 @@ class _Channel:
                  "rho_min", "S_dead", "lam_min", "lam_max", "k_min", "k_max", "W_max", "W_norm",
                  "cf_gain")
 
+    #: FMU state schema (components.state.shape_problem): attributes that a restored state
+    #: holds exactly as this FMU builds them (made from the parameters)
+    STATE_FIXED = frozenset({
+        "kappa", "mu", "ratio", "gamma", "g_lambda", "g_k", "g_W", "M", "lam0", "k0", "W0",
+        "tau_max", "rate_max", "rho_min", "S_dead", "lam_min", "lam_max", "k_min", "k_max",
+        "W_max"})
+
     def __init__(self, p: Any, i: str, n_inputs: int) -> None:
         self.kappa = getattr(p, f"kappa_{i}")
         self.mu = getattr(p, f"mu_{i}")
@@ -528,6 +535,11 @@ class AntsmcController:
     does not change), then ``ctrl.advance(h)`` to move to the next instant. Until the first
     :meth:`advance`, every evaluation re-initialises the filters, x_cf(t0) = x_c(t0) (18)-(20).
     """
+
+    #: FMU state schema (components.state.shape_problem): attributes that a restored state
+    #: holds exactly as this FMU builds them (made from the parameters)
+    STATE_FIXED = frozenset({
+        "derived", "use_nn", "robust"})
 
     def __init__(self, params: Any = None, explicit: Optional[Iterable[str]] = None) -> None:
         if params is None or isinstance(params, Mapping):

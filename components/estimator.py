@@ -524,6 +524,15 @@ class TargetEstimator:
     the consistency tests).
     """
 
+    #: FMU state schema (components.state.shape_problem): attributes that a restored state
+    #: holds exactly as this FMU builds them (made from the parameters)
+    STATE_FIXED = frozenset({
+        "r_diag", "raw", "q", "trapezoid"})
+
+    #: FMU state schema (:func:`components.state.shape_problem`): the history grows, the
+    #: outputs are empty until the first evaluation
+    STATE_VARIABLE = frozenset({"history", "_outputs"})
+
     def __init__(self, params: Any = None) -> None:
         if params is None or isinstance(params, Mapping):
             params = make_estimator_params(params)

@@ -288,6 +288,13 @@ class PlantModel:
     forces (states only when ``T_act > 0``).
     """
 
+    #: FMU state schema (components.state.shape_problem): attributes that a restored state
+    #: holds exactly as this FMU builds them (made from the parameters; the state vector is
+    #: the adapter's; ``_substeps`` is a cache of the last step size's split)
+    STATE_FIXED = frozenset({
+        "m11", "m22", "m33", "m55", "m66", "mgh", "relative", "limits", "limited", "T_act",
+        "_current", "_damping", "theta_limit"})
+
     #: caches rebuilt on demand: saved as None in an FMU state (:mod:`components.state`)
     STATE_DERIVED = frozenset({"_dynamics"})
 

@@ -40,6 +40,11 @@ class RbfNetwork:
         Initial value of every weight.
     """
 
+    #: FMU state schema (components.state.shape_problem): attributes that a restored state
+    #: holds exactly as this FMU builds them (the network's layout)
+    STATE_FIXED = frozenset({
+        "n_inputs", "n_nodes", "centres", "inv_b2", "nodes"})
+
     def __init__(self, n_inputs: int, n_nodes: int, c_min: float, c_max: float,
                  width: float, w0: float = 0.0) -> None:
         self.n_inputs = n_inputs

@@ -204,6 +204,14 @@ class SensorModel:
     twice), and the number of evaluations does not change the random sequence.
     """
 
+    #: FMU state schema (components.state.shape_problem): attributes that a restored state
+    #: holds exactly as this FMU builds them (made from the parameters)
+    STATE_FIXED = frozenset({
+        "measure_chi", "latency", "noise_free", "exact"})
+
+    #: FMU state schema (:func:`components.state.shape_problem`): the queue of samples grows
+    STATE_VARIABLE = frozenset({"_pending"})
+
     def __init__(self, params: Any) -> None:
         self.p = params
         self.measure_chi = bool(getattr(params, "measure_chi", True))

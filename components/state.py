@@ -336,3 +336,168 @@ def same(a: Any, b: Any) -> bool:
     if type(a) is dict:
         return list(a) == list(b) and all(same(a[k], b[k]) for k in a)
     return a == b
+
+
+# -- conformity: a restored tree must have the shape of the component's own -----------------
+MAX_ITEMS = 1_000_000  # items of a sequence a class declares variable (STATE_VARIABLE)
+_CONTAINERS = (list, tuple, dict, set, frozenset, SimpleNamespace)
+
+
+def _plain_problem(value: Any, path: str, depth: int = 0) -> str:
+    """Why ``value`` is not plain numbers and strings in lists and tuples, or ""."""
+    t = type(value)
+    if t in _SCALARS:
+        return ""
+    if depth > MAX_DEPTH:
+        return f"{path}: nested deeper than {MAX_DEPTH} levels"
+    if t in (list, tuple):
+        if len(value) > MAX_ITEMS:
+            return f"{path}: {len(value)} items, more than {MAX_ITEMS}"
+        for j, item in enumerate(value):
+            problem = _plain_problem(item, f"{path}[{j}]", depth + 1)
+            if problem:
+                return problem
+        return ""
+    return (f"{path} is a {t.__qualname__}, where this FMU holds no value yet (only numbers, "
+            "strings, lists and tuples of them can be restored there)")
+
+
+def _declared(obj: Any, what: str) -> frozenset:
+    """The attribute names ``obj``'s class declares in ``what`` (``STATE_VARIABLE``, ...)."""
+    return frozenset(getattr(type(obj), what, ()))
+
+
+def shape_problem(template: Any, value: Any, path: str = "state",
+                  variable: Sequence[str] = (), optional: Sequence[str] = ()) -> str:
+    """Why ``value`` (a restored tree) does not have the shape of ``template``, or "".
+
+    The schema is the template: an object graph of the component made by the component
+    itself (its own build, its own state), never the payload. ``value`` conforms when:
+
+    * an object is of the template's class, with the same attribute names (none added, such
+      as one shadowing a method, none removed), each conforming;
+    * a scalar is of the template's exact type: a ``float`` a float, an ``int`` (a count, an
+      index) an ``int``, never a float (NaN) nor a bool, a ``bool`` a bool, a ``str`` a str;
+    * a list, tuple, dict, set or namespace is of the template's type with the template's
+      length and keys, item by item; an attribute its class names in ``STATE_VARIABLE``
+      (a history, a queue) may hold any number of items (at most :data:`MAX_ITEMS`), each
+      conforming to the template's first item, or plain data if the template is empty;
+    * ``None`` only where the template holds None, or for an attribute its class names in
+      ``STATE_OPTIONAL``; where the template holds None (a value not yet computed) only plain
+      data: numbers and strings in lists and tuples;
+    * what the component makes of its parameters is what it makes of them: a namespace (the
+      parameters a model keeps) and every attribute its class names in ``STATE_FIXED`` (the
+      plant's mass terms, a network's centres, a channel's gains) equal the template's, bit
+      for bit, so a state's model can never run on other parameters than the state's own
+      ``_values``, which the adapter validates first.
+
+    ``variable`` and ``optional`` apply these declarations to the top-level keys of a
+    ``template`` that is a mapping (the adapter's attributes).
+
+    Returns
+    -------
+    str
+        The first difference, naming its path (``state['_model'].history[3][2]``).
+    """
+    seen: set = set()
+
+    def check(tmpl: Any, val: Any, where: str, var: bool, opt: bool, depth: int) -> str:
+        if tmpl is None:
+            return _plain_problem(val, where, depth)
+        if val is None:
+            return "" if opt else f"{where} is None, where this FMU holds {_kind(tmpl)}"
+        tt, tv = type(tmpl), type(val)
+        if depth > MAX_DEPTH:
+            return f"{where}: nested deeper than {MAX_DEPTH} levels"
+        if tv is not tt:
+            return f"{where} is {_kind(val)}, where this FMU holds {_kind(tmpl)}"
+        if tt in _SCALARS:
+            return ""
+        key = (id(tmpl), id(val))
+        if key in seen:  # a cycle or a shared node, checked once
+            return ""
+        seen.add(key)
+        if tt in (list, tuple):
+            if var:
+                if len(val) > MAX_ITEMS:
+                    return f"{where}: {len(val)} items, more than {MAX_ITEMS}"
+                for j, item in enumerate(val):
+                    problem = (check(tmpl[0], item, f"{where}[{j}]", False, False, depth + 1)
+                               if tmpl else _plain_problem(item, f"{where}[{j}]", depth + 1))
+                    if problem:
+                        return problem
+                return ""
+            if len(val) != len(tmpl):
+                return f"{where} has {len(val)} items, where this FMU holds {len(tmpl)}"
+            for j, (a, b) in enumerate(zip(tmpl, val)):
+                problem = check(a, b, f"{where}[{j}]", False, False, depth + 1)
+                if problem:
+                    return problem
+            return ""
+        if tt in (set, frozenset):
+            kinds = {type(x) for x in tmpl}
+            for x in val:
+                if type(x) not in kinds and not (var and not tmpl and type(x) in _SCALARS):
+                    return f"{where} holds {x!r}, {_kind(x)} this FMU does not hold there"
+            if not var and len(val) != len(tmpl):
+                return f"{where} has {len(val)} items, where this FMU holds {len(tmpl)}"
+            return ""
+        if tt is dict or tt is SimpleNamespace or tt not in _CONTAINERS:
+            if tt is dict:
+                have, got = tmpl, val
+            elif tt is SimpleNamespace:
+                have, got = vars(tmpl), vars(val)
+            else:
+                have, got = dict(_attributes_of(tmpl)), dict(_attributes_of(val))
+            if set(have) != set(got):
+                extra = sorted(map(str, set(got) - set(have)))
+                missing = sorted(map(str, set(have) - set(got)))
+                return (f"{where} has " + "; ".join(
+                    ([f"unknown attributes {extra}"] if extra else [])
+                    + ([f"missing attributes {missing}"] if missing else [])))
+            if depth == 0 and tt is dict:
+                declared_var, declared_opt = frozenset(variable), frozenset(optional)
+            elif tt in _CONTAINERS:
+                declared_var = declared_opt = frozenset()
+            else:
+                declared_var = _declared(tmpl, "STATE_VARIABLE")
+                declared_opt = _declared(tmpl, "STATE_OPTIONAL")
+            if tt in _CONTAINERS:
+                derived = fixed = frozenset()
+            else:
+                derived = _declared(tmpl, "STATE_DERIVED")
+                fixed = _declared(tmpl, "STATE_FIXED")
+            for name, a in have.items():
+                if name in derived:  # a cache the object rebuilds: saved as None
+                    problem = "" if got[name] is None else f"{where}.{name} is not None"
+                elif name in fixed or tt is SimpleNamespace:  # made from the parameters
+                    problem = ("" if _equal(a, got[name]) else
+                               f"{where}.{name} is not what this FMU makes of the state's "
+                               "parameters")
+                else:
+                    sub = (f"{where}[{name!r}]" if tt is dict else f"{where}.{name}")
+                    problem = check(a, got[name], sub, name in declared_var,
+                                    name in declared_opt, depth + 1)
+                if problem:
+                    return problem
+            return ""
+        return f"{where}: a {tt.__qualname__} cannot be compared"  # not reached (allow-list)
+
+    return check(template, value, path, False, False, 0)
+
+
+def _equal(a: Any, b: Any) -> bool:
+    """True if two values have equal snapshots (floats bit for bit)."""
+    try:
+        return same(snapshot(a), snapshot(b))
+    except StateError:
+        return False
+
+
+def _kind(value: Any) -> str:
+    """A value's kind in messages, with its article: ``an int``, ``a float``, ``a list``..."""
+    if value is None:
+        return "None"
+    t = type(value)
+    name = t.__name__ if t in _SCALARS or t in _CONTAINERS else f"{t.__qualname__} object"
+    return f"{'an' if name[0] in 'aeiouAEIOU' else 'a'} {name}"

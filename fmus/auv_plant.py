@@ -32,6 +32,12 @@ class AuvPlant(ComponentSlave):
     OUTPUTS = plant.OUTPUTS
     COMPONENT = plant.NAME
     extra_check = staticmethod(plant.check_params)
+    # state schema: the state vector of (1)-(2), None until built
+    _STATE_OPTIONAL = ComponentSlave._STATE_OPTIONAL | {"x"}
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.x: Any = None  # set by build()
 
     def build(self, params: Any) -> Any:
         model = plant.PlantModel(params)

@@ -16,7 +16,9 @@ Steps for each FMU (:func:`build_fmu`):
 4. On Linux, with a C compiler: put the status shim (``fmus/status_shim.c``, compiled with the
    modelDescription's GUID and the value reference of ``fmi_status``) in front of pythonfmu's
    binary: every call that logged an error returns fmi2Error, fmi2Instantiate checks the GUID
-   and the resource location, messages reach the host verbatim (docs/fmu-status.md). The
+   and the resource location (also that the resources folder is this FMU's: it reads
+   ``resources/fmu_identity.txt``, which :func:`identity_text` writes into every FMU; issue
+   #18 S14), messages reach the host verbatim (docs/fmu-status.md). The
    shim also gets this interpreter's Python (:class:`PythonRuntime`: version, libpython,
    home), which it loads into a native host that has no Python (docs/controller-fmu.md). On
    Windows (and without a C compiler) the binary stays pythonfmu's.
@@ -364,6 +366,31 @@ def postprocess_model_description(xml: bytes, spec: FmuSpec) -> bytes:
 
 SHIM_SOURCE = FMUS_DIR / "status_shim.c"
 INNER_BINARY = "pythonfmu-export.so"
+# Issue #18 S14: the file of an FMU's resources folder that names the FMU it belongs to; the
+# shim's fmi2Instantiate refuses a resources folder whose file is missing or names another FMU
+# (FMU_IDENTITY_FILE in fmus/status_shim.c, passed with -D by compile_shim).
+IDENTITY_FILE = "fmu_identity.txt"
+
+
+def identity_text(model_identifier: str, guid: str) -> str:
+    """The text of ``resources/fmu_identity.txt`` (issue #18 S14).
+
+    Parameters
+    ----------
+    model_identifier : str
+        The FMU's model identifier (``AntsmcController``).
+    guid : str
+        The GUID of its modelDescription.xml.
+
+    Returns
+    -------
+    str
+        Comment lines, then ``modelIdentifier=...`` and ``guid=...`` (one ``key=value`` a
+        line), which the status shim compares with the identity compiled into it.
+    """
+    return ("# The FMU these resources belong to (written by fmus/build.py). The status shim's\n"
+            "# fmi2Instantiate refuses a resources folder that names another FMU.\n"
+            f"modelIdentifier={model_identifier}\nguid={guid}\n")
 
 
 def status_vr(xml: bytes) -> int:
@@ -400,8 +427,9 @@ def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
     which ``fmi2Instantiate`` compares with the host's, ``max_vr`` its largest value
     reference (beyond it the shim refuses a reference itself), ``runtime`` the Python the shim
     loads into a host that has none (default: :func:`build_python_runtime`),
-    ``model_identifier`` the name written into and checked in serialized FMU states; all baked
-    in with ``-D``.
+    ``model_identifier`` the name written into and checked in serialized FMU states and,
+    with ``guid``, checked against the resources folder's :data:`IDENTITY_FILE`; all baked in
+    with ``-D``.
     """
     import shutil as _shutil
     import subprocess
@@ -422,7 +450,7 @@ def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
         raise BuildError(f"model identifier {model_identifier!r} is not an identifier")
     cmd = [cc, "-shared", "-fPIC", "-O2", "-Wall", "-pthread", "-fvisibility=hidden",
            f"-DFMI_STATUS_VR={vr}", f"-DFMU_MAX_VR={int(max_vr)}u", f'-DFMU_GUID="{guid}"',
-           f'-DFMU_MODEL_ID="{model_identifier}"',
+           f'-DFMU_MODEL_ID="{model_identifier}"', f'-DFMU_IDENTITY_FILE="{IDENTITY_FILE}"',
            f'-DPY_BUILD_VERSION="{runtime.version}"',
            f"-DPY_BUILD_LIBPYTHON={c_string(runtime.libpython)}",
            f"-DPY_BUILD_HOME={c_string(runtime.home)}",
@@ -436,13 +464,18 @@ def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
 def _rewrite_zip(path: Path, spec: FmuSpec) -> None:
     tmp = path.with_suffix(".fmu.tmp")
     linux_binary = f"binaries/linux64/{spec.model_identifier}.so"
+    identity = f"resources/{IDENTITY_FILE}"
     with zipfile.ZipFile(path) as src:
         shim = None
+        xml = src.read("modelDescription.xml")
+        if identity in src.namelist():
+            raise BuildError(f"{spec.model_identifier}: pythonfmu's FMU already has {identity}")
         if linux_binary in src.namelist():
-            xml = src.read("modelDescription.xml")
             shim = compile_shim(status_vr(xml), path.with_suffix(".shim.so"), model_guid(xml),
                                 max_value_reference(xml), model_identifier=spec.model_identifier)
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+            # issue #18 S14: the resources say whose they are (checked by the shim)
+            dst.writestr(identity, identity_text(spec.model_identifier, model_guid(xml)))
             for item in src.infolist():
                 data = src.read(item.filename)
                 name = item.filename

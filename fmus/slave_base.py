@@ -108,83 +108,6 @@ def _set_plan(positions: Sequence[int]) -> Any:
     return tuple(positions)
 
 
-def _kind(value: Any) -> str:
-    """The kind of a state value for :func:`_shape_problem` (numbers of any type are one)."""
-    if value is None:
-        return "None"
-    if isinstance(value, (bool, int, float)):
-        return "number"
-    if isinstance(value, str):
-        return "str"
-    if isinstance(value, (list, tuple)):
-        return "sequence"
-    if isinstance(value, dict):
-        return "mapping"
-    return "object"
-
-
-def _names(obj: Any) -> set:
-    """The attribute names an object holds (its ``__dict__`` and the ``__slots__`` set)."""
-    names = set(getattr(obj, "__dict__", {}))
-    for cls in type(obj).__mro__:
-        for slot in getattr(cls, "__slots__", ()):
-            if hasattr(obj, slot):
-                names.add(slot)
-    return names
-
-
-def _shape_problem(current: Any, restored: Any, path: str) -> str:
-    """Why ``restored`` does not have the shape of ``current``, or "" if it has.
-
-    A state is data, never code: a restored tree must hold the same kinds of values as the
-    instance's own state where both have them (numbers, strings, sequences, mappings,
-    objects), objects of the same classes with the same attribute names (so no attribute can
-    be added that shadows a method, e.g. ``do_step``, or removed), and the adapter the same
-    attributes. ``None`` on either side is accepted (a state not yet built); elements of a
-    sequence beyond the current one's length are compared with its last element; mappings
-    are compared on their common keys.
-    """
-    if current is None or restored is None:
-        return ""
-    kc, kr = _kind(current), _kind(restored)
-    if kc != kr:
-        return f"{path} is a {type(restored).__name__}, where this FMU holds a {kc}"
-    if kc == "object":
-        if type(restored) is not type(current):
-            return (f"{path} is a {type(restored).__qualname__}, not a "
-                    f"{type(current).__qualname__}")
-        have, got = _names(current), _names(restored)
-        if have != got:
-            extra, missing = sorted(got - have), sorted(have - got)
-            what = (f"unknown attributes {extra}" if extra else "") + (
-                "; " if extra and missing else "") + (
-                f"missing attributes {missing}" if missing else "")
-            return f"{path} has {what}"
-        for name in sorted(have):
-            problem = _shape_problem(getattr(current, name), getattr(restored, name),
-                                     f"{path}.{name}")
-            if problem:
-                return problem
-    elif kc == "sequence":
-        if current:
-            for i, item in enumerate(restored):
-                problem = _shape_problem(current[min(i, len(current) - 1)], item,
-                                         f"{path}[{i}]")
-                if problem:
-                    return problem
-    elif kc == "mapping":
-        if path == "state" and set(restored) != set(current):
-            extra, missing = sorted(set(restored) - set(current)), sorted(set(current) -
-                                                                          set(restored))
-            return (f"the adapter's attributes differ: unknown {extra}, missing {missing}")
-        for key in current:
-            if key in restored:
-                problem = _shape_problem(current[key], restored[key], f"{path}[{key!r}]")
-                if problem:
-                    return problem
-    return ""
-
-
 class ComponentSlave(Fmi2Slave):
     """Base class of the FMUs (see the module notes).
 
@@ -581,6 +504,10 @@ class ComponentSlave(Fmi2Slave):
         "_decl", "_real_out_index", "_input_names", "_output_names", "_real_in_pos",
         "_input_index",
         "_get_plan", "_set_plan", "_last_get", "_last_set", "_stepping"})
+    # declarations of the adapter's state schema (components.state.shape_problem): the
+    # explicit parameters' list grows; the model is None until built
+    _STATE_VARIABLE = frozenset({"_explicit"})
+    _STATE_OPTIONAL = frozenset({"_model"})
     STATE_FORMAT = "antsmc-auv fmu state"
     STATE_VERSION = 1
 
@@ -614,7 +541,7 @@ class ComponentSlave(Fmi2Slave):
             return state.reason
         if not isinstance(state, dict) or state.get("format") != self.STATE_FORMAT:
             return "it is not an FMU state of this project"
-        if state.get("version") != self.STATE_VERSION:
+        if type(state.get("version")) is not int or state["version"] != self.STATE_VERSION:
             return (f"its format version {state.get('version')!r} is not this FMU's "
                     f"{self.STATE_VERSION}")
         if state.get("fmu") != type(self).__name__:
@@ -623,6 +550,42 @@ class ComponentSlave(Fmi2Slave):
             return (f"it was saved by another build ({state.get('package')!r}, this FMU is "
                     f"{fmu_state.PACKAGE!r})")
         return ""
+
+    def _conformity_problem(self, attributes: Dict[str, Any]) -> str:
+        """Why restored ``attributes`` are not a state of this FMU (issue #18 S1/S2), or "".
+
+        The schema is this FMU's own (:func:`components.state.shape_problem`): the adapter's
+        current attributes, with the component model replaced by one this FMU builds from the
+        restored parameters, which must first be of the declared types and within their
+        declared ranges (``validate_params``, ``extra_check``). Only the state of an instance
+        whose parameters were refused (a model None, its ``_failure`` said) may hold
+        parameters that are not valid.
+        """
+        problem = fmu_state.shape_problem(self._values, attributes.get("_values"),
+                                          "state['_values']")
+        if problem:
+            return problem
+        values = attributes["_values"]
+        explicit = attributes.get("_explicit")
+        if (type(explicit) is list and (len(set(explicit)) != len(explicit)
+                                        or not set(explicit) <= set(values))):
+            return "state['_explicit'] is not a list of distinct parameter names"
+        params = SimpleNamespace(**{v.name: values[v.name] for v in self.PARAMETERS})
+        # built on a scratch copy of the adapter: build() also sets adapter attributes (the
+        # plant's state vector, the sensor's trajectory), and this instance must not change
+        scratch = object.__new__(type(self))
+        scratch.__dict__.update(self.__dict__)
+        try:
+            validate_params(self.PARAMETERS, params, self.COMPONENT, self.extra_check)
+            scratch._model = scratch.build(params)
+        except Exception as exc:  # noqa: BLE001 - ParameterError, or a build that fails
+            if attributes.get("_model") is not None or not attributes.get("_failure"):
+                return f"its parameters are refused: {exc}"
+            scratch._model = None
+        template = scratch._state_attributes()
+        return fmu_state.shape_problem(template, attributes, "state",
+                                       variable=self._STATE_VARIABLE,
+                                       optional=self._STATE_OPTIONAL)
 
     def _set_fmu_state(self, state: Any) -> None:
         """fmi2SetFMUstate: restore the whole adapter from ``state`` (never raises).
@@ -639,8 +602,8 @@ class ComponentSlave(Fmi2Slave):
                     attributes, problem = None, str(exc)
                 if not problem and type(attributes) is not dict:
                     problem = "its attributes are not a mapping"
-            if not problem:  # data, never code: the shape of this instance's own state
-                problem = _shape_problem(self._state_attributes(), attributes, "state")
+            if not problem:  # data, never code: the shape of this FMU's own state
+                problem = self._conformity_problem(attributes)
             if problem:
                 self.log(f"{self.COMPONENT} (instance {self.instance_name}): fmi2SetFMUstate "
                          f"refused: {problem}; the state is unchanged", Fmi2Status.error)

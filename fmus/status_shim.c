@@ -12,7 +12,9 @@
  *     URI form of FMI 2.0 and RFC 8089 is accepted: file:///abs, file:/abs,
  *     file://localhost/abs, percent-encoded characters; it is decoded, the folder must exist
  *     and hold the FMU's slave module, and pythonfmu gets the file:///abs form it
- *     understands).
+ *     understands); and the folder must be this FMU's own: its fmu_identity.txt, written by
+ *     fmus/build.py, must name this FMU's GUID and model identifier (issue #18 S14: the
+ *     controller's binary given the plant's resources would run the plant's model).
  *   - The Python runtime (native hosts need no LD_PRELOAD, no PYTHONHOME): before loading
  *     pythonfmu's binary, whose Py* symbols are undefined, fmi2Instantiate makes sure a
  *     libpython is in the process: the host's if it has one, else $AUV_FMU_LIBPYTHON, the
@@ -76,6 +78,10 @@
 
 #ifndef FMU_MODEL_ID
 #define FMU_MODEL_ID "?" /* the model identifier (named in FMU-state messages) */
+#endif
+#ifndef FMU_IDENTITY_FILE
+/* the file of the resources folder naming the FMU it belongs to (fmus/build.py, IDENTITY_FILE) */
+#define FMU_IDENTITY_FILE "fmu_identity.txt"
 #endif
 
 #define EXPORT __attribute__((visibility("default")))
@@ -547,12 +553,82 @@ static int is_utf8(const char* text) {
     return 1;
 }
 
-/* ---- the resource location ------------------------------------------------------------------ */
+/* ---- the resource location ------------------------------------------------------------------
+ * The folder is decoded from the URI (resource_folder) and must be this FMU's own resources
+ * folder: it holds the slave module pythonfmu loads, and (issue #18 S14) its FMU_IDENTITY_FILE
+ * names this FMU. pythonfmu runs whatever slave module the folder names, so the controller's
+ * binary given the plant's resources folder would run the plant's model under the
+ * controller's GUID. fmus/build.py writes resources/fmu_identity.txt into every FMU:
+ *     # comment lines
+ *     modelIdentifier=AntsmcController
+ *     guid={...}
+ * and the shim compares it with what it was compiled with (FMU_GUID, FMU_MODEL_ID): the GUID
+ * must be this FMU's, and so must the model identifier when the shim knows it (a shim compiled
+ * without FMU_MODEL_ID checks the GUID only, which is unique per build anyway). A missing or
+ * unreadable file, a file without both keys, or another FMU's (or another build's) identity is
+ * refused, naming the folder, the expected and the found identity. */
 static int hex(int c) {
     if (c >= '0' && c <= '9') return c - '0';
     if (c >= 'a' && c <= 'f') return c - 'a' + 10;
     if (c >= 'A' && c <= 'F') return c - 'A' + 10;
     return -1;
+}
+
+/* `value` (one line of FMU_IDENTITY_FILE, any bytes) as printable ASCII for a message: at most
+ * `n` - 1 characters, anything else as '?' (the file is not trusted). */
+static void printable(const char* value, char* out, size_t n) {
+    size_t j = 0;
+    for (const unsigned char* p = (const unsigned char*)value; *p && j + 1 < n; p++)
+        out[j++] = (*p >= 32 && *p < 127) ? (char)*p : '?';
+    out[j] = '\0';
+}
+
+/* Issue #18 S14: 1 if the resources folder `folder` (given as `uri`) belongs to this FMU, as
+ * its FMU_IDENTITY_FILE says (see the notes above); else 0 and the reason in `err`. */
+static int resources_are_ours(const char* folder, const char* uri, char* err, size_t n) {
+    char file[4200], line[512], guid[256] = "", id[256] = "";
+    int has_guid = 0, has_id = 0;
+    snprintf(file, sizeof file, "%s/" FMU_IDENTITY_FILE, folder);
+    FILE* f = fopen(file, "r");
+    if (!f) {
+        snprintf(err, n, "the folder '%.1000s' (fmuResourceLocation '%.1000s') is not this "
+                 "FMU's resources folder: it has no " FMU_IDENTITY_FILE " naming the FMU it "
+                 "belongs to (this FMU: %s, GUID %s; the resources folder of another FMU, "
+                 "not built by this project's fmus/build.py)", folder, uri, FMU_MODEL_ID,
+                 FMU_GUID);
+        return 0;
+    }
+    /* at most 64 lines of at most 511 bytes: the file is small, a longer one is not ours */
+    for (int k = 0; k < 64 && fgets(line, sizeof line, f); k++) {
+        line[strcspn(line, "\r\n")] = '\0';
+        if (line[0] == '#' || !line[0]) continue;
+        if (strncmp(line, "guid=", 5) == 0) {
+            printable(line + 5, guid, sizeof guid);
+            has_guid = 1;
+        } else if (strncmp(line, "modelIdentifier=", 16) == 0) {
+            printable(line + 16, id, sizeof id);
+            has_id = 1;
+        }
+    }
+    fclose(f);
+    if (!has_guid || !has_id) {
+        snprintf(err, n, "the folder '%.1000s' (fmuResourceLocation '%.1000s') is not this "
+                 "FMU's resources folder: its " FMU_IDENTITY_FILE " names no %s (expected "
+                 "modelIdentifier=%s and guid=%s)", folder, uri,
+                 !has_id && !has_guid ? "modelIdentifier and no guid"
+                 : !has_id ? "modelIdentifier" : "guid", FMU_MODEL_ID, FMU_GUID);
+        return 0;
+    }
+    const int id_known = strcmp(FMU_MODEL_ID, "?") != 0;
+    if (strcmp(guid, FMU_GUID) == 0 && (!id_known || strcmp(id, FMU_MODEL_ID) == 0)) return 1;
+    const int same_model = id_known && strcmp(id, FMU_MODEL_ID) == 0;
+    /* the identities first: a host that shortens the line keeps them */
+    snprintf(err, n, "the resources folder belongs to %s %s (GUID %s), not to this FMU %s "
+             "(GUID %s) whose binary is loaded: folder '%.1000s' (fmuResourceLocation "
+             "'%.1000s'); give this FMU its own resources folder",
+             same_model ? "another build of" : "the FMU", id, guid, FMU_MODEL_ID, FMU_GUID,
+             folder, uri);
+    return 0;
 }
 
 /* The local folder of a resource location (malloc'ed, no trailing '/'), or NULL and the reason.
@@ -656,6 +732,10 @@ static char* resource_folder(const char* uri, char* err, size_t n) {
                  "resources folder: %s", out, uri,
                  module[0] ? "the slave module named in slavemodule.txt is missing"
                            : "slavemodule.txt is missing or empty");
+        free(out);
+        return NULL;
+    }
+    if (!resources_are_ours(out, uri, err, n)) {
         free(out);
         return NULL;
     }

@@ -35,6 +35,12 @@ class TargetSensor(ComponentSlave):
     OUTPUTS = sensor.OUTPUTS
     COMPONENT = sensor.NAME
     extra_check = staticmethod(target.check_params)
+    # state schema: the target's trajectory, None until built
+    _STATE_OPTIONAL = ComponentSlave._STATE_OPTIONAL | {"trajectory"}
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.trajectory: Any = None  # set by build()
 
     def build(self, params: Any) -> Any:
         self.trajectory = target.Trajectory(params)

@@ -3,7 +3,12 @@
 :func:`read_fmu` checks an ``.fmu`` file before anything uses it (a zip archive whose members
 are intact, a well-formed modelDescription.xml of FMI 2.0 co-simulation, a binary for this
 platform) and raises :class:`FmuFileError`, one line naming the file and the problem, instead
-of fmpy's BadZipFile / KeyError / XMLSyntaxError.
+of fmpy's BadZipFile / KeyError / XMLSyntaxError. Before any member is read, the archive's
+directory is checked (:func:`check_members`, issue #18 S15): no path outside the extraction
+folder (zip-slip), no symbolic link or other special file, no name or path component longer
+than the platform allows, no member larger than :data:`MAX_MEMBER_BYTES` and not more than
+:data:`MAX_TOTAL_BYTES` in all; :func:`load_slave` repeats the check against the folder it
+extracts into.
 
 :func:`load_slave` extracts an FMU into a new temporary folder (prefix ``auv_cosim_``),
 instantiates it with a logger that keeps the FMU's recent messages (instance, status,
@@ -19,13 +24,14 @@ import ctypes
 import logging
 import os
 import shutil
+import stat
 import tempfile
 import zipfile
 from collections import deque
 from ctypes import byref
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Deque, Dict, Optional, Set, Tuple
+from typing import Any, Deque, Dict, List, Optional, Sequence, Set, Tuple
 
 from fmpy import extract, platform, read_model_description, sharedLibraryExtension
 from fmpy.fmi1 import calloc, free
@@ -42,12 +48,23 @@ fmu_log = logging.getLogger("auv_cosim.fmu")
 EXTRACT_PREFIX = "auv_cosim_"   # prefix of the temporary folders FMUs are extracted into
 KEEP_MESSAGES = 1000            # FMU log messages kept per instance (older ones: logging only)
 
+# Issue #18 S15: the largest uncompressed sizes an FMU's archive may declare, per member and in
+# all (this project's FMUs: below 1 MiB each). Checked on the archive's directory before any
+# member is read or extracted; Python's zipfile never yields more bytes than a member declares
+# (a member whose data inflates beyond its declared size fails its CRC check).
+MAX_MEMBER_BYTES = 256 * 2**20  # 256 MiB
+MAX_TOTAL_BYTES = 2**30         # 1 GiB
+# NAME_MAX and PATH_MAX (bytes) when the file system does not say (os.pathconf)
+FALLBACK_NAME_MAX = 255
+FALLBACK_PATH_MAX = 4096
+
 
 class FmuFileError(ValueError):
     """An ``.fmu`` file cannot be used; ``str()`` is one line naming the file and the problem.
 
-    Not a zip, a damaged archive, no or a broken modelDescription.xml, no binary for this
-    platform, a binary that does not load, a failed ``fmi2Instantiate``.
+    Not a zip, a damaged archive, a member that may not be extracted (:func:`check_members`),
+    no or a broken modelDescription.xml, no binary for this platform, a binary that does not
+    load, a failed ``fmi2Instantiate``.
     """
 
     def __init__(self, path: Path, problem: str) -> None:
@@ -88,6 +105,127 @@ def binary_path(model_identifier: str) -> str:
     return f"binaries/{platform}/{model_identifier}{sharedLibraryExtension}"
 
 
+def path_limits(folder: Optional[Path] = None) -> Tuple[int, int]:
+    """The longest file name and path, in bytes, on the file system of ``folder``.
+
+    Parameters
+    ----------
+    folder : Path, optional
+        An existing folder (default: the temporary folder, where :func:`load_slave` extracts).
+
+    Returns
+    -------
+    tuple of int
+        ``(NAME_MAX, PATH_MAX)`` from ``os.pathconf`` (``PC_NAME_MAX``, ``PC_PATH_MAX``), each
+        :data:`FALLBACK_NAME_MAX` / :data:`FALLBACK_PATH_MAX` where the platform does not say.
+    """
+    where = str(folder) if folder is not None else tempfile.gettempdir()
+    limits = []
+    for key, fallback in (("PC_NAME_MAX", FALLBACK_NAME_MAX), ("PC_PATH_MAX", FALLBACK_PATH_MAX)):
+        try:
+            value = os.pathconf(where, key)
+        except (OSError, ValueError, AttributeError):  # unknown name, no pathconf (Windows)
+            value = -1
+        limits.append(value if value and value > 0 else fallback)
+    return limits[0], limits[1]
+
+
+def _shown(name: str, length: bool = True) -> str:
+    """A member name for a one-line message: quoted, a long one shortened.
+
+    With ``length``, a shortened name is followed by its length in characters.
+    """
+    if len(name) <= 64:
+        return repr(name)
+    short = repr(name[:40] + "..." + name[-16:])
+    return f"{short} ({len(name)} characters)" if length else short
+
+
+def _mib(n: int) -> str:
+    return f"{n / 2**20:.0f} MiB" if n < 2**30 else f"{n / 2**30:.1f} GiB"
+
+
+_FILE_TYPES = {stat.S_IFLNK: "a symbolic link", stat.S_IFIFO: "a named pipe",
+               stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device",
+               stat.S_IFSOCK: "a socket"}
+
+
+def check_members(path: Path, infos: Sequence[zipfile.ZipInfo],
+                  folder: Optional[Path] = None) -> None:
+    """Refuse an archive whose members may not be extracted (issue #18 S15).
+
+    Only the archive's directory is read (names, attributes, declared sizes), never a
+    member's data: an FMU with a 1 GiB member is refused before a byte of it is inflated.
+
+    Parameters
+    ----------
+    path : Path
+        The ``.fmu`` file (named in the error).
+    infos : sequence of zipfile.ZipInfo
+        Its members (``ZipFile.infolist()``).
+    folder : Path, optional
+        The folder the members will be extracted into: the whole extracted path must then fit
+        the platform's PATH_MAX. Without it (:func:`read_fmu`: the folder is not known yet),
+        the member's own path must, and the limits are those of the temporary folder.
+
+    Raises
+    ------
+    FmuFileError
+        One line naming the file and the first bad member: a path that leaves the extraction
+        folder (absolute, a drive, a backslash, a ``..`` component: zip-slip); a symbolic link
+        or another special file (the file type in the external attributes); a path component
+        longer than NAME_MAX bytes or a path longer than PATH_MAX (:func:`path_limits`); a
+        member larger than :data:`MAX_MEMBER_BYTES` uncompressed; members larger than
+        :data:`MAX_TOTAL_BYTES` in all.
+    """
+    name_max, path_max = path_limits(folder)
+    base = len(os.fsencode(os.path.abspath(folder))) + 1 if folder is not None else 0
+    total = 0
+    for info in infos:
+        name = info.filename
+        if "\\" in name or ":" in name or name.startswith("/") or ".." in name.split("/"):
+            raise FmuFileError(path, f"has an illegal member path {_shown(name)} in its archive "
+                                     "(absolute, a drive, a backslash or '..': it would be "
+                                     "written outside the extraction folder)")
+        kind = stat.S_IFMT(info.external_attr >> 16)
+        if kind in _FILE_TYPES:
+            raise FmuFileError(path, f"has a member {_shown(name)} that is {_FILE_TYPES[kind]}; "
+                                     "an FMU's members must be plain files and folders")
+        for part in name.split("/"):
+            if len(os.fsencode(part)) > name_max:
+                raise FmuFileError(path, f"has a member {_shown(name)} whose name "
+                                         f"{_shown(part, False)} is {len(os.fsencode(part))} bytes "
+                                         f"long, over this platform's limit of {name_max} "
+                                         "bytes for a file name (NAME_MAX)")
+        length = base + len(os.fsencode(name))
+        if length >= path_max:
+            where = f" extracted into {folder}" if folder is not None else ""
+            raise FmuFileError(path, f"has a member {_shown(name)} whose path{where} is "
+                                     f"{length} bytes long, over this platform's limit of "
+                                     f"{path_max - 1} bytes for a path (PATH_MAX)")
+        if info.file_size > MAX_MEMBER_BYTES:
+            raise FmuFileError(path, f"has a member {_shown(name)} of {info.file_size} bytes "
+                                     f"uncompressed ({_mib(info.file_size)}), over the limit "
+                                     f"of {_mib(MAX_MEMBER_BYTES)} per member "
+                                     "(orchestrator.fmi.MAX_MEMBER_BYTES)")
+        total += info.file_size
+        if total > MAX_TOTAL_BYTES:
+            raise FmuFileError(path, f"its members hold more than {_mib(MAX_TOTAL_BYTES)} "
+                                     f"uncompressed (the limit, orchestrator.fmi."
+                                     f"MAX_TOTAL_BYTES, is passed at member {_shown(name)}: "
+                                     f"{total} bytes so far)")
+
+
+def _check_archive(path: Path, folder: Path) -> None:
+    """:func:`check_members` of the ``.fmu`` file ``path`` for extraction into ``folder``."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos: List[zipfile.ZipInfo] = zf.infolist()
+    except Exception as exc:  # noqa: BLE001 - BadZipFile, OSError: the file changed since
+        raise FmuFileError(path, f"cannot be extracted: {exc}") from None
+    check_members(path, infos, folder)
+
+
 def read_fmu(path: Path, schema: bool = True, need_binary: bool = True) -> Any:
     """Check an ``.fmu`` file and return its model description.
 
@@ -103,7 +241,8 @@ def read_fmu(path: Path, schema: bool = True, need_binary: bool = True) -> Any:
     Raises
     ------
     FmuFileError
-        Naming the file and the first problem found.
+        Naming the file and the first problem found; the members are checked
+        (:func:`check_members`) before any of them is read.
     """
     path = Path(path)
     try:
@@ -116,8 +255,11 @@ def read_fmu(path: Path, schema: bool = True, need_binary: bool = True) -> Any:
         raise FmuFileError(path, "is empty (0 bytes), not an FMU")
     try:
         with zipfile.ZipFile(path) as zf:
-            names = zf.namelist()
+            infos = zf.infolist()
+            check_members(path, infos)  # issue #18 S15: before testzip inflates anything
             damaged = zf.testzip()
+    except FmuFileError:
+        raise
     except zipfile.BadZipFile as exc:
         raise FmuFileError(path, f"is not a zip archive ({size} bytes: truncated, or not an "
                                  f"FMU): {exc}") from None
@@ -126,9 +268,7 @@ def read_fmu(path: Path, schema: bool = True, need_binary: bool = True) -> Any:
     if damaged is not None:
         raise FmuFileError(path, f"is a damaged zip archive: member {damaged!r} fails its "
                                  "CRC check (truncated or corrupted)")
-    for name in names:
-        if "\\" in name or ":" in name or name.startswith("/") or ".." in name.split("/"):
-            raise FmuFileError(path, f"has an illegal member path {name!r} in its archive")
+    names = [info.filename for info in infos]
     if "modelDescription.xml" not in names:
         raise FmuFileError(path, "has no modelDescription.xml in its archive")
     md = _model_description(path, schema)
@@ -292,8 +432,10 @@ def load_slave(path: Path, instance_name: str, logging_on: bool = True,
     Raises
     ------
     FmuFileError
-        The file is not a usable FMU, its binary cannot be loaded, or ``fmi2Instantiate``
-        failed. Nothing is left behind: a temporary folder made here is deleted.
+        The file is not a usable FMU, a member may not be extracted into the folder
+        (:func:`check_members`, checked before anything is extracted), its binary cannot be
+        loaded, or ``fmi2Instantiate`` failed. Nothing is left behind: a temporary folder made
+        here is deleted.
     """
     path = Path(path)
     md = model_description if model_description is not None else read_fmu(path)
@@ -305,6 +447,8 @@ def load_slave(path: Path, instance_name: str, logging_on: bool = True,
     cwd = os.getcwd()
     env = 0
     try:
+        # issue #18 S15: again here, against the real folder (and a file changed since read_fmu)
+        _check_archive(path, target)
         try:
             extract(str(path), unzipdir=str(target))
         except OSError:

@@ -86,6 +86,28 @@ def _band_and_settling(out_dir: Path) -> Tuple[Tuple[float, float, float], Optio
         return (0.05, 0.01, 0.01), None
 
 
+FIGURES = ("fig5_trajectories.png", "fig6_velocities.png", "fig7_tracking_errors.png",
+           "fig8_control_efforts.png", "fig9_nn_estimates.png", "fig10_adaptive_gains.png")
+
+
+def remove_figures(out_dir: Path) -> None:
+    """Remove the figures :func:`plot_results` made in ``out_dir/figures`` (an earlier run's).
+
+    A run that makes no figures (``--no-figures``, or it did not complete) calls it, so no
+    figure stays beside results it does not show; other files there are left alone.
+    """
+    fig_dir = Path(out_dir) / "figures"
+    for name in FIGURES:
+        try:
+            (fig_dir / name).unlink(missing_ok=True)
+        except OSError:
+            pass
+    try:
+        fig_dir.rmdir()  # only if empty
+    except OSError:
+        pass
+
+
 def plot_results(out_dir: Path) -> List[Path]:
     """Draw Figures 5-10 into ``out_dir/figures`` and return the PNG paths.
 

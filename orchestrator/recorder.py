@@ -4,9 +4,12 @@ File safety: the CSV is streamed to ``results.csv.part`` and flushed every ``flu
 the recorder keeps only those unflushed rows, so its memory does not grow with the run's length
 (:class:`MemoryRecorder` keeps every row, for tests and direct comparisons). A completed run
 renames the file to ``results.csv``; a failed or interrupted one to ``results.partial.csv``
-(readable, every row complete). A run killed hard leaves only the ``.part`` file, which no
-reader mistakes for a complete result. ``summary.json`` is written atomically (temporary file,
-then rename).
+(readable, every row complete). An earlier run's files in the folder stay untouched until
+then: the rename replaces the file of the same name and only then is the other one (the
+earlier ``results.partial.csv`` or ``results.csv``) removed, so a run killed hard leaves the
+earlier results whole, beside a ``.part`` file that no reader mistakes for a complete result.
+``summary.json`` is written atomically (temporary file, then rename). One writer per folder:
+:func:`orchestrator.run.run_scenario` holds the folder's lock (orchestrator/lock.py).
 
 Write errors (a full disk, ENOSPC): the recorder stops the run with :class:`OutputWriteError`
 (an ``OSError``), cuts the file back to the last complete row it flushed and renames it to
@@ -160,8 +163,19 @@ def prepare_output_dir(out: Path) -> List[Path]:
 
 
 def remove_created(folders: Sequence[Path]) -> None:
-    """Remove the folders :func:`prepare_output_dir` created, innermost first, if empty."""
-    for folder in folders:
+    """Remove the folders :func:`prepare_output_dir` created, innermost first, if empty.
+
+    A folder's own lock file (orchestrator/lock.py), left by a run that wrote nothing, does
+    not count: it is removed with the folder.
+    """
+    from orchestrator.lock import LOCK_NAME
+
+    for i, folder in enumerate(folders):
+        if i == 0:
+            try:
+                (Path(folder) / LOCK_NAME).unlink(missing_ok=True)
+            except OSError:
+                pass
         try:
             folder.rmdir()
         except OSError:
@@ -392,8 +406,8 @@ class CsvRecorder(_RowObserver):
         self.n_rows = self.rows_written = 0
         try:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            for stale in (RESULTS, PARTIAL, SUMMARY):  # of an earlier run into this folder
-                (self.out_dir / stale).unlink(missing_ok=True)
+            # written beside an earlier run's files: those are replaced in finish(), once
+            # this run's own are complete (a run killed before never cost the earlier results)
             self._fh = _open_text(self.part_path)
             self._write(",".join(self.columns) + "\n")
         except OSError as exc:
@@ -465,8 +479,10 @@ class CsvRecorder(_RowObserver):
         complete = status == "completed" and self.write_error is None
         final = self.out_dir / (RESULTS if complete else PARTIAL)
         try:
-            os.replace(self.part_path, final)
+            os.replace(self.part_path, final)  # the swap: an earlier run's file of that name
             self.final_path = final
+            # the earlier run's other results file would now be mixed with this run's
+            (self.out_dir / (PARTIAL if complete else RESULTS)).unlink(missing_ok=True)
         except OSError as exc:
             if self.write_error is None:
                 self.write_error = OutputWriteError(final, exc)

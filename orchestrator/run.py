@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, Dict, Optional, Sequence, Tuple
 
 from components import __version__
+from orchestrator.lock import output_lock
 from orchestrator.master import Master, MasterError, Observer
 from orchestrator.recorder import (
     CsvRecorder,
@@ -18,9 +19,11 @@ from orchestrator.recorder import (
     OutputWriteError,
     ProgressObserver,
     StateSaver,
+    prepare_output_dir,
+    remove_created,
     write_json_atomic,
 )
-from orchestrator.scenario import Scenario
+from orchestrator.scenario import Scenario, ScenarioError
 from orchestrator.signals import deferred_interrupts, reset_pythonfmu_at_exit
 from orchestrator.state import StateFileError, SystemState, point_index
 from orchestrator.system import free_system, load_system
@@ -113,6 +116,20 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
             raise StateFileError(f"--save-state {t_save!r}: before the time of --from-state "
                                  f"({resume.time!r} s)")
         saver = StateSaver(Path(state_path), k_save, scenario)
+    created = prepare_output_dir(out_dir)  # OutputDirError: one line naming the folder
+    with output_lock(out_dir, what=f"auv-cosim run {scenario.name}"):  # one writer, #18 S3
+        try:
+            return _run_locked(scenario, out_dir, fmu_dir, progress, figures, observers,
+                               saver, resume)
+        except ScenarioError:  # found while loading (a bad FMU, wiring): nothing was written
+            remove_created(created)  # no folder of ours stays (nor its lock file)
+            raise
+
+
+def _run_locked(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: bool,
+                figures: bool, observers: Sequence[Observer], saver: Optional[StateSaver],
+                resume: Optional[SystemState]) -> RunOutput:
+    """:func:`run_scenario` once the output folder's lock is held."""
     reset_pythonfmu_at_exit()  # pythonfmu's at-exit use-after-free (orchestrator/signals.py)
     # SIGINT/SIGTERM only set a flag until the summary is written (orchestrator/signals.py):
     # a KeyboardInterrupt raised inside an FMU's Python code would crash the process
@@ -152,10 +169,13 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
             log.error("%s", exc)  # the run's own error is the one raised
         if isinstance(error, OutputWriteError):
             error.summary_written = written
+        from orchestrator.plots import plot_results, remove_figures
+        drawn = figures and master.info.status == "completed"
+        if not drawn:  # an earlier run's figures would show results no longer there
+            remove_figures(out_dir)
         if error is not None:
             raise error
-    if figures and master.info.status == "completed":
-        from orchestrator.plots import plot_results
+    if drawn:
         plot_results(out_dir)
     return RunOutput(out_dir, master.info.status, summary, recorder)
 

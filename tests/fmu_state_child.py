@@ -14,6 +14,9 @@
   ``foreign`` and one of another copy of the same FMU), each call's status and messages;
   then the good state again and the ``n`` steps (the FMU still works, and nothing of the
   failed calls stayed).
+* ``crafted``: the blobs of issue #18's crafted-state tier (``blobs``), each deserialized,
+  set, read back and stepped from the good state at ``k_save``; writes the index being tried
+  to ``progress`` first (so a crash names its payload).
 * ``leak``: ``cycles`` get/free cycles and ``cycles`` get/serialize/deserialize/free cycles
   after ``warmup`` of each; writes the growth of the Python object count, of the bytes in use
   by malloc (glibc ``mallinfo2``) and of the RSS.
@@ -215,6 +218,38 @@ def main() -> None:
         result["after"] = d.run(k_save, n)
         d.f.freeFMUstate(good)
         other.s.free()
+    elif task == "crafted":
+        # issue #18's crafted-state tier: each blob (a valid header around a crafted payload)
+        # is deserialized and set on an instance at the good state; what was set is read back
+        # (serialized), then one step; the instance goes back to the good state for the next
+        d.start(params)
+        d.run(0, k_save)
+        good = d.f.getFMUstate()
+        before = bytes(d.f.serializeFMUstate(good)).hex()
+        progress = job["progress"]
+        records = []
+        for j, hexed in enumerate(job["blobs"]):
+            with open(progress, "w") as fh:  # the payload that crashed, if one does
+                fh.write(str(j))
+            rec = d.call("deSerializeFMUstate", bytes.fromhex(hexed))
+            if rec["status"] == 0:
+                state = rec.pop("value")
+                done = d.call("setFMUstate", state)
+                rec["set"], rec["messages"] = done["status"], rec["messages"] + done["messages"]
+                d.f.freeFMUstate(state)
+            rec.pop("value", None)
+            now = d.f.getFMUstate()
+            rec["after"] = bytes(d.f.serializeFMUstate(now)).hex()
+            d.f.freeFMUstate(now)
+            rec["step"] = d.call("doStep", k_save * H, H)["status"]
+            d.f.setFMUstate(good)
+            rec["messages"] = rec["messages"][-1:]
+            records.append(rec)
+        result.update(records=records, before=before, after_all=d.run(k_save, 20),
+                      reference=None)
+        d.f.setFMUstate(good)
+        result["reference"] = d.run(k_save, 20)
+        d.f.freeFMUstate(good)
     elif task == "leak":
         d.start(params)
         d.run(0, 50)

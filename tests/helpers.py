@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import signal
+import struct
+import zlib
 from pathlib import Path
 from typing import Dict, List, Sequence
 
@@ -87,3 +89,21 @@ def signal_text(rc: int) -> str:
         except ValueError:
             return f"died with signal {-rc}"
     return f"exited with code {rc}"
+
+
+STATE_HEADER = 32  # bytes of the shim's header of a serialized FMU state (fmus/status_shim.c)
+
+
+def state_payload(blob: bytes) -> bytes:
+    """The payload (UTF-8 JSON) of a serialized FMU state ``blob``."""
+    return blob[len(blob) - struct.unpack_from("<Q", blob, 16)[0]:]
+
+
+def with_payload(blob: bytes, payload: bytes) -> bytes:
+    """``blob`` with another payload and a correct header (length and CRC-32 recomputed, as
+    anyone can): the shim's checks pass, the FMU's own checks decide."""
+    _, version, guid_n, id_n, _, _, _ = struct.unpack_from("<8sIHHQII", blob)
+    ids = blob[STATE_HEADER:STATE_HEADER + guid_n + id_n]
+    head = struct.pack("<8sIHHQ", b"AUVFMUST", version, guid_n, id_n, len(payload))
+    body = b"\0\0\0\0" + ids + payload
+    return head + struct.pack("<I", zlib.crc32(head + body)) + body

@@ -22,6 +22,7 @@ import pytest
 
 from orchestrator import recorder as recorder_mod
 from orchestrator.cli import main
+from orchestrator.lock import LOCK_NAME as LOCK  # the folder's lock file stays (lock.py)
 from orchestrator.plots import load_results
 from orchestrator.recorder import CsvRecorder
 from orchestrator.scenario import ScenarioError, load_scenario
@@ -385,7 +386,7 @@ def test_disk_full_during_the_run_keeps_the_flushed_rows(built_fmus, tmp_path, m
     one_error_line(capsys, f"cannot write {out / 'results.csv.part'}: No space left on device",
                    f"the 20 rows up to t = 1.9 s are kept in {out / 'results.partial.csv'}",
                    f"summary.json (status failed, with the verdict so far) is in {out}")
-    assert sorted(p.name for p in out.iterdir()) == ["results.partial.csv", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == [LOCK, "results.partial.csv", "summary.json"]
     _assert_rows(out, 20, 1.9)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "failed" and "No space left on device" in summary["error"]
@@ -403,7 +404,7 @@ def test_disk_full_for_results_and_summary(built_fmus, tmp_path, monkeypatch, ca
     assert _run_paper(built_fmus, out, 6.0) == 1
     one_error_line(capsys, f"cannot write {out / 'results.csv.part'}: No space left on device",
                    "the 20 rows up to t = 1.9 s are kept", "summary.json was not written")
-    assert sorted(p.name for p in out.iterdir()) == ["results.partial.csv"]
+    assert sorted(p.name for p in out.iterdir()) == [LOCK, "results.partial.csv"]
     _assert_rows(out, 20, 1.9)
 
 
@@ -414,7 +415,7 @@ def test_disk_full_at_the_last_flush(built_fmus, tmp_path, monkeypatch, capsys):
     out = tmp_path / "out"
     assert _run_paper(built_fmus, out, 3.0) == 1                   # 31 rows: the 2nd flush
     one_error_line(capsys, "No space left on device", "the 20 rows up to t = 1.9 s are kept")
-    assert sorted(p.name for p in out.iterdir()) == ["results.partial.csv", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == [LOCK, "results.partial.csv", "summary.json"]
     _assert_rows(out, 20, 1.9)
 
 
@@ -425,7 +426,7 @@ def test_disk_full_writing_the_summary(built_fmus, tmp_path, monkeypatch, capsys
     assert _run_paper(built_fmus, out, 1.0) == 1
     one_error_line(capsys, f"cannot write {out / 'summary.json'}: No space left on device",
                    "on disk in", "results.csv")
-    assert sorted(p.name for p in out.iterdir()) == ["results.csv"]  # no summary.json.tmp
+    assert sorted(p.name for p in out.iterdir()) == [LOCK, "results.csv"]  # no .json.tmp
 
 
 # -- memory and size --------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from typing import Any, Dict
 
 import numpy as np
 import pytest
-from helpers import signal_text
+from helpers import signal_text, with_payload
 
 pytestmark = pytest.mark.fmu
 
@@ -161,16 +161,6 @@ def test_serialized_header(saved, built_fmus):
     assert payload["fmu"] == "AntsmcController" and payload["version"] == 1
 
 
-def _with_payload(blob: bytes, payload: bytes) -> bytes:
-    """``blob`` with another payload and a correct header (length and CRC)."""
-    _, version, guid_n, id_n, _, _, _ = struct.unpack_from("<8sIHHQII", blob)
-    ids = blob[HEADER:HEADER + guid_n + id_n]
-    head = struct.pack("<8sIHHQ", b"AUVFMUST", version, guid_n, id_n, len(payload))
-    body = b"\0\0\0\0" + ids + payload
-    crc = zlib.crc32(head + body)
-    return head + struct.pack("<I", crc) + body
-
-
 @pytest.mark.parametrize("case, foreign", [("AntsmcController", "AuvPlant"),
                                            ("AuvPlant", "TargetSensor"),
                                            ("TargetEstimator", "TargetSensor")])
@@ -193,8 +183,8 @@ def test_bad_states_are_errors_and_the_fmu_goes_on(saved, built_fmus, tmp_path, 
         "bad magic": bytes(magic),
         "empty": b"",
         "header only": blob[:HEADER],
-        "undecodable payload": _with_payload(blob, b"{not json"),
-        "payload of another type": _with_payload(blob, json.dumps(other_type).encode()),
+        "undecodable payload": with_payload(blob, b"{not json"),
+        "payload of another type": with_payload(blob, json.dumps(other_type).encode()),
     }
     result = run_child(built_fmus, tmp_path, task="bad", ident=ident, params=params,
                        foreign=foreign, blobs={k: v.hex() for k, v in blobs.items()})

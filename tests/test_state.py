@@ -324,11 +324,35 @@ def test_a_state_is_data_never_code() -> None:
     def swap_class(x: dict) -> None:
         x["_model"].p = [1.0]
 
-    for change, text in ((add_do_step, "unknown ['do_step']"),
+    def nan_count(x: dict) -> None:
+        x["steps"] = float("nan")
+
+    def resize(x: dict) -> None:
+        x["_inputs"].append(0.0)
+
+    def none_time(x: dict) -> None:
+        x["time"] = None
+
+    def bool_count(x: dict) -> None:
+        x["steps"] = True
+
+    def bad_parameter(x: dict) -> None:
+        x["_values"]["mode"] = 7
+
+    def retyped_parameter(x: dict) -> None:
+        x["_values"]["k_alpha"] = "fast"
+
+    for change, text in ((add_do_step, "unknown attributes ['do_step']"),
                          (shadow_evaluate, "state['_model'] has unknown attributes ['evaluate']"),
-                         (drop_time, "missing ['time']"),
-                         (text_time, "state['time'] is a str, where this FMU holds a number"),
-                         (swap_class, "state['_model'].p is a list, where this FMU holds a")):
+                         (drop_time, "missing attributes ['time']"),
+                         (text_time, "state['time'] is a str, where this FMU holds a float"),
+                         (swap_class, "state['_model'].p is a list, where this FMU holds a"),
+                         (nan_count, "state['steps'] is a float, where this FMU holds an int"),
+                         (resize, "state['_inputs'] has 13 items, where this FMU holds 12"),
+                         (none_time, "state['time'] is None, where this FMU holds a float"),
+                         (bool_count, "state['steps'] is a bool, where this FMU holds an int"),
+                         (bad_parameter, "its parameters are refused: "),
+                         (retyped_parameter, "state['_values']['k_alpha'] is a str")):
         a.log_queue.clear()
         a._set_fmu_state(tampered(change))
         errors = _errors(a)

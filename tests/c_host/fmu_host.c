@@ -21,6 +21,7 @@
  *   pointers where arrays or out-values belong), setup T0, enter, exit, step T H,
  *   setr VR X, getr VR, seti VR N, geti VR, sets VR TEXT (rest of the line), gets VR,
  *   getstate, setstate, freestate, statesize, serialize, deserialize,
+ *   deserialize_file PATH (the bytes of a file, e.g. a crafted state: tests/test_state_fuzz.py),
  *   debuglog ON [CATEGORY...], terminate, reset, free. The logger treats the message as a printf format, as the FMI 2.0 standard
  *   says (a host that crashes on a '%' in a message shows the FMU passed it unescaped).
  *   Exit code 0 when the list ran to its end.
@@ -198,6 +199,27 @@ static int run_calls(void* lib, const char* uri, const char* guid, const char* n
         } else if (strcmp(cmd, "deserialize") == 0) {
             const fmi2Byte bytes[2] = {'{', '}'};
             st = ((StateDeser)sym(lib, "fmi2DeSerializeFMUstate"))(c, bytes, 2, &state);
+        } else if (strcmp(cmd, "deserialize_file") == 0) { /* the bytes of file PATH */
+            char path[4096] = "";
+            sscanf(rest, " %4095[^\n]", path);
+            FILE* fh = fopen(path, "rb");
+            if (!fh) {
+                fprintf(stderr, "cannot open %s\n", path);
+                return 2;
+            }
+            fseek(fh, 0, SEEK_END);
+            long size = ftell(fh);
+            fseek(fh, 0, SEEK_SET);
+            fmi2Byte* bytes = malloc(size > 0 ? (size_t)size : 1);
+            size_t got = bytes ? fread(bytes, 1, (size_t)size, fh) : 0;
+            fclose(fh);
+            if (!bytes || got != (size_t)size) {
+                fprintf(stderr, "cannot read %s\n", path);
+                free(bytes);
+                return 2;
+            }
+            st = ((StateDeser)sym(lib, "fmi2DeSerializeFMUstate"))(c, bytes, got, &state);
+            free(bytes);
         } else if (strcmp(cmd, "debuglog") == 0) {
             char cats[8][128];
             fmi2String ptrs[8];

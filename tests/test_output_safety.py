@@ -1,0 +1,170 @@
+"""No run loses or mixes data (issue #18 S3, S12, S13): one writer per output folder, a rerun
+that replaces earlier results only once its own are complete, clean exits from early signals.
+
+* S3: two ``auv-cosim run`` into one ``--out``: the second is refused at once (exit 2, one
+  line naming the holder's process), the first's rows are all its own.
+* S13: a rerun killed (SIGKILL) in the middle leaves the earlier complete results whole; a
+  rerun that completes replaces them, and a failed one leaves no earlier file of the other
+  kind (results.csv beside a failed summary) nor earlier figures.
+* S12: SIGINT or SIGTERM in the first second of ``auv-cosim run`` (modules loading, scenario
+  read, FMUs loading) ends with status 130 and one line, never a traceback or death by the
+  signal.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.lock import LOCK_NAME, OutputLockedError, lock_holder_info, output_lock
+from orchestrator.plots import FIGURES, load_results
+from orchestrator.recorder import OutputDirError
+
+ROOT = Path(__file__).resolve().parent.parent
+UNIGNORE = "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+
+
+def _cmd(fmu_dir: Path, out: Path, *extra: str) -> list:
+    return [sys.executable, "-c", UNIGNORE + "from orchestrator.cli import main; "
+            "sys.exit(main(sys.argv[1:]))", "run", "--fmu-dir", str(fmu_dir), "--no-build",
+            "-q", "--out", str(out), *extra]
+
+
+def _start_long_run(fmu_dir: Path, out: Path, *extra: str) -> subprocess.Popen:
+    """A 600 s run, returned once it is stepping (it holds the lock and writes ``.part``)."""
+    part = out / "results.csv.part"
+    stale = part.stat().st_mtime_ns if part.exists() else None  # of a run killed before
+    proc = subprocess.Popen(_cmd(fmu_dir, out, "--stop", "600", "--no-figures", *extra),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def stepping() -> bool:
+        holder = lock_holder_info(out) or {}
+        return (holder.get("pid") == proc.pid and part.exists()
+                and part.stat().st_mtime_ns != stale)
+
+    deadline = time.monotonic() + 60
+    while not stepping() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.1)
+    assert proc.poll() is None, proc.communicate()
+    return proc
+
+
+# -- the lock itself ----------------------------------------------------------------------
+def test_a_second_lock_on_a_folder_is_refused_naming_the_holder(tmp_path):
+    with output_lock(tmp_path, what="auv-cosim run first"):
+        info = lock_holder_info(tmp_path)
+        assert info["pid"] == os.getpid() and info["command"] == "auv-cosim run first"
+        with pytest.raises(OutputLockedError) as exc:  # flock: per open file, also in-process
+            with output_lock(tmp_path, what="second"):
+                pass
+        text = str(exc.value)
+        assert str(tmp_path) in text and f"process {os.getpid()}" in text
+        assert "auv-cosim run first" in text and "\n" not in text
+    with output_lock(tmp_path):  # released on leaving: the next writer gets it
+        pass
+    assert isinstance(exc.value, OutputDirError)  # the CLI's exit status 2
+
+
+def test_a_killed_holder_never_blocks_the_next_writer(tmp_path):
+    """The OS drops the lock with the process (also SIGKILL); the stale file stays harmless."""
+    code = ("import sys, time; from pathlib import Path; from orchestrator.lock import "
+            "output_lock\nwith output_lock(Path(sys.argv[1]), 'holder'):\n"
+            "    print('held', flush=True); time.sleep(60)")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], cwd=ROOT,
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    with pytest.raises(OutputLockedError, match=f"process {proc.pid} \\(holder"):
+        with output_lock(tmp_path):
+            pass
+    proc.kill()
+    proc.wait()
+    assert (tmp_path / LOCK_NAME).exists()
+    with output_lock(tmp_path):
+        pass
+
+
+# -- S3: two runs into one folder ---------------------------------------------------------
+@pytest.mark.fmu
+def test_two_runs_into_one_folder_the_second_is_refused(built_fmus, tmp_path):
+    fmu_dir = next(iter(built_fmus.values())).parent
+    out = tmp_path / "out"
+    first = _start_long_run(fmu_dir, out)
+    try:
+        second = subprocess.run(_cmd(fmu_dir, out, "scenarios/robust.toml", "--stop", "2"),
+                                cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert second.returncode == 2, second.stderr
+        lines = second.stderr.strip().splitlines()
+        assert len(lines) == 1 and f"process {first.pid}" in lines[0], second.stderr
+        assert "auv-cosim run paper" in lines[0] and str(out) in lines[0]
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=60)
+    assert first.returncode == 130
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scenario"]["name"] == "paper"
+    t = load_results(out)["time"]
+    assert np.all(np.diff(t) > 0) and t[0] == 0.0  # one run's rows only, in order
+
+
+# -- S13: a rerun replaces earlier results only once its own are complete -----------------
+@pytest.mark.fmu
+def test_a_killed_rerun_keeps_the_earlier_results_and_a_finished_one_replaces_them(
+        built_fmus, tmp_path):
+    fmu_dir = next(iter(built_fmus.values())).parent
+    out = tmp_path / "out"
+    done = subprocess.run(_cmd(fmu_dir, out, "--stop", "3"), cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode in (0, 3), done.stderr
+    before = {n: (out / n).read_bytes() for n in ("results.csv", "summary.json")}
+    figures = sorted(p.name for p in (out / "figures").iterdir())
+    assert figures == sorted(FIGURES)  # plots.FIGURES lists what a run draws
+
+    rerun = _start_long_run(fmu_dir, out)
+    rerun.kill()
+    rerun.communicate(timeout=60)
+    for name, data in before.items():  # the earlier complete run is whole
+        assert (out / name).read_bytes() == data, name
+    assert sorted(p.name for p in (out / "figures").iterdir()) == figures
+
+    interrupted = _start_long_run(fmu_dir, out)  # a rerun that ends without completing
+    interrupted.send_signal(signal.SIGINT)
+    interrupted.communicate(timeout=60)
+    assert interrupted.returncode == 130
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["results_file"] == "results.partial.csv"
+    assert not (out / "results.csv").exists()  # no earlier results beside this summary
+    assert not (out / "figures").exists()  # nor earlier figures
+
+    again = subprocess.run(_cmd(fmu_dir, out, "--stop", "2", "--no-figures"), cwd=ROOT,
+                           capture_output=True, text=True, timeout=300)
+    assert again.returncode in (0, 3), again.stderr
+    assert (out / "results.csv").exists() and not (out / "results.partial.csv").exists()
+    assert load_results(out)["time"][-1] == pytest.approx(2.0, abs=1e-9)
+
+
+# -- S12: signals in the first second -----------------------------------------------------
+@pytest.mark.fmu
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_in_the_first_second_is_a_clean_exit(built_fmus, tmp_path, signum):
+    fmu_dir = next(iter(built_fmus.values())).parent
+    for i, delay in enumerate((0.15, 0.3, 0.45, 0.6, 0.8)):
+        out = tmp_path / f"out{i}"
+        proc = subprocess.Popen(_cmd(fmu_dir, out, "--stop", "600", "--no-figures"), cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(delay)
+        proc.send_signal(signum)
+        _, stderr = proc.communicate(timeout=60)
+        what = f"delay {delay} s: rc {proc.returncode}, stderr {stderr[-600:]!r}"
+        assert proc.returncode == 130, what
+        assert "Traceback" not in stderr and "interrupted" in stderr, what
+        if (out / "summary.json").exists():  # the run had started: its summary says so
+            assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
