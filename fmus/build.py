@@ -33,6 +33,7 @@ import hashlib
 import html
 import json
 import logging
+import math
 import os
 import re
 import shutil
@@ -41,11 +42,11 @@ import tempfile
 import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 from lxml import etree
 
-from components import __version__, controller, estimator, pid, plant, sensor, smc
+from components import __version__, controller, estimator, pid, plant, sensor, smc, target
 from components.variables import UNITS, Variable
 
 log = logging.getLogger(__name__)
@@ -72,6 +73,8 @@ class FmuSpec:
     outputs: Tuple[Variable, ...]
     feedthrough: Dict[str, Tuple[str, ...]]  # output name -> inputs it depends on directly
     title: str
+    component: str = ""  # the name the component's messages use (``plant``, ``controller``)
+    check: Optional[Any] = None  # its cross-parameter check (the adapter's extra_check)
 
 
 def _all_depend(outputs: Sequence[Variable], inputs: Sequence[Variable],
@@ -83,25 +86,30 @@ def _all_depend(outputs: Sequence[Variable], inputs: Sequence[Variable],
 
 SPECS: Tuple[FmuSpec, ...] = (
     FmuSpec("AuvPlant", "auv_plant.py", plant.PARAMETERS, plant.INPUTS, plant.OUTPUTS,
-            {v.name: () for v in plant.OUTPUTS}, "WL-4 AUV plant, (1)-(2)"),
+            {v.name: () for v in plant.OUTPUTS}, "WL-4 AUV plant, (1)-(2)",
+            plant.NAME, plant.check_params),
     FmuSpec("TargetSensor", "target_sensor.py", sensor.PARAMETERS, sensor.INPUTS,
             sensor.OUTPUTS,
             _all_depend(sensor.OUTPUTS, sensor.INPUTS,
                         except_=("xi_d", "eta_d", "zeta_d", "xi_d_dot", "eta_d_dot",
                                  "zeta_d_dot")),
-            "Target (49) and range/bearing sensor (3)-(4), (7)"),
+            "Target (49) and range/bearing sensor (3)-(4), (7)", sensor.NAME, target.check_params),
     FmuSpec("TargetEstimator", "target_estimator.py", estimator.PARAMETERS,
             estimator.INPUTS, estimator.OUTPUTS,
             _all_depend(estimator.OUTPUTS, estimator.INPUTS),
-            "Target estimator: EKF from range and bearings"),
+            "Target estimator: EKF from range and bearings", estimator.NAME,
+            estimator.check_params),
     FmuSpec("AntsmcController", "antsmc_controller.py", controller.PARAMETERS,
             controller.INPUTS, controller.OUTPUTS,
-            _all_depend(controller.OUTPUTS, controller.INPUTS), "ANTSMC controller (10)-(47)"),
+            _all_depend(controller.OUTPUTS, controller.INPUTS), "ANTSMC controller (10)-(47)",
+            controller.NAME, controller.check_params),
     # baselines with AntsmcController's interface (docs/baselines.md)
     FmuSpec("PidController", "pid_controller.py", pid.PARAMETERS, pid.INPUTS, pid.OUTPUTS,
-            _all_depend(pid.OUTPUTS, pid.INPUTS), "baseline: LOS guidance + PID, (B1)-(B3)"),
+            _all_depend(pid.OUTPUTS, pid.INPUTS), "baseline: LOS guidance + PID, (B1)-(B3)",
+            pid.NAME, pid.check_params),
     FmuSpec("SmcController", "smc_controller.py", smc.PARAMETERS, smc.INPUTS, smc.OUTPUTS,
-            _all_depend(smc.OUTPUTS, smc.INPUTS), "baseline: LOS guidance + SMC, (B3)-(B5)"),
+            _all_depend(smc.OUTPUTS, smc.INPUTS), "baseline: LOS guidance + SMC, (B3)-(B5)",
+            smc.NAME, smc.check_params),
 )
 SPEC_BY_ID = {s.model_identifier: s for s in SPECS}
 
@@ -326,6 +334,14 @@ def postprocess_model_description(xml: bytes, spec: FmuSpec) -> bytes:
     used_units = set()
     for sv in svs:
         v = decl.get(sv.get("name"))
+        if v is not None and v.type == "Integer":  # issue #18 S6: a master checks the range
+            elem = sv.find("Integer")
+            lo, hi = integer_range(v)
+            if lo is not None:
+                elem.set("min", str(lo))
+            if hi is not None:
+                elem.set("max", str(hi))
+            continue
         if v is None or v.type != "Real":
             continue
         elem = sv.find("Real")
@@ -362,6 +378,25 @@ def postprocess_model_description(xml: bytes, spec: FmuSpec) -> bytes:
     if len(initial):
         ms.append(initial)
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
+
+
+INT32_MIN, INT32_MAX = -2 ** 31, 2 ** 31 - 1  # fmi2Integer
+
+
+def integer_range(v: Any) -> Tuple[Optional[int], Optional[int]]:
+    """The closed range ``(min, max)`` of an Integer declaration (None: unbounded).
+
+    From its bounds (an open bound moves one inward) and, if it has them, its choices (the
+    smallest and the largest); the modelDescription's ``min``/``max`` of the variable.
+    """
+    lo = None if v.low is None else math.ceil(v.low) + (1 if v.low_open and
+                                                        v.low == math.ceil(v.low) else 0)
+    hi = None if v.high is None else math.floor(v.high) - (1 if v.high_open and
+                                                           v.high == math.floor(v.high) else 0)
+    if v.choices:
+        lo = min(v.choices) if lo is None else max(lo, min(v.choices))
+        hi = max(v.choices) if hi is None else min(hi, max(v.choices))
+    return lo, hi
 
 
 SHIM_SOURCE = FMUS_DIR / "status_shim.c"

@@ -23,6 +23,7 @@ import atexit
 import ctypes
 import logging
 import os
+import re
 import shutil
 import stat
 import tempfile
@@ -44,6 +45,7 @@ from fmpy.fmi2 import (
 )
 
 fmu_log = logging.getLogger("auv_cosim.fmu")
+log = logging.getLogger("auv_cosim.fmi")
 
 EXTRACT_PREFIX = "auv_cosim_"   # prefix of the temporary folders FMUs are extracted into
 KEEP_MESSAGES = 1000            # FMU log messages kept per instance (older ones: logging only)
@@ -440,8 +442,12 @@ def load_slave(path: Path, instance_name: str, logging_on: bool = True,
     path = Path(path)
     md = model_description if model_description is not None else read_fmu(path)
     own = unzip_dir is None
-    target = Path(tempfile.mkdtemp(prefix=f"{EXTRACT_PREFIX}{instance_name}_") if own
-                  else unzip_dir)
+    if own:
+        remove_stale_extractions()
+    # the process id in the name: a folder of a process killed hard (SIGKILL: no atexit) is
+    # found and removed by the next load_slave of any process (issue #18 S13)
+    target = Path(tempfile.mkdtemp(prefix=f"{EXTRACT_PREFIX}{instance_name}_{os.getpid()}_")
+                  if own else unzip_dir)
     if own:
         _LIVE.add(str(target))
     cwd = os.getcwd()
@@ -483,6 +489,59 @@ def load_slave(path: Path, instance_name: str, logging_on: bool = True,
         raise
     return slave
 
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):  # another user's process: alive
+        return True
+    return True
+
+
+_SWEPT: Set[str] = set()  # temporary folders already swept by this process
+
+
+def remove_stale_extractions(folder: Optional[Path] = None) -> List[Path]:
+    """Remove the extraction folders of processes that no longer run (killed hard).
+
+    A folder ``auv_cosim_<instance>_<pid>_<random>`` in the temporary folder (``folder``,
+    default ``tempfile.gettempdir()``) whose process ``<pid>`` is gone is what a SIGKILL left
+    behind; a live process's folders (of this or another run) are never touched. Done once
+    per process and temporary folder, at its first :func:`load_slave`.
+
+    Returns
+    -------
+    list of Path
+        The folders removed.
+    """
+    where = Path(folder) if folder is not None else Path(tempfile.gettempdir())
+    if str(where) in _SWEPT:
+        return []
+    _SWEPT.add(str(where))
+    removed = []
+    try:
+        entries = list(where.iterdir())
+    except OSError:
+        return []
+    for entry in entries:
+        m = _EXTRACTED.match(entry.name)
+        if m and int(m.group(1)) != os.getpid() and not _alive(int(m.group(1))):
+            try:
+                if entry.is_dir() and not entry.is_symlink() and entry.stat().st_uid == (
+                        os.getuid() if hasattr(os, "getuid") else entry.stat().st_uid):
+                    shutil.rmtree(entry, ignore_errors=True)
+                    removed.append(entry)
+            except OSError:
+                pass
+    if removed:
+        log.info("removed %d extraction folder(s) of processes that were killed: %s",
+                 len(removed), ", ".join(p.name for p in removed))
+    return removed
+
+
+_EXTRACTED = re.compile(re.escape(EXTRACT_PREFIX) + r"[A-Za-z0-9_]*?_(\d+)_[A-Za-z0-9_]{8}\Z")
 
 # extraction folders made by load_slave and not yet freed: removed when the process exits
 # normally, so a caller that never frees its slaves leaves nothing behind either

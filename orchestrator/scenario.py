@@ -61,6 +61,9 @@ SCHEMES = ("gs", "jacobi")
 BUILTIN_FMUS = ("AuvPlant", "TargetSensor", "TargetEstimator", "AntsmcController", "PidController",
                 "SmcController")
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+MAX_FILE_BYTES = 4 * 1024 ** 2  # a scenario or study file (issue #18 S11: read in bounded time)
+MAX_STEPS = 2.0 ** 53  # macro steps of a run: k counts exactly, t = t0 + k h (issue #18 S9)
+MAX_NAME = 100  # characters of a scenario's name (a folder name)
 
 
 class ScenarioError(ValueError):
@@ -186,6 +189,19 @@ IDENTIFIER_RULE = ("an identifier: ASCII letters, digits and '_', not starting w
 _CONN_RE = re.compile(r"^\s*([A-Za-z_]\w*)\.([\w.\[\]]+)\s*->\s*([A-Za-z_]\w*)\.([\w.\[\]]+)\s*$")
 
 
+def _string_lines(text: str) -> Dict[str, int]:
+    """The line (1-based) where each double-quoted string of ``text`` is first written."""
+    out: Dict[str, int] = {}
+    for i, line in enumerate(text.splitlines(), 1):
+        if '"' in line:
+            for m in _QUOTED.finditer(line):
+                out.setdefault(m.group(1), i)
+    return out
+
+
+_QUOTED = re.compile(r'"([^"\\]*)"')
+
+
 def _table_line(text: str, table: str, name: str) -> int:
     """Line of the header ``[table.name]`` with ``name`` bare or quoted (0 if not found)."""
     wanted = {f"{table}.{q}{name}{q}".replace(" ", "") for q in ("", '"', "'")}
@@ -245,6 +261,10 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
         raise ScenarioError(f"{at_sim('stop')}: stop = {stop!r} s must be after "
                             f"start = {start!r} s")
     n = (stop - start) / step
+    if not n <= MAX_STEPS or start + step == start or stop - step == stop:  # issue #18 S9
+        raise ScenarioError(f"{at_sim('step')}: step = {step!r} s cannot count the run from "
+                            f"{start!r} to {stop!r} s: {n:.3g} steps (at most {MAX_STEPS:.3g}), "
+                            "each longer than the resolution of the times t = start + k step")
     if abs(n - round(n)) > 1e-9 * max(1.0, n):
         raise ScenarioError(f"{at_sim('stop')}: stop - start = {stop - start!r} s is not a whole "
                             f"number of steps of {step!r} s")
@@ -277,6 +297,11 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
             raise ScenarioError(f"{path or '<scenario>'}:{kl}: instances.{name}.rate = "
                                 f"{rate!r} must be an "
                                 "integer >= 1")
+        if rate > n:  # issue #18 S10: it would never step after t0
+            kl = key_line(text, f"instances.{name}", "rate")
+            raise ScenarioError(f"{path or '<scenario>'}:{kl}: instances.{name}.rate = {rate!r}"
+                                f" is more than the run's {int(round(n))} steps: the instance "
+                                "would never step")
         params = spec.get("parameters", {})
         if not isinstance(params, Mapping):
             raise ScenarioError(f"{where}: instances.{name}.parameters must be a table")
@@ -286,9 +311,10 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
     if not isinstance(raw_conns, list):
         raise ScenarioError(f"{at('connections')}: connections must be a list of strings "
                             "\"a.x -> b.y\"")
+    string_lines = _string_lines(text)  # one pass over the text (issue #18 S11: linear)
     for item in raw_conns:
         m = _CONN_RE.match(item) if isinstance(item, str) else None
-        line = _line_of(text, item) if isinstance(item, str) else 0
+        line = (string_lines.get(item) or _line_of(text, item)) if isinstance(item, str) else 0
         where = f"{path or '<scenario>'}:{line}" if line else at("connections")
         if m is None:
             raise ScenarioError(f"{where}: connection {item!r} is not of the form "
@@ -321,11 +347,14 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
                                 f"once: {', '.join(instances)}")
     verdict = _verdict(data.get("verdict"), path, text, at, start)
     name = data.get("name", path.stem if path else "scenario")
-    if "name" in data and (not isinstance(name, str) or not _FILE_NAME.match(name)):
+    if "name" in data and (not isinstance(name, str) or not _FILE_NAME.match(name)
+                           or len(name) > MAX_NAME):
         line = key_line(text, "", "name")
-        raise ScenarioError(f"{path or '<scenario>'}:{line}: name = {name!r} must be a plain "
+        shown = repr(name) if len(repr(name)) <= 80 else f"{repr(name)[:60]}..."
+        raise ScenarioError(f"{path or '<scenario>'}:{line}: name = {shown} must be a plain "
                             "file name (it names the default results folder): ASCII letters, "
-                            "digits and '_ . + -', not starting with '.' or '-'")
+                            f"digits and '_ . + -', not starting with '.' or '-', at most "
+                            f"{MAX_NAME} characters")
     return Scenario(str(name), path, start, stop, step, scheme, instances, connections, order,
                     text, record_every, verdict)
 
@@ -388,6 +417,10 @@ def read_toml(path: Path, kind: str, error: type = ScenarioError) -> Tuple[Dict[
         offset), or not valid TOML.
     """
     try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:  # issue #18 S11: refused before it is read
+            raise error(f"{path}: the {kind} file is {size} bytes, more than the "
+                        f"{MAX_FILE_BYTES} a {kind} file may have")
         raw = path.read_bytes()
     except OSError as exc:
         raise error(f"{path}: cannot read the {kind} file: {exc.strerror}") from None

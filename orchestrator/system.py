@@ -14,10 +14,13 @@ from __future__ import annotations
 import ctypes
 import difflib
 import logging
+import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from fmus.build import INT32_MAX, INT32_MIN, SPEC_BY_ID
 from orchestrator.fmi import FmuFileError, Slave, load_slave, read_fmu
 from orchestrator.scenario import Connection, Scenario, ScenarioError, WiringError, key_line
 
@@ -174,6 +177,86 @@ def check_parameters(scenario: Scenario, inst: Instance) -> None:
         if not ok:
             raise ScenarioError(f"{where}: instances.{inst.name}.parameters.{pname} = {value!r}:"
                                 f" expected {_article(v.type)} {v.type} value")
+        problem = value_problem(v, value)
+        if problem:
+            raise ScenarioError(f"{where}: instances.{inst.name}.parameters.{pname} = "
+                                f"{_short(value)}: {problem}")
+    _check_declared(scenario, inst)
+
+
+MAX_STRING = 65536  # characters of a String parameter (the waypoints of a long path fit)
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else f"{text[:60]}... ({len(text)} characters)"
+
+
+def value_problem(v: Any, value: Any) -> str:
+    """Why ``value`` cannot be given to the FMU variable ``v`` (fmpy's), or "" (issue #18 S6).
+
+    Before anything runs: a Real must be finite; an Integer must fit FMI's 32-bit
+    ``fmi2Integer`` (a larger one would be wrapped silently by the C call); both within the
+    modelDescription's ``min`` and ``max``; a String has no NUL (the C string would end there)
+    and at most :data:`MAX_STRING` characters.
+    """
+    if v.type == "Real" and not math.isfinite(value):
+        return "must be a finite number"
+    if v.type == "Integer" and not INT32_MIN <= value <= INT32_MAX:
+        return (f"outside the 32-bit range of an FMI Integer [{INT32_MIN}, {INT32_MAX}] (it "
+                "would be wrapped)")
+    if v.type == "String":
+        if "\0" in value:
+            return "holds a NUL character"
+        if len(value) > MAX_STRING:
+            return f"{len(value)} characters, more than {MAX_STRING}"
+    if v.type in ("Real", "Integer"):
+        for bound, text, bad in ((v.min, "min", lambda b: value < b),
+                                 (v.max, "max", lambda b: value > b)):
+            if bound is not None and bad(float(bound)):
+                return (f"outside the range the FMU declares ({text} = {bound} in its "
+                        "modelDescription)")
+    return ""
+
+
+def _check_declared(scenario: Scenario, inst: Instance) -> None:
+    """The component's own checks of the given parameters, for this project's FMUs.
+
+    An FMU whose model identifier and parameters are those of a component in
+    ``fmus.build.SPECS`` gets that component's checks before anything runs (open bounds,
+    choices, cross-parameter rules such as the estimator's ``latency <= history``), with the
+    same messages the FMU itself would give at t0; a user's FMU only the generic ones.
+    """
+    from types import SimpleNamespace
+
+    from components.variables import ParameterError
+
+    md = inst.model_description
+    spec = SPEC_BY_ID.get(md.coSimulation.modelIdentifier)
+    params = [v for v in md.modelVariables if v.causality == "parameter"]
+    if spec is None or {v.name for v in params} != {v.name for v in spec.parameters}:
+        return
+    given = scenario.instances[inst.name].parameters
+    for decl in spec.parameters:
+        if decl.name in given:
+            try:
+                decl.check(given[decl.name], spec.component)
+            except ParameterError as exc:
+                line = key_line(scenario.text, f"instances.{inst.name}.parameters", decl.name)
+                raise ScenarioError(f"{scenario.path or '<scenario>'}:{line}: instance "
+                                    f"{inst.name!r}: {exc}") from None
+    if spec.check is not None:
+        values = SimpleNamespace(**{d.name: given.get(d.name, d.start)
+                                    for d in spec.parameters})
+        try:
+            spec.check(values)
+        except ParameterError as exc:  # at the line of the first given parameter it names
+            named = [n for n in re.findall(r"\b(\w+)\b", str(exc)) if n in given]
+            line = (key_line(scenario.text, f"instances.{inst.name}.parameters", named[0])
+                    if named else 0)
+            where = (f"{scenario.path or '<scenario>'}:{line}" if line
+                     else _instance_where(scenario, inst.name))
+            raise ScenarioError(f"{where}: instance {inst.name!r}: {exc}") from None
 
 
 def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> System:
@@ -234,6 +317,7 @@ def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> 
                               "supported")
         index = src.outputs[sv.type].names.index(c.src_var)
         pending[c.dst][sv.type].append((dv.valueReference, src, index))
+    driven = {(c.dst, c.dst_var) for c in scenario.connections}
     for name, types in pending.items():
         inst = instances[name]
         for t, entries in types.items():
@@ -243,12 +327,10 @@ def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> 
                 inst.inputs[t] = ((ctypes.c_uint * n)(*[e[0] for e in entries]), (ctype * n)(),
                                   [(e[1], e[2]) for e in entries])
         unconnected = [v.name for v in inst.model_description.modelVariables
-                       if v.causality == "input"
-                       and not any(c.dst == name and c.dst_var == v.name
-                                   for c in scenario.connections)]
+                       if v.causality == "input" and (name, v.name) not in driven]
         if unconnected:
             log.info("%s: inputs left at their start values: %s", name, ", ".join(unconnected))
-    order = scenario.order or stepping_order(instances, scenario.connections)
+    order = scenario.order or stepping_order(instances, scenario.connections, scenario.path)
     system = System(scenario, instances, order, list(scenario.connections))
     if instantiate:
         name = ""
@@ -274,8 +356,8 @@ def _instance_where(scenario: Scenario, name: str) -> str:
     return f"{file}:{line}" if line else str(file)
 
 
-def stepping_order(instances: Dict[str, Instance], connections: Sequence[Connection]
-                   ) -> List[str]:
+def stepping_order(instances: Dict[str, Instance], connections: Sequence[Connection],
+                   path: Optional[Path] = None) -> List[str]:
     """Gauss-Seidel stepping order.
 
     A topological order of the connection graph in which the edges into instances without
@@ -302,10 +384,18 @@ def stepping_order(instances: Dict[str, Instance], connections: Sequence[Connect
             if indeg[d] == 0:
                 ready.append(d)
         ready.sort(key=names.index)
-    if len(order) != len(names):
+    if len(order) != len(names):  # issue #18 S16: named at the connections that close it
         cyc = [n for n in names if n not in order]
-        raise WiringError(f"algebraic loop through instances with direct feed-through: "
-                          f"{', '.join(cyc)}")
+        inside = [c for c in connections if c.src in cyc and c.dst in cyc and c.src != c.dst
+                  and instances[c.dst].feedthrough]
+        file = path or "<scenario>"
+        first = f"{file}:{inside[0].line}" if inside and inside[0].line else str(file)
+        listed = "; ".join(f"{c} (line {c.line})" for c in inside[:6])
+        raise WiringError(f"{first}: algebraic loop through instances with direct "
+                          f"feed-through: {', '.join(cyc)}, by the connections {listed}"
+                          f"{' ...' if len(inside) > 6 else ''}: the values at a communication "
+                          "point depend on themselves; one instance in the loop must have no "
+                          "direct feed-through")
     return order
 
 

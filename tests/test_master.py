@@ -188,9 +188,18 @@ def test_interrupted_run_keeps_partial_results(built_fmus, tmp_path):
 
 
 @pytest.mark.fmu
-def test_parameter_error_stops_the_run_at_initialization(built_fmus, tmp_path):
+def test_parameter_error_stops_the_run_at_initialization(built_fmus, tmp_path, monkeypatch):
+    """The master checks the parameter before anything runs (issue #18 S10); an FMU the
+    master cannot check (here: its pre-run check switched off) stops at initialization."""
     path = variant(tmp_path, "p_u = 9", "p_u = 8")
     sc = load_scenario(path, {"stop": 1.0})
+    with pytest.raises(ScenarioError, match=r"\.toml:\d+: instance 'controller': controller: "
+                                            r"parameter p_u = 8 must be a positive odd"):
+        run_scenario(sc, tmp_path / "out", built_fmus["AuvPlant"].parent, progress=False)
+    assert not (tmp_path / "out").exists()
+    import orchestrator.system as system_mod
+
+    monkeypatch.setattr(system_mod, "_check_declared", lambda scenario, inst: None)
     with pytest.raises(MasterError) as err:
         run_scenario(sc, tmp_path / "out", built_fmus["AuvPlant"].parent, progress=False)
     assert err.value.instance == "controller"

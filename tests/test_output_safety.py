@@ -168,3 +168,29 @@ def test_a_signal_in_the_first_second_is_a_clean_exit(built_fmus, tmp_path, sign
         assert "Traceback" not in stderr and "interrupted" in stderr, what
         if (out / "summary.json").exists():  # the run had started: its summary says so
             assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
+
+
+# -- S13: no extraction folder survives a kill --------------------------------------------
+@pytest.mark.fmu
+def test_the_extraction_folders_of_a_killed_run_are_removed_by_the_next(built_fmus, tmp_path):
+    fmu_dir = next(iter(built_fmus.values())).parent
+    tmp = tmp_path / "tmpdir"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    out = tmp_path / "out"
+    proc = subprocess.Popen(_cmd(fmu_dir, out, "--stop", "600", "--no-figures"), cwd=ROOT,
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while not (out / "results.csv.part").exists() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    left = sorted(p.name for p in tmp.iterdir())
+    proc.kill()
+    proc.communicate(timeout=60)
+    assert len(left) == 3 and all(f"_{proc.pid}_" in n for n in left), left
+    assert sorted(p.name for p in tmp.iterdir()) == left  # SIGKILL: no atexit ran
+    live = tmp / f"auv_cosim_other_{os.getpid()}_abcdefgh"  # a live process's folder
+    live.mkdir()
+    done = subprocess.run(_cmd(fmu_dir, tmp_path / "out2", "--stop", "1", "--no-figures"),
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode in (0, 3), done.stderr
+    assert sorted(p.name for p in tmp.iterdir()) == [live.name]  # the killed run's are gone
