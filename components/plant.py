@@ -90,20 +90,21 @@ PARAMETERS = (
     real("N_vv", _P, -9.1, "kg", "cross-flow moment (d_r += N_vv v|v|)", "(2), chosen"),
     # Ocean current (paper: steady, (0.5, 0, 0) m/s)
     real("V_c_xi", _P, 0.5, "m/s", "ocean current velocity, xi component in {I}",
-         "Simulation section"),
+         "Simulation section", tunable=True),
     real("V_c_eta", _P, 0.0, "m/s", "ocean current velocity, eta component in {I}",
-         "Simulation section"),
+         "Simulation section", tunable=True),
     real("V_c_zeta", _P, 0.0, "m/s", "ocean current velocity, zeta component in {I}",
-         "Simulation section"),
+         "Simulation section", tunable=True),
     integer("current_model", 0, "how the current acts: 0 physical relative velocity with "
             "drift; 1 additive tau_e forces, no drift", "(2), design note",
             choices={0: "relative velocity", 1: "additive tau_e"}),
     # Actuators (not in the paper; off by default)
-    real("tau_u_max", _P, 0.0, "N", "thrust limit |tau_u| (0: no limit)", "chosen", low=0.0),
+    real("tau_u_max", _P, 0.0, "N", "thrust limit |tau_u| (0: no limit)", "chosen", low=0.0,
+         tunable=True),
     real("tau_q_max", _P, 0.0, "N.m", "elevator moment limit |tau_q| (0: no limit)", "chosen",
-         low=0.0),
+         low=0.0, tunable=True),
     real("tau_r_max", _P, 0.0, "N.m", "rudder moment limit |tau_r| (0: no limit)", "chosen",
-         low=0.0),
+         low=0.0, tunable=True),
     real("T_act", _P, 0.0, "s", "first-order actuator time constant (0: ideal actuators)",
          "chosen", low=0.0),
     # Initial conditions (paper's simulation section)

@@ -100,20 +100,21 @@ DUE_TOLERANCE = 1e-9  # s: a sample taken at t_j is due at t >= t_j + latency - 
 
 _P = "parameter"
 SENSOR_PARAMETERS = (
-    real("sigma_delta", _P, 0.0, "m", "std of the Gaussian range noise", "chosen", low=0.0),
+    real("sigma_delta", _P, 0.0, "m", "std of the Gaussian range noise", "chosen", low=0.0,
+         tunable=True),
     real("sigma_alpha", _P, 0.0, "rad", "std of the Gaussian bearing noise on alpha", "chosen",
-         low=0.0),
+         low=0.0, tunable=True),
     real("sigma_beta", _P, 0.0, "rad", "std of the Gaussian bearing noise on beta", "chosen",
-         low=0.0),
+         low=0.0, tunable=True),
     real("sigma_chi", _P, 0.0, "m/s", "std of the Gaussian noise on each chi_i", "chosen",
-         low=0.0),
-    real("bias_delta", _P, 0.0, "m", "constant range bias", "chosen"),
-    real("bias_alpha", _P, 0.0, "rad", "constant bias on alpha", "chosen"),
-    real("bias_beta", _P, 0.0, "rad", "constant bias on beta", "chosen"),
+         low=0.0, tunable=True),
+    real("bias_delta", _P, 0.0, "m", "constant range bias", "chosen", tunable=True),
+    real("bias_alpha", _P, 0.0, "rad", "constant bias on alpha", "chosen", tunable=True),
+    real("bias_beta", _P, 0.0, "rad", "constant bias on beta", "chosen", tunable=True),
     real("T_s", _P, 0.0, "s", "sample period (0: a new sample at every communication point, "
          "else at least 1e-9 s); outputs are held between samples", "chosen", low=0.0),
-    real("p_dropout", _P, 0.0, "1", "probability that a sample is lost (the last one is held)",
-         "chosen", low=0.0, high=1.0, high_open=True),
+    real("p_dropout", _P, 0.0, "1", "probability that a sample is lost (the last one is held; "
+         "1: every sample is lost, a blackout)", "chosen", low=0.0, high=1.0, tunable=True),
     integer("seed", 1, "seed of the noise and dropout generator", "chosen", low=0),
     boolean("measure_chi", True, "measure the target velocity chi (7); False: range and "
             "bearings only (a sonar/USBL): chi1..chi3 are not measured: 0, sigma_chi is "

@@ -501,3 +501,38 @@ def _kind(value: Any) -> str:
     t = type(value)
     name = t.__name__ if t in _SCALARS or t in _CONTAINERS else f"{t.__qualname__} object"
     return f"{'an' if name[0] in 'aeiouAEIOU' else 'a'} {name}"
+
+
+def _is_object(value: Any) -> bool:
+    t = type(value)
+    return t not in _SCALARS and t not in _CONTAINERS
+
+
+def carry(old: Any, new: Any) -> Any:
+    """``new`` (a component rebuilt from changed parameters) with ``old``'s state carried over.
+
+    What a component makes of its parameters comes from ``new``: its parameter namespaces,
+    the attributes its class names in ``STATE_FIXED`` and the caches in ``STATE_DERIVED``;
+    everything else (the state: numbers, lists of numbers, a history) from ``old``; objects
+    of the same class, and lists of them, are merged attribute by attribute. A tunable
+    parameter changed mid-run therefore acts from then on while the component goes on from
+    where it was (issue #19, scenario events). ``new`` is changed in place and returned.
+    """
+    t = type(new)
+    if type(old) is not t or t is SimpleNamespace:
+        return new
+    if t in (list, tuple):
+        if len(old) == len(new) and any(_is_object(x) for x in new):
+            return t(carry(a, b) for a, b in zip(old, new))
+        return old
+    if t is dict or t in (set, frozenset):
+        return new if t is dict and set(old) != set(new) else old
+    if t in _SCALARS:
+        return old
+    fixed = _declared(new, "STATE_FIXED") | _declared(new, "STATE_DERIVED")
+    have = dict(_attributes_of(old))
+    for name, value in _attributes_of(new):
+        if name in fixed or type(value) is SimpleNamespace or name not in have:
+            continue
+        object.__setattr__(new, name, carry(have[name], value))
+    return new

@@ -84,6 +84,12 @@ class Variable:
         Bounds of the allowed range (``None``: unbounded).
     low_open, high_open : bool
         Whether the bound itself is excluded.
+    choices : mapping, optional
+        The allowed values of an Integer and their meaning.
+    tunable : bool
+        A parameter that may change during a run (FMI 2.0 ``variability="tunable"``): a
+        scenario event may set it between two steps; the component then keeps its state and
+        rebuilds what it makes of its parameters (docs/events.md). Default: fixed.
     """
 
     name: str
@@ -98,6 +104,7 @@ class Variable:
     low_open: bool = False
     high_open: bool = False
     choices: Optional[Mapping[int, str]] = field(default=None)
+    tunable: bool = False
 
     def __post_init__(self) -> None:
         if self.causality not in ("parameter", "input", "output", "local"):

@@ -250,8 +250,10 @@ def interface_rows(spec: FmuSpec) -> List[Tuple[str, ...]]:
     for group in (spec.inputs, spec.outputs, spec.parameters):
         for v in group:
             start = "" if v.causality == "output" else repr(v.start)
+            text = f"**tunable** (may change during a run): {v.description}" if v.tunable \
+                else v.description
             rows.append((v.name, v.causality, v.type, start, v.unit, v.range_text(),
-                         v.equation, v.description))
+                         v.equation, text))
     return rows
 
 

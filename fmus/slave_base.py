@@ -128,6 +128,7 @@ class ComponentSlave(Fmi2Slave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._values: Dict[str, Any] = {}  # parameters by name
+        self._tunable = {v.name: v.tunable for v in self.PARAMETERS}  # may change mid-run
         self._explicit: List[str] = []  # parameters the host set, in order (explicit values)
         self._inputs: List[Any] = [v.start for v in self.INPUTS]  # inputs, in INPUTS order
         self._input_index = {v.name: i for i, v in enumerate(self.INPUTS)}
@@ -154,7 +155,9 @@ class ComponentSlave(Fmi2Slave):
             getter=lambda: 3 if self._failure else 0))
         self._decl[len(self.vars) - 1] = STATUS_DECL
         for v in self.PARAMETERS:
-            self._register(v, Fmi2Causality.parameter, Fmi2Variability.fixed, Fmi2Initial.exact)
+            self._register(v, Fmi2Causality.parameter,
+                           Fmi2Variability.tunable if v.tunable else Fmi2Variability.fixed,
+                           Fmi2Initial.exact)
         for v in self.INPUTS:
             variability = (Fmi2Variability.continuous if v.type == "Real"
                            else Fmi2Variability.discrete)
@@ -211,14 +214,49 @@ class ComponentSlave(Fmi2Slave):
             self._real_out_index[vr] = index
 
     def _set(self, name: str, value: Any) -> None:
-        """Set parameter ``name`` (refused after initialization: the parameters are fixed)."""
+        """Set parameter ``name``; after initialization only a tunable one (:meth:`_retune`)."""
         if self._initialized:
+            if self._tunable.get(name):
+                self._retune(name, value)
+                return
             self.log(f"{self.COMPONENT} (instance {self.instance_name}): parameter {name} "
                      f"is fixed after initialization; the change to {value!r} is refused "
                      "(the value stays as initialized)", Fmi2Status.error)
             return
         self._params_dirty = True
         self._values[name] = value
+        if name not in self._explicit:
+            self._explicit.append(name)
+        self._dirty = True
+
+    def _retune(self, name: str, value: Any) -> None:
+        """A tunable parameter changed during the run (a scenario event, issue #19).
+
+        The new value is checked with the others (its range, the cross-parameter checks);
+        refused, it is logged as an error and the old value stays. Accepted, the component is
+        rebuilt from the new parameters on a scratch copy of the adapter and the running
+        state is carried into it (:func:`components.state.carry`): what the component makes
+        of its parameters (``STATE_FIXED``, caches) is new, its state goes on.
+        """
+        old = self._values[name]
+        self._values[name] = value
+        params = SimpleNamespace(**{v.name: self._values[v.name] for v in self.PARAMETERS})
+        scratch = object.__new__(type(self))
+        scratch.__dict__.update(self.__dict__)
+        try:
+            validate_params(self.PARAMETERS, params, self.COMPONENT, self.extra_check)
+            model = scratch.build(params)
+        except Exception as exc:  # noqa: BLE001 - ParameterError or a bug: the old value stays
+            self._values[name] = old
+            self.log(f"{self.COMPONENT} (instance {self.instance_name}): parameter {name} = "
+                     f"{value!r} at t = {self.time!r} s is refused: {exc}; it stays "
+                     f"{old!r}", Fmi2Status.error)
+            return
+        for attr, made in scratch.__dict__.items():  # what build() set besides the model
+            if attr in self.__dict__ and made is not self.__dict__[attr]:
+                setattr(self, attr, fmu_state.carry(self.__dict__[attr], made))
+        if self._model is not None:
+            self._model = fmu_state.carry(self._model, model)
         if name not in self._explicit:
             self._explicit.append(name)
         self._dirty = True
@@ -502,7 +540,7 @@ class ComponentSlave(Fmi2Slave):
         "vars", "instance_name", "resources", "visible", "log_queue", "guid", "author",
         "license", "version", "copyright", "modelName", "description", "default_experiment",
         "_decl", "_real_out_index", "_input_names", "_output_names", "_real_in_pos",
-        "_input_index",
+        "_input_index", "_tunable",
         "_get_plan", "_set_plan", "_last_get", "_last_set", "_stepping"})
     # declarations of the adapter's state schema (components.state.shape_problem): the
     # explicit parameters' list grows; the model is None until built

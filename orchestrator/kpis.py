@@ -32,6 +32,12 @@ First settling time and excursions
 Integrals
     Trapezoidal: IAE = int |e| dt, ISE = int e^2 dt, ITAE = int (t - t_0) |e| dt; per control
     input the energy int tau^2 dt and RMS = sqrt(energy / (t_n-1 - t_0)).
+Recovery after an event (:class:`EventRecovery`, issue #19)
+    Each scenario event opens a window that lasts to the next event (or the end). In it:
+    ``peak`` per error the max |error|; ``left_band`` whether a sample was outside; the
+    recovery time the last entry into the band minus the event's time (0 if the band was
+    never left, by the zero-order hold the entry is the first sample inside again), or
+    ``None``, "not recovered", when the window's last sample is outside.
 Total variation
     sum_k |tau_k+1 - tau_k| [N or N m]: how much the command moves (chattering).
 At the limit
@@ -437,3 +443,70 @@ def tracking_metrics(times: Sequence[float], errors: Sequence[Sequence[float]],
         acc.update(t, (e0[i], e1[i], e2[i]), (t0[i], t1[i], t2[i]),
                    delta=None if delta_0 is None else delta_0 + e0[i])
     return acc.summary()
+
+
+class EventRecovery:
+    """Peak errors and recovery time after each scenario event (see the module notes).
+
+    Parameters
+    ----------
+    band : three floats
+        The settling band: |delta - delta_0| [m], |alpha| [rad], |beta| [rad].
+    events : sequence of (time [s], name)
+        The events, time-ordered (several at one time share one window: the last of them
+        owns it; the earlier ones get an empty window at that time).
+    """
+
+    def __init__(self, band: Sequence[float], events: Sequence[Tuple[float, str]]) -> None:
+        self.band = (float(band[0]), float(band[1]), float(band[2]))
+        self.times = [float(t) for t, _ in events]
+        self.names = [str(n) for _, n in events]
+        self.current = -1  # the window of the latest event passed (-1: before the first)
+        n = len(self.times)
+        self.peak = [[0.0, 0.0, 0.0] for _ in range(n)]
+        self.samples = [0] * n
+        self.left_band = [False] * n
+        self.inside = [True] * n     # the window's latest sample inside
+        self.entry = [None] * n      # type: list  # the latest entry into the band, s
+        self.t_end = [None] * n      # type: list  # the window's last sample, s
+
+    def update(self, t: float, e: Sequence[float]) -> None:
+        """One sample at time ``t`` [s] with the three errors ``e``."""
+        times = self.times
+        while self.current + 1 < len(times) and t >= times[self.current + 1] - TIME_EPS:
+            self.current += 1
+        i = self.current
+        if i < 0:
+            return
+        a0, a1, a2 = abs(e[0]), abs(e[1]), abs(e[2])
+        b0, b1, b2 = self.band
+        inside = a0 <= b0 and a1 <= b1 and a2 <= b2  # a NaN is outside
+        p = self.peak[i]
+        if self.samples[i] == 0:
+            self.entry[i] = t if inside else None
+        elif inside and not self.inside[i]:
+            self.entry[i] = t
+        if not inside:
+            self.left_band[i] = True
+            self.entry[i] = None
+        self.inside[i] = inside
+        self.samples[i] += 1
+        self.t_end[i] = t
+        for j, a in enumerate((a0, a1, a2)):
+            if not a <= p[j]:  # also a NaN: it sticks
+                p[j] = a
+
+    def summary(self) -> list:
+        """Per event: name, time, peak errors, left_band, recovered, recovery_time [s]."""
+        out = []
+        for i, (t, name) in enumerate(zip(self.times, self.names)):
+            seen = self.samples[i] > 0
+            recovered = seen and self.inside[i]
+            recovery = (None if not recovered else
+                        0.0 if not self.left_band[i] else self.entry[i] - t)
+            out.append({
+                "name": name, "time": t, "window_end": self.t_end[i],
+                "peak": dict(zip(ERROR_NAMES, self.peak[i])) if seen else None,
+                "left_band": self.left_band[i] if seen else None,
+                "recovered": recovered if seen else None, "recovery_time": recovery})
+        return out

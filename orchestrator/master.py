@@ -60,6 +60,7 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
+from orchestrator.events import Event, EventSchedule, Modification
 from orchestrator.fmi import bare_function
 from orchestrator.signals import NEVER, StopRequest
 from orchestrator.state import StateFileError, SystemState
@@ -77,8 +78,8 @@ def _set_one(fmu: Any, type_: str, vr: int, value: Any) -> None:
     getattr(fmu, f"set{type_}")([vr], [cast(value)])
 
 
-def _input_runs(type_: str, vals: Any, sources: Sequence[Tuple[Instance, int]]
-                ) -> Tuple[Any, List[Tuple[int, int, Any, int, int]]]:
+def _input_runs(type_: str, vals: Any, sources: Sequence[Tuple[Instance, int]],
+                allow_view: bool = True) -> Tuple[Any, List[Tuple[int, int, Any, int, int]]]:
     """How the master fills one instance's input buffer of one type from the output caches.
 
     The inputs are cut into runs whose sources are consecutive entries of one output cache;
@@ -94,6 +95,9 @@ def _input_runs(type_: str, vals: Any, sources: Sequence[Tuple[Instance, int]]
         The input buffer (in the order of the destination value references).
     sources : sequence of (Instance, int)
         Per input, the source instance and the index of the output in its port.
+    allow_view : bool
+        False when an event may modify one of these inputs (the buffer is then written, so it
+        must not be a view of the source's cache).
 
     Returns
     -------
@@ -111,7 +115,7 @@ def _input_runs(type_: str, vals: Any, sources: Sequence[Tuple[Instance, int]]
             last[1], last[4] = i + 1, p + 1
         else:
             runs.append([i, i + 1, port.values, p, p + 1])
-    if len(runs) == 1 and runs[0][1] - runs[0][0] == len(vals):
+    if allow_view and len(runs) == 1 and runs[0][1] - runs[0][0] == len(vals):
         _, _, src_values, p, _ = runs[0]
         view = (src_values._type_ * len(vals)).from_buffer(src_values,
                                                            p * ctypes.sizeof(src_values._type_))
@@ -123,13 +127,14 @@ def _input_runs(type_: str, vals: Any, sources: Sequence[Tuple[Instance, int]]
 class _Plan:
     """One instance's FMI calls of a step, with their arguments bound (:meth:`Master._prepare`).
 
-    ``sets``: (call, input buffer, slice copies of :func:`_input_runs`, FMI name) per type;
+    ``sets``: (call, input buffer, slice copies of :func:`_input_runs`, FMI name, active
+    event modifications: (position in the buffer, Modification), usually none) per type;
     ``hot`` / ``full``: (call, FMI name) reading the hot outputs / all of them, per type.
     """
 
     inst: Instance
     rate: int
-    sets: List[Tuple[Any, Any, List[Tuple[int, int, Any, int, int]], str]]
+    sets: List[Tuple[Any, Any, List[Tuple[int, int, Any, int, int]], str, List[Any]]]
     do_step: Any
     hot: List[Tuple[Any, str]]
     full: List[Tuple[Any, str]]
@@ -232,6 +237,8 @@ class Master:
         self.order: List[Instance] = [system.instances[n] for n in system.order]
         self.k = 0
         self.info = RunInfo()
+        self.schedule = EventSchedule(sc.events)
+        self.applied: List[Dict[str, Any]] = []  # the events applied, in order
         self._prepare()
 
     # -- low-level plumbing ----------------------------------------------------------------
@@ -254,6 +261,10 @@ class Master:
         # ctypes conversion per call; see bare_function)
         self._plans: Dict[str, _Plan] = {}
         size = ctypes.c_size_t
+        modified = {(ev.instance, self.system.instances[ev.instance].variables[ev.variable].type)
+                    for ev in self.schedule.events
+                    if self.system.instances[ev.instance].variables[ev.variable].causality
+                    == "input"}
         for inst in self.order:
             if inst.slave is None:
                 raise RuntimeError(f"instance {inst.name!r} is not instantiated")
@@ -261,9 +272,10 @@ class Master:
             dll, comp = fmu.dll, ctypes.c_void_p(fmu.component)
             sets, hot, full = [], [], []
             for t, (vrs, vals, sources) in inst.inputs.items():
-                vals, runs = _input_runs(t, vals, sources)
+                vals, runs = _input_runs(t, vals, sources,
+                                         allow_view=(inst.name, t) not in modified)
                 sets.append((partial(bare_function(getattr(dll, _SET[t])), comp, vrs,
-                                     size(len(sources)), vals), vals, runs, _SET[t]))
+                                     size(len(sources)), vals), vals, runs, _SET[t], []))
             for t, p in inst.outputs.items():
                 func = bare_function(getattr(dll, _GET[t]))
                 if p.n_hot:
@@ -298,9 +310,11 @@ class Master:
 
     def transfer(self, inst: Instance, t: float) -> None:
         """Set the inputs of ``inst`` from its sources' cached outputs."""
-        for call, vals, runs, name in self._plans[inst.name].sets:
+        for call, vals, runs, name, mods in self._plans[inst.name].sets:
             for a, b, src_values, p, q in runs:
                 vals[a:b] = src_values[p:q]
+            for i, mod in mods:  # scenario events on these inputs (orchestrator/events.py)
+                vals[i] = mod.apply(vals[i])
             status = call()
             if status > 1:
                 self._fail(inst, name, status, t)
@@ -379,9 +393,12 @@ class Master:
         if self.scheme == "gs":
             for plan in self._plan_order:
                 if k % plan.rate == 0:
-                    for call, vals, runs, name in plan.sets:
+                    for call, vals, runs, name, mods in plan.sets:
                         for a, b, src_values, p, q in runs:
                             vals[a:b] = src_values[p:q]
+                        if mods:
+                            for i, mod in mods:
+                                vals[i] = mod.apply(vals[i])
                         status = call()
                         if status > 1:
                             self._fail(plan.inst, name, status, t)
@@ -396,9 +413,12 @@ class Master:
         else:
             active = [plan for plan in self._plan_order if k % plan.rate == 0]
             for plan in active:
-                for call, vals, runs, name in plan.sets:
+                for call, vals, runs, name, mods in plan.sets:
                     for a, b, src_values, p, q in runs:
                         vals[a:b] = src_values[p:q]
+                    if mods:
+                        for i, mod in mods:
+                            vals[i] = mod.apply(vals[i])
                     status = call()
                     if status > 1:
                         self._fail(plan.inst, name, status, t)
@@ -466,9 +486,15 @@ class Master:
                                resume.observer(type(obs).__name__))
             observers = self.observers
             stop = self.stop_request
+            if resume is not None and self.schedule:
+                self._resume_events(self.k)
+            next_event = self.schedule.next_point(self.k)
             for _ in range(self.n_steps - self.k):
                 if stop.signum:  # a signal was recorded: stop here, outside every FMU call
                     raise stop.interrupt(t0 + self.k * h)
+                if self.k == next_event:
+                    self.apply_events(self.k)
+                    next_event = self.schedule.next_point(self.k + 1)
                 self.step()
                 k = self.k
                 t = t0 + k * h
@@ -501,6 +527,60 @@ class Master:
                 except Exception:  # noqa: BLE001 - never hide the run's own error
                     log.exception("observer failed to finish")
         return self.info
+
+    # -- scenario events (orchestrator/events.py) ---------------------------------------------
+    def _unmodified(self, inst: Instance, name: str) -> Any:
+        """A variable's value without events: the scenario's parameter, else its start."""
+        from orchestrator.system import start_value
+
+        given = self.system.scenario.instances[inst.name].parameters
+        v = inst.variables[name]
+        value = given.get(name, start_value(v))
+        if value is None:
+            value = {"Real": 0.0, "Integer": 0, "Boolean": False}[v.type]
+        return value
+
+    def _modify(self, ev: Event, mod: Modification, t: float) -> None:
+        """Put ``mod`` on the event's variable (a parameter set now; an input at each step)."""
+        inst = self.system.instances[ev.instance]
+        v = inst.variables[ev.variable]
+        if v.causality == "parameter":
+            value = mod.apply(self._unmodified(inst, ev.variable))
+            self._call(inst, f"fmi2Set{v.type}({ev.variable}) (event {ev.name!r})",
+                       partial(_set_one, inst.slave.fmu, v.type, v.valueReference, value), t)
+            return
+        for call, _vals, _runs, name, mods in self._plans[inst.name].sets:
+            vrs = call.args[1]  # partial(fmi2SetXXX, component, vrs, n, values)
+            if name == _SET[v.type] and v.valueReference in list(vrs):
+                pos = list(vrs).index(v.valueReference)
+                mods[:] = [(i, m) for i, m in mods if i != pos]
+                if mod.kind is not None:
+                    mods.append((pos, mod))
+                return
+        # an input no connection drives: set once, it holds its value
+        value = mod.apply(self._unmodified(inst, ev.variable))
+        self._call(inst, f"fmi2Set{v.type}({ev.variable}) (event {ev.name!r})",
+                   partial(_set_one, inst.slave.fmu, v.type, v.valueReference, value), t)
+
+    def apply_events(self, k: int) -> None:
+        """Apply the events of point ``k`` (before the step from t_k), in the file's order."""
+        t = self.t0 + k * self.h
+        for ev, mod in self.schedule.at(k):
+            self._modify(ev, mod, t)
+            self.applied.append({**ev.to_dict(), "time": t, "k": k})
+            log.info("t = %g s: event %r (%s %s)", t, ev.name, ev.action, ev.target)
+
+    def _resume_events(self, k: int) -> None:
+        """A run resumed at point ``k``: the input modifications active there.
+
+        A parameter's value is in its FMU's state already.
+        """
+        targets = {ev.target: ev for ev in self.schedule.events}
+        for target, mod in self.schedule.active_before(k).items():
+            ev = targets[target]
+            if self.system.instances[ev.instance].variables[ev.variable].causality == "input":
+                self._modify(ev, mod, self.t0 + k * self.h)
+        self.applied = [{**ev.to_dict(), "k": ev.k} for ev in self.schedule.events if ev.k < k]
 
     # -- state (--save-state, --from-state) --------------------------------------------------
     def _fmi(self, inst: Instance, call: str, func: Callable[[], Any], t: float) -> Any:

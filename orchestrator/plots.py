@@ -108,6 +108,16 @@ def remove_figures(out_dir: Path) -> None:
         pass
 
 
+def _events(out_dir: Path) -> List[Tuple[float, str]]:
+    """(time, name) of the scenario events applied in a run (its summary.json), or []."""
+    try:
+        summary = json.loads((Path(out_dir) / "summary.json").read_text(encoding="utf-8"))
+        return [(float(e["time"]), str(e["name"])[:40])
+                for e in (summary.get("events") or {}).get("applied") or []]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return []
+
+
 def plot_results(out_dir: Path) -> List[Path]:
     """Draw Figures 5-10 into ``out_dir/figures`` and return the PNG paths.
 
@@ -133,8 +143,18 @@ def plot_results(out_dir: Path) -> List[Path]:
     t = r["time"]
     paths: List[Path] = []
 
+    events = _events(out_dir)
+
     def save(fig: object, name: str) -> None:
         path = fig_dir / name
+        if events and name != FIGURES[0]:  # time axes: a marker at each scenario event
+            for j, ax in enumerate(fig.axes):
+                for t_e, label in events:
+                    ax.axvline(t_e, color="0.45", ls=":", lw=0.9, zorder=0)
+                    if j == 0:
+                        ax.annotate(label, (t_e, 1.0), xycoords=("data", "axes fraction"),
+                                    rotation=90, va="top", ha="right", fontsize=7,
+                                    color="0.35")
         fig.tight_layout()
         try:
             fig.savefig(path, dpi=110)

@@ -40,7 +40,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from orchestrator.kpis import TrackingAccumulator, tracking_metrics
+from orchestrator.kpis import EventRecovery, TrackingAccumulator, tracking_metrics
 from orchestrator.master import Master, MasterError, Observer
 from orchestrator.system import System
 from orchestrator.verdict import Evidence, VerdictCriteria, decide
@@ -554,6 +554,7 @@ class MetricsObserver(Observer):
         self.demands: Tuple[str, ...] = ()
         self.limits: Tuple[Optional[float], ...] = (None, None, None)
         self.kpis = TrackingAccumulator(self.band, after)
+        self.recovery: Optional[EventRecovery] = None  # with scenario events (issue #19)
         self.lost_range: Optional[float] = None
         self.t_last: Optional[float] = None
         self.t_first: Optional[float] = None
@@ -573,6 +574,9 @@ class MetricsObserver(Observer):
         names = tuple(c.split(".", 1)[1][:-len("_demand")] for c in self.demands)
         self.kpis = TrackingAccumulator(self.band, self.after, self.limits,
                                         self.criteria.diverged_command, names)
+        events = getattr(getattr(system, "scenario", None), "events", None) or ()
+        self.recovery = (EventRecovery(self.band, [(e.time, e.name) for e in events])
+                         if events else None)
         self.lost_range = None
         self.t_last = None
         self.t_first = None
@@ -589,14 +593,16 @@ class MetricsObserver(Observer):
         if self.lost_range is None:  # first point: the default lost range needs delta(t0)
             self.lost_range = self.criteria.lost_range_for(self.delta_0, d)
             self.kpis.range_alarm = self.lost_range
-        self.kpis.update(t, (d - self.delta_0, value(s[1]), value(s[2])),
-                         (value(c[0]), value(c[1]), value(c[2])),
+        errors = (d - self.delta_0, value(s[1]), value(s[2]))
+        self.kpis.update(t, errors, (value(c[0]), value(c[1]), value(c[2])),
                          [value(x) for x in self.demands], d)
+        if self.recovery is not None:
+            self.recovery.update(t, errors)
 
     def finish(self, status: str, error: Optional[BaseException]) -> None:
         self.status, self.error = status, error
 
-    _STATE = ("kpis", "lost_range", "t_first", "t_last")
+    _STATE = ("kpis", "lost_range", "t_first", "t_last", "recovery")
     _STATE_PACKAGES = ("orchestrator.kpis",)
     # ErrorStats attributes added with the excursion metrics (absent from older state files)
     _ERROR_STATE = ("first_entry_time", "band_exits", "time_out_closed", "longest_recovery",
@@ -624,8 +630,11 @@ class MetricsObserver(Observer):
             values = snap.restore(state, self._STATE_PACKAGES)
         except snap.StateError as exc:
             raise StateFileError(f"the metrics' saved state: {exc}") from None
+        if isinstance(values, dict) and "recovery" not in values:  # saved with no events
+            values["recovery"] = None
         if not isinstance(values, dict) or sorted(values) != sorted(self._STATE) \
-                or not isinstance(values["kpis"], TrackingAccumulator):
+                or not isinstance(values["kpis"], TrackingAccumulator) \
+                or (values["recovery"] is None) != (self.recovery is None):
             raise StateFileError("the metrics' saved state is incomplete")
         if not all(hasattr(values["kpis"].errors, name) for name in self._ERROR_STATE):
             raise StateFileError("the metrics' saved state has no excursion counts (saved by "
@@ -641,6 +650,12 @@ class MetricsObserver(Observer):
         if not self.enabled or self.kpis.n == 0:
             return {}
         return self.kpis.summary()
+
+    def recovery_summary(self) -> Optional[List[Dict[str, Any]]]:
+        """Per scenario event: peak errors and recovery time (None: no events)."""
+        if self.recovery is None or not self.enabled:
+            return None
+        return self.recovery.summary()
 
     def evidence(self) -> Evidence:
         """What the run showed (for :func:`orchestrator.verdict.decide`)."""
@@ -683,6 +698,12 @@ class MetricsObserver(Observer):
         if self.lost_range is not None:  # the lost range actually used (default resolved)
             criteria["lost_range"] = self.lost_range
         out["criteria"] = criteria
+        missed = [r for r in self.recovery_summary() or () if r["recovered"] is False]
+        if missed:  # the events the run did not recover from, each by name
+            out["events_not_recovered"] = [r["name"] for r in missed]
+            out["reason"] += "; not back in the band after " + ", ".join(
+                f"event {r['name']!r} at {r['time']:g} s (before "
+                f"{r['window_end']:g} s)" for r in missed)
         return out
 
 class ProgressObserver(Observer):

@@ -200,6 +200,9 @@ def _summary(scenario: Scenario, fmu_dir: Path, master: Master, recorder: CsvRec
         "metrics": metrics.summary(),
         "verdict": metrics.verdict(),
     }
+    if scenario.events:  # issue #19: what was applied, and the recovery after each
+        summary["events"] = {"applied": master.applied,
+                             "recovery": metrics.recovery_summary()}
     if isinstance(error, MasterError):
         summary["failure"] = {"instance": error.instance, "call": error.call,
                               "time": error.time, "status": error.status,

@@ -19,6 +19,13 @@ Format (see ``scenarios/paper.toml``)::
     diverged_command = 1.0e6            # N or N.m: command magnitude that is divergence
     recover_within = 10.0               # s: optional, longest excursion of a "recovered" run
 
+    [[events]]                          # optional, any number: orchestrator/events.py
+    time = 120.0                        # s, a communication point
+    variable = "plant.tau_u_max"        # a tunable parameter or an input
+    action = "override"                 # override, bias or reset
+    value = 50.0
+    duration = 30.0                     # optional: then reset
+
     [instances.plant]
     fmu = "AuvPlant"                    # a built FMU by model identifier, or a path to an .fmu
     rate = 1                            # optional: step every `rate` macro steps (decimation)
@@ -50,6 +57,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple
 
+from orchestrator.events import Event, parse_events
 from orchestrator.verdict import VerdictCriteria
 
 if sys.version_info >= (3, 11):
@@ -115,6 +123,7 @@ class Scenario:
     text: str = ""
     record_every: int = 1
     verdict: VerdictCriteria = field(default_factory=VerdictCriteria)
+    events: List[Event] = field(default_factory=list)  # time-ordered (orchestrator/events.py)
 
     @property
     def record_interval(self) -> float:
@@ -141,6 +150,7 @@ class Scenario:
                           for n, i in self.instances.items()},
             "connections": [str(c) for c in self.connections],
             "verdict": self.verdict.to_dict(),
+            **({"events": [e.to_dict() for e in self.events]} if self.events else {}),
         }
 
 
@@ -178,7 +188,7 @@ def _where(path: Optional[Path], text: str, key: str) -> str:
     return f"{name}:{line}" if line else name
 
 
-_TOP = {"name", "simulation", "instances", "connections", "verdict"}
+_TOP = {"name", "simulation", "instances", "connections", "verdict", "events"}
 _SIM = {"start", "stop", "step", "scheme", "order", "record_interval"}
 _INST = {"fmu", "rate", "parameters"}
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
@@ -346,6 +356,9 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
             raise ScenarioError(f"{at_sim('order')}: order = {order!r} must list each instance "
                                 f"once: {', '.join(instances)}")
     verdict = _verdict(data.get("verdict"), path, text, at, start)
+    events = parse_events(data.get("events", []), file=str(path or "<scenario>"), text=text,
+                          start=start, stop=stop, step=step, instances=list(instances),
+                          error=ScenarioError)
     name = data.get("name", path.stem if path else "scenario")
     if "name" in data and (not isinstance(name, str) or not _FILE_NAME.match(name)
                            or len(name) > MAX_NAME):
@@ -356,7 +369,7 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
                             f"digits and '_ . + -', not starting with '.' or '-', at most "
                             f"{MAX_NAME} characters")
     return Scenario(str(name), path, start, stop, step, scheme, instances, connections, order,
-                    text, record_every, verdict)
+                    text, record_every, verdict, events)
 
 
 def _verdict(raw: Any, path: Optional[Path], text: str, at: Any,

@@ -259,6 +259,89 @@ def _check_declared(scenario: Scenario, inst: Instance) -> None:
             raise ScenarioError(f"{where}: instance {inst.name!r}: {exc}") from None
 
 
+def start_value(v: Any) -> Any:
+    """The start value of the fmpy variable ``v`` in its type (None if it has none)."""
+    if v.start is None:
+        return None
+    if v.type == "Real":
+        return float(v.start)
+    if v.type == "Integer":
+        return int(v.start)
+    if v.type == "Boolean":
+        return v.start in (True, "true", "1", 1)
+    return str(v.start)
+
+
+def check_events(scenario: Scenario, instances: Dict[str, Instance]) -> None:
+    """Each event's variable exists and may change during the run, with values it accepts.
+
+    A parameter must be ``variability="tunable"`` (FMI 2.0: a fixed one cannot change after
+    initialization); an input may be overridden or biased; only Real, Integer and Boolean
+    variables, a bias only of a number; every value the variable takes through the events (an
+    override's value, the unmodified value plus a bias) passes :func:`value_problem` and, for
+    a parameter of this project's FMUs, the component's own range check (issue #19).
+
+    Raises
+    ------
+    ScenarioError, WiringError
+        One line naming the scenario file and the event's line.
+    """
+    from components.variables import ParameterError
+    from orchestrator.events import EventSchedule
+
+    if not scenario.events:
+        return
+    schedule = EventSchedule(scenario.events)
+    file = scenario.path or "<scenario>"
+    seen = set()
+    for ev in scenario.events:
+        where = f"{file}:{ev.line}" if ev.line else str(file)
+        what = f"event {ev.index + 1} ({ev.name})"
+        inst = instances[ev.instance]
+        v = _variable(inst, ev.variable, where, what)
+        if v.causality == "parameter":
+            if v.variability != "tunable":
+                raise ScenarioError(f"{where}: {what}: {ev.target} is a {v.variability} "
+                                    "parameter; only a tunable one may change during a run "
+                                    "(FMI 2.0 variability=\"tunable\" in its modelDescription)")
+        elif v.causality != "input":
+            raise ScenarioError(f"{where}: {what}: {ev.target} is {_article(v.causality)} "
+                                f"{v.causality}; an event changes a parameter or an input")
+        if v.type not in ("Real", "Integer", "Boolean"):
+            raise ScenarioError(f"{where}: {what}: {ev.target} is a {v.type}; events change "
+                                "Real, Integer and Boolean variables")
+        if ev.value is not None:
+            ok = {"Real": not isinstance(ev.value, bool),
+                  "Integer": isinstance(ev.value, int) and not isinstance(ev.value, bool),
+                  "Boolean": isinstance(ev.value, bool)}[v.type]
+            if not ok or (ev.action == "bias" and v.type == "Boolean"):
+                raise ScenarioError(f"{where}: {what}: value = {ev.value!r} for {ev.target}, "
+                                    f"{_article(v.type)} {v.type}")
+        if ev.target in seen:
+            continue
+        seen.add(ev.target)
+        given = scenario.instances[ev.instance].parameters
+        unmodified = given.get(ev.variable, start_value(v))
+        if unmodified is None:
+            unmodified = 0.0 if v.type == "Real" else (0 if v.type == "Integer" else False)
+        spec = SPEC_BY_ID.get(inst.model_description.coSimulation.modelIdentifier)
+        decl = next((d for d in spec.parameters if d.name == ev.variable), None) if (
+            spec is not None and v.causality == "parameter") else None
+        for k, value in schedule.values(ev.target, unmodified):
+            at = next(e for e in scenario.events if e.target == ev.target and e.k == k)
+            where_k = f"{file}:{at.line}" if at.line else str(file)
+            problem = value_problem(v, value)
+            if not problem and decl is not None:
+                try:
+                    decl.check(value, spec.component)
+                except ParameterError as exc:
+                    problem = str(exc)
+            if problem:
+                raise ScenarioError(f"{where_k}: event {at.index + 1} ({at.name}): "
+                                    f"{ev.target} would be {_short(value)} at t = "
+                                    f"{at.time:g} s: {problem}")
+
+
 def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> System:
     """Resolve and check the whole system; optionally instantiate the FMUs.
 
@@ -330,6 +413,7 @@ def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> 
                        if v.causality == "input" and (name, v.name) not in driven]
         if unconnected:
             log.info("%s: inputs left at their start values: %s", name, ", ".join(unconnected))
+    check_events(scenario, instances)
     order = scenario.order or stepping_order(instances, scenario.connections, scenario.path)
     system = System(scenario, instances, order, list(scenario.connections))
     if instantiate:

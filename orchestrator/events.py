@@ -1,0 +1,310 @@
+"""Scenario events: timed changes of parameters and inputs during a run (issue #19).
+
+A scenario's ``[[events]]`` (the actions of libcosim's scenario files)::
+
+    [[events]]
+    time = 120.0                    # s: a communication point, start < time < stop
+    variable = "plant.tau_u_max"    # instance.variable: a tunable parameter or an input
+    action = "override"             # "override" (set), "bias" (add) or "reset" (restore)
+    value = 50.0                    # override/bias: the value (a number, or true/false)
+    duration = 30.0                 # optional, s: then reset (if before the stop)
+    name = "thruster at half"       # optional label (summary, console, figures)
+
+Semantics (as libcosim's modifiers): each variable has at most one active modification. An
+``override`` makes it ``value``; a ``bias`` makes it the unmodified value plus ``value``
+(for a parameter the unmodified value is the scenario's, or the FMU's start value; for a
+connected input the value its source gives at each step; for an unconnected input its start
+value); a ``reset`` removes the modification. A later event on the same variable replaces the
+earlier one. An event at t_k acts on the step from t_k: the master applies it between two
+steps, before the inputs of the step from t_k are set; the outputs at t_k were computed before
+it. A parameter changed during the run must be ``variability="tunable"`` in its FMU's
+modelDescription (this project's FMUs keep their state and rebuild what they make of the
+parameter: fmus/slave_base.py ``_retune``).
+
+Everything follows from the event list: :class:`EventSchedule` computes, for every point, the
+value each modified variable has, so a run resumed from a state file (``--from-state``) knows
+which modifications are active without having saved them, and an exporter can write the same
+events for another master.
+
+Roles: this module parses and schedules (the algorithm's side); the checks against the FMUs
+are :func:`orchestrator.system.check_events`; the recovery after each event is measured by
+:class:`orchestrator.kpis.EventRecovery` (the metrics' side).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+
+__all__ = ["ACTIONS", "Event", "EventSchedule", "Modification", "event_lines", "parse_events"]
+
+ACTIONS = ("override", "bias", "reset")
+KEYS = {"time", "variable", "action", "value", "duration", "name"}
+POINT_TOLERANCE = 1e-6  # of a step: how far a time may be from a communication point
+_VARIABLE = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)\.([\w.\[\]]+)\Z")
+
+
+@dataclass(frozen=True)
+class Event:
+    """One timed action of a scenario (a ``duration`` is expanded into its own reset).
+
+    Attributes
+    ----------
+    time : float
+        Communication point [s].
+    k : int
+        Its step count (time = start + k step).
+    instance, variable : str
+        What it changes.
+    action : str
+        ``override``, ``bias`` or ``reset``.
+    value : float, int, bool or None
+        The override or bias value (None for a reset).
+    name : str
+        Label (default: ``"<action> <instance>.<variable>"``).
+    line : int
+        Line of its ``[[events]]`` table in the scenario file (0 if unknown).
+    index : int
+        Which ``[[events]]`` entry (0-based) it comes from.
+    automatic : bool
+        A reset made from an entry's ``duration``.
+    """
+
+    time: float
+    k: int
+    instance: str
+    variable: str
+    action: str
+    value: Any
+    name: str
+    line: int = 0
+    index: int = 0
+    automatic: bool = False
+
+    @property
+    def target(self) -> str:
+        """``instance.variable``."""
+        return f"{self.instance}.{self.variable}"
+
+    def to_dict(self) -> Dict[str, Any]:
+        """Plain data (summary.json, the scenario's identity, exports)."""
+        return {"name": self.name, "time": self.time, "variable": self.target,
+                "action": self.action, "value": self.value, "automatic": self.automatic}
+
+
+def event_lines(text: str) -> List[Tuple[int, Dict[str, int]]]:
+    """For each ``[[events]]`` table of ``text``: its header line and its keys' lines."""
+    out: List[Tuple[int, Dict[str, int]]] = []
+    current: Optional[Dict[str, int]] = None
+    for i, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if s.startswith("["):
+            if s.replace(" ", "").startswith("[[events]]"):
+                current = {}
+                out.append((i, current))
+            else:
+                current = None
+            continue
+        if current is not None and "=" in s and not s.startswith("#"):
+            current.setdefault(s.split("=", 1)[0].strip(), i)
+    return out
+
+
+def parse_events(raw: Any, *, file: str, text: str, start: float, stop: float, step: float,
+                 instances: Sequence[str], error: type) -> List[Event]:
+    """Check a scenario's ``events`` and expand them into a time-ordered list.
+
+    Parameters
+    ----------
+    raw : list of mappings
+        The parsed ``[[events]]`` tables.
+    file, text : str
+        The scenario file's name and text (for ``file:line`` in the messages).
+    start, stop, step : float
+        The run's times [s].
+    instances : sequence of str
+        The instance names.
+    error : type
+        The exception to raise (the scenario's error type).
+
+    Returns
+    -------
+    list of Event
+        Ordered by time, then by their order in the file (an entry's automatic reset at its
+        end time after the events written for that time).
+
+    Raises
+    ------
+    error
+        One line naming the file and line: an unknown key, an unknown instance, an action that
+        is not one of :data:`ACTIONS`, a time that is not a communication point strictly
+        between start and stop, a missing or superfluous value, a bad duration.
+    """
+    if not isinstance(raw, list) or not all(isinstance(e, Mapping) for e in raw):
+        raise error(f"{file}: events must be [[events]] tables")
+    lines = event_lines(text)
+    out: List[Tuple[float, int, int, Event]] = []
+    for i, entry in enumerate(raw):
+        header, keys = lines[i] if i < len(lines) else (0, {})
+
+        def at(key: str = "", header: int = header, keys: Dict[str, int] = keys) -> str:
+            line = keys.get(key, header)
+            return f"{file}:{line}" if line else file
+
+        unknown = sorted(set(entry) - KEYS)
+        if unknown:
+            raise error(f"{at(unknown[0])}: event {i + 1}: unknown key {unknown[0]!r}; "
+                        f"expected {', '.join(sorted(KEYS))}")
+        for key in ("time", "variable", "action"):
+            if key not in entry:
+                raise error(f"{at()}: event {i + 1}: needs {key}")
+        variable = entry["variable"]
+        m = _VARIABLE.match(variable) if isinstance(variable, str) else None
+        if m is None:
+            raise error(f"{at('variable')}: event {i + 1}: variable = {variable!r} must be "
+                        "\"instance.variable\"")
+        if m.group(1) not in instances:
+            raise error(f"{at('variable')}: event {i + 1}: unknown instance {m.group(1)!r}; "
+                        f"instances are {', '.join(instances)}")
+        action = entry["action"]
+        if action not in ACTIONS:
+            raise error(f"{at('action')}: event {i + 1}: action = {action!r}; expected one of "
+                        f"{', '.join(ACTIONS)}")
+        k = _point(entry["time"], start, stop, step, f"{at('time')}: event {i + 1}: time",
+                   error)
+        value = entry.get("value")
+        if action == "reset":
+            if "value" in entry:
+                raise error(f"{at('value')}: event {i + 1}: a reset takes no value")
+        else:
+            if "value" not in entry:
+                raise error(f"{at()}: event {i + 1}: an {action} needs a value")
+            if isinstance(value, bool) and action == "bias":
+                raise error(f"{at('value')}: event {i + 1}: a bias of a Boolean is not "
+                            "defined; use an override")
+            if not isinstance(value, (bool, int, float)) or (
+                    isinstance(value, float) and not math.isfinite(value)):
+                raise error(f"{at('value')}: event {i + 1}: value = {value!r} must be a "
+                            "finite number or true/false")
+        name = entry.get("name", f"{action} {variable}")
+        if not isinstance(name, str) or not name or len(name) > 100 or "\n" in name:
+            raise error(f"{at('name')}: event {i + 1}: name = {name!r} must be one line of at "
+                        "most 100 characters")
+        ev = Event(start + k * step, k, m.group(1), m.group(2), action, value, name,
+                   header, i)
+        out.append((ev.time, 0, i, ev))
+        if "duration" in entry:
+            duration = entry["duration"]
+            if action == "reset":
+                raise error(f"{at('duration')}: event {i + 1}: a reset has no duration")
+            if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not (
+                    math.isfinite(duration) and duration > 0.0):
+                raise error(f"{at('duration')}: event {i + 1}: duration = {duration!r} s must "
+                            "be a positive number")
+            end = ev.time + duration
+            if end < stop:  # restored before the stop; else it lasts to the end
+                k_end = _point(end, start, stop, step, f"{at('duration')}: event {i + 1}: "
+                               f"its end (time + duration = {end!r} s)", error)
+                out.append((start + k_end * step, 1, i, Event(
+                    start + k_end * step, k_end, ev.instance, ev.variable, "reset", None,
+                    f"end of {name}", header, i, True)))
+    out.sort(key=lambda item: item[:3])
+    return [item[3] for item in out]
+
+
+def _point(t: Any, start: float, stop: float, step: float, what: str, error: type) -> int:
+    """The step count of the communication point ``t``, strictly between start and stop."""
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
+        raise error(f"{what} = {t!r} must be a finite number of seconds")
+    k = round((t - start) / step)
+    if abs(start + k * step - t) > POINT_TOLERANCE * step:
+        lo = math.floor((t - start) / step)
+        raise error(f"{what} = {t!r} s is not a communication point (start {start!r} s, step "
+                    f"{step!r} s; the nearest are {start + lo * step:.12g} s and "
+                    f"{start + (lo + 1) * step:.12g} s)")
+    if not start < start + k * step < stop:
+        raise error(f"{what} = {t!r} s must be after the start ({start!r} s) and before the "
+                    f"stop ({stop!r} s)")
+    return int(k)
+
+
+@dataclass(frozen=True)
+class Modification:
+    """The state of one variable after an event.
+
+    ``kind`` None (unmodified), ``override`` (``value``) or ``bias`` (the unmodified value +
+    ``value``).
+    """
+
+    kind: Optional[str]
+    value: Any = None
+
+    def apply(self, unmodified: Any) -> Any:
+        """The variable's value given its unmodified one."""
+        if self.kind == "override":
+            return self.value
+        if self.kind == "bias":
+            return unmodified + self.value
+        return unmodified
+
+
+class EventSchedule:
+    """The events of a run as changes per point (see the module notes).
+
+    Parameters
+    ----------
+    events : sequence of Event
+        Time-ordered (:func:`parse_events`).
+    """
+
+    def __init__(self, events: Sequence[Event]) -> None:
+        self.events = list(events)
+        self._at: Dict[int, List[Tuple[Event, Modification]]] = {}
+        for ev in self.events:
+            mod = (Modification(None) if ev.action == "reset"
+                   else Modification(ev.action, ev.value))
+            self._at.setdefault(ev.k, []).append((ev, mod))
+        self.points = sorted(self._at)
+
+    def __bool__(self) -> bool:
+        return bool(self.events)
+
+    def at(self, k: int) -> List[Tuple[Event, Modification]]:
+        """The events of point ``k`` with the modification each leaves (in order)."""
+        return self._at.get(k, [])
+
+    def active_before(self, k: int) -> Dict[str, Modification]:
+        """Each variable's modification after every event before point ``k``.
+
+        For a run resumed at ``k``: what is active when it starts.
+        """
+        out: Dict[str, Modification] = {}
+        for ev in self.events:
+            if ev.k >= k:
+                break
+            mod = self._at_mod(ev)
+            out[ev.target] = mod
+        return out
+
+    def values(self, target: str, unmodified: Any) -> List[Tuple[int, Any]]:
+        """``(k, value)`` of ``target`` after each of its events.
+
+        Given its unmodified value: a parameter's timeline (each must be a value the FMU
+        accepts).
+        """
+        return [(ev.k, self._at_mod(ev).apply(unmodified)) for ev in self.events
+                if ev.target == target]
+
+    def next_point(self, k: int) -> Optional[int]:
+        """The first point with events at or after ``k`` (None: no more)."""
+        for p in self.points:
+            if p >= k:
+                return p
+        return None
+
+    @staticmethod
+    def _at_mod(ev: Event) -> Modification:
+        return Modification(None) if ev.action == "reset" else Modification(ev.action, ev.value)
+

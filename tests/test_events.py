@@ -1,0 +1,341 @@
+"""Scenario events (issue #19): timed overrides, biases and resets of parameters and inputs.
+
+* the scenario's ``[[events]]``: each bad entry is one line at file:line before anything runs
+  (unknown key or instance, not a communication point, outside the run, a value missing or
+  superfluous, a bad duration); an entry's duration becomes its own reset;
+* the schedule (what is active at each point) and the recovery after each event, against
+  hand-derived values;
+* through the FMUs: a tunable parameter changes mid-run (the FMU keeps its state), a fixed one
+  is refused before the run; an input override replaces its connection's value, a bias adds
+  to it, an unconnected input is set; the rows before the event are bit-identical to the run
+  without it; a run saved inside an override window and resumed goes on bit for bit; events
+  appear in summary.json with their recovery.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from helpers import master_run
+
+from components import state as st
+from orchestrator.cli import main
+from orchestrator.events import EventSchedule, Modification, parse_events
+from orchestrator.kpis import EventRecovery
+from orchestrator.scenario import ScenarioError, load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = (ROOT / "scenarios" / "paper.toml").read_text()
+
+
+def _events(text: str, stop: float = 30.0, step: float = 0.01):
+    import tomllib
+
+    data = tomllib.loads(text)
+    return parse_events(data.get("events", []), file="s.toml", text=text, start=0.0, stop=stop,
+                        step=step, instances=["plant", "target", "controller"],
+                        error=ScenarioError)
+
+
+# -- parsing ------------------------------------------------------------------------------
+def test_a_duration_becomes_its_own_reset_in_time_order():
+    evs = _events('''
+[[events]]
+time = 10.0
+variable = "plant.tau_q"
+action = "override"
+value = 0.0
+duration = 2.0
+name = "elevator stuck"
+
+[[events]]
+time = 5.0
+variable = "plant.tau_u_max"
+action = "override"
+value = 40.0
+''')
+    assert [(e.time, e.action, e.name, e.automatic) for e in evs] == [
+        (5.0, "override", "override plant.tau_u_max", False),
+        (10.0, "override", "elevator stuck", False),
+        (12.0, "reset", "end of elevator stuck", True)]
+    assert [e.k for e in evs] == [500, 1000, 1200] and (evs[1].line, evs[0].line) == (2, 10)
+
+
+def test_a_duration_past_the_stop_has_no_reset():
+    evs = _events('[[events]]\ntime = 20.0\nvariable = "plant.tau_q"\naction = "bias"\n'
+                  'value = 1.0\nduration = 50.0\n')
+    assert [e.action for e in evs] == ["bias"]
+
+
+@pytest.mark.parametrize("body, line, text", [
+    ('time = 10.0\nvariable = "plant.tau_q"\naction = "set"\nvalue = 0.0', 4,
+     "action = 'set'; expected one of override, bias, reset"),
+    ('time = 10.005\nvariable = "plant.tau_q"\naction = "override"\nvalue = 0.0', 2,
+     "time = 10.005 s is not a communication point"),
+    ('time = 30.0\nvariable = "plant.tau_q"\naction = "override"\nvalue = 0.0', 2,
+     "must be after the start (0.0 s) and before the stop (30.0 s)"),
+    ('time = 0.0\nvariable = "plant.tau_q"\naction = "override"\nvalue = 0.0', 2,
+     "must be after the start"),
+    ('time = 1.0\nvariable = "ship.tau_q"\naction = "override"\nvalue = 0.0', 3,
+     "unknown instance 'ship'"),
+    ('time = 1.0\nvariable = "tau_q"\naction = "override"\nvalue = 0.0', 3,
+     "must be \"instance.variable\""),
+    ('time = 1.0\nvariable = "plant.tau_q"\naction = "override"', 1, "an override needs a value"),
+    ('time = 1.0\nvariable = "plant.tau_q"\naction = "reset"\nvalue = 1.0', 5,
+     "a reset takes no value"),
+    ('time = 1.0\nvariable = "plant.tau_q"\naction = "override"\nvalue = nan', 5,
+     "must be a finite number"),
+    ('time = 1.0\nvariable = "plant.tau_q"\naction = "bias"\nvalue = true', 5,
+     "a bias of a Boolean is not defined"),
+    ('time = 1.0\nvariable = "plant.tau_q"\naction = "override"\nvalue = 0.0\nduration = -2',
+     6, "duration = -2 s must be a positive number"),
+    ('time = 1.0\nvariable = "plant.tau_q"\naction = "override"\nvalue = 0.0\n'
+     'duration = 0.005', 6, "its end (time + duration = 1.005 s)"),
+    ('time = 1.0\nvariable = "plant.tau_q"\naction = "override"\nvalue = 0.0\nwhen = 2', 6,
+     "unknown key 'when'"),
+])
+def test_a_bad_event_is_one_line_at_its_line(body, line, text):
+    src = "[[events]]\n" + body + "\n"
+    with pytest.raises(ScenarioError) as exc:
+        _events(src)
+    assert str(exc.value).startswith(f"s.toml:{line}: event 1") and text in str(exc.value), \
+        str(exc.value)
+
+
+def test_the_schedule_says_what_is_active_at_each_point():
+    evs = _events('''
+[[events]]
+time = 1.0
+variable = "plant.tau_q"
+action = "override"
+value = 0.0
+duration = 1.0
+[[events]]
+time = 1.5
+variable = "plant.tau_eu"
+action = "bias"
+value = 20.0
+[[events]]
+time = 3.0
+variable = "plant.tau_eu"
+action = "override"
+value = 5.0
+''')
+    sch = EventSchedule(evs)
+    assert sch.points == [100, 150, 200, 300]
+    assert sch.active_before(100) == {}
+    assert sch.active_before(151) == {"plant.tau_q": Modification("override", 0.0),
+                                      "plant.tau_eu": Modification("bias", 20.0)}
+    assert sch.active_before(250)["plant.tau_q"] == Modification(None)
+    assert sch.values("plant.tau_eu", 1.0) == [(150, 21.0), (300, 5.0)]
+    assert sch.next_point(101) == 150 and sch.next_point(301) is None
+
+
+def test_recovery_after_each_event_from_hand_made_errors():
+    """Band (0.05, 0.01, 0.01); events at 1 s and 3 s; samples every 0.5 s.
+
+    Window 1 [1, 3): inside at 1.0, out at 1.5 and 2.0 (peak beta 0.5), back at 2.5: the
+    recovery is 2.5 - 1.0 = 1.5 s. Window 2 [3, end]: out at 3.0, never back: not recovered.
+    Before 1 s nothing is counted.
+    """
+    rec = EventRecovery((0.05, 0.01, 0.01), [(1.0, "a"), (3.0, "b")])
+    samples = [(0.0, (9.0, 0, 0)), (0.5, (0, 0, 0)), (1.0, (0.01, 0, 0)),
+               (1.5, (0, 0, 0.5)), (2.0, (0.2, 0, 0.02)), (2.5, (0, 0, 0)),
+               (3.0, (0, 0.3, 0)), (3.5, (0, math.nan, 0))]
+    for t, e in samples:
+        rec.update(t, e)
+    a, b = rec.summary()
+    assert a["recovered"] and a["left_band"] and a["recovery_time"] == pytest.approx(1.5)
+    assert a["peak"] == {"delta_minus_delta0": 0.2, "alpha": 0.0, "beta": 0.5}
+    assert a["window_end"] == 2.5
+    assert b["recovered"] is False and b["recovery_time"] is None
+    assert math.isnan(b["peak"]["alpha"])  # a NaN sticks
+
+
+def test_recovery_of_a_window_that_never_left_the_band_is_zero():
+    rec = EventRecovery((1.0, 1.0, 1.0), [(0.0, "calm")])
+    for t in (0.0, 0.1, 0.2):
+        rec.update(t, (0.1, 0.1, 0.1))
+    (r,) = rec.summary()
+    assert r["recovered"] and not r["left_band"] and r["recovery_time"] == 0.0
+
+
+# -- carrying the state over a changed parameter -------------------------------------------
+class _Model:
+    STATE_FIXED = frozenset({"gain"})
+    STATE_DERIVED = frozenset({"_cache"})
+
+    def __init__(self, gain: float) -> None:
+        self.p = SimpleNamespace(gain=gain)
+        self.gain = 2.0 * gain
+        self.x = [0.0, 0.0]
+        self.count = 0
+        self._cache = None
+
+
+def test_carry_takes_what_is_made_of_the_parameters_from_the_new_and_the_state_from_the_old():
+    old = _Model(1.0)
+    old.x, old.count, old._cache = [3.0, 4.0], 7, ("stale",)
+    new = st.carry(old, _Model(5.0))
+    assert (new.p.gain, new.gain, new._cache) == (5.0, 10.0, None)
+    assert (new.x, new.count) == ([3.0, 4.0], 7)
+
+
+def test_a_retuned_plant_keeps_its_state_and_refuses_a_bad_value():
+    from fmus.auv_plant import AuvPlant
+
+    a = AuvPlant(instance_name="p", resources=None)
+    a.setup_experiment(0.0)
+    a.exit_initialization_mode()
+    a._inputs[0:3] = [80.0, 5.0, 3.0]
+    a._dirty = True
+    for k in range(100):
+        assert a.do_step(k * 0.01, 0.01)
+    x = list(a.x)
+    a._set("tau_u_max", 50.0)
+    assert list(a.x) == x and a._model.limits[0] == 50.0 and a._model.limited
+    a._set("tau_u_max", -1.0)
+    assert a._values["tau_u_max"] == 50.0
+    assert "tau_u_max = -1.0 at t = 1.0 s is refused" in a.log_queue[-1].msg
+    a._set("T_act", 0.3)  # fixed
+    assert "is fixed after initialization" in a.log_queue[-1].msg
+    assert not a._conformity_problem(st.restore(st.snapshot(a._state_attributes())))
+
+
+# -- through the FMUs ---------------------------------------------------------------------
+EVENTS = '''
+[[events]]
+time = 10.0
+variable = "plant.tau_q"
+action = "override"
+value = 0.0
+duration = 2.0
+name = "elevator stuck"
+
+[[events]]
+time = 14.0
+variable = "plant.tau_eu"
+action = "bias"
+value = 30.0
+duration = 1.0
+name = "a push"
+
+[[events]]
+time = 16.0
+variable = "plant.V_c_eta"
+action = "override"
+value = 0.2
+name = "current step"
+'''
+
+
+def _scenario(tmp_path: Path, extra: str, name: str = "ev.toml"):
+    path = tmp_path / name
+    path.write_text(PAPER + extra)
+    return load_scenario(path, {"stop": 20.0})
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("scheme", ["gs", "jacobi"])
+def test_events_change_the_run_from_their_time_on(built_fmus, tmp_path, scheme):
+    base = master_run(built_fmus, load_scenario("paper", {"stop": 20.0, "scheme": scheme}))
+    sc = _scenario(tmp_path, EVENTS)
+    sc.scheme = scheme
+    ev = master_run(built_fmus, sc)
+    a = np.array(base.data).reshape(-1, len(base.columns))
+    b = np.array(ev.data).reshape(-1, len(ev.columns))
+    t = a[:, 0]
+    q = base.columns.index("plant.q")
+    before = t <= 10.0 + 1e-9  # the event acts on the step from 10 s: the row at 10 s is old
+    assert np.array_equal(a[before], b[before])
+    assert np.abs(a[~before] - b[~before]).max() > 1e-3
+    # during the override the plant has no pitch moment: q follows the unforced dynamics, so
+    # it differs from the controlled run at once
+    window = (t > 10.0 + 1e-9) & (t < 12.0)
+    assert np.abs(a[window, q] - b[window, q]).max() > 1e-4
+
+
+@pytest.mark.fmu
+def test_a_run_resumed_inside_an_override_goes_on_bit_for_bit(built_fmus, tmp_path, capsys):
+    path = tmp_path / "ev.toml"
+    path.write_text(PAPER + EVENTS)
+    fmu_dir = str(built_fmus["AuvPlant"].parent)
+    common = ["--stop", "20", "--fmu-dir", fmu_dir, "--no-build", "-q", "--no-figures"]
+    assert main(["run", str(path), *common, "--out", str(tmp_path / "a"),
+                 "--save-state", "11", str(tmp_path / "s.json")]) in (0, 3)
+    assert main(["run", str(path), *common, "--out", str(tmp_path / "b"),
+                 "--from-state", str(tmp_path / "s.json")]) in (0, 3)
+    capsys.readouterr()
+    from orchestrator.plots import load_results
+
+    a, b = load_results(tmp_path / "a"), load_results(tmp_path / "b")
+    n = len(b["time"])
+    for col in ("plant.xi", "plant.q", "controller.tau_q", "target.beta_true"):
+        assert np.array_equal(a[col][-n:], b[col]), col
+    summary = json.loads((tmp_path / "b" / "summary.json").read_text())
+    applied = [(e["name"], e["time"]) for e in summary["events"]["applied"]]
+    assert applied == [("elevator stuck", 10.0), ("end of elevator stuck", 12.0),
+                       ("a push", 14.0), ("end of a push", 15.0), ("current step", 16.0)]
+
+
+@pytest.mark.fmu
+def test_events_are_in_the_summary_with_their_recovery(built_fmus, tmp_path, capsys):
+    path = tmp_path / "ev.toml"
+    path.write_text(PAPER + EVENTS)
+    rc = main(["run", str(path), "--stop", "20", "--fmu-dir", str(built_fmus["AuvPlant"].parent),
+               "--no-build", "-q", "--no-figures", "--out", str(tmp_path / "out")])
+    out = capsys.readouterr().out
+    assert rc in (0, 3)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    rec = summary["events"]["recovery"]
+    assert [r["name"] for r in rec] == ["elevator stuck", "end of elevator stuck", "a push",
+                                        "end of a push", "current step"]
+    assert all(set(r["peak"]) == {"delta_minus_delta0", "alpha", "beta"} for r in rec)
+    assert summary["scenario"]["events"][0]["variable"] == "plant.tau_q"
+    assert "elevator stuck" in out and "back in band" in out
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("event, text", [
+    ('variable = "plant.T_act"\naction = "override"\nvalue = 0.3',
+     "plant.T_act is a fixed parameter; only a tunable one may change during a run"),
+    ('variable = "plant.xi"\naction = "override"\nvalue = 1.0',
+     "plant.xi is an output; an event changes a parameter or an input"),
+    ('variable = "plant.nothing"\naction = "override"\nvalue = 1.0',
+     "instance 'plant' (AuvPlant.fmu) has no variable 'nothing'"),
+    ('variable = "target.p_dropout"\naction = "override"\nvalue = 1.5',
+     "target.p_dropout would be 1.5 at t = 5 s: outside the range the FMU declares"),
+    ('variable = "plant.tau_u_max"\naction = "bias"\nvalue = -10.0',
+     "plant.tau_u_max would be -10.0 at t = 5 s"),
+    ('variable = "plant.tau_q"\naction = "override"\nvalue = true',
+     "value = True for plant.tau_q, a Real"),
+])
+def test_an_event_the_fmus_cannot_take_is_refused_before_the_run(built_fmus, tmp_path,
+                                                                 capsys, event, text):
+    path = tmp_path / "bad.toml"
+    path.write_text(PAPER + f"\n[[events]]\ntime = 5.0\n{event}\n")
+    out = tmp_path / "out"
+    rc = main(["run", str(path), "--stop", "20", "--fmu-dir",
+               str(built_fmus["AuvPlant"].parent), "--no-build", "-q", "--out", str(out)])
+    err = capsys.readouterr().err
+    line = PAPER.count("\n") + 2
+    assert rc == 2 and err.count("\n") == 1, err
+    assert f"bad.toml:{line}: event 1" in err and text in err, err
+    assert not out.exists()
+
+
+@pytest.mark.fmu
+def test_tunable_parameters_are_declared_in_the_model_description(built_fmus):
+    from fmpy import read_model_description
+
+    md = read_model_description(str(built_fmus["AuvPlant"]))
+    var = {v.name: v.variability for v in md.modelVariables}
+    assert var["tau_u_max"] == var["V_c_xi"] == "tunable"
+    assert var["T_act"] == var["m"] == "fixed"
+    md = read_model_description(str(built_fmus["TargetSensor"]))
+    assert {v.name: v.variability for v in md.modelVariables}["p_dropout"] == "tunable"
