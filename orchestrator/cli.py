@@ -22,9 +22,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
+import signal
 import sys
+import threading
+from contextlib import contextmanager
 from pathlib import Path
-from typing import List, Optional
+from typing import Iterator, List, Optional
 
 log = logging.getLogger("auv_cosim")
 
@@ -114,6 +118,18 @@ def _print_metrics(summary: dict) -> None:
         mean = "-" if c[mean_key] is None else f"{c[mean_key]:.4g}"
         print(f"{name:8s} {c['max_abs']:12.4g} {c['rms']:12.4g} {c['energy']:12.4g} "
               f"{mean:>22s}")
+    recovery = (summary.get("events") or {}).get("recovery")
+    if recovery:  # issue #19: one line per scenario event
+        print(f"{'event':30s} {'t [s]':>8s} {'peak |d-d0|':>12s} {'peak |alpha|':>12s} "
+              f"{'peak |beta|':>12s} {'back in band':>14s}")
+        for r in recovery:
+            peak = r["peak"] or {}
+            back = ("-" if r["recovered"] is None else "not recovered" if not r["recovered"]
+                    else "never left" if not r["left_band"] else f"{r['recovery_time']:.2f} s")
+            print(f"{r['name'][:30]:30s} {r['time']:8.6g} "
+                  + " ".join(f"{peak.get(k, math.nan):12.4g}" for k in
+                             ("delta_minus_delta0", "alpha", "beta"))
+                  + f" {back:>14s}")
 
 
 def _verdict_line(summary: Optional[dict]) -> str:
@@ -150,6 +166,7 @@ def _read_summary(out: Path) -> Optional[dict]:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from orchestrator.lock import OutputLockedError
     from orchestrator.master import MasterError
     from orchestrator.recorder import (
         OutputDirError,
@@ -196,6 +213,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(_verdict_line(_read_summary(out)))
         print(f"partial results and summary.json are in {out}", file=sys.stderr)
         return EXIT_FAILED
+    except OutputLockedError as exc:  # another writer holds the folder: nothing ran
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"interrupted; partial results and summary.json are in {out}", file=sys.stderr)
         print(_verdict_line(_read_summary(out)))
@@ -249,22 +269,34 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
-    from orchestrator.recorder import prepare_output_dir, remove_created
+    import math
+
+    from orchestrator.recorder import OutputWriteError, prepare_output_dir, remove_created
     from orchestrator.scenario import ScenarioError
-    from orchestrator.study.cases import check_cases, expand
+    from orchestrator.study.cases import MAX_CASES, check_cases, check_size, expand
     from orchestrator.study.execute import DaskBackend, LocalBackend, SchedulerError
-    from orchestrator.study.run import run_study
+    from orchestrator.study.run import check_study_folder, run_study, study_lock
     from orchestrator.study.spec import load_study
 
-    if args.workers is not None and args.workers < 1:
-        print(f"error: --workers {args.workers}: must be at least 1", file=sys.stderr)
+    for option, value in (("--workers", args.workers), ("--max-cases", args.max_cases)):
+        if value is not None and value < 1:
+            print(f"error: {option} {value}: must be at least 1", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    timeout = args.scheduler_timeout
+    if timeout is not None and not (math.isfinite(timeout) and timeout > 0):
+        print(f"error: --scheduler-timeout {timeout:g}: must be a positive number of seconds",
+              file=sys.stderr)
         return EXIT_BAD_INPUT
+    limit = args.max_cases or MAX_CASES
     try:
         study = load_study(args.study)
-        cases = expand(study)  # every case's scenario loads, before the FMUs are built
+        # issue #18 S7: counted from the axes before any case is built; refused above the limit
+        size = check_size(study, limit)
+        print(f"study {study.name}: {size.text} ({size.axes})")
+        cases = expand(study, max_cases=limit)  # each case's scenario loads, before the build
         out = Path(args.out) if args.out else Path("results") / study.name
         if args.scheduler:
-            backend = DaskBackend(args.scheduler)
+            backend = DaskBackend(args.scheduler, timeout)  # issue #18 S8: bounded
             try:
                 backend.connect()
             except SchedulerError as exc:
@@ -274,32 +306,46 @@ def _cmd_study(args: argparse.Namespace) -> int:
             backend = LocalBackend(args.workers)
         try:
             created = prepare_output_dir(out)
-            fmu_dir = Path(args.fmu_dir) if args.fmu_dir else out / "fmus"
-            if not args.no_build:
-                _ensure_fmus(fmu_dir)
-            try:
-                check_cases(study, cases, fmu_dir)  # FMUs, parameters, wiring: before any run
-            except ScenarioError:
-                remove_created(created)  # nothing ran: no empty study folder stays (its
-                raise                    # built FMUs do, for the next attempt)
-            run = run_study(study, cases, out, fmu_dir, backend, keep_results=args.keep_results,
-                            progress=not args.quiet)
+            # issue #18 S4: one writer in the folder for the whole study (the FMUs it builds
+            # there included); run_study goes on under this lock, it is not taken twice
+            with study_lock(out, study.name):
+                check_study_folder(out, study)  # another study's rows are not dropped
+                fmu_dir = Path(args.fmu_dir) if args.fmu_dir else out / "fmus"
+                if not args.no_build:
+                    _ensure_fmus(fmu_dir)
+                try:
+                    check_cases(study, cases, fmu_dir)  # FMUs, parameters, wiring: before a run
+                except ScenarioError:
+                    remove_created(created)  # nothing ran: no empty study folder stays (its
+                    raise                    # built FMUs do, for the next attempt)
+                run = run_study(study, cases, out, fmu_dir, backend,
+                                keep_results=args.keep_results, progress=not args.quiet)
         finally:
             backend.close()
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OutputWriteError as exc:  # issue #18 S5: kpis.csv, study.json, the report
+        print(f"error: the study stopped: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     counts = ", ".join(f"{k} {n}" for k, n in sorted(run.counts.items()))
     print(f"study {study.name}: {run.total} case{'s' if run.total != 1 else ''}, {run.ran} "
           f"run, {run.skipped} already in "
           f"{out / 'kpis.csv'}" + (f"; {counts}" if counts else ""))
     if run.interrupted:
-        done = run.skipped + run.ran
+        done = run.skipped + run.ran - len(run.infrastructure)
         print(f"interrupted: {done} of {run.total} cases finished (in {out / 'kpis.csv'}); "
               "rerun the same command to run the others", file=sys.stderr)
         return EXIT_INTERRUPTED
     print(f"wrote {out / 'kpis.csv'}, {out / 'report.md'}, {out / 'figures'}/"
           + (f", {out / 'cases'}/" if args.keep_results else ""))
+    if run.infrastructure:  # issue #18 S5: not the controller's; not results; rerun them
+        n, first = len(run.infrastructure), run.infrastructure[0]
+        print(f"error: {n} of {run.total} case{'s' if run.total != 1 else ''} failed for "
+              f"infrastructure reasons, not results (first: case {first['id']}: "
+              f"{first.get('error')}); rerun the same command to run "
+              f"{'it' if n == 1 else 'them'} again", file=sys.stderr)
+        return EXIT_FAILED
     return EXIT_OK
 
 
@@ -364,6 +410,12 @@ def make_parser() -> argparse.ArgumentParser:
                    help="local worker processes (default: the number of CPUs)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on this Dask scheduler (e.g. tcp://host:8786) instead")
+    p.add_argument("--scheduler-timeout", type=float, metavar="SECONDS",
+                   help="give up on a scheduler that does not answer within SECONDS "
+                        "(default 10)")
+    p.add_argument("--max-cases", type=int, metavar="N",
+                   help="allow a study of up to N cases (default 10000; a larger study is "
+                        "refused before it is expanded)")
     p.add_argument("--keep-results", action="store_true",
                    help="keep each case's results folder in DIR/cases/<id>/")
     p.add_argument("--fmu-dir", help="folder of the built FMUs (default DIR/fmus)")
@@ -378,14 +430,47 @@ def make_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Entry point of ``auv-cosim``; returns the exit status (see the module notes)."""
-    from fmus.build import BuildError
-    from orchestrator.fmi import FmuFileError
-    from orchestrator.interop.export import ExportError
-    from orchestrator.plots import ResultsError
-    from orchestrator.recorder import OutputDirError
-    from orchestrator.scenario import ScenarioError
+    with _early_interrupts():
+        return _main(argv)
 
-    args = make_parser().parse_args(argv)
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+@contextmanager
+def _early_interrupts() -> Iterator[None]:
+    """SIGTERM as a ``KeyboardInterrupt`` (as SIGINT is), outside a run's deferral.
+
+    A signal before the run starts (while modules load, the scenario is read, the FMUs are
+    checked) then ends the command the way a later one does, with one line and status 130
+    instead of a traceback or death by the signal (issue #18 S12). During the run
+    :func:`orchestrator.signals.deferred_interrupts` takes over both signals. Nothing is
+    installed off the main thread or over a handler that is not the default.
+    """
+    installed = (threading.current_thread() is threading.main_thread()
+                 and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL)
+    if installed:
+        signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield
+    finally:
+        if installed:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _main(argv: Optional[List[str]]) -> int:
+    try:
+        args = make_parser().parse_args(argv)
+        from fmus.build import BuildError
+        from orchestrator.fmi import FmuFileError
+        from orchestrator.interop.export import ExportError
+        from orchestrator.plots import ResultsError
+        from orchestrator.recorder import OutputDirError
+        from orchestrator.scenario import ScenarioError
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
@@ -399,6 +484,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     except OSError as exc:  # the environment: a full disk, a vanished file; one line
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    except KeyboardInterrupt:  # before or after a run (a run itself says more and returns)
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -5,21 +5,25 @@
 * :mod:`~orchestrator.study.spec`: the study file and its checks (:func:`load_study`), into
   a :class:`~orchestrator.study.model.Study` (:mod:`~orchestrator.study.model`); lines of
   keys for the messages: :mod:`~orchestrator.study.locate`;
-* :mod:`~orchestrator.study.cases`: the cases, each checked against its scenario and FMUs
-  before anything runs, named by a digest (:func:`prepare`);
+* :mod:`~orchestrator.study.cases`: the cases, counted from the study's axes and refused
+  above a limit before any is built (:func:`count_cases`, :data:`MAX_CASES`; issue #18 S7),
+  each checked against its scenario and FMUs before anything runs, named by a digest
+  (:func:`prepare`);
 * :mod:`~orchestrator.study.worker`: one case in a worker process (:func:`run_case`);
 * :mod:`~orchestrator.study.execute`: the back-ends, local processes and Dask;
-* :mod:`~orchestrator.study.run`: skipping finished cases, kpis.csv, the report
+* :mod:`~orchestrator.study.run`: the folder's lock and the check that it holds no other
+  study's rows (issue #18 S4), skipping finished cases, kpis.csv, the report
   (:func:`run_study`);
 * :mod:`~orchestrator.study.columns`: the columns of kpis.csv;
 * :mod:`~orchestrator.study.report`: report.md and the figures.
 """
 
-from orchestrator.study.cases import Case, prepare
+from orchestrator.study.cases import MAX_CASES, Case, StudySizeError, count_cases, prepare
 from orchestrator.study.execute import DaskBackend, LocalBackend, SchedulerError
 from orchestrator.study.model import Study
-from orchestrator.study.run import StudyRun, run_study
+from orchestrator.study.run import StudyFolderError, StudyRun, run_study, study_lock
 from orchestrator.study.spec import StudyError, load_study
 
-__all__ = ["Case", "DaskBackend", "LocalBackend", "SchedulerError", "Study", "StudyError",
-           "StudyRun", "load_study", "prepare", "run_study"]
+__all__ = ["MAX_CASES", "Case", "DaskBackend", "LocalBackend", "SchedulerError", "Study",
+           "StudyError", "StudyFolderError", "StudyRun", "StudySizeError", "count_cases",
+           "load_study", "prepare", "run_study", "study_lock"]

@@ -15,6 +15,14 @@ is the same case whatever its labels, and a rebuilt FMU makes new cases.
 
 Order of the overrides of a case: the base file; the controller table
 (``[controllers.<label>]``); ``[set]``; the grid values; the Monte Carlo sample; the seed.
+
+Size (issue #18 S7): :func:`count_cases` counts a study's cases from its axes (scenarios x
+controllers x grid x Monte Carlo samples x seeds, with the ``if_nonzero`` rule of the seeds)
+without building any case, and :func:`check_size` refuses a study of more than ``max_cases``
+cases (default :data:`MAX_CASES`) with a :class:`StudySizeError` naming the count and the
+limit, before anything is expanded or written. :func:`check_cases` checks each distinct
+combination (an FMU and the kinds of the values given to its parameters) once, so checking
+grows linearly with the number of cases and costs little per case.
 """
 
 from __future__ import annotations
@@ -47,8 +55,43 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["Case", "Override", "check_cases", "digest_of", "expand", "file_digest", "label",
-           "prepare"]
+__all__ = ["Case", "CaseCount", "MAX_CASES", "Override", "StudySizeError", "check_cases",
+           "check_size", "count_cases", "digest_of", "expand", "file_digest", "label", "prepare"]
+
+#: Cases a study may have unless told otherwise (``auv-cosim study --max-cases N``; issue #18
+#: S7): a study of more is refused before it is expanded.
+MAX_CASES = 10_000
+_EXACT_GATE_COMBINATIONS = 100_000  # grid combinations of the seeds' gate keys counted one by one
+
+
+class StudySizeError(StudyError):
+    """A study has more cases than allowed (names the count and the limit; issue #18 S7)."""
+
+
+@dataclass(frozen=True)
+class CaseCount:
+    """The number of cases of a study, from its axes (:func:`count_cases`).
+
+    Attributes
+    ----------
+    n : int
+        The number of cases (exact, or an upper bound when ``exact`` is false).
+    exact : bool
+        False when the ``if_nonzero`` rule of the seeds depends on Monte Carlo draws (or on
+        more than ``_EXACT_GATE_COMBINATIONS`` grid combinations): ``n`` then counts every seed
+        of every case.
+    axes : str
+        The factors that make ``n``, e.g. ``"2 scenarios x 4 controllers x 10 seeds"``.
+    """
+
+    n: int
+    exact: bool
+    axes: str
+
+    @property
+    def text(self) -> str:
+        """``"8 cases"`` (``"up to 8 cases"`` when not exact)."""
+        return f"{'' if self.exact else 'up to '}{self.n} case{'s' if self.n != 1 else ''}"
 
 
 @dataclass(frozen=True)
@@ -189,18 +232,8 @@ def _parse(data: Dict[str, Any], base: Scenario, overrides: List[Override],
                          f"{text}") from None
 
 
-def expand(study: Study) -> List[Case]:
-    """Every case of ``study``, parsed (see the module notes); ids not yet set.
-
-    Order: scenarios x controllers x grid (file order, last key fastest) x Monte Carlo
-    samples x seeds.
-
-    Raises
-    ------
-    StudyError, ScenarioError
-        A base scenario that does not load (its own file and line), or a case made invalid
-        by the study (the study's line).
-    """
+def _bases(study: Study) -> List[Tuple[Scenario, Dict[str, Any]]]:
+    """The study's base scenarios, loaded, with their TOML data."""
     bases: List[Tuple[Scenario, Dict[str, Any]]] = []
     names: Dict[str, Path] = {}
     for path in study.scenarios:
@@ -213,6 +246,145 @@ def expand(study: Study) -> List[Case]:
                              f"have the same name {base.name!r} (the scenario factor's value)")
         names[base.name] = path
         bases.append((base, tomllib.loads(base.text)))
+    return bases
+
+
+def _plural(n: int, what: str) -> str:
+    return f"{n} {what}{'' if n == 1 else 's'}"
+
+
+def count_cases(study: Study, bases: Optional[List[Tuple[Scenario, Dict[str, Any]]]] = None
+                ) -> CaseCount:
+    """The number of cases of ``study``, from its axes, without building a case (#18 S7).
+
+    Scenarios x controllers x grid values x Monte Carlo samples x seeds, where a case whose
+    ``if_nonzero`` keys are all zero counts once instead of once per seed. The gate keys'
+    values come from the base file, the controller table and ``[set]`` (looked up once per
+    scenario and controller) or from the grid (the combinations of the grid keys that are gate
+    keys are counted one by one, up to ``_EXACT_GATE_COMBINATIONS``). When a gate key is a
+    Monte Carlo factor the count is an upper bound (every seed counted).
+
+    Parameters
+    ----------
+    study : Study
+        A checked study file (:func:`~orchestrator.study.spec.load_study`).
+    bases : list, optional
+        Its base scenarios and their TOML data (loaded here when not given).
+
+    Returns
+    -------
+    CaseCount
+        The count, whether it is exact, and the axes that make it.
+
+    Raises
+    ------
+    StudyError
+        A base scenario that does not load, or a controller table that does not fit it (the
+        same errors :func:`expand` raises).
+    """
+    bases = _bases(study) if bases is None else bases
+    controllers: List[Optional[Controller]] = list(study.controllers.values()) or [None]
+    grid = 1
+    for g in study.grid:
+        grid *= len(g.values)
+    samples = study.monte_carlo.n if study.monte_carlo else 1
+    seeds = study.seeds
+    n_seeds = len(seeds.values) if seeds else 1
+    axes = [_plural(len(bases), "scenario")]
+    if study.controllers:
+        axes.append(_plural(len(controllers), "controller"))
+    axes += [f"{len(g.values)} values of {g.key}" for g in study.grid]
+    if study.monte_carlo:
+        axes.append(_plural(samples, "Monte Carlo sample"))
+    if seeds:
+        axes.append(_plural(n_seeds, "seed") + (" where noise enters" if seeds.if_nonzero
+                                                 else ""))
+    text = " x ".join(axes)
+    if seeds is None or not seeds.if_nonzero or n_seeds == 1:
+        return CaseCount(len(bases) * len(controllers) * grid * samples * n_seeds, True, text)
+    mc_keys = {d.key for d in study.monte_carlo.factors} if study.monte_carlo else set()
+    gate_grid = [g for g in study.grid if g.key in seeds.if_nonzero]
+    combos = 1
+    for g in gate_grid:
+        combos *= len(g.values)
+    if any(k in mc_keys for k in seeds.if_nonzero) or combos > _EXACT_GATE_COMBINATIONS:
+        return CaseCount(len(bases) * len(controllers) * grid * samples * n_seeds, False, text)
+    fixed = [k for k in seeds.if_nonzero if k not in {g.key for g in gate_grid}]
+    total = 0
+    for base, base_data in bases:
+        for ctrl in controllers:
+            data = copy.deepcopy(base_data)
+            if ctrl is not None:
+                _controller(data, ctrl, base, study)
+            for k, (v, w) in study.set.items():
+                _apply(data, Override(k, v, w, "[set]"), base)
+            if any(_nonzero(_value(data, k)) for k in fixed):
+                on = combos
+            else:
+                on = sum(1 for combo in itertools.product(*[g.values for g in gate_grid])
+                         if any(_nonzero(v) for v in combo))
+            total += (grid // combos) * samples * (on * n_seeds + (combos - on))
+    return CaseCount(total, True, text)
+
+
+def check_size(study: Study, max_cases: int = MAX_CASES,
+               bases: Optional[List[Tuple[Scenario, Dict[str, Any]]]] = None) -> CaseCount:
+    """Count the cases of ``study`` (:func:`count_cases`) and refuse more than ``max_cases``.
+
+    Parameters
+    ----------
+    study : Study
+        A checked study file.
+    max_cases : int
+        The most cases allowed (default :data:`MAX_CASES`).
+    bases : list, optional
+        Its base scenarios and their TOML data (loaded here when not given).
+
+    Returns
+    -------
+    CaseCount
+        The count.
+
+    Raises
+    ------
+    StudySizeError
+        More cases than ``max_cases``: one line naming the study file, the count, its axes and
+        the limit (issue #18 S7).
+    """
+    count = count_cases(study, bases)
+    if count.n > max_cases:
+        raise StudySizeError(
+            f"{study.located.at()}: the study has {count.text} ({count.axes}), more than the "
+            f"limit of {max_cases}; make it smaller, or allow them with --max-cases "
+            f"{count.n} (max_cases= in Python)")
+    return count
+
+
+def expand(study: Study, max_cases: Optional[int] = MAX_CASES) -> List[Case]:
+    """Every case of ``study``, parsed (see the module notes); ids not yet set.
+
+    Order: scenarios x controllers x grid (file order, last key fastest) x Monte Carlo
+    samples x seeds.
+
+    Parameters
+    ----------
+    study : Study
+        A checked study file.
+    max_cases : int or None
+        Refuse a study of more cases, counted before any is built (:func:`check_size`;
+        default :data:`MAX_CASES`; None: no limit).
+
+    Raises
+    ------
+    StudySizeError
+        More cases than ``max_cases`` (nothing is built).
+    StudyError, ScenarioError
+        A base scenario that does not load (its own file and line), or a case made invalid
+        by the study (the study's line).
+    """
+    bases = _bases(study)
+    if max_cases is not None:
+        check_size(study, max_cases, bases)
     controllers: List[Optional[Controller]] = list(study.controllers.values()) or [None]
     mc = study.monte_carlo
     samples: List[Optional[int]] = list(range(mc.n)) if mc else [None]
@@ -331,8 +503,19 @@ def _fmu_override(case: Case, instance: str) -> Optional[Override]:
     return next((o for o in reversed(case.overrides) if o.key == key), None)
 
 
+def _kinds(values: Dict[str, Any]) -> Tuple[Tuple[str, str], ...]:
+    """Names and value types of parameters: what their checks depend on (not the values)."""
+    return tuple(sorted((k, type(v).__name__) for k, v in values.items()))
+
+
 def check_cases(study: Study, cases: List[Case], fmu_dir: Path) -> None:
     """Check every case against its FMUs and set its FMUs, digests and id (module notes).
+
+    Each distinct check is made once (issue #18 S7): an FMU path per instance's ``fmu`` and
+    scenario file, a file's digest, a study parameter per key, value type and FMU, a scenario's
+    parameters per FMU and names and value types, the wiring per scenario file and FMUs. The
+    checks depend on these, not on the values, so the outcome is the same as checking every
+    case in full; the cost per case is small and the same for every case.
 
     Raises
     ------
@@ -342,41 +525,61 @@ def check_cases(study: Study, cases: List[Case], fmu_dir: Path) -> None:
         it (or the scenario file's, for the base file itself) and the case.
     """
     models: Dict[Path, Any] = {}
-    checked = set()
+    paths: Dict[Tuple[str, str], Path] = {}     # (instance's fmu, scenario file) -> FMU file
+    digests: Dict[Path, str] = {}
+    overrides_ok: set = set()                   # (key, value type, FMU file)
+    parameters_ok: set = set()                  # (instance, FMU file, parameter kinds)
+    checked = set()                             # (scenario file, FMUs): wiring checked
     by_id: Dict[str, Case] = {}
     for case in cases:
         sc = case.scenario
         instances: Dict[str, Instance] = {}
         for name, spec in sc.instances.items():
-            ov = _fmu_override(case, name)
-            try:
-                path = resolve_fmu(spec.fmu, sc, fmu_dir, name)
-            except MissingFmuError as exc:
-                if ov is None:
-                    raise
-                detail = str(exc).split(": FMU file ", 1)[-1].split(" (build it", 1)[0]
-                raise StudyError(f"{ov.where}: {ov.what}: the FMU {spec.fmu!r} of instance "
-                                 f"{name!r} is missing: {detail}"
-                                 f"{_built_hint(fmu_dir, spec.fmu)}") from None
+            where_fmu = (spec.fmu, str(sc.path))
+            path = paths.get(where_fmu)
+            if path is None:
+                ov = _fmu_override(case, name)
+                try:
+                    path = resolve_fmu(spec.fmu, sc, fmu_dir, name)
+                except MissingFmuError as exc:
+                    if ov is None:
+                        raise
+                    detail = str(exc).split(": FMU file ", 1)[-1].split(" (build it", 1)[0]
+                    raise StudyError(f"{ov.where}: {ov.what}: the FMU {spec.fmu!r} of instance "
+                                     f"{name!r} is missing: {detail}"
+                                     f"{_built_hint(fmu_dir, spec.fmu)}") from None
+                paths[where_fmu] = path
             if path not in models:
                 try:
                     models[path] = read_fmu(path)
                 except FmuFileError as exc:
+                    ov = _fmu_override(case, name)
                     where = ov.where if ov else f"{sc.path}:{spec.line}"
                     raise StudyError(f"{where}: instance {name!r}: {exc}") from None
+                digests[path] = file_digest(path)
             instances[name] = Instance(name, path, spec.rate, models[path])
             case.fmus[name] = path
-            case.fmu_digests[name] = file_digest(path)
+            case.fmu_digests[name] = digests[path]
         for ov in case.overrides:
-            _check_override(ov, case, instances)
+            parts = ov.key.split(".")
+            target = instances.get(parts[1]) if parts[0] == "instances" else None
+            key = (ov.key, type(ov.value).__name__, str(target.fmu_path) if target else "")
+            if key not in overrides_ok:
+                _check_override(ov, case, instances)
+                overrides_ok.add(key)
         structure = (str(sc.path), tuple(sorted((n, str(p)) for n, p in case.fmus.items())))
+        kinds = {name: (name, str(inst.fmu_path), _kinds(sc.instances[name].parameters))
+                 for name, inst in instances.items()}
         try:
             if structure not in checked:
-                load_system(sc, fmu_dir, instantiate=False)
+                load_system(sc, fmu_dir, instantiate=False)  # also checks the parameters
                 checked.add(structure)
+                parameters_ok.update(kinds.values())
             else:
-                for inst in instances.values():
-                    check_parameters(sc, inst)
+                for name, inst in instances.items():
+                    if kinds[name] not in parameters_ok:
+                        check_parameters(sc, inst)
+                        parameters_ok.add(kinds[name])
         except ScenarioError as exc:
             ov = _fmu_override(case, CONTROLLER)
             if ov is not None and ov.what == "[grid]":
@@ -410,8 +613,11 @@ def _built_hint(fmu_dir: Path, fmu: str) -> str:
             f"{', '.join(built)}{_suggest(fmu, built)}; or give a path to an .fmu)")
 
 
-def prepare(study: Study, fmu_dir: Path) -> List[Case]:
-    """:func:`expand` then :func:`check_cases`: every case, checked, with its id."""
-    cases = expand(study)
+def prepare(study: Study, fmu_dir: Path, max_cases: Optional[int] = MAX_CASES) -> List[Case]:
+    """:func:`expand` (at most ``max_cases`` cases), then :func:`check_cases`.
+
+    Returns every case, checked, with its id.
+    """
+    cases = expand(study, max_cases)
     check_cases(study, cases, fmu_dir)
     return cases

@@ -10,6 +10,13 @@ value (no settling, no limit, a case that died) is an empty cell.
 :class:`KpiFile` appends each finished row at once (flushed to disk), so an interrupted study
 keeps its finished cases; :meth:`KpiFile.finish` rewrites the file sorted by case id, so the
 same study gives the same file whatever the order the cases finished in.
+
+Statuses: ``completed`` and ``failed`` (the run's own outcome: kept on a rerun, see
+:data:`FINISHED`); ``infrastructure`` (:data:`INFRASTRUCTURE`, issue #18 S5: the case's files
+could not be written, its worker was killed from outside, its Dask task was lost; no verdict, no
+KPIs, not a result: the next run of the study runs it again). A write of kpis.csv that fails (a
+full disk) raises :class:`~orchestrator.recorder.OutputWriteError` naming the file; no
+temporary file stays.
 """
 
 from __future__ import annotations
@@ -22,9 +29,10 @@ from pathlib import Path
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 from orchestrator.kpis import CONTROL_NAMES
+from orchestrator.recorder import OutputWriteError
 
-__all__ = ["Column", "KPIS", "MAIN_KPIS", "RESULT_COLUMNS", "FINISHED", "KpiFile", "columns",
-           "fmt", "kpi_values", "read_rows", "result_row"]
+__all__ = ["Column", "KPIS", "MAIN_KPIS", "RESULT_COLUMNS", "FINISHED", "INFRASTRUCTURE",
+           "KpiFile", "columns", "fmt", "kpi_values", "read_rows", "result_row"]
 
 
 @dataclass(frozen=True)
@@ -95,8 +103,11 @@ KPIS: Tuple[Column, ...] = _kpis()
 MAIN_KPIS: Tuple[Column, ...] = tuple(c for c in KPIS if c.main)
 RESULT_COLUMNS = ("status", "verdict", "verdict_time", "reason")
 TIMING_COLUMNS = ("wall_time",)
-#: Statuses of a case that is done (kept on a rerun); ``interrupted`` cases run again.
+#: Statuses of a case that is done (kept on a rerun); ``interrupted`` and
+#: :data:`INFRASTRUCTURE` cases run again.
 FINISHED = ("completed", "failed")
+#: Status of a case that failed for infrastructure reasons, not the controller's (#18 S5).
+INFRASTRUCTURE = "infrastructure"
 
 
 def columns(factor_columns: Sequence[str]) -> List[str]:
@@ -137,6 +148,16 @@ def fmt(value: Any) -> str:
     if isinstance(value, float):
         return repr(value) if math.isfinite(value) else str(value)
     return " ".join(str(value).split())  # one line
+
+
+def _open_append(path: Path) -> Any:
+    """Open kpis.csv to append rows (one place, so tests can simulate a full disk)."""
+    return open(path, "a", newline="", encoding="utf-8")
+
+
+def _open_write(path: Path) -> Any:
+    """Open a file to write it whole (one place, so tests can simulate a full disk)."""
+    return open(path, "w", newline="", encoding="utf-8")
 
 
 def read_rows(path: Path) -> List[Dict[str, str]]:
@@ -185,35 +206,77 @@ class KpiFile:
         return kept
 
     def start(self, kept: Dict[str, Dict[str, str]]) -> None:
-        """Rewrite the file with the ``kept`` rows, then open it to append."""
+        """Rewrite the file with the ``kept`` rows, then open it to append.
+
+        Raises
+        ------
+        OutputWriteError
+            The file cannot be written (names it; the earlier file is unchanged).
+        """
         self.rows = dict(kept)
-        self._rewrite()
-        self._fh = open(self.path, "a", newline="", encoding="utf-8")
+        self._rewrite("the file is unchanged")
+        try:
+            self._fh = _open_append(self.path)
+        except OSError as exc:
+            raise OutputWriteError(self.path, exc) from None
         self._writer = csv.writer(self._fh, lineterminator="\n")
 
     def add(self, row: Dict[str, Any]) -> None:
-        """Append one row and flush it to disk."""
+        """Append one row and flush it to disk.
+
+        Raises
+        ------
+        OutputWriteError
+            The row could not be written (a full disk): names the file and says how many rows
+            it holds; the file is closed (:meth:`finish` still tries to write it whole).
+        """
         cells = {h: fmt(row.get(h)) for h in self.header}
         self.rows[cells["case"]] = cells
-        self._writer.writerow([cells[h] for h in self.header])
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
+        try:
+            self._writer.writerow([cells[h] for h in self.header])
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+        except OSError as exc:  # issue #18 S5: one line naming the file, not "[Errno 28]"
+            self._close()
+            raise OutputWriteError(self.path, exc, kept=(
+                f"the rows of the {len(self.rows) - 1} case(s) finished before are in it")
+            ) from None
 
     def finish(self) -> None:
-        """Close the file and rewrite it sorted by case id."""
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
-        self._rewrite()
+        """Close the file and rewrite it sorted by case id.
 
-    def _rewrite(self) -> None:
+        Raises
+        ------
+        OutputWriteError
+            The sorted file could not be written: the appended one stays as it is.
+        """
+        self._close()
+        self._rewrite("its rows stay as they were appended (unsorted)")
+
+    def _close(self) -> None:
+        fh, self._fh = self._fh, None
+        if fh is not None:
+            try:
+                fh.close()
+            except OSError:  # its last bytes could not be flushed: the rewrite has them
+                pass
+
+    def _rewrite(self, kept: str) -> None:
         tmp = self.path.with_name(self.path.name + ".tmp")
-        with open(tmp, "w", newline="", encoding="utf-8") as fh:
-            w = csv.writer(fh, lineterminator="\n")
-            w.writerow(self.header)
-            for cid in sorted(self.rows):
-                w.writerow([self.rows[cid].get(h, "") for h in self.header])
-        os.replace(tmp, self.path)
+        try:
+            with _open_write(tmp) as fh:
+                w = csv.writer(fh, lineterminator="\n")
+                w.writerow(self.header)
+                for cid in sorted(self.rows):
+                    w.writerow([self.rows[cid].get(h, "") for h in self.header])
+            os.replace(tmp, self.path)
+        except OSError as exc:  # issue #18 S5: no kpis.csv.tmp stays, the file is named
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:
+                pass
+            raise OutputWriteError(self.path, exc,
+                                   kept=kept if self.path.exists() else "") from None
 
     def sorted_rows(self) -> Iterable[Dict[str, str]]:
         """The rows so far, sorted by case id."""

@@ -12,20 +12,35 @@ Both take the cases' payloads (plain data, :mod:`orchestrator.study.worker`), ca
     (a segfault, ``os._exit``) breaks the pool (:class:`BrokenProcessPool`) and fails every
     case in flight; those cases are then run again, each in a process of its own, so the
     case that kills its process is a failed row (``the worker process died (...)``) and the
-    others get their real results; the study goes on with a fresh pool.
+    others get their real results; the study goes on with a fresh pool. A process killed from
+    outside (SIGKILL, e.g. the out-of-memory killer) is an infrastructure row instead, run
+    again by the next run (issue #18 S5; :func:`~orchestrator.study.worker.died_result`).
 :class:`DaskBackend`
     ``dask.distributed.Client(address)`` of an existing scheduler. The FMU files are
     scattered once to every worker (``broadcast=True``) as bytes, so workers on other
     machines need no shared file system, only this project installed; each task runs its
     case in a fresh Python process on the worker
-    (:func:`~orchestrator.study.worker.run_case_in_subprocess`).
+    (:func:`~orchestrator.study.worker.run_case_in_subprocess`). A task that fails (a killed
+    worker, a lost scheduler) is an infrastructure row (issue #18 S5).
+
+Connecting to a scheduler is bounded (issue #18 S8): :meth:`DaskBackend.connect` first asks
+the address for its identity within ``timeout`` seconds, in a thread of its own
+(``distributed.comm.connect`` and one ``identity`` message, each bounded, as the client's own
+handshake read is not), so a port that accepts and never answers, or an address that is not a
+scheduler, is one :class:`SchedulerError` line after at most ``timeout`` seconds and no
+``Client`` is made (none is left to stall the interpreter's exit in ``Client.__del__``). Only
+then is the ``Client`` made, itself bounded by ``timeout`` plus :data:`CLOSE_TIMEOUT`, and
+closed by :meth:`DaskBackend.close` within :data:`CLOSE_TIMEOUT` seconds.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
+import math
 import multiprocessing
 import os
+import threading
 import time
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -34,9 +49,17 @@ from multiprocessing.connection import wait as wait_ready
 from pathlib import Path
 from typing import Any, Callable, Deque, Dict, List, Optional, Sequence
 
-from orchestrator.study.worker import died, failed_result, init_worker, run_case
+from orchestrator.study.worker import (
+    died_result,
+    failed_result,
+    infrastructure_result,
+    init_worker,
+    os_error_reason,
+    run_case,
+)
 
-__all__ = ["Backend", "DaskBackend", "LocalBackend", "SchedulerError", "CONNECT_TIMEOUT"]
+__all__ = ["Backend", "DaskBackend", "LocalBackend", "SchedulerError", "CLOSE_TIMEOUT",
+           "CONNECT_TIMEOUT"]
 
 log = logging.getLogger("auv_cosim.study")
 
@@ -44,7 +67,8 @@ OnResult = Callable[[Dict[str, Any]], None]
 ShouldStop = Callable[[], bool]
 POLL = 0.2            # s between two looks at the stop request
 TERMINATE_GRACE = 10.0  # s for the cases in flight to stop between two steps after SIGTERM
-CONNECT_TIMEOUT = 10.0  # s to reach a Dask scheduler
+CONNECT_TIMEOUT = 10.0  # s to reach a Dask scheduler (auv-cosim study --scheduler-timeout)
+CLOSE_TIMEOUT = 2.0     # s to close a Dask client (and the grace after a bounded connect)
 
 
 class SchedulerError(RuntimeError):
@@ -148,6 +172,8 @@ class LocalBackend(Backend):
                         broken = True
                         in_flight[fut] = p  # a suspect, with the others in flight
                         continue
+                    except OSError as exc:  # the environment, not the case (#18 S5)
+                        result = infrastructure_result(p["id"], os_error_reason(exc))
                     except Exception as exc:  # noqa: BLE001 - e.g. a result that is not picklable
                         result = failed_result(p["id"], f"the case raised {type(exc).__name__}"
                                                         f": {exc}")
@@ -199,7 +225,7 @@ class LocalBackend(Backend):
                                 entry[3] = False
                         recv.close()
                         running.remove(entry)
-                        on_result(entry[3] or failed_result(p["id"], died(proc.exitcode)))
+                        on_result(entry[3] or died_result(p["id"], proc.exitcode))
         except BaseException:
             for proc, *_ in running:
                 proc.terminate()
@@ -243,6 +269,64 @@ def _terminate(pool: ProcessPoolExecutor, in_flight: Sequence[Any] = (),
             pass
 
 
+def _identity(address: str, timeout: float) -> Dict[str, Any]:
+    """The identity of the server at ``address``, asked within ``timeout`` seconds (#18 S8).
+
+    Runs ``distributed.comm.connect`` and one ``identity`` message in an event loop of a
+    daemon thread of its own, the whole bounded by ``timeout``: the client's own handshake has
+    no bound on its first read, so a port that accepts and never answers would hang it.
+
+    Raises
+    ------
+    SchedulerError
+        The address is malformed, refuses, does not answer within ``timeout`` seconds, or is
+        not a Dask scheduler; one line naming it.
+    """
+    head = f"cannot reach the Dask scheduler at {address}"
+    box: Dict[str, Any] = {}
+
+    async def ask() -> Any:
+        from distributed.comm import connect
+        from distributed.security import Security
+
+        # the client's own connection arguments (TLS from the Dask configuration, if any)
+        comm = await connect(address, timeout=timeout,
+                             **Security().get_connection_args("client"))
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    def body() -> None:
+        try:
+            box["info"] = asyncio.run(asyncio.wait_for(ask(), timeout))
+        except BaseException as exc:  # noqa: BLE001 - reported by the caller
+            box["error"] = exc
+
+    thread = threading.Thread(target=body, name="auv-cosim-scheduler-probe", daemon=True)
+    thread.start()
+    thread.join(timeout + CLOSE_TIMEOUT)
+    exc = box.get("error")
+    if thread.is_alive() or isinstance(exc, (asyncio.TimeoutError, TimeoutError)):
+        raise SchedulerError(f"{head}: it did not answer within {timeout:g} s "
+                             "(--scheduler-timeout)")
+    if exc is not None:
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        raise SchedulerError(f"{head}: {text}")
+    info = box.get("info")
+    kind = info.get("type") if isinstance(info, dict) else type(info).__name__
+    if not isinstance(info, dict) or kind in ("Worker", "Nanny"):
+        raise SchedulerError(f"{head}: it answered, but is not a Dask scheduler ({kind!r})")
+    return info
+
+
+def _task_failed(exc: BaseException) -> str:
+    """The reason of a Dask task that raised (a killed worker, a lost scheduler)."""
+    text = " ".join(str(exc).split())
+    return f"the Dask task failed: {type(exc).__name__}" + (f": {text}" if text else "")
+
+
 class DaskBackend(Backend):
     """An existing Dask cluster (see the module notes).
 
@@ -251,21 +335,31 @@ class DaskBackend(Backend):
     address : str
         The scheduler's address, e.g. ``tcp://10.0.0.5:8786``.
     timeout : float, optional
-        Seconds to reach the scheduler (default :data:`CONNECT_TIMEOUT`).
+        Seconds to reach the scheduler (default :data:`CONNECT_TIMEOUT`; issue #18 S8).
 
     Raises
     ------
     SchedulerError
-        From :meth:`connect`, when the scheduler cannot be reached.
+        From :meth:`connect`, when the scheduler cannot be reached in ``timeout`` seconds.
     """
 
     def __init__(self, address: str, timeout: Optional[float] = None) -> None:
         self.address = address
-        self.timeout = CONNECT_TIMEOUT if timeout is None else timeout
+        self.timeout = float(CONNECT_TIMEOUT if timeout is None else timeout)
+        if not (math.isfinite(self.timeout) and self.timeout > 0):
+            raise SchedulerError(f"--scheduler-timeout {timeout!r}: must be a positive number "
+                                 "of seconds")
         self.client: Any = None
 
     def connect(self) -> None:
-        """Connect to the scheduler (one line on failure: :class:`SchedulerError`)."""
+        """Connect to the scheduler within :attr:`timeout` seconds (see the module notes).
+
+        Raises
+        ------
+        SchedulerError
+            dask.distributed is missing, or the scheduler cannot be reached or does not answer
+            in time: one line naming the address.
+        """
         try:
             from dask.distributed import Client
         except ImportError as exc:
@@ -276,17 +370,39 @@ class DaskBackend(Backend):
         level = quiet.level
         quiet.setLevel(logging.CRITICAL)  # its own connection errors: ours is the one line
         try:
-            self.client = Client(self.address, timeout=self.timeout, set_as_default=False)
-        except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, ValueError (address)
-            text = " ".join(str(exc).split()) or type(exc).__name__
-            raise SchedulerError(f"cannot reach the Dask scheduler at {self.address}: "
-                                 f"{text}") from None
+            _identity(self.address, self.timeout)  # bounded: a silent port, not a scheduler
+            box: Dict[str, Any] = {}
+
+            def make() -> None:
+                try:
+                    box["client"] = Client(self.address, timeout=self.timeout,
+                                           set_as_default=False)
+                except BaseException as exc:  # noqa: BLE001 - reported below
+                    box["error"] = exc
+
+            thread = threading.Thread(target=make, name="auv-cosim-dask-client", daemon=True)
+            thread.start()
+            thread.join(self.timeout + CLOSE_TIMEOUT)
+            if thread.is_alive():  # it answered the probe, then fell silent
+                raise SchedulerError(f"cannot reach the Dask scheduler at {self.address}: it "
+                                     f"did not answer within {self.timeout:g} s "
+                                     "(--scheduler-timeout)")
+            if "error" in box:
+                exc = box["error"]
+                text = " ".join(str(exc).split()) or type(exc).__name__
+                raise SchedulerError(f"cannot reach the Dask scheduler at {self.address}: "
+                                     f"{text}")
+            self.client = box["client"]
         finally:
             quiet.setLevel(level)
 
     def run(self, payloads: List[Dict[str, Any]], on_result: OnResult,
             should_stop: ShouldStop, fmu_files: Optional[Dict[str, Path]] = None) -> None:
-        """Run every payload on the cluster (:meth:`Backend.run`); ``fmu_files``: sha -> file."""
+        """Run every payload on the cluster (:meth:`Backend.run`); ``fmu_files``: sha -> file.
+
+        A task that raises (a killed worker, a lost scheduler, a full disk on the worker) is
+        an infrastructure result (issue #18 S5).
+        """
         from orchestrator.study.worker import run_case_in_subprocess
 
         if self.client is None:
@@ -315,21 +431,29 @@ class DaskBackend(Backend):
                     p = futures.pop(fut)
                     try:
                         result = fut.result()
-                    except Exception as exc:  # noqa: BLE001 - KilledWorker, a lost task
-                        text = " ".join(str(exc).split())
-                        result = failed_result(p["id"], f"the Dask task failed: "
-                                                        f"{type(exc).__name__}: {text}")
+                    except (Exception, asyncio.CancelledError) as exc:  # noqa: BLE001
+                        # KilledWorker, a lost scheduler (cancelled): not the case's (#18 S5)
+                        result = infrastructure_result(p["id"], _task_failed(exc))
                     on_result(result)
         except BaseException:
-            client.cancel(list(futures))
+            self._cancel(list(futures))
             raise
         finally:
-            client.cancel(list(scattered.values()) if scattered else [])
+            self._cancel(list(scattered.values()) if scattered else [])
+
+    def _cancel(self, futures: List[Any]) -> None:
+        """Cancel ``futures`` on the cluster (nothing if the scheduler is gone)."""
+        if futures and self.client is not None:
+            try:
+                self.client.cancel(futures)
+            except Exception:  # noqa: BLE001 - a lost scheduler: nothing to cancel there
+                log.debug("could not cancel %d Dask futures", len(futures), exc_info=True)
 
     def close(self) -> None:
-        """Close the client (the cluster stays)."""
-        if self.client is not None:
+        """Close the client within :data:`CLOSE_TIMEOUT` seconds (the cluster stays)."""
+        client, self.client = self.client, None
+        if client is not None:
             try:
-                self.client.close()
-            finally:
-                self.client = None
+                client.close(timeout=CLOSE_TIMEOUT)
+            except Exception:  # noqa: BLE001 - a scheduler gone silent: nothing to wait for
+                log.debug("the Dask client did not close cleanly", exc_info=True)

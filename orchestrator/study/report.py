@@ -10,6 +10,12 @@ runs that never settled).
 figures/: ``success_rate.png`` (bars per controller and scenario), and one box plot per group
 of main KPIs (``box_<group>.png``): per controller, over the completed cases of every
 scenario (matplotlib, Agg).
+
+Infrastructure failures (issue #18 S5, status ``infrastructure``: a full disk, a killed worker,
+a lost scheduler) are not results: they are left out of every count and statistic; the report
+says how many cases failed that way and lists them with their reasons. Each file is written
+through a temporary file and renamed; a write that fails raises
+:class:`~orchestrator.recorder.OutputWriteError` naming the file, and no temporary file stays.
 """
 
 from __future__ import annotations
@@ -18,7 +24,8 @@ import math
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
-from orchestrator.study.columns import KPIS, MAIN_KPIS, Column, read_rows
+from orchestrator.recorder import OutputWriteError
+from orchestrator.study.columns import INFRASTRUCTURE, KPIS, MAIN_KPIS, Column, read_rows
 from orchestrator.study.model import Study
 
 __all__ = ["group_rows", "quartiles", "write_report", "FIGURE_GROUPS"]
@@ -119,7 +126,9 @@ def write_report(study: Study, out: Path, total: Optional[int] = None,
     the controllers and scenarios in the study's order (default: as they appear in the rows).
     """
     out = Path(out)
-    rows = read_rows(out / "kpis.csv")
+    every = read_rows(out / "kpis.csv")
+    rows = [r for r in every if r.get("status") != INFRASTRUCTURE]  # results only (#18 S5)
+    infrastructure = [r for r in every if r.get("status") == INFRASTRUCTURE]
     controllers, scenarios, groups = group_rows(rows)
     if order is not None:
         controllers = [c for c in order[0] if c in controllers] + [
@@ -130,16 +139,24 @@ def write_report(study: Study, out: Path, total: Optional[int] = None,
     if study.description:
         lines += [study.description, ""]
     n = len(rows)
-    missing = (total - n) if total is not None else 0
+    missing = (total - n - len(infrastructure)) if total is not None else 0
     lines += [f"Study file `{study.path}`; {n} case(s) in `kpis.csv`"
+              + (f" (and {len(infrastructure)} that failed for infrastructure reasons)"
+                 if infrastructure else "")
               + (f", {missing} not run yet (interrupted: rerun the same command to finish)"
                  if missing > 0 else "")
               + ". Written by `auv-cosim study` from `kpis.csv` (docs/studies.md); every KPI "
               "is taken at every communication point. KPI cells: median [q1, q3] over the "
               "completed cases (with their number, k/n of all cases, when some cases failed "
               "or have no value).", ""]
+    if infrastructure:
+        lines += [f"**{len(infrastructure)} case(s) failed for infrastructure reasons** (a "
+                  "full disk, a killed worker process, a lost scheduler; see the end of this "
+                  "report): they are not results and are left out of every table and figure; "
+                  "rerun the same command to run them again.", ""]
+    tail = _infrastructure_section(infrastructure)
     if not rows:
-        (out / "report.md").write_text("\n".join(lines + ["No finished case yet.", ""]))
+        _write_text(out / "report.md", "\n".join(lines + ["No finished case yet.", ""] + tail))
         return [out / "report.md"]
     lines += ["## Success rate (verdict `tracked`)", ""]
     body = [[s] + [_success(groups.get((c, s), [])) for c in controllers] for s in scenarios]
@@ -171,8 +188,43 @@ def write_report(study: Study, out: Path, total: Optional[int] = None,
         lines += _table(["case", "controller", "scenario", "reason"],
                         [[r["case"], r.get("controller", ""), r.get("scenario", ""),
                           r.get("reason", "").replace("|", "/")] for r in failed]) + [""]
-    (out / "report.md").write_text("\n".join(lines))
+    _write_text(out / "report.md", "\n".join(lines + tail))
     return [out / "report.md", *figures]
+
+
+def _infrastructure_section(rows: Sequence[Dict[str, str]]) -> List[str]:
+    """The cases that failed for infrastructure reasons, with their reasons (#18 S5)."""
+    if not rows:
+        return []
+    return (["## Cases that failed for infrastructure reasons (not results)", ""]
+            + _table(["case", "controller", "scenario", "reason"],
+                     [[r["case"], r.get("controller", ""), r.get("scenario", ""),
+                       r.get("reason", "").replace("|", "/")] for r in rows]) + [""])
+
+
+def _write_text(path: Path, text: str) -> None:
+    """Write ``path`` through a temporary file (issue #18 S5: none stays after a failure).
+
+    Raises
+    ------
+    OutputWriteError
+        Naming ``path`` and the reason; ``path`` is unchanged.
+    """
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        tmp.replace(path)
+    except OSError as exc:
+        _unlink(tmp)
+        raise OutputWriteError(path, exc) from None
+
+
+def _unlink(path: Path) -> None:
+    try:
+        path.unlink(missing_ok=True)
+    except OSError:
+        pass
 
 
 def _figures(rows: Sequence[Dict[str, str]], controllers: List[str], scenarios: List[str],
@@ -182,7 +234,10 @@ def _figures(rows: Sequence[Dict[str, str]], controllers: List[str], scenarios: 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputWriteError(folder, exc) from None
     paths: List[Path] = []
     # success rate
     labels = scenarios + ["all"]
@@ -234,8 +289,20 @@ def _figures(rows: Sequence[Dict[str, str]], controllers: List[str], scenarios: 
 
 
 def _save(fig: object, path: Path, plt: object) -> Path:
+    """Save ``fig`` as ``path`` through a temporary file, and close it.
+
+    Raises
+    ------
+    OutputWriteError
+        Naming ``path`` and the reason (a full disk); no ``.tmp.png`` stays (issue #18 S5).
+    """
     tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=100)  # type: ignore[attr-defined]
-    plt.close(fig)  # type: ignore[attr-defined]
-    tmp.replace(path)
+    try:
+        fig.savefig(tmp, dpi=100)  # type: ignore[attr-defined]
+        tmp.replace(path)
+    except OSError as exc:
+        _unlink(tmp)
+        raise OutputWriteError(path, exc) from None
+    finally:
+        plt.close(fig)  # type: ignore[attr-defined]
     return path

@@ -21,21 +21,120 @@ Interrupts: in the main thread, SIGINT and SIGTERM are recorded
 cases in flight are stopped, the finished rows stay in kpis.csv (sorted), the report covers
 them, and :attr:`StudyRun.interrupted` is set. A second signal exits at once
 (kpis.csv holds every finished row even then).
+
+One study per folder (issue #18 S4): :func:`run_study` holds the folder's exclusive lock
+(:func:`study_lock`, :mod:`orchestrator.lock`) for its whole run, so a second study or a run
+into the same folder is refused at once (:class:`~orchestrator.lock.OutputLockedError`, naming
+the holder). The lock is taken once per process and folder: ``auv-cosim study`` takes it before
+it builds the FMUs into the folder and :func:`run_study` then goes on under it. A folder whose
+kpis.csv holds rows of another study (``study.json`` names it) is refused
+(:func:`check_study_folder`, :class:`StudyFolderError`) instead of losing those rows; the same
+study (the same ``name``) resumes.
+
+Infrastructure failures (issue #18 S5): a case whose files could not be written, whose worker
+was killed from outside or whose Dask task was lost has a row of status ``infrastructure``
+(:mod:`orchestrator.study.worker`), which is not a result: it is counted in
+:attr:`StudyRun.infrastructure`, left out of the report's statistics, and run again by the next
+run. A write of the study's own files that fails (kpis.csv, study.json, the report) stops the
+study with :class:`~orchestrator.recorder.OutputWriteError` naming the file; the rows written
+before stay in kpis.csv and no temporary file stays.
 """
 
 from __future__ import annotations
 
 import copy
+import json
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, Iterator, List, Optional
 
+from orchestrator.lock import output_lock
+from orchestrator.recorder import OutputDirError, OutputWriteError
 from orchestrator.study.cases import Case
-from orchestrator.study.columns import KpiFile, columns, result_row
+from orchestrator.study.columns import INFRASTRUCTURE, KpiFile, columns, read_rows, result_row
 from orchestrator.study.execute import Backend, DaskBackend, LocalBackend
 from orchestrator.study.model import Study
 
-__all__ = ["StudyRun", "payload", "run_study"]
+__all__ = ["StudyFolderError", "StudyRun", "check_study_folder", "payload", "run_study",
+           "study_lock"]
+
+
+class StudyFolderError(OutputDirError):
+    """The output folder holds another study's rows (names it; issue #18 S4)."""
+
+
+# folder (resolved) -> the thread of this process that holds its lock through study_lock
+_HELD: Dict[str, int] = {}
+_HELD_GUARD = threading.Lock()
+
+
+@contextmanager
+def study_lock(out: Path, name: str) -> Iterator[None]:
+    """Hold the exclusive lock of the study folder ``out`` (issue #18 S4).
+
+    Taken once per process: inside a ``study_lock`` of the same folder in the same thread
+    (``auv-cosim study`` around :func:`run_study`) it does nothing more, since a second
+    ``flock`` of the same process on another descriptor would conflict with the first.
+
+    Parameters
+    ----------
+    out : Path
+        The study's folder (must exist).
+    name : str
+        The study's name, recorded as the holder (``auv-cosim study <name>``).
+
+    Raises
+    ------
+    OutputLockedError
+        Another process (or another thread of this one) writes into ``out``: one line naming
+        the folder and the holder.
+    """
+    key = str(Path(out).resolve())
+    me = threading.get_ident()
+    with _HELD_GUARD:
+        mine = _HELD.get(key) == me
+    if mine:
+        yield
+        return
+    with output_lock(Path(out), what=f"auv-cosim study {name}"):
+        with _HELD_GUARD:
+            _HELD[key] = me
+        try:
+            yield
+        finally:
+            with _HELD_GUARD:
+                _HELD.pop(key, None)
+
+
+def check_study_folder(out: Path, study: Study) -> None:
+    """Refuse a folder whose kpis.csv holds rows of another study (issue #18 S4).
+
+    A study is the same when its ``name`` is (``study.json``): then it resumes (its finished
+    rows are kept, as documented). A folder without rows, or without kpis.csv, is free.
+
+    Raises
+    ------
+    StudyFolderError
+        One line naming the folder, the other study (and its file) and what to do.
+    """
+    out = Path(out)
+    rows = read_rows(out / "kpis.csv")
+    if not rows:
+        return
+    try:
+        other = json.loads((out / "study.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        other = None
+    name = other.get("name") if isinstance(other, dict) else None
+    if name == study.name:
+        return
+    what = (f"of the study {name!r}" + (f" ({other['file']})" if other.get("file") else "")
+            if isinstance(name, str) else "of an unknown study (no readable study.json)")
+    raise StudyFolderError(
+        f"{out}: holds {len(rows)} row(s) in kpis.csv {what}; the study {study.name!r} would "
+        "replace them: choose another --out for it (or move that folder away)")
 
 
 @dataclass
@@ -50,6 +149,9 @@ class StudyRun:
     counts: Dict[str, int] = field(default_factory=dict)   # verdict (or status) -> cases
     results: List[Dict[str, Any]] = field(default_factory=list)  # the worker results
     report: List[Path] = field(default_factory=list)
+    #: the results of the cases that failed for infrastructure reasons (issue #18 S5): not
+    #: results of the study; their rows run again next time
+    infrastructure: List[Dict[str, Any]] = field(default_factory=list)
 
 
 def payload(case: Case, out: Path, fmu_dir: Path, keep: bool) -> Dict[str, Any]:
@@ -79,6 +181,19 @@ def _write_study_json(study: Study, cases: List[Case], out: Path, fmu_dir: Path)
         "cases": [{"case": c.id, "factors": c.factors, "scenario_file": str(c.scenario.path)}
                   for c in sorted(cases, key=lambda c: c.id)],
         "fmus": fmus, "versions": versions(fmu_dir)})
+
+
+def _remove_temporaries(folder: Path) -> None:
+    """Remove the temporary files (``*.part``, ``*.tmp``) a case left in its folder (#18 S5)."""
+    try:
+        files = [f for f in folder.iterdir() if f.name.endswith((".part", ".tmp"))]
+    except OSError:  # no such folder here (a Dask worker's machine)
+        return
+    for f in files:
+        try:
+            f.unlink()
+        except OSError:
+            pass
 
 
 def _verdict_key(result: Dict[str, Any]) -> str:
@@ -111,11 +226,37 @@ def run_study(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
         Write report.md and the figures at the end.
     on_row : callable, optional
         Called with each new kpis.csv row.
-    """
-    from orchestrator.signals import deferred_interrupts
 
+    Returns
+    -------
+    StudyRun
+        What ran; :attr:`StudyRun.infrastructure` lists the cases that failed for
+        infrastructure reasons (not results; the next run runs them again).
+
+    Raises
+    ------
+    OutputLockedError
+        Another writer holds ``out`` (issue #18 S4); nothing was written.
+    StudyFolderError
+        ``out`` holds another study's rows (issue #18 S4); nothing was written.
+    OutputWriteError
+        kpis.csv, study.json or the report could not be written (a full disk; issue #18 S5):
+        names the file; the rows written before stay in kpis.csv.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    with study_lock(out, study.name):
+        check_study_folder(out, study)
+        return _run_locked(study, cases, out, fmu_dir, backend, keep_results, progress, report,
+                           on_row)
+
+
+def _run_locked(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
+                backend: Optional[Backend], keep_results: bool, progress: bool, report: bool,
+                on_row: Optional[Callable[[Dict[str, Any]], None]]) -> StudyRun:
+    """:func:`run_study` once the folder's lock is held and the folder checked."""
+    from orchestrator.signals import deferred_interrupts
+
     backend = backend or LocalBackend()
     if isinstance(backend, LocalBackend) and backend.log_file is None:
         backend.log_file = out / "workers.log"
@@ -142,9 +283,13 @@ def run_study(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
             return
         case = by_id[result["id"]]
         row = result_row(case.id, case.factors, result)
-        kpis.add(row)
+        kpis.add(row)  # OutputWriteError (a full disk): the study stops (#18 S5)
         run.ran += 1
         run.results.append(result)
+        if result.get("status") == INFRASTRUCTURE:  # not a result: rerun next time (#18 S5)
+            run.infrastructure.append(result)
+            if keep_results:  # a killed worker's .part: the rerun writes the case anew
+                _remove_temporaries(out / "cases" / case.id)
         key = _verdict_key(result)
         run.counts[key] = run.counts.get(key, 0) + 1
         if on_row is not None:
@@ -155,6 +300,7 @@ def run_study(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
                                 refresh=False)
 
     payloads = [payload(c, out, fmu_dir, keep_results) for c in todo]
+    write_error: Optional[OutputWriteError] = None
     try:
         with deferred_interrupts() as stop:
             def should_stop() -> bool:
@@ -170,14 +316,26 @@ def run_study(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
                 raise stop.interrupt()
     except KeyboardInterrupt:
         run.interrupted = True
+    except OutputWriteError as exc:  # kpis.csv took no more rows: the cases in flight stopped
+        write_error = exc
     finally:
-        kpis.finish()
+        try:
+            kpis.finish()
+        except OutputWriteError as exc:
+            write_error = write_error or exc
         if bar is not None:
             bar.close()
+    if write_error is not None:
+        raise write_error
     if report:
         from orchestrator.study.report import write_report
 
         order = ([c.factors["controller"] for c in cases], [c.factors["scenario"] for c in cases])
-        run.report = write_report(study, out, total=len(cases),
-                                  order=tuple(list(dict.fromkeys(o)) for o in order))
+        try:
+            run.report = write_report(study, out, total=len(cases),
+                                      order=tuple(list(dict.fromkeys(o)) for o in order))
+        except OutputWriteError as exc:
+            exc.kept = (f"every finished row is in {out / 'kpis.csv'}; rerun the same command "
+                        "to write the report")
+            raise
     return run
