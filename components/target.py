@@ -32,19 +32,21 @@ PARAMETERS = (
     real("xi_d0", _P, 100.0, "m", "target start xi (paper law, line)", "(49)"),
     real("eta_d0", _P, 100.0, "m", "target start eta (paper law, line)", "(49)"),
     real("zeta_d0", _P, 100.0, "m", "target start zeta (paper law, line)", "(49)"),
-    real("U_d", _P, 0.5, "m/s", "paper law: xi speed", "(49)"),
+    real("U_d", _P, 0.5, "m/s", "paper law: xi speed", "(49)", tunable=True),
     real("A_eta", _P, 50.0, "m", "paper law: eta amplitude", "(49)"),
     real("A_zeta", _P, 50.0, "m", "paper law: zeta amplitude", "(49)"),
     real("omega_d", _P, 0.01, "rad/s", "paper law: angular frequency", "(49)"),
-    real("V_xi", _P, 0.5, "m/s", "line: velocity, xi component", "chosen"),
-    real("V_eta", _P, 0.0, "m/s", "line: velocity, eta component", "chosen"),
-    real("V_zeta", _P, 0.0, "m/s", "line: velocity, zeta component", "chosen"),
+    real("V_xi", _P, 0.5, "m/s", "line: velocity, xi component", "chosen", tunable=True),
+    real("V_eta", _P, 0.0, "m/s", "line: velocity, eta component", "chosen", tunable=True),
+    real("V_zeta", _P, 0.0, "m/s", "line: velocity, zeta component", "chosen", tunable=True),
     real("c_xi", _P, 100.0, "m", "helix: centre xi", "chosen"),
     real("c_eta", _P, 100.0, "m", "helix: centre eta", "chosen"),
     real("c_zeta", _P, 100.0, "m", "helix: zeta at t = 0", "chosen"),
     real("R_c", _P, 30.0, "m", "helix: radius", "chosen", low=0.0),
-    real("omega_c", _P, 0.02, "rad/s", "helix: turn rate (sign gives the direction)", "chosen"),
-    real("w_c", _P, 0.0, "m/s", "helix: zeta rate (0: horizontal circle)", "chosen"),
+    real("omega_c", _P, 0.02, "rad/s", "helix: turn rate (sign gives the direction)", "chosen",
+         tunable=True),
+    real("w_c", _P, 0.0, "m/s", "helix: zeta rate (0: horizontal circle)", "chosen",
+         tunable=True),
     real("phase_c", _P, 0.0, "rad", "helix: angle at t = 0", "chosen"),
     string("waypoints", "100,100,100; 150,100,100; 150,150,120; 100,150,120",
            "waypoints: 'xi,eta,zeta; xi,eta,zeta; ...' in m (at least two)"),
@@ -118,10 +120,17 @@ class Trajectory:
         Overrides of :data:`PARAMETERS` or a validated namespace.
     """
 
+    #: FMU state schema (components.state.shape_problem): attributes that a restored state
+    #: holds exactly as this FMU builds them (made from the parameters; ``offset`` is state)
+    STATE_FIXED = frozenset({"kind", "points", "cum", "paper"})
+    #: the offset is None until a manoeuvre (see :meth:`continued_from`)
+    STATE_OPTIONAL = frozenset({"offset"})
+
     def __init__(self, params: Any = None) -> None:
         if params is None or isinstance(params, Mapping):
             params = make_target_params(params)
         self.p = params
+        self.offset: Optional[Vec3] = None  # added to the position after a manoeuvre
         self.kind = int(params.trajectory)
         if self.kind == WAYPOINTS:
             pts = parse_waypoints(params.waypoints)
@@ -138,8 +147,29 @@ class Trajectory:
                       params.A_zeta, params.omega_d, params.A_eta * params.omega_d,
                       params.A_zeta * params.omega_d)
 
+    def continued_from(self, old: Trajectory, t: float) -> None:
+        """Go on from where ``old`` is at time ``t`` [s]: a manoeuvre (issue #19).
+
+        This trajectory is made from changed parameters (a tunable speed, velocity or turn
+        rate set by a scenario event at ``t``); its position is shifted by the constant
+        ``offset`` = p_old(t) - p_new(t) so that the target does not jump: the position is
+        continuous at ``t`` and the velocity changes there (a turn, a sprint).
+        """
+        self.offset = None
+        (a, b, c), _ = old(t)
+        (x, y, z), _ = self(t)
+        self.offset = (a - x, b - y, c - z)
+
     def __call__(self, t: float) -> Tuple[Vec3, Vec3]:
         """Position [m] and velocity [m/s] of the target at time ``t`` [s]."""
+        if self.offset is not None:
+            (x, y, z), vel = self._at(t)
+            dx, dy, dz = self.offset
+            return (x + dx, y + dy, z + dz), vel
+        return self._at(t)
+
+    def _at(self, t: float) -> Tuple[Vec3, Vec3]:
+        """Position and velocity of the trajectory's own law (no offset)."""
         p = self.p
         if self.kind == PAPER:  # (49)
             xi_d0, U_d, eta_d0, A_eta, zeta_d0, A_zeta, omega_d, A_eta_w, A_zeta_w = self.paper

@@ -46,6 +46,17 @@ class TargetSensor(ComponentSlave):
         self.trajectory = target.Trajectory(params)
         return sensor.SensorModel(params)
 
+    def _retune(self, name: str, value: Any) -> None:
+        """A tunable parameter changed (a scenario event).
+
+        A manoeuvre of the target goes on from where it is
+        (:meth:`components.target.Trajectory.continued_from`).
+        """
+        old = self.trajectory
+        super()._retune(name, value)
+        if old is not None and self.trajectory is not old:
+            self.trajectory.continued_from(old, self.time)
+
     def evaluate(self, inputs: Optional[Sequence[float]] = None) -> Tuple[Any, ...]:
         xi, eta, zeta, theta, psi = self.inputs() if inputs is None else inputs
         p_d, v_d = self.trajectory(self.time)

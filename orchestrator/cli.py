@@ -123,11 +123,13 @@ def _print_metrics(summary: dict) -> None:
         print(f"{'event':30s} {'t [s]':>8s} {'peak |d-d0|':>12s} {'peak |alpha|':>12s} "
               f"{'peak |beta|':>12s} {'back in band':>14s}")
         for r in recovery:
-            peak = r["peak"] or {}
-            back = ("-" if r["recovered"] is None else "not recovered" if not r["recovered"]
+            peak = r["peak"]
+            back = ("-" if r["recovered"] is None
+                    else "(fault on)" if not r["recovered"] and not r["judged"]
+                    else "not recovered" if not r["recovered"]
                     else "never left" if not r["left_band"] else f"{r['recovery_time']:.2f} s")
             print(f"{r['name'][:30]:30s} {r['time']:8.6g} "
-                  + " ".join(f"{peak.get(k, math.nan):12.4g}" for k in
+                  + " ".join(f"{peak[k]:12.4g}" if peak else f"{'-':>12s}" for k in
                              ("delta_minus_delta0", "alpha", "beta"))
                   + f" {back:>14s}")
 
@@ -269,8 +271,6 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
-    import math
-
     from orchestrator.recorder import OutputWriteError, prepare_output_dir, remove_created
     from orchestrator.scenario import ScenarioError
     from orchestrator.study.cases import MAX_CASES, check_cases, check_size, expand

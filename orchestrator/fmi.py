@@ -504,12 +504,13 @@ _SWEPT: Set[str] = set()  # temporary folders already swept by this process
 
 
 def remove_stale_extractions(folder: Optional[Path] = None) -> List[Path]:
-    """Remove the extraction folders of processes that no longer run (killed hard).
+    """Remove the temporary folders of processes that no longer run (killed hard).
 
-    A folder ``auv_cosim_<instance>_<pid>_<random>`` in the temporary folder (``folder``,
-    default ``tempfile.gettempdir()``) whose process ``<pid>`` is gone is what a SIGKILL left
-    behind; a live process's folders (of this or another run) are never touched. Done once
-    per process and temporary folder, at its first :func:`load_slave`.
+    A folder ``auv_cosim_<what>_<pid>_<random>`` in the temporary folder (``folder``, default
+    ``tempfile.gettempdir()``: an FMU's extraction, a study case's results, a Dask task's
+    files) whose process ``<pid>`` is gone is what a SIGKILL left behind; a live process's
+    folders (of this or another run) are never touched. Done once per process and temporary
+    folder, at its first :func:`load_slave`.
 
     Returns
     -------

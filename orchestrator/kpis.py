@@ -452,15 +452,18 @@ class EventRecovery:
     ----------
     band : three floats
         The settling band: |delta - delta_0| [m], |alpha| [rad], |beta| [rad].
-    events : sequence of (time [s], name)
+    events : sequence of (time [s], name) or (time, name, judged)
         The events, time-ordered (several at one time share one window: the last of them
-        owns it; the earlier ones get an empty window at that time).
+        owns it; the earlier ones get an empty window at that time). ``judged`` False: a
+        window that ends with the event's own end (a fault with a duration, still active in
+        it), reported but not counted as "not recovered" (default True).
     """
 
-    def __init__(self, band: Sequence[float], events: Sequence[Tuple[float, str]]) -> None:
+    def __init__(self, band: Sequence[float], events: Sequence[Tuple[Any, ...]]) -> None:
         self.band = (float(band[0]), float(band[1]), float(band[2]))
-        self.times = [float(t) for t, _ in events]
-        self.names = [str(n) for _, n in events]
+        self.times = [float(e[0]) for e in events]
+        self.names = [str(e[1]) for e in events]
+        self.judged = [bool(e[2]) if len(e) > 2 else True for e in events]
         self.current = -1  # the window of the latest event passed (-1: before the first)
         n = len(self.times)
         self.peak = [[0.0, 0.0, 0.0] for _ in range(n)]
@@ -505,7 +508,7 @@ class EventRecovery:
             recovery = (None if not recovered else
                         0.0 if not self.left_band[i] else self.entry[i] - t)
             out.append({
-                "name": name, "time": t, "window_end": self.t_end[i],
+                "name": name, "time": t, "window_end": self.t_end[i], "judged": self.judged[i],
                 "peak": dict(zip(ERROR_NAMES, self.peak[i])) if seen else None,
                 "left_band": self.left_band[i] if seen else None,
                 "recovered": recovered if seen else None, "recovery_time": recovery})

@@ -575,8 +575,12 @@ class MetricsObserver(Observer):
         self.kpis = TrackingAccumulator(self.band, self.after, self.limits,
                                         self.criteria.diverged_command, names)
         events = getattr(getattr(system, "scenario", None), "events", None) or ()
-        self.recovery = (EventRecovery(self.band, [(e.time, e.name) for e in events])
-                         if events else None)
+        # a window that ends with the fault's own end (its duration) is not judged: the
+        # fault is still on in it; the window after the end is
+        self.recovery = (EventRecovery(self.band, [
+            (e.time, e.name, not (i + 1 < len(events) and events[i + 1].automatic
+                                  and events[i + 1].index == e.index))
+            for i, e in enumerate(events)]) if events else None)
         self.lost_range = None
         self.t_last = None
         self.t_first = None
@@ -649,7 +653,15 @@ class MetricsObserver(Observer):
         """
         if not self.enabled or self.kpis.n == 0:
             return {}
-        return self.kpis.summary()
+        out = self.kpis.summary()
+        windows = [r for r in self.recovery_summary() or ()
+                   if r["recovered"] is not None and r["judged"]]
+        if self.recovery is not None:  # scenario events: the KPIs of studies (kpis.csv)
+            times = [r["recovery_time"] for r in windows if r["recovered"]]
+            out["events"] = {"count": len(self.recovery.times),
+                             "not_recovered": sum(1 for r in windows if not r["recovered"]),
+                             "longest_recovery_time": max(times) if times else None}
+        return out
 
     def recovery_summary(self) -> Optional[List[Dict[str, Any]]]:
         """Per scenario event: peak errors and recovery time (None: no events)."""
@@ -698,7 +710,8 @@ class MetricsObserver(Observer):
         if self.lost_range is not None:  # the lost range actually used (default resolved)
             criteria["lost_range"] = self.lost_range
         out["criteria"] = criteria
-        missed = [r for r in self.recovery_summary() or () if r["recovered"] is False]
+        missed = [r for r in self.recovery_summary() or ()
+                  if r["recovered"] is False and r["judged"]]
         if missed:  # the events the run did not recover from, each by name
             out["events_not_recovered"] = [r["name"] for r in missed]
             out["reason"] += "; not back in the band after " + ", ".join(

@@ -157,6 +157,15 @@ def test_recovery_after_each_event_from_hand_made_errors():
     assert math.isnan(b["peak"]["alpha"])  # a NaN sticks
 
 
+def test_a_window_that_ends_with_its_faults_end_is_reported_not_judged():
+    rec = EventRecovery((1.0, 1.0, 1.0), [(1.0, "stuck", False), (2.0, "end of stuck")])
+    for t, e in ((1.0, 5.0), (1.5, 5.0), (2.0, 5.0), (2.5, 0.0)):
+        rec.update(t, (e, 0.0, 0.0))
+    during, after = rec.summary()
+    assert (during["judged"], during["recovered"]) == (False, False)
+    assert (after["judged"], after["recovered"], after["recovery_time"]) == (True, True, 0.5)
+
+
 def test_recovery_of_a_window_that_never_left_the_band_is_zero():
     rec = EventRecovery((1.0, 1.0, 1.0), [(0.0, "calm")])
     for t in (0.0, 0.1, 0.2):

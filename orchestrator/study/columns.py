@@ -75,6 +75,15 @@ def _kpis() -> Tuple[Column, ...]:
     out.append(Column("longest_recovery", ("longest_recovery",), "s",
                       "longest time from an exit to the next re-entry (empty: no excursion "
                       "came back)"))
+    out += [  # scenario events (issue #19, docs/events.md); empty for a scenario without
+        Column("events", ("events", "count"), "1", "scenario events in the run"),
+        Column("events_not_recovered", ("events", "not_recovered"), "1",
+               "events after which the errors were not back in the band before the next "
+               "one (or the end)", True),
+        Column("longest_event_recovery", ("events", "longest_recovery_time"), "s",
+               "the longest time from an event back into the band, over the events the run "
+               "recovered from (0: none left the band)", True),
+    ]
     for kind, unit_of, main, meaning in (("iae", "{}.s", True, "int |e| dt"),
                                          ("ise", "{}2.s", False, "int e^2 dt"),
                                          ("itae", "{}.s2", False, "int (t - t0) |e| dt")):

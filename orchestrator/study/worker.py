@@ -175,7 +175,9 @@ def run_case(payload: Dict[str, Any]) -> Dict[str, Any]:
     result: Dict[str, Any] = {"id": payload["id"], "status": "failed", "verdict": None,
                               "error": None, "metrics": {}, "run_time": None}
     try:
-        out = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="auv_cosim_case_"))
+        # the process id in the name: swept by the next run if this one is killed (#18 S13)
+        out = Path(keep) if keep else Path(tempfile.mkdtemp(
+            prefix=f"auv_cosim_case_{os.getpid()}_"))
         scenario = parse_scenario(payload["data"], Path(payload["path"]), payload["text"])
         out.mkdir(parents=True, exist_ok=True)
         try:
@@ -235,7 +237,7 @@ def run_case_in_subprocess(payload: Dict[str, Any], blobs: Dict[str, bytes]) -> 
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH")
                                                   else []))
-    with tempfile.TemporaryDirectory(prefix="auv_cosim_task_") as tmp:
+    with tempfile.TemporaryDirectory(prefix=f"auv_cosim_task_{os.getpid()}_") as tmp:
         src, dst = Path(tmp) / "case.json", Path(tmp) / "result.json"
         src.write_text(json.dumps(payload))
         proc = subprocess.run([sys.executable, "-m", "orchestrator.study.worker", str(src),
