@@ -27,7 +27,12 @@ from typing import Any, Dict
 
 from lxml import etree
 
-from orchestrator.recorder import OutputDirError, prepare_output_dir, remove_created
+from orchestrator.recorder import (
+    OutputDirError,
+    prepare_output_dir,
+    remove_created,
+    write_json_atomic,
+)
 from orchestrator.scenario import Scenario
 from orchestrator.system import Instance, load_system
 
@@ -234,6 +239,8 @@ def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool =
             _write_ssp(scenario, instances, files, out)
         else:
             _write_osp(scenario, instances, files, out)
+        if scenario.events:  # issue #19: the same events for libcosim, beside the system
+            write_json_atomic(scenario_path(out), libcosim_scenario(scenario, instances))
     except OSError as exc:
         remove_created(created)
         raise ExportError(f"{out}: cannot write the export: {exc.strerror or exc} (nothing "
@@ -274,6 +281,47 @@ def _write_osp(scenario: Scenario, instances: Dict[str, Instance], files: Dict[s
                 shutil.copy2(instances[name].fmu_path, stage / fname)
         _remove(out)
         os.replace(stage, out)
+
+
+def scenario_path(system: Path) -> Path:
+    """Where the libcosim scenario of an exported ``system`` (.ssp or OSP folder) is."""
+    system = Path(system)
+    return (system.with_name(system.stem + "_scenario.json") if system.suffix == ".ssp"
+            else system / "scenario.json")
+
+
+def libcosim_scenario(scenario: Scenario, instances: Dict[str, Instance]) -> Dict[str, Any]:
+    """The scenario's events as a libcosim scenario file (JSON), the same effect at each point.
+
+    libcosim's actions are the same as ours (``override``, ``bias``, ``reset``) with one
+    difference: a ``reset`` removes the modifier and libcosim then sets nothing, so a
+    parameter would keep its modified value. A parameter's events are therefore written as
+    overrides with the values our master sets (:meth:`EventSchedule.values`: a bias added to
+    the unmodified value, a reset back to it); an input's are written as they are (a bias of
+    an input adds to the connection's value in both). Times in seconds, ``end`` the stop.
+    """
+    from orchestrator.events import EventSchedule
+    from orchestrator.system import start_value
+
+    schedule = EventSchedule(scenario.events)
+    values: Dict[str, Dict[int, Any]] = {}
+    events = []
+    for ev in scenario.events:
+        v = instances[ev.instance].variables[ev.variable]
+        item: Dict[str, Any] = {"time": ev.time, "model": ev.instance, "variable": ev.variable}
+        if v.causality == "parameter":
+            if ev.target not in values:
+                given = scenario.instances[ev.instance].parameters
+                values[ev.target] = dict(schedule.values(
+                    ev.target, given.get(ev.variable, start_value(v))))
+            item.update(action="override", value=values[ev.target][ev.k])
+        else:
+            item["action"] = ev.action
+            if ev.action != "reset":
+                item["value"] = ev.value
+        events.append(item)
+    return {"description": f"scenario events of {scenario.name} (auv-cosim export)",
+            "events": events, "end": scenario.stop}
 
 
 def read_ssp_parameters(path: Path) -> Dict[str, Dict[str, str]]:

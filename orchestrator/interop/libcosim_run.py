@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Optional, Sequence
 
 from orchestrator.interop.sampled import REPORT_COLUMNS, SampledRun, report_line
 
@@ -36,7 +36,8 @@ def to_ns(seconds: float) -> int:
 
 
 def run_libcosim(path: Path, stop: float, step: float, variables: Sequence[str],
-                 pass_step_size: bool = False, record: bool = True) -> SampledRun:
+                 pass_step_size: bool = False, record: bool = True,
+                 scenario: Optional[Path] = None) -> SampledRun:
     """Load ``path`` (``.ssp`` file or OSP folder) in libcosim and simulate to ``stop``.
 
     Parameters
@@ -53,6 +54,9 @@ def run_libcosim(path: Path, stop: float, step: float, variables: Sequence[str],
         Also pass ``step`` to ``from_ssp_file`` (needed when the SSP has no OSP annotation).
     record : bool
         Record the variables (False: only time the run, as the benchmark does).
+    scenario : Path, optional
+        A libcosim scenario file (the export's ``*_scenario.json``: the scenario events),
+        loaded into a scenario manager before the run.
 
     Raises
     ------
@@ -90,6 +94,16 @@ def run_libcosim(path: Path, stop: float, step: float, variables: Sequence[str],
                 raise LibcosimError(f"{path}: simulator {inst!r} has no variable {var!r}")
             observer.start_time_series(index, names[var], CosimVariableType.REAL)
             refs.append((col, index, names[var]))
+    if scenario is not None:
+        from libcosimpy.CosimManipulator import CosimManipulator
+
+        manager = CosimManipulator.create_scenario_manager()
+        if not (execution.add_manipulator(manager)
+                and execution.load_scenario(manager, str(scenario))):
+            from libcosimpy._internal import get_last_error_message
+
+            raise LibcosimError(f"{scenario}: libcosim could not load the scenario: "
+                                f"{get_last_error_message()}")
     t0 = time.perf_counter()
     ok = execution.simulate_until(to_ns(stop))
     wall = time.perf_counter() - t0

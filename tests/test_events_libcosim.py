@@ -1,0 +1,77 @@
+"""The same scenario events in another master (issue #19 item 5): libcosim.
+
+``auv-cosim export`` writes a scenario's events as a libcosim scenario file beside the system
+(``<name>_scenario.json``, orchestrator/interop/export.py); libcosim (through libcosimpy, its
+scenario manager) runs the exported SSP with them. Against our Jacobi master over 20 s with
+an input override, an input bias, a tunable parameter of the plant (the current) and one of
+the target (its speed, a manoeuvre): relative 1.5e-11 over every Real output, the same
+residual as without events (libcosim's integer-nanosecond time, an ulp from ours, in the
+target law (49); test_thirdparty.py). Tolerance 1e-9 relative: a one-step shift of any event
+gives ~1e-2, and libcosim without the scenario file differs by 13 (relative).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from helpers import fmu_dir, master_run, max_rel_diff
+
+from components import controller
+from orchestrator.interop.export import export, scenario_path
+from orchestrator.scenario import load_scenario
+
+pytestmark = pytest.mark.fmu
+pytest.importorskip("libcosimpy.CosimExecution",
+                    reason="libcosimpy has wheels for Linux x86_64, Python >= 3.10")
+
+ROOT = Path(__file__).resolve().parent.parent
+EVENTS = '''
+[[events]]
+time = 5.0
+variable = "plant.tau_q"
+action = "override"
+value = 0.0
+duration = 2.0
+[[events]]
+time = 8.0
+variable = "plant.tau_eu"
+action = "bias"
+value = 30.0
+duration = 1.0
+[[events]]
+time = 10.0
+variable = "plant.V_c_eta"
+action = "override"
+value = 0.2
+duration = 3.0
+[[events]]
+time = 14.0
+variable = "target.U_d"
+action = "bias"
+value = 0.3
+'''
+
+
+def test_libcosim_runs_the_exported_events_as_our_master(built_fmus, tmp_path):
+    from orchestrator.interop.libcosim_run import run_libcosim
+
+    path = tmp_path / "ev.toml"
+    path.write_text((ROOT / "scenarios" / "paper.toml").read_text() + EVENTS)
+    sc = load_scenario(path, {"stop": 20.0, "scheme": "jacobi", "record_interval": 0.01})
+    rec = master_run(built_fmus, sc)
+    system = export(sc, "ssp", tmp_path / "ev.ssp", fmu_dir(built_fmus))
+    events = json.loads(scenario_path(system).read_text())
+    # a parameter's reset and bias are written as the values our master sets
+    assert [(e["variable"], e["action"], e.get("value")) for e in events["events"]] == [
+        ("tau_q", "override", 0.0), ("tau_q", "reset", None), ("tau_eu", "bias", 30.0),
+        ("tau_eu", "reset", None), ("V_c_eta", "override", 0.2), ("V_c_eta", "override", 0.0),
+        ("U_d", "override", 0.8)]
+    integers = {f"controller.{v.name}" for v in controller.OUTPUTS if v.type != "Real"}
+    cols = [c for c in rec.columns if c != "time" and c not in integers]
+    res = run_libcosim(system, 20.0, 0.01, cols, scenario=scenario_path(system))
+    assert res.steps >= 2000
+    assert max_rel_diff(rec, res.times, res.columns, cols) < 1e-9
+    without = run_libcosim(system, 20.0, 0.01, cols)
+    assert max_rel_diff(rec, without.times, without.columns, cols) > 1e-2  # it can fail
