@@ -348,3 +348,29 @@ def test_tunable_parameters_are_declared_in_the_model_description(built_fmus):
     assert var["T_act"] == var["m"] == "fixed"
     md = read_model_description(str(built_fmus["TargetSensor"]))
     assert {v.name: v.variability for v in md.modelVariables}["p_dropout"] == "tunable"
+
+
+# -- fault campaigns: events as study factors ----------------------------------------------
+def test_events_are_study_factors(tmp_path):
+    from orchestrator.study.cases import expand
+    from orchestrator.study.spec import StudyError, load_study
+
+    fault = ROOT / "scenarios" / "suite" / "fault-fin-stuck.toml"
+    study = tmp_path / "campaign.toml"
+    study.write_text(f'name = "campaign"\nscenarios = ["{fault}"]\n[grid]\n'
+                     '"events.1.time" = [100.0, 200.0]\n"events.1.duration" = [5.0, 10.0]\n')
+    cases = expand(load_study(study))
+    got = sorted((c.scenario.events[0].time, c.scenario.events[1].time) for c in cases)
+    assert got == [(100.0, 105.0), (100.0, 110.0), (200.0, 205.0), (200.0, 210.0)]
+    study.write_text(f'name = "campaign"\nscenarios = ["{fault}"]\n[grid]\n'
+                     '"events.3.time" = [100.0]\n')
+    with pytest.raises(StudyError, match=r"has 1 \[\[events\]\] entry, no event 3"):
+        expand(load_study(study))
+    study.write_text(f'name = "campaign"\nscenarios = ["{fault}"]\n[grid]\n'
+                     '"events.1.when" = [100.0]\n')
+    with pytest.raises(StudyError, match=r"expected events.<n>.<key>"):
+        load_study(study)
+    study.write_text(f'name = "campaign"\nscenarios = ["{fault}"]\n[grid]\n'
+                     '"events.1.time" = [100.005]\n')
+    with pytest.raises((StudyError, ScenarioError), match="not a communication point"):
+        expand(load_study(study))

@@ -45,6 +45,7 @@ from orchestrator.system import (
     Instance,
     MissingFmuError,
     _article,
+    check_events,
     check_parameters,
     load_system,
     resolve_fmu,
@@ -136,6 +137,17 @@ def _suggest(name: str, options: List[str]) -> str:
 def _apply(data: Dict[str, Any], ov: Override, base: Scenario) -> None:
     """Write ``ov`` into the scenario TOML ``data``."""
     parts = ov.key.split(".")
+    if parts[0] == "events":  # events.<n>.<time|value|duration> (issue #19)
+        events = data.get("events")
+        n = int(parts[1])
+        if not isinstance(events, list) or not 1 <= n <= len(events) \
+                or not isinstance(events[n - 1], dict):
+            count = len(events) if isinstance(events, list) else 0
+            raise StudyError(f"{ov.where}: {ov.what} {ov.key!r}: the scenario {base.path} has "
+                             f"{count} [[events]] entr{'y' if count == 1 else 'ies'}, no "
+                             f"event {n}")
+        events[n - 1][parts[2]] = ov.value
+        return
     if parts[0] in ("simulation", "verdict"):
         table = data.setdefault(parts[0], {})
         if not isinstance(table, dict):
@@ -199,6 +211,9 @@ def _value(data: Dict[str, Any], key: str) -> Any:
     parts = key.split(".")
     node: Any = data
     for p in parts:
+        if isinstance(node, list) and p.isdigit() and 1 <= int(p) <= len(node):
+            node = node[int(p) - 1]  # events.<n>: the n-th entry
+            continue
         if not isinstance(node, dict) or p not in node:
             return None
         node = node[p]
@@ -530,6 +545,7 @@ def check_cases(study: Study, cases: List[Case], fmu_dir: Path) -> None:
     overrides_ok: set = set()                   # (key, value type, FMU file)
     parameters_ok: set = set()                  # (instance, FMU file, parameter kinds)
     checked = set()                             # (scenario file, FMUs): wiring checked
+    events_ok: set = set()                      # (structure, the events): events checked
     by_id: Dict[str, Case] = {}
     for case in cases:
         sc = case.scenario
@@ -568,18 +584,26 @@ def check_cases(study: Study, cases: List[Case], fmu_dir: Path) -> None:
                 _check_override(ov, case, instances)
                 overrides_ok.add(key)
         structure = (str(sc.path), tuple(sorted((n, str(p)) for n, p in case.fmus.items())))
-        kinds = {name: (name, str(inst.fmu_path), _kinds(sc.instances[name].parameters))
+        # the values matter too (ranges, issue #18 S6/S10): each distinct set checked once
+        kinds = {name: (name, str(inst.fmu_path), _kinds(sc.instances[name].parameters),
+                        tuple(sorted((k, repr(v)) for k, v in
+                                     sc.instances[name].parameters.items())))
                  for name, inst in instances.items()}
+        events_key = (structure, repr([e.to_dict() for e in sc.events]))
         try:
             if structure not in checked:
                 load_system(sc, fmu_dir, instantiate=False)  # also checks the parameters
                 checked.add(structure)
                 parameters_ok.update(kinds.values())
+                events_ok.add(events_key)
             else:
                 for name, inst in instances.items():
                     if kinds[name] not in parameters_ok:
                         check_parameters(sc, inst)
                         parameters_ok.add(kinds[name])
+                if sc.events and events_key not in events_ok:  # a fault campaign's values
+                    check_events(sc, instances)
+                    events_ok.add(events_key)
         except ScenarioError as exc:
             ov = _fmu_override(case, CONTROLLER)
             if ov is not None and ov.what == "[grid]":

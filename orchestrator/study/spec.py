@@ -28,7 +28,8 @@ Format (docs/studies.md; e.g. ``scenarios/studies/smoke.toml``)::
 
 A scenario key is ``simulation.<start|stop|step|scheme|record_interval>``,
 ``verdict.<band|settle_within|lost_range|diverged_command>``, ``instances.<name>.fmu``,
-``instances.<name>.rate`` or ``instances.<name>.parameters.<parameter>``; quoted
+``instances.<name>.rate``, ``instances.<name>.parameters.<parameter>`` or
+``events.<n>.<time|value|duration>`` (the n-th ``[[events]]`` entry: a fault campaign); quoted
 (``"simulation.step" = ...``) or as nested tables. This module checks the file alone
 (:func:`load_study`) into a :class:`~orchestrator.study.model.Study`;
 :mod:`orchestrator.study.cases` checks every case against its scenario and FMUs. Lines of keys:
@@ -76,7 +77,8 @@ MONTE_CARLO_KEYS = {"n", "seed", "factors"}
 SEEDS_KEYS = {"key", "values", "count", "first", "if_nonzero"}
 SIMULATION_KEYS = ("start", "stop", "step", "scheme", "record_interval")
 INSTANCE_KEYS = ("fmu", "rate", "parameters")
-HEADS = ("simulation", "instances", "verdict")
+HEADS = ("simulation", "instances", "verdict", "events")
+EVENT_KEYS = ("time", "value", "duration")  # events.<n>.<key>: the n-th [[events]] entry
 SEED_KEY = "instances.target.parameters.seed"
 #: distribution -> (required keys, optional keys)
 DISTRIBUTIONS: Dict[str, Tuple[Tuple[str, ...], Tuple[str, ...]]] = {
@@ -116,6 +118,13 @@ def check_key(key: Any, where: str, what: str) -> str:
             _unknown(where, [head], set(HEADS), f"{what} {key!r}")
         except ScenarioError as exc:
             raise StudyError(f"{exc}; a scenario key is {form}") from None
+    if head == "events":  # a fault campaign (issue #19): the n-th event's time, value, duration
+        if len(parts) != 3 or not parts[1].isdigit() or int(parts[1]) < 1 \
+                or parts[2] not in EVENT_KEYS:
+            raise StudyError(f"{where}: {what} {key!r}: expected events.<n>.<key>, n the "
+                             "[[events]] entry of the scenario (1, 2, ...) and <key> one of "
+                             f"{', '.join(EVENT_KEYS)}")
+        return key
     if head in ("simulation", "verdict"):
         allowed = SIMULATION_KEYS if head == "simulation" else VerdictCriteria.keys()
         if len(parts) != 2:
