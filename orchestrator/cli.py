@@ -81,13 +81,9 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _ensure_fmus(fmu_dir: Path) -> None:
-    from fmus.build import build_all, is_stale
-    from orchestrator.recorder import prepare_output_dir
+    from orchestrator.api import ensure_fmus
 
-    if is_stale(fmu_dir):
-        prepare_output_dir(fmu_dir)  # an unwritable --fmu-dir: one line, before building
-        print(f"building the FMUs into {fmu_dir} (missing or stale) ...", file=sys.stderr)
-        build_all(fmu_dir)  # a BuildError is reported by main()
+    ensure_fmus(fmu_dir, announce=lambda text: print(text, file=sys.stderr))
 
 
 def _print_metrics(summary: dict) -> None:
@@ -177,11 +173,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
         remove_created,
     )
     from orchestrator.run import run_scenario
-    from orchestrator.scenario import ScenarioError, load_scenario
+    from orchestrator.scenario import ScenarioError, load_scenario, parse_value
     from orchestrator.state import StateFileError, point_index, read_state
 
     overrides = {"step": args.step, "stop": args.stop, "scheme": args.scheme}
-    scenario = load_scenario(args.scenario, overrides)
+    parameters = {}
+    for item in args.set:
+        key, eq, text = item.partition("=")
+        if not eq:
+            raise ScenarioError(f"--set {item}: expected INSTANCE.PARAMETER=VALUE")
+        parameters[key.strip()] = parse_value(text.strip())
+    scenario = load_scenario(args.scenario, overrides, parameters)
     save_state = None
     if args.save_state:
         text, path = args.save_state
@@ -201,7 +203,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     fmu_dir = Path(args.fmu_dir)
     if not args.no_build:
         _ensure_fmus(fmu_dir)
-    out = Path(args.out) if args.out else Path("results") / scenario.name
+    # the default folder is the file's name: a copied paper.toml does not write into
+    # results/paper; a folder holding another scenario's results is refused unless --force
+    out = Path(args.out) if args.out else Path("results") / Path(scenario.path).stem
+    if not args.force:
+        other = _other_results(out, scenario)
+        if other:
+            raise OutputDirError(f"{out}: holds the results of {other}; choose another --out "
+                                 "or give --force to replace them")
     created = prepare_output_dir(out)  # OutputDirError (status 2) before anything runs
     try:
         result = run_scenario(scenario, out, fmu_dir, progress=not args.quiet,
@@ -238,6 +247,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"results in {out}/ (results.csv, summary.json"
           + ("" if args.no_figures else ", figures/") + ")")
     return exit_status(result.summary)
+
+
+def _other_results(out: Path, scenario: object) -> str:
+    """What run's results ``out`` holds if not this scenario's (its file), else ""."""
+    import json
+
+    try:
+        earlier = json.loads((out / "summary.json").read_text(encoding="utf-8"))["scenario"]
+        file = earlier.get("file")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return ""
+    mine = str(getattr(scenario, "path", "") or "")
+    try:
+        same = file is not None and Path(file).resolve() == Path(mine).resolve()
+    except OSError:
+        same = False
+    return "" if same else f"the scenario {earlier.get('name')!r} ({file})"
 
 
 def _kept(exc: BaseException, out: Path) -> str:
@@ -358,13 +384,46 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _version_text() -> str:
+    """``auv-cosim <version> (Python x.y, fmpy v, pythonfmu v)``."""
+    from importlib import metadata
+
+    from components import __version__
+
+    def of(dist: str) -> str:
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    return (f"auv-cosim {__version__} (Python {sys.version.split()[0]}, fmpy {of('fmpy')}, "
+            f"pythonfmu {of('pythonfmu')})")
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    """``auv-cosim list``: the bundled scenarios and studies, one line each."""
+    from orchestrator.scenario import bundled, description
+
+    for kind, how in (("scenarios", "auv-cosim run NAME"),
+                      ("studies", "auv-cosim study NAME --out DIR")):
+        names = bundled(kind)
+        print(f"{kind} ({how}):")
+        width = max(map(len, names), default=0)
+        for name, path in names.items():
+            print(f"  {name:{width}s}  {description(path)}")
+    return EXIT_OK
+
+
 def make_parser() -> argparse.ArgumentParser:
     """The argument parser of ``auv-cosim``."""
     parser = argparse.ArgumentParser(
         prog="auv-cosim",
         description="ANTSMC AUV target tracking (Cao et al. 2020) as FMI 2.0 co-simulation FMUs")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
+    parser.add_argument("--version", action="version", version=_version_text())
     sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("list", help="list the bundled scenarios and studies")
+    p.set_defaults(func=_cmd_list)
     p = sub.add_parser("build", help="build the FMUs")
     p.add_argument("--out", default="build/fmus", help="output folder (default build/fmus)")
     p.set_defaults(func=_cmd_build)
@@ -374,7 +433,12 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="run a scenario through the FMUs (default: the paper's case)")
     p.add_argument("scenario", nargs="?", default="paper",
                    help="scenario file, or the name of a bundled one (default: paper)")
-    p.add_argument("--out", help="results folder (default results/<scenario name>)")
+    p.add_argument("--out", help="results folder (default results/<scenario file's name>)")
+    p.add_argument("--set", action="append", default=[], metavar="INSTANCE.PARAMETER=VALUE",
+                   help="set a parameter over the file's (repeatable; a TOML value: 0.3, 7, "
+                        "true, \"text\"), checked like the file's own")
+    p.add_argument("--force", action="store_true",
+                   help="write into --out even if it holds another scenario's results")
     p.add_argument("--step", type=float, help="communication step [s] (overrides the file)")
     p.add_argument("--stop", type=float, help="stop time [s] (overrides the file)")
     p.add_argument("--scheme", choices=["gs", "jacobi"], help="coupling scheme")
@@ -481,6 +545,11 @@ def _main(argv: Optional[List[str]]) -> int:
     except (ScenarioError, ExportError, ResultsError, FmuFileError, OutputDirError) as exc:
         print(f"error: {exc}", file=sys.stderr)  # bad input, named in the text
         return EXIT_BAD_INPUT
+    except BrokenPipeError:  # the reader went away (| head): stop quietly, as other CLIs do
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
     except OSError as exc:  # the environment: a full disk, a vanished file; one line
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_FAILED

@@ -67,8 +67,22 @@ else:  # pragma: no cover
 
 SCHEMES = ("gs", "jacobi")
 BUILTIN_FMUS = ("AuvPlant", "TargetSensor", "TargetEstimator", "AntsmcController", "PidController",
-                "SmcController")
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+                "SmcController", "OceanCurrent")
+
+
+def scenario_dir() -> Path:
+    """The folder of the bundled scenarios and studies.
+
+    ``scenarios/`` of a source checkout, else the installed package data
+    ``orchestrator/bundled/`` of a wheel (setup.py).
+    """
+    checkout = Path(__file__).resolve().parent.parent / "scenarios"
+    if (checkout / "paper.toml").is_file():
+        return checkout
+    return Path(__file__).resolve().parent / "bundled"
+
+
+SCENARIO_DIR = scenario_dir()
 MAX_FILE_BYTES = 4 * 1024 ** 2  # a scenario or study file (issue #18 S11: read in bounded time)
 MAX_STEPS = 2.0 ** 53  # macro steps of a run: k counts exactly, t = t0 + k h (issue #18 S9)
 MAX_NAME = 100  # characters of a scenario's name (a folder name)
@@ -124,6 +138,7 @@ class Scenario:
     record_every: int = 1
     verdict: VerdictCriteria = field(default_factory=VerdictCriteria)
     events: List[Event] = field(default_factory=list)  # time-ordered (orchestrator/events.py)
+    set_here: Dict[str, Any] = field(default_factory=dict)  # "instance.parameter" set by --set
 
     @property
     def record_interval(self) -> float:
@@ -449,15 +464,19 @@ def read_toml(path: Path, kind: str, error: type = ScenarioError) -> Tuple[Dict[
         raise error(f"{path}: not valid TOML: {exc}") from None
 
 
-def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None) -> Scenario:
+def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None,
+                  parameters: Optional[Mapping[str, Any]] = None) -> Scenario:
     """Read and check a scenario file.
 
     Parameters
     ----------
     path : Path
-        The ``.toml`` file, or a name of a bundled scenario (``paper``).
+        The ``.toml`` file, or a name of a bundled scenario (``paper``, ``suite/line``).
     overrides : mapping, optional
         ``step``, ``stop``, ``scheme`` values that replace the file's (command-line options).
+    parameters : mapping, optional
+        ``{"instance.parameter": value}`` set over the file's (``auv-cosim run --set``, the
+        Python API's ``set=``); checked exactly like the file's own, the errors naming them.
 
     Raises
     ------
@@ -465,24 +484,90 @@ def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None) -> 
         If the file is missing, not TOML, or inconsistent.
     """
     path = resolve_scenario_path(path)
+    if not path.exists() and not path.is_symlink():
+        raise ScenarioError(missing_file_hint(path))
     data, text = read_toml(path, "scenario")
     given = {k: v for k, v in (overrides or {}).items() if v is not None}
     if given:
         sim = data.setdefault("simulation", {})
         sim.update(given)
+    instances = data.get("instances") if isinstance(data.get("instances"), dict) else {}
+    for key, value in (parameters or {}).items():
+        inst, _, name = str(key).partition(".")
+        if not name or not _IDENTIFIER.match(inst) or not _IDENTIFIER.match(name):
+            raise ScenarioError(f"--set {key}: expected instance.parameter=value (e.g. "
+                                "plant.V_c_xi=0.3)")
+        if inst not in instances:
+            close = difflib.get_close_matches(inst, list(instances), n=1)
+            raise ScenarioError(f"--set {key}: {path} has no instance {inst!r}"
+                                + (f" (did you mean {close[0]!r}?)" if close else "")
+                                + f"; its instances are {', '.join(instances)}")
+        instances[inst].setdefault("parameters", {})[name] = value
     try:
-        return parse_scenario(data, path, text)
+        scenario = parse_scenario(data, path, text)
     except ScenarioError as exc:
         for key in given:
             if f" {key} = " in str(exc):
                 raise type(exc)(f"{exc} (the value of {key} was given on the command line, "
                                 "overriding the file)") from None
         raise
+    scenario.set_here = {str(k): v for k, v in (parameters or {}).items()}
+    return scenario
+
+
+def parse_value(text: str) -> Any:
+    """A command-line value as a TOML value (``0.3``, ``7``, ``true``, ``"a b"``).
+
+    A bare word that is not one is the string itself.
+    """
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
 
 
 def resolve_scenario_path(path: Any) -> Path:
-    """A path as given, or ``scenarios/<name>.toml`` for a bare bundled name."""
+    """A path as given, or the bundled ``<name>.toml`` for a name (``paper``, ``suite/line``)."""
     p = Path(path)
-    if not p.exists() and p.suffix == "" and (SCENARIO_DIR / f"{p.name}.toml").exists():
-        return SCENARIO_DIR / f"{p.name}.toml"
+    if not p.exists() and p.suffix == "" and (SCENARIO_DIR / f"{p}.toml").is_file():
+        return SCENARIO_DIR / f"{p}.toml"
     return p
+
+
+def bundled(kind: str = "scenarios") -> Dict[str, Path]:
+    """The bundled scenarios (or ``kind = "studies"``) by name: ``paper``, ``suite/line``..."""
+    root = SCENARIO_DIR
+    files = (sorted((root / "studies").glob("*.toml")) if kind == "studies" else
+             sorted(f for f in root.rglob("*.toml") if f.parent.name != "studies"))
+    return {f.relative_to(root / "studies" if kind == "studies" else root)
+            .with_suffix("").as_posix(): f for f in files}
+
+
+def description(path: Path) -> str:
+    """A file's one-line description: its ``description`` key, else its first comment line."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError:
+        return ""
+    m = re.search(r'^description\s*=\s*"([^"]*)"', text, re.M)
+    if m:
+        return m.group(1)
+    block = []  # the leading comment block, joined; its first sentence
+    for line in text.splitlines():
+        if not line.startswith("#"):
+            if block:
+                break
+            continue
+        block.append(line.lstrip("#").strip())
+    first = re.split(r"(?<!\bal)(?<!\be\.g)\. (?=[A-Z])", " ".join(block))[0].rstrip(".")
+    return first if len(first) <= 110 else first[:107] + "..."
+
+
+def missing_file_hint(path: Any, kind: str = "scenarios") -> str:
+    """Why ``path`` is neither a file nor a bundled name, with the closest bundled names."""
+    names = list(bundled(kind))
+    close = difflib.get_close_matches(str(path), names, n=3, cutoff=0.5) or [
+        n for n in names if n.split("/")[-1] == Path(str(path)).name][:3]
+    hint = f"; did you mean {', '.join(repr(c) for c in close)}?" if close else ""
+    return (f"{path}: no such file, and no bundled {kind[:-1]} of that name{hint} "
+            f"(`auv-cosim list` shows them)")

@@ -164,7 +164,8 @@ def check_parameters(scenario: Scenario, inst: Instance) -> None:
     spec = scenario.instances[inst.name]
     for pname, value in spec.parameters.items():
         line = key_line(scenario.text, f"instances.{inst.name}.parameters", pname)
-        where = f"{scenario.path or '<scenario>'}:{line}"
+        where = (f"--set {inst.name}.{pname}" if f"{inst.name}.{pname}" in scenario.set_here
+                 else f"{scenario.path or '<scenario>'}:{line}")
         v = _variable(inst, pname, where, f"parameter instances.{inst.name}.parameters.{pname}")
         if v.causality not in ("parameter", "input") or v.variability == "constant":
             raise ScenarioError(f"{where}: instances.{inst.name}.parameters.{pname}: "
@@ -243,8 +244,10 @@ def _check_declared(scenario: Scenario, inst: Instance) -> None:
                 decl.check(given[decl.name], spec.component)
             except ParameterError as exc:
                 line = key_line(scenario.text, f"instances.{inst.name}.parameters", decl.name)
-                raise ScenarioError(f"{scenario.path or '<scenario>'}:{line}: instance "
-                                    f"{inst.name!r}: {exc}") from None
+                where = (f"--set {inst.name}.{decl.name}"
+                         if f"{inst.name}.{decl.name}" in scenario.set_here
+                         else f"{scenario.path or '<scenario>'}:{line}")
+                raise ScenarioError(f"{where}: instance {inst.name!r}: {exc}") from None
     if spec.check is not None:
         values = SimpleNamespace(**{d.name: given.get(d.name, d.start)
                                     for d in spec.parameters})

@@ -53,6 +53,8 @@ from orchestrator.scenario import (
     SCENARIO_DIR,
     ScenarioError,
     _unknown,
+    bundled,
+    missing_file_hint,
     read_toml,
     resolve_scenario_path,
 )
@@ -228,9 +230,9 @@ def _scenario_files(raw: Any, loc: Located) -> List[Path]:
         if candidate.exists():
             files.append(candidate)
             continue
-        bundled = resolve_scenario_path(item)
-        if bundled.exists() and bundled.parent == SCENARIO_DIR:
-            files.append(bundled)
+        named = resolve_scenario_path(item)
+        if named.exists() and SCENARIO_DIR in named.parents:
+            files.append(named)
             continue
         raise StudyError(f"{where}: scenarios: {item!r}: no such file ({candidate}) and no "
                          "bundled scenario of that name")
@@ -512,5 +514,10 @@ def load_study(path: Any) -> Study:
         If the file is missing, not UTF-8 TOML, or malformed.
     """
     path = Path(path)
+    if not path.exists() and path.suffix == "":  # a bundled study by name ("smoke")
+        named = bundled("studies").get(str(path))
+        if named is None:
+            raise StudyError(missing_file_hint(path, "studies"))
+        path = named
     data, text = read_toml(path, "study", StudyError)
     return parse_study(data, path, text)

@@ -1,0 +1,234 @@
+"""The Python API: a run or a study in one call, for notebooks and scripts (issue #20).
+
+    >>> from orchestrator.api import run
+    >>> r = run("paper", stop=60.0, set={"plant.V_c_xi": 0.3})   # doctest: +SKIP
+    >>> r.verdict, r["plant.xi"][-1], r.summary["metrics"]["settling_time"]   # doctest: +SKIP
+
+:func:`run` loads a scenario (a file or a bundled name, with the same checks as the command
+line), builds the FMUs if they are missing or stale, runs the co-simulation and returns a
+:class:`RunResult` with the recorded columns as numpy arrays, the summary (``summary.json``)
+and the verdict. Without ``out`` the files go to a temporary folder that lives as long as the
+result (its :meth:`RunResult.plot` draws the paper's figures there, or into a folder given).
+:func:`study` runs a study (a file or a bundled name) and returns its kpis.csv rows.
+Errors are the command line's: :class:`~orchestrator.scenario.ScenarioError` for bad input
+(naming the file and line, or the ``set`` key), :class:`~orchestrator.master.MasterError`
+for a run that failed (its files and summary are still written).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Optional
+
+__all__ = ["RunResult", "StudyResult", "run", "study", "DEFAULT_FMU_DIR"]
+
+log = logging.getLogger("auv_cosim.api")
+#: where run() finds (and builds) the FMUs: $AUV_COSIM_FMU_DIR, else build/fmus
+DEFAULT_FMU_DIR = Path(os.environ.get("AUV_COSIM_FMU_DIR") or Path("build") / "fmus")
+
+
+def ensure_fmus(fmu_dir: Path, announce: Optional[Any] = None) -> None:
+    """Build the FMUs into ``fmu_dir`` if they are missing or older than the source.
+
+    ``announce(text)`` is told before a build (default: a log message); a
+    :class:`~fmus.build.BuildError` says why a build failed, an
+    :class:`~orchestrator.recorder.OutputDirError` that the folder cannot be written.
+    """
+    from fmus.build import build_all, is_stale
+    from orchestrator.recorder import prepare_output_dir
+
+    if is_stale(fmu_dir):
+        prepare_output_dir(fmu_dir)  # an unwritable folder: one line, before building
+        (announce or log.warning)(f"building the FMUs into {fmu_dir} (missing or stale) ...")
+        build_all(fmu_dir)
+
+
+@dataclass
+class RunResult:
+    """What :func:`run` returns.
+
+    Attributes
+    ----------
+    status : str
+        ``completed``, ``failed`` or ``interrupted``.
+    verdict : str or None
+        ``tracked``, ``recovered``, ``not settled``, ``lost``, ``diverged`` ... (docs/verdicts.md).
+    summary : dict
+        The run's ``summary.json``: metrics, verdict (with its reason), events, versions.
+    columns : dict of str to numpy.ndarray
+        The recorded columns (``time``, ``plant.xi``, ``controller.tau_u``, ...).
+    out : Path
+        The folder of results.csv and summary.json (temporary unless ``out`` was given).
+    """
+
+    status: str
+    verdict: Optional[str]
+    summary: Dict[str, Any]
+    columns: Dict[str, Any]
+    out: Path
+    _tmp: Any = field(default=None, repr=False)  # keeps a temporary folder alive
+
+    def __getitem__(self, column: str) -> Any:
+        """A recorded column by name (``r["plant.xi"]``), a numpy array."""
+        try:
+            return self.columns[column]
+        except KeyError:
+            import difflib
+
+            close = difflib.get_close_matches(column, list(self.columns), n=3)
+            raise KeyError(f"no column {column!r}" + (f"; did you mean {close}?" if close
+                                                      else "")) from None
+
+    @property
+    def time(self) -> Any:
+        """The recorded times [s]."""
+        return self.columns["time"]
+
+    def to_pandas(self) -> Any:
+        """The columns as a pandas DataFrame indexed by time (pandas must be installed)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.columns).set_index("time")
+
+    def plot(self, folder: Optional[Path] = None) -> List[Path]:
+        """Draw the paper's figures 5-10 (into ``folder``, default ``out/figures``).
+
+        Returns the PNG files written.
+        """
+        from orchestrator.plots import plot_results
+
+        paths = plot_results(self.out)
+        if folder is None:
+            return paths
+        import shutil
+
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        return [Path(shutil.copy2(p, folder / p.name)) for p in paths]
+
+
+def run(scenario: Any = "paper", *, set: Optional[Mapping[str, Any]] = None,
+        stop: Optional[float] = None, step: Optional[float] = None,
+        scheme: Optional[str] = None, out: Optional[Path] = None,
+        fmu_dir: Path = DEFAULT_FMU_DIR, build: bool = True, figures: bool = False,
+        progress: bool = False) -> RunResult:
+    """Run a scenario through the FMUs (``auv-cosim run`` as a function).
+
+    Parameters
+    ----------
+    scenario : str or Path
+        A scenario file, or the name of a bundled one (``"paper"``, ``"suite/line"``;
+        ``auv-cosim list``).
+    set : mapping, optional
+        ``{"instance.parameter": value}`` over the file's values (checked as the file's).
+    stop, step : float, optional
+        Stop time and communication step [s] over the file's.
+    scheme : {"gs", "jacobi"}, optional
+        The coupling scheme over the file's.
+    out : Path, optional
+        Where results.csv and summary.json go (default: a temporary folder kept as long as
+        the result is).
+    fmu_dir : Path
+        Folder of the built FMUs (default ``build/fmus``).
+    build : bool
+        Build the FMUs there when they are missing or stale.
+    figures : bool
+        Also draw the figures (into ``out/figures``).
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    RunResult
+
+    Raises
+    ------
+    ScenarioError
+        Bad input, before anything runs.
+    MasterError
+        The run failed (its partial results and summary are in ``out``).
+    """
+    import numpy as np
+
+    from orchestrator.plots import load_results
+    from orchestrator.run import run_scenario
+    from orchestrator.scenario import load_scenario
+
+    sc = load_scenario(scenario, {"stop": stop, "step": step, "scheme": scheme}, set)
+    fmu_dir = Path(fmu_dir)
+    if build:
+        ensure_fmus(fmu_dir)
+    tmp = None
+    if out is None:
+        tmp = tempfile.TemporaryDirectory(prefix="auv_cosim_api_")
+        out = Path(tmp.name)
+    result = run_scenario(sc, Path(out), fmu_dir, progress=progress, figures=figures)
+    data = load_results(Path(out))
+    columns = {name: np.asarray(values) for name, values in data.items()}
+    verdict = (result.summary.get("verdict") or {}).get("verdict")
+    return RunResult(result.status, verdict, result.summary, columns, Path(out), tmp)
+
+
+@dataclass
+class StudyResult:
+    """What :func:`study` returns: the rows of kpis.csv and where the study wrote."""
+
+    rows: List[Dict[str, str]]
+    out: Path
+    counts: Dict[str, int]
+
+    def to_pandas(self) -> Any:
+        """kpis.csv as a pandas DataFrame (pandas must be installed)."""
+        import pandas as pd
+
+        return pd.read_csv(self.out / "kpis.csv")
+
+
+def study(path: Any, out: Path, *, workers: Optional[int] = None,
+          fmu_dir: Optional[Path] = None, build: bool = True,
+          max_cases: Optional[int] = None) -> StudyResult:
+    """Run a study (``auv-cosim study`` as a function) into the folder ``out``.
+
+    Parameters
+    ----------
+    path : str or Path
+        A study file or the name of a bundled one (``"smoke"``).
+    out : Path
+        The study's folder (kpis.csv, report.md, figures/); a rerun resumes.
+    workers : int, optional
+        Local worker processes (default: the CPUs).
+    fmu_dir : Path, optional
+        Folder of the built FMUs (default ``out/fmus``).
+    build : bool
+        Build the FMUs there when missing or stale.
+    max_cases : int, optional
+        Allow a study of up to this many cases (default 10,000).
+    """
+    from orchestrator.study.cases import MAX_CASES, check_cases, check_size, expand
+    from orchestrator.study.columns import read_rows
+    from orchestrator.study.execute import LocalBackend
+    from orchestrator.study.run import run_study
+    from orchestrator.study.spec import load_study
+
+    spec = load_study(path)
+    limit = max_cases or MAX_CASES
+    check_size(spec, limit)
+    cases = expand(spec, max_cases=limit)
+    from orchestrator.recorder import prepare_output_dir
+
+    out = Path(out)
+    prepare_output_dir(out)
+    fmus = Path(fmu_dir) if fmu_dir else out / "fmus"
+    if build:
+        ensure_fmus(fmus)
+    check_cases(spec, cases, fmus)
+    backend = LocalBackend(workers)
+    try:
+        done = run_study(spec, cases, out, fmus, backend, progress=False)
+    finally:
+        backend.close()
+    return StudyResult(read_rows(out / "kpis.csv"), out, dict(done.counts))
