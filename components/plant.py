@@ -24,6 +24,11 @@ down, pitch theta and yaw psi (roll ignored), body velocities (u, v, w, q, r) in
   nu_r = nu - nu_c, nu_c = R^T V_c, and the vehicle drifts, p_dot = R nu_r + V_c.
   ``current_model = 1`` is the paper's alternative reading "current as additive tau_e, no drift":
   tau_e,i = d_i(nu) - d_i(nu - nu_c) enters (2) and p_dot = R nu.
+  ``current_source = 0`` (default) takes V_c from the parameters V_c_xi, V_c_eta, V_c_zeta;
+  ``current_source = 1`` from the inputs V_c_xi_in, V_c_eta_in, V_c_zeta_in (e.g. an
+  ``OceanCurrent`` FMU, :mod:`components.current`), held over each communication step (C9): a
+  uniform current that varies in time enters the relative form exactly as a constant one for
+  a neutrally buoyant vehicle (the derivation in ``docs/plant.md``).
 * Optional additive disturbances tau_e (inputs) enter (2) with the paper's minus sign, and
   optional actuator limits and a first-order actuator lag (off by default, as in the paper).
 
@@ -98,6 +103,10 @@ PARAMETERS = (
     integer("current_model", 0, "how the current acts: 0 physical relative velocity with "
             "drift; 1 additive tau_e forces, no drift", "(2), design note",
             choices={0: "relative velocity", 1: "additive tau_e"}),
+    integer("current_source", 0, "where V_c comes from: 0 the parameters V_c_xi, V_c_eta, "
+            "V_c_zeta; 1 the inputs V_c_xi_in, V_c_eta_in, V_c_zeta_in, held over each "
+            "communication step (e.g. from an OceanCurrent FMU)", "(C9), docs/plant.md",
+            choices={0: "parameters", 1: "inputs"}),
     # Actuators (not in the paper; off by default)
     real("tau_u_max", _P, 0.0, "N", "thrust limit |tau_u| (0: no limit)", "chosen", low=0.0,
          tunable=True),
@@ -147,6 +156,13 @@ INPUTS = (
     real("tau_ew", _I, 0.0, "N", "additive disturbance force, heave", "(2)"),
     real("tau_eq", _I, 0.0, "N.m", "additive disturbance moment, pitch", "(2)"),
     real("tau_er", _I, 0.0, "N.m", "additive disturbance moment, yaw", "(2)"),
+    # the current from inputs (current_source = 1; ignored otherwise), held over each step
+    real("V_c_xi_in", _I, 0.5, "m/s", "ocean current velocity from an input, xi component in "
+         "{I} (current_source = 1)", "(C9)"),
+    real("V_c_eta_in", _I, 0.0, "m/s", "ocean current velocity from an input, eta component "
+         "in {I} (current_source = 1)", "(C9)"),
+    real("V_c_zeta_in", _I, 0.0, "m/s", "ocean current velocity from an input, zeta component "
+         "in {I} (current_source = 1)", "(C9)"),
 )
 
 _O = "output"
@@ -230,10 +246,14 @@ def rotation(theta: float, psi: float) -> Tuple[Tuple[float, float, float], ...]
             (-st, 0.0, ct))
 
 
-def current_in_body(p: Any, theta: float, psi: float) -> Tuple[float, float, float]:
-    """nu_c = R^T V_c: the current expressed in {B} [m/s]."""
+def current_in_body(p: Any, theta: float, psi: float,
+                    current: Optional[Sequence[float]] = None) -> Tuple[float, float, float]:
+    """nu_c = R^T V_c: the current expressed in {B} [m/s].
+
+    ``current``: V_c in {I} [m/s]; None: the parameters V_c_xi, V_c_eta, V_c_zeta of ``p``.
+    """
     ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
-    a, b, c = p.V_c_xi, p.V_c_eta, p.V_c_zeta
+    a, b, c = (p.V_c_xi, p.V_c_eta, p.V_c_zeta) if current is None else current
     return (ct * cp * a + ct * sp * b - st * c,
             -sp * a + cp * b,
             st * cp * a + st * sp * b + ct * c)
@@ -287,6 +307,13 @@ class PlantModel:
     where (u_s, v_s, w_s) are the velocities (2) is integrated for: relative to the water for
     ``current_model = 0``, over ground for ``current_model = 1``; ta_* are the applied actuator
     forces (states only when ``T_act > 0``).
+
+    The current V_c in {I}: the parameters (``current_source = 0``), or, with
+    ``current_source = 1`` (:attr:`current_inputs`), the ``current`` argument of
+    :meth:`initial_state`, :meth:`outputs`, :meth:`derivatives`, :meth:`rhs`,
+    :meth:`dynamics` and :meth:`step`, held over the step (C9). A current given as an
+    argument is used whatever ``current_source`` says; None (the default) means the
+    parameters.
     """
 
     #: FMU state schema (components.state.shape_problem): attributes that a restored state
@@ -294,7 +321,7 @@ class PlantModel:
     #: the adapter's; ``_substeps`` is a cache of the last step size's split)
     STATE_FIXED = frozenset({
         "m11", "m22", "m33", "m55", "m66", "mgh", "relative", "limits", "limited", "T_act",
-        "_current", "_damping", "theta_limit"})
+        "_current", "_damping", "theta_limit", "current_inputs"})
 
     #: caches rebuilt on demand: saved as None in an FMU state (:mod:`components.state`)
     STATE_DERIVED = frozenset({"_dynamics"})
@@ -315,27 +342,38 @@ class PlantModel:
         self.limited = any(lim > 0.0 for lim in self.limits)
         self.T_act = p.T_act
         self._current = (p.V_c_xi, p.V_c_eta, p.V_c_zeta)
+        self.current_inputs = int(p.current_source) == 1  # V_c from the inputs (C9)
         self._damping = tuple(getattr(p, n) for n in DAMPING_NAMES)
         self.theta_limit = p.theta_limit
         self._substeps = (0.0, 0.0, 1)  # (h, max_substep, ceil(h / max_substep)), last step
-        self._dynamics: Any = None  # (bytes of tau_e, g): dynamics() of the last disturbances
+        # (bytes of tau_e [and V_c], g): dynamics() of the last disturbances [and current]
+        self._dynamics: Any = None
 
     # -- state <-> outputs ---------------------------------------------------------------
-    def initial_state(self) -> List[float]:
-        """State at t0 from the initial-condition parameters (velocities over ground)."""
+    def initial_state(self, current: Optional[Sequence[float]] = None) -> List[float]:
+        """State at t0 from the initial-condition parameters (velocities over ground).
+
+        ``current``: V_c in {I} at t0 [m/s] (None: the parameters); in the relative form the
+        integrated velocity is nu_r(t0) = nu_0 - R^T V_c(t0).
+        """
         p = self.p
         u, v, w = p.u_0, p.v_0, p.w_0
         if self.relative:
-            cu, cv, cw = current_in_body(p, p.theta_0, p.psi_0)
+            cu, cv, cw = current_in_body(p, p.theta_0, p.psi_0, current)
             u, v, w = u - cu, v - cv, w - cw
         return [p.xi_0, p.eta_0, p.zeta_0, p.theta_0, p.psi_0, u, v, w, p.q_0, p.r_0,
                 0.0, 0.0, 0.0]
 
-    def outputs(self, x: Sequence[float]) -> Tuple[float, ...]:
-        """Outputs in the order of :data:`OUTPUTS` for state ``x``."""
+    def outputs(self, x: Sequence[float], current: Optional[Sequence[float]] = None
+                ) -> Tuple[float, ...]:
+        """Outputs in the order of :data:`OUTPUTS` for state ``x``.
+
+        ``current``: V_c in {I} [m/s] that the over-ground (relative form) or the relative
+        (additive form) velocities are made with; None: the parameters.
+        """
         theta, psi = x[THETA], x[PSI]
         ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
-        a, b, c = self._current
+        a, b, c = self._current if current is None else current
         # nu_c = R^T V_c, as in current_in_body
         cu, cv, cw = (ct * cp * a + ct * sp * b - st * c, -sp * a + cp * b,
                       st * cp * a + st * sp * b + ct * c)
@@ -360,7 +398,8 @@ class PlantModel:
                 min(lr, max(-lr, tr)) if lr > 0.0 else tr)
 
     def derivatives(self, t: float, x: Sequence[float], tau: Sequence[float],
-                    tau_e: Sequence[float]) -> List[float]:
+                    tau_e: Sequence[float], current: Optional[Sequence[float]] = None
+                    ) -> List[float]:
         """Right-hand side of (1)-(2).
 
         Parameters
@@ -373,6 +412,8 @@ class PlantModel:
             Commanded (tau_u [N], tau_q [N.m], tau_r [N.m]), held over the step.
         tau_e : sequence of float
             Additive disturbances (tau_eu, tau_ev, tau_ew [N], tau_eq, tau_er [N.m]).
+        current : sequence of float, optional
+            V_c in {I} [m/s], held over the step (C9); None: the parameters.
 
         Returns
         -------
@@ -386,18 +427,20 @@ class PlantModel:
             of (1) is singular. Inside :meth:`step` ``x`` is an RK4 stage value, which may be far
             off the trajectory; :meth:`step` then reports the last accepted sub-step instead.
         """
-        rhs = self.rhs(tau, tau_e)
+        rhs = self.rhs(tau, tau_e, current)
         return list(rhs(t, x[THETA], x[PSI], x[U], x[V], x[W], x[Q], x[R], x[TU], x[TQ],
                         x[TR]))
 
-    def rhs(self, tau: Sequence[float], tau_e: Sequence[float]
-            ) -> Callable[..., Tuple[float, ...]]:
+    def rhs(self, tau: Sequence[float], tau_e: Sequence[float],
+            current: Optional[Sequence[float]] = None) -> Callable[..., Tuple[float, ...]]:
         """The right-hand side of (1)-(2) for inputs held over a step, on scalars.
 
         Parameters
         ----------
         tau, tau_e : sequence of float
             As in :meth:`derivatives` [N, N.m].
+        current : sequence of float, optional
+            As in :meth:`derivatives` [m/s].
 
         Returns
         -------
@@ -407,7 +450,7 @@ class PlantModel:
             implementation of (1)-(2), which :meth:`step` integrates) with the actuator
             states.
         """
-        g = self.dynamics(tau_e)
+        g = self.dynamics(tau_e, current)
         T_act = self.T_act
         su, sq, sr = self.saturate(tau) if (T_act > 0.0 or self.limited) else tau
         if T_act > 0.0:
@@ -423,13 +466,16 @@ class PlantModel:
                 return g(t, theta, psi, us, vs, ws, q, r, su, sq, sr) + (0.0, 0.0, 0.0)
         return f
 
-    def dynamics(self, tau_e: Sequence[float]) -> Callable[..., Tuple[float, ...]]:
+    def dynamics(self, tau_e: Sequence[float], current: Optional[Sequence[float]] = None
+                 ) -> Callable[..., Tuple[float, ...]]:
         """(1)-(2) on scalars, with the disturbances ``tau_e`` held over a step.
 
         Parameters
         ----------
         tau_e : sequence of float
             Additive disturbances (tau_eu, tau_ev, tau_ew [N], tau_eq, tau_er [N.m]).
+        current : sequence of float, optional
+            V_c in {I} [m/s], held over the step (C9); None: the parameters.
 
         Returns
         -------
@@ -439,18 +485,22 @@ class PlantModel:
             ta_u [N], ta_q, ta_r [N.m] (:meth:`rhs` adds the actuator states; :meth:`step`
             with ideal actuators holds the forces and integrates ``g`` alone).
         """
-        # the closure depends on tau_e only (the other constants are fixed at build): kept for
-        # the next step while the disturbances are the same to the bit (a -0.0 is not a 0.0)
-        key = _PACK_TAU_E(*tau_e)
+        # the closure depends on tau_e (and a current given) only (the other constants are
+        # fixed at build): kept for the next step while the disturbances and the current are
+        # the same to the bit (a -0.0 is not a 0.0; 40 bytes never equal 64)
+        key = _PACK_TAU_E(*tau_e) if current is None else _PACK_TAU_E_CURRENT(*tau_e, *current)
         cached = self._dynamics
         if cached is None or cached[0] != key:
-            cached = self._dynamics = (key, self._make_dynamics(tau_e))
+            cached = self._dynamics = (key, self._make_dynamics(tau_e, current))
         return cached[1]
 
-    def _make_dynamics(self, tau_e: Sequence[float]) -> Callable[..., Tuple[float, ...]]:
+    def _make_dynamics(self, tau_e: Sequence[float],
+                       current: Optional[Sequence[float]] = None
+                       ) -> Callable[..., Tuple[float, ...]]:
         """The closure of :meth:`dynamics` for ``tau_e`` (built anew: not cached here)."""
-        # constants of the step, bound once (the stages below only read locals)
-        a, b, c = self._current
+        # constants of the step, bound once (the stages below only read locals); the current
+        # is held over the step (C9): for a uniform current (2) in nu_r is unchanged
+        a, b, c = self._current if current is None else current
         (X_u, X_uu, Y_v, Y_vv, Y_uv, Y_ur, Y_rr, Z_w, Z_ww, Z_uw, Z_uq, Z_qq, M_q, M_qq, M_uw,
          M_uq, M_ww, N_r, N_rr, N_uv, N_ur, N_vv) = self._damping
         m11, m22, m33, m55, m66 = self.m11, self.m22, self.m33, self.m55, self.m66
@@ -502,9 +552,9 @@ class PlantModel:
         return g
 
     def step(self, t: float, x: Sequence[float], h: float, tau: Sequence[float],
-             tau_e: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0), check: bool = True
-             ) -> List[float]:
-        """Advance the state from ``t`` to ``t + h`` with ``tau`` and ``tau_e`` held.
+             tau_e: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0), check: bool = True,
+             current: Optional[Sequence[float]] = None) -> List[float]:
+        """Advance the state from ``t`` to ``t + h`` with ``tau``, ``tau_e`` (and V_c) held.
 
         Uses RK4 with ``ceil(h / max_substep)`` equal sub-steps and checks the pitch limit
         |theta| < theta_limit at the start of the step and after every sub-step.
@@ -522,6 +572,9 @@ class PlantModel:
         check : bool
             Check that the inputs are finite (False: the caller has checked them, as the FMU
             adapter does).
+        current : sequence of float, optional
+            The current V_c in {I} [m/s], held over the step (zero-order hold, (C9)); None:
+            the parameters V_c_xi, V_c_eta, V_c_zeta.
 
         Returns
         -------
@@ -545,8 +598,12 @@ class PlantModel:
         if check:
             check_finite(("tau_u", "tau_q", "tau_r"), tau, NAME)
             check_finite(("tau_eu", "tau_ev", "tau_ew", "tau_eq", "tau_er"), tau_e, NAME)
+            if current is not None:
+                check_finite(("V_c_xi_in", "V_c_eta_in", "V_c_zeta_in"), current, NAME)
         tau = tuple(tau)
         tau_e = tuple(tau_e)
+        if current is not None:
+            current = tuple(current)
         bound, max_substep = self.p.max_substeps_per_step, self.p.max_substep
         if not h / max_substep - 1e-9 <= bound:  # before integrating (also NaN, inf)
             raise InputError(
@@ -565,9 +622,9 @@ class PlantModel:
                 f"t = {t:.10g} s is beyond theta_limit = {_angle(limit)}, near +-pi/2 where the "
                 "Euler-angle kinematics (1) are singular")
         if self.T_act > 0.0:
-            f, forces = self.rhs(tau, tau_e), None
+            f, forces = self.rhs(tau, tau_e, current), None
         else:  # ideal actuators: (1)-(2) alone, the applied forces held over the step
-            f = self.dynamics(tau_e)
+            f = self.dynamics(tau_e, current)
             forces = self.saturate(tau) if self.limited else tau
         dt = h / n
         y = x  # the last accepted sub-step; rk4_substep returns a new list, x is not modified
@@ -737,6 +794,7 @@ def rk4_substep_held(g: Callable[..., Tuple[float, ...]], t: float, x: Sequence[
 
 
 _PACK_TAU_E = struct.Struct("5d").pack  # the 5 disturbances as bytes: the key of dynamics()
+_PACK_TAU_E_CURRENT = struct.Struct("8d").pack  # with the current V_c given (C9)
 
 
 def _blown_up(theta: float) -> bool:

@@ -22,6 +22,13 @@ Steps for each FMU (:func:`build_fmu`):
    shim also gets this interpreter's Python (:class:`PythonRuntime`: version, libpython,
    home), which it loads into a native host that has no Python (docs/controller-fmu.md). On
    Windows (and without a C compiler) the binary stays pythonfmu's.
+5. Write the FMU anew, reproducibly (issue #20 item 2, docs/building.md): the same sources,
+   Python, pythonfmu and C compiler give byte-identical ``.fmu`` files. The GUID is derived
+   from the content (:func:`content_guid`: a name-based UUID of the SHA-256 of everything in
+   the FMU but the GUID and the date), not pythonfmu's time- and MAC-based ``uuid1``;
+   ``generationDateAndTime`` and every zip entry's time are ``SOURCE_DATE_EPOCH`` if set, else
+   1980-01-01T00:00:00Z (:func:`build_epoch`); the entries are sorted by name, with fixed
+   permissions and compression, and no byte-code (``__pycache__``, ``.pyc``) is shipped.
 
 A ``manifest.json`` next to the FMUs records the digest and the Python, so that a stale build
 can be detected.
@@ -39,14 +46,17 @@ import re
 import shutil
 import sys
 import tempfile
+import time
+import uuid
 import zipfile
 from dataclasses import asdict, dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 from lxml import etree
 
-from components import __version__, controller, estimator, pid, plant, sensor, smc, target
+from components import __version__, controller, current, estimator, pid, plant, sensor, smc, target
 from components.variables import UNITS, Variable
 
 log = logging.getLogger(__name__)
@@ -110,6 +120,11 @@ SPECS: Tuple[FmuSpec, ...] = (
     FmuSpec("SmcController", "smc_controller.py", smc.PARAMETERS, smc.INPUTS, smc.OUTPUTS,
             _all_depend(smc.OUTPUTS, smc.INPUTS), "baseline: LOS guidance + SMC, (B3)-(B5)",
             smc.NAME, smc.check_params),
+    # the current at the vehicle's position (docs/current.md); feed-through from the position
+    FmuSpec("OceanCurrent", "ocean_current.py", current.PARAMETERS, current.INPUTS,
+            current.OUTPUTS, _all_depend(current.OUTPUTS, current.INPUTS),
+            "Ocean current: constant, Gauss-Markov, tidal, depth profile, (C1)-(C8)",
+            current.NAME, current.check_params),
 )
 SPEC_BY_ID = {s.model_identifier: s for s in SPECS}
 
@@ -455,6 +470,123 @@ def model_guid(xml: bytes) -> str:
     return guid
 
 
+# -- reproducible builds (issue #20 item 2; docs/building.md) ---------------------------------
+#: The build's time when SOURCE_DATE_EPOCH is unset: 1980-01-01T00:00:00Z, the earliest time a
+#: zip entry can hold, so that a build without the variable is reproducible too.
+DEFAULT_EPOCH = 315532800
+_ZIP_EPOCH_MAX = 4354819198  # 2107-12-31T23:59:58Z, the latest time a zip entry can hold
+_EPOCH_MAX = 253402300799    # 9999-12-31T23:59:59Z, the latest xs:dateTime with four digits
+#: Namespace of the name-based (version 5) UUIDs that are the FMUs' GUIDs (:func:`content_guid`).
+GUID_NAMESPACE = uuid.uuid5(uuid.NAMESPACE_URL, "urn:antsmc-auv:fmu-guid")
+
+
+def build_epoch(environ: Optional[Dict[str, str]] = None) -> int:
+    """The time the FMUs are stamped with (seconds since 1970, UTC).
+
+    ``SOURCE_DATE_EPOCH`` (https://reproducible-builds.org/specs/source-date-epoch/) if it is
+    set and not empty, else :data:`DEFAULT_EPOCH`. Never the clock: a build is a function of
+    its inputs.
+
+    Raises
+    ------
+    BuildError
+        ``SOURCE_DATE_EPOCH`` is not a decimal integer from 0 to 253402300799 (the
+        specification asks a build to fail on a malformed value).
+    """
+    value = (os.environ if environ is None else environ).get("SOURCE_DATE_EPOCH", "").strip()
+    if not value:
+        return DEFAULT_EPOCH
+    if not value.isdigit() or not value.isascii() or int(value) > _EPOCH_MAX:
+        raise BuildError(f"SOURCE_DATE_EPOCH={value!r} is not a number of seconds since "
+                         f"1970-01-01T00:00:00Z from 0 to {_EPOCH_MAX}")
+    return int(value)
+
+
+def generation_date(epoch: int) -> str:
+    """``generationDateAndTime``: ``epoch`` in UTC as pythonfmu writes it (``...+00:00``)."""
+    return datetime.fromtimestamp(epoch, timezone.utc).isoformat(timespec="seconds")
+
+
+def zip_date_time(epoch: int) -> Tuple[int, int, int, int, int, int]:
+    """The zip entries' time: ``epoch`` in UTC, clamped to what a zip entry holds (1980-2107).
+
+    The format keeps even seconds only (an odd second is written one less, always the same).
+    """
+    t = time.gmtime(min(max(epoch, DEFAULT_EPOCH), _ZIP_EPOCH_MAX))
+    return (t.tm_year, t.tm_mon, t.tm_mday, t.tm_hour, t.tm_min, t.tm_sec)
+
+
+_IDENTITY_ATTRIBUTES = ("guid", "generationDateAndTime")
+
+
+def _without_identity(xml: bytes) -> bytes:
+    """A modelDescription without its ``guid`` and ``generationDateAndTime`` (hashed)."""
+    root = etree.fromstring(xml, etree.XMLParser(remove_blank_text=True))
+    for name in _IDENTITY_ATTRIBUTES:
+        root.attrib.pop(name, None)
+    return etree.tostring(root, encoding="UTF-8")
+
+
+def content_guid(model_identifier: str, model_description: bytes, files: Dict[str, bytes],
+                 runtime: PythonRuntime, digest: str) -> str:
+    """The FMU's GUID, derived from its content: the same FMU, the same GUID.
+
+    A version-5 UUID (RFC 4122, in :data:`GUID_NAMESPACE`; pythonfmu's form, no braces) of the
+    SHA-256 over the model identifier, the completed ``modelDescription.xml`` without its
+    ``guid`` and ``generationDateAndTime``, every other file of the FMU as pythonfmu wrote it
+    (name and bytes: the bundled sources, pythonfmu's copy and binaries, the documentation),
+    the Python the shim loads (``runtime``) and the source digest (which covers the shim's
+    source and this file, so its flags). Not the time: another ``SOURCE_DATE_EPOCH`` changes
+    only the timestamps. Any change to the model's code or interface makes another GUID (the
+    shim, the identity file and the FMU-state header carry it; docs/fmu-status.md).
+    """
+    h = hashlib.sha256()
+
+    def put(data: bytes) -> None:  # length-prefixed: no two inputs hash alike
+        h.update(len(data).to_bytes(8, "big"))
+        h.update(data)
+
+    put(b"antsmc-auv FMU GUID v1")
+    put(model_identifier.encode())
+    put(digest.encode())
+    put(json.dumps(asdict(runtime), sort_keys=True).encode())
+    put(_without_identity(model_description))
+    for name in sorted(files):
+        put(name.encode())
+        put(files[name])
+    return str(uuid.uuid5(GUID_NAMESPACE, h.hexdigest()))
+
+
+def stamp_model_description(xml: bytes, guid: str, date: str) -> bytes:
+    """Set the ``guid`` and ``generationDateAndTime`` of a (completed) modelDescription."""
+    root = etree.fromstring(xml, etree.XMLParser(remove_blank_text=True))
+    root.set("guid", guid)
+    root.set("generationDateAndTime", date)
+    return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
+
+
+def _is_bytecode(name: str) -> bool:
+    return "__pycache__/" in name or name.endswith((".pyc", ".pyo"))
+
+
+def write_zip(path: Path, files: Dict[str, bytes], epoch: int) -> None:
+    """Write ``files`` (name -> bytes) as a reproducible zip.
+
+    Entries sorted by name, each with the time :func:`zip_date_time` of ``epoch``, Unix
+    permissions 0644 (0755 under ``binaries/``), DEFLATE at level 9, no directory entries, no
+    extra fields: the bytes depend on the names, the contents and ``epoch`` only (and zlib).
+    """
+    date_time = zip_date_time(epoch)
+    with zipfile.ZipFile(path, "w") as zf:
+        for name in sorted(files):
+            info = zipfile.ZipInfo(name, date_time)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.create_system = 3  # Unix: external_attr holds the mode (on every platform)
+            mode = 0o755 if name.startswith("binaries/") else 0o644
+            info.external_attr = (0o100000 | mode) << 16
+            zf.writestr(info, files[name], compresslevel=9)
+
+
 def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
                  runtime: Optional[PythonRuntime] = None,
                  model_identifier: str = "?") -> Optional[Path]:
@@ -485,46 +617,59 @@ def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
         raise BuildError(f"GUID {guid!r} is not a plain GUID")
     if not model_identifier.isidentifier() and model_identifier != "?":
         raise BuildError(f"model identifier {model_identifier!r} is not an identifier")
+    if os.sep in cc and not os.path.isabs(cc):
+        cc = os.path.abspath(cc)  # the compiler runs in fmus/ (below)
+    # Reproducible (issue #20 item 2): no -g, and the compiler runs in fmus/ with the source and
+    # the include folder named relatively, so no path of this checkout can reach the binary
+    # (__FILE__, debug info, the symbol table's file name); the output depends on the defines,
+    # the sources and the compiler only (gcc and clang: byte-identical when compiled twice).
     cmd = [cc, "-shared", "-fPIC", "-O2", "-Wall", "-pthread", "-fvisibility=hidden",
            f"-DFMI_STATUS_VR={vr}", f"-DFMU_MAX_VR={int(max_vr)}u", f'-DFMU_GUID="{guid}"',
            f'-DFMU_MODEL_ID="{model_identifier}"', f'-DFMU_IDENTITY_FILE="{IDENTITY_FILE}"',
            f'-DPY_BUILD_VERSION="{runtime.version}"',
            f"-DPY_BUILD_LIBPYTHON={c_string(runtime.libpython)}",
            f"-DPY_BUILD_HOME={c_string(runtime.home)}",
-           f"-I{FMUS_DIR}", "-o", str(out), str(SHIM_SOURCE), "-ldl", "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+           "-I.", "-o", str(Path(out).resolve()), SHIM_SOURCE.name, "-ldl", "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=SHIM_SOURCE.parent)
     if proc.returncode != 0:
         raise BuildError(f"compiling the status shim failed: {' '.join(cmd)}\n{proc.stderr}")
     return out
 
 
-def _rewrite_zip(path: Path, spec: FmuSpec) -> None:
+def _rewrite_zip(path: Path, spec: FmuSpec, digest: Optional[str] = None,
+                 epoch: Optional[int] = None) -> None:
+    """Finish pythonfmu's FMU at ``path`` (steps 3 to 5 of the module notes), in place."""
+    epoch = build_epoch() if epoch is None else epoch
+    runtime = build_python_runtime()
     tmp = path.with_suffix(".fmu.tmp")
     linux_binary = f"binaries/linux64/{spec.model_identifier}.so"
     identity = f"resources/{IDENTITY_FILE}"
     with zipfile.ZipFile(path) as src:
-        shim = None
-        xml = src.read("modelDescription.xml")
-        if identity in src.namelist():
-            raise BuildError(f"{spec.model_identifier}: pythonfmu's FMU already has {identity}")
-        if linux_binary in src.namelist():
-            shim = compile_shim(status_vr(xml), path.with_suffix(".shim.so"), model_guid(xml),
-                                max_value_reference(xml), model_identifier=spec.model_identifier)
-        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
-            # issue #18 S14: the resources say whose they are (checked by the shim)
-            dst.writestr(identity, identity_text(spec.model_identifier, model_guid(xml)))
-            for item in src.infolist():
-                data = src.read(item.filename)
-                name = item.filename
-                if name == "modelDescription.xml":
-                    data = postprocess_model_description(data, spec)
-                elif name == linux_binary and shim is not None:
-                    # pythonfmu's binary moves aside; the shim takes its name
-                    dst.writestr("binaries/linux64/" + INNER_BINARY, data)
-                    data = shim.read_bytes()
-                dst.writestr(name, data)
+        files = {i.filename: src.read(i.filename) for i in src.infolist() if not i.is_dir()}
+    if identity in files:
+        raise BuildError(f"{spec.model_identifier}: pythonfmu's FMU already has {identity}")
+    if "modelDescription.xml" not in files:
+        raise BuildError(f"{spec.model_identifier}: pythonfmu's FMU has no modelDescription.xml")
+    for name in [n for n in files if _is_bytecode(n)]:
+        del files[name]  # byte-code of the build's imports: not sources, and not reproducible
+    xml = postprocess_model_description(files.pop("modelDescription.xml"), spec)
+    guid = content_guid(spec.model_identifier, xml, files, runtime, digest or source_digest())
+    xml = stamp_model_description(xml, guid, generation_date(epoch))
+    model_guid(xml)  # the form the shim and the identity file need
+    shim = None
+    if linux_binary in files:
+        shim = compile_shim(status_vr(xml), path.with_suffix(".shim.so"), guid,
+                            max_value_reference(xml), runtime,
+                            model_identifier=spec.model_identifier)
     if shim is not None:
+        # pythonfmu's binary moves aside; the shim takes its name
+        files["binaries/linux64/" + INNER_BINARY] = files[linux_binary]
+        files[linux_binary] = shim.read_bytes()
         shim.unlink()
+    files["modelDescription.xml"] = xml
+    # issue #18 S14: the resources say whose they are (checked by the shim)
+    files[identity] = identity_text(spec.model_identifier, guid).encode()
+    write_zip(tmp, files, epoch)
     tmp.replace(path)
 
 
@@ -535,8 +680,13 @@ def _forget_modules(names: Iterable[str]) -> None:
         del sys.modules[mod]
 
 
-def build_fmu(spec: FmuSpec, out: Path, digest: Optional[str] = None) -> Path:
-    """Build one FMU into ``out`` and return its path (see the module notes)."""
+def build_fmu(spec: FmuSpec, out: Path, digest: Optional[str] = None,
+              epoch: Optional[int] = None) -> Path:
+    """Build one FMU into ``out`` and return its path (see the module notes).
+
+    ``digest`` is :func:`source_digest` (computed if None), ``epoch`` the time it is stamped
+    with (default :func:`build_epoch`: ``SOURCE_DATE_EPOCH`` or 1980-01-01).
+    """
     from pythonfmu import FmuBuilder  # heavy import only when building
 
     package = bundle_name(spec, digest)
@@ -559,7 +709,7 @@ def build_fmu(spec: FmuSpec, out: Path, digest: Optional[str] = None) -> Path:
     path = Path(path)
     if path.name != f"{spec.model_identifier}.fmu":
         raise BuildError(f"{spec.model_identifier}: pythonfmu wrote {path.name}")
-    _rewrite_zip(path, spec)
+    _rewrite_zip(path, spec, digest, epoch)
     log.info("built %s", path)
     return path
 
@@ -574,7 +724,8 @@ def build_all_in_process(out: Path = DEFAULT_OUT) -> List[Path]:
                          "this platform (is it an FMU's bundled copy? build in a fresh process)")
     out = Path(out)
     digest = source_digest()
-    paths = [build_fmu(spec, out, digest) for spec in SPECS]
+    epoch = build_epoch()  # a malformed SOURCE_DATE_EPOCH fails before anything is built
+    paths = [build_fmu(spec, out, digest, epoch) for spec in SPECS]
     manifest = {"version": __version__, "digest": digest,
                 "python": asdict(build_python_runtime()),
                 "fmus": {p.stem: p.name for p in paths}}

@@ -90,7 +90,8 @@ def _print_metrics(summary: dict) -> None:
     m = summary.get("metrics") or {}
     print(f"status: {summary['status']}; {summary['steps']} steps, "
           f"{summary['simulated_time']:.6g} s simulated in {summary['wall_time']:.3g} s "
-          f"(real-time factor {summary['real_time_factor'] or 0:.3g})")
+          f"(real-time factor {summary['real_time_factor'] or 0:.3g}, of the run itself: "
+          "initialization, steps, recording, metrics; not loading, building or figures)")
     if not m:
         return
     st = m["settling_time"]
@@ -285,6 +286,13 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario, {"scheme": args.scheme, "step": args.step,
                                              "stop": args.stop})
+    if args.scheme is None and scenario.scheme != "jacobi" and not scenario.order:
+        # SSP and OSP carry only libcosim's step-all-then-transfer: export what they can
+        scenario = load_scenario(args.scenario, {"scheme": "jacobi", "step": args.step,
+                                                 "stop": args.stop})
+        print(f"note: {scenario.name} is Gauss-Seidel; {args.format.upper()} carries only the "
+              "Jacobi scheme (step all, then transfer): exported as Jacobi (give --scheme "
+              "jacobi to say so, or see docs/controller-fmu.md)", file=sys.stderr)
     fmu_dir = Path(args.fmu_dir)
     if not args.no_build:
         _ensure_fmus(fmu_dir)

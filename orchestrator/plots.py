@@ -69,8 +69,13 @@ def _envelope(ax: Any, t: Any, r: Dict[str, Any], column: str) -> None:
     """
     lo, hi = extreme_columns(column)
     if lo in r and hi in r:
+        # labelled only where it shows: wider than the line somewhere (issue #20: a legend
+        # entry for a band no reader can see)
+        y = r[column]
+        scale = max(float(abs(y).max()), 1e-12)
+        visible = bool((r[hi] - r[lo] > 0.01 * scale).any())
         ax.fill_between(t, r[lo], r[hi], step="pre", color="C0", alpha=0.3, lw=0,
-                        label="min/max between rows")
+                        label="min/max between rows" if visible else None)
 
 
 def _band_and_settling(out_dir: Path) -> Tuple[Tuple[float, float, float], Optional[float]]:
@@ -132,6 +137,7 @@ def plot_results(out_dir: Path) -> List[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     out_dir = Path(out_dir)
     r = load_results(out_dir)
@@ -155,7 +161,8 @@ def plot_results(out_dir: Path) -> List[Path]:
                         ax.annotate(label, (t_e, 1.0), xycoords=("data", "axes fraction"),
                                     rotation=90, va="top", ha="right", fontsize=7,
                                     color="0.35")
-        fig.tight_layout()
+        if not any(getattr(a, "name", "") == "3d" for a in fig.axes):
+            fig.tight_layout()  # (a 3-D panel's figure sets its margins itself)
         try:
             fig.savefig(path, dpi=110)
         except OSError as exc:  # a full disk: no half-written figure stays
@@ -166,23 +173,27 @@ def plot_results(out_dir: Path) -> List[Path]:
         paths.append(path)
 
     # Figure 5: trajectories
-    fig = plt.figure(figsize=(14.5, 4.6))
-    ax = fig.add_subplot(1, 3, 1, projection="3d")
+    # the 3-D panel gets more width and its z label room: it overlapped panel (b)'s y label
+    fig = plt.figure(figsize=(15.5, 4.8))
+    grid = fig.add_gridspec(1, 3, width_ratios=(1.3, 1.0, 1.0), wspace=0.28, left=0.01,
+                            right=0.98, top=0.9, bottom=0.12)
+    ax = fig.add_subplot(grid[0, 0], projection="3d")
     ax.plot(r["plant.xi"], r["plant.eta"], r["plant.zeta"], label="AUV")
     ax.plot(r["target.xi_d"], r["target.eta_d"], r["target.zeta_d"], "--", label="target")
     ax.set_xlabel("xi [m]")
     ax.set_ylabel("eta [m]")
-    ax.set_zlabel("zeta [m]")
+    # no z label: beside panel (b) it ran into that panel's y label; the title says it
+    ax.zaxis.set_major_locator(MaxNLocator(4))  # depth ticks that do not crowd
     ax.invert_zaxis()
     spans = [max(max(r[f"plant.{k}"].max(), r[f"target.{k}_d"].max())
                  - min(r[f"plant.{k}"].min(), r[f"target.{k}_d"].min()), 1e-3)
              for k in ("xi", "eta", "zeta")]
-    ax.set_box_aspect(spans)  # equal scales: the 3-D geometry is not distorted
-    ax.set_title("(a) 3-D space (equal scales)")
+    ax.set_box_aspect(spans, zoom=0.85)  # equal scales: the 3-D geometry is not distorted
+    ax.set_title("(a) 3-D space: xi, eta, zeta [m] (down), equal scales")
     ax.legend()
     for i, (yk, lab, title) in enumerate((("eta", "eta [m]", "(b) horizontal plane"),
                                           ("zeta", "zeta [m] (down)", "(c) vertical plane"))):
-        ax = fig.add_subplot(1, 3, i + 2)
+        ax = fig.add_subplot(grid[0, i + 1])
         ax.plot(r["plant.xi"], r[f"plant.{yk}"], label="AUV")
         ax.plot(r["target.xi_d"], r[f"target.{yk}_d"], "--", label="target")
         ax.set_xlabel("xi [m]")
@@ -251,8 +262,11 @@ def plot_results(out_dir: Path) -> List[Path]:
             if prefix == "tau":
                 _envelope(a, t, r, column)
                 demand = f"controller.tau_{ch}_demand"
-                if demand in r:
-                    a.plot(t, r[demand], "--", lw=0.8, color="C1", label="demand")
+                if demand in r:  # labelled only if it ever differs from the command
+                    shows = bool((abs(r[demand] - r[column]) >
+                                  1e-9 * max(float(abs(r[column]).max()), 1.0)).any())
+                    a.plot(t, r[demand], "--", lw=0.8, color="C1",
+                           label="demand (before the limit)" if shows else None)
             a.plot(t, r[column], color="C0", label="recorded")
             if prefix == "tau" and len(a.get_legend_handles_labels()[0]) > 1:
                 a.legend(loc="upper right", fontsize="small")

@@ -569,5 +569,7 @@ def missing_file_hint(path: Any, kind: str = "scenarios") -> str:
     close = difflib.get_close_matches(str(path), names, n=3, cutoff=0.5) or [
         n for n in names if n.split("/")[-1] == Path(str(path)).name][:3]
     hint = f"; did you mean {', '.join(repr(c) for c in close)}?" if close else ""
+    if Path(str(path)).suffix:  # a file name: the file is missing
+        return f"{path}: cannot read the {kind[:-1]} file: no such file{hint}"
     return (f"{path}: no such file, and no bundled {kind[:-1]} of that name{hint} "
             f"(`auv-cosim list` shows them)")

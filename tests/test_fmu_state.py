@@ -31,6 +31,8 @@ HEADER = 32  # bytes of the shim's header of a serialized state (fmus/status_shi
 # with dropouts, the robust mode's detectors and projections, the baselines' limits
 CASES: Dict[str, tuple] = {
     "AuvPlant": ("AuvPlant", {"T_act": 0.1, "tau_u_max": 100.0, "V_c_xi": 0.25}),
+    # the current from the inputs (moving ones, fmu_state_child.inputs_at), held over each step
+    "AuvPlant-current-inputs": ("AuvPlant", {"current_source": 1, "T_act": 0.1}),
     "TargetSensor": ("TargetSensor", {"sigma_delta": 0.1, "sigma_alpha": 0.01,
                                       "p_dropout": 0.2, "T_s": 0.05, "seed": 3}),
     # a latency of 0.12 s at 0.05 s samples: two or three pending samples in every state
@@ -49,6 +51,11 @@ CASES: Dict[str, tuple] = {
                                                      "tau_q_max": 50.0, "tau_r_max": 50.0}),
     "PidController": ("PidController", {"tau_u_max": 100.0}),
     "SmcController": ("SmcController", {"tau_u_max": 100.0}),
+    # the Gauss-Markov current: its values and the point index k of the draws are the state
+    "OceanCurrent": ("OceanCurrent", {"model": 1, "sigma_V": 0.1, "T_V": 2.0, "sigma_psi": 0.3,
+                                      "T_psi": 3.0, "sigma_beta": 0.05, "T_beta": 2.0,
+                                      "seed": 5}),
+    "OceanCurrent-profile": ("OceanCurrent", {"model": 3, "profile": "90:0.2; 95:0.5; 100:0.3"}),
 }
 
 # bounds of the leak check, over 1000 cycles after a warm-up of 100: a leaked state tree is
@@ -225,7 +232,7 @@ LEAK_PARAMS = {"TargetEstimator": {"latency": 0.02, "history": 0.05, "model": 1}
 
 
 @pytest.mark.parametrize("ident", ["AntsmcController", "TargetSensor", "AuvPlant",
-                                   "TargetEstimator"])
+                                   "TargetEstimator", "OceanCurrent"])
 def test_state_cycles_do_not_leak(built_fmus, tmp_path, ident):
     params = LEAK_PARAMS.get(ident, CASES[ident][1])
     result = run_child(built_fmus, tmp_path, task="leak", ident=ident, params=dict(params),

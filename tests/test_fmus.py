@@ -16,12 +16,12 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from lxml import etree
 
-from components import controller, estimator, plant, sensor
+from components import controller, current, estimator, plant, sensor
 from orchestrator.fmi import load_slave
 
 pytestmark = pytest.mark.fmu
 
-IDS = ("AuvPlant", "TargetSensor", "TargetEstimator", "AntsmcController")
+IDS = ("AuvPlant", "TargetSensor", "TargetEstimator", "AntsmcController", "OceanCurrent")
 
 
 def has_shim(path) -> bool:
@@ -93,10 +93,12 @@ def _scalar_variables(path) -> dict:
 
 
 @pytest.mark.parametrize("ident,module", [("TargetEstimator", estimator),
-                                          ("TargetSensor", sensor)])
+                                          ("TargetSensor", sensor),
+                                          ("OceanCurrent", current)])
 def test_declared_bounds_and_types_reach_the_model_description(built_fmus, ident, module):
-    """Every declaration of the estimator and the sensor appears with its type, start, unit and
-    bounds: a closed bound of a Real is min/max, an open one (sigma_delta > 0) none."""
+    """Every declaration of the estimator, the sensor and the ocean current appears with its
+    type, start, unit and bounds: a closed bound of a Real is min/max, an open one
+    (sigma_delta > 0) none."""
     svs = _scalar_variables(built_fmus[ident])
     for v in module.PARAMETERS + module.INPUTS + module.OUTPUTS:
         sv = svs[v.name]

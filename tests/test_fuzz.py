@@ -81,7 +81,7 @@ from helpers import signal_text
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from components import controller, estimator, plant, sensor, target
+from components import controller, current, estimator, plant, sensor, target
 from components.variables import ParameterError, Variable
 
 pytestmark = [pytest.mark.fmu,
@@ -128,6 +128,8 @@ COMPONENTS = {
     "TargetEstimator": Component("TargetEstimator", estimator.NAME, estimator.PARAMETERS,
                                  estimator.INPUTS, estimator.OUTPUTS, estimator.check_params,
                                  True),
+    "OceanCurrent": Component("OceanCurrent", current.NAME, current.PARAMETERS, current.INPUTS,
+                              current.OUTPUTS, current.check_params, True),
 }
 IDS = tuple(COMPONENTS)
 
@@ -451,8 +453,12 @@ class Oracle:
             self.expect(j, rec, ERROR, "is not UTF-8 text", "non-UTF-8 String")
             return  # refused by the shim: nothing set
         problem = self._problem(inst, kind, vrs, True)
-        fixed = [vr for vr in vrs if inst.initialized and vr in iface.vars
+        after = [vr for vr in vrs if inst.initialized and vr in iface.vars
                  and iface.vars[vr][1] == "parameter"]
+        # a tunable parameter may change after initialization (scenario events, issue #19):
+        # accepted, or refused by its range check, which names it; a fixed one is refused
+        fixed = [vr for vr in after if not iface.decl[iface.vars[vr][0]].tunable]
+        tuned = [vr for vr in after if vr not in fixed]
         if problem:
             self.expect(j, rec, ERROR, problem, "setter misuse")
             for vr in vrs:  # pythonfmu may have set the ones before the bad one
@@ -464,10 +470,14 @@ class Oracle:
             name = iface.vars[fixed[0]][0]
             self.expect(j, rec, ERROR, f"parameter {name} is fixed after initialization",
                         "parameter set after initialization")
+        elif tuned and rec["status"] != OK:
+            self.expect(j, rec, ERROR, "is refused", "a tunable parameter refused")
+            for vr in tuned:  # which of them kept its value is not worth modelling here
+                inst.values[iface.vars[vr][0]] = UNKNOWN
         else:
             self.expect(j, rec, OK)
         for vr, x in zip(vrs, values):
-            if vr not in fixed:
+            if vr not in fixed and not (vr in tuned and rec["status"] != OK):
                 if isinstance(x, list):
                     x = bytes.fromhex(x[1]).decode("utf-8")
                 inst.values[iface.vars[vr][0]] = _cast(kind, x)

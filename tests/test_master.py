@@ -386,6 +386,10 @@ def test_halving_the_step_changes_the_metrics_little():
 def test_bundled_scenarios_load_and_wire(built_fmus, path):
     sc = load_scenario(path)
     system = load_system(sc, built_fmus["AuvPlant"].parent, instantiate=False)
+    if path.name.startswith("current-"):  # the current from the OceanCurrent FMU (#19)
+        assert system.order == ["plant", "current", "target", "controller"]
+        assert len(system.connections) == 26
+        return
     assert system.order == ["plant", "target", "controller"]
     assert len(system.connections) == 20
 

@@ -18,7 +18,7 @@ Every payload must end in one of two ways, and the tier counts both:
 
 Never a crash (the child process ends normally; a crash names its payload), never a state
 accepted but altered. Afterwards the instance still runs exactly as from the good state.
-The acceptance: at least 1,000 payloads over the six FMUs. A sample also goes through the C
+The acceptance: at least 1,000 payloads over the seven FMUs. A sample also goes through the C
 host (tests/c_host/fmu_host.c), where no Python host is around to catch anything.
 """
 
@@ -45,7 +45,7 @@ pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parent.parent
 CHILD = Path(__file__).with_name("fmu_state_child.py")
 K_SAVE = 60  # the good state: 0.6 s into a run with moving inputs (fmu_state_child.inputs_at)
-PER_FMU = 200  # crafted payloads per FMU case (six cases: 1,200 in all)
+PER_FMU = 200  # crafted payloads per FMU case (seven cases: 1,400 in all)
 
 CASES: Dict[str, Tuple[str, Dict[str, Any]]] = {
     "AuvPlant": ("AuvPlant", {"T_act": 0.2, "tau_u_max": 100.0}),
@@ -55,6 +55,8 @@ CASES: Dict[str, Tuple[str, Dict[str, Any]]] = {
     "AntsmcController": ("AntsmcController", {"mode": 1}),
     "PidController": ("PidController", {}),
     "SmcController": ("SmcController", {}),
+    "OceanCurrent": ("OceanCurrent", {"model": 1, "sigma_V": 0.1, "T_V": 2.0, "sigma_psi": 0.2,
+                                      "seed": 4}),
 }
 METHOD_NAMES = ("do_step", "evaluate", "advance", "step", "build", "outputs", "sample",
                 "get_real", "_outputs", "log", "__class__", "__dict__")

@@ -219,7 +219,7 @@ RUNTIME = build_python_runtime()
 # stepped later (controller -> plant: the loop's zero-order hold) those at t_k, one row back.
 GS_ORDER = ("plant", "target", "controller")
 HOSTED = {"AuvPlant": "plant", "TargetSensor": "target", "AntsmcController": "controller",
-          "TargetEstimator": "estimator"}
+          "TargetEstimator": "estimator", "OceanCurrent": "current"}
 # variables of the host's environment that point a process at a Python or a library
 _PYTHON_ENV = ("PYTHON", "VIRTUAL_ENV", "CONDA", "PYENV", "LD_", "AUV_FMU_")
 
@@ -251,9 +251,14 @@ def _hosted_scenario(ident: str):
 
     The paper's case for its three FMUs; lag-0.3.toml (sensor A at 10 Hz) for the estimator,
     with the estimator at its defaults, since the C host sets no parameter (the defaults'
-    declared noise is sensor A's; the CV model instead of the file's CA model).
+    declared noise is sensor A's; the CV model instead of the file's CA model);
+    current-constant.toml for the ocean current (its defaults are the file's constant current).
     """
     overrides = {"stop": 5.0, "record_interval": 0.01}
+    if ident == "OceanCurrent":  # current-constant.toml, its current at the defaults (the same)
+        sc = load_scenario("current-constant", overrides)
+        sc.instances["current"].parameters.clear()
+        return sc
     if ident != "TargetEstimator":
         sc = load_scenario("paper", overrides)
         assert [sc.instances[i].fmu for i in GS_ORDER] == ["AuvPlant", "TargetSensor",
