@@ -321,9 +321,11 @@ def test_fmus_agree_with_the_in_process_loop(built_fmus, kind):
 
 @pytest.mark.fmu
 @pytest.mark.parametrize("kind", ["pid", "smc"])
-def test_scenario_parameters_are_checked_against_the_baseline(built_fmus, tmp_path, kind):
+def test_scenario_parameters_are_checked_against_the_baseline(built_fmus, tmp_path, kind,
+                                                               monkeypatch):
     """An ANTSMC parameter in a baseline's table is a scenario error naming it; a bad value
-    stops the run at initialization with the FMU's message naming the parameter."""
+    is refused before the run (issue #18 S10), and an FMU the master cannot check (its
+    pre-run check off) stops at initialization with the FMU's message naming it."""
     from orchestrator.master import MasterError
     from orchestrator.run import run_scenario
     from orchestrator.scenario import ScenarioError, load_scenario
@@ -337,6 +339,13 @@ def test_scenario_parameters_are_checked_against_the_baseline(built_fmus, tmp_pa
     name = "Kp_u" if kind == "pid" else "phi_u"
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("k_alpha = 4.8\n", f"k_alpha = 4.8\n{name} = -1.0\n"))
+    # the declared min (Kp_u >= 0) or the component's open bound (phi_u > 0), before the run
+    with pytest.raises(ScenarioError, match=rf"bad.toml:\d+: .*{name} = -1.0.* outside"):
+        load_system(load_scenario(bad), fmu_dir(built_fmus), instantiate=False)
+    import orchestrator.system as system_mod
+
+    monkeypatch.setattr(system_mod, "_check_declared", lambda scenario, inst: None)
+    monkeypatch.setattr(system_mod, "value_problem", lambda v, value: "")
     with pytest.raises(MasterError) as err:
         run_scenario(load_scenario(bad, {"stop": 1.0}), tmp_path / "out", fmu_dir(built_fmus),
                      progress=False, figures=False)

@@ -200,6 +200,7 @@ def test_parameter_error_stops_the_run_at_initialization(built_fmus, tmp_path, m
     import orchestrator.system as system_mod
 
     monkeypatch.setattr(system_mod, "_check_declared", lambda scenario, inst: None)
+    monkeypatch.setattr(system_mod, "value_problem", lambda v, value: "")
     with pytest.raises(MasterError) as err:
         run_scenario(sc, tmp_path / "out", built_fmus["AuvPlant"].parent, progress=False)
     assert err.value.instance == "controller"

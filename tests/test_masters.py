@@ -132,10 +132,11 @@ def test_without_unconnected_inputs_fmpy_reads_the_connections(paper, tmp_path):
     expected = {(f"{c.src}.{c.src_var}", f"{c.dst}.{c.dst_var}")
                 for c in paper.scenario.connections}
     wrong = _connection_pairs(paper.path) - expected
-    assert wrong == {("controller.tau_r", f"plant.{n}")
-                     for n in ("tau_eu", "tau_ev", "tau_ew", "tau_eq", "tau_er")}
+    unconnected = ("tau_eu", "tau_ev", "tau_ew", "tau_eq", "tau_er",
+                   "V_c_xi_in", "V_c_eta_in", "V_c_zeta_in")  # the current from inputs (#19)
+    assert wrong == {("controller.tau_r", f"plant.{n}") for n in unconnected}
     copy = tmp_path / "connected.ssp"
-    assert without_unconnected_inputs(paper.path, copy) == 5
+    assert without_unconnected_inputs(paper.path, copy) == len(unconnected)
     assert _connection_pairs(copy) == expected
 
 

@@ -116,7 +116,7 @@ def test_dropout_holds_the_last_sample():
 
 
 @pytest.mark.parametrize("name,value,fragment", [
-    ("p_dropout", 1.0, "p_dropout = 1.0 is outside the allowed range [0, 1)"),
+    ("p_dropout", 1.5, "p_dropout = 1.5 is outside the allowed range [0, 1]"),
     ("sigma_delta", -0.1, "sigma_delta = -0.1 is outside the allowed range [0, inf)"),
     ("T_s", -1.0, "T_s = -1.0 is outside"),
 ])

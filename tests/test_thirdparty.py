@@ -89,14 +89,15 @@ def test_export_refuses_to_overwrite_and_to_change_the_scheme(built_fmus, tmp_pa
     assert not (tmp_path / "x.ssp").exists()
 
 
-def test_cli_export_exit_codes(built_fmus, tmp_path):
+def test_cli_export_exit_codes(built_fmus, tmp_path, capsys):
     from orchestrator.cli import main
 
     out = tmp_path / "p.ssp"
     args = ["export", "--format", "ssp", "--fmu-dir", str(fmu_dir(built_fmus)), "--no-build",
             "--out", str(out)]
-    assert main(args) == 2  # Gauss-Seidel refused
-    assert main(args + ["--scheme", "jacobi"]) == 0 and out.exists()
+    assert main(args + ["--scheme", "gs"]) == 2  # Gauss-Seidel asked for: refused
+    assert main(args) == 0 and out.exists()  # by default what SSP carries: Jacobi, said so
+    assert "exported as Jacobi" in capsys.readouterr().err
     assert main(args + ["--scheme", "jacobi"]) == 2  # exists, no --force
 
 
