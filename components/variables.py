@@ -7,7 +7,7 @@ declaration drives
 * the component's parameter object (:func:`make_params`) and its range checks,
 * the FMU adapters in ``fmus/`` (variable registration),
 * the unit attributes written into each ``modelDescription.xml`` at build time, and
-* the interface tables in the README and in each FMU's documentation folder.
+* the interface tables of docs/interfaces.md and in each FMU's documentation folder.
 
 Standard library only: this module is bundled into the FMUs.
 """

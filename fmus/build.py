@@ -273,7 +273,7 @@ def interface_rows(spec: FmuSpec) -> List[Tuple[str, ...]]:
 
 
 def interface_markdown(spec: FmuSpec) -> str:
-    """Markdown interface table of one FMU (README, docs)."""
+    """Markdown interface table of one FMU (docs/interfaces.md)."""
     head = "| name | causality | type | start | unit | range | eq. | description |\n"
     head += "|---|---|---|---|---|---|---|---|\n"
     body = "".join("| " + " | ".join(c.replace("|", "\\|") for c in row) + " |\n"

@@ -1,4 +1,4 @@
-"""The same scenario events in another master (issue #19 item 5): libcosim.
+"""The same scenario events and the same seeded current in another master (issue #19): libcosim.
 
 ``auv-cosim export`` writes a scenario's events as a libcosim scenario file beside the system
 (``<name>_scenario.json``, orchestrator/interop/export.py); libcosim (through libcosimpy, its
@@ -75,3 +75,26 @@ def test_libcosim_runs_the_exported_events_as_our_master(built_fmus, tmp_path):
     assert max_rel_diff(rec, res.times, res.columns, cols) < 1e-9
     without = run_libcosim(system, 20.0, 0.01, cols)
     assert max_rel_diff(rec, without.times, without.columns, cols) > 1e-2  # it can fail
+
+
+def test_libcosim_draws_the_same_gauss_markov_current(built_fmus, tmp_path):
+    """The Gauss-Markov current (scenarios/current-gauss-markov.toml) in libcosim and in our
+    Jacobi master: the same seeded draws, so the same current and the same run, to the same
+    round-off as the paper's case (measured 8.2e-12 relative over 30 s; here 20 s); another
+    seed gives another current (the comparison can fail)."""
+    from orchestrator.interop.libcosim_run import run_libcosim
+
+    sc = load_scenario("current-gauss-markov", {"stop": 20.0, "scheme": "jacobi",
+                                                "record_interval": 0.01})
+    rec = master_run(built_fmus, sc)
+    system = export(sc, "ssp", tmp_path / "gm.ssp", fmu_dir(built_fmus))
+    integers = {f"controller.{v.name}" for v in controller.OUTPUTS if v.type != "Real"}
+    cols = [c for c in rec.columns if c != "time" and c not in integers]
+    assert "current.V_c_xi" in cols
+    res = run_libcosim(system, 20.0, 0.01, cols)
+    assert max_rel_diff(rec, res.times, res.columns, cols) < 1e-9
+    other = load_scenario("current-gauss-markov", {"stop": 20.0, "scheme": "jacobi",
+                                                   "record_interval": 0.01},
+                          {"current.seed": 2})
+    rec2 = master_run(built_fmus, other)
+    assert max_rel_diff(rec2, res.times, res.columns, ["current.V_c_xi"]) > 1e-6

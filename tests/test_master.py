@@ -366,7 +366,7 @@ def test_halving_the_step_changes_the_metrics_little():
     < 0.5 %, settling time 0.12 s, max |delta - delta_0| after 60 s 0.7 mm, max |alpha|,
     |beta| after 60 s 2.3e-3 / 4.9e-3 rad. The last two are the peaks of the manoeuvre at
     t ~ 314 s (the vehicle turns round when its motion through the water has become
-    backwards), which is sensitive to h; see README "Results". Tolerances: IAE and energy 5 %,
+    backwards), which is sensitive to h; see docs/results.md. Tolerances: IAE and energy 5 %,
     settling time 0.5 s, peak range error 0.005 m, peak bearing errors 0.01 rad (the claim's
     band).
     """
