@@ -1,4 +1,6 @@
-"""Write the suite's fault scenarios, ``scenarios/suite/fault-*.toml`` (issue #19).
+"""Write the suite's fault scenarios and its wandering current (issue #19).
+
+``scenarios/suite/fault-*.toml`` and ``scenarios/suite/current-gauss-markov.toml``.
 
 Each is a copy of a base scenario of the suite with one fault as scenario events
 (docs/events.md) at 300 s of 600 s, and ``recover_within = 60 s`` in its verdict (the time a
@@ -66,11 +68,62 @@ def scenario_text(name: str, fault: Fault) -> str:
     return out
 
 
+CURRENT = """
+[instances.current]
+fmu = "OceanCurrent"
+[instances.current.parameters]
+model = 1           # first-order Gauss-Markov speed and direction (C3)-(C5), docs/current.md
+V_c0 = 0.27         # m/s, mean speed: the base's current (0.25, 0.1, 0) m/s ...
+psi_c0 = 0.38       # rad, ... and its direction atan2(0.1, 0.25)
+T_V = 120.0         # s, time constant of the speed
+sigma_V = 0.08      # m/s, stationary standard deviation of the speed
+V_min = 0.05        # m/s, bounds of the speed (C5)
+V_max = 0.5
+T_psi = 300.0       # s
+sigma_psi = 0.2     # rad
+psi_min = -0.3      # rad
+psi_max = 1.1
+beta_c0 = 0.0       # rad, horizontal on average
+T_beta = 300.0      # s
+sigma_beta = 0.02   # rad
+beta_min = -0.1
+beta_max = 0.1
+seed = 1
+"""
+CURRENT_CONNECTIONS = ('  "plant.xi -> current.xi",', '  "plant.eta -> current.eta",',
+                       '  "plant.zeta -> current.zeta",',
+                       '  "current.V_c_xi -> plant.V_c_xi_in",',
+                       '  "current.V_c_eta -> plant.V_c_eta_in",',
+                       '  "current.V_c_zeta -> plant.V_c_zeta_in",')
+
+
+def current_text() -> str:
+    """scenarios/suite/current-gauss-markov.toml: actuator-limits in a wandering current."""
+    lines = (SUITE / "actuator-limits.toml").read_text().splitlines()
+    first = next(j for j, line in enumerate(lines) if line.startswith("name = "))
+    body = ['name = "current-gauss-markov"'] + lines[first + 1:]
+    close = body.index("]")  # the end of the connections list
+    body[close:close] = list(CURRENT_CONNECTIONS)
+    text = "\n".join(
+        ["# Benchmark suite (docs/studies.md, docs/current.md): a current that wanders: the "
+         "OceanCurrent FMU's",
+         "# Gauss-Markov speed and direction about the base's (0.25, 0.1, 0) m/s, into the "
+         "plant's current inputs.",
+         "# Otherwise scenarios/suite/actuator-limits.toml; 600 s. Written by "
+         "benchmarks/make_fault_scenarios.py."] + body) + "\n"
+    text = text.replace("[instances.plant.parameters]\n",
+                        "[instances.plant.parameters]\ncurrent_source = 1  # V_c from the "
+                        "current's outputs (C9)\n", 1)
+    return text.replace("\n[instances.target]\n", CURRENT + "\n[instances.target]\n", 1)
+
+
 def main() -> None:
-    """Write every fault scenario."""
+    """Write every fault scenario and the wandering current."""
     for name, fault in FAULTS.items():
         (SUITE / f"{name}.toml").write_text(scenario_text(name, fault))
         print(f"wrote scenarios/suite/{name}.toml")
+    (SUITE / "current-gauss-markov.toml").write_text(current_text())
+    print("wrote scenarios/suite/current-gauss-markov.toml")
 
 
 if __name__ == "__main__":

@@ -152,8 +152,8 @@ NOISE = ", ".join(f'"instances.target.parameters.{k}"' for k in (
 
 
 def test_s7_the_count_is_the_number_of_cases(tmp_path):
-    # the benchmark: 4 controllers x (18 deterministic scenarios + 2 x 10 seeded) = 152
-    for path, n in ((STUDIES / "benchmark.toml", 152), (STUDIES / "smoke.toml", 8)):
+    # the benchmark: 4 controllers x (19 deterministic scenarios + 2 x 10 seeded) = 156
+    for path, n in ((STUDIES / "benchmark.toml", 156), (STUDIES / "smoke.toml", 8)):
         study = load_study(path)
         count = count_cases(study)
         assert count.exact and count.n == n == len(expand(study)), path
