@@ -384,9 +384,13 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from orchestrator.plots import plot_results
+    from orchestrator.plots import plot_overlay, plot_results
 
-    paths = plot_results(Path(args.dir))
+    if len(args.dir) == 1 and not args.out:
+        paths = plot_results(Path(args.dir[0]))
+    else:  # several runs: one figure of their tracking errors over each other
+        paths = [plot_overlay([Path(d) for d in args.dir],
+                              Path(args.out) if args.out else Path("compare.png"))]
     for p in paths:
         print(f"wrote {p}")
     return 0
@@ -494,8 +498,11 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-build", action="store_true", help="do not (re)build stale FMUs")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_study)
-    p = sub.add_parser("plot", help="redraw the figures of a results folder")
-    p.add_argument("dir", help="results folder (with results.csv)")
+    p = sub.add_parser("plot", help="redraw the figures of a results folder, or overlay "
+                                    "several runs")
+    p.add_argument("dir", nargs="+", help="results folder(s) (with results.csv); two or more: "
+                                          "their tracking errors in one figure")
+    p.add_argument("--out", help="the overlay's PNG file (default compare.png)")
     p.set_defaults(func=_cmd_plot)
     return parser
 

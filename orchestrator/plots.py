@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from orchestrator.recorder import (
     PARTIAL,
@@ -289,3 +289,80 @@ def plot_results(out_dir: Path) -> List[Path]:
         a.grid(alpha=0.3)
     save(fig, "fig10_adaptive_gains.png")
     return paths
+
+
+def plot_overlay(run_dirs: Sequence[Path], out: Path) -> Path:
+    """The tracking errors of several runs over each other (``auv-cosim plot A B ...``).
+
+    One panel per error (delta - delta_0 [m], alpha [rad], beta [rad]) against time, one
+    line per run labelled by its folder's name, the band of the first run dashed; each run's
+    scenario events marked. Written to ``out`` (a PNG file) through a temporary file.
+
+    Raises
+    ------
+    ResultsError
+        A folder without readable results or without the tracking columns, naming it.
+    OutputWriteError
+        The figure could not be written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = []
+    for d in run_dirs:
+        r = load_results(Path(d))
+        missing = [c for c in ("target.delta_true", "target.alpha_true", "target.beta_true")
+                   if c not in r]
+        if missing:
+            raise ResultsError(f"{d}: results lack the columns {', '.join(missing)}")
+        runs.append((Path(d), r))
+    band, _ = _band_and_settling(runs[0][0])
+    delta_0 = _delta_0(runs[0][0])
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    labels = ("delta - delta_0 [m]", "alpha [rad]", "beta [rad]")
+    for i, (d, r) in enumerate(runs):
+        t = r["time"]
+        series = (r["target.delta_true"] - delta_0, r["target.alpha_true"],
+                  r["target.beta_true"])
+        for ax, y in zip(axes, series):
+            ax.plot(t, y, lw=0.9, color=f"C{i % 10}", label=d.name or str(d))
+        for t_e, _ in _events(d):
+            for ax in axes:
+                ax.axvline(t_e, color=f"C{i % 10}", ls=":", lw=0.8)
+    for ax, label, b in zip(axes, labels, band):
+        for sign in (1, -1):
+            ax.axhline(sign * b, color="0.4", ls="--", lw=0.7)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize="small", loc="upper right")
+    axes[0].set_title(f"tracking errors of {len(runs)} runs (dashed: the band of "
+                      f"{runs[0][0].name})", fontsize=10)
+    axes[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    out = Path(out)
+    if out.parent != Path("."):
+        prepare_output_dir(out.parent)
+    tmp = out.with_name(f".{out.stem}.tmp.png")
+    try:
+        fig.savefig(tmp, dpi=110)
+        tmp.replace(out)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise OutputWriteError(out, exc) from None
+    finally:
+        plt.close(fig)
+    return out
+
+
+def _delta_0(out_dir: Path) -> float:
+    """The stand-off range of a run (its summary's controller parameter, else 4 m)."""
+    try:
+        summary = json.loads((Path(out_dir) / "summary.json").read_text())
+        for spec in summary["scenario"]["instances"].values():
+            if "delta_0" in spec.get("parameters", {}):
+                return float(spec["parameters"]["delta_0"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        pass
+    return 4.0

@@ -90,3 +90,17 @@ def test_the_examples_run_as_a_user_runs_them(built_fmus, tmp_path, example, arg
     for text in expect:
         assert text in proc.stdout, proc.stdout
     assert "building the FMUs" not in proc.stderr  # the given FMUs were used
+
+
+def test_plot_overlays_several_runs(built_fmus, tmp_path, capsys):
+    from orchestrator.cli import main
+
+    for name, current in (("a", 0.3), ("b", 0.6)):
+        run("paper", stop=3.0, set={"plant.V_c_xi": current}, fmu_dir=_fmu_dir(built_fmus),
+            build=False, out=tmp_path / name)
+    out = tmp_path / "figs" / "compare.png"
+    assert main(["plot", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and not list(out.parent.glob(".*tmp*"))
+    assert main(["plot", str(tmp_path / "a"), str(tmp_path / "nothing")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "nothing" in err

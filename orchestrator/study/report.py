@@ -245,14 +245,19 @@ def _figures(rows: Sequence[Dict[str, str]], controllers: List[str], scenarios: 
                                         + 2.0), 4.0))
     width = 0.8 / max(1, len(controllers))
     for j, c in enumerate(controllers):
-        rates = []
+        rates, counts = [], []
         for s in labels:
             mine = ([r for r in rows if r.get("controller") == c] if s == "all"
                     else groups.get((c, s), []))
-            rates.append(100.0 * sum(r.get("verdict") == "tracked" for r in mine) / len(mine)
-                         if mine else 0.0)
-        ax.bar([i + (j - (len(controllers) - 1) / 2) * width for i in range(len(labels))],
-               rates, width, label=c)
+            tracked = sum(r.get("verdict") == "tracked" for r in mine)
+            rates.append(100.0 * tracked / len(mine) if mine else 0.0)
+            counts.append(f"{tracked}/{len(mine)}")
+        xs = [i + (j - (len(controllers) - 1) / 2) * width for i in range(len(labels))]
+        bars = ax.bar(xs, rates, width, label=c)
+        # each bar says k/n, so a 0 % bar (no height) is seen, and a rate over few cases too
+        for x, rate, text, bar in zip(xs, rates, counts, bars):
+            ax.text(x, rate + 1.5, text, ha="center", va="bottom", fontsize=6,
+                    color=bar.get_facecolor(), rotation=90)
     ax.set_xticks(range(len(labels)))
     ax.set_xticklabels(labels, rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("tracked [% of cases]")
@@ -264,16 +269,20 @@ def _figures(rows: Sequence[Dict[str, str]], controllers: List[str], scenarios: 
     paths.append(_save(fig, folder / "success_rate.png", plt))
     by_name: Dict[str, Column] = {c.name: c for c in KPIS}
     for stem, (title, names) in FIGURE_GROUPS.items():
-        fig, axes = plt.subplots(1, len(names), figsize=(4.0 * len(names), 3.6), squeeze=False)
+        fig, axes = plt.subplots(1, len(names), figsize=(max(4.0 * len(names), 7.0), 3.9),
+                                 squeeze=False)
         for ax, name in zip(axes[0], names):
             col = by_name[name]
-            data = [_values([r for r in rows if r.get("controller") == c], name)
-                    for c in controllers]
+            mine = {c: [r for r in rows if r.get("controller") == c] for c in controllers}
+            data = [_values(mine[c], name) for c in controllers]
             shown = [(c, d) for c, d in zip(controllers, data) if d]
             if shown:
                 ax.boxplot([d for _, d in shown], showfliers=True)
                 ax.set_xticks(range(1, len(shown) + 1))
-                ax.set_xticklabels([c for c, _ in shown], rotation=30, ha="right", fontsize=8)
+                # how many cases each box has of the controller's cases: a box of 1 case of
+                # 4 is not one of 4 of 4 (failed and unsettled cases have no value)
+                ax.set_xticklabels([f"{c}\n({len(d)} of {len(mine[c])})" for c, d in shown],
+                                   rotation=30, ha="right", fontsize=8)
                 flat = [v for _, d in shown for v in d]
                 if min(flat) > 0 and max(flat) / min(flat) > 100.0:
                     ax.set_yscale("log")
@@ -281,9 +290,9 @@ def _figures(rows: Sequence[Dict[str, str]], controllers: List[str], scenarios: 
                 ax.text(0.5, 0.5, "no values", ha="center", va="center",
                         transform=ax.transAxes)
             ax.set_title(f"{name} [{col.unit}]", fontsize=9)
-        fig.suptitle(f"{title}, per controller (completed cases of every scenario)",
+        fig.suptitle(f"{title}, per controller\n(the cases with a value, of every scenario)",
                      fontsize=10)
-        fig.tight_layout()
+        fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.9))  # room for the two-line title
         paths.append(_save(fig, folder / f"box_{stem}.png", plt))
     return paths
 
