@@ -58,6 +58,7 @@ from lxml import etree
 
 from components import __version__, controller, current, estimator, pid, plant, sensor, smc, target
 from components.variables import UNITS, Variable
+from orchestrator.errors import AuvCosimError
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +69,7 @@ DOCS_DIR = ROOT / "docs"
 DEFAULT_OUT = Path("build") / "fmus"
 
 
-class BuildError(RuntimeError):
+class BuildError(AuvCosimError, RuntimeError):
     """Building or post-processing an FMU failed (names the FMU and the step)."""
 
 

@@ -44,6 +44,8 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
+from orchestrator.errors import AuvCosimError
+
 fmu_log = logging.getLogger("auv_cosim.fmu")
 log = logging.getLogger("auv_cosim.fmi")
 
@@ -61,7 +63,7 @@ FALLBACK_NAME_MAX = 255
 FALLBACK_PATH_MAX = 4096
 
 
-class FmuFileError(ValueError):
+class FmuFileError(AuvCosimError, ValueError):
     """An ``.fmu`` file cannot be used; ``str()`` is one line naming the file and the problem.
 
     Not a zip, a damaged archive, a member that may not be extracted (:func:`check_members`),

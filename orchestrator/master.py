@@ -60,6 +60,7 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
+from orchestrator.errors import AuvCosimError
 from orchestrator.events import Event, EventSchedule, Modification
 from orchestrator.fmi import bare_function
 from orchestrator.signals import NEVER, StopRequest
@@ -123,6 +124,17 @@ def _input_runs(type_: str, vals: Any, sources: Sequence[Tuple[Instance, int]],
     return vals, [tuple(r) for r in runs]
 
 
+@dataclass(frozen=True)
+class _Convert:
+    """A connection's unit conversion, x -> a x + b (see :func:`system.unit_conversion`)."""
+
+    a: float
+    b: float
+
+    def apply(self, x: float) -> float:
+        return self.a * x + self.b
+
+
 @dataclass
 class _Plan:
     """One instance's FMI calls of a step, with their arguments bound (:meth:`Master._prepare`).
@@ -140,7 +152,7 @@ class _Plan:
     full: List[Tuple[Any, str]]
 
 
-class MasterError(RuntimeError):
+class MasterError(AuvCosimError, RuntimeError):
     """An FMI call failed during the run.
 
     Attributes
@@ -265,6 +277,7 @@ class Master:
                     for ev in self.schedule.events
                     if self.system.instances[ev.instance].variables[ev.variable].causality
                     == "input"}
+        modified |= {(inst.name, "Real") for inst in self.order if inst.conversions}
         for inst in self.order:
             if inst.slave is None:
                 raise RuntimeError(f"instance {inst.name!r} is not instantiated")
@@ -274,8 +287,12 @@ class Master:
             for t, (vrs, vals, sources) in inst.inputs.items():
                 vals, runs = _input_runs(t, vals, sources,
                                          allow_view=(inst.name, t) not in modified)
+                # a unit conversion (system.unit_conversion) is a lasting modification of
+                # its input, applied before any event's (orchestrator/events.py)
+                convert = [(i, _Convert(*inst.conversions[vr])) for i, vr in enumerate(vrs)
+                           if t == "Real" and vr in inst.conversions]
                 sets.append((partial(bare_function(getattr(dll, _SET[t])), comp, vrs,
-                                     size(len(sources)), vals), vals, runs, _SET[t], []))
+                                     size(len(sources)), vals), vals, runs, _SET[t], convert))
             for t, p in inst.outputs.items():
                 func = bare_function(getattr(dll, _GET[t]))
                 if p.n_hot:
@@ -553,7 +570,7 @@ class Master:
             vrs = call.args[1]  # partial(fmi2SetXXX, component, vrs, n, values)
             if name == _SET[v.type] and v.valueReference in list(vrs):
                 pos = list(vrs).index(v.valueReference)
-                mods[:] = [(i, m) for i, m in mods if i != pos]
+                mods[:] = [(i, m) for i, m in mods if i != pos or isinstance(m, _Convert)]
                 if mod.kind is not None:
                     mods.append((pos, mod))
                 return

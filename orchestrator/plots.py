@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from orchestrator.errors import AuvCosimError
 from orchestrator.recorder import (
     PARTIAL,
     RESULTS,
@@ -15,7 +16,7 @@ from orchestrator.recorder import (
 )
 
 
-class ResultsError(ValueError):
+class ResultsError(AuvCosimError, ValueError):
     """A results folder is missing its files or columns (names the file and what is missing)."""
 
 

@@ -40,6 +40,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from orchestrator.errors import AuvCosimError
 from orchestrator.kpis import EventRecovery, TrackingAccumulator, tracking_metrics
 from orchestrator.master import Master, MasterError, Observer
 from orchestrator.system import System
@@ -63,11 +64,11 @@ EXTREMES = ("controller.tau_u", "controller.tau_q", "controller.tau_r",
             "controller.tau_u_demand", "controller.tau_q_demand", "controller.tau_r_demand")
 
 
-class OutputDirError(ValueError):
+class OutputDirError(AuvCosimError, ValueError):
     """An output folder cannot be created or written (names the folder and the reason)."""
 
 
-class OutputWriteError(OSError):
+class OutputWriteError(AuvCosimError, OSError):
     """Writing an output file failed (a full disk, ...); names the file and what was kept.
 
     ``str()`` is one line: ``cannot write <file>: <reason>[; <kept>]``; :attr:`kept` says

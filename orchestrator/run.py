@@ -19,6 +19,7 @@ from orchestrator.recorder import (
     OutputWriteError,
     ProgressObserver,
     StateSaver,
+    parameter_value,
     prepare_output_dir,
     remove_created,
     write_json_atomic,
@@ -64,11 +65,41 @@ def versions(fmu_dir: Optional[Path] = None) -> Dict[str, str]:
     return out
 
 
-def delta_0_of(scenario: Scenario) -> float:
-    """The controller's stand-off range from the scenario (default 4 m)."""
+def check_state_capable(system: Any, what: str) -> None:
+    """Every FMU of ``system`` declares it can get, set and serialize its state.
+
+    Raises
+    ------
+    StateFileError
+        Naming the first instance whose modelDescription says ``canGetAndSetFMUstate`` or
+        ``canSerializeFMUstate`` is false: its resumed run could not be exact (issue #21).
+    """
+    for name in system.order:
+        inst = system.instances[name]
+        cs = inst.model_description.coSimulation
+        for flag in ("canGetAndSetFMUstate", "canSerializeFMUstate"):
+            if not getattr(cs, flag, False):
+                raise StateFileError(
+                    f"{what}: instance {name!r} ({inst.fmu_path.name}) declares {flag}="
+                    "\"false\" in its modelDescription: its state cannot be saved and "
+                    "restored, so the run could not go on exactly; run without state files")
+
+
+def delta_0_of(scenario: Scenario, system: Any = None) -> float:
+    """The stand-off range [m] the run is judged against: the controller's own (issue #21).
+
+    The ``delta_0`` of the instance that has it: the scenario's value, else, with a loaded
+    ``system``, the start value its FMU declares (a controller holding 6 m by default is
+    judged against 6 m, not 4 m); 4 m if no instance has one.
+    """
     for spec in scenario.instances.values():
         if "delta_0" in spec.parameters:
             return float(spec.parameters["delta_0"])
+    if system is not None:
+        for name in system.order:
+            value = parameter_value(system, name, "delta_0")
+            if value is not None:
+                return value
     return 4.0
 
 
@@ -135,8 +166,16 @@ def _run_locked(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: bool
     # a KeyboardInterrupt raised inside an FMU's Python code would crash the process
     with deferred_interrupts() as stop_request:
         system = load_system(scenario, fmu_dir)
+        if saver is not None or resume is not None:  # a capability used: declared? (#21)
+            try:
+                check_state_capable(system, "--save-state" if saver is not None
+                                    else "--from-state")
+            except StateFileError:
+                free_system(system)
+                raise
         recorder = CsvRecorder(out_dir, every=scenario.record_every)
-        metrics = MetricsObserver(delta_0=delta_0_of(scenario), criteria=scenario.verdict)
+        metrics = MetricsObserver(delta_0=delta_0_of(scenario, system),
+                                  criteria=scenario.verdict)
         observers = [recorder, metrics, *observers]
         if progress:
             observers.append(ProgressObserver(scenario.n_steps, desc=scenario.name))

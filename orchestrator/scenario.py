@@ -57,6 +57,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple
 
+from orchestrator.errors import AuvCosimError
 from orchestrator.events import Event, parse_events
 from orchestrator.verdict import VerdictCriteria
 
@@ -88,7 +89,7 @@ MAX_STEPS = 2.0 ** 53  # macro steps of a run: k counts exactly, t = t0 + k h (i
 MAX_NAME = 100  # characters of a scenario's name (a folder name)
 
 
-class ScenarioError(ValueError):
+class ScenarioError(AuvCosimError, ValueError):
     """A scenario file is malformed or inconsistent (names the file, line and key)."""
 
 

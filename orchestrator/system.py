@@ -99,6 +99,9 @@ class Instance:
     inputs: Dict[str, Tuple[Any, Any, List[Tuple[Instance, int]]]] = field(
         default_factory=dict)
     feedthrough: bool = False
+    # value reference of a Real input -> (a, b): its connection's value converted, a x + b,
+    # from the source's unit (unit_conversion); empty when the units agree
+    conversions: Dict[int, Tuple[float, float]] = field(default_factory=dict)
 
     @property
     def variables(self) -> Dict[str, Any]:
@@ -345,6 +348,52 @@ def check_events(scenario: Scenario, instances: Dict[str, Instance]) -> None:
                                     f"{at.time:g} s: {problem}")
 
 
+def unit_of(inst: Instance, v: Any) -> str:
+    """A Real variable's unit: its own, else its declared type's ("" if none)."""
+    unit = getattr(v, "unit", None)
+    if not unit and getattr(v, "declaredType", None) is not None:
+        unit = getattr(v.declaredType, "unit", None)
+    return unit or ""
+
+
+def _base(inst: Instance, unit: str) -> Optional[Tuple[Tuple[int, ...], float, float]]:
+    """(SI exponents, factor, offset) of ``unit`` from the FMU's UnitDefinitions, or None."""
+    for u in getattr(inst.model_description, "unitDefinitions", None) or ():
+        if u.name == unit and u.baseUnit is not None:
+            b = u.baseUnit
+            return ((b.kg, b.m, b.s, b.A, b.K, b.mol, b.cd, b.rad), float(b.factor),
+                    float(b.offset))
+    return None
+
+
+def unit_conversion(src: Instance, sv: Any, dst: Instance, dv: Any, where: str,
+                    conn: Connection) -> Tuple[float, float]:
+    """How a value in the source's unit becomes one in the destination's: ``(a, b)``.
+
+    x_dst = a x_src + b; ``(1, 0)``: the same unit, or either side declares none. Both FMUs
+    declare their units' SI base (FMI 2.0 ``BaseUnit``: value in base = factor x value +
+    offset); units of the same base dimensions convert: a = f_src / f_dst,
+    b = (o_src - o_dst) / f_dst.
+
+    Raises
+    ------
+    WiringError
+        The units differ and do not convert (other dimensions, or a side that does not
+        declare what its unit is), naming both sides and their units.
+    """
+    su, du = unit_of(src, sv), unit_of(dst, dv)
+    if not su or not du or su == du:
+        return 1.0, 0.0
+    bs, bd = _base(src, su), _base(dst, du)
+    if bs is None or bd is None or bs[0] != bd[0]:
+        why = ("their dimensions differ" if bs is not None and bd is not None else
+               f"{conn.src if bs is None else conn.dst}'s modelDescription does not say what "
+               f"{su if bs is None else du!r} is in SI base units")
+        raise WiringError(f"{where}: connection {conn}: units differ: {conn.src}.{conn.src_var} "
+                          f"is in {su!r}, {conn.dst}.{conn.dst_var} in {du!r}, and {why}")
+    return bs[1] / bd[1], (bs[2] - bd[2]) / bd[1]
+
+
 def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> System:
     """Resolve and check the whole system; optionally instantiate the FMUs.
 
@@ -401,6 +450,13 @@ def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> 
         if sv.type not in RECORDED_TYPES:
             raise WiringError(f"{where}: connection {c}: {sv.type} connections are not "
                               "supported")
+        if sv.type == "Real":  # units compared (issue #21): equal, converted, or refused
+            factor, offset = unit_conversion(src, sv, dst, dv, where, c)
+            if (factor, offset) != (1.0, 0.0):
+                dst.conversions[dv.valueReference] = (factor, offset)
+                log.warning("%s: connection %s: %s is in %r, %s in %r: converted (x %.17g "
+                            "+ %.17g)", where, c, f"{c.src}.{c.src_var}", unit_of(src, sv),
+                            f"{c.dst}.{c.dst_var}", unit_of(dst, dv), factor, offset)
         index = src.outputs[sv.type].names.index(c.src_var)
         pending[c.dst][sv.type].append((dv.valueReference, src, index))
     driven = {(c.dst, c.dst_var) for c in scenario.connections}

@@ -27,6 +27,7 @@ from typing import Any, Dict
 
 from lxml import etree
 
+from orchestrator.errors import AuvCosimError
 from orchestrator.recorder import (
     OutputDirError,
     prepare_output_dir,
@@ -47,7 +48,7 @@ OSP_ANNOTATION = "com.opensimulationplatform"
 FORMATS = ("ssp", "osp")
 
 
-class ExportError(ValueError):
+class ExportError(AuvCosimError, ValueError):
     """The scenario cannot be exported: format, existing target, or an unwritable location.
 
     One line naming the target and the reason. Nothing is left behind: the export is staged

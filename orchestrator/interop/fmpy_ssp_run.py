@@ -63,10 +63,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional, Sequence, Set
 
+from orchestrator.errors import AuvCosimError
 from orchestrator.interop.sampled import REPORT_COLUMNS, SampledRun, report_line
 
 
-class FmpySspError(RuntimeError):
+class FmpySspError(AuvCosimError, RuntimeError):
     """fmpy's SSP master could not read or run the system (names the file and the reason)."""
 
 

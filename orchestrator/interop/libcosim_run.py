@@ -12,12 +12,13 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
+from orchestrator.errors import AuvCosimError
 from orchestrator.interop.sampled import REPORT_COLUMNS, SampledRun, report_line
 
 NS_PER_S = 1_000_000_000
 
 
-class LibcosimError(RuntimeError):
+class LibcosimError(AuvCosimError, RuntimeError):
     """libcosim could not load or run the system (names the file and the call)."""
 
 

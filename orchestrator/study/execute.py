@@ -49,6 +49,7 @@ from multiprocessing.connection import wait as wait_ready
 from pathlib import Path
 from typing import Any, Callable, Deque, Dict, List, Optional, Sequence
 
+from orchestrator.errors import AuvCosimError
 from orchestrator.study.worker import (
     died_result,
     failed_result,
@@ -71,7 +72,7 @@ CONNECT_TIMEOUT = 10.0  # s to reach a Dask scheduler (auv-cosim study --schedul
 CLOSE_TIMEOUT = 2.0     # s to close a Dask client (and the grace after a bounded connect)
 
 
-class SchedulerError(RuntimeError):
+class SchedulerError(AuvCosimError, RuntimeError):
     """The Dask scheduler cannot be reached (names the address and the reason)."""
 
 
