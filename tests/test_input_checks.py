@@ -161,12 +161,15 @@ def test_ten_thousand_connections_are_placed_in_one_pass(monkeypatch):
 
 @pytest.mark.fmu
 def test_an_algebraic_loop_names_the_file_and_the_connections(built_fmus, tmp_path, capsys):
-    """Target and controller both have direct feed-through: a loop between them."""
-    text = PAPER.replace('"plant.xi -> target.xi",', '"controller.tau_u -> target.xi",', 1)
+    """Target and an estimator both have direct feed-through: a loop between them (the units
+    agree, m into m, so the loop is the first problem found)."""
+    text = PAPER.replace('"plant.xi -> target.xi",', '"est.delta -> target.xi",\n'
+                         '  "target.delta -> est.delta_meas",', 1)
+    text += '\n[instances.est]\nfmu = "TargetEstimator"\n'
     path = _variant(tmp_path, text)
     rc, err, out = _run(built_fmus, tmp_path, path, capsys)
-    line = text.splitlines().index('  "controller.tau_u -> target.xi",') + 1
+    line = text.splitlines().index('  "est.delta -> target.xi",') + 1
     assert rc == 2 and err.count("\n") == 1, err
-    assert "algebraic loop" in err and f"controller.tau_u -> target.xi (line {line})" in err
+    assert "algebraic loop" in err and f"est.delta -> target.xi (line {line})" in err
     assert f"{path}:" in err.split(": algebraic")[0]
     assert not out.exists()
