@@ -6,6 +6,7 @@ import math
 import random
 import shutil
 import subprocess
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -55,3 +56,12 @@ def rel_err(a: float, b: float) -> float:
 def assert_close(a: float, b: float, tol: float, what: str = "") -> None:
     assert math.isfinite(a), f"{what}: {a} is not finite"
     assert abs(a - b) <= tol, f"{what}: |{a} - {b}| = {abs(a - b):.3e} > {tol:.1e}"
+
+
+@pytest.fixture
+def tempdir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A fresh, empty ``tempfile.gettempdir()`` for this test (extractions show up there)."""
+    d = tmp_path / "tempdir"
+    d.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(d))
+    return d

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import struct
+import subprocess
+import sysconfig
+import time
 import zlib
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Sequence
 
@@ -107,3 +112,55 @@ def with_payload(blob: bytes, payload: bytes) -> bytes:
     head = struct.pack("<8sIHHQ", b"AUVFMUST", version, guid_n, id_n, len(payload))
     body = b"\0\0\0\0" + ids + payload
     return head + struct.pack("<I", zlib.crc32(head + body)) + body
+
+
+@dataclass
+class HostRun:
+    """What the C host (tests/c_host/fmu_host.c, ``--calls``) printed and logged."""
+
+    lines: List[str]
+    log: str
+
+    def status(self, call: str) -> str:
+        """Status printed for the (first) call line ``call``."""
+        for line in self.lines:
+            head, _, tail = line.partition(" -> ")
+            if head == call:
+                return tail.split(" = ")[0]
+        raise AssertionError(f"call {call!r} not in the host's output:\n" + "\n".join(self.lines))
+
+    def value(self, call: str) -> str:
+        """The value printed for the (first) getter call line ``call``."""
+        for line in self.lines:
+            head, _, tail = line.partition(" -> ")
+            if head == call:
+                return tail.split(" = ", 1)[1]
+        raise AssertionError(f"call {call!r} not in the host's output")
+
+    def errors(self) -> List[str]:
+        """The messages the host's logger got with status fmi2Error."""
+        return [line.split("(logStatusError): ", 1)[1] for line in self.log.splitlines()
+                if "(logStatusError): " in line]
+
+
+def run_c_host(c_host: Path, binary: Path, uri: str, guid: str, name: str,
+               calls: List[str], tmp_path: Path, timeout: float = 120) -> HostRun:
+    """Run ``calls`` on an FMU's ``binary`` in the C host (a child process, no Python of
+    ours: the interpreter's libpython preloaded, its paths cleared); fail clearly if it
+    crashed or stopped before the end of the list."""
+    script = tmp_path / f"calls{time.monotonic_ns()}.txt"
+    # surrogate escapes ("\udcff") stand for raw bytes that are not UTF-8
+    script.write_bytes(("\n".join(calls) + "\n").encode("utf-8", "surrogateescape"))
+    libpython = os.path.join(sysconfig.get_config_var("LIBDIR"),
+                             sysconfig.get_config_var("INSTSONAME"))
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME", "LD_PRELOAD")}
+    env["LD_PRELOAD"] = libpython
+    proc = subprocess.run([str(c_host), "--calls", str(binary), uri, guid, name, str(script)],
+                          env=env, cwd=tmp_path, capture_output=True, text=True,
+                          errors="surrogateescape", timeout=timeout)
+    lines = proc.stdout.splitlines()
+    assert proc.returncode == 0 and lines[-1:] == ["end"], (
+        f"the C host {signal_text(proc.returncode)} after:\n{proc.stdout[-3000:]}\n"
+        f"stderr:\n{proc.stderr[-3000:]}")
+    return HostRun(lines, proc.stderr)

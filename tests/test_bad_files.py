@@ -13,7 +13,6 @@ import json
 import os
 import random
 import re
-import tempfile
 import zipfile
 from pathlib import Path
 from types import SimpleNamespace
@@ -30,15 +29,6 @@ from orchestrator.scenario import ScenarioError, load_scenario
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
 CONTROLLER = 'fmu = "AntsmcController"'
-
-
-@pytest.fixture
-def tempdir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """A fresh, empty ``tempfile.gettempdir()`` for this test."""
-    d = tmp_path / "tempdir"
-    d.mkdir()
-    monkeypatch.setattr(tempfile, "tempdir", str(d))
-    return d
 
 
 def one_error_line(capsys: pytest.CaptureFixture, *fragments: str) -> str:

@@ -27,8 +27,6 @@ import struct
 import subprocess
 import sys
 import sysconfig
-import tempfile
-import time
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +34,7 @@ from typing import Dict, List
 
 import pytest
 from fmpy import extract, read_model_description
-from helpers import signal_text
+from helpers import HostRun, run_c_host, signal_text
 
 from orchestrator import fmi
 from orchestrator.cli import main
@@ -91,41 +89,9 @@ def copy_of(e: Extracted, where: Path, resources_of: Extracted = None) -> Extrac
     return Extracted(e.ident, target, e.guid)
 
 
-@dataclass
-class HostRun:
-    lines: List[str]
-    log: str
-
-    def status(self, call: str) -> str:
-        for line in self.lines:
-            head, _, tail = line.partition(" -> ")
-            if head == call:
-                return tail.split(" = ")[0]
-        raise AssertionError(f"call {call!r} not in the host's output:\n" + "\n".join(self.lines))
-
-    def errors(self) -> List[str]:
-        """The messages the host's logger got with status fmi2Error."""
-        return [line.split("(logStatusError): ", 1)[1] for line in self.log.splitlines()
-                if "(logStatusError): " in line]
-
-
 def host(c_host: Path, e: Extracted, calls: List[str], tmp_path: Path) -> HostRun:
     """``calls`` on ``e``'s binary in the C host (a child); fail clearly if it crashed."""
-    script = tmp_path / f"calls{time.monotonic_ns()}.txt"
-    script.write_text("\n".join(calls) + "\n")
-    libpython = os.path.join(sysconfig.get_config_var("LIBDIR"),
-                             sysconfig.get_config_var("INSTSONAME"))
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME", "LD_PRELOAD")}
-    env["LD_PRELOAD"] = libpython
-    proc = subprocess.run([str(c_host), "--calls", str(e.binary), e.resources.as_uri(), e.guid,
-                           "h", str(script)], env=env, cwd=tmp_path, capture_output=True,
-                          text=True, errors="replace", timeout=120)
-    lines = proc.stdout.splitlines()
-    assert proc.returncode == 0 and lines[-1:] == ["end"], (
-        f"the C host {signal_text(proc.returncode)} after:\n{proc.stdout[-3000:]}\n"
-        f"stderr:\n{proc.stderr[-3000:]}")
-    return HostRun(lines, proc.stderr)
+    return run_c_host(c_host, e.binary, e.resources.as_uri(), e.guid, "h", calls, tmp_path)
 
 
 def refusal(found: Extracted, expected: Extracted, folder: Path, other_build: bool = False) -> str:
@@ -389,15 +355,6 @@ def bad_fmus(built_fmus, tmp_path_factory) -> Dict[str, Path]:
         folder.mkdir()
         out[name] = make(built_fmus["AntsmcController"], folder / "bad.fmu")
     return out
-
-
-@pytest.fixture
-def tempdir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """A fresh, empty ``tempfile.gettempdir()`` for this test (extractions show up there)."""
-    d = tmp_path / "tempdir"
-    d.mkdir()
-    monkeypatch.setattr(tempfile, "tempdir", str(d))
-    return d
 
 
 @pytest.mark.parametrize("case", list(BAD))

@@ -18,14 +18,13 @@ import shutil
 import subprocess
 import sys
 import sysconfig
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional
 
 import pytest
 from fmpy import extract, read_model_description
-from helpers import signal_text
+from helpers import HostRun, run_c_host, signal_text
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parent.parent
@@ -58,47 +57,11 @@ def unpacked(built_fmus, tmp_path_factory) -> Dict[str, Unpacked]:
     return out
 
 
-@dataclass
-class HostRun:
-    lines: List[str]
-    log: str
-
-    def status(self, call: str) -> str:
-        """Status printed for the (first) call line ``call``."""
-        for line in self.lines:
-            head, _, tail = line.partition(" -> ")
-            if head == call:
-                return tail.split(" = ")[0]
-        raise AssertionError(f"call {call!r} not in the host's output:\n" + "\n".join(self.lines))
-
-    def value(self, call: str) -> str:
-        for line in self.lines:
-            head, _, tail = line.partition(" -> ")
-            if head == call:
-                return tail.split(" = ", 1)[1]
-        raise AssertionError(f"call {call!r} not in the host's output")
-
-
 def host(c_host: Path, u: Unpacked, calls: List[str], tmp_path: Path,
          uri: Optional[str] = None, guid: Optional[str] = None, name: str = "h") -> HostRun:
     """Run ``calls`` in the C host (a child process); fail clearly if it crashed."""
-    script = tmp_path / f"calls{time.monotonic_ns()}.txt"
-    # surrogate escapes ("\udcff") stand for raw bytes that are not UTF-8
-    script.write_bytes(("\n".join(calls) + "\n").encode("utf-8", "surrogateescape"))
-    libpython = os.path.join(sysconfig.get_config_var("LIBDIR"),
-                             sysconfig.get_config_var("INSTSONAME"))
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME", "LD_PRELOAD")}
-    env["LD_PRELOAD"] = libpython
-    proc = subprocess.run(
-        [str(c_host), "--calls", str(u.binary), u.resources.as_uri() if uri is None else uri,
-         u.guid if guid is None else guid, name, str(script)], env=env, cwd=tmp_path,
-        capture_output=True, text=True, errors="surrogateescape", timeout=120)
-    lines = proc.stdout.splitlines()
-    assert proc.returncode == 0 and lines[-1:] == ["end"], (
-        f"the C host {signal_text(proc.returncode)} after:\n{proc.stdout[-3000:]}\n"
-        f"stderr:\n{proc.stderr[-3000:]}")
-    return HostRun(lines, proc.stderr)
+    return run_c_host(c_host, u.binary, u.resources.as_uri() if uri is None else uri,
+                      u.guid if guid is None else guid, name, calls, tmp_path)
 
 
 # -- a Python child with fmpy ---------------------------------------------------------------

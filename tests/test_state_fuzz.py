@@ -36,7 +36,7 @@ from types import SimpleNamespace
 from typing import Any, Dict, Iterator, List, Tuple
 
 import pytest
-from helpers import signal_text, state_payload, with_payload
+from helpers import run_c_host, signal_text, state_payload, with_payload
 
 from components import state as st
 
@@ -359,15 +359,11 @@ def test_a_sample_through_the_c_host(tier, c_host, built_fmus, tmp_path):
             path.write_bytes(blob)
             calls += [f"deserialize_file {path}", "setstate", "step 0.01 0.01"]
         calls += ["terminate", "free"]
-        script = tmp_path / f"{case}.calls"
-        script.write_text("\n".join(calls) + "\n")
         binary = folder / "binaries" / "linux64" / f"{ident}.so"
-        proc = subprocess.run([str(c_host), "--calls", str(binary),
-                               (folder / "resources").as_uri(), md.guid, "c", str(script)],
-                              capture_output=True, text=True, timeout=300)
-        assert proc.returncode == 0, f"{case}: {signal_text(proc.returncode)} {proc.stderr}"
-        lines = [ln for ln in proc.stdout.splitlines() if " -> " in ln]
+        run = run_c_host(c_host, binary, (folder / "resources").as_uri(), md.guid, "c", calls,
+                         tmp_path, timeout=300)  # ends normally (no crash): its "end" line
+        lines = [ln for ln in run.lines if " -> " in ln]
         sets = [ln for ln in lines if ln.startswith("setstate")]
-        assert len(sets) == len(picks), proc.stdout[-2000:]
+        assert len(sets) == len(picks), "\n".join(run.lines[-20:])
         assert all(ln.split(" -> ")[1].split()[0] in ("OK", "Error") for ln in sets), sets
         assert lines[-1].startswith("free"), lines[-3:]
