@@ -8,7 +8,7 @@ into ``figures_paper/``.
 
 import sys
 
-from orchestrator import run
+from orchestrator.api import run
 
 stop = float(sys.argv[1]) if len(sys.argv) > 1 else 120.0
 r = run("paper", stop=stop)

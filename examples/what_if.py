@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 
-from orchestrator import run
+from orchestrator.api import run
 
 stop = float(sys.argv[1]) if len(sys.argv) > 1 else 120.0
 for current in (0.25, 0.4):

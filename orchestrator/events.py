@@ -263,9 +263,7 @@ class EventSchedule:
         self.events = list(events)
         self._at: Dict[int, List[Tuple[Event, Modification]]] = {}
         for ev in self.events:
-            mod = (Modification(None) if ev.action == "reset"
-                   else Modification(ev.action, ev.value))
-            self._at.setdefault(ev.k, []).append((ev, mod))
+            self._at.setdefault(ev.k, []).append((ev, self._at_mod(ev)))
         self.points = sorted(self._at)
 
     def __bool__(self) -> bool:
@@ -284,8 +282,7 @@ class EventSchedule:
         for ev in self.events:
             if ev.k >= k:
                 break
-            mod = self._at_mod(ev)
-            out[ev.target] = mod
+            out[ev.target] = self._at_mod(ev)
         return out
 
     def values(self, target: str, unmodified: Any) -> List[Tuple[int, Any]]:

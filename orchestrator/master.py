@@ -65,7 +65,7 @@ from orchestrator.events import Event, EventSchedule, Modification
 from orchestrator.fmi import bare_function
 from orchestrator.signals import NEVER, StopRequest
 from orchestrator.state import StateFileError, SystemState
-from orchestrator.system import RECORDED_TYPES, Instance, System
+from orchestrator.system import RECORDED_TYPES, Instance, System, unmodified_value
 
 log = logging.getLogger("auv_cosim.master")
 
@@ -546,23 +546,12 @@ class Master:
         return self.info
 
     # -- scenario events (orchestrator/events.py) ---------------------------------------------
-    def _unmodified(self, inst: Instance, name: str) -> Any:
-        """A variable's value without events: the scenario's parameter, else its start."""
-        from orchestrator.system import start_value
-
-        given = self.system.scenario.instances[inst.name].parameters
-        v = inst.variables[name]
-        value = given.get(name, start_value(v))
-        if value is None:
-            value = {"Real": 0.0, "Integer": 0, "Boolean": False}[v.type]
-        return value
-
     def _modify(self, ev: Event, mod: Modification, t: float) -> None:
         """Put ``mod`` on the event's variable (a parameter set now; an input at each step)."""
         inst = self.system.instances[ev.instance]
         v = inst.variables[ev.variable]
         if v.causality == "parameter":
-            value = mod.apply(self._unmodified(inst, ev.variable))
+            value = mod.apply(unmodified_value(self.system.scenario, inst, ev.variable))
             self._call(inst, f"fmi2Set{v.type}({ev.variable}) (event {ev.name!r})",
                        partial(_set_one, inst.slave.fmu, v.type, v.valueReference, value), t)
             return
@@ -575,7 +564,7 @@ class Master:
                     mods.append((pos, mod))
                 return
         # an input no connection drives: set once, it holds its value
-        value = mod.apply(self._unmodified(inst, ev.variable))
+        value = mod.apply(unmodified_value(self.system.scenario, inst, ev.variable))
         self._call(inst, f"fmi2Set{v.type}({ev.variable}) (event {ev.name!r})",
                    partial(_set_one, inst.slave.fmu, v.type, v.valueReference, value), t)
 

@@ -166,9 +166,7 @@ def check_parameters(scenario: Scenario, inst: Instance) -> None:
     """Each scenario parameter exists, is a parameter, and has a value of its type."""
     spec = scenario.instances[inst.name]
     for pname, value in spec.parameters.items():
-        line = key_line(scenario.text, f"instances.{inst.name}.parameters", pname)
-        where = (f"--set {inst.name}.{pname}" if f"{inst.name}.{pname}" in scenario.set_here
-                 else f"{scenario.path or '<scenario>'}:{line}")
+        where = _parameter_where(scenario, inst, pname)
         v = _variable(inst, pname, where, f"parameter instances.{inst.name}.parameters.{pname}")
         if v.causality not in ("parameter", "input") or v.variability == "constant":
             raise ScenarioError(f"{where}: instances.{inst.name}.parameters.{pname}: "
@@ -235,10 +233,8 @@ def _check_declared(scenario: Scenario, inst: Instance) -> None:
 
     from components.variables import ParameterError
 
-    md = inst.model_description
-    spec = SPEC_BY_ID.get(md.coSimulation.modelIdentifier)
-    params = [v for v in md.modelVariables if v.causality == "parameter"]
-    if spec is None or {v.name for v in params} != {v.name for v in spec.parameters}:
+    spec = declared_spec(inst)
+    if spec is None:
         return
     given = scenario.instances[inst.name].parameters
     for decl in spec.parameters:
@@ -246,11 +242,8 @@ def _check_declared(scenario: Scenario, inst: Instance) -> None:
             try:
                 decl.check(given[decl.name], spec.component)
             except ParameterError as exc:
-                line = key_line(scenario.text, f"instances.{inst.name}.parameters", decl.name)
-                where = (f"--set {inst.name}.{decl.name}"
-                         if f"{inst.name}.{decl.name}" in scenario.set_here
-                         else f"{scenario.path or '<scenario>'}:{line}")
-                raise ScenarioError(f"{where}: instance {inst.name!r}: {exc}") from None
+                raise ScenarioError(f"{_parameter_where(scenario, inst, decl.name)}: instance "
+                                    f"{inst.name!r}: {exc}") from None
     if spec.check is not None:
         values = SimpleNamespace(**{d.name: given.get(d.name, d.start)
                                     for d in spec.parameters})
@@ -258,9 +251,7 @@ def _check_declared(scenario: Scenario, inst: Instance) -> None:
             spec.check(values)
         except ParameterError as exc:  # at the line of the first given parameter it names
             named = [n for n in re.findall(r"\b(\w+)\b", str(exc)) if n in given]
-            line = (key_line(scenario.text, f"instances.{inst.name}.parameters", named[0])
-                    if named else 0)
-            where = (f"{scenario.path or '<scenario>'}:{line}" if line
+            where = (_parameter_where(scenario, inst, named[0]) if named
                      else _instance_where(scenario, inst.name))
             raise ScenarioError(f"{where}: instance {inst.name!r}: {exc}") from None
 
@@ -276,6 +267,40 @@ def start_value(v: Any) -> Any:
     if v.type == "Boolean":
         return v.start in (True, "true", "1", 1)
     return str(v.start)
+
+
+def unmodified_value(scenario: Scenario, inst: Instance, name: str) -> Any:
+    """A variable's value without events: what a bias adds to and a reset goes back to.
+
+    The scenario's parameter, else the FMU's start value, else the zero of its type.
+    """
+    v = inst.variables[name]
+    value = scenario.instances[inst.name].parameters.get(name, start_value(v))
+    if value is None:
+        value = {"Real": 0.0, "Integer": 0, "Boolean": False}.get(v.type)
+    return value
+
+
+def declared_spec(inst: Instance) -> Any:
+    """The ``fmus.build.SPECS`` entry of this project's FMU ``inst``, else None.
+
+    One of ours: its model identifier and its parameters are the component's; a user's FMU
+    (None) gets the generic checks only.
+    """
+    md = inst.model_description
+    spec = SPEC_BY_ID.get(md.coSimulation.modelIdentifier)
+    params = {v.name for v in md.modelVariables if v.causality == "parameter"}
+    if spec is None or params != {v.name for v in spec.parameters}:
+        return None
+    return spec
+
+
+def _parameter_where(scenario: Scenario, inst: Instance, name: str) -> str:
+    """``file:line`` of a parameter's value in the scenario, or ``--set inst.name``."""
+    if f"{inst.name}.{name}" in scenario.set_here:
+        return f"--set {inst.name}.{name}"
+    line = key_line(scenario.text, f"instances.{inst.name}.parameters", name)
+    return f"{scenario.path or '<scenario>'}:{line}"
 
 
 def check_events(scenario: Scenario, instances: Dict[str, Instance]) -> None:
@@ -326,14 +351,11 @@ def check_events(scenario: Scenario, instances: Dict[str, Instance]) -> None:
         if ev.target in seen:
             continue
         seen.add(ev.target)
-        given = scenario.instances[ev.instance].parameters
-        unmodified = given.get(ev.variable, start_value(v))
-        if unmodified is None:
-            unmodified = 0.0 if v.type == "Real" else (0 if v.type == "Integer" else False)
-        spec = SPEC_BY_ID.get(inst.model_description.coSimulation.modelIdentifier)
+        spec = declared_spec(inst)
         decl = next((d for d in spec.parameters if d.name == ev.variable), None) if (
             spec is not None and v.causality == "parameter") else None
-        for k, value in schedule.values(ev.target, unmodified):
+        for k, value in schedule.values(ev.target, unmodified_value(scenario, inst,
+                                                                    ev.variable)):
             at = next(e for e in scenario.events if e.target == ev.target and e.k == k)
             where_k = f"{file}:{at.line}" if at.line else str(file)
             problem = value_problem(v, value)

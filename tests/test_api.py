@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator import run, study
+from orchestrator.api import run, study
 from orchestrator.scenario import ScenarioError
 
 pytestmark = pytest.mark.fmu

@@ -302,7 +302,7 @@ def libcosim_scenario(scenario: Scenario, instances: Dict[str, Instance]) -> Dic
     an input adds to the connection's value in both). Times in seconds, ``end`` the stop.
     """
     from orchestrator.events import EventSchedule
-    from orchestrator.system import start_value
+    from orchestrator.system import unmodified_value
 
     schedule = EventSchedule(scenario.events)
     values: Dict[str, Dict[int, Any]] = {}
@@ -312,9 +312,8 @@ def libcosim_scenario(scenario: Scenario, instances: Dict[str, Instance]) -> Dic
         item: Dict[str, Any] = {"time": ev.time, "model": ev.instance, "variable": ev.variable}
         if v.causality == "parameter":
             if ev.target not in values:
-                given = scenario.instances[ev.instance].parameters
-                values[ev.target] = dict(schedule.values(
-                    ev.target, given.get(ev.variable, start_value(v))))
+                values[ev.target] = dict(schedule.values(ev.target, unmodified_value(
+                    scenario, instances[ev.instance], ev.variable)))
             item.update(action="override", value=values[ev.target][ev.k])
         else:
             item["action"] = ev.action
