@@ -53,13 +53,13 @@ def _try_lock(fd: int) -> bool:
     return True
 
 
-def _holder(path: Path) -> str:
+def _holder(folder: Path) -> str:
     """Who holds the lock, from the lock file ("another process" if it cannot be read)."""
+    info = lock_holder_info(folder)
     try:
-        info = json.loads(path.read_text(encoding="utf-8") or "{}")
         return (f"process {int(info['pid'])} ({str(info['command'])[:200]}, since "
                 f"{str(info['since'])})")
-    except (OSError, ValueError, KeyError, TypeError):
+    except (ValueError, KeyError, TypeError):
         return "another process"
 
 
@@ -96,7 +96,7 @@ def output_lock(folder: Path, what: str = "") -> Iterator[Path]:
     try:
         if not _try_lock(fd):
             raise OutputLockedError(
-                f"{folder}: another writer is using this output folder: {_holder(path)}; "
+                f"{folder}: another writer is using this output folder: {_holder(folder)}; "
                 "wait for it to finish or choose another --out")
         info = {"pid": os.getpid(), "command": what or " ".join(sys.argv),
                 "since": time.strftime("%Y-%m-%d %H:%M:%S")}

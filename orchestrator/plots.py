@@ -345,16 +345,29 @@ def plot_overlay(run_dirs: Sequence[Path], out: Path) -> Path:
     out = Path(out)
     if out.parent != Path("."):
         prepare_output_dir(out.parent)
-    tmp = out.with_name(f".{out.stem}.tmp.png")
+    return save_png(fig, out, dpi=110)
+
+
+def save_png(fig: Any, path: Path, dpi: int = 100) -> Path:
+    """Save ``fig`` as ``path`` through a temporary file, and close it.
+
+    Raises
+    ------
+    OutputWriteError
+        Naming ``path`` and the reason (a full disk); no ``.tmp.png`` stays (issue #18 S5).
+    """
+    import matplotlib.pyplot as plt
+
+    tmp = path.with_name(f".{path.stem}.tmp.png")
     try:
-        fig.savefig(tmp, dpi=110)
-        tmp.replace(out)
+        fig.savefig(tmp, dpi=dpi)
+        tmp.replace(path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise OutputWriteError(out, exc) from None
+        raise OutputWriteError(path, exc) from None
     finally:
         plt.close(fig)
-    return out
+    return path
 
 
 def _delta_0(out_dir: Path) -> float:

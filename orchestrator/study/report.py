@@ -24,6 +24,7 @@ import math
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from orchestrator.plots import save_png
 from orchestrator.recorder import OutputWriteError
 from orchestrator.study.columns import INFRASTRUCTURE, KPIS, MAIN_KPIS, Column, read_rows
 from orchestrator.study.model import Study
@@ -266,7 +267,7 @@ def _figures(rows: Sequence[Dict[str, str]], controllers: List[str], scenarios: 
     ax.legend(fontsize=8, loc="upper center", ncol=max(1, len(controllers)))
     ax.set_title("success rate (verdict tracked)", fontsize=10)
     fig.tight_layout()
-    paths.append(_save(fig, folder / "success_rate.png", plt))
+    paths.append(save_png(fig, folder / "success_rate.png"))
     by_name: Dict[str, Column] = {c.name: c for c in KPIS}
     for stem, (title, names) in FIGURE_GROUPS.items():
         fig, axes = plt.subplots(1, len(names), figsize=(max(4.0 * len(names), 7.0), 3.9),
@@ -293,25 +294,5 @@ def _figures(rows: Sequence[Dict[str, str]], controllers: List[str], scenarios: 
         fig.suptitle(f"{title}, per controller\n(the cases with a value, of every scenario)",
                      fontsize=10)
         fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.9))  # room for the two-line title
-        paths.append(_save(fig, folder / f"box_{stem}.png", plt))
+        paths.append(save_png(fig, folder / f"box_{stem}.png"))
     return paths
-
-
-def _save(fig: object, path: Path, plt: object) -> Path:
-    """Save ``fig`` as ``path`` through a temporary file, and close it.
-
-    Raises
-    ------
-    OutputWriteError
-        Naming ``path`` and the reason (a full disk); no ``.tmp.png`` stays (issue #18 S5).
-    """
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    try:
-        fig.savefig(tmp, dpi=100)  # type: ignore[attr-defined]
-        tmp.replace(path)
-    except OSError as exc:
-        _unlink(tmp)
-        raise OutputWriteError(path, exc) from None
-    finally:
-        plt.close(fig)  # type: ignore[attr-defined]
-    return path
