@@ -29,7 +29,10 @@ from orchestrator.plots import FIGURES, load_results
 from orchestrator.recorder import OutputDirError
 
 ROOT = Path(__file__).resolve().parent.parent
-UNIGNORE = "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+# a child started from a background job inherits SIGINT (or, from some job runners, SIGTERM)
+# ignored, and an ignored signal is left alone by design: give it the defaults of a shell
+UNIGNORE = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "signal.signal(signal.SIGTERM, signal.SIG_DFL); ")
 
 
 def _cmd(fmu_dir: Path, out: Path, *extra: str) -> list:
@@ -160,6 +163,7 @@ def test_a_signal_in_the_first_second_is_a_clean_exit(built_fmus, tmp_path, sign
         out = tmp_path / f"out{i}"
         proc = subprocess.Popen(_cmd(fmu_dir, out, "--stop", "600", "--no-figures"), cwd=ROOT,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _wait_exec(proc)  # the delay counts from the command's start, not from the fork
         time.sleep(delay)
         proc.send_signal(signum)
         _, stderr = proc.communicate(timeout=60)
@@ -168,6 +172,21 @@ def test_a_signal_in_the_first_second_is_a_clean_exit(built_fmus, tmp_path, sign
         assert "Traceback" not in stderr and "interrupted" in stderr, what
         if (out / "summary.json").exists():  # the run had started: its summary says so
             assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
+
+
+def _wait_exec(proc: subprocess.Popen) -> None:
+    """Until the child runs the command (its /proc cmdline is ours, no longer the forked
+    test process's): a signal sent between fork and exec goes to the copy of the test
+    process, whose handler takes it, and the command never sees it."""
+    cmdline = Path(f"/proc/{proc.pid}/cmdline")
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            if b"orchestrator.cli" in cmdline.read_bytes():
+                return
+        except OSError:
+            return  # no /proc: nothing to wait for
+        time.sleep(0.002)
 
 
 # -- S13: no extraction folder survives a kill --------------------------------------------
