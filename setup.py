@@ -3,7 +3,7 @@
 Every package under ``components``, ``fmus`` and ``orchestrator`` is found automatically; the
 scenario and study files of ``scenarios/`` (a data folder at the top of the repository) are
 installed as the package data of ``orchestrator.bundled`` (and its subfolders), where
-``orchestrator.scenario.scenario_dir`` finds them in a wheel. Everything else is in
+``orchestrator.core.scenario.scenario_dir`` finds them in a wheel. Everything else is in
 pyproject.toml.
 """
 

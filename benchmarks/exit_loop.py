@@ -11,7 +11,7 @@ its last stderr line is shown.
 
 The cause this checks for is pythonfmu 0.7's use-after-free at process exit (see
 ``fmus/python_host.py``, "Exit"); ``time_master`` registers the fix
-(:func:`orchestrator.signals.reset_pythonfmu_at_exit`; the FMUs would register it too, once per
+(:func:`orchestrator.core.signals.reset_pythonfmu_at_exit`; the FMUs would register it too, once per
 process), ``--without-fix`` unregisters it in the child, to compare. The corruption only
 sometimes makes glibc abort, so ``--valgrind N`` also
 runs N children under valgrind (memcheck, ``PYTHONMALLOC=malloc``) and counts those whose
@@ -40,7 +40,7 @@ import atexit, sys
 sys.path.insert(0, {root!r})
 from pathlib import Path
 from benchmarks.run import _scenario, time_master
-from orchestrator import signals
+from orchestrator.core import signals
 time_master(_scenario({{"stop": {stop!r}}}), Path({fmu_dir!r}))
 if {without_fix!r}:
     atexit.unregister(signals.reset_pythonfmu_state)
@@ -122,7 +122,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="children at a time (default 2)")
     ap.add_argument("--stop", type=float, default=1.0, help="simulated seconds per child")
     ap.add_argument("--without-fix", action="store_true",
-                    help="unregister orchestrator.signals.reset_pythonfmu_state in the child")
+                    help="unregister orchestrator.core.signals.reset_pythonfmu_state in the child")
     ap.add_argument("--valgrind", type=int, default=0, metavar="N",
                     help="also run N children under valgrind and count the invalid accesses")
     ap.add_argument("--fmu-dir", default=None, help="built FMUs (default: build/fmus, built "

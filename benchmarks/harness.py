@@ -18,9 +18,9 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Sequence, Tuple
 
-from orchestrator.master import Observer
+from orchestrator.core.master import Observer
+from orchestrator.core.scenario import Scenario
 from orchestrator.run import run_scenario
-from orchestrator.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"

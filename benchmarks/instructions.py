@@ -11,8 +11,8 @@ Each figure is one child process under callgrind with collection off at the star
 valgrind's ``callgrind.h``) switches it on after macro step :data:`K_ON` and off after
 :data:`K_OFF`, so only those steps are counted (no start-up, loading or initialization):
 
-* ``master_gs``, ``master_jacobi``: :class:`orchestrator.master.Master` over the paper's case
-  with a :class:`~orchestrator.recorder.MemoryRecorder` (every 10th step) as in the timed
+* ``master_gs``, ``master_jacobi``: :class:`orchestrator.core.master.Master` over the paper's case
+  with a :class:`~orchestrator.core.recorder.MemoryRecorder` (every 10th step) as in the timed
   runs, the toggles in an observer after it;
 * ``components``: the same component work in-process, Gauss-Seidel order (plant step and
   outputs, target and sensor, controller evaluate, advance, evaluate), as
@@ -53,14 +53,14 @@ import ctypes, sys
 from pathlib import Path
 toggle = ctypes.CDLL({lib!r}).cg_toggle
 what, fmu_dir, k_on, k_off = {what!r}, Path({fmu_dir!r}), {k_on!r}, {k_off!r}
-from orchestrator.scenario import load_scenario
+from orchestrator.core.scenario import load_scenario
 h = 0.01
 stop = (k_off + 5) * h
 if what.startswith("master"):
-    from orchestrator.master import Master, Observer
-    from orchestrator.recorder import MemoryRecorder
-    from orchestrator.signals import reset_pythonfmu_at_exit
-    from orchestrator.system import free_system, load_system
+    from orchestrator.core.master import Master, Observer
+    from orchestrator.core.recorder import MemoryRecorder
+    from orchestrator.core.signals import reset_pythonfmu_at_exit
+    from orchestrator.core.system import free_system, load_system
 
     class Toggle(Observer):
         def observe(self, k, t, master):
@@ -242,8 +242,8 @@ def markdown(res: Dict[str, Any]) -> List[str]:
 def value_counts(fmu_dir: Path) -> List[List[int]]:
     """Per instance of the paper's case, [values set, values read] per macro step."""
     from benchmarks.run import _scenario
-    from orchestrator.master import Master
-    from orchestrator.system import free_system, load_system
+    from orchestrator.core.master import Master
+    from orchestrator.core.system import free_system, load_system
 
     system = load_system(_scenario({"stop": 1.0}), fmu_dir)
     try:

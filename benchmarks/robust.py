@@ -35,10 +35,10 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from benchmarks.harness import ROOT, keep_earlier, prepare, results_parser, run_to_summary
-from orchestrator.master import Master, Observer
+from orchestrator.core.master import Master, Observer
+from orchestrator.core.scenario import load_scenario
+from orchestrator.core.system import System
 from orchestrator.run import run_scenario
-from orchestrator.scenario import load_scenario
-from orchestrator.system import System
 
 SCEN = ROOT / "scenarios"
 STEPS = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.05)
@@ -206,7 +206,7 @@ def _reversal_figure(out_dir: Path, png: Path, reversals: Sequence[float]) -> No
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from orchestrator.plots import load_results
+    from orchestrator.auv.plots import load_results
 
     d = load_results(out_dir)
     t = d["time"]
@@ -287,7 +287,7 @@ def direct_columns(path: Path, stop: float, controller: Optional[Dict[str, Any]]
     """Every-step columns of the direct in-process loop (numpy arrays) for a scenario."""
     import numpy as np
 
-    from orchestrator.direct import run_direct
+    from orchestrator.auv.direct import run_direct
 
     sc = load_scenario(path, {"stop": stop})
     sc.record_every = 1

@@ -68,7 +68,7 @@ TARGETS = {"a_over_b_max": 1.25, "a_over_c_max": 1.0, "rtf_min": 300.0}
 
 # -- helpers ----------------------------------------------------------------------------------
 def _scenario(overrides: Dict[str, Any], name: str = "paper"):
-    from orchestrator.scenario import load_scenario
+    from orchestrator.core.scenario import load_scenario
 
     return load_scenario(name, overrides)
 
@@ -90,12 +90,12 @@ def _fmu_dir() -> Path:
 
 def time_master(sc, fmu_dir: Path, every: int = 10) -> Tuple[float, float]:
     """(load seconds, run seconds) of the FMU master with an in-memory recorder."""
-    from orchestrator.master import Master
-    from orchestrator.recorder import MemoryRecorder
-    from orchestrator.signals import reset_pythonfmu_at_exit
-    from orchestrator.system import free_system, load_system
+    from orchestrator.core.master import Master
+    from orchestrator.core.recorder import MemoryRecorder
+    from orchestrator.core.signals import reset_pythonfmu_at_exit
+    from orchestrator.core.system import free_system, load_system
 
-    reset_pythonfmu_at_exit()  # pythonfmu's at-exit use-after-free (orchestrator/signals.py)
+    reset_pythonfmu_at_exit()  # pythonfmu's at-exit use-after-free (orchestrator/core/signals.py)
     t0 = time.perf_counter()
     system = load_system(sc, fmu_dir)
     master = Master(system, [MemoryRecorder(every=every)])
@@ -110,7 +110,7 @@ def time_master(sc, fmu_dir: Path, every: int = 10) -> Tuple[float, float]:
 
 def time_direct(sc) -> float:
     """Seconds of the direct in-process loop."""
-    from orchestrator.direct import run_direct
+    from orchestrator.auv.direct import run_direct
 
     t0 = time.perf_counter()
     run_direct(sc)
@@ -177,9 +177,9 @@ _COMPONENT_ENTRIES = {
 
 def bench_profile(fmu_dir: Path, stop: float) -> Dict[str, Any]:
     """Per macro step: time inside each component against the FMI layers (cProfile)."""
-    from orchestrator.master import Master
-    from orchestrator.recorder import MemoryRecorder
-    from orchestrator.system import free_system, load_system
+    from orchestrator.core.master import Master
+    from orchestrator.core.recorder import MemoryRecorder
+    from orchestrator.core.system import free_system, load_system
 
     sc = _scenario({"stop": stop})
     system = load_system(sc, fmu_dir)
@@ -259,8 +259,8 @@ def in_process_loop(sc: Any) -> Any:
 
 
 def started_slave(path: Path, name: str) -> Any:
-    """:func:`orchestrator.fmi.load_slave` of ``path``, set up at t = 0 and initialized."""
-    from orchestrator.fmi import load_slave
+    """:func:`orchestrator.core.fmi.load_slave` of ``path``, set up at t = 0 and initialized."""
+    from orchestrator.core.fmi import load_slave
 
     slave = load_slave(path, name)
     fmu = slave.fmu
@@ -285,8 +285,8 @@ def bench_calls(fmu_dir: Path, stop: float, chunk: int = 100, scheme: str = "gs"
     is their difference). Per-call figures still vary from run to run (the aggregate much
     less).
     """
-    from orchestrator.master import Master
-    from orchestrator.system import free_system, load_system
+    from orchestrator.core.master import Master
+    from orchestrator.core.system import free_system, load_system
 
     sc = _scenario({"stop": stop, "scheme": scheme})
     jacobi = scheme == "jacobi"
@@ -471,7 +471,7 @@ def bare_call(func: Any, comp: int, *args: Any) -> Any:
     """``func(comp, *args)`` as the master calls a getter or setter: no ctypes prototype.
 
     The C function behind fmpy's prototype with the instance as ``c_void_p`` and counts as
-    ``c_size_t`` bound once (as :func:`orchestrator.fmi.bare_function` and the master do; here
+    ``c_size_t`` bound once (as :func:`orchestrator.core.fmi.bare_function` and the master do; here
     inline, since a baseline tree timed by this harness may have no such function).
     """
     bare = ctypes.CFUNCTYPE(ctypes.c_int)(ctypes.cast(func, ctypes.c_void_p).value)
@@ -634,7 +634,7 @@ def reference_run(h: float, stop: float) -> Dict[str, List[float]]:
 
 def bench_accuracy(steps: Sequence[float], horizon: float) -> Dict[str, Any]:
     """Co-simulation (direct loop = FMU route to round-off) against the reference."""
-    from orchestrator.direct import run_direct
+    from orchestrator.auv.direct import run_direct
 
     rows = []
     for h in steps:

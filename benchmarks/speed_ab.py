@@ -94,12 +94,12 @@ _IDENTITY_CHILD = """
 import sys
 from pathlib import Path
 from fmus.build import build_all, is_stale
-from orchestrator.direct import run_direct
-from orchestrator.scenario import load_scenario
-from orchestrator.master import Master
-from orchestrator.recorder import MemoryRecorder
-from orchestrator.signals import reset_pythonfmu_at_exit
-from orchestrator.system import free_system, load_system
+from orchestrator.auv.direct import run_direct
+from orchestrator.core.scenario import load_scenario
+from orchestrator.core.master import Master
+from orchestrator.core.recorder import MemoryRecorder
+from orchestrator.core.signals import reset_pythonfmu_at_exit
+from orchestrator.core.system import free_system, load_system
 stop, out = {stop!r}, Path({out!r})
 fmu_dir = Path({tree!r}) / "build" / "fmus"
 if is_stale(fmu_dir):

@@ -12,7 +12,7 @@ the current (0.25, 0.1, 0) m/s, the paper's target (49)), the first ``--stop`` s
 limits. Everything the outer loop does is the ANTSMC robust mode's; only the inner gains move.
 
 The loop: the components stepped in-process in the master's Gauss-Seidel order (plant ->
-target -> controller), as ``orchestrator/direct.py`` does for the ANTSMC controller
+target -> controller), as ``orchestrator/auv/direct.py`` does for the ANTSMC controller
 (:func:`simulate`); noise-free, so a run is deterministic.
 
 The score (lower is better), every quantity at every step over [0, T]:
@@ -61,7 +61,7 @@ from components import sensor as sensor_mod
 from components import smc as smc_mod
 from components import target as target_mod
 from components.plant import PlantDomainError
-from orchestrator.scenario import load_scenario
+from orchestrator.core.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
@@ -109,7 +109,7 @@ def closed_loop(kind: str, gains: Dict[str, Any], stop: float,
                 ) -> Iterator[Tuple[float, Tuple[Any, ...], Tuple[Any, ...], Tuple[Any, ...]]]:
     """(t, plant outputs, true measurement, controller outputs) at every point, t = 0 ... stop.
 
-    Gauss-Seidel as the master (and orchestrator/direct.py): over [t - h, t] the plant steps
+    Gauss-Seidel as the master (and orchestrator/auv/direct.py): over [t - h, t] the plant steps
     with the commands of t - h, then the controller with its inputs at t. Raises what the
     components raise (PlantDomainError, InputError, OutputError).
     """

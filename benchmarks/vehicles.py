@@ -34,9 +34,9 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
 from benchmarks.harness import ROOT, keep_earlier, prepare, results_parser, run_to_summary
-from orchestrator.master import Master, Observer
-from orchestrator.scenario import load_scenario
-from orchestrator.system import System
+from orchestrator.core.master import Master, Observer
+from orchestrator.core.scenario import load_scenario
+from orchestrator.core.system import System
 
 SCEN = ROOT / "scenarios"
 SECTIONS = ("lag", "noise_free", "matrix", "envelope")

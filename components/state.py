@@ -141,7 +141,7 @@ def snapshot(value: Any, allowed: Sequence[str] = ()) -> Any:
     value : object
         A value made of the allowed types.
     allowed : sequence of str
-        Further packages whose classes may appear (e.g. ``("orchestrator.kpis",)``; the
+        Further packages whose classes may appear (e.g. ``("orchestrator.auv.kpis",)``; the
         master's observers), besides :data:`PACKAGE`.
 
     Returns

@@ -58,7 +58,7 @@ from lxml import etree
 
 from components import __version__, controller, current, estimator, pid, plant, sensor, smc, target
 from components.variables import UNITS, Variable
-from orchestrator.errors import AuvCosimError
+from orchestrator.core.errors import AuvCosimError
 
 log = logging.getLogger(__name__)
 

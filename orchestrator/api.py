@@ -10,8 +10,8 @@ line), builds the FMUs if they are missing or stale, runs the co-simulation and 
 and the verdict. Without ``out`` the files go to a temporary folder that lives as long as the
 result (its :meth:`RunResult.plot` draws the paper's figures there, or into a folder given).
 :func:`study` runs a study (a file or a bundled name) and returns its kpis.csv rows.
-Errors are the command line's: :class:`~orchestrator.scenario.ScenarioError` for bad input
-(naming the file and line, or the ``set`` key), :class:`~orchestrator.master.MasterError`
+Errors are the command line's: :class:`~orchestrator.core.scenario.ScenarioError` for bad input
+(naming the file and line, or the ``set`` key), :class:`~orchestrator.core.master.MasterError`
 for a run that failed (its files and summary are still written).
 """
 
@@ -36,10 +36,10 @@ def ensure_fmus(fmu_dir: Path, announce: Optional[Any] = None) -> None:
 
     ``announce(text)`` is told before a build (default: a log message); a
     :class:`~fmus.build.BuildError` says why a build failed, an
-    :class:`~orchestrator.recorder.OutputDirError` that the folder cannot be written.
+    :class:`~orchestrator.core.recorder.OutputDirError` that the folder cannot be written.
     """
     from fmus.build import build_all, is_stale
-    from orchestrator.recorder import prepare_output_dir
+    from orchestrator.core.recorder import prepare_output_dir
 
     if is_stale(fmu_dir):
         prepare_output_dir(fmu_dir)  # an unwritable folder: one line, before building
@@ -99,7 +99,7 @@ class RunResult:
 
         Returns the PNG files written.
         """
-        from orchestrator.plots import plot_results
+        from orchestrator.auv.plots import plot_results
 
         paths = plot_results(self.out)
         if folder is None:
@@ -154,9 +154,9 @@ def run(scenario: Any = "paper", *, set: Optional[Mapping[str, Any]] = None,
     """
     import numpy as np
 
-    from orchestrator.plots import load_results
+    from orchestrator.auv.plots import load_results
+    from orchestrator.core.scenario import load_scenario
     from orchestrator.run import run_scenario
-    from orchestrator.scenario import load_scenario
 
     sc = load_scenario(scenario, {"stop": stop, "step": step, "scheme": scheme}, set)
     fmu_dir = Path(fmu_dir)
@@ -218,7 +218,7 @@ def study(path: Any, out: Path, *, workers: Optional[int] = None,
     limit = max_cases or MAX_CASES
     check_size(spec, limit)
     cases = expand(spec, max_cases=limit)
-    from orchestrator.recorder import prepare_output_dir
+    from orchestrator.core.recorder import prepare_output_dir
 
     out = Path(out)
     prepare_output_dir(out)

@@ -6,7 +6,7 @@ Sub-commands: ``build [--out DIR]`` builds the FMUs (default ``build/fmus/``);
 figures; ``export [SCENARIO] --format ssp|osp`` writes it for libcosim and other tools;
 ``plot DIR`` redraws the figures of a results folder; ``run --save-state T FILE`` and
 ``run --from-state FILE`` save the system at a communication point and go on from it
-(orchestrator/state.py); ``study STUDY.toml --out DIR`` runs a
+(orchestrator/core/state.py); ``study STUDY.toml --out DIR`` runs a
 study's cases in parallel (local processes or Dask) into DIR/kpis.csv and DIR/report.md
 (docs/studies.md).
 
@@ -41,7 +41,7 @@ EXIT_INTERRUPTED = 130
 
 def _cmd_build(args: argparse.Namespace) -> int:
     from fmus.build import build_all
-    from orchestrator.recorder import prepare_output_dir
+    from orchestrator.core.recorder import prepare_output_dir
 
     prepare_output_dir(Path(args.out))  # an unwritable folder: one line, before building
     paths = build_all(Path(args.out))
@@ -54,7 +54,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from fmpy.validation import validate_fmu
 
     from fmus.build import BuildError
-    from orchestrator.fmi import FmuFileError, read_fmu
+    from orchestrator.core.fmi import FmuFileError, read_fmu
 
     folder = Path(args.dir)
     fmus = [folder] if folder.suffix == ".fmu" and folder.is_file() else sorted(
@@ -165,17 +165,17 @@ def _read_summary(out: Path) -> Optional[dict]:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from orchestrator.lock import OutputLockedError
-    from orchestrator.master import MasterError
-    from orchestrator.recorder import (
+    from orchestrator.core.lock import OutputLockedError
+    from orchestrator.core.master import MasterError
+    from orchestrator.core.recorder import (
         OutputDirError,
         OutputWriteError,
         prepare_output_dir,
         remove_created,
     )
+    from orchestrator.core.scenario import ScenarioError, load_scenario, parse_value
+    from orchestrator.core.state import StateFileError, point_index, read_state
     from orchestrator.run import run_scenario
-    from orchestrator.scenario import ScenarioError, load_scenario, parse_value
-    from orchestrator.state import StateFileError, point_index, read_state
 
     overrides = {"step": args.step, "stop": args.stop, "scheme": args.scheme}
     parameters = {}
@@ -269,7 +269,7 @@ def _other_results(out: Path, scenario: object) -> str:
 
 def _kept(exc: BaseException, out: Path) -> str:
     """One line: what failed to be written, and what of the run is on disk."""
-    from orchestrator.recorder import PARTIAL, RESULTS, SUMMARY, OutputWriteError
+    from orchestrator.core.recorder import PARTIAL, RESULTS, SUMMARY, OutputWriteError
 
     text = str(exc)
     if isinstance(exc, OutputWriteError) and exc.kept:  # the results file itself failed
@@ -281,8 +281,8 @@ def _kept(exc: BaseException, out: Path) -> str:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
+    from orchestrator.core.scenario import load_scenario
     from orchestrator.interop.export import export
-    from orchestrator.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, {"scheme": args.scheme, "step": args.step,
                                              "stop": args.stop})
@@ -305,8 +305,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
-    from orchestrator.recorder import OutputWriteError, prepare_output_dir, remove_created
-    from orchestrator.scenario import ScenarioError
+    from orchestrator.core.recorder import OutputWriteError, prepare_output_dir, remove_created
+    from orchestrator.core.scenario import ScenarioError
     from orchestrator.study.cases import MAX_CASES, check_cases, check_size, expand
     from orchestrator.study.execute import DaskBackend, LocalBackend, SchedulerError
     from orchestrator.study.run import check_study_folder, run_study, study_lock
@@ -384,7 +384,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from orchestrator.plots import plot_overlay, plot_results
+    from orchestrator.auv.plots import plot_overlay, plot_results
 
     if len(args.dir) == 1 and not args.out:
         paths = plot_results(Path(args.dir[0]))
@@ -414,7 +414,7 @@ def _version_text() -> str:
 
 def _cmd_list(args: argparse.Namespace) -> int:
     """``auv-cosim list``: the bundled scenarios and studies, one line each."""
-    from orchestrator.scenario import bundled, description
+    from orchestrator.core.scenario import bundled, description
 
     for kind, how in (("scenarios", "auv-cosim run NAME"),
                       ("studies", "auv-cosim study NAME --out DIR")):
@@ -524,7 +524,7 @@ def _early_interrupts() -> Iterator[None]:
     A signal before the run starts (while modules load, the scenario is read, the FMUs are
     checked) then ends the command the way a later one does, with one line and status 130
     instead of a traceback or death by the signal (issue #18 S12). During the run
-    :func:`orchestrator.signals.deferred_interrupts` takes over both signals. Nothing is
+    :func:`orchestrator.core.signals.deferred_interrupts` takes over both signals. Nothing is
     installed off the main thread or over a handler that is not the default.
     """
     installed = (threading.current_thread() is threading.main_thread()
@@ -542,11 +542,11 @@ def _main(argv: Optional[List[str]]) -> int:
     try:
         args = make_parser().parse_args(argv)
         from fmus.build import BuildError
-        from orchestrator.fmi import FmuFileError
+        from orchestrator.auv.plots import ResultsError
+        from orchestrator.core.fmi import FmuFileError
+        from orchestrator.core.recorder import OutputDirError
+        from orchestrator.core.scenario import ScenarioError
         from orchestrator.interop.export import ExportError
-        from orchestrator.plots import ResultsError
-        from orchestrator.recorder import OutputDirError
-        from orchestrator.scenario import ScenarioError
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

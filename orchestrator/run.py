@@ -11,9 +11,9 @@ from pathlib import Path
 from typing import Any, Dict, Optional, Sequence, Tuple
 
 from components import __version__
-from orchestrator.lock import output_lock
-from orchestrator.master import Master, MasterError, Observer
-from orchestrator.recorder import (
+from orchestrator.core.lock import output_lock
+from orchestrator.core.master import Master, MasterError, Observer
+from orchestrator.core.recorder import (
     CsvRecorder,
     MetricsObserver,
     OutputWriteError,
@@ -24,10 +24,10 @@ from orchestrator.recorder import (
     remove_created,
     write_json_atomic,
 )
-from orchestrator.scenario import Scenario, ScenarioError
-from orchestrator.signals import deferred_interrupts, reset_pythonfmu_at_exit
-from orchestrator.state import StateFileError, SystemState, point_index
-from orchestrator.system import free_system, load_system
+from orchestrator.core.scenario import Scenario, ScenarioError
+from orchestrator.core.signals import deferred_interrupts, reset_pythonfmu_at_exit
+from orchestrator.core.state import StateFileError, SystemState, point_index
+from orchestrator.core.system import free_system, load_system
 
 log = logging.getLogger("auv_cosim.run")
 
@@ -116,15 +116,15 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
     benchmark's), called after the recorder and the metrics at every point.
 
     ``save_state = (T, FILE)`` writes the system's state file at the communication point T and
-    goes on; ``resume`` (:func:`orchestrator.state.read_state`) starts from a saved point
+    goes on; ``resume`` (:func:`orchestrator.core.state.read_state`) starts from a saved point
     instead of the start, so the run goes on exactly as the one that saved it (its results
     start at that point). A bad T or a state file that does not fit the system raises
-    :class:`~orchestrator.state.StateFileError` before anything is written.
+    :class:`~orchestrator.core.state.StateFileError` before anything is written.
 
     Called from the main thread, SIGINT and SIGTERM are deferred until ``summary.json`` is
-    written (:func:`orchestrator.signals.deferred_interrupts`): the master stops between two
+    written (:func:`orchestrator.core.signals.deferred_interrupts`): the master stops between two
     steps, the FMUs are freed, the summary says ``interrupted``, and
-    :class:`~orchestrator.signals.Interrupted` is raised. From another thread nothing changes.
+    :class:`~orchestrator.core.signals.Interrupted` is raised. From another thread nothing changes.
 
     Raises
     ------
@@ -136,7 +136,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
         ``failed`` and the reason (``summary_written`` on the exception says whether it
         could be written). Also raised when only ``summary.json`` could not be written.
     KeyboardInterrupt
-        (:class:`~orchestrator.signals.Interrupted` for a signal) likewise.
+        (:class:`~orchestrator.core.signals.Interrupted` for a signal) likewise.
     """
     out_dir = Path(out_dir)
     saver = None
@@ -161,8 +161,8 @@ def _run_locked(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: bool
                 figures: bool, observers: Sequence[Observer], saver: Optional[StateSaver],
                 resume: Optional[SystemState]) -> RunOutput:
     """:func:`run_scenario` once the output folder's lock is held."""
-    reset_pythonfmu_at_exit()  # pythonfmu's at-exit use-after-free (orchestrator/signals.py)
-    # SIGINT/SIGTERM only set a flag until the summary is written (orchestrator/signals.py):
+    reset_pythonfmu_at_exit()  # pythonfmu's at-exit use-after-free (orchestrator/core/signals.py)
+    # SIGINT/SIGTERM only set a flag until the summary is written (orchestrator/core/signals.py):
     # a KeyboardInterrupt raised inside an FMU's Python code would crash the process
     with deferred_interrupts() as stop_request:
         system = load_system(scenario, fmu_dir)
@@ -208,7 +208,7 @@ def _run_locked(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: bool
             log.error("%s", exc)  # the run's own error is the one raised
         if isinstance(error, OutputWriteError):
             error.summary_written = written
-        from orchestrator.plots import plot_results, remove_figures
+        from orchestrator.auv.plots import plot_results, remove_figures
         drawn = figures and master.info.status == "completed"
         if not drawn:  # an earlier run's figures would show results no longer there
             remove_figures(out_dir)

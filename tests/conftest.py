@@ -17,8 +17,8 @@ ROOT = Path(__file__).resolve().parent.parent
 @pytest.fixture(scope="session", autouse=True)
 def _pythonfmu_exit_guard() -> None:
     """Protect the test process from pythonfmu 0.7's at-exit use-after-free
-    (orchestrator/signals.py: reset_pythonfmu_at_exit)."""
-    from orchestrator.signals import reset_pythonfmu_at_exit
+    (orchestrator/core/signals.py: reset_pythonfmu_at_exit)."""
+    from orchestrator.core.signals import reset_pythonfmu_at_exit
 
     reset_pythonfmu_at_exit()
 

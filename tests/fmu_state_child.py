@@ -23,7 +23,7 @@
 
 The inputs are deterministic functions of time (:func:`inputs_at`), the same in every process.
 Output: the JSON result file ``out``; the process ends with ``os._exit(0)`` (pythonfmu 0.7's
-at-exit problem, orchestrator/signals.py).
+at-exit problem, orchestrator/core/signals.py).
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ class Driver:
     """One instance of one FMU, with its messages and its Real inputs and outputs."""
 
     def __init__(self, fmus: Dict[str, str], ident: str, name: str) -> None:
-        from orchestrator.fmi import load_slave
+        from orchestrator.core.fmi import load_slave
 
         self.s = load_slave(fmus[ident], name)
         self.f = self.s.fmu

@@ -15,9 +15,9 @@ from typing import Dict, List, Sequence
 
 import numpy as np
 
-from orchestrator.master import Master
-from orchestrator.recorder import MemoryRecorder
-from orchestrator.system import free_system, load_system
+from orchestrator.core.master import Master
+from orchestrator.core.recorder import MemoryRecorder
+from orchestrator.core.system import free_system, load_system
 
 
 def fmu_dir(built_fmus: dict) -> Path:

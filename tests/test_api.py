@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from orchestrator.api import run, study
-from orchestrator.scenario import ScenarioError
+from orchestrator.core.scenario import ScenarioError
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parent.parent

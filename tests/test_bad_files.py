@@ -19,12 +19,12 @@ from types import SimpleNamespace
 
 import pytest
 
-from orchestrator import recorder as recorder_mod
+from orchestrator.auv.plots import load_results
 from orchestrator.cli import main
-from orchestrator.lock import LOCK_NAME as LOCK  # the folder's lock file stays (lock.py)
-from orchestrator.plots import load_results
-from orchestrator.recorder import CsvRecorder
-from orchestrator.scenario import ScenarioError, load_scenario
+from orchestrator.core import recorder as recorder_mod
+from orchestrator.core.lock import LOCK_NAME as LOCK  # the folder's lock file stays (lock.py)
+from orchestrator.core.recorder import CsvRecorder
+from orchestrator.core.scenario import ScenarioError, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
@@ -137,7 +137,7 @@ def test_an_fmu_never_freed_leaves_nothing_at_exit(built_fmus, tmp_path):
 
     tmp = tmp_path / "tmpdir"
     tmp.mkdir()
-    code = ("from orchestrator.fmi import load_slave; import sys; "
+    code = ("from orchestrator.core.fmi import load_slave; import sys; "
             "s = load_slave(sys.argv[1], 'kept'); print(s.unzip_dir)")
     proc = subprocess.run([sys.executable, "-c", code, str(built_fmus["AuvPlant"])], cwd=ROOT,
                           env={**os.environ, "TMPDIR": str(tmp)}, capture_output=True,

@@ -297,7 +297,7 @@ def test_fmus_agree_with_the_in_process_loop(built_fmus, kind):
     benchmarks/tune_baselines.py (the same components, in-process): they agree to round-off,
     so the tuning is representative of the FMU runs."""
     from benchmarks.tune_baselines import base_parameters, closed_loop
-    from orchestrator.scenario import load_scenario
+    from orchestrator.core.scenario import load_scenario
 
     sc = load_scenario(SCEN / f"robust-{kind}.toml", {"stop": 20.0, "record_interval": 0.01})
     rec = master_run(built_fmus, sc)
@@ -326,10 +326,10 @@ def test_scenario_parameters_are_checked_against_the_baseline(built_fmus, tmp_pa
     """An ANTSMC parameter in a baseline's table is a scenario error naming it; a bad value
     is refused before the run (issue #18 S10), and an FMU the master cannot check (its
     pre-run check off) stops at initialization with the FMU's message naming it."""
-    from orchestrator.master import MasterError
+    from orchestrator.core.master import MasterError
+    from orchestrator.core.scenario import ScenarioError, load_scenario
+    from orchestrator.core.system import load_system
     from orchestrator.run import run_scenario
-    from orchestrator.scenario import ScenarioError, load_scenario
-    from orchestrator.system import load_system
 
     text = (SCEN / f"robust-{kind}.toml").read_text()
     bad = tmp_path / "unknown.toml"
@@ -342,7 +342,7 @@ def test_scenario_parameters_are_checked_against_the_baseline(built_fmus, tmp_pa
     # the declared min (Kp_u >= 0) or the component's open bound (phi_u > 0), before the run
     with pytest.raises(ScenarioError, match=rf"bad.toml:\d+: .*{name} = -1.0.* outside"):
         load_system(load_scenario(bad), fmu_dir(built_fmus), instantiate=False)
-    import orchestrator.system as system_mod
+    import orchestrator.core.system as system_mod
 
     monkeypatch.setattr(system_mod, "_check_declared", lambda scenario, inst: None)
     monkeypatch.setattr(system_mod, "value_problem", lambda v, value: "")
@@ -360,8 +360,8 @@ def test_baseline_scenarios_run_through_the_fmus(built_fmus, tmp_path, kind):
     """robust-<kind>.toml, 100 s through the FMUs (as auv-cosim run does): a finite run within
     the actuator limits and the pitch envelope, and the verdict it really earns."""
     from benchmarks.robust import Peaks
+    from orchestrator.core.scenario import load_scenario
     from orchestrator.run import run_scenario
-    from orchestrator.scenario import load_scenario
 
     sc = load_scenario(SCEN / f"robust-{kind}.toml", {"stop": 100.0})
     peaks = Peaks()

@@ -7,7 +7,7 @@ identifier and GUID, which the shim compares with its own; the refusal is NULL a
 through the host's logger. Tried through the C host (tests/c_host/fmu_host.c, a child process)
 and through fmpy (a Python child), on copies of the extracted FMUs.
 
-S15: the master's FMU reading and extraction (orchestrator/fmi.py: ``read_fmu``,
+S15: the master's FMU reading and extraction (orchestrator/core/fmi.py: ``read_fmu``,
 ``load_slave``) refuse, before anything is inflated or extracted, an archive with a symbolic
 link member, a member name or path over the platform's limits, a member or a total over the
 declared size limits, or a path leaving the extraction folder: :class:`FmuFileError`, one line
@@ -36,9 +36,9 @@ import pytest
 from fmpy import extract, read_model_description
 from helpers import HostRun, run_c_host, signal_text
 
-from orchestrator import fmi
 from orchestrator.cli import main
-from orchestrator.fmi import FmuFileError, check_members, load_slave, path_limits, read_fmu
+from orchestrator.core import fmi
+from orchestrator.core.fmi import FmuFileError, check_members, load_slave, path_limits, read_fmu
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parent.parent
@@ -187,8 +187,8 @@ FMPY_CHILD = '''
 import json, sys
 from collections import deque
 from fmpy.fmi2 import FMU2Slave
-from orchestrator.signals import reset_pythonfmu_at_exit
-from orchestrator.fmi import FmuFileError, _make_callbacks, load_slave
+from orchestrator.core.signals import reset_pythonfmu_at_exit
+from orchestrator.core.fmi import FmuFileError, _make_callbacks, load_slave
 reset_pythonfmu_at_exit()
 foreign, good, folder, guid = sys.argv[1:5]
 out = {}
@@ -328,12 +328,12 @@ BAD = {
     "1 GiB member (declared)": (_declared("resources/big.bin", 2**30),
                                 ["has a member 'resources/big.bin' of 1073741824 bytes "
                                  "uncompressed (1.0 GiB), over the limit of 256 MiB per member "
-                                 "(orchestrator.fmi.MAX_MEMBER_BYTES)"]),
+                                 "(orchestrator.core.fmi.MAX_MEMBER_BYTES)"]),
     "300 MiB of zeros": (_zeros, ["has a member 'resources/zeros.bin' of 314572800 bytes "
                                   "uncompressed (300 MiB), over the limit of 256 MiB"]),
     "1.25 GiB in all": (_declared("resources/blob{}.bin", 250 * 2**20, count=5),
                         ["its members hold more than 1.0 GiB uncompressed (the limit, "
-                         "orchestrator.fmi.MAX_TOTAL_BYTES, is passed at member "
+                         "orchestrator.core.fmi.MAX_TOTAL_BYTES, is passed at member "
                          "'resources/blob4.bin'"]),
     "zip-slip ..": (lambda s, d: _copy_with(s, d, [(zipfile.ZipInfo("resources/../../evil.py"),
                                                     b"x")]),

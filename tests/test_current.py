@@ -332,7 +332,7 @@ def test_the_fmu_validates_and_declares_its_interface(built_fmus):
 def test_bad_parameters_are_named(built_fmus, name, setter, value, fragment):
     from fmpy.fmi1 import FMICallException
 
-    from orchestrator.fmi import load_slave
+    from orchestrator.core.fmi import load_slave
 
     s = load_slave(built_fmus["OceanCurrent"], "current")
     try:
@@ -355,7 +355,7 @@ def test_bad_parameters_are_named(built_fmus, name, setter, value, fragment):
 def test_bad_parameter_combinations_are_named(built_fmus, params, fragment):
     from fmpy.fmi1 import FMICallException
 
-    from orchestrator.fmi import load_slave
+    from orchestrator.core.fmi import load_slave
 
     s = load_slave(built_fmus["OceanCurrent"], "current")
     try:
@@ -402,7 +402,7 @@ def test_the_plant_holds_the_input_current_over_a_step(built_fmus):
     """current_source = 1: at t0 the initial state follows the current inputs (u = u_0 over
     ground, u_r = u_0 - the current); after a step the outputs are made with the current of
     that step, whatever the inputs say now (no direct feed-through)."""
-    from orchestrator.fmi import load_slave
+    from orchestrator.core.fmi import load_slave
 
     s = load_slave(built_fmus["AuvPlant"], "plant")
     vr = {n: s.vr(n) for n in ("V_c_xi_in", "V_c_eta_in", "V_c_zeta_in", "u", "v", "w", "u_r",
@@ -451,7 +451,7 @@ def test_current_constant_equals_the_paper_bit_for_bit(built_fmus, scheme):
     plant's parameters) to the bit, in every common column at every point: the FMU outputs
     exactly (0.5, 0.0, 0.0) and the plant computes with it what it computes with its
     parameters, in the same order (measured: max difference 0 over 600 s, both schemes)."""
-    from orchestrator.scenario import load_scenario
+    from orchestrator.core.scenario import load_scenario
 
     overrides = {"stop": 20.0, "record_interval": 0.01, "scheme": scheme}
     paper = load_scenario("paper", overrides)
@@ -472,8 +472,8 @@ def test_the_gauss_markov_scenario_is_deterministic_and_holds_the_current(built_
     output at t_k, Gauss-Seidel, plant first)."""
     from helpers import fmu_dir
 
-    from orchestrator.scenario import load_scenario
-    from orchestrator.system import load_system
+    from orchestrator.core.scenario import load_scenario
+    from orchestrator.core.system import load_system
 
     sc = load_scenario("current-gauss-markov", {"stop": 10.0, "record_interval": 0.01})
     order = load_system(sc, fmu_dir(built_fmus), instantiate=False).order
@@ -495,10 +495,10 @@ def test_the_gauss_markov_scenario_is_deterministic_and_holds_the_current(built_
 
 
 def test_the_direct_loop_does_not_cover_the_current_fmu():
-    """orchestrator/direct.py implements the paper's wiring (and the estimator's) only: a
+    """orchestrator/auv/direct.py implements the paper's wiring (and the estimator's) only: a
     scenario with an OceanCurrent instance is refused, naming what it needs (docs/current.md)."""
-    from orchestrator.direct import run_direct
-    from orchestrator.scenario import ScenarioError, load_scenario
+    from orchestrator.auv.direct import run_direct
+    from orchestrator.core.scenario import ScenarioError, load_scenario
 
     with pytest.raises(ScenarioError, match="the direct loop needs one AuvPlant"):
         run_direct(load_scenario("current-constant", {"stop": 0.1}))

@@ -24,10 +24,10 @@ import pytest
 from helpers import master_run
 
 from components import state as st
+from orchestrator.auv.kpis import EventRecovery
 from orchestrator.cli import main
-from orchestrator.events import EventSchedule, Modification, parse_events
-from orchestrator.kpis import EventRecovery
-from orchestrator.scenario import ScenarioError, load_scenario
+from orchestrator.core.events import EventSchedule, Modification, parse_events
+from orchestrator.core.scenario import ScenarioError, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = (ROOT / "scenarios" / "paper.toml").read_text()
@@ -280,7 +280,7 @@ def test_a_run_resumed_inside_an_override_goes_on_bit_for_bit(built_fmus, tmp_pa
     assert main(["run", str(path), *common, "--out", str(tmp_path / "b"),
                  "--from-state", str(tmp_path / "s.json")]) in (0, 3)
     capsys.readouterr()
-    from orchestrator.plots import load_results
+    from orchestrator.auv.plots import load_results
 
     a, b = load_results(tmp_path / "a"), load_results(tmp_path / "b")
     n = len(b["time"])

@@ -19,8 +19,8 @@ import pytest
 from helpers import fmu_dir, master_run, max_rel_diff
 
 from components import controller
+from orchestrator.core.scenario import load_scenario
 from orchestrator.interop.export import export, scenario_path
-from orchestrator.scenario import load_scenario
 
 pytestmark = pytest.mark.fmu
 pytest.importorskip("libcosimpy.CosimExecution",

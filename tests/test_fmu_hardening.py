@@ -68,7 +68,7 @@ def host(c_host: Path, u: Unpacked, calls: List[str], tmp_path: Path,
 PRELUDE = '''
 import json, sys
 from fmpy.fmi1 import FMICallException
-from orchestrator.fmi import load_slave
+from orchestrator.core.fmi import load_slave
 FMUS = json.loads(sys.argv[1])
 
 

@@ -1,7 +1,7 @@
 """FMU state of the built FMUs (fmi2Get/Set/FreeFMUstate and serialization), FMU tier.
 
 Each case runs in a child process (tests/fmu_state_child.py, fmpy's FMU2Slave through
-orchestrator.fmi.load_slave), so a crash shows as the child's signal, not as a dead test
+orchestrator.core.fmi.load_slave), so a crash shows as the child's signal, not as a dead test
 run. Bit-identical claims use ``np.array_equal`` on the recorded outputs (every Real and
 Integer output at every communication point).
 """

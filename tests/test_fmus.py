@@ -17,7 +17,7 @@ from fmpy.validation import validate_fmu
 from lxml import etree
 
 from components import controller, current, estimator, plant, sensor
-from orchestrator.fmi import load_slave
+from orchestrator.core.fmi import load_slave
 
 pytestmark = pytest.mark.fmu
 

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator import scenario as scenario_mod
 from orchestrator.cli import main
-from orchestrator.scenario import MAX_FILE_BYTES, ScenarioError, parse_scenario, tomllib
+from orchestrator.core import scenario as scenario_mod
+from orchestrator.core.scenario import MAX_FILE_BYTES, ScenarioError, parse_scenario, tomllib
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = (ROOT / "scenarios" / "paper.toml").read_text()

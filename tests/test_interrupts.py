@@ -2,7 +2,7 @@
 
 * ``auv-cosim run`` in child processes, sent SIGINT or SIGTERM at varied times once stepping
   has started: every trial exits with 130, ``summary.json`` says ``interrupted`` (status and
-  verdict) and ``results.partial.csv`` is readable (orchestrator/signals.py).
+  verdict) and ``results.partial.csv`` is readable (orchestrator/core/signals.py).
 * The deferral itself: handlers restored (also on errors), skipped from a worker thread or for
   an ignored signal, a late signal re-delivered, a second signal exits at once.
 * The FMU callbacks (fmus/slave_base.py): a ``KeyboardInterrupt`` inside an adapter fails the
@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.plots import load_results
-from orchestrator.signals import (
+from orchestrator.auv.plots import load_results
+from orchestrator.core.signals import (
     Interrupted,
     StopRequest,
     deferred_interrupts,
@@ -142,7 +142,7 @@ def test_nothing_installed_from_a_worker_thread_or_for_an_ignored_signal():
 def test_second_signal_exits_at_once():
     code = textwrap.dedent("""
         import os, signal, time
-        from orchestrator.signals import deferred_interrupts
+        from orchestrator.core.signals import deferred_interrupts
         with deferred_interrupts() as stop:
             os.kill(os.getpid(), signal.SIGTERM)
             assert stop.signum == signal.SIGTERM
@@ -168,10 +168,10 @@ def test_second_signal_exits_at_once():
 
 @pytest.mark.fmu
 def test_master_stops_between_steps_on_a_stop_request(built_fmus, tmp_path):
-    from orchestrator.master import Master, Observer
-    from orchestrator.recorder import CsvRecorder
-    from orchestrator.scenario import load_scenario
-    from orchestrator.system import free_system, load_system
+    from orchestrator.core.master import Master, Observer
+    from orchestrator.core.recorder import CsvRecorder
+    from orchestrator.core.scenario import load_scenario
+    from orchestrator.core.system import free_system, load_system
 
     stop = StopRequest()
 

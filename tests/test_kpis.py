@@ -1,4 +1,4 @@
-"""Streaming KPIs (orchestrator/kpis.py) against hand-computed values on synthetic signals.
+"""Streaming KPIs (orchestrator/auv/kpis.py) against hand-computed values on synthetic signals.
 
 Tolerances: the hand-computed values are sums of a few exactly representable terms, so they
 are compared to 1e-12 (round-off of a handful of additions); the random-signal cross-check
@@ -14,7 +14,7 @@ import random
 
 import pytest
 
-from orchestrator.kpis import (
+from orchestrator.auv.kpis import (
     ErrorStats,
     SignalStats,
     TrackingAccumulator,

@@ -10,18 +10,18 @@ import numpy as np
 import pytest
 from helpers import master_run
 
-from orchestrator.direct import run_direct
-from orchestrator.master import Master, MasterError, Observer
-from orchestrator.plots import load_results
-from orchestrator.run import run_scenario
-from orchestrator.scenario import (
+from orchestrator.auv.direct import run_direct
+from orchestrator.auv.plots import load_results
+from orchestrator.core.master import Master, MasterError, Observer
+from orchestrator.core.scenario import (
     ScenarioError,
     WiringError,
     load_scenario,
     parse_scenario,
     resolve_scenario_path,
 )
-from orchestrator.system import MissingFmuError, free_system, load_system
+from orchestrator.core.system import MissingFmuError, free_system, load_system
+from orchestrator.run import run_scenario
 
 PAPER = resolve_scenario_path("paper")
 PAPER_TEXT = PAPER.read_text()
@@ -177,7 +177,7 @@ def test_interrupted_run_keeps_partial_results(built_fmus, tmp_path):
 
     sc = load_scenario("paper", {"stop": 5.0})
     system = load_system(sc, built_fmus["AuvPlant"].parent)
-    from orchestrator.recorder import CsvRecorder
+    from orchestrator.core.recorder import CsvRecorder
     rec = CsvRecorder(tmp_path, every=1, flush_rows=40)
     with pytest.raises(KeyboardInterrupt):
         Master(system, [rec, Interrupt()]).run()
@@ -197,7 +197,7 @@ def test_parameter_error_stops_the_run_at_initialization(built_fmus, tmp_path, m
                                             r"parameter p_u = 8 must be a positive odd"):
         run_scenario(sc, tmp_path / "out", built_fmus["AuvPlant"].parent, progress=False)
     assert not (tmp_path / "out").exists()
-    import orchestrator.system as system_mod
+    import orchestrator.core.system as system_mod
 
     monkeypatch.setattr(system_mod, "_check_declared", lambda scenario, inst: None)
     monkeypatch.setattr(system_mod, "value_problem", lambda v, value: "")
@@ -340,7 +340,7 @@ def test_paper_case_reproduces_the_claims(built_fmus, tmp_path):
 
 
 def _direct_metrics(sc):
-    from orchestrator.recorder import tracking_metrics
+    from orchestrator.core.recorder import tracking_metrics
 
     res = run_direct(sc)
     t = res.column("time")
@@ -398,7 +398,7 @@ def test_bundled_scenarios_load_and_wire(built_fmus, path):
 @pytest.mark.fmu
 @pytest.mark.parametrize("path", sorted(VEHICLES.glob("*.toml")), ids=lambda p: p.name)
 def test_vehicle_scenarios_wire_the_estimator_as_the_direct_loop_does(built_fmus, path):
-    from orchestrator.direct import estimator_wiring
+    from orchestrator.auv.direct import estimator_wiring
 
     sc = load_scenario(path)
     system = load_system(sc, built_fmus["AuvPlant"].parent, instantiate=False)
@@ -421,7 +421,7 @@ def test_cli_reports_bad_input_with_exit_code_2(tmp_path, capsys):
 
 @pytest.mark.fmu
 def test_bare_getter_and_setter_are_the_same_c_calls(built_fmus):
-    """orchestrator.fmi.bare_function calls the FMU's own fmi2GetReal / fmi2SetReal.
+    """orchestrator.core.fmi.bare_function calls the FMU's own fmi2GetReal / fmi2SetReal.
 
     The master's hot path uses it (no ctypes prototype: arguments converted once). A value set
     through the bare setter is read back exactly through fmpy's prototype and through the
@@ -430,7 +430,7 @@ def test_bare_getter_and_setter_are_the_same_c_calls(built_fmus):
     """
     import ctypes
 
-    from orchestrator.fmi import bare_function, load_slave
+    from orchestrator.core.fmi import bare_function, load_slave
 
     slave = load_slave(built_fmus["AuvPlant"], "plant")
     try:

@@ -16,10 +16,10 @@ from pathlib import Path
 import pytest
 from helpers import fmu_dir
 
-from orchestrator.master import Master
+from orchestrator.core.master import Master
+from orchestrator.core.scenario import WiringError, load_scenario
+from orchestrator.core.system import free_system, load_system
 from orchestrator.run import delta_0_of
-from orchestrator.scenario import WiringError, load_scenario
-from orchestrator.system import free_system, load_system
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parent.parent
@@ -126,7 +126,7 @@ def test_every_error_of_the_project_has_the_one_base():
     import pkgutil
 
     import orchestrator
-    from orchestrator.errors import AuvCosimError
+    from orchestrator.core.errors import AuvCosimError
 
     names = ["fmus.build"] + [m.name for m in pkgutil.walk_packages(orchestrator.__path__,
                                                                       "orchestrator.")

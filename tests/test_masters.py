@@ -15,13 +15,13 @@ import pytest
 from helpers import fmpy_start_run, fmu_dir, master_run, max_rel_diff
 
 from components import controller
+from orchestrator.core.scenario import load_scenario, resolve_scenario_path
 from orchestrator.interop.export import export
 from orchestrator.interop.fmpy_ssp_run import (
     binding_parameter_set,
     run_fmpy_ssp,
     without_unconnected_inputs,
 )
-from orchestrator.scenario import load_scenario, resolve_scenario_path
 
 pytestmark = pytest.mark.fmu
 

@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.lock import LOCK_NAME, OutputLockedError, lock_holder_info, output_lock
-from orchestrator.plots import FIGURES, load_results
-from orchestrator.recorder import OutputDirError
+from orchestrator.auv.plots import FIGURES, load_results
+from orchestrator.core.lock import LOCK_NAME, OutputLockedError, lock_holder_info, output_lock
+from orchestrator.core.recorder import OutputDirError
 
 ROOT = Path(__file__).resolve().parent.parent
 # a child started from a background job inherits SIGINT (or, from some job runners, SIGTERM)
@@ -79,7 +79,7 @@ def test_a_second_lock_on_a_folder_is_refused_naming_the_holder(tmp_path):
 
 def test_a_killed_holder_never_blocks_the_next_writer(tmp_path):
     """The OS drops the lock with the process (also SIGKILL); the stale file stays harmless."""
-    code = ("import sys, time; from pathlib import Path; from orchestrator.lock import "
+    code = ("import sys, time; from pathlib import Path; from orchestrator.core.lock import "
             "output_lock\nwith output_lock(Path(sys.argv[1]), 'holder'):\n"
             "    print('held', flush=True); time.sleep(60)")
     proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], cwd=ROOT,

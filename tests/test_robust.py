@@ -315,7 +315,7 @@ def test_baselines_derive_the_same_outer_loop():
 @pytest.mark.fmu
 def test_the_fmu_keeps_what_the_host_set(built_fmus):
     """The FMU derives (R10), (R11) for the parameters the host did not set, and logs them."""
-    from orchestrator.fmi import load_slave
+    from orchestrator.core.fmi import load_slave
 
     s = load_slave(built_fmus["AntsmcController"], "facts")
     try:

@@ -16,8 +16,8 @@ import pytest
 from helpers import fmu_dir
 
 from benchmarks.robust import Peaks
+from orchestrator.core.scenario import load_scenario
 from orchestrator.run import run_scenario
-from orchestrator.scenario import load_scenario
 
 pytestmark = pytest.mark.closed_loop
 SCEN = Path(__file__).resolve().parent.parent / "scenarios"
@@ -114,7 +114,7 @@ def test_reversal_turns_round_in_yaw_inside_the_band(built_fmus, tmp_path):
     passes 0 while psi turns by about 180 deg) without leaving the paper's band."""
     import numpy as np
 
-    from orchestrator.plots import load_results
+    from orchestrator.auv.plots import load_results
 
     summary, peaks = run(built_fmus, tmp_path, "robust-reversal", stop=350.0)
     assert summary["verdict"]["verdict"] == "tracked", summary["verdict"]
@@ -139,8 +139,8 @@ def _direct_every_step(path, stop, estimator=None):
 
     import numpy as np
 
-    from orchestrator.direct import run_direct
-    from orchestrator.recorder import MetricsObserver
+    from orchestrator.auv.direct import run_direct
+    from orchestrator.core.recorder import MetricsObserver
     from orchestrator.run import delta_0_of
 
     sc = load_scenario(path, {"stop": stop})

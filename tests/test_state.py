@@ -255,20 +255,20 @@ def test_adapter_names_what_cannot_be_saved_and_never_raises() -> None:
 
 
 def test_further_packages_only_when_allowed() -> None:
-    """The master's observers save orchestrator.kpis objects: allowed only when named."""
-    from orchestrator.kpis import TrackingAccumulator
+    """The master's observers save orchestrator.auv.kpis objects: allowed only when named."""
+    from orchestrator.auv.kpis import TrackingAccumulator
 
     acc = TrackingAccumulator()
     acc.update(0.0, (0.1, 0.2, 0.3), (1.0, 2.0, 3.0), [], 4.0)
     with pytest.raises(st.StateError, match="cannot be saved"):
         st.snapshot(acc)
-    tree = st.snapshot(acc, ("orchestrator.kpis",))
-    assert tree["O"] == "orchestrator.kpis:TrackingAccumulator"
+    tree = st.snapshot(acc, ("orchestrator.auv.kpis",))
+    assert tree["O"] == "orchestrator.auv.kpis:TrackingAccumulator"
     with pytest.raises(st.StateError, match="not in the allowed packages"):
         st.restore(tree)
-    back = st.restore(st.from_bytes(st.to_bytes(tree)), ("orchestrator.kpis",))
+    back = st.restore(st.from_bytes(st.to_bytes(tree)), ("orchestrator.auv.kpis",))
     assert back.summary() == acc.summary()
-    assert st.same(st.snapshot(back, ("orchestrator.kpis",)), tree)
+    assert st.same(st.snapshot(back, ("orchestrator.auv.kpis",)), tree)
 
 
 class _Cached:

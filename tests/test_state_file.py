@@ -1,4 +1,4 @@
-"""``auv-cosim run --save-state T FILE`` and ``--from-state FILE`` (orchestrator/state.py).
+"""``auv-cosim run --save-state T FILE`` and ``--from-state FILE`` (orchestrator/core/state.py).
 
 A run split at T (0..stop saving at T, then from the state T..stop) must equal the unbroken
 run bit for bit in every recorded column from T on (``np.array_equal``), and its summary's
@@ -17,9 +17,9 @@ from typing import Any, Dict, Tuple
 import numpy as np
 import pytest
 
+from orchestrator.auv.plots import load_results
 from orchestrator.cli import main
-from orchestrator.plots import load_results
-from orchestrator.state import canonical
+from orchestrator.core.state import canonical
 
 pytestmark = pytest.mark.fmu
 

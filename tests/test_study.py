@@ -19,8 +19,8 @@ from types import SimpleNamespace
 
 import pytest
 
+from orchestrator.auv.kpis import TrackingAccumulator
 from orchestrator.cli import main
-from orchestrator.kpis import TrackingAccumulator
 from orchestrator.study import LocalBackend, StudyError, load_study, prepare, run_study
 from orchestrator.study.cases import check_cases, expand
 from orchestrator.study.columns import KPIS, kpi_values, read_rows
@@ -189,8 +189,8 @@ def test_benchmark_and_smoke_studies_check(fmu_dir):
 @pytest.mark.fmu
 @pytest.mark.parametrize("name", sorted(p.stem for p in SUITE.glob("*.toml")))
 def test_suite_scenarios_stand_alone(name, fmu_dir):
-    from orchestrator.scenario import load_scenario
-    from orchestrator.system import load_system
+    from orchestrator.core.scenario import load_scenario
+    from orchestrator.core.system import load_system
 
     scenario = load_scenario(SUITE / f"{name}.toml")
     assert scenario.name == name
@@ -365,7 +365,7 @@ def _fake_system(controller_limits, plant_limits):
 
 def test_fraction_at_limit_falls_back_to_the_plants_limits():
     """A controller that knows no limit (tau_*_max = 0, or none): the plant's limits count."""
-    from orchestrator.recorder import MetricsObserver
+    from orchestrator.core.recorder import MetricsObserver
 
     cols = list(MetricsObserver.SIGNALS + MetricsObserver.CONTROLS)
     taus = [(0.0, 50.0, 0.0), (90.0, -50.0, 0.0), (100.0, 0.0, 0.0), (50.0, 0.0, 49.96)]

@@ -32,7 +32,9 @@ from fmus.build import (
     model_guid,
     status_vr,
 )
-from orchestrator.direct import MEAS, VEL
+from orchestrator.auv.direct import MEAS, VEL
+from orchestrator.core.scenario import load_scenario, resolve_scenario_path
+from orchestrator.core.system import load_system
 from orchestrator.interop.export import (
     ExportError,
     export,
@@ -40,8 +42,6 @@ from orchestrator.interop.export import (
     scenario_parameter_texts,
 )
 from orchestrator.interop.replay import inputs_csv
-from orchestrator.scenario import load_scenario, resolve_scenario_path
-from orchestrator.system import load_system
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parent.parent

@@ -1,4 +1,4 @@
-"""Verdict rules (orchestrator/verdict.py) on synthetic observer feeds, without FMUs.
+"""Verdict rules (orchestrator/auv/verdict.py) on synthetic observer feeds, without FMUs.
 
 A fake master hands :class:`MetricsObserver` prescribed signals at each point; the observer is
 finished with the run's status and error as the master would, and its verdict checked. The
@@ -13,11 +13,11 @@ from types import SimpleNamespace
 
 import pytest
 
+from orchestrator.auv.verdict import VERDICTS, Evidence, VerdictCriteria, decide, distinct
 from orchestrator.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_TRACKED, EXIT_OK, exit_status
-from orchestrator.master import MasterError
-from orchestrator.recorder import MetricsObserver
-from orchestrator.scenario import ScenarioError, load_scenario, resolve_scenario_path
-from orchestrator.verdict import VERDICTS, Evidence, VerdictCriteria, decide, distinct
+from orchestrator.core.master import MasterError
+from orchestrator.core.recorder import MetricsObserver
+from orchestrator.core.scenario import ScenarioError, load_scenario, resolve_scenario_path
 
 ROOT = Path(__file__).resolve().parent.parent
 BASE = ("target.delta_true", "target.alpha_true", "target.beta_true", "controller.tau_u",
@@ -436,7 +436,7 @@ def test_paper_run_verdict_and_per_interval_extremes(built_fmus, tmp_path):
     comparisons are exact."""
     from helpers import fmu_dir, master_run
 
-    from orchestrator.plots import load_results, plot_results
+    from orchestrator.auv.plots import load_results, plot_results
     from orchestrator.run import run_scenario
 
     sc = load_scenario("paper", {"stop": 30.0})

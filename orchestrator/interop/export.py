@@ -27,15 +27,15 @@ from typing import Any, Dict
 
 from lxml import etree
 
-from orchestrator.errors import AuvCosimError
-from orchestrator.recorder import (
+from orchestrator.core.errors import AuvCosimError
+from orchestrator.core.recorder import (
     OutputDirError,
     prepare_output_dir,
     remove_created,
     write_json_atomic,
 )
-from orchestrator.scenario import Scenario
-from orchestrator.system import Instance, load_system
+from orchestrator.core.scenario import Scenario
+from orchestrator.core.system import Instance, load_system
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -301,8 +301,8 @@ def libcosim_scenario(scenario: Scenario, instances: Dict[str, Instance]) -> Dic
     the unmodified value, a reset back to it); an input's are written as they are (a bias of
     an input adds to the connection's value in both). Times in seconds, ``end`` the stop.
     """
-    from orchestrator.events import EventSchedule
-    from orchestrator.system import unmodified_value
+    from orchestrator.core.events import EventSchedule
+    from orchestrator.core.system import unmodified_value
 
     schedule = EventSchedule(scenario.events)
     values: Dict[str, Dict[int, Any]] = {}

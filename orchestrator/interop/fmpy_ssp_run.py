@@ -63,7 +63,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional, Sequence, Set
 
-from orchestrator.errors import AuvCosimError
+from orchestrator.core.errors import AuvCosimError
 from orchestrator.interop.sampled import REPORT_COLUMNS, SampledRun, report_line
 
 
@@ -176,7 +176,7 @@ def _propagate(root: Any) -> None:
     """Set every input from its source's initial output, in document order, twice.
 
     The second pass carries the connections into earlier components (the loop-closing
-    controller -> plant edge), as :meth:`orchestrator.master.Master.propagate` does.
+    controller -> plant edge), as :meth:`orchestrator.core.master.Master.propagate` does.
     """
     from fmpy.ssp.simulation import get_value, set_value
     from fmpy.ssp.ssd import System, find_components, get_connections

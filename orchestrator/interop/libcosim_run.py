@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from orchestrator.errors import AuvCosimError
+from orchestrator.core.errors import AuvCosimError
 from orchestrator.interop.sampled import REPORT_COLUMNS, SampledRun, report_line
 
 NS_PER_S = 1_000_000_000

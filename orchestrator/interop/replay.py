@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
-from orchestrator.plots import ResultsError, load_results
+from orchestrator.auv.plots import ResultsError, load_results
 
 _CONN = re.compile(r"^\s*(\w+)\.(\S+)\s*->\s*(\w+)\.(\S+)\s*$")
 

@@ -1,12 +1,12 @@
 """A study's cases: the full factorial of its factors, each checked and named by a digest.
 
 :func:`expand` builds every case's scenario (the base file's TOML with the study's overrides)
-and parses it with :func:`orchestrator.scenario.parse_scenario`, no FMU needed; a case that
+and parses it with :func:`orchestrator.core.scenario.parse_scenario`, no FMU needed; a case that
 does not load is a :class:`~orchestrator.study.spec.StudyError` naming the study line that
 made it invalid. :func:`check_cases` then resolves each case's FMUs and checks, before
 anything runs, that they exist and are usable, that every parameter the study sets exists in
 its FMU with a value of its type, and (once per combination of scenario file and FMUs) the
-wiring and the base file's parameters (:func:`orchestrator.system.load_system` without
+wiring and the base file's parameters (:func:`orchestrator.core.system.load_system` without
 instantiating); it names each case by its digest.
 
 The digest (the case id, 12 hex digits) is the SHA-256 of the resolved scenario
@@ -37,11 +37,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
-from orchestrator.fmi import FmuFileError, read_fmu
-from orchestrator.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
-from orchestrator.study.model import CONTROLLER, Controller, Study
-from orchestrator.study.spec import StudyError
-from orchestrator.system import (
+from orchestrator.core.fmi import FmuFileError, read_fmu
+from orchestrator.core.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+from orchestrator.core.system import (
     Instance,
     MissingFmuError,
     _article,
@@ -50,6 +48,8 @@ from orchestrator.system import (
     load_system,
     resolve_fmu,
 )
+from orchestrator.study.model import CONTROLLER, Controller, Study
+from orchestrator.study.spec import StudyError
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -3,7 +3,7 @@
 One row per case: ``case`` (the case id), the factor columns of the study
 (:meth:`Study.factor_columns`), ``status``, ``verdict``, ``verdict_time``, ``reason``, the KPI
 columns of :data:`KPIS` and ``wall_time``. Every KPI is taken from the run's streaming metrics
-(``summary["metrics"]``, :mod:`orchestrator.kpis`, computed at every communication point),
+(``summary["metrics"]``, :mod:`orchestrator.auv.kpis`, computed at every communication point),
 never recomputed from recorded rows. Numbers are written with ``repr`` (exact); an absent
 value (no settling, no limit, a case that died) is an empty cell.
 
@@ -15,7 +15,7 @@ Statuses: ``completed`` and ``failed`` (the run's own outcome: kept on a rerun, 
 :data:`FINISHED`); ``infrastructure`` (:data:`INFRASTRUCTURE`, issue #18 S5: the case's files
 could not be written, its worker was killed from outside, its Dask task was lost; no verdict, no
 KPIs, not a result: the next run of the study runs it again). A write of kpis.csv that fails (a
-full disk) raises :class:`~orchestrator.recorder.OutputWriteError` naming the file; no
+full disk) raises :class:`~orchestrator.core.recorder.OutputWriteError` naming the file; no
 temporary file stays.
 """
 
@@ -28,8 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
-from orchestrator.kpis import CONTROL_NAMES
-from orchestrator.recorder import OutputWriteError
+from orchestrator.auv.kpis import CONTROL_NAMES
+from orchestrator.core.recorder import OutputWriteError
 
 __all__ = ["Column", "KPIS", "MAIN_KPIS", "RESULT_COLUMNS", "FINISHED", "INFRASTRUCTURE",
            "KpiFile", "columns", "fmt", "kpi_values", "read_rows", "result_row"]

@@ -49,7 +49,7 @@ from multiprocessing.connection import wait as wait_ready
 from pathlib import Path
 from typing import Any, Callable, Deque, Dict, List, Optional, Sequence
 
-from orchestrator.errors import AuvCosimError
+from orchestrator.core.errors import AuvCosimError
 from orchestrator.study.worker import (
     died_result,
     failed_result,

@@ -1,6 +1,6 @@
 """Where a key is written in a study file: ``file:line`` for the messages.
 
-TOML parsers give no positions for keys; like :func:`orchestrator.scenario.key_line` for
+TOML parsers give no positions for keys; like :func:`orchestrator.core.scenario.key_line` for
 scenarios, the line is found in the text: table headers, dotted and quoted keys, and the keys
 of one-line inline tables.
 """

@@ -17,14 +17,14 @@ to run are started longest first (by their number of steps; expansion order amon
 that a long case does not run alone at the end.
 
 Interrupts: in the main thread, SIGINT and SIGTERM are recorded
-(:func:`orchestrator.signals.deferred_interrupts`) and acted on between two results: the
+(:func:`orchestrator.core.signals.deferred_interrupts`) and acted on between two results: the
 cases in flight are stopped, the finished rows stay in kpis.csv (sorted), the report covers
 them, and :attr:`StudyRun.interrupted` is set. A second signal exits at once
 (kpis.csv holds every finished row even then).
 
 One study per folder (issue #18 S4): :func:`run_study` holds the folder's exclusive lock
-(:func:`study_lock`, :mod:`orchestrator.lock`) for its whole run, so a second study or a run
-into the same folder is refused at once (:class:`~orchestrator.lock.OutputLockedError`, naming
+(:func:`study_lock`, :mod:`orchestrator.core.lock`) for its whole run, so a second study or a run
+into the same folder is refused at once (:class:`~orchestrator.core.lock.OutputLockedError`, naming
 the holder). The lock is taken once per process and folder: ``auv-cosim study`` takes it before
 it builds the FMUs into the folder and :func:`run_study` then goes on under it. A folder whose
 kpis.csv holds rows of another study (``study.json`` names it) is refused
@@ -36,7 +36,7 @@ was killed from outside or whose Dask task was lost has a row of status ``infras
 (:mod:`orchestrator.study.worker`), which is not a result: it is counted in
 :attr:`StudyRun.infrastructure`, left out of the report's statistics, and run again by the next
 run. A write of the study's own files that fails (kpis.csv, study.json, the report) stops the
-study with :class:`~orchestrator.recorder.OutputWriteError` naming the file; the rows written
+study with :class:`~orchestrator.core.recorder.OutputWriteError` naming the file; the rows written
 before stay in kpis.csv and no temporary file stays.
 """
 
@@ -50,8 +50,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, Iterator, List, Optional
 
-from orchestrator.lock import output_lock
-from orchestrator.recorder import OutputDirError, OutputWriteError
+from orchestrator.core.lock import output_lock
+from orchestrator.core.recorder import OutputDirError, OutputWriteError
 from orchestrator.study.cases import Case
 from orchestrator.study.columns import INFRASTRUCTURE, KpiFile, columns, read_rows, result_row
 from orchestrator.study.execute import Backend, DaskBackend, LocalBackend
@@ -167,7 +167,7 @@ def payload(case: Case, out: Path, fmu_dir: Path, keep: bool) -> Dict[str, Any]:
 
 
 def _write_study_json(study: Study, cases: List[Case], out: Path, fmu_dir: Path) -> None:
-    from orchestrator.recorder import write_json_atomic
+    from orchestrator.core.recorder import write_json_atomic
     from orchestrator.run import versions
 
     fmus: Dict[str, str] = {}
@@ -255,7 +255,7 @@ def _run_locked(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
                 backend: Optional[Backend], keep_results: bool, progress: bool, report: bool,
                 on_row: Optional[Callable[[Dict[str, Any]], None]]) -> StudyRun:
     """:func:`run_study` once the folder's lock is held and the folder checked."""
-    from orchestrator.signals import deferred_interrupts
+    from orchestrator.core.signals import deferred_interrupts
 
     backend = backend or LocalBackend()
     if isinstance(backend, LocalBackend) and backend.log_file is None:

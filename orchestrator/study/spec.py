@@ -34,7 +34,7 @@ A scenario key is ``simulation.<start|stop|step|scheme|record_interval>``,
 (:func:`load_study`) into a :class:`~orchestrator.study.model.Study`;
 :mod:`orchestrator.study.cases` checks every case against its scenario and FMUs. Lines of keys:
 :mod:`orchestrator.study.locate`. Errors are :class:`StudyError` (a
-:class:`~orchestrator.scenario.ScenarioError`: ``auv-cosim`` exit status 2) naming the file,
+:class:`~orchestrator.core.scenario.ScenarioError`: ``auv-cosim`` exit status 2) naming the file,
 the line and the key, with a did-you-mean.
 """
 
@@ -47,7 +47,8 @@ import os
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple
 
-from orchestrator.scenario import (
+from orchestrator.auv.verdict import VerdictCriteria
+from orchestrator.core.scenario import (
     _FILE_NAME,
     _IDENTIFIER,
     SCENARIO_DIR,
@@ -68,7 +69,6 @@ from orchestrator.study.model import (
     Seeds,
     Study,
 )
-from orchestrator.verdict import VerdictCriteria
 
 __all__ = ["StudyError", "check_key", "load_study", "parse_study", "DISTRIBUTIONS",
            "SEED_KEY"]

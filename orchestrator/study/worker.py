@@ -4,7 +4,7 @@
 the study's overrides and absolute FMU paths, the scenario file's path and text, the results
 folder or None) and returns a result dict (plain data): ``id``, ``status`` (completed, failed,
 interrupted), ``verdict`` (the run's verdict dict or None), ``error``, ``metrics`` (the run's
-``summary["metrics"]``, streamed at every step by :mod:`orchestrator.kpis`), ``wall_time``
+``summary["metrics"]``, streamed at every step by :mod:`orchestrator.auv.kpis`), ``wall_time``
 (the whole case in the worker [s]) and ``run_time`` (the master's loop alone [s]). A failed,
 diverged or singular run is a result like any other; it never raises.
 
@@ -62,13 +62,13 @@ def init_worker(log_file: Optional[str] = None) -> None:
     """Initializer of a worker process: signals and where its log messages go.
 
     The terminal sends SIGINT to every process of the foreground group; a worker ignores it (so
-    :func:`orchestrator.signals.deferred_interrupts` leaves it alone) and is stopped by the
+    :func:`orchestrator.core.signals.deferred_interrupts` leaves it alone) and is stopped by the
     main process with SIGTERM, which the run handles between two steps (a second SIGTERM, from
     the pool's teardown, ends the worker at once without the interactive message). Log messages
     (warnings and the FMUs' errors, which the rows quote too) go to ``log_file`` (appended),
     not to the terminal under the progress bar; without a file they are dropped.
     """
-    from orchestrator.signals import QUIET_SECOND_SIGNAL
+    from orchestrator.core.signals import QUIET_SECOND_SIGNAL
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     QUIET_SECOND_SIGNAL[0] = True  # the pool's teardown may send SIGTERM twice: no message
@@ -107,10 +107,10 @@ def os_error_reason(exc: BaseException) -> str:
     """One line naming the file and the cause of an ``OSError`` (or an output folder error).
 
     ``cannot write <file>: No space left on device`` for the recorder's
-    :class:`~orchestrator.recorder.OutputWriteError`; ``<file>: <reason>`` when the error
+    :class:`~orchestrator.core.recorder.OutputWriteError`; ``<file>: <reason>`` when the error
     names a file; the exception's text otherwise.
     """
-    from orchestrator.recorder import OutputWriteError
+    from orchestrator.core.recorder import OutputWriteError
 
     if isinstance(exc, OutputWriteError):
         return " ".join(str(exc).split())
@@ -164,10 +164,10 @@ def run_case(payload: Dict[str, Any]) -> Dict[str, Any]:
     folder that cannot be made gives an infrastructure result naming the file (issue #18 S5);
     a run that fails in its FMUs is a ``failed`` result with its verdict so far.
     """
-    from orchestrator.master import MasterError
-    from orchestrator.recorder import OutputDirError
+    from orchestrator.core.master import MasterError
+    from orchestrator.core.recorder import OutputDirError
+    from orchestrator.core.scenario import parse_scenario
     from orchestrator.run import run_scenario
-    from orchestrator.scenario import parse_scenario
 
     t0 = time.perf_counter()
     keep = payload.get("out")

@@ -1,7 +1,7 @@
 """The direct loop: the same components stepped in-process by plain Python, no FMI in between.
 
 It mirrors, call for call, what the FMU adapters (``fmus/``) and the master
-(:mod:`orchestrator.master`) do for the paper's wiring (plant -> target -> controller ->
+(:mod:`orchestrator.core.master`) do for the paper's wiring (plant -> target -> controller ->
 plant), and for the same wiring with the target estimator between the sensor and the
 controller (plant -> target -> estimator -> controller -> plant, scenarios/vehicles/), so the
 two routes must agree to round-off. It serves as the cross-check of the FMU co-simulation and
@@ -19,7 +19,7 @@ from components import estimator as est_mod
 from components import plant as plant_mod
 from components import sensor as sensor_mod
 from components import target as target_mod
-from orchestrator.scenario import Scenario, ScenarioError
+from orchestrator.core.scenario import Scenario, ScenarioError
 
 POSE = ("xi", "eta", "zeta", "theta", "psi")
 MEAS = ("delta", "alpha", "beta", "chi1", "chi2", "chi3")

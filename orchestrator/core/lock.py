@@ -24,7 +24,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
-from orchestrator.recorder import OutputDirError
+from orchestrator.core.recorder import OutputDirError
 
 __all__ = ["LOCK_NAME", "OutputLockedError", "output_lock"]
 

@@ -2,8 +2,8 @@
 
 Everything here happens before the first FMI call that changes state: a wrong instance,
 variable, causality or type, a missing FMU or a bad parameter value is reported with the
-scenario file and line (:class:`~orchestrator.scenario.WiringError`,
-:class:`~orchestrator.scenario.ScenarioError`). A damaged or unusable ``.fmu`` file (not a
+scenario file and line (:class:`~orchestrator.core.scenario.WiringError`,
+:class:`~orchestrator.core.scenario.ScenarioError`). A damaged or unusable ``.fmu`` file (not a
 zip, no or broken modelDescription.xml, no binary for this platform, a binary that does not
 load) is :class:`BadFmuError`, also with the instance and the scenario line; every FMU already
 extracted is freed and its folder deleted.
@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from fmus.build import INT32_MAX, INT32_MIN, SPEC_BY_ID
-from orchestrator.fmi import FmuFileError, Slave, load_slave, read_fmu
-from orchestrator.scenario import Connection, Scenario, ScenarioError, WiringError, key_line
+from orchestrator.core.fmi import FmuFileError, Slave, load_slave, read_fmu
+from orchestrator.core.scenario import Connection, Scenario, ScenarioError, WiringError, key_line
 
 log = logging.getLogger("auv_cosim.system")
 
@@ -318,7 +318,7 @@ def check_events(scenario: Scenario, instances: Dict[str, Instance]) -> None:
         One line naming the scenario file and the event's line.
     """
     from components.variables import ParameterError
-    from orchestrator.events import EventSchedule
+    from orchestrator.core.events import EventSchedule
 
     if not scenario.events:
         return

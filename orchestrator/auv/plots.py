@@ -6,8 +6,8 @@ import json
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from orchestrator.errors import AuvCosimError
-from orchestrator.recorder import (
+from orchestrator.core.errors import AuvCosimError
+from orchestrator.core.recorder import (
     PARTIAL,
     RESULTS,
     OutputWriteError,

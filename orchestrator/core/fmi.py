@@ -44,7 +44,7 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-from orchestrator.errors import AuvCosimError
+from orchestrator.core.errors import AuvCosimError
 
 fmu_log = logging.getLogger("auv_cosim.fmu")
 log = logging.getLogger("auv_cosim.fmi")
@@ -211,11 +211,11 @@ def check_members(path: Path, infos: Sequence[zipfile.ZipInfo],
             raise FmuFileError(path, f"has a member {_shown(name)} of {info.file_size} bytes "
                                      f"uncompressed ({_mib(info.file_size)}), over the limit "
                                      f"of {_mib(MAX_MEMBER_BYTES)} per member "
-                                     "(orchestrator.fmi.MAX_MEMBER_BYTES)")
+                                     "(orchestrator.core.fmi.MAX_MEMBER_BYTES)")
         total += info.file_size
         if total > MAX_TOTAL_BYTES:
             raise FmuFileError(path, f"its members hold more than {_mib(MAX_TOTAL_BYTES)} "
-                                     f"uncompressed (the limit, orchestrator.fmi."
+                                     f"uncompressed (the limit, orchestrator.core.fmi."
                                      f"MAX_TOTAL_BYTES, is passed at member {_shown(name)}: "
                                      f"{total} bytes so far)")
 

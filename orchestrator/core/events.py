@@ -27,8 +27,8 @@ which modifications are active without having saved them, and an exporter can wr
 events for another master.
 
 Roles: this module parses and schedules (the algorithm's side); the checks against the FMUs
-are :func:`orchestrator.system.check_events`; the recovery after each event is measured by
-:class:`orchestrator.kpis.EventRecovery` (the metrics' side).
+are :func:`orchestrator.core.system.check_events`; the recovery after each event is measured by
+:class:`orchestrator.auv.kpis.EventRecovery` (the metrics' side).
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ then: the rename replaces the file of the same name and only then is the other o
 earlier ``results.partial.csv`` or ``results.csv``) removed, so a run killed hard leaves the
 earlier results whole, beside a ``.part`` file that no reader mistakes for a complete result.
 ``summary.json`` is written atomically (temporary file, then rename). One writer per folder:
-:func:`orchestrator.run.run_scenario` holds the folder's lock (orchestrator/lock.py).
+:func:`orchestrator.run.run_scenario` holds the folder's lock (orchestrator/core/lock.py).
 
 Write errors (a full disk, ENOSPC): the recorder stops the run with :class:`OutputWriteError`
 (an ``OSError``), cuts the file back to the last complete row it flushed and renames it to
@@ -40,11 +40,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from orchestrator.errors import AuvCosimError
-from orchestrator.kpis import EventRecovery, TrackingAccumulator, tracking_metrics
-from orchestrator.master import Master, MasterError, Observer
-from orchestrator.system import System
-from orchestrator.verdict import Evidence, VerdictCriteria, decide
+from orchestrator.auv.kpis import EventRecovery, TrackingAccumulator, tracking_metrics
+from orchestrator.auv.verdict import Evidence, VerdictCriteria, decide
+from orchestrator.core.errors import AuvCosimError
+from orchestrator.core.master import Master, MasterError, Observer
+from orchestrator.core.system import System
 
 __all__ = ["CsvRecorder", "MemoryRecorder", "MetricsObserver", "OutputDirError",
            "OutputWriteError", "ProgressObserver", "prepare_output_dir", "remove_created",
@@ -166,10 +166,10 @@ def prepare_output_dir(out: Path) -> List[Path]:
 def remove_created(folders: Sequence[Path]) -> None:
     """Remove the folders :func:`prepare_output_dir` created, innermost first, if empty.
 
-    A folder's own lock file (orchestrator/lock.py), left by a run that wrote nothing, does
+    A folder's own lock file (orchestrator/core/lock.py), left by a run that wrote nothing, does
     not count: it is removed with the folder.
     """
-    from orchestrator.lock import LOCK_NAME
+    from orchestrator.core.lock import LOCK_NAME
 
     for i, folder in enumerate(folders):
         if i == 0:
@@ -278,7 +278,7 @@ class _RowObserver(Observer):
         if state is None:
             self.observe(k, t, master)
             return
-        from orchestrator.state import StateFileError
+        from orchestrator.core.state import StateFileError
 
         n = len(self.extremes)
         try:
@@ -348,7 +348,7 @@ class CsvRecorder(_RowObserver):
     """Streams the recorded rows to ``out_dir/results.csv`` (see the module notes).
 
     Keeps only the rows not yet flushed (at most ``flush_rows``); read the results with
-    :func:`orchestrator.plots.load_results`. One recorder per run.
+    :func:`orchestrator.auv.plots.load_results`. One recorder per run.
 
     Parameters
     ----------
@@ -523,7 +523,7 @@ class MetricsObserver(Observer):
     The signals are the noise-free tracking variables of the sensor (``target.delta_true``,
     ``target.alpha_true``, ``target.beta_true``), the commands ``controller.tau_*`` and, when
     the controller has them, the unsaturated demands ``controller.tau_*_demand``. Memory is
-    constant (:class:`orchestrator.kpis.TrackingAccumulator`).
+    constant (:class:`orchestrator.auv.kpis.TrackingAccumulator`).
 
     Parameters
     ----------
@@ -608,7 +608,7 @@ class MetricsObserver(Observer):
         self.status, self.error = status, error
 
     _STATE = ("kpis", "lost_range", "t_first", "t_last", "recovery")
-    _STATE_PACKAGES = ("orchestrator.kpis",)
+    _STATE_PACKAGES = ("orchestrator.auv.kpis",)
     # ErrorStats attributes added with the excursion metrics (absent from older state files)
     _ERROR_STATE = ("first_entry_time", "band_exits", "time_out_closed", "longest_recovery",
                     "worst_excursion")
@@ -629,7 +629,7 @@ class MetricsObserver(Observer):
             self.observe(k, t, master)
             return
         from components import state as snap
-        from orchestrator.state import StateFileError
+        from orchestrator.core.state import StateFileError
 
         try:
             values = snap.restore(state, self._STATE_PACKAGES)
@@ -671,7 +671,7 @@ class MetricsObserver(Observer):
         return self.recovery.summary()
 
     def evidence(self) -> Evidence:
-        """What the run showed (for :func:`orchestrator.verdict.decide`)."""
+        """What the run showed (for :func:`orchestrator.auv.verdict.decide`)."""
         ev = Evidence(self.status, self.t_last, judged=self.enabled and self.kpis.n > 0,
                       start_time=self.t_first if self.t_first is not None else 0.0)
         err = self.error
@@ -754,7 +754,7 @@ class StateSaver(Observer):
 
     Put it last among the observers: the file carries the others' states after they have
     seen the point (:meth:`Observer.state`). The format is described in
-    :mod:`orchestrator.state`.
+    :mod:`orchestrator.core.state`.
 
     Parameters
     ----------
@@ -773,7 +773,7 @@ class StateSaver(Observer):
     def observe(self, k: int, t: float, master: Master) -> None:
         if k != self.k:
             return
-        from orchestrator.state import canonical, scenario_identity, write_state
+        from orchestrator.core.state import canonical, scenario_identity, write_state
 
         data = master.capture_state()
         identity = scenario_identity(self.scenario)

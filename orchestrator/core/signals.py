@@ -109,7 +109,7 @@ def deferred_interrupts(signals: Sequence[int] = SIGNALS) -> Iterator[StopReques
     Yields
     ------
     StopRequest
-        Set by the handlers; pass it to :class:`orchestrator.master.Master`. When the caller
+        Set by the handlers; pass it to :class:`orchestrator.core.master.Master`. When the caller
         is not the main thread nothing is installed and the request is never set.
     """
     stop = StopRequest()

@@ -2,7 +2,7 @@
 
 :class:`VerdictCriteria` holds the thresholds (data; a scenario's optional ``[verdict]`` table
 overrides them), :class:`Evidence` what a run showed (filled by
-:class:`orchestrator.recorder.MetricsObserver` from its streaming KPIs and the run's end), and
+:class:`orchestrator.core.recorder.MetricsObserver` from its streaming KPIs and the run's end), and
 :func:`decide` applies the rules in their order of precedence::
 
     singular > diverged > lost > interrupted > not settled > recovered > tracked

@@ -19,7 +19,7 @@ Format (see ``scenarios/paper.toml``)::
     diverged_command = 1.0e6            # N or N.m: command magnitude that is divergence
     recover_within = 10.0               # s: optional, longest excursion of a "recovered" run
 
-    [[events]]                          # optional, any number: orchestrator/events.py
+    [[events]]                          # optional, any number: orchestrator/core/events.py
     time = 120.0                        # s, a communication point
     variable = "plant.tau_u_max"        # a tunable parameter or an input
     action = "override"                 # override, bias or reset
@@ -57,9 +57,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple
 
-from orchestrator.errors import AuvCosimError
-from orchestrator.events import Event, parse_events
-from orchestrator.verdict import VerdictCriteria
+from orchestrator.auv.verdict import VerdictCriteria
+from orchestrator.core.errors import AuvCosimError
+from orchestrator.core.events import Event, parse_events
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -77,10 +77,10 @@ def scenario_dir() -> Path:
     ``scenarios/`` of a source checkout, else the installed package data
     ``orchestrator/bundled/`` of a wheel (setup.py).
     """
-    checkout = Path(__file__).resolve().parent.parent / "scenarios"
+    checkout = Path(__file__).resolve().parents[2] / "scenarios"
     if (checkout / "paper.toml").is_file():
         return checkout
-    return Path(__file__).resolve().parent / "bundled"
+    return Path(__file__).resolve().parents[1] / "bundled"
 
 
 SCENARIO_DIR = scenario_dir()
@@ -138,7 +138,7 @@ class Scenario:
     text: str = ""
     record_every: int = 1
     verdict: VerdictCriteria = field(default_factory=VerdictCriteria)
-    events: List[Event] = field(default_factory=list)  # time-ordered (orchestrator/events.py)
+    events: List[Event] = field(default_factory=list)  # time-ordered (orchestrator/core/events.py)
     set_here: Dict[str, Any] = field(default_factory=dict)  # "instance.parameter" set by --set
 
     @property

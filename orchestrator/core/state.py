@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, Optional
 
-from orchestrator.scenario import Scenario, ScenarioError
+from orchestrator.core.scenario import Scenario, ScenarioError
 
 FORMAT = "auv-cosim system state"
 VERSION = 1
@@ -132,7 +132,7 @@ def write_state(path: Path, data: Dict[str, Any]) -> None:
     OutputWriteError
         The file could not be written (the previous file, if any, is unchanged).
     """
-    from orchestrator.recorder import write_json_atomic
+    from orchestrator.core.recorder import write_json_atomic
 
     body = dict(data, format=FORMAT, version=VERSION)
     body["sha256"] = hashlib.sha256(canonical(body)).hexdigest()

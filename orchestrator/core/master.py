@@ -1,8 +1,8 @@
 """Fixed-step master algorithm over fmpy's low-level FMI 2.0 co-simulation API.
 
-Roles (as in libcosim's execution / algorithm / observer split): :mod:`orchestrator.system`
+Roles (as in libcosim's execution / algorithm / observer split): :mod:`orchestrator.core.system`
 describes and loads the system, :class:`Master` steps it, observers
-(:mod:`orchestrator.recorder`) watch it. The master never writes files.
+(:mod:`orchestrator.core.recorder`) watch it. The master never writes files.
 
 Time is counted in integer steps: t_k = t0 + k h, never accumulated.
 
@@ -37,17 +37,17 @@ Errors
 State
     :meth:`Master.capture_state` gives every instance's serialized FMU state and the cached
     outputs held between the instances at the current point (the observer
-    :class:`orchestrator.state.StateSaver` writes them with the observers' states into a state
-    file); a master made with ``resume`` (a :class:`~orchestrator.state.SystemState`) sets
+    :class:`orchestrator.core.state.StateSaver` writes them with the observers' states into a state
+    file); a master made with ``resume`` (a :class:`~orchestrator.core.state.SystemState`) sets
     them after initialization and goes on from that point, t = t0 + k h with the saved k,
     exactly as the run that saved them went on. Observers get :meth:`Observer.resume` at that
     point instead of :meth:`Observer.observe`.
 
 Interrupts
-    With a :class:`~orchestrator.signals.StopRequest` (``stop_request``, set by the signal
-    handlers of :func:`orchestrator.signals.deferred_interrupts`) the master reads its
+    With a :class:`~orchestrator.core.signals.StopRequest` (``stop_request``, set by the signal
+    handlers of :func:`orchestrator.core.signals.deferred_interrupts`) the master reads its
     ``signum`` before each macro step, outside every FMU call, and raises
-    :class:`~orchestrator.signals.Interrupted` (a ``KeyboardInterrupt``) there; the run ends
+    :class:`~orchestrator.core.signals.Interrupted` (a ``KeyboardInterrupt``) there; the run ends
     as ``interrupted`` through the same finish path as an error.
 """
 
@@ -60,12 +60,12 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
-from orchestrator.errors import AuvCosimError
-from orchestrator.events import Event, EventSchedule, Modification
-from orchestrator.fmi import bare_function
-from orchestrator.signals import NEVER, StopRequest
-from orchestrator.state import StateFileError, SystemState
-from orchestrator.system import RECORDED_TYPES, Instance, System, unmodified_value
+from orchestrator.core.errors import AuvCosimError
+from orchestrator.core.events import Event, EventSchedule, Modification
+from orchestrator.core.fmi import bare_function
+from orchestrator.core.signals import NEVER, StopRequest
+from orchestrator.core.state import StateFileError, SystemState
+from orchestrator.core.system import RECORDED_TYPES, Instance, System, unmodified_value
 
 log = logging.getLogger("auv_cosim.master")
 
@@ -288,7 +288,7 @@ class Master:
                 vals, runs = _input_runs(t, vals, sources,
                                          allow_view=(inst.name, t) not in modified)
                 # a unit conversion (system.unit_conversion) is a lasting modification of
-                # its input, applied before any event's (orchestrator/events.py)
+                # its input, applied before any event's (orchestrator/core/events.py)
                 convert = [(i, _Convert(*inst.conversions[vr])) for i, vr in enumerate(vrs)
                            if t == "Real" and vr in inst.conversions]
                 sets.append((partial(bare_function(getattr(dll, _SET[t])), comp, vrs,
@@ -330,7 +330,7 @@ class Master:
         for call, vals, runs, name, mods in self._plans[inst.name].sets:
             for a, b, src_values, p, q in runs:
                 vals[a:b] = src_values[p:q]
-            for i, mod in mods:  # scenario events on these inputs (orchestrator/events.py)
+            for i, mod in mods:  # scenario events on these inputs (orchestrator/core/events.py)
                 vals[i] = mod.apply(vals[i])
             status = call()
             if status > 1:
@@ -478,7 +478,7 @@ class Master:
         -------
         RunInfo
             Status, steps and wall time. On failure :class:`MasterError` (or
-            ``KeyboardInterrupt``, e.g. :class:`~orchestrator.signals.Interrupted`) propagates
+            ``KeyboardInterrupt``, e.g. :class:`~orchestrator.core.signals.Interrupted`) propagates
             after the observers have been finished.
         """
         start = _time.perf_counter()
@@ -545,7 +545,7 @@ class Master:
                     log.exception("observer failed to finish")
         return self.info
 
-    # -- scenario events (orchestrator/events.py) ---------------------------------------------
+    # -- scenario events (orchestrator/core/events.py) ---------------------------------------------
     def _modify(self, ev: Event, mod: Modification, t: float) -> None:
         """Put ``mod`` on the event's variable (a parameter set now; an input at each step)."""
         inst = self.system.instances[ev.instance]
@@ -623,7 +623,7 @@ class Master:
         -------
         dict
             ``{"time", "k", "instances": {name: {"fmu", "guid", "state" (base64),
-            "outputs": {type: {name: value}}}}}`` (see :mod:`orchestrator.state`).
+            "outputs": {type: {name: value}}}}}`` (see :mod:`orchestrator.core.state`).
 
         Raises
         ------
