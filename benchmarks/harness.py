@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Sequence, Tuple
 
-from orchestrator.core.master import Observer
+from orchestrator.core.observer import Observer
 from orchestrator.core.scenario import Scenario
 from orchestrator.run import run_scenario
 

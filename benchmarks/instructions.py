@@ -57,7 +57,8 @@ from orchestrator.core.scenario import load_scenario
 h = 0.01
 stop = (k_off + 5) * h
 if what.startswith("master"):
-    from orchestrator.core.master import Master, Observer
+    from orchestrator.core.master import Master
+    from orchestrator.core.observer import Observer
     from orchestrator.core.recorder import MemoryRecorder
     from orchestrator.core.signals import reset_pythonfmu_at_exit
     from orchestrator.core.system import free_system, load_system

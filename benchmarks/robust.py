@@ -35,7 +35,8 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from benchmarks.harness import ROOT, keep_earlier, prepare, results_parser, run_to_summary
-from orchestrator.core.master import Master, Observer
+from orchestrator.core.master import Master
+from orchestrator.core.observer import Observer
 from orchestrator.core.scenario import load_scenario
 from orchestrator.core.system import System
 from orchestrator.run import run_scenario
@@ -137,7 +138,7 @@ def _run(path: Path, fmu_dir: Path, overrides: Dict[str, Any], params: Dict[str,
         scenario.instances[inst].parameters.update(values)
     if verdict:
         from dataclasses import replace
-        scenario.verdict = replace(scenario.verdict, **verdict)
+        scenario.tables["verdict"] = replace(scenario.tables["verdict"], **verdict)
     summary, wall = run_to_summary(scenario, fmu_dir, [peaks], path.name, log)
     m = summary.get("metrics") or {}
     row = {"scenario": path.stem, "step": scenario.step, "stop": scenario.stop,

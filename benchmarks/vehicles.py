@@ -34,7 +34,8 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
 from benchmarks.harness import ROOT, keep_earlier, prepare, results_parser, run_to_summary
-from orchestrator.core.master import Master, Observer
+from orchestrator.core.master import Master
+from orchestrator.core.observer import Observer
 from orchestrator.core.scenario import load_scenario
 from orchestrator.core.system import System
 

@@ -398,7 +398,6 @@ def postprocess_model_description(xml: bytes, spec: FmuSpec) -> bytes:
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
-INT32_MIN, INT32_MAX = -2 ** 31, 2 ** 31 - 1  # fmi2Integer
 
 
 def integer_range(v: Any) -> Tuple[Optional[int], Optional[int]]:

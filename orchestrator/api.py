@@ -36,10 +36,10 @@ def ensure_fmus(fmu_dir: Path, announce: Optional[Any] = None) -> None:
 
     ``announce(text)`` is told before a build (default: a log message); a
     :class:`~fmus.build.BuildError` says why a build failed, an
-    :class:`~orchestrator.core.recorder.OutputDirError` that the folder cannot be written.
+    :class:`~orchestrator.core.output.OutputDirError` that the folder cannot be written.
     """
     from fmus.build import build_all, is_stale
-    from orchestrator.core.recorder import prepare_output_dir
+    from orchestrator.core.output import prepare_output_dir
 
     if is_stale(fmu_dir):
         prepare_output_dir(fmu_dir)  # an unwritable folder: one line, before building
@@ -218,7 +218,7 @@ def study(path: Any, out: Path, *, workers: Optional[int] = None,
     limit = max_cases or MAX_CASES
     check_size(spec, limit)
     cases = expand(spec, max_cases=limit)
-    from orchestrator.core.recorder import prepare_output_dir
+    from orchestrator.core.output import prepare_output_dir
 
     out = Path(out)
     prepare_output_dir(out)

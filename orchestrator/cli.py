@@ -41,7 +41,7 @@ EXIT_INTERRUPTED = 130
 
 def _cmd_build(args: argparse.Namespace) -> int:
     from fmus.build import build_all
-    from orchestrator.core.recorder import prepare_output_dir
+    from orchestrator.core.output import prepare_output_dir
 
     prepare_output_dir(Path(args.out))  # an unwritable folder: one line, before building
     paths = build_all(Path(args.out))
@@ -167,7 +167,7 @@ def _read_summary(out: Path) -> Optional[dict]:
 def _cmd_run(args: argparse.Namespace) -> int:
     from orchestrator.core.lock import OutputLockedError
     from orchestrator.core.master import MasterError
-    from orchestrator.core.recorder import (
+    from orchestrator.core.output import (
         OutputDirError,
         OutputWriteError,
         prepare_output_dir,
@@ -269,7 +269,8 @@ def _other_results(out: Path, scenario: object) -> str:
 
 def _kept(exc: BaseException, out: Path) -> str:
     """One line: what failed to be written, and what of the run is on disk."""
-    from orchestrator.core.recorder import PARTIAL, RESULTS, SUMMARY, OutputWriteError
+    from orchestrator.core.output import OutputWriteError
+    from orchestrator.core.recorder import PARTIAL, RESULTS, SUMMARY
 
     text = str(exc)
     if isinstance(exc, OutputWriteError) and exc.kept:  # the results file itself failed
@@ -305,7 +306,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
-    from orchestrator.core.recorder import OutputWriteError, prepare_output_dir, remove_created
+    from orchestrator.core.output import OutputWriteError, prepare_output_dir, remove_created
     from orchestrator.core.scenario import ScenarioError
     from orchestrator.study.cases import MAX_CASES, check_cases, check_size, expand
     from orchestrator.study.execute import DaskBackend, LocalBackend, SchedulerError
@@ -544,7 +545,7 @@ def _main(argv: Optional[List[str]]) -> int:
         from fmus.build import BuildError
         from orchestrator.auv.plots import ResultsError
         from orchestrator.core.fmi import FmuFileError
-        from orchestrator.core.recorder import OutputDirError
+        from orchestrator.core.output import OutputDirError
         from orchestrator.core.scenario import ScenarioError
         from orchestrator.interop.export import ExportError
     except KeyboardInterrupt:

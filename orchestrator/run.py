@@ -11,22 +11,21 @@ from pathlib import Path
 from typing import Any, Dict, Optional, Sequence, Tuple
 
 from components import __version__
+from orchestrator.auv.metrics import MetricsObserver, delta_0_of, extremes
+from orchestrator.auv.roles import roles_of_system
 from orchestrator.core.lock import output_lock
-from orchestrator.core.master import Master, MasterError, Observer
-from orchestrator.core.recorder import (
-    CsvRecorder,
-    MetricsObserver,
+from orchestrator.core.master import Master, MasterError
+from orchestrator.core.observer import Observer
+from orchestrator.core.output import (
     OutputWriteError,
-    ProgressObserver,
-    StateSaver,
-    parameter_value,
     prepare_output_dir,
     remove_created,
     write_json_atomic,
 )
+from orchestrator.core.recorder import CsvRecorder, ProgressObserver
 from orchestrator.core.scenario import Scenario, ScenarioError
 from orchestrator.core.signals import deferred_interrupts, reset_pythonfmu_at_exit
-from orchestrator.core.state import StateFileError, SystemState, point_index
+from orchestrator.core.state import StateFileError, StateSaver, SystemState, point_index
 from orchestrator.core.system import free_system, load_system
 
 log = logging.getLogger("auv_cosim.run")
@@ -83,24 +82,6 @@ def check_state_capable(system: Any, what: str) -> None:
                     f"{what}: instance {name!r} ({inst.fmu_path.name}) declares {flag}="
                     "\"false\" in its modelDescription: its state cannot be saved and "
                     "restored, so the run could not go on exactly; run without state files")
-
-
-def delta_0_of(scenario: Scenario, system: Any = None) -> float:
-    """The stand-off range [m] the run is judged against: the controller's own (issue #21).
-
-    The ``delta_0`` of the instance that has it: the scenario's value, else, with a loaded
-    ``system``, the start value its FMU declares (a controller holding 6 m by default is
-    judged against 6 m, not 4 m); 4 m if no instance has one.
-    """
-    for spec in scenario.instances.values():
-        if "delta_0" in spec.parameters:
-            return float(spec.parameters["delta_0"])
-    if system is not None:
-        for name in system.order:
-            value = parameter_value(system, name, "delta_0")
-            if value is not None:
-                return value
-    return 4.0
 
 
 def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: bool = True,
@@ -173,9 +154,10 @@ def _run_locked(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: bool
             except StateFileError:
                 free_system(system)
                 raise
-        recorder = CsvRecorder(out_dir, every=scenario.record_every)
-        metrics = MetricsObserver(delta_0=delta_0_of(scenario, system),
-                                  criteria=scenario.verdict)
+        roles = roles_of_system(system)  # who plays plant, target, controller ([roles])
+        recorder = CsvRecorder(out_dir, every=scenario.record_every, extremes=extremes(roles))
+        metrics = MetricsObserver(delta_0=delta_0_of(scenario, system, roles),
+                                  criteria=scenario.tables["verdict"], roles=roles)
         observers = [recorder, metrics, *observers]
         if progress:
             observers.append(ProgressObserver(scenario.n_steps, desc=scenario.name))
@@ -236,6 +218,8 @@ def _summary(scenario: Scenario, fmu_dir: Path, master: Master, recorder: CsvRec
         "real_time_factor": simulated / wall if wall > 0 else None,
         "results_file": recorder.final_path.name if recorder.final_path else None,
         "stepping_order": master.system.order,
+        "roles": metrics.roles.to_dict(),
+        "delta_0": metrics.delta_0,
         "metrics": metrics.summary(),
         "verdict": metrics.verdict(),
     }

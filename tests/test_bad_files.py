@@ -21,6 +21,7 @@ import pytest
 
 from orchestrator.auv.plots import load_results
 from orchestrator.cli import main
+from orchestrator.core import output as output_mod
 from orchestrator.core import recorder as recorder_mod
 from orchestrator.core.lock import LOCK_NAME as LOCK  # the folder's lock file stays (lock.py)
 from orchestrator.core.recorder import CsvRecorder
@@ -330,7 +331,7 @@ def full_disk_after(monkeypatch, name: str, ok_writes: int) -> None:
     """Files called ``name`` accept ``ok_writes`` writes; the next writes half, then ENOSPC.
 
     Calls for several names chain (each wraps the opener in place)."""
-    real = recorder_mod._open_text
+    real = output_mod._open_text
 
     def opener(path):
         fh = real(path)
@@ -349,7 +350,7 @@ def full_disk_after(monkeypatch, name: str, ok_writes: int) -> None:
         fh.write = failing_write
         return fh
 
-    monkeypatch.setattr(recorder_mod, "_open_text", opener)
+    monkeypatch.setattr(output_mod, "_open_text", opener)
 
 
 def _run_paper(built_fmus, out: Path, stop: float) -> int:

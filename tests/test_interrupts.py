@@ -168,7 +168,8 @@ def test_second_signal_exits_at_once():
 
 @pytest.mark.fmu
 def test_master_stops_between_steps_on_a_stop_request(built_fmus, tmp_path):
-    from orchestrator.core.master import Master, Observer
+    from orchestrator.core.master import Master
+    from orchestrator.core.observer import Observer
     from orchestrator.core.recorder import CsvRecorder
     from orchestrator.core.scenario import load_scenario
     from orchestrator.core.system import free_system, load_system

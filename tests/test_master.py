@@ -12,7 +12,8 @@ from helpers import master_run
 
 from orchestrator.auv.direct import run_direct
 from orchestrator.auv.plots import load_results
-from orchestrator.core.master import Master, MasterError, Observer
+from orchestrator.core.master import Master, MasterError
+from orchestrator.core.observer import Observer
 from orchestrator.core.scenario import (
     ScenarioError,
     WiringError,
@@ -340,7 +341,7 @@ def test_paper_case_reproduces_the_claims(built_fmus, tmp_path):
 
 
 def _direct_metrics(sc):
-    from orchestrator.core.recorder import tracking_metrics
+    from orchestrator.auv.kpis import tracking_metrics
 
     res = run_direct(sc)
     t = res.column("time")

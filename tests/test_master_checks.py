@@ -16,10 +16,10 @@ from pathlib import Path
 import pytest
 from helpers import fmu_dir
 
+from orchestrator.auv.metrics import delta_0_of
 from orchestrator.core.master import Master
 from orchestrator.core.scenario import WiringError, load_scenario
 from orchestrator.core.system import free_system, load_system
-from orchestrator.run import delta_0_of
 
 pytestmark = pytest.mark.fmu
 ROOT = Path(__file__).resolve().parent.parent

@@ -26,7 +26,7 @@ import pytest
 
 from orchestrator.auv.plots import FIGURES, load_results
 from orchestrator.core.lock import LOCK_NAME, OutputLockedError, lock_holder_info, output_lock
-from orchestrator.core.recorder import OutputDirError
+from orchestrator.core.output import OutputDirError
 
 ROOT = Path(__file__).resolve().parent.parent
 # a child started from a background job inherits SIGINT (or, from some job runners, SIGTERM)

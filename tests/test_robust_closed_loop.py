@@ -27,7 +27,7 @@ THETA_MAX = math.radians(60.0)        # rad: the pitch envelope of issue #8
 
 def run(built_fmus, tmp_path, name, stop, settle_within=120.0, **overrides):
     sc = load_scenario(SCEN / f"{name}.toml", dict(stop=stop, **overrides))
-    sc.verdict = replace(sc.verdict, settle_within=settle_within)
+    sc.tables["verdict"] = replace(sc.tables["verdict"], settle_within=settle_within)
     peaks = Peaks()
     out = run_scenario(sc, tmp_path, fmu_dir(built_fmus), progress=False, figures=False,
                        observers=[peaks])
@@ -140,15 +140,14 @@ def _direct_every_step(path, stop, estimator=None):
     import numpy as np
 
     from orchestrator.auv.direct import run_direct
-    from orchestrator.core.recorder import MetricsObserver
-    from orchestrator.run import delta_0_of
+    from orchestrator.auv.metrics import MetricsObserver, delta_0_of
 
     sc = load_scenario(path, {"stop": stop})
     sc.record_every = 1
     sc.instances["estimator"].parameters.update(estimator or {})
     res = run_direct(sc)
     d = np.frombuffer(res.data, dtype=float).reshape(-1, len(res.columns))
-    metrics = MetricsObserver(delta_0=delta_0_of(sc), criteria=sc.verdict)
+    metrics = MetricsObserver(delta_0=delta_0_of(sc), criteria=sc.tables["verdict"])
     system = SimpleNamespace(scenario=sc, instances={n: SimpleNamespace(variables={})
                                                      for n in sc.instances})
     metrics.start(system, res.columns)

@@ -365,9 +365,10 @@ def _fake_system(controller_limits, plant_limits):
 
 def test_fraction_at_limit_falls_back_to_the_plants_limits():
     """A controller that knows no limit (tau_*_max = 0, or none): the plant's limits count."""
-    from orchestrator.core.recorder import MetricsObserver
+    from orchestrator.auv.metrics import MetricsObserver
 
-    cols = list(MetricsObserver.SIGNALS + MetricsObserver.CONTROLS)
+    obs = MetricsObserver()
+    cols = list(obs.signals + obs.controls)
     taus = [(0.0, 50.0, 0.0), (90.0, -50.0, 0.0), (100.0, 0.0, 0.0), (50.0, 0.0, 49.96)]
     plant = {"tau_u_max": 100.0, "tau_q_max": 50.0, "tau_r_max": 50.0}
     for ctrl, expected in (({"tau_u_max": 0.0, "tau_q_max": 0.0}, (1 / 4, 2 / 4, 1 / 4)),

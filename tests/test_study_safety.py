@@ -6,7 +6,7 @@
   Dask task) is a row of status ``infrastructure``, never a controller verdict; it is not a
   result, the study exits 1 with one line naming the file, the next run runs it again, and no
   temporary file stays. The full disk is simulated where files are opened
-  (``orchestrator.core.recorder._open_text``, ``Figure.savefig``, kpis.csv's own openers).
+  (``orchestrator.core.output._open_text``, ``Figure.savefig``, kpis.csv's own openers).
 * S7: a study is counted from its axes before it is expanded and refused above a limit
   (``--max-cases``), with nothing created.
 * S8: a scheduler that accepts and never answers, or an address that is no URL: one line
@@ -194,7 +194,7 @@ class FullFile:
 
 def fill_the_disk_for_results(monkeypatch_setattr=None) -> None:
     """results.csv.part is on a full disk; summary.json still fits (as in the issue)."""
-    from orchestrator.core import recorder
+    from orchestrator.core import output as recorder
 
     real = recorder._open_text
 
@@ -209,7 +209,7 @@ FULL_SEED = 2
 
 def full_disk_on_seed(case_payload):
     """A worker's case function: the disk is full for the case of seed FULL_SEED."""
-    from orchestrator.core import recorder
+    from orchestrator.core import output as recorder
 
     if case_payload["data"]["instances"]["target"]["parameters"].get("seed") == FULL_SEED:
         real = recorder._open_text

@@ -13,10 +13,10 @@ from types import SimpleNamespace
 
 import pytest
 
+from orchestrator.auv.metrics import MetricsObserver
 from orchestrator.auv.verdict import VERDICTS, Evidence, VerdictCriteria, decide, distinct
 from orchestrator.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_TRACKED, EXIT_OK, exit_status
 from orchestrator.core.master import MasterError
-from orchestrator.core.recorder import MetricsObserver
 from orchestrator.core.scenario import ScenarioError, load_scenario, resolve_scenario_path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -377,15 +377,16 @@ def test_scenario_verdict_table_is_read_and_reported(tmp_path):
     path = with_verdict(tmp_path, "band = [0.1, 0.02, 0.02]\nsettle_within = 60.0\n"
                                   "lost_range = 30\ndiverged_command = 1e5\n")
     sc = load_scenario(path)
-    assert sc.verdict == VerdictCriteria((0.1, 0.02, 0.02), 60.0, 30.0, 1e5)
+    assert sc.tables["verdict"] == VerdictCriteria((0.1, 0.02, 0.02), 60.0, 30.0, 1e5)
     assert sc.to_dict()["verdict"] == {"band": [0.1, 0.02, 0.02], "settle_within": 60.0,
                                        "lost_range": 30.0, "diverged_command": 1e5,
                                        "recover_within": None}
     sc = load_scenario(with_verdict(tmp_path, "recover_within = 10\n"))
-    assert sc.verdict == VerdictCriteria(recover_within=10.0)
+    assert sc.tables["verdict"] == VerdictCriteria(recover_within=10.0)
     assert sc.to_dict()["verdict"]["recover_within"] == 10.0
-    assert load_scenario("paper").verdict.recover_within is None
-    assert load_scenario("paper").verdict == VerdictCriteria(settle_within=60.0)  # its table
+    assert load_scenario("paper").tables["verdict"].recover_within is None
+    # its table
+    assert load_scenario("paper").tables["verdict"] == VerdictCriteria(settle_within=60.0)
     assert load_scenario("paper").to_dict()["verdict"]["lost_range"] is None
 
 

@@ -6,14 +6,11 @@ import json
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from orchestrator.auv.metrics import DELTA_0_DEFAULT
+from orchestrator.auv.roles import ROLES, Roles
 from orchestrator.core.errors import AuvCosimError
-from orchestrator.core.recorder import (
-    PARTIAL,
-    RESULTS,
-    OutputWriteError,
-    extreme_columns,
-    prepare_output_dir,
-)
+from orchestrator.core.output import OutputWriteError, prepare_output_dir
+from orchestrator.core.recorder import PARTIAL, RESULTS, extreme_columns
 
 
 class ResultsError(AuvCosimError, ValueError):
@@ -40,15 +37,56 @@ def load_results(out_dir: Path) -> Dict[str, object]:
     return {n: np.atleast_1d(data[n]) for n in data.dtype.names}
 
 
-def _delta_0(out_dir: Path) -> float:
+def _summary(out_dir: Path) -> Dict[str, Any]:
+    """A run's summary.json, or {} (missing or unreadable: the figures use the defaults)."""
     try:
-        summary = json.loads((out_dir / "summary.json").read_text())
-        for inst in summary["scenario"]["instances"].values():
-            if "delta_0" in inst["parameters"]:
-                return float(inst["parameters"]["delta_0"])
-    except (OSError, ValueError, KeyError, TypeError):
+        summary = json.loads((Path(out_dir) / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return summary if isinstance(summary, dict) else {}
+
+
+def _roles(summary: Dict[str, Any]) -> Roles:
+    """The run's role map (summary.json ``roles``; older runs: today's instance names)."""
+    saved = summary.get("roles")
+    if isinstance(saved, dict) and set(saved) <= set(ROLES):
+        return Roles(**saved)
+    return Roles()
+
+
+def _delta_0(summary: Dict[str, Any]) -> float:
+    """The stand-off range [m] the run was judged against (summary.json ``delta_0``).
+
+    A summary written before that key: the first instance's ``delta_0`` parameter, else 4 m.
+    """
+    value = summary.get("delta_0")
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    try:
+        for spec in summary["scenario"]["instances"].values():
+            if "delta_0" in spec.get("parameters", {}):
+                return float(spec["parameters"]["delta_0"])
+    except (KeyError, TypeError, AttributeError, ValueError):
         pass
-    return 4.0
+    return DELTA_0_DEFAULT
+
+
+def by_role(r: Dict[str, Any], roles: Roles) -> Dict[str, Any]:
+    """``r`` with each role's columns also under the role's name (``plant.xi`` for ``auv.xi``).
+
+    The figures read ``<role>.<variable>``: a scenario that renames its instances draws the
+    same figures.
+    """
+    out = dict(r)
+    for role in ROLES:
+        name = getattr(roles, role)
+        if name is None or name == role:
+            continue
+        prefix = f"{name}."
+        for column, values in r.items():
+            if column.startswith(prefix):
+                out[f"{role}.{column[len(prefix):]}"] = values
+    return out
 
 
 NEEDED = ("time", "plant.xi", "plant.eta", "plant.zeta", "target.xi_d", "target.eta_d",
@@ -141,7 +179,8 @@ def plot_results(out_dir: Path) -> List[Path]:
     from matplotlib.ticker import MaxNLocator
 
     out_dir = Path(out_dir)
-    r = load_results(out_dir)
+    summary = _summary(out_dir)
+    r = by_role(load_results(out_dir), _roles(summary))
     missing = [c for c in NEEDED if c not in r]
     if missing:
         raise ResultsError(f"{out_dir}: results lack the columns {', '.join(missing)}")
@@ -223,7 +262,7 @@ def plot_results(out_dir: Path) -> List[Path]:
 
     # Figure 7: tracking errors; left as the paper draws them, right |error| on a log scale
     # with the paper's band and the settling time, so that the band is seen to hold
-    d0 = _delta_0(out_dir)
+    d0 = _delta_0(summary)
     band, settled = _band_and_settling(out_dir)
     fig, axes = plt.subplots(3, 2, figsize=(12, 7), sharex=True)
     for row, (y, lab, title, b) in enumerate((
@@ -313,14 +352,14 @@ def plot_overlay(run_dirs: Sequence[Path], out: Path) -> Path:
 
     runs = []
     for d in run_dirs:
-        r = load_results(Path(d))
+        r = by_role(load_results(Path(d)), _roles(_summary(Path(d))))
         missing = [c for c in ("target.delta_true", "target.alpha_true", "target.beta_true")
                    if c not in r]
         if missing:
             raise ResultsError(f"{d}: results lack the columns {', '.join(missing)}")
         runs.append((Path(d), r))
     band, _ = _band_and_settling(runs[0][0])
-    delta_0 = _delta_0(runs[0][0])
+    delta_0 = _delta_0(_summary(runs[0][0]))
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     labels = ("delta - delta_0 [m]", "alpha [rad]", "beta [rad]")
     for i, (d, r) in enumerate(runs):
@@ -368,15 +407,3 @@ def save_png(fig: Any, path: Path, dpi: int = 100) -> Path:
     finally:
         plt.close(fig)
     return path
-
-
-def _delta_0(out_dir: Path) -> float:
-    """The stand-off range of a run (its summary's controller parameter, else 4 m)."""
-    try:
-        summary = json.loads((Path(out_dir) / "summary.json").read_text())
-        for spec in summary["scenario"]["instances"].values():
-            if "delta_0" in spec.get("parameters", {}):
-                return float(spec["parameters"]["delta_0"])
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        pass
-    return 4.0

@@ -2,7 +2,7 @@
 
 :class:`VerdictCriteria` holds the thresholds (data; a scenario's optional ``[verdict]`` table
 overrides them), :class:`Evidence` what a run showed (filled by
-:class:`orchestrator.core.recorder.MetricsObserver` from its streaming KPIs and the run's end), and
+:class:`orchestrator.auv.metrics.MetricsObserver` from its streaming KPIs and the run's end), and
 :func:`decide` applies the rules in their order of precedence::
 
     singular > diverged > lost > interrupted > not settled > recovered > tracked
@@ -10,14 +10,16 @@ overrides them), :class:`Evidence` what a run showed (filled by
 (``tracked`` and ``recovered`` are disjoint: a run whose band held from its settling time on
 is ``tracked``; ``recovered`` is only tried for a run that is not.)
 
-Pure Python, no FMI.
+Pure Python, no FMI; :func:`parse_verdict` reads a scenario's ``[verdict]`` table.
 """
 
 from __future__ import annotations
 
 import re
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any, Dict, Optional, Tuple
+from typing import Any, Dict, Mapping, Optional, Tuple
+
+from orchestrator.core.scenario import ScenarioError, TableContext
 
 VERDICTS = ("tracked", "recovered", "not settled", "lost", "diverged", "singular",
             "interrupted")
@@ -327,3 +329,42 @@ def _settling(ev: Evidence, criteria: VerdictCriteria) -> Verdict:
     return Verdict("not settled", ev.settling_time,
                    f"left the band {ev.band_exits} time{'s' * (ev.band_exits != 1)} after "
                    f"settling at {_s(first)}: {_excursions(ev, criteria, False)} ({why}); {back}")
+
+
+def parse_verdict(raw: Any, ctx: TableContext) -> VerdictCriteria:
+    """Check a scenario's optional ``[verdict]`` table (keys: the fields of VerdictCriteria).
+
+    Raises
+    ------
+    ScenarioError
+        At the key's file:line: not a table, an unknown key, a band that is not three positive
+        numbers, a time or threshold that is not positive (``settle_within`` after start).
+    """
+    if raw is None:
+        return VerdictCriteria()
+    if not isinstance(raw, Mapping):
+        raise ScenarioError(f"{ctx.at()}: verdict must be a table [verdict]")
+    ctx.unknown(raw, set(VerdictCriteria.keys()))
+    values: Dict[str, Any] = {}
+    if "band" in raw:
+        band = raw["band"]
+        if not isinstance(band, list) or len(band) != 3:
+            raise ScenarioError(f"{ctx.at('band')}: verdict.band = {band!r} must be a list of "
+                                "three numbers [|delta - delta_0| m, |alpha| rad, |beta| rad]")
+        nums = tuple(ctx.number(b, "band") for b in band)
+        if not all(b > 0.0 for b in nums):
+            raise ScenarioError(f"{ctx.at('band')}: verdict.band = {band!r}: each value must "
+                                "be positive")
+        values["band"] = nums
+    for key in ("settle_within", "lost_range", "diverged_command", "recover_within"):
+        if key in raw:
+            x = ctx.number(raw[key], key)
+            unit = VerdictCriteria.__dataclass_fields__[key].metadata["unit"]
+            if key == "settle_within" and not x > ctx.start:
+                raise ScenarioError(f"{ctx.at(key)}: verdict.{key} = {raw[key]!r} s must be "
+                                    f"after start = {ctx.start!r} s")
+            if not x > 0.0:
+                raise ScenarioError(f"{ctx.at(key)}: verdict.{key} = {raw[key]!r} {unit} must "
+                                    "be positive")
+            values[key] = x
+    return VerdictCriteria(**values)

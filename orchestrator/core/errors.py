@@ -9,8 +9,30 @@ keeps its standard base as well (``ValueError``, ``RuntimeError``, ``OSError``),
 module may import it.
 """
 
-__all__ = ["AuvCosimError"]
+__all__ = ["AuvCosimError", "MasterError"]
 
 
 class AuvCosimError(Exception):
     """An error of auv-cosim (see the module notes); its text is one line naming the culprit."""
+
+
+class MasterError(AuvCosimError, RuntimeError):
+    """An FMI call failed during the run.
+
+    Attributes
+    ----------
+    instance, call : str
+        Instance name and FMI function.
+    time : float
+        Communication point of the failure [s].
+    fmu_message : str
+        The FMU's last warning/error log message.
+    """
+
+    def __init__(self, instance: str, call: str, time: float, status: str, fmu_message: str):
+        self.instance, self.call, self.time = instance, call, time
+        self.status, self.fmu_message = status, fmu_message
+        text = f"instance {instance!r}: {call} at t = {time:.6g} s returned {status}"
+        if fmu_message:
+            text += f": {fmu_message}"
+        super().__init__(text)

@@ -50,6 +50,7 @@ fmu_log = logging.getLogger("auv_cosim.fmu")
 log = logging.getLogger("auv_cosim.fmi")
 
 EXTRACT_PREFIX = "auv_cosim_"   # prefix of the temporary folders FMUs are extracted into
+INT32_MIN, INT32_MAX = -2 ** 31, 2 ** 31 - 1  # the range of an fmi2Integer (FMI 2.0, 2.1.2)
 KEEP_MESSAGES = 1000            # FMU log messages kept per instance (older ones: logging only)
 
 # Issue #18 S15: the largest uncompressed sizes an FMU's archive may declare, per member and in

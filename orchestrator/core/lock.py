@@ -24,11 +24,9 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
-from orchestrator.core.recorder import OutputDirError
+from orchestrator.core.output import LOCK_NAME, OutputDirError
 
 __all__ = ["LOCK_NAME", "OutputLockedError", "output_lock"]
-
-LOCK_NAME = ".auv-cosim.lock"
 
 
 class OutputLockedError(OutputDirError):

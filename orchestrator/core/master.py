@@ -35,13 +35,14 @@ Errors
     time and the FMU's own log message; observers are told before it propagates.
 
 State
-    :meth:`Master.capture_state` gives every instance's serialized FMU state and the cached
-    outputs held between the instances at the current point (the observer
-    :class:`orchestrator.core.state.StateSaver` writes them with the observers' states into a state
-    file); a master made with ``resume`` (a :class:`~orchestrator.core.state.SystemState`) sets
-    them after initialization and goes on from that point, t = t0 + k h with the saved k,
-    exactly as the run that saved them went on. Observers get :meth:`Observer.resume` at that
-    point instead of :meth:`Observer.observe`.
+    :func:`orchestrator.core.state.capture` gives every instance's serialized FMU state and
+    the cached outputs held between the instances at the current point (the observer
+    :class:`orchestrator.core.state.StateSaver` writes them with the observers' states into
+    a state file); a master made with ``resume`` (a
+    :class:`~orchestrator.core.state.SystemState`) sets them after initialization
+    (:func:`orchestrator.core.state.restore`) and goes on from that point, t = t0 + k h with
+    the saved k, exactly as the run that saved them went on. Observers get
+    :meth:`Observer.resume` at that point instead of :meth:`Observer.observe`.
 
 Interrupts
     With a :class:`~orchestrator.core.signals.StopRequest` (``stop_request``, set by the signal
@@ -60,11 +61,12 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
-from orchestrator.core.errors import AuvCosimError
+from orchestrator.core.errors import MasterError
 from orchestrator.core.events import Event, EventSchedule, Modification
 from orchestrator.core.fmi import bare_function
+from orchestrator.core.observer import Observer
 from orchestrator.core.signals import NEVER, StopRequest
-from orchestrator.core.state import StateFileError, SystemState
+from orchestrator.core.state import StateFileError, SystemState, restore
 from orchestrator.core.system import RECORDED_TYPES, Instance, System, unmodified_value
 
 log = logging.getLogger("auv_cosim.master")
@@ -150,63 +152,6 @@ class _Plan:
     do_step: Any
     hot: List[Tuple[Any, str]]
     full: List[Tuple[Any, str]]
-
-
-class MasterError(AuvCosimError, RuntimeError):
-    """An FMI call failed during the run.
-
-    Attributes
-    ----------
-    instance, call : str
-        Instance name and FMI function.
-    time : float
-        Communication point of the failure [s].
-    fmu_message : str
-        The FMU's last warning/error log message.
-    """
-
-    def __init__(self, instance: str, call: str, time: float, status: str, fmu_message: str):
-        self.instance, self.call, self.time = instance, call, time
-        self.status, self.fmu_message = status, fmu_message
-        text = f"instance {instance!r}: {call} at t = {time:.6g} s returned {status}"
-        if fmu_message:
-            text += f": {fmu_message}"
-        super().__init__(text)
-
-
-class Observer:
-    """Receives the run's communication points (subclass and override what you need)."""
-
-    def start(self, system: System, columns: Sequence[str]) -> None:
-        """Called once after initialization, before the first row."""
-
-    def observe(self, k: int, t: float, master: Master) -> None:
-        """Called at each communication point k (t = t0 + k h), k = 0 included."""
-
-    def columns_every_step(self) -> Sequence[str]:
-        """``instance.variable`` outputs this observer reads at every point (kept current)."""
-        return ()
-
-    def wants_row(self, k: int) -> bool:
-        """True if the observer reads whole rows (:meth:`Master.row`) at point k."""
-        return False
-
-    def finish(self, status: str, error: Optional[BaseException]) -> None:
-        """Called once at the end: status is 'completed', 'failed' or 'interrupted'."""
-
-    def state(self) -> Optional[Any]:
-        """The observer's running state as plain JSON data, or None (nothing to carry).
-
-        Saved in a state file (``--save-state``) after the observer has seen the point.
-        """
-        return None
-
-    def resume(self, k: int, t: float, master: Master, state: Optional[Any]) -> None:
-        """The first point of a run resumed at point k, with the observer's saved ``state``.
-
-        Default: :meth:`observe` (an observer without state sees the point as a first one).
-        """
-        self.observe(k, t, master)
 
 
 @dataclass
@@ -489,7 +434,7 @@ class Master:
             self.initialize()
             resume = self.resume_from
             if resume is not None:
-                self.restore_state(resume)
+                restore(self, resume)
             self.info.first_step = self.k
             for obs in self.observers:
                 obs.start(self.system, columns)
@@ -589,104 +534,9 @@ class Master:
         self.applied = [{**ev.to_dict(), "k": ev.k} for ev in self.schedule.events if ev.k < k]
 
     # -- state (--save-state, --from-state) --------------------------------------------------
-    def _fmi(self, inst: Instance, call: str, func: Callable[[], Any], t: float) -> Any:
+    def fmi_call(self, inst: Instance, call: str, func: Callable[[], Any], t: float) -> Any:
         """``func()`` (an fmpy call) with its value; :class:`MasterError` if it fails."""
         try:
             return func()
         except Exception as exc:  # fmpy raises FMICallException with a status
             self._fail(inst, call, getattr(exc, "status", 3), t)
-
-    def _save_instance(self, inst: Instance, t: float) -> bytes:
-        """The serialized FMU state of ``inst`` (the state is freed again)."""
-        fmu = inst.slave.fmu
-        state = self._fmi(inst, "fmi2GetFMUstate", fmu.getFMUstate, t)
-        try:
-            return bytes(self._fmi(inst, "fmi2SerializeFMUstate",
-                                   partial(fmu.serializeFMUstate, state), t))
-        finally:
-            self._fmi(inst, "fmi2FreeFMUstate", partial(fmu.freeFMUstate, state), t)
-
-    def _load_instance(self, inst: Instance, blob: bytes, t: float) -> None:
-        """Deserialize ``blob`` into ``inst`` and set it (the state is freed again)."""
-        fmu = inst.slave.fmu
-        state = self._fmi(inst, "fmi2DeSerializeFMUstate",
-                          partial(fmu.deSerializeFMUstate, blob), t)
-        try:
-            self._fmi(inst, "fmi2SetFMUstate", partial(fmu.setFMUstate, state), t)
-        finally:
-            self._fmi(inst, "fmi2FreeFMUstate", partial(fmu.freeFMUstate, state), t)
-
-    def capture_state(self) -> Dict[str, Any]:
-        """The system at the current point: FMU states and the outputs held between instances.
-
-        Returns
-        -------
-        dict
-            ``{"time", "k", "instances": {name: {"fmu", "guid", "state" (base64),
-            "outputs": {type: {name: value}}}}}`` (see :mod:`orchestrator.core.state`).
-
-        Raises
-        ------
-        MasterError
-            An FMU refused ``fmi2GetFMUstate`` or the serialization (its message named).
-        """
-        import base64
-
-        t = self.t0 + self.k * self.h
-        instances: Dict[str, Any] = {}
-        for inst in self.order:
-            blob = self._save_instance(inst, t)
-            md = inst.model_description
-            instances[inst.name] = {
-                "fmu": md.coSimulation.modelIdentifier, "guid": md.guid,
-                "state": base64.b64encode(blob).decode("ascii"),
-                "outputs": {type_: {name: port.values[p] for name, p in zip(port.names, port.pos)}
-                            for type_, port in inst.outputs.items()}}
-        return {"time": t, "k": self.k, "instances": instances}
-
-    def restore_state(self, state: SystemState) -> None:
-        """Set every instance to ``state`` (after initialization) and the master to its point.
-
-        Raises
-        ------
-        StateFileError
-            The file does not fit this system: other instances, another FMU or build (GUID),
-            other outputs, or an FMU refused its state (the FMU's message named).
-        """
-        saved = state.data["instances"]
-        names = [inst.name for inst in self.order]
-        if sorted(saved) != sorted(names):
-            raise state.fail(f"has the instances {sorted(saved)}, the system has {sorted(names)}")
-        t = state.time
-        for inst in self.order:
-            entry = state.instance(inst.name)
-            md = inst.model_description
-            ident = md.coSimulation.modelIdentifier
-            if not isinstance(entry, dict) or entry.get("fmu") != ident \
-                    or entry.get("guid") != md.guid:
-                got = entry.get("fmu") if isinstance(entry, dict) else None
-                guid = entry.get("guid") if isinstance(entry, dict) else None
-                raise state.fail(
-                    f"instance {inst.name!r} was saved with FMU {got} (GUID {guid}); "
-                    f"{inst.fmu_path} is {ident} (GUID {md.guid}): a state needs the same "
-                    "FMU build (rebuilt FMUs get new GUIDs)")
-            try:
-                self._load_instance(inst, state.blob(inst.name), t)
-            except MasterError as exc:
-                raise state.fail(f"instance {inst.name!r}: {exc.call} refused the saved "
-                                 f"state: {exc.fmu_message or exc.status}") from None
-            outputs = entry.get("outputs")
-            for type_, port in inst.outputs.items():
-                values = outputs.get(type_) if isinstance(outputs, dict) else None
-                if not isinstance(values, dict) or sorted(values) != sorted(port.names):
-                    raise state.fail(f"instance {inst.name!r}: the saved {type_} outputs are "
-                                     "not this FMU's")
-                cast = float if type_ == "Real" else int if type_ == "Integer" else bool
-                try:
-                    for name, p in zip(port.names, port.pos):
-                        port.values[p] = cast(values[name])
-                except (TypeError, ValueError):
-                    raise state.fail(f"instance {inst.name!r}: a saved {type_} output is not "
-                                     f"{'a number' if type_ != 'Boolean' else 'a boolean'}") \
-                        from None
-        self.k = state.k

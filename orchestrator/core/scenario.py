@@ -12,12 +12,10 @@ Format (see ``scenarios/paper.toml``)::
     record_interval = 0.1               # optional: s between recorded rows (multiple of step)
     order = ["plant", "target", "controller"]   # optional Gauss-Seidel order
 
-    [verdict]                           # optional: thresholds of the verdict (docs/verdicts.md)
-    band = [0.05, 0.01, 0.01]           # m, rad, rad: settling band
-    settle_within = 60.0                # s: latest acceptable settling time
-    lost_range = 50.0                   # m: range beyond which the target is lost
-    diverged_command = 1.0e6            # N or N.m: command magnitude that is divergence
-    recover_within = 10.0               # s: optional, longest excursion of a "recovered" run
+    [verdict]                           # a domain's table (register_table): the AUV domain's
+    band = [0.05, 0.01, 0.01]           # [verdict] (docs/verdicts.md) and [roles]
+    [roles]                             # (orchestrator/auv/roles.py)
+    controller = "controller"
 
     [[events]]                          # optional, any number: orchestrator/core/events.py
     time = 120.0                        # s, a communication point
@@ -55,9 +53,8 @@ import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 
-from orchestrator.auv.verdict import VerdictCriteria
 from orchestrator.core.errors import AuvCosimError
 from orchestrator.core.events import Event, parse_events
 
@@ -67,9 +64,6 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 SCHEMES = ("gs", "jacobi")
-BUILTIN_FMUS = ("AuvPlant", "TargetSensor", "TargetEstimator", "AntsmcController", "PidController",
-                "SmcController", "OceanCurrent")
-
 
 def scenario_dir() -> Path:
     """The folder of the bundled scenarios and studies.
@@ -137,7 +131,7 @@ class Scenario:
     order: Optional[List[str]] = None
     text: str = ""
     record_every: int = 1
-    verdict: VerdictCriteria = field(default_factory=VerdictCriteria)
+    tables: Dict[str, Any] = field(default_factory=dict)  # the domains' tables (register_table)
     events: List[Event] = field(default_factory=list)  # time-ordered (orchestrator/core/events.py)
     set_here: Dict[str, Any] = field(default_factory=dict)  # "instance.parameter" set by --set
 
@@ -165,7 +159,8 @@ class Scenario:
             "instances": {n: {"fmu": i.fmu, "rate": i.rate, "parameters": dict(i.parameters)}
                           for n, i in self.instances.items()},
             "connections": [str(c) for c in self.connections],
-            "verdict": self.verdict.to_dict(),
+            **{name: _plain(value) for name, value in self.tables.items()
+               if value != {}},  # an absent table whose value is empty is not written
             **({"events": [e.to_dict() for e in self.events]} if self.events else {}),
         }
 
@@ -204,7 +199,85 @@ def _where(path: Optional[Path], text: str, key: str) -> str:
     return f"{name}:{line}" if line else name
 
 
-_TOP = {"name", "simulation", "instances", "connections", "verdict", "events"}
+# -- tables a domain adds to the scenario language (orchestrator/auv/domain.py) -----------------
+@dataclass(frozen=True)
+class TableContext:
+    """Where a domain's table is, for its parser's checks and messages.
+
+    Attributes
+    ----------
+    name : str
+        The table's name (``verdict``).
+    path, text
+        The scenario file and its text.
+    start, stop, step : float
+        The run's times [s].
+    instances : list of str
+        The scenario's instance names.
+    """
+
+    name: str
+    path: Optional[Path]
+    text: str
+    start: float
+    stop: float
+    step: float
+    instances: List[str]
+
+    def at(self, key: str = "") -> str:
+        """``file:line`` of ``key = ...`` in the table (of its header for ``""``, else the file)."""
+        line = key_line(self.text, self.name, key) or key_line(self.text, self.name, "")
+        return f"{self.path or '<scenario>'}:{line}" if line else _where(self.path, self.text,
+                                                                         self.name)
+
+    def number(self, value: Any, key: str) -> float:
+        """``value`` as a finite float, else :class:`ScenarioError` at the key's line."""
+        return _number(value, self.at(key), f"{self.name}.{key}")
+
+    def unknown(self, keys: Any, allowed: set) -> None:
+        """:class:`ScenarioError` at the first key not in ``allowed``, with the closest match."""
+        extra = sorted(set(keys) - allowed)
+        if extra:
+            _unknown(self.at(extra[0]), keys, allowed, f"[{self.name}]")
+
+
+#: name -> (parse(raw or None, TableContext) -> value, meaning, type of the value)
+_TABLES: Dict[str, Tuple[Callable[[Any, TableContext], Any], str, type]] = {}
+
+
+def register_table(name: str, parse: Callable[[Any, TableContext], Any], meaning: str,
+                   kind: type = object) -> None:
+    """Add the top-level table ``[name]`` to the scenario language (a domain's, e.g. verdict).
+
+    Parameters
+    ----------
+    name : str
+        The table's name; not one of the core's keys.
+    parse : callable
+        ``parse(raw, ctx)``: the table as parsed TOML (None when the scenario has none) to its
+        value, raising :class:`ScenarioError` at ``ctx.at(key)``; called for every scenario,
+        its value kept in ``Scenario.tables[name]``.
+    meaning : str
+        One line for the documentation.
+    kind : type
+        The type of the value (for readers of ``Scenario.tables``).
+    """
+    if name in _TOP:
+        raise ValueError(f"[{name}] is a key of the core scenario language")
+    _TABLES[name] = (parse, meaning, kind)
+
+
+def table_names() -> Tuple[str, ...]:
+    """The registered tables' names."""
+    return tuple(_TABLES)
+
+
+def _plain(value: Any) -> Any:
+    """A table's value as plain data (its ``to_dict()`` when it has one)."""
+    return value.to_dict() if hasattr(value, "to_dict") else value
+
+
+_TOP = {"name", "simulation", "instances", "connections", "events"}
 _SIM = {"start", "stop", "step", "scheme", "order", "record_interval"}
 _INST = {"fmu", "rate", "parameters"}
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
@@ -266,7 +339,8 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
     def at(key: str) -> str:
         return _where(path, text, key)
 
-    _unknown(at(next(iter(set(data) - _TOP), "")), data, _TOP, "the top level")
+    top = _TOP | set(_TABLES)
+    _unknown(at(next(iter(sorted(set(data) - top)), "")), data, top, "the top level")
     sim = data.get("simulation")
     if not isinstance(sim, Mapping):
         raise ScenarioError(f"{at('')}: missing table [simulation] (start, stop, step, scheme)")
@@ -371,7 +445,9 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
         if (not isinstance(order, list) or sorted(order) != sorted(instances)):
             raise ScenarioError(f"{at_sim('order')}: order = {order!r} must list each instance "
                                 f"once: {', '.join(instances)}")
-    verdict = _verdict(data.get("verdict"), path, text, at, start)
+    tables = {name: parse(data.get(name), TableContext(name, path, text, start, stop, step,
+                                                       list(instances)))
+              for name, (parse, _, _) in _TABLES.items()}
     events = parse_events(data.get("events", []), file=str(path or "<scenario>"), text=text,
                           start=start, stop=stop, step=step, instances=list(instances),
                           error=ScenarioError)
@@ -385,46 +461,7 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
                             f"digits and '_ . + -', not starting with '.' or '-', at most "
                             f"{MAX_NAME} characters")
     return Scenario(str(name), path, start, stop, step, scheme, instances, connections, order,
-                    text, record_every, verdict, events)
-
-
-def _verdict(raw: Any, path: Optional[Path], text: str, at: Any,
-             start: float) -> VerdictCriteria:
-    """Check the optional ``[verdict]`` table (keys: the fields of :class:`VerdictCriteria`)."""
-    if raw is None:
-        return VerdictCriteria()
-    if not isinstance(raw, Mapping):
-        raise ScenarioError(f"{at('verdict')}: verdict must be a table [verdict]")
-
-    def at_v(key: str) -> str:
-        line = key_line(text, "verdict", key)
-        return f"{path or '<scenario>'}:{line}" if line else at("verdict")
-
-    allowed = set(VerdictCriteria.keys())
-    _unknown(at_v(next(iter(sorted(set(raw) - allowed)), "")), raw, allowed, "[verdict]")
-    values: Dict[str, Any] = {}
-    if "band" in raw:
-        band = raw["band"]
-        if not isinstance(band, list) or len(band) != 3:
-            raise ScenarioError(f"{at_v('band')}: verdict.band = {band!r} must be a list of "
-                                "three numbers [|delta - delta_0| m, |alpha| rad, |beta| rad]")
-        nums = tuple(_number(b, at_v("band"), "verdict.band") for b in band)
-        if not all(b > 0.0 for b in nums):
-            raise ScenarioError(f"{at_v('band')}: verdict.band = {band!r}: each value must be "
-                                "positive")
-        values["band"] = nums
-    for key in ("settle_within", "lost_range", "diverged_command", "recover_within"):
-        if key in raw:
-            x = _number(raw[key], at_v(key), f"verdict.{key}")
-            unit = VerdictCriteria.__dataclass_fields__[key].metadata["unit"]
-            if key == "settle_within" and not x > start:
-                raise ScenarioError(f"{at_v(key)}: verdict.{key} = {raw[key]!r} s must be "
-                                    f"after start = {start!r} s")
-            if not x > 0.0:
-                raise ScenarioError(f"{at_v(key)}: verdict.{key} = {raw[key]!r} {unit} must "
-                                    "be positive")
-            values[key] = x
-    return VerdictCriteria(**values)
+                    text, record_every, tables, events)
 
 
 def read_toml(path: Path, kind: str, error: type = ScenarioError) -> Tuple[Dict[str, Any], str]:

@@ -33,12 +33,23 @@ import base64
 import binascii
 import hashlib
 import json
+import logging
 import math
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
-from typing import Any, Dict, Optional
+from typing import TYPE_CHECKING, Any, Dict, Optional
 
+from orchestrator.core.errors import MasterError
+from orchestrator.core.observer import Observer
+from orchestrator.core.output import write_json_atomic
 from orchestrator.core.scenario import Scenario, ScenarioError
+
+if TYPE_CHECKING:  # type hints only: the master imports this module
+    from orchestrator.core.master import Master
+    from orchestrator.core.system import Instance
+
+log = logging.getLogger("auv_cosim.state")
 
 FORMAT = "auv-cosim system state"
 VERSION = 1
@@ -132,8 +143,6 @@ def write_state(path: Path, data: Dict[str, Any]) -> None:
     OutputWriteError
         The file could not be written (the previous file, if any, is unchanged).
     """
-    from orchestrator.core.recorder import write_json_atomic
-
     body = dict(data, format=FORMAT, version=VERSION)
     body["sha256"] = hashlib.sha256(canonical(body)).hexdigest()
     write_json_atomic(Path(path), body)
@@ -210,3 +219,141 @@ def read_state(path: Path, scenario: Scenario) -> SystemState:
     if index != k:
         raise state.fail(f"its time {t!r} s and step counter {k} disagree")
     return state
+
+
+# -- capture and restore: the system's state at a point, through the master's FMI calls -------
+def _save_instance(master: Master, inst: Instance, t: float) -> bytes:
+    """The serialized FMU state of ``inst`` (the state is freed again)."""
+    fmu, call = inst.slave.fmu, master.fmi_call
+    state = call(inst, "fmi2GetFMUstate", fmu.getFMUstate, t)
+    try:
+        return bytes(call(inst, "fmi2SerializeFMUstate", partial(fmu.serializeFMUstate, state),
+                          t))
+    finally:
+        call(inst, "fmi2FreeFMUstate", partial(fmu.freeFMUstate, state), t)
+
+
+def _load_instance(master: Master, inst: Instance, blob: bytes, t: float) -> None:
+    """Deserialize ``blob`` into ``inst`` and set it (the state is freed again)."""
+    fmu, call = inst.slave.fmu, master.fmi_call
+    state = call(inst, "fmi2DeSerializeFMUstate", partial(fmu.deSerializeFMUstate, blob), t)
+    try:
+        call(inst, "fmi2SetFMUstate", partial(fmu.setFMUstate, state), t)
+    finally:
+        call(inst, "fmi2FreeFMUstate", partial(fmu.freeFMUstate, state), t)
+
+
+def capture(master: Master) -> Dict[str, Any]:
+    """The system at the master's current point: FMU states and the outputs held between them.
+
+    Returns
+    -------
+    dict
+        ``{"time", "k", "instances": {name: {"fmu", "guid", "state" (base64),
+        "outputs": {type: {name: value}}}}}`` (the file format above).
+
+    Raises
+    ------
+    MasterError
+        An FMU refused ``fmi2GetFMUstate`` or the serialization (its message named).
+    """
+    t = master.t0 + master.k * master.h
+    instances: Dict[str, Any] = {}
+    for inst in master.order:
+        blob = _save_instance(master, inst, t)
+        md = inst.model_description
+        instances[inst.name] = {
+            "fmu": md.coSimulation.modelIdentifier, "guid": md.guid,
+            "state": base64.b64encode(blob).decode("ascii"),
+            "outputs": {type_: {name: port.values[p] for name, p in zip(port.names, port.pos)}
+                        for type_, port in inst.outputs.items()}}
+    return {"time": t, "k": master.k, "instances": instances}
+
+
+def restore(master: Master, state: SystemState) -> None:
+    """Set every instance to ``state`` (after initialization) and the master to its point.
+
+    Raises
+    ------
+    StateFileError
+        The file does not fit this system: other instances, another FMU or build (GUID),
+        other outputs, or an FMU refused its state (the FMU's message named).
+    """
+    saved = state.data["instances"]
+    names = [inst.name for inst in master.order]
+    if sorted(saved) != sorted(names):
+        raise state.fail(f"has the instances {sorted(saved)}, the system has {sorted(names)}")
+    t = state.time
+    for inst in master.order:
+        entry = state.instance(inst.name)
+        md = inst.model_description
+        ident = md.coSimulation.modelIdentifier
+        if not isinstance(entry, dict) or entry.get("fmu") != ident \
+                or entry.get("guid") != md.guid:
+            got = entry.get("fmu") if isinstance(entry, dict) else None
+            guid = entry.get("guid") if isinstance(entry, dict) else None
+            raise state.fail(
+                f"instance {inst.name!r} was saved with FMU {got} (GUID {guid}); "
+                f"{inst.fmu_path} is {ident} (GUID {md.guid}): a state needs the same "
+                "FMU build (rebuilt FMUs get new GUIDs)")
+        try:
+            _load_instance(master, inst, state.blob(inst.name), t)
+        except MasterError as exc:
+            raise state.fail(f"instance {inst.name!r}: {exc.call} refused the saved "
+                             f"state: {exc.fmu_message or exc.status}") from None
+        outputs = entry.get("outputs")
+        for type_, port in inst.outputs.items():
+            values = outputs.get(type_) if isinstance(outputs, dict) else None
+            if not isinstance(values, dict) or sorted(values) != sorted(port.names):
+                raise state.fail(f"instance {inst.name!r}: the saved {type_} outputs are "
+                                 "not this FMU's")
+            cast = float if type_ == "Real" else int if type_ == "Integer" else bool
+            try:
+                for name, p in zip(port.names, port.pos):
+                    port.values[p] = cast(values[name])
+            except (TypeError, ValueError):
+                raise state.fail(f"instance {inst.name!r}: a saved {type_} output is not "
+                                 f"{'a number' if type_ != 'Boolean' else 'a boolean'}") \
+                    from None
+    master.k = state.k
+
+
+class StateSaver(Observer):
+    """Writes the system's state file at one communication point (``--save-state T FILE``).
+
+    Put it last among the observers: the file carries the others' states after they have
+    seen the point (:meth:`Observer.state`). The format is described in
+    :mod:`orchestrator.core.state`.
+
+    Parameters
+    ----------
+    path : Path
+        The state file (written atomically; an existing file is replaced).
+    k : int
+        The master's step counter of the point (t = t0 + k h).
+    scenario : Scenario
+        The run's scenario (its identity goes into the file).
+    """
+
+    def __init__(self, path: Path, k: int, scenario: Any) -> None:
+        self.path, self.k, self.scenario = Path(path), k, scenario
+        self.saved_time: Optional[float] = None
+
+    def observe(self, k: int, t: float, master: Master) -> None:
+        if k != self.k:
+            return
+        data = capture(master)
+        identity = scenario_identity(self.scenario)
+        data["scenario"] = {"name": self.scenario.name, "identity": identity,
+                            "sha256": hashlib.sha256(canonical(identity)).hexdigest()}
+        states = {}
+        for obs in master.observers:
+            if obs is self:
+                continue
+            state = obs.state()
+            if state is not None:
+                states[type(obs).__name__] = state
+        data["observers"] = states
+        write_state(self.path, data)
+        self.saved_time = t
+        log.info("state at t = %.6g s saved in %s", t, self.path)

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from fmus.build import INT32_MAX, INT32_MIN, SPEC_BY_ID
-from orchestrator.core.fmi import FmuFileError, Slave, load_slave, read_fmu
+from orchestrator.core import catalog
+from orchestrator.core.fmi import INT32_MAX, INT32_MIN, FmuFileError, Slave, load_slave, read_fmu
 from orchestrator.core.scenario import Connection, Scenario, ScenarioError, WiringError, key_line
 
 log = logging.getLogger("auv_cosim.system")
@@ -222,16 +222,14 @@ def value_problem(v: Any, value: Any) -> str:
 
 
 def _check_declared(scenario: Scenario, inst: Instance) -> None:
-    """The component's own checks of the given parameters, for this project's FMUs.
+    """The component's own checks of the given parameters, for a declared FMU.
 
-    An FMU whose model identifier and parameters are those of a component in
-    ``fmus.build.SPECS`` gets that component's checks before anything runs (open bounds,
-    choices, cross-parameter rules such as the estimator's ``latency <= history``), with the
+    An FMU whose model identifier and parameters are those of a registered declaration
+    (:mod:`orchestrator.core.catalog`) gets that component's checks before anything runs
+    (open bounds, choices, cross-parameter rules such as the estimator's ``latency <= history``), with the
     same messages the FMU itself would give at t0; a user's FMU only the generic ones.
     """
     from types import SimpleNamespace
-
-    from components.variables import ParameterError
 
     spec = declared_spec(inst)
     if spec is None:
@@ -241,7 +239,7 @@ def _check_declared(scenario: Scenario, inst: Instance) -> None:
         if decl.name in given:
             try:
                 decl.check(given[decl.name], spec.component)
-            except ParameterError as exc:
+            except ValueError as exc:  # the declaration's ParameterError
                 raise ScenarioError(f"{_parameter_where(scenario, inst, decl.name)}: instance "
                                     f"{inst.name!r}: {exc}") from None
     if spec.check is not None:
@@ -249,7 +247,7 @@ def _check_declared(scenario: Scenario, inst: Instance) -> None:
                                     for d in spec.parameters})
         try:
             spec.check(values)
-        except ParameterError as exc:  # at the line of the first given parameter it names
+        except ValueError as exc:  # at the line of the first given parameter it names
             named = [n for n in re.findall(r"\b(\w+)\b", str(exc)) if n in given]
             where = (_parameter_where(scenario, inst, named[0]) if named
                      else _instance_where(scenario, inst.name))
@@ -282,17 +280,14 @@ def unmodified_value(scenario: Scenario, inst: Instance, name: str) -> Any:
 
 
 def declared_spec(inst: Instance) -> Any:
-    """The ``fmus.build.SPECS`` entry of this project's FMU ``inst``, else None.
+    """The declaration a domain registered for the FMU of ``inst`` (:mod:`.catalog`), or None.
 
-    One of ours: its model identifier and its parameters are the component's; a user's FMU
-    (None) gets the generic checks only.
+    Declared: its model identifier and its parameters are a registered component's; a
+    user's FMU (None) gets the generic checks only.
     """
     md = inst.model_description
-    spec = SPEC_BY_ID.get(md.coSimulation.modelIdentifier)
-    params = {v.name for v in md.modelVariables if v.causality == "parameter"}
-    if spec is None or params != {v.name for v in spec.parameters}:
-        return None
-    return spec
+    return catalog.declared(md.coSimulation.modelIdentifier,
+                            (v.name for v in md.modelVariables if v.causality == "parameter"))
 
 
 def _parameter_where(scenario: Scenario, inst: Instance, name: str) -> str:
@@ -310,14 +305,13 @@ def check_events(scenario: Scenario, instances: Dict[str, Instance]) -> None:
     initialization); an input may be overridden or biased; only Real, Integer and Boolean
     variables, a bias only of a number; every value the variable takes through the events (an
     override's value, the unmodified value plus a bias) passes :func:`value_problem` and, for
-    a parameter of this project's FMUs, the component's own range check (issue #19).
+    a parameter of a declared FMU (:mod:`.catalog`), its own range check (issue #19).
 
     Raises
     ------
     ScenarioError, WiringError
         One line naming the scenario file and the event's line.
     """
-    from components.variables import ParameterError
     from orchestrator.core.events import EventSchedule
 
     if not scenario.events:
@@ -362,7 +356,7 @@ def check_events(scenario: Scenario, instances: Dict[str, Instance]) -> None:
             if not problem and decl is not None:
                 try:
                     decl.check(value, spec.component)
-                except ParameterError as exc:
+                except ValueError as exc:  # the declaration's ParameterError
                     problem = str(exc)
             if problem:
                 raise ScenarioError(f"{where_k}: event {at.index + 1} ({at.name}): "

@@ -28,7 +28,7 @@ from typing import Any, Dict
 from lxml import etree
 
 from orchestrator.core.errors import AuvCosimError
-from orchestrator.core.recorder import (
+from orchestrator.core.output import (
     OutputDirError,
     prepare_output_dir,
     remove_created,

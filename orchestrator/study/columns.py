@@ -15,7 +15,7 @@ Statuses: ``completed`` and ``failed`` (the run's own outcome: kept on a rerun, 
 :data:`FINISHED`); ``infrastructure`` (:data:`INFRASTRUCTURE`, issue #18 S5: the case's files
 could not be written, its worker was killed from outside, its Dask task was lost; no verdict, no
 KPIs, not a result: the next run of the study runs it again). A write of kpis.csv that fails (a
-full disk) raises :class:`~orchestrator.core.recorder.OutputWriteError` naming the file; no
+full disk) raises :class:`~orchestrator.core.output.OutputWriteError` naming the file; no
 temporary file stays.
 """
 
@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 from orchestrator.auv.kpis import CONTROL_NAMES
-from orchestrator.core.recorder import OutputWriteError
+from orchestrator.core.output import OutputWriteError
 
 __all__ = ["Column", "KPIS", "MAIN_KPIS", "RESULT_COLUMNS", "FINISHED", "INFRASTRUCTURE",
            "KpiFile", "columns", "fmt", "kpi_values", "read_rows", "result_row"]

@@ -15,7 +15,7 @@ Infrastructure failures (issue #18 S5, status ``infrastructure``: a full disk, a
 a lost scheduler) are not results: they are left out of every count and statistic; the report
 says how many cases failed that way and lists them with their reasons. Each file is written
 through a temporary file and renamed; a write that fails raises
-:class:`~orchestrator.core.recorder.OutputWriteError` naming the file, and no temporary file stays.
+:class:`~orchestrator.core.output.OutputWriteError` naming the file, and no temporary file stays.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
 from orchestrator.auv.plots import save_png
-from orchestrator.core.recorder import OutputWriteError
+from orchestrator.core.output import OutputWriteError
 from orchestrator.study.columns import INFRASTRUCTURE, KPIS, MAIN_KPIS, Column, read_rows
 from orchestrator.study.model import Study
 

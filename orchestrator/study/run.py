@@ -36,7 +36,7 @@ was killed from outside or whose Dask task was lost has a row of status ``infras
 (:mod:`orchestrator.study.worker`), which is not a result: it is counted in
 :attr:`StudyRun.infrastructure`, left out of the report's statistics, and run again by the next
 run. A write of the study's own files that fails (kpis.csv, study.json, the report) stops the
-study with :class:`~orchestrator.core.recorder.OutputWriteError` naming the file; the rows written
+study with :class:`~orchestrator.core.output.OutputWriteError` naming the file; the rows written
 before stay in kpis.csv and no temporary file stays.
 """
 
@@ -51,7 +51,7 @@ from pathlib import Path
 from typing import Any, Callable, Dict, Iterator, List, Optional
 
 from orchestrator.core.lock import output_lock
-from orchestrator.core.recorder import OutputDirError, OutputWriteError
+from orchestrator.core.output import OutputDirError, OutputWriteError
 from orchestrator.study.cases import Case
 from orchestrator.study.columns import INFRASTRUCTURE, KpiFile, columns, read_rows, result_row
 from orchestrator.study.execute import Backend, DaskBackend, LocalBackend
@@ -167,7 +167,7 @@ def payload(case: Case, out: Path, fmu_dir: Path, keep: bool) -> Dict[str, Any]:
 
 
 def _write_study_json(study: Study, cases: List[Case], out: Path, fmu_dir: Path) -> None:
-    from orchestrator.core.recorder import write_json_atomic
+    from orchestrator.core.output import write_json_atomic
     from orchestrator.run import versions
 
     fmus: Dict[str, str] = {}

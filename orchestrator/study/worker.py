@@ -107,10 +107,10 @@ def os_error_reason(exc: BaseException) -> str:
     """One line naming the file and the cause of an ``OSError`` (or an output folder error).
 
     ``cannot write <file>: No space left on device`` for the recorder's
-    :class:`~orchestrator.core.recorder.OutputWriteError`; ``<file>: <reason>`` when the error
+    :class:`~orchestrator.core.output.OutputWriteError`; ``<file>: <reason>`` when the error
     names a file; the exception's text otherwise.
     """
-    from orchestrator.core.recorder import OutputWriteError
+    from orchestrator.core.output import OutputWriteError
 
     if isinstance(exc, OutputWriteError):
         return " ".join(str(exc).split())
@@ -165,7 +165,7 @@ def run_case(payload: Dict[str, Any]) -> Dict[str, Any]:
     a run that fails in its FMUs is a ``failed`` result with its verdict so far.
     """
     from orchestrator.core.master import MasterError
-    from orchestrator.core.recorder import OutputDirError
+    from orchestrator.core.output import OutputDirError
     from orchestrator.core.scenario import parse_scenario
     from orchestrator.run import run_scenario
 

@@ -1,0 +1,26 @@
+"""The AUV domain declared to the core: its scenario tables and its FMUs.
+
+:func:`register` adds the ``[verdict]`` table (:func:`orchestrator.auv.verdict.parse_verdict`),
+the ``[roles]`` table (:func:`orchestrator.auv.roles.parse_roles`) and the catalog of this
+project's FMUs (:mod:`orchestrator.auv.catalog`) to the core. ``orchestrator/__init__.py``
+calls it once, so that every entry point (CLI, Python API, study workers, tests) sees the
+same scenario language, while the core's modules import nothing of the domain.
+"""
+
+from __future__ import annotations
+
+from orchestrator.auv import catalog
+from orchestrator.auv.roles import parse_roles
+from orchestrator.auv.verdict import VerdictCriteria, parse_verdict
+from orchestrator.core.scenario import register_table
+
+__all__ = ["register"]
+
+
+def register() -> None:
+    """Declare the domain's tables and FMUs to the core (idempotent)."""
+    register_table("verdict", parse_verdict, "thresholds of the verdict (docs/verdicts.md)",
+                   VerdictCriteria)
+    register_table("roles", parse_roles, "which instance plays plant, target, estimator, "
+                   "controller (orchestrator/auv/roles.py)", dict)
+    catalog.register()

@@ -1,0 +1,288 @@
+"""The tracking observer: KPIs and the verdict of a run, streamed at every communication point.
+
+:class:`MetricsObserver` reads the sensor's noise-free tracking variables and the
+controller's commands through the run's role map (:mod:`orchestrator.auv.roles`), feeds the
+streaming KPIs (:mod:`orchestrator.auv.kpis`) and the recovery after scenario events, and
+turns what the run showed into the verdict (:mod:`orchestrator.auv.verdict`). Memory is
+constant in the run's length; its state is plain data (``--save-state``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+from orchestrator.auv.kpis import EventRecovery, TrackingAccumulator
+from orchestrator.auv.roles import Roles, resolve_roles, roles_of_system
+from orchestrator.auv.verdict import Evidence, VerdictCriteria, decide
+from orchestrator.core.master import Master, MasterError
+from orchestrator.core.observer import Observer
+from orchestrator.core.system import System
+
+__all__ = ["MetricsObserver", "delta_0_of", "extremes", "parameter_value"]
+
+TRUE_ERRORS = ("delta_true", "alpha_true", "beta_true")  # the target sensor's, noise-free (4)
+COMMANDS = ("tau_u", "tau_q", "tau_r")                   # the controller's outputs (47)
+DEMANDS = ("tau_u_demand", "tau_q_demand", "tau_r_demand")  # the robust mode's, unsaturated
+LIMITS = ("tau_u_max", "tau_q_max", "tau_r_max")  # controller (else plant) parameters
+DELTA_0_DEFAULT = 4.0  # m: the paper's stand-off range, when no instance declares delta_0
+
+
+def extremes(roles: Roles) -> Tuple[str, ...]:
+    """The controller's commands and demands whose per-row extremes the recorder keeps."""
+    return tuple(roles.column("controller", n) for n in COMMANDS + DEMANDS)
+
+
+def parameter_value(system: Any, instance: str, name: str) -> Optional[float]:
+    """A Real parameter of an instance: the scenario's value, else the FMU's start value.
+
+    ``None`` if the instance or the parameter does not exist (or is not a number).
+    """
+    instances = getattr(system, "instances", None) or {}
+    inst = instances.get(instance)
+    if inst is None:
+        return None
+    spec = system.scenario.instances.get(instance)
+    if spec is not None and name in spec.parameters:
+        value = spec.parameters[name]
+    else:
+        var = inst.variables.get(name)
+        if var is None or var.causality != "parameter":
+            return None
+        value = var.start
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None
+
+
+def delta_0_of(scenario: Any, system: Any = None, roles: Optional[Roles] = None) -> float:
+    """The stand-off range [m] the run is judged against: the controller's own (issue #21).
+
+    The controller role's ``delta_0``: the scenario's value, else, with a loaded ``system``,
+    the start value its FMU declares (a controller holding 6 m by default is judged against
+    6 m, not 4 m). A controller without one: the first instance that has it; else
+    :data:`DELTA_0_DEFAULT`.
+    """
+    if roles is None:
+        roles = roles_of_system(system) if system is not None else resolve_roles(scenario)
+    names = [roles.controller] if roles.controller else []
+    names += [n for n in scenario.instances if n not in names]
+    for name in names:
+        spec = scenario.instances.get(name)
+        if spec is not None and "delta_0" in spec.parameters:
+            return float(spec.parameters["delta_0"])
+        value = parameter_value(system, name, "delta_0") if system is not None else None
+        if value is not None:
+            return value
+    return DELTA_0_DEFAULT
+
+
+class MetricsObserver(Observer):
+    """Tracking metrics and verdict of the paper's case, streamed at every communication point.
+
+    The signals are the noise-free tracking variables of the target role's sensor
+    (``delta_true``, ``alpha_true``, ``beta_true``), the controller role's commands
+    ``tau_*`` and, when the controller has them, its unsaturated demands ``tau_*_demand``;
+    the instances come from the role map, so renaming an instance changes nothing. Memory is
+    constant (:class:`orchestrator.auv.kpis.TrackingAccumulator`).
+
+    Parameters
+    ----------
+    delta_0 : float
+        Stand-off range [m].
+    criteria : VerdictCriteria, optional
+        Band and thresholds of the verdict (default: :class:`VerdictCriteria` defaults).
+    after : float
+        Time [s] after which the "claim" maxima are reported (the paper: 60 s).
+    band : three floats, optional
+        Settling band; overrides ``criteria.band`` (kept for callers of the old signature).
+    roles : Roles, optional
+        Who plays target and controller (default: today's names, ``target``, ``controller``;
+        :func:`orchestrator.auv.roles.roles_of_system` gives a system's).
+    """
+
+    def __init__(self, delta_0: float = DELTA_0_DEFAULT,
+                 criteria: Optional[VerdictCriteria] = None, after: float = 60.0,
+                 band: Optional[Sequence[float]] = None, roles: Optional[Roles] = None
+                 ) -> None:
+        criteria = criteria or VerdictCriteria()
+        if band is not None:
+            criteria = replace(criteria, band=tuple(band))
+        self.delta_0 = delta_0
+        self.roles = roles or Roles()
+        self.signals = tuple(self.roles.column("target", n) for n in TRUE_ERRORS)
+        self.controls = tuple(self.roles.column("controller", n) for n in COMMANDS)
+        self.demand_columns = tuple(self.roles.column("controller", n) for n in DEMANDS)
+        self.criteria = criteria
+        self.band = tuple(criteria.band)
+        self.after = after
+        self.enabled = False
+        self.demands: Tuple[str, ...] = ()
+        self.limits: Tuple[Optional[float], ...] = (None, None, None)
+        self.kpis = TrackingAccumulator(self.band, after)
+        self.recovery: Optional[EventRecovery] = None  # with scenario events (issue #19)
+        self.lost_range: Optional[float] = None
+        self.t_last: Optional[float] = None
+        self.t_first: Optional[float] = None
+        self.status = "not started"
+        self.error: Optional[BaseException] = None
+
+    def columns_every_step(self) -> Sequence[str]:
+        return self.signals + self.controls + self.demand_columns
+
+    def start(self, system: System, columns: Sequence[str]) -> None:
+        present = set(columns)
+        self.enabled = all(c in present for c in self.signals + self.controls)
+        self.demands = tuple(c for c in self.demand_columns if c in present)
+        # the limits known to the controller, else the plant's (a controller without them)
+        ctrl, plant = self.roles.controller or "", self.roles.plant or ""
+        self.limits = tuple(parameter_value(system, ctrl, p) or parameter_value(system, plant, p)
+                            for p in LIMITS)
+        names = tuple(c.split(".", 1)[1][:-len("_demand")] for c in self.demands)
+        self.kpis = TrackingAccumulator(self.band, self.after, self.limits,
+                                        self.criteria.diverged_command, names)
+        events = getattr(getattr(system, "scenario", None), "events", None) or ()
+        # a window that ends with the fault's own end (its duration) is not judged: the
+        # fault is still on in it; the window after the end is
+        self.recovery = (EventRecovery(self.band, [
+            (e.time, e.name, not (i + 1 < len(events) and events[i + 1].automatic
+                                  and events[i + 1].index == e.index))
+            for i, e in enumerate(events)]) if events else None)
+        self.lost_range = None
+        self.t_last = None
+        self.t_first = None
+
+    def observe(self, k: int, t: float, master: Master) -> None:
+        self.t_last = t
+        if self.t_first is None:
+            self.t_first = t
+        if not self.enabled:
+            return
+        value = master.value
+        s, c = self.signals, self.controls
+        d = value(s[0])
+        if self.lost_range is None:  # first point: the default lost range needs delta(t0)
+            self.lost_range = self.criteria.lost_range_for(self.delta_0, d)
+            self.kpis.range_alarm = self.lost_range
+        errors = (d - self.delta_0, value(s[1]), value(s[2]))
+        self.kpis.update(t, errors, (value(c[0]), value(c[1]), value(c[2])),
+                         [value(x) for x in self.demands], d)
+        if self.recovery is not None:
+            self.recovery.update(t, errors)
+
+    def finish(self, status: str, error: Optional[BaseException]) -> None:
+        self.status, self.error = status, error
+
+    _STATE = ("kpis", "lost_range", "t_first", "t_last", "recovery")
+    _STATE_PACKAGES = ("orchestrator.auv.kpis",)
+    # ErrorStats attributes added with the excursion metrics (absent from older state files)
+    _ERROR_STATE = ("first_entry_time", "band_exits", "time_out_closed", "longest_recovery",
+                    "worst_excursion")
+
+    def state(self) -> Optional[Any]:
+        """The running KPIs and evidence (``--save-state``): a plain-data tree."""
+        from components import state as snap
+
+        return snap.snapshot({name: getattr(self, name) for name in self._STATE},
+                             self._STATE_PACKAGES)
+
+    def resume(self, k: int, t: float, master: Master, state: Optional[Any]) -> None:
+        """Resumed at point k: the KPIs as saved (they include point k already).
+
+        Without a saved state the KPIs start at k (and cover only the resumed part).
+        """
+        if state is None:
+            self.observe(k, t, master)
+            return
+        from components import state as snap
+        from orchestrator.core.state import StateFileError
+
+        try:
+            values = snap.restore(state, self._STATE_PACKAGES)
+        except snap.StateError as exc:
+            raise StateFileError(f"the metrics' saved state: {exc}") from None
+        if isinstance(values, dict) and "recovery" not in values:  # saved with no events
+            values["recovery"] = None
+        if not isinstance(values, dict) or sorted(values) != sorted(self._STATE) \
+                or not isinstance(values["kpis"], TrackingAccumulator) \
+                or (values["recovery"] is None) != (self.recovery is None):
+            raise StateFileError("the metrics' saved state is incomplete")
+        if not all(hasattr(values["kpis"].errors, name) for name in self._ERROR_STATE):
+            raise StateFileError("the metrics' saved state has no excursion counts (saved by "
+                                 "an older auv-cosim): save the state again")
+        for name in self._STATE:
+            setattr(self, name, values[name])
+
+    def summary(self) -> Dict[str, Any]:
+        """Settling time, maxima, IAE/ISE/ITAE, range and control statistics (JSON-ready).
+
+        ``{}`` when the tracking signals were not observed.
+        """
+        if not self.enabled or self.kpis.n == 0:
+            return {}
+        out = self.kpis.summary()
+        windows = [r for r in self.recovery_summary() or ()
+                   if r["recovered"] is not None and r["judged"]]
+        if self.recovery is not None:  # scenario events: the KPIs of studies (kpis.csv)
+            times = [r["recovery_time"] for r in windows if r["recovered"]]
+            out["events"] = {"count": len(self.recovery.times),
+                             "not_recovered": sum(1 for r in windows if not r["recovered"]),
+                             "longest_recovery_time": max(times) if times else None}
+        return out
+
+    def recovery_summary(self) -> Optional[List[Dict[str, Any]]]:
+        """Per scenario event: peak errors and recovery time (None: no events)."""
+        if self.recovery is None or not self.enabled:
+            return None
+        return self.recovery.summary()
+
+    def evidence(self) -> Evidence:
+        """What the run showed (for :func:`orchestrator.auv.verdict.decide`)."""
+        ev = Evidence(self.status, self.t_last, judged=self.enabled and self.kpis.n > 0,
+                      start_time=self.t_first if self.t_first is not None else 0.0)
+        err = self.error
+        if isinstance(err, MasterError):
+            ev.failure_time, ev.failure_instance = err.time, err.instance
+            ev.failure_message = err.fmu_message or str(err)
+        elif err is not None and self.status == "failed":
+            ev.failure_time = self.t_last
+            ev.failure_message = str(err) or type(err).__name__
+        if ev.judged:
+            e, k = self.kpis.errors, self.kpis
+            ev.settling_time, ev.last_exit_time = e.entry_time, e.last_exit_time
+            ev.ever_inside = e.ever_inside
+            ev.first_settling_time = e.first_entry_time
+            ev.band_exits = e.band_exits
+            ev.time_out_of_band = e.time_out_of_band() or 0.0
+            ev.worst_excursion = (None if e.worst_excursion is None
+                                  else tuple(e.worst_excursion))
+            ev.longest_recovery = e.longest_recovery
+            ev.open_excursion_duration = e.open_excursion_duration()
+            ev.command_alarm = k.command_alarm()
+            ev.lost_time, ev.lost_value = k.range_alarm_time, k.range_alarm_value
+            ev.lost_range = self.lost_range
+        return ev
+
+    def verdict(self) -> Optional[Dict[str, Any]]:
+        """The run's verdict (docs/verdicts.md), JSON-ready.
+
+        ``{"verdict", "time", "reason", "criteria"}``, or None when there is nothing to judge
+        (no tracking signals and no failure rule applies). Call after the run.
+        """
+        v = decide(self.evidence(), self.criteria)
+        if v is None:
+            return None
+        out = v.to_dict()
+        criteria = self.criteria.to_dict()
+        if self.lost_range is not None:  # the lost range actually used (default resolved)
+            criteria["lost_range"] = self.lost_range
+        out["criteria"] = criteria
+        missed = [r for r in self.recovery_summary() or ()
+                  if r["recovered"] is False and r["judged"]]
+        if missed:  # the events the run did not recover from, each by name
+            out["events_not_recovered"] = [r["name"] for r in missed]
+            out["reason"] += "; not back in the band after " + ", ".join(
+                f"event {r['name']!r} at {r['time']:g} s (before "
+                f"{r['window_end']:g} s)" for r in missed)
+        return out

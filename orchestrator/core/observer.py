@@ -1,0 +1,53 @@
+"""What watches a run: the observer interface the master calls at every communication point.
+
+An observer (a recorder, a metrics collector, a progress bar, the state saver) is told the
+system and its columns at the start, sees each point k (t = t0 + k h) after the master has
+read the outputs, and the run's end status; it may declare the signals it reads at every
+point and carry a plain-data state across ``--save-state`` / ``--from-state``. The master
+never writes files: observers do. Generic: nothing here knows the domain.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, Optional, Sequence
+
+if TYPE_CHECKING:  # type hints only: the master imports this module
+    from orchestrator.core.master import Master
+    from orchestrator.core.system import System
+
+__all__ = ["Observer"]
+
+
+class Observer:
+    """Receives the run's communication points (subclass and override what you need)."""
+
+    def start(self, system: System, columns: Sequence[str]) -> None:
+        """Called once after initialization, before the first row."""
+
+    def observe(self, k: int, t: float, master: Master) -> None:
+        """Called at each communication point k (t = t0 + k h), k = 0 included."""
+
+    def columns_every_step(self) -> Sequence[str]:
+        """``instance.variable`` outputs this observer reads at every point (kept current)."""
+        return ()
+
+    def wants_row(self, k: int) -> bool:
+        """True if the observer reads whole rows (:meth:`Master.row`) at point k."""
+        return False
+
+    def finish(self, status: str, error: Optional[BaseException]) -> None:
+        """Called once at the end: status is 'completed', 'failed' or 'interrupted'."""
+
+    def state(self) -> Optional[Any]:
+        """The observer's running state as plain JSON data, or None (nothing to carry).
+
+        Saved in a state file (``--save-state``) after the observer has seen the point.
+        """
+        return None
+
+    def resume(self, k: int, t: float, master: Master, state: Optional[Any]) -> None:
+        """The first point of a run resumed at point k, with the observer's saved ``state``.
+
+        Default: :meth:`observe` (an observer without state sees the point as a first one).
+        """
+        self.observe(k, t, master)
