@@ -198,7 +198,15 @@ COS_THETA_MIN = 1e-6  # below this |cos(theta)| the Euler kinematics (1) are sin
 
 
 class PlantDomainError(ArithmeticError):
-    """The state left the domain of the model (e.g. theta = +-pi/2 where (1) is singular)."""
+    """The state left the domain of the model (e.g. theta = +-pi/2 where (1) is singular).
+
+    ``kind`` (:func:`components.variables.failure_kind`): ``"singular"`` (the pitch reached
+    its limit on the way to +-pi/2) or ``"non_finite"`` (the state blew up).
+    """
+
+    def __init__(self, message: str, kind: str = "singular") -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 class SingularPitchError(PlantDomainError):
@@ -645,7 +653,8 @@ class PlantModel:
             raise PlantDomainError(
                 f"{NAME}: the state blew up (overflow towards non-finite values) in the RK4 "
                 f"sub-step after t = {t + j * dt:.10g} s: a stage had a non-finite angle; "
-                f"theta at t = {t + j * dt:.10g} s was {_angle(y[THETA])}") from exc
+                f"theta at t = {t + j * dt:.10g} s was {_angle(y[THETA])}",
+                "non_finite") from exc
         if forces is not None:  # ideal actuators: the applied forces are the actuator states
             y[TU], y[TQ], y[TR] = forces
         if not math.isfinite(sum(y)):  # one sum: a NaN or an infinity anywhere makes it so
@@ -653,7 +662,7 @@ class PlantModel:
                 if not math.isfinite(value):
                     raise PlantDomainError(
                         f"{NAME}: the state became non-finite during the step from t = {t!r} s "
-                        f"(h = {h!r} s)")
+                        f"(h = {h!r} s)", "non_finite")
         return y
 
     def _limit_error(self, t_a: float, y_a: Sequence[float], t_b: float,
@@ -669,7 +678,7 @@ class PlantModel:
                 f"{NAME}: the state blew up (overflow towards non-finite values) in the RK4 "
                 f"sub-step from t = {t_a:.10g} s to t = {t_b:.10g} s: theta went from "
                 f"{_angle(theta_a)} to {theta_b:.6g} rad, largest |state| "
-                f"{max(abs(v) for v in y_b):.3g}")
+                f"{max(abs(v) for v in y_b):.3g}", "non_finite")
         limit = math.copysign(self.theta_limit, theta_b)
         # |theta_a| < theta_limit <= |theta_b|: the fraction is in (0, 1]
         t_c = t_a + (t_b - t_a) * (limit - theta_a) / (theta_b - theta_a)
@@ -690,7 +699,7 @@ class PlantModel:
             return PlantDomainError(
                 f"{NAME}: the state blew up (overflow towards non-finite values) in the RK4 "
                 f"sub-step after t = {t_a:.10g} s: a stage had theta = {theta:.6g} rad; theta "
-                f"at t = {t_a:.10g} s was {_angle(y_a[THETA])}")
+                f"at t = {t_a:.10g} s was {_angle(y_a[THETA])}", "non_finite")
         return PlantDomainError(
             f"{NAME}: pitch angle theta reached +-pi/2 (|cos(theta)| < {COS_THETA_MIN:g} at an "
             f"RK4 stage, where the Euler-angle kinematics (1) are singular) in the sub-step "

@@ -48,16 +48,56 @@ UNITS: dict[str, dict[str, int]] = {
 }
 
 
+# -- failures and their kinds ---------------------------------------------------------------
+# A component's error carries a kind (``kind``); the FMU adapter logs it with the FMI log
+# category of that kind (declared in the modelDescription's LogCategories), so a master tells
+# a singular model from a divergence by the category of the message, not by its text.
+FAILURE_CATEGORIES = {   # kind -> FMI log category
+    "singular": "logSingular",      # the model met a singularity of its equations
+    "non_finite": "logNonFinite",   # a value became non-finite or overflowed (a divergence)
+}
+CATEGORY_MEANINGS = {
+    "logSingular": "a failure at a singularity of the model's equations (e.g. the Euler-angle "
+                   "kinematics (1) at theta = +-pi/2)",
+    "logNonFinite": "a failure because a value became non-finite or overflowed (a divergence)",
+}
+
+
+def failure_kind(exc: BaseException) -> str:
+    """The kind of a failure: its ``kind`` attribute, ``non_finite`` for an overflow, else error."""
+    kind = getattr(exc, "kind", None)
+    if isinstance(kind, str) and kind:
+        return kind
+    return "non_finite" if isinstance(exc, OverflowError) else "error"
+
+
+def failure_category(exc: BaseException) -> Optional[str]:
+    """The FMI log category of ``exc``'s kind, or None (the status's default category)."""
+    return FAILURE_CATEGORIES.get(failure_kind(exc))
+
+
 class ParameterError(ValueError):
     """A parameter value is outside its allowed range (names the parameter and the range)."""
 
+    kind = "bad_parameter"
+
 
 class InputError(ValueError):
-    """An input value is not finite (names the input)."""
+    """An input value cannot be used (names the input): not finite, or a bad step size."""
+
+    kind = "bad_input"
+
+
+class NonFiniteInputError(InputError):
+    """An input value is NaN or infinite (names the input): a divergence upstream."""
+
+    kind = "non_finite"
 
 
 class OutputError(ValueError):
     """An output value would be non-finite (names the output)."""
+
+    kind = "non_finite"
 
 
 @dataclass(frozen=True)
@@ -225,7 +265,7 @@ def validate_params(variables: Iterable[Variable], params: Any, where: str = "",
 
 
 def check_finite(names: Sequence[str], values: Sequence[float], where: str = "") -> None:
-    """Raise :class:`InputError` naming the first non-finite value."""
+    """Raise :class:`NonFiniteInputError` naming the first non-finite value."""
     try:
         if math.isfinite(sum(values)):
             return  # fast path: a NaN or inf anywhere makes the sum non-finite
@@ -235,7 +275,7 @@ def check_finite(names: Sequence[str], values: Sequence[float], where: str = "")
     for name, value in zip(names, values):
         if not math.isfinite(value):
             prefix = f"{where}: " if where else ""
-            raise InputError(f"{prefix}input {name} = {value!r} is not finite")
+            raise NonFiniteInputError(f"{prefix}input {name} = {value!r} is not finite")
 
 
 def check_outputs(names: Sequence[str], values: Sequence[Any], where: str = "") -> None:

@@ -64,11 +64,13 @@ from pythonfmu.variables import Boolean, Integer, Real, String
 
 from components import state as fmu_state
 from components.variables import (
+    CATEGORY_MEANINGS,
     InputError,
     OutputError,
     ParameterError,
     Variable,
     check_outputs,
+    failure_category,
     validate_params,
 )
 from fmus.python_host import raise_in_host
@@ -120,6 +122,9 @@ class ComponentSlave(Fmi2Slave):
     INPUTS: Tuple[Variable, ...] = ()
     OUTPUTS: Tuple[Variable, ...] = ()
     COMPONENT = "component"
+    # the status categories, and the kinds of failure (components.variables): a failed call
+    # is logged with the category of its kind, so a host reads the kind, not the text
+    log_categories = {**Fmi2Slave.log_categories, **CATEGORY_MEANINGS}
 
     @staticmethod
     def extra_check(params: Any) -> None:
@@ -341,7 +346,7 @@ class ComponentSlave(Fmi2Slave):
                     raise
                 self.log(f"{self.COMPONENT} (instance {self.instance_name}): outputs at "
                          f"t = {self.time!r} s could not be computed: {exc}; the last valid "
-                         "outputs are returned", Fmi2Status.error)
+                         "outputs are returned", Fmi2Status.error, failure_category(exc))
                 return self._cache
             self._dirty = False
         return self._cache
@@ -378,7 +383,8 @@ class ComponentSlave(Fmi2Slave):
             self.advance(current_time, step_size, self.inputs())  # inputs() names a NaN
         except Exception as exc:  # never let an exception reach the host
             self.log(f"{self.COMPONENT} (instance {self.instance_name}): doStep at "
-                     f"t = {current_time!r} s failed: {exc}", Fmi2Status.error)
+                     f"t = {current_time!r} s failed: {exc}", Fmi2Status.error,
+                     failure_category(exc))
             if not isinstance(exc, (InputError, OutputError, ParameterError, ArithmeticError)):
                 self.log(traceback.format_exc(), Fmi2Status.error)
             return False

@@ -1,13 +1,10 @@
 """Co-simulation master, CLI and direct in-process loop of the ANTSMC AUV system.
 
-Python API: :mod:`orchestrator.api` (``from orchestrator.api import run, study``; a name
-``orchestrator.run`` would be the module of the main job, orchestrator/run.py).
-
-The composition root: the core (:mod:`orchestrator.core`) knows nothing of AUVs; the AUV
-domain (:mod:`orchestrator.auv`) declares its scenario tables and FMUs to it here, once, for
-every entry point.
+Subpackages: :mod:`orchestrator.core`, the generic co-simulation core (it knows FMUs, wiring
+and time, nothing of AUVs); :mod:`orchestrator.auv`, the AUV tracking domain (roles, KPIs,
+verdict, figures), which plugs into the core through the entry point group
+``auv_cosim.domains`` (:mod:`orchestrator.core.domains`); :mod:`orchestrator.study`, studies;
+:mod:`orchestrator.interop`, other hosts. The front ends: ``cli.py`` (``auv-cosim``),
+``api.py`` (``from orchestrator.api import run, study``; a name ``orchestrator.run`` would be
+the module of the main job, ``run.py``).
 """
-
-from orchestrator.auv.domain import register as _register_domain
-
-_register_domain()

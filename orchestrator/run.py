@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Dict, Optional, Sequence, Tuple
 
 from components import __version__
-from orchestrator.auv.metrics import MetricsObserver, delta_0_of, extremes
+from orchestrator.auv.metrics import MetricsObserver, delta_0_of, extremes, failure_kind_of
 from orchestrator.auv.roles import roles_of_system
 from orchestrator.core.lock import output_lock
 from orchestrator.core.master import Master, MasterError
@@ -229,7 +229,9 @@ def _summary(scenario: Scenario, fmu_dir: Path, master: Master, recorder: CsvRec
     if isinstance(error, MasterError):
         summary["failure"] = {"instance": error.instance, "call": error.call,
                               "time": error.time, "status": error.status,
-                              "fmu_message": error.fmu_message}
+                              "fmu_message": error.fmu_message,
+                              "fmu_category": error.fmu_category,
+                              "kind": failure_kind_of(error)}
     elif isinstance(error, OutputWriteError):
         summary["failure"] = {"file": error.path.name, "reason": error.strerror,
                               "time": info.steps * scenario.step + scenario.start,

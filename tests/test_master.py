@@ -157,10 +157,10 @@ def test_fmu_error_mid_run_leaves_readable_partial_results(built_fmus, tmp_path)
     assert summary["status"] == "failed"
     assert summary["failure"]["instance"] == "plant"
     assert "fmi2DoStep" in summary["error"]
-    # docs/verdicts.md: a failure with a non-finite state is "diverged", one whose message says
-    # the pitch reached +-pi/2 is "singular" (the plant may report the blow-up either way)
-    expected = "singular" if "pi/2" in e.fmu_message else "diverged"
-    assert summary["verdict"]["verdict"] == expected
+    # docs/verdicts.md: the plant logs a blown-up state with the category logNonFinite (its
+    # kind, components.variables.FAILURE_CATEGORIES): "diverged", whatever the text says
+    assert e.fmu_category == "logNonFinite" and summary["failure"]["kind"] == "non_finite"
+    assert summary["verdict"]["verdict"] == "diverged"
     assert summary["verdict"]["time"] == e.time
     assert not (out / "results.csv").exists() and not (out / "results.csv.part").exists()
     r = load_results(out)  # results.partial.csv

@@ -72,8 +72,9 @@ def settling(n_out=2, n_in=4, **kw):
     return [sample(delta=5.0, **kw)] * n_out + [sample(delta=4.01, **kw)] * n_in
 
 
-def plant_error(t, message):
-    return MasterError("plant", "fmi2DoStep", t, "error", message)
+def plant_error(t, message, category=""):
+    """The plant's failed doStep; ``category``: the FMI log category of its message."""
+    return MasterError("plant", "fmi2DoStep", t, "error", message, category)
 
 
 # -- the five outcomes of a judged run --------------------------------------------------------
@@ -163,14 +164,16 @@ def test_diverged_on_a_demand_when_the_controller_has_them():
 
 
 def test_diverged_when_the_run_failed_with_a_non_finite_state():
-    err = plant_error(3.5, "AuvPlant: the state became non-finite during the step from t = 3.5")
+    err = plant_error(3.5, "AuvPlant: the state became non-finite during the step from t = 3.5",
+                      "logNonFinite")
     v = feed(settling(), status="failed", error=err).verdict()
     assert v["verdict"] == "diverged" and v["time"] == 3.5
     assert "non-finite" in v["reason"]
 
 
 def test_singular_beats_everything():
-    err = plant_error(5.0, "AuvPlant: pitch angle theta = 1.5707 rad reached +-pi/2 at t = 5")
+    err = plant_error(5.0, "AuvPlant: pitch angle theta = 1.5707 rad reached +-pi/2 at t = 5",
+                      "logSingular")
     rows = settling() + [sample(delta=80.0, tau=(2e6, 0, 0))]
     v = feed(rows, status="failed", error=err).verdict()
     assert v["verdict"] == "singular" and v["time"] == 5.0
@@ -195,8 +198,22 @@ def test_interrupted_unless_divergence_was_already_seen():
 def test_without_tracking_signals_only_failure_rules_apply():
     obs = feed([{}] * 3, columns=("plant.xi",))
     assert not obs.enabled and obs.summary() == {} and obs.verdict() is None
-    err = plant_error(1.0, "pitch reached +-pi/2")
+    err = plant_error(1.0, "pitch reached +-pi/2", "logSingular")
     assert feed([{}], status="failed", error=err, columns=()).verdict()["verdict"] == "singular"
+
+
+@pytest.mark.parametrize("category, verdict", [
+    ("logSingular", "singular"), ("logNonFinite", "diverged"), ("logStatusError", "not settled"),
+    ("", "not settled")])
+def test_the_kind_of_a_failure_is_its_category_never_its_text(category, verdict):
+    """The same text gives each verdict: only the FMU's log category decides (issue #21).
+
+    The message names both "pi/2" and "non-finite": a rule on the text would call it singular
+    whatever the FMU said; a user's FMU with such words in a plain error is "not settled".
+    """
+    err = plant_error(2.0, "user FMU: near pi/2 a value went non-finite (overflow)", category)
+    v = feed(settling(), status="failed", error=err).verdict()
+    assert v["verdict"] == verdict and v["time"] == 2.0
 
 
 def test_fraction_at_limit_only_for_controller_limits_above_zero():
@@ -215,6 +232,7 @@ def test_every_verdict_is_reachable_and_precedence_is_documented():
     """decide() alone, one Evidence per rule; docs/verdicts.md lists each verdict."""
     cases = {
         "singular": Evidence("failed", 1.0, failure_time=1.0, failure_message="+-pi/2",
+                             failure_kind="singular",
                              command_alarm=(0.5, "tau_u", 1e7)),
         "diverged": Evidence("completed", 9.0, command_alarm=(0.5, "tau_u", 1e7),
                              lost_time=0.2, lost_value=99.0, lost_range=50.0),

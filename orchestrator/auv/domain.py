@@ -2,9 +2,11 @@
 
 :func:`register` adds the ``[verdict]`` table (:func:`orchestrator.auv.verdict.parse_verdict`),
 the ``[roles]`` table (:func:`orchestrator.auv.roles.parse_roles`) and the catalog of this
-project's FMUs (:mod:`orchestrator.auv.catalog`) to the core. ``orchestrator/__init__.py``
-calls it once, so that every entry point (CLI, Python API, study workers, tests) sees the
-same scenario language, while the core's modules import nothing of the domain.
+project's FMUs (:mod:`orchestrator.auv.catalog`) to the core. It is the entry point
+``auv`` of the group ``auv_cosim.domains`` (pyproject.toml), which the core loads the first
+time it reads a scenario (:mod:`orchestrator.core.domains`): every front end (CLI, Python
+API, study workers, tests) sees the same scenario language, while the core's modules
+import nothing of the domain.
 """
 
 from __future__ import annotations

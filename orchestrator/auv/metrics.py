@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from components.variables import FAILURE_CATEGORIES
 from orchestrator.auv.kpis import EventRecovery, TrackingAccumulator
 from orchestrator.auv.roles import Roles, resolve_roles, roles_of_system
 from orchestrator.auv.verdict import Evidence, VerdictCriteria, decide
@@ -19,7 +20,7 @@ from orchestrator.core.master import Master, MasterError
 from orchestrator.core.observer import Observer
 from orchestrator.core.system import System
 
-__all__ = ["MetricsObserver", "delta_0_of", "extremes", "parameter_value"]
+__all__ = ["MetricsObserver", "delta_0_of", "extremes", "failure_kind_of", "parameter_value"]
 
 TRUE_ERRORS = ("delta_true", "alpha_true", "beta_true")  # the target sensor's, noise-free (4)
 COMMANDS = ("tau_u", "tau_q", "tau_r")                   # the controller's outputs (47)
@@ -54,6 +55,20 @@ def parameter_value(system: Any, instance: str, name: str) -> Optional[float]:
         return float(value)
     except (TypeError, ValueError):
         return None
+
+
+KIND_OF_CATEGORY = {c: k for k, c in FAILURE_CATEGORIES.items()}  # FMI log category -> kind
+
+
+def failure_kind_of(error: MasterError) -> str:
+    """The kind of a failed FMI call: from the FMI log category of the FMU's message.
+
+    This project's FMUs log a failure with the category of its kind
+    (:data:`components.variables.FAILURE_CATEGORIES`: ``logSingular`` -> ``singular``,
+    ``logNonFinite`` -> ``non_finite``); any other FMU's failure, or a message in a status
+    category, is ``error``. Never read from the message's text.
+    """
+    return KIND_OF_CATEGORY.get(error.fmu_category, "error")
 
 
 def delta_0_of(scenario: Any, system: Any = None, roles: Optional[Roles] = None) -> float:
@@ -245,6 +260,7 @@ class MetricsObserver(Observer):
         if isinstance(err, MasterError):
             ev.failure_time, ev.failure_instance = err.time, err.instance
             ev.failure_message = err.fmu_message or str(err)
+            ev.failure_kind = failure_kind_of(err)
         elif err is not None and self.status == "failed":
             ev.failure_time = self.t_last
             ev.failure_message = str(err) or type(err).__name__

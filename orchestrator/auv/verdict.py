@@ -15,7 +15,6 @@ Pure Python, no FMI; :func:`parse_verdict` reads a scenario's ``[verdict]`` tabl
 
 from __future__ import annotations
 
-import re
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Dict, Mapping, Optional, Tuple
 
@@ -28,8 +27,6 @@ LOST_RANGE_MIN = 50.0        # m: the default lost range is at least this ...
 LOST_RANGE_PER_DELTA_0 = 10.0  # ... and at least this many stand-off ranges ...
 LOST_RANGE_PER_INITIAL = 2.0   # ... and at least this many initial ranges
 
-_SINGULAR = re.compile(r"pi/2")
-_NON_FINITE = re.compile(r"non-finite|not finite|overflow", re.IGNORECASE)
 
 
 @dataclass(frozen=True)
@@ -150,6 +147,11 @@ class Evidence:
         Time [s] of the failure (failed runs).
     failure_instance, failure_message : str
         Who failed and the FMU's (or the exception's) message.
+    failure_kind : str
+        What kind of failure (structured, never read from the message): ``singular`` (the
+        model met a singularity of its equations), ``non_finite`` (a value became non-finite
+        or overflowed), ``error`` (anything else); from the FMI log category of the FMU's
+        message (:func:`orchestrator.auv.metrics.failure_kind_of`).
     """
 
     status: str
@@ -172,6 +174,7 @@ class Evidence:
     failure_time: Optional[float] = None
     failure_instance: str = ""
     failure_message: str = ""
+    failure_kind: str = "error"
 
 
 @dataclass(frozen=True)
@@ -257,7 +260,7 @@ def decide(ev: Evidence, criteria: VerdictCriteria) -> Optional[Verdict]:
         (nothing to judge).
     """
     failed = ev.status == "failed"
-    if failed and _SINGULAR.search(ev.failure_message):
+    if failed and ev.failure_kind == "singular":
         return Verdict("singular", ev.failure_time,
                        f"the run failed at {_s(ev.failure_time)}: {_failure(ev)}")
     if ev.command_alarm is not None:
@@ -265,7 +268,7 @@ def decide(ev: Evidence, criteria: VerdictCriteria) -> Optional[Verdict]:
         what = ("became non-finite" if value != value or abs(value) == float("inf")
                 else f"exceeded {criteria.diverged_command:g} in magnitude")
         return Verdict("diverged", t, f"{name} = {value:.4g} {what} at {_s(t)}")
-    if failed and _NON_FINITE.search(ev.failure_message):
+    if failed and ev.failure_kind == "non_finite":
         return Verdict("diverged", ev.failure_time,
                        f"the run failed with a non-finite value at {_s(ev.failure_time)}: "
                        f"{_failure(ev)}")

@@ -7,13 +7,15 @@ cross-parameter rules such as ``latency <= history``): a domain package register
 core applies those checks before anything runs, with the messages the FMU itself would give
 at t0. A user's FMU that no catalog declares gets the generic checks only.
 
-The AUV domain registers its catalog in ``orchestrator/__init__.py`` (the composition root),
-so the core never imports the domain (tests/test_architecture.py).
+The AUV domain registers its catalog through its entry point (:mod:`.domains`), so the
+core never imports the domain (tests/test_architecture.py).
 """
 
 from __future__ import annotations
 
 from typing import Any, Callable, Iterable, List, Optional, Protocol, Sequence
+
+from orchestrator.core.domains import load_domains
 
 __all__ = ["Catalog", "Declared", "DeclaredParameter", "declared", "register"]
 
@@ -67,6 +69,7 @@ def declared(model_identifier: str, parameter_names: Iterable[str]) -> Optional[
     An FMU with a known model identifier but other parameters (a user's FMU that happens to
     share the name) is not taken for the declared one: None.
     """
+    load_domains()  # the domains' catalogs (orchestrator/core/domains.py)
     names = set(parameter_names)
     for catalog in _CATALOGS:
         spec = catalog.declaration(model_identifier)

@@ -27,11 +27,15 @@ class MasterError(AuvCosimError, RuntimeError):
         Communication point of the failure [s].
     fmu_message : str
         The FMU's last warning/error log message.
+    fmu_category : str
+        The FMI log category of that message (an FMU may declare categories that say the kind
+        of failure, e.g. ``logSingular``; else ``logStatusError`` or '').
     """
 
-    def __init__(self, instance: str, call: str, time: float, status: str, fmu_message: str):
+    def __init__(self, instance: str, call: str, time: float, status: str, fmu_message: str,
+                 fmu_category: str = ""):
         self.instance, self.call, self.time = instance, call, time
-        self.status, self.fmu_message = status, fmu_message
+        self.status, self.fmu_message, self.fmu_category = status, fmu_message, fmu_category
         text = f"instance {instance!r}: {call} at t = {time:.6g} s returned {status}"
         if fmu_message:
             text += f": {fmu_message}"

@@ -358,10 +358,18 @@ class Slave:
 
     def last_error(self) -> str:
         """The most recent WARNING-or-worse message of this FMU, or ''."""
+        rec = self.last_error_record()
+        return rec.message if rec is not None else ""
+
+    def last_error_record(self) -> Optional[LogRecord]:
+        """The most recent WARNING-or-worse :class:`LogRecord` of this FMU, or None.
+
+        Its ``category`` says the kind of failure where the FMU declares one.
+        """
         for rec in reversed(self.messages):
             if rec.status in ("WARNING", "DISCARD", "ERROR", "FATAL"):
-                return rec.message
-        return ""
+                return rec
+        return None
 
     def free(self) -> None:
         """Free the instance (errors ignored) and delete the extracted files."""

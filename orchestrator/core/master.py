@@ -260,7 +260,9 @@ class Master:
 
     def _fail(self, inst: Instance, call: str, status: int, t: float) -> None:
         label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
-        raise MasterError(inst.name, call, t, label, inst.slave.last_error() if inst.slave else "")
+        rec = inst.slave.last_error_record() if inst.slave else None
+        raise MasterError(inst.name, call, t, label, rec.message if rec else "",
+                          rec.category if rec else "")
 
     def read(self, inst: Instance, t: float, full: bool = True) -> None:
         """Read the outputs of ``inst`` into its caches: all of them, or the hot ones."""

@@ -55,6 +55,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 
+from orchestrator.core.domains import load_domains
 from orchestrator.core.errors import AuvCosimError
 from orchestrator.core.events import Event, parse_events
 
@@ -336,6 +337,7 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
     ScenarioError
         Naming the file, line and key at fault and what was expected.
     """
+    load_domains()  # the domains' tables (orchestrator/core/domains.py)
     def at(key: str) -> str:
         return _where(path, text, key)
 

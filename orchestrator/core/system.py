@@ -226,8 +226,9 @@ def _check_declared(scenario: Scenario, inst: Instance) -> None:
 
     An FMU whose model identifier and parameters are those of a registered declaration
     (:mod:`orchestrator.core.catalog`) gets that component's checks before anything runs
-    (open bounds, choices, cross-parameter rules such as the estimator's ``latency <= history``), with the
-    same messages the FMU itself would give at t0; a user's FMU only the generic ones.
+    (open bounds, choices, cross-parameter rules such as the estimator's
+    ``latency <= history``), with the same messages the FMU itself would give at t0; a
+    user's FMU only the generic ones.
     """
     from types import SimpleNamespace
 
