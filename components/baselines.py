@@ -37,6 +37,7 @@ from typing import Any, List, Optional, Sequence, Tuple
 
 from . import controller as _antsmc
 from . import robust as rb
+from . import robust_mode
 from .guidance import virtual_laws
 from .variables import (
     InputError,
@@ -182,7 +183,7 @@ class Baseline:
 
     def __init__(self, params: Any, explicit: Sequence[str] = ()) -> None:
         # the outer loop knows the declared vehicle as the ANTSMC robust mode does (R10), (R11)
-        params, self.derived = _antsmc.with_vehicle_facts(
+        params, self.derived = robust_mode.with_vehicle_facts(
             params, explicit, check=lambda q: check_params(q, self.NAME))
         self.p = params
         self.channels = [Channel(params, i) for i in CHANNELS]

@@ -31,12 +31,13 @@ Standard library only: this module is bundled into the FMUs.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from types import SimpleNamespace
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterable, Mapping, Optional, Sequence, Tuple
 
-from . import robust as rb
+from . import robust_mode
+from .antsmc_law import Channel, channel_law, nn_input_sums
 from .guidance import virtual_laws
-from .rbf import RbfNetwork
 from .variables import (
     InputError,
     OutputError,
@@ -268,6 +269,9 @@ OUTPUTS = (
 
 INPUT_NAMES = tuple(v.name for v in INPUTS)
 OUTPUT_NAMES = tuple(v.name for v in OUTPUTS)
+#: the outputs of :meth:`AntsmcController.evaluate` by name (``y.tau_u``, ``y.S_q``), in the
+#: order of :data:`OUTPUTS` (a tuple: the FMU adapter copies it as it is)
+ControllerOutputs = namedtuple("ControllerOutputs", OUTPUT_NAMES)
 
 
 def check_params(p: Any) -> None:
@@ -314,210 +318,6 @@ def make_controller_params(overrides: Optional[Mapping[str, Any]] = None) -> Sim
     return make_params(PARAMETERS, overrides, NAME, check_params)
 
 
-def derive_from_vehicle(p: Any, explicit: Iterable[str] = ()) -> Dict[str, float]:
-    """The values (R10), (R11) give the :data:`DERIVED_PARAMETERS` not set explicitly.
-
-    (R10): with a declared lag (``T_act``, ``T_meas``, ``T_delay``), each of k_delta, k_beta,
-    k_alpha becomes min(its value, k_lag), k_lag from
-    :func:`components.robust.lag_limited_gain` (never above the value it replaces).
-    (R11): with a declared drag (``X_u``, ``X_uu``) and thrust limit ``tau_u_max``,
-    u_c_max becomes U_max of :func:`components.robust.top_speed`.
-
-    Parameters
-    ----------
-    p : namespace
-        Validated parameters (:func:`make_controller_params`).
-    explicit : iterable of str
-        Names the user set; they keep their values (an explicit parameter overrides).
-
-    Returns
-    -------
-    dict
-        Name -> derived value, only for the parameters that change (empty if no fact is
-        declared).
-    """
-    given = set(explicit)
-    out: Dict[str, float] = {}
-    k_lag = rb.lag_limited_gain(p.T_act, 0.5 * p.T_meas + p.T_delay, p.phi_lag)
-    for name in ("k_delta", "k_beta", "k_alpha"):
-        if name not in given and k_lag < getattr(p, name):
-            out[name] = k_lag
-    u_max = rb.top_speed(p.tau_u_max, p.X_u, p.X_uu)
-    if "u_c_max" not in given and math.isfinite(u_max):
-        out["u_c_max"] = u_max
-    return out
-
-
-def with_vehicle_facts(p: Any, explicit: Iterable[str] = (),
-                       check: Any = None) -> Tuple[Any, Dict[str, float]]:
-    """``p`` with :func:`derive_from_vehicle` applied (a new namespace; ``p`` is unchanged).
-
-    Parameters
-    ----------
-    p : namespace
-        Validated parameters.
-    explicit : iterable of str
-        Names the user set (kept).
-    check : callable, optional
-        Cross-parameter check run again on the result (default :func:`check_params`), so that
-        a derived u_c_max below u_c_min is a :class:`ParameterError` naming both.
-
-    Returns
-    -------
-    (namespace, dict)
-        The parameters in use and the derived values.
-    """
-    derived = derive_from_vehicle(p, explicit)
-    if not derived:
-        return p, derived
-    out = SimpleNamespace(**vars(p))
-    for name, value in derived.items():
-        setattr(out, name, value)
-    try:
-        (check or check_params)(out)
-    except ParameterError as exc:
-        raise ParameterError(f"{exc}, with the values derived from the declared vehicle "
-                             f"(R10), (R11): {derived}") from None
-    return out, derived
-
-
-def ntsm_terms(e: float, mu: float, ratio: float) -> Tuple[float, float, float]:
-    """Terms of (24), (36) and (41) for one channel.
-
-    Parameters
-    ----------
-    e : float
-        Velocity error e_i (21).
-    mu : float
-        Surface gain mu_i.
-    ratio : float
-        p_i / q_i in (1, 2).
-
-    Returns
-    -------
-    s_term : float
-        (1/mu) |e|^(p/q) sign(e), the non-integral part of S_i (24).
-    rho : float
-        (1/mu) (p/q) |e|^(p/q - 1) >= 0, the factor of (25), (36), (47).
-    cancel : float
-        mu (q/p) |e|^(2 - p/q) sign(e), so that the first term of (41) is -M_i * cancel and
-        rho * cancel = e (the cancellation of e in (25)).
-    """
-    ae = abs(e)
-    if ae == 0.0:
-        return 0.0, 0.0, 0.0
-    a1 = ae ** (ratio - 1.0)              # one power: |e|^(p/q) = a1 |e|, |e|^(2-p/q) = |e| / a1
-    s_term = a1 * e / mu                  # sign(e) |e|^(p/q) / mu
-    rho = ratio * a1 / mu
-    cancel = mu * e / (a1 * ratio)        # sign(e) mu (q/p) |e|^(2 - p/q)
-    return s_term, rho, cancel
-
-
-class _Channel:
-    """State of one of the u, q, r loops."""
-
-    __slots__ = ("kappa", "mu", "ratio", "gamma", "g_lambda", "g_k", "g_W", "M", "net",
-                 "x_cf", "integral", "lam", "k", "lam0", "k0", "W0", "tau_max", "rate_max",
-                 "rho_min", "S_dead", "lam_min", "lam_max", "k_min", "k_max", "W_max", "W_norm",
-                 "cf_gain")
-
-    #: FMU state schema (components.state.shape_problem): attributes that a restored state
-    #: holds exactly as this FMU builds them (made from the parameters)
-    STATE_FIXED = frozenset({
-        "kappa", "mu", "ratio", "gamma", "g_lambda", "g_k", "g_W", "M", "lam0", "k0", "W0",
-        "tau_max", "rate_max", "rho_min", "S_dead", "lam_min", "lam_max", "k_min", "k_max",
-        "W_max"})
-
-    def __init__(self, p: Any, i: str, n_inputs: int) -> None:
-        self.kappa = getattr(p, f"kappa_{i}")
-        self.mu = getattr(p, f"mu_{i}")
-        self.ratio = int(getattr(p, f"p_{i}")) / int(getattr(p, f"q_{i}"))
-        self.gamma = getattr(p, f"gamma_{i}")
-        self.g_lambda = getattr(p, f"gamma_lambda_{i}")
-        self.g_k = getattr(p, f"gamma_k_{i}")
-        self.g_W = getattr(p, f"gamma_W_{i}")
-        self.M = getattr(p, _INERTIA[i][0])
-        self.net = RbfNetwork(n_inputs, int(getattr(p, f"nn_nodes_{i}")),
-                              getattr(p, f"nn_c_min_{i}"), getattr(p, f"nn_c_max_{i}"),
-                              getattr(p, f"nn_width_{i}"), getattr(p, f"nn_W0_{i}"))
-        self.x_cf = 0.0
-        self.integral = 0.0
-        self.lam = self.lam0 = getattr(p, f"lambda_0_{i}")
-        self.k = self.k0 = getattr(p, f"k_0_{i}")
-        self.W0 = getattr(p, f"nn_W0_{i}")
-        self.W_norm = abs(self.W0) * math.sqrt(self.net.n_nodes)
-        self.tau_max = getattr(p, f"tau_{i}_max")
-        self.rate_max = getattr(p, f"{i}_cf_rate_max")
-        self.rho_min = getattr(p, f"rho_min_{i}")
-        self.S_dead = getattr(p, f"S_dead_{i}")
-        self.lam_min = getattr(p, f"lambda_min_{i}")
-        self.lam_max = getattr(p, f"lambda_max_{i}")
-        if int(p.mode) == 1 and self.lam < self.lam_min:
-            self.lam = self.lam0 = self.lam_min    # (R7): lambda_hat in [lambda_min, lambda_max]
-        self.k_min = getattr(p, f"k_min_{i}")
-        self.k_max = getattr(p, f"k_max_{i}")
-        if int(p.mode) == 1 and self.k < self.k_min:
-            self.k = self.k0 = self.k_min          # (R7): k_hat in [k_min, k_max] from t0
-        self.W_max = getattr(p, f"W_max_{i}")
-        self.cf_gain = (0.0, 0.0, 0.0)  # (h, kappa, 1 - exp(-h / kappa)) of (18)-(20)
-
-
-def _nn_input_sums(u: float, v: float, w: float, q: float, r: float, theta: float
-                   ) -> Tuple[float, float, float, float, float, float]:
-    """sum(x_i) and sum(x_i^2) of the three networks' inputs (47), but the last input, for (39).
-
-    x_u = [u, v, w, q, r, u_cf_dot], x_q = [u, w, q, theta, q_cf_dot], x_r = [u, v, r,
-    r_cf_dot]: these sums depend on the controller's inputs only (cached with the virtual
-    laws); :func:`_nn_sums` adds the filter derivatives. Summed left to right as
-    :meth:`RbfNetwork.activations` sums them, so :meth:`RbfNetwork.activations_from_sums`
-    gives the same sigma to the bit.
-
-    Returns
-    -------
-    tuple of float
-        (s1_u, s2_u, s1_q, s2_q, s1_r, s2_r) without the last inputs.
-    """
-    uv, uu_vv = u + v, u * u + v * v
-    return (uv + w + q + r, uu_vv + w * w + q * q + r * r,
-            u + w + q + theta, u * u + w * w + q * q + theta * theta,
-            uv + r, uu_vv + r * r)
-
-
-def _nn_sums(base: Sequence[float], du: float, dq: float, dr: float
-             ) -> Tuple[float, float, float, float, float, float]:
-    """The sums of (47) for (39): :func:`_nn_input_sums` with the filter derivatives added.
-
-    ``base`` from :func:`_nn_input_sums`; u_cf_dot, q_cf_dot, r_cf_dot are the last terms of
-    the left-to-right sums.
-
-    Returns
-    -------
-    tuple of float
-        (s1_u, s2_u, s1_q, s2_q, s1_r, s2_r).
-    """
-    s1u, s2u, s1q, s2q, s1r, s2r = base
-    return s1u + du, s2u + du * du, s1q + dq, s2q + dq * dq, s1r + dr, s2r + dr * dr
-
-
-def _channel_law(ch: _Channel, x: float, s1: float, s2: float, use_nn: bool
-                 ) -> Tuple[float, float, float, float, Optional[List[float]], float, float]:
-    """One channel's error (21), surface (24), network (39)-(40) and law (41).
-
-    Returns ``(e, S, tanh(gamma S), rho, sigma, f_hat, tau_demand)`` for the measured
-    velocity ``x`` and the sums ``s1``, ``s2`` of the network inputs (:func:`_nn_sums`;
-    ``sigma`` is None without the network).
-    """
-    e = x - ch.x_cf                                             # (21)
-    s_term, rho, cancel = ntsm_terms(e, ch.mu, ch.ratio)
-    S = ch.integral + s_term                                    # (24)
-    th = math.tanh(ch.gamma * S)
-    if use_nn:
-        sigma, f_hat = ch.net.estimate(s1, s2)                  # (39), (40)
-    else:
-        sigma, f_hat = None, 0.0
-    return e, S, th, rho, sigma, f_hat, -ch.M * cancel - ch.lam * th - ch.k * S + f_hat  # (41)
-
-
 class AntsmcController:
     """The ANTSMC target-tracking controller as a sampled-data system (pure, no FMI).
 
@@ -540,6 +340,7 @@ class AntsmcController:
     #: holds exactly as this FMU builds them (made from the parameters)
     STATE_FIXED = frozenset({
         "derived", "use_nn", "robust"})
+    outputs_type = ControllerOutputs  # what evaluate returns (the robust mode builds it too)
 
     def __init__(self, params: Any = None, explicit: Optional[Iterable[str]] = None) -> None:
         if params is None or isinstance(params, Mapping):
@@ -549,9 +350,10 @@ class AntsmcController:
         #: values derived from the declared vehicle (R10), (R11), robust mode only
         self.derived: Dict[str, float] = {}
         if int(params.mode) == 1:
-            params, self.derived = with_vehicle_facts(params, explicit or ())
+            params, self.derived = robust_mode.with_vehicle_facts(params, explicit or (),
+                                                                   check_params)
         self.p = params
-        self.channels = [_Channel(params, i, _NN_INPUTS[i]) for i in CHANNELS]
+        self.channels = [Channel(params, i, _NN_INPUTS[i]) for i in CHANNELS]
         self.use_nn = bool(params.nn_enabled)
         self.robust = int(params.mode) == 1
         self.tau_u_lp = 0.0  # low-passed thrust of the backing detector (R9) [N]
@@ -568,8 +370,8 @@ class AntsmcController:
 
         Cached: they depend on the inputs only, and the master reads the outputs more than
         once per point (and the controller evaluates twice per step). The sums of the network
-        inputs (47) that depend on the inputs only (:func:`_nn_input_sums`) are cached with
-        them, in ``_sums_in``.
+        inputs (47) that depend on the inputs only
+        (:func:`components.antsmc_law.nn_input_sums`) are cached with them, in ``_sums_in``.
         """
         if key != self._laws_key or alpha_d != self._laws_alpha_d:
             p = self.p
@@ -578,7 +380,7 @@ class AntsmcController:
                 delta, alpha - alpha_d, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
                 p.delta_0, p.k_delta, p.k_beta, p.k_alpha, p.d_min, p.delta_min)
             self._laws_key, self._laws_alpha_d = key, alpha_d
-            self._sums_in = _nn_input_sums(u, v, w, q, r, theta)
+            self._sums_in = nn_input_sums(u, v, w, q, r, theta)
         return self._laws
 
     def evaluate(self, inputs: Sequence[float], check: bool = True) -> Tuple[Any, ...]:
@@ -595,8 +397,8 @@ class AntsmcController:
 
         Returns
         -------
-        tuple
-            Values in the order of :data:`OUTPUTS`.
+        ControllerOutputs
+            The outputs by name, in the order of :data:`OUTPUTS` (a named tuple).
 
         Raises
         ------
@@ -606,7 +408,7 @@ class AntsmcController:
         if check:
             check_finite(INPUT_NAMES, inputs, NAME)
         if self.robust:
-            return self._evaluate_robust(inputs)
+            return robust_mode.evaluate_robust(self, inputs)
         key = tuple(inputs)
         delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
         u_c, q_c, r_c, guard = self._virtual_laws(key, 0.0)
@@ -618,22 +420,23 @@ class AntsmcController:
         dq = (q_c - cq.x_cf) / cq.kappa
         dr = (r_c - cr.x_cf) / cr.kappa
         use_nn = self.use_nn
-        # (47): the sums of the network inputs, the filter derivatives added last (_nn_sums)
+        # (47): the sums of the network inputs, the filter derivatives added last (nn_sums)
         s1u, s2u, s1q, s2q, s1r, s2r = self._sums_in
         # (21)-(41) per channel
-        e_u, S_u, th_u, rho_u, sig_u, f_u, tau_u = _channel_law(cu, u, s1u + du, s2u + du * du,
+        e_u, S_u, th_u, rho_u, sig_u, f_u, tau_u = channel_law(cu, u, s1u + du, s2u + du * du,
                                                                 use_nn)
-        e_q, S_q, th_q, rho_q, sig_q, f_q, tau_q = _channel_law(cq, q, s1q + dq, s2q + dq * dq,
+        e_q, S_q, th_q, rho_q, sig_q, f_q, tau_q = channel_law(cq, q, s1q + dq, s2q + dq * dq,
                                                                 use_nn)
-        e_r, S_r, th_r, rho_r, sig_r, f_r, tau_r = _channel_law(cr, r, s1r + dr, s2r + dr * dr,
+        e_r, S_r, th_r, rho_r, sig_r, f_r, tau_r = channel_law(cr, r, s1r + dr, s2r + dr * dr,
                                                                 use_nn)
         self._last = ((u_c, e_u, S_u, th_u, rho_u, sig_u), (q_c, e_q, S_q, th_q, rho_q, sig_q),
                       (r_c, e_r, S_r, th_r, rho_r, sig_r))
-        return (tau_u, tau_q, tau_r,
-                u_c, cu.x_cf, du, e_u, S_u, cu.lam, cu.k, f_u,
-                q_c, cq.x_cf, dq, e_q, S_q, cq.lam, cq.k, f_q,
-                r_c, cr.x_cf, dr, e_r, S_r, cr.lam, cr.k, f_r,
-                tau_u, tau_q, tau_r, cu.W_norm, cq.W_norm, cr.W_norm, guard, 0)
+        return ControllerOutputs(
+            tau_u, tau_q, tau_r,
+            u_c, cu.x_cf, du, e_u, S_u, cu.lam, cu.k, f_u,
+            q_c, cq.x_cf, dq, e_q, S_q, cq.lam, cq.k, f_q,
+            r_c, cr.x_cf, dr, e_r, S_r, cr.lam, cr.k, f_r,
+            tau_u, tau_q, tau_r, cu.W_norm, cq.W_norm, cr.W_norm, guard, 0)
 
     def advance(self, h: float) -> None:
         """Move the state from the current instant to the next one, ``h`` later.
@@ -686,7 +489,7 @@ class AntsmcController:
         if self._last is None:
             raise InputError(f"{NAME}: advance() called before evaluate()")
         if self.robust:
-            self._advance_robust(h)
+            robust_mode.advance_robust(self, h)
             return
         adapt = bool(self.p.adaptation_enabled)
         use_nn = self.use_nn
@@ -702,89 +505,5 @@ class AntsmcController:
                 ch.k += h * ch.g_k * rho * S * S                            # (36)
                 if use_nn:
                     ch.W_norm = ch.net.update(sigma, -ch.g_W * rho * S, h)  # (47), corrected
-        self.started = True
-        self._last = None
-
-    # -- robust mode (R1)-(R11) --------------------------------------------------------------
-    def _evaluate_robust(self, inputs: Sequence[float]) -> Tuple[Any, ...]:
-        """:meth:`evaluate` of the robust mode: (10)-(41) with (R1)-(R3)."""
-        p = self.p
-        key = tuple(inputs)
-        delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
-        backing = self.tau_u_lp < -p.backing_tau                   # (R9)
-        alpha_d = p.turn_bias if backing else 0.0
-        u_c0, q_c0, r_c0, guard = self._virtual_laws(key, alpha_d)
-        flags = 256 if alpha_d else 0
-        # (R1) command envelope, pitch envelope first
-        q_c, active = rb.pitch_envelope(q_c0, theta, p.theta_max - p.theta_margin, p.k_theta)
-        if active:
-            flags |= 64
-        u_c = rb.clip(u_c0, p.u_c_min, p.u_c_max)
-        q_c = rb.sat(q_c, p.q_c_max)
-        r_c = rb.sat(r_c0, p.r_c_max)
-        for bit, a, b in ((8, u_c, u_c0), (16, q_c, q_c0), (32, r_c, r_c0)):
-            if a != b and not (bit == 16 and active):
-                flags |= bit
-        commands = (u_c, q_c, r_c)
-        measured = (u, q, r)
-        if not self.started:
-            for ch, xc in zip(self.channels, commands):
-                ch.x_cf = xc
-        cf_dot = []
-        for ch, xc in zip(self.channels, commands):
-            rate = rb.filter_rate(ch.x_cf, xc, ch.kappa, ch.rate_max)   # (R2)
-            if ch.rate_max > 0.0 and abs(rate) >= ch.rate_max:
-                flags |= 128
-            cf_dot.append(rate)
-        sums = _nn_sums(self._sums_in, cf_dot[0], cf_dot[1], cf_dot[2])  # (47)
-        nn_inputs = ((sums[0], sums[1]), (sums[2], sums[3]), (sums[4], sums[5]))
-        use_nn = self.use_nn
-        taus: List[float] = []
-        demands: List[float] = []
-        per_channel: List[Any] = []
-        pieces = []
-        for j, (ch, xc, xm, xdot, xin) in enumerate(
-                zip(self.channels, commands, measured, cf_dot, nn_inputs)):
-            e, S, th, rho, sigma, f_hat, demand = _channel_law(ch, xm, xin[0], xin[1],
-                                                               use_nn)  # (21)-(41)
-            tau = rb.sat(demand, ch.tau_max)                        # (R3)
-            if tau != demand:
-                flags |= 1 << j
-            taus.append(tau)
-            demands.append(demand)
-            per_channel += (xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat)
-            pieces.append((xc, e, S, th, rho, sigma, demand))
-        self._last = pieces
-        extras = tuple(demands) + tuple(ch.W_norm for ch in self.channels)
-        taus += per_channel
-        return tuple(taus) + extras + (guard, flags)
-
-    def _advance_robust(self, h: float) -> None:
-        """:meth:`advance` of the robust mode: (18)-(20), (24), (36), (47) with (R2), (R4)-(R9)."""
-        p = self.p
-        adapt = bool(p.adaptation_enabled)
-        use_nn = self.use_nn
-        aw = bool(p.anti_windup)
-        leak = p.sigma_leak
-        tau_u = rb.sat(self._last[0][6], self.channels[0].tau_max)   # thrust held over h
-        self.tau_u_lp += (1.0 - math.exp(-h / p.backing_T)) * (tau_u - self.tau_u_lp)  # (R9)
-        for ch, (xc, e, S, th, rho, sigma, demand) in zip(self.channels, self._last):
-            ch.x_cf = rb.filter_step(ch.x_cf, xc, h, ch.kappa, ch.rate_max)        # (R2)
-            ch.integral = rb.integral_step(ch.integral, e, h, demand, ch.tau_max,
-                                           aw)[0]                                  # (24), (R4)
-            if not adapt:
-                continue
-            saturated = 0.0 < ch.tau_max < abs(demand)
-            learn = not (aw and saturated) and abs(S) > ch.S_dead                  # (R4), (R8)
-            rho_a = rb.rho_adapt(rho, ch.rho_min) if learn else 0.0               # (R5)
-            # (36) with (R6), (R7)
-            ch.lam = rb.adapt_gain(ch.lam, ch.g_lambda, rho_a * th * S, h, leak, ch.lam0,
-                                   ch.lam_min, ch.lam_max)
-            ch.k = rb.adapt_gain(ch.k, ch.g_k, rho_a * S * S, h, leak, ch.k0, ch.k_min,
-                                 ch.k_max)
-            if use_nn:  # (47) with (R6), (R7)
-                ch.net.weights = rb.adapt_weights(ch.net.weights, sigma, -ch.g_W * rho_a * S,
-                                                  h, p.sigma_leak_W, ch.W0, ch.W_max)
-                ch.W_norm = ch.net.weight_norm()
         self.started = True
         self._last = None

@@ -267,40 +267,6 @@ def current_in_body(p: Any, theta: float, psi: float,
             st * cp * a + st * sp * b + ct * c)
 
 
-def damping(p: Any, u: float, v: float, w: float, q: float, r: float
-            ) -> Tuple[float, float, float, float, float]:
-    """Hydrodynamic damping d_i(u, v, w, q, r) of (2), i = u, v, w, q, r [N, N.m].
-
-    Parameters
-    ----------
-    p : namespace
-        Plant parameters (damping coefficients X_u ... N_vv).
-    u, v, w : float
-        Linear velocities relative to the water [m/s].
-    q, r : float
-        Angular rates [rad/s].
-
-    Returns
-    -------
-    tuple of float
-        (d_u, d_v, d_w [N], d_q, d_r [N.m]); the sign convention of (2): d_i is added.
-    """
-    return damping_terms(tuple(getattr(p, n) for n in DAMPING_NAMES), u, v, w, q, r)
-
-
-def damping_terms(c: Sequence[float], u: float, v: float, w: float, q: float, r: float
-                  ) -> Tuple[float, float, float, float, float]:
-    """:func:`damping` with the coefficients as a tuple in :data:`DAMPING_NAMES` order."""
-    (X_u, X_uu, Y_v, Y_vv, Y_uv, Y_ur, Y_rr, Z_w, Z_ww, Z_uw, Z_uq, Z_qq, M_q, M_qq, M_uw,
-     M_uq, M_ww, N_r, N_rr, N_uv, N_ur, N_vv) = c
-    au, av, aw, aq, ar = abs(u), abs(v), abs(w), abs(q), abs(r)
-    return (X_u * u + X_uu * u * au,
-            Y_v * v + Y_vv * v * av + Y_uv * u * v + Y_ur * u * r + Y_rr * r * ar,
-            Z_w * w + Z_ww * w * aw + Z_uw * u * w + Z_uq * u * q + Z_qq * q * aq,
-            M_q * q + M_qq * q * aq + M_uw * u * w + M_uq * u * q + M_ww * w * aw,
-            N_r * r + N_rr * r * ar + N_uv * u * v + N_ur * u * r + N_vv * v * av)
-
-
 class PlantModel:
     """The WL-4 plant as a right-hand side and a stepper (pure, no FMI).
 

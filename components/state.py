@@ -163,7 +163,8 @@ def snapshot(value: Any, allowed: Sequence[str] = ()) -> Any:
             return v
         if depth > MAX_DEPTH:
             raise StateError(f"{path}: nested deeper than {MAX_DEPTH} levels")
-        if t is tuple:
+        if t is tuple or (isinstance(v, tuple) and hasattr(t, "_fields")):  # a named tuple
+            # (a component's named results) is saved and restored as the plain tuple it is
             return {"t": [enc(x, f"{path}[{j}]", depth + 1) for j, x in enumerate(v)]}
         if t is frozenset:
             return {"fs": [enc(x, f"{path}{{}}", depth + 1) for x in v]}
@@ -367,6 +368,12 @@ def _declared(obj: Any, what: str) -> frozenset:
     return frozenset(getattr(type(obj), what, ()))
 
 
+def _plain_type(v: Any) -> type:
+    """``type(v)``, a named tuple counted as the tuple it is saved as (see :func:`snapshot`)."""
+    t = type(v)
+    return tuple if t is not tuple and isinstance(v, tuple) and hasattr(t, "_fields") else t
+
+
 def shape_problem(template: Any, value: Any, path: str = "state",
                   variable: Sequence[str] = (), optional: Sequence[str] = ()) -> str:
     """Why ``value`` (a restored tree) does not have the shape of ``template``, or "".
@@ -406,7 +413,7 @@ def shape_problem(template: Any, value: Any, path: str = "state",
             return _plain_problem(val, where, depth)
         if val is None:
             return "" if opt else f"{where} is None, where this FMU holds {_kind(tmpl)}"
-        tt, tv = type(tmpl), type(val)
+        tt, tv = _plain_type(tmpl), _plain_type(val)
         if depth > MAX_DEPTH:
             return f"{where}: nested deeper than {MAX_DEPTH} levels"
         if tv is not tt:

@@ -7,7 +7,8 @@ import math
 import pytest
 
 from components import controller
-from components.controller import AntsmcController, ntsm_terms
+from components.antsmc_law import ntsm_terms
+from components.controller import AntsmcController
 from components.rbf import RbfNetwork
 from components.variables import InputError, ParameterError
 

@@ -24,6 +24,24 @@ def random_state(rng, model):
     return x
 
 
+def damping(p, u, v, w, q, r):
+    """The damping d_i of (2) written from the equation, the tests' own (not the model's).
+
+    The model writes it once, inline in its right-hand side (the hot path); this is the
+    independent route the energy balance and the by-hand test compare it with.
+    """
+    c = {n: getattr(p, n) for n in plant.DAMPING_NAMES}
+    return (c["X_u"] * u + c["X_uu"] * u * abs(u),
+            c["Y_v"] * v + c["Y_vv"] * v * abs(v) + c["Y_uv"] * u * v + c["Y_ur"] * u * r
+            + c["Y_rr"] * r * abs(r),
+            c["Z_w"] * w + c["Z_ww"] * w * abs(w) + c["Z_uw"] * u * w + c["Z_uq"] * u * q
+            + c["Z_qq"] * q * abs(q),
+            c["M_q"] * q + c["M_qq"] * q * abs(q) + c["M_uw"] * u * w + c["M_uq"] * u * q
+            + c["M_ww"] * w * abs(w),
+            c["N_r"] * r + c["N_rr"] * r * abs(r) + c["N_uv"] * u * v + c["N_ur"] * u * r
+            + c["N_vv"] * v * abs(v))
+
+
 def test_rotation_is_orthonormal_and_matches_eq1(rng):
     for _ in range(20):
         th, ps = rng.uniform(-1.4, 1.4), rng.uniform(-3, 3)
@@ -68,7 +86,7 @@ def test_energy_balance_of_eq2(rng, current_model):
         nu_dot = dx[plant.U:plant.R + 1]
         dE = sum(mi * a * b for mi, a, b in zip(m, nu, nu_dot)) + \
             model.mgh * math.sin(x[plant.THETA]) * x[plant.Q]
-        d = plant.damping(model.p, *nu)
+        d = damping(model.p, *nu)
         power = sum(a * b for a, b in zip(nu, d)) + nu[0] * tau[0] + nu[3] * tau[1] + nu[4] * tau[2]
         assert abs(dE - power) < 1e-9 * max(1.0, abs(power))
 
@@ -92,7 +110,7 @@ def test_additive_form_has_no_drift_but_a_force():
     dx = model.derivatives(0.0, model.initial_state(), (0, 0, 0), (0,) * 5)
     assert dx[plant.XI] == 0.0 and dx[plant.ETA] == 0.0 and dx[plant.ZETA] == 0.0
     # the water flows past at -0.5 m/s relative: drag pushes the vehicle along +xi
-    d_u = plant.damping(model.p, -0.5, 0, 0, 0, 0)[0]
+    d_u = damping(model.p, -0.5, 0, 0, 0, 0)[0]
     assert d_u > 0.0
     assert abs(dx[plant.U] - d_u / model.m11) < 1e-15
 
@@ -344,25 +362,26 @@ def test_step_does_not_mutate_state():
 
 
 def test_damping_terms_by_hand():
-    """Each coefficient multiplies its own term (values chosen so every term is distinct)."""
+    """Each coefficient multiplies its own term in the model's (2) (every term distinct).
+
+    The model's damping is read from its right-hand side: the derivatives of the same state
+    with and without the damping coefficients differ by d_i / m_ii (the other terms of (2)
+    do not depend on them).
+    """
     names = plant.DAMPING_NAMES
     coef = {n: float(i + 1) for i, n in enumerate(names)}
-    p = plant.make_plant_params(coef)
-    u, v, w, q, r = 2.0, -3.0, 0.5, -0.25, 0.125
-    d = plant.damping(p, u, v, w, q, r)
-    c = coef
-    expected = (
-        c["X_u"] * u + c["X_uu"] * u * abs(u),
-        c["Y_v"] * v + c["Y_vv"] * v * abs(v) + c["Y_uv"] * u * v + c["Y_ur"] * u * r
-        + c["Y_rr"] * r * abs(r),
-        c["Z_w"] * w + c["Z_ww"] * w * abs(w) + c["Z_uw"] * u * w + c["Z_uq"] * u * q
-        + c["Z_qq"] * q * abs(q),
-        c["M_q"] * q + c["M_qq"] * q * abs(q) + c["M_uw"] * u * w + c["M_uq"] * u * q
-        + c["M_ww"] * w * abs(w),
-        c["N_r"] * r + c["N_rr"] * r * abs(r) + c["N_uv"] * u * v + c["N_ur"] * u * r
-        + c["N_vv"] * v * abs(v),
-    )
-    assert max(abs(a - b) for a, b in zip(d, expected)) < 1e-12
+    with_d = PlantModel({**coef, "V_c_xi": 0.0})
+    without = PlantModel({**{n: 0.0 for n in names}, "V_c_xi": 0.0})
+    x = with_d.initial_state()
+    x[plant.U:plant.R + 1] = [2.0, -3.0, 0.5, -0.25, 0.125]
+    a = with_d.derivatives(0.0, x, (0, 0, 0), (0,) * 5)
+    b = without.derivatives(0.0, x, (0, 0, 0), (0,) * 5)
+    m = (with_d.m11, with_d.m22, with_d.m33, with_d.m55, with_d.m66)
+    got = [mi * (ai - bi) for mi, ai, bi in zip(m, a[plant.U:plant.R + 1], b[plant.U:plant.R + 1])]
+    expected = damping(with_d.p, 2.0, -3.0, 0.5, -0.25, 0.125)
+    # the terms are O(10-100) N; the difference of two O(100) derivatives times m_ii loses a
+    # few ulps of ~1e2: 1e-9 relative is far below any wrong coefficient (>= 1 in 20)
+    assert max(abs(g - e) for g, e in zip(got, expected)) < 1e-9 * max(map(abs, expected))
 
 
 def test_dynamics_closure_follows_the_disturbances_to_the_bit():

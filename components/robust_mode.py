@@ -1,0 +1,180 @@
+"""The robust mode of the ANTSMC controller, composed: (R1)-(R11) of ``docs/equations.md``.
+
+The paper's law (the pieces of :mod:`components.antsmc_law`) with the robust mode's laws of
+:mod:`components.robust` around it: the command envelope (R1), the rate-limited filters
+(R2), saturation awareness (R3), anti-windup and the adaptive-law safeguards (R4)-(R8), the
+backing detector and its turn bias (R9) (:func:`evaluate_robust`, :func:`advance_robust`),
+and what the controller derives from the vehicle it is told of: guidance gains from the
+loop's lags (R10) and the speed envelope from thrust and drag (R11)
+(:func:`derive_from_vehicle`, :func:`with_vehicle_facts`, also used by the PID and SMC
+baselines). :class:`components.controller.AntsmcController` calls these in mode 1.
+
+Standard library only: this module is bundled into the FMUs.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+from typing import Any, Dict, Iterable, List, Sequence, Tuple
+
+from . import robust as rb
+from .antsmc_law import channel_law, nn_sums
+from .variables import ParameterError
+
+__all__ = ["advance_robust", "derive_from_vehicle", "evaluate_robust", "with_vehicle_facts"]
+
+
+def derive_from_vehicle(p: Any, explicit: Iterable[str] = ()) -> Dict[str, float]:
+    """The values (R10), (R11) give the :data:`DERIVED_PARAMETERS` not set explicitly.
+
+    (R10): with a declared lag (``T_act``, ``T_meas``, ``T_delay``), each of k_delta, k_beta,
+    k_alpha becomes min(its value, k_lag), k_lag from
+    :func:`components.robust.lag_limited_gain` (never above the value it replaces).
+    (R11): with a declared drag (``X_u``, ``X_uu``) and thrust limit ``tau_u_max``,
+    u_c_max becomes U_max of :func:`components.robust.top_speed`.
+
+    Parameters
+    ----------
+    p : namespace
+        Validated parameters (:func:`components.controller.make_controller_params`).
+    explicit : iterable of str
+        Names the user set; they keep their values (an explicit parameter overrides).
+
+    Returns
+    -------
+    dict
+        Name -> derived value, only for the parameters that change (empty if no fact is
+        declared).
+    """
+    given = set(explicit)
+    out: Dict[str, float] = {}
+    k_lag = rb.lag_limited_gain(p.T_act, 0.5 * p.T_meas + p.T_delay, p.phi_lag)
+    for name in ("k_delta", "k_beta", "k_alpha"):
+        if name not in given and k_lag < getattr(p, name):
+            out[name] = k_lag
+    u_max = rb.top_speed(p.tau_u_max, p.X_u, p.X_uu)
+    if "u_c_max" not in given and math.isfinite(u_max):
+        out["u_c_max"] = u_max
+    return out
+
+
+def with_vehicle_facts(p: Any, explicit: Iterable[str], check: Any
+                       ) -> Tuple[Any, Dict[str, float]]:
+    """``p`` with :func:`derive_from_vehicle` applied (a new namespace; ``p`` is unchanged).
+
+    Parameters
+    ----------
+    p : namespace
+        Validated parameters.
+    explicit : iterable of str
+        Names the user set (kept).
+    check : callable
+        Cross-parameter check run again on the result (the controller's ``check_params``),
+        so that a derived u_c_max below u_c_min is a :class:`ParameterError` naming both.
+
+    Returns
+    -------
+    (namespace, dict)
+        The parameters in use and the derived values.
+    """
+    derived = derive_from_vehicle(p, explicit)
+    if not derived:
+        return p, derived
+    out = SimpleNamespace(**vars(p))
+    for name, value in derived.items():
+        setattr(out, name, value)
+    try:
+        check(out)
+    except ParameterError as exc:
+        raise ParameterError(f"{exc}, with the values derived from the declared vehicle "
+                             f"(R10), (R11): {derived}") from None
+    return out, derived
+
+
+def evaluate_robust(ctrl: Any, inputs: Sequence[float]) -> Tuple[Any, ...]:
+    """``ctrl.evaluate`` in the robust mode: (10)-(41) with (R1)-(R3) and (R9).
+
+    ``ctrl`` is the :class:`components.controller.AntsmcController` whose state is used (its
+    channels, filters and caches); the outputs in the order of its ``OUTPUTS``.
+    """
+    p = ctrl.p
+    key = tuple(inputs)
+    delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
+    backing = ctrl.tau_u_lp < -p.backing_tau                   # (R9)
+    alpha_d = p.turn_bias if backing else 0.0
+    u_c0, q_c0, r_c0, guard = ctrl._virtual_laws(key, alpha_d)
+    flags = 256 if alpha_d else 0
+    # (R1) command envelope, pitch envelope first
+    q_c, active = rb.pitch_envelope(q_c0, theta, p.theta_max - p.theta_margin, p.k_theta)
+    if active:
+        flags |= 64
+    u_c = rb.clip(u_c0, p.u_c_min, p.u_c_max)
+    q_c = rb.sat(q_c, p.q_c_max)
+    r_c = rb.sat(r_c0, p.r_c_max)
+    for bit, a, b in ((8, u_c, u_c0), (16, q_c, q_c0), (32, r_c, r_c0)):
+        if a != b and not (bit == 16 and active):
+            flags |= bit
+    commands = (u_c, q_c, r_c)
+    measured = (u, q, r)
+    if not ctrl.started:
+        for ch, xc in zip(ctrl.channels, commands):
+            ch.x_cf = xc
+    cf_dot = []
+    for ch, xc in zip(ctrl.channels, commands):
+        rate = rb.filter_rate(ch.x_cf, xc, ch.kappa, ch.rate_max)   # (R2)
+        if ch.rate_max > 0.0 and abs(rate) >= ch.rate_max:
+            flags |= 128
+        cf_dot.append(rate)
+    sums = nn_sums(ctrl._sums_in, cf_dot[0], cf_dot[1], cf_dot[2])  # (47)
+    nn_inputs = ((sums[0], sums[1]), (sums[2], sums[3]), (sums[4], sums[5]))
+    use_nn = ctrl.use_nn
+    taus: List[float] = []
+    demands: List[float] = []
+    per_channel: List[Any] = []
+    pieces = []
+    for j, (ch, xc, xm, xdot, xin) in enumerate(
+            zip(ctrl.channels, commands, measured, cf_dot, nn_inputs)):
+        e, S, th, rho, sigma, f_hat, demand = channel_law(ch, xm, xin[0], xin[1],
+                                                           use_nn)  # (21)-(41)
+        tau = rb.sat(demand, ch.tau_max)                        # (R3)
+        if tau != demand:
+            flags |= 1 << j
+        taus.append(tau)
+        demands.append(demand)
+        per_channel += (xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat)
+        pieces.append((xc, e, S, th, rho, sigma, demand))
+    ctrl._last = pieces
+    extras = tuple(demands) + tuple(ch.W_norm for ch in ctrl.channels)
+    taus += per_channel
+    return ctrl.outputs_type._make(tuple(taus) + extras + (guard, flags))
+
+def advance_robust(ctrl: Any, h: float) -> None:
+    """``ctrl.advance`` in the robust mode: (18)-(20), (24), (36), (47) with (R2), (R4)-(R9)."""
+    p = ctrl.p
+    adapt = bool(p.adaptation_enabled)
+    use_nn = ctrl.use_nn
+    aw = bool(p.anti_windup)
+    leak = p.sigma_leak
+    tau_u = rb.sat(ctrl._last[0][6], ctrl.channels[0].tau_max)   # thrust held over h
+    ctrl.tau_u_lp += (1.0 - math.exp(-h / p.backing_T)) * (tau_u - ctrl.tau_u_lp)  # (R9)
+    for ch, (xc, e, S, th, rho, sigma, demand) in zip(ctrl.channels, ctrl._last):
+        ch.x_cf = rb.filter_step(ch.x_cf, xc, h, ch.kappa, ch.rate_max)        # (R2)
+        ch.integral = rb.integral_step(ch.integral, e, h, demand, ch.tau_max,
+                                       aw)[0]                                  # (24), (R4)
+        if not adapt:
+            continue
+        saturated = 0.0 < ch.tau_max < abs(demand)
+        learn = not (aw and saturated) and abs(S) > ch.S_dead                  # (R4), (R8)
+        rho_a = rb.rho_adapt(rho, ch.rho_min) if learn else 0.0               # (R5)
+        # (36) with (R6), (R7)
+        ch.lam = rb.adapt_gain(ch.lam, ch.g_lambda, rho_a * th * S, h, leak, ch.lam0,
+                               ch.lam_min, ch.lam_max)
+        ch.k = rb.adapt_gain(ch.k, ch.g_k, rho_a * S * S, h, leak, ch.k0, ch.k_min,
+                             ch.k_max)
+        if use_nn:  # (47) with (R6), (R7)
+            ch.net.weights = rb.adapt_weights(ch.net.weights, sigma, -ch.g_W * rho_a * S,
+                                              h, p.sigma_leak_W, ch.W0, ch.W_max)
+            ch.W_norm = ch.net.weight_norm()
+    ctrl.started = True
+    ctrl._last = None
