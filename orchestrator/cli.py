@@ -299,7 +299,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     default = Path("build") / "export" / (f"{scenario.name}.ssp" if args.format == "ssp"
                                           else f"{scenario.name}_osp")
     path = export(scenario, args.format, Path(args.out) if args.out else default, fmu_dir,
-                  force=args.force)
+                  force=args.force, system_outputs=args.system_outputs)
     print(f"wrote {path}")
     return 0
 
@@ -477,6 +477,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--fmu-dir", default="build/fmus", help="folder of the built FMUs")
     p.add_argument("--no-build", action="store_true", help="do not (re)build stale FMUs")
     p.add_argument("--force", action="store_true", help="overwrite an existing target")
+    p.add_argument("--system-outputs", action="store_true",
+                   help="SSP: declare every output as a system connector (for an FMU "
+                        "container; libcosim and ECOS cannot read it)")
     p.set_defaults(func=_cmd_export)
     p = sub.add_parser("study", help="run a study: many cases in parallel, kpis.csv and a "
                                      "report (docs/studies.md)")

@@ -164,3 +164,24 @@ def run_c_host(c_host: Path, binary: Path, uri: str, guid: str, name: str,
         f"the C host {signal_text(proc.returncode)} after:\n{proc.stdout[-3000:]}\n"
         f"stderr:\n{proc.stderr[-3000:]}")
     return HostRun(lines, proc.stderr)
+
+
+class InputsSetRecorder(MemoryRecorder):
+    """A :class:`MemoryRecorder` that reads each recorded point as ECOS does: after setting
+    every instance's inputs from the outputs of that point (orchestrator/interop/ecos_run.py,
+    "Read point"). The master's own caches are put back after the read, so the run (what the
+    next step is given) is the unchanged Jacobi run; only what is recorded differs, in the
+    outputs with direct feed-through."""
+
+    def observe(self, k: int, t: float, master) -> None:
+        if not self.wants_row(k):
+            return
+        saved = [(port.values, list(port.values)) for inst in master.order
+                 for port in inst.outputs.values()]
+        for inst in master.order:
+            master.transfer(inst, t)
+        for inst in master.order:
+            master.read(inst, t)
+        super().observe(k, t, master)
+        for values, copy in saved:
+            values[:] = copy

@@ -1,12 +1,15 @@
 """Export a scenario as an SSP package or a DNV OSP system structure (for libcosim and others).
 
 * **SSP** (``--format ssp``): ``<name>.ssp``, a zip with ``SystemStructure.ssd``, the FMUs under
-  ``resources/`` and one ``resources/<instance>.ssv`` parameter set per instance (bound with
-  ``ssd:ParameterBinding source=...``). Every connection end is a declared ``ssd:Connector``
-  (libcosim requires it); the fixed base step is the OSP annotation
-  ``osp:FixedStepAlgorithm baseStepSize`` of ``ssd:DefaultExperiment`` and a rate multiple the
-  component annotation ``osp:StepSizeHint``. The element prefixes are exactly ``ssd:``, ``ssc:``,
-  ``ssv:`` and ``osp:`` (libcosim's reader matches the literal prefixes).
+  ``resources/`` and one ``resources/<instance>.ssv`` per instance (bound with
+  ``ssd:ParameterBinding source=...``). Every ``.ssv`` is a part of one parameter set named
+  :data:`PARAMETER_SET` (``ssv:ParameterSet name="scenario"``): ECOS applies the bindings only
+  through ``--parameterSet NAME``, one name per run, which then reaches every instance. Every
+  connection end is a declared ``ssd:Connector`` (libcosim requires it); the fixed base step
+  is the OSP annotation ``osp:FixedStepAlgorithm baseStepSize`` of ``ssd:DefaultExperiment``
+  and a rate multiple the component annotation ``osp:StepSizeHint``. The element prefixes are
+  exactly ``ssd:``, ``ssc:``, ``ssv:`` and ``osp:`` (libcosim's reader matches the literal
+  prefixes).
 * **OSP** (``--format osp``): a folder with ``OspSystemStructure.xml`` and the FMUs; parameters
   are ``InitialValues``, a rate multiple is the simulator's ``stepSize``.
 
@@ -46,6 +49,8 @@ NS = {
 OSP_NS = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
 OSP_ANNOTATION = "com.opensimulationplatform"
 FORMATS = ("ssp", "osp")
+#: The name of the one parameter set that every ``.ssv`` of an SSP export belongs to.
+PARAMETER_SET = "scenario"
 
 
 class ExportError(AuvCosimError, ValueError):
@@ -106,12 +111,25 @@ def _fmu_names(instances: Dict[str, Instance]) -> Dict[str, str]:
 
 
 def ssd_document(scenario: Scenario, instances: Dict[str, Instance],
-                 fmu_files: Dict[str, str]) -> bytes:
-    """The SystemStructure.ssd of the scenario."""
+                 fmu_files: Dict[str, str], system_outputs: bool = False) -> bytes:
+    """The SystemStructure.ssd of the scenario.
+
+    With ``system_outputs``, every output of every instance is also a system connector
+    ``<instance>.<output>`` fed by a connection from the component (see the module notes).
+    """
     root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap=NS,
                          name=scenario.name, version="1.0")
     system = etree.SubElement(root, _q("ssd", "System"), name=scenario.name,
                               description=f"exported from {scenario.path or scenario.name}")
+    outputs = [(name, v) for name, inst in instances.items()
+               for v in inst.model_description.modelVariables if v.causality == "output"]
+    if system_outputs:
+        sys_connectors = etree.SubElement(system, _q("ssd", "Connectors"))
+        for name, v in outputs:
+            con = etree.SubElement(sys_connectors, _q("ssd", "Connector"),
+                                   name=f"{name}.{v.name}", kind="output")
+            attrs = {"unit": v.unit} if (v.type == "Real" and v.unit) else {}
+            etree.SubElement(con, _q("ssc", v.type), **attrs)
     elements = etree.SubElement(system, _q("ssd", "Elements"))
     for name, inst in instances.items():
         comp = etree.SubElement(elements, _q("ssd", "Component"), name=name,
@@ -139,6 +157,10 @@ def ssd_document(scenario: Scenario, instances: Dict[str, Instance],
     for c in scenario.connections:
         etree.SubElement(connections, _q("ssd", "Connection"), startElement=c.src,
                          startConnector=c.src_var, endElement=c.dst, endConnector=c.dst_var)
+    if system_outputs:
+        for name, v in outputs:
+            etree.SubElement(connections, _q("ssd", "Connection"), startElement=name,
+                             startConnector=v.name, endConnector=f"{name}.{v.name}")
     de = etree.SubElement(root, _q("ssd", "DefaultExperiment"), startTime=repr(scenario.start),
                           stopTime=repr(scenario.stop))
     ann = etree.SubElement(etree.SubElement(de, _q("ssd", "Annotations")),
@@ -149,9 +171,9 @@ def ssd_document(scenario: Scenario, instances: Dict[str, Instance],
 
 
 def ssv_document(name: str, inst: Instance, params: Dict[str, Any]) -> bytes:
-    """A parameter set (.ssv) with the scenario's values for one instance."""
+    """The scenario's values for the instance ``name`` (.ssv), a part of :data:`PARAMETER_SET`."""
     root = etree.Element(_q("ssv", "ParameterSet"), nsmap={"ssv": NS["ssv"], "ssc": NS["ssc"]},
-                         version="1.0", name=name)
+                         version="1.0", name=PARAMETER_SET)
     plist = etree.SubElement(root, _q("ssv", "Parameters"))
     variables = inst.variables
     for pname, value in params.items():
@@ -196,8 +218,8 @@ def osp_document(scenario: Scenario, instances: Dict[str, Instance],
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
-def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool = False
-           ) -> Path:
+def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool = False,
+           system_outputs: bool = False) -> Path:
     """Write ``scenario`` as ``fmt`` to ``out`` and return the written path.
 
     Parameters
@@ -213,6 +235,8 @@ def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool =
         Folder of the built FMUs.
     force : bool
         Replace an existing target.
+    system_outputs : bool
+        SSP only: declare every output as a connector of the system (module notes).
 
     Raises
     ------
@@ -223,6 +247,8 @@ def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool =
         An FMU is not a usable .fmu file, or the wiring is wrong (before anything is written).
     """
     check_expressible(scenario, fmt)
+    if system_outputs and fmt != "ssp":
+        raise ExportError(f"system outputs are an SSP feature; {fmt.upper()} has none")
     system = load_system(scenario, fmu_dir, instantiate=False)
     instances = system.instances
     files = _fmu_names(instances)
@@ -237,7 +263,7 @@ def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool =
         raise ExportError(f"cannot export to {out}: {exc}") from None
     try:
         if fmt == "ssp":
-            _write_ssp(scenario, instances, files, out)
+            _write_ssp(scenario, instances, files, out, system_outputs)
         else:
             _write_osp(scenario, instances, files, out)
         if scenario.events:  # issue #19: the same events for libcosim, beside the system
@@ -250,12 +276,13 @@ def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool =
 
 
 def _write_ssp(scenario: Scenario, instances: Dict[str, Instance], files: Dict[str, str],
-               out: Path) -> None:
+               out: Path, system_outputs: bool = False) -> None:
     """Write the .ssp next to ``out``, then put it in place (replacing an old target)."""
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     try:
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
-            zf.writestr("SystemStructure.ssd", ssd_document(scenario, instances, files))
+            zf.writestr("SystemStructure.ssd",
+                        ssd_document(scenario, instances, files, system_outputs))
             for name, inst in instances.items():
                 params = scenario.instances[name].parameters
                 if params:
@@ -350,5 +377,5 @@ def scenario_parameter_texts(scenario: Scenario, fmu_dir: Path) -> Dict[str, Dic
     return out
 
 
-__all__ = ["ExportError", "FORMATS", "check_expressible", "export", "osp_document",
+__all__ = ["ExportError", "FORMATS", "PARAMETER_SET", "check_expressible", "export", "osp_document",
            "read_ssp_parameters", "scenario_parameter_texts", "ssd_document", "ssv_document"]

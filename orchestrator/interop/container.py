@@ -1,0 +1,105 @@
+"""One FMU of the whole system: fmu_manipulation_toolbox's container, built from an SSP export.
+
+``pip install fmu_manipulation_toolbox`` (Renault's FMU Manipulation Toolbox) builds a *container*
+FMU: an FMI 2.0 co-simulation FMU whose binary (the toolbox's, for Linux and Windows) loads the
+embedded FMUs, steps each of them from t_k to t_k+1 and then copies every output to the inputs
+it is linked to (our Jacobi scheme; ``sequential=True`` steps them in order, each on the outputs
+of the ones before it: our Gauss-Seidel). From an SSP it reads the components, the connections
+between them, and the connections from a component to a connector of the system, which become
+the container's outputs: export with ``system_outputs=True`` (``auv-cosim export --format ssp
+--system-outputs``); without system connectors the container has no outputs.
+
+What it does not read: the ParameterBindings (the container starts every embedded FMU on its
+defaults: on the paper's case these are the bound values), the OSP annotations (give the step).
+It logs an ``ERROR`` line for each unconnected input (the plant's disturbance inputs), which
+keep their start values, and builds the container all the same.
+
+``python -m orchestrator.interop.container SYSTEM.ssp [--step H] [--sequential] [--out F.fmu]``.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Optional, Sequence
+
+from orchestrator.core.errors import AuvCosimError
+
+log = logging.getLogger(__name__)
+
+
+class ContainerError(AuvCosimError, RuntimeError):
+    """The toolbox could not build a container from the SSP (names the file and the reason)."""
+
+
+def build_container(ssp: Path, step: float, out: Optional[Path] = None,
+                    sequential: bool = False) -> Path:
+    """Build the container FMU of the exported system ``ssp``; return its path.
+
+    Parameters
+    ----------
+    ssp : Path
+        An SSP export with system outputs (see the module notes).
+    step : float
+        The container's fixed step [s], for every embedded FMU.
+    out : Path, optional
+        Where to write it (default: ``<ssp's folder>/<ssp's stem>_container.fmu``).
+    sequential : bool
+        Step the FMUs in order (Gauss-Seidel) instead of all on the same outputs (Jacobi).
+
+    Raises
+    ------
+    ContainerError
+        If the toolbox is missing or refuses the SSP.
+    """
+    try:
+        from fmu_manipulation_toolbox.assembly import Assembly
+    except ImportError as exc:
+        raise ContainerError(f"fmu_manipulation_toolbox is not installed ({exc}); "
+                             "pip install fmu_manipulation_toolbox") from None
+    ssp = Path(ssp)
+    out = Path(out) if out else ssp.with_name(f"{ssp.stem}_container.fmu")
+    with tempfile.TemporaryDirectory(prefix="auv-container-") as tmp:
+        work = Path(tmp)
+        shutil.copyfile(ssp, work / ssp.name)
+        try:
+            assembly = Assembly(ssp.name, fmu_directory=work, default_step_size=step,
+                                default_sequential=sequential)
+            assembly.make_fmu()
+        except Exception as exc:  # noqa: BLE001 - the toolbox raises several kinds
+            raise ContainerError(f"{ssp}: the toolbox could not build a container: "
+                                 f"{exc}") from None
+        built = work / ssp.with_suffix(".fmu").name
+        if not built.exists():
+            raise ContainerError(f"{ssp}: the toolbox wrote no {built.name}")
+        shutil.move(str(built), out)
+    log.info("container %s built from %s", out, ssp)
+    return out
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Command-line entry point."""
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m orchestrator.interop.container",
+                                description="Build one container FMU from an SSP export.")
+    p.add_argument("system", help="the .ssp file (exported with --system-outputs)")
+    p.add_argument("--step", type=float, default=0.01, help="fixed step [s] (default 0.01)")
+    p.add_argument("--sequential", action="store_true", help="Gauss-Seidel order")
+    p.add_argument("--out", help="the container's path (default beside the .ssp)")
+    args = p.parse_args(argv)
+    try:
+        path = build_container(Path(args.system), args.step,
+                               Path(args.out) if args.out else None, args.sequential)
+    except (ContainerError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,208 @@
+"""Two more hosts of the exported system: ECOS (its Python API, its program and proxyfmu) and
+an FMU container built by fmu_manipulation_toolbox from the SSP (run in fmpy).
+
+Both are compared with this project's Jacobi master on the same FMUs. docs/controller-fmu.md
+("ECOS", "An FMU container", "Hosts") has the numbers and the commands.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import zipfile
+
+import numpy as np
+import pytest
+from helpers import InputsSetRecorder, fmu_dir, max_rel_diff
+from lxml import etree
+
+from orchestrator.core.master import Master
+from orchestrator.core.scenario import load_scenario
+from orchestrator.core.system import free_system, load_system
+from orchestrator.interop import ecos_run
+from orchestrator.interop.export import NS, PARAMETER_SET, export
+
+pytestmark = pytest.mark.fmu
+
+#: Relative tolerance of ECOS's API (and the container) against our master. They run the same
+#: FMUs with the same algorithm; the only difference is the communication point ECOS passes,
+#: a running sum of the step (an ulp or so from our t0 + k h), which the closed loop carries
+#: (measured 1.4e-11 on robust.toml over 10 s, 3.7e-11 over 30 s, 4.6e-11 on the paper's
+#: case over 30 s). A one-step delay anywhere gives > 1e-3.
+ROUND_OFF = 1e-9
+#: The ecos program's CSV has 6 decimals (std::to_string): half a unit of the last one.
+CSV_DIGITS = 5e-7
+
+STOP = 10.0
+
+
+def _run_at(built_fmus, scenario, recorder_cls):
+    system = load_system(scenario, fmu_dir(built_fmus))
+    rec = recorder_cls(every=1)
+    try:
+        Master(system, [rec]).run()
+    finally:
+        free_system(system)
+    return rec
+
+
+# -- the export: one parameter set, system connectors ------------------------------------------
+def test_every_binding_is_part_of_the_one_parameter_set(built_fmus, tmp_path):
+    sc = load_scenario("robust", {"scheme": "jacobi", "stop": 1.0})
+    path = export(sc, "ssp", tmp_path / "robust.ssp", fmu_dir(built_fmus))
+    with zipfile.ZipFile(path) as zf:
+        ssvs = [n for n in zf.namelist() if n.endswith(".ssv")]
+        names = {etree.fromstring(zf.read(n)).get("name") for n in ssvs}
+        ssd = etree.fromstring(zf.read("SystemStructure.ssd"))
+    assert len(ssvs) == 3 and names == {PARAMETER_SET}
+    # the default export declares no system connector (libcosim and ECOS would refuse it)
+    assert ssd.find("ssd:System/ssd:Connectors", NS) is None
+
+
+def test_system_outputs_are_declared_and_connected(built_fmus, tmp_path):
+    sc = load_scenario("paper", {"scheme": "jacobi", "stop": 1.0})
+    path = export(sc, "ssp", tmp_path / "p.ssp", fmu_dir(built_fmus), system_outputs=True)
+    ssd = etree.fromstring(zipfile.ZipFile(path).read("SystemStructure.ssd"))
+    declared = {c.get("name") for c in ssd.iterfind("ssd:System/ssd:Connectors/ssd:Connector",
+                                                    NS)}
+    fed = {c.get("endConnector") for c in ssd.iterfind(".//ssd:Connection", NS)
+           if c.get("endElement") is None}
+    assert "controller.tau_u" in declared and "plant.xi" in declared
+    assert declared == fed
+
+
+# -- ECOS -------------------------------------------------------------------------------------
+needs_ecos = pytest.mark.skipif(not ecos_run.available(),
+                                reason=f"ECOS cannot run here: {ecos_run.unavailable_reason()}")
+
+
+@pytest.fixture(scope="module")
+def robust(built_fmus, tmp_path_factory):
+    """robust.toml (parameters far from the FMUs' defaults) as Jacobi, 10 s: the SSP and our
+    master's recording at ECOS's read point."""
+    sc = load_scenario("robust", {"stop": STOP, "scheme": "jacobi", "record_interval": 0.01})
+    path = export(sc, "ssp", tmp_path_factory.mktemp("ecos") / "robust.ssp",
+                  fmu_dir(built_fmus))
+    rec = _run_at(built_fmus, sc, InputsSetRecorder)
+    reals = [c for c in rec.columns if c != "time" and c not in
+             ("controller.guard", "controller.envelope")]
+    return path, rec, reals
+
+
+@pytest.fixture(scope="module")
+def ecos_api(robust):
+    path, _, reals = robust
+    return ecos_run.run_ecos(path, STOP, 0.01, reals)
+
+
+@needs_ecos
+def test_ecos_api_agrees_with_our_jacobi_master(robust, ecos_api):
+    """ECOS's API, parameter set ``scenario``, against our master read at the same point.
+    Measured 1.4e-11 relative over all 65 Real outputs; tolerance ROUND_OFF."""
+    _, rec, reals = robust
+    assert ecos_api.steps == 1000 and len(ecos_api.times["plant.xi"]) == 1001
+    assert max_rel_diff(rec, ecos_api.times, ecos_api.columns, reals) < ROUND_OFF
+
+
+@needs_ecos
+def test_ecos_without_the_parameter_set_runs_the_defaults(robust):
+    """The bindings matter: without ``--parameterSet`` ECOS runs every FMU on its defaults
+    (xi(2 s) 98.76 m instead of 96.59 m, measured)."""
+    path, rec, _ = robust
+    res = ecos_run.run_ecos(path, 2.0, 0.01, ["plant.xi"], parameter_set=None)
+    ours = rec.column("plant.xi")[200]
+    assert abs(res.columns["plant.xi"][-1] - ours) > 1.0
+
+
+@needs_ecos
+def test_ecos_read_point_differs_from_ours_in_the_feed_through(built_fmus, robust, ecos_api):
+    """What the comparison above controls: read right after the step (our recorder), the
+    sensor's outputs differ from ECOS's by a step of their inputs; the plant's states do not."""
+    from orchestrator.core.recorder import MemoryRecorder
+
+    sc = load_scenario("robust", {"stop": 1.0, "scheme": "jacobi", "record_interval": 0.01})
+    plain = _run_at(built_fmus, sc, MemoryRecorder)
+    cut = {c: v[:101] for c, v in ecos_api.columns.items()}
+    times = {c: v[:101] for c, v in ecos_api.times.items()}
+    assert max_rel_diff(plain, times, cut, ["plant.xi", "plant.theta"]) < ROUND_OFF
+    assert max_rel_diff(plain, times, cut, ["target.delta"]) > 1e-6
+
+
+@needs_ecos
+def test_ecos_program_agrees_with_our_jacobi_master(robust, tmp_path):
+    """``ecos simulate --parameterSet scenario`` and its CSV: agreement to the CSV's 6
+    decimals (CSV_DIGITS absolute, plus ROUND_OFF relative; measured 5.0e-7 absolute, the
+    CSV's rounding)."""
+    path, rec, _ = robust
+    cols = ["plant.xi", "plant.zeta", "plant.theta", "target.delta", "target.alpha",
+            "controller.tau_u", "controller.tau_q", "controller.tau_r"]
+    res = ecos_run.run_ecos_cli(path, STOP, 0.01, cols, tmp_path)
+    assert res.steps == 1000
+    t_ours = np.array(rec.column("time"))
+    for c in cols:
+        idx = np.searchsorted(t_ours, np.array(res.times[c]) - 1e-9)
+        ours = np.array(rec.column(c))[idx]
+        err = np.abs(ours - np.array(res.columns[c]))
+        assert np.all(err <= CSV_DIGITS + ROUND_OFF * np.maximum(1.0, np.abs(ours))), c
+
+
+@needs_ecos
+def test_ecos_runs_the_controller_out_of_process(robust, ecos_api, tmp_path):
+    """The controller through ``proxyfmu://`` (its own process, no Python set-up there):
+    bit-identical to ECOS in one process."""
+    path, _, reals = robust
+    proxied = ecos_run.with_proxy(path, tmp_path / "proxy.ssp", ["controller"])
+    res = ecos_run.run_ecos(proxied, STOP, 0.01, reals)
+    for c in reals:
+        assert res.columns[c] == ecos_api.columns[c], c
+
+
+@needs_ecos
+def test_ecos_ignores_a_failed_step_and_run_ecos_does_not(built_fmus, tmp_path):
+    """A refused parameter (delta_0 = -1: fmi2ExitInitializationMode and every fmi2DoStep
+    return fmi2Error): the ecos program runs to the end and exits 0; run_ecos raises."""
+    sc = load_scenario("paper", {"scheme": "jacobi", "stop": 0.1})
+    good = export(sc, "ssp", tmp_path / "good.ssp", fmu_dir(built_fmus))
+    path = tmp_path / "bad.ssp"
+    with zipfile.ZipFile(good) as zin, zipfile.ZipFile(path, "w") as zout:
+        for info in zin.infolist():
+            data = zin.read(info.filename)
+            if info.filename == "resources/controller.ssv":
+                root = etree.fromstring(data)
+                p = root.find("ssv:Parameters/ssv:Parameter[@name='delta_0']", NS)
+                p[0].set("value", "-1.0")
+                data = etree.tostring(root)
+            zout.writestr(info, data)
+    exe = ecos_run.ecos_binaries() / "ecos"
+    proc = subprocess.run([str(exe), "simulate", "--path", str(path), "--stepSize", "0.01",
+                           "--stopTime", "0.105", "--parameterSet", PARAMETER_SET],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0
+    assert len((tmp_path / "bad.csv").read_text().splitlines()) == 12  # header, t0, 10 steps
+    with pytest.raises(ecos_run.EcosError, match="controller.fmi_status = 3"):
+        ecos_run.run_ecos(path, 0.1, 0.01, ["plant.xi"])
+
+
+# -- an FMU container (fmu_manipulation_toolbox) ------------------------------------------------
+def test_a_container_from_our_ssp_runs_bit_identical_in_fmpy(built_fmus, tmp_path):
+    """``fmucontainer -container paper.ssp:0.01`` on the export with system outputs, run in
+    fmpy's simulate_fmu: every output equals our Jacobi master's, bit for bit (the container
+    steps every FMU, then copies the outputs: our Jacobi; the paper's bound values are the
+    FMUs' defaults, which the container keeps, as it does not read ParameterBindings)."""
+    pytest.importorskip("fmu_manipulation_toolbox", reason="pip install fmu_manipulation_toolbox")
+    from fmpy import read_model_description, simulate_fmu
+
+    from orchestrator.core.recorder import MemoryRecorder
+    from orchestrator.interop.container import build_container
+
+    sc = load_scenario("paper", {"stop": 5.0, "scheme": "jacobi", "record_interval": 0.01})
+    ssp = export(sc, "ssp", tmp_path / "paper.ssp", fmu_dir(built_fmus), system_outputs=True)
+    fmu = build_container(ssp, 0.01)
+    outs = [v.name for v in read_model_description(str(fmu)).modelVariables
+            if v.causality == "output"]
+    rec = _run_at(built_fmus, sc, MemoryRecorder)
+    assert sorted(outs) == sorted(c for c in rec.columns if c != "time")
+    res = simulate_fmu(str(fmu), stop_time=5.0, step_size=0.01, output_interval=0.01,
+                       output=outs)
+    assert len(res) == 501
+    for c in outs:
+        assert np.array_equal(res[c].astype(float), np.array(rec.column(c))), c
