@@ -8,6 +8,8 @@ Steps for each FMU (:func:`build_fmu`):
    ``from fmus.slave_base ...``, ``from fmus.python_host ...``) to that name. pythonfmu runs
    every FMU of a process in one interpreter, so a plain ``components`` package would
    clash with another FMU's (or the host's) module of the same name; a versioned name cannot.
+   The same goes for pythonfmu's Python part, which step 5 moves under that name
+   (:func:`vendor_pythonfmu`).
 2. ``pythonfmu.FmuBuilder.build_FMU`` with a documentation folder (equations and the
    interface table, generated from the same declarations).
 3. Post-process ``modelDescription.xml`` (pythonfmu has no unit argument and writes no initial
@@ -653,6 +655,7 @@ def _rewrite_zip(path: Path, spec: FmuSpec, digest: Optional[str] = None,
         raise BuildError(f"{spec.model_identifier}: pythonfmu's FMU has no modelDescription.xml")
     for name in [n for n in files if _is_bytecode(n)]:
         del files[name]  # byte-code of the build's imports: not sources, and not reproducible
+    vendor_pythonfmu(files, bundle_name(spec, digest))
     xml = postprocess_model_description(files.pop("modelDescription.xml"), spec)
     guid = content_guid(spec.model_identifier, xml, files, runtime, digest or source_digest())
     xml = stamp_model_description(xml, guid, generation_date(epoch))
@@ -672,6 +675,33 @@ def _rewrite_zip(path: Path, spec: FmuSpec, digest: Optional[str] = None,
     files[identity] = identity_text(spec.model_identifier, guid).encode()
     write_zip(tmp, files, epoch)
     tmp.replace(path)
+
+
+_FROM_PYTHONFMU_RE = re.compile(r"^(\s*)from pythonfmu(?=[.\s])", re.MULTILINE)
+_IMPORT_PYTHONFMU_RE = re.compile(r"^(\s*)import pythonfmu(?=[ \t]*$)", re.MULTILINE)
+
+
+def vendor_pythonfmu(files: Dict[str, bytes], package: str) -> None:
+    """Move the FMU's copy of pythonfmu under the bundle (``resources/<package>/pythonfmu/``).
+
+    pythonfmu's builder ships its Python part as ``resources/pythonfmu/``, imported under that
+    bare name: in a host that has already imported a ``pythonfmu`` of its own (another version),
+    ``import pythonfmu`` finds the host's module and the FMU runs on it without a word. Under
+    the bundle's versioned name no other module can stand in for it. The imports of every
+    bundled source (the script, the bundle, pythonfmu's own absolute ones) follow, in place.
+    pythonfmu's binary finds the slave class by the name ``Fmi2Slave`` at the end of a class
+    path in its MRO, which the move keeps.
+    """
+    old, new = "resources/pythonfmu/", f"resources/{package}/pythonfmu/"
+    for name in sorted(n for n in files if n.startswith(old)):
+        files[new + name[len(old):]] = files.pop(name)
+    for name in files:
+        if name.startswith("resources/") and name.endswith(".py"):
+            text = files[name].decode("utf-8")
+            fixed = _FROM_PYTHONFMU_RE.sub(rf"\1from {package}.pythonfmu", text)
+            fixed = _IMPORT_PYTHONFMU_RE.sub(rf"\1import {package}.pythonfmu as pythonfmu", fixed)
+            if fixed != text:
+                files[name] = fixed.encode("utf-8")
 
 
 def _forget_modules(names: Iterable[str]) -> None:

@@ -54,6 +54,7 @@ from __future__ import annotations
 import math
 import sys
 import traceback
+import weakref
 from operator import itemgetter
 from types import SimpleNamespace
 from typing import Any, Dict, List, Optional, Sequence, Tuple
@@ -108,6 +109,31 @@ def _set_plan(positions: Sequence[int]) -> Any:
     return tuple(positions)
 
 
+def _leave_sys_path(entry: str) -> None:
+    """Remove one occurrence of ``entry`` (the FMU's resources folder) from ``sys.path``.
+
+    pythonfmu's binary puts the resources folder first on the host's ``sys.path`` in every
+    ``fmi2Instantiate`` and never takes it away; each adapter takes away one occurrence when
+    it is freed (its finalizer), so a host that freed its instances has its ``sys.path`` back.
+    """
+    try:
+        sys.path.remove(entry)
+    except ValueError:  # the host removed it itself
+        pass
+
+
+def _resources_entry(resources: Any) -> Optional[str]:
+    """The ``sys.path`` entry pythonfmu made of the ``resources`` argument, if it is there."""
+    if not isinstance(resources, str):
+        return None
+    entry = resources
+    if entry.startswith("file:"):  # a URI form: pythonfmu inserts the path
+        from urllib.parse import unquote, urlparse
+
+        entry = unquote(urlparse(entry).path)
+    return entry if entry in sys.path else None
+
+
 class ComponentSlave(Fmi2Slave):
     """Base class of the FMUs (see the module notes).
 
@@ -127,6 +153,9 @@ class ComponentSlave(Fmi2Slave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        entry = _resources_entry(kwargs.get("resources"))
+        if entry is not None:  # given back when this adapter is freed (not state: no attribute)
+            weakref.finalize(self, _leave_sys_path, entry)
         self._values: Dict[str, Any] = {}  # parameters by name
         self._tunable = {v.name: v.tunable for v in self.PARAMETERS}  # may change mid-run
         self._explicit: List[str] = []  # parameters the host set, in order (explicit values)

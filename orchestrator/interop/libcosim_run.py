@@ -81,9 +81,11 @@ def run_libcosim(path: Path, stop: float, step: float, variables: Sequence[str],
         raise LibcosimError(f"{path}: libcosim could not load the system: {exc}") from None
     n_samples = int(round(stop / step)) + 2
     observer = CosimObserver.create_time_series(buffer_size=n_samples) if record else None
+    last = CosimObserver.create_last_value() if record else None
     refs = []
     if record:
         execution.add_observer(observer)
+        execution.add_observer(last)
         by_name = {s.name.decode(): s.index for s in execution.slave_infos()}
         for col in variables:
             inst, var = col.split(".", 1)
@@ -115,12 +117,19 @@ def run_libcosim(path: Path, stop: float, step: float, variables: Sequence[str],
                             f"{get_last_error_message()}")
     result = SampledRun(wall_time=wall)
     if record:
+        end = execution.status().current_time
         for col, index, ref in refs:
             times, steps, values = observer.time_series_real_samples(index, ref, from_step=0,
                                                                      sample_count=n_samples)
-            result.times[col] = [t / NS_PER_S for t in times]
-            result.columns[col] = list(values)
+            times, values = list(times), list(values)
             result.steps = max(result.steps, len(times))
+            if not times or times[-1] < end:
+                # the time series ends one step short of the end (it holds the values at the
+                # start of each step): the values at the end are the last-value observer's
+                times.append(end)
+                values.append(last.last_real_values(index, [ref])[0])
+            result.times[col] = [t / NS_PER_S for t in times]
+            result.columns[col] = values
     return result
 
 
