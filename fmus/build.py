@@ -420,6 +420,8 @@ def integer_range(v: Any) -> Tuple[Optional[int], Optional[int]]:
 
 
 SHIM_SOURCE = FMUS_DIR / "status_shim.c"
+#: the shim's files by role (fmus/status_shim.h), compiled together into one library
+SHIM_SOURCES = ("status_shim.c", "shim_python.c", "shim_location.c", "shim_state.c")
 INNER_BINARY = "pythonfmu-export.so"
 # Issue #18 S14: the file of an FMU's resources folder that names the FMU it belongs to; the
 # shim's fmi2Instantiate refuses a resources folder whose file is missing or names another FMU
@@ -593,7 +595,7 @@ def write_zip(path: Path, files: Dict[str, bytes], epoch: int) -> None:
 def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
                  runtime: Optional[PythonRuntime] = None,
                  model_identifier: str = "?") -> Optional[Path]:
-    """Compile fmus/status_shim.c for Linux; None (logged) if there is no C compiler.
+    """Compile the status shim (:data:`SHIM_SOURCES`) for Linux; None (logged) without a C compiler.
 
     ``vr`` is the value reference of ``fmi_status``, ``guid`` the modelDescription's GUID,
     which ``fmi2Instantiate`` compares with the host's, ``max_vr`` its largest value
@@ -632,7 +634,7 @@ def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
            f'-DPY_BUILD_VERSION="{runtime.version}"',
            f"-DPY_BUILD_LIBPYTHON={c_string(runtime.libpython)}",
            f"-DPY_BUILD_HOME={c_string(runtime.home)}",
-           "-I.", "-o", str(Path(out).resolve()), SHIM_SOURCE.name, "-ldl", "-lm"]
+           "-I.", "-o", str(Path(out).resolve()), *SHIM_SOURCES, "-ldl", "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=SHIM_SOURCE.parent)
     if proc.returncode != 0:
         raise BuildError(f"compiling the status shim failed: {' '.join(cmd)}\n{proc.stderr}")
@@ -796,17 +798,6 @@ def is_stale(out: Path = DEFAULT_OUT) -> bool:
     if manifest.get("python", asdict(build_python_runtime())) != asdict(build_python_runtime()):
         return True  # built for another Python: the shims would load that one
     return not all((out / f"{s.model_identifier}.fmu").exists() for s in SPECS)
-
-
-def validate_dir(folder: Path) -> Dict[str, List[str]]:
-    """Fmpy validation problems of each ``.fmu`` in ``folder`` (empty lists: valid)."""
-    from fmpy.validation import validate_fmu
-
-    folder = Path(folder)
-    fmus = sorted(folder.glob("*.fmu"))
-    if not fmus:
-        raise BuildError(f"no .fmu files in {folder}")
-    return {f.name: list(validate_fmu(str(f))) for f in fmus}
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
