@@ -24,9 +24,10 @@
  *      else $AUV_FMU_PYTHONHOME, else PY_BUILD_HOME when the library is the build's, else the
  *      prefix above the library that holds lib/pythonX.Y/os.py. The shim sets PYTHONHOME for
  *      the interpreter's start (setenv; Py_Initialize reads it once) and puts the host's
- *      environment back once the interpreter has started. In the C or POSIX locale (as under
- *      `env -i`) it also turns on the interpreter's UTF-8 mode (python_utf8_mode), without
- *      which an FMU in a folder with a non-ASCII name cannot be loaded.
+ *      environment back once the interpreter has started. Unless the locale the interpreter
+ *      will start in is UTF-8, it also turns on the interpreter's UTF-8 mode
+ *      (python_utf8_mode), without which an FMU in a folder with a non-ASCII name could not be
+ *      loaded in the C locale (as under `env -i`).
  */
 #ifndef PY_BUILD_VERSION
 #error "PY_BUILD_VERSION must be defined (major.minor of the Python that built the FMU)"
@@ -254,38 +255,40 @@ static int python_home(const char* lib_file, const char* mm, char* info, size_t 
     return 1;
 }
 
-/* The locale named by the environment, as setlocale(LC_CTYPE, "") would take it: LC_ALL, else
- * LC_CTYPE, else LANG ("" when none is set) */
-static const char* environment_locale(void) {
-    static const char* const names[] = {"LC_ALL", "LC_CTYPE", "LANG"};
-    for (size_t i = 0; i < sizeof names / sizeof names[0]; i++) {
-        const char* v = getenv(names[i]);
-        if (v && *v) return v;
-    }
-    return "";
+/* The character set of the locale the environment names (LC_ALL, LC_CTYPE, LANG), as
+ * Py_Initialize's setlocale(LC_CTYPE, "") will take it: "ANSI_X3.4-1968" for C and POSIX and
+ * for a locale that is not installed (setlocale then falls back to C), "UTF-8" for a UTF-8
+ * one. Asked through newlocale, so the host's own locale is not touched. */
+static void environment_codeset(char* out, size_t n) {
+    locale_t loc = newlocale(LC_CTYPE_MASK, "", (locale_t)0);
+    if (loc == (locale_t)0) loc = newlocale(LC_CTYPE_MASK, "C", (locale_t)0);
+    snprintf(out, n, "%s", loc != (locale_t)0 ? nl_langinfo_l(CODESET, loc) : "?");
+    if (loc != (locale_t)0) freelocale(loc);
 }
 
-/* Before an interpreter the shim found uninitialized starts: its UTF-8 mode (PEP 540) where
- * the environment's locale is C or POSIX (or none), or PYTHONUTF8=1 asks for it. pythonfmu
- * starts it with Py_Initialize, which ignores PYTHONUTF8 and, in the C locale, encodes file
- * names as ASCII: the resources folder of an FMU under a non-ASCII folder then fails with
- * UnicodeEncodeError (the `python` program itself switches to UTF-8 there, PEP 538/540).
- * Py_UTF8Mode is the one switch Py_Initialize reads. `info` gets what was done, or "". */
+/* Before an interpreter the shim found uninitialized starts: its UTF-8 mode (PEP 540) unless
+ * the locale it will start in is UTF-8 already, or PYTHONUTF8 says otherwise. pythonfmu starts
+ * it with Py_Initialize, which ignores PYTHONUTF8 and encodes file names in the locale's
+ * character set: ASCII in the C locale (as under `env -i`, or with a LANG whose locale is not
+ * installed), so the resources folder of an FMU under a non-ASCII folder failed with
+ * UnicodeEncodeError; and the paths pythonfmu passes are UTF-8 (decoded from the URI). The
+ * `python` program itself switches to UTF-8 in the C locale (PEP 538/540). Py_UTF8Mode is the
+ * switch Py_Initialize reads. `info` gets what was done, or "". */
 static void python_utf8_mode(char* info, size_t ni) {
     const char* asked = getenv("PYTHONUTF8");
-    const char* loc = environment_locale();
-    const char* why = NULL;
+    char codeset[64];
     info[0] = '\0';
-    if (asked && *asked) {
-        if (strcmp(asked, "1") == 0) why = "PYTHONUTF8=1";
-    } else if (!*loc || strcmp(loc, "C") == 0 || strcmp(loc, "POSIX") == 0) {
-        why = "the C locale would make the interpreter's file names ASCII";
-    }
-    if (!why) return;
+    if (asked && *asked && strcmp(asked, "1") != 0) return; /* PYTHONUTF8=0: the host's choice */
+    environment_codeset(codeset, sizeof codeset);
+    if (!(asked && *asked) && strcasecmp(codeset, "UTF-8") == 0) return;
     int* mode = (int*)dlsym(RTLD_DEFAULT, "Py_UTF8Mode");
     if (!mode) return; /* a Python without the switch: its own default */
     *mode = 1;
-    snprintf(info, ni, "; UTF-8 mode set by the FMU (%s)", why);
+    if (asked && *asked)
+        snprintf(info, ni, "; UTF-8 mode set by the FMU (PYTHONUTF8=1)");
+    else
+        snprintf(info, ni, "; UTF-8 mode set by the FMU (the locale's character set is %.40s, "
+                 "not UTF-8: the interpreter's file names would be in it)", codeset);
 }
 
 /* The Python runtime pythonfmu's binary needs, in the process (see the notes above): 1 if it
@@ -322,7 +325,7 @@ static int ensure_python_locked(char* info, size_t ni, char* err, size_t n) {
         }
         if (dladdr((void*)is_initialized, &where) && where.dli_fname) lib_file = where.dli_fname;
         if (!python_home(lib_file, mm, home, sizeof home, err, n)) return 0;
-        char utf8[128];
+        char utf8[256];
         python_utf8_mode(utf8, sizeof utf8);
         snprintf(info, ni, "Python runtime: %.1500s (Python %.*s), %s; %s%s",
                  lib_file ? lib_file : "?", (int)strcspn(version, " "), version, how, home,

@@ -18,10 +18,11 @@
 #endif
 #include <ctype.h>
 #include <dlfcn.h>
+#include <langinfo.h>
+#include <locale.h>
 #include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
-#include <pthread.h>
 #include <stddef.h>
 #include <stdint.h>
 #include <stdio.h>

@@ -77,13 +77,13 @@ def test_libcosim_records_the_stop_sample(built_fmus, tmp_path):
 CALLS = ["instantiate 1", "setup 0", "enter", "exit", "step 0 0.01", "terminate", "free"]
 
 
-@pytest.mark.parametrize("locale", [None, "C.UTF-8"])
+@pytest.mark.parametrize("locale", [None, "xx_YY.UTF-8", "C.UTF-8"])
 def test_c_host_in_the_c_locale_loads_an_fmu_from_a_non_ascii_folder(built_fmus, c_host,
                                                                      tmp_path, locale):
-    """The C host with an empty environment (the C locale, as under ``env -i``) and the FMU
-    extracted under ``é ü 日本``: the shim turns on the interpreter's UTF-8 mode, without
-    which pythonfmu fails with UnicodeEncodeError ('ascii'); in a UTF-8 locale it leaves the
-    interpreter alone."""
+    """The C host with an empty environment (the C locale, as under ``env -i``), or with a
+    locale that is not installed (the C locale again), and the FMU extracted under
+    ``é ü 日本``: the shim turns on the interpreter's UTF-8 mode, without which pythonfmu fails
+    with UnicodeEncodeError ('ascii'); in a UTF-8 locale it leaves the interpreter alone."""
     folder = tmp_path / "é ü 日本" / "controller"
     unzipped = Path(extract(str(built_fmus["AntsmcController"]), unzipdir=str(folder)))
     md = read_model_description(str(built_fmus["AntsmcController"]))
@@ -99,8 +99,9 @@ def test_c_host_in_the_c_locale_loads_an_fmu_from_a_non_ascii_folder(built_fmus,
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "instantiate -> instance" in proc.stdout, proc.stderr[-2000:]
     assert "step 0 0.01 -> OK" in proc.stdout and "UnicodeEncodeError" not in proc.stderr
-    switched = "UTF-8 mode set by the FMU (the C locale" in proc.stderr
-    assert switched == (locale is None), proc.stderr[-2000:]
+    switched = "UTF-8 mode set by the FMU (the locale's character set is ANSI_X3.4-1968" \
+        in proc.stderr
+    assert switched == (locale != "C.UTF-8"), proc.stderr[-2000:]
 
 
 # -- a Python host with a pythonfmu of its own; its sys.path ----------------------------------
@@ -157,3 +158,31 @@ def test_the_fmu_runs_on_its_own_pythonfmu_and_gives_sys_path_back(built_fmus, t
     assert out["slave_modules"][0].startswith("antsmc_antsmccontroller_")
     assert out["during"] == 2  # pythonfmu inserts the folder once per instance
     assert out["restored"]
+
+
+# -- the glibc floor -----------------------------------------------------------------------------
+def _glibc_needed(binary: Path) -> tuple:
+    """The newest ``GLIBC_x.y`` symbol version ``binary`` needs (readelf's version needs)."""
+    import re
+    import shutil
+
+    readelf = shutil.which("readelf")
+    if not readelf:
+        pytest.skip("readelf (binutils) is not installed")
+    out = subprocess.run([readelf, "-V", "--wide", str(binary)], capture_output=True,
+                         text=True, check=True).stdout
+    versions = {tuple(int(x) for x in m.groups())
+                for m in re.finditer(r"Name: GLIBC_(\d+)\.(\d+)", out)}
+    return max(versions)
+
+
+def test_the_documented_glibc_floor_holds(built_fmus, tmp_path):
+    """docs/controller-fmu.md: the shim needs glibc 2.34 (dlopen and the other dl* functions
+    in libc), pythonfmu's binary 2.32, when built on this project's machines (Debian 12); a
+    newer need would make the documented floor wrong."""
+    unzipped = Path(extract(str(built_fmus["AntsmcController"]), unzipdir=str(tmp_path / "c")))
+    linux = unzipped / "binaries" / "linux64"
+    assert _glibc_needed(linux / "AntsmcController.so") <= (2, 34)
+    assert _glibc_needed(linux / "pythonfmu-export.so") <= (2, 32)
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "controller-fmu.md").read_text()
+    assert "glibc 2.34" in doc and "2.32" in doc
