@@ -55,4 +55,4 @@ def test_controller_fmu_recipes_run_as_written():
     assert (ROOT / "build" / "recipe" / "controller.csv").exists()
     out = (ROOT / "build" / "recipe" / "controller.csv").read_text().splitlines()
     assert out[0].startswith('"time","tau_u"') or out[0].startswith("time,tau_u")
-    assert len(out) >= 1001  # 20 s at fmpy's default output interval (0.02 s here)
+    assert len(out) == 2002  # the header, then 0 to 20 s every 0.01 s (--output-interval)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import subprocess
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -206,3 +207,39 @@ def test_a_container_from_our_ssp_runs_bit_identical_in_fmpy(built_fmus, tmp_pat
     assert len(res) == 501
     for c in outs:
         assert np.array_equal(res[c].astype(float), np.array(rec.column(c))), c
+
+
+# -- the recipes of docs/controller-fmu.md ("ECOS", "An FMU container") ------------------------
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _recipe(tag: str) -> str:
+    text = (ROOT / "docs" / "controller-fmu.md").read_text()
+    part = text.split(f"<!-- recipe: {tag} -->", 1)[1]
+    start = part.index("```bash\n") + len("```bash\n")
+    return part[start:part.index("```", start)]
+
+
+def _run_recipe(tag: str) -> subprocess.CompletedProcess:
+    if not (ROOT / ".venv" / "bin" / "auv-cosim").exists():
+        pytest.fail("the recipes need the README's set-up: .venv with the project installed")
+    proc = subprocess.run(["bash", "-euo", "pipefail", "-c", _recipe(tag)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, (proc.stdout[-2000:], proc.stderr[-2000:])
+    return proc
+
+
+@needs_ecos
+def test_the_ecos_recipe_runs_as_written():
+    out = _run_recipe("ecos").stdout
+    api, cli, proxied = [line for line in out.splitlines() if line.startswith("ECOS")]
+    assert "(2000 steps); at t = 20.00 s" in api and "(2000 steps)" in cli
+    assert api.split(": ", 1)[1].split(", ")[-1] == proxied.split(": ", 1)[1].split(", ")[-1]
+
+
+def test_the_container_recipe_runs_as_written():
+    pytest.importorskip("fmu_manipulation_toolbox", reason="pip install fmu_manipulation_toolbox")
+    _run_recipe("container")
+    rows = (ROOT / "build" / "recipe" / "container.csv").read_text().splitlines()
+    assert rows[0].replace('"', "").startswith("time,plant.xi,controller.tau_u")
+    assert len(rows) == 2002

@@ -520,9 +520,11 @@ def test_controller_alone_from_a_csv_of_recorded_inputs(built_fmus, tmp_path):
     """Recorded inputs -> CSV -> fmpy simulate_fmu: the controller reproduces the run's thrust.
 
     fmpy sets the inputs at t_k, steps from t_k, then reads the outputs: from the controller's
-    side that is the Jacobi scheme, so a Jacobi recording (every 0.01 s point) is replayed
-    exactly; 1e-9 relative. (A Gauss-Seidel run gives its controller the inputs of t_{k+1} for
-    the step from t_k: replayed with fmpy it differs by the one-step shift.)
+    side that is the Jacobi scheme, so a Jacobi recording (every 0.01 s point) is replayed to
+    round-off: measured 3.3e-13 relative (fmpy evaluates the input table at its own
+    communication times, an ulp or so from the recorded ones); tolerance 1e-9. (A Gauss-Seidel
+    run gives its controller the inputs of t_{k+1} for the step from t_k: replayed with fmpy it
+    differs by the one-step shift.)
     """
     from orchestrator.run import run_scenario
 
