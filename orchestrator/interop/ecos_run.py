@@ -221,7 +221,9 @@ def run_ecos(path: Path, stop: float, step: float, variables: Sequence[str],
         (``fmi_status``) that ECOS ignored.
     """
     from ecospy import EcosSimulation
+    from ecospy.lib import EcosLib
 
+    EcosLib.set_log_level("warn")  # not its per-step progress and proxyfmu's start-up lines
     path = Path(path)
     n_steps = int(round(stop / step))
     statuses = _status_columns(path)
