@@ -233,7 +233,7 @@ def _run_recipe(tag: str) -> subprocess.CompletedProcess:
 def test_the_ecos_recipe_runs_as_written():
     out = _run_recipe("ecos").stdout
     api, cli, proxied = [line for line in out.splitlines() if line.startswith("ECOS")]
-    assert "(2000 steps); at t = 20.00 s" in api and "(2000 steps)" in cli
+    assert "(1000 steps); at t = 10.00 s" in api and "(1000 steps)" in cli
     assert api.split(": ", 1)[1].split(", ")[-1] == proxied.split(": ", 1)[1].split(", ")[-1]
 
 
@@ -242,4 +242,4 @@ def test_the_container_recipe_runs_as_written():
     _run_recipe("container")
     rows = (ROOT / "build" / "recipe" / "container.csv").read_text().splitlines()
     assert rows[0].replace('"', "").startswith("time,plant.xi,controller.tau_u")
-    assert len(rows) == 2002
+    assert len(rows) == 1002  # the header, then 0 to 10 s every 0.01 s
