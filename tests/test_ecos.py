@@ -147,12 +147,15 @@ def test_ecos_program_agrees_with_our_jacobi_master(robust, tmp_path):
 
 
 @needs_ecos
-def test_ecos_runs_the_controller_out_of_process(robust, ecos_api, tmp_path):
+def test_ecos_runs_the_controller_out_of_process(robust, ecos_api, tmp_path, monkeypatch):
     """The controller through ``proxyfmu://`` (its own process, no Python set-up there):
-    bit-identical to ECOS in one process."""
+    bit-identical to ECOS in one process. (proxyfmu writes ``logs/<instance>.txt`` under the
+    current folder.)"""
+    monkeypatch.chdir(tmp_path)
     path, _, reals = robust
     proxied = ecos_run.with_proxy(path, tmp_path / "proxy.ssp", ["controller"])
     res = ecos_run.run_ecos(proxied, STOP, 0.01, reals)
+    assert (tmp_path / "logs" / "controller.txt").exists()  # it ran out of process
     for c in reals:
         assert res.columns[c] == ecos_api.columns[c], c
 
