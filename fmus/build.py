@@ -8,6 +8,8 @@ Steps for each FMU (:func:`build_fmu`):
    ``from fmus.slave_base ...``, ``from fmus.python_host ...``) to that name. pythonfmu runs
    every FMU of a process in one interpreter, so a plain ``components`` package would
    clash with another FMU's (or the host's) module of the same name; a versioned name cannot.
+   The same goes for pythonfmu's Python part, which step 5 moves under that name
+   (:func:`vendor_pythonfmu`).
 2. ``pythonfmu.FmuBuilder.build_FMU`` with a documentation folder (equations and the
    interface table, generated from the same declarations).
 3. Post-process ``modelDescription.xml`` (pythonfmu has no unit argument and writes no initial
@@ -417,6 +419,8 @@ def integer_range(v: Any) -> Tuple[Optional[int], Optional[int]]:
 
 
 SHIM_SOURCE = FMUS_DIR / "status_shim.c"
+#: the shim's files by role (fmus/status_shim.h), compiled together into one library
+SHIM_SOURCES = ("status_shim.c", "shim_python.c", "shim_location.c", "shim_state.c")
 INNER_BINARY = "pythonfmu-export.so"
 # Issue #18 S14: the file of an FMU's resources folder that names the FMU it belongs to; the
 # shim's fmi2Instantiate refuses a resources folder whose file is missing or names another FMU
@@ -590,7 +594,7 @@ def write_zip(path: Path, files: Dict[str, bytes], epoch: int) -> None:
 def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
                  runtime: Optional[PythonRuntime] = None,
                  model_identifier: str = "?") -> Optional[Path]:
-    """Compile fmus/status_shim.c for Linux; None (logged) if there is no C compiler.
+    """Compile the status shim (:data:`SHIM_SOURCES`) for Linux; None (logged) without a C compiler.
 
     ``vr`` is the value reference of ``fmi_status``, ``guid`` the modelDescription's GUID,
     which ``fmi2Instantiate`` compares with the host's, ``max_vr`` its largest value
@@ -629,7 +633,7 @@ def compile_shim(vr: int, out: Path, guid: str, max_vr: int,
            f'-DPY_BUILD_VERSION="{runtime.version}"',
            f"-DPY_BUILD_LIBPYTHON={c_string(runtime.libpython)}",
            f"-DPY_BUILD_HOME={c_string(runtime.home)}",
-           "-I.", "-o", str(Path(out).resolve()), SHIM_SOURCE.name, "-ldl", "-lm"]
+           "-I.", "-o", str(Path(out).resolve()), *SHIM_SOURCES, "-ldl", "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=SHIM_SOURCE.parent)
     if proc.returncode != 0:
         raise BuildError(f"compiling the status shim failed: {' '.join(cmd)}\n{proc.stderr}")
@@ -652,6 +656,7 @@ def _rewrite_zip(path: Path, spec: FmuSpec, digest: Optional[str] = None,
         raise BuildError(f"{spec.model_identifier}: pythonfmu's FMU has no modelDescription.xml")
     for name in [n for n in files if _is_bytecode(n)]:
         del files[name]  # byte-code of the build's imports: not sources, and not reproducible
+    vendor_pythonfmu(files, bundle_name(spec, digest))
     xml = postprocess_model_description(files.pop("modelDescription.xml"), spec)
     guid = content_guid(spec.model_identifier, xml, files, runtime, digest or source_digest())
     xml = stamp_model_description(xml, guid, generation_date(epoch))
@@ -671,6 +676,33 @@ def _rewrite_zip(path: Path, spec: FmuSpec, digest: Optional[str] = None,
     files[identity] = identity_text(spec.model_identifier, guid).encode()
     write_zip(tmp, files, epoch)
     tmp.replace(path)
+
+
+_FROM_PYTHONFMU_RE = re.compile(r"^(\s*)from pythonfmu(?=[.\s])", re.MULTILINE)
+_IMPORT_PYTHONFMU_RE = re.compile(r"^(\s*)import pythonfmu(?=[ \t]*$)", re.MULTILINE)
+
+
+def vendor_pythonfmu(files: Dict[str, bytes], package: str) -> None:
+    """Move the FMU's copy of pythonfmu under the bundle (``resources/<package>/pythonfmu/``).
+
+    pythonfmu's builder ships its Python part as ``resources/pythonfmu/``, imported under that
+    bare name: in a host that has already imported a ``pythonfmu`` of its own (another version),
+    ``import pythonfmu`` finds the host's module and the FMU runs on it without a word. Under
+    the bundle's versioned name no other module can stand in for it. The imports of every
+    bundled source (the script, the bundle, pythonfmu's own absolute ones) follow, in place.
+    pythonfmu's binary finds the slave class by the name ``Fmi2Slave`` at the end of a class
+    path in its MRO, which the move keeps.
+    """
+    old, new = "resources/pythonfmu/", f"resources/{package}/pythonfmu/"
+    for name in sorted(n for n in files if n.startswith(old)):
+        files[new + name[len(old):]] = files.pop(name)
+    for name in files:
+        if name.startswith("resources/") and name.endswith(".py"):
+            text = files[name].decode("utf-8")
+            fixed = _FROM_PYTHONFMU_RE.sub(rf"\1from {package}.pythonfmu", text)
+            fixed = _IMPORT_PYTHONFMU_RE.sub(rf"\1import {package}.pythonfmu as pythonfmu", fixed)
+            if fixed != text:
+                files[name] = fixed.encode("utf-8")
 
 
 def _forget_modules(names: Iterable[str]) -> None:
@@ -765,17 +797,6 @@ def is_stale(out: Path = DEFAULT_OUT) -> bool:
     if manifest.get("python", asdict(build_python_runtime())) != asdict(build_python_runtime()):
         return True  # built for another Python: the shims would load that one
     return not all((out / f"{s.model_identifier}.fmu").exists() for s in SPECS)
-
-
-def validate_dir(folder: Path) -> Dict[str, List[str]]:
-    """Fmpy validation problems of each ``.fmu`` in ``folder`` (empty lists: valid)."""
-    from fmpy.validation import validate_fmu
-
-    folder = Path(folder)
-    fmus = sorted(folder.glob("*.fmu"))
-    if not fmus:
-        raise BuildError(f"no .fmu files in {folder}")
-    return {f.name: list(validate_fmu(str(f))) for f in fmus}
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
