@@ -106,7 +106,7 @@ def main(argv: Any = None) -> int:
             "date": time.strftime("%Y-%m-%d"), "stop_s": stop, "judged_from_s": judge_from,
             "band_m": BAND, "wall_s": round(time.perf_counter() - t_wall, 1)}
     (out / f"{name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
-    lines = [f"# The range error the estimator leaves with sensor A (issue #17)", "",
+    lines = ["# The range error the estimator leaves with sensor A (issue #17)", "",
              f"Made with `{meta['made_by']}` on {meta['date']}. " + __doc__.split("\n\n")[1]
              .replace("\n", " "), "",
              f"Judged from {judge_from:g} s to {stop:g} s; band {BAND} m.", "",
