@@ -1,11 +1,12 @@
 """The columns of kpis.csv, declared once, and the file itself (written row by row).
 
 One row per case: ``case`` (the case id), the factor columns of the study
-(:meth:`Study.factor_columns`), ``status``, ``verdict``, ``verdict_time``, ``reason``, the KPI
-columns of :data:`KPIS` and ``wall_time``. Every KPI is taken from the run's streaming metrics
-(``summary["metrics"]``, :mod:`orchestrator.auv.kpis`, computed at every communication point),
-never recomputed from recorded rows. Numbers are written with ``repr`` (exact); an absent
-value (no settling, no limit, a case that died) is an empty cell.
+(:meth:`Study.factor_columns`), ``duration`` (stop - start [s]), ``status``, ``verdict``,
+``verdict_time``, ``reason``, the KPI columns of :data:`KPIS` and ``wall_time``. Every KPI is
+taken from the run's streaming metrics (``summary["metrics"]``, :mod:`orchestrator.auv.kpis`,
+computed at every communication point), never recomputed from recorded rows. Numbers are
+written with ``repr`` (exact); an absent value (no settling, no limit, a case that died) is
+an empty cell.
 
 :class:`KpiFile` appends each finished row at once (flushed to disk), so an interrupted study
 keeps its finished cases; :meth:`KpiFile.finish` rewrites the file sorted by case id, so the
@@ -31,8 +32,9 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 from orchestrator.auv.kpis import CONTROL_NAMES
 from orchestrator.core.recorder import OutputWriteError
 
-__all__ = ["Column", "KPIS", "MAIN_KPIS", "RESULT_COLUMNS", "FINISHED", "INFRASTRUCTURE",
-           "KpiFile", "columns", "fmt", "kpi_values", "read_rows", "result_row"]
+__all__ = ["CASE_COLUMNS", "Column", "KPIS", "MAIN_KPIS", "RESULT_COLUMNS", "FINISHED",
+           "INFRASTRUCTURE", "KpiFile", "case_columns", "columns", "fmt", "kpi_values",
+           "read_rows", "result_row"]
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,9 @@ def _kpis() -> Tuple[Column, ...]:
 KPIS: Tuple[Column, ...] = _kpis()
 MAIN_KPIS: Tuple[Column, ...] = tuple(c for c in KPIS if c.main)
 RESULT_COLUMNS = ("status", "verdict", "verdict_time", "reason")
+#: Columns of the case itself, after the factors: ``duration`` = stop - start [s] (the
+#: score's terms per second of run need it; issue #22).
+CASE_COLUMNS = ("duration",)
 TIMING_COLUMNS = ("wall_time",)
 #: Statuses of a case that is done (kept on a rerun); ``interrupted`` and
 #: :data:`INFRASTRUCTURE` cases run again.
@@ -121,8 +126,13 @@ INFRASTRUCTURE = "infrastructure"
 
 def columns(factor_columns: Sequence[str]) -> List[str]:
     """The header of kpis.csv for a study with these factor columns."""
-    return (["case", *factor_columns, *RESULT_COLUMNS, *(c.name for c in KPIS),
+    return (["case", *factor_columns, *CASE_COLUMNS, *RESULT_COLUMNS, *(c.name for c in KPIS),
              *TIMING_COLUMNS])
+
+
+def case_columns(scenario: Any) -> Dict[str, Any]:
+    """The :data:`CASE_COLUMNS` of a case from its scenario (``duration`` [s])."""
+    return {"duration": scenario.stop - scenario.start}
 
 
 def kpi_values(metrics: Optional[Dict[str, Any]]) -> Dict[str, Any]:

@@ -115,6 +115,8 @@ class Study:
     monte_carlo: Optional[MonteCarlo] = None
     seeds: Optional[Seeds] = None
     description: str = ""
+    #: the report's reference controller (its paired differences; default the first one)
+    reference: Optional[str] = None
 
     @property
     def located(self) -> Located:

@@ -6,7 +6,11 @@
   flushed as its case finishes, rewritten sorted by case id at the end;
 * ``study.json``: the study file, its cases (id and factor values), the FMUs and their
   digests, the tool versions;
-* ``report.md`` and ``figures/`` (:mod:`orchestrator.study.report`);
+* ``controllers.json``: each controller's definition (the study's table) and the parameter
+  table it runs with in each scenario (issue #22);
+* ``traces/<case>.csv``: the thinned run of the representative case of each scenario x
+  controller (:mod:`orchestrator.study.traces`; a finished case without its trace runs again);
+* ``report.md``, ``report.html`` and ``figures/`` (:mod:`orchestrator.study.report`);
 * ``workers.log``: the log messages of the local worker processes (the FMUs' errors);
 * ``cases/<id>/`` with each case's ``results.csv`` and ``summary.json`` with
   ``--keep-results`` (otherwise a case's results folder is deleted once its row is taken).
@@ -53,7 +57,14 @@ from typing import Any, Callable, Dict, Iterator, List, Optional
 from orchestrator.core.lock import output_lock
 from orchestrator.core.recorder import OutputDirError, OutputWriteError
 from orchestrator.study.cases import Case
-from orchestrator.study.columns import INFRASTRUCTURE, KpiFile, columns, read_rows, result_row
+from orchestrator.study.columns import (
+    INFRASTRUCTURE,
+    KpiFile,
+    case_columns,
+    columns,
+    read_rows,
+    result_row,
+)
 from orchestrator.study.execute import Backend, DaskBackend, LocalBackend
 from orchestrator.study.model import Study
 
@@ -154,33 +165,82 @@ class StudyRun:
     infrastructure: List[Dict[str, Any]] = field(default_factory=list)
 
 
-def payload(case: Case, out: Path, fmu_dir: Path, keep: bool) -> Dict[str, Any]:
-    """The plain data a worker needs to run ``case`` (:func:`worker.run_case`)."""
+def payload(case: Case, out: Path, fmu_dir: Path, keep: bool,
+            trace: bool = False) -> Dict[str, Any]:
+    """The plain data a worker needs to run ``case`` (:func:`worker.run_case`).
+
+    ``trace``: return the run's thinned columns with the result (the representative case).
+    """
     data = copy.deepcopy(case.data)
     for name, path in case.fmus.items():
         data["instances"][name]["fmu"] = str(Path(path).resolve())
     return {"id": case.id, "label": case.label, "path": str(case.scenario.path),
             "text": case.scenario.text, "data": data, "fmu_dir": str(fmu_dir),
             "out": str((out / "cases" / case.id).resolve()) if keep else None,
+            "trace": trace,
             "fmus": {n: {"name": Path(p).name, "sha": case.fmu_digests[n]}
                      for n, p in case.fmus.items()}}
 
 
-def _write_study_json(study: Study, cases: List[Case], out: Path, fmu_dir: Path) -> None:
+def _write_study_json(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
+                      reps: Dict[Any, str]) -> None:
     from orchestrator.core.recorder import write_json_atomic
+    from orchestrator.core.scenario import description
     from orchestrator.run import versions
 
     fmus: Dict[str, str] = {}
+    scenarios: Dict[str, Dict[str, Any]] = {}
     for c in cases:
         for name, path in c.fmus.items():
             fmus[str(path)] = c.fmu_digests[name]
+        sc = c.scenario
+        info = scenarios.setdefault(str(c.factors["scenario"]), {
+            "file": str(sc.path), "description": description(sc.path) if sc.path else "",
+            "start": sc.start, "stop": sc.stop, "step": sc.step,
+            "band": list(sc.verdict.band), "cases": 0})
+        info["cases"] += 1
     write_json_atomic(out / "study.json", {
         "name": study.name, "file": str(study.path) if study.path else None,
         "description": study.description, "text": study.text,
         "factor_columns": study.factor_columns(),
+        "reference": study.reference,
+        "scenarios": scenarios,
+        "representatives": [{"scenario": s, "controller": k, "case": i}
+                            for (s, k), i in reps.items()],
         "cases": [{"case": c.id, "factors": c.factors, "scenario_file": str(c.scenario.path)}
                   for c in sorted(cases, key=lambda c: c.id)],
         "fmus": fmus, "versions": versions(fmu_dir)})
+    _write_controllers_json(study, cases, out)
+
+
+def _write_controllers_json(study: Study, cases: List[Case], out: Path) -> None:
+    """``controllers.json``: each controller's definition and its parameters per scenario.
+
+    The definition is the study's ``[controllers.<label>]`` table (or, without one, the
+    scenario's own controller); ``by_scenario`` holds the parameter table the controller
+    instance runs with in each scenario (after ``inherit``/``carry``; the first case of the
+    scenario, before any grid or Monte Carlo value of a controller parameter), so a reader
+    sees what was compared without opening the scenario files (issue #22).
+    """
+    from orchestrator.core.recorder import write_json_atomic
+    from orchestrator.study.model import CONTROLLER
+
+    table: Dict[str, Dict[str, Any]] = {}
+    for c in cases:
+        label = str(c.factors["controller"])
+        spec = study.controllers.get(label)
+        entry = table.setdefault(label, {
+            "fmu": spec.fmu if spec else c.scenario.instances[CONTROLLER].fmu,
+            "inherit": spec.inherit if spec else None,
+            "carry": list(spec.carry) if spec else [],
+            "parameters": dict(spec.parameters) if spec else {},
+            "fmu_file": Path(c.fmus[CONTROLLER]).name if CONTROLLER in c.fmus else None,
+            "fmu_sha256": c.fmu_digests.get(CONTROLLER),
+            "by_scenario": {}})
+        inst = c.scenario.instances.get(CONTROLLER)
+        entry["by_scenario"].setdefault(str(c.factors["scenario"]),
+                                        dict(inst.parameters) if inst else {})
+    write_json_atomic(out / "controllers.json", {"study": study.name, "controllers": table})
 
 
 def _remove_temporaries(folder: Path) -> None:
@@ -204,7 +264,8 @@ def _verdict_key(result: Dict[str, Any]) -> str:
 def run_study(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
               backend: Optional[Backend] = None, keep_results: bool = False,
               progress: bool = True, report: bool = True,
-              on_row: Optional[Callable[[Dict[str, Any]], None]] = None) -> StudyRun:
+              on_row: Optional[Callable[[Dict[str, Any]], None]] = None,
+              traces: bool = True) -> StudyRun:
     """Run the checked ``cases`` of ``study`` into ``out`` (see the module notes).
 
     Parameters
@@ -223,9 +284,12 @@ def run_study(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
     progress : bool
         A progress bar over the cases (tqdm).
     report : bool
-        Write report.md and the figures at the end.
+        Write report.md, report.html and the figures at the end.
     on_row : callable, optional
         Called with each new kpis.csv row.
+    traces : bool
+        Keep the trace of each representative case in ``out/traces/``
+        (:mod:`orchestrator.study.traces`); a finished case without its trace runs again.
 
     Returns
     -------
@@ -248,28 +312,38 @@ def run_study(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
     with study_lock(out, study.name):
         check_study_folder(out, study)
         return _run_locked(study, cases, out, fmu_dir, backend, keep_results, progress, report,
-                           on_row)
+                           on_row, traces)
 
 
 def _run_locked(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
                 backend: Optional[Backend], keep_results: bool, progress: bool, report: bool,
-                on_row: Optional[Callable[[Dict[str, Any]], None]]) -> StudyRun:
+                on_row: Optional[Callable[[Dict[str, Any]], None]],
+                traces: bool = True) -> StudyRun:
     """:func:`run_study` once the folder's lock is held and the folder checked."""
     from orchestrator.core.signals import deferred_interrupts
 
     backend = backend or LocalBackend()
     if isinstance(backend, LocalBackend) and backend.log_file is None:
         backend.log_file = out / "workers.log"
+    from orchestrator.study.traces import TRACES, missing_traces, representatives, write_trace
+
     by_id = {c.id: c for c in cases}
     kpis = KpiFile(out / "kpis.csv", columns(study.factor_columns()))
-    kept = kpis.earlier({c.id: c.factors for c in cases})
+    kept = kpis.earlier({c.id: {**c.factors, **case_columns(c.scenario)} for c in cases})
+    reps = representatives(cases) if traces else {}
+    traced = set(reps.values())
+    # a finished representative case without its trace runs again (its row is the same)
+    retrace = missing_traces(out, traced & set(kept))
     # longest first (simulated steps): a long case started last would run alone at the end
-    todo = sorted((c for c in cases if c.id not in kept), key=lambda c: -c.scenario.n_steps)
+    todo = sorted((c for c in cases if c.id not in kept or c.id in retrace),
+                  key=lambda c: -c.scenario.n_steps)
+    for cid in retrace:
+        kept.pop(cid)
     run = StudyRun(out, len(cases), len(kept))
     for row in kept.values():
         key = row.get("verdict") or row.get("status") or "failed"
         run.counts[key] = run.counts.get(key, 0) + 1
-    _write_study_json(study, cases, out, fmu_dir)
+    _write_study_json(study, cases, out, fmu_dir, reps)
     kpis.start(kept)
     bar = None
     if progress:
@@ -282,7 +356,10 @@ def _run_locked(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
         if result.get("status") == "interrupted":  # stopped by us: it runs again next time
             return
         case = by_id[result["id"]]
-        row = result_row(case.id, case.factors, result)
+        trace = result.pop("trace", None)
+        if trace:  # the representative case's run (issue #22), beside the rows
+            write_trace(out / TRACES / f"{case.id}.csv", trace)
+        row = result_row(case.id, {**case.factors, **case_columns(case.scenario)}, result)
         kpis.add(row)  # OutputWriteError (a full disk): the study stops (#18 S5)
         run.ran += 1
         run.results.append(result)
@@ -299,7 +376,7 @@ def _run_locked(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
             bar.set_postfix_str(", ".join(f"{k} {n}" for k, n in sorted(run.counts.items())),
                                 refresh=False)
 
-    payloads = [payload(c, out, fmu_dir, keep_results) for c in todo]
+    payloads = [payload(c, out, fmu_dir, keep_results, trace=c.id in traced) for c in todo]
     write_error: Optional[OutputWriteError] = None
     try:
         with deferred_interrupts() as stop:

@@ -73,7 +73,8 @@ from orchestrator.study.model import (
 __all__ = ["StudyError", "check_key", "load_study", "parse_study", "DISTRIBUTIONS",
            "SEED_KEY"]
 
-TOP = {"name", "description", "scenarios", "set", "grid", "controllers", "monte_carlo", "seeds"}
+TOP = {"name", "description", "scenarios", "set", "grid", "controllers", "monte_carlo", "seeds",
+       "reference"}
 CONTROLLER_KEYS = {"fmu", "parameters", "inherit", "carry"}
 MONTE_CARLO_KEYS = {"n", "seed", "factors"}
 SEEDS_KEYS = {"key", "values", "count", "first", "if_nonzero"}
@@ -475,6 +476,13 @@ def parse_study(data: Mapping[str, Any], path: Optional[Path] = None,
         study.monte_carlo = _monte_carlo(data["monte_carlo"], loc)
     if "seeds" in data:
         study.seeds = _seeds(data["seeds"], loc)
+    if "reference" in data:  # the report's reference controller (issue #22)
+        ref = data["reference"]
+        if not isinstance(ref, str) or (study.controllers and ref not in study.controllers):
+            known = ", ".join(study.controllers) or "none: the study has no [controllers]"
+            raise StudyError(f"{loc.at('reference')}: reference = {ref!r} must be the label "
+                             f"of one of the study's [controllers.<label>] tables ({known})")
+        study.reference = ref
     _conflicts(study)
     return study
 

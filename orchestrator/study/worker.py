@@ -5,7 +5,9 @@ the study's overrides and absolute FMU paths, the scenario file's path and text,
 folder or None) and returns a result dict (plain data): ``id``, ``status`` (completed, failed,
 interrupted), ``verdict`` (the run's verdict dict or None), ``error``, ``metrics`` (the run's
 ``summary["metrics"]``, streamed at every step by :mod:`orchestrator.auv.kpis`), ``wall_time``
-(the whole case in the worker [s]) and ``run_time`` (the master's loop alone [s]). A failed,
+(the whole case in the worker [s]) and ``run_time`` (the master's loop alone [s]); with
+``payload["trace"]`` also ``trace``, the run's thinned columns
+(:func:`~orchestrator.study.traces.trace_from_results`, issue #22). A failed,
 diverged or singular run is a result like any other; it never raises.
 
 Infrastructure failures (issue #18 S5) are not the controller's: a case whose files could not
@@ -193,6 +195,10 @@ def run_case(payload: Dict[str, Any]) -> Dict[str, Any]:
         result.update(status=summary.get("status", "failed"), verdict=summary.get("verdict"),
                       error=summary.get("error"), metrics=summary.get("metrics") or {},
                       run_time=summary.get("wall_time"))
+        if payload.get("trace"):  # the representative case: its run kept, thinned (#22)
+            from orchestrator.study.traces import trace_from_results
+
+            result["trace"] = trace_from_results(out)
     except (OSError, OutputDirError) as exc:  # issue #18 S5: the case's files, not the controller
         result = infrastructure_result(payload["id"], os_error_reason(exc))
     except Exception as exc:  # noqa: BLE001 - a case that cannot run is a row with its reason
