@@ -9,7 +9,8 @@ line), builds the FMUs if they are missing or stale, runs the co-simulation and 
 :class:`RunResult` with the recorded columns as numpy arrays, the summary (``summary.json``)
 and the verdict. Without ``out`` the files go to a temporary folder that lives as long as the
 result (its :meth:`RunResult.plot` draws the paper's figures there, or into a folder given).
-:func:`study` runs a study (a file or a bundled name) and returns its kpis.csv rows.
+:func:`study` runs a study (a file or a bundled name) and returns its kpis.csv rows; :func:`tune`
+tunes a controller on a study's cases (issue #22).
 Errors are the command line's: :class:`~orchestrator.core.scenario.ScenarioError` for bad input
 (naming the file and line, or the ``set`` key), :class:`~orchestrator.core.master.MasterError`
 for a run that failed (its files and summary are still written).
@@ -24,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional
 
-__all__ = ["RunResult", "StudyResult", "run", "study", "DEFAULT_FMU_DIR"]
+__all__ = ["RunResult", "StudyResult", "run", "study", "tune", "DEFAULT_FMU_DIR"]
 
 log = logging.getLogger("auv_cosim.api")
 #: where run() finds (and builds) the FMUs: $AUV_COSIM_FMU_DIR, else build/fmus
@@ -232,3 +233,49 @@ def study(path: Any, out: Path, *, workers: Optional[int] = None,
     finally:
         backend.close()
     return StudyResult(read_rows(out / "kpis.csv"), out, dict(done.counts))
+
+
+def tune(path: Any, out: Path, *, trials: Optional[int] = None, seed: Optional[int] = None,
+         sampler: Optional[str] = None, workers: Optional[int] = None,
+         fmu_dir: Optional[Path] = None, build: bool = True) -> Any:
+    """Tune a controller's parameters on a study's cases (``auv-cosim tune`` as a function).
+
+    Parameters
+    ----------
+    path : str or Path
+        A tune file (docs/studies.md, "Tuning").
+    out : Path
+        The tune's folder (optuna.journal, trials/, best.toml, convergence.png); a rerun
+        resumes.
+    trials, seed, sampler : optional
+        Override the file's trial budget, seed and sampler (``"tpe"`` or ``"cmaes"``).
+    workers : int, optional
+        Local worker processes for each trial's cases (default: the CPUs).
+    fmu_dir : Path, optional
+        Folder of the built FMUs (default ``out/fmus``).
+    build : bool
+        Build the FMUs there when missing or stale.
+
+    Returns
+    -------
+    orchestrator.study.tune.TuneResult
+        The trials, the best one (``best["params"]``, ``best["value"]``) and the untuned value.
+    """
+    from orchestrator.core.recorder import prepare_output_dir
+    from orchestrator.study.execute import LocalBackend
+    from orchestrator.study.tune import load_tune, run_tune
+
+    spec = load_tune(path)
+    for key, value in (("trials", trials), ("seed", seed), ("sampler", sampler)):
+        if value is not None:
+            setattr(spec, key, value)
+    out = Path(out)
+    prepare_output_dir(out)
+    fmus = Path(fmu_dir) if fmu_dir else out / "fmus"
+    if build:
+        ensure_fmus(fmus)
+    backend = LocalBackend(workers)
+    try:
+        return run_tune(spec, out, fmus, backend)
+    finally:
+        backend.close()

@@ -8,7 +8,8 @@ figures; ``export [SCENARIO] --format ssp|osp`` writes it for libcosim and other
 ``run --from-state FILE`` save the system at a communication point and go on from it
 (orchestrator/core/state.py); ``study STUDY.toml --out DIR`` runs a
 study's cases in parallel (local processes or Dask) into DIR/kpis.csv and DIR/report.md
-(docs/studies.md).
+(docs/studies.md); ``tune TUNE.toml --out DIR`` tunes a controller's parameters on a study's
+cases (Optuna; resumable; DIR/best.toml, docs/studies.md).
 
 Exit statuses (docs/verdicts.md): 0 success (for ``run``: completed and the verdict is
 ``tracked``, or there was nothing to judge); 1 the run failed (an FMU error, a full disk; also
@@ -383,6 +384,69 @@ def _cmd_study(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    """``auv-cosim tune TUNE.toml``: a controller's parameters tuned on a study's cases (#22)."""
+    from orchestrator.core.recorder import OutputWriteError, prepare_output_dir
+    from orchestrator.study.execute import DaskBackend, LocalBackend, SchedulerError
+    from orchestrator.study.tune import TuneInfrastructureError, load_tune, run_tune
+
+    for option, value in (("--workers", args.workers), ("--trials", args.trials)):
+        if value is not None and value < 1:
+            print(f"error: {option} {value}: must be at least 1", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    spec = load_tune(args.tune)
+    for key in ("trials", "seed", "sampler"):
+        if getattr(args, key) is not None:
+            setattr(spec, key, getattr(args, key))
+    out = Path(args.out) if args.out else Path("results") / spec.name
+    if args.scheduler:
+        backend = DaskBackend(args.scheduler, args.scheduler_timeout)
+        try:
+            backend.connect()
+        except SchedulerError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    else:
+        backend = LocalBackend(args.workers)
+
+    def said(t: dict) -> None:
+        if not args.quiet:
+            value = "failed" if t["value"] is None else f"{t['value']:.6g}"
+            print(f"trial {t['number']}: {value} ({t.get('ok')} of {t.get('cases')} cases "
+                  f"ok) {t['params']}", flush=True)
+
+    try:
+        prepare_output_dir(out)
+        fmu_dir = Path(args.fmu_dir) if args.fmu_dir else out / "fmus"
+        if not args.no_build:
+            _ensure_fmus(fmu_dir)
+        print(f"tune {spec.name}: {spec.label} on {spec.study.path}, {spec.trials} trials "
+              f"({spec.sampler}, seed {spec.seed}) into {out}", flush=True)
+        result = run_tune(spec, out, fmu_dir, backend, on_trial=said)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except (OutputWriteError, TuneInfrastructureError) as exc:
+        print(f"error: the tune stopped: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        backend.close()
+    if result.interrupted:
+        print(f"interrupted: {sum(1 for t in result.trials if t['state'] != 'RUNNING')} of "
+              f"{spec.trials} trials finished (in {out}); rerun the same command to go on",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if result.best is not None:
+        d = result.defaults
+        print(f"best: trial {result.best['number']}, {result.best['value']:.6g} (untuned: "
+              + (f"{d:.6g}" if d is not None else "-") + f"); wrote {out / 'best.toml'}, "
+              f"{out / 'convergence.png'}, {out / 'trials.csv'}")
+    else:
+        print(f"no trial finished with a value; see {out / 'trials.csv'}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from orchestrator.auv.plots import plot_overlay, plot_results
 
@@ -498,6 +562,24 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-build", action="store_true", help="do not (re)build stale FMUs")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_study)
+    p = sub.add_parser("tune", help="tune a controller's parameters on a study's cases "
+                                    "(Optuna; docs/studies.md)")
+    p.add_argument("tune", help="tune file (.toml): the study, the controller, the parameters")
+    p.add_argument("--out", help="tune folder (default results/<tune name>); a rerun resumes")
+    p.add_argument("--trials", type=int, help="trial budget (overrides the file's)")
+    p.add_argument("--seed", type=int, help="the search's seed (overrides the file's)")
+    p.add_argument("--sampler", choices=["tpe", "cmaes"], help="the search (overrides the "
+                                                               "file's)")
+    p.add_argument("--workers", type=int,
+                   help="local worker processes (default: the number of CPUs)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the trials' cases on this Dask scheduler instead")
+    p.add_argument("--scheduler-timeout", type=float, metavar="SECONDS",
+                   help="give up on a scheduler that does not answer within SECONDS")
+    p.add_argument("--fmu-dir", help="folder of the built FMUs (default DIR/fmus)")
+    p.add_argument("--no-build", action="store_true", help="do not (re)build stale FMUs")
+    p.add_argument("-q", "--quiet", action="store_true", help="no line per trial")
+    p.set_defaults(func=_cmd_tune)
     p = sub.add_parser("plot", help="redraw the figures of a results folder, or overlay "
                                     "several runs")
     p.add_argument("dir", nargs="+", help="results folder(s) (with results.csv); two or more: "
