@@ -10,6 +10,7 @@ that nothing runs again) and once on a ``dask.distributed.LocalCluster`` started
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import socket
@@ -440,9 +441,61 @@ def test_smoke_study_rows(smoke_local):
     report = (smoke_local.out / "report.md").read_text()
     assert "| paper | 1/1 (100 %) | 1/1 (100 %) |" in report
     assert "| **all** | 1/4 (25 %) | 4/4 (100 %) |" in report
-    for name in ("success_rate", "box_iae", "box_settling_time"):
+    for name in ("success_rate", "kpi_iae_delta", "kpi_settling_time", "kpi_score"):
         assert (smoke_local.out / "figures" / f"{name}.png").stat().st_size > 1000
     assert not (smoke_local.out / "cases").exists()  # only kpis without --keep-results
+    assert {r["duration"] for r in rows} == {"40.0"}
+
+
+@pytest.mark.closed_loop
+def test_the_study_keeps_one_trace_per_scenario_and_controller(smoke_local):
+    """Issue #22: the representative case (the first seed) of each scenario x controller."""
+    s = smoke_local
+    meta = json.loads((s.out / "study.json").read_text())
+    reps = {(r["scenario"], r["controller"]): r["case"] for r in meta["representatives"]}
+    assert len(reps) == 3 * 2
+    rows = {r["case"]: r for r in read_rows(s.out / "kpis.csv")}
+    for case in reps.values():
+        assert rows[case]["seed"] in ("", "1"), rows[case]  # the first seed, or none
+        trace = (s.out / "traces" / f"{case}.csv").read_text().splitlines()
+        header = trace[0].split(",")
+        assert "plant.xi" in header and "target.delta_true" in header
+        # 40 s recorded every 0.1 s (the suite's record_interval): 401 rows, all kept (fewer
+        # than traces.MAX_POINTS; the thinning: tests/test_report.py); a failed run's trace
+        # ends where the run did (the paper's law goes singular on lateral-current)
+        end = float(trace[-1].split(",")[0])
+        if rows[case]["status"] == "completed":
+            assert len(trace) - 1 == 401 and end == pytest.approx(40.0, abs=1e-9)
+        else:
+            assert len(trace) - 1 < 401 and end < 40.0
+    figures = sorted(p.name for p in (s.out / "figures").glob("trajectory_*.png"))
+    assert figures == ["trajectory_lateral-current.png", "trajectory_paper.png",
+                       "trajectory_sensor-noise.png"]
+    controllers = json.loads((s.out / "controllers.json").read_text())["controllers"]
+    assert controllers["antsmc-robust"]["parameters"] == {"mode": 1}
+    assert controllers["antsmc-robust"]["by_scenario"]["paper"]["mode"] == 1
+
+
+@pytest.mark.closed_loop
+def test_report_html_opens_in_headless_chromium(smoke_local):
+    """Issue #22: report.html in Debian's headless Chromium: no console error, every figure
+    decoded (complete, with its pixel size), the headline and the ranking there."""
+    from browser import find_browser, open_page
+
+    if find_browser() is None:
+        pytest.skip("no headless Chromium on this machine (Debian: apt-get install "
+                    "chromium-headless-shell); the HTML is checked without it in "
+                    "tests/test_report.py")
+    html = smoke_local.out / "report.html"
+    page = open_page(html.resolve().as_uri(), "JSON.stringify({images: Array.from("
+                     "document.images).map(i => [i.complete, i.naturalWidth]), text: "
+                     "document.body.innerText})")
+    assert page.errors == []
+    got = json.loads(page.value)
+    figures = list((smoke_local.out / "figures").glob("*.png"))
+    assert len(got["images"]) == len(figures) >= 10
+    assert all(ok and width > 100 for ok, width in got["images"]), got["images"]
+    assert "ranks first overall" in got["text"] and "Ranking" in got["text"]
 
 
 @pytest.mark.closed_loop
