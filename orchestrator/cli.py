@@ -388,7 +388,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     """``auv-cosim tune TUNE.toml``: a controller's parameters tuned on a study's cases (#22)."""
     from orchestrator.core.recorder import OutputWriteError, prepare_output_dir
     from orchestrator.study.execute import DaskBackend, LocalBackend, SchedulerError
-    from orchestrator.study.tune import TuneInfrastructureError, load_tune, run_tune
+    from orchestrator.study.tune import FINISHED, TuneInfrastructureError, load_tune, run_tune
 
     for option, value in (("--workers", args.workers), ("--trials", args.trials)):
         if value is not None and value < 1:
@@ -432,7 +432,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     finally:
         backend.close()
     if result.interrupted:
-        print(f"interrupted: {sum(1 for t in result.trials if t['state'] != 'RUNNING')} of "
+        print(f"interrupted: {sum(1 for t in result.trials if t['state'] in FINISHED)} of "
               f"{spec.trials} trials finished (in {out}); rerun the same command to go on",
               file=sys.stderr)
         return EXIT_INTERRUPTED

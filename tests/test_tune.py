@@ -193,3 +193,15 @@ def test_tuning_on_dask_gives_the_same_trials(tuned, tmp_path):
         finally:
             backend.close()
     assert _trials(tmp_path / "dask") == _trials(root / "two")
+
+
+def test_a_tied_parameter_takes_the_value_of_the_searched_one(tmp_path):
+    path = _files(tmp_path, 'Kp_r = { same_as = "Kp_q" }\n')
+    text = path.read_text().replace('Kp_r = { same_as = "Kp_q" }\n', "")
+    path.write_text(text.replace("[search]", 'Kp_r = { same_as = "Kp_q" }\n[search]'))
+    spec = load_tune(path)
+    assert [p.name for p in spec.searched] == ["Kp_u", "Kp_q"]
+    assert spec.full({"Kp_u": 1.5, "Kp_q": 2.5}) == {"Kp_u": 1.5, "Kp_q": 2.5, "Kp_r": 2.5}
+    path.write_text(text.replace("[search]", 'Kp_r = { same_as = "Kp_x" }\n[search]'))
+    with pytest.raises(TuneError, match="same_as = 'Kp_x' is not a searched parameter"):
+        load_tune(path)

@@ -10,6 +10,8 @@ objective and the search::
     controller = "pid"
     [parameters]
     Kp_u = { low = 1.0, high = 10.0, log = true }
+    Kp_q = { low = 1.0, high = 10.0, log = true }
+    Kp_r = { same_as = "Kp_q" }  # not searched: the value of Kp_q
     N_d = { low = 2, high = 20, int = true }
     anti_windup = { choices = [true, false] }
     [objective]                  # optional: default the benchmark's score (score.BENCHMARK)
@@ -75,6 +77,7 @@ TOP = {"name", "description", "study", "controller", "label", "parameters", "obj
 SEARCH_KEYS = {"sampler", "trials", "seed", "start", "startup_trials"}
 SAMPLERS = ("tpe", "cmaes")
 JOURNAL = "optuna.journal"
+FINISHED = ("COMPLETE", "FAIL")  # Optuna's states of a trial that has its outcome
 OPTUNA_STUDY = "tune"
 
 
@@ -101,6 +104,7 @@ class Param:
     integer: bool = False
     step: Optional[float] = None
     choices: Optional[Tuple[Any, ...]] = None
+    same_as: Optional[str] = None  # not searched: takes that parameter's value
 
     def distribution(self) -> Any:
         """The Optuna distribution."""
@@ -129,7 +133,9 @@ class Param:
         return self.low <= value <= self.high
 
     def text(self) -> str:
-        """``[1, 10] log`` or ``{0, 1}``."""
+        """``[1, 10] log``, ``{0, 1}`` or ``= Kp_q``."""
+        if self.same_as is not None:
+            return f"= {self.same_as}"
         if self.choices is not None:
             return "{" + ", ".join(map(str, self.choices)) + "}"
         kind = " int" if self.integer else ""
@@ -155,6 +161,19 @@ class TuneSpec:
     startup_trials: int = 5
     description: str = ""
 
+    @property
+    def searched(self) -> List[Param]:
+        """The parameters of the search space (not those tied by ``same_as``)."""
+        return [p for p in self.params if p.same_as is None]
+
+    def full(self, values: Mapping[str, Any]) -> Dict[str, Any]:
+        """A trial's values with the tied parameters (``same_as``) filled in."""
+        out = dict(values)
+        for p in self.params:
+            if p.same_as is not None and p.same_as in out:
+                out[p.name] = out[p.same_as]
+        return out
+
     def digest(self) -> str:
         """What a resumed tune must share with the first run (not the trial budget)."""
         d = {"study": self.study.text, "study_file": str(self.study.path),
@@ -173,10 +192,16 @@ def _param(name: str, spec: Any, where: str) -> Param:
     if not isinstance(spec, Mapping):
         raise TuneError(f"{where}: parameters.{name} must be a table {{ low = ..., high = ... }} "
                         "or {{ choices = [...] }}")
-    bad = sorted(set(spec) - {"low", "high", "log", "int", "step", "choices"})
+    bad = sorted(set(spec) - {"low", "high", "log", "int", "step", "choices", "same_as"})
     if bad:
         raise TuneError(f"{where}: parameters.{name}: unknown key {bad[0]!r} (known: low, high, "
-                        "log, int, step, choices)")
+                        "log, int, step, choices, same_as)")
+    if "same_as" in spec:
+        other = spec["same_as"]
+        if set(spec) - {"same_as"} or not isinstance(other, str):
+            raise TuneError(f"{where}: parameters.{name}: same_as = \"<another parameter>\" "
+                            "stands alone")
+        return Param(name, same_as=other)
     if "choices" in spec:
         choices = spec["choices"]
         if set(spec) - {"choices"} or not isinstance(choices, list) or not choices:
@@ -265,6 +290,12 @@ def load_tune(path: Any) -> TuneSpec:
         raise TuneError(f"{loc.at('parameters')}: [parameters] must hold at least one "
                         "parameter = { low = ..., high = ... } to tune")
     params = [_param(k, v, loc.at("parameters", k)) for k, v in raw_params.items()]
+    searched = {p.name for p in params if p.same_as is None}
+    for p in params:
+        if p.same_as is not None and p.same_as not in searched:
+            raise TuneError(f"{loc.at('parameters', p.name)}: parameters.{p.name}: same_as = "
+                            f"{p.same_as!r} is not a searched parameter of [parameters] "
+                            f"({', '.join(sorted(searched))})")
     try:
         objective = objective_from_table(data.get("objective"), loc.at("objective"))
     except ObjectiveError as exc:
@@ -375,7 +406,7 @@ def _evaluate(spec: TuneSpec, values: Mapping[str, Any], folder: Path, name: str
     from orchestrator.study.cases import prepare
     from orchestrator.study.run import run_study
 
-    study = trial_study(spec, values, name, label)
+    study = trial_study(spec, spec.full(values), name, label)
     try:
         cases = prepare(study, fmu_dir)
     except StudyError as exc:  # e.g. values that the FMU's own checks refuse together
@@ -412,7 +443,7 @@ def _start_point(spec: TuneSpec, fmu_dir: Path) -> Dict[str, Any]:
     cases = prepare(study, fmu_dir)
     starts: Dict[str, Any] = {}
     models: Dict[str, Any] = {}
-    for p in spec.params:
+    for p in spec.searched:
         seen = set()
         for c in cases:
             params = c.scenario.instances[CONTROLLER].parameters
@@ -540,7 +571,7 @@ def _convergence(path: Path, trials: List[Dict[str, Any]], defaults: Optional[fl
         values = ys + ([defaults] if defaults is not None else [])
         if min(values) > 0 and max(values) / min(values) > 30.0:
             ax.set_yscale("log")
-    failed = [t["number"] for t in trials if t["value"] is None and t["state"] != "RUNNING"]
+    failed = [t["number"] for t in trials if t["state"] == "FAIL"]
     if failed:
         ax.plot(failed, [1.0] * len(failed), "x", color="#d62728", ms=7,
                 transform=ax.get_xaxis_transform(), clip_on=False,
@@ -634,7 +665,7 @@ def run_tune(spec: TuneSpec, out: Path, fmu_dir: Path, backend: Any = None,
             optuna.storages.journal.JournalFileBackend(str(out / JOURNAL)))
         study = optuna.create_study(study_name=OPTUNA_STUDY, storage=storage,
                                     direction="minimize", load_if_exists=True)
-        dists = {p.name: p.distribution() for p in spec.params}
+        dists = {p.name: p.distribution() for p in spec.searched}
         with deferred_interrupts() as stop:
             defaults = _evaluate(spec, {}, out / "defaults", f"{spec.name}-defaults",
                                  "defaults", fmu_dir, backend)
@@ -650,12 +681,14 @@ def run_tune(spec: TuneSpec, out: Path, fmu_dir: Path, backend: Any = None,
                 # a trial left RUNNING by an interrupted run: evaluate it again (its finished
                 # cases are kept in its folder), with the values it was given
                 stale = [t for t in study.trials if t.state.name == "RUNNING"]
+                # the trials asked so far (an enqueued start point waits to be asked)
+                asked = sum(1 for t in study.trials if t.state.name != "WAITING")
                 if stale:
                     number, values = stale[0].number, dict(stale[0].params)
-                elif len(study.trials) >= spec.trials:
+                elif asked >= spec.trials:
                     break
                 else:
-                    study.sampler = _sampler(spec, len(study.trials))
+                    study.sampler = _sampler(spec, asked)
                     trial = study.ask(dists)
                     number, values = trial.number, dict(trial.params)
                 ev = _evaluate(spec, values, out / "trials" / f"{number:04d}",
@@ -674,7 +707,7 @@ def run_tune(spec: TuneSpec, out: Path, fmu_dir: Path, backend: Any = None,
                 result.ran += 1
                 if on_trial is not None:
                     on_trial(_frozen(study.trials[number]))
-        result.trials = [_frozen(t) for t in study.trials]
+        result.trials = [_frozen(t) for t in study.trials if t.state.name != "WAITING"]
         done = [t for t in result.trials if t["value"] is not None]
         if done:
             best = min(done, key=lambda t: (t["value"], t["number"]))
@@ -699,14 +732,14 @@ def _write_tune_json(out: Path, spec: TuneSpec, result: Optional[TuneResult],
         "parameters": {p.name: p.text() for p in spec.params}}
     if result is not None:
         data.update(defaults=result.defaults, best=result.best,
-                    finished=sum(1 for t in result.trials if t["state"] != "RUNNING"))
+                    finished=sum(1 for t in result.trials if t["state"] in FINISHED))
     write_json_atomic(out / "tune.json", data)
 
 
 def _write_outputs(out: Path, spec: TuneSpec, result: TuneResult) -> List[Path]:
     files = [out / "trials.csv", out / "convergence.png"]
-    _trials_csv(out / "trials.csv", result.trials, spec.params)
-    done = sum(1 for t in result.trials if t["state"] != "RUNNING")
+    _trials_csv(out / "trials.csv", result.trials, spec.searched)
+    done = sum(1 for t in result.trials if t["state"] in FINISHED)
     _convergence(out / "convergence.png", result.trials, result.defaults,
                  f"{spec.name}: {spec.label} ({spec.sampler}, seed {spec.seed}), {done} of "
                  f"{spec.trials} trials")
@@ -718,8 +751,8 @@ def _write_outputs(out: Path, spec: TuneSpec, result: TuneResult) -> List[Path]:
                    f"trials ({spec.sampler}, seed {spec.seed});\nobjective (mean score over "
                    f"the training cases of {spec.study.path}): {b['value']:.6g} ({default}).\n"
                    "A study file takes this table as it is.")
-        _write_text(out / "best.toml", toml_table(spec.label, spec.controller, b["params"],
-                                                  comment))
+        _write_text(out / "best.toml", toml_table(spec.label, spec.controller,
+                                                  spec.full(b["params"]), comment))
         files.append(out / "best.toml")
     _write_tune_json(out, spec, result, files)
     files.append(out / "tune.json")
