@@ -145,19 +145,22 @@ def summary(out: Path, timings: Dict[str, float], trials: Optional[int]) -> Path
     train = load_study(FILES / "train.toml")
     train_names = [p.stem for p in train.scenarios]
     rows = [r for r in read_rows(out / "eval" / "kpis.csv") if r.get("status") != "infrastructure"]
-    every = sorted({r["scenario"] for r in rows})
+    every = sorted(p.stem for p in SUITE.glob("*.toml"))
     held = [s for s in every if s not in train_names]
     lines = ["# The fair benchmark (issue #22)", "",
              "Written by `python -m benchmarks.fair_benchmark` (docs/studies.md, 'The fair "
-             "benchmark'). Every controller was tuned by `auv-cosim tune` with the same budget "
-             "on the same training split, then all were run on the whole suite.", ""]
+             "benchmark'). Every controller is tuned by `auv-cosim tune` with the same budget "
+             "on the same training split; the evaluation then runs the untuned and the tuned "
+             "controllers on the whole suite. With the same seed and the same number of "
+             "parameters, the random start-up trials of two controllers are the same points "
+             "of their (scaled) spaces.", ""]
     tunes = {}
     for label in LABELS:
         try:
             tunes[label] = json.loads((out / "tune" / label / "tune.json").read_text())
         except (OSError, ValueError):
             continue
-    budget = sorted({t.get("finished") for t in tunes.values()})
+    budget = sorted({t.get("finished") or 0 for t in tunes.values()})
     lines += ["## Budget, splits, seeds", "",
               f"- **Budget**: {', '.join(str(b) for b in budget)} trials per controller (TPE, "
               f"seed {next(iter(tunes.values()))['seed'] if tunes else '-'}; trial 0: the "
@@ -169,8 +172,10 @@ def summary(out: Path, timings: Dict[str, float], trials: Optional[int]) -> Path
               f"- **Held-out split** ({len(held)} scenarios): " + ", ".join(held)
               + "; 10 noise seeds (1-10) where noise enters (sensor-noise, sensor-dropout).",
               "- **Full suite**: both, 39 cases per controller.",
-              "- Wall times (2 workers, shared machine): " + ", ".join(
-                  f"{k} {v / 60:.1f} min" for k, v in timings.items()) + ".", ""]
+              "- Wall times of this run (2 workers, shared machine, nice 19; a resumed run "
+              "counts only its own part): " + (", ".join(f"{k} {v / 60:.1f} min"
+                                                   for k, v in timings.items()) or "-") + ".",
+              ""]
     lines += ["## Tuning (on the training split)", "",
               "| controller | untuned | tuned | best trial | best parameters |",
               "|---|---|---|---|---|"]
@@ -183,6 +188,13 @@ def summary(out: Path, timings: Dict[str, float], trials: Optional[int]) -> Path
                      f"| `{label}` | - | - | - | - |")
     lines += ["", "Convergence: `tune/<controller>/convergence.png`; every trial: "
               "`tune/<controller>/trials.csv`.", ""]
+    if not rows:
+        lines += ["## On the suite", "", "**Not evaluated yet**: the evaluation study "
+                  "(`eval/`) has no row; run `python -m benchmarks.fair_benchmark` without "
+                  "`--no-eval` (about 20 min with 2 free cores; see the script's notes).", ""]
+        path = out / "summary.md"
+        path.write_text("\n".join(lines), encoding="utf-8")
+        return path
     ok = BENCHMARK.ok
     controllers = list(dict.fromkeys(r["controller"] for r in rows))
     lines += ["## On the suite (the evaluation study)", "",
@@ -257,8 +269,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             t0 = time.monotonic()
             evaluate(out, fmu_dir, args.workers)
             timings["evaluation"] = time.monotonic() - t0
-            path = summary(out, timings, args.trials)
-            log.info("wrote %s", path)
+        path = summary(out, timings, args.trials)
+        log.info("wrote %s", path)
     except KeyboardInterrupt:
         log.warning("interrupted: rerun the same command to go on")
         return 130

@@ -15,7 +15,15 @@
   study's rows (issue #18 S4), skipping finished cases, kpis.csv, the report
   (:func:`run_study`);
 * :mod:`~orchestrator.study.columns`: the columns of kpis.csv;
-* :mod:`~orchestrator.study.report`: report.md and the figures.
+* :mod:`~orchestrator.study.score`: the declared score of a case (the benchmark's by default);
+* :mod:`~orchestrator.study.analysis`: rankings, paired differences, bootstrap intervals, the
+  headline;
+* :mod:`~orchestrator.study.traces`: the representative case of each scenario x controller
+  and its kept trace;
+* :mod:`~orchestrator.study.report`: report.md and report.html (:mod:`~orchestrator.study.doc`)
+  and the figures (:mod:`~orchestrator.study.figures`);
+* :mod:`~orchestrator.study.tune`: ``auv-cosim tune``, a controller's parameters tuned on a
+  study's cases (Optuna, resumable).
 """
 
 from orchestrator.study.cases import MAX_CASES, Case, StudySizeError, count_cases, prepare

@@ -176,7 +176,7 @@ class TuneSpec:
 
     def digest(self) -> str:
         """What a resumed tune must share with the first run (not the trial budget)."""
-        d = {"study": self.study.text, "study_file": str(self.study.path),
+        d = {"study": self.study.text,  # its text, not its path: a moved checkout resumes
              "controller": [self.controller.fmu, self.controller.parameters,
                             self.controller.inherit, list(self.controller.carry)],
              "params": [p.__dict__ for p in self.params],
@@ -578,6 +578,9 @@ def _convergence(path: Path, trials: List[Dict[str, Any]], defaults: Optional[fl
                 label=f"failed trial ({len(failed)})")
     if defaults is not None:
         ax.axhline(defaults, color="0.3", ls="--", lw=1.0, label="untuned controller")
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("trial")
     ax.set_ylabel("objective: mean score over the training cases (lower is better)")
     ax.yaxis.label.set_fontsize(8)
