@@ -197,7 +197,7 @@ def _write_study_json(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
         info = scenarios.setdefault(str(c.factors["scenario"]), {
             "file": str(sc.path), "description": description(sc.path) if sc.path else "",
             "start": sc.start, "stop": sc.stop, "step": sc.step,
-            "band": list(sc.verdict.band), "cases": 0})
+            "band": list(sc.tables["verdict"].band), "cases": 0})
         info["cases"] += 1
     write_json_atomic(out / "study.json", {
         "name": study.name, "file": str(study.path) if study.path else None,
