@@ -31,6 +31,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator, List, Optional
 
+from orchestrator.core.signals import note_early_signal, take_early_signal
+
 log = logging.getLogger("auv_cosim")
 
 EXIT_OK = 0
@@ -596,32 +598,60 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[List[str]] = None) -> int:
     """Entry point of ``auv-cosim``; returns the exit status (see the module notes)."""
     with _early_interrupts():
-        return _main(argv)
+        status = _main(argv)
+    if take_early_signal() and status != EXIT_INTERRUPTED:  # it came, and was swallowed
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return status
 
 
 def _raise_interrupt(signum: int, frame: object) -> None:
+    note_early_signal(signum)  # first: Python may swallow the exception (see below)
     raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def _quiet_swallowed_interrupt(hook):
+    """An unraisable hook that keeps quiet about a ``KeyboardInterrupt`` it swallowed.
+
+    A signal that lands in a callback (a weakref callback of the import machinery) makes
+    Python print "Exception ignored in ..." with a traceback and go on; the signal is
+    recorded and acted on (:func:`orchestrator.core.signals.note_early_signal`), so only the
+    noise is dropped. Anything else goes to ``hook``.
+    """
+    def unraisable(info):
+        if not isinstance(info.exc_value, KeyboardInterrupt):
+            hook(info)
+    return unraisable
 
 
 @contextmanager
 def _early_interrupts() -> Iterator[None]:
-    """SIGTERM as a ``KeyboardInterrupt`` (as SIGINT is), outside a run's deferral.
+    """SIGINT and SIGTERM as a recorded ``KeyboardInterrupt``, outside a run's deferral.
 
     A signal before the run starts (while modules load, the scenario is read, the FMUs are
     checked) then ends the command the way a later one does, with one line and status 130
-    instead of a traceback or death by the signal (issue #18 S12). During the run
-    :func:`orchestrator.core.signals.deferred_interrupts` takes over both signals. Nothing is
-    installed off the main thread or over a handler that is not the default.
+    instead of a traceback or death by the signal (issue #18 S12). The handler records the
+    signal before it raises: where Python swallows the exception (a signal in a callback),
+    the run's deferral (:func:`orchestrator.core.signals.deferred_interrupts`) stops the run
+    before its first step, and :func:`main` exits with 130 after a command that finished
+    anyway. Nothing is installed off the main thread or over a handler that is not the
+    default (Python's for SIGINT, SIG_DFL for SIGTERM).
     """
-    installed = (threading.current_thread() is threading.main_thread()
-                 and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL)
-    if installed:
-        signal.signal(signal.SIGTERM, _raise_interrupt)
+    defaults = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}
+    installed = []
+    if threading.current_thread() is threading.main_thread():
+        for signum, default in defaults.items():
+            if signal.getsignal(signum) is default:
+                signal.signal(signum, _raise_interrupt)
+                installed.append(signum)
+    hook = sys.unraisablehook
+    sys.unraisablehook = _quiet_swallowed_interrupt(hook)
     try:
         yield
     finally:
-        if installed:
-            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        sys.unraisablehook = hook
+        for signum in installed:
+            signal.signal(signum, defaults[signum])
 
 
 def _main(argv: Optional[List[str]]) -> int:

@@ -30,7 +30,9 @@ from orchestrator.core.signals import (
     Interrupted,
     StopRequest,
     deferred_interrupts,
+    note_early_signal,
     reset_pythonfmu_state,
+    take_early_signal,
 )
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -105,6 +107,33 @@ def test_deferred_interrupts_record_and_restore():
         assert isinstance(exc, Interrupted) and isinstance(exc, KeyboardInterrupt)
         assert str(exc) == "interrupted by SIGTERM at t = 1.5 s" and exc.signum == signal.SIGTERM
     assert {s: signal.getsignal(s) for s in before} == before  # acted on: not re-delivered
+
+
+def test_an_early_signal_python_swallowed_stops_the_run_before_its_first_step(built_fmus,
+                                                                              tmp_path):
+    """A signal recorded before the deferral (its KeyboardInterrupt swallowed in a callback,
+    "Exception ignored in ...") is taken over: the run stops at t0 as if it had come then."""
+    from orchestrator.core.scenario import load_scenario
+    from orchestrator.run import run_scenario
+
+    take_early_signal()
+    note_early_signal(signal.SIGINT)
+    with pytest.raises(Interrupted):
+        run_scenario(load_scenario("paper", {"stop": 1.0}), tmp_path,
+                     built_fmus["AuvPlant"].parent, progress=False, figures=False)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["steps"] == 0
+    assert take_early_signal() == 0  # taken over by the run: nothing left for the front end
+
+
+def test_the_command_exits_130_after_a_swallowed_early_signal(monkeypatch, capsys):
+    """A command that finished although a signal came (swallowed) still says interrupted."""
+    from orchestrator import cli
+
+    monkeypatch.setattr(cli, "_main", lambda argv: note_early_signal(signal.SIGTERM) or 0)
+    assert cli.main(["list"]) == cli.EXIT_INTERRUPTED
+    assert "interrupted" in capsys.readouterr().err
+    assert take_early_signal() == 0
 
 
 def test_handlers_restored_on_error_and_late_signal_redelivered():

@@ -20,6 +20,14 @@ process crashes later, when the instance is freed (docs/fmu-status.md). So, duri
   but not acted on (it came after the last step) is then re-delivered to the previous handler
   (a ``KeyboardInterrupt`` for Ctrl-C), unless an exception is already propagating.
 
+Early signals. Before a run's deferral (while modules load, the scenario is read), a front
+end raises ``KeyboardInterrupt`` from its handler; Python may swallow that exception when the
+signal lands in a callback (a weakref callback of the import machinery prints "Exception
+ignored in ..." and goes on), and the command would run to its end. So the front end's handler
+first records the signal (:func:`note_early_signal`); :func:`deferred_interrupts` takes a
+recorded one over as if it had come during the run (the master stops before its first step),
+and :func:`take_early_signal` tells a front end that one came and was not acted on.
+
 Nothing is installed when the caller is not the main thread (Python allows handlers only
 there; a run in a worker thread keeps Python's behaviour, and a ``KeyboardInterrupt`` is never
 raised in a worker thread anyway), nor for a signal whose current handler is ignored
@@ -36,12 +44,10 @@ import os
 import signal
 import threading
 from contextlib import contextmanager
-from typing import Any, Dict, Iterator, Optional, Sequence
+from typing import Any, Dict, Iterator, List, Optional, Sequence
 
-from fmus.python_host import guard_exit, reset_pythonfmu_state
-
-__all__ = ["Interrupted", "StopRequest", "deferred_interrupts", "NEVER",
-           "reset_pythonfmu_at_exit", "reset_pythonfmu_state"]
+__all__ = ["Interrupted", "StopRequest", "deferred_interrupts", "NEVER", "note_early_signal",
+           "reset_pythonfmu_at_exit", "reset_pythonfmu_state", "take_early_signal"]
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -83,6 +89,20 @@ class StopRequest:
 #: A request that is never set (the master's default: one attribute read per step).
 NEVER = StopRequest()
 
+_EARLY: List[int] = []  # signals a front end's handler recorded outside a run's deferral
+
+
+def note_early_signal(signum: int) -> None:
+    """Record a signal that arrived outside a run's deferral (call it from the handler)."""
+    _EARLY.append(signum)
+
+
+def take_early_signal() -> int:
+    """The first recorded early signal (0: none), forgetting them all."""
+    first = _EARLY[0] if _EARLY else 0
+    del _EARLY[:]
+    return first
+
 
 #: Whether a second signal exits without its message on stderr: set in a study's worker
 #: processes (orchestrator/study/worker.py), whose signals come from the study's main
@@ -113,6 +133,7 @@ def deferred_interrupts(signals: Sequence[int] = SIGNALS) -> Iterator[StopReques
         is not the main thread nothing is installed and the request is never set.
     """
     stop = StopRequest()
+    stop.signum = take_early_signal()  # one that came before and may have been swallowed
     previous: Dict[int, Any] = {}
     if threading.current_thread() is threading.main_thread():
         handle = _handler(stop)
@@ -137,10 +158,19 @@ def deferred_interrupts(signals: Sequence[int] = SIGNALS) -> Iterator[StopReques
 
 
 # -- exit ---------------------------------------------------------------------------------------
+def reset_pythonfmu_state() -> int:
+    """:func:`fmus.python_host.reset_pythonfmu_state` (imported when called, see above)."""
+    from fmus.python_host import reset_pythonfmu_state as reset
+
+    return reset()
+
+
 def reset_pythonfmu_at_exit() -> None:
     """Register :func:`reset_pythonfmu_state` to run when the interpreter exits (once).
 
     Call it in any process that loads pythonfmu FMUs (it is cheap and idempotent; the FMUs of
     this project call it too, :func:`fmus.python_host.guard_exit`).
     """
+    from fmus.python_host import guard_exit  # not at import: a front end imports this early
+
     guard_exit()
