@@ -3,10 +3,10 @@
 :func:`prepare_output_dir` creates a folder and proves a file can be written in it before
 anything runs (:class:`OutputDirError`, one line naming the folder and the reason);
 :func:`remove_created` takes back what it created when nothing was written after all;
-:func:`write_json_atomic` writes beside, then renames; :class:`OutputWriteError` is a failed
-write (a full disk) naming the file and what was kept. :data:`LOCK_NAME` is the file of the
-folder's one-writer lock (:mod:`orchestrator.core.lock`). Generic: nothing here knows what
-is written.
+:func:`write_text_atomic` and :func:`write_json_atomic` write beside, then rename;
+:class:`OutputWriteError` is a failed write (a full disk) naming the file and what was kept.
+:data:`LOCK_NAME` is the file of the folder's one-writer lock (:mod:`orchestrator.core.lock`).
+Generic: nothing here knows what is written.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Any, List, Optional, Sequence
 from orchestrator.core.errors import AuvCosimError
 
 __all__ = ["LOCK_NAME", "OutputDirError", "OutputWriteError", "prepare_output_dir",
-           "remove_created", "write_json_atomic"]
+           "remove_created", "write_json_atomic", "write_text_atomic"]
 
 LOCK_NAME = ".auv-cosim.lock"   # the one-writer lock file of an output folder
 
@@ -51,17 +51,14 @@ def _open_text(path: Path) -> Any:
     return open(path, "w", newline="", encoding="utf-8")
 
 
-def write_json_atomic(path: Path, data: Any) -> None:
-    """Write JSON to ``path`` via a temporary file and an atomic rename.
+def _replace_with_text(path: Path, tmp: Path, text: str) -> None:
+    """Write ``text`` to ``tmp``, then rename it over ``path``; on failure remove ``tmp``.
 
     Raises
     ------
     OutputWriteError
-        The file could not be written; the temporary file is removed, ``path`` is unchanged.
+        Naming ``path`` and the reason; ``path`` is unchanged.
     """
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    text = json.dumps(data, indent=2, default=str) + "\n"
     try:
         with _open_text(tmp) as fh:
             fh.write(text)
@@ -72,6 +69,32 @@ def write_json_atomic(path: Path, data: Any) -> None:
         except OSError:
             pass
         raise OutputWriteError(path, exc) from None
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write UTF-8 ``text`` to ``path`` through a hidden temporary file (``.<name>.tmp``).
+
+    Raises
+    ------
+    OutputWriteError
+        The file could not be written (a full disk); no temporary file stays, ``path`` is
+        unchanged.
+    """
+    path = Path(path)
+    _replace_with_text(path, path.with_name(f".{path.name}.tmp"), text)
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write JSON to ``path`` via a temporary file (``<name>.tmp``) and an atomic rename.
+
+    Raises
+    ------
+    OutputWriteError
+        The file could not be written; the temporary file is removed, ``path`` is unchanged.
+    """
+    path = Path(path)
+    _replace_with_text(path, path.with_name(path.name + ".tmp"),
+                       json.dumps(data, indent=2, default=str) + "\n")
 
 
 def prepare_output_dir(out: Path) -> List[Path]:

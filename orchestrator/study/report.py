@@ -33,7 +33,7 @@ import math
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from orchestrator.core.output import OutputWriteError
+from orchestrator.core.output import OutputWriteError, write_text_atomic
 from orchestrator.study import figures as figs
 from orchestrator.study.analysis import RANK_RULE, Pair, Ranking, headline, paired, rank
 from orchestrator.study.columns import INFRASTRUCTURE, KPIS, MAIN_KPIS, read_rows
@@ -244,8 +244,8 @@ def write_report(study: Study, out: Path, total: Optional[int] = None,
 
 
 def _write(doc: Doc, out: Path, figures: List[Path]) -> List[Path]:
-    _write_text(out / "report.md", doc.markdown(out))
-    _write_text(out / "report.html", doc.html())
+    write_text_atomic(out / "report.md", doc.markdown(out))
+    write_text_atomic(out / "report.html", doc.html())
     return [out / "report.md", out / "report.html", *figures]
 
 
@@ -508,24 +508,6 @@ def _infrastructure_blocks(doc: Doc, rows: Sequence[Dict[str, str]]) -> None:
             Table(["case", "controller", "scenario", "reason"],
                   [[r["case"], r.get("controller", ""), r.get("scenario", ""),
                     r.get("reason", "")] for r in rows]))
-
-
-def _write_text(path: Path, text: str) -> None:
-    """Write ``path`` through a temporary file (issue #18 S5: none stays after a failure).
-
-    Raises
-    ------
-    OutputWriteError
-        Naming ``path`` and the reason; ``path`` is unchanged.
-    """
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        tmp.replace(path)
-    except OSError as exc:
-        _unlink(tmp)
-        raise OutputWriteError(path, exc) from None
 
 
 def _unlink(path: Path) -> None:

@@ -17,11 +17,11 @@ reads it from its results folder before that folder is deleted and returns it wi
 from __future__ import annotations
 
 import csv
-import os
+import io
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Set, Tuple
 
-from orchestrator.core.output import OutputWriteError
+from orchestrator.core.output import OutputWriteError, write_text_atomic
 
 __all__ = ["MAX_POINTS", "TRACE_COLUMNS", "TRACES", "read_trace", "representatives",
            "trace_from_results", "write_trace"]
@@ -96,22 +96,17 @@ def write_trace(path: Path, trace: Dict[str, Sequence[float]]) -> Path:
         Naming ``path`` (a full disk); no temporary file stays.
     """
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
     names = list(trace)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(names)
+    for row in zip(*(trace[n] for n in names)):
+        w.writerow([repr(float(v)) for v in row])
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        with open(tmp, "w", newline="", encoding="utf-8") as fh:
-            w = csv.writer(fh, lineterminator="\n")
-            w.writerow(names)
-            for row in zip(*(trace[n] for n in names)):
-                w.writerow([repr(float(v)) for v in row])
-        os.replace(tmp, path)
     except OSError as exc:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
         raise OutputWriteError(path, exc) from None
+    write_text_atomic(path, buf.getvalue())
     return path
 
 

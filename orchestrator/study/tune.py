@@ -53,14 +53,13 @@ import hashlib
 import json
 import logging
 import math
-import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 
 from orchestrator.core.errors import AuvCosimError
-from orchestrator.core.output import OutputDirError, OutputWriteError
+from orchestrator.core.output import OutputDirError, write_text_atomic
 from orchestrator.study.columns import read_rows
 from orchestrator.study.locate import Located
 from orchestrator.study.model import CONTROLLER, Controller, Study
@@ -520,19 +519,6 @@ def toml_table(label: str, controller: Controller, values: Mapping[str, Any],
     return text
 
 
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    except OSError as exc:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
-        raise OutputWriteError(path, exc) from None
-
-
 def _trials_csv(path: Path, trials: List[Dict[str, Any]], params: List[Param]) -> None:
     import io
 
@@ -544,7 +530,7 @@ def _trials_csv(path: Path, trials: List[Dict[str, Any]], params: List[Param]) -
                     t.get("cases", ""), t.get("ok", ""),
                     *[toml_value(t["params"].get(p.name)) if p.name in t["params"] else ""
                       for p in params]])
-    _write_text(path, buf.getvalue())
+    write_text_atomic(path, buf.getvalue())
 
 
 def _convergence(path: Path, trials: List[Dict[str, Any]], defaults: Optional[float],
@@ -754,7 +740,7 @@ def _write_outputs(out: Path, spec: TuneSpec, result: TuneResult) -> List[Path]:
                    f"trials ({spec.sampler}, seed {spec.seed});\nobjective (mean score over "
                    f"the training cases of {spec.study.path}): {b['value']:.6g} ({default}).\n"
                    "A study file takes this table as it is.")
-        _write_text(out / "best.toml", toml_table(spec.label, spec.controller,
+        write_text_atomic(out / "best.toml", toml_table(spec.label, spec.controller,
                                                   spec.full(b["params"]), comment))
         files.append(out / "best.toml")
     _write_tune_json(out, spec, result, files)
