@@ -29,7 +29,7 @@ import sys
 import threading
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator, List, Optional
+from typing import Any, Iterator, List, Optional
 
 from orchestrator.core.signals import note_early_signal, take_early_signal
 
@@ -312,7 +312,6 @@ def _cmd_study(args: argparse.Namespace) -> int:
     from orchestrator.core.output import OutputWriteError, prepare_output_dir, remove_created
     from orchestrator.core.scenario import ScenarioError
     from orchestrator.study.cases import MAX_CASES, check_cases, check_size, expand
-    from orchestrator.study.execute import DaskBackend, LocalBackend, SchedulerError
     from orchestrator.study.run import check_study_folder, run_study, study_lock
     from orchestrator.study.spec import load_study
 
@@ -333,15 +332,9 @@ def _cmd_study(args: argparse.Namespace) -> int:
         print(f"study {study.name}: {size.text} ({size.axes})")
         cases = expand(study, max_cases=limit)  # each case's scenario loads, before the build
         out = Path(args.out) if args.out else Path("results") / study.name
-        if args.scheduler:
-            backend = DaskBackend(args.scheduler, timeout)  # issue #18 S8: bounded
-            try:
-                backend.connect()
-            except SchedulerError as exc:
-                print(f"error: {exc}", file=sys.stderr)
-                return EXIT_BAD_INPUT
-        else:
-            backend = LocalBackend(args.workers)
+        backend = _backend(args, timeout)  # issue #18 S8: a scheduler's connect is bounded
+        if backend is None:
+            return EXIT_BAD_INPUT
         try:
             created = prepare_output_dir(out)
             # issue #18 S4: one writer in the folder for the whole study (the FMUs it builds
@@ -390,7 +383,6 @@ def _cmd_study(args: argparse.Namespace) -> int:
 def _cmd_tune(args: argparse.Namespace) -> int:
     """``auv-cosim tune TUNE.toml``: a controller's parameters tuned on a study's cases (#22)."""
     from orchestrator.core.output import OutputWriteError, prepare_output_dir
-    from orchestrator.study.execute import DaskBackend, LocalBackend, SchedulerError
     from orchestrator.study.tune import FINISHED, TuneInfrastructureError, load_tune, run_tune
 
     for option, value in (("--workers", args.workers), ("--trials", args.trials)):
@@ -402,15 +394,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         if getattr(args, key) is not None:
             setattr(spec, key, getattr(args, key))
     out = Path(args.out) if args.out else Path("results") / spec.name
-    if args.scheduler:
-        backend = DaskBackend(args.scheduler, args.scheduler_timeout)
-        try:
-            backend.connect()
-        except SchedulerError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return EXIT_BAD_INPUT
-    else:
-        backend = LocalBackend(args.workers)
+    backend = _backend(args, args.scheduler_timeout)
+    if backend is None:
+        return EXIT_BAD_INPUT
 
     def said(t: dict) -> None:
         if not args.quiet:
@@ -593,6 +579,24 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="the overlay's PNG file (default compare.png)")
     p.set_defaults(func=_cmd_plot)
     return parser
+
+
+def _backend(args: argparse.Namespace, timeout: Optional[float]) -> Any:
+    """The study back end of ``--scheduler`` (connected) or ``--workers``.
+
+    None after a scheduler that could not be reached (the error printed).
+    """
+    from orchestrator.study.execute import DaskBackend, LocalBackend, SchedulerError
+
+    if not args.scheduler:
+        return LocalBackend(args.workers)
+    backend = DaskBackend(args.scheduler, timeout)
+    try:
+        backend.connect()
+    except SchedulerError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return None
+    return backend
 
 
 def main(argv: Optional[List[str]] = None) -> int:
