@@ -117,16 +117,17 @@ def _envelope(ax: Any, t: Any, r: Dict[str, Any], column: str) -> None:
                         label="min/max between rows" if visible else None)
 
 
-def _band_and_settling(out_dir: Path) -> Tuple[Tuple[float, float, float], Optional[float]]:
-    """The run's band (|delta - delta_0|, |alpha|, |beta|) and settling time from summary.json.
+def _band_and_settling(summary: Dict[str, Any]
+                       ) -> Tuple[Tuple[float, float, float], Optional[float]]:
+    """The run's band (|delta - delta_0|, |alpha|, |beta|) and settling time (:func:`_summary`).
 
     The paper's band and no settling time if the summary is missing or has no metrics.
     """
     try:
-        m = json.loads((Path(out_dir) / "summary.json").read_text())["metrics"]
+        m = summary["metrics"]
         b = m["band"]
         return (b["delta_minus_delta0"], b["alpha"], b["beta"]), m.get("settling_time")
-    except (OSError, ValueError, KeyError, TypeError):
+    except (KeyError, TypeError, AttributeError):
         return (0.05, 0.01, 0.01), None
 
 
@@ -152,13 +153,12 @@ def remove_figures(out_dir: Path) -> None:
         pass
 
 
-def _events(out_dir: Path) -> List[Tuple[float, str]]:
-    """(time, name) of the scenario events applied in a run (its summary.json), or []."""
+def _events(summary: Dict[str, Any]) -> List[Tuple[float, str]]:
+    """(time, name) of the scenario events applied in a run (:func:`_summary`), or []."""
     try:
-        summary = json.loads((Path(out_dir) / "summary.json").read_text(encoding="utf-8"))
         return [(float(e["time"]), str(e["name"])[:40])
                 for e in (summary.get("events") or {}).get("applied") or []]
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+    except (ValueError, KeyError, TypeError, AttributeError):
         return []
 
 
@@ -189,7 +189,7 @@ def plot_results(out_dir: Path) -> List[Path]:
     t = r["time"]
     paths: List[Path] = []
 
-    events = _events(out_dir)
+    events = _events(summary)
 
     def save(fig: object, name: str) -> None:
         path = fig_dir / name
@@ -263,7 +263,7 @@ def plot_results(out_dir: Path) -> List[Path]:
     # Figure 7: tracking errors; left as the paper draws them, right |error| on a log scale
     # with the paper's band and the settling time, so that the band is seen to hold
     d0 = _delta_0(summary)
-    band, settled = _band_and_settling(out_dir)
+    band, settled = _band_and_settling(summary)
     fig, axes = plt.subplots(3, 2, figsize=(12, 7), sharex=True)
     for row, (y, lab, title, b) in enumerate((
             (r["target.delta_true"] - d0, "delta - delta_0 [m]", "(a) distance error", band[0]),
@@ -352,23 +352,24 @@ def plot_overlay(run_dirs: Sequence[Path], out: Path) -> Path:
 
     runs = []
     for d in run_dirs:
-        r = by_role(load_results(Path(d)), _roles(_summary(Path(d))))
+        summary = _summary(Path(d))
+        r = by_role(load_results(Path(d)), _roles(summary))
         missing = [c for c in ("target.delta_true", "target.alpha_true", "target.beta_true")
                    if c not in r]
         if missing:
             raise ResultsError(f"{d}: results lack the columns {', '.join(missing)}")
-        runs.append((Path(d), r))
-    band, _ = _band_and_settling(runs[0][0])
-    delta_0 = _delta_0(_summary(runs[0][0]))
+        runs.append((Path(d), r, summary))
+    band, _ = _band_and_settling(runs[0][2])
+    delta_0 = _delta_0(runs[0][2])
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     labels = ("delta - delta_0 [m]", "alpha [rad]", "beta [rad]")
-    for i, (d, r) in enumerate(runs):
+    for i, (d, r, summary) in enumerate(runs):
         t = r["time"]
         series = (r["target.delta_true"] - delta_0, r["target.alpha_true"],
                   r["target.beta_true"])
         for ax, y in zip(axes, series):
             ax.plot(t, y, lw=0.9, color=f"C{i % 10}", label=d.name or str(d))
-        for t_e, _ in _events(d):
+        for t_e, _ in _events(summary):
             for ax in axes:
                 ax.axvline(t_e, color=f"C{i % 10}", ls=":", lw=0.8)
     for ax, label, b in zip(axes, labels, band):
