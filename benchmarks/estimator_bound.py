@@ -32,6 +32,7 @@ from typing import Any, Dict, List
 from components import estimator as est_mod
 from components import sensor as sensor_mod
 from components import target as target_mod
+from orchestrator.auv.pcrb import pcrb_track
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
@@ -59,6 +60,7 @@ def run(settings: Dict[str, Any], seed: int, stop: float, judge_from: float) -> 
     est = est_mod.TargetEstimator({"sigma_delta": 0.1, "sigma_alpha": 0.01,
                                    "sigma_beta": 0.01, **settings})
     errors: List[float] = []
+    path: Dict[str, List[Any]] = {"t": [], "r": [], "theta": [], "psi": []}  # the samples' truth
     n = int(round(stop / H))
     for k in range(n + 1):
         t = k * H
@@ -71,15 +73,25 @@ def run(settings: Dict[str, Any], seed: int, stop: float, judge_from: float) -> 
         v_b = est_mod.to_body(theta, psi, *v_d)            # the vehicle moves with the target
         true = sensor_mod.measure_true(p, theta, psi, p_d, v_d)
         meas, fresh = sensor.sample(k, t, 0.0, true)
+        if fresh:
+            path["t"].append(t)
+            path["r"].append([a - b for a, b in zip(p_d, p)])
+            path["theta"].append(theta)
+            path["psi"].append(psi)
         out = est.evaluate([meas[0], meas[1], meas[2], 1.0 if fresh else 0.0, v_b[0], v_b[1],
                             v_b[2], theta, psi])
         if t >= judge_from:
             errors.append(out[0] - true[0])
         est.advance(H)
     absolute = sorted(abs(x) for x in errors)
+    model = int(settings.get("model", 0))
+    q = float(settings.get("q_j" if model == 1 else "q_a", 1e-6 if model == 1 else 1e-2))
+    bound = pcrb_track(path["t"], path["r"], path["theta"], path["psi"], (0.1, 0.01, 0.01),
+                       model=model, q=q).rms_range_bound(after=judge_from)
+    rms = math.sqrt(statistics.fmean(x * x for x in errors))
     outside = [abs(x) > BAND for x in errors]
     exits = sum(1 for a, b in zip(outside, outside[1:]) if b and not a)
-    return {"rms": math.sqrt(statistics.fmean(x * x for x in errors)),
+    return {"rms": rms, "pcrb": bound, "efficiency": rms / bound,
             "mean": statistics.fmean(errors),
             "p95": absolute[int(0.95 * (len(absolute) - 1))], "max": absolute[-1],
             "share_outside": sum(outside) / len(outside), "exits": exits}
@@ -110,12 +122,18 @@ def main(argv: Any = None) -> int:
              f"Made with `{meta['made_by']}` on {meta['date']}. " + __doc__.split("\n\n")[1]
              .replace("\n", " "), "",
              f"Judged from {judge_from:g} s to {stop:g} s; band {BAND} m.", "",
+             "The bound: the posterior Cramer-Rao bound (Tichavsky, Muravchik, Nehorai 1998; "
+             "orchestrator/auv/pcrb.py) of the range for the filter's own motion model and "
+             "noise density along the same path, RMS over the same window; efficiency = RMS "
+             "/ bound (1: no unbiased filter of that model does better; above 1: the filter's "
+             "lag behind the real target, which the model's class does not contain, or its "
+             "linearisation).", "",
              "| filter | seed | RMS [m] | mean [m] | p95 [m] | max [m] | time beyond 0.05 m | "
-             "exits |", "|---|---|---|---|---|---|---|---|"]
+             "exits | bound [m] | efficiency |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['setting']} | {r['seed']} | {r['rms']:.4f} | {r['mean']:+.4f} | "
                      f"{r['p95']:.4f} | {r['max']:.4f} | {100 * r['share_outside']:.2f} % | "
-                     f"{r['exits']} |")
+                     f"{r['exits']} | {r['pcrb']:.4f} | {r['efficiency']:.2f} |")
     best = min(rows, key=lambda r: r["max"])
     lines += ["", f"Smallest maximum: {best['max']:.4f} m ({best['setting']}, seed "
               f"{best['seed']}); every run whose maximum is above {BAND} m leaves the band "
