@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from array import array
 from dataclasses import dataclass, field
-from typing import Any, Dict, List
+from typing import Any, Callable, Dict, List, Optional
 
 from components import controller as ctrl_mod
 from components import estimator as est_mod
@@ -111,8 +111,17 @@ def ctrl_inputs(meas: tuple, p_out: tuple) -> List[float]:
     return list(meas[0:6]) + [p_out[5], p_out[6], p_out[7], p_out[8], p_out[9], p_out[3]]
 
 
-def run_direct(scenario: Scenario) -> DirectResult:
+#: ``probe(k, t, estimator, plant_outputs, sensor_outputs, estimator_outputs)``: called at
+#: every communication point k >= 1 after the estimator's evaluation there (its
+#: :meth:`posterior` is that instant's)
+Probe = Callable[[int, float, Any, tuple, tuple, tuple], None]
+
+
+def run_direct(scenario: Scenario, probe: Optional[Probe] = None) -> DirectResult:
     """Run the paper's system in-process with the scenario's parameters, step and scheme.
+
+    ``probe`` (with an estimator only) sees the estimator and the true signals at every
+    point, for the consistency tests of a closed loop (benchmarks/consistency.py).
 
     Raises
     ------
@@ -131,7 +140,9 @@ def run_direct(scenario: Scenario) -> DirectResult:
                             f"{sorted(got ^ want)[:4]}")
     parts = _Parts(scenario, pn, tn, cn)
     if en is not None:
-        return _run_with_estimator(scenario, parts, pn, tn, en, cn)
+        return _run_with_estimator(scenario, parts, pn, tn, en, cn, probe)
+    if probe is not None:
+        raise ScenarioError(f"{scenario.path}: a probe needs the estimator's wiring")
     plant, ctrl, sense = parts.plant, parts.ctrl, parts.sense
     t0, h, n_steps, jacobi = scenario.start, scenario.step, scenario.n_steps, \
         scenario.scheme == "jacobi"
@@ -178,7 +189,7 @@ def run_direct(scenario: Scenario) -> DirectResult:
 
 
 def _run_with_estimator(scenario: Scenario, parts: _Parts, pn: str, tn: str, en: str,
-                        cn: str) -> DirectResult:
+                        cn: str, probe: Optional[Probe] = None) -> DirectResult:
     """:func:`run_direct` for plant -> target -> estimator -> controller -> plant.
 
     The estimator is stepped as the FMU adapter steps it (``evaluate`` at the inputs of its
@@ -241,6 +252,8 @@ def _run_with_estimator(scenario: Scenario, parts: _Parts, pn: str, tn: str, en:
             ctrl.evaluate(c_in)
             ctrl.advance(h)
             c_out = ctrl.evaluate(c_in)
+        if probe is not None:
+            probe(k + 1, t1, est, p_out, s_out, e_out)
         if (k + 1) % every == 0:
             data.append(t1)
             data.extend(p_out + s_out + e_out + c_out)
