@@ -57,7 +57,8 @@ class RunResult:
     status : str
         ``completed``, ``failed`` or ``interrupted``.
     verdict : str or None
-        ``tracked``, ``recovered``, ``not settled``, ``lost``, ``diverged`` ... (docs/verdicts.md).
+        ``tracked``, ``recovered``, ``not settled``, ``collided``, ``lost``, ``diverged``
+        ... (docs/verdicts.md).
     summary : dict
         The run's ``summary.json``: metrics, verdict (with its reason), events, versions.
     columns : dict of str to numpy.ndarray

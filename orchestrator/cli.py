@@ -15,8 +15,8 @@ Exit statuses (docs/verdicts.md): 0 success (for ``run``: completed and the verd
 ``tracked``, or there was nothing to judge); 1 the run failed (an FMU error, a full disk; also
 a failed build, or ``validate`` found problems); 2 bad input (scenario, an unusable .fmu file,
 an output folder that cannot be written, export target); 3 the run completed but its verdict
-is not ``tracked`` (recovered, not settled, lost, diverged); 130 interrupted (Ctrl-C). Every
-error is one line on stderr naming the file and the problem (docs/errors.md).
+is not ``tracked`` (recovered, not settled, collided, lost, diverged); 130 interrupted
+(Ctrl-C). Every error is one line on stderr naming the file and the problem (docs/errors.md).
 """
 
 from __future__ import annotations

@@ -15,19 +15,23 @@ import random
 import pytest
 
 from orchestrator.auv.kpis import (
+    QUANTILE_ACCURACY,
     ErrorStats,
+    QuantileSketch,
     SignalStats,
     TrackingAccumulator,
     after_key,
+    chi2_mean_bounds,
     tracking_metrics,
+    wrap_angle,
 )
 
 TOL = 1e-12
 BAND = (0.05, 0.01, 0.01)
 
 
-def feed_errors(times, e0, e1=None, e2=None, band=BAND, after=60.0):
-    stats = ErrorStats(band, after)
+def feed_errors(times, e0, e1=None, e2=None, band=BAND, after=60.0, dwell=0.0):
+    stats = ErrorStats(band, after, dwell)
     zeros = [0.0] * len(times)
     for t, a, b, c in zip(times, e0, e1 or zeros, e2 or zeros):
         stats.update(t, a, b, c)
@@ -206,15 +210,25 @@ def test_random_signals_agree_with_a_direct_computation(rng: random.Random):
 
 
 def test_memory_does_not_grow_with_the_run():
-    def size_after(n):
-        acc = TrackingAccumulator(BAND, 0.5, demands=("tau_u", "tau_q", "tau_r"))
+    """Floats and counters, and the percentiles' buckets: one per distinct ln|e| / ln gamma.
+
+    The error repeats every 100 samples (the same doubles), so after 100 samples every
+    bucket exists; from there only counters grow: from 20 000 to 40 000 samples each stays
+    a 2-byte integer of the pickle (256 <= count < 65536), the size grows by a few bytes.
+    """
+    def size_after(n, estimator=False):
+        acc = TrackingAccumulator(BAND, 0.5, demands=("tau_u", "tau_q", "tau_r"),
+                                  estimator=estimator)
         for k in range(n):
             t = 0.01 * k
-            acc.update(t, (math.sin(t), 0.0, 0.0), (t, -t, 1.0), (t, t, t), 4.0 + t)
+            e = 0.04 * math.sin(2.0 * math.pi * (k % 100) / 100.0)
+            acc.update(t, (e, 0.0, 0.0), (t, -t, 1.0), (t, t, t), 4.0 + t,
+                       (e, e, e, k % 7 != 0, 3.0 + e if k % 10 == 0 else None, 2.0)
+                       if estimator else None)
         return len(pickle.dumps(acc))
 
-    # the pickled state holds floats and counters only; counters grow by a few bytes
-    assert size_after(20_000) - size_after(10) < 64
+    assert size_after(40_000) - size_after(20_000) < 64
+    assert size_after(40_000, True) - size_after(20_000, True) < 64
 
 
 # -- excursions after the first settling ---------------------------------------------------
@@ -308,3 +322,162 @@ def test_excursions_agree_with_a_direct_computation(rng: random.Random):
         for nm, e in zip(("delta_minus_delta0", "alpha", "beta"), errors):
             assert s["worst_excursion"][nm] == (max(abs(e[k]) for k in out_samples)
                                                 if out_samples else None)
+
+
+# -- the first settling held for a dwell (verdict.settle_dwell) --------------------------------
+def test_a_pass_through_the_band_shorter_than_the_dwell_is_not_the_first_settling():
+    # inside at 1, 1.5 (a pass of 1 s: exit at 2), then inside from 3 to the end at 8
+    times = [0, 1, 1.5, 2, 3, 4, 5, 6, 7, 8]
+    e0 = [1, 0, 0, 1, 0, 0, 0, 1, 0, 0]      # and an excursion at 6 s after settling at 3 s
+    held = feed_errors(times, e0, dwell=1.5).summary()
+    assert held["first_settling_time"] == 3            # the pass 1 -> 2 s lasted 1 s < 1.5 s
+    assert held["settling_time"] == 7                  # the last entry: no dwell
+    assert (held["band_exits"], held["time_out_of_band"]) == (1, 1.0)   # only the 6 s exit
+    old = feed_errors(times, e0, dwell=0.0).summary()  # dwell 0: the first point inside
+    assert old["first_settling_time"] == 1 and old["band_exits"] == 2
+    assert old["time_out_of_band"] == 2.0 and old["settling_time"] == 7
+    # a stretch that lasts exactly the dwell is held (t_exit - t_entry >= dwell)
+    assert feed_errors(times, e0, dwell=1.0).summary()["first_settling_time"] == 1
+
+
+def test_an_entry_still_inside_at_the_end_is_the_first_settling_however_short():
+    s = feed_errors([0, 1, 2, 2.5], [1, 1, 0, 0], dwell=1.0).summary()
+    assert s["first_settling_time"] == 2 == s["settling_time"]
+    assert (s["band_exits"], s["open_excursion"]) == (0, False)
+    never = feed_errors([0, 1, 2, 3], [1, 0, 1, 1], dwell=1.5).summary()  # a pass, then out
+    assert never["first_settling_time"] is None and never["band_exits"] is None
+    assert never["last_exit_time"] == 2 and never["time_out_of_band"] is None
+
+
+def test_a_long_step_over_the_dwell_confirms_the_settling_and_its_exit_counts():
+    # inside at 1; the next point, outside, comes 3 s later: the stretch lasted 3 s >= 1 s
+    s = feed_errors([0, 1, 4, 5], [1, 0, 1, 0], dwell=1.0).summary()
+    assert s["first_settling_time"] == 1 and s["band_exits"] == 1
+    assert s["longest_recovery"] == 1 and s["worst_excursion"]["delta_minus_delta0"] == 1
+
+
+# -- percentiles (QuantileSketch) ---------------------------------------------------------------
+def nearest_rank(xs, p):
+    ys = sorted(xs)
+    return ys[max(1, math.ceil(round(p * len(ys) / 100.0, 9))) - 1]
+
+
+def test_percentiles_are_within_the_sketch_accuracy_of_an_exact_sort(rng: random.Random):
+    """Log-normal samples over 6 decades: each percentile within QUANTILE_ACCURACY (0.5 %)
+    of the exact nearest-rank one, plus 1e-12 relative for the round-off of gamma^i (the
+    guarantee of the buckets: every x in (gamma^(i-1), gamma^i] is within a of the value)."""
+    xs = [math.exp(rng.gauss(-3.0, 2.5)) for _ in range(5000)]
+    sk = QuantileSketch()
+    for x in xs:
+        sk.add(x)
+    for p in (1.0, 25.0, 50.0, 90.0, 95.0, 99.0, 100.0):
+        exact = nearest_rank(xs, p)
+        assert abs(sk.percentile(p) - exact) <= (QUANTILE_ACCURACY + 1e-12) * exact, p
+    halves = QuantileSketch(), QuantileSketch()
+    for i, x in enumerate(xs):
+        halves[i % 2].add(x)
+    halves[0].merge(halves[1])
+    assert halves[0].percentile(95.0) == sk.percentile(95.0) and halves[0].n == 5000
+
+
+def test_percentile_ranks_zeros_and_non_finite_samples():
+    sk = QuantileSketch()
+    assert sk.percentile(95.0) is None
+    for x in [0.0] * 19 + [2.0]:           # 20 samples: the 95th is the 19th, a zero
+        sk.add(x)
+    assert sk.percentile(95.0) == 0.0
+    assert abs(sk.percentile(100.0) - 2.0) <= QUANTILE_ACCURACY * 2.0
+    sk.add(math.nan)                        # 21: rank ceil(19.95) = 20, still the 2.0
+    assert abs(sk.percentile(95.0) - 2.0) <= QUANTILE_ACCURACY * 2.0
+    assert math.isnan(sk.percentile(100.0))
+
+
+def test_nis_bounds_against_scipy_chi_square():
+    """Wilson-Hilferty against scipy's exact chi-square quantiles. Its relative error falls
+    fast with k = 3 n degrees of freedom (measured: 0.16 for the lower bound at n = 1, 7e-4
+    at n = 10, 1.2e-5 at n = 100, 2e-8 at n = 6000, a run's 10 Hz for 600 s); the tolerances
+    are those with a margin of about 1.3 to 5."""
+    chi2 = pytest.importorskip("scipy.stats").chi2
+    for n, tol in ((1, 0.2), (10, 1e-3), (100, 2e-5), (6000, 1e-7)):
+        lo, hi = chi2_mean_bounds(n)
+        assert lo == pytest.approx(chi2.ppf(0.025, 3 * n) / n, rel=tol), n
+        assert hi == pytest.approx(chi2.ppf(0.975, 3 * n) / n, rel=tol), n
+    assert chi2_mean_bounds(0) is None
+    assert wrap_angle(3.0 * math.pi / 2.0) == pytest.approx(-math.pi / 2.0, abs=1e-15)
+
+
+# -- after settling: tracking and estimation percentiles, NIS, validity, control share -------
+def feed_estimator(rows, dwell=1.0, band=BAND):
+    """rows: (t, tracking errors, estimation errors, valid, nis or None)."""
+    acc = TrackingAccumulator(band, 60.0, dwell=dwell, estimator=True, safety_radius=1.0)
+    for t, err, est, valid, nis in rows:
+        acc.update(t, err, (0.0, 0.0, 0.0), (), 4.0 + err[0], (*est, valid, nis, None))
+    return acc
+
+
+def test_estimator_diagnostics_on_a_synthetic_series():
+    """1 s points; out of the band at 0, 1; inside from 2 s (held): settled at 2 s.
+
+    After settling (2 .. 21 s, 20 points) the tracking error delta is 0.001 k (k = 1 .. 20)
+    and the estimation error 0.002 k: p95 are the 19th values, 0.019 and 0.038 (to 0.5 %),
+    the share 0.5; invalid at 5 and 6 s (2 of the 19 s after settling); NIS at every other
+    point, its first (0: the initialisation) left out.
+    """
+    rows = [(0.0, (1.0, 0, 0), (0.5, 0, 0), False, 0.0), (1.0, (1.0, 0, 0), (0.5, 0, 0), True,
+                                                           None)]
+    for k in range(1, 21):
+        t = 1.0 + k
+        rows.append((t, (0.001 * k, 0.0, 0.0), (0.002 * k, 0.0, -0.001 * k),
+                     t not in (5.0, 6.0), 2.0 + k % 3 if k % 2 == 0 else None))
+    m = feed_estimator(rows).summary()
+    assert m["first_settling_time"] == 2.0
+    tol = QUANTILE_ACCURACY
+    assert m["tracking_p95_after_settling"]["delta_minus_delta0"] == pytest.approx(0.019,
+                                                                                   rel=tol)
+    assert m["tracking_p95_after_settling"]["alpha"] == 0.0
+    est = m["estimator"]
+    assert est["error_p95_after_settling"]["delta"] == pytest.approx(0.038, rel=tol)
+    assert est["error_p95_after_settling"]["beta"] == pytest.approx(0.019, rel=tol)
+    assert m["control_share"]["delta"] == pytest.approx(0.5, rel=2 * tol)   # a ratio: 2a
+    assert m["control_share"]["alpha"] is None                             # 0 / 0
+    nis = [2.0 + k % 3 for k in range(2, 21, 2)]
+    assert est["nis_count"] == 10 and est["nis_mean"] == pytest.approx(sum(nis) / 10, abs=1e-12)
+    assert est["first_innovation_time"] == 3.0
+    assert est["invalid_time"] == 2.0 and est["judged_time"] == 18.0   # from 3 s to 21 s
+    assert est["invalid_time_after_settling"] == 2.0
+    assert est["invalid_fraction_after_settling"] == pytest.approx(2.0 / 19.0, abs=1e-15)
+    lo, hi = est["nis_bounds"]
+    assert est["nis_consistent"] is (lo <= est["nis_mean"] <= hi)
+    assert est["n_restarts"] is None
+
+
+def test_the_samples_of_a_pass_shorter_than_the_dwell_are_not_after_settling():
+    # a pass at 1 s (0.5 s long, tracking error 0.04), then settled from 3 s with 0.01
+    rows = [(0.0, (1.0, 0, 0), (0, 0, 0), True, None),
+            (1.0, (0.04, 0, 0), (0.04, 0, 0), True, None),
+            (1.5, (1.0, 0, 0), (0, 0, 0), True, None)]
+    rows += [(3.0 + k, (0.01, 0, 0), (0.02, 0, 0), True, None) for k in range(5)]
+    m = feed_estimator(rows, dwell=1.0).summary()
+    assert m["first_settling_time"] == 3.0
+    p95 = m["tracking_p95_after_settling"]["delta_minus_delta0"]
+    assert p95 == pytest.approx(0.01, rel=QUANTILE_ACCURACY)
+    assert m["estimator"]["invalid_fraction_after_settling"] == 0.0
+    # a stretch still inside at the end, shorter than the dwell, is after settling too
+    m = feed_estimator(rows[:3] + [(3.0, (0.01, 0, 0), (0.02, 0, 0), True, None),
+                                   (3.5, (0.01, 0, 0), (0.03, 0, 0), True, None)]).summary()
+    assert m["first_settling_time"] == 3.0
+    assert m["estimator"]["error_p95_after_settling"]["delta"] == pytest.approx(
+        0.03, rel=QUANTILE_ACCURACY)
+    none = feed_estimator(rows[:3]).summary()              # outside at the end: never settled
+    assert none["tracking_p95_after_settling"]["delta_minus_delta0"] is None
+    assert none["control_share"] == {"delta": None, "alpha": None, "beta": None}
+
+
+def test_collision_is_the_first_point_inside_the_safety_radius():
+    acc = TrackingAccumulator(BAND, 60.0, safety_radius=1.0)
+    for t, d in ((0.0, 8.0), (1.0, 1.0), (2.0, 0.7), (3.0, 0.4), (4.0, 3.0)):
+        acc.update(t, (d - 4.0, 0.0, 0.0), (0.0, 0.0, 0.0), (), d)
+    m = acc.summary()
+    assert (m["collision_time"], m["collision_range"]) == (2.0, 0.7)   # 1.0 is not < 1.0
+    assert (m["min_range"], m["min_range_time"]) == (0.4, 3.0)
+    assert m["safety_radius"] == 1.0 and "estimator" not in m and "control_share" not in m

@@ -29,9 +29,12 @@ STOP = "10"
 
 
 def scenario_file(tmp_path: Path, case: str) -> Path:
-    """The paper's or the robust scenario, or the paper's with the sensor at rate 2."""
+    """The paper's or the robust scenario, the paper's with the sensor at rate 2, or a
+    vehicle scenario with the target estimator (``lag``)."""
     if case == "robust":
         return ROOT / "scenarios" / "robust.toml"
+    if case == "lag":
+        return ROOT / "scenarios" / "vehicles" / "lag-0.1.toml"
     if case != "rate2":
         return PAPER
     path = tmp_path / "rate2.toml"
@@ -60,16 +63,19 @@ def fmus(built_fmus) -> Path:
     return built_fmus["AuvPlant"].parent
 
 
-# case, scheme, T: on a row (0.1 s) or between rows, inside a rate-2 macro step (k odd)
+# case, scheme, T: on a row (0.1 s) or between rows, inside a rate-2 macro step (k odd);
+# lag: the estimator's diagnostics, saved inside the settle_dwell after its entry at 12.97 s
+# (measured), with the percentiles' window not yet confirmed
 SPLITS = [("paper", "gs", "5"), ("paper", "jacobi", "5.03"), ("robust", "gs", "4"),
-          ("rate2", "gs", "5.01"), ("rate2", "jacobi", "3")]
+          ("rate2", "gs", "5.01"), ("rate2", "jacobi", "3"), ("lag", "gs", "13.5")]
+STOPS = {"lag": "16"}  # past the first settling and its dwell
 
 
 @pytest.mark.parametrize("case, scheme, t_save", SPLITS)
 def test_split_run_equals_the_unbroken_run(case, scheme, t_save, fmus, tmp_path, capsys):
     sc = scenario_file(tmp_path, case)
     state = tmp_path / "state.json"
-    common = [str(sc), "--stop", STOP, "--scheme", scheme]
+    common = [str(sc), "--stop", STOPS.get(case, STOP), "--scheme", scheme]
     rc_full = run(common + ["--out", str(tmp_path / "full"), "--save-state", t_save,
                             str(state)], fmus)
     assert f"state at t = {float(t_save):.6g} s saved in {state}" in capsys.readouterr().out

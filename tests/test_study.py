@@ -344,6 +344,38 @@ def test_kpi_columns_are_the_runs_streaming_metrics():
     assert row["min_range"] == 4.0
 
 
+def test_kpi_columns_of_safety_estimator_and_control_share():
+    """With an estimator: every column of issue #28 is filled (percentiles to the sketch's
+    0.5 %, the share, a ratio of two of them, to 1 %); without one its columns are empty."""
+    from orchestrator.auv.kpis import QUANTILE_ACCURACY
+
+    acc = TrackingAccumulator((0.05, 0.01, 0.01), 60.0, estimator=True, safety_radius=3.99,
+                              dwell=1.0)
+    for k in range(10):
+        e = 0.01 * (k + 1) if k < 9 else 0.04
+        acc.update(float(k), (e - 0.1 * (k == 0), 0.0, 0.0), (0.0, 0.0, 0.0),
+                   delta=4.0 + e - 0.1 * (k == 0),
+                   estimate=(2 * e, 0.0, 0.0, k != 5, 3.0 if k % 2 else None, 1.0))
+    row = kpi_values(acc.summary())
+    assert row["min_range"] == pytest.approx(3.91) and row["min_range_time"] == 0.0
+    assert row["collision_time"] == 0.0
+    assert row["first_settling_time"] == 1.0   # 1 .. 4 s inside (0.02 .. 0.05), held 1 s
+    tol = QUANTILE_ACCURACY
+    # after settling, 1 .. 9 s: 0.02 .. 0.09 and 0.04; p95 of 9 samples: the 9th, 0.09
+    assert row["tracking_p95_delta"] == pytest.approx(0.09, rel=tol)
+    assert row["est_p95_delta"] == pytest.approx(0.18, rel=tol)
+    assert row["control_share_delta"] == pytest.approx(0.5, rel=2 * tol)
+    assert row["control_share_alpha"] is None and row["tracking_p95_alpha"] == 0.0
+    assert row["nis_mean"] == 3.0 and row["nis_consistent"] is True
+    assert row["est_invalid_time"] == 1.0 and row["n_restarts"] == 1.0
+    assert row["est_invalid_fraction"] == pytest.approx(1.0 / 8.0)   # of 1 .. 9 s
+    plain = TrackingAccumulator((0.05, 0.01, 0.01), 60.0)
+    plain.update(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), delta=4.0)
+    row = kpi_values(plain.summary())
+    assert all(row[c] is None for c in ("est_p95_delta", "nis_mean", "control_share_beta",
+                                        "n_restarts", "collision_time"))
+
+
 def test_every_kpi_column_is_documented():
     text = (ROOT / "docs" / "studies.md").read_text()
     missing = [c.name for c in KPIS if f"`{c.name}`" not in text]

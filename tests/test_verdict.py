@@ -236,6 +236,9 @@ def test_every_verdict_is_reachable_and_precedence_is_documented():
                              command_alarm=(0.5, "tau_u", 1e7)),
         "diverged": Evidence("completed", 9.0, command_alarm=(0.5, "tau_u", 1e7),
                              lost_time=0.2, lost_value=99.0, lost_range=50.0),
+        "collided": Evidence("completed", 9.0, collision_time=0.3, collision_range=0.5,
+                             safety_radius=1.0, lost_time=0.2, lost_value=99.0,
+                             lost_range=50.0, settling_time=1.0, ever_inside=True),
         "lost": Evidence("interrupted", 9.0, lost_time=0.2, lost_value=99.0, lost_range=50.0),
         "interrupted": Evidence("interrupted", 9.0),
         "not settled": Evidence("completed", 9.0, ever_inside=True, last_exit_time=8.0),
@@ -359,6 +362,172 @@ def test_numbers_in_reasons_are_never_rounded_onto_their_limit():
     assert "longest recovery 10.0001 s (longer than recover_within = 10 s)" in v.reason
 
 
+# -- collided: closer than the safety radius -----------------------------------------------------
+def test_collided_at_the_first_point_inside_the_safety_radius_whatever_else_happened():
+    """Default radius 0.25 delta_0 = 1 m; the run then settles and is lost: collided at 3 s."""
+    rows = ([sample(delta=8.0), sample(delta=2.0), sample(delta=1.0), sample(delta=0.75),
+             sample(delta=0.5)] + settling(n_in=6) + [sample(delta=60.0)])
+    v = feed(rows).verdict()
+    assert v["verdict"] == "collided" and v["time"] == 3.0
+    assert v["reason"] == ("range 0.75 m within the safety radius 1 m at 3 s (closest 0.5 m at "
+                           "4 s)")
+    assert v["criteria"]["safety_radius"] == 1.0
+    # a declared radius, and a range written distinct from it
+    v = feed([sample(delta=4.0), sample(delta=2.9999)],
+             criteria=VerdictCriteria(safety_radius=3.0)).verdict()
+    assert v["reason"] == "range 2.9999 m within the safety radius 3 m at 1 s"
+    assert feed(settling(), criteria=VerdictCriteria(safety_radius=3.9)).verdict()[
+        "verdict"] == "tracked"                                 # 4.01 m, never below 3.9 m
+
+
+def test_singular_and_diverged_beat_collided_and_name_the_close_approach():
+    err = plant_error(5.0, "pitch reached +-pi/2", "logSingular")
+    rows = [sample(delta=8.0), sample(delta=0.3)] + settling()
+    v = feed(rows, status="failed", error=err).verdict()
+    assert v["verdict"] == "singular"
+    assert v["reason"].endswith("; before that, range 0.3 m within the safety radius 1 m at 1 s")
+    rows = [sample(delta=8.0), sample(delta=0.3), sample(tau=(2e6, 0, 0))]
+    v = feed(rows).verdict()
+    assert v["verdict"] == "diverged" and "before that, range 0.3 m" in v["reason"]
+    late = [sample(delta=8.0), sample(tau=(2e6, 0, 0)), sample(delta=0.3)]
+    assert "before that" not in feed(late).verdict()["reason"]  # after the divergence
+    assert feed(late, status="interrupted").verdict()["verdict"] == "diverged"
+    v = feed([sample(delta=8.0), sample(delta=0.3)], status="interrupted").verdict()
+    assert v["verdict"] == "collided"                           # beats interrupted
+
+
+# -- the estimator in the reasons -------------------------------------------------------------
+EST = ("estimator.delta", "estimator.alpha", "estimator.beta", "estimator.valid",
+       "estimator.nis", "target.sample_fresh")
+
+
+def feed_est(rows, criteria=None, columns=BASE + EST):
+    """rows: (sample, estimate error of delta, valid, nis or None)."""
+    from orchestrator.auv.roles import Roles
+
+    obs = MetricsObserver(delta_0=4.0, criteria=criteria, roles=Roles(estimator="estimator"))
+    obs.start(fake_system(), list(columns))
+    master = FakeMaster()
+    for k, (row, err, valid, nis) in enumerate(rows):
+        master.values = dict(row)
+        master.values.update({"estimator.delta": row["target.delta_true"] + err,
+                              "estimator.alpha": row["target.alpha_true"],
+                              "estimator.beta": row["target.beta_true"],
+                              "estimator.valid": 1.0 if valid else 0.0,
+                              "estimator.nis": 0.0 if nis is None else nis,
+                              "target.sample_fresh": 0.0 if nis is None else 1.0})
+        obs.observe(k, float(k), master)
+    obs.finish("completed", None)
+    return obs
+
+
+def test_a_not_settled_run_names_an_invalid_and_inconsistent_estimator():
+    """Settles at 2 s, out at the end; invalid at 4 and 5 s: 2 of the 6 s after settling;
+    NIS 30 at 8 measurements: far above the bounds of 3 (about 1.8-4.4 for n = 8)."""
+    rows = [(sample(delta=5.0), 0.1, True, 0.0), (sample(delta=5.0), 0.1, True, 30.0)]
+    rows += [(sample(delta=4.01), 0.02, k not in (2, 3), 30.0) for k in range(6)]
+    rows += [(sample(delta=5.0), 0.02, True, 30.0)]
+    obs = feed_est(rows)
+    v = obs.verdict()
+    assert v["verdict"] == "not settled"
+    est = obs.summary()["estimator"]
+    lo, hi = est["nis_bounds"]
+    assert est["nis_count"] == 8 and est["nis_mean"] == 30.0 and est["nis_consistent"] is False
+    assert v["reason"].endswith(
+        f"; the estimator was invalid 33.3 % of the time after settling; NIS mean 30 against 3 "
+        f"(95 % bounds {lo:.3g}-{hi:.3g} over 8 measurements)")
+    # the same run with a consistent, valid estimator: its reason does not name it
+    rows = [(r, e, True, None if n is None else 3.0) for r, e, _, n in rows]
+    assert "estimator" not in feed_est(rows).verdict()["reason"]
+
+
+def test_a_tracked_run_keeps_its_reason_and_lost_or_collided_names_the_estimator():
+    rows = [(r, 0.01, False, 30.0) for r in settling()]
+    v = feed_est(rows).verdict()
+    assert v["verdict"] == "tracked" and v["reason"] == "settled at 2 s, band held to 5 s"
+    rows = ([(sample(delta=8.0), 0.1, True, 0.0), (sample(delta=8.0), 0.1, True, 3.0)]
+            + [(sample(delta=8.0), 0.1, False, None)] * 2 + [(sample(delta=0.5), 0.1, True, 3.0)])
+    v = feed_est(rows).verdict()
+    assert v["verdict"] == "collided"
+    assert v["reason"].endswith("; the estimator was invalid 66.7 % of the time (2 s of 3 s "
+                                "from its first innovation)")
+    # an estimator without valid and nis outputs: diagnostics that need them are None
+    obs = feed_est([(r, 0.01, True, None) for r in settling()],
+                   columns=BASE + EST[:3])
+    est = obs.summary()["estimator"]
+    assert est["invalid_time"] is None and est["nis_mean"] is None
+    assert est["error_p95_after_settling"]["delta"] == pytest.approx(0.01, rel=0.005)
+
+
+# -- --save-state / --from-state of the new quantities ------------------------------------------
+def split_feed(rows, k_split, strip=()):
+    """Feed rows[:k_split + 1], save the state, resume a new observer at k_split, feed the rest.
+
+    ``strip``: attribute names removed from the saved tree (a state of an older auv-cosim).
+    """
+    from orchestrator.auv.roles import Roles
+
+    whole = feed_est(rows)
+    first = feed_est(rows[:k_split + 1])
+    tree = first.state()
+
+    def drop(node):
+        if isinstance(node, dict):
+            for key in ("a", "d"):
+                if key in node:
+                    node[key] = [[k, drop(v)] for k, v in node[key] if k not in strip]
+            for key in ("l", "t"):
+                if key in node:
+                    node[key] = [drop(v) for v in node[key]]
+        return node
+
+    tree = drop(tree)
+    obs = MetricsObserver(delta_0=4.0, roles=Roles(estimator="estimator"))
+    obs.start(fake_system(), list(BASE + EST))
+    master = FakeMaster()
+    obs.resume(k_split, float(k_split), master, tree)
+    for k in range(k_split + 1, len(rows)):
+        row, err, valid, nis = rows[k]
+        master.values = dict(row)
+        master.values.update({"estimator.delta": row["target.delta_true"] + err,
+                              "estimator.alpha": 0.0, "estimator.beta": 0.0,
+                              "estimator.valid": 1.0 if valid else 0.0,
+                              "estimator.nis": 0.0 if nis is None else nis,
+                              "target.sample_fresh": 0.0 if nis is None else 1.0})
+        obs.observe(k, float(k), master)
+    obs.finish("completed", None)
+    return whole, obs
+
+
+def split_rows():
+    rows = [(sample(delta=5.0), 0.1, True, 0.0), (sample(delta=4.5), 0.1, True, 2.0),
+            (sample(delta=4.01), 0.05, True, None), (sample(delta=0.9), 0.05, False, 4.0)]
+    rows += [(sample(delta=4.0 + 0.001 * k), 0.001 * k, k % 3 != 0, 3.0 if k % 2 else None)
+             for k in range(12)]
+    return rows
+
+
+def test_the_new_quantities_survive_save_and_resume():
+    whole, resumed = split_feed(split_rows(), 7)
+    assert resumed.summary() == whole.summary()
+    assert resumed.verdict() == whole.verdict()
+    assert whole.verdict()["verdict"] == "collided"
+
+
+def test_an_older_state_without_the_new_quantities_is_accepted(caplog):
+    """Without them (a state of the code before issue #28) the run resumes; what they measure
+    covers only the resumed part, and a warning says so."""
+    strip = ("safety_radius", "collision_time", "collision_value", "estimator", "settled",
+             "pending", "window_last", "valid_last", "dwell", "candidate_entry", "nis_last")
+    with caplog.at_level("WARNING"):
+        whole, resumed = split_feed(split_rows(), 7, strip)
+    assert "saved by an older auv-cosim" in caplog.text and "estimator" in caplog.text
+    m, w = resumed.summary(), whole.summary()
+    assert m["settling_time"] == w["settling_time"] and m["iae"] == w["iae"]
+    assert m["collision_time"] is None and w["collision_time"] == 3.0   # before the resume
+    assert m["estimator"]["nis_count"] < w["estimator"]["nis_count"]
+
+
 # -- exit statuses ----------------------------------------------------------------------------
 @pytest.mark.parametrize("status,verdict,code", [
     ("completed", "tracked", EXIT_OK),
@@ -366,6 +535,7 @@ def test_numbers_in_reasons_are_never_rounded_onto_their_limit():
     ("completed", "not settled", EXIT_NOT_TRACKED),
     ("completed", "recovered", EXIT_NOT_TRACKED),
     ("completed", "lost", EXIT_NOT_TRACKED),
+    ("completed", "collided", EXIT_NOT_TRACKED),
     ("completed", "diverged", EXIT_NOT_TRACKED),
     ("failed", "singular", EXIT_FAILED),
     ("interrupted", "interrupted", EXIT_INTERRUPTED),
@@ -398,10 +568,13 @@ def test_scenario_verdict_table_is_read_and_reported(tmp_path):
     assert sc.tables["verdict"] == VerdictCriteria((0.1, 0.02, 0.02), 60.0, 30.0, 1e5)
     assert sc.to_dict()["verdict"] == {"band": [0.1, 0.02, 0.02], "settle_within": 60.0,
                                        "lost_range": 30.0, "diverged_command": 1e5,
-                                       "recover_within": None}
+                                       "recover_within": None, "safety_radius": None,
+                                       "settle_dwell": 1.0}
     sc = load_scenario(with_verdict(tmp_path, "recover_within = 10\n"))
     assert sc.tables["verdict"] == VerdictCriteria(recover_within=10.0)
     assert sc.to_dict()["verdict"]["recover_within"] == 10.0
+    sc = load_scenario(with_verdict(tmp_path, "safety_radius = 0.5\nsettle_dwell = 0\n"))
+    assert sc.tables["verdict"] == VerdictCriteria(safety_radius=0.5, settle_dwell=0.0)
     assert load_scenario("paper").tables["verdict"].recover_within is None
     # its table
     assert load_scenario("paper").tables["verdict"] == VerdictCriteria(settle_within=60.0)
@@ -428,6 +601,13 @@ def test_scenario_verdict_table_is_read_and_reported(tmp_path):
      "verdict.recover_within = '10 s' must be a finite number"),
     ("recover_witin = 10\n", "recover_witin",
      "unknown key 'recover_witin' in [verdict] (did you mean 'recover_within'?)"),
+    ("safety_radius = 0\n", "safety_radius", "verdict.safety_radius = 0 m must be positive"),
+    ("safety_radius = \"1 m\"\n", "safety_radius",
+     "verdict.safety_radius = '1 m' must be a finite number"),
+    ("settle_dwell = -0.5\n", "settle_dwell",
+     "verdict.settle_dwell = -0.5 s must be 0 or positive"),
+    ("settle_dwel = 1\n", "settle_dwel",
+     "unknown key 'settle_dwel' in [verdict] (did you mean 'settle_dwell'?)"),
 ])
 def test_bad_verdict_values_name_file_line_and_key(tmp_path, table, key, fragment):
     path = with_verdict(tmp_path, "band = [0.05, 0.01, 0.01]\n" * (key != "band") + table)
@@ -510,3 +690,95 @@ def test_cli_run_not_tracked_exits_3(built_fmus, tmp_path, capsys):
     out = capsys.readouterr().out
     assert code == EXIT_NOT_TRACKED, out
     assert "verdict: not settled (" in out
+
+
+@pytest.mark.fmu
+@pytest.mark.closed_loop
+def test_a_run_closer_than_the_safety_radius_is_collided_and_exits_3(built_fmus, tmp_path,
+                                                                   capsys):
+    """The paper's case closes from 8.66 m to its 4 m stand-off: with safety_radius = 4.5 m
+    it is collided at the first point below 4.5 m (every point recorded: the verdict's time
+    and range are that point's, exactly, as the same every-step samples feed both)."""
+    from helpers import fmu_dir
+
+    from orchestrator.auv.plots import load_results
+    from orchestrator.cli import main
+
+    path = with_verdict(tmp_path, "settle_within = 60.0\nsafety_radius = 4.5\n")
+    path.write_text(path.read_text().replace("record_interval = 0.1", "record_interval = 0.01"))
+    out = tmp_path / "out"
+    code = main(["run", str(path), "--stop", "10", "--out", str(out), "--fmu-dir",
+                 str(fmu_dir(built_fmus)), "--no-build", "--no-figures", "-q"])
+    assert code == EXIT_NOT_TRACKED
+    assert "verdict: collided (range " in capsys.readouterr().out
+    import json
+
+    summary = json.loads((out / "summary.json").read_text())
+    v, m = summary["verdict"], summary["metrics"]
+    r = load_results(out)
+    delta = r["target.delta_true"]
+    first = next(i for i, d in enumerate(delta) if d < 4.5)
+    assert v["verdict"] == "collided" and v["time"] == r["time"][first]
+    assert (m["collision_time"], m["collision_range"]) == (r["time"][first], delta[first])
+    value, radius = distinct(delta[first], 4.5)
+    closest = int(delta.argmin())
+    assert v["reason"] == (f"range {value} m within the safety radius {radius} m at "
+                           f"{r['time'][first]:.4g} s (closest {delta[closest]:.4g} m at "
+                           f"{r['time'][closest]:.4g} s)")
+    assert v["criteria"]["safety_radius"] == 4.5
+    assert m["min_range"] == delta[closest] > 3.0  # it passes the radius, never near the target
+
+
+@pytest.mark.fmu
+@pytest.mark.closed_loop
+def test_estimator_diagnostics_of_a_vehicle_run_agree_with_its_recorded_points(built_fmus,
+                                                                              tmp_path):
+    """vehicles/lag-0.1 for 20 s, every point recorded: the streamed percentiles after the
+    first settling agree with numpy's nearest-rank ones of the recorded points to the
+    sketch's 0.5 % (1 % for their ratio, the control share), the NIS mean with the mean of
+    the recorded NIS at the fresh samples to 1e-12 (the same doubles, summed in another
+    order), and every kpis.csv column of issue #28 is filled."""
+    import numpy as np
+    from helpers import fmu_dir
+
+    from orchestrator.auv.kpis import QUANTILE_ACCURACY
+    from orchestrator.auv.plots import load_results
+    from orchestrator.run import run_scenario
+    from orchestrator.study.columns import kpi_values
+
+    sc = load_scenario(ROOT / "scenarios" / "vehicles" / "lag-0.1.toml",
+                       {"stop": 20.0, "record_interval": 0.01})
+    res = run_scenario(sc, tmp_path, fmu_dir(built_fmus), progress=False, figures=False)
+    m = res.summary["metrics"]
+    r = load_results(tmp_path)
+    t = r["time"]
+    t1 = m["first_settling_time"]
+    assert t1 is not None and t1 < 18.0, t1            # measured: 12.97 s
+    after = t >= t1 - 1e-9
+
+    def p95(x):
+        x = np.sort(np.abs(x[after]))
+        return x[int(np.ceil(round(0.95 * len(x), 9))) - 1]
+
+    acc = QUANTILE_ACCURACY
+    track = p95(r["target.delta_true"] - 4.0)
+    est = p95(r["estimator.delta"] - r["target.delta_true"])
+    assert m["tracking_p95_after_settling"]["delta_minus_delta0"] == pytest.approx(track,
+                                                                                   rel=acc)
+    e = m["estimator"]
+    assert e["error_p95_after_settling"]["delta"] == pytest.approx(est, rel=acc)
+    assert m["control_share"]["delta"] == pytest.approx(track / est, rel=2 * acc)
+    fresh = (r["target.sample_fresh"] >= 0.5) & (r["estimator.nis"] != 0.0)
+    assert e["nis_count"] == int(fresh.sum()) == 199    # 10 Hz from 0.2 s to 20 s
+    assert e["nis_mean"] == pytest.approx(float(r["estimator.nis"][fresh].mean()), rel=1e-12)
+    assert e["first_innovation_time"] == pytest.approx(0.2, abs=1e-9)
+    valid = r["estimator.valid"][t >= 0.2 - 1e-9]   # from the first innovation
+    assert e["invalid_time"] == pytest.approx(0.01 * float((valid < 0.5)[:-1].sum()),
+                                              abs=1e-9)
+    assert (e["n_restarts"] is None) == ("estimator.n_restarts" not in r)
+    row = kpi_values(m)
+    for name in ("tracking_p95_delta", "est_p95_delta", "est_p95_alpha", "nis_mean",
+                 "nis_consistent", "est_invalid_time", "est_invalid_fraction",
+                 "control_share_delta", "control_share_alpha", "control_share_beta",
+                 "min_range_time"):
+        assert row[name] is not None, name

@@ -16,8 +16,14 @@ Settling time
     the end: the time of the last entry into the band, or ``None`` if the last sample is
     outside. Streaming: the time of the latest entry is remembered, and forgotten at each exit.
 First settling time and excursions
-    ``first_settling_time``: the time of the first sample inside the band (``None``: never
-    inside). An *excursion* is a run of samples outside the band after the first settling: it
+    ``first_settling_time``: the time of the first entry into the band that is then held for
+    the dwell ``settle_dwell`` (default 0 here, 1 s in a run: ``verdict.settle_dwell``): the
+    first sample inside, t_e, whose stretch inside lasts at least the dwell, i.e. the next
+    exit (the first sample outside, t_x) has t_x - t_e >= dwell, or there is none (a stretch
+    still inside at the last sample counts, however short: so first_settling_time <=
+    settling_time whenever the run is settled). A pass through the band during an overshoot
+    that is shorter than the dwell is not a settling. ``None``: no entry held. An
+    *excursion* is a run of samples outside the band after the first settling: it
     starts at its exit (the first sample outside, at t_exit) and ends at its re-entry (the
     next sample inside, at t_in); by the zero-order hold it lasts t_in - t_exit. After the
     first settling: ``band_exits`` is the number of excursions; ``time_out_of_band`` their
@@ -38,6 +44,37 @@ Recovery after an event (:class:`EventRecovery`, issue #19)
     recovery time the last entry into the band minus the event's time (0 if the band was
     never left, by the zero-order hold the entry is the first sample inside again), or
     ``None``, "not recovered", when the window's last sample is outside.
+After settling: percentiles (:class:`QuantileSketch`, :class:`SettledWindow`)
+    The samples from the first settling (its entry t_e included) to the end. Per error the
+    95th percentile of |error| over those samples, ``tracking_p95_after_settling``: the true
+    tracking error |delta_true - delta_0|, |alpha_true|, |beta_true| of the noise-free
+    signals. A percentile p is the nearest-rank one, the r-th smallest sample with r =
+    ceil(p n / 100), estimated by a sketch with relative accuracy :data:`QUANTILE_ACCURACY`
+    (its estimate x' of the exact x has |x' - x| <= 0.005 x; |e| < :data:`ZERO_BELOW` counts
+    as 0; a NaN or inf sample makes a percentile that reaches it NaN). Memory is bounded by
+    the number of buckets, ln(max / min) / ln(gamma), not by the run's length.
+Estimator diagnostics (:class:`EstimatorStats`, with an estimator role)
+    Estimation error per channel: the estimator's delta - delta_true [m], alpha - alpha_true,
+    beta - beta_true [rad] (the bearing differences wrapped to (-pi, pi]); its p95 after
+    settling (as above), ``error_p95_after_settling``. NIS: the mean of the estimator's
+    ``nis`` at the samples where a measurement was processed (the sensor's ``sample_fresh``
+    is 1; without that output, where ``nis`` changed), leaving out an NIS of exactly 0 (the
+    initialisation (E7), or the raw mode: no innovation); with n such samples of a 3-d
+    measurement, n * mean is chi-square with 3 n degrees of freedom for a consistent filter
+    (Bar-Shalom, Li and Kirubarajan 2001, Sec. 5.4.2, the time-average NIS test): its 95 %
+    two-sided bounds of the mean are ``nis_bounds`` (Wilson-Hilferty), ``nis_consistent``
+    whether the mean is inside. Invalid time: the time (zero-order hold) with ``valid`` <
+    0.5, counted from the first innovation (the first processed measurement with an NIS
+    other than 0: before it the filter is initialising), over the run and after the first
+    settling (with its fraction of the time after settling). ``n_restarts``: the final value
+    of that output, when the estimator has one. ``control_share`` per channel: the tracking
+    p95 over the estimation p95 after settling (1: the vehicle is as far from the stand-off
+    as its estimate is from the truth; the controller adds nothing to what the estimate
+    carries; None when the estimation p95 is 0).
+Safety
+    ``min_range`` and ``min_range_time``: the smallest range delta_true and its time;
+    ``collision_time`` and ``collision_range``: the first sample with delta < the safety
+    radius, and its range (None: never that close, or no radius given).
 Total variation
     sum_k |tau_k+1 - tau_k| [N or N m]: how much the command moves (chattering).
 At the limit
@@ -50,7 +87,14 @@ import math
 from typing import Any, Dict, Optional, Sequence, Tuple
 
 ERROR_NAMES = ("delta_minus_delta0", "alpha", "beta")
+CHANNELS = ("delta", "alpha", "beta")  # estimation error and control share, per channel
 CONTROL_NAMES = ("tau_u", "tau_q", "tau_r")
+QUANTILE_ACCURACY = 0.005  # relative accuracy of the percentiles (QuantileSketch)
+ZERO_BELOW = 1e-12     # |e| below this counts as 0 in a percentile
+P95 = 95.0             # the percentile of the after-settling KPIs
+NIS_DOF = 3            # dimension of the measurement (delta, alpha, beta) (E3)
+NIS_CONFIDENCE = 0.95  # two-sided probability of the time-average NIS bounds
+_Z975 = 1.959963984540054  # the standard normal's 97.5 % quantile
 AT_LIMIT = 0.999       # |tau| >= AT_LIMIT * tau_max counts as saturated
 TIME_EPS = 1e-9        # s: a sample at t >= after - TIME_EPS counts as "after"
 _INF = math.inf
@@ -143,6 +187,185 @@ class SignalStats:
         return out
 
 
+def chi2_mean_bounds(n: int, dof: int = NIS_DOF,
+                     confidence: float = NIS_CONFIDENCE) -> Optional[Tuple[float, float]]:
+    """Two-sided bounds of the mean of ``n`` NIS values of a consistent filter.
+
+    n * mean is chi-square with n * dof degrees of freedom (Bar-Shalom, Li and Kirubarajan
+    2001, Sec. 5.4.2); its quantiles by the Wilson-Hilferty cube-root approximation,
+    k (1 - 2 / (9 k) +- z sqrt(2 / (9 k)))^3 with k = n dof (relative error below 1e-3 for
+    k >= 30, 2e-8 at k = 18000; 0.16 for the lower bound at k = 3: tests/test_kpis.py).
+    Only ``confidence`` = 0.95 is tabulated (z = 1.96).
+
+    Parameters
+    ----------
+    n : int
+        Number of NIS values (processed measurements).
+    dof : int
+        Dimension of each measurement [1].
+    confidence : float
+        Probability inside the bounds (0.95).
+
+    Returns
+    -------
+    (float, float) or None
+        (low, high) bounds of the mean [1]; None when n < 1.
+    """
+    if confidence != NIS_CONFIDENCE:
+        raise ValueError(f"confidence {confidence!r}: only {NIS_CONFIDENCE} is tabulated")
+    if n < 1:
+        return None
+    k = float(n * dof)
+    c, s = 1.0 - 2.0 / (9.0 * k), _Z975 * math.sqrt(2.0 / (9.0 * k))
+    return max(0.0, k * (c - s) ** 3) / n, k * (c + s) ** 3 / n
+
+
+def wrap_angle(x: float) -> float:
+    """``x`` [rad] wrapped to [-pi, pi) (a bearing difference)."""
+    return (x + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class QuantileSketch:
+    """Percentiles of non-negative samples in bounded memory, to a relative accuracy.
+
+    Logarithmic buckets (the DDSketch of Masson, Rim and Lee, "DDSketch: a fast and
+    fully-mergeable quantile sketch with relative-error guarantees", VLDB 2019): a sample x >
+    0 falls into bucket i = ceil(log_gamma x), gamma = (1 + a) / (1 - a), whose value
+    2 gamma^i / (gamma + 1) is within a relative a of every x in it. Samples below
+    :data:`ZERO_BELOW` count as 0, NaN and inf apart (a percentile that reaches them is NaN).
+
+    Parameters
+    ----------
+    accuracy : float
+        Relative accuracy a of the percentiles (default :data:`QUANTILE_ACCURACY`).
+    """
+
+    __slots__ = ("accuracy", "log_gamma", "bins", "zeros", "nonfinite", "n")
+
+    def __init__(self, accuracy: float = QUANTILE_ACCURACY) -> None:
+        self.accuracy = accuracy
+        self.log_gamma = math.log((1.0 + accuracy) / (1.0 - accuracy))
+        self.bins: Dict[int, int] = {}
+        self.zeros = 0
+        self.nonfinite = 0
+        self.n = 0
+
+    def add(self, x: float) -> None:
+        """Add the sample ``x`` (>= 0, e.g. an |error|)."""
+        self.n += 1
+        if not x < _INF:  # inf or NaN
+            self.nonfinite += 1
+        elif x < ZERO_BELOW:
+            self.zeros += 1
+        else:
+            i = math.ceil(math.log(x) / self.log_gamma)
+            bins = self.bins
+            bins[i] = bins.get(i, 0) + 1
+
+    def merge(self, other: QuantileSketch) -> None:
+        """Add the samples of ``other`` (same accuracy)."""
+        for i, c in other.bins.items():
+            self.bins[i] = self.bins.get(i, 0) + c
+        self.zeros += other.zeros
+        self.nonfinite += other.nonfinite
+        self.n += other.n
+
+    def percentile(self, p: float) -> Optional[float]:
+        """The nearest-rank p-th percentile (p in (0, 100]); None without samples."""
+        if self.n == 0:
+            return None
+        rank = max(1, math.ceil(round(p * self.n / 100.0, 9)))
+        if rank <= self.zeros:
+            return 0.0
+        seen = self.zeros
+        gamma = math.exp(self.log_gamma)
+        for i in sorted(self.bins):
+            seen += self.bins[i]
+            if rank <= seen:
+                return 2.0 * gamma ** i / (gamma + 1.0)
+        return math.nan
+
+
+class SettledWindow:
+    """Samples after the first settling: percentiles of |error| per channel, times.
+
+    Parameters
+    ----------
+    channels : int
+        Number of |error| channels (3 tracking errors, + 3 estimation errors).
+    t_start : float
+        The entry into the band the window starts at [s].
+    """
+
+    __slots__ = ("sketches", "t_start", "duration", "invalid_time")
+
+    def __init__(self, channels: int, t_start: float) -> None:
+        self.sketches = [QuantileSketch() for _ in range(channels)]
+        self.t_start = t_start
+        self.duration = 0.0       # s, zero-order hold of the samples in the window
+        self.invalid_time = 0.0   # s, of that with the estimator not valid
+
+    def add(self, values: Sequence[float]) -> None:
+        """One sample's |errors|, one per channel."""
+        for sk, x in zip(self.sketches, values):
+            sk.add(x)
+
+    def merge(self, other: SettledWindow) -> None:
+        """Append the samples and times of ``other``."""
+        for a, b in zip(self.sketches, other.sketches):
+            a.merge(b)
+        self.duration += other.duration
+        self.invalid_time += other.invalid_time
+
+    def p95(self, i: int) -> Optional[float]:
+        """The 95th percentile of channel ``i`` (None without samples)."""
+        return self.sketches[i].percentile(P95)
+
+
+class EstimatorStats:
+    """Running diagnostics of the target estimator over the run (see the module notes)."""
+
+    __slots__ = ("n", "t_last", "valid_last", "t_innovation", "judged_time", "invalid_time",
+                 "nis_sum", "nis_n", "n_restarts")
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.t_last = 0.0
+        self.valid_last: Optional[bool] = None  # the last sample's validity (None: no output)
+        self.t_innovation: Optional[float] = None  # the first processed NIS other than 0
+        self.judged_time = 0.0   # s from the first innovation
+        self.invalid_time = 0.0  # s of it with valid < 0.5
+        self.nis_sum = 0.0
+        self.nis_n = 0
+        self.n_restarts: Optional[float] = None
+
+    def update(self, t: float, valid: Optional[bool], nis: Optional[float],
+               n_restarts: Optional[float]) -> None:
+        """One sample of the estimator.
+
+        ``valid``: its validity (None: no such output); ``nis``: the NIS of a measurement
+        processed at this sample (None: none); ``n_restarts``: its restart count (None: no
+        such output).
+        """
+        if self.n and self.t_innovation is not None:
+            dt = t - self.t_last
+            self.judged_time += dt
+            if self.valid_last is False:
+                self.invalid_time += dt
+        if nis is not None and nis != 0.0:
+            self.nis_sum += nis
+            self.nis_n += 1
+            if self.t_innovation is None:
+                self.t_innovation = t
+        self.n += 1
+        self.t_last, self.valid_last = t, valid
+        self.n_restarts = n_restarts
+
+    def nis_mean(self) -> Optional[float]:
+        """Mean NIS over the processed measurements (None: none)."""
+        return self.nis_sum / self.nis_n if self.nis_n else None
+
+
 class ErrorStats:
     """Running settling, maxima and integrals of the three tracking errors.
 
@@ -152,9 +375,13 @@ class ErrorStats:
         Settling band: |delta - delta_0| [m], |alpha| [rad], |beta| [rad].
     after : float
         Time [s] after which ``max_after_<after>s`` is taken.
+    dwell : float
+        Time [s] an entry into the band must be held to be the first settling (0: the first
+        sample inside, the definition before ``settle_dwell`` existed).
     """
 
-    def __init__(self, band: Sequence[float], after: float = 60.0) -> None:
+    def __init__(self, band: Sequence[float], after: float = 60.0, dwell: float = 0.0
+                 ) -> None:
         if len(band) != 3:
             raise ValueError(f"band {tuple(band)!r}: expected three values")
         self.band: Tuple[float, float, float] = (float(band[0]), float(band[1]),
@@ -173,7 +400,9 @@ class ErrorStats:
         self.ever_inside = False
         self.last_exit_time: Optional[float] = None  # latest sample outside after one inside
         # excursions after the first settling (module notes)
-        self.first_entry_time: Optional[float] = None  # first sample inside (None: never)
+        self.dwell = float(dwell)
+        self.first_entry_time: Optional[float] = None  # first entry held (None: not yet)
+        self.candidate_entry: Optional[float] = None   # entry of the stretch not yet held
         self.band_exits = 0
         self.time_out_closed = 0.0                   # s: total of the closed excursions
         self.longest_recovery: Optional[float] = None  # s: longest closed excursion
@@ -200,13 +429,19 @@ class ErrorStats:
             self.t_first = t
         self.n += 1
         self.t_last, self.abs_last = t, (a0, a1, a2)
+        c = self.candidate_entry
+        if c is not None and t - c >= self.dwell - TIME_EPS:  # its stretch held the dwell
+            self.first_entry_time, self.candidate_entry = c, None
         b0, b1, b2 = self.band
         if a0 <= b0 and a1 <= b1 and a2 <= b2:
             if self.entry_time is None:
                 self.entry_time = t
                 self.max_since_entry = [a0, a1, a2]
                 if self.first_entry_time is None:
-                    self.first_entry_time = t
+                    if self.dwell > 0.0:
+                        self.candidate_entry = t
+                    else:
+                        self.first_entry_time = t
                 elif self.last_exit_time is not None:  # re-entry: an excursion closes
                     d = t - self.last_exit_time
                     self.time_out_closed += d
@@ -221,6 +456,10 @@ class ErrorStats:
                 if a2 > m[2]:
                     m[2] = a2
             self.ever_inside = True
+        elif self.entry_time is not None and self.first_entry_time is None:
+            # an exit before the dwell was held: a pass through the band, not a settling
+            self.entry_time = self.candidate_entry = None
+            self.last_exit_time = t
         elif self.entry_time is not None:  # an exit: an excursion opens
             self.entry_time = None
             self.last_exit_time = t
@@ -254,6 +493,16 @@ class ErrorStats:
         if a2 > w[2] or a2 != a2:
             w[2] = a2
 
+    def first_settling(self) -> Optional[float]:
+        """The first settling time [s] (None: no such entry).
+
+        The first entry held for the dwell, or the entry of a stretch still inside at the
+        last sample.
+        """
+        if self.first_entry_time is not None:
+            return self.first_entry_time
+        return self.candidate_entry if self.entry_time is not None else None
+
     def open_excursion_duration(self) -> Optional[float]:
         """Duration so far [s] of the excursion open at the last sample (None: none open)."""
         if self.entry_time is None and self.first_entry_time is not None:
@@ -261,8 +510,8 @@ class ErrorStats:
         return None
 
     def time_out_of_band(self) -> Optional[float]:
-        """Total time [s] outside the band after the first settling (None: never inside)."""
-        if self.first_entry_time is None:
+        """Total time [s] outside the band after the first settling (None: never settled)."""
+        if self.first_settling() is None:
             return None
         return self.time_out_closed + (self.open_excursion_duration() or 0.0)
 
@@ -276,7 +525,7 @@ class ErrorStats:
         sample), ``iae``, ``ise``, ``itae``.
         """
         settled = self.entry_time is not None
-        first = self.first_entry_time is not None
+        first = self.first_settling() is not None
         open_for = self.open_excursion_duration()
 
         def per(values: Optional[Sequence[float]]) -> Dict[str, Optional[float]]:
@@ -287,7 +536,7 @@ class ErrorStats:
             "band": dict(zip(ERROR_NAMES, self.band)),
             "settling_time": self.entry_time,
             "last_exit_time": self.last_exit_time,
-            "first_settling_time": self.first_entry_time,
+            "first_settling_time": self.first_settling(),
             "band_exits": self.band_exits if first else None,
             "time_out_of_band": self.time_out_of_band(),
             "worst_excursion": per(self.worst_excursion),
@@ -321,15 +570,24 @@ class TrackingAccumulator:
     range_alarm : float, optional
         Range [m] whose first exceedance by delta is remembered (may be set before the first
         update, see :attr:`range_alarm`).
+    dwell : float
+        Time [s] an entry into the band must be held to be the first settling
+        (:class:`ErrorStats`).
+    estimator : bool
+        Keep the estimator diagnostics (:meth:`update`'s ``estimate``; module notes).
+    safety_radius : float, optional
+        Range [m] whose first undercut by delta is remembered (``collision_time``; may be set
+        before the first update, see :attr:`safety_radius`).
     """
 
     def __init__(self, band: Sequence[float] = (0.05, 0.01, 0.01), after: float = 60.0,
                  limits: Optional[Sequence[Optional[float]]] = None,
                  command_alarm: Optional[float] = None, demands: Sequence[str] = (),
-                 range_alarm: Optional[float] = None) -> None:
+                 range_alarm: Optional[float] = None, dwell: float = 0.0,
+                 estimator: bool = False, safety_radius: Optional[float] = None) -> None:
         limits = tuple(limits) if limits is not None else (None, None, None)
         self.after = after
-        self.errors = ErrorStats(band, after)
+        self.errors = ErrorStats(band, after, dwell)
         self.controls = [SignalStats(after, lim, command_alarm)
                          for lim in limits]
         self.demand_names = tuple(demands)
@@ -339,6 +597,38 @@ class TrackingAccumulator:
         self.min_range_time: Optional[float] = None
         self.range_alarm_time: Optional[float] = None
         self.range_alarm_value: Optional[float] = None
+        self._init_added(estimator, safety_radius)
+
+    # attributes added with issue #28 (absent from older state files: :meth:`upgrade`)
+    ADDED_STATE = ("safety_radius", "collision_time", "collision_value", "estimator",
+                   "settled", "pending", "window_last", "valid_last")
+
+    def _init_added(self, estimator: bool, safety_radius: Optional[float]) -> None:
+        self.safety_radius = safety_radius
+        self.collision_time: Optional[float] = None
+        self.collision_value: Optional[float] = None
+        self.estimator: Optional[EstimatorStats] = EstimatorStats() if estimator else None
+        self.settled: Optional[SettledWindow] = None  # from the first settling
+        self.pending: Optional[SettledWindow] = None  # an entry not yet held for the dwell
+        self.window_last: Optional[str] = None  # the last sample's: "settled", "pending"
+        self.valid_last = True                  # the last sample's estimator validity
+
+    def upgrade(self, dwell: float, estimator: bool,
+                safety_radius: Optional[float]) -> Tuple[str, ...]:
+        """Give an accumulator restored from an older state file the attributes it lacks.
+
+        Those quantities then cover only the samples from now on (the estimator diagnostics,
+        the percentiles after settling, the safety radius); a first settling not yet reached
+        is held for ``dwell``. Returns the names that were missing (empty: none).
+        """
+        missing = tuple(n for n in self.ADDED_STATE if not hasattr(self, n))
+        e = self.errors
+        if not hasattr(e, "dwell"):
+            missing += ("errors.dwell",)
+            e.dwell, e.candidate_entry = float(dwell), None
+        if any(n in missing for n in self.ADDED_STATE):
+            self._init_added(estimator, safety_radius)
+        return missing
 
     @property
     def n(self) -> int:
@@ -346,7 +636,8 @@ class TrackingAccumulator:
         return self.errors.n
 
     def update(self, t: float, errors: Sequence[float], taus: Sequence[float],
-               demands: Sequence[float] = (), delta: Optional[float] = None) -> None:
+               demands: Sequence[float] = (), delta: Optional[float] = None,
+               estimate: Optional[Sequence[Any]] = None) -> None:
         """Add one communication point.
 
         Parameters
@@ -360,9 +651,18 @@ class TrackingAccumulator:
         demands : floats
             The demand signals named at construction, in that order.
         delta : float, optional
-            Range [m] (for ``min_range`` and the range alarm).
+            Range [m] (for ``min_range``, the range alarm and the safety radius).
+        estimate : sequence, optional
+            With ``estimator``: the estimation errors delta_hat - delta_true [m], alpha_hat -
+            alpha_true, beta_hat - beta_true [rad] (wrapped), the validity (bool, None: no
+            output), the NIS of a measurement processed at this point (None: none) and the
+            restart count (None: no output).
         """
-        self.errors.update(t, errors[0], errors[1], errors[2])
+        e = self.errors
+        settled_before = e.first_entry_time is not None
+        t_prev = e.t_last
+        e.update(t, errors[0], errors[1], errors[2])
+        self._after_settling(t, t_prev, errors, estimate, settled_before)
         c = self.controls
         c[0].update(t, taus[0])
         c[1].update(t, taus[1])
@@ -376,6 +676,60 @@ class TrackingAccumulator:
             if (alarm is not None and self.range_alarm_time is None
                     and not delta <= alarm):  # beyond the alarm range, or NaN
                 self.range_alarm_time, self.range_alarm_value = t, delta
+            radius = self.safety_radius
+            if radius is not None and self.collision_time is None and delta < radius:
+                self.collision_time, self.collision_value = t, delta
+
+    def _after_settling(self, t: float, t_prev: float, errors: Sequence[float],
+                        estimate: Optional[Sequence[Any]], settled_before: bool) -> None:
+        """The windows after the first settling and the estimator's statistics (notes)."""
+        e = self.errors
+        est = self.estimator
+        # the time since the last sample (zero-order hold) goes to that sample's window
+        if self.window_last is not None:
+            w = self.settled if self.window_last == "settled" else self.pending
+            if w is not None:
+                dt = t - t_prev
+                w.duration += dt
+                if self.valid_last is False:
+                    w.invalid_time += dt
+        channels = 6 if est is not None else 3
+        if e.first_entry_time is not None:
+            if not settled_before or self.settled is None:  # confirmed at this sample (or
+                # an accumulator of an older state file, settled before it kept the window)
+                self.settled = self.pending or SettledWindow(channels, e.first_entry_time)
+                self.pending = None
+            where: Optional[str] = "settled"
+        elif e.candidate_entry is not None:
+            if self.pending is None or self.pending.t_start != e.candidate_entry:
+                self.pending = SettledWindow(channels, e.candidate_entry)
+            where = "pending"
+        else:
+            self.pending, where = None, None
+        values = [abs(errors[0]), abs(errors[1]), abs(errors[2])]
+        valid = True
+        if est is not None and estimate is not None:
+            values += [abs(estimate[0]), abs(estimate[1]), abs(estimate[2])]
+            valid = estimate[3]
+            est.update(t, valid, estimate[4], estimate[5])
+            if est.t_innovation is None:  # initialising: not judged
+                valid = None
+        elif est is not None:
+            values += [math.nan, math.nan, math.nan]
+        if where is not None:
+            (self.settled if where == "settled" else self.pending).add(values)
+        self.window_last, self.valid_last = where, valid
+
+    def settled_window(self) -> Optional[SettledWindow]:
+        """The samples after the first settling, or None.
+
+        With a stretch still inside at the end whose dwell is not over: that stretch.
+        """
+        if self.settled is not None:
+            return self.settled
+        if self.errors.first_settling() is not None:
+            return self.pending
+        return None
 
     def command_alarm(self) -> Optional[Tuple[float, str, float]]:
         """The first command or demand beyond the alarm level, or non-finite.
@@ -396,19 +750,72 @@ class TrackingAccumulator:
     def summary(self) -> Dict[str, Any]:
         """Every metric (JSON-ready).
 
-        The keys of :meth:`ErrorStats.summary`, ``min_range`` [m] and ``min_range_time`` [s]
-        (None if no range was given), and ``controls``: per input the keys of
-        :meth:`SignalStats.summary`, plus ``demand_max_abs`` when the input's demand was fed.
+        The keys of :meth:`ErrorStats.summary`; ``min_range`` [m] and ``min_range_time`` [s]
+        (None if no range was given); ``safety_radius`` [m], ``collision_time`` [s] and
+        ``collision_range`` [m] (the first point closer than the radius; None: none);
+        ``tracking_p95_after_settling`` per error (None: never settled); with an estimator
+        ``estimator`` (:meth:`estimator_summary`) and ``control_share`` per channel; and
+        ``controls``: per input the keys of :meth:`SignalStats.summary`, plus
+        ``demand_max_abs`` when the input's demand was fed.
         """
         out = self.errors.summary()
         out["min_range"] = self.min_range
         out["min_range_time"] = self.min_range_time
+        out["safety_radius"] = self.safety_radius
+        out["collision_time"] = self.collision_time
+        out["collision_range"] = self.collision_value
+        window = self.settled_window()
+        tracking = [None if window is None else window.p95(i) for i in range(3)]
+        out["tracking_p95_after_settling"] = dict(zip(ERROR_NAMES, tracking))
+        if self.estimator is not None:
+            out["estimator"] = self.estimator_summary()
+            est = [None if window is None else window.p95(3 + i) for i in range(3)]
+            out["control_share"] = {
+                nm: (None if a is None or b is None or not b > 0.0 else a / b)
+                for nm, a, b in zip(CHANNELS, tracking, est)}
         controls: Dict[str, Any] = {nm: s.summary() for nm, s in zip(CONTROL_NAMES,
                                                                       self.controls)}
         for nm, s in zip(self.demand_names, self.demands):
             controls[nm]["demand_max_abs"] = s.summary()["max_abs"]
         out["controls"] = controls
         return out
+
+    def estimator_summary(self) -> Dict[str, Any]:
+        """The estimator diagnostics (module notes; JSON-ready).
+
+        Keys: ``error_p95_after_settling`` per channel (``delta`` [m], ``alpha``, ``beta``
+        [rad]); ``nis_mean``, ``nis_count``, ``nis_dof``, ``nis_bounds`` [low, high] and
+        ``nis_consistent`` (None without a processed measurement); ``first_innovation_time``
+        [s]; ``invalid_time`` and ``judged_time`` [s] from the first innovation;
+        ``invalid_time_after_settling`` [s] and ``invalid_fraction_after_settling`` [1] (None:
+        never settled); ``n_restarts`` (None: no such output).
+        """
+        est = self.estimator
+        if est is None:
+            return {}
+        window = self.settled_window()
+        mean = est.nis_mean()
+        bounds = chi2_mean_bounds(est.nis_n)
+        has_valid = est.valid_last is not None
+        after = None if window is None or not has_valid else window.invalid_time
+        return {
+            "error_p95_after_settling": {nm: (None if window is None else window.p95(3 + i))
+                                         for i, nm in enumerate(CHANNELS)},
+            "nis_mean": mean,
+            "nis_count": est.nis_n,
+            "nis_dof": NIS_DOF,
+            "nis_bounds": None if bounds is None else list(bounds),
+            "nis_consistent": (None if mean is None or bounds is None
+                               else bounds[0] <= mean <= bounds[1]),
+            "first_innovation_time": est.t_innovation,
+            "invalid_time": est.invalid_time if has_valid else None,
+            "judged_time": est.judged_time,
+            "invalid_time_after_settling": after,
+            "invalid_fraction_after_settling": (
+                None if after is None or not window.duration > 0.0
+                else after / window.duration),
+            "n_restarts": est.n_restarts,
+        }
 
 
 def tracking_metrics(times: Sequence[float], errors: Sequence[Sequence[float]],

@@ -1,19 +1,23 @@
 """The tracking observer: KPIs and the verdict of a run, streamed at every communication point.
 
 :class:`MetricsObserver` reads the sensor's noise-free tracking variables and the
-controller's commands through the run's role map (:mod:`orchestrator.auv.roles`), feeds the
-streaming KPIs (:mod:`orchestrator.auv.kpis`) and the recovery after scenario events, and
-turns what the run showed into the verdict (:mod:`orchestrator.auv.verdict`). Memory is
-constant in the run's length; its state is plain data (``--save-state``).
+controller's commands through the run's role map (:mod:`orchestrator.auv.roles`), and, when
+the scenario has an estimator role, the estimator's estimates and diagnostics (``delta``,
+``alpha``, ``beta``, ``valid``, ``nis``, ``n_restarts`` when it has them) and the sensor's
+``sample_fresh``; it feeds the streaming KPIs (:mod:`orchestrator.auv.kpis`) and the recovery
+after scenario events, and turns what the run showed into the verdict
+(:mod:`orchestrator.auv.verdict`). Memory is bounded independently of the run's length; its
+state is plain data (``--save-state``).
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import replace
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from components.variables import FAILURE_CATEGORIES
-from orchestrator.auv.kpis import EventRecovery, TrackingAccumulator
+from orchestrator.auv.kpis import EventRecovery, TrackingAccumulator, wrap_angle
 from orchestrator.auv.roles import Roles, resolve_roles, roles_of_system
 from orchestrator.auv.verdict import Evidence, VerdictCriteria, decide
 from orchestrator.core.master import Master, MasterError
@@ -27,6 +31,9 @@ COMMANDS = ("tau_u", "tau_q", "tau_r")                   # the controller's outp
 DEMANDS = ("tau_u_demand", "tau_q_demand", "tau_r_demand")  # the robust mode's, unsaturated
 LIMITS = ("tau_u_max", "tau_q_max", "tau_r_max")  # controller (else plant) parameters
 DELTA_0_DEFAULT = 4.0  # m: the paper's stand-off range, when no instance declares delta_0
+ESTIMATES = ("delta", "alpha", "beta")          # the estimator's, at each point (E8)
+ESTIMATOR_DIAGNOSTICS = ("valid", "nis", "n_restarts")  # used when the estimator has them
+log = logging.getLogger(__name__)
 
 
 def extremes(roles: Roles) -> Tuple[str, ...]:
@@ -129,6 +136,14 @@ class MetricsObserver(Observer):
         self.signals = tuple(self.roles.column("target", n) for n in TRUE_ERRORS)
         self.controls = tuple(self.roles.column("controller", n) for n in COMMANDS)
         self.demand_columns = tuple(self.roles.column("controller", n) for n in DEMANDS)
+        self.estimate_columns = tuple(self.roles.column("estimator", n) for n in ESTIMATES)
+        self.diagnostic_columns = tuple(self.roles.column("estimator", n)
+                                        for n in ESTIMATOR_DIAGNOSTICS)
+        self.fresh_column = self.roles.column("target", "sample_fresh")
+        self.with_estimator = False
+        self.diagnostics: Tuple[Optional[str], ...] = (None, None, None)
+        self.fresh: Optional[str] = None
+        self.nis_last: Optional[float] = None
         self.criteria = criteria
         self.band = tuple(criteria.band)
         self.after = after
@@ -144,7 +159,10 @@ class MetricsObserver(Observer):
         self.error: Optional[BaseException] = None
 
     def columns_every_step(self) -> Sequence[str]:
-        return self.signals + self.controls + self.demand_columns
+        base = self.signals + self.controls + self.demand_columns
+        if self.roles.estimator is None:
+            return base
+        return base + self.estimate_columns + self.diagnostic_columns + (self.fresh_column,)
 
     def start(self, system: System, columns: Sequence[str]) -> None:
         present = set(columns)
@@ -155,8 +173,17 @@ class MetricsObserver(Observer):
         self.limits = tuple(parameter_value(system, ctrl, p) or parameter_value(system, plant, p)
                             for p in LIMITS)
         names = tuple(c.split(".", 1)[1][:-len("_demand")] for c in self.demands)
+        self.with_estimator = (self.roles.estimator is not None
+                               and all(c in present for c in self.estimate_columns))
+        self.diagnostics = tuple(c if c in present else None for c in self.diagnostic_columns)
+        self.fresh = self.fresh_column if self.fresh_column in present else None
+        self.nis_last = None
         self.kpis = TrackingAccumulator(self.band, self.after, self.limits,
-                                        self.criteria.diverged_command, names)
+                                        self.criteria.diverged_command, names,
+                                        dwell=self.criteria.settle_dwell,
+                                        estimator=self.with_estimator,
+                                        safety_radius=self.criteria.safety_radius_for(
+                                            self.delta_0))
         events = getattr(getattr(system, "scenario", None), "events", None) or ()
         # a window that ends with the fault's own end (its duration) is not judged: the
         # fault is still on in it; the window after the end is
@@ -180,20 +207,43 @@ class MetricsObserver(Observer):
         if self.lost_range is None:  # first point: the default lost range needs delta(t0)
             self.lost_range = self.criteria.lost_range_for(self.delta_0, d)
             self.kpis.range_alarm = self.lost_range
-        errors = (d - self.delta_0, value(s[1]), value(s[2]))
+        alpha, beta = value(s[1]), value(s[2])
+        errors = (d - self.delta_0, alpha, beta)
+        estimate = self._estimate(value, d, alpha, beta) if self.with_estimator else None
         self.kpis.update(t, errors, (value(c[0]), value(c[1]), value(c[2])),
-                         [value(x) for x in self.demands], d)
+                         [value(x) for x in self.demands], d, estimate)
         if self.recovery is not None:
             self.recovery.update(t, errors)
+
+    def _estimate(self, value: Any, delta: float, alpha: float, beta: float
+                  ) -> Tuple[Any, ...]:
+        """The estimation errors and diagnostics of this point (for the accumulator)."""
+        e = self.estimate_columns
+        col_valid, col_nis, col_restarts = self.diagnostics
+        nis: Optional[float] = None
+        if col_nis is not None:
+            x = value(col_nis)
+            if self.fresh is not None:  # a measurement processed at this point
+                nis = x if value(self.fresh) >= 0.5 else None
+            elif x != self.nis_last:    # no sensor flag: the held NIS changed
+                nis = x
+            self.nis_last = x
+        return (value(e[0]) - delta, wrap_angle(value(e[1]) - alpha),
+                wrap_angle(value(e[2]) - beta),
+                None if col_valid is None else value(col_valid) >= 0.5, nis,
+                None if col_restarts is None else value(col_restarts))
 
     def finish(self, status: str, error: Optional[BaseException]) -> None:
         self.status, self.error = status, error
 
-    _STATE = ("kpis", "lost_range", "t_first", "t_last", "recovery")
+    _STATE = ("kpis", "lost_range", "t_first", "t_last", "recovery", "nis_last")
     _STATE_PACKAGES = ("orchestrator.auv.kpis",)
     # ErrorStats attributes added with the excursion metrics (absent from older state files)
     _ERROR_STATE = ("first_entry_time", "band_exits", "time_out_closed", "longest_recovery",
                     "worst_excursion")
+    # entries added later: an older state file without them is accepted (issue #28; the
+    # accumulator's own additions: TrackingAccumulator.upgrade)
+    _OPTIONAL_STATE = {"recovery": None, "nis_last": None}
 
     def state(self) -> Optional[Any]:
         """The running KPIs and evidence (``--save-state``): a plain-data tree."""
@@ -217,8 +267,9 @@ class MetricsObserver(Observer):
             values = snap.restore(state, self._STATE_PACKAGES)
         except snap.StateError as exc:
             raise StateFileError(f"the metrics' saved state: {exc}") from None
-        if isinstance(values, dict) and "recovery" not in values:  # saved with no events
-            values["recovery"] = None
+        if isinstance(values, dict):  # saved with no events, or before an entry existed
+            for name, default in self._OPTIONAL_STATE.items():
+                values.setdefault(name, default)
         if not isinstance(values, dict) or sorted(values) != sorted(self._STATE) \
                 or not isinstance(values["kpis"], TrackingAccumulator) \
                 or (values["recovery"] is None) != (self.recovery is None):
@@ -226,6 +277,13 @@ class MetricsObserver(Observer):
         if not all(hasattr(values["kpis"].errors, name) for name in self._ERROR_STATE):
             raise StateFileError("the metrics' saved state has no excursion counts (saved by "
                                  "an older auv-cosim): save the state again")
+        kpis = values["kpis"]
+        missing = kpis.upgrade(self.criteria.settle_dwell, self.with_estimator,
+                               self.criteria.safety_radius_for(self.delta_0))
+        if missing:
+            log.warning("the metrics' saved state has no %s (saved by an older auv-cosim): "
+                        "those quantities cover only the run from t = %g s", ", ".join(missing),
+                        t)
         for name in self._STATE:
             setattr(self, name, values[name])
 
@@ -268,7 +326,7 @@ class MetricsObserver(Observer):
             e, k = self.kpis.errors, self.kpis
             ev.settling_time, ev.last_exit_time = e.entry_time, e.last_exit_time
             ev.ever_inside = e.ever_inside
-            ev.first_settling_time = e.first_entry_time
+            ev.first_settling_time = e.first_settling()
             ev.band_exits = e.band_exits
             ev.time_out_of_band = e.time_out_of_band() or 0.0
             ev.worst_excursion = (None if e.worst_excursion is None
@@ -278,6 +336,10 @@ class MetricsObserver(Observer):
             ev.command_alarm = k.command_alarm()
             ev.lost_time, ev.lost_value = k.range_alarm_time, k.range_alarm_value
             ev.lost_range = self.lost_range
+            ev.collision_time, ev.collision_range = k.collision_time, k.collision_value
+            ev.safety_radius = k.safety_radius
+            ev.min_range, ev.min_range_time = k.min_range, k.min_range_time
+            ev.estimator = k.estimator_summary() if k.estimator is not None else None
         return ev
 
     def verdict(self) -> Optional[Dict[str, Any]]:
@@ -293,6 +355,7 @@ class MetricsObserver(Observer):
         criteria = self.criteria.to_dict()
         if self.lost_range is not None:  # the lost range actually used (default resolved)
             criteria["lost_range"] = self.lost_range
+        criteria["safety_radius"] = self.criteria.safety_radius_for(self.delta_0)
         out["criteria"] = criteria
         missed = [r for r in self.recovery_summary() or ()
                   if r["recovered"] is False and r["judged"]]

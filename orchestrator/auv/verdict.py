@@ -5,10 +5,17 @@ overrides them), :class:`Evidence` what a run showed (filled by
 :class:`orchestrator.auv.metrics.MetricsObserver` from its streaming KPIs and the run's end), and
 :func:`decide` applies the rules in their order of precedence::
 
-    singular > diverged > lost > interrupted > not settled > recovered > tracked
+    singular > diverged > collided > lost > interrupted > not settled > recovered > tracked
 
 (``tracked`` and ``recovered`` are disjoint: a run whose band held from its settling time on
-is ``tracked``; ``recovered`` is only tried for a run that is not.)
+is ``tracked``; ``recovered`` is only tried for a run that is not.) ``collided``: the true
+range came closer than the safety radius; it beats every judgement of the tracking (a run
+that hit its target did not track it, whatever its errors did afterwards) but not
+``singular`` and ``diverged``, which say the simulation itself left its valid domain (the
+pitch singularity of (1), commands of 1e6 N, a non-finite state): the range it showed then
+is no evidence of a collision, and the reason still names a close approach seen before.
+The reasons of a run that is not tracked name an estimator (with an estimator role) that
+was invalid or whose NIS was inconsistent (docs/verdicts.md).
 
 Pure Python, no FMI; :func:`parse_verdict` reads a scenario's ``[verdict]`` table.
 """
@@ -20,12 +27,13 @@ from typing import Any, Dict, Mapping, Optional, Tuple
 
 from orchestrator.core.scenario import ScenarioError, TableContext
 
-VERDICTS = ("tracked", "recovered", "not settled", "lost", "diverged", "singular",
+VERDICTS = ("tracked", "recovered", "not settled", "collided", "lost", "diverged", "singular",
             "interrupted")
 
 LOST_RANGE_MIN = 50.0        # m: the default lost range is at least this ...
 LOST_RANGE_PER_DELTA_0 = 10.0  # ... and at least this many stand-off ranges ...
 LOST_RANGE_PER_INITIAL = 2.0   # ... and at least this many initial ranges
+SAFETY_RADIUS_PER_DELTA_0 = 0.25  # the default safety radius, in stand-off ranges
 
 
 
@@ -53,6 +61,13 @@ class VerdictCriteria:
         first settled by ``settle_within``, came back into the band within this time after
         each exit and is inside at the end is ``recovered``. Default None: ``recovered`` is
         never given (the verdicts are those of the runs before the key existed).
+    safety_radius : float or None
+        Range delta_true [m] below which the run is ``collided``. Default None: 0.25 delta_0
+        (1 m for the paper's 4 m), see :meth:`safety_radius_for`.
+    settle_dwell : float
+        Time [s] an entry into the band must be held to count as the first settling
+        (``first_settling_time``; a pass through the band during an overshoot is not one).
+        Default 1 s; 0: the first point inside.
     """
 
     band: Tuple[float, float, float] = field(
@@ -77,6 +92,15 @@ class VerdictCriteria:
         metadata={"unit": "s", "kind": "positive",
                   "doc": "longest acceptable excursion out of the band after the first "
                          "settling (default: none, the verdict recovered is not given)"})
+    safety_radius: Optional[float] = field(
+        default=None,
+        metadata={"unit": "m", "kind": "positive",
+                  "doc": "true range below which the run is collided "
+                         "(default: 0.25 delta_0)"})
+    settle_dwell: float = field(
+        default=1.0,
+        metadata={"unit": "s", "kind": "non-negative",
+                  "doc": "time an entry into the band must be held to be the first settling"})
 
     @staticmethod
     def keys() -> Tuple[str, ...]:
@@ -95,6 +119,18 @@ class VerdictCriteria:
         if delta_initial == delta_initial:  # not NaN
             candidates.append(LOST_RANGE_PER_INITIAL * delta_initial)
         return max(candidates)
+
+    def safety_radius_for(self, delta_0: float) -> float:
+        """The safety radius [m]: as given, or 0.25 delta_0.
+
+        0.25 delta_0 is 1 m for the paper's 4 m stand-off: about the half-length of the
+        plant's vehicle (REMUS 100's 1.33 m, Prestero 2001, scaled by the plant's geometric
+        factor 1.42: 1.9 m, half 0.95 m), so that a range below it puts the target (a point)
+        at the hull; it scales with the stand-off the mission asks for.
+        """
+        if self.safety_radius is not None:
+            return float(self.safety_radius)
+        return SAFETY_RADIUS_PER_DELTA_0 * delta_0
 
     def to_dict(self) -> Dict[str, Any]:
         """Plain data (for summary.json)."""
@@ -143,6 +179,15 @@ class Evidence:
         First time [s] the range exceeded the lost range, and that range [m].
     lost_range : float or None
         The lost range used [m].
+    collision_time, collision_range : float or None
+        First time [s] the range was below the safety radius, and that range [m].
+    safety_radius : float or None
+        The safety radius used [m].
+    min_range, min_range_time : float or None
+        The smallest range [m] of the run and its time [s].
+    estimator : dict or None
+        The estimator diagnostics (:meth:`orchestrator.auv.kpis.TrackingAccumulator.
+        estimator_summary`; None: no estimator role).
     failure_time : float or None
         Time [s] of the failure (failed runs).
     failure_instance, failure_message : str
@@ -171,6 +216,12 @@ class Evidence:
     lost_time: Optional[float] = None
     lost_value: Optional[float] = None
     lost_range: Optional[float] = None
+    collision_time: Optional[float] = None
+    collision_range: Optional[float] = None
+    safety_radius: Optional[float] = None
+    min_range: Optional[float] = None
+    min_range_time: Optional[float] = None
+    estimator: Optional[Dict[str, Any]] = None
     failure_time: Optional[float] = None
     failure_instance: str = ""
     failure_message: str = ""
@@ -250,6 +301,57 @@ def _failure(ev: Evidence) -> str:
     return f"{who}{ev.failure_message}" if ev.failure_message else who.rstrip(": ") or "error"
 
 
+def _collision(ev: Evidence) -> str:
+    """``range 0.41 m within the safety radius 1 m at 12.3 s (closest 0.2 m at 12.9 s)``."""
+    value, radius = distinct(ev.collision_range, ev.safety_radius)
+    text = f"range {value} m within the safety radius {radius} m at {_s(ev.collision_time)}"
+    if (ev.min_range is not None and ev.min_range_time is not None
+            and ev.min_range < ev.collision_range):
+        text += f" (closest {ev.min_range:.4g} m at {_s(ev.min_range_time)})"
+    return text
+
+
+def _close_approach(ev: Evidence, t: Optional[float]) -> str:
+    """For ``singular`` and ``diverged``: a collision seen by the time ``t`` [s], or ""."""
+    if ev.collision_time is None or (t is not None and ev.collision_time > t):
+        return ""
+    return f"; before that, {_collision(ev)}"
+
+
+def _percent(x: float) -> str:
+    return f"{100.0 * x:.3g} %"
+
+
+def estimator_note(ev: Evidence, after_settling: bool) -> str:
+    """What was wrong with the estimator, as a clause for a reason ("" if nothing).
+
+    Names an estimator that was invalid (``valid`` < 0.5) some of the time, after the first
+    settling when ``after_settling`` and the run settled, else from its first innovation,
+    and one whose NIS mean is outside its 95 % bounds (docs/verdicts.md), e.g. ``the
+    estimator was invalid 23 % of the time after settling; NIS mean 31.8 against 3 (95 %
+    bounds 2.94-3.06 over 5987 measurements)``.
+    """
+    est = ev.estimator
+    if not est:
+        return ""
+    parts = []
+    frac = est.get("invalid_fraction_after_settling")
+    judged, invalid = est.get("judged_time"), est.get("invalid_time")
+    if after_settling and frac is not None:
+        if frac > 0.0:
+            parts.append(f"the estimator was invalid {_percent(frac)} of the time after "
+                         "settling")
+    elif invalid is not None and invalid > 0.0 and judged:
+        parts.append(f"the estimator was invalid {_percent(invalid / judged)} of the time "
+                     f"({invalid:.4g} s of {judged:.4g} s from its first innovation)")
+    if est.get("nis_consistent") is False:
+        lo, hi = est["nis_bounds"]
+        who = "" if parts else "the estimator's "
+        parts.append(f"{who}NIS mean {est['nis_mean']:.3g} against {est['nis_dof']} (95 % "
+                     f"bounds {lo:.3g}-{hi:.3g} over {est['nis_count']} measurements)")
+    return "; " + "; ".join(parts) if parts else ""
+
+
 def decide(ev: Evidence, criteria: VerdictCriteria) -> Optional[Verdict]:
     """The verdict of a run from its evidence (rules and precedence: docs/verdicts.md).
 
@@ -262,21 +364,26 @@ def decide(ev: Evidence, criteria: VerdictCriteria) -> Optional[Verdict]:
     failed = ev.status == "failed"
     if failed and ev.failure_kind == "singular":
         return Verdict("singular", ev.failure_time,
-                       f"the run failed at {_s(ev.failure_time)}: {_failure(ev)}")
+                       f"the run failed at {_s(ev.failure_time)}: {_failure(ev)}"
+                       + _close_approach(ev, ev.failure_time))
     if ev.command_alarm is not None:
         t, name, value = ev.command_alarm
         what = ("became non-finite" if value != value or abs(value) == float("inf")
                 else f"exceeded {criteria.diverged_command:g} in magnitude")
-        return Verdict("diverged", t, f"{name} = {value:.4g} {what} at {_s(t)}")
+        return Verdict("diverged", t, f"{name} = {value:.4g} {what} at {_s(t)}"
+                       + _close_approach(ev, t))
     if failed and ev.failure_kind == "non_finite":
         return Verdict("diverged", ev.failure_time,
                        f"the run failed with a non-finite value at {_s(ev.failure_time)}: "
-                       f"{_failure(ev)}")
+                       f"{_failure(ev)}" + _close_approach(ev, ev.failure_time))
+    if ev.collision_time is not None:
+        return Verdict("collided", ev.collision_time,
+                       _collision(ev) + estimator_note(ev, False))
     if ev.lost_time is not None:
         value, limit = distinct(ev.lost_value, ev.lost_range)
         return Verdict("lost", ev.lost_time,
                        f"range {value} m exceeded the lost range {limit} m at "
-                       f"{_s(ev.lost_time)}")
+                       f"{_s(ev.lost_time)}" + estimator_note(ev, False))
     if ev.status == "interrupted":
         return Verdict("interrupted", ev.end_time, f"interrupted at {_s(ev.end_time)}")
     if failed:
@@ -284,7 +391,10 @@ def decide(ev: Evidence, criteria: VerdictCriteria) -> Optional[Verdict]:
         return Verdict("not settled", t, f"the run failed at {_s(t)}: {_failure(ev)}")
     if not ev.judged:
         return None
-    return _settling(ev, criteria)
+    v = _settling(ev, criteria)
+    if v.verdict == "tracked":
+        return v
+    return Verdict(v.verdict, v.time, v.reason + estimator_note(ev, True))
 
 
 def _settling(ev: Evidence, criteria: VerdictCriteria) -> Verdict:
@@ -341,7 +451,8 @@ def parse_verdict(raw: Any, ctx: TableContext) -> VerdictCriteria:
     ------
     ScenarioError
         At the key's file:line: not a table, an unknown key, a band that is not three positive
-        numbers, a time or threshold that is not positive (``settle_within`` after start).
+        numbers, a time or threshold that is not positive (``settle_within`` after start,
+        ``settle_dwell`` 0 or positive).
     """
     if raw is None:
         return VerdictCriteria()
@@ -359,7 +470,14 @@ def parse_verdict(raw: Any, ctx: TableContext) -> VerdictCriteria:
             raise ScenarioError(f"{ctx.at('band')}: verdict.band = {band!r}: each value must "
                                 "be positive")
         values["band"] = nums
-    for key in ("settle_within", "lost_range", "diverged_command", "recover_within"):
+    if "settle_dwell" in raw:
+        x = ctx.number(raw["settle_dwell"], "settle_dwell")
+        if not x >= 0.0:
+            raise ScenarioError(f"{ctx.at('settle_dwell')}: verdict.settle_dwell = "
+                                f"{raw['settle_dwell']!r} s must be 0 or positive")
+        values["settle_dwell"] = x
+    for key in ("settle_within", "lost_range", "diverged_command", "recover_within",
+                "safety_radius"):
         if key in raw:
             x = ctx.number(raw[key], key)
             unit = VerdictCriteria.__dataclass_fields__[key].metadata["unit"]

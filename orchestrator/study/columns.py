@@ -106,6 +106,36 @@ def _kpis() -> Tuple[Column, ...]:
                    "limit)", True),
         ]
     out.append(Column("min_range", ("min_range",), "m", "minimum range to the target", True))
+    out += [  # safety (issue #28, docs/verdicts.md)
+        Column("min_range_time", ("min_range_time",), "s", "time of the minimum range"),
+        Column("collision_time", ("collision_time",), "s",
+               "first time the range was below the safety radius (empty: never)"),
+    ]
+    for short, key, unit, what in _ERRORS:  # the true tracking error after settling
+        out.append(Column(f"tracking_p95_{short}", ("tracking_p95_after_settling", key), unit,
+                          f"95th percentile of the true {what} from the first settling "
+                          "(empty: never settled)"))
+    # the estimator's diagnostics (issue #28): empty for a scenario without an estimator
+    for short, unit in (("delta", "m"), ("alpha", "rad"), ("beta", "rad")):
+        out.append(Column(f"est_p95_{short}", ("estimator", "error_p95_after_settling", short),
+                          unit, f"95th percentile of the estimation error |estimator.{short} "
+                          f"- {short}_true| from the first settling"))
+    out += [
+        Column("nis_mean", ("estimator", "nis_mean"), "1",
+               "mean NIS over the processed measurements (3 for a consistent filter)"),
+        Column("nis_consistent", ("estimator", "nis_consistent"), "",
+               "the NIS mean inside its 95 % chi-square bounds (true/false)"),
+        Column("est_invalid_time", ("estimator", "invalid_time"), "s",
+               "time the estimator was invalid (valid < 0.5) from its first innovation"),
+        Column("est_invalid_fraction", ("estimator", "invalid_fraction_after_settling"), "1",
+               "share of the time after the first settling the estimator was invalid"),
+        Column("n_restarts", ("estimator", "n_restarts"), "1",
+               "the estimator's restarts (empty: it has no such output)"),
+    ]
+    for short in ("delta", "alpha", "beta"):
+        out.append(Column(f"control_share_{short}", ("control_share", short), "1",
+                          f"tracking p95 over estimation p95 of {short} after settling (1: "
+                          "the controller adds nothing to the estimate's error)", True))
     return tuple(out)
 
 

@@ -44,8 +44,8 @@ from orchestrator.study.traces import TRACES, read_trace
 
 __all__ = ["PER_SCENARIO", "group_rows", "quartiles", "write_report", "FIGURE_GROUPS"]
 
-VERDICT_ORDER = ("tracked", "recovered", "not settled", "lost", "diverged", "singular",
-                 "interrupted")
+VERDICT_ORDER = ("tracked", "recovered", "not settled", "collided", "lost", "diverged",
+                 "singular", "interrupted")
 #: file stem -> (title, KPI column names)
 FIGURE_GROUPS: Dict[str, Tuple[str, Tuple[str, ...]]] = dict([
     ("settling_time", ("settling time", ("settling_time",))),
