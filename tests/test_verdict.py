@@ -434,7 +434,8 @@ def test_a_not_settled_run_names_an_invalid_and_inconsistent_estimator():
     lo, hi = est["nis_bounds"]
     assert est["nis_count"] == 8 and est["nis_mean"] == 30.0 and est["nis_consistent"] is False
     assert v["reason"].endswith(
-        f"; the estimator was invalid 33.3 % of the time after settling; NIS mean 30 against 3 "
+        f"; the estimator was invalid 33.3 % of the time after settling (2 s of 6 s); NIS mean "
+        f"30 against 3 "
         f"(95 % bounds {lo:.3g}-{hi:.3g} over 8 measurements)")
     # the same run with a consistent, valid estimator: its reason does not name it
     rows = [(r, e, True, None if n is None else 3.0) for r, e, _, n in rows]

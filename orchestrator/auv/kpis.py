@@ -787,8 +787,9 @@ class TrackingAccumulator:
         [rad]); ``nis_mean``, ``nis_count``, ``nis_dof``, ``nis_bounds`` [low, high] and
         ``nis_consistent`` (None without a processed measurement); ``first_innovation_time``
         [s]; ``invalid_time`` and ``judged_time`` [s] from the first innovation;
-        ``invalid_time_after_settling`` [s] and ``invalid_fraction_after_settling`` [1] (None:
-        never settled); ``n_restarts`` (None: no such output).
+        ``invalid_time_after_settling`` [s], ``time_after_settling`` [s] and
+        ``invalid_fraction_after_settling`` [1] (None: never settled); ``n_restarts`` (None:
+        no such output).
         """
         est = self.estimator
         if est is None:
@@ -811,6 +812,7 @@ class TrackingAccumulator:
             "invalid_time": est.invalid_time if has_valid else None,
             "judged_time": est.judged_time,
             "invalid_time_after_settling": after,
+            "time_after_settling": None if window is None else window.duration,
             "invalid_fraction_after_settling": (
                 None if after is None or not window.duration > 0.0
                 else after / window.duration),

@@ -329,7 +329,7 @@ def estimator_note(ev: Evidence, after_settling: bool) -> str:
     settling when ``after_settling`` and the run settled, else from its first innovation,
     and one whose NIS mean is outside its 95 % bounds (docs/verdicts.md), e.g. ``the
     estimator was invalid 23 % of the time after settling; NIS mean 31.8 against 3 (95 %
-    bounds 2.94-3.06 over 5987 measurements)``.
+    bounds 2.94-3.06 over 5987 measurements)`` (with the seconds after "settling").
     """
     est = ev.estimator
     if not est:
@@ -340,7 +340,8 @@ def estimator_note(ev: Evidence, after_settling: bool) -> str:
     if after_settling and frac is not None:
         if frac > 0.0:
             parts.append(f"the estimator was invalid {_percent(frac)} of the time after "
-                         "settling")
+                         f"settling ({est['invalid_time_after_settling']:.4g} s of "
+                         f"{est['time_after_settling']:.4g} s)")
     elif invalid is not None and invalid > 0.0 and judged:
         parts.append(f"the estimator was invalid {_percent(invalid / judged)} of the time "
                      f"({invalid:.4g} s of {judged:.4g} s from its first innovation)")
