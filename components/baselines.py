@@ -10,7 +10,11 @@ inner velocity loops of the ANTSMC controller. Everything in front of them is th
   :func:`components.robust.filter_step`, :func:`components.robust.filter_rate`;
 * actuator awareness (R3) tau_i = sat(tau_i_demand, tau_i_max);
 * conditional integration (R4) of the inner loop's integral, the same rule for both baselines
-  (:func:`components.robust.integral_step`), labelled (B3) in ``docs/baselines.md``.
+  (:func:`components.robust.integral_step`), labelled (B3) in ``docs/baselines.md``;
+* the estimator's diagnostics as the robust mode uses them: the gains bounded by the
+  estimate's noise (R10') (:func:`components.robust_mode.guidance_gains`) and the fallback
+  while the estimate is not valid, (R12) the hold and (R13) the hand-back, the integral of the
+  inner loop frozen meanwhile (:class:`components.fallback.Fallback`).
 
 The backing detector and turn bias (R9) are not part of the baselines (they serve the reversal
 case; robust.toml has no reversal).
@@ -38,6 +42,7 @@ from typing import Any, List, Optional, Sequence, Tuple
 from . import controller as _antsmc
 from . import robust as rb
 from . import robust_mode
+from .fallback import Fallback
 from .guidance import virtual_laws
 from .variables import (
     InputError,
@@ -80,7 +85,8 @@ SHARED_PARAMETERS = tuple(shared(n) for n in (
     "delta_0", "k_delta", "k_beta", "k_alpha", "d_min", "delta_min", "u_c_min", "u_c_max",
     "q_c_max", "r_c_max", "theta_max", "theta_margin", "k_theta")) + sum(
     (_channel_parameters(i) for i in CHANNELS), ()) + tuple(
-    shared(v.name) for v in _antsmc.VEHICLE_PARAMETERS)  # the declared vehicle (R10), (R11)
+    shared(v.name) for v in _antsmc.VEHICLE_PARAMETERS  # the declared vehicle (R10), (R11)
+) + tuple(shared(v.name) for v in _antsmc.ESTIMATE_PARAMETERS)  # (R10'), (R12), (R13)
 #: ... and the anti-windup switch of (B3)
 PARAMETERS = SHARED_PARAMETERS + (
     boolean("anti_windup", True, "conditional integration: the integral of e_i is held while "
@@ -123,7 +129,9 @@ FLAG_OUTPUTS = (
     Variable("envelope", "output", 0, "1", "bit flags of the limits active at this instant: "
              "1/2/4 tau_u/tau_q/tau_r saturated (R3), 8/16/32 u_c/q_c/r_c clipped (R1), 64 pitch "
              "envelope (R1), 128 a filter at its rate limit (R2), 512 an integral held by the "
-             "anti-windup over the coming step (B3)", "(R1)-(R3), (B3)", "Integer"),
+             "anti-windup over the coming step (B3), 1024 fallback hold (R12), 2048 hand-back "
+             "(R13), 4096 a guidance gain lowered by the estimate's noise (R10')",
+             "(R1)-(R3), (B3), (R10'), (R12), (R13)", "Integer"),
 )
 
 FLAG_SATURATED = (1, 2, 4)
@@ -179,13 +187,16 @@ class Baseline:
     #: FMU state schema (components.state.shape_problem): attributes that a restored state
     #: holds exactly as this FMU builds them (made from the parameters)
     STATE_FIXED = frozenset({
-        "derived", "anti_windup"})
+        "derived", "anti_windup", "noise_rates"})
 
     def __init__(self, params: Any, explicit: Sequence[str] = ()) -> None:
         # the outer loop knows the declared vehicle as the ANTSMC robust mode does (R10), (R11)
         params, self.derived = robust_mode.with_vehicle_facts(
             params, explicit, check=lambda q: check_params(q, self.NAME))
         self.p = params
+        self.noise_rates = robust_mode.noise_rates(params, explicit)   # (R10')
+        self.fallback = Fallback(params)                                # (R12), (R13)
+        self._frozen = False  # the integrals frozen over the coming step (R13)
         self.channels = [Channel(params, i) for i in CHANNELS]
         for ch in self.channels:
             ch.gains = self.gains(params, ch.name)
@@ -194,6 +205,7 @@ class Baseline:
         self._last: Optional[List[Tuple[float, ...]]] = None
         self._laws_key: Optional[Tuple[float, ...]] = None
         self._laws: Tuple[float, float, float, int] = (0.0, 0.0, 0.0, 0)
+        self._laws_gains = (params.k_delta, params.k_beta, params.k_alpha)
 
     # -- the law's hooks -------------------------------------------------------------------
     def gains(self, p: Any, i: str) -> Tuple[float, ...]:
@@ -212,17 +224,34 @@ class Baseline:
 
     # -- outer loop ------------------------------------------------------------------------
     def commands(self, inputs: Sequence[float]) -> Tuple[Tuple[float, float, float], int, int]:
-        """(u_c, q_c, r_c) inside the envelope, guard flags, envelope flags: (10)-(14), (R1)."""
+        """(u_c, q_c, r_c) inside the envelope, guard flags, envelope flags.
+
+        (10)-(14) with the gains of (R10'), or the fallback's commands (R12), (R13), then the
+        envelope (R1).
+        """
         p = self.p
-        key = tuple(inputs)
+        key = tuple(inputs[:12])
         delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
-        if key != self._laws_key:
-            self._laws = virtual_laws(
-                delta, alpha, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
-                p.delta_0, p.k_delta, p.k_beta, p.k_alpha, p.d_min, p.delta_min)  # (10)-(14)
-            self._laws_key = key
-        u_c0, q_c0, r_c0, guard = self._laws
-        flags = 0
+        est_valid, sd_delta, sd_alpha, sd_beta = (inputs[12:16] if len(inputs) > 12
+                                                  else (1.0, 0.0, 0.0, 0.0))
+        lowered = False
+
+        def guidance() -> Tuple[float, float, float, int]:
+            nonlocal lowered
+            gains, lowered = robust_mode.guidance_gains(p, self.noise_rates, sd_delta,
+                                                        sd_alpha, sd_beta)     # (R10')
+            if key != self._laws_key or gains != self._laws_gains:
+                self._laws = virtual_laws(
+                    delta, alpha, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
+                    p.delta_0, gains[0], gains[1], gains[2], p.d_min,
+                    p.delta_min)                                               # (10)-(14)
+                self._laws_key, self._laws_gains = key, gains
+            return self._laws
+
+        u_c0, q_c0, r_c0, guard, flags, self._frozen = self.fallback.commands(
+            guidance, est_valid, u, w, r, theta)                               # (R12), (R13)
+        if lowered:
+            flags |= robust_mode.FLAG_NOISE
         q_c, active = rb.pitch_envelope(q_c0, theta, p.theta_max - p.theta_margin,
                                         p.k_theta)                              # (R1)
         if active:
@@ -294,16 +323,21 @@ class Baseline:
         if self._last is None:
             raise InputError(f"{self.NAME}: advance() called before evaluate()")
         saved = [(ch.x_cf, ch.integral, ch.e_f) for ch in self.channels]
+        fb = self.fallback
+        held = (fb.blend, fb.dpsi, fb.dz)
+        fb.advance(h)                                                            # (R12), (R13)
         for ch, (xc, e, demand) in zip(self.channels, self._last):
             ch.x_cf = rb.filter_step(ch.x_cf, xc, h, ch.kappa, ch.rate_max)       # (R2)
-            ch.integral = rb.integral_step(ch.integral, e, h, demand, ch.tau_max,
-                                           self.anti_windup)[0]                 # (B3), (R4)
+            if not self._frozen:  # (R13): the integral frozen in the hold and the hand-back
+                ch.integral = rb.integral_step(ch.integral, e, h, demand, ch.tau_max,
+                                               self.anti_windup)[0]             # (B3), (R4)
             self.advance_law(ch, e, h)
         if not math.isfinite(sum([ch.x_cf + ch.integral + ch.e_f for ch in self.channels])):
             bad = self._non_finite_state()
             if bad:
                 for ch, old in zip(self.channels, saved):
                     ch.x_cf, ch.integral, ch.e_f = old
+                fb.blend, fb.dpsi, fb.dz = held
                 raise OutputError(f"{self.NAME}: the step of h = {h!r} s would make {bad} "
                                   "non-finite (overflow); the state stays at the last good "
                                   "instant")

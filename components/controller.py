@@ -37,6 +37,7 @@ from typing import Any, Dict, Iterable, Mapping, Optional, Sequence, Tuple
 
 from . import robust_mode
 from .antsmc_law import Channel, channel_law, nn_input_sums
+from .fallback import Fallback
 from .guidance import virtual_laws
 from .variables import (
     InputError,
@@ -203,7 +204,33 @@ VEHICLE_PARAMETERS = (
     real("X_uu", _P, 0.0, "kg/m", "robust mode: the vehicle's quadratic surge drag, declared "
          "(<= 0; X_u = X_uu = 0: not declared)", "(R11), (2)", high=0.0),
 )
-PARAMETERS = PARAMETERS + VEHICLE_PARAMETERS
+#: What the robust mode (and the baselines) do with the estimator's diagnostics, the inputs
+#: est_valid and sd_delta, sd_alpha, sd_beta: the fallback (R12), (R13) and the noise bound
+#: (R10') (docs/robust-mode.md, "When the estimate is poor or lost"); with est_valid = 1 and
+#: sd = 0 (the inputs' defaults) none of them changes anything.
+ESTIMATE_PARAMETERS = (
+    integer("fallback", 1, "robust mode: what the controller does while est_valid < 0.5: "
+            "0 nothing (it follows the estimate), 1 hold: heading, depth and u_safe, the "
+            "integrators and adaptive laws frozen, then a hand-back over T_handback",
+            "(R12), (R13)", low=0, high=1),
+    real("u_safe", _P, 0.5, "m/s", "robust mode: surge command of the hold (a speed with fin "
+         "authority; 0: none demanded)", "(R12)", low=0.0),
+    real("k_hold", _P, 0.5, "1/s", "robust mode: gain of the hold's heading and pitch loops",
+         "(R12)", low=0.0, low_open=True),
+    real("L_hold", _P, 10.0, "m", "robust mode: lookahead distance of the hold's depth law "
+         "theta_d = atan(dz / L_hold)", "(R12)", low=0.0, low_open=True),
+    real("T_handback", _P, 2.0, "s", "robust mode: duration of the linear hand-back from the "
+         "hold to the guidance when est_valid returns (0: at once)", "(R13)", low=0.0,
+         high=600.0),
+    real("noise_rate_delta", _P, 0.0, "m/s", "robust mode: rms drift rate of the range error "
+         "that (R10') weighs against sd_delta: k_delta <- k_delta / sqrt(1 + (k_delta "
+         "sd_delta / noise_rate_delta)^2) (default 0: no noise bound on k_delta; measured, "
+         "docs/robust-mode.md)", "(R10')", low=0.0),
+    real("noise_rate_bearing", _P, 0.025, "rad/s", "robust mode: rms drift rate of the bearing "
+         "errors that (R10') weighs against sd_alpha, sd_beta (0: no noise bound)", "(R10')",
+         low=0.0),
+)
+PARAMETERS = PARAMETERS + VEHICLE_PARAMETERS + ESTIMATE_PARAMETERS
 #: The parameters (R10), (R11) derive from the declared facts unless given explicitly
 DERIVED_PARAMETERS = ("k_delta", "k_beta", "k_alpha", "u_c_max")
 
@@ -221,7 +248,20 @@ INPUTS = (
     real("q", _I, 0.0, "rad/s", "pitch rate", "(11)"),
     real("r", _I, 0.0, "rad/s", "yaw rate", "(13)"),
     real("theta", _I, 0.0, "rad", "pitch angle", "(11), (47)"),
+    # the estimator's diagnostics (docs/estimator.md); the paper mode ignores them
+    real("est_valid", _I, 1.0, "1", "the estimate is valid (>= 0.5; default 1: the "
+         "measurements are trusted); below 0.5 the robust mode holds (R12)", "(R12), (R13)"),
+    real("sd_delta", _I, 0.0, "m", "std of the estimated range (default 0: exact); bounds "
+         "k_delta in the robust mode", "(R10')"),
+    real("sd_alpha", _I, 0.0, "rad", "std of the estimated horizontal bearing (default 0); "
+         "bounds k_alpha", "(R10')"),
+    real("sd_beta", _I, 0.0, "rad", "std of the estimated vertical bearing (default 0); "
+         "bounds k_beta", "(R10')"),
 )
+#: the number of inputs the laws (10)-(47) read (the rest are the estimator's diagnostics)
+N_LAW_INPUTS = 12
+#: est_valid, sd_delta, sd_alpha, sd_beta when a caller gives only the first 12 inputs
+DEFAULT_ESTIMATE_INPUTS = (1.0, 0.0, 0.0, 0.0)
 
 _O = "output"
 
@@ -263,8 +303,9 @@ OUTPUTS = (
     Variable("envelope", "output", 0, "1", "bit flags of the robust-mode limits active at this "
              "instant: 1/2/4 tau_u/tau_q/tau_r saturated (R3), 8/16/32 u_c/q_c/r_c clipped "
              "(R1), 64 pitch envelope (R1), 128 a filter at its rate limit (R2), 256 backing: turn "
-             "bias on (R9)", "(R1)-(R3), (R9)",
-             "Integer"),
+             "bias on (R9), 1024 fallback hold (R12), 2048 hand-back (R13), 4096 a guidance "
+             "gain lowered by the estimate's noise (R10')", "(R1)-(R3), (R9), (R10'), (R12), "
+             "(R13)", "Integer"),
 )
 
 INPUT_NAMES = tuple(v.name for v in INPUTS)
@@ -339,7 +380,7 @@ class AntsmcController:
     #: FMU state schema (components.state.shape_problem): attributes that a restored state
     #: holds exactly as this FMU builds them (made from the parameters)
     STATE_FIXED = frozenset({
-        "derived", "use_nn", "robust"})
+        "derived", "use_nn", "robust", "noise_rates"})
     outputs_type = ControllerOutputs  # what evaluate returns (the robust mode builds it too)
 
     def __init__(self, params: Any = None, explicit: Optional[Iterable[str]] = None) -> None:
@@ -353,6 +394,10 @@ class AntsmcController:
             params, self.derived = robust_mode.with_vehicle_facts(params, explicit or (),
                                                                    check_params)
         self.p = params
+        #: (R10'): the drift rates of k_delta, k_beta, k_alpha (0 for a gain set explicitly)
+        self.noise_rates = robust_mode.noise_rates(params, explicit or ())
+        self.fallback = Fallback(params)   # (R12), (R13), robust mode only
+        self._frozen = False  # the inner loops' integrators frozen over the coming step (R13)
         self.channels = [Channel(params, i, _NN_INPUTS[i]) for i in CHANNELS]
         self.use_nn = bool(params.nn_enabled)
         self.robust = int(params.mode) == 1
@@ -362,24 +407,30 @@ class AntsmcController:
         self._laws_key: Optional[Tuple[float, ...]] = None  # inputs of the cached virtual laws
         self._laws: Tuple[float, float, float, int] = (0.0, 0.0, 0.0, 0)
         self._laws_alpha_d = 0.0  # the bearing set-point the cached laws were computed for
+        self._laws_gains = (params.k_delta, params.k_beta, params.k_alpha)  # ... and gains
         self._sums_in = (0.0,) * 6  # _nn_input_sums of the cached inputs (47)
 
-    def _virtual_laws(self, key: Tuple[float, ...], alpha_d: float
+    def _virtual_laws(self, key: Tuple[float, ...], alpha_d: float,
+                      gains: Optional[Tuple[float, float, float]] = None
                       ) -> Tuple[float, float, float, int]:
         """(10), (12), (14) for the inputs ``key`` and the bearing set-point ``alpha_d`` (R9).
+
+        ``gains``: (k_delta, k_beta, k_alpha) in use (R10'); default the parameters'.
 
         Cached: they depend on the inputs only, and the master reads the outputs more than
         once per point (and the controller evaluates twice per step). The sums of the network
         inputs (47) that depend on the inputs only
         (:func:`components.antsmc_law.nn_input_sums`) are cached with them, in ``_sums_in``.
         """
-        if key != self._laws_key or alpha_d != self._laws_alpha_d:
-            p = self.p
+        p = self.p
+        if gains is None:
+            gains = (p.k_delta, p.k_beta, p.k_alpha)
+        if key != self._laws_key or alpha_d != self._laws_alpha_d or gains != self._laws_gains:
             delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
             self._laws = virtual_laws(
                 delta, alpha - alpha_d, beta, theta, u, v, w, q, r, chi1, chi2, chi3,
-                p.delta_0, p.k_delta, p.k_beta, p.k_alpha, p.d_min, p.delta_min)
-            self._laws_key, self._laws_alpha_d = key, alpha_d
+                p.delta_0, gains[0], gains[1], gains[2], p.d_min, p.delta_min)
+            self._laws_key, self._laws_alpha_d, self._laws_gains = key, alpha_d, gains
             self._sums_in = nn_input_sums(u, v, w, q, r, theta)
         return self._laws
 
@@ -390,7 +441,9 @@ class AntsmcController:
         ----------
         inputs : sequence of float
             Values in the order of :data:`INPUTS`: delta [m], alpha, beta [rad], chi1..3 [m/s],
-            u, v, w [m/s], q, r [rad/s], theta [rad].
+            u, v, w [m/s], q, r [rad/s], theta [rad], then est_valid [1], sd_delta [m],
+            sd_alpha, sd_beta [rad] (these four may be left out: their defaults; the paper
+            mode ignores them).
         check : bool
             Check that every input is finite (False: the caller has checked them, as the FMU
             adapter does).
@@ -409,7 +462,7 @@ class AntsmcController:
             check_finite(INPUT_NAMES, inputs, NAME)
         if self.robust:
             return robust_mode.evaluate_robust(self, inputs)
-        key = tuple(inputs)
+        key = tuple(inputs[:N_LAW_INPUTS])
         delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
         u_c, q_c, r_c, guard = self._virtual_laws(key, 0.0)
         cu, cq, cr = self.channels
@@ -458,6 +511,8 @@ class AntsmcController:
                  (cq.x_cf, cq.integral, cq.lam, cq.k, cq.W_norm, cq.net.weights),
                  (cr.x_cf, cr.integral, cr.lam, cr.k, cr.W_norm, cr.net.weights))
         last, started, lp = self._last, self.started, self.tau_u_lp
+        fb = self.fallback
+        held = (fb.blend, fb.dpsi, fb.dz)
         self._advance(h)
         # one sum: a NaN or an infinity in any state makes it non-finite
         if not math.isfinite(cu.x_cf + cu.integral + cu.lam + cu.k + cu.W_norm
@@ -468,6 +523,7 @@ class AntsmcController:
                 for ch, old in zip(chans, saved):  # back to the last good instant
                     ch.x_cf, ch.integral, ch.lam, ch.k, ch.W_norm, ch.net.weights = old
                 self._last, self.started, self.tau_u_lp = last, started, lp
+                fb.blend, fb.dpsi, fb.dz = held
                 raise OutputError(f"{NAME}: the step of h = {h!r} s would make {bad} "
                                   "non-finite (overflow); the state stays at the last good "
                                   "instant")

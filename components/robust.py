@@ -30,6 +30,13 @@ here, composed by :class:`components.controller.AntsmcController`:
   Astrom and Murray, *Feedback Systems*, 2nd ed., 2021, Sec. 10.3 and 11.4 on phase margin
   and time delay; Franklin, Powell and Workman, *Digital Control of Dynamic Systems*, 3rd ed.,
   1998, Sec. 4.5 on the hold);
+* (R10') the guidance gains from the estimate's noise: k <- k / sqrt(1 + (k sd / c)^2),
+  sd the run-time std of the estimated range or bearing, c a declared drift rate: a first-order
+  loop x_dot = -k (x + n) + d that follows a random-walk drift d (density q) through a noise n
+  (density R = sd^2 T_n) has the mean-square error q / (2 k) + k R / 2, smallest at
+  k* = sqrt(q / R) = c / sd, c = sqrt(q / T_n) (the scalar steady-state Kalman gain; Anderson
+  and Moore, *Optimal Filtering*, Prentice Hall 1979; the noise part sd sqrt(k T_n / 2) is the
+  noise bandwidth k / 2 of the loop); the 2-norm of the two bounds keeps the gain below both;
 * (R11) the speed envelope from the thrust: u_c_max = U_max, the steady surge speed at which
   the thrust limit equals the declared drag, -X_u U - X_uu U |U| = tau_u_max.
 
@@ -231,6 +238,35 @@ def lag_limited_gain(T_act: float, delay: float, phi_lag: float) -> float:
         if hi - lo <= 1e-15 * hi:
             break
     return lo
+
+
+def noise_limited_gain(k: float, sd: float, rate: float) -> float:
+    """The guidance gain k [1/s] with the estimate's noise counted (R10').
+
+    ``k / sqrt(1 + (k sd / rate)^2)``: 1/k'^2 = 1/k^2 + 1/k_noise^2, k_noise = rate / sd, the
+    Wiener-optimal first-order gain for an error that drifts at ``rate`` seen through an
+    estimate of std ``sd``; smooth in sd, below both k and k_noise, and k itself (the same
+    float) when sd = 0 or rate = 0.
+
+    Parameters
+    ----------
+    k : float
+        The gain without the noise [1/s] (the default, or (R10)'s).
+    sd : float
+        Std of the estimated range [m] or bearing [rad] at this instant (its sign is
+        ignored).
+    rate : float
+        The declared drift rate of that error [m/s or rad/s]; 0: no bound.
+
+    Returns
+    -------
+    float
+        The gain in use [1/s].
+    """
+    if sd == 0.0 or rate <= 0.0:
+        return k
+    x = k * sd / rate
+    return k / math.sqrt(1.0 + x * x)
 
 
 def top_speed(tau_max: float, X_u: float, X_uu: float) -> float:

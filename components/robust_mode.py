@@ -7,7 +7,10 @@ backing detector and its turn bias (R9) (:func:`evaluate_robust`, :func:`advance
 and what the controller derives from the vehicle it is told of: guidance gains from the
 loop's lags (R10) and the speed envelope from thrust and drag (R11)
 (:func:`derive_from_vehicle`, :func:`with_vehicle_facts`, also used by the PID and SMC
-baselines). :class:`components.controller.AntsmcController` calls these in mode 1.
+baselines); at run time, from the estimator's diagnostics: the gains bounded by the estimate's
+noise (R10') (:func:`noise_rates`, :func:`guidance_gains`) and the fallback while the estimate
+is not valid, (R12) the hold and (R13) the hand-back (:mod:`components.fallback`).
+:class:`components.controller.AntsmcController` calls these in mode 1.
 
 Standard library only: this module is bundled into the FMUs.
 """
@@ -20,9 +23,53 @@ from typing import Any, Dict, Iterable, List, Sequence, Tuple
 
 from . import robust as rb
 from .antsmc_law import channel_law, nn_sums
+from .fallback import FLAG_HOLD
 from .variables import ParameterError
 
-__all__ = ["advance_robust", "derive_from_vehicle", "evaluate_robust", "with_vehicle_facts"]
+__all__ = ["advance_robust", "derive_from_vehicle", "evaluate_robust", "guidance_gains",
+           "noise_rates", "with_vehicle_facts"]
+
+#: envelope bit: a guidance gain lowered by the estimate's noise at this instant (R10')
+FLAG_NOISE = 4096
+
+
+def noise_rates(p: Any, explicit: Iterable[str] = ()) -> Tuple[float, float, float]:
+    """The drift rates (R10') weighs against sd_delta, sd_beta, sd_alpha.
+
+    Parameters
+    ----------
+    p : namespace
+        Validated parameters (``noise_rate_delta`` [m/s], ``noise_rate_bearing`` [rad/s]).
+    explicit : iterable of str
+        Names the user set: an explicit k_delta, k_beta or k_alpha is kept as it is (its rate
+        is 0, no bound).
+
+    Returns
+    -------
+    tuple of float
+        Rates for (k_delta, k_beta, k_alpha), in the order of (10), (12), (14).
+    """
+    given = set(explicit)
+    rates = (p.noise_rate_delta, p.noise_rate_bearing, p.noise_rate_bearing)
+    return tuple(0.0 if name in given else float(c)
+                 for name, c in zip(("k_delta", "k_beta", "k_alpha"), rates))  # type: ignore
+
+
+def guidance_gains(p: Any, rates: Sequence[float], sd_delta: float, sd_alpha: float,
+                   sd_beta: float) -> Tuple[Tuple[float, float, float], bool]:
+    """(k_delta, k_beta, k_alpha) in use at this instant (R10'), and whether one was lowered.
+
+    Each is :func:`components.robust.noise_limited_gain` of the parameter's value (the
+    default, or (R10)'s, the upper bound) with the std of its estimate; with sd = 0 the
+    parameters' values themselves.
+    """
+    k = (p.k_delta, p.k_beta, p.k_alpha)
+    if sd_delta == 0.0 and sd_alpha == 0.0 and sd_beta == 0.0:
+        return k, False
+    out = (rb.noise_limited_gain(k[0], sd_delta, rates[0]),                 # (R10')
+           rb.noise_limited_gain(k[1], sd_beta, rates[1]),
+           rb.noise_limited_gain(k[2], sd_alpha, rates[2]))
+    return out, out != k
 
 
 def derive_from_vehicle(p: Any, explicit: Iterable[str] = ()) -> Dict[str, float]:
@@ -99,12 +146,26 @@ def evaluate_robust(ctrl: Any, inputs: Sequence[float]) -> Tuple[Any, ...]:
     channels, filters and caches); the outputs in the order of its ``OUTPUTS``.
     """
     p = ctrl.p
-    key = tuple(inputs)
+    key = tuple(inputs[:12])
     delta, alpha, beta, chi1, chi2, chi3, u, v, w, q, r, theta = key
+    est_valid, sd_delta, sd_alpha, sd_beta = (inputs[12:16] if len(inputs) > 12
+                                              else (1.0, 0.0, 0.0, 0.0))
     backing = ctrl.tau_u_lp < -p.backing_tau                   # (R9)
     alpha_d = p.turn_bias if backing else 0.0
-    u_c0, q_c0, r_c0, guard = ctrl._virtual_laws(key, alpha_d)
-    flags = 256 if alpha_d else 0
+    lowered = False
+
+    def guidance() -> Tuple[float, float, float, int]:
+        nonlocal lowered
+        gains, lowered = guidance_gains(p, ctrl.noise_rates, sd_delta, sd_alpha,
+                                        sd_beta)                     # (R10')
+        return ctrl._virtual_laws(key, alpha_d, gains)               # (10)-(14)
+
+    u_c0, q_c0, r_c0, guard, flags, ctrl._frozen = ctrl.fallback.commands(
+        guidance, est_valid, u, w, r, theta)                          # (R12), (R13)
+    if alpha_d and flags != FLAG_HOLD:
+        flags |= 256
+    if lowered:
+        flags |= FLAG_NOISE
     # (R1) command envelope, pitch envelope first
     q_c, active = rb.pitch_envelope(q_c0, theta, p.theta_max - p.theta_margin, p.k_theta)
     if active:
@@ -158,8 +219,12 @@ def advance_robust(ctrl: Any, h: float) -> None:
     leak = p.sigma_leak
     tau_u = rb.sat(ctrl._last[0][6], ctrl.channels[0].tau_max)   # thrust held over h
     ctrl.tau_u_lp += (1.0 - math.exp(-h / p.backing_T)) * (tau_u - ctrl.tau_u_lp)  # (R9)
+    frozen = ctrl._frozen
+    ctrl.fallback.advance(h)                                                   # (R12), (R13)
     for ch, (xc, e, S, th, rho, sigma, demand) in zip(ctrl.channels, ctrl._last):
         ch.x_cf = rb.filter_step(ch.x_cf, xc, h, ch.kappa, ch.rate_max)        # (R2)
+        if frozen:  # (R13): no integration, no learning in the hold and the hand-back
+            continue
         ch.integral = rb.integral_step(ch.integral, e, h, demand, ch.tau_max,
                                        aw)[0]                                  # (24), (R4)
         if not adapt:
