@@ -100,7 +100,7 @@ _RHO2_MIN = 1e-12  # floor of x_e^2 + y_e^2 [m2] in (E3): the bearings are singu
 _P = "parameter"
 _POS = {"low": 0.0, "low_open": True}
 MODES = {0: "ekf", 1: "raw"}
-MODELS = {0: "cv", 1: "ca"}
+MODELS = {0: "cv", 1: "ca", 2: "imm"}
 OWN_MOTION = {0: "hold", 1: "extrapolated"}
 PARAMETERS = (
     real("sigma_delta", _P, 0.1, "m", "range noise std the filter assumes (R_z)", "(E4)", **_POS),
@@ -125,12 +125,37 @@ PARAMETERS = (
          "rollback (at least latency; not used with latency 0)", "(E9)", low=0.0),
     integer("model", 0, "target motion model: 0 nearly constant velocity (CWNA, density q_a); "
             "1 nearly constant acceleration (Wiener-process acceleration, density q_j): no lag "
-            "behind a steadily accelerating or turning target", "(E1), (E11); BLK 6.2.2, 6.2.3",
-            choices=MODELS),
+            "behind a steadily accelerating target; 2 interacting multiple model of a CV mode "
+            "(q_a) and a coordinated-turn mode with the turn rate as a state (q_ct, q_ct_z, "
+            "q_omega): no lag behind a turning target", "(E1), (E11), (E13)-(E17); BLK 6.2.2, "
+            "6.2.3, 11.6, 11.7", choices=MODELS),
     real("q_j", _P, 1e-6, "m2/s5", "power spectral density of the target's jerk per axis "
          "(model 1)", "(E11); BLK 6.2.3", low=0.0),
     real("sigma_a0", _P, 0.1, "m/s2", "std of the target acceleration at initialisation (mean 0) "
          "and after a restart (model 1)", "(E7), (E11)", **_POS),
+    real("q_ct", _P, 1e-6, "m2/s3", "power spectral density of the target's acceleration per "
+         "horizontal axis in the coordinated-turn mode (what the turn does not explain; "
+         "model 2)", "(E15); BLK 11.7", low=0.0),
+    real("q_ct_z", _P, 1e-5, "m2/s3", "power spectral density of the target's vertical "
+         "acceleration in the coordinated-turn mode (its vertical channel is CV; model 2)",
+         "(E15)", low=0.0),
+    real("q_omega", _P, 1e-6, "rad2/s3", "power spectral density of the turn rate's "
+         "derivative in the coordinated-turn mode (omega a Wiener process; model 2)",
+         "(E15); BLK 11.7.2", low=0.0),
+    real("sigma_omega0", _P, 0.1, "rad/s", "std of the turn rate at initialisation (mean 0), "
+         "after a restart and in the CV mode's augmentation for mixing (model 2)",
+         "(E7), (E14)", **_POS),
+    real("tau_cv", _P, 30.0, "s", "mean sojourn time in the CV mode: the rate of a switch to "
+         "the CT mode is 1 / tau_cv, whatever the step (model 2)", "(E13)", **_POS),
+    real("tau_ct", _P, 30.0, "s", "mean sojourn time in the CT mode: the rate of a switch to "
+         "the CV mode is 1 / tau_ct (model 2)", "(E13)", **_POS),
+    real("mu_ct0", _P, 0.5, "1", "probability of the CT mode at initialisation and after a "
+         "restart (model 2)", "(E7), (E16)", low=0.0, high=1.0),
+    integer("omega_mix", 1, "the turn rate given to the CV mode's estimate when it is mixed "
+            "into the CT mode and combined: 0 omega = 0 with variance sigma_omega0^2 (the prior "
+            "augmentation: pulls omega towards 0 and adds sigma_omega0^2 at the switching "
+            "rate); 1 the CT mode's own omega mean and variance (the unbiased augmentation of "
+            "Granstrom et al. 2015; model 2)", "(E14)", choices={0: "prior", 1: "own"}),
     integer("own_motion", 1, "the vehicle's displacement over a step: 0 h v_I with v_I of the "
             "step's inputs held (the model (E1) as written); 1 h v_I at mid-step, extrapolated "
             "from this and the previous instant's v_I (second order: a turning vehicle's own "
@@ -184,6 +209,10 @@ OUTPUTS = (
     real("rejected", _O, 0.0, "1", "1 if the measurement of this instant was gated out", "(E6)"),
     real("n_rejected", _O, 0.0, "1", "consecutive rejections so far (0 after an accepted "
          "measurement)", "(E6)"),
+    real("mu_ct", _O, 0.0, "1", "probability of the coordinated-turn mode at this instant "
+         "(model 2; 0 for the other models and before initialisation)", "(E16)"),
+    real("omega_est", _O, 0.0, "rad/s", "combined estimate of the target's turn rate in the "
+         "horizontal plane (model 2; 0 otherwise)", "(E15), (E17)"),
 )
 
 INPUT_NAMES = tuple(v.name for v in INPUTS)
@@ -527,7 +556,7 @@ class TargetEstimator:
     #: FMU state schema (components.state.shape_problem): attributes that a restored state
     #: holds exactly as this FMU builds them (made from the parameters)
     STATE_FIXED = frozenset({
-        "r_diag", "raw", "q", "trapezoid"})
+        "r_diag", "raw", "q", "trapezoid", "imm"})
 
     #: FMU state schema (:func:`components.state.shape_problem`): the history grows, the
     #: outputs are empty until the first evaluation
@@ -552,6 +581,12 @@ class TargetEstimator:
         self.a0: Optional[Vec3] = (0.0, 0.0, 0.0) if ca else None
         self.z_used: Optional[Vec3] = None  # the fresh measurement of the last instant
         self.trapezoid = int(params.own_motion) == 1       # (E12)
+        self.imm: Any = None  # model 2: the IMM's constants (E13)-(E17); x is its bank
+        if int(params.model) == 2:
+            from .imm import ImmModel  # imm imports this module
+            self.imm = ImmModel(params.q_a, params.q_ct, params.q_ct_z, params.q_omega,
+                                params.sigma_omega0, params.tau_cv, params.tau_ct,
+                                params.mu_ct0, params.omega_mix)
         self.v_prev: Optional[Vec3] = None  # v_I of the last committed instant (E12)
         self._key: Optional[Tuple[float, ...]] = None  # inputs of the cached evaluation
         self._pending: Optional[Tuple[Any, ...]] = None  # what advance() commits
@@ -599,11 +634,11 @@ class TargetEstimator:
             j, x0, P0, th, ps = self._measurement_instant(theta, psi)
             accepted = True
             if x0 is None:                                               # (E7)
-                x1, P1 = initial_estimate(z, th, ps, self.r_diag, (0.0, 0.0, 0.0),
-                                          self.p.sigma_v0, self.a0, self.p.sigma_a0)
+                x1, P1 = self._initial(z, th, ps, self.r_diag)
                 nu, nis = (0.0, 0.0, 0.0), 0.0
             else:
-                nu, nis, h_r, pht, s_inv = innovation(x0, P0, z, th, ps, self.r_diag)  # (E4)
+                nu, nis, h_r, pht, s_inv = self._innovation(x0, P0, z, th, ps,
+                                                            self.r_diag)  # (E4), (E17)
                 gate = self.p.gate
                 if gate > 0.0 and nis > gate:                            # (E6)
                     if n_rej < int(self.p.max_rejects):
@@ -612,10 +647,10 @@ class TargetEstimator:
                         n_rej += 1
                         x1, P1 = x0, P0
                     else:
-                        x1, P1 = _restart(x0, z, th, ps, self.r_diag, self.p.sigma_v0,
-                                          self.p.sigma_a0)
+                        x1, P1 = self._restart(x0, z, th, ps, self.r_diag)
                 else:
-                    x1, P1 = correct(x0, P0, nu, h_r, pht, s_inv, self.r_diag)  # (E5)
+                    x1, P1 = self._correct(x0, P0, nu, h_r, pht, s_inv,
+                                           self.r_diag)                 # (E5), (E16)
             if accepted:
                 n_rej, t_acc = 0, self.t
                 if j < len(self.history):                                # (E9) re-predict
@@ -635,8 +670,41 @@ class TargetEstimator:
         self._pending = (None, None, None, key[7], key[8], None, self.nu, self.nis, 0, t_acc,
                          None)
         self._key = key
-        self._outputs = (z[0], z[1], z[2]) + (0.0,) * 13 + (1.0 if valid else 0.0, 0.0, 0.0)
+        self._outputs = ((z[0], z[1], z[2]) + (0.0,) * 13 + (1.0 if valid else 0.0, 0.0, 0.0)
+                         + (0.0, 0.0))
         return self._outputs
+
+    # -- the model's steps: the EKF (models 0, 1) or the IMM (model 2, components/imm.py) --
+    def _initial(self, z: Vec3, theta: float, psi: float, r_diag: Sequence[float]
+                 ) -> Tuple[Any, Optional[Matrix]]:
+        """(E7): the first estimate from ``z`` (the IMM: its bank, P None)."""
+        if self.imm is not None:
+            return self.imm.initial(z, theta, psi, r_diag, (0.0, 0.0, 0.0),
+                                    self.p.sigma_v0), None
+        return initial_estimate(z, theta, psi, r_diag, (0.0, 0.0, 0.0), self.p.sigma_v0,
+                                self.a0, self.p.sigma_a0)
+
+    def _innovation(self, x: Any, P: Optional[Matrix], z: Vec3, theta: float, psi: float,
+                    r_diag: Sequence[float]) -> Tuple[Vec3, float, Matrix, Any, Matrix]:
+        """(E4) (the IMM: (E16)-(E17), the combined innovation, the modes' pieces)."""
+        if self.imm is not None:
+            return self.imm.innovation(x, z, theta, psi, r_diag)
+        return innovation(x, P, z, theta, psi, r_diag)
+
+    def _correct(self, x: Any, P: Optional[Matrix], nu: Vec3, h_r: Matrix, pht: Any,
+                 s_inv: Matrix, r_diag: Sequence[float]) -> Tuple[Any, Optional[Matrix]]:
+        """(E5) (the IMM: (E16), each mode's update and the mode probabilities)."""
+        if self.imm is not None:
+            return self.imm.correct(x, pht, r_diag), None
+        return correct(x, P, nu, h_r, pht, s_inv, r_diag)
+
+    def _restart(self, x: Any, z: Vec3, theta: float, psi: float, r_diag: Sequence[float]
+                 ) -> Tuple[Any, Optional[Matrix]]:
+        """(E6): restart from ``z`` (the IMM: both modes, omega 0, mu_ct0)."""
+        if self.imm is not None:
+            return self.imm.restart(x, z, theta, psi, r_diag, self.p.sigma_v0), None
+        return _restart(x, z, theta, psi, r_diag, self.p.sigma_v0, self.p.sigma_a0)
+
 
     def _measurement_instant(self, theta: float, psi: float
                              ) -> Tuple[int, Optional[List[float]], Optional[Matrix], float, float]:
@@ -670,7 +738,10 @@ class TargetEstimator:
         for entry in self.history[j:]:
             t, h, _, _, v_I, th, ps = entry
             tail.append((t, h, x, P, v_I, th, ps))
-            x, P = predict(x, P, v_I, h, q_a)                           # (E2), (E11)
+            if self.imm is not None:
+                x = self.imm.predict(x, v_I, h)                         # (E13)-(E15)
+            else:
+                x, P = predict(x, P, v_I, h, q_a)                       # (E2), (E11)
         return x, P, tail
 
     def _make_outputs(self, key: Tuple[float, ...], x: Optional[List[float]],
@@ -678,20 +749,27 @@ class TargetEstimator:
                       t_acc: Optional[float], rejected: bool) -> Tuple[float, ...]:
         """(E8) and the diagnostics."""
         theta, psi = key[7], key[8]
+        imm_out = (0.0, 0.0)                      # (mu_ct, omega_est): model 2 only
+        if self.imm is not None and x is not None:
+            mu_ct = x[0]
+            x, P = self.imm.combine(x)                                   # (E17)
+            imm_out = (mu_ct, x[6])
         if x is None:
             return (key[0], key[1], key[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                    0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0 if rejected else 0.0, float(n_rej))
+                    0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0 if rejected else 0.0, float(n_rej),
+                    0.0, 0.0)
         delta, alpha, beta = tracking_variables(*to_body(theta, psi, x[0], x[1], x[2]))
         chi1, chi2, chi3 = to_body(theta, psi, x[3], x[4], x[5])        # (7)
         valid = t_acc is not None and self.t - t_acc <= self.p.timeout
         return (delta, alpha, beta, chi1, chi2, chi3, nu[0], nu[1], nu[2], nis,
                 P[0][0], P[1][1], P[2][2], P[3][3], P[4][4], P[5][5],
-                1.0 if valid else 0.0, 1.0 if rejected else 0.0, float(n_rej))
+                1.0 if valid else 0.0, 1.0 if rejected else 0.0, float(n_rej)) + imm_out
 
     def posterior(self) -> Tuple[Optional[List[float]], Optional[Matrix]]:
         """Copies of the mean and covariance of the last :meth:`evaluate`.
 
-        (None, None) before initialisation.
+        (None, None) before initialisation. Model 2: the combined estimate (E17), 7 states
+        (r, v_d, omega).
 
         Raises
         ------
@@ -703,6 +781,8 @@ class TargetEstimator:
         x, P = self._pending[0], self._pending[1]
         if x is None:
             return None, None
+        if self.imm is not None:
+            x, P = self.imm.combine(x)                                   # (E17)
         return list(x), [row[:] for row in P]
 
     # -- advance -------------------------------------------------------------------------------
@@ -727,7 +807,9 @@ class TargetEstimator:
             vp = self.v_prev          # v_I at mid-step, extrapolated from the last two
             v_I = (1.5 * v_I[0] - 0.5 * vp[0], 1.5 * v_I[1] - 0.5 * vp[1],
                    1.5 * v_I[2] - 0.5 * vp[2])
-        if x is not None:
+        if x is not None and self.imm is not None:
+            xn, Pn = self.imm.predict(x, v_I, h), None                  # (E13)-(E15)
+        elif x is not None:
             try:
                 xn, Pn = predict(x, P, v_I, h, self.q)                  # (E2), (E11)
             except OverflowError:  # h ** 5 of Q (E11) beyond the float range
