@@ -61,6 +61,11 @@ R = R(theta, psi) maps {B} to {I} (roll = 0; :func:`to_inertial`), R^T = :func:`
   while it turns round the target), which a filter with a low q_a or q_j reads as target
   motion and lags (measured: about 1.3 cm of range bias, noise-free). Only the inputs of
   consecutive instants are used, so the rule is the same under any master's scheme;
+* (E13)-(E17) ``model = 2``: an interacting multiple model filter (BLK 11.6) of a CV mode
+  (E1)-(E2) and a coordinated-turn mode with the turn rate as a state (BLK 11.7), in the
+  same relative formulation; see components/imm.py. ``x`` is then the IMM's bank (plain
+  data: mode probability, each mode's mean and covariance) and ``P`` None; the outputs, the
+  posterior and the gate use the combined estimate and innovation (E17);
 * (E10) ``mode = 1`` (raw): no filter; the measured delta, alpha, beta pass through (held
   between samples) and chi = 0, for a controller fed the raw measurements in the same wiring.
 

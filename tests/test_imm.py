@@ -69,7 +69,7 @@ def run_filter(params, rows, h=H_MC):
     """The estimator fed every row as a fresh sample; its outputs and posteriors."""
     est = TargetEstimator(params)
     ys, posts = [], []
-    for r, v_d, body, z in rows:
+    for _r, _v, body, z in rows:
         ys.append(est.evaluate([z[0], z[1], z[2], 1.0, *body]))
         posts.append(est.posterior())
         est.advance(h)
@@ -143,7 +143,8 @@ def test_bad_parameters_are_refused_by_name():
     for overrides, name in (({"tau_cv": 0.0}, "tau_cv"), ({"tau_ct": -1.0}, "tau_ct"),
                             ({"mu_ct0": 1.5}, "mu_ct0"), ({"q_omega": -1e-6}, "q_omega"),
                             ({"q_ct": math.nan}, "q_ct"), ({"q_ct_z": -1.0}, "q_ct_z"),
-                            ({"sigma_omega0": 0.0}, "sigma_omega0"), ({"omega_mix": 2}, "omega_mix"),
+                            ({"sigma_omega0": 0.0}, "sigma_omega0"),
+                            ({"omega_mix": 2}, "omega_mix"),
                             ({"model": 3}, "model")):
         with pytest.raises(ParameterError, match=name):
             TargetEstimator({"model": 2, **overrides})
@@ -233,12 +234,12 @@ def _stonesoup_imm(rows, params, analytic_ct_jacobian):
     The vehicle's displacement -h v_I (own_motion = 0) is subtracted from each mode's
     predicted position (a control input with identity Jacobian).
     """
+    from scipy.stats import multivariate_normal
     from stonesoup.functions import gm_reduce_single
     from stonesoup.models.base import LinearModel, TimeVariantModel
     from stonesoup.models.measurement.nonlinear import NonLinearGaussianMeasurement
     from stonesoup.models.transition.base import CombinedGaussianTransitionModel
-    from stonesoup.models.transition.linear import (
-        ConstantVelocity, LinearGaussianTransitionModel)
+    from stonesoup.models.transition.linear import ConstantVelocity, LinearGaussianTransitionModel
     from stonesoup.models.transition.nonlinear import ConstantTurn
     from stonesoup.predictor.kalman import ExtendedKalmanPredictor
     from stonesoup.types.array import StateVector, StateVectors
@@ -246,7 +247,6 @@ def _stonesoup_imm(rows, params, analytic_ct_jacobian):
     from stonesoup.types.hypothesis import SingleHypothesis
     from stonesoup.types.state import GaussianState
     from stonesoup.updater.kalman import ExtendedKalmanUpdater
-    from scipy.stats import multivariate_normal
 
     p = es.make_estimator_params(params)
     # our order (r_xi, r_eta, r_zeta, vd_xi, vd_eta, vd_zeta, omega) -> Stone Soup's
@@ -481,7 +481,7 @@ def test_restart_after_a_jump_and_the_outputs():
     rows = measurements(HELIX_FAST, 9, 400, h)
     est = TargetEstimator({"model": 2, "mu_ct0": 0.3})
     rejected = 0
-    for k, (r, v_d, body, z) in enumerate(rows):
+    for k, (_r, _v, body, z) in enumerate(rows):
         if k >= 300:
             z = (z[0] + 5.0, z[1], z[2])
         y = est.evaluate([*z, 1.0, *body])
