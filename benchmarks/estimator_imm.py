@@ -55,6 +55,7 @@ def error(run_dir: str, t0: float = 60.0) -> None:
 
 
 def main() -> None:
+    """Command line: ``cost`` or ``error RUN_DIR ...``."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("what", choices=("cost", "error"))
     parser.add_argument("runs", nargs="*")
