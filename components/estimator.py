@@ -62,7 +62,19 @@ R = R(theta, psi) maps {B} to {I} (roll = 0; :func:`to_inertial`), R^T = :func:`
   motion and lags (measured: about 1.3 cm of range bias, noise-free). Only the inputs of
   consecutive instants are used, so the rule is the same under any master's scheme;
 * (E10) ``mode = 1`` (raw): no filter; the measured delta, alpha, beta pass through (held
-  between samples) and chi = 0, for a controller fed the raw measurements in the same wiring.
+  between samples) and chi = 0, for a controller fed the raw measurements in the same wiring;
+* (M1)-(M5) consistency monitoring (:mod:`components.consistency`): the windowed NIS test,
+  the NIS-driven scale s of R_z (``adapt``; s R_z replaces R_z in (E4)-(E7)), ``valid`` and
+  the estimate's std in the measured variables sd = sqrt(diag(H P H^T));
+* (T1) ``input_timing``: to which instant the inputs set before a step from t belong.
+  0 (FMI's reading, a Jacobi master): to t; the step evaluates the measurement at t, commits
+  and predicts to t + h ((E12) extrapolating the mid-step velocity), and the outputs read at
+  t + h are that prior. 1 (a Gauss-Seidel master that steps the sources first, which hands
+  the estimator the values of t + h): to t + h; the step commits the evaluation at t (the
+  one read at t), predicts it to t + h with the trapezoid (v_I(t) + v_I(t + h)) / 2 of the
+  two instants' velocities, and the measurement given is applied at t + h, at the read
+  there: the outputs read at t + h are the posterior at t + h (``rejected`` says whether it
+  was gated out, where the master reads it).
 
 Discrete-time realisation as :class:`components.controller.AntsmcController`:
 :meth:`TargetEstimator.evaluate` computes the posterior at the current instant from the
@@ -78,6 +90,7 @@ import math
 from types import SimpleNamespace
 from typing import Any, List, Mapping, Optional, Sequence, Tuple
 
+from . import consistency as mon
 from .sensor import error_from_tracking, to_body, tracking_variables
 from .variables import (
     InputError,
@@ -102,6 +115,7 @@ _POS = {"low": 0.0, "low_open": True}
 MODES = {0: "ekf", 1: "raw"}
 MODELS = {0: "cv", 1: "ca"}
 OWN_MOTION = {0: "hold", 1: "extrapolated"}
+INPUT_TIMING = {0: "inputs of t (FMI, Jacobi)", 1: "inputs of t + h (Gauss-Seidel)"}
 PARAMETERS = (
     real("sigma_delta", _P, 0.1, "m", "range noise std the filter assumes (R_z)", "(E4)", **_POS),
     real("sigma_alpha", _P, 0.01, "rad", "horizontal bearing noise std the filter assumes (R_z)",
@@ -120,7 +134,8 @@ PARAMETERS = (
     real("sigma_v0", _P, 1.0, "m/s", "std of the target velocity at initialisation (mean 0) and "
          "after a restart", "(E6), (E7)", **_POS),
     real("timeout", _P, 2.0, "s", "valid drops to 0 when no measurement was accepted for longer "
-         "than this", "chosen", **_POS),
+         "than this; a gap this long between processed measurements empties the NIS window",
+         "chosen; (M4)", **_POS),
     real("history", _P, 1.0, "s", "how far back estimates and inputs are kept for the latency "
          "rollback (at least latency; not used with latency 0)", "(E9)", low=0.0),
     integer("model", 0, "target motion model: 0 nearly constant velocity (CWNA, density q_a); "
@@ -138,7 +153,11 @@ PARAMETERS = (
     integer("mode", 0, "0: the EKF (E1)-(E9); 1: raw, the measurements passed through as they "
             "come (held between samples, chi = 0: nothing is known of the target's velocity), "
             "to compare a controller with and without the filter", "(E10)", choices=MODES),
-)
+    integer("input_timing", 0, "the instant the inputs set before a step from t belong to: "
+            "0 t (FMI's reading; a Jacobi master); 1 t + h (a Gauss-Seidel master that steps "
+            "the sensor and the plant first; the orchestrator sets 1 under scheme = \"gs\" "
+            "unless the scenario sets it)", "(T1)", choices=INPUT_TIMING),
+) + mon.PARAMETERS
 
 _I = "input"
 INPUTS = (
@@ -179,12 +198,15 @@ OUTPUTS = (
     real("var_vd_xi", _O, 0.0, "m2/s2", "variance of vd_xi at this instant", "(E2), (E5)"),
     real("var_vd_eta", _O, 0.0, "m2/s2", "variance of vd_eta at this instant", "(E2), (E5)"),
     real("var_vd_zeta", _O, 0.0, "m2/s2", "variance of vd_zeta at this instant", "(E2), (E5)"),
-    real("valid", _O, 0.0, "1", "1 when initialised and a measurement was accepted (arrived) "
-         "no more than timeout ago, else 0", "chosen"),
-    real("rejected", _O, 0.0, "1", "1 if the measurement of this instant was gated out", "(E6)"),
+    real("valid", _O, 0.0, "1", "1 when the estimate is consistent: initialised, a "
+         "measurement accepted no more than timeout ago, the windowed NIS test passed, not "
+         "within settle of the initialisation or a restart; else 0", "(M4); BLK 5.4.2"),
+    real("rejected", _O, 0.0, "1", "1 if the measurement of this instant was gated out (under "
+         "input_timing 0 shown again at the next point, where the master reads it)",
+         "(E6), (T1)"),
     real("n_rejected", _O, 0.0, "1", "consecutive rejections so far (0 after an accepted "
          "measurement)", "(E6)"),
-)
+) + mon.OUTPUTS
 
 INPUT_NAMES = tuple(v.name for v in INPUTS)
 OUTPUT_NAMES = tuple(v.name for v in OUTPUTS)
@@ -396,6 +418,40 @@ def measurement_jacobian(r: Sequence[float], theta: float, psi: float
     return z_hat, h_r
 
 
+def measured_sd(x: Sequence[float], P: Matrix, theta: float, psi: float) -> Vec3:
+    """(M5): the std of (delta, alpha, beta) of the estimate, sqrt(diag(H P H^T)).
+
+    H = [H_r, 0] of (E3) (:func:`measurement_jacobian`, here written out for the three
+    quadratic forms only).
+
+    Returns
+    -------
+    tuple of float
+        (sd_delta [m], sd_alpha [rad], sd_beta [rad]).
+    """
+    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    m0, m1, m2 = (ct * cp, ct * sp, -st), (-sp, cp, 0.0), (st * cp, st * sp, ct)   # R^T
+    x_e = m0[0] * x[0] + m0[1] * x[1] + m0[2] * x[2]                     # (3)
+    y_e = m1[0] * x[0] + m1[1] * x[1]
+    z_e = m2[0] * x[0] + m2[1] * x[1] + m2[2] * x[2]
+    rho2 = max(x_e * x_e + y_e * y_e, _RHO2_MIN)
+    rho = math.sqrt(rho2)
+    d2 = rho2 + z_e * z_e
+    d = math.sqrt(d2)
+    (p00, p01, p02), (p11, p12), p22 = P[0][:3], P[1][1:3], P[2][2]
+    out = []
+    for g0, g1, g2 in ((x_e / d, y_e / d, z_e / d),                      # G of (E3)
+                       (-y_e / rho2, x_e / rho2, 0.0),
+                       (z_e * x_e / (rho * d2), z_e * y_e / (rho * d2), -rho / d2)):
+        a = g0 * m0[0] + g1 * m1[0] + g2 * m2[0]                          # (G R^T) row
+        b = g0 * m0[1] + g1 * m1[1] + g2 * m2[1]
+        c = g0 * m0[2] + g2 * m2[2]
+        var = (a * a * p00 + b * b * p11 + c * c * p22
+               + 2.0 * (a * b * p01 + a * c * p02 + b * c * p12))
+        out.append(math.sqrt(var) if var > 0.0 else 0.0)
+    return out[0], out[1], out[2]
+
+
 def initial_estimate(z: Sequence[float], theta: float, psi: float, r_diag: Sequence[float],
                      v_d: Sequence[float], sigma_v0: float, a_d: Optional[Sequence[float]] = None,
                      sigma_a0: float = 0.0) -> Tuple[List[float], Matrix]:
@@ -527,11 +583,12 @@ class TargetEstimator:
     #: FMU state schema (components.state.shape_problem): attributes that a restored state
     #: holds exactly as this FMU builds them (made from the parameters)
     STATE_FIXED = frozenset({
-        "r_diag", "raw", "q", "trapezoid"})
+        "r_diag", "raw", "q", "trapezoid", "timing_next", "adaptive", "nis_cap",
+        "nis_bounds"})
 
-    #: FMU state schema (:func:`components.state.shape_problem`): the history grows, the
-    #: outputs are empty until the first evaluation
-    STATE_VARIABLE = frozenset({"history", "_outputs"})
+    #: FMU state schema (:func:`components.state.shape_problem`): the history and the NIS
+    #: window grow, the outputs are empty until the first evaluation
+    STATE_VARIABLE = frozenset({"history", "_outputs", "nis_win"})
 
     def __init__(self, params: Any = None) -> None:
         if params is None or isinstance(params, Mapping):
@@ -556,6 +613,19 @@ class TargetEstimator:
         self._key: Optional[Tuple[float, ...]] = None  # inputs of the cached evaluation
         self._pending: Optional[Tuple[Any, ...]] = None  # what advance() commits
         self._outputs: Tuple[float, ...] = ()
+        # (T1): inputs of t + h given to advance() (input_timing 1): those of the new instant
+        self.timing_next = int(params.input_timing) == 1
+        self.u_now: Optional[Tuple[float, ...]] = None
+        # (M1)-(M4): the monitor's constants and committed state
+        self.adaptive = int(params.adapt) == 1
+        self.nis_cap = float(params.gate)             # 0: no gate, no cap
+        self.nis_bounds = mon.acceptance_region(int(params.nis_window), params.nis_alpha)
+        self.nis_win: Tuple[float, ...] = ()          # capped NIS of the last processed
+        self.r_scale = 1.0                            # s of (M3)
+        self.n_restarts = 0
+        self.t_restart: Optional[float] = None        # last initialisation or restart [s]
+        self.t_proc: Optional[float] = None           # last processed measurement [s]
+        self.rej_used = False                         # z_used was gated out
 
     # -- evaluate ------------------------------------------------------------------------------
     def evaluate(self, inputs: Sequence[float], check: bool = True) -> Tuple[float, ...]:
@@ -588,23 +658,34 @@ class TargetEstimator:
         v_I = to_inertial(theta, psi, u, v, w)                          # (E1)
         x, P, tail = self.x, self.P, None
         nu, nis, n_rej, t_acc = self.nu, self.nis, self.n_rejected, self.t_accept
+        win, scale, n_rst, t_rst, t_proc = (self.nis_win, self.r_scale, self.n_restarts,
+                                            self.t_restart, self.t_proc)
         rejected = False
         z = (delta, alpha, beta)
         if self.raw:                                                     # (E10)
             return self._raw(key, z, fresh)
         # a fresh flag with the measurement used at the previous instant is that measurement
-        # seen again, not a new one (a Gauss-Seidel master hands a feed-through instance the
-        # inputs of t_k+1 for its step from t_k, and the same inputs are read at t_k+1)
+        # seen again, not a new one (under input_timing 0 the outputs at t_k+1 are read with
+        # the inputs of the step from t_k still set); it shows that measurement's status
         if fresh >= 0.5 and z != self.z_used:
             j, x0, P0, th, ps = self._measurement_instant(theta, psi)
             accepted = True
+            r_diag = self.r_diag if scale == 1.0 else tuple(scale * r for r in self.r_diag)
             if x0 is None:                                               # (E7)
-                x1, P1 = initial_estimate(z, th, ps, self.r_diag, (0.0, 0.0, 0.0),
+                x1, P1 = initial_estimate(z, th, ps, r_diag, (0.0, 0.0, 0.0),
                                           self.p.sigma_v0, self.a0, self.p.sigma_a0)
                 nu, nis = (0.0, 0.0, 0.0), 0.0
+                win, t_rst = (), self.t                                  # (M4)
             else:
-                nu, nis, h_r, pht, s_inv = innovation(x0, P0, z, th, ps, self.r_diag)  # (E4)
+                nu, nis, h_r, pht, s_inv = innovation(x0, P0, z, th, ps, r_diag)  # (E4), (M3)
                 gate = self.p.gate
+                if t_proc is not None and self.t - t_proc > self.p.timeout:
+                    win = ()                          # (M4): a gap, the window is stale
+                eps = min(nis, gate) if gate > 0.0 else nis
+                win = mon.push(win, eps, int(self.p.nis_window))         # (M1)
+                if self.adaptive:                                        # (M3)
+                    scale = mon.adapt_scale(scale, eps, self.p.adapt_lambda,
+                                            self.p.r_scale_max)
                 if gate > 0.0 and nis > gate:                            # (E6)
                     if n_rej < int(self.p.max_rejects):
                         accepted = False
@@ -612,30 +693,40 @@ class TargetEstimator:
                         n_rej += 1
                         x1, P1 = x0, P0
                     else:
-                        x1, P1 = _restart(x0, z, th, ps, self.r_diag, self.p.sigma_v0,
+                        x1, P1 = _restart(x0, z, th, ps, r_diag, self.p.sigma_v0,
                                           self.p.sigma_a0)
+                        n_rst, t_rst = n_rst + 1, self.t
                 else:
-                    x1, P1 = correct(x0, P0, nu, h_r, pht, s_inv, self.r_diag)  # (E5)
+                    x1, P1 = correct(x0, P0, nu, h_r, pht, s_inv, r_diag)  # (E5)
+            t_proc = self.t
             if accepted:
                 n_rej, t_acc = 0, self.t
                 if j < len(self.history):                                # (E9) re-predict
                     x, P, tail = self._repredict(j, x1, P1)
                 else:
                     x, P = x1, P1
+        elif fresh >= 0.5:
+            rejected = self.rej_used
         z_used = z if fresh >= 0.5 else None
-        self._pending = (x, P, v_I, theta, psi, tail, nu, nis, n_rej, t_acc, z_used)
+        monitor = (win, scale, n_rst, t_rst, t_proc, rejected)
+        self._pending = (x, P, v_I, theta, psi, tail, nu, nis, n_rej, t_acc, z_used, monitor)
         self._key = key
-        self._outputs = self._make_outputs(key, x, P, nu, nis, n_rej, t_acc, rejected)
+        self._outputs = self._make_outputs(key, x, P, nu, nis, n_rej, t_acc, rejected, monitor)
         return self._outputs
 
     def _raw(self, key: Tuple[float, ...], z: Vec3, fresh: float) -> Tuple[float, ...]:
         """(E10): the measurement passed through; valid while samples keep arriving."""
         t_acc = self.t if fresh >= 0.5 else self.t_accept
         valid = t_acc is not None and self.t - t_acc <= self.p.timeout
+        monitor = ((), 1.0, 0, None, None, False)
         self._pending = (None, None, None, key[7], key[8], None, self.nu, self.nis, 0, t_acc,
-                         None)
+                         None, monitor)
         self._key = key
-        self._outputs = (z[0], z[1], z[2]) + (0.0,) * 13 + (1.0 if valid else 0.0, 0.0, 0.0)
+        # (M5) in raw mode: the measurement's own std (R_z), once one has arrived
+        sd = ((self.p.sigma_delta, self.p.sigma_alpha, self.p.sigma_beta)
+              if t_acc is not None else (0.0, 0.0, 0.0))
+        self._outputs = ((z[0], z[1], z[2]) + (0.0,) * 13 + (1.0 if valid else 0.0, 0.0, 0.0)
+                         + (0.0, 0.0, 1.0) + sd)
         return self._outputs
 
     def _measurement_instant(self, theta: float, psi: float
@@ -675,18 +766,28 @@ class TargetEstimator:
 
     def _make_outputs(self, key: Tuple[float, ...], x: Optional[List[float]],
                       P: Optional[Matrix], nu: Vec3, nis: float, n_rej: int,
-                      t_acc: Optional[float], rejected: bool) -> Tuple[float, ...]:
-        """(E8) and the diagnostics."""
+                      t_acc: Optional[float], rejected: bool, monitor: Tuple[Any, ...]
+                      ) -> Tuple[float, ...]:
+        """(E8), the diagnostics and the monitor's outputs (M1)-(M5)."""
         theta, psi = key[7], key[8]
+        win, scale, n_rst, t_rst, _ = monitor[:5]
+        nis_avg = mon.window_mean(win)                                   # (M1)
+        tail = (nis_avg, float(n_rst), scale)
         if x is None:
             return (key[0], key[1], key[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                    0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0 if rejected else 0.0, float(n_rej))
+                    0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0 if rejected else 0.0,
+                    float(n_rej)) + tail + (0.0, 0.0, 0.0)
         delta, alpha, beta = tracking_variables(*to_body(theta, psi, x[0], x[1], x[2]))
         chi1, chi2, chi3 = to_body(theta, psi, x[3], x[4], x[5])        # (7)
-        valid = t_acc is not None and self.t - t_acc <= self.p.timeout
+        lo, hi = self.nis_bounds                                         # (M2)
+        elapsed = self.t - t_rst if t_rst is not None else -1.0
+        valid = (t_acc is not None and self.t - t_acc <= self.p.timeout  # (M4)
+                 and len(win) >= int(self.p.nis_window) and lo <= nis_avg <= hi
+                 and elapsed > 0.0 and elapsed >= self.p.settle)
         return (delta, alpha, beta, chi1, chi2, chi3, nu[0], nu[1], nu[2], nis,
                 P[0][0], P[1][1], P[2][2], P[3][3], P[4][4], P[5][5],
-                1.0 if valid else 0.0, 1.0 if rejected else 0.0, float(n_rej))
+                1.0 if valid else 0.0, 1.0 if rejected else 0.0,
+                float(n_rej)) + tail + measured_sd(x, P, theta, psi)
 
     def posterior(self) -> Tuple[Optional[List[float]], Optional[Matrix]]:
         """Copies of the mean and covariance of the last :meth:`evaluate`.
@@ -706,24 +807,50 @@ class TargetEstimator:
         return list(x), [row[:] for row in P]
 
     # -- advance -------------------------------------------------------------------------------
-    def advance(self, h: float) -> None:
+    def advance(self, h: float, next_inputs: Optional[Sequence[float]] = None,
+                check: bool = True) -> None:
         """Commit the last evaluation and predict to the next instant, ``h`` later (E2).
+
+        Parameters
+        ----------
+        h : float
+            Step [s], > 0.
+        next_inputs : sequence of float, optional
+            (T1), input_timing 1: the inputs of the next instant (order of :data:`INPUTS`),
+            given with the step. The velocity over the step is then the trapezoid of this
+            and the next instant's v_I (E12), and the next :meth:`evaluate` (with these
+            inputs) applies their measurement there. If nothing was evaluated at this
+            instant, the inputs of the last call (those of this instant) are evaluated first;
+            at the first instant, these inputs stand in for them.
+        check : bool
+            Check that ``next_inputs`` are finite.
 
         Raises
         ------
         InputError
-            If ``h`` is not positive or :meth:`evaluate` was not called at this instant.
+            If ``h`` is not positive, :meth:`evaluate` was not called at this instant (and no
+            ``next_inputs``), or a next input is not finite.
         OutputError
             If the prediction is not finite (the message names the state); the state stays
             at the current instant.
         """
         if not h > 0.0:
             raise InputError(f"{NAME}: step size h = {h!r} s must be positive")
+        nxt = None
+        if next_inputs is not None:
+            nxt = tuple(next_inputs)
+            if check:
+                check_finite(INPUT_NAMES, nxt, NAME)
+            if self._pending is None:                                    # (T1)
+                self.evaluate(self.u_now if self.u_now is not None else nxt, check=False)
         if self._pending is None:
             raise InputError(f"{NAME}: advance() called before evaluate()")
-        x, P, v_I, theta, psi, tail, nu, nis, n_rej, t_acc, z_used = self._pending
+        x, P, v_I, theta, psi, tail, nu, nis, n_rej, t_acc, z_used, monitor = self._pending
         v_now = v_I
-        if self.trapezoid and v_I is not None and self.v_prev is not None:  # (E12)
+        if self.trapezoid and v_I is not None and nxt is not None:      # (T1), (E12)
+            v_n = to_inertial(nxt[7], nxt[8], nxt[4], nxt[5], nxt[6])   # v_I at t + h
+            v_I = (0.5 * (v_I[0] + v_n[0]), 0.5 * (v_I[1] + v_n[1]), 0.5 * (v_I[2] + v_n[2]))
+        elif self.trapezoid and v_I is not None and self.v_prev is not None:  # (E12)
             vp = self.v_prev          # v_I at mid-step, extrapolated from the last two
             v_I = (1.5 * v_I[0] - 0.5 * vp[0], 1.5 * v_I[1] - 0.5 * vp[1],
                    1.5 * v_I[2] - 0.5 * vp[2])
@@ -754,6 +881,9 @@ class TargetEstimator:
         self.nu, self.nis, self.n_rejected, self.t_accept = nu, nis, n_rej, t_acc
         self.z_used = z_used
         self.v_prev = v_now
+        (self.nis_win, self.r_scale, self.n_restarts, self.t_restart, self.t_proc,
+         self.rej_used) = monitor
+        self.u_now = nxt
         self._pending = None
         self._key = None
 

@@ -5,7 +5,12 @@ position and velocity from range and bearings and the vehicle's own motion). Pla
 the sensor and any controller: its first six outputs are the controller's measurement inputs
 (delta, alpha, beta, chi1..chi3, the same names and units). Direct feed-through: the outputs
 at a communication point use the measurement and the pose set at that point; ``doStep``
-predicts the filter to the next point with the vehicle's velocity held.
+predicts the filter to the next point with the vehicle's own motion (E12). The parameter
+``input_timing`` (T1) says to which instant the inputs set before ``doStep(t, h)`` belong: 0
+(FMI's reading, a Jacobi master) to t, so the step evaluates them at t, then predicts; 1 (a
+Gauss-Seidel master that has stepped the sensor and the plant already) to t + h, so the step
+commits the evaluation read at t, predicts it to t + h with the trapezoid of both instants'
+velocities, and their measurement is applied at t + h, where the master reads the outputs.
 """
 
 from __future__ import annotations
@@ -48,5 +53,8 @@ class TargetEstimator(ComponentSlave):
         return self._model.evaluate(self.inputs() if inputs is None else inputs, check=False)
 
     def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
+        if self._model.timing_next:  # (T1): the inputs are those of t + h
+            self._model.advance(h, inputs, check=False)
+            return
         self._outputs(inputs)  # the evaluation at the current inputs is what is predicted
         self._model.advance(h)

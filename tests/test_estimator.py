@@ -205,7 +205,8 @@ def test_agrees_with_filterpy_extended_kalman_filter():
     estimator symmetrises P and sums in another order: tolerance 1e-9 relative to the largest
     entry (the differences are round-off, ~1e-14 relative, growing slowly over 800 steps).
     """
-    p = es.make_estimator_params({"gate": 0.0, "q_a": 0.05, "own_motion": 0})  # v_I held
+    p = es.make_estimator_params({"gate": 0.0, "q_a": 0.05, "own_motion": 0,  # v_I held
+                                  "adapt": 0})                    # R_z as declared (M3)
     est = TargetEstimator(p)
     gen = np.random.default_rng(11)
     n = 800
@@ -271,7 +272,8 @@ def test_monte_carlo_consistency_nees_and_nis():
     their dof (a biased filter fails both). Measured with this seed: NEES 95.9 % inside (mean
     6.18), NIS 92.4 % (mean 3.10); over 8 seeds 89-96 % and 92-99 %, means within 3.5 %.
     """
-    p = es.make_estimator_params({"sigma_v0": 0.3, "q_a": 0.01, "own_motion": 0})  # as truth
+    p = es.make_estimator_params({"sigma_v0": 0.3, "q_a": 0.01, "own_motion": 0,  # as truth
+                                  "adapt": 0})  # the EKF itself; (M3): test_consistency.py
     gen = np.random.default_rng(2020)
     n_steps = 1500
     updates = list(range(0, n_steps, EVERY))
@@ -342,7 +344,9 @@ def test_a_single_outlier_is_rejected_and_leaves_the_state_alone():
     assert y[OUT["nis"]] > 1000.0
     assert y[OUT["nu_delta"]] == pytest.approx(5.0, abs=0.01)
     assert est.posterior() == twin.posterior()                      # unchanged by the outlier
-    assert y[OUT["delta"]] == y_twin[OUT["delta"]] and y[OUT["valid"]] == 1.0
+    assert y[OUT["delta"]] == y_twin[OUT["delta"]]
+    # (M1): the rejection is processed: its NIS, capped at the gate, enters the window
+    assert y[OUT["nis_avg"]] > y_twin[OUT["nis_avg"]]
     est.advance(H)
     twin.advance(H)
     assert est.x == twin.x and est.P == twin.P
@@ -382,21 +386,20 @@ def test_dropout_predicts_with_the_cv_model_and_valid_drops_after_timeout():
     body = (0.4, 0.05, -0.02, 0.1, 0.7)                             # held vehicle inputs
     y0 = est.evaluate(inputs((0.0, 0.0, 0.0), False, body))
     x0, P0 = est.posterior()
-    assert y0[OUT["valid"]] == 1.0                                  # 0.01 s since the last one
+    # exact measurements: the NIS are far below 3, the windowed test (M2) fails (a filter
+    # told more noise than it gets is inconsistent too); valid before the timeout with noisy
+    # measurements: tests/test_consistency.py
+    assert y0[OUT["valid"]] == 0.0 and y0[OUT["nis_avg"]] < est.nis_bounds[0]
     v_I = np.array(es.to_inertial(body[3], body[4], *body[:3]))
     var_prev = [y0[OUT[n]] for n in es.OUTPUT_NAMES if n.startswith("var_")]
     n = 200
-    for k in range(n):
+    for _ in range(n):
         est.advance(H)
         y = est.evaluate(inputs((0.0, 0.0, 0.0), False, body))
         var = [y[OUT[m]] for m in es.OUTPUT_NAMES if m.startswith("var_")]
         assert all(b > a for a, b in zip(var_prev, var))            # the covariance grows
         var_prev = var
-        age = (k + 2) * H                                           # since the arrival at 300
-        if age < 0.99:
-            assert y[OUT["valid"]] == 1.0
-        elif age > 1.01:
-            assert y[OUT["valid"]] == 0.0
+        assert y[OUT["valid"]] == 0.0
     T = n * H
     F, Q = np.array(es.transition(T)), np.array(es.process_noise(est.p.q_a, T))
     x, P = est.posterior()
@@ -406,9 +409,10 @@ def test_dropout_predicts_with_the_cv_model_and_valid_drops_after_timeout():
     assert np.allclose(P, F @ np.array(P0) @ F.T + Q, rtol=1e-9, atol=1e-15)
     r = F @ np.array(x0) - np.r_[T * v_I, 0, 0, 0]
     assert y[OUT["delta"]] == pytest.approx(np.linalg.norm(r[:3]), rel=1e-9)
-    # a new measurement makes it valid again
+    # a new measurement is accepted; after the gap (> timeout) the window starts again (M4)
     y = est.evaluate(inputs(measure(r[:3], body[3], body[4]), True, body))
-    assert y[OUT["valid"]] == 1.0 and y[OUT["rejected"]] == 0.0
+    assert y[OUT["rejected"]] == 0.0 and y[OUT["valid"]] == 0.0
+    assert y[OUT["nis_avg"]] == y[OUT["nis"]]                       # a window of one
 
 
 def test_before_the_first_measurement_the_inputs_pass_through():
@@ -418,7 +422,8 @@ def test_before_the_first_measurement_the_inputs_pass_through():
     assert est.posterior() == (None, None)
     est.advance(H)
     y = est.evaluate([7.0, 0.2, -0.1, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0])  # first measurement
-    assert y[:3] == pytest.approx((7.0, 0.2, -0.1), abs=1e-12) and y[OUT["valid"]] == 1.0
+    assert y[:3] == pytest.approx((7.0, 0.2, -0.1), abs=1e-12)
+    assert y[OUT["valid"]] == 0.0                                    # settling (M4)
     assert y[3:6] == (0.0, 0.0, 0.0)                                 # v_d(0) = 0 (E7)
 
 
@@ -426,7 +431,7 @@ def test_a_measurement_older_than_the_history_uses_the_oldest_instant():
     """(E9): at t = 0 with latency 0.05 s nothing is stored yet: the current instant is used."""
     est = TargetEstimator({"latency": 0.05})
     y = est.evaluate([7.0, 0.2, -0.1, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
-    assert y[:3] == pytest.approx((7.0, 0.2, -0.1), abs=1e-12) and y[OUT["valid"]] == 1.0
+    assert y[:3] == pytest.approx((7.0, 0.2, -0.1), abs=1e-12)
     est.advance(H)
     assert len(est.history) == 1 and est.history[0][2] is not None
 
@@ -625,7 +630,9 @@ def test_exact_measurements_converge_to_the_truth():
     assert abs(y[OUT["delta"]] - delta) < 1e-3
     assert abs(y[OUT["alpha"]] - alpha) < 1e-4 and abs(y[OUT["beta"]] - beta) < 1e-4
     assert max(abs(y[OUT[f"chi{i + 1}"]] - chi[i]) for i in range(3)) < 1e-3
-    assert y[OUT["valid"]] == 1.0
+    # exact measurements against the declared 0.1 m, 0.01 rad: NIS near 0, far below the
+    # windowed test's region (M2), so the (pessimistic) filter is not called consistent
+    assert y[OUT["valid"]] == 0.0 and y[OUT["nis_avg"]] < est.nis_bounds[0]
 
 
 def test_a_measurement_seen_at_two_instants_is_used_once():

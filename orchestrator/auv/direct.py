@@ -181,8 +181,9 @@ def _run_with_estimator(scenario: Scenario, parts: _Parts, pn: str, tn: str, en:
                         cn: str) -> DirectResult:
     """:func:`run_direct` for plant -> target -> estimator -> controller -> plant.
 
-    The estimator is stepped as the FMU adapter steps it (``evaluate`` at the inputs of its
-    step, ``advance``, then read again), between the sensor and the controller.
+    The estimator is stepped as the FMU adapter steps it (input_timing 0: ``evaluate`` at the
+    inputs of its step, ``advance``; 1: ``advance`` with them; then read again), between the
+    sensor and the controller.
     """
     plant, ctrl, sense = parts.plant, parts.ctrl, parts.sense
     est = est_mod.TargetEstimator(dict(scenario.instances[en].parameters))
@@ -201,6 +202,14 @@ def _run_with_estimator(scenario: Scenario, parts: _Parts, pn: str, tn: str, en:
         # delta, alpha, beta, sample_fresh of the sensor; u, v, w (5..7), theta, psi (3, 4)
         return [s_out[0], s_out[1], s_out[2], s_out[fresh_at], p_out[5], p_out[6], p_out[7],
                 p_out[3], p_out[4]]
+
+    def step_estimator(e_in: List[float]) -> None:
+        # the FMU adapter's doStep (fmus/target_estimator.py), by input_timing (T1)
+        if est.timing_next:
+            est.advance(h, e_in)
+        else:
+            est.evaluate(e_in)
+            est.advance(h)
 
     x = plant.initial_state()
     p_out = plant.outputs(x)
@@ -221,8 +230,7 @@ def _run_with_estimator(scenario: Scenario, parts: _Parts, pn: str, tn: str, en:
             e_in = est_inputs(s_out, p_out)
             c_in = ctrl_inputs(e_out, p_out)
             x = plant.step(t, x, h, tau)
-            est.evaluate(e_in)
-            est.advance(h)
+            step_estimator(e_in)
             ctrl.evaluate(c_in)
             ctrl.advance(h)
             p_out = plant.outputs(x)
@@ -234,8 +242,7 @@ def _run_with_estimator(scenario: Scenario, parts: _Parts, pn: str, tn: str, en:
             p_out = plant.outputs(x)
             s_out = sense(k + 1, t1, p_out[0:5])
             e_in = est_inputs(s_out, p_out)
-            est.evaluate(e_in)
-            est.advance(h)
+            step_estimator(e_in)
             e_out = est.evaluate(e_in)
             c_in = ctrl_inputs(e_out, p_out)
             ctrl.evaluate(c_in)

@@ -27,7 +27,7 @@ from typing import Any, Dict, Mapping, Optional, Tuple
 
 from orchestrator.core.scenario import Scenario, ScenarioError, TableContext
 
-__all__ = ["KINDS", "ROLES", "Roles", "parse_roles", "resolve_roles"]
+__all__ = ["KINDS", "ROLES", "Roles", "identifier", "parse_roles", "resolve_roles"]
 
 ROLES = ("plant", "target", "estimator", "controller")
 KINDS: Dict[str, Tuple[str, ...]] = {   # role -> model identifiers of this project's FMUs
@@ -95,7 +95,7 @@ def parse_roles(raw: Any, ctx: TableContext) -> Dict[str, str]:
     return dict(raw)
 
 
-def _identifier(fmu: str) -> str:
+def identifier(fmu: str) -> str:
     """The model identifier a scenario's ``fmu = ...`` names (a bare name or a path's stem)."""
     return Path(fmu).stem if fmu.endswith(".fmu") else fmu
 
@@ -113,7 +113,7 @@ def resolve_roles(scenario: Scenario, identifiers: Optional[Mapping[str, str]] =
         by default the identifier is taken from the scenario's ``fmu`` value.
     """
     declared = dict(scenario.tables.get("roles") or {})
-    ids = dict(identifiers or {n: _identifier(s.fmu) for n, s in scenario.instances.items()})
+    ids = dict(identifiers or {n: identifier(s.fmu) for n, s in scenario.instances.items()})
     taken = set(declared.values())
     out: Dict[str, Optional[str]] = {}
     for role in ROLES:

@@ -273,6 +273,23 @@ def table_names() -> Tuple[str, ...]:
     return tuple(_TABLES)
 
 
+#: what domains complete a parsed scenario with (register_completion), in registration order
+_COMPLETIONS: List[Callable[[Scenario], None]] = []
+
+
+def register_completion(complete: Callable[[Scenario], None]) -> None:
+    """Add a domain's completion of every parsed scenario (once per function).
+
+    ``complete(scenario)`` is called at the end of :func:`parse_scenario`, with the scheme
+    and the ``--set`` values already in place. It may give an instance a parameter the
+    scenario does not set, derived from the rest (the AUV domain sets its estimator's
+    ``input_timing`` from the scheme, orchestrator/auv/timing.py); a value the scenario sets
+    must be left as it is. It raises :class:`ScenarioError` for a scenario it refuses.
+    """
+    if complete not in _COMPLETIONS:
+        _COMPLETIONS.append(complete)
+
+
 def _plain(value: Any) -> Any:
     """A table's value as plain data (its ``to_dict()`` when it has one)."""
     return value.to_dict() if hasattr(value, "to_dict") else value
@@ -462,8 +479,11 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
                             "file name (it names the default results folder): ASCII letters, "
                             f"digits and '_ . + -', not starting with '.' or '-', at most "
                             f"{MAX_NAME} characters")
-    return Scenario(str(name), path, start, stop, step, scheme, instances, connections, order,
-                    text, record_every, tables, events)
+    scenario = Scenario(str(name), path, start, stop, step, scheme, instances, connections,
+                        order, text, record_every, tables, events)
+    for complete in _COMPLETIONS:  # the domains' derived parameters (register_completion)
+        complete(scenario)
+    return scenario
 
 
 def read_toml(path: Path, kind: str, error: type = ScenarioError) -> Tuple[Dict[str, Any], str]:
