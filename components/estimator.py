@@ -574,7 +574,9 @@ class TargetEstimator:
     state: the time ``t`` since the start [s]; the prior ``x``, ``P`` at ``t`` (None before
     initialisation); the bounded ``history`` list of past instants (E9) as tuples
     (t, h, x, P, v_I, theta, psi) (x and P None before initialisation); the diagnostics of
-    the last processed measurement. Matrices are lists of rows and are never changed in place
+    the last processed measurement; the monitor's window of capped NIS, noise scale, restart
+    count and times (M1)-(M4); under input_timing 1 the inputs handed with the last step
+    (T1). Matrices are lists of rows and are never changed in place
     once made (new ones replace them), so history entries may share them.
     :meth:`posterior` gives the mean and covariance of the last evaluation (for diagnosis and
     the consistency tests).

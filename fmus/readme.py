@@ -43,7 +43,7 @@ HEADER = """# FMU interfaces
 Generated from the declarations in `components/` by `python -m fmus.readme` (do not edit by
 hand; `tests/test_docs.py` fails when this file is out of date). Units are also in each
 FMU's modelDescription.xml; "eq." is the paper's equation, (R1)-(R11) the robust mode's,
-(E1)-(E12) the estimator's (docs/equations.md).
+(E1)-(E12), (M1)-(M5) and (T1) the estimator's (docs/equations.md).
 
 """
 

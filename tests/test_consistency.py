@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import copy
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -484,3 +486,34 @@ def test_both_schemes_give_the_same_estimate_and_show_the_rejection(built_fmus, 
         rejected = t[runs[label]["estimator.rejected"] == 1.0]
         assert rejected.tolist() == pytest.approx([when], abs=1e-9), (label, rejected)
     assert math.isclose(runs["gs"]["estimator.n_rejected"][t.searchsorted(20.1 - 1e-9)], 1.0)
+
+
+# -- the orchestrator sets input_timing from the scheme (orchestrator/auv/timing.py) ---------------
+LAG = Path(__file__).resolve().parent.parent / "scenarios" / "vehicles" / "lag-0.1.toml"
+
+
+def _timing(tmp_path, text, overrides=None, sets=None, name="estimator"):
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    sc = load_scenario(path, overrides, sets)
+    return sc.instances[name].parameters.get("input_timing")
+
+
+def test_the_scheme_sets_the_estimators_input_timing_unless_the_scenario_does(tmp_path):
+    """Gauss-Seidel with the default order (the estimator's sources first): 1; Jacobi: not
+    set (the FMU's 0); a value the scenario or --set gives is kept; an explicit order that
+    steps the estimator before its sources, or a decimated estimator: not set. The estimator
+    is found by role: a renamed instance gets it too."""
+    text = LAG.read_text()
+    assert _timing(tmp_path, text) == 1
+    assert _timing(tmp_path, text, {"scheme": "jacobi"}) is None
+    assert _timing(tmp_path, text, None, {"estimator.input_timing": 0}) == 0
+    assert _timing(tmp_path, text, {"scheme": "jacobi"}, {"estimator.input_timing": 1}) == 1
+    first = text.replace('scheme = "gs"',
+                         'scheme = "gs"\norder = ["estimator", "plant", "target", "controller"]')
+    assert _timing(tmp_path, first) is None
+    decimated = text.replace('fmu = "TargetEstimator"', 'fmu = "TargetEstimator"\nrate = 2')
+    assert _timing(tmp_path, decimated) is None
+    renamed = re.sub(r"(?<![\w.])estimator(?=[.\]])", "ekf", text).replace(
+        "instances.estimator", "instances.ekf")
+    assert _timing(tmp_path, renamed, name="ekf") == 1
