@@ -32,7 +32,9 @@ H_MC = 0.1                         # the Monte Carlo's step = the sample period 
 #: the IMM tuned for a target that keeps turning: mode switches rare (tau 1e4 s), the CT
 #: mode's process noise negligible against the measurements over a minute, the CV mode's
 #: q_a a manoeuvre allowance (docs/estimator.md, model 2)
-TURNING = {"model": 2, "q_a": 1e-4, "q_ct": 1e-12, "q_ct_z": 1e-12, "q_omega": 1e-14,
+# adapt 0: the IMM itself; the R_z adaptation (M3) is tested in tests/test_consistency.py
+TURNING = {"adapt": 0, "model": 2, "q_a": 1e-4, "q_ct": 1e-12, "q_ct_z": 1e-12,
+           "q_omega": 1e-14,
            "tau_cv": 1e4, "tau_ct": 1e4, "mu_ct0": 0.5}
 
 
