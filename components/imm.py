@@ -58,7 +58,7 @@ from __future__ import annotations
 import math
 from typing import Any, List, Sequence, Tuple
 
-from . import estimator as ekf
+from . import ekf
 from .variables import OutputError
 
 Matrix = List[List[float]]

@@ -405,8 +405,9 @@ def test_agrees_with_stone_soup():
                       time_interval=datetime.timedelta(seconds=0.1))
     assert jac[0, 4] == 0.0 and imm.turn_coefficients(0.0, 0.1)[5] * 0.6 == pytest.approx(3e-3)
     analytic = True
-    params = {"model": 2, "omega_mix": 0, "own_motion": 0, "q_a": 1e-3, "q_ct": 1e-6,
-              "q_ct_z": 1e-6, "q_omega": 1e-6, "tau_cv": 10.0, "tau_ct": 10.0}
+    # adapt 0: Stone Soup has no R_z adaptation (M3)
+    params = {"adapt": 0, "model": 2, "omega_mix": 0, "own_motion": 0, "q_a": 1e-3,
+              "q_ct": 1e-6, "q_ct_z": 1e-6, "q_omega": 1e-6, "tau_cv": 10.0, "tau_ct": 10.0}
     rows = measurements(HELIX_FAST, 7, 200)
     ys, posts = run_filter(params, rows)
     ours = [(np.array(x), np.array(P), y[OUT["mu_ct"]]) for (x, P), y in zip(posts[1:], ys[1:])]
@@ -481,7 +482,7 @@ def test_restart_after_a_jump_and_the_outputs():
     modes restart from it (mu_ct back to mu_ct0, omega 0); mu_ct and omega_est are outputs."""
     h = 0.1
     rows = measurements(HELIX_FAST, 9, 400, h)
-    est = TargetEstimator({"model": 2, "mu_ct0": 0.3})
+    est = TargetEstimator({"model": 2, "mu_ct0": 0.3, "adapt": 0})  # the IMM alone
     rejected = 0
     for k, (_r, _v, body, z) in enumerate(rows):
         if k >= 300:
@@ -489,7 +490,8 @@ def test_restart_after_a_jump_and_the_outputs():
         y = est.evaluate([*z, 1.0, *body])
         if k == 299:
             assert y[OUT["mu_ct"]] > 0.9 and y[OUT["omega_est"]] == pytest.approx(0.05, abs=5e-3)
-        rejected += y[OUT["rejected"]]
+        if 300 <= k <= 300 + est.p.max_rejects:  # the jump's (the sensor's own tail, NIS
+            rejected += y[OUT["rejected"]]         # above the gate at 0.1 %, may add others)
         if k == 300 + est.p.max_rejects:
             assert y[OUT["rejected"]] == 0.0 and y[OUT["mu_ct"]] == 0.3
             assert y[OUT["omega_est"]] == 0.0

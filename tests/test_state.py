@@ -330,6 +330,8 @@ def test_a_state_is_data_never_code() -> None:
     def resize(x: dict) -> None:
         x["_inputs"].append(0.0)
 
+    N_IN = len(ctrl_mod.INPUTS)  # noqa: N806 (the controller's inputs)
+
     def none_time(x: dict) -> None:
         x["time"] = None
 
@@ -348,7 +350,8 @@ def test_a_state_is_data_never_code() -> None:
                          (text_time, "state['time'] is a str, where this FMU holds a float"),
                          (swap_class, "state['_model'].p is a list, where this FMU holds a"),
                          (nan_count, "state['steps'] is a float, where this FMU holds an int"),
-                         (resize, "state['_inputs'] has 13 items, where this FMU holds 12"),
+                         (resize, f"state['_inputs'] has {N_IN + 1} items, where this FMU holds "
+                                  f"{N_IN}"),
                          (none_time, "state['time'] is None, where this FMU holds a float"),
                          (bool_count, "state['steps'] is a bool, where this FMU holds an int"),
                          (bad_parameter, "its parameters are refused: "),

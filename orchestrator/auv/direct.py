@@ -28,6 +28,10 @@ TAU = ("tau_u", "tau_q", "tau_r")
 EST_MEAS = (("delta", "delta_meas"), ("alpha", "alpha_meas"), ("beta", "beta_meas"),
             ("sample_fresh", "sample_fresh"))   # sensor output -> estimator input
 EST_OWN = ("u", "v", "w", "theta", "psi")      # plant output -> estimator input
+#: estimator output -> controller input, each optional: what the estimator knows of its
+#: estimate, (R10'), (R12), (R13) (docs/robust-mode.md); an input left unwired keeps its default
+EST_DIAG = (("valid", "est_valid"), ("sd_delta", "sd_delta"), ("sd_alpha", "sd_alpha"),
+            ("sd_beta", "sd_beta"))
 
 
 def paper_wiring(plant: str, target: str, controller: str) -> set:
@@ -134,13 +138,16 @@ def run_direct(scenario: Scenario, probe: Optional[Probe] = None) -> DirectResul
     en = roles.get("TargetEstimator")
     got = {str(c) for c in scenario.connections}
     want = paper_wiring(pn, tn, cn) if en is None else estimator_wiring(pn, tn, en, cn)
-    if got != want:
+    diag = {} if en is None else {f"{en}.{a} -> {cn}.{b}": a for a, b in EST_DIAG}
+    if not want <= got or not got - want <= set(diag):
         raise ScenarioError(f"{scenario.path}: the direct loop implements the paper's wiring "
-                            "(with or without the estimator) only; differences: "
-                            f"{sorted(got ^ want)[:4]}")
+                            "(with or without the estimator, whose diagnostics may feed the "
+                            "controller) only; differences: "
+                            f"{sorted((got ^ want) - set(diag))[:4]}")
     parts = _Parts(scenario, pn, tn, cn)
     if en is not None:
-        return _run_with_estimator(scenario, parts, pn, tn, en, cn, probe)
+        wired = frozenset(diag[c] for c in got - want)
+        return _run_with_estimator(scenario, parts, pn, tn, en, cn, probe, wired)
     if probe is not None:
         raise ScenarioError(f"{scenario.path}: a probe needs the estimator's wiring")
     plant, ctrl, sense = parts.plant, parts.ctrl, parts.sense
@@ -189,12 +196,14 @@ def run_direct(scenario: Scenario, probe: Optional[Probe] = None) -> DirectResul
 
 
 def _run_with_estimator(scenario: Scenario, parts: _Parts, pn: str, tn: str, en: str,
-                        cn: str, probe: Optional[Probe] = None) -> DirectResult:
+                        cn: str, probe: Optional[Probe] = None,
+                        wired: frozenset = frozenset()) -> DirectResult:
     """:func:`run_direct` for plant -> target -> estimator -> controller -> plant.
 
     The estimator is stepped as the FMU adapter steps it (input_timing 0: ``evaluate`` at the
     inputs of its step, ``advance``; 1: ``advance`` with them; then read again), between the
-    sensor and the controller.
+    sensor and the controller. ``wired``: the estimator outputs of :data:`EST_DIAG` connected
+    to the controller (the others leave its inputs at their defaults).
     """
     plant, ctrl, sense = parts.plant, parts.ctrl, parts.sense
     est = est_mod.TargetEstimator(dict(scenario.instances[en].parameters))
@@ -208,6 +217,14 @@ def _run_with_estimator(scenario: Scenario, parts: _Parts, pn: str, tn: str, en:
     data = result.data
     every = scenario.record_every
     fresh_at = sensor_mod.OUTPUT_NAMES.index("sample_fresh")
+    # the controller's diagnostic inputs: (estimator output index or None, default value)
+    c_defaults = {v.name: v.start for v in ctrl_mod.INPUTS}
+    diag = [(est_mod.OUTPUT_NAMES.index(a) if a in wired else None, float(c_defaults[b]))
+            for a, b in EST_DIAG] if wired else []
+
+    def c_inputs(e_out: tuple, p_out: tuple) -> List[float]:
+        row = ctrl_inputs(e_out, p_out)
+        return row + [d if i is None else e_out[i] for i, d in diag] if diag else row
 
     def est_inputs(s_out: tuple, p_out: tuple) -> List[float]:
         # delta, alpha, beta, sample_fresh of the sensor; u, v, w (5..7), theta, psi (3, 4)
@@ -228,7 +245,7 @@ def _run_with_estimator(scenario: Scenario, parts: _Parts, pn: str, tn: str, en:
     s_out = sense(0, t0, s_in)
     e_in = est_inputs(s_out, p_out)
     e_out = est.evaluate(e_in)
-    c_in = ctrl_inputs(e_out, p_out)
+    c_in = c_inputs(e_out, p_out)
     c_out = ctrl.evaluate(c_in)
     data.append(t0)
     data.extend(p_out + s_out + e_out + c_out)
@@ -239,7 +256,7 @@ def _run_with_estimator(scenario: Scenario, parts: _Parts, pn: str, tn: str, en:
             tau = c_out[0:3]
             s_in = p_out[0:5]
             e_in = est_inputs(s_out, p_out)
-            c_in = ctrl_inputs(e_out, p_out)
+            c_in = c_inputs(e_out, p_out)
             x = plant.step(t, x, h, tau)
             step_estimator(e_in)
             ctrl.evaluate(c_in)
@@ -255,7 +272,7 @@ def _run_with_estimator(scenario: Scenario, parts: _Parts, pn: str, tn: str, en:
             e_in = est_inputs(s_out, p_out)
             step_estimator(e_in)
             e_out = est.evaluate(e_in)
-            c_in = ctrl_inputs(e_out, p_out)
+            c_in = c_inputs(e_out, p_out)
             ctrl.evaluate(c_in)
             ctrl.advance(h)
             c_out = ctrl.evaluate(c_in)
