@@ -219,6 +219,9 @@ ESTIMATE_PARAMETERS = (
          "(R12)", low=0.0, low_open=True),
     real("L_hold", _P, 10.0, "m", "robust mode: lookahead distance of the hold's depth law "
          "theta_d = atan(dz / L_hold)", "(R12)", low=0.0, low_open=True),
+    real("T_confirm", _P, 1.0, "s", "robust mode: how long est_valid must stay below 0.5 "
+         "before the hold begins (the windowed NIS test of a consistent estimator fails "
+         "a few instants at a time by chance; 0: at once)", "(R12)", low=0.0, high=600.0),
     real("T_handback", _P, 2.0, "s", "robust mode: duration of the linear hand-back from the "
          "hold to the guidance when est_valid returns (0: at once)", "(R13)", low=0.0,
          high=600.0),

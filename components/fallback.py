@@ -7,7 +7,9 @@ the target moving on, the estimate dead-reckons while the true range grows to 86
 ``est_valid < 0.5`` the robust mode of :class:`components.controller.AntsmcController` and the
 baselines (:mod:`components.baselines`) do not use delta, alpha, beta, chi at all; they hold:
 
-* (R12) u_c = u_safe (a declared safe speed, enough for fin authority; 0: no thrust
+* (R12) once ``est_valid < 0.5`` has lasted ``T_confirm`` (a debounce: the windowed NIS test
+  of a consistent estimator fails a few instants at a time, at its significance, and the
+  vehicle should not stop tracking for that; a lost target stays invalid), u_c = u_safe (a declared safe speed, enough for fin authority; 0: no thrust
   demanded against the surge); the heading of the instant the estimate stopped being valid,
   r_c = -k_hold dpsi; and its depth, by the lookahead law of line-of-sight depth guidance,
   theta_d = atan(dz / L_hold), q_c = k_hold (theta_d - theta); dpsi and dz are the heading and
@@ -84,7 +86,7 @@ class Fallback:
     ----------
     p : namespace
         The controller's validated parameters (``fallback``, ``u_safe``, ``k_hold``,
-        ``L_hold``, ``T_handback``).
+        ``L_hold``, ``T_confirm``, ``T_handback``).
     """
 
     def __init__(self, p: Any) -> None:
@@ -93,11 +95,14 @@ class Fallback:
         self.k_hold = float(p.k_hold)
         self.L_hold = float(p.L_hold)
         self.T_handback = float(p.T_handback)
+        self.T_confirm = float(p.T_confirm)
+        self.invalid_for = 0.0  # how long est_valid has been < 0.5 before this instant [s]
         self.blend = 1.0   # b of (R13): 1 the guidance alone, 0 the hold alone
         self.dpsi = 0.0    # heading change since the hold began [rad]
         self.dz = 0.0      # depth change since the hold began [m]
-        # what the last evaluation saw: holding, u, w, r, theta (for advance)
-        self._pending: Tuple[bool, float, float, float, float] = (False, 0.0, 0.0, 0.0, 0.0)
+        # what the last evaluation saw: holding, invalid, u, w, r, theta (for advance)
+        self._pending: Tuple[bool, bool, float, float, float, float] = (
+            False, False, 0.0, 0.0, 0.0, 0.0)
 
     def commands(self, guidance: Callable[[], Tuple[float, float, float, int]],
                  est_valid: float, u: float, w: float, r: float, theta: float
@@ -125,8 +130,11 @@ class Fallback:
             holding), the envelope flags of (R12), (R13), and whether the inner loops'
             integrators and adaptive laws are frozen over the coming step.
         """
-        holding = self.enabled and est_valid < 0.5
-        self._pending = (holding, u, w, r, theta)
+        invalid = self.enabled and est_valid < 0.5
+        # (R12): the hold begins once the estimate has been invalid for T_confirm
+        holding = invalid and self.invalid_for >= self.T_confirm - 1e-9 * max(1.0,
+                                                                              self.T_confirm)
+        self._pending = (holding, invalid, u, w, r, theta)
         b = 0.0 if holding else self.blend
         if b >= 1.0:
             u_c, q_c, r_c, guard = guidance()
@@ -143,7 +151,8 @@ class Fallback:
 
     def advance(self, h: float) -> None:
         """Move the hold's references and the hand-back ramp over ``h`` (R12), (R13)."""
-        holding, u, w, r, theta = self._pending
+        holding, invalid, u, w, r, theta = self._pending
+        self.invalid_for = self.invalid_for + h if invalid else 0.0
         if not holding and self.blend >= 1.0:
             return
         if self.blend >= 1.0:  # the hold begins at this instant: references from here

@@ -33,6 +33,9 @@ def law_inputs(delta=4.6, alpha=0.03, beta=-0.02, chi=(0.3, 0.05, -0.02), u=0.6,
 
 
 def make(kind, **params):
+    """A controller whose hold begins at once (T_confirm 0) unless told otherwise: the tests of
+    the hold's law; the debounce has its own test."""
+    params = {"T_confirm": 0.0, **params}
     if kind == "antsmc":
         return AntsmcController({"mode": 1, **LIMITS, **params})
     if kind == "pid":
@@ -136,7 +139,7 @@ def test_integrators_and_adaptation_do_not_move_in_the_hold(kind):
 
 def test_the_hold_keeps_heading_and_depth_of_its_start():
     """The references integrate r / cos(theta) and -u sin(theta) + w cos(theta) (1)."""
-    fb = Fallback(controller.make_controller_params())
+    fb = Fallback(controller.make_controller_params({"T_confirm": 0.0}))
     fb.commands(lambda: (1.0, 0.0, 0.0, 0), 0.0, 0.5, 0.1, 0.02, 0.1)
     fb.advance(0.5)
     assert fb.dpsi == pytest.approx(0.5 * 0.02 / math.cos(0.1), rel=1e-12)
@@ -191,7 +194,7 @@ def test_hand_back_is_a_linear_blend_and_continuous(kind):
 
 
 def test_hand_back_at_once_with_T_handback_0():
-    fb = Fallback(controller.make_controller_params({"T_handback": 0.0}))
+    fb = Fallback(controller.make_controller_params({"T_handback": 0.0, "T_confirm": 0.0}))
     fb.commands(lambda: (1.0, 0.0, 0.0, 0), 0.0, 0.5, 0.0, 0.0, 0.0)
     fb.advance(0.01)
     assert fb.blend == 0.0
@@ -285,3 +288,29 @@ def test_controller_fmus_validate_and_declare_the_new_inputs(built_fmus, ident):
                  "noise_rate_bearing"):
         assert svs[name].get("causality") == "parameter", name
     assert svs["fallback"].find("Integer") is not None
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_the_hold_begins_once_the_estimate_has_been_invalid_for_T_confirm(kind):
+    """(R12) debounce: est_valid < 0.5 for less than T_confirm changes nothing (the commands
+    and the integrators are the guidance's, bit for bit, as with est_valid 1); at T_confirm
+    the hold begins. h = 0.01 s, T_confirm = 0.05 s: the hold at the sixth invalid instant."""
+    h, n = 0.01, 5
+    a, b = make(kind, T_confirm=0.05), make(kind, T_confirm=0.05)
+    ys = []
+    for k in range(n):                       # a short dip: never a hold
+        ya = a.evaluate(law_inputs() + [0.0, 0.0, 0.0, 0.0])
+        yb = b.evaluate(law_inputs() + [1.0, 0.0, 0.0, 0.0])
+        assert list(ya) == list(yb), k
+        assert not int(out(a, ya, "envelope")) & FLAG_HOLD
+        a.advance(h)
+        b.advance(h)
+        ys.append(ya)
+    assert states(a) == states(b)
+    y = a.evaluate(law_inputs() + [0.0, 0.0, 0.0, 0.0])   # invalid for 5 h = T_confirm
+    assert int(out(a, y, "envelope")) & FLAG_HOLD
+    c = make(kind, T_confirm=0.05)           # a dip that ends before T_confirm resets it
+    for valid in (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0):
+        y = c.evaluate(law_inputs() + [valid, 0.0, 0.0, 0.0])
+        assert not int(out(c, y, "envelope")) & FLAG_HOLD
+        c.advance(h)
