@@ -9,16 +9,17 @@ baselines (:mod:`components.baselines`) do not use delta, alpha, beta, chi at al
 
 * (R12) once ``est_valid < 0.5`` has lasted ``T_confirm`` (a debounce: the windowed NIS test
   of a consistent estimator fails a few instants at a time, at its significance, and the
-  vehicle should not stop tracking for that; a lost target stays invalid), u_c = u_safe (a declared safe speed, enough for fin authority; 0: no thrust
-  demanded against the surge); the heading of the instant the estimate stopped being valid,
-  r_c = -k_hold dpsi; and its depth, by the lookahead law of line-of-sight depth guidance,
-  theta_d = atan(dz / L_hold), q_c = k_hold (theta_d - theta); dpsi and dz are the heading and
-  depth changes since that instant, integrated from the controller's own inputs,
-  dpsi_dot = r / cos(theta) and dz_dot = -u sin(theta) + w cos(theta) of (1) (zeta positive
-  down, so a deeper vehicle pitches nose up). Heading and depth autopilots and LOS guidance
-  with a lookahead distance: Fossen, *Handbook of Marine Craft Hydrodynamics and Motion
-  Control*, 2nd ed., Wiley 2021 (guidance and motion-control chapters); a "hold / loiter" safe
-  state on loss of the tracked object is the usual supervisor's answer on AUVs.
+  vehicle should not stop tracking for that; a lost target stays invalid): u_c = u_safe (a
+  declared safe speed, enough for fin authority; 0: no thrust demanded against the surge);
+  the heading of the instant the hold began, r_c = -k_hold dpsi; and its depth, by the
+  lookahead law of line-of-sight depth guidance, theta_d = atan(dz / L_hold),
+  q_c = k_hold (theta_d - theta); dpsi and dz are the heading and depth changes since that
+  instant, integrated from the controller's own inputs, dpsi_dot = r / cos(theta) and
+  dz_dot = -u sin(theta) + w cos(theta) of (1) (zeta positive down, so a deeper vehicle
+  pitches nose up). Heading and depth autopilots and LOS guidance with a lookahead
+  distance: Fossen, *Handbook of Marine Craft Hydrodynamics and Motion Control*, 2nd ed.,
+  Wiley 2021 (guidance and motion-control chapters); a "hold / loiter" safe state on loss
+  of the tracked object is the usual supervisor's answer on AUVs.
 * (R13) when ``est_valid`` returns, the commands go from the hold back to the guidance
   linearly over ``T_handback``: x_c = x_hold + b (x_guidance - x_hold), b_dot = 1 / T_handback
   (bumpless transfer; the rate-limited filters (R2) smooth what is left). While b < 1 (the
