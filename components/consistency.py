@@ -23,14 +23,19 @@ PES General Meeting 2017 (the forgetting-factor form).
   the filter is consistent, so eps_bar in [chi2inv(a/2, m N), chi2inv(1 - a/2, m N)] / N;
 * (M3) adaptive measurement noise (NIS scaling with a forgetting factor lambda, the scalar
   covariance matching of Mehra 1972 / Myers and Tapley 1976 in the form of Akhlaghi et al.
-  2017): R_z is replaced by s R_z in the gate, the update and a restart, with
-  s_k = clip(s_{k-1} (lambda + (1 - lambda) min(eps_k, c) / m), 1, s_max).
-  s_{k-1} eps_k / m is the noise scale one innovation suggests (exact where H P H^T << s R_z,
-  an under-correction elsewhere, so the fixed point E[eps] = m is reached without overshoot);
-  the exponential forgetting averages about 1 / (1 - lambda) of them. s grows while the NIS
-  is above its m dof and relaxes toward 1 while it is below; it never goes below 1 (the
-  declared noise is taken as a lower bound: a filter told a smaller noise than it gets is the
-  dangerous direction) nor above s_max;
+  2017), started by the test (M2): R_z is replaced by s R_z in the gate, the update and a
+  restart. While s = 1 it stays 1 unless the window fails the test high; then
+  s = eps_bar / m (the window keeps its NIS: valid stays 0 until the evidence of the wrong
+  noise has left it, N measurements later). Above 1,
+  s_k = clip(s_{k-1} (lambda + (1 - lambda) min(eps_k, c) / m), 1, s_max): s_{k-1} eps_k / m
+  is the noise scale one innovation suggests (exact where H P H^T << s R_z, an
+  under-correction elsewhere, so the fixed point E[eps] = m is reached without overshoot),
+  averaged over about 1 / (1 - lambda) of them; back at 1 it stops until the test fails
+  again. Why the start by the test: the same law running at s = 1 all the time is a random
+  walk reflected at 1, whose mean on a consistent filter is above 1 (measured 1.09 with
+  lambda 0.95: the closed loops' NIS mean fell to 2.76 and their NEES to 4.1 of 6, both
+  outside their bounds); s never goes below 1 (the declared noise is a lower bound: a
+  filter told less noise than it gets is the dangerous direction) nor above s_max;
 * (M4) validity: valid = 1 iff the filter is initialised, a measurement was accepted no more
   than ``timeout`` ago, the window holds N measurements processed since the initialisation
   or since the last gap longer than ``timeout`` (older ones describe a past that a blackout
@@ -197,9 +202,17 @@ def window_mean(window: Sequence[float]) -> float:
     return math.fsum(window) / len(window) if window else 0.0
 
 
-def adapt_scale(s: float, eps: float, lam: float, s_max: float, dof: int = DOF) -> float:
+def adapt_scale(s: float, eps: float, lam: float, s_max: float, window: Sequence[float],
+                n: int, high: float, dof: int = DOF) -> float:
     """(M3): the noise scale after one processed measurement of (capped) NIS ``eps``.
 
-    s (lambda + (1 - lambda) eps / dof), clipped to [1, s_max].
+    At s = 1 (the declared noise) s stays 1 unless the full window of ``n`` (``window``,
+    this NIS included) fails the test (M2) high, mean > ``high``: then s = mean / dof, the
+    scale that window suggests (the adaptation starts). Above 1,
+    s (lambda + (1 - lambda) eps / dof), clipped to [1, s_max]; back at 1 it stops.
     """
+    if s <= 1.0:
+        if len(window) >= n and window_mean(window) > high:
+            return min(s_max, window_mean(window) / dof)
+        return 1.0
     return min(s_max, max(1.0, s * (lam + (1.0 - lam) * eps / dof)))

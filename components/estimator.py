@@ -420,7 +420,8 @@ class TargetEstimator:
                 win = mon.push(win, eps, int(self.p.nis_window))         # (M1)
                 if self.adaptive:                                        # (M3)
                     scale = mon.adapt_scale(scale, eps, self.p.adapt_lambda,
-                                            self.p.r_scale_max)
+                                            self.p.r_scale_max, win,
+                                            int(self.p.nis_window), self.nis_bounds[1])
                 if gate > 0.0 and nis > gate:                            # (E6)
                     if n_rej < int(self.p.max_rejects):
                         accepted = False

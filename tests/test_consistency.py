@@ -76,17 +76,24 @@ def test_acceptance_region_is_the_two_sided_region_of_the_mean():
 
 
 def test_window_and_adaptation_laws():
-    """(M1) keeps the last N; (M3) multiplies s by lambda + (1 - lambda) eps / 3, in [1, s_max]."""
+    """(M1) keeps the last N; (M3) starts when the window fails high, then multiplies s by
+    lambda + (1 - lambda) eps / 3, in [1, s_max], and stops back at 1."""
     w = ()
     for v in range(25):
         w = mon.push(w, float(v), 20)
     assert w == tuple(float(v) for v in range(5, 25)) and mon.window_mean(w) == 14.5
     assert mon.window_mean(()) == 0.0
-    assert mon.adapt_scale(2.0, 3.0, 0.95, 100.0) == 2.0                 # at its dof: kept
-    assert mon.adapt_scale(2.0, 9.0, 0.95, 100.0) == pytest.approx(2.0 * (0.95 + 0.05 * 3))
-    assert mon.adapt_scale(2.0, 0.0, 0.95, 100.0) == pytest.approx(1.9)  # relaxes
-    assert mon.adapt_scale(1.0, 0.0, 0.95, 100.0) == 1.0                 # never below 1
-    assert mon.adapt_scale(99.0, 16.27, 0.95, 100.0) == 100.0            # nor above s_max
+    hi, n = 4.6, 20
+    calm, loud = (3.0,) * n, (9.0,) * n
+    assert mon.adapt_scale(1.0, 16.0, 0.95, 100.0, calm, n, hi) == 1.0   # at 1: only the test
+    assert mon.adapt_scale(1.0, 9.0, 0.95, 100.0, loud[:-1], n, hi) == 1.0  # starts it,
+    assert mon.adapt_scale(1.0, 9.0, 0.95, 100.0, loud, n, hi) == 3.0    # at eps_bar / 3
+    assert mon.adapt_scale(2.0, 3.0, 0.95, 100.0, calm, n, hi) == 2.0    # at its dof: kept
+    assert mon.adapt_scale(2.0, 9.0, 0.95, 100.0, calm, n, hi) == pytest.approx(
+        2.0 * (0.95 + 0.05 * 3))
+    assert mon.adapt_scale(2.0, 0.0, 0.95, 100.0, calm, n, hi) == pytest.approx(1.9)  # relaxes
+    assert mon.adapt_scale(1.02, 0.0, 0.95, 100.0, calm, n, hi) == 1.0  # never below 1
+    assert mon.adapt_scale(99.0, 16.27, 0.95, 100.0, calm, n, hi) == 100.0  # nor above s_max
 
 
 # -- a consistent filter, a wrong noise, outliers, restarts, blackouts -----------------------------
@@ -97,9 +104,9 @@ def test_a_consistent_filter_is_valid_and_keeps_its_noise(adapt):
 
     Two-sided 1 % per window, the windows overlapping (one failure lasts for several
     instants): measured 99.1 % (adapt 0) and 99.3 % (adapt 1) of the instants after 3 s
-    valid; asserted >= 95 %. With the adaptation r_scale stays near 1 (measured mean 1.11:
-    the floor at 1 keeps the chi-square spread from pulling it below; asserted < 1.25) and no
-    restart happens.
+    valid; asserted >= 95 %. With the adaptation r_scale stays at 1 but for the windows that
+    fail high by chance (measured mean 1.011; asserted < 1.05: the law running at s = 1, as
+    it did before it was started by the test, measured 1.11 here) and no restart happens.
     """
     est = TargetEstimator({"adapt": adapt})
     y, t = _run(est, 60.0)
@@ -110,7 +117,7 @@ def test_a_consistent_filter_is_valid_and_keeps_its_noise(adapt):
     assert share >= 0.95
     assert y[-1, OUT["n_restarts"]] == 0.0
     scale = y[after, OUT["r_scale"]]
-    assert np.all(scale >= 1.0) and (scale.mean() < 1.25 if adapt else np.all(scale == 1.0))
+    assert np.all(scale >= 1.0) and (scale.mean() < 1.05 if adapt else np.all(scale == 1.0))
 
 
 def test_a_noise_three_times_the_declared_one_is_seen_and_adapted_to():
