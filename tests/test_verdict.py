@@ -452,6 +452,12 @@ def test_a_tracked_run_keeps_its_reason_and_lost_or_collided_names_the_estimator
     assert v["verdict"] == "collided"
     assert v["reason"].endswith("; the estimator was invalid 66.7 % of the time (2 s of 3 s "
                                 "from its first innovation)")
+    # one measurement and then none (p_dropout = 1): no innovation, the reason says so
+    rows = [(sample(delta=8.0), 0.1, False, 0.0)] * 3 + [(sample(delta=60.0), 0.1, False, 0.0)]
+    v = feed_est(rows).verdict()
+    assert v["verdict"] == "lost"
+    assert v["reason"].endswith("; the estimator had no innovation (no measurement after its "
+                                "first): it only predicted"), v["reason"]
     # an estimator without valid and nis outputs: diagnostics that need them are None
     obs = feed_est([(r, 0.01, True, None) for r in settling()],
                    columns=BASE + EST[:3])

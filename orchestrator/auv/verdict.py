@@ -329,7 +329,8 @@ def estimator_note(ev: Evidence, after_settling: bool) -> str:
     settling when ``after_settling`` and the run settled, else from its first innovation,
     and one whose NIS mean is outside its 95 % bounds (docs/verdicts.md), e.g. ``the
     estimator was invalid 23 % of the time after settling; NIS mean 31.8 against 3 (95 %
-    bounds 2.94-3.06 over 5987 measurements)`` (with the seconds after "settling").
+    bounds 2.94-3.06 over 5987 measurements)`` (with the seconds after "settling"), and one
+    that never had an innovation (one measurement, then none).
     """
     est = ev.estimator
     if not est:
@@ -345,6 +346,11 @@ def estimator_note(ev: Evidence, after_settling: bool) -> str:
     elif invalid is not None and invalid > 0.0 and judged:
         parts.append(f"the estimator was invalid {_percent(invalid / judged)} of the time "
                      f"({invalid:.4g} s of {judged:.4g} s from its first innovation)")
+    elif invalid is not None and est.get("first_innovation_time") is None:
+        # a valid output, and never a measurement to compare with a prediction: the whole
+        # run was the initialisation's dead reckoning (one sample, then none)
+        parts.append("the estimator had no innovation (no measurement after its first): "
+                     "it only predicted")
     if est.get("nis_consistent") is False:
         lo, hi = est["nis_bounds"]
         who = "" if parts else "the estimator's "
