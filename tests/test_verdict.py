@@ -401,11 +401,14 @@ EST = ("estimator.delta", "estimator.alpha", "estimator.beta", "estimator.valid"
        "estimator.nis", "target.sample_fresh")
 
 
-def feed_est(rows, criteria=None, columns=BASE + EST):
-    """rows: (sample, estimate error of delta, valid, nis or None)."""
+def feed_est(rows, criteria=None, columns=BASE + EST, r_scale=None):
+    """rows: (sample, estimate error of delta, valid, nis or None); ``r_scale``: an
+    ``estimator.r_scale`` column, 1 but for this value at the middle row."""
     from orchestrator.auv.roles import Roles
 
     obs = MetricsObserver(delta_0=4.0, criteria=criteria, roles=Roles(estimator="estimator"))
+    if r_scale is not None:
+        columns = tuple(columns) + ("estimator.r_scale",)
     obs.start(fake_system(), list(columns))
     master = FakeMaster()
     for k, (row, err, valid, nis) in enumerate(rows):
@@ -416,6 +419,8 @@ def feed_est(rows, criteria=None, columns=BASE + EST):
                               "estimator.valid": 1.0 if valid else 0.0,
                               "estimator.nis": 0.0 if nis is None else nis,
                               "target.sample_fresh": 0.0 if nis is None else 1.0})
+        if r_scale is not None:
+            master.values["estimator.r_scale"] = r_scale if k == len(rows) // 2 else 1.0
         obs.observe(k, float(k), master)
     obs.finish("completed", None)
     return obs
@@ -458,6 +463,15 @@ def test_a_tracked_run_keeps_its_reason_and_lost_or_collided_names_the_estimator
     assert v["verdict"] == "lost"
     assert v["reason"].endswith("; the estimator had no innovation (no measurement after its "
                                 "first): it only predicted"), v["reason"]
+    # a noise adaptation above 2 (R_SCALE_NOTE) is named; at 1.9 it is not
+    for top, named in ((9.4, True), (1.9, False)):   # a run that is not tracked
+        obs = feed_est([(r, 0.01, True, 3.0) for r in settling()]
+                       + [(sample(delta=5.0), 0.01, True, 3.0)], r_scale=top)
+        est = obs.summary()["estimator"]
+        assert est["r_scale_max"] == top
+        reason = obs.verdict()["reason"]
+        assert ("the estimator scaled its declared measurement noise by up to 9.4 (declared "
+                "too small, or a latency not declared)" in reason) is named, reason
     # an estimator without valid and nis outputs: diagnostics that need them are None
     obs = feed_est([(r, 0.01, True, None) for r in settling()],
                    columns=BASE + EST[:3])

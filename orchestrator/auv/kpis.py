@@ -67,10 +67,11 @@ Estimator diagnostics (:class:`EstimatorStats`, with an estimator role)
     0.5, counted from the first innovation (the first processed measurement with an NIS
     other than 0: before it the filter is initialising), over the run and after the first
     settling (with its fraction of the time after settling). ``n_restarts``: the final value
-    of that output, when the estimator has one. ``control_share`` per channel: the tracking
-    p95 over the estimation p95 after settling (1: the vehicle is as far from the stand-off
-    as its estimate is from the truth; the controller adds nothing to what the estimate
-    carries; None when the estimation p95 is 0).
+    of that output, when the estimator has one; ``r_scale_max``: the largest value of its
+    ``r_scale`` (the factor its noise adaptation put on the declared noise).
+    ``control_share`` per channel: the tracking p95 over the estimation p95 after settling
+    (1: the vehicle is as far from the stand-off as its estimate is from the truth; the
+    controller adds nothing to what the estimate carries; None when the estimation p95 is 0).
 Safety
     ``min_range`` and ``min_range_time``: the smallest range delta_true and its time;
     ``collision_time`` and ``collision_range``: the first sample with delta < the safety
@@ -326,7 +327,7 @@ class EstimatorStats:
     """Running diagnostics of the target estimator over the run (see the module notes)."""
 
     __slots__ = ("n", "t_last", "valid_last", "t_innovation", "judged_time", "invalid_time",
-                 "nis_sum", "nis_n", "n_restarts")
+                 "nis_sum", "nis_n", "n_restarts", "r_scale_max")
 
     def __init__(self) -> None:
         self.n = 0
@@ -338,13 +339,15 @@ class EstimatorStats:
         self.nis_sum = 0.0
         self.nis_n = 0
         self.n_restarts: Optional[float] = None
+        self.r_scale_max: Optional[float] = None  # the largest noise scale (M3) seen
 
     def update(self, t: float, valid: Optional[bool], nis: Optional[float],
-               n_restarts: Optional[float]) -> None:
+               n_restarts: Optional[float], r_scale: Optional[float] = None) -> None:
         """One sample of the estimator.
 
         ``valid``: its validity (None: no such output); ``nis``: the NIS of a measurement
         processed at this sample (None: none); ``n_restarts``: its restart count (None: no
+        such output); ``r_scale``: the factor on its declared measurement noise (None: no
         such output).
         """
         if self.n and self.t_innovation is not None:
@@ -360,6 +363,8 @@ class EstimatorStats:
         self.n += 1
         self.t_last, self.valid_last = t, valid
         self.n_restarts = n_restarts
+        if r_scale is not None and (self.r_scale_max is None or r_scale > self.r_scale_max):
+            self.r_scale_max = r_scale
 
     def nis_mean(self) -> Optional[float]:
         """Mean NIS over the processed measurements (None: none)."""
@@ -711,7 +716,8 @@ class TrackingAccumulator:
         if est is not None and estimate is not None:
             values += [abs(estimate[0]), abs(estimate[1]), abs(estimate[2])]
             valid = estimate[3]
-            est.update(t, valid, estimate[4], estimate[5])
+            est.update(t, valid, estimate[4], estimate[5],
+                       estimate[6] if len(estimate) > 6 else None)
             if est.t_innovation is None:  # initialising: not judged
                 valid = None
         elif est is not None:
@@ -789,7 +795,9 @@ class TrackingAccumulator:
         [s]; ``invalid_time`` and ``judged_time`` [s] from the first innovation;
         ``invalid_time_after_settling`` [s], ``time_after_settling`` [s] and
         ``invalid_fraction_after_settling`` [1] (None: never settled); ``n_restarts`` (None:
-        no such output).
+        no such output); ``r_scale_max``, the largest factor the estimator's noise adaptation
+        put on its declared measurement noise (None: no such output; above 1: the declared
+        noise was too small, or a latency not declared).
         """
         est = self.estimator
         if est is None:
@@ -817,6 +825,7 @@ class TrackingAccumulator:
                 None if after is None or not window.duration > 0.0
                 else after / window.duration),
             "n_restarts": est.n_restarts,
+            "r_scale_max": getattr(est, "r_scale_max", None),
         }
 
 

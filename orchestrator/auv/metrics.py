@@ -3,9 +3,9 @@
 :class:`MetricsObserver` reads the sensor's noise-free tracking variables and the
 controller's commands through the run's role map (:mod:`orchestrator.auv.roles`), and, when
 the scenario has an estimator role, the estimator's estimates and diagnostics (``delta``,
-``alpha``, ``beta``, ``valid``, ``nis``, ``n_restarts`` when it has them) and the sensor's
-``sample_fresh``; it feeds the streaming KPIs (:mod:`orchestrator.auv.kpis`) and the recovery
-after scenario events, and turns what the run showed into the verdict
+``alpha``, ``beta``, ``valid``, ``nis``, ``n_restarts``, ``r_scale`` when it has them) and the
+sensor's ``sample_fresh``; it feeds the streaming KPIs (:mod:`orchestrator.auv.kpis`) and the
+recovery after scenario events, and turns what the run showed into the verdict
 (:mod:`orchestrator.auv.verdict`). Memory is bounded independently of the run's length; its
 state is plain data (``--save-state``).
 """
@@ -32,7 +32,7 @@ DEMANDS = ("tau_u_demand", "tau_q_demand", "tau_r_demand")  # the robust mode's,
 LIMITS = ("tau_u_max", "tau_q_max", "tau_r_max")  # controller (else plant) parameters
 DELTA_0_DEFAULT = 4.0  # m: the paper's stand-off range, when no instance declares delta_0
 ESTIMATES = ("delta", "alpha", "beta")          # the estimator's, at each point (E8)
-ESTIMATOR_DIAGNOSTICS = ("valid", "nis", "n_restarts")  # used when the estimator has them
+ESTIMATOR_DIAGNOSTICS = ("valid", "nis", "n_restarts", "r_scale")  # used when it has them
 log = logging.getLogger(__name__)
 
 
@@ -141,7 +141,7 @@ class MetricsObserver(Observer):
                                         for n in ESTIMATOR_DIAGNOSTICS)
         self.fresh_column = self.roles.column("target", "sample_fresh")
         self.with_estimator = False
-        self.diagnostics: Tuple[Optional[str], ...] = (None, None, None)
+        self.diagnostics: Tuple[Optional[str], ...] = (None, None, None, None)
         self.fresh: Optional[str] = None
         self.nis_last: Optional[float] = None
         self.criteria = criteria
@@ -219,7 +219,7 @@ class MetricsObserver(Observer):
                   ) -> Tuple[Any, ...]:
         """The estimation errors and diagnostics of this point (for the accumulator)."""
         e = self.estimate_columns
-        col_valid, col_nis, col_restarts = self.diagnostics
+        col_valid, col_nis, col_restarts, col_scale = self.diagnostics
         nis: Optional[float] = None
         if col_nis is not None:
             x = value(col_nis)
@@ -231,7 +231,8 @@ class MetricsObserver(Observer):
         return (value(e[0]) - delta, wrap_angle(value(e[1]) - alpha),
                 wrap_angle(value(e[2]) - beta),
                 None if col_valid is None else value(col_valid) >= 0.5, nis,
-                None if col_restarts is None else value(col_restarts))
+                None if col_restarts is None else value(col_restarts),
+                None if col_scale is None else value(col_scale))
 
     def finish(self, status: str, error: Optional[BaseException]) -> None:
         self.status, self.error = status, error

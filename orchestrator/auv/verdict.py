@@ -30,6 +30,11 @@ from orchestrator.core.scenario import ScenarioError, TableContext
 VERDICTS = ("tracked", "recovered", "not settled", "collided", "lost", "diverged", "singular",
             "interrupted")
 
+#: an estimator whose noise adaptation (M3) went above this factor is named in the reason: a
+#: consistent filter's windows fail high by chance (at half the test's significance), which
+#: starts the adaptation at the window's mean NIS / 3, below 2 for the default window of 20
+#: but for about one window in 150 000 (chi-square of 60 dof above 120: 6.9e-6)
+R_SCALE_NOTE = 2.0
 LOST_RANGE_MIN = 50.0        # m: the default lost range is at least this ...
 LOST_RANGE_PER_DELTA_0 = 10.0  # ... and at least this many stand-off ranges ...
 LOST_RANGE_PER_INITIAL = 2.0   # ... and at least this many initial ranges
@@ -351,6 +356,11 @@ def estimator_note(ev: Evidence, after_settling: bool) -> str:
         # run was the initialisation's dead reckoning (one sample, then none)
         parts.append("the estimator had no innovation (no measurement after its first): "
                      "it only predicted")
+    scale = est.get("r_scale_max")
+    if scale is not None and scale > R_SCALE_NOTE:
+        parts.append(f"{'' if parts else 'the estimator '}scaled its declared measurement "
+                     f"noise by up to {scale:.3g} (declared too small, or a latency not "
+                     "declared)")
     if est.get("nis_consistent") is False:
         lo, hi = est["nis_bounds"]
         who = "" if parts else "the estimator's "

@@ -131,6 +131,9 @@ def _kpis() -> Tuple[Column, ...]:
                "share of the time after the first settling the estimator was invalid"),
         Column("n_restarts", ("estimator", "n_restarts"), "1",
                "the estimator's restarts (empty: it has no such output)"),
+        Column("r_scale_max", ("estimator", "r_scale_max"), "1",
+               "largest factor the estimator's noise adaptation put on its declared "
+               "measurement noise (above 1: declared too small; empty: no such output)"),
     ]
     for short in ("delta", "alpha", "beta"):
         out.append(Column(f"control_share_{short}", ("control_share", short), "1",
