@@ -172,6 +172,7 @@ def run_case(c: Dict[str, Any], fmu_dir: str, quick: bool, judge_from: float
             "nis_mean": est.get("nis_mean"), "nis_bounds": est.get("nis_bounds"),
             "nis_consistent": est.get("nis_consistent"),
             "invalid_time": est.get("invalid_time"), "n_restarts": est.get("n_restarts"),
+            "r_scale_max": est.get("r_scale_max"),
             "min_range": metrics.get("min_range"),
             "min_range_time": metrics.get("min_range_time"),
             "safety_radius": metrics.get("safety_radius"),
@@ -253,12 +254,12 @@ def markdown(res: Dict[str, Any]) -> str:
                   ""]
     head = ("| case | verdict | p95 after settling (m / rad / rad) | p95 from "
             f"{res['judge_from']:g} s | share (delta / alpha / beta) | range bias / RMS [m] | "
-            "NIS mean (bounds) | invalid [s] | restarts | min range [m] | checks |")
+            "NIS mean (bounds) | invalid [s] | restarts | r_scale max | min range [m] | checks |")
     for sec in SECTIONS:
         rows = [r for r in res.get("rows", []) if r["section"] == sec]
         if not rows:
             continue
-        lines += [f"## {sec.replace('_', ' ')}", "", head, "|" + "---|" * 11]
+        lines += [f"## {sec.replace('_', ' ')}", "", head, "|" + "---|" * 12]
         for r in rows:
             nb = r.get("nis_bounds") or [None, None]
             checks = "; ".join(f"{k}: {'yes' if v else '**no**'}"
@@ -268,7 +269,8 @@ def markdown(res: Dict[str, Any]) -> str:
                 f"| {_triple(r['p95_from'], ERRORS)} | {_triple(r['control_share'], CHANNELS)} "
                 f"| {_f(r['range_bias'], '+.4f')} / {_f(r['range_rms'], '.4f')} "
                 f"| {_f(r['nis_mean'])} ({_f(nb[0])}-{_f(nb[1])}) | {_f(r['invalid_time'])} "
-                f"| {_f(r['n_restarts'], 'g')} | {_f(r['min_range'])} | {checks} |")
+                f"| {_f(r['n_restarts'], 'g')} | {_f(r.get('r_scale_max'))} "
+                f"| {_f(r['min_range'])} | {checks} |")
         lines.append("")
     met = sum(1 for r in res.get("rows", []) if r["ok"])
     judged = sum(1 for r in res.get("rows", []) if r["ok"] is not None)

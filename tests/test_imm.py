@@ -161,7 +161,7 @@ def test_unbiased_on_a_turning_target_where_the_ca_model_lags(case):
     """Range estimate error after a 30 s transient, 10 seeds x 90 s, sensor A at 10 Hz.
 
     Asserted: the IMM's mean error is within a fifth of its RMS (the brief's criterion); the
-    CA model (model 1, q_j = 1e-5 as scenarios/vehicles/helix-fast.toml) on the same
+    CA model (model 1, q_j = 1e-5, as scenarios/vehicles/helix-fast.toml had) on the same
     sequences fails it (it lags the turn). Measured (this seed set): helix-fast IMM mean
     -0.45 mm, RMS 10.2 mm; CA mean +24.7 mm, RMS 36 mm (printed by the test).
     """

@@ -470,8 +470,10 @@ def test_a_tracked_run_keeps_its_reason_and_lost_or_collided_names_the_estimator
         est = obs.summary()["estimator"]
         assert est["r_scale_max"] == top
         reason = obs.verdict()["reason"]
-        assert ("the estimator scaled its declared measurement noise by up to 9.4 (declared "
-                "too small, or a latency not declared)" in reason) is named, reason
+        assert ("the estimator scaled its declared measurement noise by up to 9.4 (its "
+                "innovations were larger than it expected: a noise declared too small, a "
+                "latency not declared, or a prediction worse than its covariance)"
+                in reason) is named, reason
     # an estimator without valid and nis outputs: diagnostics that need them are None
     obs = feed_est([(r, 0.01, True, None) for r in settling()],
                    columns=BASE + EST[:3])

@@ -359,8 +359,9 @@ def estimator_note(ev: Evidence, after_settling: bool) -> str:
     scale = est.get("r_scale_max")
     if scale is not None and scale > R_SCALE_NOTE:
         parts.append(f"{'' if parts else 'the estimator '}scaled its declared measurement "
-                     f"noise by up to {scale:.3g} (declared too small, or a latency not "
-                     "declared)")
+                     f"noise by up to {scale:.3g} (its innovations were larger than it "
+                     "expected: a noise declared too small, a latency not declared, or a "
+                     "prediction worse than its covariance)")
     if est.get("nis_consistent") is False:
         lo, hi = est["nis_bounds"]
         who = "" if parts else "the estimator's "
