@@ -117,6 +117,9 @@ from .ekf import (  # noqa: F401 (the filter math, re-exported: components.estim
     transition,
     wrap_angle,
 )
+from .imm import ImmModel  # at the top: a lazy import fails in an FMU once the folder of the
+
+#                             process's first instance is gone (one interpreter per process)
 from .sensor import to_body, tracking_variables
 from .variables import (
     InputError,
@@ -340,7 +343,6 @@ class TargetEstimator:
         self.trapezoid = int(params.own_motion) == 1       # (E12)
         self.imm: Any = None  # model 2: the IMM's constants (E13)-(E17); x is its bank
         if int(params.model) == 2:
-            from .imm import ImmModel  # imm imports this module
             self.imm = ImmModel(params.q_a, params.q_ct, params.q_ct_z, params.q_omega,
                                 params.sigma_omega0, params.tau_cv, params.tau_ct,
                                 params.mu_ct0, params.omega_mix)

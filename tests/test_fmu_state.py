@@ -40,11 +40,12 @@ CASES: Dict[str, tuple] = {
                                               "p_dropout": 0.2, "T_s": 0.05, "seed": 3,
                                               "latency": 0.12, "measure_chi": False}),
     # latency > 0: the history list (E9) of 0.3 s (30 instants of 9x9 covariances) is in the
-    # state; the CA model (E11); noise std declared so the gate both accepts and rejects
+    # state; the CA model (E11); noise std declared so the gate both accepts and rejects (the
+    # noise adaptation (M3) off: it would take the rejections away)
     "TargetEstimator": ("TargetEstimator", {"latency": 0.1, "history": 0.3, "model": 1,
                                             "q_j": 1e-3, "sigma_delta": 0.2,
                                             "sigma_alpha": 0.05, "sigma_beta": 0.05,
-                                            "max_rejects": 2}),
+                                            "max_rejects": 2, "adapt": 0}),
     "TargetEstimator-cv": ("TargetEstimator", {"own_motion": 0, "q_a": 0.5}),
     "AntsmcController": ("AntsmcController", {}),
     "AntsmcController-robust": ("AntsmcController", {"mode": 1, "tau_u_max": 100.0,
@@ -143,7 +144,8 @@ def test_the_states_hold_the_history_and_the_pending_samples(saved):
     assert abs(est.history[-1][0] - (5.0 - 0.01)) < 1e-9
     unbroken = np.array(saved["TargetEstimator"]["unbroken"])
     rejected = unbroken[:, OUTPUT_NAMES.index("rejected")]
-    assert rejected.max() == 1.0 and unbroken[:, OUTPUT_NAMES.index("valid")].min() == 1.0
+    valid = unbroken[:, OUTPUT_NAMES.index("valid")]
+    assert rejected.max() == 1.0 and valid.max() == 1.0 and valid.min() == 0.0  # (M4)
     assert unbroken[:, OUTPUT_NAMES.index("n_rejected")].max() == 2.0  # max_rejects: restart
     cv = _attributes(saved, "TargetEstimator-cv")["_model"]
     assert len(cv.x) == 6 and cv.history == []  # latency 0: nothing stored

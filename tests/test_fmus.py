@@ -242,7 +242,7 @@ def test_two_instances_in_one_process_are_independent(built_fmus):
      "estimator: parameter sigma_delta = 0.0 is outside the allowed range (0, inf)"),
     ("TargetEstimator", "latency", "setReal", 2.0,  # the cross-check: history 1 s by default
      "estimator: parameter history = 1.0 s must be at least latency = 2.0 s (E9)"),
-    ("TargetEstimator", "model", "setInteger", 3, "model = 3 is not one of {0: cv, 1: ca}"),
+    ("TargetEstimator", "model", "setInteger", 3, "model = 3 is not one of {0: cv, 1: ca, 2: imm}"),
     ("TargetEstimator", "mode", "setInteger", 2, "mode = 2 is not one of {0: ekf, 1: raw}"),
     ("TargetEstimator", "max_rejects", "setInteger", -1,
      "max_rejects = -1 is outside the allowed range [0, inf)"),

@@ -399,14 +399,15 @@ def test_bundled_scenarios_load_and_wire(built_fmus, path):
 @pytest.mark.fmu
 @pytest.mark.parametrize("path", sorted(VEHICLES.glob("*.toml")), ids=lambda p: p.name)
 def test_vehicle_scenarios_wire_the_estimator_as_the_direct_loop_does(built_fmus, path):
-    from orchestrator.auv.direct import estimator_wiring
+    from orchestrator.auv.direct import EST_DIAG, estimator_wiring
 
     sc = load_scenario(path)
     system = load_system(sc, built_fmus["AuvPlant"].parent, instantiate=False)
     assert system.order == ["plant", "target", "estimator", "controller"]
     assert sc.instances["estimator"].fmu == "TargetEstimator"
+    diag = {f"estimator.{a} -> controller.{b}" for a, b in EST_DIAG}  # (R10'), (R12)
     assert {str(c) for c in sc.connections} == estimator_wiring("plant", "target", "estimator",
-                                                                "controller")
+                                                                "controller") | diag
 
 
 def test_cli_reports_bad_input_with_exit_code_2(tmp_path, capsys):

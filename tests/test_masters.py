@@ -134,9 +134,12 @@ def test_without_unconnected_inputs_fmpy_reads_the_connections(paper, tmp_path):
     wrong = _connection_pairs(paper.path) - expected
     unconnected = ("tau_eu", "tau_ev", "tau_ew", "tau_eq", "tau_er",
                    "V_c_xi_in", "V_c_eta_in", "V_c_zeta_in")  # the current from inputs (#19)
-    assert wrong == {("controller.tau_r", f"plant.{n}") for n in unconnected}
+    # and the controller's estimator inputs (est_valid, sd_*), unconnected in the paper's case
+    diag = ("est_valid", "sd_delta", "sd_alpha", "sd_beta")
+    assert wrong == ({("controller.tau_r", f"plant.{n}") for n in unconnected}
+                     | {("plant.theta", f"controller.{n}") for n in diag})
     copy = tmp_path / "connected.ssp"
-    assert without_unconnected_inputs(paper.path, copy) == len(unconnected)
+    assert without_unconnected_inputs(paper.path, copy) == len(unconnected) + len(diag)
     assert _connection_pairs(copy) == expected
 
 

@@ -567,7 +567,8 @@ def test_estimator_alone_from_a_csv_of_recorded_inputs(built_fmus, tmp_path):
                        start_values=params, output=outputs)
     ref = np.genfromtxt(tmp_path / "run" / "results.csv", delimiter=",", names=True,
                         deletechars="")
-    assert np.ptp(ref["estimator.chi1"]) > 0.0 and ref["estimator.valid"][-1] == 1.0
+    # (valid needs a full NIS window of 20 measurements (M4): more than these 5 s at 3 Hz)
+    assert np.ptp(ref["estimator.chi1"]) > 0.0 and np.count_nonzero(ref["estimator.nis"]) > 0
     for name in outputs:
         a, b = res[name], ref[f"estimator.{name}"]
         assert len(a) == len(b) == 501

@@ -792,10 +792,12 @@ def test_estimator_diagnostics_of_a_vehicle_run_agree_with_its_recorded_points(b
     assert e["error_p95_after_settling"]["delta"] == pytest.approx(est, rel=acc)
     assert m["control_share"]["delta"] == pytest.approx(track / est, rel=2 * acc)
     fresh = (r["target.sample_fresh"] >= 0.5) & (r["estimator.nis"] != 0.0)
-    assert e["nis_count"] == int(fresh.sum()) == 199    # 10 Hz from 0.2 s to 20 s
+    # 10 Hz from 0.1 s to 20 s: the sample at 0 s initialises; each measurement is applied at
+    # its own instant under Gauss-Seidel (T1, input_timing 1)
+    assert e["nis_count"] == int(fresh.sum()) == 200
     assert e["nis_mean"] == pytest.approx(float(r["estimator.nis"][fresh].mean()), rel=1e-12)
-    assert e["first_innovation_time"] == pytest.approx(0.2, abs=1e-9)
-    valid = r["estimator.valid"][t >= 0.2 - 1e-9]   # from the first innovation
+    assert e["first_innovation_time"] == pytest.approx(0.1, abs=1e-9)
+    valid = r["estimator.valid"][t >= 0.1 - 1e-9]   # from the first innovation
     assert e["invalid_time"] == pytest.approx(0.01 * float((valid < 0.5)[:-1].sum()),
                                               abs=1e-9)
     assert (e["n_restarts"] is None) == ("estimator.n_restarts" not in r)
