@@ -248,6 +248,15 @@ def test_two_instances_in_one_process_are_independent(built_fmus):
      "max_rejects = -1 is outside the allowed range [0, inf)"),
     ("TargetSensor", "latency", "setReal", 61.0,
      "target: parameter latency = 61.0 is outside the allowed range [0, 60]"),
+    # issue #28's parameters: the consistency monitor (M1)-(M3), the IMM, the fallback (R12)
+    ("TargetEstimator", "nis_window", "setInteger", 0,
+     "nis_window = 0 is outside the allowed range [1, 10000]"),
+    ("TargetEstimator", "r_scale_max", "setReal", 0.5,
+     "r_scale_max = 0.5 is outside the allowed range [1, inf)"),
+    ("TargetEstimator", "q_ct", "setReal", -1.0, "q_ct = -1.0 is outside the allowed range"),
+    ("AntsmcController", "T_confirm", "setReal", -1.0,
+     "controller: parameter T_confirm = -1.0 is outside the allowed range [0, 600]"),
+    ("PidController", "u_safe", "setReal", -1.0, "u_safe = -1.0 is outside the allowed range"),
 ])
 def test_bad_parameter_rejected_at_initialization(built_fmus, ident, name, setter, value,
                                                   fragment):
