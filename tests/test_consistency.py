@@ -181,7 +181,7 @@ def test_a_restart_is_never_valid_and_settles():
     """A 5 m jump: max_rejects rejections, then the restart (E6), counted in n_restarts; valid
     is 0 from the fourth rejection at the latest (each adds about (16.27 - 3) / 20 = 0.66 to
     the windowed NIS: three or four of them take it above 4.60) through the restart, and for
-    at least settle = 2 s after it; it is back within 6 s (measured 3.2 s: the rejected NIS
+    at least settle = 2 s after it; it is back within 6 s (measured 2.7 s: the rejected NIS
     leave the window and the inflated r_scale relaxes)."""
     est = TargetEstimator()
     gen = np.random.default_rng(5)
