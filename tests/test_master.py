@@ -246,13 +246,14 @@ def _as_arrays(rec, direct):
 
 @pytest.mark.fmu
 @pytest.mark.parametrize("scheme", ["gs", "jacobi"])
-@pytest.mark.parametrize("name", ["sensor-b", "lag-0.3"])
+@pytest.mark.parametrize("name", ["sensor-b", "lag-0.3", "helix-fast"])
 def test_fmu_cosimulation_with_the_estimator_equals_direct_loop(built_fmus, name, scheme):
     """plant -> target -> estimator -> controller: the FMUs and run_direct agree to round-off.
 
     sensor-b: latency 0.2 s (the estimator's rollback), 10 % dropouts, 2 Hz, no chi measured;
     lag-0.3: sensor A at 10 Hz, a 0.3 s actuator lag; in both the CA model (E11) and the
-    robust controller. Every column (plant, sensor, estimator, controller) is compared.
+    robust controller; helix-fast: the IMM (model 2). In all three the estimator's valid and
+    sd_* feed the controller. Every column (plant, sensor, estimator, controller) is compared.
     Measured over 30 s: relative 1.0e-12 (gs) and 1.2e-12 (jacobi) on sensor-b, 4.4e-12 and
     6.8e-12 on lag-0.3. Why a tolerance at all: as for the paper's wiring, the sensor FMU's
     time is current_time + step_size, an ulp away from the direct loop's t0 + (k+1) h; that
