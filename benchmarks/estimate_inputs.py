@@ -3,9 +3,10 @@
 ``python -m benchmarks.estimate_inputs [--quick] [--only SECTION ...] [--out DIR]`` runs
 scenarios/vehicles/sensor-b.toml and sensor-b-lag-0.3.toml (robust mode) through the FMUs
 with the project's master, 300 s each, and writes ``DIR/estimate-inputs.json`` and
-``DIR/estimate-inputs.md`` (default ``benchmarks/results/``). The scenarios are run as they
-are, or with the connections that feed the estimator's diagnostics to the controller added
-(:data:`VALID`, :data:`SD`; the bundled scenarios do not have them yet). Errors are taken on
+``DIR/estimate-inputs.md`` (default ``benchmarks/results/``). The scenarios are run with
+only some of the connections that feed the estimator's diagnostics to the controller
+(:data:`VALID`, :data:`SD`; the bundled files have them all), to see what each
+does. Errors are taken on
 the true signals from results.csv (record_interval 0.1 s) from 60 s on: the 95th percentile
 of |delta_true - delta_0|, |alpha_true|, |beta_true|.
 
@@ -56,11 +57,19 @@ def judged_from(stop: float) -> float:
 
 
 def wired(name: str, lines: Sequence[str], folder: Path) -> Path:
-    """scenarios/vehicles/NAME.toml with the connection ``lines`` added, written to ``folder``."""
+    """scenarios/vehicles/NAME.toml with only the diagnostic connections ``lines``.
+
+    The bundled files connect all of :data:`VALID` and :data:`SD` (issue #28); they are taken
+    out, then ``lines`` added after :data:`ANCHOR`; written to ``folder`` under a name of its
+    own per set of lines.
+    """
     text = (SCEN / f"{name}.toml").read_text()
     if ANCHOR not in text:
         raise ValueError(f"{name}.toml: no {ANCHOR.strip()} connection to add the lines after")
-    path = folder / f"{name}.toml"
+    for line in VALID + SD:
+        text = text.replace(line, "")
+    tag = "-".join(line.split(".")[-1].strip().strip('",') for line in lines) or "none"
+    path = folder / f"{name}-{tag}.toml"
     path.write_text(text.replace(ANCHOR, ANCHOR + "".join(lines)))
     return path
 
@@ -99,8 +108,9 @@ def measure(path: Path, overrides: Dict[str, Any], stop: float, fmu_dir: Path
     return out
 
 
-def run_gains(stop: float, fmu_dir: Path) -> List[Dict[str, Any]]:
-    """Section ``gains``: sensor-b.toml with each of :data:`GAINS`."""
+def run_gains(stop: float, fmu_dir: Path, folder: Path) -> List[Dict[str, Any]]:
+    """Section ``gains``: sensor-b.toml (no diagnostic connection) with each of :data:`GAINS`."""
+    plain = wired("sensor-b", (), folder)
     rows = []
     for gains in GAINS:
         over: Dict[str, Any] = {}
@@ -108,7 +118,7 @@ def run_gains(stop: float, fmu_dir: Path) -> List[Dict[str, Any]]:
             over = {"controller.k_delta": gains[0], "controller.k_alpha": gains[1],
                     "controller.k_beta": gains[1]}
         log.info("gains %s", gains)
-        rows.append({"gains": gains, **measure(SCEN / "sensor-b.toml", over, stop, fmu_dir)})
+        rows.append({"gains": gains, **measure(plain, over, stop, fmu_dir)})
     return rows
 
 
@@ -123,7 +133,7 @@ def run_noise(stop: float, fmu_dir: Path, folder: Path) -> Optional[List[Dict[st
         v.description for v in estimator.OUTPUTS if v.name == "sd_delta")}]
     for name in ("sensor-b", "sensor-b-lag-0.3"):
         path = wired(name, SD, folder)
-        for label, scen, over in (("sd not connected", SCEN / f"{name}.toml", {}),
+        for label, scen, over in (("sd not connected", wired(name, (), folder), {}),
                                   ("sd connected (defaults)", path, {}),
                                   ("sd connected, noise_rate_delta = 0.1", path,
                                    {"controller.noise_rate_delta": 0.1})):
@@ -209,7 +219,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     with tempfile.TemporaryDirectory(prefix="estimate_inputs_") as tmp:
         folder = Path(tmp)
         if "gains" in only:
-            res["gains"] = run_gains(stop, fmu_dir)
+            res["gains"] = run_gains(stop, fmu_dir, folder)
         if "noise" in only:
             res["noise"] = run_noise(stop, fmu_dir, folder)
         if "fallback" in only:
