@@ -219,9 +219,10 @@ ESTIMATE_PARAMETERS = (
          "(R12)", low=0.0, low_open=True),
     real("L_hold", _P, 10.0, "m", "robust mode: lookahead distance of the hold's depth law "
          "theta_d = atan(dz / L_hold)", "(R12)", low=0.0, low_open=True),
-    real("T_confirm", _P, 1.0, "s", "robust mode: how long est_valid must stay below 0.5 "
-         "before the hold begins (the windowed NIS test of a consistent estimator fails "
-         "a few instants at a time by chance; 0: at once)", "(R12)", low=0.0, high=600.0),
+    real("T_confirm", _P, 3.0, "s", "robust mode: how long est_valid must stay below 0.5 "
+         "before the hold begins (the windowed NIS test fails a few instants at a time by "
+         "chance, and for 2-3 s after a restart at a manoeuvre; 0: at once)", "(R12)",
+         low=0.0, high=600.0),
     real("T_handback", _P, 2.0, "s", "robust mode: duration of the linear hand-back from the "
          "hold to the guidance when est_valid returns (0: at once)", "(R13)", low=0.0,
          high=600.0),

@@ -8,8 +8,8 @@ the target moving on, the estimate dead-reckons while the true range grows to 86
 baselines (:mod:`components.baselines`) do not use delta, alpha, beta, chi at all; they hold:
 
 * (R12) once ``est_valid < 0.5`` has lasted ``T_confirm`` (a debounce: the windowed NIS test
-  of a consistent estimator fails a few instants at a time, at its significance, and the
-  vehicle should not stop tracking for that; a lost target stays invalid): u_c = u_safe (a
+  fails a few instants at a time by chance, and for 2-3 s after a manoeuvre's restart, and
+  the vehicle should not stop tracking for that; a lost target stays invalid): u_c = u_safe (a
   declared safe speed, enough for fin authority; 0: no thrust demanded against the surge);
   the heading of the instant the hold began, r_c = -k_hold dpsi; and its depth, by the
   lookahead law of line-of-sight depth guidance, theta_d = atan(dz / L_hold),
