@@ -271,7 +271,9 @@ def study_summary(kpis: Path) -> str:
 
     rows = list(csv.DictReader(kpis.open()))
     mode_col = "instances.estimator.parameters.mode"
-    verdicts = ("tracked", "recovered", "not settled", "lost", "diverged", "singular")
+    from orchestrator.auv.verdict import VERDICTS
+
+    verdicts = VERDICTS  # every kind, collided and interrupted too
     out = [f"# Study `vehicles`: by controller and estimator ({len(rows)} cases)", "",
            "From `kpis.csv` (written by `auv-cosim study scenarios/studies/vehicles.toml`); "
            "`python -m benchmarks.vehicles --summarize-study DIR` writes this file. Medians over "
