@@ -256,7 +256,7 @@ def markdown(res: Dict[str, Any]) -> str:
             f"{res['judge_from']:g} s | share (delta / alpha / beta) | range bias / RMS [m] | "
             "NIS mean (bounds) | invalid [s] | restarts | r_scale max | min range [m] | checks |")
     for sec in SECTIONS:
-        rows = [r for r in res.get("rows", []) if r["section"] == sec]
+        rows = res.get(sec) or []
         if not rows:
             continue
         lines += [f"## {sec.replace('_', ' ')}", "", head, "|" + "---|" * 12]
@@ -272,8 +272,9 @@ def markdown(res: Dict[str, Any]) -> str:
                 f"| {_f(r['n_restarts'], 'g')} | {_f(r.get('r_scale_max'))} "
                 f"| {_f(r['min_range'])} | {checks} |")
         lines.append("")
-    met = sum(1 for r in res.get("rows", []) if r["ok"])
-    judged = sum(1 for r in res.get("rows", []) if r["ok"] is not None)
+    every = [r for sec in SECTIONS for r in res.get(sec) or []]
+    met = sum(1 for r in every if r["ok"])
+    judged = sum(1 for r in every if r["ok"] is not None)
     lines += [f"Rows meeting every check: {met} of {judged}.", ""]
     return "\n".join(lines)
 
@@ -297,16 +298,10 @@ def main(argv: Optional[List[str]] = None) -> int:
             rows.append(f.result())
             LOG.info("%s: %s (%.0f s)", c["label"], rows[-1]["verdict"], rows[-1]["wall"])
     judge(rows)
-    res["rows"] = rows
-    for sec in sections:
-        res[sec] = True
+    for sec in sections:  # the rows by section: keep_earlier merges the sections not redone
+        res[sec] = [r for r in rows if r["section"] == sec]
     old = out / "tracking-limit.json"
-    if old.exists() and set(sections) != set(SECTIONS):
-        prev = json.loads(old.read_text())
-        if prev.get("quick") == res["quick"]:
-            res["rows"] = [r for r in prev.get("rows", []) if r["section"] not in sections] + rows
-            judge(res["rows"])
-            res = keep_earlier(res, old, SECTIONS)
+    res = keep_earlier(res, old, SECTIONS)
     old.write_text(json.dumps(res, indent=1) + "\n")
     (out / "tracking-limit.md").write_text(markdown(res))
     LOG.info("written to %s", out / "tracking-limit.md")

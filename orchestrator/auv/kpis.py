@@ -660,8 +660,9 @@ class TrackingAccumulator:
         estimate : sequence, optional
             With ``estimator``: the estimation errors delta_hat - delta_true [m], alpha_hat -
             alpha_true, beta_hat - beta_true [rad] (wrapped), the validity (bool, None: no
-            output), the NIS of a measurement processed at this point (None: none) and the
-            restart count (None: no output).
+            output), the NIS of a measurement processed at this point (None: none), the
+            restart count (None: no output) and, optionally, the noise scale r_scale (None
+            or left out: no output).
         """
         e = self.errors
         settled_before = e.first_entry_time is not None
