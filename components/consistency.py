@@ -212,7 +212,6 @@ def adapt_scale(s: float, eps: float, lam: float, s_max: float, window: Sequence
     s (lambda + (1 - lambda) eps / dof), clipped to [1, s_max]; back at 1 it stops.
     """
     if s <= 1.0:
-        if len(window) >= n and window_mean(window) > high:
-            return min(s_max, window_mean(window) / dof)
-        return 1.0
+        mean = window_mean(window) if len(window) >= n else 0.0
+        return min(s_max, mean / dof) if mean > high else 1.0
     return min(s_max, max(1.0, s * (lam + (1.0 - lam) * eps / dof)))
