@@ -324,7 +324,7 @@ class Baseline:
             raise InputError(f"{self.NAME}: advance() called before evaluate()")
         saved = [(ch.x_cf, ch.integral, ch.e_f) for ch in self.channels]
         fb = self.fallback
-        held = (fb.blend, fb.dpsi, fb.dz)
+        held = fb.saved()
         fb.advance(h)                                                            # (R12), (R13)
         for ch, (xc, e, demand) in zip(self.channels, self._last):
             ch.x_cf = rb.filter_step(ch.x_cf, xc, h, ch.kappa, ch.rate_max)       # (R2)
@@ -337,7 +337,7 @@ class Baseline:
             if bad:
                 for ch, old in zip(self.channels, saved):
                     ch.x_cf, ch.integral, ch.e_f = old
-                fb.blend, fb.dpsi, fb.dz = held
+                fb.restore(held)
                 raise OutputError(f"{self.NAME}: the step of h = {h!r} s would make {bad} "
                                   "non-finite (overflow); the state stays at the last good "
                                   "instant")

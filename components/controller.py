@@ -519,7 +519,7 @@ class AntsmcController:
                  (cr.x_cf, cr.integral, cr.lam, cr.k, cr.W_norm, cr.net.weights))
         last, started, lp = self._last, self.started, self.tau_u_lp
         fb = self.fallback
-        held = (fb.blend, fb.dpsi, fb.dz)
+        held = fb.saved()
         self._advance(h)
         # one sum: a NaN or an infinity in any state makes it non-finite
         if not math.isfinite(cu.x_cf + cu.integral + cu.lam + cu.k + cu.W_norm
@@ -530,7 +530,7 @@ class AntsmcController:
                 for ch, old in zip(chans, saved):  # back to the last good instant
                     ch.x_cf, ch.integral, ch.lam, ch.k, ch.W_norm, ch.net.weights = old
                 self._last, self.started, self.tau_u_lp = last, started, lp
-                fb.blend, fb.dpsi, fb.dz = held
+                fb.restore(held)
                 raise OutputError(f"{NAME}: the step of h = {h!r} s would make {bad} "
                                   "non-finite (overflow); the state stays at the last good "
                                   "instant")

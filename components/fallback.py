@@ -150,6 +150,14 @@ class Fallback:
         u_c, q_c, r_c = (xh + b * (xg - xh) for xh, xg in zip(hold, g[:3]))  # (R13)
         return u_c, q_c, r_c, g[3], FLAG_HANDBACK, True
 
+    def saved(self) -> Tuple[float, float, float, float]:
+        """The state :meth:`advance` moves (for a controller's roll-back of a failed step)."""
+        return (self.invalid_for, self.blend, self.dpsi, self.dz)
+
+    def restore(self, state: Tuple[float, float, float, float]) -> None:
+        """Back to a state of :meth:`saved`."""
+        self.invalid_for, self.blend, self.dpsi, self.dz = state
+
     def advance(self, h: float) -> None:
         """Move the hold's references and the hand-back ramp over ``h`` (R12), (R13)."""
         holding, invalid, u, w, r, theta = self._pending

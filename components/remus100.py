@@ -91,7 +91,8 @@ PARAMETERS = (
          "exp(-damping_fade U_r), where drag and lift dominate", "(V6)", low=0.0),
     integer("n_strips", 20, "cross-flow strips: the integral is summed at the n_strips + 1 "
             "points x_k = -L/2 + k L/n_strips, each with weight L/n_strips (the reference's "
-            "rule)", "(V8)", low=1),
+            "rule; its error falls as 1/n_strips: 1000 strips are within 5e-4 of 4000 after "
+            "10 s, and a step's work grows with n_strips)", "(V8)", low=1, high=1000),
     # -- fins (F Sec. 8.4.2; two fins per surface of S_fin = 0.00665 m2 each)
     real("A_r", _P, 0.0133, "m2", "tail rudder area (2 fins)", "(V10)", low=0.0),
     real("A_s", _P, 0.0133, "m2", "stern-plane area (2 fins)", "(V10)", low=0.0),

@@ -7,7 +7,7 @@ Remus100Plant's outputs of those names); outputs: the commands delta_r_c, delta_
 plant's inputs of those names), the forces and moments they give at steady state (for a
 controller's anti-windup) and the saturation flags, (A1)-(A9) of docs/allocation.md. No
 state: every output depends directly on every input (declared feed-through); ``doStep``
-only moves the time.
+checks the inputs it holds and moves the time.
 """
 
 from __future__ import annotations
@@ -49,4 +49,9 @@ class ControlAllocation(ComponentSlave):
         return self._model.evaluate(self.inputs() if inputs is None else inputs, check=False)
 
     def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
-        """No state: nothing moves but the time (the base class's)."""
+        """No state: nothing moves but the time (the base class's).
+
+        The inputs held over the step are checked as the outputs check them (finite, U >= 0),
+        so that a step with an input out of its domain fails as it does in the other FMUs.
+        """
+        self._model.evaluate(inputs, check=False)

@@ -359,3 +359,30 @@ def controller_nis_low(c):
     lo, _ = mon.acceptance_region(20, 0.01)
     t = c["time"]
     return float((c["estimator.nis_avg"][t >= 20.0] < lo).mean())
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_failed_step_leaves_the_debounce_where_it_was(kind):
+    """A step that would overflow a state (h = 1e308 s) is refused and rolls back every state
+    it moves, the debounce timer of (R12) included: afterwards the controller gives, bit for
+    bit, what a twin that never saw the failed step gives (found by the fuzz tier on
+    SmcController: the timer kept the 1e308 s and the hold began at once)."""
+    from components.variables import OutputError
+
+    h = 0.01
+    a, b = (make(kind, T_confirm=0.05, anti_windup=False) for _ in range(2))
+    invalid = law_inputs(u=-5.0, q=3.0, r=3.0) + [0.0, 0.0, 0.0, 0.0]  # errors of >= 2
+    for ctrl in (a, b):
+        for _ in range(2):
+            ctrl.evaluate(invalid)
+            ctrl.advance(h)
+    a.evaluate(invalid)
+    with pytest.raises(OutputError, match="non-finite"):
+        a.advance(1e308)
+    assert vars(a.fallback) == vars(b.fallback)
+    for k in range(2):                       # invalid for 0.02 + 2 h < T_confirm: no hold
+        ya, yb = a.evaluate(invalid), b.evaluate(invalid)
+        assert list(ya) == list(yb), k
+        assert not int(out(a, ya, "envelope")) & FLAG_HOLD
+        a.advance(h)
+        b.advance(h)

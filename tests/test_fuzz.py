@@ -1,6 +1,8 @@
-"""Issue #9: a property-based fuzz tier over the three FMUs (hypothesis).
+"""Issue #9: a property-based fuzz tier over the nine FMUs (hypothesis).
 
-Hypothesis draws call sequences for AuvPlant, TargetSensor and AntsmcController: parameter
+Hypothesis draws call sequences for every FMU the project builds (AuvPlant, TargetSensor,
+AntsmcController, TargetEstimator, OceanCurrent, PidController, SmcController, and the REMUS
+100's Remus100Plant and ControlAllocation, issue #29; :data:`COMPONENTS`): parameter
 values inside and outside their declared ranges (``components/*.PARAMETERS``: low / high / open
 bounds, choices; NaN, inf, huge, tiny, -0.0, subnormal; Integer, Boolean and String parameters,
 Strings with ``%s``, non-ASCII, empty, not UTF-8), arbitrary input floats, doStep points and
@@ -81,7 +83,18 @@ from helpers import signal_text
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from components import controller, current, estimator, plant, sensor, target
+from components import (
+    allocation,
+    controller,
+    current,
+    estimator,
+    pid,
+    plant,
+    remus100,
+    sensor,
+    smc,
+    target,
+)
 from components.variables import ParameterError, Variable
 
 pytestmark = [pytest.mark.fmu,
@@ -105,7 +118,7 @@ def fuzz_settings(default_examples: int) -> settings:
                     suppress_health_check=list(HealthCheck))
 
 
-# -- the three FMUs: declarations (ranges) and the FMI interface (value references) ------------
+# -- the FMUs: declarations (ranges) and the FMI interface (value references) ------------------
 @dataclass
 class Component:
     ident: str
@@ -115,6 +128,14 @@ class Component:
     outputs: Tuple[Variable, ...]
     check: Callable[[Any], None]  # the cross-parameter check
     feedthrough: bool             # do the outputs depend on the inputs?
+    # the documented domain of finite inputs: the text its refusal must contain, or None
+    domain: Optional[Callable[[Dict[str, float]], Optional[str]]] = None
+
+
+def _allocation_domain(inputs: Dict[str, float]) -> Optional[str]:
+    """docs/allocation.md: U is a speed; a finite U < 0 is refused, naming it."""
+    U = inputs["U"]
+    return f"input U = {U!r} m/s is a speed and must be >= 0" if U < 0.0 else None
 
 
 COMPONENTS = {
@@ -130,7 +151,18 @@ COMPONENTS = {
                                  True),
     "OceanCurrent": Component("OceanCurrent", current.NAME, current.PARAMETERS, current.INPUTS,
                               current.OUTPUTS, current.check_params, True),
+    "PidController": Component("PidController", pid.NAME, pid.PARAMETERS, pid.INPUTS,
+                               pid.OUTPUTS, pid.check_params, True),
+    "SmcController": Component("SmcController", smc.NAME, smc.PARAMETERS, smc.INPUTS,
+                               smc.OUTPUTS, smc.check_params, True),
+    "Remus100Plant": Component("Remus100Plant", remus100.NAME, remus100.PARAMETERS,
+                               remus100.INPUTS, remus100.OUTPUTS, remus100.check_params, False),
+    "ControlAllocation": Component("ControlAllocation", allocation.NAME, allocation.PARAMETERS,
+                                   allocation.INPUTS, allocation.OUTPUTS, allocation.check_params,
+                                   True, _allocation_domain),
 }
+#: the FMUs whose step integrates with sub-steps (a step's work is bounded by CAPPED)
+PLANTS = ("AuvPlant", "Remus100Plant")
 IDS = tuple(COMPONENTS)
 
 
@@ -258,6 +290,10 @@ class Instance:
         self.errors_since_reset = []
 
 
+def _named(inst: Instance) -> Dict[str, float]:
+    return {v.name: inst.values[v.name] for v in inst.iface.comp.inputs}
+
+
 class Oracle:
     """Checks the records of one case against docs/fmu-status.md; collects violations."""
 
@@ -377,6 +413,9 @@ class Oracle:
                          if not math.isfinite(x))
             self.expect(j, rec, ERROR, f"input {first.name} = {inst.values[first.name]!r} is "
                                        "not finite", "doStep with a non-finite input")
+        elif inst.iface.comp.domain and inst.iface.comp.domain(_named(inst)):
+            self.expect(j, rec, ERROR, inst.iface.comp.domain(_named(inst)),
+                        "doStep with an input outside its domain")
         inst.last_ok_end = t + h if rec["status"] == OK else None
         if rec["status"] == ERROR:
             inst.adapter_failed_step = True
@@ -418,6 +457,10 @@ class Oracle:
                              if not math.isfinite(x))
                 self.expect(j, rec, ERROR, f"input {first.name} = {inst.values[first.name]!r} "
                                            "is not finite", "outputs with a non-finite input")
+            elif iface.comp.feedthrough and iface.comp.domain and \
+                    iface.comp.domain(_named(inst)):
+                self.expect(j, rec, ERROR, iface.comp.domain(_named(inst)),
+                            "outputs with an input outside its domain")
         else:
             self.expect(j, rec, OK)
         if rec["status"] not in (OK, ERROR) or value is None:
@@ -613,9 +656,11 @@ any_float = st.one_of(st.floats(), st.sampled_from(SPECIAL), st.floats(-10.0, 10
 NAMES = ["p", "inst_1", "c%s%n%s%%", "\u00e9-\u00fc \u00df", "two words", "line\nbreak",
          "x" * 300, "\u6c34\u4e0b"]
 instance_name = st.sampled_from(NAMES)
-# Only the plant's bound on the RK4 sub-steps is kept small inside its range: the bound is
-# there to cap the work of a step, and a step of 1e5 sub-steps takes about 2 s.
-CAPPED = {"max_substeps_per_step": 2000}
+# Only the plants' bound on the sub-steps and the REMUS's cross-flow strips are kept small
+# inside their ranges: the bound is there to cap the work of a step (a step of 1e5 sub-steps
+# takes about 2 s on the WL-4, 12 s on the REMUS), and a REMUS sub-step's work grows with
+# n_strips (up to its declared 1000).
+CAPPED = {"max_substeps_per_step": 2000, "n_strips": 200}
 WAYPOINTS = ["", "%s%s%n", "0,0,0; 0,0,0", "1,2,3", "1e308,0,0; -1e308,0,0", "nan,0,0; 1,1,1",
              "\u00fc,\u00e9,1; 2,2,2", "0,0,0; 10,0,0", "0 0 0; 1 1 1; 2 0 0", "0,0,0\n1,1,1",
              "100,100,100; 150,100,100", "1e-300,0,0; 0,0,0"]
@@ -687,7 +732,7 @@ def parameter_ops(draw, ident: str, k: int, max_params: int = 6, p_inside: float
             value = draw(st.sampled_from([3, 3, 0, 1, 2, 4, -1]))
         else:
             value = draw(inside(v) if draw(st.floats(0, 1)) < p_inside else outside(v))
-        if v.name == "max_substep" and ident == "AuvPlant":  # keep a step's work bounded
+        if v.name == "max_substep" and ident in PLANTS:  # keep a step's work bounded
             ops.append(_set_op(k, next(d for d in decls if d.name == "max_substeps_per_step"),
                                draw(st.integers(1, CAPPED["max_substeps_per_step"]))))
         if v.type == "String" and draw(st.integers(0, 9)) == 0:
@@ -803,7 +848,7 @@ def any_op(draw, idents: List[str]):
     value = {"Real": any_float, "Integer": st.integers(*INT32),
              "Boolean": st.sampled_from([0, 1, 2, -1]), "String": waypoint_text()}[kind]
     values = [draw(value) for _ in vrs]
-    if kind == "Integer" and comp.ident == "AuvPlant":  # a step's work stays bounded (CAPPED)
+    if kind == "Integer" and comp.ident in PLANTS:  # a step's work stays bounded (CAPPED)
         values = [min(x, CAPPED[name]) if name in CAPPED else x for x, name in zip(values, vrs)]
     return [[k, "set", kind, vrs, values]]
 

@@ -33,7 +33,7 @@ from fmus.build import (
     status_vr,
 )
 from orchestrator.auv.direct import MEAS, VEL
-from orchestrator.core.scenario import load_scenario, resolve_scenario_path
+from orchestrator.core.scenario import InstanceSpec, load_scenario, resolve_scenario_path
 from orchestrator.core.system import load_system
 from orchestrator.interop.export import (
     ExportError,
@@ -247,7 +247,9 @@ RUNTIME = build_python_runtime()
 # stepped later (controller -> plant: the loop's zero-order hold) those at t_k, one row back.
 GS_ORDER = ("plant", "target", "controller")
 HOSTED = {"AuvPlant": "plant", "TargetSensor": "target", "AntsmcController": "controller",
-          "TargetEstimator": "estimator", "OceanCurrent": "current"}
+          "TargetEstimator": "estimator", "OceanCurrent": "current",
+          "PidController": "controller", "SmcController": "controller",
+          "Remus100Plant": "plant", "ControlAllocation": "allocation"}
 # variables of the host's environment that point a process at a Python or a library
 _PYTHON_ENV = ("PYTHON", "VIRTUAL_ENV", "CONDA", "PYENV", "LD_", "AUV_FMU_")
 
@@ -280,9 +282,23 @@ def _hosted_scenario(ident: str):
     The paper's case for its three FMUs; lag-0.3.toml (sensor A at 10 Hz) for the estimator,
     with the estimator at its defaults, since the C host sets no parameter (the defaults'
     declared noise is sensor A's; the CV model instead of the file's CA model);
-    current-constant.toml for the ocean current (its defaults are the file's constant current).
+    current-constant.toml for the ocean current (its defaults are the file's constant current);
+    the paper's case with the controller swapped for the baseline at its defaults for
+    PidController and SmcController; scenarios/remus/line.toml with the hosted FMU at its
+    defaults for Remus100Plant and ControlAllocation (issue #29).
     """
     overrides = {"stop": 5.0, "record_interval": 0.01}
+    if ident in ("PidController", "SmcController"):
+        sc = load_scenario("paper", overrides)
+        sc.instances["controller"] = InstanceSpec("controller", ident)
+        sc.name = f"paper-{ident}"  # its own recording
+        return sc
+    if ident in ("Remus100Plant", "ControlAllocation"):
+        sc = load_scenario(ROOT / "scenarios" / "remus" / "line.toml", overrides)
+        sc.instances[HOSTED[ident]].parameters.clear()
+        assert sc.instances[HOSTED[ident]].fmu == ident
+        sc.name = f"remus-line-{ident}"
+        return sc
     if ident == "OceanCurrent":  # current-constant.toml, its current at the defaults (the same)
         sc = load_scenario("current-constant", overrides)
         sc.instances["current"].parameters.clear()
@@ -311,7 +327,7 @@ def host_cases(built_fmus, tmp_path_factory) -> Dict[str, HostCase]:
         order, rec = recordings[sc.name]
         assert sc.instances[inst].fmu == ident
         md = read_model_description(str(built_fmus[ident]))
-        unzipped = Path(extract(str(built_fmus[ident]), unzipdir=str(folder / inst)))
+        unzipped = Path(extract(str(built_fmus[ident]), unzipdir=str(folder / ident)))
         vr = {v.name: v.valueReference for v in md.modelVariables}
         wires = [c for c in sc.connections if c.dst == inst]
         columns = []
@@ -324,7 +340,7 @@ def host_cases(built_fmus, tmp_path_factory) -> Dict[str, HostCase]:
         lines = [f"{len(wires)} {len(outs)} 0.01 0.0 {len(rows)}",
                  " ".join(str(vr[w.dst_var]) for w in wires), " ".join(str(vr[n]) for n in outs)]
         lines += [" ".join(repr(float(x)) for x in r) for r in rows]
-        script = folder / f"{inst}.txt"
+        script = folder / f"{ident}.txt"
         script.write_text("\n".join(lines) + "\n")
         expected = np.array([rec.column(f"{inst}.{n}") for n in outs]).T
         binary = unzipped / "binaries" / "linux64" / f"{ident}.so"
