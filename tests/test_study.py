@@ -373,7 +373,9 @@ def test_kpi_columns_of_safety_estimator_and_control_share():
     plain.update(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), delta=4.0)
     row = kpi_values(plain.summary())
     assert all(row[c] is None for c in ("est_p95_delta", "nis_mean", "control_share_beta",
-                                        "n_restarts", "collision_time"))
+                                        "n_restarts", "collision_time", "max_abs_phi"))
+    rolled = dict(plain.summary(), max_abs_phi=0.061)   # a plant with roll (issue #29)
+    assert kpi_values(rolled)["max_abs_phi"] == 0.061
 
 
 def test_every_kpi_column_is_documented():

@@ -110,6 +110,9 @@ def _kpis() -> Tuple[Column, ...]:
         Column("min_range_time", ("min_range_time",), "s", "time of the minimum range"),
         Column("collision_time", ("collision_time",), "s",
                "first time the range was below the safety radius (empty: never)"),
+        Column("max_abs_phi", ("max_abs_phi",), "rad",
+               "largest |phi| (roll) over the run, at every communication point (issue #29; "
+               "empty: a plant without roll)"),
     ]
     for short, key, unit, what in _ERRORS:  # the true tracking error after settling
         out.append(Column(f"tracking_p95_{short}", ("tracking_p95_after_settling", key), unit,
