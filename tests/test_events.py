@@ -60,7 +60,7 @@ action = "override"
 value = 40.0
 ''')
     assert [(e.time, e.action, e.name, e.automatic) for e in evs] == [
-        (5.0, "override", "override plant.tau_u_max", False),
+        (5.0, "override", "override plant.tau_u_max (line 10)", False),
         (10.0, "override", "elevator stuck", False),
         (12.0, "reset", "end of elevator stuck", True)]
     assert [e.k for e in evs] == [500, 1000, 1200] and (evs[1].line, evs[0].line) == (2, 10)
@@ -134,6 +134,62 @@ value = 5.0
     assert sch.active_before(250)["plant.tau_q"] == Modification(None)
     assert sch.values("plant.tau_eu", 1.0) == [(150, 21.0), (300, 5.0)]
     assert sch.next_point(101) == 150 and sch.next_point(301) is None
+
+
+def _override(time, value, duration=None, name=None, variable="plant.tau_q"):
+    text = (f'[[events]]\ntime = {time}\nvariable = "{variable}"\naction = "override"\n'
+            f"value = {value}\n")
+    text += f"duration = {duration}\n" if duration is not None else ""
+    return text + (f'name = "{name}"\n' if name is not None else "")
+
+
+def test_overlapping_windows_stack_the_later_holds_to_its_own_end():
+    """Issue #30, row 1: tau_q = 0 from 5 s for 5 s, then 3 from 7 s for 5 s. The second holds
+    to 12 s: the first one's end at 10 s changes nothing (it ended the second before); both get
+    their own default names (their lines)."""
+    evs = _events(_override(5.0, 0.0, 5.0) + _override(7.0, 3.0, 5.0))
+    sch = EventSchedule(evs)
+    assert sch.values("plant.tau_q", 9.9) == [(500, 0.0), (700, 3.0), (1000, 3.0), (1200, 9.9)]
+    assert [e.name for e in evs] == ["override plant.tau_q (line 1)",
+                                     "override plant.tau_q (line 7)",
+                                     "end of override plant.tau_q (line 1)",
+                                     "end of override plant.tau_q (line 7)"]
+    assert sch.active_before(1100) == {"plant.tau_q": Modification("override", 3.0)}
+    # every window ends while a fault is on, but the one after the last end
+    assert sch.judged() == [False, False, False, True]
+
+
+def test_a_window_inside_another_gives_the_outer_value_back_at_its_end():
+    """0 from 5 s for 10 s, 3 from 7 s for 3 s: 3 to 10 s, then 0 again to 15 s."""
+    evs = _events(_override(5.0, 0.0, 10.0) + _override(7.0, 3.0, 3.0))
+    sch = EventSchedule(evs)
+    assert sch.values("plant.tau_q", 9.9) == [(500, 0.0), (700, 3.0), (1000, 0.0), (1500, 9.9)]
+    assert sch.active_before(1200) == {"plant.tau_q": Modification("override", 0.0)}
+
+
+def test_a_written_reset_ends_every_window_and_back_to_back_windows_hand_over():
+    text = (_override(5.0, 0.0, 5.0) + _override(6.0, 3.0, 5.0)
+            + '[[events]]\ntime = 7.0\nvariable = "plant.tau_q"\naction = "reset"\n'
+            + _override(20.0, 1.0, 5.0) + _override(25.0, 2.0, 2.0))
+    sch = EventSchedule(_events(text))
+    assert sch.values("plant.tau_q", 9.9) == [
+        (500, 0.0), (600, 3.0), (700, 9.9), (1000, 9.9), (1100, 9.9),
+        (2000, 1.0), (2500, 2.0), (2500, 2.0), (2700, 9.9)]
+
+
+def test_two_written_events_on_one_variable_at_one_instant_are_refused():
+    with pytest.raises(ScenarioError) as exc:
+        _events(_override(5.0, 0.0) + _override(5.0, 3.0))
+    assert str(exc.value) == (
+        "s.toml:6: event 2: plant.tau_q has another event at t = 5 s (event 1, s.toml:1); one "
+        "variable takes one written event per instant")
+    _events(_override(5.0, 0.0) + _override(5.0, 3.0, variable="plant.tau_r"))  # two variables
+
+
+def test_two_events_of_one_name_are_refused():
+    with pytest.raises(ScenarioError, match=r"s.toml:7: event 2: name 'stuck' is also event "
+                                            r"1's \(s.toml:1\)"):
+        _events(_override(5.0, 0.0, name="stuck") + _override(9.0, 3.0, name="stuck"))
 
 
 def test_recovery_after_each_event_from_hand_made_errors():
@@ -267,6 +323,26 @@ def test_events_change_the_run_from_their_time_on(built_fmus, tmp_path, scheme):
     # it differs from the controlled run at once
     window = (t > 10.0 + 1e-9) & (t < 12.0)
     assert np.abs(a[window, q] - b[window, q]).max() > 1e-4
+
+
+@pytest.mark.fmu
+def test_overlapping_windows_reach_the_plant_as_stacked(built_fmus, tmp_path):
+    """Issue #30's row through the FMUs: the plant's applied pitch moment (no lag, no limit in
+    the paper's case: tau_q_act is the input) is 0 in [5, 6), 0.01 in [6, 8) (not the
+    source's at 7 s, the first window's end), then the controller's again; exactly. (Short
+    windows: the paper's law without limits winds up its other channels while the pitch is
+    held, and the WL-4 overflows after about 6 s.)"""
+    sc = _scenario(tmp_path, "\n" + _override(5.0, 0.0, 2.0) + _override(6.0, 0.01, 2.0))
+    sc.stop = 9.0
+    rec = master_run(built_fmus, sc)
+    rows = np.array(rec.data).reshape(-1, len(rec.columns))
+    t, act = rows[:, 0], rows[:, rec.columns.index("plant.tau_q_act")]
+    # the row at t_k holds the outputs before the step from t_k: the override of the step
+    # from t_k shows at t_(k+1)
+    assert np.all(act[(t > 5.0 + 1e-9) & (t <= 6.0 + 1e-9)] == 0.0)
+    assert np.all(act[(t > 6.0 + 1e-9) & (t <= 8.0 + 1e-9)] == 0.01)
+    late = t > 8.0 + 1e-9
+    assert not np.any(act[late] == 0.01) and np.ptp(act[late]) > 1.0  # the controller's
 
 
 @pytest.mark.fmu

@@ -20,6 +20,7 @@ from components.variables import FAILURE_CATEGORIES
 from orchestrator.auv.kpis import EventRecovery, TrackingAccumulator, wrap_angle
 from orchestrator.auv.roles import Roles, resolve_roles, roles_of_system
 from orchestrator.auv.verdict import Evidence, VerdictCriteria, decide
+from orchestrator.core.events import EventSchedule
 from orchestrator.core.master import Master, MasterError
 from orchestrator.core.observer import Observer
 from orchestrator.core.system import System
@@ -191,12 +192,11 @@ class MetricsObserver(Observer):
                                         safety_radius=self.criteria.safety_radius_for(
                                             self.delta_0))
         events = getattr(getattr(system, "scenario", None), "events", None) or ()
-        # a window that ends with the fault's own end (its duration) is not judged: the
-        # fault is still on in it; the window after the end is
+        # a window that ends while a fault (an entry with a duration) is still on is not
+        # judged; the window after the last fault's end is (EventSchedule.judged)
+        judged = EventSchedule(events).judged() if events else []
         self.recovery = (EventRecovery(self.band, [
-            (e.time, e.name, not (i + 1 < len(events) and events[i + 1].automatic
-                                  and events[i + 1].index == e.index))
-            for i, e in enumerate(events)]) if events else None)
+            (e.time, e.name, j) for e, j in zip(events, judged)]) if events else None)
         self.lost_range = None
         self.t_last = None
         self.t_first = None

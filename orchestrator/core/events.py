@@ -10,16 +10,22 @@ A scenario's ``[[events]]`` (the actions of libcosim's scenario files)::
     duration = 30.0                 # optional, s: then reset (if before the stop)
     name = "thruster at half"       # optional label (summary, console, figures)
 
-Semantics (as libcosim's modifiers): each variable has at most one active modification. An
-``override`` makes it ``value``; a ``bias`` makes it the unmodified value plus ``value``
-(for a parameter the unmodified value is the scenario's, or the FMU's start value; for a
-connected input the value its source gives at each step; for an unconnected input its start
-value); a ``reset`` removes the modification. A later event on the same variable replaces the
-earlier one. An event at t_k acts on the step from t_k: the master applies it between two
-steps, before the inputs of the step from t_k are set; the outputs at t_k were computed before
-it. A parameter changed during the run must be ``variability="tunable"`` in its FMU's
-modelDescription (this project's FMUs keep their state and rebuild what they make of the
-parameter: fmus/slave_base.py ``_retune``).
+Semantics (as libcosim's modifiers, with windows that stack): an ``override`` makes a variable
+``value``; a ``bias`` makes it the unmodified value plus ``value`` (for a parameter the
+unmodified value is the scenario's, or the FMU's start value; for a connected input the value
+its source gives at each step; for an unconnected input its start value). Each variable has a
+stack of modifications: an override or a bias is pushed and is in force from its time; the end
+of an entry's ``duration`` removes that entry only, and the variable then has the latest
+modification still in force (the earlier override's value if its window is still open, else
+its unmodified value); a written ``reset`` removes every modification of the variable. So an
+override from 7 s for 5 s inside another from 5 s for 5 s holds to 12 s, and the first one's
+end at 10 s changes nothing. Two written events on one variable at one instant are refused
+(which one was meant?), as are two events with the same name; an event's default name is its
+action, variable and file line. An event at t_k acts on the step from t_k: the master
+applies it between two steps, before the inputs of the step from t_k are set; the outputs at
+t_k were computed before it. A parameter changed during the run must be
+``variability="tunable"`` in its FMU's modelDescription (this project's FMUs keep their
+state and rebuild what they make of the parameter: fmus/slave_base.py ``_retune``).
 
 Everything follows from the event list: :class:`EventSchedule` computes, for every point, the
 value each modified variable has, so a run resumed from a state file (``--from-state``) knows
@@ -140,7 +146,8 @@ def parse_events(raw: Any, *, file: str, text: str, start: float, stop: float, s
     error
         One line naming the file and line: an unknown key, an unknown instance, an action that
         is not one of :data:`ACTIONS`, a time that is not a communication point strictly
-        between start and stop, a missing or superfluous value, a bad duration.
+        between start and stop, a missing or superfluous value, a bad duration, two written
+        events on one variable at one instant, two events with one name.
     """
     if not isinstance(raw, list) or not all(isinstance(e, Mapping) for e in raw):
         raise error(f"{file}: events must be [[events]] tables")
@@ -188,7 +195,9 @@ def parse_events(raw: Any, *, file: str, text: str, start: float, stop: float, s
                     isinstance(value, float) and not math.isfinite(value)):
                 raise error(f"{at('value')}: event {i + 1}: value = {value!r} must be a "
                             "finite number or true/false")
-        name = entry.get("name", f"{action} {variable}")
+        default = f"{action} {variable} (line {header})" if header else \
+            f"{action} {variable} (event {i + 1})"
+        name = entry.get("name", default)
         if not isinstance(name, str) or not name or len(name) > 100 or "\n" in name:
             raise error(f"{at('name')}: event {i + 1}: name = {name!r} must be one line of at "
                         "most 100 characters")
@@ -211,7 +220,30 @@ def parse_events(raw: Any, *, file: str, text: str, start: float, stop: float, s
                     start + k_end * step, k_end, ev.instance, ev.variable, "reset", None,
                     f"end of {name}", header, i, True)))
     out.sort(key=lambda item: item[:3])
-    return [item[3] for item in out]
+    events = [item[3] for item in out]
+    _check_unique(events, file, error)
+    return events
+
+
+def _check_unique(events: Sequence[Event], file: str, error: type) -> None:
+    """Refuse two written events on one variable at one instant, and two events of one name."""
+    def at(ev: Event) -> str:
+        return f"{file}:{ev.line}" if ev.line else file
+
+    written: Dict[Tuple[int, str], Event] = {}
+    names: Dict[str, Event] = {}
+    for ev in sorted(events, key=lambda e: (e.index, e.automatic)):
+        if not ev.automatic:
+            other = written.setdefault((ev.k, ev.target), ev)
+            if other is not ev:
+                raise error(f"{at(ev)}: event {ev.index + 1}: {ev.target} has another event at "
+                            f"t = {ev.time:g} s (event {other.index + 1}, {at(other)}); one "
+                            "variable takes one written event per instant")
+        other = names.setdefault(ev.name, ev)
+        if other is not ev:
+            raise error(f"{at(ev)}: event {ev.index + 1}: name {ev.name!r} is also event "
+                        f"{other.index + 1}'s ({at(other)}); each event needs its own name "
+                        "(the summary, the report and the figures tell them apart by it)")
 
 
 def _point(t: Any, start: float, stop: float, step: float, what: str, error: type) -> int:
@@ -261,10 +293,27 @@ class EventSchedule:
 
     def __init__(self, events: Sequence[Event]) -> None:
         self.events = list(events)
+        self._mods = self._stacked(self.events)
         self._at: Dict[int, List[Tuple[Event, Modification]]] = {}
-        for ev in self.events:
-            self._at.setdefault(ev.k, []).append((ev, self._at_mod(ev)))
+        for ev, mod in zip(self.events, self._mods):
+            self._at.setdefault(ev.k, []).append((ev, mod))
         self.points = sorted(self._at)
+
+    @staticmethod
+    def _stacked(events: Sequence[Event]) -> List[Modification]:
+        """The modification in force after each event, by the stacking rule (module notes)."""
+        stacks: Dict[str, List[Tuple[int, Modification]]] = {}
+        out = []
+        for ev in events:
+            stack = stacks.setdefault(ev.target, [])
+            if ev.automatic:        # the end of entry ev.index: that entry only
+                stack[:] = [item for item in stack if item[0] != ev.index]
+            elif ev.action == "reset":
+                stack.clear()
+            else:
+                stack.append((ev.index, Modification(ev.action, ev.value)))
+            out.append(stack[-1][1] if stack else Modification(None))
+        return out
 
     def __bool__(self) -> bool:
         return bool(self.events)
@@ -279,11 +328,31 @@ class EventSchedule:
         For a run resumed at ``k``: what is active when it starts.
         """
         out: Dict[str, Modification] = {}
-        for ev in self.events:
+        for ev, mod in zip(self.events, self._mods):
             if ev.k >= k:
                 break
-            out[ev.target] = self._at_mod(ev)
+            out[ev.target] = mod
         return out
+
+    def judged(self) -> List[bool]:
+        """For each event, whether the window from it to the next event is judged.
+
+        A window is not judged while a fault is still on at its end: an entry with a
+        ``duration`` (one that ends before the stop) that began at or before the window and
+        ends at or after its end. The window after the last such end is judged.
+        """
+        starts = {ev.index: ev.k for ev in self.events if not ev.automatic}
+        faults = [(starts[ev.index], ev.k) for ev in self.events if ev.automatic]
+        out = []
+        for i, ev in enumerate(self.events):
+            k_next = self.events[i + 1].k if i + 1 < len(self.events) else None
+            on = k_next is not None and any(a <= ev.k and b >= k_next for a, b in faults)
+            out.append(not on)
+        return out
+
+    def modification(self, i: int) -> Modification:
+        """The modification in force after event ``i`` (of :attr:`events`)."""
+        return self._mods[i]
 
     def values(self, target: str, unmodified: Any) -> List[Tuple[int, Any]]:
         """``(k, value)`` of ``target`` after each of its events.
@@ -291,7 +360,7 @@ class EventSchedule:
         Given its unmodified value: a parameter's timeline (each must be a value the FMU
         accepts).
         """
-        return [(ev.k, self._at_mod(ev).apply(unmodified)) for ev in self.events
+        return [(ev.k, mod.apply(unmodified)) for ev, mod in zip(self.events, self._mods)
                 if ev.target == target]
 
     def next_point(self, k: int) -> Optional[int]:
@@ -300,8 +369,3 @@ class EventSchedule:
             if p >= k:
                 return p
         return None
-
-    @staticmethod
-    def _at_mod(ev: Event) -> Modification:
-        return Modification(None) if ev.action == "reset" else Modification(ev.action, ev.value)
-

@@ -325,8 +325,10 @@ def libcosim_scenario(scenario: Scenario, instances: Dict[str, Instance]) -> Dic
     difference: a ``reset`` removes the modifier and libcosim then sets nothing, so a
     parameter would keep its modified value. A parameter's events are therefore written as
     overrides with the values our master sets (:meth:`EventSchedule.values`: a bias added to
-    the unmodified value, a reset back to it); an input's are written as they are (a bias of
-    an input adds to the connection's value in both). Times in seconds, ``end`` the stop.
+    the unmodified value, a reset back to it); an input's as the modification in force after
+    each (:meth:`EventSchedule.modification`: the end of a window inside another restores
+    the other's override or bias; a bias of an input adds to the connection's value in both).
+    Times in seconds, ``end`` the stop.
     """
     from orchestrator.core.events import EventSchedule
     from orchestrator.core.system import unmodified_value
@@ -334,7 +336,7 @@ def libcosim_scenario(scenario: Scenario, instances: Dict[str, Instance]) -> Dic
     schedule = EventSchedule(scenario.events)
     values: Dict[str, Dict[int, Any]] = {}
     events = []
-    for ev in scenario.events:
+    for i, ev in enumerate(scenario.events):
         v = instances[ev.instance].variables[ev.variable]
         item: Dict[str, Any] = {"time": ev.time, "model": ev.instance, "variable": ev.variable}
         if v.causality == "parameter":
@@ -342,10 +344,11 @@ def libcosim_scenario(scenario: Scenario, instances: Dict[str, Instance]) -> Dic
                 values[ev.target] = dict(schedule.values(ev.target, unmodified_value(
                     scenario, instances[ev.instance], ev.variable)))
             item.update(action="override", value=values[ev.target][ev.k])
-        else:
-            item["action"] = ev.action
-            if ev.action != "reset":
-                item["value"] = ev.value
+        else:  # the modification in force after it (stacked windows: an end may restore
+            mod = schedule.modification(i)   # an earlier override, not the source's value)
+            item["action"] = mod.kind or "reset"
+            if mod.kind is not None:
+                item["value"] = mod.value
         events.append(item)
     return {"description": f"scenario events of {scenario.name} (auv-cosim export)",
             "events": events, "end": scenario.stop}
