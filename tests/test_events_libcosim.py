@@ -77,6 +77,58 @@ def test_libcosim_runs_the_exported_events_as_our_master(built_fmus, tmp_path):
     assert max_rel_diff(rec, without.times, without.columns, cols) > 1e-2  # it can fail
 
 
+STACKED = '''
+[[events]]
+time = 5.0
+variable = "plant.tau_q"
+action = "override"
+value = 0.0
+duration = 3.0
+[[events]]
+time = 6.0
+variable = "plant.tau_q"
+action = "override"
+value = 0.01
+duration = 1.0
+[[events]]
+time = 9.0
+variable = "plant.tau_eu"
+action = "bias"
+value = 30.0
+duration = 2.0
+[[events]]
+time = 9.5
+variable = "plant.tau_eu"
+action = "bias"
+value = -10.0
+duration = 2.0
+'''
+
+
+def test_libcosim_runs_stacked_windows_as_our_master(built_fmus, tmp_path):
+    """Issue #30: a window inside another on an input (its end gives the outer override back,
+    written as that override) and two overlapping biases (the first one's end keeps the
+    second): libcosim with the exported file agrees with our Jacobi master as above (1e-9)."""
+    from orchestrator.interop.libcosim_run import run_libcosim
+
+    path = tmp_path / "st.toml"
+    path.write_text((ROOT / "scenarios" / "paper.toml").read_text() + STACKED)
+    sc = load_scenario(path, {"stop": 14.0, "scheme": "jacobi", "record_interval": 0.01})
+    rec = master_run(built_fmus, sc)
+    system = export(sc, "ssp", tmp_path / "st.ssp", fmu_dir(built_fmus))
+    events = json.loads(scenario_path(system).read_text())
+    assert [(e["time"], e["variable"], e["action"], e.get("value"))
+            for e in events["events"]] == [
+        (5.0, "tau_q", "override", 0.0), (6.0, "tau_q", "override", 0.01),
+        (7.0, "tau_q", "override", 0.0), (8.0, "tau_q", "reset", None),
+        (9.0, "tau_eu", "bias", 30.0), (9.5, "tau_eu", "bias", -10.0),
+        (11.0, "tau_eu", "bias", -10.0), (11.5, "tau_eu", "reset", None)]
+    integers = {f"controller.{v.name}" for v in controller.OUTPUTS if v.type != "Real"}
+    cols = [c for c in rec.columns if c != "time" and c not in integers]
+    res = run_libcosim(system, 14.0, 0.01, cols, scenario=scenario_path(system))
+    assert max_rel_diff(rec, res.times, res.columns, cols) < 1e-9
+
+
 def test_libcosim_draws_the_same_gauss_markov_current(built_fmus, tmp_path):
     """The Gauss-Markov current (scenarios/current-gauss-markov.toml) in libcosim and in our
     Jacobi master: the same seeded draws, so the same current and the same run, to the same
