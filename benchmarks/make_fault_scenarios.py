@@ -4,7 +4,7 @@
 
 Each is a copy of a base scenario of the suite with one fault as scenario events
 (docs/events.md) at 300 s of 600 s, and ``recover_within = 60 s`` in its verdict (the time a
-recovery may take, the fault's own duration included). Run by hand after changing a base::
+recovery may take, counted from the fault's end). Run by hand after changing a base::
 
     python benchmarks/make_fault_scenarios.py
 """

@@ -121,17 +121,21 @@ def _print_metrics(summary: dict) -> None:
     recovery = (summary.get("events") or {}).get("recovery")
     if recovery:  # issue #19: one line per scenario event
         print(f"{'event':30s} {'t [s]':>8s} {'peak |d-d0|':>12s} {'peak |alpha|':>12s} "
-              f"{'peak |beta|':>12s} {'back in band':>14s}")
+              f"{'peak |beta|':>12s} {'back in band':>14s} {'recovery':>14s}")
         for r in recovery:
             peak = r["peak"]
-            back = ("-" if r["recovered"] is None
-                    else "(fault on)" if not r["recovered"] and not r["judged"]
-                    else "not recovered" if not r["recovered"]
-                    else "never left" if not r["left_band"] else f"{r['recovery_time']:.2f} s")
+            after = r.get("settled_after")
+            back = ("-" if r["recovered"] is None else "never left" if not r["left_band"]
+                    else "no" if after is None else f"{after:.2f} s")
+            judged = ("-" if r["recovered"] is None
+                      else "(fault on)" if not r["judged"]
+                      else "not recovered" if not r["recovered"]
+                      else "never left" if not r["left_band"] and not r["recovery_time"]
+                      else f"{r['recovery_time']:.2f} s")
             print(f"{r['name'][:30]:30s} {r['time']:8.6g} "
                   + " ".join(f"{peak[k]:12.4g}" if peak else f"{'-':>12s}" for k in
                              ("delta_minus_delta0", "alpha", "beta"))
-                  + f" {back:>14s}")
+                  + f" {back:>14s} {judged:>14s}")
 
 
 def _verdict_line(summary: Optional[dict]) -> str:

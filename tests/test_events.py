@@ -196,8 +196,8 @@ def test_recovery_after_each_event_from_hand_made_errors():
     """Band (0.05, 0.01, 0.01); events at 1 s and 3 s; samples every 0.5 s.
 
     Window 1 [1, 3): inside at 1.0, out at 1.5 and 2.0 (peak beta 0.5), back at 2.5: the
-    recovery is 2.5 - 1.0 = 1.5 s. Window 2 [3, end]: out at 3.0, never back: not recovered.
-    Before 1 s nothing is counted.
+    excursion's recovery is 2.5 - 1.5 = 1.0 s, charged to window 1 (its exit's). Window 2
+    [3, end]: out at 3.0, never back: not recovered. Before 1 s nothing is counted.
     """
     rec = EventRecovery((0.05, 0.01, 0.01), [(1.0, "a"), (3.0, "b")])
     samples = [(0.0, (9.0, 0, 0)), (0.5, (0, 0, 0)), (1.0, (0.01, 0, 0)),
@@ -206,20 +206,96 @@ def test_recovery_after_each_event_from_hand_made_errors():
     for t, e in samples:
         rec.update(t, e)
     a, b = rec.summary()
-    assert a["recovered"] and a["left_band"] and a["recovery_time"] == pytest.approx(1.5)
+    assert a["recovered"] and a["left_band"] and a["recovery_time"] == pytest.approx(1.0)
+    assert a["back_in_band"]
     assert a["peak"] == {"delta_minus_delta0": 0.2, "alpha": 0.0, "beta": 0.5}
     assert a["window_end"] == 2.5
-    assert b["recovered"] is False and b["recovery_time"] is None
+    assert b["recovered"] is False and b["recovery_time"] is None and not b["back_in_band"]
     assert math.isnan(b["peak"]["alpha"])  # a NaN sticks
 
 
 def test_a_window_that_ends_with_its_faults_end_is_reported_not_judged():
-    rec = EventRecovery((1.0, 1.0, 1.0), [(1.0, "stuck", False), (2.0, "end of stuck")])
+    """A fault from 1 s to 2 s: out from 1.0 to 2.0, back at 2.5. The excursion's clock starts
+    at the fault's end: 0.5 s, charged to the window after it (issue #30)."""
+    rec = EventRecovery((1.0, 1.0, 1.0), [(1.0, "stuck", False), (2.0, "end of stuck")],
+                        faults=[(1.0, 2.0)], recover_within=0.6)
     for t, e in ((1.0, 5.0), (1.5, 5.0), (2.0, 5.0), (2.5, 0.0)):
         rec.update(t, (e, 0.0, 0.0))
     during, after = rec.summary()
-    assert (during["judged"], during["recovered"]) == (False, False)
+    assert (during["judged"], during["back_in_band"], during["recovery_time"]) == (
+        False, False, 0.0)
     assert (after["judged"], after["recovered"], after["recovery_time"]) == (True, True, 0.5)
+
+
+def test_a_fault_longer_than_recover_within_can_be_recovered_from():
+    """Issue #30, row 3: a 40 s fault with recover_within = 10 s; out from 300.5 s to 345 s:
+    45 s out of the band, 5 s of it after the fault: the excursion's recovery is 5 s, in the
+    verdict's accumulator and in the event's window alike; 11 s after the fault is too long
+    for both."""
+    from orchestrator.auv.kpis import ErrorStats
+
+    for back, ok in ((345.0, True), (351.0, False)):
+        stats = ErrorStats((1.0, 1.0, 1.0), faults=[(300.0, 340.0)])
+        rec = EventRecovery((1.0, 1.0, 1.0), [(300.0, "stuck", False), (340.0, "end")],
+                            faults=[(300.0, 340.0)], recover_within=10.0)
+        for k in range(4000):
+            t = 0.1 * k
+            e = 5.0 if 300.5 <= t < back else 0.0
+            stats.update(t, e, 0.0, 0.0)
+            rec.update(t, (e, 0.0, 0.0))
+        assert stats.longest_recovery == pytest.approx(back - 340.0)
+        assert stats.time_out_closed == pytest.approx(back - 300.5)
+        _, after = rec.summary()
+        assert after["recovery_time"] == pytest.approx(back - 340.0)
+        assert after["recovered"] is ok
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_the_events_and_the_verdicts_recovery_agree(seed):
+    """Random in/out sequences, events at random points, some with a duration (faults),
+    recover_within 3 s: the verdict's rule (every excursion after the first settling back
+    within recover_within, by ErrorStats.longest_recovery, and none open at the end) fails
+    exactly when a judged event window is not recovered, for runs whose excursions all begin
+    after the first event (issue #30: "the verdict and events_not_recovered agree")."""
+    import random
+
+    from orchestrator.auv.kpis import ErrorStats
+    from orchestrator.core.events import EventSchedule
+
+    rnd = random.Random(seed)
+    step, n = 0.1, 400
+    text = ""
+    used = set()
+    for j in range(rnd.randint(1, 4)):
+        k = rnd.randint(50, 350)
+        if k in used:
+            continue
+        used.add(k)
+        text += f'[[events]]\ntime = {k * step:.1f}\nvariable = "plant.v{j}"\naction = "bias"\n'
+        text += "value = 1.0\n" + (f"duration = {rnd.randint(1, 80) * step:.1f}\n"
+                                   if rnd.random() < 0.6 else "")
+    import tomllib
+
+    evs = parse_events(tomllib.loads(text)["events"], file="s.toml", text=text, start=0.0,
+                       stop=n * step, step=step, instances=["plant"], error=ScenarioError)
+    sch = EventSchedule(evs)
+    faults = sch.fault_windows()
+    stats = ErrorStats((1.0, 1.0, 1.0), faults=faults)
+    rec = EventRecovery((1.0, 1.0, 1.0), [(e.time, e.name, j) for e, j in
+                                          zip(evs, sch.judged())], faults, 3.0)
+    first = evs[0].time
+    out = False
+    for k in range(n):
+        t = k * step
+        if t > first + 1e-9 and rnd.random() < 0.08:
+            out = not out
+        e = 5.0 if out else 0.0
+        stats.update(t, e, 0.0, 0.0)
+        rec.update(t, (e, 0.0, 0.0))
+    verdict_fails = (stats.open_excursion_duration() is not None
+                     or (stats.longest_recovery or 0.0) > 3.0)
+    events_fail = any(w["judged"] and w["recovered"] is False for w in rec.summary())
+    assert verdict_fails == events_fail, (text, rec.summary(), stats.longest_recovery)
 
 
 def test_recovery_of_a_window_that_never_left_the_band_is_zero():

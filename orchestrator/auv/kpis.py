@@ -30,7 +30,11 @@ First settling time and excursions
     total duration, the one still open at the end counted up to the last sample;
     ``worst_excursion`` per error the max |error| over the samples of the excursions (None
     per error if the band was never left; a NaN sticks); ``longest_recovery`` the longest
-    closed excursion t_in - t_exit (None if none closed); ``open_excursion`` whether the last
+    recovery of a closed excursion (None if none closed), each counted by
+    :func:`recovery_time`: t_in - t_exit, or from the end of a fault that was on during the
+    excursion if that is later (a fault is a scenario event with a duration; issue #30: the
+    fault's own duration never counts against ``recover_within``, an excursion that closes
+    while a fault is still on counts 0); ``open_excursion`` whether the last
     sample is outside (an excursion still open), ``open_excursion_duration`` its duration so
     far, t_last - t_exit (None if not open). Before the first settling nothing is counted;
     if the errors never entered the band, ``band_exits``, ``time_out_of_band`` and
@@ -38,12 +42,19 @@ First settling time and excursions
 Integrals
     Trapezoidal: IAE = int |e| dt, ISE = int e^2 dt, ITAE = int (t - t_0) |e| dt; per control
     input the energy int tau^2 dt and RMS = sqrt(energy / (t_n-1 - t_0)).
-Recovery after an event (:class:`EventRecovery`, issue #19)
+Recovery after an event (:class:`EventRecovery`, issues #19, #30)
     Each scenario event opens a window that lasts to the next event (or the end). In it:
-    ``peak`` per error the max |error|; ``left_band`` whether a sample was outside; the
-    recovery time the last entry into the band minus the event's time (0 if the band was
-    never left, by the zero-order hold the entry is the first sample inside again), or
-    ``None``, "not recovered", when the window's last sample is outside.
+    ``peak`` per error the max |error|; ``left_band`` whether a sample was outside;
+    ``back_in_band`` whether its last sample is inside, ``settled_after`` its last entry into
+    the band minus the event's time (0 if the band was never left in it, None if not back in
+    the band at its end). Every excursion after the first event
+    is charged to the window in which its recovery clock starts (:func:`recovery_time`: its
+    exit, or the end of a fault on during it; of several events at one time, the last owns
+    the window): ``recovery_time`` the longest recovery charged to the window (0 if none),
+    ``None`` if an excursion charged to it is still open at the end; ``recovered`` no
+    excursion charged to it is open at the end or, with ``recover_within``, took longer. The
+    verdict's ``recovered`` asks the same of every excursion after the first settling, with
+    the same clock, so the two agree for excursions after the first event.
 After settling: percentiles (:class:`QuantileSketch`, :class:`SettledWindow`)
     The samples from the first settling (its entry t_e included) to the end. Per error the
     95th percentile of |error| over those samples, ``tracking_p95_after_settling``: the true
@@ -84,6 +95,7 @@ At the limit
 
 from __future__ import annotations
 
+import bisect
 import math
 from typing import Any, Dict, Optional, Sequence, Tuple
 
@@ -383,10 +395,13 @@ class ErrorStats:
     dwell : float
         Time [s] an entry into the band must be held to be the first settling (0: the first
         sample inside, the definition before ``settle_dwell`` existed).
+    faults : sequence of (float, float)
+        The faults' windows (start, end) [s] (:meth:`EventSchedule.fault_windows`): their
+        durations do not count in ``longest_recovery`` (:func:`recovery_time`).
     """
 
-    def __init__(self, band: Sequence[float], after: float = 60.0, dwell: float = 0.0
-                 ) -> None:
+    def __init__(self, band: Sequence[float], after: float = 60.0, dwell: float = 0.0,
+                 faults: Sequence[Tuple[float, float]] = ()) -> None:
         if len(band) != 3:
             raise ValueError(f"band {tuple(band)!r}: expected three values")
         self.band: Tuple[float, float, float] = (float(band[0]), float(band[1]),
@@ -412,6 +427,7 @@ class ErrorStats:
         self.time_out_closed = 0.0                   # s: total of the closed excursions
         self.longest_recovery: Optional[float] = None  # s: longest closed excursion
         self.worst_excursion: Optional[list] = None  # max |e| over the excursions' samples
+        self.faults = tuple((float(a), float(b)) for a, b in faults)
 
     def update(self, t: float, e0: float, e1: float, e2: float) -> None:
         """Add the errors at time t [s] (times strictly increasing)."""
@@ -450,6 +466,8 @@ class ErrorStats:
                 elif self.last_exit_time is not None:  # re-entry: an excursion closes
                     d = t - self.last_exit_time
                     self.time_out_closed += d
+                    if self.faults:
+                        d = recovery_time(self.last_exit_time, t, self.faults)[0]
                     if self.longest_recovery is None or d > self.longest_recovery:
                         self.longest_recovery = d
             else:
@@ -583,16 +601,19 @@ class TrackingAccumulator:
     safety_radius : float, optional
         Range [m] whose first undercut by delta is remembered (``collision_time``; may be set
         before the first update, see :attr:`safety_radius`).
+    faults : sequence of (float, float)
+        The faults' windows (start, end) [s] (:class:`ErrorStats`).
     """
 
     def __init__(self, band: Sequence[float] = (0.05, 0.01, 0.01), after: float = 60.0,
                  limits: Optional[Sequence[Optional[float]]] = None,
                  command_alarm: Optional[float] = None, demands: Sequence[str] = (),
                  range_alarm: Optional[float] = None, dwell: float = 0.0,
-                 estimator: bool = False, safety_radius: Optional[float] = None) -> None:
+                 estimator: bool = False, safety_radius: Optional[float] = None,
+                 faults: Sequence[Tuple[float, float]] = ()) -> None:
         limits = tuple(limits) if limits is not None else (None, None, None)
         self.after = after
-        self.errors = ErrorStats(band, after, dwell)
+        self.errors = ErrorStats(band, after, dwell, faults)
         self.controls = [SignalStats(after, lim, command_alarm)
                          for lim in limits]
         self.demand_names = tuple(demands)
@@ -864,6 +885,21 @@ def tracking_metrics(times: Sequence[float], errors: Sequence[Sequence[float]],
     return acc.summary()
 
 
+def recovery_time(t_exit: float, t_in: float, faults: Sequence[Tuple[float, float]]
+                  ) -> Tuple[float, float]:
+    """The recovery of an excursion from ``t_exit`` to ``t_in`` [s], and when its clock starts.
+
+    The clock starts at the exit, or at the end of a fault on during the excursion (a window
+    (start, end) of ``faults`` with start <= t_in and end >= t_exit) if that is later; the
+    recovery is t_in minus that start, 0 if the excursion closed while a fault was still on.
+    """
+    start = t_exit
+    for a, b in faults:
+        if a <= t_in + TIME_EPS and b >= t_exit - TIME_EPS and b > start:
+            start = b
+    return max(0.0, t_in - start), start
+
+
 class EventRecovery:
     """Peak errors and recovery time after each scenario event (see the module notes).
 
@@ -874,11 +910,21 @@ class EventRecovery:
     events : sequence of (time [s], name) or (time, name, judged)
         The events, time-ordered (several at one time share one window: the last of them
         owns it; the earlier ones get an empty window at that time). ``judged`` False: a
-        window that ends with the event's own end (a fault with a duration, still active in
-        it), reported but not counted as "not recovered" (default True).
+        window that ends while a fault is still on (:meth:`EventSchedule.judged`), reported
+        but not counted as "not recovered" (default True).
+    faults : sequence of (float, float)
+        The faults' windows (start, end) [s] (:func:`recovery_time`).
+    recover_within : float, optional
+        The verdict's ``recover_within`` [s]: a window with a longer recovery charged to it is
+        not recovered (None: only one still open at the end is not).
     """
 
-    def __init__(self, band: Sequence[float], events: Sequence[Tuple[Any, ...]]) -> None:
+    #: attributes added with issue #30 (absent from older state files: :meth:`upgrade`)
+    ADDED_STATE = ("faults", "recover_within", "exit_time", "charged")
+
+    def __init__(self, band: Sequence[float], events: Sequence[Tuple[Any, ...]],
+                 faults: Sequence[Tuple[float, float]] = (),
+                 recover_within: Optional[float] = None) -> None:
         self.band = (float(band[0]), float(band[1]), float(band[2]))
         self.times = [float(e[0]) for e in events]
         self.names = [str(e[1]) for e in events]
@@ -891,6 +937,33 @@ class EventRecovery:
         self.inside = [True] * n     # the window's latest sample inside
         self.entry = [None] * n      # type: list  # the latest entry into the band, s
         self.t_end = [None] * n      # type: list  # the window's last sample, s
+        self._init_added(faults, recover_within)
+
+    def _init_added(self, faults: Sequence[Tuple[float, float]],
+                    recover_within: Optional[float]) -> None:
+        self.faults = tuple((float(a), float(b)) for a, b in faults)
+        self.recover_within = None if recover_within is None else float(recover_within)
+        self.exit_time: Optional[float] = None   # the open excursion's exit (None: inside)
+        self.charged = [None] * len(self.times)  # type: list  # longest recovery charged, s
+
+    def upgrade(self, faults: Sequence[Tuple[float, float]],
+                recover_within: Optional[float]) -> bool:
+        """Set the scenario's faults and criterion.
+
+        Returns True if restored from an older state without the excursions (they then
+        count from now on).
+        """
+        missing = not all(hasattr(self, n) for n in self.ADDED_STATE)
+        if missing:
+            self._init_added(faults, recover_within)
+        self.faults = tuple((float(a), float(b)) for a, b in faults)
+        self.recover_within = None if recover_within is None else float(recover_within)
+        return missing
+
+    def _window_of(self, t: float) -> int:
+        """The window in force at ``t``: the last event at or before it (-1: before all)."""
+        i = bisect.bisect_right(self.times, t + TIME_EPS) - 1
+        return i
 
     def update(self, t: float, e: Sequence[float]) -> None:
         """One sample at time ``t`` [s] with the three errors ``e``."""
@@ -903,6 +976,14 @@ class EventRecovery:
         a0, a1, a2 = abs(e[0]), abs(e[1]), abs(e[2])
         b0, b1, b2 = self.band
         inside = a0 <= b0 and a1 <= b1 and a2 <= b2  # a NaN is outside
+        if not inside and self.exit_time is None:     # an excursion opens
+            self.exit_time = t
+        elif inside and self.exit_time is not None:   # it closes: charge its recovery
+            r, start = recovery_time(self.exit_time, t, self.faults)
+            j = self._window_of(start)
+            if j >= 0 and (self.charged[j] is None or r > self.charged[j]):
+                self.charged[j] = r
+            self.exit_time = None
         p = self.peak[i]
         if self.samples[i] == 0:
             self.entry[i] = t if inside else None
@@ -919,16 +1000,32 @@ class EventRecovery:
                 p[j] = a
 
     def summary(self) -> list:
-        """Per event: name, time, peak errors, left_band, recovered, recovery_time [s]."""
+        """Per event: its window's figures (module notes).
+
+        name, time, window_end, judged, peak errors, left_band, back_in_band,
+        settled_after [s], recovered, recovery_time [s].
+        """
+        open_in = -1
+        if self.exit_time is not None:   # an excursion open at the end: its clock's window
+            t_last = max((x for x in self.t_end if x is not None), default=self.exit_time)
+            open_in = self._window_of(recovery_time(self.exit_time, t_last, self.faults)[1])
         out = []
         for i, (t, name) in enumerate(zip(self.times, self.names)):
             seen = self.samples[i] > 0
-            recovered = seen and self.inside[i]
-            recovery = (None if not recovered else
-                        0.0 if not self.left_band[i] else self.entry[i] - t)
+            r = self.charged[i]
+            if i == open_in:
+                recovered, recovery = False, None
+            else:
+                recovery = 0.0 if r is None else r
+                recovered = self.recover_within is None or recovery <= self.recover_within
+            back = seen and self.inside[i]
             out.append({
                 "name": name, "time": t, "window_end": self.t_end[i], "judged": self.judged[i],
                 "peak": dict(zip(ERROR_NAMES, self.peak[i])) if seen else None,
                 "left_band": self.left_band[i] if seen else None,
-                "recovered": recovered if seen else None, "recovery_time": recovery})
+                "back_in_band": self.inside[i] if seen else None,
+                "settled_after": (None if not back else 0.0 if not self.left_band[i]
+                                  else self.entry[i] - t),
+                "recovered": recovered if seen else None,
+                "recovery_time": recovery if seen else None})
         return out

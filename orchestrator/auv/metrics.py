@@ -185,18 +185,23 @@ class MetricsObserver(Observer):
         self.phi = self.phi_column if self.phi_column in present else None
         self.max_abs_phi = None
         self.nis_last = None
+        events = getattr(getattr(system, "scenario", None), "events", None) or ()
+        schedule = EventSchedule(events)
+        # a fault's own duration never counts against recover_within (issue #30): recoveries
+        # are counted from its end (kpis.recovery_time)
+        self.faults = schedule.fault_windows()
         self.kpis = TrackingAccumulator(self.band, self.after, self.limits,
                                         self.criteria.diverged_command, names,
                                         dwell=self.criteria.settle_dwell,
                                         estimator=self.with_estimator,
                                         safety_radius=self.criteria.safety_radius_for(
-                                            self.delta_0))
-        events = getattr(getattr(system, "scenario", None), "events", None) or ()
+                                            self.delta_0), faults=self.faults)
         # a window that ends while a fault (an entry with a duration) is still on is not
         # judged; the window after the last fault's end is (EventSchedule.judged)
-        judged = EventSchedule(events).judged() if events else []
+        judged = schedule.judged() if events else []
         self.recovery = (EventRecovery(self.band, [
-            (e.time, e.name, j) for e, j in zip(events, judged)]) if events else None)
+            (e.time, e.name, j) for e, j in zip(events, judged)], self.faults,
+            self.criteria.recover_within) if events else None)
         self.lost_range = None
         self.t_last = None
         self.t_first = None
@@ -297,6 +302,13 @@ class MetricsObserver(Observer):
                         t)
         for name in self._STATE:
             setattr(self, name, values[name])
+        # the faults follow from the scenario (whose identity the state file carries), never
+        # from the file; an older state's excursions after the events count from here
+        self.kpis.errors.faults = tuple(self.faults)
+        if self.recovery is not None and \
+                self.recovery.upgrade(self.faults, self.criteria.recover_within):
+            log.warning("the metrics' saved state has no event excursions (saved by an older "
+                        "auv-cosim): the events' recovery covers only the run from t = %g s", t)
 
     def summary(self) -> Dict[str, Any]:
         """Settling time, maxima, IAE/ISE/ITAE, range and control statistics (JSON-ready).
@@ -374,7 +386,10 @@ class MetricsObserver(Observer):
                   if r["recovered"] is False and r["judged"]]
         if missed:  # the events the run did not recover from, each by name
             out["events_not_recovered"] = [r["name"] for r in missed]
-            out["reason"] += "; not back in the band after " + ", ".join(
-                f"event {r['name']!r} at {r['time']:g} s (before "
-                f"{r['window_end']:g} s)" for r in missed)
+            out["reason"] += "; not recovered from " + ", ".join(
+                f"event {r['name']!r} at {r['time']:g} s ("
+                + ("still out of the band at the end" if r["recovery_time"] is None else
+                   f"back in the band {r['recovery_time']:.4g} s after its exit or the "
+                   "fault's end, longer than recover_within")
+                + ")" for r in missed)
         return out

@@ -343,12 +343,17 @@ class EventSchedule:
         """
         starts = {ev.index: ev.k for ev in self.events if not ev.automatic}
         faults = [(starts[ev.index], ev.k) for ev in self.events if ev.automatic]
-        out = []
+        out: List[bool] = []
         for i, ev in enumerate(self.events):
             k_next = self.events[i + 1].k if i + 1 < len(self.events) else None
             on = k_next is not None and any(a <= ev.k and b >= k_next for a, b in faults)
             out.append(not on)
         return out
+
+    def fault_windows(self) -> List[Tuple[float, float]]:
+        """(start, end) [s] of each entry with a ``duration`` that ends before the stop."""
+        starts = {ev.index: ev.time for ev in self.events if not ev.automatic}
+        return [(starts[ev.index], ev.time) for ev in self.events if ev.automatic]
 
     def modification(self, i: int) -> Modification:
         """The modification in force after event ``i`` (of :attr:`events`)."""

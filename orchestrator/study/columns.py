@@ -80,11 +80,12 @@ def _kpis() -> Tuple[Column, ...]:
     out += [  # scenario events (issue #19, docs/events.md); empty for a scenario without
         Column("events", ("events", "count"), "1", "scenario events in the run"),
         Column("events_not_recovered", ("events", "not_recovered"), "1",
-               "events after which the errors were not back in the band before the next "
-               "one (or the end)", True),
+               "judged event windows not recovered: an excursion charged to it still open at "
+               "the end, or back later than recover_within (from its exit or the fault's "
+               "end)", True),
         Column("longest_event_recovery", ("events", "longest_recovery_time"), "s",
-               "the longest time from an event back into the band, over the events the run "
-               "recovered from (0: none left the band)", True),
+               "the longest recovery charged to a recovered event window (0: none left the "
+               "band)", True),
     ]
     for kind, unit_of, main, meaning in (("iae", "{}.s", True, "int |e| dt"),
                                          ("ise", "{}2.s", False, "int e^2 dt"),
