@@ -526,3 +526,28 @@ def test_events_are_study_factors(tmp_path):
                      '"events.1.time" = [100.005]\n')
     with pytest.raises((StudyError, ScenarioError), match="not a communication point"):
         expand(load_study(study))
+
+
+@pytest.mark.fmu
+@pytest.mark.closed_loop
+def test_an_elevator_stuck_longer_than_recover_within_is_recovered_and_counted_alike(
+        built_fmus, tmp_path, capsys):
+    """Issue #30, row 3: fault-fin-stuck with the elevator stuck for 40 s (recover_within =
+    60 s). Before: `not settled` with events_not_recovered = 0 (the fault's 40 s counted in
+    its 66 s excursion). Now the recovery counts from the release: `recovered`, and the event
+    window after the release agrees (recovered, the same longest recovery)."""
+    text = (ROOT / "scenarios" / "suite" / "fault-fin-stuck.toml").read_text()
+    assert "duration = 20.0" in text
+    path = tmp_path / "fin40.toml"
+    path.write_text(text.replace("duration = 20.0", "duration = 40.0"))
+    rc = main(["run", str(path), "--fmu-dir", str(built_fmus["AuvPlant"].parent), "--no-build",
+               "-q", "--no-figures", "--out", str(tmp_path / "out")])
+    capsys.readouterr()
+    assert rc == 3   # completed, not `tracked` (EXIT_NOT_TRACKED)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    m, v = summary["metrics"], summary["verdict"]
+    during, after = summary["events"]["recovery"]
+    assert v["verdict"] == "recovered" and m["events"]["not_recovered"] == 0
+    assert (during["judged"], after["judged"], after["recovered"]) == (False, True, True)
+    assert m["longest_recovery"] == after["recovery_time"] < 60.0
+    assert m["time_out_of_band"] > 60.0   # the fault's 40 s still count as time out of band
