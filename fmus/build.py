@@ -407,8 +407,8 @@ def postprocess_model_description(xml: bytes, spec: FmuSpec) -> bytes:
         exps = UNITS[name]
         if exps:
             etree.SubElement(unit, "BaseUnit", **{k: str(e) for k, e in exps.items()})
-        else:
-            etree.SubElement(unit, "BaseUnit")
+        else:  # dimensionless: factor 1 written out (the default), as DNV's ospx needs it
+            etree.SubElement(unit, "BaseUnit", factor="1")
     cs = root.find("CoSimulation")
     # the adapters save and restore their whole state (fmus/slave_base.py, "FMU state")
     cs.set("canGetAndSetFMUstate", "true")

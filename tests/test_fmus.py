@@ -48,6 +48,8 @@ def test_model_description_has_units_metadata_and_docs(built_fmus, ident):
         root = etree.fromstring(zf.read("modelDescription.xml"))
         names = zf.namelist()
     defined = {u.get("name") for u in root.iter("Unit")}
+    for u in root.iter("Unit"):  # a BaseUnit never empty: DNV's ospx 0.3.5 reads its factor
+        assert u.find("BaseUnit").attrib, u.get("name")   # (issue #30; "1": factor="1")
     for sv in root.iter("ScalarVariable"):
         real = sv.find("Real")
         if real is not None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import ctypes.util
 import glob
 import json
+import math
 import os
 import platform
 import shutil
@@ -75,6 +76,47 @@ def test_ssp_round_trips_the_parameter_values(built_fmus, tmp_path):
     assert "<ssd:System " in text and "<ssc:Real" in text and "<osp:Algorithm>" in text
 
 
+@pytest.mark.parametrize("name", ["robust", "remus/line"])
+def test_ssp_units_are_defined_and_the_files_pass_the_ssp_schema(built_fmus, tmp_path, name):
+    """Issue #30: SSP 1.0 requires every unit a connector or a parameter value names to be
+    defined (ssd:Units, ssv:Units). Both files pass fmpy's SSP 1.0 XSDs; every unit named is
+    defined once, with the SI exponents, factor and offset of the FMUs' UnitDefinitions
+    (the REMUS's rpm: rad/s with factor pi/30)."""
+    import fmpy.ssp
+
+    schema = Path(fmpy.ssp.__file__).parent / "schema"
+    xsd = {kind: etree.XMLSchema(etree.parse(str(schema / f"SystemStructure{kind}.xsd")))
+           for kind in ("Description", "ParameterValues")}
+    path = ROOT / "scenarios" / f"{name}.toml" if "/" in name else name
+    sc = load_scenario(path, {"scheme": "jacobi"})
+    out = export(sc, "ssp", tmp_path / "s.ssp", fmu_dir(built_fmus))
+    ssc = "{http://ssp-standard.org/SSP1/SystemStructureCommon}"
+    fmus = {}
+    for inst in sc.instances.values():
+        md = read_model_description(str(built_fmus[inst.fmu]))
+        fmus.update({u.name: u.baseUnit for u in md.unitDefinitions})
+    with zipfile.ZipFile(out) as zf:
+        files = [("SystemStructure.ssd", "Description")] + [
+            (n, "ParameterValues") for n in zf.namelist() if n.endswith(".ssv")]
+        for fname, kind in files:
+            doc = etree.fromstring(zf.read(fname))
+            assert xsd[kind].validate(doc), (fname, xsd[kind].error_log.last_error)
+            named = {e.get("unit") for e in doc.iter() if e.get("unit") is not None
+                     and not e.tag.endswith("}Unit")}
+            defs = {u.get("name"): u.find(f"{ssc}BaseUnit") for u in doc.iter(f"{ssc}Unit")}
+            assert named == set(defs), fname   # each named unit defined, nothing extra
+            for unit, base in defs.items():
+                want = fmus[unit]
+                for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad"):
+                    assert int(base.get(k, "0")) == getattr(want, k), (fname, unit, k)
+                assert float(base.get("factor", "1")) == want.factor, (fname, unit)
+                assert float(base.get("offset", "0")) == want.offset, (fname, unit)
+            if fname.endswith(".ssd"):
+                ssd_defs = defs
+    if name == "remus/line":   # the propeller's speed: pi/30 rad/s, to the last bit
+        assert float(ssd_defs["rpm"].get("factor")) == math.pi / 30.0
+
+
 def test_export_refuses_to_overwrite_and_to_change_the_scheme(built_fmus, tmp_path):
     sc = load_scenario("paper", {"scheme": "jacobi"})
     target = tmp_path / "osp"
@@ -131,6 +173,49 @@ def test_libcosim_agrees_with_the_master(built_fmus, tmp_path, fmt):
     res = run_libcosim(path, 30.0, 0.01, cols)
     assert res.steps >= 3000
     assert compare(rec, res, cols) < 1e-9
+
+
+def test_ospx_builds_a_case_from_our_osp_export_that_libcosim_runs_alike(built_fmus, tmp_path,
+                                                                        monkeypatch):
+    """Issue #30: DNV's ospx (0.3.5) imports our OSP export (importSystemStructure) and builds
+    its case from it (ospCaseBuilder, which reads every FMU's UnitDefinitions: an empty
+    BaseUnit made it fail with KeyError '_attributes'). Its OspSystemStructure.xml has our
+    simulators, initial values and connections, and libcosim runs it bit for bit as it runs
+    ours (the same FMUs, values and algorithm: equality, no tolerance)."""
+    ospx = pytest.importorskip("ospx", reason="ospx (DNV's OSP case builder) needs Python >= "
+                                              "3.10")
+    from orchestrator.interop.libcosim_run import run_libcosim
+
+    sc = load_scenario("paper", {"stop": 10.0, "scheme": "jacobi", "record_interval": 0.01})
+    ours = export(sc, "osp", tmp_path / "paper_osp", fmu_dir(built_fmus))
+    monkeypatch.chdir(tmp_path)   # the importer writes its case dict into the working folder
+    ospx.OspSystemStructureImporter.import_system_structure(ours / "OspSystemStructure.xml")
+    ospx.OspCaseBuilder.build(tmp_path / "caseDict_imported_from_OspSystemStructure_xml")
+    ns = "{http://opensimulationplatform.com/MSMI/OSPSystemStructure}"
+
+    def structure(path):
+        root = etree.parse(str(path)).getroot()
+        sims = {}
+        for sim in root.iter(f"{ns}Simulator"):
+            values = {}
+            for iv in sim.iter(f"{ns}InitialValue"):
+                (typed,) = list(iv)
+                kind, text = typed.tag[len(ns):], typed.get("value")
+                values[iv.get("variable")] = (kind, float(text) if kind == "Real" else text)
+            sims[sim.get("name")] = (Path(sim.get("source")).name, values)
+        conns = {tuple((v.get("simulator"), v.get("name")) for v in vc)
+                 for vc in root.iter(f"{ns}VariableConnection")}
+        return sims, conns
+
+    assert structure(tmp_path / "OspSystemStructure.xml") == structure(
+        ours / "OspSystemStructure.xml")
+    integers = {f"controller.{v.name}" for v in controller.OUTPUTS if v.type != "Real"}
+    cols = [c for c in master_run(built_fmus, load_scenario("paper", {"stop": 0.02})).columns
+            if c != "time" and c not in integers]
+    a = run_libcosim(ours, 10.0, 0.01, cols)
+    b = run_libcosim(tmp_path, 10.0, 0.01, cols)
+    assert a.steps == b.steps >= 1000
+    assert all(np.array_equal(a.columns[c], b.columns[c]) for c in cols)
 
 
 @pytest.mark.parametrize("fmt", ["ssp", "osp"])

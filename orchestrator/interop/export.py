@@ -15,12 +15,20 @@
 
 Both formats describe libcosim's fixed-step algorithm, which steps all simulators and then
 transfers the values: the Jacobi scheme. A Gauss-Seidel scenario (or one with an explicit
-stepping order) cannot be expressed in them; exporting it is an error (say ``--scheme jacobi``
-to export the Jacobi version), never a silently different system.
+stepping order) cannot be expressed in them; :func:`export` refuses it (ask for the Jacobi
+version with ``--scheme jacobi``), never a silently different system. The command
+``auv-cosim export`` without ``--scheme`` exports the Jacobi version of a Gauss-Seidel
+scenario and says so on stderr.
+
+Units: every unit a connector or a parameter value names is defined, as SSP 1.0 requires, in
+``ssd:Units`` of the SSD and ``ssv:Units`` of each ``.ssv`` that uses it, from the FMUs' own
+``UnitDefinitions`` (the SI exponents, ``factor`` and ``offset`` of each); a unit no FMU
+defines is left off its connector (and logged) rather than referenced undefined.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 import tempfile
@@ -47,6 +55,7 @@ NS = {
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
 }
 OSP_NS = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
+log = logging.getLogger(__name__)
 OSP_ANNOTATION = "com.opensimulationplatform"
 FORMATS = ("ssp", "osp")
 #: The name of the one parameter set that every ``.ssv`` of an SSP export belongs to.
@@ -110,6 +119,47 @@ def _fmu_names(instances: Dict[str, Instance]) -> Dict[str, str]:
     return names
 
 
+_BASE_UNIT = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+
+
+def unit_definitions(instances: Dict[str, Instance]) -> Dict[str, Any]:
+    """Each unit the FMUs define (``UnitDefinitions``): name -> fmpy's BaseUnit (or None)."""
+    out: Dict[str, Any] = {}
+    for inst in instances.values():
+        for u in getattr(inst.model_description, "unitDefinitions", None) or ():
+            out.setdefault(u.name, u.baseUnit)
+    return out
+
+
+def _unit_attrs(v: Any, defined: Dict[str, Any], used: set) -> Dict[str, str]:
+    """The ``unit`` attribute of a Real ``v`` if its unit is defined (then noted in ``used``)."""
+    if v.type != "Real" or not v.unit:
+        return {}
+    if v.unit not in defined:
+        log.warning("unit %r of %s is defined by no FMU's UnitDefinitions: left off", v.unit,
+                    v.name)
+        return {}
+    used.add(v.unit)
+    return {"unit": v.unit}
+
+
+def _units_element(tag: str, used: set, defined: Dict[str, Any]) -> Any:
+    """``<tag>`` (ssd:Units or ssv:Units) with one ssc:Unit per name in ``used``."""
+    units = etree.Element(tag)
+    for name in sorted(used):
+        unit = etree.SubElement(units, _q("ssc", "Unit"), name=name)
+        base = defined[name]
+        attrs: Dict[str, str] = {}
+        if base is not None:
+            attrs = {k: str(int(getattr(base, k))) for k in _BASE_UNIT if getattr(base, k)}
+            if float(base.factor) != 1.0:
+                attrs["factor"] = repr(float(base.factor))
+            if float(base.offset) != 0.0:
+                attrs["offset"] = repr(float(base.offset))
+        etree.SubElement(unit, _q("ssc", "BaseUnit"), **attrs)
+    return units
+
+
 def ssd_document(scenario: Scenario, instances: Dict[str, Instance],
                  fmu_files: Dict[str, str], system_outputs: bool = False) -> bytes:
     """The SystemStructure.ssd of the scenario.
@@ -123,13 +173,13 @@ def ssd_document(scenario: Scenario, instances: Dict[str, Instance],
                               description=f"exported from {scenario.path or scenario.name}")
     outputs = [(name, v) for name, inst in instances.items()
                for v in inst.model_description.modelVariables if v.causality == "output"]
+    defined, used = unit_definitions(instances), set()
     if system_outputs:
         sys_connectors = etree.SubElement(system, _q("ssd", "Connectors"))
         for name, v in outputs:
             con = etree.SubElement(sys_connectors, _q("ssd", "Connector"),
                                    name=f"{name}.{v.name}", kind="output")
-            attrs = {"unit": v.unit} if (v.type == "Real" and v.unit) else {}
-            etree.SubElement(con, _q("ssc", v.type), **attrs)
+            etree.SubElement(con, _q("ssc", v.type), **_unit_attrs(v, defined, used))
     elements = etree.SubElement(system, _q("ssd", "Elements"))
     for name, inst in instances.items():
         comp = etree.SubElement(elements, _q("ssd", "Component"), name=name,
@@ -142,8 +192,7 @@ def ssd_document(scenario: Scenario, instances: Dict[str, Instance],
                                                       and v.name in params):
                 con = etree.SubElement(connectors, _q("ssd", "Connector"), name=v.name,
                                        kind=v.causality)
-                attrs = {"unit": v.unit} if (v.type == "Real" and v.unit) else {}
-                etree.SubElement(con, _q("ssc", v.type), **attrs)
+                etree.SubElement(con, _q("ssc", v.type), **_unit_attrs(v, defined, used))
         if params:
             bindings = etree.SubElement(comp, _q("ssd", "ParameterBindings"))
             etree.SubElement(bindings, _q("ssd", "ParameterBinding"),
@@ -161,6 +210,8 @@ def ssd_document(scenario: Scenario, instances: Dict[str, Instance],
         for name, v in outputs:
             etree.SubElement(connections, _q("ssd", "Connection"), startElement=name,
                              startConnector=v.name, endConnector=f"{name}.{v.name}")
+    if used:  # after System, before DefaultExperiment (the schema's order)
+        root.append(_units_element(_q("ssd", "Units"), used, defined))
     de = etree.SubElement(root, _q("ssd", "DefaultExperiment"), startTime=repr(scenario.start),
                           stopTime=repr(scenario.stop))
     ann = etree.SubElement(etree.SubElement(de, _q("ssd", "Annotations")),
@@ -176,13 +227,14 @@ def ssv_document(name: str, inst: Instance, params: Dict[str, Any]) -> bytes:
                          version="1.0", name=PARAMETER_SET)
     plist = etree.SubElement(root, _q("ssv", "Parameters"))
     variables = inst.variables
+    defined, used = unit_definitions({name: inst}), set()
     for pname, value in params.items():
         v = variables[pname]
         p = etree.SubElement(plist, _q("ssv", "Parameter"), name=pname)
-        attrs = {"value": _value_text(v.type, value)}
-        if v.type == "Real" and v.unit:
-            attrs["unit"] = v.unit
+        attrs = {"value": _value_text(v.type, value), **_unit_attrs(v, defined, used)}
         etree.SubElement(p, _q("ssv", v.type), **attrs)
+    if used:  # after Parameters (the schema's order)
+        root.append(_units_element(_q("ssv", "Units"), used, defined))
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
