@@ -187,19 +187,34 @@ def test_ecos_ignores_a_failed_step_and_run_ecos_does_not(built_fmus, tmp_path):
 
 
 # -- an FMU container (fmu_manipulation_toolbox) ------------------------------------------------
-def test_a_container_from_our_ssp_runs_bit_identical_in_fmpy(built_fmus, tmp_path):
-    """``fmucontainer -container paper.ssp:0.01`` on the export with system outputs, run in
-    fmpy's simulate_fmu: every output equals our Jacobi master's, bit for bit (the container
-    steps every FMU, then copies the outputs: our Jacobi; the paper's bound values are the
-    FMUs' defaults, which the container keeps, as it does not read ParameterBindings)."""
+@pytest.mark.parametrize("name", ["paper", "robust", "suite/fault-thruster"])
+def test_a_container_from_our_ssp_runs_bit_identical_in_fmpy(built_fmus, tmp_path, name):
+    """``build_container`` on the export with system outputs, run in fmpy's simulate_fmu: every
+    output equals our Jacobi master's, bit for bit (the container steps every FMU, then copies
+    the outputs: our Jacobi). The toolbox does not read ParameterBindings; build_container
+    passes the .ssv values as start values (issue #30): robust.toml and the fault scenario
+    bind values other than the FMUs' defaults (on their defaults the container differed by
+    73.8 relative on robust.toml). 5 s: the fault scenario's event comes at 300 s, and events
+    are not part of a container."""
     pytest.importorskip("fmu_manipulation_toolbox", reason="pip install fmu_manipulation_toolbox")
     from fmpy import read_model_description, simulate_fmu
 
     from orchestrator.core.recorder import MemoryRecorder
-    from orchestrator.interop.container import build_container
+    from orchestrator.interop.container import build_container, ssp_bindings
 
-    sc = load_scenario("paper", {"stop": 5.0, "scheme": "jacobi", "record_interval": 0.01})
-    ssp = export(sc, "ssp", tmp_path / "paper.ssp", fmu_dir(built_fmus), system_outputs=True)
+    path = ROOT / "scenarios" / f"{name}.toml"
+    sc = load_scenario(path, {"scheme": "jacobi", "record_interval": 0.01})
+    sc.stop, sc.events = 5.0, []   # the first 5 s: before the fault scenario's event
+    ssp = export(sc, "ssp", tmp_path / "s.ssp", fmu_dir(built_fmus), system_outputs=True)
+    if name != "paper":  # the bindings matter: some bound value is not the FMU's default
+        starts = {}
+        for inst in sc.instances.values():
+            md = read_model_description(str(built_fmus[inst.fmu]))
+            starts[inst.fmu] = {v.name: v.start for v in md.modelVariables}
+        differ = [(c, p) for c, (src, vals) in ssp_bindings(ssp).items() for p, t in vals.items()
+                  if str(starts[Path(src).stem][p]).lower() != t.lower()
+                  and not _same_number(starts[Path(src).stem][p], t)]
+        assert differ, name
     fmu = build_container(ssp, 0.01)
     outs = [v.name for v in read_model_description(str(fmu)).modelVariables
             if v.causality == "output"]
@@ -210,6 +225,13 @@ def test_a_container_from_our_ssp_runs_bit_identical_in_fmpy(built_fmus, tmp_pat
     assert len(res) == 501
     for c in outs:
         assert np.array_equal(res[c].astype(float), np.array(rec.column(c))), c
+
+
+def _same_number(a, text: str) -> bool:
+    try:
+        return float(a) == float(text)
+    except (TypeError, ValueError):
+        return False
 
 
 # -- the recipes of docs/controller-fmu.md ("ECOS", "An FMU container") ------------------------

@@ -9,10 +9,15 @@ between them, and the connections from a component to a connector of the system,
 the container's outputs: export with ``system_outputs=True`` (``auv-cosim export --format ssp
 --system-outputs``); without system connectors the container has no outputs.
 
-What it does not read: the ParameterBindings (the container starts every embedded FMU on its
-defaults: on the paper's case these are the bound values), the OSP annotations (give the step).
-It logs an ``ERROR`` line for each unconnected input (the plant's disturbance inputs), which
-keep their start values, and builds the container all the same.
+What the toolbox does not read: the ParameterBindings (its container would start every
+embedded FMU on its defaults: robust.toml then differs by 73.8 relative) and the OSP
+annotations (give the step). :func:`build_container` therefore passes every bound value of the
+SSP's ``.ssv`` files to the toolbox as the embedded FMU's start value (``START`` in its
+``container.txt``), so the container runs the system the SSP describes, bit for bit; a binding
+it cannot pass (a String with white space, two instances of one FMU file bound differently)
+is refused with :class:`ContainerError` naming it, never dropped. It logs an ``ERROR`` line for
+each unconnected input (the plant's disturbance inputs), which keep their start values, and
+builds the container all the same.
 
 ``python -m orchestrator.interop.container SYSTEM.ssp [--step H] [--sequential] [--out F.fmu]``.
 """
@@ -23,7 +28,7 @@ import logging
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Any, Dict, Optional, Sequence, Tuple
 
 from orchestrator.core.errors import AuvCosimError
 
@@ -61,12 +66,19 @@ def build_container(ssp: Path, step: float, out: Optional[Path] = None,
                              "pip install fmu_manipulation_toolbox") from None
     ssp = Path(ssp)
     out = Path(out) if out else ssp.with_name(f"{ssp.stem}_container.fmu")
+    bindings = ssp_bindings(ssp)
     with tempfile.TemporaryDirectory(prefix="auv-container-") as tmp:
         work = Path(tmp)
         shutil.copyfile(ssp, work / ssp.name)
         try:
             assembly = Assembly(ssp.name, fmu_directory=work, default_step_size=step,
                                 default_sequential=sequential)
+        except Exception as exc:  # noqa: BLE001 - the toolbox raises several kinds
+            raise ContainerError(f"{ssp}: the toolbox could not read the SSP: {exc}") from None
+        n = _pass_bindings(ssp, assembly.root, bindings)
+        log.info("%s: %d bound parameter values passed as the embedded FMUs' start values",
+                 ssp, n)
+        try:
             assembly.make_fmu()
         except Exception as exc:  # noqa: BLE001 - the toolbox raises several kinds
             raise ContainerError(f"{ssp}: the toolbox could not build a container: "
@@ -77,6 +89,58 @@ def build_container(ssp: Path, step: float, out: Optional[Path] = None,
         shutil.move(str(built), out)
     log.info("container %s built from %s", out, ssp)
     return out
+
+
+def ssp_bindings(ssp: Path) -> Dict[str, Tuple[str, Dict[str, str]]]:
+    """Each component of the SSP: (its FMU file's name, {parameter: bound value text})."""
+    import zipfile
+
+    from lxml import etree
+
+    from orchestrator.interop.export import NS, read_ssp_parameters
+
+    try:
+        with zipfile.ZipFile(ssp) as zf:
+            ssd = etree.fromstring(zf.read("SystemStructure.ssd"))
+        values = read_ssp_parameters(ssp)
+    except (OSError, KeyError, zipfile.BadZipFile, etree.XMLSyntaxError) as exc:
+        raise ContainerError(f"{ssp}: not a readable SSP ({exc})") from None
+    out = {}
+    for comp in ssd.iter(f"{{{NS['ssd']}}}Component"):
+        name = comp.get("name")
+        out[name] = (Path(comp.get("source", "")).name, values.get(name, {}))
+    return out
+
+
+def _pass_bindings(ssp: Path, node: Any, bindings: Dict[str, Tuple[str, Dict[str, str]]]
+                   ) -> int:
+    """Give the toolbox's ``node`` every bound value as a start value; how many."""
+    names: Dict[str, list] = {}
+    for fmu_name in node.fmu_names_list:   # the toolbox's names: <ssp stem>.dir/<file>
+        names.setdefault(Path(node.fmu_paths.get(fmu_name, fmu_name)).name, []).append(fmu_name)
+    by_file: Dict[str, Dict[str, str]] = {}
+    n = 0
+    for comp, (source, values) in bindings.items():
+        if not values:
+            continue
+        targets = names.get(source, [])
+        if len(targets) != 1:
+            raise ContainerError(f"{ssp}: component {comp!r} ({source}): its parameter "
+                                 f"bindings cannot be passed to the container (the toolbox "
+                                 f"embeds {len(targets)} FMUs of that file)")
+        earlier = by_file.setdefault(source, values)
+        if earlier is not values and earlier != values:
+            raise ContainerError(f"{ssp}: component {comp!r}: two instances of {source} with "
+                                 "different parameter bindings; the container starts one FMU "
+                                 "per file")
+        for pname, text in values.items():
+            if any(ch.isspace() for ch in text):
+                raise ContainerError(f"{ssp}: {comp}.{pname} = {text!r}: a value with white "
+                                     "space cannot be passed as a start value of the "
+                                     "toolbox's container")
+            node.add_start_value(targets[0], pname, text)
+            n += 1
+    return n
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
