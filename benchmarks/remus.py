@@ -28,6 +28,9 @@ the min range, the max |phi| (roll) and |theta| over the recorded rows (results.
 Run: ``python -m benchmarks.remus [--quick] [--only SECTION ...] [--workers 2]`` (about 10 min
 with 2 workers; ``--report`` rewrites remus.md from remus.json; ``--quick`` 30 s runs, a
 smoke test whose numbers mean nothing); written to benchmarks/results/remus.{json,md}.
+``--summarize-study DIR`` writes DIR/summary.md from the REMUS study's kpis.csv
+(``auv-cosim study scenarios/studies/remus.toml --out DIR``; committed in
+benchmarks/results/remus-study/).
 """
 
 from __future__ import annotations
@@ -281,6 +284,75 @@ def markdown(res: Dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def study_summary(kpis: Path) -> str:
+    """summary.md of the REMUS study (scenarios/studies/remus.toml) from its kpis.csv.
+
+    Per controller and scenario: the verdicts over the seeds, the largest control_share per
+    channel (sensor A), the largest |phi|; then issue #29's acceptance rows for the robust
+    mode, each checked over every seed.
+    """
+    import csv
+
+    rows = list(csv.DictReader(kpis.open(newline="")))
+    out = ["# The REMUS study: what the acceptance of issue #29 asks, case by case", "",
+           f"From `{kpis.name}` of `auv-cosim study scenarios/studies/remus.toml` "
+           f"({len(rows)} cases); `python -m benchmarks.remus --summarize-study DIR` writes "
+           "this file. Shares: the largest over the seeds, per channel (delta / alpha / "
+           "beta); |phi|: the largest over the seeds [deg].", "",
+           r"| controller | scenario | cases | verdicts | share (max over seeds) | max \|phi\| "
+           "[deg] |", "|---|---|---|---|---|---|"]
+
+    def share(sel: List[Dict[str, str]]) -> List[Optional[float]]:
+        return [max((float(r[f"control_share_{c}"]) for r in sel if r[f"control_share_{c}"]),
+                    default=None) for c in CHANNELS]
+
+    groups: Dict[Tuple[str, str], List[Dict[str, str]]] = {}
+    for r in rows:
+        groups.setdefault((r["controller"], r["scenario"]), []).append(r)
+    for (ctrl, scen), sel in sorted(groups.items()):
+        counts: Dict[str, int] = {}
+        for r in sel:
+            counts[r["verdict"] or r["status"]] = counts.get(r["verdict"] or r["status"], 0) + 1
+        sh = share(sel)
+        phi = max((float(r["max_abs_phi"]) for r in sel if r["max_abs_phi"]), default=None)
+        out.append(f"| `{ctrl}` | {scen} | {len(sel)} | "
+                   + ", ".join(f"{v} {n}" for v, n in sorted(counts.items())) + " | "
+                   + " / ".join("-" if x is None else f"{x:.3g}" for x in sh) + " | "
+                   + ("-" if phi is None else f"{math.degrees(phi):.2f}") + " |")
+    robust = {scen: sel for (ctrl, scen), sel in groups.items() if ctrl == "antsmc-robust"}
+    out += ["", "Issue #29's acceptance for `antsmc-robust` (every seed):", ""]
+
+    def verdicts(name: str) -> List[str]:
+        return [r["verdict"] for r in robust.get(f"remus-{name}", [])]
+
+    for name in MUST_TRACK:
+        v = verdicts(name)
+        out.append(f"- ideal sensor, {name}: `tracked` required; got {', '.join(v)}: "
+                   + ("**met**" if v and all(x == "tracked" for x in v) else "**not met**"))
+    for name in MAY_RECOVER:
+        v = verdicts(name)
+        out.append(f"- ideal sensor, {name}: `recovered` or better required; got "
+                   f"{', '.join(v)}: " + ("**met**" if v and all(
+                       x in ("tracked", "recovered") for x in v) else "**not met**"))
+    for name in TARGETS:
+        if not all(x == "tracked" for x in verdicts(name)):
+            continue
+        sh = share(robust.get(f"remus-{name}-sensor-a", []))
+        ok = all(x is not None and x <= SHARE_A for x in sh)
+        out.append(f"- sensor A, {name}: control_share <= {SHARE_A} per channel required "
+                   "(its ideal-sensor run is `tracked`); largest "
+                   + " / ".join("-" if x is None else f"{x:.3g}" for x in sh) + ": "
+                   + ("**met**" if ok else "**not met**"))
+    bad = [r for r in rows if r["verdict"] in FAILED]
+    phis = [float(r["max_abs_phi"]) for r in rows if r["max_abs_phi"]]
+    out.append(f"- no case `singular` or `diverged`: {len(bad)} such cases: "
+               + ("**met**" if not bad else "**not met**"))
+    out.append(rf"- max \|phi\| reported for every case: {len(phis)} of {len(rows)}, at most "
+               f"{math.degrees(max(phis)):.2f} deg: "
+               + ("**met**" if len(phis) == len(rows) else "**not met**"))
+    return "\n".join(out) + "\n"
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """Run the chosen sections and write the results files."""
     ap: argparse.ArgumentParser = results_parser("python -m benchmarks.remus",
@@ -288,7 +360,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--report", action="store_true",
                     help="only rewrite remus.md from the results folder's remus.json")
+    ap.add_argument("--summarize-study", metavar="DIR",
+                    help="only write DIR/summary.md from the REMUS study's DIR/kpis.csv")
     args = ap.parse_args(argv)
+    if args.summarize_study:
+        target = Path(args.summarize_study) / "summary.md"
+        target.write_text(study_summary(Path(args.summarize_study) / "kpis.csv"))
+        print(f"wrote {target}")
+        return 0
     if args.report:
         res = json.loads((Path(args.out) / "remus.json").read_text())
         (Path(args.out) / "remus.md").write_text(markdown(res))
