@@ -597,6 +597,11 @@ class PlantModel:
                 "Euler-angle kinematics (1) are singular")
         if self.T_act > 0.0:
             f, forces = self.rhs(tau, tau_e, current), None
+            if self.limited:  # the limit in force bounds what the actuators deliver: a limit
+                held = self.saturate((x[TU], x[TQ], x[TR]))   # lowered (a scenario event)
+                if held != (x[TU], x[TQ], x[TR]):             # clips the lag's state at once
+                    x = list(x)
+                    x[TU], x[TQ], x[TR] = held
         else:  # ideal actuators: (1)-(2) alone, the applied forces held over the step
             f = self.dynamics(tau_e, current)
             forces = self.saturate(tau) if self.limited else tau

@@ -551,3 +551,20 @@ def test_an_elevator_stuck_longer_than_recover_within_is_recovered_and_counted_a
     assert (during["judged"], after["judged"], after["recovered"]) == (False, True, True)
     assert m["longest_recovery"] == after["recovery_time"] < 60.0
     assert m["time_out_of_band"] > 60.0   # the fault's 40 s still count as time out of band
+
+
+@pytest.mark.fmu
+def test_a_lowered_thrust_limit_bounds_the_delivered_thrust_at_once(built_fmus, tmp_path):
+    """Issue #30, row 6, through the FMUs: robust.toml (100 N, T_act = 0.1 s), the thrust limit
+    lowered to 5 N at 2 s. From the first row after the event on, |plant.tau_u_act| <= 5 N
+    exactly (before: up to 9.13 N above it for a few tenths of a second, the lag decaying from
+    the old value); the rows before the event are those of the run without it."""
+    text = (ROOT / "scenarios" / "robust.toml").read_text() + "\n" + _override(
+        2.0, 5.0, variable="plant.tau_u_max", name="thrust limit 5 N")
+    path = tmp_path / "thrust.toml"
+    path.write_text(text)
+    rec = master_run(built_fmus, load_scenario(path, {"stop": 4.0, "record_interval": 0.01}))
+    rows = np.array(rec.data).reshape(-1, len(rec.columns))
+    t, act = rows[:, 0], rows[:, rec.columns.index("plant.tau_u_act")]
+    assert np.abs(act[t < 2.0 - 1e-9]).max() > 20.0   # the thrust before: far above 5 N
+    assert np.abs(act[t > 2.0 + 1e-9]).max() <= 5.0

@@ -408,3 +408,30 @@ def test_dynamics_closure_follows_the_disturbances_to_the_bit():
         y = integrate(f, k * h, y, h, 5)
         y[plant.TU:] = tau
         assert x == y, k
+
+
+def test_a_lowered_limit_bounds_what_the_lagged_actuator_delivers():
+    """Issue #30, row 6: the thrust limit lowered to 5 N (a scenario event) while the lagged
+    actuator (T_act = 0.1 s) delivers 20 N. Before: the limit clipped only the command, and
+    the delivered thrust decayed from 20 N with the lag (18.6 N after 0.01 s, above 5 N for
+    0.14 s). Now the limit in force bounds the delivered thrust at once: exactly 5 N after the
+    first step (the command 30 N held at the limit), and inside the limit afterwards."""
+    model = PlantModel({"V_c_xi": 0.0, "u_0": 0.5, "T_act": 0.1, "tau_u_max": 5.0,
+                        "tau_q_max": 50.0, "tau_r_max": 50.0})
+    x = list(model.initial_state())
+    x[plant.TU], x[plant.TQ], x[plant.TR] = 20.0, 60.0, -1.0   # delivered before the event
+    before = list(x)
+    t, taus = 0.0, (30.0, 0.0, 0.0)
+    for k in range(30):
+        x = model.step(t, x, 0.01, taus, (0.0,) * 5)
+        t += 0.01
+        assert abs(x[plant.TU]) <= 5.0 and abs(x[plant.TQ]) <= 50.0, k
+        if k == 0:
+            assert x[plant.TU] == 5.0          # at the limit, the command beyond it
+    assert before[plant.TU] == 20.0            # the caller's state is not modified
+    # inside the limits nothing changes: the same step without the clip's branch
+    y = list(model.initial_state())
+    y[plant.TU] = 4.0
+    a = model.step(0.0, y, 0.01, (3.0, 0.0, 0.0), (0.0,) * 5)
+    free = PlantModel({"V_c_xi": 0.0, "u_0": 0.5, "T_act": 0.1})
+    assert a == free.step(0.0, y, 0.01, (3.0, 0.0, 0.0), (0.0,) * 5)
