@@ -121,7 +121,7 @@ def _print_metrics(summary: dict) -> None:
     recovery = (summary.get("events") or {}).get("recovery")
     if recovery:  # issue #19: one line per scenario event
         print(f"{'event':30s} {'t [s]':>8s} {'peak |d-d0|':>12s} {'peak |alpha|':>12s} "
-              f"{'peak |beta|':>12s} {'back in band':>14s} {'recovery':>14s}")
+              f"{'peak |beta|':>12s} {'back in band':>14s} {'recovery':>14s} {'bound':>6s}")
         for r in recovery:
             peak = r["peak"]
             after = r.get("settled_after")
@@ -135,7 +135,9 @@ def _print_metrics(summary: dict) -> None:
             print(f"{r['name'][:30]:30s} {r['time']:8.6g} "
                   + " ".join(f"{peak[k]:12.4g}" if peak else f"{'-':>12s}" for k in
                              ("delta_minus_delta0", "alpha", "beta"))
-                  + f" {back:>14s} {judged:>14s}")
+                  + f" {back:>14s} {judged:>14s} "
+                  + ("     -" if r.get("bound_share") is None
+                     else f"{100 * r['bound_share']:5.1f}%"))
 
 
 def _verdict_line(summary: Optional[dict]) -> str:

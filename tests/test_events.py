@@ -568,3 +568,48 @@ def test_a_lowered_thrust_limit_bounds_the_delivered_thrust_at_once(built_fmus, 
     t, act = rows[:, 0], rows[:, rec.columns.index("plant.tau_u_act")]
     assert np.abs(act[t < 2.0 - 1e-9]).max() > 20.0   # the thrust before: far above 5 N
     assert np.abs(act[t > 2.0 + 1e-9]).max() <= 5.0
+
+
+def test_binding_tests_hand_made():
+    """A limit binds while |command| > the limit in force (0: no limit); an input's override
+    while it differs from the source's value, a bias while it is not zero."""
+    from orchestrator.auv.metrics import _input_test, _limit_test
+
+    vals = {"c.tau_u": 12.0}
+    value = vals.__getitem__
+    assert _limit_test("c.tau_u", 11.8)(value) and not _limit_test("c.tau_u", 12.0)(value)
+    assert not _limit_test("c.tau_u", 0.0)(value)
+    assert _input_test("c.tau_u", Modification("override", 0.0))(value)
+    assert not _input_test("c.tau_u", Modification("override", 12.0))(value)
+    assert not _input_test("c.tau_u", Modification("bias", 0.0))(value)
+    rec = EventRecovery((1.0, 1.0, 1.0), [(1.0, "a"), (2.0, "b")])
+    for t, b in ((0.5, True), (1.0, True), (1.5, False), (2.0, None), (2.5, None)):
+        rec.update(t, (0.0, 0.0, 0.0))
+        rec.note_binding(b)
+    a, w = rec.summary()
+    assert (a["bound_share"], w["bound_share"]) == (0.5, None)
+
+
+@pytest.mark.fmu
+def test_a_fault_that_never_binds_says_so(built_fmus, tmp_path, capsys):
+    """Issue #30, row 5: robust.toml with the thrust limit lowered to 5 N at 2 s (the demand
+    is far above it: it binds) and the rudder's limit set to 60 N m at 3 s (the controller
+    holds its yaw moment within its own 50 N m: it never binds). The summary gives each
+    window's bound share, counts the one that never bound, and the verdict's reason names
+    it; before, nothing said so."""
+    text = (ROOT / "scenarios" / "robust.toml").read_text() + "\n" + _override(
+        2.0, 5.0, variable="plant.tau_u_max", name="thrust 5 N") + _override(
+        3.0, 60.0, variable="plant.tau_r_max", name="rudder 60 N m")
+    path = tmp_path / "limits.toml"
+    path.write_text(text)
+    main(["run", str(path), "--stop", "4", "--fmu-dir", str(built_fmus["AuvPlant"].parent),
+          "--no-build", "-q", "--no-figures", "--out", str(tmp_path / "out")])
+    out = capsys.readouterr().out
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    rec = {r["name"]: r for r in summary["events"]["recovery"]}
+    assert rec["thrust 5 N"]["bound_share"] > 0.9
+    assert rec["rudder 60 N m"]["bound_share"] == 0.0
+    assert summary["metrics"]["events"]["never_bound"] == 1
+    assert summary["verdict"]["events_never_bound"] == ["rudder 60 N m"]
+    assert "event 'rudder 60 N m' at 3 s never bound" in summary["verdict"]["reason"]
+    assert "0.0%" in out

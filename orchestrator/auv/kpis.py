@@ -920,7 +920,7 @@ class EventRecovery:
     """
 
     #: attributes added with issue #30 (absent from older state files: :meth:`upgrade`)
-    ADDED_STATE = ("faults", "recover_within", "exit_time", "charged")
+    ADDED_STATE = ("faults", "recover_within", "exit_time", "charged", "bound", "tested")
 
     def __init__(self, band: Sequence[float], events: Sequence[Tuple[Any, ...]],
                  faults: Sequence[Tuple[float, float]] = (),
@@ -945,6 +945,8 @@ class EventRecovery:
         self.recover_within = None if recover_within is None else float(recover_within)
         self.exit_time: Optional[float] = None   # the open excursion's exit (None: inside)
         self.charged = [None] * len(self.times)  # type: list  # longest recovery charged, s
+        self.bound = [0] * len(self.times)       # samples at which the window's fault bound
+        self.tested = [0] * len(self.times)      # samples at which that was tested
 
     def upgrade(self, faults: Sequence[Tuple[float, float]],
                 recover_within: Optional[float]) -> bool:
@@ -959,6 +961,17 @@ class EventRecovery:
         self.faults = tuple((float(a), float(b)) for a, b in faults)
         self.recover_within = None if recover_within is None else float(recover_within)
         return missing
+
+    def note_binding(self, bound: Optional[bool]) -> None:
+        """Whether the current window's event binds at the latest sample (None: not tested).
+
+        For a limit: the command beyond the limit in force; for an input's override or bias:
+        the value applied differs from the one it replaces (issue #30).
+        """
+        i = self.current
+        if i >= 0 and bound is not None:
+            self.tested[i] += 1
+            self.bound[i] += 1 if bound else 0
 
     def _window_of(self, t: float) -> int:
         """The window in force at ``t``: the last event at or before it (-1: before all)."""
@@ -1003,7 +1016,8 @@ class EventRecovery:
         """Per event: its window's figures (module notes).
 
         name, time, window_end, judged, peak errors, left_band, back_in_band,
-        settled_after [s], recovered, recovery_time [s].
+        settled_after [s], recovered, recovery_time [s], bound_share (the share of the
+        window's samples at which its event bound, :meth:`note_binding`; None: not tested).
         """
         open_in = -1
         if self.exit_time is not None:   # an excursion open at the end: its clock's window
@@ -1027,5 +1041,6 @@ class EventRecovery:
                 "settled_after": (None if not back else 0.0 if not self.left_band[i]
                                   else self.entry[i] - t),
                 "recovered": recovered if seen else None,
-                "recovery_time": recovery if seen else None})
+                "recovery_time": recovery if seen else None,
+                "bound_share": (self.bound[i] / self.tested[i]) if self.tested[i] else None})
         return out

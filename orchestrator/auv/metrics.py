@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import replace
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 from components.variables import FAILURE_CATEGORIES
 from orchestrator.auv.kpis import EventRecovery, TrackingAccumulator, wrap_angle
@@ -101,6 +101,51 @@ def delta_0_of(scenario: Any, system: Any = None, roles: Optional[Roles] = None)
     return DELTA_0_DEFAULT
 
 
+def binding_tests(system: System, schedule: EventSchedule
+                  ) -> List[Optional[Callable[[Callable[[str], float]], bool]]]:
+    """Per event: a test of whether its modification binds at a point, or None (issue #30).
+
+    Given the master's ``value`` (``instance.variable`` -> its value at the point):
+
+    * ``<i>.<x>_max`` of an instance with a connected input ``<x>`` (the plant's
+      ``tau_u_max``): bound while the command |source of x| exceeds the limit in force
+      (a limit of 0 is none: never bound);
+    * a connected input: bound while the value applied differs from the source's (an
+      override equal to the command, or a zero bias, does not bind);
+    * anything else (the end of a window, a reset, a current, a sensor's noise): None.
+    """
+    from orchestrator.core.system import unmodified_value
+
+    scenario = system.scenario
+    sources = {(c.dst, c.dst_var): f"{c.src}.{c.src_var}" for c in scenario.connections}
+    out: List[Optional[Callable[[Callable[[str], float]], bool]]] = []
+    for i, ev in enumerate(schedule.events):
+        mod = schedule.modification(i)
+        inst = system.instances.get(ev.instance)
+        test = None
+        if not ev.automatic and ev.action != "reset" and mod.kind is not None and inst:
+            v = inst.variables.get(ev.variable)
+            name = ev.variable[:-len("_max")] if ev.variable.endswith("_max") else None
+            if v is not None and v.causality == "parameter" and name and \
+                    (ev.instance, name) in sources:
+                limit = float(mod.apply(unmodified_value(scenario, inst, ev.variable)))
+                col = sources[(ev.instance, name)]
+                test = _limit_test(col, limit)
+            elif v is not None and v.causality == "input" and (ev.instance, ev.variable) in \
+                    sources:
+                test = _input_test(sources[(ev.instance, ev.variable)], mod)
+        out.append(test)
+    return out
+
+
+def _limit_test(col: str, limit: float) -> Callable[[Callable[[str], float]], bool]:
+    return lambda value: limit > 0.0 and abs(value(col)) > limit
+
+
+def _input_test(col: str, mod: Any) -> Callable[[Callable[[str], float]], bool]:
+    return lambda value: mod.apply(value(col)) != value(col)
+
+
 class MetricsObserver(Observer):
     """Tracking metrics and verdict of the paper's case, streamed at every communication point.
 
@@ -157,6 +202,7 @@ class MetricsObserver(Observer):
         self.limits: Tuple[Optional[float], ...] = (None, None, None)
         self.kpis = TrackingAccumulator(self.band, after)
         self.recovery: Optional[EventRecovery] = None  # with scenario events (issue #19)
+        self.binding: List[Optional[Callable[[Callable[[str], float]], bool]]] = []
         self.lost_range: Optional[float] = None
         self.t_last: Optional[float] = None
         self.t_first: Optional[float] = None
@@ -202,6 +248,7 @@ class MetricsObserver(Observer):
         self.recovery = (EventRecovery(self.band, [
             (e.time, e.name, j) for e, j in zip(events, judged)], self.faults,
             self.criteria.recover_within) if events else None)
+        self.binding = binding_tests(system, schedule) if events else []
         self.lost_range = None
         self.t_last = None
         self.t_first = None
@@ -228,7 +275,10 @@ class MetricsObserver(Observer):
         self.kpis.update(t, errors, (value(c[0]), value(c[1]), value(c[2])),
                          [value(x) for x in self.demands], d, estimate)
         if self.recovery is not None:
-            self.recovery.update(t, errors)
+            rec = self.recovery
+            rec.update(t, errors)
+            if 0 <= rec.current < len(self.binding) and self.binding[rec.current] is not None:
+                rec.note_binding(self.binding[rec.current](value))
 
     def _estimate(self, value: Any, delta: float, alpha: float, beta: float
                   ) -> Tuple[Any, ...]:
@@ -324,9 +374,11 @@ class MetricsObserver(Observer):
                    if r["recovered"] is not None and r["judged"]]
         if self.recovery is not None:  # scenario events: the KPIs of studies (kpis.csv)
             times = [r["recovery_time"] for r in windows if r["recovered"]]
+            tested = [r for r in self.recovery_summary() or () if r["bound_share"] is not None]
             out["events"] = {"count": len(self.recovery.times),
                              "not_recovered": sum(1 for r in windows if not r["recovered"]),
-                             "longest_recovery_time": max(times) if times else None}
+                             "longest_recovery_time": max(times) if times else None,
+                             "never_bound": sum(1 for r in tested if r["bound_share"] == 0.0)}
         return out
 
     def recovery_summary(self) -> Optional[List[Dict[str, Any]]]:
@@ -382,6 +434,12 @@ class MetricsObserver(Observer):
             criteria["lost_range"] = self.lost_range
         criteria["safety_radius"] = self.criteria.safety_radius_for(self.delta_0)
         out["criteria"] = criteria
+        idle = [r for r in self.recovery_summary() or () if r["bound_share"] == 0.0]
+        if idle:  # a fault that never bound tested nothing: say so (issue #30)
+            out["events_never_bound"] = [r["name"] for r in idle]
+            out["reason"] += "; " + ", ".join(
+                f"event {r['name']!r} at {r['time']:g} s never bound (the command stayed "
+                "within the limit, or the value it set was the one it replaced)" for r in idle)
         missed = [r for r in self.recovery_summary() or ()
                   if r["recovered"] is False and r["judged"]]
         if missed:  # the events the run did not recover from, each by name

@@ -83,6 +83,10 @@ def _kpis() -> Tuple[Column, ...]:
                "judged event windows not recovered: an excursion charged to it still open at "
                "the end, or back later than recover_within (from its exit or the fault's "
                "end)", True),
+        Column("events_never_bound", ("events", "never_bound"), "1",
+               "events whose modification never bound in their window (a limit the command "
+               "stayed within, an override equal to the command); such a fault tested "
+               "nothing"),
         Column("longest_event_recovery", ("events", "longest_recovery_time"), "s",
                "the longest recovery charged to a recovered event window (0: none left the "
                "band)", True),
