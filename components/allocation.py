@@ -141,6 +141,20 @@ def check_params(p: Any) -> None:
                 "tail, as the plant has it)")
 
 
+    try:  # values each inside its range can still overflow the inversion's coefficients
+        alloc = ControlAllocation(p)
+        finite = all(math.isfinite(x) and x != 0.0 for x in (alloc.k_r, alloc.k_s, alloc.a))
+    except ArithmeticError as exc:
+        finite, why = False, f" ({type(exc).__name__}: {exc})"
+    else:
+        why = ""
+    if not finite:
+        raise ParameterError(
+            f"{NAME}: rho, D_prop, KT_0, A_r, A_s, CL_delta_r, CL_delta_s, x_r, x_s give no "
+            f"finite, nonzero inversion coefficients{why}: a value far outside any vehicle "
+            "(rho D_prop^4 KT_0 (A6), 1/2 rho A CL_delta x (A2), (A3))")
+
+
 def make_allocation_params(overrides: Optional[Mapping[str, Any]] = None) -> SimpleNamespace:
     """Validated allocation parameters (defaults: the plant's); see :data:`PARAMETERS`."""
     return make_params(PARAMETERS, overrides, NAME, check_params)

@@ -190,7 +190,9 @@ class Baseline:
         "derived", "anti_windup", "noise_rates"})
 
     def __init__(self, params: Any, explicit: Sequence[str] = ()) -> None:
-        # the outer loop knows the declared vehicle as the ANTSMC robust mode does (R10), (R11)
+        # the outer loop knows the declared vehicle as the ANTSMC robust mode does (R10), (R11);
+        # explicit: a value other than its start (never whether a host called set: issue #30)
+        explicit = robust_mode.explicit_values(params, explicit, _antsmc.START_VALUES)
         params, self.derived = robust_mode.with_vehicle_facts(
             params, explicit, check=lambda q: check_params(q, self.NAME))
         self.p = params

@@ -205,6 +205,11 @@ VEHICLE_PARAMETERS = (
          high=0.0),
     real("X_uu", _P, 0.0, "kg/m", "robust mode: the vehicle's quadratic surge drag, declared "
          "(<= 0; X_u = X_uu = 0: not declared)", "(R11), (2)", high=0.0),
+    boolean("derive", True, "robust mode: derive from the declared facts each of k_delta, "
+            "k_beta, k_alpha, u_c_max, k_min_*, k_max_* left at its start value (R10), (R10''), "
+            "(R11), and bound k_delta, k_beta, k_alpha by the estimate's noise (R10'); a value "
+            "other than its start is kept, whether or not a host set it; false: every value as "
+            "given, no derivation", "(R10), (R10'), (R10''), (R11)"),
 )
 #: What the robust mode (and the baselines) do with the estimator's diagnostics, the inputs
 #: est_valid and sd_delta, sd_alpha, sd_beta: the fallback (R12), (R13) and the noise bound
@@ -237,6 +242,8 @@ ESTIMATE_PARAMETERS = (
          low=0.0),
 )
 PARAMETERS = PARAMETERS + VEHICLE_PARAMETERS + ESTIMATE_PARAMETERS
+#: each parameter's declared start value (what "left at its start" of ``derive`` compares with)
+START_VALUES = {v.name: v.start for v in PARAMETERS}
 #: The parameters (R10), (R10''), (R11) derive from the declared facts unless given explicitly
 DERIVED_PARAMETERS = ("k_delta", "k_beta", "k_alpha", "u_c_max", "k_min_u", "k_max_u", "k_min_q",
                       "k_max_q", "k_min_r", "k_max_r")
@@ -397,12 +404,14 @@ class AntsmcController:
             params = make_controller_params(params)
         #: values derived from the declared vehicle (R10), (R10''), (R11), robust mode only
         self.derived: Dict[str, float] = {}
+        # explicit: a value other than its start (never whether a host called set: issue #30)
+        explicit = robust_mode.explicit_values(params, explicit or (), START_VALUES)
         if int(params.mode) == 1:
-            params, self.derived = robust_mode.with_vehicle_facts(params, explicit or (),
+            params, self.derived = robust_mode.with_vehicle_facts(params, explicit,
                                                                    check_params)
         self.p = params
-        #: (R10'): the drift rates of k_delta, k_beta, k_alpha (0 for a gain set explicitly)
-        self.noise_rates = robust_mode.noise_rates(params, explicit or ())
+        #: (R10'): the drift rates of k_delta, k_beta, k_alpha (0 for an explicit gain)
+        self.noise_rates = robust_mode.noise_rates(params, explicit)
         self.fallback = Fallback(params)   # (R12), (R13), robust mode only
         self._frozen = False  # the inner loops' integrators frozen over the coming step (R13)
         self.channels = [Channel(params, i, _NN_INPUTS[i]) for i in CHANNELS]

@@ -339,6 +339,18 @@ def check_params(p: Any) -> None:
         raise ParameterError(f"{NAME}: x_r = {p.x_r!r} m must be negative (a tail rudder)")
     if p.CL_delta_s * p.A_s > 0.0 and not p.x_s < 0.0:
         raise ParameterError(f"{NAME}: x_s = {p.x_s!r} m must be negative (stern planes)")
+    # values each inside its range can still make no model (L = 1e308 overflows the hull's
+    # volume, D_prop = 1e308 the thrust's D^4): refused here, at initialization, by reason
+    try:
+        model = Remus100Model(p)
+        model.outputs(model.initial_state())
+    except ParameterError:
+        raise
+    except (ArithmeticError, ValueError) as exc:
+        raise ParameterError(
+            f"{NAME}: the parameters make no finite model ({type(exc).__name__}: {exc}): a "
+            "value far outside any vehicle (the hull's L, D, rho, S_ratio, the propeller's "
+            "D_prop, the initial velocities)") from None
 
 
 def make_remus_params(overrides: Optional[Mapping[str, Any]] = None) -> SimpleNamespace:

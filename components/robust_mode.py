@@ -26,8 +26,30 @@ from .antsmc_law import channel_law, nn_sums
 from .fallback import FLAG_HOLD
 from .variables import ParameterError
 
-__all__ = ["advance_robust", "derive_from_vehicle", "evaluate_robust", "guidance_gains",
-           "noise_rates", "with_vehicle_facts"]
+__all__ = ["advance_robust", "derive_from_vehicle", "evaluate_robust", "explicit_values",
+           "guidance_gains", "noise_rates", "with_vehicle_facts"]
+
+
+def explicit_values(p: Any, names: Iterable[str], starts: Dict[str, Any]) -> Tuple[str, ...]:
+    """The parameters of ``names`` whose value in ``p`` is not their declared start value.
+
+    What the derivations keep (issue #30): a host that sets every parameter to its start
+    value (as GUI tools and exporters do) gets the controller a host that sets none gets, and
+    the result depends on the values only. With ``p.derive`` false, every name counts as
+    explicit (nothing is derived: every value as given).
+
+    Parameters
+    ----------
+    p : namespace
+        Validated parameters.
+    names : iterable of str
+        The parameters a host or a scenario set.
+    starts : dict
+        Name -> the declared start value.
+    """
+    if not getattr(p, "derive", True):
+        return tuple(starts)
+    return tuple(n for n in names if n in starts and getattr(p, n) != starts[n])
 
 #: envelope bit: a guidance gain lowered by the estimate's noise at this instant (R10')
 FLAG_NOISE = 4096

@@ -283,10 +283,17 @@ def test_vehicle_facts_derive_gains_and_speed_unless_explicit():
     assert outer == {"k_beta": k, "k_alpha": k, "u_c_max": rb.top_speed(100.0, -4.5, -12.0)}
     assert c.p.k_alpha == k and c.p.k_delta == 1.5
     assert AntsmcController({**facts, "T_act": 0.5}).p.k_delta == pytest.approx(0.9326, abs=1e-4)
-    c = AntsmcController({**facts, "k_alpha": 4.8, "u_c_max": 2.0})     # explicit: kept
+    c = AntsmcController({**facts, "k_alpha": 4.7, "u_c_max": 1.9})     # explicit: kept
     assert {n for n in c.derived if not n.startswith(("k_min", "k_max"))} == {"k_beta"}
-    assert c.p.k_alpha == 4.8
-    assert c.p.u_c_max == 2.0
+    assert c.p.k_alpha == 4.7
+    assert c.p.u_c_max == 1.9
+    # issue #30: a value equal to its start is what a host that sets every start value
+    # (GUI tools, exporters) sends: the same controller as a host that sets none
+    same = AntsmcController({**facts, "k_alpha": 4.8, "u_c_max": 2.0})
+    assert same.derived == AntsmcController(facts).derived and same.p == AntsmcController(facts).p
+    # derive = false: every value as given, nothing derived, no noise bound (R10')
+    off = AntsmcController({**facts, "derive": False})
+    assert off.derived == {} and off.p.u_c_max == 2.0 and off.noise_rates == (0.0, 0.0, 0.0)
     assert AntsmcController({**facts, "mode": 0}).derived == {}          # the paper's law
     robust_toml = {"mode": 1, "tau_u_max": 100.0, "tau_q_max": 50.0, "tau_r_max": 50.0}
     assert AntsmcController(robust_toml).derived == {}                   # no fact declared
@@ -348,19 +355,62 @@ def test_baselines_derive_the_same_outer_loop():
 
 
 @pytest.mark.fmu
-def test_the_fmu_keeps_what_the_host_set(built_fmus):
-    """The FMU derives (R10), (R11) for the parameters the host did not set, and logs them."""
+@pytest.mark.parametrize("ident", ["AntsmcController", "PidController", "SmcController"])
+def test_a_host_that_sets_every_start_value_gets_the_same_controller(built_fmus, ident):
+    """Issue #30, row 8: a host that sets every parameter to its start value (as GUI tools and
+    exporters do), then the vehicle's facts, runs exactly the controller of a host that sets
+    only the facts: every Real output equal, bit for bit, over 300 steps of varying inputs,
+    and the same derived values logged (u_c_max 2.705, k_beta 1.554, not the start values 2.0
+    and 4.8 that were set). A value other than its start is kept (k_alpha 4.7), and
+    derive = false keeps every value as given."""
     from orchestrator.core.fmi import load_slave
 
-    s = load_slave(built_fmus["AntsmcController"], "facts")
-    try:
-        s.fmu.setupExperiment(startTime=0.0)
-        s.fmu.enterInitializationMode()
-        s.fmu.setInteger([s.vr("mode")], [1])
-        s.fmu.setReal([s.vr("T_act"), s.vr("k_alpha")], [0.3, 4.8])
-        s.fmu.exitInitializationMode()
-        text = " ".join(m.message for m in s.messages)
-        assert "k_beta = 1.55436" in text, text
-        assert "k_alpha" not in text                 # set by the host: kept at 4.8
-    finally:
-        s.free()
+    facts = {"T_act": 0.3, "tau_u_max": 100.0, "X_u": -4.5, "X_uu": -12.0}
+    setters = {"Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean",
+               "String": "setString"}
+    cast = {"Real": float, "Integer": int, "Boolean": lambda x: x in (True, "true", "1", 1),
+            "String": lambda x: (x or "").encode()}
+
+    def run(name, every_start=False, extra=None):
+        s = load_slave(built_fmus[ident], name)
+        try:
+            md_vars = list(s.variables.values())
+            s.fmu.setupExperiment(startTime=0.0)
+            s.fmu.enterInitializationMode()
+            if every_start:   # every parameter, each to its own start value, by type
+                for v in md_vars:
+                    if v.causality == "parameter":
+                        getattr(s.fmu, setters[v.type])([v.valueReference],
+                                                        [cast[v.type](v.start)])
+            if ident == "AntsmcController":
+                s.fmu.setInteger([s.vr("mode")], [1])
+            for k, x in {**facts, **(extra or {})}.items():
+                if isinstance(x, bool):
+                    s.fmu.setBoolean([s.vr(k)], [x])
+                else:
+                    s.fmu.setReal([s.vr(k)], [x])
+            s.fmu.exitInitializationMode()
+            ins = [s.vr(n) for n in ("delta", "alpha", "beta", "u", "q", "r", "theta")]
+            outs = [v.valueReference for v in md_vars
+                    if v.causality == "output" and v.type == "Real"]
+            rows = []
+            for k in range(300):
+                t = 0.01 * k
+                s.fmu.setReal(ins, [6.0 + math.sin(t), 0.2 * math.cos(t), 0.1 * math.sin(2 * t),
+                                    0.6, 0.01, -0.02, 0.05])
+                rows.append(s.fmu.getReal(outs))
+                s.fmu.doStep(t, 0.01)
+            return rows, " ".join(m.message for m in s.messages)
+        finally:
+            s.free()
+
+    plain, log_plain = run("plain")
+    full, log_full = run("full", every_start=True)
+    assert full == plain
+    assert log_full == log_plain.replace("plain", "full")
+    if ident == "AntsmcController":
+        assert "u_c_max = 2.70533" in log_plain and "k_beta = 1.55436" in log_plain, log_plain
+        kept, log_kept = run("kept", extra={"k_alpha": 4.7})
+        assert "k_alpha" not in log_kept and "k_beta = 1.55436" in log_kept
+        off, log_off = run("off", extra={"derive": False})
+        assert off != plain and "u_c_max" not in log_off
