@@ -35,6 +35,7 @@ from collections import namedtuple
 from types import SimpleNamespace
 from typing import Any, Dict, Iterable, Mapping, Optional, Sequence, Tuple
 
+from . import robust as rb
 from . import robust_mode
 from .antsmc_law import Channel, channel_law, nn_input_sums
 from .fallback import Fallback
@@ -205,6 +206,14 @@ VEHICLE_PARAMETERS = (
          high=0.0),
     real("X_uu", _P, 0.0, "kg/m", "robust mode: the vehicle's quadratic surge drag, declared "
          "(<= 0; X_u = X_uu = 0: not declared)", "(R11), (2)", high=0.0),
+    integer("delivered_feedback", 0, "robust mode: what the inputs tau_u_del, tau_q_del, "
+            "tau_r_del report, for the anti-windup (R4''): 0 nothing (ignored), 1 the forces "
+            "the actuators deliver after their declared lag T_act (the plant's tau_*_act), 2 "
+            "the steady-state forces the commands achieve (an allocation's tau_*_ach)",
+            "(R4'')", low=0, high=2),
+    real("delivered_tol", _P, 0.02, "1", "robust mode: a channel is not "
+         "delivering when its reported force differs from the expected one by more than "
+         "delivered_tol max(1, tau_i_max)", "(R4'')", low=0.0, low_open=True),
     boolean("derive", True, "robust mode: derive from the declared facts each of k_delta, "
             "k_beta, k_alpha, u_c_max, k_min_*, k_max_* left at its start value (R10), (R10''), "
             "(R11), and bound k_delta, k_beta, k_alpha by the estimate's noise (R10'); a value "
@@ -271,6 +280,12 @@ INPUTS = (
          "bounds k_alpha", "(R10')"),
     real("sd_beta", _I, 0.0, "rad", "std of the estimated vertical bearing (default 0); "
          "bounds k_beta", "(R10')"),
+    # what the actuators deliver (issue #30), for the anti-windup (R4''); with
+    # delivered_feedback = 0 (the default) they are ignored
+    real("tau_u_del", _I, 0.0, "N", "the thrust the actuator reports delivering (the plant's "
+         "tau_u_act, or an allocation's tau_u_ach)", "(R4'')"),
+    real("tau_q_del", _I, 0.0, "N.m", "the pitch moment reported delivered", "(R4'')"),
+    real("tau_r_del", _I, 0.0, "N.m", "the yaw moment reported delivered", "(R4'')"),
 )
 #: the number of inputs the laws (10)-(47) read (the rest are the estimator's diagnostics)
 N_LAW_INPUTS = 12
@@ -413,6 +428,11 @@ class AntsmcController:
         #: (R10'): the drift rates of k_delta, k_beta, k_alpha (0 for an explicit gain)
         self.noise_rates = robust_mode.noise_rates(params, explicit)
         self.fallback = Fallback(params)   # (R12), (R13), robust mode only
+        #: (R4''): the actuators as the controller expects them (robust mode only)
+        self.delivery = rb.DeliveryModel(params.delivered_feedback, params.T_act,
+                                         params.delivered_tol, (params.tau_u_max,
+                                                                params.tau_q_max,
+                                                                params.tau_r_max))
         self._frozen = False  # the inner loops' integrators frozen over the coming step (R13)
         self.channels = [Channel(params, i, _NN_INPUTS[i]) for i in CHANNELS]
         self.use_nn = bool(params.nn_enabled)
@@ -529,6 +549,8 @@ class AntsmcController:
         last, started, lp = self._last, self.started, self.tau_u_lp
         fb = self.fallback
         held = fb.saved()
+        delivered_prev = (self.delivery.prev, list(self.delivery.short),
+                          list(self.delivery.count))
         self._advance(h)
         # one sum: a NaN or an infinity in any state makes it non-finite
         if not math.isfinite(cu.x_cf + cu.integral + cu.lam + cu.k + cu.W_norm
@@ -540,6 +562,7 @@ class AntsmcController:
                     ch.x_cf, ch.integral, ch.lam, ch.k, ch.W_norm, ch.net.weights = old
                 self._last, self.started, self.tau_u_lp = last, started, lp
                 fb.restore(held)
+                self.delivery.prev, self.delivery.short, self.delivery.count = delivered_prev
                 raise OutputError(f"{NAME}: the step of h = {h!r} s would make {bad} "
                                   "non-finite (overflow); the state stays at the last good "
                                   "instant")

@@ -116,6 +116,16 @@ PARAMETERS = (
          low=0.0, tunable=True),
     real("T_act", _P, 0.0, "s", "first-order actuator time constant (0: ideal actuators)",
          "chosen", low=0.0),
+    # Actuator faults (issue #30): a stuck actuator holds the force it delivers when it sticks
+    boolean("stuck_u", False, "actuator fault: the thruster stuck, delivering the thrust "
+            "tau_u_act it delivers when it sticks, whatever the command, until released",
+            "chosen, docs/events.md", tunable=True),
+    boolean("stuck_q", False, "actuator fault: the elevator stuck at the moment tau_q_act it "
+            "delivers when it sticks, whatever the command, until released",
+            "chosen, docs/events.md", tunable=True),
+    boolean("stuck_r", False, "actuator fault: the rudder stuck at the moment tau_r_act it "
+            "delivers when it sticks, whatever the command, until released",
+            "chosen, docs/events.md", tunable=True),
     # Initial conditions (paper's simulation section)
     real("xi_0", _P, 95.0, "m", "initial xi position", "Simulation section"),
     real("eta_0", _P, 95.0, "m", "initial eta position", "Simulation section"),
@@ -295,7 +305,7 @@ class PlantModel:
     #: the adapter's; ``_substeps`` is a cache of the last step size's split)
     STATE_FIXED = frozenset({
         "m11", "m22", "m33", "m55", "m66", "mgh", "relative", "limits", "limited", "T_act",
-        "_current", "_damping", "theta_limit", "current_inputs"})
+        "_current", "_damping", "theta_limit", "current_inputs", "stuck"})
 
     #: caches rebuilt on demand: saved as None in an FMU state (:mod:`components.state`)
     STATE_DERIVED = frozenset({"_dynamics"})
@@ -315,6 +325,8 @@ class PlantModel:
         self.limits = (p.tau_u_max, p.tau_q_max, p.tau_r_max)
         self.limited = any(lim > 0.0 for lim in self.limits)
         self.T_act = p.T_act
+        #: the actuators stuck at what they deliver (issue #30), (thrust, elevator, rudder)
+        self.stuck = (bool(p.stuck_u), bool(p.stuck_q), bool(p.stuck_r))
         self._current = (p.V_c_xi, p.V_c_eta, p.V_c_zeta)
         self.current_inputs = int(p.current_source) == 1  # V_c from the inputs (C9)
         self._damping = tuple(getattr(p, n) for n in DAMPING_NAMES)
@@ -427,7 +439,15 @@ class PlantModel:
         g = self.dynamics(tau_e, current)
         T_act = self.T_act
         su, sq, sr = self.saturate(tau) if (T_act > 0.0 or self.limited) else tau
-        if T_act > 0.0:
+        if T_act > 0.0 and any(self.stuck):
+            ku, kq, kr = (0.0 if s else 1.0 / T_act for s in self.stuck)
+
+            def f(t: float, theta: float, psi: float, us: float, vs: float, ws: float,
+                  q: float, r: float, tu: float, tq: float, tr: float) -> Tuple[float, ...]:
+                # a stuck actuator's state does not move (issue #30); the others lag
+                return g(t, theta, psi, us, vs, ws, q, r, tu, tq, tr) + (
+                    (su - tu) * ku, (sq - tq) * kq, (sr - tr) * kr)
+        elif T_act > 0.0:
             def f(t: float, theta: float, psi: float, us: float, vs: float, ws: float,
                   q: float, r: float, tu: float, tq: float, tr: float) -> Tuple[float, ...]:
                 # the applied forces are states: first-order lag towards the commands
@@ -599,12 +619,18 @@ class PlantModel:
             f, forces = self.rhs(tau, tau_e, current), None
             if self.limited:  # the limit in force bounds what the actuators deliver: a limit
                 held = self.saturate((x[TU], x[TQ], x[TR]))   # lowered (a scenario event)
+                if any(self.stuck):  # a stuck actuator keeps what it delivers
+                    held = tuple(x[j] if s else h for j, s, h in zip((TU, TQ, TR), self.stuck,
+                                                                       held))
                 if held != (x[TU], x[TQ], x[TR]):             # clips the lag's state at once
                     x = list(x)
                     x[TU], x[TQ], x[TR] = held
         else:  # ideal actuators: (1)-(2) alone, the applied forces held over the step
             f = self.dynamics(tau_e, current)
             forces = self.saturate(tau) if self.limited else tau
+            if any(self.stuck):  # a stuck actuator delivers what it delivered (issue #30)
+                forces = tuple(x[j] if s else v for j, s, v in zip((TU, TQ, TR), self.stuck,
+                                                                    forces))
         dt = h / n
         y = x  # the last accepted sub-step; rk4_substep returns a new list, x is not modified
         j = 0

@@ -46,7 +46,7 @@ Standard library only: this module is bundled into the FMUs.
 from __future__ import annotations
 
 import math
-from typing import List, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 
 def clip(x: float, lo: float, hi: float) -> float:
@@ -126,6 +126,102 @@ def filter_step(x_cf: float, x_c: float, h: float, kappa: float, rate_max: float
 def filter_rate(x_cf: float, x_c: float, kappa: float, rate_max: float) -> float:
     """x_cf_dot of the rate-limited filter (R2): sat((x_c - x_cf) / kappa, rate_max)."""
     return sat((x_c - x_cf) / kappa, rate_max)
+
+
+#: (R4''): steps in a row an actuator must be found off before it counts as not delivering
+#: (a Gauss-Seidel master's second evaluation can mislead the rule for a step; a stuck
+#: actuator stays stuck)
+CONFIRM_STEPS = 3
+
+
+class DeliveryModel:
+    """(R4''): whether each actuator delivers what its commands ask of it.
+
+    The controller's own model of its actuators, with no state of its own to drift: at each
+    comparison the force an actuator reports (``tau_*_del``) is checked against the motion
+    the commands call for since the last step, from the force it reported then, d_prev:
+
+    * ``mode`` 1 (the plant's delivered ``tau_*_act``, after the declared lag ``T_act``): a
+      healthy actuator moves by g (c - d_prev) over a step, g = 1 - exp(-h / T_act), towards
+      the saturated command c; it falls short when it moved by at most a tenth of that while
+      every recent command (the last step's and this one's) is farther than tol from it: a
+      stuck actuator does not move at all, a lowered limit holds it at the limit;
+    * ``mode`` 2 (the steady-state forces an allocation expects, its ``tau_*_ach``; also mode
+      1 with T_act = 0): the reported force should be the command; it falls short when it is
+      farther than tol + 0.2 |c| from every recent command.
+
+    A channel counts as not delivering once the rule has found it off :data:`CONFIRM_STEPS`
+    steps in a row. The judgement is made once per step (:meth:`judge`), on the reports of the
+    evaluation of that step and of the step before: one step apart whether the master is Jacobi
+    (the plant's outputs of this instant) or Gauss-Seidel (those of the end of the coming step,
+    the plant stepped first). The rules compare with every recent command, never with one
+    remembered value: a Gauss-Seidel master evaluates the controller a second time in its step,
+    with the inputs one step later, and the command it sent can differ from the one the
+    controller remembers by several per cent (measured: 4 N of 73 N while backing).  tol is
+    ``tol`` times max(1, tau_i_max). A channel that falls short (a stuck fin, a lost thruster,
+    fins without flow) has its integral held while integrating would push the demand further
+    from what is delivered, and its adaptation stopped (:func:`delivery_hold`), as (R4) does at
+    a limit. ``mode`` 0: off.
+    """
+
+    def __init__(self, mode: int, T_act: float, tol: float, limits: Sequence[float]) -> None:
+        self.mode = int(mode)
+        self.T_act = float(T_act)
+        self.tols = tuple(float(tol) * max(1.0, float(lim)) for lim in limits)
+        self.short = [False, False, False]  # at the last judgement: not delivering
+        self.count = [0, 0, 0]              # steps in a row the rule found it off
+        self.delivered = [0.0, 0.0, 0.0]  # what they reported at the last comparison
+        self.prev: Optional[Tuple[float, Tuple[float, ...], Tuple[float, ...]]] = None
+        # (h, d_prev, c_prev) of the last step: the reports and the commands then
+
+    def compare(self, delivered: Sequence[float], taus: Sequence[float]) -> bool:
+        """Record the reported forces of this evaluation.
+
+        Returns whether a channel fell short at the last step (the judgement is made once
+        per step, in :meth:`judge`).
+        """
+        self.delivered = [float(d) for d in delivered]
+        return any(self.short)
+
+    def judge(self, taus: Sequence[float]) -> None:
+        """At a step: which channels fall short.
+
+        From the reports of this step's evaluation and of the last step's (one step apart in
+        either master scheme).
+        """
+        prev = self.prev
+        if prev is None:
+            return
+        h, d_prev, c_prev = prev
+        lag = self.mode == 1 and self.T_act > 0.0
+        g = 1.0 - math.exp(-h / self.T_act) if lag else 1.0
+        for i in range(3):
+            d, tol = self.delivered[i], self.tols[i]
+            asked = (c_prev[i], float(taus[i]))   # the commands of the last step and of now
+            if lag:   # it barely moved although every recent command is far from it
+                moved = abs(d - d_prev[i])
+                off = all(abs(c - d_prev[i]) > tol and moved <= 0.1 * g * abs(c - d_prev[i])
+                          for c in asked)
+            else:     # it is far from every recent command
+                off = all(abs(d - c) > tol + 0.2 * abs(c) for c in asked)
+            self.count[i] = self.count[i] + 1 if off else 0
+            self.short[i] = self.count[i] >= CONFIRM_STEPS
+
+    def advance(self, taus: Sequence[float], h: float) -> None:
+        """Remember this step's reports and the saturated commands held over ``h``."""
+        self.prev = (float(h), tuple(self.delivered), tuple(float(t) for t in taus))
+
+
+def delivery_hold(model: Optional[DeliveryModel], i: int, e: float, demand: float) -> bool:
+    """(R4''): whether to hold channel i's integral over the coming step.
+
+    Its actuator is not delivering, and integrating ``e`` would push the demand further from
+    what it delivers (e (demand - delivered) < 0, the sign rule of (R4) with the limit
+    replaced by the delivered force).
+    """
+    if model is None or not model.mode or not model.short[i]:
+        return False
+    return e * (demand - model.delivered[i]) < 0.0
 
 
 def integral_step(integral: float, e: float, h: float, tau_demand: float, limit: float,

@@ -53,6 +53,8 @@ def explicit_values(p: Any, names: Iterable[str], starts: Dict[str, Any]) -> Tup
 
 #: envelope bit: a guidance gain lowered by the estimate's noise at this instant (R10')
 FLAG_NOISE = 4096
+#: envelope bit: an actuator does not deliver what the controller expects of it (R4'')
+FLAG_SHORT = 8192
 
 
 def noise_rates(p: Any, explicit: Iterable[str] = ()) -> Tuple[float, float, float]:
@@ -243,6 +245,9 @@ def evaluate_robust(ctrl: Any, inputs: Sequence[float]) -> Tuple[Any, ...]:
         demands.append(demand)
         per_channel += (xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat)
         pieces.append((xc, e, S, th, rho, sigma, demand))
+    if ctrl.delivery.mode and len(inputs) > 16 and ctrl.delivery.compare(inputs[16:19],
+                                                                          taus[:3]):
+        flags |= FLAG_SHORT                                         # (R4'')
     ctrl._last = pieces
     extras = tuple(demands) + tuple(ch.W_norm for ch in ctrl.channels)
     taus += per_channel
@@ -259,15 +264,21 @@ def advance_robust(ctrl: Any, h: float) -> None:
     ctrl.tau_u_lp += (1.0 - math.exp(-h / p.backing_T)) * (tau_u - ctrl.tau_u_lp)  # (R9)
     frozen = ctrl._frozen
     ctrl.fallback.advance(h)                                                   # (R12), (R13)
-    for ch, (xc, e, S, th, rho, sigma, demand) in zip(ctrl.channels, ctrl._last):
+    dm = ctrl.delivery if ctrl.delivery.mode else None
+    if dm is not None:
+        dm.judge([rb.sat(piece[6], ch.tau_max) for piece, ch in zip(ctrl._last,
+                                                                     ctrl.channels)])  # (R4'')
+    for i, (ch, (xc, e, S, th, rho, sigma, demand)) in enumerate(zip(ctrl.channels,
+                                                                      ctrl._last)):
         ch.x_cf = rb.filter_step(ch.x_cf, xc, h, ch.kappa, ch.rate_max)        # (R2)
         if frozen:  # (R13): no integration, no learning in the hold and the hand-back
             continue
-        ch.integral = rb.integral_step(ch.integral, e, h, demand, ch.tau_max,
-                                       aw)[0]                                  # (24), (R4)
+        if not (aw and rb.delivery_hold(dm, i, e, demand)):                    # (R4'')
+            ch.integral = rb.integral_step(ch.integral, e, h, demand, ch.tau_max,
+                                           aw)[0]                              # (24), (R4)
         if not adapt:
             continue
-        saturated = 0.0 < ch.tau_max < abs(demand)
+        saturated = 0.0 < ch.tau_max < abs(demand) or (dm is not None and dm.short[i])
         learn = not (aw and saturated) and abs(S) > ch.S_dead                  # (R4), (R8)
         rho_a = rb.rho_adapt(rho, ch.rho_min) if learn else 0.0               # (R5)
         # (36) with (R6), (R7)
@@ -279,5 +290,8 @@ def advance_robust(ctrl: Any, h: float) -> None:
             ch.net.weights = rb.adapt_weights(ch.net.weights, sigma, -ch.g_W * rho_a * S,
                                               h, p.sigma_leak_W, ch.W0, ch.W_max)
             ch.W_norm = ch.net.weight_norm()
+    if dm is not None:   # the expected forces over the step: the saturated commands held
+        dm.advance([rb.sat(piece[6], ch.tau_max) for piece, ch in zip(ctrl._last,
+                                                                       ctrl.channels)], h)
     ctrl.started = True
     ctrl._last = None

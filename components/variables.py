@@ -218,9 +218,10 @@ def integer(name: str, start: int, description: str, equation: str = "", **kw: A
     return Variable(name, "parameter", int(start), "1", description, equation, "Integer", **kw)
 
 
-def boolean(name: str, start: bool, description: str, equation: str = "") -> Variable:
-    """Shorthand for a Boolean parameter."""
-    return Variable(name, "parameter", bool(start), "1", description, equation, "Boolean")
+def boolean(name: str, start: bool, description: str, equation: str = "", **kw: Any
+            ) -> Variable:
+    """Shorthand for a Boolean parameter (``tunable=True``: it may change during a run)."""
+    return Variable(name, "parameter", bool(start), "1", description, equation, "Boolean", **kw)
 
 
 def string(name: str, start: str, description: str, equation: str = "") -> Variable:

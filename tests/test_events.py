@@ -21,7 +21,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import master_run
+from helpers import fmu_dir, master_run
 
 from components import state as st
 from orchestrator.auv.kpis import EventRecovery
@@ -613,3 +613,40 @@ def test_a_fault_that_never_binds_says_so(built_fmus, tmp_path, capsys):
     assert summary["verdict"]["events_never_bound"] == ["rudder 60 N m"]
     assert "event 'rudder 60 N m' at 3 s never bound" in summary["verdict"]["reason"]
     assert "0.0%" in out
+
+
+@pytest.mark.fmu
+def test_a_stuck_rudder_holds_what_it_delivers_whatever_the_command(built_fmus, tmp_path):
+    """Issue #30, row 4: "rudder stuck for 2 s at its position" in one run: the plant's
+    stuck_r set true at 2 s for 2 s (robust.toml: T_act = 0.1 s, the lag's state is what the
+    rudder delivers). plant.tau_r_act keeps its value at 2 s exactly while the command moves
+    on, then follows the command again; the window's bound share says the fault bound."""
+    text = (ROOT / "scenarios" / "robust.toml").read_text() + "\n" + (
+        '[[events]]\ntime = 2.0\nvariable = "plant.stuck_r"\naction = "override"\n'
+        'value = true\nduration = 2.0\nname = "rudder stuck"\n')
+    path = tmp_path / "stuck.toml"
+    path.write_text(text)
+    sc = load_scenario(path, {"stop": 5.0, "record_interval": 0.01})
+    rec = master_run(built_fmus, sc)
+    rows = np.array(rec.data).reshape(-1, len(rec.columns))
+    t = rows[:, 0]
+    act = rows[:, rec.columns.index("plant.tau_r_act")]
+    cmd = rows[:, rec.columns.index("controller.tau_r")]
+    at2 = act[np.argmin(np.abs(t - 2.0))]
+    held = (t > 2.0 + 1e-9) & (t <= 4.0 + 1e-9)
+    assert np.all(act[held] == at2)
+    assert np.ptp(cmd[held]) > 0.1                 # the command moved; the rudder did not
+    assert np.ptp(act[t > 4.1]) > 0.0              # released: it lags the command again
+    from orchestrator.auv.metrics import MetricsObserver
+    from orchestrator.auv.roles import roles_of_system
+    from orchestrator.core.master import Master
+    from orchestrator.core.system import free_system, load_system
+
+    system = load_system(sc, fmu_dir(built_fmus))
+    try:
+        obs = MetricsObserver(roles=roles_of_system(system))
+        Master(system, [obs]).run()
+    finally:
+        free_system(system)
+    share = obs.recovery_summary()[0]["bound_share"]
+    assert share is not None and share > 0.9

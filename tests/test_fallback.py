@@ -64,7 +64,7 @@ KINDS = ("antsmc", "pid", "smc")
 # -- declarations ---------------------------------------------------------------------------
 def test_inputs_are_declared_once_with_units_and_neutral_defaults():
     decl = {v.name: v for v in controller.INPUTS}
-    assert [v.name for v in controller.INPUTS[12:]] == ["est_valid", "sd_delta", "sd_alpha",
+    assert [v.name for v in controller.INPUTS[12:16]] == ["est_valid", "sd_delta", "sd_alpha",
                                                         "sd_beta"]
     assert [(decl[n].unit, decl[n].start) for n in ("est_valid", "sd_delta", "sd_alpha",
                                                     "sd_beta")] == [

@@ -112,6 +112,8 @@ def binding_tests(system: System, schedule: EventSchedule
       (a limit of 0 is none: never bound);
     * a connected input: bound while the value applied differs from the source's (an
       override equal to the command, or a zero bias, does not bind);
+    * ``<i>.stuck_<x>`` set true (the plant's stuck actuators): bound while the command
+      (the source of ``tau_<x>``) differs from what the actuator delivers (``tau_<x>_act``);
     * anything else (the end of a window, a reset, a current, a sensor's noise): None.
     """
     from orchestrator.core.system import unmodified_value
@@ -134,6 +136,12 @@ def binding_tests(system: System, schedule: EventSchedule
             elif v is not None and v.causality == "input" and (ev.instance, ev.variable) in \
                     sources:
                 test = _input_test(sources[(ev.instance, ev.variable)], mod)
+            elif v is not None and v.type == "Boolean" and ev.variable.startswith("stuck_") \
+                    and mod.value is True:   # a stuck actuator (the plant's stuck_u, ...)
+                x = ev.variable[len("stuck_"):]
+                delivered = f"{ev.instance}.tau_{x}_act"
+                if (ev.instance, f"tau_{x}") in sources and f"tau_{x}_act" in inst.variables:
+                    test = _stuck_test(sources[(ev.instance, f"tau_{x}")], delivered)
         out.append(test)
     return out
 
@@ -144,6 +152,10 @@ def _limit_test(col: str, limit: float) -> Callable[[Callable[[str], float]], bo
 
 def _input_test(col: str, mod: Any) -> Callable[[Callable[[str], float]], bool]:
     return lambda value: mod.apply(value(col)) != value(col)
+
+
+def _stuck_test(command: str, delivered: str) -> Callable[[Callable[[str], float]], bool]:
+    return lambda value: value(command) != value(delivered)
 
 
 class MetricsObserver(Observer):
@@ -188,6 +200,9 @@ class MetricsObserver(Observer):
         self.fresh_column = self.roles.column("target", "sample_fresh")
         #: the plant's roll angle, when it has one (a 6-DOF plant: Remus100Plant) [rad]
         self.phi_column = self.roles.column("plant", "phi")
+        #: what the plant's actuators deliver (a stuck actuator's binding, issue #30)
+        self.delivered_columns = tuple(self.roles.column("plant", f"tau_{x}_act")
+                                       for x in ("u", "q", "r"))
         self.phi: Optional[str] = None
         self.max_abs_phi: Optional[float] = None
         self.with_estimator = False
@@ -210,7 +225,8 @@ class MetricsObserver(Observer):
         self.error: Optional[BaseException] = None
 
     def columns_every_step(self) -> Sequence[str]:
-        base = self.signals + self.controls + self.demand_columns + (self.phi_column,)
+        base = self.signals + self.controls + self.demand_columns + (self.phi_column,) \
+            + self.delivered_columns
         if self.roles.estimator is None:
             return base
         return base + self.estimate_columns + self.diagnostic_columns + (self.fresh_column,)
