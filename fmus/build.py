@@ -109,6 +109,12 @@ def _all_depend(outputs: Sequence[Variable], inputs: Sequence[Variable],
     return {v.name: (() if v.name in skip else names) for v in outputs}
 
 
+#: the controllers' inputs their outputs depend on at the same instant: all but what the
+#: actuators report delivering (tau_*_del, read at a step by the anti-windup (R4''), never
+#: in the outputs of that instant; so an allocation that feeds back its achieved forces
+#: makes no algebraic loop)
+_LAW_INPUTS = tuple(v for v in controller.INPUTS if not v.name.endswith("_del"))
+
 SPECS: Tuple[FmuSpec, ...] = (
     FmuSpec("AuvPlant", "auv_plant.py", plant.PARAMETERS, plant.INPUTS, plant.OUTPUTS,
             {v.name: () for v in plant.OUTPUTS}, "WL-4 AUV plant, (1)-(2)",
@@ -126,14 +132,14 @@ SPECS: Tuple[FmuSpec, ...] = (
             estimator.check_params),
     FmuSpec("AntsmcController", "antsmc_controller.py", controller.PARAMETERS,
             controller.INPUTS, controller.OUTPUTS,
-            _all_depend(controller.OUTPUTS, controller.INPUTS), "ANTSMC controller (10)-(47)",
+            _all_depend(controller.OUTPUTS, _LAW_INPUTS), "ANTSMC controller (10)-(47)",
             controller.NAME, controller.check_params),
     # baselines with AntsmcController's interface (docs/baselines.md)
     FmuSpec("PidController", "pid_controller.py", pid.PARAMETERS, pid.INPUTS, pid.OUTPUTS,
-            _all_depend(pid.OUTPUTS, pid.INPUTS), "baseline: LOS guidance + PID, (B1)-(B3)",
+            _all_depend(pid.OUTPUTS, _LAW_INPUTS), "baseline: LOS guidance + PID, (B1)-(B3)",
             pid.NAME, pid.check_params),
     FmuSpec("SmcController", "smc_controller.py", smc.PARAMETERS, smc.INPUTS, smc.OUTPUTS,
-            _all_depend(smc.OUTPUTS, smc.INPUTS), "baseline: LOS guidance + SMC, (B3)-(B5)",
+            _all_depend(smc.OUTPUTS, _LAW_INPUTS), "baseline: LOS guidance + SMC, (B3)-(B5)",
             smc.NAME, smc.check_params),
     # the current at the vehicle's position (docs/current.md); feed-through from the position
     FmuSpec("OceanCurrent", "ocean_current.py", current.PARAMETERS, current.INPUTS,

@@ -153,7 +153,11 @@ def test_feedthrough_declared_in_model_structure(built_fmus):
     md = read_model_description(str(built_fmus["AntsmcController"]))
     inputs = {v.name for v in md.modelVariables if v.causality == "input"}
     tau_u = next(u for u in md.outputs if u.variable.name == "tau_u")
-    assert {v.name for v in tau_u.dependencies} == inputs
+    # all but what the actuators report (read at a step by (R4''), never in the outputs of
+    # the instant: an allocation feeding back its achieved forces makes no algebraic loop)
+    delivered = {"tau_u_del", "tau_q_del", "tau_r_del"}
+    assert delivered <= inputs
+    assert {v.name for v in tau_u.dependencies} == inputs - delivered
     md = read_model_description(str(built_fmus["TargetEstimator"]))  # direct feed-through
     inputs = {v.name for v in md.modelVariables if v.causality == "input"}
     assert all({v.name for v in u.dependencies} == inputs for u in md.outputs)

@@ -134,8 +134,10 @@ def test_without_unconnected_inputs_fmpy_reads_the_connections(paper, tmp_path):
     wrong = _connection_pairs(paper.path) - expected
     unconnected = ("tau_eu", "tau_ev", "tau_ew", "tau_eq", "tau_er",
                    "V_c_xi_in", "V_c_eta_in", "V_c_zeta_in")  # the current from inputs (#19)
-    # and the controller's estimator inputs (est_valid, sd_*), unconnected in the paper's case
-    diag = ("est_valid", "sd_delta", "sd_alpha", "sd_beta")
+    # and the controller's estimator inputs (est_valid, sd_*) and delivered forces (tau_*_del,
+    # R4''), unconnected in the paper's case
+    diag = ("est_valid", "sd_delta", "sd_alpha", "sd_beta", "tau_u_del", "tau_q_del",
+            "tau_r_del")
     assert wrong == ({("controller.tau_r", f"plant.{n}") for n in unconnected}
                      | {("plant.theta", f"controller.{n}") for n in diag})
     copy = tmp_path / "connected.ssp"
