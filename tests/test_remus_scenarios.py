@@ -143,3 +143,36 @@ def test_remus_line_closed_loop(built_fmus, tmp_path):
         assert np.all(np.abs(cols[f"allocation.{name}"][held]) == limit), name
     assert not np.any(flags[t > 30.0])
     assert math.isfinite(summary["metrics"]["min_range"])
+
+
+@pytest.mark.fmu
+def test_the_allocations_achieved_forces_feed_back_without_an_algebraic_loop(built_fmus,
+                                                                            tmp_path):
+    """Issue #29/#30: the allocation's tau_*_ach wired to the controller's tau_*_del (the
+    anti-windup (R4''), delivered_feedback = 2). The controller's outputs do not depend on
+    those inputs at the same instant (the modelStructure), so the master finds no algebraic
+    loop through controller and allocation (before: refused), orders the controller before
+    the allocation, and the run goes on; the feedback's effect on the REMUS is in
+    docs/remus-scenarios.md (the waypoints' corners: 61.4 s against 62.3 s)."""
+    from orchestrator.core.scenario import load_scenario
+    from orchestrator.core.system import free_system, load_system
+
+    base = (Path(__file__).resolve().parent.parent / "scenarios" / "remus" / "line.toml"
+            ).read_text().split("\n")
+    end = base.index("]")
+    wires = [f'  "allocation.tau_{x}_ach -> controller.tau_{x}_del",' for x in "uqr"]
+    text = "\n".join(base[:end] + wires + base[end:]).replace(
+        "[instances.controller.parameters]\n",
+        "[instances.controller.parameters]\ndelivered_feedback = 2\n", 1)
+    path = tmp_path / "fed.toml"
+    path.write_text(text)
+    system = load_system(load_scenario(path, {"stop": 2.0}), fmu_dir(built_fmus))
+    try:
+        order = list(system.order)
+    finally:
+        free_system(system)
+    assert order.index("controller") < order.index("allocation")
+    from helpers import master_run
+
+    rec = master_run(built_fmus, load_scenario(path, {"stop": 2.0}))
+    assert rec.n_rows > 10

@@ -99,6 +99,9 @@ class Instance:
     inputs: Dict[str, Tuple[Any, Any, List[Tuple[Instance, int]]]] = field(
         default_factory=dict)
     feedthrough: bool = False
+    #: the inputs some output depends on at the same instant (None: all of them; from the
+    #: modelStructure's dependencies); a connection into another input closes no loop
+    feeding: Optional[frozenset] = None
     # value reference of a Real input -> (a, b): its connection's value converted, a x + b,
     # from the source's unit (unit_conversion); empty when the units agree
     conversions: Dict[int, Tuple[float, float]] = field(default_factory=dict)
@@ -445,6 +448,8 @@ def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> 
                         for t, vs in by_type.items() if vs}
         inst.feedthrough = any(u.dependencies is None or len(u.dependencies) > 0
                                for u in md.outputs)
+        inst.feeding = (None if any(u.dependencies is None for u in md.outputs) else
+                        frozenset(v.name for u in md.outputs for v in u.dependencies))
         check_parameters(scenario, inst)
         instances[name] = inst
     # connections: existence, causality, type
@@ -522,13 +527,15 @@ def stepping_order(instances: Dict[str, Instance], connections: Sequence[Connect
 
     A topological order of the connection graph in which the edges into instances without
     direct feed-through are dropped (their outputs at t_{k+1} do not depend on inputs at
-    t_{k+1}), so the loop plant -> sensor -> controller -> plant is cut at the plant. Ties keep
-    the scenario's order.
+    t_{k+1}), so the loop plant -> sensor -> controller -> plant is cut at the plant, and so
+    are the edges into inputs that no output depends on at the same instant (the
+    modelStructure's dependencies: a controller's tau_*_del, so that an allocation feeding
+    back its achieved forces closes no loop). Ties keep the scenario's order.
     """
     names = list(instances)
     edges = {n: set() for n in names}
     for c in connections:
-        if c.src != c.dst and instances[c.dst].feedthrough:
+        if c.src != c.dst and _feeds(instances[c.dst], c.dst_var):
             edges[c.src].add(c.dst)
     indeg = {n: 0 for n in names}
     for dsts in edges.values():
@@ -547,7 +554,7 @@ def stepping_order(instances: Dict[str, Instance], connections: Sequence[Connect
     if len(order) != len(names):  # issue #18 S16: named at the connections that close it
         cyc = [n for n in names if n not in order]
         inside = [c for c in connections if c.src in cyc and c.dst in cyc and c.src != c.dst
-                  and instances[c.dst].feedthrough]
+                  and _feeds(instances[c.dst], c.dst_var)]
         file = path or "<scenario>"
         first = f"{file}:{inside[0].line}" if inside and inside[0].line else str(file)
         listed = "; ".join(f"{c} (line {c.line})" for c in inside[:6])
@@ -557,6 +564,13 @@ def stepping_order(instances: Dict[str, Instance], connections: Sequence[Connect
                           "point depend on themselves; one instance in the loop must have no "
                           "direct feed-through")
     return order
+
+
+def _feeds(inst: Instance, variable: str) -> bool:
+    """Whether an output of ``inst`` depends on its input ``variable`` at the same instant."""
+    if not inst.feedthrough:
+        return False
+    return inst.feeding is None or variable in inst.feeding
 
 
 def free_system(system: System) -> None:
