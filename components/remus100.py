@@ -110,6 +110,14 @@ PARAMETERS = (
     real("n_max", _P, 1525.0, "rpm", "propeller speed limit (2.5 m/s in still water)", "(V12)",
          low=0.0, low_open=True),
     real("T_n", _P, 1.0, "s", "propeller speed time constant", "(V12)", low=0.0, low_open=True),
+    # -- actuator faults (issue #30): a stuck actuator holds its state, whatever the command
+    boolean("stuck_delta_r", False, "actuator fault: the rudder stuck at the angle delta_r it "
+            "has when it sticks, whatever the command, until released", "(V12), docs/events.md",
+            tunable=True),
+    boolean("stuck_delta_s", False, "actuator fault: the stern planes stuck at their angle "
+            "delta_s", "(V12), docs/events.md", tunable=True),
+    boolean("stuck_n", False, "actuator fault: the propeller stuck at its speed n", "(V12), "
+            "docs/events.md", tunable=True),
     real("D_prop", _P, 0.14, "m", "propeller diameter", "(V11)", low=0.0, low_open=True),
     real("t_prop", _P, 0.1, "1", "thrust deduction number", "(V11)", low=0.0, high=1.0),
     real("w_prop", _P, 0.056, "1", "wake fraction: advance speed V_a = (1 - w_prop) U",
@@ -440,7 +448,7 @@ class Remus100Model:
     #: step size's split
     STATE_FIXED = frozenset({
         "m", "MRB", "A", "M", "Minv", "W", "B", "d_lin", "S", "CD_0", "AR", "CL_alpha",
-        "Cd_2D", "current_inputs", "_current", "limits"})
+        "Cd_2D", "current_inputs", "_current", "limits", "stuck"})
 
     def __init__(self, params: Any = None) -> None:
         if params is None or isinstance(params, Mapping):
@@ -472,6 +480,8 @@ class Remus100Model:
         else:
             self._current = (p.V_c_xi, p.V_c_eta, p.V_c_zeta)
         self.limits = (p.delta_r_max, p.delta_s_max, p.n_max)
+        #: the actuators stuck at their state (issue #30): rudder, stern planes, propeller
+        self.stuck = (bool(p.stuck_delta_r), bool(p.stuck_delta_s), bool(p.stuck_n))
         self._substeps = (0.0, 0.0, 1)
 
     # -- state <-> outputs ---------------------------------------------------------------
@@ -564,6 +574,7 @@ class Remus100Model:
         x_r, x_s = p.x_r, p.x_s
         dr_max, ds_max, n_max = self.limits
         T_delta, T_n = p.T_delta, p.T_n
+        stuck_r, stuck_s, stuck_n = self.stuck
         one_t = 1.0 - p.t_prop
         k_scale = p.K_prop_scale
         propeller = self.propeller
@@ -654,8 +665,9 @@ class Remus100Model:
                     cf * q - sf * r,
                     sf / ct * q + cf / ct * r,
                     duc + acc[0], dvc + acc[1], dwc + acc[2], acc[3], acc[4], acc[5],
-                    (dr_c - dr) / T_delta, (ds_c - ds) / T_delta,   # (V12) servos
-                    (n_c - n) / T_n]
+                    0.0 if stuck_r else (dr_c - dr) / T_delta,      # (V12) servos, a
+                    0.0 if stuck_s else (ds_c - ds) / T_delta,      # stuck one held
+                    0.0 if stuck_n else (n_c - n) / T_n]
 
         return f
 

@@ -176,3 +176,54 @@ def test_the_allocations_achieved_forces_feed_back_without_an_algebraic_loop(bui
 
     rec = master_run(built_fmus, load_scenario(path, {"stop": 2.0}))
     assert rec.n_rows > 10
+
+
+def test_a_stuck_fin_holds_its_angle_whatever_the_command():
+    """Issue #30: the REMUS declares its actuator faults as the WL-4 does: stuck_delta_r
+    (stuck_delta_s, stuck_n) holds the rudder's state whatever the command; the others move."""
+    from components.variables import make_params
+
+    def run(stuck):
+        p = make_params(remus100.PARAMETERS, {"stuck_delta_r": stuck, "u_0": 1.5})
+        m = remus100.Remus100Model(p)
+        x = m.initial_state()
+        for k in range(50):
+            x = m.step(0.02 * k, x, 0.02, (0.3, -0.2, 1200.0))
+        return dict(zip(remus100.STATE_NAMES, x))
+
+    free, stuck = run(False), run(True)
+    assert stuck["delta_r"] == 0.0 and free["delta_r"] > 0.15     # 1 s of a 1 s servo lag
+    assert stuck["delta_s"] == free["delta_s"] and stuck["n"] == free["n"]
+
+
+@pytest.mark.fmu
+def test_a_stuck_rudder_event_on_the_remus_binds(built_fmus, tmp_path):
+    """plant.stuck_delta_r = true from 10 s for 5 s on remus/line.toml: plant.delta_r keeps its
+    angle at 10 s in the window, and the window's bound share (command delta_r_c against the
+    rudder's delta_r) says the fault bound."""
+    from orchestrator.auv.metrics import MetricsObserver
+    from orchestrator.auv.roles import roles_of_system
+    from orchestrator.core.master import Master
+    from orchestrator.core.recorder import MemoryRecorder
+    from orchestrator.core.scenario import load_scenario
+    from orchestrator.core.system import free_system, load_system
+
+    text = (Path(__file__).resolve().parent.parent / "scenarios" / "remus" / "line.toml"
+            ).read_text() + ('\n[[events]]\ntime = 10.0\nvariable = "plant.stuck_delta_r"\n'
+                             'action = "override"\nvalue = true\nduration = 5.0\n'
+                             'name = "rudder stuck"\n')
+    path = tmp_path / "stuck.toml"
+    path.write_text(text)
+    system = load_system(load_scenario(path, {"stop": 20.0, "record_interval": 0.01}),
+                         fmu_dir(built_fmus))
+    try:
+        obs, rec = MetricsObserver(roles=roles_of_system(system)), MemoryRecorder()
+        Master(system, [obs, rec]).run()
+    finally:
+        free_system(system)
+    rows = np.array(rec.data).reshape(-1, len(rec.columns))
+    t, dr = rows[:, 0], rows[:, rec.columns.index("plant.delta_r")]
+    at10 = dr[np.argmin(np.abs(t - 10.0))]
+    held = (t > 10.0 + 1e-9) & (t <= 15.0 + 1e-9)
+    assert np.all(dr[held] == at10) and np.ptp(dr[t > 15.5]) > 0.0
+    assert obs.recovery_summary()[0]["bound_share"] > 0.5

@@ -113,7 +113,8 @@ def binding_tests(system: System, schedule: EventSchedule
     * a connected input: bound while the value applied differs from the source's (an
       override equal to the command, or a zero bias, does not bind);
     * ``<i>.stuck_<x>`` set true (the plant's stuck actuators): bound while the command
-      (the source of ``tau_<x>``) differs from what the actuator delivers (``tau_<x>_act``);
+      (the source of ``tau_<x>``, or of ``<x>_c``) differs from what the actuator delivers
+      (``tau_<x>_act``, or ``<x>``);
     * anything else (the end of a window, a reset, a current, a sensor's noise): None.
     """
     from orchestrator.core.system import unmodified_value
@@ -139,9 +140,12 @@ def binding_tests(system: System, schedule: EventSchedule
             elif v is not None and v.type == "Boolean" and ev.variable.startswith("stuck_") \
                     and mod.value is True:   # a stuck actuator (the plant's stuck_u, ...)
                 x = ev.variable[len("stuck_"):]
-                delivered = f"{ev.instance}.tau_{x}_act"
-                if (ev.instance, f"tau_{x}") in sources and f"tau_{x}_act" in inst.variables:
-                    test = _stuck_test(sources[(ev.instance, f"tau_{x}")], delivered)
+                # the WL-4's tau_x -> tau_x_act, the REMUS's x_c -> x (delta_r_c -> delta_r)
+                for command, state in ((f"tau_{x}", f"tau_{x}_act"), (f"{x}_c", x)):
+                    if (ev.instance, command) in sources and state in inst.variables:
+                        test = _stuck_test(sources[(ev.instance, command)],
+                                           f"{ev.instance}.{state}")
+                        break
         out.append(test)
     return out
 
@@ -200,9 +204,10 @@ class MetricsObserver(Observer):
         self.fresh_column = self.roles.column("target", "sample_fresh")
         #: the plant's roll angle, when it has one (a 6-DOF plant: Remus100Plant) [rad]
         self.phi_column = self.roles.column("plant", "phi")
-        #: what the plant's actuators deliver (a stuck actuator's binding, issue #30)
-        self.delivered_columns = tuple(self.roles.column("plant", f"tau_{x}_act")
-                                       for x in ("u", "q", "r"))
+        #: what the plant's actuators deliver (a stuck actuator's binding, issue #30): the
+        #: WL-4's forces, the REMUS's fin angles and propeller speed
+        self.delivered_columns = tuple(self.roles.column("plant", n) for n in (
+            "tau_u_act", "tau_q_act", "tau_r_act", "delta_r", "delta_s", "n"))
         self.phi: Optional[str] = None
         self.max_abs_phi: Optional[float] = None
         self.with_estimator = False
