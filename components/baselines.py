@@ -87,6 +87,8 @@ SHARED_PARAMETERS = tuple(shared(n) for n in (
     (_channel_parameters(i) for i in CHANNELS), ()) + tuple(
     shared(v.name) for v in _antsmc.VEHICLE_PARAMETERS  # the declared vehicle (R10), (R11)
 ) + tuple(shared(v.name) for v in _antsmc.ESTIMATE_PARAMETERS)  # (R10'), (R12), (R13)
+#: the values a baseline uses of the derivable parameters (calculated parameters, issue #30)
+USED = _antsmc.used_variables(("k_delta", "k_beta", "k_alpha", "u_c_max"), SHARED_PARAMETERS)
 #: ... and the anti-windup switch of (B3)
 PARAMETERS = SHARED_PARAMETERS + (
     boolean("anti_windup", True, "conditional integration: the integral of e_i is held while "

@@ -253,9 +253,26 @@ ESTIMATE_PARAMETERS = (
 PARAMETERS = PARAMETERS + VEHICLE_PARAMETERS + ESTIMATE_PARAMETERS
 #: each parameter's declared start value (what "left at its start" of ``derive`` compares with)
 START_VALUES = {v.name: v.start for v in PARAMETERS}
+
+
+def used_variables(names: Sequence[str], parameters: Sequence[Variable]) -> Tuple[Variable, ...]:
+    """Calculated parameters ``<name>_used``: the value of each parameter the FMU uses.
+
+    What (R10), (R10''), (R11) derived, or the value given (issue #30: what the FMU uses is
+    readable through fmi2GetReal, not only in its log).
+    """
+    decl = {v.name: v for v in parameters}
+    return tuple(real(f"{n}_used", "calculatedParameter", decl[n].start, decl[n].unit,
+                      f"the {n} in use after initialization: derived from the declared "
+                      f"vehicle (R10), (R10''), (R11) when left at its start, else as given",
+                      decl[n].equation) for n in names)
+
 #: The parameters (R10), (R10''), (R11) derive from the declared facts unless given explicitly
 DERIVED_PARAMETERS = ("k_delta", "k_beta", "k_alpha", "u_c_max", "k_min_u", "k_max_u", "k_min_q",
                       "k_max_q", "k_min_r", "k_max_r")
+
+#: the values the FMU uses of the derivable parameters (calculated parameters)
+USED = used_variables(DERIVED_PARAMETERS, PARAMETERS)
 
 _I = "input"
 INPUTS = (

@@ -152,7 +152,8 @@ class Variable:
     tunable: bool = False
 
     def __post_init__(self) -> None:
-        if self.causality not in ("parameter", "input", "output", "local"):
+        if self.causality not in ("parameter", "input", "output", "local",
+                                  "calculatedParameter"):
             raise ValueError(f"{self.name}: unknown causality {self.causality!r}")
         if self.unit not in UNITS:
             raise ValueError(f"{self.name}: unit {self.unit!r} is not declared in UNITS")

@@ -34,6 +34,7 @@ class AntsmcController(ComponentSlave):
     PARAMETERS = controller.PARAMETERS
     INPUTS = controller.INPUTS
     OUTPUTS = controller.OUTPUTS
+    CALCULATED = controller.USED  # what it uses of the derivable parameters (issue #30)
     COMPONENT = controller.NAME
     extra_check = staticmethod(controller.check_params)
 

@@ -61,6 +61,7 @@ from lxml import etree
 from components import (
     __version__,
     allocation,
+    baselines,
     controller,
     current,
     estimator,
@@ -100,6 +101,7 @@ class FmuSpec:
     title: str
     component: str = ""  # the name the component's messages use (``plant``, ``controller``)
     check: Optional[Any] = None  # its cross-parameter check (the adapter's extra_check)
+    calculated: Tuple[Variable, ...] = ()  # calculated parameters (the adapter's CALCULATED)
 
 
 def _all_depend(outputs: Sequence[Variable], inputs: Sequence[Variable],
@@ -133,14 +135,14 @@ SPECS: Tuple[FmuSpec, ...] = (
     FmuSpec("AntsmcController", "antsmc_controller.py", controller.PARAMETERS,
             controller.INPUTS, controller.OUTPUTS,
             _all_depend(controller.OUTPUTS, _LAW_INPUTS), "ANTSMC controller (10)-(47)",
-            controller.NAME, controller.check_params),
+            controller.NAME, controller.check_params, controller.USED),
     # baselines with AntsmcController's interface (docs/baselines.md)
     FmuSpec("PidController", "pid_controller.py", pid.PARAMETERS, pid.INPUTS, pid.OUTPUTS,
             _all_depend(pid.OUTPUTS, _LAW_INPUTS), "baseline: LOS guidance + PID, (B1)-(B3)",
-            pid.NAME, pid.check_params),
+            pid.NAME, pid.check_params, baselines.USED),
     FmuSpec("SmcController", "smc_controller.py", smc.PARAMETERS, smc.INPUTS, smc.OUTPUTS,
             _all_depend(smc.OUTPUTS, _LAW_INPUTS), "baseline: LOS guidance + SMC, (B3)-(B5)",
-            smc.NAME, smc.check_params),
+            smc.NAME, smc.check_params, baselines.USED),
     # the current at the vehicle's position (docs/current.md); feed-through from the position
     FmuSpec("OceanCurrent", "ocean_current.py", current.PARAMETERS, current.INPUTS,
             current.OUTPUTS, _all_depend(current.OUTPUTS, current.INPUTS),
@@ -294,9 +296,9 @@ def _stage(spec: FmuSpec, stage: Path, package: str) -> Path:
 def interface_rows(spec: FmuSpec) -> List[Tuple[str, ...]]:
     """(name, causality, type, start, unit, range, equation, description) for each variable."""
     rows = []
-    for group in (spec.inputs, spec.outputs, spec.parameters):
+    for group in (spec.inputs, spec.outputs, spec.parameters, spec.calculated):
         for v in group:
-            start = "" if v.causality == "output" else repr(v.start)
+            start = "" if v.causality in ("output", "calculatedParameter") else repr(v.start)
             text = f"**tunable** (may change during a run): {v.description}" if v.tunable \
                 else v.description
             rows.append((v.name, v.causality, v.type, start, v.unit, v.range_text(),
@@ -370,7 +372,7 @@ def postprocess_model_description(xml: bytes, spec: FmuSpec) -> bytes:
         The completed modelDescription.xml.
     """
     root = etree.fromstring(xml, etree.XMLParser(remove_blank_text=True))
-    decl = {v.name: v for v in spec.parameters + spec.inputs + spec.outputs}
+    decl = {v.name: v for v in spec.parameters + spec.inputs + spec.outputs + spec.calculated}
     mv = root.find("ModelVariables")
     if mv is None:
         raise BuildError(f"{spec.model_identifier}: modelDescription has no ModelVariables")
@@ -429,6 +431,8 @@ def postprocess_model_description(xml: bytes, spec: FmuSpec) -> bytes:
     for v in spec.outputs:
         deps = " ".join(str(index[n]) for n in spec.feedthrough.get(v.name, ()))
         etree.SubElement(outputs, "Unknown", index=str(index[v.name]), dependencies=deps)
+        etree.SubElement(initial, "Unknown", index=str(index[v.name]))
+    for v in spec.calculated:  # calculated parameters are initial unknowns too (FMI 2.0)
         etree.SubElement(initial, "Unknown", index=str(index[v.name]))
     if len(initial):
         ms.append(initial)

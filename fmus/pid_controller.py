@@ -19,6 +19,7 @@ from typing import Any, Optional, Sequence, Tuple
 from pythonfmu.default_experiment import DefaultExperiment
 
 from components import __version__, pid
+from components import baselines as bl
 from fmus.slave_base import ComponentSlave
 
 
@@ -36,6 +37,7 @@ class PidController(ComponentSlave):
     PARAMETERS = pid.PARAMETERS
     INPUTS = pid.INPUTS
     OUTPUTS = pid.OUTPUTS
+    CALCULATED = bl.USED  # what it uses of the derivable parameters (issue #30)
     COMPONENT = pid.NAME
     extra_check = staticmethod(pid.check_params)
 

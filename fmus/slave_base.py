@@ -147,6 +147,8 @@ class ComponentSlave(Fmi2Slave):
     PARAMETERS: Tuple[Variable, ...] = ()
     INPUTS: Tuple[Variable, ...] = ()
     OUTPUTS: Tuple[Variable, ...] = ()
+    #: calculated parameters ``<name>_used``: what the component uses of parameter ``name``
+    CALCULATED: Tuple[Variable, ...] = ()
     COMPONENT = "component"
     # the status categories, and the kinds of failure (components.variables): a failed call
     # is logged with the category of its kind, so a host reads the kind, not the text
@@ -200,6 +202,8 @@ class ComponentSlave(Fmi2Slave):
             variability = (Fmi2Variability.continuous if v.type == "Real"
                            else Fmi2Variability.discrete)
             self._register_output(v, index, variability)
+        for v in self.CALCULATED:  # what the component uses of a parameter (issue #30)
+            self._register_calculated(v)
         # fast paths of fmi2GetReal / fmi2SetReal (the hot path of a co-simulation)
         self._real_in_pos = {vr: self._input_index[self._decl[vr].name] for vr in self.vars
                              if self._decl[vr].causality == "input"
@@ -246,6 +250,25 @@ class ComponentSlave(Fmi2Slave):
         self._decl[vr] = v
         if v.type == "Real":
             self._real_out_index[vr] = index
+
+    def _register_calculated(self, v: Variable) -> None:
+        """Register the calculated parameter ``<name>_used``.
+
+        Its value is the model's value of parameter ``name`` (before initialization: the
+        value set).
+        """
+        name = v.name[:-len("_used")]
+
+        def getter(name: str = name) -> Any:
+            model = self._model
+            p = getattr(model, "p", None) if model is not None else None
+            return getattr(p, name) if p is not None else self._values[name]
+
+        self.register_variable(_CLASSES[v.type](
+            v.name, causality=Fmi2Causality.calculatedParameter,
+            variability=Fmi2Variability.fixed, initial=Fmi2Initial.calculated,
+            description=v.description, getter=getter))
+        self._decl[len(self.vars) - 1] = v
 
     def _set(self, name: str, value: Any) -> None:
         """Set parameter ``name``; after initialization only a tunable one (:meth:`_retune`)."""
@@ -474,7 +497,7 @@ class ComponentSlave(Fmi2Slave):
             if decl.type != expected:
                 return (f"failed: value reference {vr} ({decl.name}) is {_a(decl.type)} "
                         f"{decl.causality}, not {_a(expected)}")
-            if setting and decl.causality in ("output", "local"):
+            if setting and decl.causality in ("output", "local", "calculatedParameter"):
                 return (f"failed: value reference {vr} ({decl.name}) is {_a(decl.causality)} "
                         "and cannot be set")
         return ""
@@ -498,6 +521,8 @@ class ComponentSlave(Fmi2Slave):
                 out.append(3 if self._failure else 0)
             elif decl.causality == "input":
                 out.append(self._inputs[self._input_index[decl.name]])
+            elif decl.causality == "calculatedParameter":
+                out.append(self._values[decl.name[:-len("_used")]])
             else:
                 out.append(self._values[decl.name])
         return out

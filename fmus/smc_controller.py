@@ -19,6 +19,7 @@ from typing import Any, Optional, Sequence, Tuple
 from pythonfmu.default_experiment import DefaultExperiment
 
 from components import __version__, smc
+from components import baselines as bl
 from fmus.slave_base import ComponentSlave
 
 
@@ -36,6 +37,7 @@ class SmcController(ComponentSlave):
     PARAMETERS = smc.PARAMETERS
     INPUTS = smc.INPUTS
     OUTPUTS = smc.OUTPUTS
+    CALCULATED = bl.USED  # what it uses of the derivable parameters (issue #30)
     COMPONENT = smc.NAME
     extra_check = staticmethod(smc.check_params)
 

@@ -434,7 +434,7 @@ class Oracle:
             if vtype != kind:
                 return f"value reference {vr} ({name}) is {_an(vtype)} {causality}, not " \
                        f"{_an(kind)}"
-            if setting and causality in ("output", "local"):
+            if setting and causality in ("output", "local", "calculatedParameter"):
                 return f"value reference {vr} ({name}) is {_an(causality)} and cannot be set"
         return None
 

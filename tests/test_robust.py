@@ -414,3 +414,37 @@ def test_a_host_that_sets_every_start_value_gets_the_same_controller(built_fmus,
         assert "k_alpha" not in log_kept and "k_beta = 1.55436" in log_kept
         off, log_off = run("off", extra={"derive": False})
         assert off != plain and "u_c_max" not in log_off
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("ident", ["AntsmcController", "PidController", "SmcController"])
+def test_what_the_fmu_uses_is_readable(built_fmus, ident):
+    """Issue #30: the values in use of the derivable parameters are calculated parameters
+    (<name>_used): after initialization fmi2GetReal(u_c_max_used) gives the derived 2.705 m/s
+    while u_c_max reads its start value 2.0, and what was set explicitly reads back as used;
+    a calculated parameter cannot be set (refused, named)."""
+    from fmpy.fmi1 import FMICallException
+
+    from orchestrator.core.fmi import load_slave
+
+    s = load_slave(built_fmus[ident], "used")
+    try:
+        s.fmu.setupExperiment(startTime=0.0)
+        s.fmu.enterInitializationMode()
+        if ident == "AntsmcController":
+            s.fmu.setInteger([s.vr("mode")], [1])
+        facts = {"T_act": 0.3, "tau_u_max": 100.0, "X_u": -4.5, "X_uu": -12.0, "k_delta": 1.2}
+        for k, x in facts.items():
+            s.fmu.setReal([s.vr(k)], [x])
+        s.fmu.exitInitializationMode()
+        used = dict(zip(("u_c_max", "k_beta", "k_delta"), s.fmu.getReal(
+            [s.vr("u_c_max_used"), s.vr("k_beta_used"), s.vr("k_delta_used")])))
+        assert used["u_c_max"] == pytest.approx(rb.top_speed(100.0, -4.5, -12.0), rel=1e-15)
+        assert used["k_beta"] == pytest.approx(rb.lag_limited_gain(0.3, 0.0, math.radians(25)))
+        assert used["k_delta"] == 1.2
+        assert s.fmu.getReal([s.vr("u_c_max")]) == [2.0]
+        with pytest.raises(FMICallException):
+            s.fmu.setReal([s.vr("u_c_max_used")], [3.0])
+        assert "is a calculatedParameter and cannot be set" in s.last_error()
+    finally:
+        s.free()
