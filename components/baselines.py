@@ -201,10 +201,7 @@ class Baseline:
         self.noise_rates = robust_mode.noise_rates(params, explicit)   # (R10')
         self.fallback = Fallback(params)                                # (R12), (R13)
         #: (R4''): the actuators as the controller expects them
-        self.delivery = rb.DeliveryModel(params.delivered_feedback, params.T_act,
-                                         params.delivered_tol, (params.tau_u_max,
-                                                                params.tau_q_max,
-                                                                params.tau_r_max))
+        self.delivery = rb.DeliveryModel.of(params)
         self._frozen = False  # the integrals frozen over the coming step (R13)
         self.channels = [Channel(params, i) for i in CHANNELS]
         for ch in self.channels:
@@ -313,8 +310,7 @@ class Baseline:
             demands.append(demand)
             per_channel += (xc, ch.x_cf, cf_dot, e, ch.integral) + extra
             pieces.append((xc, e, demand))
-        if self.delivery.mode and len(inputs) > 16 and self.delivery.compare(inputs[16:19],
-                                                                              taus[:3]):
+        if self.delivery.mode and len(inputs) > 16 and self.delivery.compare(inputs[16:19]):
             flags |= robust_mode.FLAG_SHORT                                     # (R4'')
         self._last = pieces
         return tuple(taus) + tuple(per_channel) + tuple(demands) + (guard, flags)
@@ -337,13 +333,12 @@ class Baseline:
         saved = [(ch.x_cf, ch.integral, ch.e_f) for ch in self.channels]
         fb = self.fallback
         held = fb.saved()
-        delivered_prev = (self.delivery.prev, list(self.delivery.short),
-                          list(self.delivery.count))
+        delivered_prev = self.delivery.saved()
         fb.advance(h)                                                            # (R12), (R13)
         dm = self.delivery if self.delivery.mode else None
-        if dm is not None:                                                      # (R4'')
-            dm.judge([rb.sat(d, ch.tau_max) for (_, _, d), ch in zip(self._last,
-                                                                      self.channels)])
+        if dm is not None:  # the saturated commands held over the step (R3), (R4'')
+            sent = [rb.sat(d, ch.tau_max) for (_, _, d), ch in zip(self._last, self.channels)]
+            dm.judge(sent)
         for i, (ch, (xc, e, demand)) in enumerate(zip(self.channels, self._last)):
             ch.x_cf = rb.filter_step(ch.x_cf, xc, h, ch.kappa, ch.rate_max)       # (R2)
             if not self._frozen and not (self.anti_windup and
@@ -352,16 +347,15 @@ class Baseline:
                 ch.integral = rb.integral_step(ch.integral, e, h, demand, ch.tau_max,
                                                self.anti_windup)[0]             # (B3), (R4)
             self.advance_law(ch, e, h)
-        if dm is not None:  # the expected forces over the step: the saturated commands held
-            dm.advance([rb.sat(d, ch.tau_max) for (_, _, d), ch in zip(self._last,
-                                                                        self.channels)], h)
+        if dm is not None:
+            dm.advance(sent, h)
         if not math.isfinite(sum([ch.x_cf + ch.integral + ch.e_f for ch in self.channels])):
             bad = self._non_finite_state()
             if bad:
                 for ch, old in zip(self.channels, saved):
                     ch.x_cf, ch.integral, ch.e_f = old
                 fb.restore(held)
-                self.delivery.prev, self.delivery.short, self.delivery.count = delivered_prev
+                self.delivery.restore(delivered_prev)
                 raise OutputError(f"{self.NAME}: the step of h = {h!r} s would make {bad} "
                                   "non-finite (overflow); the state stays at the last good "
                                   "instant")

@@ -446,10 +446,7 @@ class AntsmcController:
         self.noise_rates = robust_mode.noise_rates(params, explicit)
         self.fallback = Fallback(params)   # (R12), (R13), robust mode only
         #: (R4''): the actuators as the controller expects them (robust mode only)
-        self.delivery = rb.DeliveryModel(params.delivered_feedback, params.T_act,
-                                         params.delivered_tol, (params.tau_u_max,
-                                                                params.tau_q_max,
-                                                                params.tau_r_max))
+        self.delivery = rb.DeliveryModel.of(params)
         self._frozen = False  # the inner loops' integrators frozen over the coming step (R13)
         self.channels = [Channel(params, i, _NN_INPUTS[i]) for i in CHANNELS]
         self.use_nn = bool(params.nn_enabled)
@@ -566,8 +563,7 @@ class AntsmcController:
         last, started, lp = self._last, self.started, self.tau_u_lp
         fb = self.fallback
         held = fb.saved()
-        delivered_prev = (self.delivery.prev, list(self.delivery.short),
-                          list(self.delivery.count))
+        delivered_prev = self.delivery.saved()
         self._advance(h)
         # one sum: a NaN or an infinity in any state makes it non-finite
         if not math.isfinite(cu.x_cf + cu.integral + cu.lam + cu.k + cu.W_norm
@@ -579,7 +575,7 @@ class AntsmcController:
                     ch.x_cf, ch.integral, ch.lam, ch.k, ch.W_norm, ch.net.weights = old
                 self._last, self.started, self.tau_u_lp = last, started, lp
                 fb.restore(held)
-                self.delivery.prev, self.delivery.short, self.delivery.count = delivered_prev
+                self.delivery.restore(delivered_prev)
                 raise OutputError(f"{NAME}: the step of h = {h!r} s would make {bad} "
                                   "non-finite (overflow); the state stays at the last good "
                                   "instant")

@@ -46,7 +46,7 @@ Standard library only: this module is bundled into the FMUs.
 from __future__ import annotations
 
 import math
-from typing import List, Optional, Sequence, Tuple
+from typing import Any, List, Optional, Sequence, Tuple
 
 
 def clip(x: float, lo: float, hi: float) -> float:
@@ -157,7 +157,7 @@ class DeliveryModel:
     the plant stepped first). The rules compare with every recent command, never with one
     remembered value: a Gauss-Seidel master evaluates the controller a second time in its step,
     with the inputs one step later, and the command it sent can differ from the one the
-    controller remembers by several per cent (measured: 4 N of 73 N while backing).  tol is
+    controller remembers by several per cent (measured: 4 N of 73 N while backing). tol is
     ``tol`` times max(1, tau_i_max). A channel that falls short (a stuck fin, a lost thruster,
     fins without flow) has its integral held while integrating would push the demand further
     from what is delivered, and its adaptation stopped (:func:`delivery_hold`), as (R4) does at
@@ -174,7 +174,24 @@ class DeliveryModel:
         self.prev: Optional[Tuple[float, Tuple[float, ...], Tuple[float, ...]]] = None
         # (h, d_prev, c_prev) of the last step: the reports and the commands then
 
-    def compare(self, delivered: Sequence[float], taus: Sequence[float]) -> bool:
+    @classmethod
+    def of(cls, p: Any) -> DeliveryModel:
+        """The model a controller's validated parameters ``p`` declare.
+
+        From delivered_feedback, T_act, delivered_tol, tau_u_max, tau_q_max, tau_r_max.
+        """
+        return cls(p.delivered_feedback, p.T_act, p.delivered_tol,
+                   (p.tau_u_max, p.tau_q_max, p.tau_r_max))
+
+    def saved(self) -> Any:
+        """What :meth:`judge` and :meth:`advance` move (for a roll-back of a failed step)."""
+        return (self.prev, list(self.short), list(self.count))
+
+    def restore(self, state: Any) -> None:
+        """Back to a state of :meth:`saved`."""
+        self.prev, self.short, self.count = state
+
+    def compare(self, delivered: Sequence[float]) -> bool:
         """Record the reported forces of this evaluation.
 
         Returns whether a channel fell short at the last step (the judgement is made once

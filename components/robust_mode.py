@@ -245,8 +245,7 @@ def evaluate_robust(ctrl: Any, inputs: Sequence[float]) -> Tuple[Any, ...]:
         demands.append(demand)
         per_channel += (xc, ch.x_cf, xdot, e, S, ch.lam, ch.k, f_hat)
         pieces.append((xc, e, S, th, rho, sigma, demand))
-    if ctrl.delivery.mode and len(inputs) > 16 and ctrl.delivery.compare(inputs[16:19],
-                                                                          taus[:3]):
+    if ctrl.delivery.mode and len(inputs) > 16 and ctrl.delivery.compare(inputs[16:19]):
         flags |= FLAG_SHORT                                         # (R4'')
     ctrl._last = pieces
     extras = tuple(demands) + tuple(ch.W_norm for ch in ctrl.channels)
@@ -265,9 +264,9 @@ def advance_robust(ctrl: Any, h: float) -> None:
     frozen = ctrl._frozen
     ctrl.fallback.advance(h)                                                   # (R12), (R13)
     dm = ctrl.delivery if ctrl.delivery.mode else None
-    if dm is not None:
-        dm.judge([rb.sat(piece[6], ch.tau_max) for piece, ch in zip(ctrl._last,
-                                                                     ctrl.channels)])  # (R4'')
+    if dm is not None:  # the saturated commands held over the step (R3)
+        sent = [rb.sat(piece[6], ch.tau_max) for piece, ch in zip(ctrl._last, ctrl.channels)]
+        dm.judge(sent)                                                         # (R4'')
     for i, (ch, (xc, e, S, th, rho, sigma, demand)) in enumerate(zip(ctrl.channels,
                                                                       ctrl._last)):
         ch.x_cf = rb.filter_step(ch.x_cf, xc, h, ch.kappa, ch.rate_max)        # (R2)
@@ -290,8 +289,7 @@ def advance_robust(ctrl: Any, h: float) -> None:
             ch.net.weights = rb.adapt_weights(ch.net.weights, sigma, -ch.g_W * rho_a * S,
                                               h, p.sigma_leak_W, ch.W0, ch.W_max)
             ch.W_norm = ch.net.weight_norm()
-    if dm is not None:   # the expected forces over the step: the saturated commands held
-        dm.advance([rb.sat(piece[6], ch.tau_max) for piece, ch in zip(ctrl._last,
-                                                                       ctrl.channels)], h)
+    if dm is not None:
+        dm.advance(sent, h)
     ctrl.started = True
     ctrl._last = None

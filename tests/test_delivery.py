@@ -30,7 +30,7 @@ def _run(model, delivered_of, commands):
     flags = []
     for k, c in enumerate(commands):
         taus = (c, 0.0, 0.0)
-        model.compare(delivered_of(k), taus)
+        model.compare(delivered_of(k))
         model.judge(taus)
         flags.append(model.short[0])
         model.advance(taus, H)

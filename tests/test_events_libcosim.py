@@ -54,22 +54,29 @@ value = 0.3
 '''
 
 
-def test_libcosim_runs_the_exported_events_as_our_master(built_fmus, tmp_path):
-    from orchestrator.interop.libcosim_run import run_libcosim
-
+def _exported(built_fmus, tmp_path, events_text: str, stop: float):
+    """The paper's case with ``events_text``: our Jacobi master's run, its SSP export, the
+    exported libcosim scenario file's content and the Real outputs to compare."""
     path = tmp_path / "ev.toml"
-    path.write_text((ROOT / "scenarios" / "paper.toml").read_text() + EVENTS)
-    sc = load_scenario(path, {"stop": 20.0, "scheme": "jacobi", "record_interval": 0.01})
+    path.write_text((ROOT / "scenarios" / "paper.toml").read_text() + events_text)
+    sc = load_scenario(path, {"stop": stop, "scheme": "jacobi", "record_interval": 0.01})
     rec = master_run(built_fmus, sc)
     system = export(sc, "ssp", tmp_path / "ev.ssp", fmu_dir(built_fmus))
     events = json.loads(scenario_path(system).read_text())
+    integers = {f"controller.{v.name}" for v in controller.OUTPUTS if v.type != "Real"}
+    cols = [c for c in rec.columns if c != "time" and c not in integers]
+    return rec, system, events, cols
+
+
+def test_libcosim_runs_the_exported_events_as_our_master(built_fmus, tmp_path):
+    from orchestrator.interop.libcosim_run import run_libcosim
+
+    rec, system, events, cols = _exported(built_fmus, tmp_path, EVENTS, 20.0)
     # a parameter's reset and bias are written as the values our master sets
     assert [(e["variable"], e["action"], e.get("value")) for e in events["events"]] == [
         ("tau_q", "override", 0.0), ("tau_q", "reset", None), ("tau_eu", "bias", 30.0),
         ("tau_eu", "reset", None), ("V_c_eta", "override", 0.2), ("V_c_eta", "override", 0.0),
         ("U_d", "override", 0.8)]
-    integers = {f"controller.{v.name}" for v in controller.OUTPUTS if v.type != "Real"}
-    cols = [c for c in rec.columns if c != "time" and c not in integers]
     res = run_libcosim(system, 20.0, 0.01, cols, scenario=scenario_path(system))
     assert res.steps >= 2000
     assert max_rel_diff(rec, res.times, res.columns, cols) < 1e-9
@@ -111,20 +118,13 @@ def test_libcosim_runs_stacked_windows_as_our_master(built_fmus, tmp_path):
     second): libcosim with the exported file agrees with our Jacobi master as above (1e-9)."""
     from orchestrator.interop.libcosim_run import run_libcosim
 
-    path = tmp_path / "st.toml"
-    path.write_text((ROOT / "scenarios" / "paper.toml").read_text() + STACKED)
-    sc = load_scenario(path, {"stop": 14.0, "scheme": "jacobi", "record_interval": 0.01})
-    rec = master_run(built_fmus, sc)
-    system = export(sc, "ssp", tmp_path / "st.ssp", fmu_dir(built_fmus))
-    events = json.loads(scenario_path(system).read_text())
+    rec, system, events, cols = _exported(built_fmus, tmp_path, STACKED, 14.0)
     assert [(e["time"], e["variable"], e["action"], e.get("value"))
             for e in events["events"]] == [
         (5.0, "tau_q", "override", 0.0), (6.0, "tau_q", "override", 0.01),
         (7.0, "tau_q", "override", 0.0), (8.0, "tau_q", "reset", None),
         (9.0, "tau_eu", "bias", 30.0), (9.5, "tau_eu", "bias", -10.0),
         (11.0, "tau_eu", "bias", -10.0), (11.5, "tau_eu", "reset", None)]
-    integers = {f"controller.{v.name}" for v in controller.OUTPUTS if v.type != "Real"}
-    cols = [c for c in rec.columns if c != "time" and c not in integers]
     res = run_libcosim(system, 14.0, 0.01, cols, scenario=scenario_path(system))
     assert max_rel_diff(rec, res.times, res.columns, cols) < 1e-9
 

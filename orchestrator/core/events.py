@@ -341,8 +341,7 @@ class EventSchedule:
         ``duration`` (one that ends before the stop) that began at or before the window and
         ends at or after its end. The window after the last such end is judged.
         """
-        starts = {ev.index: ev.k for ev in self.events if not ev.automatic}
-        faults = [(starts[ev.index], ev.k) for ev in self.events if ev.automatic]
+        faults = [(a.k, b.k) for a, b in self._fault_events()]
         out: List[bool] = []
         for i, ev in enumerate(self.events):
             k_next = self.events[i + 1].k if i + 1 < len(self.events) else None
@@ -352,8 +351,12 @@ class EventSchedule:
 
     def fault_windows(self) -> List[Tuple[float, float]]:
         """(start, end) [s] of each entry with a ``duration`` that ends before the stop."""
-        starts = {ev.index: ev.time for ev in self.events if not ev.automatic}
-        return [(starts[ev.index], ev.time) for ev in self.events if ev.automatic]
+        return [(a.time, b.time) for a, b in self._fault_events()]
+
+    def _fault_events(self) -> List[Tuple[Event, Event]]:
+        """(its event, its end) of each entry with a ``duration`` that ends before the stop."""
+        starts = {ev.index: ev for ev in self.events if not ev.automatic}
+        return [(starts[ev.index], ev) for ev in self.events if ev.automatic]
 
     def modification(self, i: int) -> Modification:
         """The modification in force after event ``i`` (of :attr:`events`)."""
