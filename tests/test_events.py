@@ -74,7 +74,9 @@ def test_a_duration_past_the_stop_has_no_reset():
 
 @pytest.mark.parametrize("body, line, text", [
     ('time = 10.0\nvariable = "plant.tau_q"\naction = "set"\nvalue = 0.0', 4,
-     "action = 'set'; expected one of override, bias, reset"),
+     "action = 'set'; expected one of override, bias, hold, reset"),
+    ('time = 1.0\nvariable = "plant.tau_q"\naction = "hold"\nvalue = 1.0', 5,
+     "a hold takes no value (it keeps the value the variable has at its time)"),
     ('time = 10.005\nvariable = "plant.tau_q"\naction = "override"\nvalue = 0.0', 2,
      "time = 10.005 s is not a communication point"),
     ('time = 30.0\nvariable = "plant.tau_q"\naction = "override"\nvalue = 0.0', 2,
@@ -175,6 +177,36 @@ def test_a_written_reset_ends_every_window_and_back_to_back_windows_hand_over():
     assert sch.values("plant.tau_q", 9.9) == [
         (500, 0.0), (600, 3.0), (700, 9.9), (1000, 9.9), (1100, 9.9),
         (2000, 1.0), (2500, 2.0), (2500, 2.0), (2700, 9.9)]
+
+
+def _hold(time, duration=None, name=None, variable="plant.tau_q"):
+    text = f'[[events]]\ntime = {time}\nvariable = "{variable}"\naction = "hold"\n'
+    text += f"duration = {duration}\n" if duration is not None else ""
+    return text + (f'name = "{name}"\n' if name is not None else "")
+
+
+def test_a_hold_keeps_the_value_in_force_at_its_time_and_stacks():
+    """Issue #30, row 4: a hold of a parameter (or an unconnected input) keeps the value in
+    force before it, known from the events: tau_q_max (9.9) overridden to 3 at 5 s, held at
+    6 s for 4 s, overridden to 7 at 7 s for 1 s. By hand: 3 at 5 s, 3 (held) at 6 s, 7 at
+    7 s, back to the held 3 at 8 s (the inner window's end), and 3 at 10 s (the hold's end
+    leaves the override of 5 s, which has no end)."""
+    evs = _events(_override(5.0, 3.0, variable="plant.tau_q_max")
+                  + _hold(6.0, 4.0, variable="plant.tau_q_max")
+                  + _override(7.0, 7.0, 1.0, variable="plant.tau_q_max"))
+    sch = EventSchedule(evs)
+    assert sch.values("plant.tau_q_max", 9.9) == [(500, 3.0), (600, 3.0), (700, 7.0),
+                                                  (800, 3.0), (1000, 3.0)]
+    # the hold's value is the run's to read: the schedule leaves it unresolved
+    assert sch.modification(1) == Modification("hold", None, 1)
+    assert sch.modification(1).held({1: 3.0}) == Modification("override", 3.0)
+    with pytest.raises(ValueError, match="the hold of event 2 has no value"):
+        sch.modification(1).apply(9.9)
+    # a hold after a bias keeps the biased value
+    sch = EventSchedule(_events('[[events]]\ntime = 2.0\nvariable = "plant.tau_q_max"\n'
+                                'action = "bias"\nvalue = 0.5\n'
+                                + _hold(3.0, variable="plant.tau_q_max")))
+    assert sch.values("plant.tau_q_max", 2.0) == [(200, 2.5), (300, 2.5)]
 
 
 def test_two_written_events_on_one_variable_at_one_instant_are_refused():
@@ -572,16 +604,21 @@ def test_a_lowered_thrust_limit_bounds_the_delivered_thrust_at_once(built_fmus, 
 
 def test_binding_tests_hand_made():
     """A limit binds while |command| > the limit in force (0: no limit); an input's override
-    while it differs from the source's value, a bias while it is not zero."""
+    while it differs from the source's value, a bias while it is not zero, a hold once the
+    source has left the value it keeps."""
     from orchestrator.auv.metrics import _input_test, _limit_test
 
     vals = {"c.tau_u": 12.0}
-    value = vals.__getitem__
-    assert _limit_test("c.tau_u", 11.8)(value) and not _limit_test("c.tau_u", 12.0)(value)
-    assert not _limit_test("c.tau_u", 0.0)(value)
-    assert _input_test("c.tau_u", Modification("override", 0.0))(value)
-    assert not _input_test("c.tau_u", Modification("override", 12.0))(value)
-    assert not _input_test("c.tau_u", Modification("bias", 0.0))(value)
+    value, held = vals.__getitem__, {3: 12.0}
+    assert _limit_test("c.tau_u", 11.8)(value, held)
+    assert not _limit_test("c.tau_u", 12.0)(value, held)
+    assert not _limit_test("c.tau_u", 0.0)(value, held)
+    assert _input_test("c.tau_u", Modification("override", 0.0))(value, held)
+    assert not _input_test("c.tau_u", Modification("override", 12.0))(value, held)
+    assert not _input_test("c.tau_u", Modification("bias", 0.0))(value, held)
+    assert not _input_test("c.tau_u", Modification("hold", None, 3))(value, held)
+    vals["c.tau_u"] = 12.5
+    assert _input_test("c.tau_u", Modification("hold", None, 3))(value, held)
     rec = EventRecovery((1.0, 1.0, 1.0), [(1.0, "a"), (2.0, "b")])
     for t, b in ((0.5, True), (1.0, True), (1.5, False), (2.0, None), (2.5, None)):
         rec.update(t, (0.0, 0.0, 0.0))
@@ -650,3 +687,111 @@ def test_a_stuck_rudder_holds_what_it_delivers_whatever_the_command(built_fmus, 
         free_system(system)
     share = obs.recovery_summary()[0]["bound_share"]
     assert share is not None and share > 0.9
+
+
+HOLD = ('[[events]]\ntime = 2.0\nvariable = "plant.tau_r"\naction = "hold"\nduration = 2.0\n'
+        'name = "rudder held"\n')
+
+
+def _robust(tmp_path: Path, extra: str, name: str):
+    path = tmp_path / name
+    path.write_text((ROOT / "scenarios" / "robust.toml").read_text() + "\n" + extra)
+    return path
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("scheme", ["gs", "jacobi"])
+def test_a_hold_is_the_override_of_the_value_at_its_time_in_one_run(built_fmus, tmp_path,
+                                                                     scheme):
+    """Issue #30, row 4: "hold the rudder's moment for 2 s at its value" took two runs (read
+    the value, then override). A hold of plant.tau_r (connected to controller.tau_r) at 2 s
+    for 2 s gives, bit for bit in every column, the run with an override of the controller's
+    tau_r at 2 s (its source's output at t_k, read from the plain run's row at 2 s) in both
+    schemes; the input is constant in the window while the command moves; the window's
+    bound share says it bound."""
+    over = {"stop": 5.0, "record_interval": 0.01, "scheme": scheme}
+    plain = master_run(built_fmus, load_scenario(_robust(tmp_path, "", "plain.toml"), over))
+    rows = np.array(plain.data).reshape(-1, len(plain.columns))
+    cmd = float(rows[np.argmin(np.abs(rows[:, 0] - 2.0)), plain.columns.index("controller.tau_r")])
+    held = master_run(built_fmus, load_scenario(_robust(tmp_path, HOLD, "hold.toml"), over))
+    # repr: the exact double in TOML
+    override = HOLD.replace('action = "hold"', f'action = "override"\nvalue = {cmd!r}')
+    twice = master_run(built_fmus, load_scenario(_robust(tmp_path, override, "two.toml"),
+                                                 over))
+    a = np.array(held.data).reshape(-1, len(held.columns))
+    b = np.array(twice.data).reshape(-1, len(twice.columns))
+    assert a.shape == b.shape and np.array_equal(a, b)
+    t = a[:, 0]
+    window = (t > 2.0 + 1e-9) & (t <= 4.0 + 1e-9)
+    assert np.ptp(a[window, held.columns.index("controller.tau_r")]) > 0.1
+    assert not np.array_equal(a, rows)  # the hold changed the run
+    from orchestrator.auv.metrics import MetricsObserver
+    from orchestrator.auv.roles import roles_of_system
+    from orchestrator.core.master import Master
+    from orchestrator.core.system import free_system, load_system
+
+    system = load_system(load_scenario(tmp_path / "hold.toml", over), fmu_dir(built_fmus))
+    try:
+        obs = MetricsObserver(roles=roles_of_system(system))
+        master = Master(system, [obs])
+        master.run()
+    finally:
+        free_system(system)
+    assert master.held == {0: cmd}
+    share = obs.recovery_summary()[0]["bound_share"]
+    assert share is not None and share > 0.9
+
+
+@pytest.mark.fmu
+def test_a_run_resumed_inside_a_hold_holds_the_same_value(built_fmus, tmp_path, capsys):
+    """The value a hold read is in the state file: a run saved at 3 s (inside the hold of
+    2-4 s) and resumed goes on bit for bit; a state file whose held values were taken out or
+    are not numbers is refused by name, before anything runs."""
+    path = _robust(tmp_path, HOLD, "hold.toml")
+    common = ["--stop", "5", "--fmu-dir", str(fmu_dir(built_fmus)), "--no-build", "-q",
+              "--no-figures"]
+    assert main(["run", str(path), *common, "--out", str(tmp_path / "a"),
+                 "--save-state", "3", str(tmp_path / "s.json")]) in (0, 3)
+    assert main(["run", str(path), *common, "--out", str(tmp_path / "b"),
+                 "--from-state", str(tmp_path / "s.json")]) in (0, 3)
+    from orchestrator.auv.plots import load_results
+
+    a, b = load_results(tmp_path / "a"), load_results(tmp_path / "b")
+    n = len(b["time"])
+    for col in ("plant.tau_r_act", "plant.psi", "controller.tau_r", "target.beta_true"):
+        assert np.array_equal(a[col][-n:], b[col]), col
+    data = json.loads((tmp_path / "s.json").read_text())
+    assert list(data["held"]) == ["0"]
+    from orchestrator.core.state import write_state
+
+    for i, (held, text) in enumerate((
+            (None, "its held values (entries none)"),
+                       ({}, "its held values (entries [])"),
+                       ({"0": "x"}, "the value held by event 1 ('rudder held', plant.tau_r) "
+                                    "is 'x', not a finite number"))):
+        bad = {k: v for k, v in data.items() if k not in ("sha256", "format", "version")}
+        if held is None:
+            del bad["held"]
+        else:
+            bad["held"] = held
+        write_state(tmp_path / "bad.json", bad)
+        capsys.readouterr()
+        assert main(["run", str(path), *common, "--out", str(tmp_path / f"c{i}"),
+                     "--from-state", str(tmp_path / "bad.json")]) == 2
+        assert text in capsys.readouterr().err
+
+
+@pytest.mark.fmu
+def test_the_export_refuses_a_hold_of_a_connected_input_before_writing(built_fmus, tmp_path):
+    """libcosim has no hold, and a connected input's held value is known only during the run:
+    the export says so at the event's line and writes nothing."""
+    from orchestrator.interop.export import ExportError, export
+
+    path = tmp_path / "hold.toml"
+    path.write_text(PAPER + "\n" + HOLD)
+    sc = load_scenario(path, {"scheme": "jacobi"})
+    line = PAPER.count("\n") + 2  # the [[events]] header after the blank line
+    with pytest.raises(ExportError, match=rf"hold.toml:{line}: event 1 \(rudder held\): "
+                       "libcosim's scenario files have no hold"):
+        export(sc, "ssp", tmp_path / "out" / "x.ssp", fmu_dir(built_fmus))
+    assert not (tmp_path / "out").exists()

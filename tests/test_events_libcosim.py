@@ -129,6 +129,46 @@ def test_libcosim_runs_stacked_windows_as_our_master(built_fmus, tmp_path):
     assert max_rel_diff(rec, res.times, res.columns, cols) < 1e-9
 
 
+HELD = '''
+[[events]]
+time = 5.0
+variable = "target.U_d"
+action = "bias"
+value = 0.3
+[[events]]
+time = 7.0
+variable = "target.U_d"
+action = "hold"
+duration = 4.0
+[[events]]
+time = 8.0
+variable = "target.U_d"
+action = "override"
+value = 0.2
+duration = 1.0
+[[events]]
+time = 9.5
+variable = "target.U_d"
+action = "reset"
+'''
+
+
+def test_libcosim_runs_a_held_parameter_as_our_master(built_fmus, tmp_path):
+    """Issue #30: libcosim has no hold; a hold of a parameter keeps the value in force before
+    it (the target's speed 0.5 + 0.3), known from the events, and is written as its
+    override; the end of the inner override gives the held 0.8 back, the reset the scenario's
+    0.5, the hold's end (after the reset) nothing new. libcosim with the file agrees with our
+    Jacobi master as above (1e-9)."""
+    from orchestrator.interop.libcosim_run import run_libcosim
+
+    rec, system, events, cols = _exported(built_fmus, tmp_path, HELD, 14.0)
+    assert [(e["time"], e["action"], e.get("value")) for e in events["events"]] == [
+        (5.0, "override", 0.8), (7.0, "override", 0.8), (8.0, "override", 0.2),
+        (9.0, "override", 0.8), (9.5, "override", 0.5), (11.0, "override", 0.5)]
+    res = run_libcosim(system, 14.0, 0.01, cols, scenario=scenario_path(system))
+    assert max_rel_diff(rec, res.times, res.columns, cols) < 1e-9
+
+
 def test_libcosim_draws_the_same_gauss_markov_current(built_fmus, tmp_path):
     """The Gauss-Markov current (scenarios/current-gauss-markov.toml) in libcosim and in our
     Jacobi master: the same seeded draws, so the same current and the same run, to the same

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import replace
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from components.variables import FAILURE_CATEGORIES
 from orchestrator.auv.kpis import EventRecovery, TrackingAccumulator, wrap_angle
@@ -101,17 +101,21 @@ def delta_0_of(scenario: Any, system: Any = None, roles: Optional[Roles] = None)
     return DELTA_0_DEFAULT
 
 
-def binding_tests(system: System, schedule: EventSchedule
-                  ) -> List[Optional[Callable[[Callable[[str], float]], bool]]]:
+Binding = Callable[[Callable[[str], float], Mapping[int, Any]], bool]
+
+
+def binding_tests(system: System, schedule: EventSchedule) -> List[Optional[Binding]]:
     """Per event: a test of whether its modification binds at a point, or None (issue #30).
 
-    Given the master's ``value`` (``instance.variable`` -> its value at the point):
+    Given the master's ``value`` (``instance.variable`` -> its value at the point) and
+    ``held`` (the values the holds read, :attr:`Master.held`):
 
     * ``<i>.<x>_max`` of an instance with a connected input ``<x>`` (the plant's
       ``tau_u_max``): bound while the command |source of x| exceeds the limit in force
       (a limit of 0 is none: never bound);
     * a connected input: bound while the value applied differs from the source's (an
-      override equal to the command, or a zero bias, does not bind);
+      override equal to the command, or a zero bias, does not bind; a hold binds once the
+      source has moved from the value it keeps);
     * ``<i>.stuck_<x>`` set true (the plant's stuck actuators): bound while the command
       (the source of ``tau_<x>``, or of ``<x>_c``) differs from what the actuator delivers
       (``tau_<x>_act``, or ``<x>``);
@@ -121,7 +125,7 @@ def binding_tests(system: System, schedule: EventSchedule
 
     scenario = system.scenario
     sources = {(c.dst, c.dst_var): f"{c.src}.{c.src_var}" for c in scenario.connections}
-    out: List[Optional[Callable[[Callable[[str], float]], bool]]] = []
+    out: List[Optional[Binding]] = []
     for i, ev in enumerate(schedule.events):
         mod = schedule.modification(i)
         inst = system.instances.get(ev.instance)
@@ -150,16 +154,20 @@ def binding_tests(system: System, schedule: EventSchedule
     return out
 
 
-def _limit_test(col: str, limit: float) -> Callable[[Callable[[str], float]], bool]:
-    return lambda value: limit > 0.0 and abs(value(col)) > limit
+def _limit_test(col: str, limit: float) -> Binding:
+    return lambda value, held: limit > 0.0 and abs(value(col)) > limit
 
 
-def _input_test(col: str, mod: Any) -> Callable[[Callable[[str], float]], bool]:
-    return lambda value: mod.apply(value(col)) != value(col)
+def _input_test(col: str, mod: Any) -> Binding:
+    def test(value: Callable[[str], float], held: Mapping[int, Any]) -> bool:
+        if mod.kind == "hold" and mod.entry not in held:
+            return False  # the hold's own point (before it acts): it keeps the source's value
+        return mod.held(held).apply(value(col)) != value(col)
+    return test
 
 
-def _stuck_test(command: str, delivered: str) -> Callable[[Callable[[str], float]], bool]:
-    return lambda value: value(command) != value(delivered)
+def _stuck_test(command: str, delivered: str) -> Binding:
+    return lambda value, held: value(command) != value(delivered)
 
 
 class MetricsObserver(Observer):
@@ -222,7 +230,7 @@ class MetricsObserver(Observer):
         self.limits: Tuple[Optional[float], ...] = (None, None, None)
         self.kpis = TrackingAccumulator(self.band, after)
         self.recovery: Optional[EventRecovery] = None  # with scenario events (issue #19)
-        self.binding: List[Optional[Callable[[Callable[[str], float]], bool]]] = []
+        self.binding: List[Optional[Binding]] = []
         self.lost_range: Optional[float] = None
         self.t_last: Optional[float] = None
         self.t_first: Optional[float] = None
@@ -299,7 +307,7 @@ class MetricsObserver(Observer):
             rec = self.recovery
             rec.update(t, errors)
             if 0 <= rec.current < len(self.binding) and self.binding[rec.current] is not None:
-                rec.note_binding(self.binding[rec.current](value))
+                rec.note_binding(self.binding[rec.current](value, getattr(master, "held", {})))
 
     def _estimate(self, value: Any, delta: float, alpha: float, beta: float
                   ) -> Tuple[Any, ...]:

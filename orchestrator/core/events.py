@@ -5,7 +5,7 @@ A scenario's ``[[events]]`` (the actions of libcosim's scenario files)::
     [[events]]
     time = 120.0                    # s: a communication point, start < time < stop
     variable = "plant.tau_u_max"    # instance.variable: a tunable parameter or an input
-    action = "override"             # "override" (set), "bias" (add) or "reset" (restore)
+    action = "override"             # "override" (set), "bias" (add), "hold" (keep), "reset"
     value = 50.0                    # override/bias: the value (a number, or true/false)
     duration = 30.0                 # optional, s: then reset (if before the stop)
     name = "thruster at half"       # optional label (summary, console, figures)
@@ -13,24 +13,29 @@ A scenario's ``[[events]]`` (the actions of libcosim's scenario files)::
 Semantics (as libcosim's modifiers, with windows that stack): an ``override`` makes a variable
 ``value``; a ``bias`` makes it the unmodified value plus ``value`` (for a parameter the
 unmodified value is the scenario's, or the FMU's start value; for a connected input the value
-its source gives at each step; for an unconnected input its start value). Each variable has a
-stack of modifications: an override or a bias is pushed and is in force from its time; the end
-of an entry's ``duration`` removes that entry only, and the variable then has the latest
-modification still in force (the earlier override's value if its window is still open, else
-its unmodified value); a written ``reset`` removes every modification of the variable. So an
-override from 7 s for 5 s inside another from 5 s for 5 s holds to 12 s, and the first one's
-end at 10 s changes nothing. Two written events on one variable at one instant are refused
-(which one was meant?), as are two events with the same name; an event's default name is its
-action, variable and file line. An event at t_k acts on the step from t_k: the master
-applies it between two steps, before the inputs of the step from t_k are set; the outputs at
-t_k were computed before it. A parameter changed during the run must be
-``variability="tunable"`` in its FMU's modelDescription (this project's FMUs keep their
-state and rebuild what they make of the parameter: fmus/slave_base.py ``_retune``).
+its source gives at each step; for an unconnected input its start value); a ``hold`` keeps
+the value the variable has at the event's time, as an override of that value (a parameter's
+value in force; an unconnected input's last value; a connected input's value at t_k, its
+source's output at t_k through the unit conversion and any modification in force: what a
+Jacobi step from t_k would set). Each variable has a stack of modifications: an override, a
+bias or a hold is pushed and is in force from its time; the end of an entry's ``duration``
+removes that entry only, and the variable then has the latest modification still in force
+(an earlier override's value, or the value an earlier hold read at its own time, if its
+window is still open; else its unmodified value); a written ``reset`` removes every
+modification of the variable. So an override from 7 s for 5 s inside another from 5 s for
+5 s holds to 12 s, and the first one's end at 10 s changes nothing. Two written events on one
+variable at one instant are refused (which one was meant?), as are two events with the same
+name; an event's default name is its action, variable and file line. An event at t_k acts
+on the step from t_k: the master applies it between two steps, before the inputs of the step
+from t_k are set; the outputs at t_k were computed before it. A parameter changed during the
+run must be ``variability="tunable"`` in its FMU's modelDescription (this project's FMUs keep
+their state and rebuild what they make of the parameter: fmus/slave_base.py ``_retune``).
 
 Everything follows from the event list: :class:`EventSchedule` computes, for every point, the
 value each modified variable has, so a run resumed from a state file (``--from-state``) knows
-which modifications are active without having saved them, and an exporter can write the same
-events for another master.
+which modifications are active without having saved them (only the values the holds read are
+saved, :mod:`orchestrator.core.state`), and an exporter can write the same events for another
+master.
 
 Roles: this module parses and schedules (the algorithm's side); the checks against the FMUs
 are :func:`orchestrator.core.system.check_events`; the recovery after each event is measured by
@@ -46,7 +51,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 __all__ = ["ACTIONS", "Event", "EventSchedule", "Modification", "event_lines", "parse_events"]
 
-ACTIONS = ("override", "bias", "reset")
+ACTIONS = ("override", "bias", "hold", "reset")
 KEYS = {"time", "variable", "action", "value", "duration", "name"}
 POINT_TOLERANCE = 1e-6  # of a step: how far a time may be from a communication point
 _VARIABLE = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)\.([\w.\[\]]+)\Z")
@@ -65,9 +70,9 @@ class Event:
     instance, variable : str
         What it changes.
     action : str
-        ``override``, ``bias`` or ``reset``.
+        ``override``, ``bias``, ``hold`` or ``reset``.
     value : float, int, bool or None
-        The override or bias value (None for a reset).
+        The override or bias value (None for a hold and a reset).
     name : str
         Label (default: ``"<action> <instance>.<variable>"``).
     line : int
@@ -182,9 +187,11 @@ def parse_events(raw: Any, *, file: str, text: str, start: float, stop: float, s
         k = _point(entry["time"], start, stop, step, f"{at('time')}: event {i + 1}: time",
                    error)
         value = entry.get("value")
-        if action == "reset":
+        if action in ("reset", "hold"):
             if "value" in entry:
-                raise error(f"{at('value')}: event {i + 1}: a reset takes no value")
+                raise error(f"{at('value')}: event {i + 1}: a {action} takes no value"
+                            + (" (it keeps the value the variable has at its time)"
+                               if action == "hold" else ""))
         else:
             if "value" not in entry:
                 raise error(f"{at()}: event {i + 1}: an {action} needs a value")
@@ -266,20 +273,38 @@ def _point(t: Any, start: float, stop: float, step: float, what: str, error: typ
 class Modification:
     """The state of one variable after an event.
 
-    ``kind`` None (unmodified), ``override`` (``value``) or ``bias`` (the unmodified value +
-    ``value``).
+    ``kind`` None (unmodified), ``override`` (``value``), ``bias`` (the unmodified value +
+    ``value``) or ``hold`` (the value the variable had at the time of the ``[[events]]``
+    entry ``entry``: known only during a run, which resolves it into an override with
+    :meth:`held`).
     """
 
     kind: Optional[str]
     value: Any = None
+    entry: int = -1
 
     def apply(self, unmodified: Any) -> Any:
-        """The variable's value given its unmodified one."""
+        """The variable's value given its unmodified one (a hold must be resolved first)."""
         if self.kind == "override":
             return self.value
         if self.kind == "bias":
             return unmodified + self.value
+        if self.kind == "hold":
+            raise ValueError(f"the hold of event {self.entry + 1} has no value before the "
+                             "run reads it (Modification.held)")
         return unmodified
+
+    def held(self, held: Mapping[int, Any]) -> Modification:
+        """The same modification with a hold resolved: an override of the value it keeps.
+
+        Parameters
+        ----------
+        held : mapping of int to value
+            The value each hold read at its time, by its entry (the master's ``held``).
+        """
+        if self.kind != "hold":
+            return self
+        return Modification("override", held[self.entry])
 
 
 class EventSchedule:
@@ -311,7 +336,8 @@ class EventSchedule:
             elif ev.action == "reset":
                 stack.clear()
             else:
-                stack.append((ev.index, Modification(ev.action, ev.value)))
+                stack.append((ev.index, Modification(
+                    ev.action, ev.value, ev.index if ev.action == "hold" else -1)))
             out.append(stack[-1][1] if stack else Modification(None))
         return out
 
@@ -366,10 +392,21 @@ class EventSchedule:
         """``(k, value)`` of ``target`` after each of its events.
 
         Given its unmodified value: a parameter's timeline (each must be a value the FMU
-        accepts).
+        accepts), or an unconnected input's. A hold keeps the value in force before it (these
+        variables change only through the events; a connected input's hold is known only
+        during the run).
         """
-        return [(ev.k, mod.apply(unmodified)) for ev, mod in zip(self.events, self._mods)
-                if ev.target == target]
+        held: Dict[int, Any] = {}
+        value = unmodified
+        out = []
+        for ev, mod in zip(self.events, self._mods):
+            if ev.target != target:
+                continue
+            if ev.action == "hold" and not ev.automatic:
+                held[ev.index] = value
+            value = mod.held(held).apply(unmodified)
+            out.append((ev.k, value))
+        return out
 
     def next_point(self, k: int) -> Optional[int]:
         """The first point with events at or after ``k`` (None: no more)."""

@@ -196,6 +196,9 @@ class Master:
         self.info = RunInfo()
         self.schedule = EventSchedule(sc.events)
         self.applied: List[Dict[str, Any]] = []  # the events applied, in order
+        #: the value each ``hold`` event read at its time, by its [[events]] entry (saved in
+        #: a state file: a resumed run holds the same values)
+        self.held: Dict[int, Any] = {}
         self._prepare()
 
     # -- low-level plumbing ----------------------------------------------------------------
@@ -497,23 +500,61 @@ class Master:
         """Put ``mod`` on the event's variable (a parameter set now; an input at each step)."""
         inst = self.system.instances[ev.instance]
         v = inst.variables[ev.variable]
+        if mod.kind == "hold":
+            if mod.entry not in self.held:  # the hold's own event: read what it keeps
+                self.held[mod.entry] = self._current(inst, v, t)
+                log.info("t = %g s: event %r holds %s at %r", t, ev.name, ev.target,
+                         self.held[mod.entry])
+            mod = mod.held(self.held)
         if v.causality == "parameter":
             value = mod.apply(unmodified_value(self.system.scenario, inst, ev.variable))
             self._call(inst, f"fmi2Set{v.type}({ev.variable}) (event {ev.name!r})",
                        partial(_set_one, inst.slave.fmu, v.type, v.valueReference, value), t)
             return
-        for call, _vals, _runs, name, mods in self._plans[inst.name].sets:
-            vrs = call.args[1]  # partial(fmi2SetXXX, component, vrs, n, values)
-            if name == _SET[v.type] and v.valueReference in list(vrs):
-                pos = list(vrs).index(v.valueReference)
-                mods[:] = [(i, m) for i, m in mods if i != pos or isinstance(m, _Convert)]
-                if mod.kind is not None:
-                    mods.append((pos, mod))
-                return
+        found = self._input_slot(inst, v)
+        if found is not None:
+            mods, pos = found[4], found[5]
+            mods[:] = [(i, m) for i, m in mods if i != pos or isinstance(m, _Convert)]
+            if mod.kind is not None:
+                mods.append((pos, mod))
+            return
         # an input no connection drives: set once, it holds its value
         value = mod.apply(unmodified_value(self.system.scenario, inst, ev.variable))
         self._call(inst, f"fmi2Set{v.type}({ev.variable}) (event {ev.name!r})",
                    partial(_set_one, inst.slave.fmu, v.type, v.valueReference, value), t)
+
+    def _input_slot(self, inst: Instance, v: Any) -> Optional[Tuple[Any, ...]]:
+        """A connected input's set call: (call, buffer, runs, FMI name, mods, position)."""
+        for call, vals, runs, name, mods in self._plans[inst.name].sets:
+            vrs = list(call.args[1])  # partial(fmi2SetXXX, component, vrs, n, values)
+            if name == _SET[v.type] and v.valueReference in vrs:
+                return call, vals, runs, name, mods, vrs.index(v.valueReference)
+        return None
+
+    def _current(self, inst: Instance, v: Any, t: float) -> Any:
+        """The value variable ``v`` of ``inst`` has at the current point (what a hold keeps).
+
+        A connected input: its source's cached output at this point, through the conversion
+        and the modification in force (the value a Jacobi step from here would set); a
+        parameter or an unconnected input: the FMU's value (fmi2GetXXX: the last one set).
+        """
+        found = self._input_slot(inst, v)
+        if found is None:
+            try:
+                return getattr(inst.slave.fmu, f"get{v.type}")([v.valueReference])[0]
+            except Exception as exc:  # noqa: BLE001 - fmpy raises FMICallException
+                self._fail(inst, f"fmi2Get{v.type}({v.name})", getattr(exc, "status", 3), t)
+        _call, _vals, runs, _name, mods, pos = found
+        value = None
+        for a, b, src_values, p, _q in runs:
+            if a <= pos < b:
+                value = src_values[p + pos - a]
+        if value is None:  # a view of the source's cache (no event may modify those inputs)
+            value = _vals[pos]
+        for i, mod in mods:
+            if i == pos:
+                value = mod.apply(value)
+        return value
 
     def apply_events(self, k: int) -> None:
         """Apply the events of point ``k`` (before the step from t_k), in the file's order."""
@@ -532,7 +573,7 @@ class Master:
         for target, mod in self.schedule.active_before(k).items():
             ev = targets[target]
             if self.system.instances[ev.instance].variables[ev.variable].causality == "input":
-                self._modify(ev, mod, self.t0 + k * self.h)
+                self._modify(ev, mod.held(self.held), self.t0 + k * self.h)
         self.applied = [{**ev.to_dict(), "k": ev.k} for ev in self.schedule.events if ev.k < k]
 
     # -- state (--save-state, --from-state) --------------------------------------------------

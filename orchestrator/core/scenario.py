@@ -20,7 +20,7 @@ Format (see ``scenarios/paper.toml``)::
     [[events]]                          # optional, any number: orchestrator/core/events.py
     time = 120.0                        # s, a communication point
     variable = "plant.tau_u_max"        # a tunable parameter or an input
-    action = "override"                 # override, bias or reset
+    action = "override"                 # override, bias, hold or reset
     value = 50.0
     duration = 30.0                     # optional: then reset
 

@@ -16,6 +16,8 @@ from it. The file (UTF-8 JSON, written atomically) holds:
   "FMU state") and the master's cached outputs of that instance by name (the values held
   between the instances: what the next steps transfer, also the held outputs of an instance
   with ``rate`` > 1);
+* ``held`` (only for a scenario with ``hold`` events): the value each hold before T read at
+  its time, by its ``[[events]]`` entry (0-based, as text);
 * ``observers``: the running state of the observers that have one, by class name: the metrics
   (settling, maxima, IAE, ..., the verdict's evidence: the summary of the resumed run is the
   unbroken run's) and the recorder's per-row extremes and row at T (``results.csv`` of the
@@ -267,7 +269,37 @@ def capture(master: Master) -> Dict[str, Any]:
             "state": base64.b64encode(blob).decode("ascii"),
             "outputs": {type_: {name: port.values[p] for name, p in zip(port.names, port.pos)}
                         for type_, port in inst.outputs.items()}}
-    return {"time": t, "k": master.k, "instances": instances}
+    out = {"time": t, "k": master.k, "instances": instances}
+    if any(ev.action == "hold" for ev in master.schedule.events):
+        out["held"] = {str(i): value for i, value in sorted(master.held.items())}
+    return out
+
+
+def _restore_held(master: Master, state: SystemState) -> None:
+    """The values the ``hold`` events before the saved point read (file format: ``held``)."""
+    if not any(ev.action == "hold" for ev in master.schedule.events):
+        return
+    holds = {ev.index: ev for ev in master.schedule.events
+             if ev.action == "hold" and not ev.automatic and ev.k < state.k}
+    saved = state.data.get("held")
+    expected = sorted(str(i) for i in holds)
+    if not isinstance(saved, dict) or sorted(saved) != expected:
+        got = sorted(saved) if isinstance(saved, dict) else "none"
+        raise state.fail(f"its held values (entries {got}) are not those of the scenario's "
+                         f"hold events before t = {state.time!r} s (entries {expected})")
+    master.held = {}
+    for i, ev in holds.items():
+        value = saved[str(i)]
+        v = master.system.instances[ev.instance].variables[ev.variable]
+        ok = {"Real": isinstance(value, (int, float)) and not isinstance(value, bool)
+              and math.isfinite(value),
+              "Integer": isinstance(value, int) and not isinstance(value, bool),
+              "Boolean": isinstance(value, bool)}.get(v.type, False)
+        if not ok:
+            want = "a finite number" if v.type == "Real" else f"a {v.type}"
+            raise state.fail(f"the value held by event {i + 1} ({ev.name!r}, {ev.target}) "
+                             f"is {value!r}, not {want}")
+        master.held[i] = float(value) if v.type == "Real" else value
 
 
 def restore(master: Master, state: SystemState) -> None:
@@ -315,6 +347,7 @@ def restore(master: Master, state: SystemState) -> None:
                 raise state.fail(f"instance {inst.name!r}: a saved {type_} output is not "
                                  f"{'a number' if type_ != 'Boolean' else 'a boolean'}") \
                     from None
+    _restore_held(master, state)
     master.k = state.k
 
 

@@ -304,6 +304,9 @@ def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool =
     system = load_system(scenario, fmu_dir, instantiate=False)
     instances = system.instances
     files = _fmu_names(instances)
+    # issue #19: the same events for libcosim, beside the system (made first: an event it
+    # cannot express is refused before anything is written)
+    events = libcosim_scenario(scenario, instances) if scenario.events else None
     out = Path(out)
     if fmt == "ssp" and out.suffix != ".ssp":
         out = out / f"{scenario.name}.ssp"
@@ -318,8 +321,8 @@ def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool =
             _write_ssp(scenario, instances, files, out, system_outputs)
         else:
             _write_osp(scenario, instances, files, out)
-        if scenario.events:  # issue #19: the same events for libcosim, beside the system
-            write_json_atomic(scenario_path(out), libcosim_scenario(scenario, instances))
+        if events is not None:
+            write_json_atomic(scenario_path(out), events)
     except OSError as exc:
         remove_created(created)
         raise ExportError(f"{out}: cannot write the export: {exc.strerror or exc} (nothing "
@@ -373,25 +376,43 @@ def scenario_path(system: Path) -> Path:
 def libcosim_scenario(scenario: Scenario, instances: Dict[str, Instance]) -> Dict[str, Any]:
     """The scenario's events as a libcosim scenario file (JSON), the same effect at each point.
 
-    libcosim's actions are the same as ours (``override``, ``bias``, ``reset``) with one
+    libcosim's actions are ours (``override``, ``bias``, ``reset``; ``hold`` is below) with one
     difference: a ``reset`` removes the modifier and libcosim then sets nothing, so a
     parameter would keep its modified value. A parameter's events are therefore written as
     overrides with the values our master sets (:meth:`EventSchedule.values`: a bias added to
     the unmodified value, a reset back to it); an input's as the modification in force after
     each (:meth:`EventSchedule.modification`: the end of a window inside another restores
     the other's override or bias; a bias of an input adds to the connection's value in both).
-    Times in seconds, ``end`` the stop.
+    libcosim has no ``hold``: a hold of a parameter or of an unconnected input is written as
+    the override of the value in force before it (known from the events alone); a hold of a
+    connected input keeps a value known only during the run and is refused. Times in
+    seconds, ``end`` the stop.
+
+    Raises
+    ------
+    ExportError
+        A hold of a connected input (naming the event's file and line).
     """
     from orchestrator.core.events import EventSchedule
     from orchestrator.core.system import unmodified_value
 
     schedule = EventSchedule(scenario.events)
+    connected = {(c.dst, c.dst_var) for c in scenario.connections}
     values: Dict[str, Dict[int, Any]] = {}
     events = []
     for i, ev in enumerate(scenario.events):
         v = instances[ev.instance].variables[ev.variable]
         item: Dict[str, Any] = {"time": ev.time, "model": ev.instance, "variable": ev.variable}
-        if v.causality == "parameter":
+        held = ev.target in {e.target for e in scenario.events if e.action == "hold"}
+        if ev.action == "hold" and (ev.instance, ev.variable) in connected:
+            where = f"{scenario.path}:{ev.line}" if scenario.path and ev.line else \
+                str(scenario.path or scenario.name)
+            raise ExportError(
+                f"{where}: event {ev.index + 1} ({ev.name}): libcosim's scenario files have "
+                f"no hold, and the value a hold of the connected input {ev.target} keeps is "
+                "known only during the run; export an override of the value instead (its "
+                "value at the event's time is in results.csv of a run)")
+        if v.causality == "parameter" or held:
             if ev.target not in values:
                 values[ev.target] = dict(schedule.values(ev.target, unmodified_value(
                     scenario, instances[ev.instance], ev.variable)))
