@@ -165,12 +165,10 @@ def exit_status(summary: dict) -> int:
 
 
 def _read_summary(out: Path) -> Optional[dict]:
-    import json
+    from orchestrator.core.reading import json_or_none
 
-    try:
-        return json.loads((out / "summary.json").read_text())
-    except (OSError, ValueError):
-        return None
+    data = json_or_none(out / "summary.json")
+    return data if isinstance(data, dict) else None
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -182,6 +180,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         prepare_output_dir,
         remove_created,
     )
+    from orchestrator.core.recorder import MAX_OUTPUT_BYTES, parse_size
     from orchestrator.core.scenario import ScenarioError, load_scenario, parse_value
     from orchestrator.core.state import StateFileError, point_index, read_state
     from orchestrator.run import run_scenario
@@ -192,7 +191,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         key, eq, text = item.partition("=")
         if not eq:
             raise ScenarioError(f"--set {item}: expected INSTANCE.PARAMETER=VALUE")
-        parameters[key.strip()] = parse_value(text.strip())
+        parameters[key.strip()] = parse_value(text.strip(), f"--set {key.strip()}")
     scenario = load_scenario(args.scenario, overrides, parameters)
     save_state = None
     if args.save_state:
@@ -209,6 +208,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 "is a folder, not a file" if Path(path).is_dir()
                 else f"the folder {folder} does not exist"))
         save_state = (t_save, Path(path))
+    try:
+        max_output = parse_size(args.max_output) if args.max_output else MAX_OUTPUT_BYTES
+    except ValueError:
+        raise ScenarioError(f"--max-output {args.max_output!r}: not a size (e.g. 20GB, "
+                            "500MB, 1e9)") from None
     resume = read_state(Path(args.from_state), scenario) if args.from_state else None
     fmu_dir = Path(args.fmu_dir)
     if not args.no_build:
@@ -216,6 +220,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     # the default folder is the file's name: a copied paper.toml does not write into
     # results/paper; a folder holding another scenario's results is refused unless --force
     out = Path(args.out) if args.out else Path("results") / Path(scenario.path).stem
+    study = [n for n in ("kpis.csv", "study.json", "tune.json", "cases")
+             if (out / n).exists() or (out / n).is_symlink()]
+    if study:  # issue #31 row 12: one folder holds one kind of output (figures/ is shared)
+        raise OutputDirError(f"{out}: holds a study's results ({', '.join(study)}); a run "
+                             "and a study never share a folder: choose another --out")
     if not args.force:
         other = _other_results(out, scenario)
         if other:
@@ -225,7 +234,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         result = run_scenario(scenario, out, fmu_dir, progress=not args.quiet,
                               figures=not args.no_figures, save_state=save_state,
-                              resume=resume)
+                              resume=resume, max_output=max_output)
     except ScenarioError:  # found while loading (a bad FMU, wiring): nothing was written
         remove_created(created)
         raise
@@ -261,10 +270,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _other_results(out: Path, scenario: object) -> str:
     """What run's results ``out`` holds if not this scenario's (its file), else ""."""
-    import json
+    from orchestrator.core.reading import json_or_none
 
     try:
-        earlier = json.loads((out / "summary.json").read_text(encoding="utf-8"))["scenario"]
+        earlier = json_or_none(out / "summary.json")["scenario"]
         file = earlier.get("file")
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return ""
@@ -510,6 +519,9 @@ def make_parser() -> argparse.ArgumentParser:
                         "true, \"text\"), checked like the file's own")
     p.add_argument("--force", action="store_true",
                    help="write into --out even if it holds another scenario's results")
+    p.add_argument("--max-output", metavar="SIZE",
+                   help="the most results.csv may take, estimated before the run (default "
+                        "10GB; e.g. 50GB): a longer run is refused before it starts")
     p.add_argument("--step", type=float, help="communication step [s] (overrides the file)")
     p.add_argument("--stop", type=float, help="stop time [s] (overrides the file)")
     p.add_argument("--scheme", choices=["gs", "jacobi"], help="coupling scheme")

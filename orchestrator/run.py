@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import platform
 import time
@@ -17,18 +16,35 @@ from orchestrator.core.lock import output_lock
 from orchestrator.core.master import Master, MasterError
 from orchestrator.core.observer import Observer
 from orchestrator.core.output import (
+    OutputDirError,
     OutputWriteError,
+    check_no_links,
     prepare_output_dir,
     remove_created,
     write_json_atomic,
 )
-from orchestrator.core.recorder import CsvRecorder, ProgressObserver
+from orchestrator.core.recorder import (
+    MAX_OUTPUT_BYTES,
+    PARTIAL,
+    RESULTS,
+    CsvRecorder,
+    ProgressObserver,
+    output_budget_problem,
+)
 from orchestrator.core.scenario import Scenario, ScenarioError
 from orchestrator.core.signals import deferred_interrupts, reset_pythonfmu_at_exit
 from orchestrator.core.state import StateFileError, StateSaver, SystemState, point_index
 from orchestrator.core.system import free_system, load_system
 
 log = logging.getLogger("auv_cosim.run")
+
+
+class OutputBudgetError(ScenarioError):
+    """A run's results would exceed its output budget (``--max-output``).
+
+    Refused before it starts: one line naming the estimate and the budget (bad input, exit
+    status 2).
+    """
 
 
 @dataclass
@@ -56,11 +72,11 @@ def versions(fmu_dir: Optional[Path] = None) -> Dict[str, str]:
     except Exception:  # noqa: BLE001 - reported as absent
         pass
     if fmu_dir is not None:
-        try:
-            manifest = json.loads((Path(fmu_dir) / "manifest.json").read_text())
-            out["fmus_built_from_digest"] = manifest.get("digest", "?")
-        except (OSError, ValueError):
-            out["fmus_built_from_digest"] = "unknown (no manifest.json)"
+        from orchestrator.core.reading import json_or_none
+
+        manifest = json_or_none(Path(fmu_dir) / "manifest.json")
+        out["fmus_built_from_digest"] = manifest.get("digest", "?") if isinstance(
+            manifest, dict) else "unknown (no manifest.json)"
     return out
 
 
@@ -87,7 +103,8 @@ def check_state_capable(system: Any, what: str) -> None:
 def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: bool = True,
                  figures: bool = True, observers: Sequence[Observer] = (),
                  save_state: Optional[Tuple[float, Path]] = None,
-                 resume: Optional[SystemState] = None) -> RunOutput:
+                 resume: Optional[SystemState] = None,
+                 max_output: float = MAX_OUTPUT_BYTES) -> RunOutput:
     """Run ``scenario`` with the FMUs of ``fmu_dir``; write results into ``out_dir``.
 
     Always writes ``summary.json`` (also when the run fails or is interrupted, with the
@@ -100,7 +117,9 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
     goes on; ``resume`` (:func:`orchestrator.core.state.read_state`) starts from a saved point
     instead of the start, so the run goes on exactly as the one that saved it (its results
     start at that point). A bad T or a state file that does not fit the system raises
-    :class:`~orchestrator.core.state.StateFileError` before anything is written.
+    :class:`~orchestrator.core.state.StateFileError` before anything is written. A run whose
+    ``results.csv`` would exceed ``max_output`` bytes (estimated from its rows and columns)
+    raises :class:`OutputBudgetError` before it starts (issue #31 row 5).
 
     Called from the main thread, SIGINT and SIGTERM are deferred until ``summary.json`` is
     written (:func:`orchestrator.core.signals.deferred_interrupts`): the master stops between two
@@ -130,9 +149,14 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
         saver = StateSaver(Path(state_path), k_save, scenario)
     created = prepare_output_dir(out_dir)  # OutputDirError: one line naming the folder
     with output_lock(out_dir, what=f"auv-cosim run {scenario.name}"):  # one writer, #18 S3
+        try:  # issue #31 row 3: no name the run writes is a link (refused before it runs)
+            check_no_links(out_dir, (RESULTS, PARTIAL, RESULTS + ".part", "summary.json"))
+        except OutputDirError:
+            remove_created(created)
+            raise
         try:
             return _run_locked(scenario, out_dir, fmu_dir, progress, figures, observers,
-                               saver, resume)
+                               saver, resume, max_output)
         except ScenarioError:  # found while loading (a bad FMU, wiring): nothing was written
             remove_created(created)  # no folder of ours stays (nor its lock file)
             raise
@@ -140,7 +164,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: boo
 
 def _run_locked(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: bool,
                 figures: bool, observers: Sequence[Observer], saver: Optional[StateSaver],
-                resume: Optional[SystemState]) -> RunOutput:
+                resume: Optional[SystemState], max_output: float) -> RunOutput:
     """:func:`run_scenario` once the output folder's lock is held."""
     reset_pythonfmu_at_exit()  # pythonfmu's at-exit use-after-free (orchestrator/core/signals.py)
     # SIGINT/SIGTERM only set a flag until the summary is written (orchestrator/core/signals.py):
@@ -156,6 +180,15 @@ def _run_locked(scenario: Scenario, out_dir: Path, fmu_dir: Path, progress: bool
                 raise
         roles = roles_of_system(system)  # who plays plant, target, controller ([roles])
         recorder = CsvRecorder(out_dir, every=scenario.record_every, extremes=extremes(roles))
+        columns = system.columns()
+        n_columns = 1 + len(columns) + 2 * sum(1 for c in recorder.extremes_wanted
+                                               if c in columns)
+        first = resume.k if resume is not None else 0
+        problem = output_budget_problem((scenario.n_steps - first) // scenario.record_every
+                                        + 1, n_columns, max_output)
+        if problem:  # issue #31 row 5: refused before it starts (nothing is written)
+            free_system(system)
+            raise OutputBudgetError(f"{scenario.where('stop')}: {problem}")
         metrics = MetricsObserver(delta_0=delta_0_of(scenario, system, roles),
                                   criteria=scenario.tables["verdict"], roles=roles)
         observers = [recorder, metrics, *observers]

@@ -335,7 +335,8 @@ def full_disk_after(monkeypatch, name: str, ok_writes: int) -> None:
 
     def opener(path):
         fh = real(path)
-        if Path(path).name != name:
+        # a temporary file's name is unique to the process: <name>.<pid>-<hex>.tmp
+        if re.sub(r"\.\d+-[0-9a-f]{6}\.tmp$", ".tmp", Path(path).name) != name:
             return fh
         write, count = fh.write, [0]
 
@@ -383,7 +384,9 @@ def test_disk_full_during_the_run_keeps_the_flushed_rows(built_fmus, tmp_path, m
     assert summary["status"] == "failed" and "No space left on device" in summary["error"]
     assert summary["failure"]["file"] == "results.csv.part"
     assert "20 rows up to t = 1.9 s" in summary["failure"]["kept"]
-    assert summary["verdict"]["verdict"] and summary["results_file"] == "results.partial.csv"
+    # issue #31 row 14: a full disk is no judgement of the controller (was "not settled")
+    assert summary["verdict"]["verdict"] == "infrastructure", summary["verdict"]
+    assert summary["results_file"] == "results.partial.csv"
 
 
 @pytest.mark.fmu

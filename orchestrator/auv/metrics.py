@@ -428,6 +428,8 @@ class MetricsObserver(Observer):
         elif err is not None and self.status == "failed":
             ev.failure_time = self.t_last
             ev.failure_message = str(err) or type(err).__name__
+            if isinstance(err, OSError):  # a full disk (OutputWriteError): infrastructure
+                ev.failure_kind = "infrastructure"
         if ev.judged:
             e, k = self.kpis.errors, self.kpis
             ev.settling_time, ev.last_exit_time = e.entry_time, e.last_exit_time

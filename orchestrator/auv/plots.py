@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import secrets
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
@@ -203,14 +205,7 @@ def plot_results(out_dir: Path) -> List[Path]:
                                     color="0.35")
         if not any(getattr(a, "name", "") == "3d" for a in fig.axes):
             fig.tight_layout()  # (a 3-D panel's figure sets its margins itself)
-        try:
-            fig.savefig(path, dpi=110)
-        except OSError as exc:  # a full disk: no half-written figure stays
-            path.unlink(missing_ok=True)
-            raise OutputWriteError(path, exc) from None
-        finally:
-            plt.close(fig)
-        paths.append(path)
+        paths.append(save_png(fig, path, dpi=110))  # a full disk: no half figure stays
 
     # Figure 5: trajectories
     # the 3-D panel gets more width and its z label room: it overlapped panel (b)'s y label
@@ -394,16 +389,28 @@ def save_png(fig: Any, path: Path, dpi: int = 100) -> Path:
     Raises
     ------
     OutputWriteError
-        Naming ``path`` and the reason (a full disk); no ``.tmp.png`` stays (issue #18 S5).
+        Naming ``path`` and the reason (a full disk; ``path`` a symbolic link, issue #31
+        row 3); no ``.tmp.png`` stays (issue #18 S5).
     """
     import matplotlib.pyplot as plt
 
-    tmp = path.with_name(f".{path.stem}.tmp.png")
+    from orchestrator.core.output import create_new, refuse_link
+
+    path = Path(path)
+    # created new under a name of this process (never a planted file, never a link)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}-{secrets.token_hex(3)}.tmp.png")
+    created = False
     try:
-        fig.savefig(tmp, dpi=dpi)
+        refuse_link(path)
+        with os.fdopen(create_new(tmp), "wb") as fh:
+            created = True
+            fig.savefig(fh, dpi=dpi, format="png")
         tmp.replace(path)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
+        if created:
+            tmp.unlink(missing_ok=True)
+        if isinstance(exc, OutputWriteError):
+            raise
         raise OutputWriteError(path, exc) from None
     finally:
         plt.close(fig)

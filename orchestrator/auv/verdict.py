@@ -5,7 +5,8 @@ overrides them), :class:`Evidence` what a run showed (filled by
 :class:`orchestrator.auv.metrics.MetricsObserver` from its streaming KPIs and the run's end), and
 :func:`decide` applies the rules in their order of precedence::
 
-    singular > diverged > collided > lost > interrupted > not settled > recovered > tracked
+    singular > diverged > collided > lost > interrupted, infrastructure > not settled >
+    recovered > tracked
 
 (``tracked`` and ``recovered`` are disjoint: a run whose band held from its settling time on
 is ``tracked``; ``recovered`` is only tried for a run that is not.) ``collided``: the true
@@ -28,7 +29,7 @@ from typing import Any, Dict, Mapping, Optional, Tuple
 from orchestrator.core.scenario import ScenarioError, TableContext
 
 VERDICTS = ("tracked", "recovered", "not settled", "collided", "lost", "diverged", "singular",
-            "interrupted")
+            "interrupted", "infrastructure")
 
 #: an estimator whose noise adaptation (M3) went above this factor is named in the reason: a
 #: consistent filter's windows fail high by chance (at half the test's significance), which
@@ -201,7 +202,8 @@ class Evidence:
         What kind of failure (structured, never read from the message): ``singular`` (the
         model met a singularity of its equations), ``non_finite`` (a value became non-finite
         or overflowed), ``error`` (anything else); from the FMI log category of the FMU's
-        message (:func:`orchestrator.auv.metrics.failure_kind_of`).
+        message (:func:`orchestrator.auv.metrics.failure_kind_of`); ``infrastructure`` for
+        a run stopped by an output file that could not be written (a full disk).
     """
 
     status: str
@@ -404,6 +406,10 @@ def decide(ev: Evidence, criteria: VerdictCriteria) -> Optional[Verdict]:
                        f"{_s(ev.lost_time)}" + estimator_note(ev, False))
     if ev.status == "interrupted":
         return Verdict("interrupted", ev.end_time, f"interrupted at {_s(ev.end_time)}")
+    if failed and ev.failure_kind == "infrastructure":  # issue #31 row 14: not the controller
+        t = ev.failure_time if ev.failure_time is not None else ev.end_time
+        return Verdict("infrastructure", t, f"the run stopped at {_s(t)} for a reason outside "
+                       f"the simulation (not judged): {ev.failure_message}")
     if failed:
         t = ev.failure_time if ev.failure_time is not None else ev.end_time
         return Verdict("not settled", t, f"the run failed at {_s(t)}: {_failure(ev)}")

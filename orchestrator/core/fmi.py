@@ -253,9 +253,13 @@ def read_fmu(path: Path, schema: bool = True, need_binary: bool = True) -> Any:
     try:
         if path.is_dir():
             raise FmuFileError(path, "is a folder, not an .fmu file")
-        size = path.stat().st_size
+        st = path.stat()
+        size = st.st_size
     except OSError as exc:
         raise FmuFileError(path, f"cannot read the FMU: {exc.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):  # issue #31 row 2: a FIFO would block, a device not end
+        raise FmuFileError(path, "is not a regular file (a FIFO, a device or a socket), not "
+                                 "an .fmu file")
     if size == 0:
         raise FmuFileError(path, "is empty (0 bytes), not an FMU")
     try:

@@ -16,8 +16,10 @@ Standard library only.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import stat
 import sys
 import time
 from contextlib import contextmanager
@@ -86,11 +88,20 @@ def output_lock(folder: Path, what: str = "") -> Iterator[Path]:
         The lock file cannot be created (a read-only folder, ...).
     """
     path = Path(folder) / LOCK_NAME
-    try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:  # issue #31 row 3: never through a link (a planted one truncated its target)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0)
+                     | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0), 0o644)
     except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise OutputDirError(f"{folder}: the lock file {LOCK_NAME} is a symbolic link; "
+                                 "the lock never follows a link: remove it, or choose "
+                                 "another --out") from None
         raise OutputDirError(f"{folder}: cannot create the lock file {LOCK_NAME}: "
                              f"{exc.strerror or exc}") from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise OutputDirError(f"{folder}: the lock file {LOCK_NAME} is not a regular file; "
+                             "remove it, or choose another --out")
     try:
         if not _try_lock(fd):
             raise OutputLockedError(
@@ -111,7 +122,6 @@ def output_lock(folder: Path, what: str = "") -> Iterator[Path]:
 
 def lock_holder_info(folder: Path) -> Any:
     """The recorded holder of ``folder``'s lock file (a dict), or None (for messages, tests)."""
-    try:
-        return json.loads((Path(folder) / LOCK_NAME).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
+    from orchestrator.core.reading import json_or_none
+
+    return json_or_none(Path(folder) / LOCK_NAME, limit=64 * 1024)

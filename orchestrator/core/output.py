@@ -7,19 +7,30 @@ anything runs (:class:`OutputDirError`, one line naming the folder and the reaso
 :class:`OutputWriteError` is a failed write (a full disk) naming the file and what was kept.
 :data:`LOCK_NAME` is the file of the folder's one-writer lock (:mod:`orchestrator.core.lock`).
 Generic: nothing here knows what is written.
+
+No write follows a link (issue #31 row 3: a symlink planted at a fixed name truncated its
+target): every file is created new (:func:`create_new`: ``O_CREAT | O_EXCL | O_NOFOLLOW``,
+so neither a planted file nor a link is ever opened); the temporary file of an atomic write
+has a name unique to the process (``<name>.<pid>-<random>.tmp``); a fixed name that is a
+symbolic link (the final file, the run's ``results.csv.part``) is refused
+(:func:`refuse_link`), never written through, never replaced.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import secrets
 from pathlib import Path
 from typing import Any, List, Optional, Sequence
 
 from orchestrator.core.errors import AuvCosimError
 
-__all__ = ["LOCK_NAME", "OutputDirError", "OutputWriteError", "prepare_output_dir",
-           "remove_created", "write_json_atomic", "write_text_atomic"]
+__all__ = ["LOCK_NAME", "OutputDirError", "OutputWriteError", "check_no_links", "create_new",
+           "fresh",
+           "prepare_output_dir", "refuse_link", "remove_created", "temporary",
+           "write_json_atomic", "write_text_atomic"]
 
 LOCK_NAME = ".auv-cosim.lock"   # the one-writer lock file of an output folder
 
@@ -46,9 +57,93 @@ class OutputWriteError(AuvCosimError, OSError):
         return f"{text}; {self.kept}" if self.kept else text
 
 
+_NEW = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(
+    os, "O_CLOEXEC", 0)
+
+
+def create_new(path: Path, mode: int = 0o644) -> int:
+    """A file descriptor of the new file ``path``, opened for writing.
+
+    ``O_CREAT | O_EXCL | O_NOFOLLOW``: an existing file or a symbolic link at ``path`` is an
+    error (``FileExistsError``), never opened or followed.
+    """
+    return os.open(path, _NEW, mode)
+
+
+def refuse_link(path: Path) -> None:
+    """Refuse to write at ``path`` if it is a symbolic link.
+
+    Raises
+    ------
+    OutputWriteError
+        ``cannot write <path>: is a symbolic link (to <target>); ...``.
+    """
+    path = Path(path)
+    if path.is_symlink():
+        try:
+            target = os.readlink(path)
+        except OSError:
+            target = "?"
+        raise OutputWriteError(path, OSError(errno.ELOOP, (
+            f"is a symbolic link (to {target}); output files are never written through "
+            "a link: remove it, or choose another folder")))
+
+
+def check_no_links(folder: Path, names: Sequence[str]) -> None:
+    """Refuse a folder where one of the fixed ``names`` a writer will use is a symbolic link.
+
+    Called before anything runs (issue #31 row 3), so that nothing computed is lost to it.
+
+    Raises
+    ------
+    OutputDirError
+        ``<folder>: <name> is a symbolic link (to <target>); ...``.
+    """
+    for name in names:
+        path = Path(folder) / name
+        if path.is_symlink():
+            try:
+                target = os.readlink(path)
+            except OSError:
+                target = "?"
+            raise OutputDirError(f"{folder}: {name} is a symbolic link (to {target}); output "
+                                 "files are never written through a link: remove it, or "
+                                 "choose another folder")
+
+
+def fresh(path: Path) -> None:
+    """Make way for a new file at the fixed name ``path``: refuse a link, remove a stale file.
+
+    Raises
+    ------
+    OutputWriteError
+        ``path`` is a symbolic link (:func:`refuse_link`), or a stale file cannot be removed.
+    """
+    refuse_link(path)
+    try:
+        Path(path).unlink(missing_ok=True)
+    except IsADirectoryError as exc:
+        raise OutputWriteError(path, OSError(exc.errno, "is a folder")) from None
+    except OSError as exc:
+        raise OutputWriteError(path, exc) from None
+
+
+def temporary(path: Path, hidden: bool = False) -> Path:
+    """A temporary name beside ``path``, unique to this process and call.
+
+    ``<name>.<pid>-<6 hex>.tmp`` (``.<name>...`` when ``hidden``).
+    """
+    path = Path(path)
+    tag = f"{os.getpid()}-{secrets.token_hex(3)}"
+    return path.with_name(f"{'.' if hidden else ''}{path.name}.{tag}.tmp")
+
+
 def _open_text(path: Path) -> Any:
-    """Open ``path`` for writing text (one place, so tests can simulate a full disk)."""
-    return open(path, "w", newline="", encoding="utf-8")
+    """Open the new file ``path`` for writing text (one place: tests simulate a full disk).
+
+    Never an existing file, never through a link (:func:`create_new`).
+    """
+    return os.fdopen(create_new(path), "w", newline="", encoding="utf-8")
 
 
 def _replace_with_text(path: Path, tmp: Path, text: str) -> None:
@@ -57,35 +152,44 @@ def _replace_with_text(path: Path, tmp: Path, text: str) -> None:
     Raises
     ------
     OutputWriteError
-        Naming ``path`` and the reason; ``path`` is unchanged.
+        Naming ``path`` and the reason (``path`` a symbolic link: refused); ``path`` is
+        unchanged.
     """
+    refuse_link(path)
+    created = False
     try:
         with _open_text(tmp) as fh:
+            created = True
             fh.write(text)
         os.replace(tmp, path)
     except OSError as exc:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
+        if created:
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:
+                pass
         raise OutputWriteError(path, exc) from None
 
 
 def write_text_atomic(path: Path, text: str) -> None:
-    """Write UTF-8 ``text`` to ``path`` through a hidden temporary file (``.<name>.tmp``).
+    """Write UTF-8 ``text`` to ``path`` through a hidden temporary file.
+
+    The temporary file is ``.<name>.<pid>-<random>.tmp`` (:func:`temporary`), created new.
 
     Raises
     ------
     OutputWriteError
-        The file could not be written (a full disk); no temporary file stays, ``path`` is
-        unchanged.
+        The file could not be written (a full disk, ``path`` a symbolic link); no temporary
+        file stays, ``path`` is unchanged.
     """
     path = Path(path)
-    _replace_with_text(path, path.with_name(f".{path.name}.tmp"), text)
+    _replace_with_text(path, temporary(path, hidden=True), text)
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
-    """Write JSON to ``path`` via a temporary file (``<name>.tmp``) and an atomic rename.
+    """Write JSON to ``path`` via a temporary file and an atomic rename.
+
+    The temporary file is ``<name>.<pid>-<random>.tmp`` (:func:`temporary`), created new.
 
     Raises
     ------
@@ -93,7 +197,7 @@ def write_json_atomic(path: Path, data: Any) -> None:
         The file could not be written; the temporary file is removed, ``path`` is unchanged.
     """
     path = Path(path)
-    _replace_with_text(path, path.with_name(path.name + ".tmp"),
+    _replace_with_text(path, temporary(path),
                        json.dumps(data, indent=2, default=str) + "\n")
 
 
@@ -125,9 +229,9 @@ def prepare_output_dir(out: Path) -> List[Path]:
         remove_created(missing)
         raise OutputDirError(f"{out}: cannot create the folder: "
                              f"{exc.strerror or exc}") from None
-    probe = out / f".auv-cosim-probe-{os.getpid()}"
+    probe = temporary(out / ".auv-cosim-probe", hidden=False)
     try:
-        with open(probe, "w") as fh:
+        with os.fdopen(create_new(probe), "w") as fh:
             fh.write("probe\n")
     except OSError as exc:
         remove_created(missing)

@@ -18,7 +18,9 @@ failure of the last flush, at the end of a completed run, is kept in
 :attr:`CsvRecorder.write_error` (observers' ``finish`` must not raise). Output locations are
 checked before a run by :func:`prepare_output_dir` (:class:`OutputDirError`). A run whose
 ``results.csv`` would exceed :data:`WARN_BYTES` (estimated: rows x columns x
-:data:`BYTES_PER_VALUE`) is logged as a warning at its start; nothing is refused.
+:data:`BYTES_PER_VALUE`) is logged as a warning at its start; one that would exceed
+:data:`MAX_OUTPUT_BYTES` is refused before it starts unless the run allows more
+(:func:`output_budget_problem`; ``auv-cosim run --max-output``, issue #31 row 5).
 
 Per-interval extremes: a row is written every ``every`` communication points, so a peak
 between two rows would be invisible. For each signal in ``extremes`` the recorder reads the
@@ -55,6 +57,7 @@ PARTIAL = "results.partial.csv"
 SUMMARY = "summary.json"
 FLUSH_ROWS = 500          # rows buffered between writes of the CSV
 WARN_BYTES = 2e9          # warn when results.csv would exceed this size [bytes]
+MAX_OUTPUT_BYTES = 10e9   # refuse a run whose results.csv would exceed this [bytes]
 BYTES_PER_VALUE = 20      # estimate of one CSV value (repr of a double and a comma)
 
 
@@ -72,6 +75,41 @@ def output_size_warning(n_rows: int, n_columns: int, limit: float = WARN_BYTES
     return (f"{RESULTS} will be about {_bytes(size)} ({n_rows:.4g} rows x {n_columns} columns "
             f"x ~{BYTES_PER_VALUE} bytes), more than {_bytes(limit)}; a larger record_interval "
             "writes fewer rows")
+
+
+def output_budget_problem(n_rows: int, n_columns: int, limit: float = MAX_OUTPUT_BYTES
+                          ) -> Optional[str]:
+    """Why a run of ``n_rows`` x ``n_columns`` may not start (None: it fits ``limit``).
+
+    The estimate is :func:`output_size_warning`'s (rows x columns x :data:`BYTES_PER_VALUE`);
+    ``limit`` [bytes] is the run's budget (:data:`MAX_OUTPUT_BYTES`, or ``--max-output``).
+    """
+    size = float(n_rows) * n_columns * BYTES_PER_VALUE
+    if size <= limit:
+        return None
+    return (f"{RESULTS} would be about {_bytes(size)} ({n_rows:.4g} rows x {n_columns} columns "
+            f"x ~{BYTES_PER_VALUE} bytes), more than the {_bytes(limit)} a run may write; a "
+            "larger record_interval writes fewer rows, --max-output SIZE allows more")
+
+
+def parse_size(text: str) -> float:
+    """A size in bytes from ``"20GB"``, ``"500 MB"``, ``"1e9"`` (kB, MB, GB, TB: powers of 1000).
+
+    Raises
+    ------
+    ValueError
+        Not a positive finite size.
+    """
+    t = text.strip().upper().replace(" ", "")
+    scale = 1.0
+    for unit, factor in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("KB", 1e3), ("B", 1.0)):
+        if t.endswith(unit):
+            t, scale = t[:-len(unit)], factor
+            break
+    value = float(t) * scale
+    if not (value > 0.0 and value < float("inf")):
+        raise ValueError(f"{text!r} is not a positive size")
+    return value
 
 
 def _bytes(n: float) -> str:
@@ -271,6 +309,7 @@ class CsvRecorder(_RowObserver):
         self._buffer = array("d")
         self._fh: Any = None
         self._opened = False
+        self._part_created = False  # the .part file is ours (never rename what we refused)
         self._good = 0   # bytes of the header and the complete rows on disk
 
     @property
@@ -287,9 +326,16 @@ class CsvRecorder(_RowObserver):
         self.n_rows = self.rows_written = 0
         try:
             self.out_dir.mkdir(parents=True, exist_ok=True)
+            # issue #31 row 3: no name of ours is a link (refused before anything is
+            # written), and the .part file is created new (a stale one of a killed run is
+            # removed; a link planted there in between is refused, never followed)
+            for name in (RESULTS, PARTIAL):
+                output.refuse_link(self.out_dir / name)
+            output.fresh(self.part_path)
             # written beside an earlier run's files: those are replaced in finish(), once
             # this run's own are complete (a run killed before never cost the earlier results)
             self._fh = output._open_text(self.part_path)
+            self._part_created = True
             self._write(",".join(self.columns) + "\n")
         except OSError as exc:
             raise self._failed(exc) from None
@@ -339,9 +385,12 @@ class CsvRecorder(_RowObserver):
                 fh.close()
             except OSError:  # flushing the rest fails again; the file is closed anyway
                 pass
-        try:
-            if self.part_path.exists():
-                os.truncate(self.part_path, self._good)
+        try:  # through the file itself, never a link put in its place
+            fd = os.open(self.part_path, os.O_WRONLY | getattr(os, "O_NOFOLLOW", 0))
+            try:
+                os.ftruncate(fd, self._good)
+            finally:
+                os.close(fd)
         except OSError:
             pass
         self._buffer = array("d")
@@ -357,6 +406,8 @@ class CsvRecorder(_RowObserver):
                 fh.close()
             except OSError as exc:
                 self._failed(exc)
+        if not self._part_created:  # refused at its start: there is nothing of ours to keep
+            return
         complete = status == "completed" and self.write_error is None
         final = self.out_dir / (RESULTS if complete else PARTIAL)
         try:

@@ -455,7 +455,9 @@ def parse_scenario(data: Mapping[str, Any], path: Optional[Path] = None,
     if "record_interval" in sim:
         ri = _number(sim["record_interval"], at_sim("record_interval"), "record_interval")
         ratio = ri / step
-        if ri <= 0.0 or abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
+        # issue #31 row 7: 1e308 s overflowed (ratio inf), 5e-324 s recorded every 0 steps
+        if not (ri > 0.0 and math.isfinite(ratio) and round(ratio) >= 1) or \
+                abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
             raise ScenarioError(f"{at_sim('record_interval')}: record_interval = {ri!r} s must "
                                 f"be a positive whole multiple of step = {step!r} s")
         record_every = int(round(ratio))
@@ -504,14 +506,10 @@ def read_toml(path: Path, kind: str, error: type = ScenarioError) -> Tuple[Dict[
         (``error``) One line naming the file: unreadable, not UTF-8 (with line, byte and
         offset), or not valid TOML.
     """
-    try:
-        size = path.stat().st_size
-        if size > MAX_FILE_BYTES:  # issue #18 S11: refused before it is read
-            raise error(f"{path}: the {kind} file is {size} bytes, more than the "
-                        f"{MAX_FILE_BYTES} a {kind} file may have")
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise error(f"{path}: cannot read the {kind} file: {exc.strerror}") from None
+    from orchestrator.core.reading import check_depth, read_bounded
+
+    # issue #18 S11, #31 row 2: a regular file, at most MAX_FILE_BYTES read
+    raw = read_bounded(path, MAX_FILE_BYTES, kind, error)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -519,9 +517,14 @@ def read_toml(path: Path, kind: str, error: type = ScenarioError) -> Tuple[Dict[
         raise error(f"{path}:{line}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at "
                     f"offset {exc.start}); a {kind} file must be UTF-8 TOML") from None
     try:
-        return tomllib.loads(text), text
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:  # issue #31 row 7: arrays nested thousands deep
+        raise error(f"{path}: not a {kind} file: tables or arrays nested too deep for the "
+                    "TOML parser") from None
+    check_depth(data, str(path), error)
+    return data, text
 
 
 def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None,
@@ -575,15 +578,45 @@ def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None,
     return scenario
 
 
-def parse_value(text: str) -> Any:
+MAX_VALUE_CHARS = 10_000  # a command-line value (issue #31 row 7: 5000-digit numbers)
+
+
+def parse_value(text: str, what: str = "value") -> Any:
     """A command-line value as a TOML value (``0.3``, ``7``, ``true``, ``"a b"``).
 
-    A bare word that is not one is the string itself.
+    A bare word that is not one is the string itself. Exactly one value: a line break or any
+    other control character is refused (issue #31 row 11: a value ``4``, a line break, then
+    ``[simulation]`` and ``stop=1e9`` was taken as 4, the rest dropped without a word), as
+    are an over-long text, an integer beyond Python's digit limit and arrays nested beyond
+    the parser (row 7).
+
+    Raises
+    ------
+    ScenarioError
+        ``<what>: ...`` naming the problem.
     """
+    bad = next((c for c in text if ord(c) < 32 or ord(c) == 127), None)
+    if bad is not None:
+        raise ScenarioError(f"{what}: the value has a control character ({bad!r} at "
+                            f"{text.index(bad)}); one value, on one line")
+    if len(text) > MAX_VALUE_CHARS:
+        raise ScenarioError(f"{what}: the value has {len(text)} characters, more than "
+                            f"{MAX_VALUE_CHARS}")
     try:
-        return tomllib.loads(f"v = {text}")["v"]
+        data = tomllib.loads(f"v = {text}")
     except tomllib.TOMLDecodeError:
         return text
+    except RecursionError:
+        raise ScenarioError(f"{what}: the value nests arrays too deep") from None
+    except ValueError:  # Python's int-digit limit (sys.get_int_max_str_digits)
+        raise ScenarioError(f"{what}: an integer of more than {sys.get_int_max_str_digits()} "
+                            "digits") from None
+    if set(data) != {"v"}:
+        raise ScenarioError(f"{what}: {text!r} is more than one value")
+    from orchestrator.core.reading import check_depth
+
+    check_depth(data, what, ScenarioError)
+    return data["v"]
 
 
 def resolve_scenario_path(path: Any) -> Path:

@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any, Dict, Optional
 from orchestrator.core.errors import MasterError
 from orchestrator.core.observer import Observer
 from orchestrator.core.output import write_json_atomic
+from orchestrator.core.reading import check_depth, read_bounded
 from orchestrator.core.scenario import Scenario, ScenarioError
 
 if TYPE_CHECKING:  # type hints only: the master imports this module
@@ -55,6 +56,7 @@ log = logging.getLogger("auv_cosim.state")
 
 FORMAT = "auv-cosim system state"
 VERSION = 1
+MAX_STATE_BYTES = 64 * 1024 ** 2  # a state file (the paper's case: 0.46 MB; read bounded)
 POINT_TOLERANCE = 1e-9  # of a step: how far a requested time may be from t0 + k h (round-off)
 
 
@@ -173,11 +175,7 @@ def read_state(path: Path, scenario: Scenario) -> SystemState:
         not have.
     """
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise StateFileError(f"{path}: cannot read the state file: "
-                             f"{exc.strerror or exc}") from None
+    raw = read_bounded(path, MAX_STATE_BYTES, "state", StateFileError)  # issue #31 row 2
     if not raw:
         raise StateFileError(f"{path}: is empty (0 bytes), not a state file")
     try:
@@ -185,9 +183,13 @@ def read_state(path: Path, scenario: Scenario) -> SystemState:
     except UnicodeDecodeError as exc:
         raise StateFileError(f"{path}: not UTF-8 text (byte {exc.start}): not a state "
                              "file") from None
-    except (ValueError, RecursionError) as exc:
+    except RecursionError:
+        raise StateFileError(f"{path}: not a state file: arrays or objects nested too deep "
+                             "for the JSON parser") from None
+    except ValueError as exc:
         raise StateFileError(f"{path}: not JSON ({exc}; truncated, or not a state "
                              "file)") from None
+    check_depth(data, str(path), StateFileError)
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise StateFileError(f"{path}: not an auv-cosim state file (no format "
                              f"{FORMAT!r})")

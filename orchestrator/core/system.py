@@ -552,9 +552,14 @@ def stepping_order(instances: Dict[str, Instance], connections: Sequence[Connect
                 ready.append(d)
         ready.sort(key=names.index)
     if len(order) != len(names):  # issue #18 S16: named at the connections that close it
-        cyc = [n for n in names if n not in order]
+        left = [n for n in names if n not in order]
+        # the instances on a loop: those that reach themselves (Kahn's leftovers also hold
+        # what only hangs downstream of a loop, issue #31 row 13); each connection between
+        # two of one loop lies on it
+        reach = {n: _reachable(edges, n) for n in left}
+        cyc = [n for n in left if n in reach[n]]
         inside = [c for c in connections if c.src in cyc and c.dst in cyc and c.src != c.dst
-                  and _feeds(instances[c.dst], c.dst_var)]
+                  and c.src in reach[c.dst] and _feeds(instances[c.dst], c.dst_var)]
         file = path or "<scenario>"
         first = f"{file}:{inside[0].line}" if inside and inside[0].line else str(file)
         listed = "; ".join(f"{c} (line {c.line})" for c in inside[:6])
@@ -564,6 +569,18 @@ def stepping_order(instances: Dict[str, Instance], connections: Sequence[Connect
                           "point depend on themselves; one instance in the loop must have no "
                           "direct feed-through")
     return order
+
+
+def _reachable(edges: Dict[str, set], start: str) -> set:
+    """The instances reachable from ``start`` by one or more edges."""
+    seen: set = set()
+    todo = list(edges[start])
+    while todo:
+        n = todo.pop()
+        if n not in seen:
+            seen.add(n)
+            todo.extend(edges[n])
+    return seen
 
 
 def _feeds(inst: Instance, variable: str) -> bool:

@@ -41,8 +41,10 @@ from lxml import etree
 from orchestrator.core.errors import AuvCosimError
 from orchestrator.core.output import (
     OutputDirError,
+    create_new,
     prepare_output_dir,
     remove_created,
+    temporary,
     write_json_atomic,
 )
 from orchestrator.core.scenario import Scenario
@@ -333,9 +335,10 @@ def export(scenario: Scenario, fmt: str, out: Path, fmu_dir: Path, force: bool =
 def _write_ssp(scenario: Scenario, instances: Dict[str, Instance], files: Dict[str, str],
                out: Path, system_outputs: bool = False) -> None:
     """Write the .ssp next to ``out``, then put it in place (replacing an old target)."""
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    tmp = temporary(out, hidden=True)  # created new: never a planted file or a link
     try:
-        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+        with os.fdopen(create_new(tmp), "w+b") as fh, \
+                zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zf:
             zf.writestr("SystemStructure.ssd",
                         ssd_document(scenario, instances, files, system_outputs))
             for name, inst in instances.items():

@@ -23,14 +23,17 @@ temporary file stays.
 from __future__ import annotations
 
 import csv
+import errno
+import io
 import math
 import os
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 from orchestrator.auv.kpis import CONTROL_NAMES
-from orchestrator.core.output import OutputWriteError
+from orchestrator.core.output import OutputWriteError, create_new, refuse_link, temporary
 
 __all__ = ["CASE_COLUMNS", "Column", "KPIS", "MAIN_KPIS", "RESULT_COLUMNS", "FINISHED",
            "INFRASTRUCTURE", "KpiFile", "case_columns", "columns", "fmt", "kpi_values",
@@ -211,25 +214,53 @@ def fmt(value: Any) -> str:
 
 
 def _open_append(path: Path) -> Any:
-    """Open kpis.csv to append rows (one place, so tests can simulate a full disk)."""
-    return open(path, "a", newline="", encoding="utf-8")
+    """Open kpis.csv to append rows (one place, so tests can simulate a full disk).
+
+    Never through a link, only a regular file (issue #31 row 3: ``O_NOFOLLOW``).
+    """
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0)
+                 | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0), 0o644)
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise OSError(errno.EINVAL, "is not a regular file")
+    return os.fdopen(fd, "a", newline="", encoding="utf-8")
 
 
 def _open_write(path: Path) -> Any:
-    """Open a file to write it whole (one place, so tests can simulate a full disk)."""
-    return open(path, "w", newline="", encoding="utf-8")
+    """Open a new file to write it whole (one place, so tests can simulate a full disk).
+
+    Created new: never an existing file, never through a link (:func:`create_new`).
+    """
+    return os.fdopen(create_new(path), "w", newline="", encoding="utf-8")
+
+
+MAX_KPI_BYTES = 256 * 1024 ** 2  # a kpis.csv (10,000 cases of 120 columns: about 20 MB)
 
 
 def read_rows(path: Path) -> List[Dict[str, str]]:
-    """The rows of a kpis.csv (strings; complete rows only)."""
-    try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            reader = csv.DictReader(fh)
-            header = reader.fieldnames or []
-            return [r for r in reader
-                    if None not in r and all(r.get(h) is not None for h in header)]
-    except FileNotFoundError:
+    """The rows of a kpis.csv (strings; complete rows only; none if there is no file).
+
+    Raises
+    ------
+    StudyError
+        One line naming the file: not a regular file, over :data:`MAX_KPI_BYTES`, not UTF-8
+        or not CSV (issue #31 row 2: read bounded, like every file the project reads).
+    """
+    from orchestrator.core.reading import read_bounded
+    from orchestrator.study.spec import StudyError
+
+    path = Path(path)
+    if not path.exists() and not path.is_symlink():
         return []
+    raw = read_bounded(path, MAX_KPI_BYTES, "kpis.csv", StudyError)
+    try:
+        reader = csv.DictReader(io.StringIO(raw.decode("utf-8"), newline=""))
+        header = reader.fieldnames or []
+        return [r for r in reader
+                if None not in r and all(r.get(h) is not None for h in header)]
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise StudyError(f"{path}: not a kpis.csv of this project ({exc}); move it away or "
+                         "choose another --out") from None
 
 
 class KpiFile:
@@ -322,9 +353,12 @@ class KpiFile:
                 pass
 
     def _rewrite(self, kept: str) -> None:
-        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp = temporary(self.path)
+        created = False
         try:
+            refuse_link(self.path)
             with _open_write(tmp) as fh:
+                created = True
                 w = csv.writer(fh, lineterminator="\n")
                 w.writerow(self.header)
                 for cid in sorted(self.rows):
@@ -332,9 +366,12 @@ class KpiFile:
             os.replace(tmp, self.path)
         except OSError as exc:  # issue #18 S5: no kpis.csv.tmp stays, the file is named
             try:
-                tmp.unlink(missing_ok=True)
+                if created:
+                    tmp.unlink(missing_ok=True)
             except OSError:
                 pass
+            if isinstance(exc, OutputWriteError):
+                raise
             raise OutputWriteError(self.path, exc,
                                    kept=kept if self.path.exists() else "") from None
 

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from orchestrator.core.output import OutputWriteError, write_text_atomic
+from orchestrator.core.reading import json_or_none
 from orchestrator.study import figures as figs
 from orchestrator.study.analysis import RANK_RULE, Pair, Ranking, headline, paired, rank
 from orchestrator.study.columns import INFRASTRUCTURE, KPIS, MAIN_KPIS, read_rows
@@ -45,7 +46,7 @@ from orchestrator.study.traces import TRACES, read_trace
 __all__ = ["PER_SCENARIO", "group_rows", "quartiles", "write_report", "FIGURE_GROUPS"]
 
 VERDICT_ORDER = ("tracked", "recovered", "not settled", "collided", "lost", "diverged",
-                 "singular", "interrupted")
+                 "singular", "interrupted", "infrastructure")
 #: file stem -> (title, KPI column names)
 FIGURE_GROUPS: Dict[str, Tuple[str, Tuple[str, ...]]] = dict([
     ("settling_time", ("settling time", ("settling_time",))),
@@ -130,10 +131,7 @@ def _success(rows: Sequence[Dict[str, str]]) -> str:
 
 
 def _read_json(path: Path) -> Dict[str, Any]:
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return {}
+    data = json_or_none(Path(path))
     return data if isinstance(data, dict) else {}
 
 

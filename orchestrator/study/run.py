@@ -47,7 +47,6 @@ before stay in kpis.csv and no temporary file stays.
 from __future__ import annotations
 
 import copy
-import json
 import threading
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -56,6 +55,7 @@ from typing import Any, Callable, Dict, Iterator, List, Optional
 
 from orchestrator.core.lock import output_lock
 from orchestrator.core.output import OutputDirError, OutputWriteError
+from orchestrator.core.reading import json_or_none
 from orchestrator.study.cases import Case
 from orchestrator.study.columns import (
     INFRASTRUCTURE,
@@ -131,13 +131,16 @@ def check_study_folder(out: Path, study: Study) -> None:
         One line naming the folder, the other study (and its file) and what to do.
     """
     out = Path(out)
+    run = [n for n in ("results.csv", "results.partial.csv", "summary.json")
+           if (out / n).exists() or (out / n).is_symlink()]
+    if run:  # issue #31 row 12: one folder holds one kind of output (figures/ is shared)
+        raise StudyFolderError(
+            f"{out}: holds a run's results ({', '.join(run)}); a study and a run never share "
+            "a folder: choose another --out for the study (or move that folder away)")
     rows = read_rows(out / "kpis.csv")
     if not rows:
         return
-    try:
-        other = json.loads((out / "study.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        other = None
+    other = json_or_none(out / "study.json")
     name = other.get("name") if isinstance(other, dict) else None
     if name == study.name:
         return

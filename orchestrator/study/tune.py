@@ -60,6 +60,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 
 from orchestrator.core.errors import AuvCosimError
 from orchestrator.core.output import OutputDirError, write_text_atomic
+from orchestrator.core.reading import json_or_none
 from orchestrator.study.columns import read_rows
 from orchestrator.study.locate import Located
 from orchestrator.study.model import CONTROLLER, Controller, Study
@@ -580,10 +581,7 @@ def _convergence(path: Path, trials: List[Dict[str, Any]], defaults: Optional[fl
 # -- the tuning -------------------------------------------------------------------------------
 def _check_folder(out: Path, spec: TuneSpec) -> None:
     """Refuse a folder of another tune, or of this tune with another search."""
-    try:
-        other = json.loads((out / "tune.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        other = None
+    other = json_or_none(out / "tune.json")
     if not isinstance(other, dict):
         if (out / JOURNAL).exists():
             raise TuneFolderError(f"{out}: holds {JOURNAL} without a readable tune.json; "
