@@ -289,8 +289,8 @@ def test_s5_infrastructure_rows_fail_the_study_and_run_again(tmp_path, fmu_dir, 
     # a full disk under the report: one line naming the figure, no .tmp.png left
     real_savefig = Figure.savefig
 
-    def savefig(self, fname, *args, **kwargs):
-        Path(fname).write_bytes(b"")
+    def savefig(self, fname, *args, **kwargs):  # a path or the file object save_png opens
+        fname.write(b"") if hasattr(fname, "write") else Path(fname).write_bytes(b"")
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     before = (out / "kpis.csv").read_text()

@@ -523,6 +523,9 @@ def read_toml(path: Path, kind: str, error: type = ScenarioError) -> Tuple[Dict[
     except RecursionError:  # issue #31 row 7: arrays nested thousands deep
         raise error(f"{path}: not a {kind} file: tables or arrays nested too deep for the "
                     "TOML parser") from None
+    except ValueError:  # Python's int-digit limit (a 5,000-digit integer)
+        raise error(f"{path}: not a {kind} file: an integer of more than "
+                    f"{sys.get_int_max_str_digits()} digits") from None
     check_depth(data, str(path), error)
     return data, text
 
