@@ -388,7 +388,9 @@ def shape_problem(template: Any, value: Any, path: str = "state",
     * a list, tuple, dict, set or namespace is of the template's type with the template's
       length and keys, item by item; an attribute its class names in ``STATE_VARIABLE``
       (a history, a queue) may hold any number of items (at most :data:`MAX_ITEMS`), each
-      conforming to the template's first item, or plain data if the template is empty;
+      conforming to the template's first item, or plain data if the template is empty; a
+      mapping declared so may hold any number of entries, keys of the template's first key's
+      type (any number or string if it is empty), values as its first value;
     * ``None`` only where the template holds None, or for an attribute its class names in
       ``STATE_OPTIONAL``; where the template holds None (a value not yet computed) only plain
       data: numbers and strings in lists and tuples;
@@ -448,6 +450,24 @@ def shape_problem(template: Any, value: Any, path: str = "state",
                     return f"{where} holds {x!r}, {_kind(x)} this FMU does not hold there"
             if not var and len(val) != len(tmpl):
                 return f"{where} has {len(val)} items, where this FMU holds {len(tmpl)}"
+            return ""
+        if tt is dict and var:  # a declared variable mapping (a sketch's bins): any keys
+            if len(val) > MAX_ITEMS:
+                return f"{where}: {len(val)} items, more than {MAX_ITEMS}"
+            first = next(iter(tmpl.items()), None)
+            for key, item in val.items():
+                if type(key) not in _SCALARS or key is None:
+                    return f"{where} has the key {key!r}, not a number or a string"
+                if first is None:
+                    problem = _plain_problem(item, f"{where}[{key!r}]", depth + 1)
+                elif type(key) is not type(first[0]):
+                    problem = (f"{where} has the key {key!r}, {_kind(key)}, where this FMU "
+                               f"holds {_kind(first[0])}")
+                else:
+                    problem = check(first[1], item, f"{where}[{key!r}]", False, False,
+                                    depth + 1)
+                if problem:
+                    return problem
             return ""
         if tt is dict or tt is SimpleNamespace or tt not in _CONTAINERS:
             if tt is dict:

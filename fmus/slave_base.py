@@ -80,6 +80,10 @@ _CLASSES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": Stri
 STATUS_VARIABLE = "fmi_status"
 STATUS_DECL = Variable(STATUS_VARIABLE, "local", 0, "1", "status for the shim", "", "Integer")
 _CAST = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
+#: the most steps an instance counts (a state with more is refused): 2^53, the most macro
+#: steps of a run (orchestrator.core.scenario.MAX_STEPS), beyond which a double's time
+#: could not tell the points apart
+MAX_STEPS = 2 ** 53
 
 
 def _a(word: str) -> str:
@@ -681,9 +685,34 @@ class ComponentSlave(Fmi2Slave):
                 return f"its parameters are refused: {exc}"
             scratch._model = None
         template = scratch._state_attributes()
-        return fmu_state.shape_problem(template, attributes, "state",
-                                       variable=self._STATE_VARIABLE,
-                                       optional=self._STATE_OPTIONAL)
+        # the model is None only in a state of an instance that has not built it: refused
+        # parameters (above), or before its first step with its parameters still to build
+        # (what a new instance does at exitInitializationMode); a None model of a state that
+        # has stepped would be rebuilt from its parameters, its running state lost
+        optional = (self._STATE_OPTIONAL if scratch._model is None
+                    or (attributes.get("steps") == 0
+                        and attributes.get("_params_dirty") is True)
+                    else self._STATE_OPTIONAL - {"_model"})
+        problem = fmu_state.shape_problem(template, attributes, "state",
+                                          variable=self._STATE_VARIABLE, optional=optional)
+        return problem or self._clock_problem(attributes)
+
+    def _clock_problem(self, attributes: Dict[str, Any]) -> str:
+        """Why the restored clock (``t0``, ``time``, ``steps``) cannot be one of a run, or "".
+
+        Both times finite, ``time`` not before ``t0`` and ``t0`` itself before the first step;
+        ``steps`` (types checked already) from 0 to :data:`MAX_STEPS`: no host counts further.
+        """
+        t0, time, steps = attributes["t0"], attributes["time"], attributes["steps"]
+        if not (math.isfinite(t0) and math.isfinite(time)):
+            return f"state['t0'] = {t0!r} and state['time'] = {time!r}: a time is finite"
+        if not 0 <= steps <= MAX_STEPS:
+            return (f"state['steps'] = {steps!r}: a step counter is from 0 to 2^53 "
+                    f"({MAX_STEPS})")
+        if time < t0 or (steps == 0 and time != t0):
+            return (f"state['time'] = {time!r} s with state['t0'] = {t0!r} s after "
+                    f"{steps} steps: not a time of the run")
+        return ""
 
     def _set_fmu_state(self, state: Any) -> None:
         """fmi2SetFMUstate: restore the whole adapter from ``state`` (never raises).

@@ -184,7 +184,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     )
     from orchestrator.core.scenario import ScenarioError, load_scenario, parse_value
     from orchestrator.core.state import StateFileError, point_index, read_state
-    from orchestrator.run import run_scenario
+    from orchestrator.run import run_scenario, state_observers
 
     overrides = {"step": args.step, "stop": args.stop, "scheme": args.scheme}
     parameters = {}
@@ -209,7 +209,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 "is a folder, not a file" if Path(path).is_dir()
                 else f"the folder {folder} does not exist"))
         save_state = (t_save, Path(path))
-    resume = read_state(Path(args.from_state), scenario) if args.from_state else None
+    # the whole state file is checked here, before any folder is made (only what needs the
+    # FMUs, their GUIDs and states, is checked once they are loaded; refused, no folder stays)
+    resume = (read_state(Path(args.from_state), scenario, observers=state_observers())
+              if args.from_state else None)
     fmu_dir = Path(args.fmu_dir)
     if not args.no_build:
         _ensure_fmus(fmu_dir)

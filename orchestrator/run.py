@@ -64,6 +64,17 @@ def versions(fmu_dir: Optional[Path] = None) -> Dict[str, str]:
     return out
 
 
+def state_observers() -> Dict[str, Any]:
+    """The observers of :func:`run_scenario` that carry a state, by class name (their classes).
+
+    What a state file for ``auv-cosim run --from-state`` must hold in its ``observers``
+    (:func:`orchestrator.core.state.read_state`): the recorder's and the metrics' states,
+    checked from the file before any folder is made (the progress bar and the state saver
+    carry none).
+    """
+    return {cls.__name__: cls for cls in (CsvRecorder, MetricsObserver)}
+
+
 def check_state_capable(system: Any, what: str) -> None:
     """Every FMU of ``system`` declares it can get, set and serialize its state.
 

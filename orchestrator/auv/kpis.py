@@ -135,6 +135,8 @@ class SignalStats:
     __slots__ = ("after", "limit", "alarm", "n", "t_first", "t_last", "x_last", "max_abs",
                  "energy", "total_variation", "sum_abs_after", "n_after", "n_at_limit",
                  "n_nonfinite", "alarm_time", "alarm_value", "_at_limit", "_after")
+    #: what it makes of its parameters (a state file's must equal them: shape_problem)
+    STATE_FIXED = frozenset({"after", "limit", "alarm", "_at_limit", "_after"})
 
     def __init__(self, after: float = 60.0, limit: Optional[float] = None,
                  alarm: Optional[float] = None) -> None:
@@ -254,6 +256,8 @@ class QuantileSketch:
     """
 
     __slots__ = ("accuracy", "log_gamma", "bins", "zeros", "nonfinite", "n")
+    STATE_FIXED = frozenset({"accuracy", "log_gamma"})
+    STATE_VARIABLE = frozenset({"bins"})  # the buckets filled so far
 
     def __init__(self, accuracy: float = QUANTILE_ACCURACY) -> None:
         self.accuracy = accuracy
@@ -399,6 +403,8 @@ class ErrorStats:
         The faults' windows (start, end) [s] (:meth:`EventSchedule.fault_windows`): their
         durations do not count in ``longest_recovery`` (:func:`recovery_time`).
     """
+
+    STATE_FIXED = frozenset({"band", "after", "_after", "dwell"})
 
     def __init__(self, band: Sequence[float], after: float = 60.0, dwell: float = 0.0,
                  faults: Sequence[Tuple[float, float]] = ()) -> None:
@@ -628,6 +634,10 @@ class TrackingAccumulator:
     # attributes added with issue #28 (absent from older state files: :meth:`upgrade`)
     ADDED_STATE = ("safety_radius", "collision_time", "collision_value", "estimator",
                    "settled", "pending", "window_last", "valid_last")
+    # a state file's accumulator (orchestrator.auv.metrics: the schema is a new one with a
+    # window in each slot): the windows exist only after an entry into the band
+    STATE_FIXED = frozenset({"after", "demand_names", "safety_radius"})
+    STATE_OPTIONAL = frozenset({"settled", "pending"})
 
     def _init_added(self, estimator: bool, safety_radius: Optional[float]) -> None:
         self.safety_radius = safety_radius
@@ -921,6 +931,7 @@ class EventRecovery:
 
     #: attributes added with issue #30 (absent from older state files: :meth:`upgrade`)
     ADDED_STATE = ("faults", "recover_within", "exit_time", "charged", "bound", "tested")
+    STATE_FIXED = frozenset({"band", "times", "names", "judged", "faults", "recover_within"})
 
     def __init__(self, band: Sequence[float], events: Sequence[Tuple[Any, ...]],
                  faults: Sequence[Tuple[float, float]] = (),

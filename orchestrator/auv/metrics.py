@@ -13,16 +13,22 @@ state is plain data (``--save-state``).
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import replace
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from components.variables import FAILURE_CATEGORIES
-from orchestrator.auv.kpis import EventRecovery, TrackingAccumulator, wrap_angle
+from orchestrator.auv.kpis import (
+    EventRecovery,
+    SettledWindow,
+    TrackingAccumulator,
+    wrap_angle,
+)
 from orchestrator.auv.roles import Roles, resolve_roles, roles_of_system
 from orchestrator.auv.verdict import Evidence, VerdictCriteria, decide
 from orchestrator.core.events import EventSchedule
 from orchestrator.core.master import Master, MasterError
-from orchestrator.core.observer import Observer
+from orchestrator.core.observer import Observer, SavedPoint
 from orchestrator.core.system import System
 
 __all__ = ["MetricsObserver", "delta_0_of", "extremes", "failure_kind_of", "parameter_value"]
@@ -168,6 +174,43 @@ def _input_test(col: str, mod: Any) -> Binding:
 
 def _stuck_test(command: str, delivered: str) -> Binding:
     return lambda value, held: value(command) != value(delivered)
+
+
+def _is_time(name: str) -> bool:
+    return name == "time" or name.startswith("t_") or name.endswith("_time")
+
+
+def _time_problem(value: Any, where: str, depth: int) -> str:
+    """Why a restored KPI object holds a time that is not None nor a finite float, or "".
+
+    The times are the attributes ``time``, ``t_*`` and ``*_time`` (and the lists ``times``,
+    ``t_end``, ``entry`` of :class:`EventRecovery`), through the objects of the tree.
+    """
+    if depth > 20 or value is None or type(value) in (bool, int, float, str):
+        return ""
+    if isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            problem = _time_problem(item, f"{where}[{i}]", depth + 1)
+            if problem:
+                return problem
+        return ""
+    names = getattr(type(value), "__slots__", ()) or ()
+    attrs = {n: getattr(value, n) for n in names if hasattr(value, n)}
+    attrs.update(getattr(value, "__dict__", {}))
+    for name, item in attrs.items():
+        times = ([item] if _is_time(name) and not isinstance(item, (list, tuple)) else
+                 list(item) if isinstance(item, (list, tuple))
+                 and (_is_time(name) or name in ("times", "entry")) else None)
+        if times is not None:
+            for x in times:
+                if x is not None and (type(x) is not float or not math.isfinite(x)):
+                    return (f"{where}.{name}: expected a finite time (a float) or None, "
+                            f"found {x!r}")
+        else:
+            problem = _time_problem(item, f"{where}.{name}", depth + 1)
+            if problem:
+                return problem
+    return ""
 
 
 class MetricsObserver(Observer):
@@ -347,47 +390,141 @@ class MetricsObserver(Observer):
         return snap.snapshot({name: getattr(self, name) for name in self._STATE},
                              self._STATE_PACKAGES)
 
-    def resume(self, k: int, t: float, master: Master, state: Optional[Any]) -> None:
-        """Resumed at point k: the KPIs as saved (they include point k already).
+    @classmethod
+    def state_problem(cls, state: Any, point: SavedPoint) -> str:
+        """Why ``state`` is not the metrics' state at ``point``, from the file alone, or "".
 
-        Without a saved state the KPIs start at k (and cover only the resumed part).
+        A tree of the allowed classes (:mod:`components.state`) holding exactly the entries
+        of :attr:`_STATE` (the optional ones may be missing: older files), the accumulator a
+        :class:`TrackingAccumulator`, and every time in it finite (see :meth:`_times_problem`).
         """
-        if state is None:
-            self.observe(k, t, master)
-            return
+        values, problem = cls._decoded(state)
+        return problem or cls._times_problem(values, point.scenario.start, point.k, point.t)
+
+    @classmethod
+    def _decoded(cls, state: Any) -> Tuple[Any, str]:
+        """The restored tree of a saved state, with the optional entries defaulted, or why not."""
         from components import state as snap
-        from orchestrator.core.state import StateFileError
 
         try:
-            values = snap.restore(state, self._STATE_PACKAGES)
+            values = snap.restore(state, cls._STATE_PACKAGES)
         except snap.StateError as exc:
-            raise StateFileError(f"the metrics' saved state: {exc}") from None
+            return None, str(exc)
         if isinstance(values, dict):  # saved with no events, or before an entry existed
-            for name, default in self._OPTIONAL_STATE.items():
+            for name, default in cls._OPTIONAL_STATE.items():
                 values.setdefault(name, default)
-        if not isinstance(values, dict) or sorted(values) != sorted(self._STATE) \
-                or not isinstance(values["kpis"], TrackingAccumulator) \
-                or (values["recovery"] is None) != (self.recovery is None):
-            raise StateFileError("the metrics' saved state is incomplete")
-        if not all(hasattr(values["kpis"].errors, name) for name in self._ERROR_STATE):
-            raise StateFileError("the metrics' saved state has no excursion counts (saved by "
-                                 "an older auv-cosim): save the state again")
+        if not isinstance(values, dict) or sorted(values) != sorted(cls._STATE):
+            got = sorted(values) if isinstance(values, dict) else type(values).__name__
+            return None, f"expected the entries {', '.join(cls._STATE)}, found {got}"
+        if not isinstance(values["kpis"], TrackingAccumulator):
+            return None, (f"kpis: expected a TrackingAccumulator, found "
+                          f"{type(values['kpis']).__name__}")
+        if not all(hasattr(values["kpis"].errors, name) for name in cls._ERROR_STATE):
+            return None, ("it has no excursion counts (saved by an older auv-cosim): save the "
+                          "state again")
+        return values, ""
+
+    @staticmethod
+    def _times_problem(values: Dict[str, Any], t0: float, k: int, t: float) -> str:
+        """Why the times of restored ``values`` are not those of a run at point k, or "".
+
+        NaN is never a time: every time and duration in the tree (an attribute ``t_*``,
+        ``*_time``, ``time``, and the lists ``times``, ``t_end``, ``entry``) is None or a
+        finite float; the metrics saw the point last (``t_last`` is ``t``) and first at or
+        after t0.
+        """
+        if type(values["t_last"]) is not float or values["t_last"] != t:
+            return f"t_last: expected the saved point's time {t!r} s, found {values['t_last']!r}"
+        t_first = values["t_first"]
+        if type(t_first) is not float or not t0 <= t_first <= t:
+            return (f"t_first: expected a time from t0 = {t0!r} s to {t!r} s, found "
+                    f"{t_first!r}")
+        for name in ("lost_range", "nis_last", "max_abs_phi"):
+            if values[name] is not None and type(values[name]) is not float:
+                return f"{name}: expected a float or None, found {values[name]!r}"
+        return _time_problem(values["kpis"], "kpis", 0) or (
+            _time_problem(values["recovery"], "recovery", 0) if values["recovery"] else "")
+
+    def _restored(self, state: Any, t: float) -> Tuple[Any, str, List[str]]:
+        """The saved values as :meth:`resume` sets them, why they cannot be, and warnings."""
+        values, problem = self._decoded(state)
+        if problem:
+            return None, problem, []
+        if (values["recovery"] is None) != (self.recovery is None) or (
+                values["recovery"] is not None
+                and not isinstance(values["recovery"], EventRecovery)):
+            return None, ("recovery: expected " + ("the events' recovery" if self.recovery
+                                                   is not None else "None (no events)")
+                          + f", found {type(values['recovery']).__name__}"), []
+        warnings = []
         kpis = values["kpis"]
         missing = kpis.upgrade(self.criteria.settle_dwell, self.with_estimator,
                                self.criteria.safety_radius_for(self.delta_0))
         if missing:
-            log.warning("the metrics' saved state has no %s (saved by an older auv-cosim): "
-                        "those quantities cover only the run from t = %g s", ", ".join(missing),
-                        t)
-        for name in self._STATE:
-            setattr(self, name, values[name])
+            warnings.append(f"the metrics' saved state has no {', '.join(missing)} (saved by "
+                            f"an older auv-cosim): those quantities cover only the run from "
+                            f"t = {t:g} s")
         # the faults follow from the scenario (whose identity the state file carries), never
         # from the file; an older state's excursions after the events count from here
-        self.kpis.errors.faults = tuple(self.faults)
-        if self.recovery is not None and \
-                self.recovery.upgrade(self.faults, self.criteria.recover_within):
-            log.warning("the metrics' saved state has no event excursions (saved by an older "
-                        "auv-cosim): the events' recovery covers only the run from t = %g s", t)
+        kpis.errors.faults = tuple(self.faults)
+        recovery = values["recovery"]
+        if recovery is not None and recovery.upgrade(self.faults, self.criteria.recover_within):
+            warnings.append("the metrics' saved state has no event excursions (saved by an "
+                            "older auv-cosim): the events' recovery covers only the run from "
+                            f"t = {t:g} s")
+        return values, "", warnings
+
+    def resume_problem(self, k: int, t: float, master: Master, columns: Sequence[str],
+                       state: Any) -> str:
+        """Why the metrics could not resume from ``state`` at point k (before start), or "".
+
+        The schema is this run's own (:func:`components.state.shape_problem`): the entries a
+        new observer of the run has after its start (same classes, attribute names, exact
+        scalar types, list lengths, the parameters' values such as the band and the limits
+        equal; an accumulator's windows optional, a sketch's buckets variable), every time
+        finite (:meth:`_times_problem`), the samples counted those of points 0 to k.
+        """
+        from components import state as snap
+
+        scratch = MetricsObserver(self.delta_0, self.criteria, self.after, roles=self.roles)
+        scratch.start(master.system, columns)
+        values, problem, _ = scratch._restored(state, t)
+        if problem:
+            return problem
+        template = {name: getattr(scratch, name) for name in self._STATE}
+        kpis = template["kpis"]
+        kpis.settled = kpis.pending = SettledWindow(6 if kpis.estimator is not None else 3,
+                                                    0.0)
+        problem = snap.shape_problem(template, values, "state")
+        if problem:
+            return problem.replace("this FMU", "this run's metrics")
+        problem = self._times_problem(values, master.t0, k, t)
+        if problem:
+            return problem
+        n = values["kpis"].n
+        if n != (k + 1 if scratch.enabled else 0):
+            return (f"kpis: {n} samples, expected {k + 1 if scratch.enabled else 0} (the "
+                    f"points 0 to {k})")
+        return ""
+
+    def resume(self, k: int, t: float, master: Master, state: Optional[Any]) -> None:
+        """Resumed at point k: the KPIs as saved (they include point k already).
+
+        Without a saved state the KPIs start at k (and cover only the resumed part); a run
+        from a state file always has one (the master checks: :meth:`resume_problem`).
+        """
+        if state is None:
+            self.observe(k, t, master)
+            return
+        from orchestrator.core.state import StateFileError
+
+        values, problem, warnings = self._restored(state, t)
+        if problem:
+            raise StateFileError(f"the metrics' saved state: {problem}")
+        for text in warnings:
+            log.warning("%s", text)
+        for name in self._STATE:
+            setattr(self, name, values[name])
 
     def summary(self) -> Dict[str, Any]:
         """Settling time, maxima, IAE/ISE/ITAE, range and control statistics (JSON-ready).

@@ -66,7 +66,7 @@ from orchestrator.core.events import Event, EventSchedule, Modification
 from orchestrator.core.fmi import bare_function
 from orchestrator.core.observer import Observer
 from orchestrator.core.signals import NEVER, StopRequest
-from orchestrator.core.state import StateFileError, SystemState, restore
+from orchestrator.core.state import StateFileError, SystemState, check_observers, restore
 from orchestrator.core.system import RECORDED_TYPES, Instance, System, unmodified_value
 
 log = logging.getLogger("auv_cosim.master")
@@ -440,6 +440,7 @@ class Master:
             resume = self.resume_from
             if resume is not None:
                 restore(self, resume)
+                check_observers(self, resume, columns)  # before any observer writes a file
             self.info.first_step = self.k
             for obs in self.observers:
                 obs.start(self.system, columns)

@@ -9,13 +9,21 @@ never writes files: observers do. Generic: nothing here knows the domain.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Optional, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple, Optional, Sequence
 
 if TYPE_CHECKING:  # type hints only: the master imports this module
     from orchestrator.core.master import Master
     from orchestrator.core.system import System
 
-__all__ = ["Observer"]
+__all__ = ["Observer", "SavedPoint", "has_state"]
+
+
+class SavedPoint(NamedTuple):
+    """The point a state file was saved at: the run's scenario, the step counter, the time."""
+
+    scenario: Any
+    k: int
+    t: float
 
 
 class Observer:
@@ -45,9 +53,34 @@ class Observer:
         """
         return None
 
+    @classmethod
+    def state_problem(cls, state: Any, point: SavedPoint) -> str:
+        """Why ``state`` cannot be a saved state of this class at ``point``, or "".
+
+        What the file alone shows (before any FMU or folder is made; the state file's check,
+        :func:`orchestrator.core.state.check_state_schema`). Default: a class without a state
+        (:meth:`state` not overridden) has none to check.
+        """
+        return ""
+
+    def resume_problem(self, k: int, t: float, master: Master, columns: Sequence[str],
+                       state: Any) -> str:
+        """Why this observer could not resume exactly from ``state`` at point k, or "".
+
+        Called by the master after the FMUs are restored and before any observer starts
+        (nothing written yet), with the system's ``columns``: a state must have exactly the
+        shape of the one this observer would save. Default: :meth:`state_problem`.
+        """
+        return type(self).state_problem(state, SavedPoint(master.system.scenario, k, t))
+
     def resume(self, k: int, t: float, master: Master, state: Optional[Any]) -> None:
         """The first point of a run resumed at point k, with the observer's saved ``state``.
 
         Default: :meth:`observe` (an observer without state sees the point as a first one).
         """
         self.observe(k, t, master)
+
+
+def has_state(observer: Observer) -> bool:
+    """True if ``observer`` carries a state across a state file (its class has :meth:`state`)."""
+    return type(observer).state is not Observer.state

@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, List, Optional, Sequence, Tuple
 
 from orchestrator.core import output
-from orchestrator.core.observer import Observer
+from orchestrator.core.observer import Observer, SavedPoint
 from orchestrator.core.output import OutputWriteError
 from orchestrator.core.system import System
 
@@ -149,32 +149,139 @@ class _RowObserver(Observer):
         return {"lo": list(self._lo), "hi": list(self._hi), "nan": list(self._nan),
                 "row_k": k, "row": list(row)}
 
+    STATE_KEYS = ("hi", "lo", "nan", "row", "row_k")
+
+    @classmethod
+    def state_problem(cls, state: Any, point: SavedPoint) -> str:
+        """Why ``state`` is not a recorder's state at ``point`` (see :func:`row_state_problem`)."""
+        sc = point.scenario
+        return row_state_problem(state, point.k, sc.start, sc.step, sc.record_every)
+
+    def resume_problem(self, k: int, t: float, master: Master, columns: Sequence[str],
+                       state: Any) -> str:
+        """Why this recorder could not resume from ``state`` (before :meth:`start`), or "".
+
+        Besides :func:`row_state_problem` with this run's columns: a row of point k is the
+        restored system's row (bit for bit), and each extreme of the open interval includes
+        the restored value of its signal at k.
+        """
+        present = set(columns)
+        extremes = [c for c in self.extremes_wanted if c in present]
+        n_columns = 1 + len(columns) + 2 * len(extremes)
+        sc = master.system.scenario
+        problem = row_state_problem(state, k, sc.start, sc.step, self.every, len(extremes),
+                                    n_columns)
+        if problem:
+            return problem
+        if state["row_k"] == k:
+            values = master.row()
+            for name, a, b in zip(columns, state["row"][1:], values):
+                if not (type(a) is type(b) and a == b
+                        and math.copysign(1.0, a) == math.copysign(1.0, b)):
+                    return (f"its row at t = {t!r} s has {name} = {a!r}, the saved outputs "
+                            f"{b!r}")
+        for i, c in enumerate(extremes if k % self.every else ()):  # (reset at a row)
+            v = master.value(c)
+            if not state["nan"][i] and not state["lo"][i] <= v <= state["hi"][i]:
+                return (f"the extremes of {c} since the last row, [{state['lo'][i]!r}, "
+                        f"{state['hi'][i]!r}], do not include its saved value {v!r} at "
+                        f"t = {t!r} s")
+        return ""
+
     def resume(self, k: int, t: float, master: Master, state: Optional[Any]) -> None:
         """Resumed at point k: the extremes as saved, and the row of k again if it had one.
 
         The point itself was observed by the run that saved it; the row of k is written
         again, so the results of the resumed run start at k as the unbroken run's rows do.
+        ``state`` was checked (:meth:`resume_problem`, by the master before the start).
         """
         if state is None:
             self.observe(k, t, master)
             return
         from orchestrator.core.state import StateFileError
 
-        n = len(self.extremes)
-        try:
-            lo, hi, nan = ([float(x) for x in state["lo"]], [float(x) for x in state["hi"]],
-                           [bool(x) for x in state["nan"]])
+        sc = getattr(getattr(master, "system", None), "scenario", None)
+        problem = (row_state_problem(state, k, sc.start, sc.step, self.every,
+                                     len(self.extremes), len(self.columns))
+                   if sc is not None else "no scenario")
+        if problem:
+            raise StateFileError(f"the recorder's saved state: {problem}")
+        self._lo, self._hi = list(state["lo"]), list(state["hi"])
+        self._nan = list(state["nan"])
+        if state["row_k"] == k:
             row = [float(x) for x in state["row"]]
-            row_k = int(state["row_k"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise StateFileError(f"the recorder's saved state is incomplete ({exc})") from None
-        if not len(lo) == len(hi) == len(nan) == n or (row_k == k and
-                                                      len(row) != len(self.columns)):
-            raise StateFileError("the recorder's saved state has other columns than this run")
-        self._lo, self._hi, self._nan = lo, hi, nan
-        if row_k == k:
             self._last_row = (k, row)
             self._row(row)
+
+
+def row_state_problem(state: Any, k: int, t0: float, h: float, every: int,
+                      n_extremes: Optional[int] = None, n_columns: Optional[int] = None
+                      ) -> str:
+    """Why ``state`` is not what a recorder saves at point k, or "" (``--from-state``).
+
+    The state is a table of exactly ``lo``, ``hi`` (floats, never NaN: ``inf`` and ``-inf``
+    for an interval without points), ``nan`` (bools), one each per extreme signal, ``row_k``
+    (an int) and ``row`` (floats). ``row_k`` is the point of the newest row, ``k - k % every``
+    (or -1 with an empty row, for a run resumed between two rows that has written none
+    since); the row's time is ``t0 + row_k h`` exactly (NaN is never a time) and its values
+    finite (a row with NaN is one of a failed run). At a row point the extremes were just
+    reset; between rows each interval holds points. ``n_extremes`` and ``n_columns`` (the
+    row's length, time included) are checked when given.
+    """
+    if not isinstance(state, dict) or sorted(state) != sorted(_RowObserver.STATE_KEYS):
+        got = sorted(state) if isinstance(state, dict) else _found(state)
+        return (f"expected a table of {', '.join(_RowObserver.STATE_KEYS)}, found {got}")
+    lo, hi, nan, row_k, row = (state[key] for key in ("lo", "hi", "nan", "row_k", "row"))
+    for key, value, want in (("lo", lo, (float,)), ("hi", hi, (float,)), ("nan", nan, (bool,)),
+                             ("row", row, (float, int, bool))):
+        if type(value) is not list:
+            return f"{key}: expected a list, found {_found(value)}"
+        for i, x in enumerate(value):
+            if type(x) not in want or x != x:
+                what = {"lo": "a float, not NaN", "hi": "a float, not NaN", "nan": "a bool",
+                        "row": "a number (a float, an integer or a bool), not NaN"}[key]
+                return f"{key}[{i}]: expected {what}, found {_found(x)}"
+    if not len(lo) == len(hi) == len(nan):
+        return f"lo, hi and nan have {len(lo)}, {len(hi)} and {len(nan)} items: one each per signal"
+    if n_extremes is not None and len(lo) != n_extremes:
+        return (f"lo has {len(lo)} items, expected {n_extremes} (one per signal with "
+                "extremes in this run)")
+    if type(row_k) is not int:
+        return f"row_k: expected an integer, found {_found(row_k)}"
+    newest = k - k % every
+    if row_k == -1 and not row and k % every:
+        pass  # resumed between two rows and saved before the next one: no row written yet
+    elif row_k != newest:
+        return (f"row_k: expected {newest} (the newest row at k = {k}, one row every "
+                f"{every} steps), found {row_k}")
+    else:
+        if n_columns is not None and len(row) != n_columns:
+            return (f"row: expected {n_columns} values (the time and this run's columns), "
+                    f"found {len(row)}")
+        if not row:
+            return "row: expected the row at row_k, found an empty list"
+        t_row = t0 + row_k * h
+        if type(row[0]) is not float or row[0] != t_row:
+            return f"row[0]: expected the time of row_k, {t_row!r} s, found {_found(row[0])}"
+        for i, x in enumerate(row):
+            if not math.isfinite(x):
+                return (f"row[{i}]: expected a finite value (a row with NaN or inf is one of a "
+                        f"failed run), found {x!r}")
+    if k % every == 0:
+        if any(x != math.inf for x in lo) or any(x != -math.inf for x in hi) or any(nan):
+            return ("lo, hi, nan: expected the extremes reset after the row at k = "
+                    f"{k} (inf, -inf, false), found {lo}, {hi}, {nan}")
+    else:
+        for i, (a, b, n) in enumerate(zip(lo, hi, nan)):
+            if not n and not a <= b:
+                return f"lo[{i}] = {a!r} is above hi[{i}] = {b!r}"
+    return ""
+
+
+def _found(value: Any) -> str:
+    from orchestrator.core.state import found
+
+    return found(value)
 
 
 class MemoryRecorder(_RowObserver):

@@ -40,10 +40,10 @@ import math
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Dict, Optional
+from typing import TYPE_CHECKING, Any, Callable, Dict, Mapping, Optional, Sequence
 
 from orchestrator.core.errors import MasterError
-from orchestrator.core.observer import Observer
+from orchestrator.core.observer import Observer, SavedPoint, has_state
 from orchestrator.core.output import write_json_atomic
 from orchestrator.core.scenario import Scenario, ScenarioError
 
@@ -130,7 +130,8 @@ class SystemState:
 
     def observer(self, name: str) -> Optional[Any]:
         """The saved state of the observer class ``name``, or None."""
-        return self.data.get("observers", {}).get(name)
+        saved = self.data.get("observers")
+        return saved.get(name) if isinstance(saved, dict) else None
 
     def fail(self, problem: str) -> StateFileError:
         """A :class:`StateFileError` naming this file."""
@@ -162,15 +163,242 @@ def _first_difference(a: Any, b: Any, where: str = "") -> str:
     return "" if a == b else where.rstrip(".") or "(top level)"
 
 
-def read_state(path: Path, scenario: Scenario) -> SystemState:
+# -- the file's schema: every key, its exact type and range, before anything is made ---------
+#: the keys of a state file: required, and those only some files have (``held``)
+KEYS = frozenset({"format", "version", "sha256", "time", "k", "scenario", "instances",
+                  "observers"})
+OPTIONAL_KEYS = frozenset({"held"})
+INSTANCE_KEYS = frozenset({"fmu", "guid", "state", "outputs"})
+SCENARIO_KEYS = frozenset({"name", "identity", "sha256"})
+#: the exact Python type of a saved output value, by its FMI type (bool is no Integer)
+OUTPUT_TYPES: Dict[str, type] = {"Real": float, "Integer": int, "Boolean": bool}
+
+
+def kind(value: Any) -> str:
+    """A JSON value's kind in messages: ``a bool``, ``a str``, ``a list``, ``null`` ..."""
+    if value is None:
+        return "null"
+    name = type(value).__name__
+    return f"{'an' if name[0] in 'aeiou' else 'a'} {name}"
+
+
+def found(value: Any) -> str:
+    """``value`` and its kind for a message (long values cut)."""
+    text = repr(value)
+    if len(text) > 60:
+        text = text[:57] + "..."
+    return f"{text} ({kind(value)})"
+
+
+def exact(value: Any, type_: type) -> bool:
+    """True if ``value`` is of exactly ``type_`` (a bool is no int, an int no float)."""
+    return type(value) is type_
+
+
+def check_envelope(path: Path, data: Any) -> None:
+    """The file is a state file of this version: ``format``, and ``version`` the int 1.
+
+    Raises
+    ------
+    StateFileError
+        Not a JSON object with the format, or ``version`` not exactly the integer 1 (``true``
+        or ``1.0`` are not 1).
+    """
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise StateFileError(f"{path}: not an auv-cosim state file (no format {FORMAT!r})")
+    version = data.get("version")
+    if not exact(version, int):
+        raise StateFileError(f"{path}: key 'version': expected the integer {VERSION}, found "
+                             f"{found(version)}")
+    if version != VERSION:
+        raise StateFileError(f"{path}: state file version {version!r}; this auv-cosim reads "
+                             f"version {VERSION}")
+
+
+def check_state_schema(path: Path, data: Dict[str, Any], scenario: Scenario,
+                       observers: Optional[Mapping[str, Any]] = None) -> None:
+    """Check a parsed state file completely against ``scenario``, without its FMUs.
+
+    The schema follows from the scenario (see the module notes): the keys (none missing, none
+    unknown), ``time`` a finite float at ``t0 + k h`` and ``k`` an int within the run, the
+    scenario's identity, its instances by name with their entries (base64 states, outputs
+    of exact types, Real ones finite), the ``held`` values of its hold events, and the
+    observers' states. The checksum is not relied on: anyone can recompute it.
+
+    Parameters
+    ----------
+    path : Path
+        The file (named in the messages).
+    data : dict
+        Its parsed content (after :func:`check_envelope`).
+    scenario : Scenario
+        The scenario of the run that resumes from it.
+    observers : mapping, optional
+        The observers of that run that carry a state, by class name, to their classes: their
+        ``state_problem`` checks each saved state (:meth:`Observer.state_problem`); the file
+        must hold exactly these. ``None``: the section is checked to be a table of states by
+        name, and the master checks them against its observers before they start.
+
+    Raises
+    ------
+    StateFileError
+        One line naming the file, the key, what was expected and what was found.
+    """
+    def fail(problem: str) -> StateFileError:
+        return StateFileError(f"{path}: {problem}")
+
+    missing = sorted(KEYS - set(data))
+    if missing:
+        raise fail(f"incomplete state file (no key {missing[0]!r})")
+    unknown = sorted(set(data) - KEYS - OPTIONAL_KEYS)
+    if unknown:
+        raise fail(f"unknown key {unknown[0]!r} (a state file has "
+                   f"{', '.join(sorted(KEYS | OPTIONAL_KEYS))})")
+    _check_scenario(data["scenario"], scenario, fail)
+    t, k = data["time"], data["k"]
+    if not exact(t, float):
+        raise fail(f"key 'time': expected a time in seconds (a float), found {found(t)}")
+    if not exact(k, int):
+        raise fail(f"key 'k': expected the step counter (an integer), found {found(k)}")
+    try:
+        index = point_index(scenario, t, "its time")
+    except StateFileError as exc:
+        raise fail(str(exc)) from None
+    if index != k:
+        raise fail(f"its time {t!r} s and step counter {k} disagree")
+    _check_instances(data["instances"], scenario, fail)
+    _check_held(data, scenario, k, fail)
+    _check_observers(data["observers"], SavedPoint(scenario, k, t), observers, fail)
+
+
+def _check_scenario(saved: Any, scenario: Scenario, fail: Callable[[str], StateFileError]
+                    ) -> None:
+    if not isinstance(saved, dict) or set(saved) != SCENARIO_KEYS \
+            or not exact(saved["name"], str):
+        raise fail(f"key 'scenario': expected a table of {', '.join(sorted(SCENARIO_KEYS))} "
+                   f"(name a string), found {found(saved)}")
+    identity = scenario_identity(scenario)
+    if saved["identity"] != identity:
+        diff = _first_difference(saved["identity"] if isinstance(saved["identity"], dict)
+                                 else {}, identity)
+        raise fail(f"was saved from scenario {saved['name']!r} with other settings than "
+                   f"{scenario.name!r} (first difference: {diff}); a run from a state must "
+                   "have the same scenario, step, scheme and parameters (the stop may differ)")
+    if saved["sha256"] != hashlib.sha256(canonical(identity)).hexdigest():
+        raise fail("key 'scenario.sha256': not the SHA-256 of the scenario's identity")
+
+
+def _check_instances(saved: Any, scenario: Scenario,
+                     fail: Callable[[str], StateFileError]) -> None:
+    names = sorted(scenario.instances)
+    if not isinstance(saved, dict):
+        raise fail(f"key 'instances': expected a table of the instances {names}, found "
+                   f"{found(saved)}")
+    if sorted(saved) != names:
+        raise fail(f"has the instances {sorted(saved)}, the system has {names}")
+    for name in names:
+        entry, where = saved[name], f"instances.{name}"
+        if not isinstance(entry, dict) or set(entry) != INSTANCE_KEYS:
+            got = sorted(entry) if isinstance(entry, dict) else found(entry)
+            raise fail(f"key {where!r}: expected a table of {', '.join(sorted(INSTANCE_KEYS))}"
+                       f", found {got}")
+        for key in ("fmu", "guid", "state"):
+            if not exact(entry[key], str) or not entry[key]:
+                raise fail(f"key '{where}.{key}': expected a non-empty string, found "
+                           f"{found(entry[key])}")
+        try:
+            base64.b64decode(entry["state"].encode("ascii"), validate=True)
+        except (binascii.Error, ValueError):
+            raise fail(f"the FMU state of instance {name!r} is not base64 text") from None
+        outputs = entry["outputs"]
+        if not isinstance(outputs, dict) or not set(outputs) <= set(OUTPUT_TYPES):
+            raise fail(f"key '{where}.outputs': expected a table by type "
+                       f"({', '.join(OUTPUT_TYPES)}), found {found(outputs)}")
+        for type_, values in outputs.items():
+            if not isinstance(values, dict):
+                raise fail(f"key '{where}.outputs.{type_}': expected a table of values by "
+                           f"output name, found {found(values)}")
+            for out, value in values.items():
+                ok = exact(value, OUTPUT_TYPES[type_]) and (type_ != "Real"
+                                                            or math.isfinite(value))
+                if not ok:
+                    want = {"Real": "a finite float (an output of a run that has not failed)",
+                            "Integer": "an integer", "Boolean": "a bool"}[type_]
+                    raise fail(f"key '{where}.outputs.{type_}.{out}': expected {want}, found "
+                               f"{found(value)}")
+
+
+def _check_held(data: Dict[str, Any], scenario: Scenario, k: int,
+                fail: Callable[[str], StateFileError]) -> None:
+    holds = [ev for ev in scenario.events if ev.action == "hold"]
+    if not holds:
+        if "held" in data:
+            raise fail("key 'held': the scenario has no hold events")
+        return
+    expected = sorted(str(ev.index) for ev in holds if not ev.automatic and ev.k < k)
+    saved = data.get("held")
+    if not isinstance(saved, dict) or sorted(saved) != expected:
+        got = sorted(saved) if isinstance(saved, dict) else "none"
+        raise fail(f"key 'held': its held values (entries {got}) are not those of the "
+                   f"scenario's hold events before t = {data['time']!r} s (entries {expected})")
+    # each value's type is its variable's (Real, Integer, Boolean): checked with the FMUs
+    # loaded (_restore_held), before any observer starts
+
+
+def _check_observers(saved: Any, point: SavedPoint, observers: Optional[Mapping[str, Any]],
+                     fail: Callable[[str], StateFileError]) -> None:
+    if not isinstance(saved, dict):
+        raise fail(f"key 'observers': expected a table of the observers' states by name, "
+                   f"found {found(saved)}")
+    if observers is None:
+        return
+    problem = observer_names_problem(sorted(saved), sorted(observers))
+    if problem:
+        raise fail(problem)
+    for name, cls in observers.items():
+        problem = cls.state_problem(saved[name], point)
+        if problem:
+            raise fail(f"key 'observers.{name}': {problem}")
+
+
+def observer_names_problem(saved: Sequence[str], expected: Sequence[str]) -> str:
+    """Why a file's observer states (by name) are not those of the run's observers, or ""."""
+    missing = [n for n in expected if n not in saved]
+    if missing:
+        return (f"key 'observers': no saved state of observer {missing[0]!r} (this run's "
+                f"observers with a state: {', '.join(expected) or 'none'}); without it the "
+                "resumed run could not go on as the unbroken one")
+    extra = [n for n in saved if n not in expected]
+    if extra:
+        return (f"key 'observers': the state of observer {extra[0]!r}, which this run does "
+                f"not have (its observers with a state: {', '.join(expected) or 'none'})")
+    return ""
+
+
+def read_state(path: Path, scenario: Scenario,
+               observers: Optional[Mapping[str, Any]] = None) -> SystemState:
     """Read and check a state file against ``scenario`` (its FMUs are checked by the master).
+
+    The whole file is checked (:func:`check_state_schema`) before anything is made: a
+    caller reads it before it creates a results folder.
+
+    Parameters
+    ----------
+    path : Path
+        The state file.
+    scenario : Scenario
+        The scenario of the resumed run.
+    observers : mapping, optional
+        The run's observers with a state, by class name, to their classes (see
+        :func:`check_state_schema`; :func:`orchestrator.run.state_observers` gives those of
+        ``auv-cosim run``).
 
     Raises
     ------
     StateFileError
         The file is missing, unreadable, not UTF-8 JSON, not a state file, of another version,
-        altered (checksum), of another scenario or settings, or at a time the scenario does
-        not have.
+        altered (checksum), of another scenario or settings, at a time the scenario does
+        not have, or any key of it is missing, unknown, of another type or out of its range.
     """
     path = Path(path)
     try:
@@ -188,39 +416,13 @@ def read_state(path: Path, scenario: Scenario) -> SystemState:
     except (ValueError, RecursionError) as exc:
         raise StateFileError(f"{path}: not JSON ({exc}; truncated, or not a state "
                              "file)") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise StateFileError(f"{path}: not an auv-cosim state file (no format "
-                             f"{FORMAT!r})")
-    if data.get("version") != VERSION:
-        raise StateFileError(f"{path}: state file version {data.get('version')!r}; this "
-                             f"auv-cosim reads version {VERSION}")
+    check_envelope(path, data)
     body = {k: v for k, v in data.items() if k != "sha256"}
     if data.get("sha256") != hashlib.sha256(canonical(body)).hexdigest():
         raise StateFileError(f"{path}: the checksum does not match: the file was altered "
                              "or damaged")
-    state = SystemState(path, data)
-    try:
-        saved = data["scenario"]
-        t, k = float(data["time"]), int(data["k"])
-        instances = data["instances"]
-        if not isinstance(instances, dict) or not isinstance(saved, dict):
-            raise TypeError("instances and scenario must be tables")
-    except (KeyError, TypeError, ValueError) as exc:
-        raise state.fail(f"incomplete state file ({exc})") from None
-    identity = scenario_identity(scenario)
-    if saved.get("identity") != identity:
-        diff = _first_difference(saved.get("identity") or {}, identity)
-        raise state.fail(f"was saved from scenario {saved.get('name')!r} with other settings "
-                         f"than {scenario.name!r} (first difference: {diff}); a run from a "
-                         "state must have the same scenario, step, scheme and parameters "
-                         "(the stop may differ)")
-    try:
-        index = point_index(scenario, t, "its time")
-    except StateFileError as exc:
-        raise state.fail(str(exc)) from None
-    if index != k:
-        raise state.fail(f"its time {t!r} s and step counter {k} disagree")
-    return state
+    check_state_schema(path, data, scenario, observers)
+    return SystemState(path, data)
 
 
 # -- capture and restore: the system's state at a point, through the master's FMI calls -------
@@ -349,6 +551,30 @@ def restore(master: Master, state: SystemState) -> None:
                     from None
     _restore_held(master, state)
     master.k = state.k
+
+
+def check_observers(master: Master, state: SystemState, columns: Sequence[str]) -> None:
+    """The saved observer states are exactly those of ``master``'s observers, each resumable.
+
+    Called after :func:`restore`, before any observer starts (no results file is open): the
+    file's states, by class name, must be those of the observers that carry one
+    (:func:`orchestrator.core.observer.has_state`), and each must be what that observer
+    would have saved at the point (:meth:`Observer.resume_problem`).
+
+    Raises
+    ------
+    StateFileError
+        A state missing, one of an observer the run does not have, or one of another shape.
+    """
+    saved = state.data["observers"]
+    mine = {type(obs).__name__: obs for obs in master.observers if has_state(obs)}
+    problem = observer_names_problem(sorted(saved), sorted(mine))
+    if problem:
+        raise state.fail(problem)
+    for name, obs in mine.items():
+        problem = obs.resume_problem(state.k, state.time, master, columns, saved[name])
+        if problem:
+            raise state.fail(f"key 'observers.{name}': {problem}")
 
 
 class StateSaver(Observer):
