@@ -364,3 +364,65 @@ def test_a_state_is_data_never_code() -> None:
         assert st.same(st.snapshot(a._state_attributes()), before)   # nothing half-applied
     a.log_queue.clear()
     assert a.do_step(5 * H, H) and not _errors(a)                     # and it steps on
+
+
+def test_a_state_that_has_stepped_holds_its_model_and_a_clock_of_the_run() -> None:
+    """Issue #31: a payload (its CRC recomputed) whose ``_model`` is None was accepted, since
+    the schema declared the model optional everywhere: the FMU rebuilt it from the parameters
+    at the next step, its running state lost (10 of 11 rows of the resumed run differed).
+    None is a model only before the first step, with the parameters still to build (or when
+    they are refused). The clock: ``steps`` from 0 to 2^53 (2^70 was accepted, and the
+    sensor samples by it), times finite, ``time`` not before ``t0``."""
+    from fmus.slave_base import MAX_STEPS
+
+    a = _adapter("AntsmcController")
+    for k in range(5):
+        a.get_real(sorted(a._real_out_index))
+        assert a.do_step(k * H, H)
+    good = a._get_fmu_state()
+    before = st.snapshot(a._state_attributes())
+
+    def tampered(**changes: Any) -> dict:
+        attrs = st.restore(good["attributes"])
+        attrs.update(changes)
+        return dict(good, attributes=st.snapshot(attrs))
+
+    for changes, text in (({"_model": None}, "state['_model'] is None, where this FMU holds "
+                                             "an AntsmcController object"),
+                          ({"_model": None, "_params_dirty": True},
+                           "state['_model'] is None, where this FMU holds"),
+                          ({"steps": 2 ** 70}, "state['steps'] = 1180591620717411303424: a "
+                                               "step counter is from 0 to 2^53"),
+                          ({"steps": MAX_STEPS + 1}, "a step counter is from 0 to 2^53"),
+                          ({"steps": -1}, "a step counter is from 0 to 2^53"),
+                          ({"time": math.nan}, "a time is finite"),
+                          ({"t0": math.inf}, "a time is finite"),
+                          ({"time": -1.0}, "not a time of the run"),
+                          ({"steps": 0}, "not a time of the run")):
+        a.log_queue.clear()
+        a._set_fmu_state(tampered(**changes))
+        errors = _errors(a)
+        assert any(text in m and "refused" in m and "the state is unchanged" in m
+                   for m in errors), (changes, text, errors)
+        assert st.same(st.snapshot(a._state_attributes()), before)
+    a.log_queue.clear()
+    a._set_fmu_state(tampered(steps=MAX_STEPS))  # the largest count is a count
+    assert not _errors(a)
+    a._set_fmu_state(good)
+    assert a.do_step(5 * H, H) and not _errors(a)
+
+
+def test_a_state_before_the_model_is_built_is_accepted() -> None:
+    """An instance not yet initialized has no model (None, its parameters to build): its
+    state restores, and the instance builds the model at initialization as a new one does."""
+    from fmus.antsmc_controller import AntsmcController
+
+    new = AntsmcController(instance_name="s", resources=None)
+    new.setup_experiment(0.0)
+    state = new._get_fmu_state()
+    assert dict(p for p in state["attributes"]["d"])["_model"] is None
+    b = _adapter("AntsmcController")
+    b._set_fmu_state(state)
+    assert not _errors(b) and b._model is None
+    b.exit_initialization_mode()
+    assert b._model is not None and b.do_step(0.0, H) and not _errors(b)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
+import math
 from pathlib import Path
 from typing import Any, Dict, Tuple
 
@@ -284,3 +285,175 @@ def test_save_state_before_the_resumed_point_is_refused(good_state, fmus, tmp_pa
               str(good_state), "--save-state", "1", str(tmp_path / "s.json")], fmus)
     assert rc == 2
     one_error_line(capsys, "--save-state 1.0: before the time of --from-state (1.5 s)")
+
+
+# -- issue #31, rows 4 and 10: the file checked completely, observers included, before any
+# folder is made; exact types; NaN never a time. Each file is recomputed with a valid checksum
+# (as anyone can: write_state), so only the schema can refuse it.
+def _fmu_payload(data: Dict[str, Any], name: str, change: Any) -> Dict[str, Any]:
+    """``data`` with instance ``name``'s FMU state changed by ``change(attributes pairs)`` and
+    its header (length, CRC-32) recomputed."""
+    from helpers import state_payload, with_payload
+
+    blob = base64.b64decode(data["instances"][name]["state"])
+    payload = json.loads(state_payload(blob))
+    change({pair[0]: pair for pair in payload["attributes"]["d"]})
+    text = json.dumps(payload, separators=(",", ":"), allow_nan=True).encode()
+    data["instances"][name]["state"] = base64.b64encode(with_payload(blob, text)).decode()
+    return data
+
+
+def _set(pairs: Dict[str, list], key: str, value: Any) -> None:
+    pairs[key][1] = value
+
+
+def _observers(change: Any) -> Any:
+    def edit(d: Dict[str, Any]) -> Dict[str, Any]:
+        change(d["observers"])
+        return d
+    return edit
+
+
+def _metrics_tree(change: Any) -> Any:
+    """A change of the metrics' restored values, saved back as a tree."""
+    from components import state as snap
+
+    def edit(d: Dict[str, Any]) -> Dict[str, Any]:
+        values = snap.restore(d["observers"]["MetricsObserver"], ("orchestrator.auv.kpis",))
+        change(values)
+        d["observers"]["MetricsObserver"] = snap.snapshot(values, ("orchestrator.auv.kpis",))
+        return d
+    return edit
+
+
+def _nan_row(obs: Dict[str, Any]) -> None:
+    obs["CsvRecorder"]["row"] = [math.nan] * len(obs["CsvRecorder"]["row"])
+
+
+def _shorter(*keys: str) -> Any:
+    def change(obs: Dict[str, Any]) -> None:
+        for key in keys:
+            obs["CsvRecorder"][key] = obs["CsvRecorder"][key][:-1]
+    return change
+
+
+def _drop_iae(values: Dict[str, Any]) -> None:
+    values["kpis"].errors.iae.pop()
+
+
+def _nan_time(values: Dict[str, Any]) -> None:
+    values["kpis"].errors.t_last = math.nan
+
+
+# case: (change of the parsed good state, fragments of the one error line)
+CRAFTED = {
+    # row 4: the observers section
+    "observers 'x'": (lambda d: dict(d, observers="x"),
+                      ["key 'observers': expected a table of the observers' states by name, "
+                       "found 'x' (a str)"]),
+    "observers {}": (lambda d: dict(d, observers={}),
+                     ["key 'observers': no saved state of observer 'CsvRecorder'"]),
+    "observers missing": (lambda d: {k: v for k, v in d.items() if k != "observers"},
+                          ["incomplete state file (no key 'observers')"]),
+    "MetricsObserver deleted": (_observers(lambda o: o.pop("MetricsObserver")),
+                                ["no saved state of observer 'MetricsObserver'",
+                                 "could not go on as the unbroken one"]),
+    "an observer the run does not have": (
+        _observers(lambda o: o.update(Benchmark={"a": 1})),
+        ["the state of observer 'Benchmark', which this run does not have"]),
+    "recorder lists of different lengths": (
+        _observers(_shorter("lo")),
+        ["key 'observers.CsvRecorder': lo, hi and nan have 5, 6 and 6 items"]),
+    "recorder extremes one signal short": (  # consistent: found with the run's columns
+        _observers(_shorter("lo", "hi", "nan")),
+        ["key 'observers.CsvRecorder': lo has 5 items, expected 6"]),
+    "recorder row one value short": (
+        _observers(_shorter("row")),
+        ["key 'observers.CsvRecorder': row: expected 80 values", "found 79"]),
+    "recorder row all NaN": (_observers(_nan_row),
+                             ["key 'observers.CsvRecorder': row[0]: expected a number",
+                              "not NaN, found nan (a float)"]),
+    "recorder row not the saved outputs": (
+        _observers(lambda o: o["CsvRecorder"]["row"].__setitem__(3, 1.25)),
+        ["key 'observers.CsvRecorder': its row at t = 1.5 s has ", " = 1.25, the saved "
+         "outputs "]),
+    "recorder row_k a string": (
+        _observers(lambda o: o["CsvRecorder"].__setitem__("row_k", "150")),
+        ["row_k: expected an integer, found '150' (a str)"]),
+    "metrics IAE list one short": (_metrics_tree(_drop_iae),
+                                   ["key 'observers.MetricsObserver': ",
+                                    "errors.iae has 2 items, where this run's metrics holds 3"]),
+    "metrics time NaN": (_metrics_tree(_nan_time),
+                         ["key 'observers.MetricsObserver': kpis.errors.t_last: expected a "
+                          "finite time (a float) or None, found nan"]),
+    "metrics band changed": (
+        _metrics_tree(lambda v: setattr(v["kpis"].errors, "band", (0.5, 0.01, 0.01))),
+        ["errors.band is not what this run's metrics makes of the state's parameters"]),
+    "controller._model null": (
+        lambda d: _fmu_payload(d, "controller", lambda p: _set(p, "_model", None)),
+        ["instance 'controller': fmi2SetFMUstate refused the saved state",
+         "state['_model'] is None, where this FMU holds"]),
+    # row 10: exact types and ranges
+    "version true": (lambda d: dict(d, version=True),
+                     ["key 'version': expected the integer 1, found True (a bool)"]),
+    "k a string": (lambda d: dict(d, k="150"),
+                   ["key 'k': expected the step counter (an integer), found '150' (a str)"]),
+    "k a float": (lambda d: dict(d, k=150.5),
+                  ["key 'k': expected the step counter (an integer), found 150.5 (a float)"]),
+    "k true": (lambda d: dict(d, k=True), ["key 'k': expected the step counter (an integer), "
+                                           "found True (a bool)"]),
+    "time a string": (lambda d: dict(d, time="1.5"),
+                      ["key 'time': expected a time in seconds (a float), found '1.5'"]),
+    "k beyond the run": (lambda d: dict(d, k=2 ** 70, time=2.0 ** 70 * 0.01),
+                         ["outside the run (0.0 s to 2.0 s)"]),
+    "FMU steps 2^70": (
+        lambda d: _fmu_payload(d, "target", lambda p: _set(p, "steps", 2 ** 70)),
+        ["instance 'target': fmi2SetFMUstate refused the saved state",
+         "state['steps'] = 1180591620717411303424: a step counter is from 0 to 2^53"]),
+    "an unknown key": (lambda d: dict(d, note="hi"), ["unknown key 'note'"]),
+    "a Real output as text": (
+        lambda d: (d["instances"]["plant"]["outputs"]["Real"].update(xi="1.0"), d)[1],
+        ["key 'instances.plant.outputs.Real.xi': expected a finite float", "found '1.0'"]),
+    "a Real output NaN": (
+        lambda d: (d["instances"]["plant"]["outputs"]["Real"].update(xi=math.nan), d)[1],
+        ["key 'instances.plant.outputs.Real.xi': expected a finite float", "found nan"]),
+    "scenario checksum": (
+        lambda d: (d["scenario"].update(sha256="0" * 64), d)[1],
+        ["key 'scenario.sha256': not the SHA-256 of the scenario's identity"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CRAFTED))
+def test_a_crafted_state_file_is_refused_before_any_folder(case, good_state, fmus, tmp_path,
+                                                           capsys):
+    """A crafted file with a valid checksum: one line naming the file, the key, what was
+    expected and found; exit status 2; no --out folder (not even results.csv.part)."""
+    change, fragments = CRAFTED[case]
+    path = tmp_path / "crafted.json"
+    path.write_text(_resave(change(json.loads(good_state.read_text()))))  # checksum anew
+    capsys.readouterr()
+    out_dir = tmp_path / "out"
+    rc = run([str(PAPER), "--stop", "2", "--out", str(out_dir), "--from-state", str(path)],
+             fmus)
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {path}: "), err
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    assert not out_dir.exists()
+
+
+def test_the_good_state_passes_the_schema_and_resumes(good_state, fmus, tmp_path):
+    """The file the crafted ones come from resumes (the tail of the unbroken run: the split
+    tests above compare it bit for bit)."""
+    from orchestrator.core.scenario import load_scenario
+    from orchestrator.core.state import read_state
+    from orchestrator.run import state_observers
+
+    scenario = load_scenario(PAPER, {"stop": 2.0})
+    assert read_state(good_state, scenario, observers=state_observers()).k == 150
+    assert run([str(PAPER), "--stop", "2", "--out", str(tmp_path / "o"), "--from-state",
+                str(good_state)], fmus) == 3
+    assert (tmp_path / "o" / "results.csv").exists()

@@ -27,6 +27,31 @@ from it. The file (UTF-8 JSON, written atomically) holds:
 Floats are written with ``repr`` (exact); ``Infinity`` and ``NaN`` as Python's json writes them.
 Every problem with a file is a :class:`StateFileError` (a :class:`ScenarioError`: bad input,
 exit status 2), one line naming the file and the problem.
+
+The checks (issue #31). The checksum proves nothing (anyone can recompute it, as
+:func:`write_state` does), so a file is checked completely against a schema that follows from
+the scenario and the run's observers, never from the file, in two stages:
+
+* from the file alone, by :func:`read_state` (:func:`check_envelope`,
+  :func:`check_state_schema`), before the CLI makes any folder: the keys above, none missing
+  and none unknown (``held`` exactly when the scenario has hold events, holding the entries
+  of those before T); exact types (a bool is no integer, a string no number): ``version`` the
+  integer 1, ``k`` an integer from 0 to the run's steps (a state at the stop is one to go on
+  from with a later stop), ``time`` a finite float at t0 + k h; the scenario's identity and
+  its SHA-256; the scenario's instances, each with exactly ``fmu``, ``guid``, ``state``
+  (base64) and ``outputs`` by type, Real outputs finite floats (a non-finite output is one
+  of a failed run: this project's FMUs never give one), Integer ones integers, Boolean ones
+  bools; ``observers`` a table holding exactly the states of the run's observers that carry
+  one (``auv-cosim run``: :func:`orchestrator.run.state_observers`): one missing is refused,
+  not restarted (its quantities would cover only the resumed part), one the run does not
+  have is refused too; each checked by its class (:meth:`Observer.state_problem`);
+* with the FMUs loaded, by the master before any observer starts (no results file is open,
+  and the folder the CLI made is removed): the FMUs and GUIDs, each FMU state accepted by its
+  FMU (its own schema: ``components.state.shape_problem``), the outputs' names, the held
+  values' types, and each observer's state against the run's columns
+  (:func:`check_observers`, :meth:`Observer.resume_problem`).
+
+NaN is never a time: not T, not a recorded row's time, not any time in the metrics.
 """
 
 from __future__ import annotations
