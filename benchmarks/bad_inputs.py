@@ -250,6 +250,7 @@ class Campaign:
         return kind, what, cmd, out
 
     def run_one(self, i: int) -> Dict[str, Any]:
+        """Run case ``i`` in its own process; its outcome and problems (module notes)."""
         kind, what, cmd, out = self.make(i)
         t0 = time.monotonic()
         try:
