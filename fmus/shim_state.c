@@ -47,6 +47,7 @@ typedef struct ShimState {
     fmi2FMUstate inner;           /* pythonfmu's state: the Python object */
     unsigned char* blob;          /* cached serialized form (header + payload), or NULL */
     size_t blob_n;
+    unsigned fsm;                 /* the FMI state it was taken in (ST_*); 0: deserialized */
 } ShimState;
 
 static ShimState* states = NULL;  /* every live state of this binary */
@@ -153,8 +154,10 @@ static uint64_t get_le(const unsigned char* p, int n) {
         return fmi2Error;                                                                \
     }
 
+/* The six functions are allowed in the same states (FMI 2.0 section 4.2.4): all but
+ * stepInProgress and fatal (ST_SETTLED). */
 EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate* st) {
-    GET_INSTANCE(c);
+    GET_INSTANCE_IN(c, ST_SETTLED, "fmi2GetFMUstate");
     NEED(st, "fmi2GetFMUstate", "the FMU state pointer");
     ShimState* old = NULL;
     if (*st) { /* FMI 2.0: a state returned before, to be overwritten */
@@ -178,6 +181,7 @@ EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate* st) {
         free(old->blob);
         old->blob = NULL;
         old->blob_n = 0;
+        old->fsm = s->state;
         if (previous) INNER(fmi2FreeFMUstate)(s->inner, &previous);
         return status;
     }
@@ -187,18 +191,32 @@ EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate* st) {
         shim_log(s, fmi2Error, "fmi2GetFMUstate: out of memory");
         return fmi2Error;
     }
+    q->fsm = s->state;
     *st = (fmi2FMUstate)q;
     return status;
 }
 
+/* A restored FMU state brings back the FMI state it was taken in (fmi2GetFMUstate); one that
+ * was deserialized (its FMI state unknown: the blob does not carry it) brings an instance in
+ * state error back to stepComplete (FMI 2.0 section 2.1.3: after fmi2Error, "it can be tried
+ * to restart the simulation from a formerly stored FMU state") and leaves other states. */
 EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) {
-    GET_INSTANCE(c);
+    GET_INSTANCE_IN(c, ST_SETTLED, "fmi2SetFMUstate");
     STATE_NEED(q, st, "fmi2SetFMUstate");
-    return CHECKED(s, INNER(fmi2SetFMUstate)(s->inner, q->inner));
+    fmi2Status status = CHECKED(s, INNER(fmi2SetFMUstate)(s->inner, q->inner));
+    if (status <= fmi2Warning) {
+        if (q->fsm) s->state = q->fsm;
+        else if (s->state == ST_ERROR) s->state = ST_STEP_COMPLETE;
+        if (s->state != ST_ERROR) {
+            free(s->failure);
+            s->failure = NULL;
+        }
+    }
+    return status;
 }
 
 EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate* st) {
-    GET_INSTANCE(c);
+    GET_INSTANCE_IN(c, ST_SETTLED, "fmi2FreeFMUstate");
     NEED(st, "fmi2FreeFMUstate", "the FMU state pointer");
     if (!*st) return fmi2OK; /* FMI 2.0: a NULL state is ignored */
     STATE_NEED(q, *st, "fmi2FreeFMUstate");
@@ -246,7 +264,7 @@ static fmi2Status ensure_blob(Instance* s, ShimState* q, const char* fn) {
 }
 
 EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate st, size_t* n) {
-    GET_INSTANCE(c);
+    GET_INSTANCE_IN(c, ST_SETTLED, "fmi2SerializedFMUstateSize");
     NEED(n, "fmi2SerializedFMUstateSize", "the size pointer");
     STATE_NEED(q, st, "fmi2SerializedFMUstateSize");
     fmi2Status status = ensure_blob(s, q, "fmi2SerializedFMUstateSize");
@@ -256,7 +274,7 @@ EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate st, s
 
 EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate st, fmi2Byte b[],
                                         size_t n) {
-    GET_INSTANCE(c);
+    GET_INSTANCE_IN(c, ST_SETTLED, "fmi2SerializeFMUstate");
     STATE_NEED(q, st, "fmi2SerializeFMUstate");
     NEED(b || n == 0, "fmi2SerializeFMUstate", "the byte array");
     fmi2Status status = ensure_blob(s, q, "fmi2SerializeFMUstate");
@@ -313,7 +331,7 @@ static const char* blob_problem(const unsigned char* b, size_t n, char* why, siz
 
 EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n,
                                           fmi2FMUstate* st) {
-    GET_INSTANCE(c);
+    GET_INSTANCE_IN(c, ST_SETTLED, "fmi2DeSerializeFMUstate");
     NEED(st, "fmi2DeSerializeFMUstate", "the FMU state pointer");
     NEED(b || n == 0, "fmi2DeSerializeFMUstate", "the byte array");
     char why[512];

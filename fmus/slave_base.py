@@ -19,7 +19,9 @@ Semantics (FMI 2.0 co-simulation):
   instance is then failed (``fmi_status`` reads 3) and every ``fmi2DoStep`` fails, repeating
   the message, so not a single step is taken with a bad parameter.
 * ``fmi2DoStep`` with a non-finite input, an output that would be non-finite, a bad
-  communication point or step size, a model error or any other exception logs an error
+  communication point or step size (also a point that is not the FMU's time, the start time
+  or where the last step ended, within ``_TIME_TOL`` relative: FMI 2.0 section 4.2.2), a model
+  error or any other exception logs an error
   naming the culprit (input, output, time) and returns ``False``; the state is left at the
   last good communication point.
 * No Python exception ever leaves a callback: pythonfmu 0.7 turns one into ``fmi2Fatal`` and
@@ -95,6 +97,16 @@ def _str(value: Any) -> str:
 
 _CAST_SET = dict(_CAST, String=_str)
 _INF = math.inf
+# fmi2DoStep's currentCommunicationPoint must be the FMU's time, where the last step ended
+# (t + h as the FMU computed it) or the start time (FMI 2.0 section 4.2.2). A master computes
+# its points its own way: fmpy as t_{k+1} = t0 + (k+1) H with H = t_{k+1} - t_k exact (then
+# t_k + H is exactly t_{k+1}); this project's master as t0 + k h (t_k + h and t0 + (k+1) h
+# differ by the roundings of k h, t0 + k h and t_k + h, each at most half an ulp of
+# |t0| + |t|); libcosim converts integer nanoseconds to seconds (a few roundings more). The
+# tolerance is relative to that scale, |t| + |time| + |t0|: 2**-48 (16 units in the last
+# place), above the roundings of any such formula and far below any time a master could
+# mean (1.8e-11 s at t = 10**4 s).
+_TIME_TOL = 2.0 ** -48
 
 
 def _picker(positions: Sequence[int]) -> Any:
@@ -431,6 +443,9 @@ class ComponentSlave(Fmi2Slave):
                 raise InputError(f"{self.COMPONENT}: communication point {current_time!r} s "
                                  f"and step size {step_size!r} s: the point must be finite, "
                                  "the step size positive and finite")
+            if current_time != self.time and not abs(current_time - self.time) <= \
+                    _TIME_TOL * (abs(current_time) + abs(self.time) + abs(self.t0)):
+                raise InputError(self._off_time(current_time))
             self._stepping = True
             self.advance(current_time, step_size, self.inputs())  # inputs() names a NaN
         except Exception as exc:  # never let an exception reach the host
@@ -449,6 +464,14 @@ class ComponentSlave(Fmi2Slave):
         self.time = current_time + step_size
         self._dirty = True
         return True
+
+    def _off_time(self, current_time: float) -> str:
+        """Why a step from ``current_time`` is refused: it is not the FMU's time."""
+        tol = _TIME_TOL * (abs(current_time) + abs(self.time) + abs(self.t0))
+        return (f"{self.COMPONENT} (instance {self.instance_name}): currentCommunicationPoint "
+                f"{current_time!r} s is not the FMU's time {self.time!r} s (the start time or "
+                f"the end of the last step; FMI 2.0 section 4.2.2, fmi2DoStep; tolerance "
+                f"{tol!r} s); the step is refused, the FMU stays at {self.time!r} s")
 
     def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: Optional[str] = None,
             debug: Any = None) -> None:

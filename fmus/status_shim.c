@@ -49,6 +49,11 @@
  *     forwarded; a getter still reads the valid references of the same call.
  *   - NULL instance, NULL arrays with n > 0, NULL out-pointers, a NULL or non-UTF-8 string in
  *     fmi2SetString: fmi2Error (logged when the instance is known) instead of a crash.
+ *   - The FMI 2.0 co-simulation state machine (section 4.2.4, its table of the functions
+ *     allowed in each state): a call in a state where the standard does not allow it returns
+ *     fmi2Error without reaching pythonfmu and logs one message naming the call and the state
+ *     ("fmi2DoStep: not allowed in state terminated (FMI 2.0 section 4.2.4)"); see "the state
+ *     machine" below and docs/fmu-status.md.
  * Built by fmus/build.py with the system C compiler, from four files by role (the list is in
  * fmus/status_shim.h): this one holds the FMI functions (the instance, its logger and the
  * statuses, fmi2Instantiate, the calls, plain forwarding); shim_python.c the Python runtime
@@ -86,6 +91,14 @@ static void emit(const Instance* s, fmi2Status status, const char* category, con
     s->host.logger(s->host.componentEnvironment, s->name, status, category, "%s", text);
 }
 
+/* Keep the text of an error message (truncated): the reason a failed initialization names. */
+static void keep_error(Instance* s, const char* text) {
+    size_t n = strlen(text);
+    if (n >= sizeof s->last_error) n = sizeof s->last_error - 1;
+    memcpy(s->last_error, text, n);
+    s->last_error[n] = '\0';
+}
+
 /* A message of the shim itself (formatted here, then sent verbatim). */
 void shim_log(Instance* s, fmi2Status status, const char* fmt, ...) {
     char text[4608]; /* the longest: the Python runtime's reasons (ensure_python) */
@@ -93,7 +106,10 @@ void shim_log(Instance* s, fmi2Status status, const char* fmt, ...) {
     va_start(args, fmt);
     vsnprintf(text, sizeof text, fmt, args);
     va_end(args);
-    if (status >= fmi2Error) s->errors++;
+    if (status >= fmi2Error) {
+        s->errors++;
+        keep_error(s, text);
+    }
     emit(s, status, default_category(status), text);
 }
 
@@ -118,6 +134,7 @@ void shim_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status statu
         if (message[i] == '%' && message[i + 1] == '%') i++;
     }
     text[j] = '\0';
+    if (status >= fmi2Error) keep_error(s, text);
     emit(s, status, category, text);
     free(text);
 }
@@ -133,7 +150,57 @@ void free_instance_struct(Instance* s) {
     for (size_t i = 0; i < s->n_categories; i++) free(s->categories[i]);
     free(s->categories);
     free(s->name);
+    free(s->failure);
     free(s);
+}
+
+/* ---- the state machine ----------------------------------------------------------------------
+ * The states of FMI 2.0.x section 4.2.4 (co-simulation), one bit each (ST_* in status_shim.h),
+ * and for every function the states in which the standard's table allows it (the masks at the
+ * functions below; a number in the table, a condition on the variable, counts as allowed:
+ * the adapters check the variable). A call outside them returns fmi2Error, never reaches
+ * pythonfmu, changes nothing and logs "<call>: not allowed in state <state> (FMI 2.0 section
+ * 4.2.4)" (logStatusError). The transitions:
+ *   fmi2Instantiate -> instantiated; fmi2EnterInitializationMode -> initializationMode;
+ *   fmi2ExitInitializationMode -> stepComplete, or error when it returns fmi2Error (a rejected
+ *   parameter: the instance cannot run; the reason is kept and named by every refusal there);
+ *   fmi2DoStep stays in stepComplete, also when it returns fmi2Error: the step was not carried
+ *   out at all and the FMU stays at its last good communication point, which the standard
+ *   lets the master repeat (section 4.2.2, fmi2DoStep: "The master can try to repeat the step
+ *   with other input values and/or a different communication step size"); fmi2Terminate ->
+ *   terminated; fmi2Reset -> instantiated; fmi2SetFMUstate -> the state in which the FMU state
+ *   was taken by fmi2GetFMUstate (a deserialized one: stepComplete from error, else the state
+ *   stays); any call pythonfmu answers with fmi2Fatal -> fatal.
+ * Every other fmi2Error (a bad argument, a refused value, a refused state) is a refusal that
+ * leaves the FMU as it was (docs/fmu-status.md) and keeps its state. stepInProgress, stepFailed
+ * and stepCanceled are never entered (fmi2DoStep is synchronous and never returns fmi2Discard
+ * or fmi2Pending), but are in the masks as the standard has them. fmi2FreeInstance (void)
+ * frees in every state; fmi2GetTypesPlatform and fmi2GetVersion have no instance. */
+const char* state_name(unsigned state) {
+    switch (state) {
+        case ST_INSTANTIATED: return "instantiated";
+        case ST_INIT_MODE: return "initializationMode";
+        case ST_STEP_COMPLETE: return "stepComplete";
+        case ST_STEP_IN_PROGRESS: return "stepInProgress";
+        case ST_STEP_FAILED: return "stepFailed";
+        case ST_STEP_CANCELED: return "stepCanceled";
+        case ST_TERMINATED: return "terminated";
+        case ST_ERROR: return "error";
+        case ST_FATAL: return "fatal";
+        default: return "?";
+    }
+}
+
+int allowed_in_state(Instance* s, unsigned allowed, const char* fn) {
+    if (s->state & allowed) return 1;
+    if (s->state == ST_ERROR && s->failure)
+        shim_log(s, fmi2Error, "%s: not allowed in state error (FMI 2.0 section 4.2.4): the "
+                 "instance was refused by fmi2ExitInitializationMode: %s; fmi2Reset or "
+                 "fmi2SetFMUstate leaves this state", fn, s->failure);
+    else
+        shim_log(s, fmi2Error, "%s: not allowed in state %s (FMI 2.0 section 4.2.4)", fn,
+                 state_name(s->state));
+    return 0;
 }
 
 /* pythonfmu converts names, paths and String values to Python str without checking: text that
@@ -221,6 +288,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     folder = NULL;
     restore_python_home();
     if (!s->inner) goto fail;
+    s->state = ST_INSTANTIATED;
     return s;
 fail:
     free(folder);
@@ -239,8 +307,7 @@ EXPORT void fmi2FreeInstance(fmi2Component c) {
 
 EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
                                       const fmi2String cat[]) {
-    Instance* s = get(c);
-    if (!s) return fmi2Error;
+    GET_INSTANCE_IN(c, ST_ANY_BUT_FATAL, "fmi2SetDebugLogging");
     if (n > 0 && !cat) {
         shim_log(s, fmi2Error, "fmi2SetDebugLogging: categories is NULL with nCategories = %zu",
                  n);
@@ -270,7 +337,7 @@ EXPORT fmi2Status fmi2GetInteger(fmi2Component, const fmi2ValueReference[], size
 
 EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean td, fmi2Real tol,
                                       fmi2Real t0, fmi2Boolean sd, fmi2Real t1) {
-    GET_INSTANCE(c);
+    GET_INSTANCE_IN(c, ST_INSTANTIATED, "fmi2SetupExperiment");
     if (!isfinite(t0)) {
         shim_log(s, fmi2Error, "fmi2SetupExperiment: startTime = %g is not finite", t0);
         return fmi2Error;
@@ -279,35 +346,52 @@ EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean td, fmi2Real 
 }
 
 EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
-    GET_INSTANCE(c);
-    return CHECKED(s, INNER(fmi2EnterInitializationMode)(s->inner));
+    GET_INSTANCE_IN(c, ST_INSTANTIATED, "fmi2EnterInitializationMode");
+    fmi2Status st = CHECKED(s, INNER(fmi2EnterInitializationMode)(s->inner));
+    if (st <= fmi2Warning) s->state = ST_INIT_MODE;
+    return st;
 }
 
 EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
-    GET_INSTANCE(c);
+    GET_INSTANCE_IN(c, ST_INIT_MODE, "fmi2ExitInitializationMode");
     fmi2Status st = CHECKED(s, INNER(fmi2ExitInitializationMode)(s->inner));
     if (st <= fmi2Warning) {
         /* the adapter's flag: 3 once a parameter was rejected (also from an earlier call) */
         const fmi2ValueReference vr = FMI_STATUS_VR;
         fmi2Integer flag = 0;
         if (INNER(fmi2GetInteger)(s->inner, &vr, 1, &flag) <= fmi2Warning && flag >= fmi2Error)
-            return fmi2Error;
+            st = fmi2Error;
+    }
+    if (st <= fmi2Warning) {
+        s->state = ST_STEP_COMPLETE;
+    } else if (st == fmi2Error) { /* the adapter is failed: it cannot run (its reason kept) */
+        free(s->failure);
+        s->failure = strdup(s->last_error[0] ? s->last_error : "a parameter was rejected");
+        s->state = ST_ERROR;
     }
     return st;
 }
 
 EXPORT fmi2Status fmi2Terminate(fmi2Component c) {
-    GET_INSTANCE(c);
-    return CHECKED(s, INNER(fmi2Terminate)(s->inner));
+    GET_INSTANCE_IN(c, ST_STEP_COMPLETE | ST_STEP_FAILED, "fmi2Terminate");
+    fmi2Status st = CHECKED(s, INNER(fmi2Terminate)(s->inner));
+    if (st <= fmi2Warning) s->state = ST_TERMINATED;
+    return st;
 }
 
 EXPORT fmi2Status fmi2Reset(fmi2Component c) {
-    GET_INSTANCE(c);
-    return CHECKED(s, INNER(fmi2Reset)(s->inner));
+    GET_INSTANCE_IN(c, ST_SETTLED, "fmi2Reset");
+    fmi2Status st = CHECKED(s, INNER(fmi2Reset)(s->inner));
+    if (st <= fmi2Warning) { /* pythonfmu makes a new Python object: as instantiated */
+        s->state = ST_INSTANTIATED;
+        free(s->failure);
+        s->failure = NULL;
+    }
+    return st;
 }
 
 EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_set) {
-    GET_INSTANCE(c);
+    GET_INSTANCE_IN(c, ST_STEP_COMPLETE, "fmi2DoStep");
     if (!isfinite(t) || !(h > 0.0) || !isfinite(h) || !isfinite(t + h)) {
         shim_log(s, fmi2Error, "fmi2DoStep: currentCommunicationPoint = %.17g s, "
                  "communicationStepSize = %.17g s: the point must be finite and the step size "
@@ -337,7 +421,7 @@ static size_t first_unknown_vr(Instance* s, const char* fn, const fmi2ValueRefer
 #define GETTER(name, ctype, bad)                                                         \
     EXPORT fmi2Status name(fmi2Component c, const fmi2ValueReference vr[], size_t n,     \
                            ctype v[]) {                                                  \
-        GET_INSTANCE(c);                                                                 \
+        GET_INSTANCE_IN(c, ST_READABLE, #name);                                          \
         if (n) {                                                                         \
             NEED(vr, #name, "the value reference array");                                \
             NEED(v, #name, "the value array");                                           \
@@ -371,7 +455,7 @@ static size_t first_unknown_vr(Instance* s, const char* fn, const fmi2ValueRefer
 #define SETTER(name, ctype)                                                              \
     EXPORT fmi2Status name(fmi2Component c, const fmi2ValueReference vr[], size_t n,     \
                            const ctype v[]) {                                                  \
-        GET_INSTANCE(c);                                                                 \
+        GET_INSTANCE_IN(c, ST_WRITABLE, #name);                                          \
         if (n) {                                                                         \
             NEED(vr, #name, "the value reference array");                                \
             NEED(v, #name, "the value array");                                           \
@@ -407,7 +491,7 @@ SETTER(fmi2SetBoolean, fmi2Boolean)
 
 EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                 const fmi2String v[]) {
-    GET_INSTANCE(c);
+    GET_INSTANCE_IN(c, ST_WRITABLE, "fmi2SetString");
     if (n) {
         NEED(vr, "fmi2SetString", "the value reference array");
         NEED(v, "fmi2SetString", "the value array");
@@ -443,38 +527,38 @@ EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], 
 EXPORT const char* fmi2GetTypesPlatform(void) { return "default"; }
 EXPORT const char* fmi2GetVersion(void) { return "2.0"; }
 
-#define FWD(name, params, args)                                                          \
+#define FWD(name, allowed, params, args)                                                 \
     EXPORT fmi2Status name params {                                                      \
-        GET_INSTANCE(c);                                                                 \
+        GET_INSTANCE_IN(c, allowed, #name);                                              \
         return CHECKED(s, INNER(name) args);                                             \
     }
 
-FWD(fmi2GetDirectionalDerivative, (fmi2Component c,
+FWD(fmi2GetDirectionalDerivative, ST_READABLE, (fmi2Component c,
     const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[], size_t nz,
     const fmi2Real dv[], fmi2Real dz[]), (s->inner, u, nu, z, nz, dv, dz))
-FWD(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference vr[],
+FWD(fmi2SetRealInputDerivatives, ST_WRITABLE, (fmi2Component c, const fmi2ValueReference vr[],
     size_t n, const fmi2Integer o[], const fmi2Real v[]), (s->inner, vr, n, o, v))
-FWD(fmi2GetRealOutputDerivatives, (fmi2Component c,
+FWD(fmi2GetRealOutputDerivatives, ST_READABLE & ~ST_INIT_MODE, (fmi2Component c,
     const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], fmi2Real v[]),
     (s->inner, vr, n, o, v))
-FWD(fmi2CancelStep, (fmi2Component c), (s->inner))
-FWD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status* v),
+FWD(fmi2CancelStep, ST_STEP_IN_PROGRESS, (fmi2Component c), (s->inner))
+FWD(fmi2GetStatus, ST_STATUS_KINDS, (fmi2Component c, const fmi2StatusKind k, fmi2Status* v),
     (s->inner, k, v))
-FWD(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Integer* v),
-    (s->inner, k, v))
-FWD(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String* v),
-    (s->inner, k, v))
+FWD(fmi2GetIntegerStatus, ST_STATUS_KINDS, (fmi2Component c, const fmi2StatusKind k,
+    fmi2Integer* v), (s->inner, k, v))
+FWD(fmi2GetStringStatus, ST_STATUS_KINDS, (fmi2Component c, const fmi2StatusKind k,
+    fmi2String* v), (s->inner, k, v))
 
 /* these two write through the pointer: NULL is refused */
 EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real* v) {
-    GET_INSTANCE(c);
+    GET_INSTANCE_IN(c, ST_STATUS_KINDS, "fmi2GetRealStatus");
     NEED(v, "fmi2GetRealStatus", "the value pointer");
     return CHECKED(s, INNER(fmi2GetRealStatus)(s->inner, k, v));
 }
 
 EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k,
                                        fmi2Boolean* v) {
-    GET_INSTANCE(c);
+    GET_INSTANCE_IN(c, ST_STATUS_KINDS, "fmi2GetBooleanStatus");
     NEED(v, "fmi2GetBooleanStatus", "the value pointer");
     return CHECKED(s, INNER(fmi2GetBooleanStatus)(s->inner, k, v));
 }

@@ -80,7 +80,36 @@ typedef struct {
     size_t n_categories;          /* 0: all categories */
     char** categories;
     unsigned long errors;         /* error and fatal messages pythonfmu logged so far */
+    unsigned state;               /* the FMI 2.0 state (one ST_* bit; status_shim.c) */
+    char last_error[1024];        /* the text of the last error message (truncated) */
+    char* failure;                /* why the instance is in state error (NULL otherwise) */
 } Instance;
+
+/* ---- the FMI 2.0 co-simulation state machine (status_shim.c, "the state machine") ------- */
+#define ST_INSTANTIATED 0x001u
+#define ST_INIT_MODE 0x002u
+#define ST_STEP_COMPLETE 0x004u
+#define ST_STEP_IN_PROGRESS 0x008u
+#define ST_STEP_FAILED 0x010u
+#define ST_STEP_CANCELED 0x020u
+#define ST_TERMINATED 0x040u
+#define ST_ERROR 0x080u
+#define ST_FATAL 0x100u
+
+/* The states of a column group of the table in FMI 2.0.x section 4.2.4 */
+#define ST_ANY_BUT_FATAL (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE | ST_STEP_IN_PROGRESS \
+                          | ST_STEP_FAILED | ST_STEP_CANCELED | ST_TERMINATED | ST_ERROR)
+#define ST_SETTLED (ST_ANY_BUT_FATAL & ~ST_STEP_IN_PROGRESS) /* FreeInstance, Reset, states */
+#define ST_READABLE (ST_INIT_MODE | ST_STEP_COMPLETE | ST_STEP_FAILED | ST_STEP_CANCELED \
+                     | ST_TERMINATED | ST_ERROR)                /* fmi2GetXXX */
+#define ST_WRITABLE (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE) /* fmi2SetXXX */
+#define ST_STATUS_KINDS (ST_STEP_COMPLETE | ST_STEP_IN_PROGRESS | ST_STEP_FAILED \
+                         | ST_TERMINATED)                       /* fmi2GetXXXStatus */
+
+/* 1 if `s` may take the call `fn` in its state (a bit of `allowed`); else the refusal is
+ * logged (fmi2Error, logStatusError: the call and the state named) and 0 */
+int allowed_in_state(Instance* s, unsigned allowed, const char* fn);
+const char* state_name(unsigned state);
 
 Instance* get(fmi2Component c);
 void free_instance_struct(Instance* s);
@@ -90,15 +119,22 @@ void shim_log(Instance* s, fmi2Status status, const char* fmt, ...)
 void shim_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
                  fmi2String category, fmi2String message, ...);
 
-/* A call that logged an error (the adapters log instead of raising) returns fmi2Error. */
+/* A call that logged an error (the adapters log instead of raising) returns fmi2Error; one
+ * that pythonfmu answered with fmi2Fatal puts the instance in state fatal. */
 #define CHECKED(s, call) ({                                               \
     unsigned long before_ = (s)->errors;                                  \
     fmi2Status st_ = (call);                                              \
+    if (st_ == fmi2Fatal) (s)->state = ST_FATAL;                          \
     (st_ <= fmi2Warning && (s)->errors != before_) ? fmi2Error : st_; })
 
 #define GET_INSTANCE(c) \
     Instance* s = get(c); \
     if (!s) return fmi2Error
+
+/* The instance, and the call refused (fmi2Error, logged) outside the states `allowed`. */
+#define GET_INSTANCE_IN(c, allowed, fn) \
+    GET_INSTANCE(c); \
+    if (!allowed_in_state(s, (allowed), (fn))) return fmi2Error
 
 #define NEED(cond, fn, what)                                                      \
     do {                                                                          \
