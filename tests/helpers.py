@@ -185,3 +185,65 @@ class InputsSetRecorder(MemoryRecorder):
         super().observe(k, t, master)
         for values, copy in saved:
             values[:] = copy
+
+
+# -- the FMI 2.0 state machine (tests/test_fmi_state_machine.py, tests/test_fuzz.py) ----------
+STATES = ("instantiated", "initializationMode", "stepComplete", "stepInProgress", "stepFailed",
+          "stepCanceled", "terminated", "error", "fatal")
+# The table of FMI 2.0.x section 4.2.4 (co-simulation), one column per state of STATES ("start,
+# end" left out: it has fmi2Instantiate only). "x": allowed; a number: allowed if the spec's
+# condition holds (1, 3, 6: which variables may be set; 2: which may be read; 7, 8: values for
+# debugging), so allowed as far as the state goes; ".": not allowed.
+SPEC_TABLE: Dict[str, str] = {
+    #                               inst init done prog fail canc term err  fatal
+    "fmi2SetDebugLogging":          "x    x    x    x    x    x    x    x    .",
+    "fmi2SetupExperiment":          "x    .    .    .    .    .    .    .    .",
+    "fmi2EnterInitializationMode":  "x    .    .    .    .    .    .    .    .",
+    "fmi2ExitInitializationMode":   ".    x    .    .    .    .    .    .    .",
+    "fmi2Terminate":                ".    .    x    .    x    .    .    .    .",
+    "fmi2Reset":                    "x    x    x    .    x    x    x    x    .",
+    "fmi2GetReal":                  ".    2    x    .    8    7    x    7    .",
+    "fmi2GetInteger":               ".    2    x    .    8    7    x    7    .",
+    "fmi2GetBoolean":               ".    2    x    .    8    7    x    7    .",
+    "fmi2GetString":                ".    2    x    .    8    7    x    7    .",
+    "fmi2SetReal":                  "1    3    6    .    .    .    .    .    .",
+    "fmi2SetInteger":               "1    3    6    .    .    .    .    .    .",
+    "fmi2SetBoolean":               "1    3    6    .    .    .    .    .    .",
+    "fmi2SetString":                "1    3    6    .    .    .    .    .    .",
+    "fmi2GetFMUstate":              "x    x    x    .    8    7    x    7    .",
+    "fmi2SetFMUstate":              "x    x    x    .    x    x    x    x    .",
+    "fmi2FreeFMUstate":             "x    x    x    .    x    x    x    x    .",
+    "fmi2SerializedFMUstateSize":   "x    x    x    .    x    x    x    x    .",
+    "fmi2SerializeFMUstate":        "x    x    x    .    x    x    x    x    .",
+    "fmi2DeSerializeFMUstate":      "x    x    x    .    x    x    x    x    .",
+    "fmi2GetDirectionalDerivative": ".    x    x    .    8    7    x    7    .",
+    "fmi2SetRealInputDerivatives":  "x    x    x    .    .    .    .    .    .",
+    "fmi2GetRealOutputDerivatives": ".    .    x    .    8    x    x    7    .",
+    "fmi2DoStep":                   ".    .    x    .    .    .    .    .    .",
+    "fmi2CancelStep":               ".    .    .    x    .    .    .    .    .",
+    "fmi2GetStatus":                ".    .    x    x    x    .    x    .    .",
+    "fmi2GetRealStatus":            ".    .    x    x    x    .    x    .    .",
+    "fmi2GetIntegerStatus":         ".    .    x    x    x    .    x    .    .",
+    "fmi2GetBooleanStatus":         ".    .    x    x    x    .    x    .    .",
+    "fmi2GetStringStatus":          ".    .    x    x    x    .    x    .    .",
+}
+
+
+def allowed(call: str, state: str) -> bool:
+    """Whether the spec's table allows ``call`` in ``state``."""
+    return SPEC_TABLE[call].split()[STATES.index(state)] != "."
+
+
+def refusal(call: str, state: str) -> str:
+    """The start of the message of a call refused in ``state``."""
+    return f"{call}: not allowed in state {state} (FMI 2.0 section 4.2.4)"
+
+
+#: fmi2DoStep's point must be the FMU's time within this, relative to |t| + |time| + |t0|
+#: (fmus/slave_base.py, _TIME_TOL)
+TIME_TOL = 2.0 ** -48
+
+
+def off_time(t: float, time: float, t0: float) -> bool:
+    """Whether the communication point ``t`` is not the FMU's time ``time`` (start ``t0``)."""
+    return t != time and not abs(t - time) <= TIME_TOL * (abs(t) + abs(time) + abs(t0))

@@ -308,7 +308,9 @@ def test_host_survives_many_failing_instances(built_fmus):
             s.fmu.exitInitializationMode()
         with pytest.raises(FMICallException):
             s.fmu.doStep(0.0, 0.01)
-        s.fmu.setReal([s.vr("u")], [float("inf")])
+        with pytest.raises(FMICallException):  # state error: no setter (FMI 2.0, 4.2.4)
+            s.fmu.setReal([s.vr("u")], [float("inf")])
+        assert "fmi2SetReal: not allowed in state error" in s.last_error()
         with pytest.raises(FMICallException):  # fmi2Error (the shim), the reason logged
             s.fmu.getReal([s.vr("tau_u")])
         with pytest.raises(FMICallException):  # unknown value reference: fmi2Error, logged

@@ -37,11 +37,18 @@ with a model of the instance (:class:`Oracle`):
 * getters, setters and the other functions as in the table of docs/fmu-status.md (unknown value
   references, wrong types, outputs and the local ``fmi_status`` not settable, a non-UTF-8
   String refused; fmi2SetupExperiment with a non-finite start time; fmi2Terminate, fmi2Reset,
-  fmi2EnterInitializationMode always fmi2OK; after fmi2Reset the parameters are back at their
-  start values and doStep needs a new initialization; fmi2Terminated is false until a step
-  failed in the adapter; fmi2LastSuccessfulTime after a good step is its end); no Python
-  traceback in a message (the adapters log one only for an unexpected exception, a bug). The
-  docs say nothing about calls after fmi2Terminate: those get the checks above only.
+  fmi2EnterInitializationMode fmi2OK where they are allowed; after fmi2Reset the parameters
+  are back at their start values and doStep needs a new initialization; fmi2Terminated is
+  false until a step failed in the adapter; fmi2LastSuccessfulTime after a good step is its
+  end); no Python traceback in a message (the adapters log one only for an unexpected
+  exception, a bug);
+* the FMI 2.0 state machine (issue #31; the table of FMI 2.0 section 4.2.4 in
+  tests/helpers.py, SPEC_TABLE): a call in a state where the standard does not allow it (doStep
+  before initialization or after fmi2Terminate, enter twice, fmi2SetupExperiment after it, a
+  getter before initialization, anything but reading, FMU states and fmi2Reset after a failed
+  initialization, ...) is fmi2Error with one message naming the call and the state, and changes
+  nothing; a doStep at a point that is not the FMU's time (its start time or where its last good
+  step ended) is refused naming both.
 
 Speed: hypothesis draws a batch of ``FUZZ_CASES`` cases (default 24) per example; the batch
 runs in two child processes at once (one per core), each printing JSON lines; a batch that
@@ -79,7 +86,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import pytest
 from fmpy import extract, read_model_description
-from helpers import signal_text
+from helpers import allowed, off_time, refusal, signal_text
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
@@ -279,6 +286,9 @@ class Instance:
     adapter_failed_step: bool = False
     last_ok_end: Optional[float] = None  # t + h of the last doStep if it returned fmi2OK
     errors_since_reset: List[str] = field(default_factory=list)
+    state: str = "instantiated"  # the FMI 2.0 state (tests/helpers.py, SPEC_TABLE)
+    t0: float = 0.0
+    time: float = 0.0  # the FMU's time: the start time, or where the last good step ended
 
     def __post_init__(self) -> None:
         self.start()
@@ -288,6 +298,8 @@ class Instance:
         self.values = {v.name: v.start for v in c.parameters + c.inputs}
         self.initialized = False
         self.errors_since_reset = []
+        self.state = "instantiated"
+        self.t0 = self.time = 0.0
 
 
 def _named(inst: Instance) -> Dict[str, float]:
@@ -326,7 +338,14 @@ class Oracle:
             if not inst.alive:
                 continue
             self.generic(j, inst, op, rec)
-            getattr(self, "op_" + op[1])(j, inst, op[2:], rec)
+            fn = FMI_NAME[op[1]].format(*op[2:3])
+            if allowed(fn, inst.state):
+                getattr(self, "op_" + op[1])(j, inst, op[2:], rec)
+            else:  # the state machine: refused, nothing changes
+                self.count(f"refused in state {inst.state}")
+                self.expect(j, rec, ERROR, refusal(fn, inst.state), "state machine")
+                if len(rec["msgs"]) != 1:
+                    self.bad("state machine", j, f"not one message: {rec['msgs']}")
             inst.errors_since_reset += [m[3] for m in rec["msgs"] if m[1] >= ERROR]
 
     def generic(self, j: int, inst: Instance, op: list, rec: dict) -> None:
@@ -361,14 +380,17 @@ class Oracle:
     def op_setup(self, j: int, inst: Instance, args: list, rec: dict) -> None:
         if math.isfinite(args[0]):
             self.expect(j, rec, OK)
+            inst.t0 = inst.time = args[0]
         else:
             self.expect(j, rec, ERROR, "startTime")
 
     def op_enter(self, j: int, inst: Instance, args: list, rec: dict) -> None:
         self.expect(j, rec, OK)
+        inst.state = "initializationMode"
 
     def op_terminate(self, j: int, inst: Instance, args: list, rec: dict) -> None:
         self.expect(j, rec, OK)
+        inst.state = "terminated"
 
     def op_reset(self, j: int, inst: Instance, args: list, rec: dict) -> None:
         self.expect(j, rec, OK)
@@ -378,6 +400,8 @@ class Oracle:
     def op_exit(self, j: int, inst: Instance, args: list, rec: dict) -> None:
         v = verdict(inst.iface.comp, inst.values)
         inst.initialized = True
+        # refused: state error (the instance cannot run), else stepComplete
+        inst.state = "error" if rec["status"] == ERROR else "stepComplete"
         if v is UNKNOWN:
             return
         if v is None:
@@ -408,6 +432,9 @@ class Oracle:
             pass
         elif v is not None:
             self.expect(j, rec, ERROR, v, "doStep with a rejected parameter")
+        elif off_time(t, inst.time, inst.t0):
+            self.expect(j, rec, ERROR, f"currentCommunicationPoint {t!r} s is not the FMU's "
+                                       f"time {inst.time!r} s", "doStep at another time")
         elif not all(math.isfinite(x) for x in inputs):
             first = next(d for d, x in zip(inst.iface.comp.inputs, inputs)
                          if not math.isfinite(x))
@@ -417,6 +444,8 @@ class Oracle:
             self.expect(j, rec, ERROR, inst.iface.comp.domain(_named(inst)),
                         "doStep with an input outside its domain")
         inst.last_ok_end = t + h if rec["status"] == OK else None
+        if rec["status"] == OK:
+            inst.time = t + h
         if rec["status"] == ERROR:
             inst.adapter_failed_step = True
             if not any(adapter in m[3] for m in rec["msgs"]):
@@ -537,6 +566,14 @@ class Oracle:
         if args[0] == 3 and rec["status"] == OK and not inst.adapter_failed_step and \
                 rec["value"] != 0:
             self.bad("fmi2Terminated", j, "fmi2Terminated is true, but no step failed")
+
+
+# the FMI function of each op of tests/fuzz_child.py ({} : the type of a get or set)
+FMI_NAME = {"setup": "fmi2SetupExperiment", "enter": "fmi2EnterInitializationMode",
+            "exit": "fmi2ExitInitializationMode", "step": "fmi2DoStep",
+            "terminate": "fmi2Terminate", "reset": "fmi2Reset", "get": "fmi2Get{}",
+            "set": "fmi2Set{}", "realstatus": "fmi2GetRealStatus",
+            "boolstatus": "fmi2GetBooleanStatus"}
 
 
 def _utf8(b: bytes) -> bool:
@@ -806,7 +843,7 @@ def input_case(draw):
             h = draw(step_arg)
         tt = t if draw(st.integers(0, 3)) > 0 else draw(time_arg)
         ops.append([0, "step", tt, h])
-        if math.isfinite(tt + h) and h > 0:
+        if tt == t and math.isfinite(tt + h) and h > 0:  # another point is refused
             t = tt + h
         ops.append(outputs_op(0, ident))
     return {"instances": [{"fmu": ident, "name": draw(instance_name)}], "ops": ops}
