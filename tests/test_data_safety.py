@@ -257,3 +257,17 @@ def test_a_run_stopped_by_a_full_disk_is_infrastructure_not_judged():
     assert v.verdict == "infrastructure" and "No space left on device" in v.reason
     ev.collision_time, ev.collision_range, ev.safety_radius = 5.0, 0.5, 1.0
     assert decide(ev, VerdictCriteria()).verdict == "collided"
+
+
+# -- the acceptance campaign, a sample ---------------------------------------------------
+@pytest.mark.fmu
+def test_a_sample_of_the_bad_input_campaign(built_fmus, tmp_path):
+    """40 generated cases of benchmarks/bad_inputs.py (10 of each kind, seed 31; the full
+    1,000 are run by hand, docs/reliability.md): no traceback, no signal, no hang, no folder
+    for a refused input. Most cases are refused; a mutation that happens to be valid runs."""
+    from benchmarks.bad_inputs import run_campaign
+
+    summary = run_campaign(40, tmp_path, fmu_dir(built_fmus), seed=31)
+    assert summary["failing"] == [], json.dumps(summary["failing"], indent=1)[:4000]
+    assert sum(by.get("refused", 0) for by in summary["counts"].values()) >= 30
+    assert set(summary["counts"]) == {"scenario", "study", "state", "set"}
