@@ -645,23 +645,26 @@ def _early_interrupts() -> Iterator[None]:
     the run's deferral (:func:`orchestrator.core.signals.deferred_interrupts`) stops the run
     before its first step, and :func:`main` exits with 130 after a command that finished
     anyway. Nothing is installed off the main thread or over a handler that is not the
-    default (Python's for SIGINT, SIG_DFL for SIGTERM).
+    default (Python's for SIGINT, SIG_DFL for SIGTERM) or the entry point's
+    (:mod:`orchestrator.__main__`, installed from its first instruction: it is replaced in one
+    call, so there is no moment without a handler, and put back on leaving).
     """
     defaults = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}
-    installed = []
+    installed = {}
     if threading.current_thread() is threading.main_thread():
         for signum, default in defaults.items():
-            if signal.getsignal(signum) is default:
+            current = signal.getsignal(signum)
+            if current is default or getattr(current, "auv_cosim_early", False):
                 signal.signal(signum, _raise_interrupt)
-                installed.append(signum)
+                installed[signum] = current
     hook = sys.unraisablehook
     sys.unraisablehook = _quiet_swallowed_interrupt(hook)
     try:
         yield
     finally:
         sys.unraisablehook = hook
-        for signum in installed:
-            signal.signal(signum, defaults[signum])
+        for signum, previous in installed.items():
+            signal.signal(signum, previous)
 
 
 def _main(argv: Optional[List[str]]) -> int:

@@ -8,13 +8,15 @@ that replaces earlier results only once its own are complete, clean exits from e
   kind (results.csv beside a failed summary) nor earlier figures.
 * S12: SIGINT or SIGTERM in the first second of ``auv-cosim run`` (modules loading, scenario
   read, FMUs loading) ends with status 130 and one line, never a traceback or death by the
-  signal.
+  signal; issue #31 row 8: from the first instruction of the entry point on (40 trials).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import random
+import re
 import signal
 import subprocess
 import sys
@@ -174,7 +176,7 @@ def test_a_signal_in_the_first_second_is_a_clean_exit(built_fmus, tmp_path, sign
             assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
 
 
-def _wait_exec(proc: subprocess.Popen) -> None:
+def _wait_exec(proc: subprocess.Popen, marker: bytes = b"orchestrator.cli") -> None:
     """Until the child runs the command (its /proc cmdline is ours, no longer the forked
     test process's): a signal sent between fork and exec goes to the copy of the test
     process, whose handler takes it, and the command never sees it."""
@@ -182,11 +184,75 @@ def _wait_exec(proc: subprocess.Popen) -> None:
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline and proc.poll() is None:
         try:
-            if b"orchestrator.cli" in cmdline.read_bytes():
+            if marker in cmdline.read_bytes():
                 return
         except OSError:
             return  # no /proc: nothing to wait for
         time.sleep(0.002)
+
+
+# -- issue #31 row 8: signals handled from the entry point's first instruction -------------
+def _entry_point() -> str:
+    """The ``module:function`` of the ``auv-cosim`` console script (pyproject.toml)."""
+    text = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
+    return re.search(r'^auv-cosim = "([\w.]+:\w+)"', text, re.M).group(1)
+
+
+def _default_signals() -> None:
+    """In the child before exec: SIGINT and SIGTERM as from an interactive shell (a test run
+    in the background may have them ignored, and an ignored signal is left alone by design)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+@pytest.mark.fmu
+def test_signals_are_handled_from_the_first_instruction_of_the_entry_point(built_fmus, tmp_path):
+    """40 trials, SIGINT and SIGTERM in turn at random delays (fixed seed): every one ends with
+    status 130 and at most one line on stderr, no traceback, no death by the signal.
+
+    32 trials run what the console script runs (``from MODULE import FUNCTION``, read from
+    pyproject.toml: the same test for the entry point of any commit), the delay counted from
+    the script's first line, which tells the test through a pipe that the interpreter is up
+    (its start and ``site`` come before any code of this project, with Python's defaults):
+    half of the delays in 10-50 ms, while the entry point loads the CLI, half in 50-500 ms.
+    8 trials run ``python -m orchestrator``, the delay (100-500 ms) counted from the exec.
+    About 30 s in all: each command is stopped within its first half second.
+    """
+    fmu_dir = next(iter(built_fmus.values())).parent
+    module, function = _entry_point().split(":")
+    rng = random.Random(31)
+    failures = []
+    for i in range(40):
+        signum = (signal.SIGINT, signal.SIGTERM)[i % 2]
+        out = tmp_path / f"out{i}"
+        args = ["run", "--fmu-dir", str(fmu_dir), "--no-build", "-q", "--out", str(out),
+                "--stop", "600", "--no-figures"]
+        if i % 5 == 4:
+            delay = rng.uniform(0.1, 0.5)
+            proc = subprocess.Popen([sys.executable, "-m", "orchestrator", *args], cwd=ROOT,
+                                    preexec_fn=_default_signals, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+            _wait_exec(proc, b"orchestrator")
+        else:
+            delay = rng.uniform(0.01, 0.05) if i % 5 < 2 else rng.uniform(0.05, 0.5)
+            ready, tell = os.pipe()
+            script = (f"import os, sys; os.write({tell}, b'.'); from {module} import {function}"
+                      f"\nsys.exit({function}())")
+            proc = subprocess.Popen([sys.executable, "-c", script, *args], cwd=ROOT,
+                                    pass_fds=(tell,), preexec_fn=_default_signals,
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            os.close(tell)
+            os.read(ready, 1)  # the script's first line ran: the entry point is next
+            os.close(ready)
+        time.sleep(delay)
+        proc.send_signal(signum)
+        _, stderr = proc.communicate(timeout=60)
+        lines = stderr.strip().splitlines()
+        if proc.returncode != 130 or len(lines) > 1 or "Traceback" in stderr:
+            how = "-m orchestrator" if i % 5 == 4 else "script"
+            failures.append(f"{signal.Signals(signum).name} at {delay:.3f} s ({how}): rc "
+                            f"{proc.returncode}, stderr {stderr[-300:]!r}")
+    assert not failures, f"{len(failures)} of 40:\n" + "\n".join(failures)
 
 
 # -- S13: no extraction folder survives a kill --------------------------------------------
