@@ -431,3 +431,238 @@ def test_s8_an_address_that_is_no_url_is_one_line_without_a_traceback(tmp_path):
                                      "missing port number in address 'notaurl'")
     assert "Traceback" not in proc.stderr
     assert elapsed < 15, elapsed  # no 20 s stall in Client.__del__ at exit
+
+
+# -- issue #31 row 1: the Dask workers' FMU cache, private and verified on use ----------------
+def _fake_fmu(text: str = "the study's FMU") -> tuple:
+    import hashlib
+
+    blob = text.encode() * 100
+    sha = hashlib.sha256(blob).hexdigest()
+    return {"plant": {"name": "AuvPlant.fmu", "sha": sha}}, {sha: blob}
+
+
+def _sha_of(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_31_a_cached_fmu_with_other_bytes_or_a_link_is_replaced_never_loaded(tempdir, caplog):
+    """What the Dask task loads (``_materialize``, as ``run_case_in_subprocess`` calls it):
+    a file at the cache's path with other bytes, or a symbolic link to another user's file,
+    is replaced by the study's bytes; the link's target is not touched."""
+    from orchestrator.study.worker import _materialize
+
+    fmus, blobs = _fake_fmu()
+    (sha,) = blobs
+    path = _materialize(fmus, blobs)["plant"]
+    assert path.read_bytes() == blobs[sha] and sha in path.parts
+    path.write_bytes(b"another user's binary")  # other bytes, the right name
+    again = _materialize(fmus, blobs)["plant"]
+    assert again == path and _sha_of(again) == sha
+    assert "is not the FMU of SHA-256" in caplog.text
+    evil = tempdir / "evil.fmu"
+    evil.write_bytes(b"evil")
+    path.unlink()
+    path.symlink_to(evil)  # a link to a file of someone else's: never followed
+    again = _materialize(fmus, blobs)["plant"]
+    assert not again.is_symlink() and _sha_of(again) == sha
+    assert evil.read_bytes() == b"evil"
+    assert not [p for p in path.parent.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_31_a_cache_folder_that_is_not_private_is_refused(tempdir):
+    """A cache folder of mode 0755, a symbolic link, another user's (when the test may chown)
+    or a temporary folder writable by all without the sticky bit: one line naming the folder,
+    nothing loaded from it."""
+    from orchestrator.study.worker import FmuCacheError, _materialize
+
+    fmus, blobs = _fake_fmu()
+    path = _materialize(fmus, blobs)["plant"]
+    root = path.parent.parent
+    assert (root.stat().st_mode & 0o777) == 0o700 and (path.parent.stat().st_mode & 0o777) == 0o700
+    for folder in (root, path.parent):
+        folder.chmod(0o755)
+        with pytest.raises(FmuCacheError) as info:
+            _materialize(fmus, blobs)
+        assert one_line(str(info.value)) == (f"FMU cache {folder}: has mode 0755, not 0700 "
+                                             "(other users could read or replace the FMUs in "
+                                             "it); refused (remove it, or make it a folder of "
+                                             "this user's with mode 0700)")
+        folder.chmod(0o700)
+    if os.geteuid() == 0:  # another user's folder (only root can make one for the test)
+        os.chown(root, 4242, -1)
+        with pytest.raises(FmuCacheError, match=f"{re.escape(str(root))}: is owned by user id "
+                                                f"4242, not by this user \\(0\\)"):
+            _materialize(fmus, blobs)
+        os.chown(root, 0, -1)
+    private = tempdir / "elsewhere"
+    private.mkdir(mode=0o700)
+    root.rename(tempdir / "moved")
+    root.symlink_to(private)  # a link in the cache's place: refused, not followed
+    with pytest.raises(FmuCacheError, match=f"{re.escape(str(root))}: is a symbolic link"):
+        _materialize(fmus, blobs)
+    assert list(private.iterdir()) == []
+    root.unlink()
+    shared = tempdir / "shared"
+    shared.mkdir()
+    shared.chmod(0o777)  # TMPDIR writable by all, no sticky bit: the cache could be swapped
+    with pytest.raises(FmuCacheError, match="writable by other users and has no sticky bit"):
+        _materialize(fmus, blobs, shared)
+    wrong = {sha: b"not these bytes" for sha in blobs}  # the study's bytes are checked too
+    with pytest.raises(FmuCacheError, match="do not have the SHA-256"):
+        _materialize(fmus, wrong)
+
+
+@pytest.mark.fmu
+def test_31_the_dask_task_never_loads_a_planted_fmu(tmp_path, fmu_dir, tempdir):
+    """The Dask task function itself: a symbolic link to another FMU planted at the cached
+    plant's path; the case runs the study's plant (completed, the same KPIs as a clean run)."""
+    from orchestrator.study.worker import run_case_in_subprocess
+
+    study = load_study(study_file(tmp_path, '[set]\n"simulation.stop" = 1.0\n'))
+    (case,) = prepare(study, fmu_dir)
+    p = payload(case, tmp_path / "out", fmu_dir, keep=False)
+    blobs = {info["sha"]: (fmu_dir / info["name"]).read_bytes() for info in p["fmus"].values()}
+    clean = run_case_in_subprocess(p, blobs)
+    assert clean["status"] == "completed", clean
+    (cached,) = [f for f in tempdir.rglob("AuvPlant.fmu")]
+    cached.unlink()
+    cached.symlink_to(fmu_dir / "TargetSensor.fmu")  # another FMU's binary, the right name
+    again = run_case_in_subprocess(p, blobs)
+    assert again["status"] == "completed" and again["metrics"] == clean["metrics"], again
+    assert not cached.is_symlink() and _sha_of(cached) == p["fmus"]["plant"]["sha"]
+
+
+# -- issue #31 row 6: workers die with the study's main process -------------------------------
+def _children(pid: int) -> dict:
+    """The processes whose parent is ``pid``: pid -> command line (from /proc)."""
+    kids = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == pid:
+            kids[int(entry.name)] = cmd
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie, dead but not yet reaped by init, does not)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state not in ("Z", "X")
+
+
+def _stepping(tmp: Path, pids) -> set:
+    """The pids among ``pids`` whose case is stepping (its results.csv.part in TMPDIR)."""
+    return {pid for pid in pids
+            if any(tmp.glob(f"auv_cosim_case_{pid}_*/results.csv.part"))}
+
+
+#: Bound on how long the orphans may live after the kill: the parent-death SIGTERM stops the
+#: run at its next step (milliseconds) and the worker exits once its case is cleaned up, or
+#: the watchdog ends it PARENT_POLL (0.5 s) + ORPHAN_GRACE (3 s) after the parent's death;
+#: the resource tracker ends with the last worker (its pipe closed). 10 s: that, and room for
+#: a loaded 2-core machine.
+ORPHAN_BOUND = 10.0
+
+
+def _kill_and_wait_for_orphans(parent: subprocess.Popen, kids: dict) -> list:
+    parent.kill()
+    parent.wait(timeout=30)
+    deadline = time.monotonic() + ORPHAN_BOUND
+    while time.monotonic() < deadline and any(_alive(k) for k in kids):
+        time.sleep(0.1)
+    left = [f"{k}: {kids[k][:120]}" for k in kids if _alive(k)]
+    for k in kids:  # the test's own clean-up (on today's main they run on for minutes)
+        if _alive(k):
+            try:
+                os.kill(k, 9)
+            except OSError:
+                pass
+    return left
+
+
+def _wait_for(condition, what: str, proc: subprocess.Popen, timeout: float = 120.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        assert proc.poll() is None, (what, proc.communicate())
+        time.sleep(0.05)
+    proc.kill()
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.mark.fmu
+def test_31_a_study_killed_by_sigkill_leaves_no_worker_nor_resource_tracker(tmp_path, fmu_dir):
+    path = study_file(tmp_path, '[set]\n"simulation.stop" = 600.0\n[grid]\n'
+                                '"simulation.step" = [0.01, 0.02]\n')
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "study", str(path),
+                             "--out", str(tmp_path / "out"), "--fmu-dir", str(fmu_dir),
+                             "--no-build", "-q", "--workers", "2"], cwd=ROOT,
+                            env={**os.environ, "TMPDIR": str(tmp)}, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        # both workers stepping a case (the hard case: a run defers SIGTERM), the tracker up
+        _wait_for(lambda: len(_stepping(tmp, _children(proc.pid))) == 2, "two cases stepping",
+                  proc)
+        kids = _wait_for(lambda: (lambda k: k if any("resource_tracker" in c for c in
+                                                     k.values()) else None)(
+            _children(proc.pid)), "the resource tracker", proc)
+    except BaseException:
+        proc.kill()
+        proc.communicate()
+        raise
+    assert len(kids) == 3, kids  # 2 workers and the resource tracker
+    left = _kill_and_wait_for_orphans(proc, kids)
+    assert not left, f"alive {ORPHAN_BOUND:g} s after the main process's SIGKILL: {left}"
+
+
+DASK_PARENT = """
+import json, sys
+from pathlib import Path
+from orchestrator.study.worker import run_case_in_subprocess
+payload = json.loads(Path(sys.argv[1]).read_text())
+blobs = {i["sha"]: Path(sys.argv[2], i["name"]).read_bytes() for i in payload["fmus"].values()}
+run_case_in_subprocess(payload, blobs)
+"""
+
+
+@pytest.mark.fmu
+def test_31_the_dask_tasks_case_process_dies_with_the_dask_worker(tmp_path, fmu_dir):
+    """The process a Dask task starts (``python -m orchestrator.study.worker``): its parent,
+    standing in for the Dask worker process, killed by SIGKILL; the case process ends too."""
+    # 300,000 steps of 2 ms: about a minute of stepping, beyond the bound (the paper's case
+    # leaves the Euler angles' range after 628 s, so a longer stop would only fail sooner)
+    study = load_study(study_file(tmp_path, '[set]\n"simulation.stop" = 600.0\n'
+                                            '"simulation.step" = 0.002\n'))
+    (case,) = prepare(study, fmu_dir)
+    src = tmp_path / "payload.json"
+    src.write_text(json.dumps(payload(case, tmp_path / "out", fmu_dir, keep=False)))
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    proc = subprocess.Popen([sys.executable, "-c", DASK_PARENT, str(src), str(fmu_dir)],
+                            cwd=ROOT, env={**os.environ, "TMPDIR": str(tmp)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        kids = _wait_for(lambda: (lambda k: k if _stepping(tmp, k) else None)(
+            _children(proc.pid)), "the case stepping", proc)
+    except BaseException:
+        proc.kill()
+        proc.communicate()
+        raise
+    assert len(kids) == 1 and "orchestrator.study.worker" in next(iter(kids.values())), kids
+    left = _kill_and_wait_for_orphans(proc, kids)
+    assert not left, f"alive {ORPHAN_BOUND:g} s after its parent's SIGKILL: {left}"

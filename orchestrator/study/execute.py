@@ -15,13 +15,20 @@ Both take the cases' payloads (plain data, :mod:`orchestrator.study.worker`), ca
     others get their real results; the study goes on with a fresh pool. A process killed from
     outside (SIGKILL, e.g. the out-of-memory killer) is an infrastructure row instead, run
     again by the next run (issue #18 S5; :func:`~orchestrator.study.worker.died_result`).
+    Every worker dies with the main process (:func:`~orchestrator.study.worker.die_with_parent`,
+    issue #31): killed by SIGKILL, it leaves no worker running, and the multiprocessing
+    resource tracker, whose pipe the workers hold too, ends with the last of them.
 :class:`DaskBackend`
     ``dask.distributed.Client(address)`` of an existing scheduler. The FMU files are
     scattered once to every worker (``broadcast=True``) as bytes, so workers on other
     machines need no shared file system, only this project installed; each task runs its
     case in a fresh Python process on the worker
-    (:func:`~orchestrator.study.worker.run_case_in_subprocess`). A task that fails (a killed
-    worker, a lost scheduler) is an infrastructure row (issue #18 S5).
+    (:func:`~orchestrator.study.worker.run_case_in_subprocess`), which dies with the Dask
+    worker process that started it (this project installs no Dask worker plugin; the Dask
+    workers themselves are the cluster's, stopped by its nannies). The FMUs are written into
+    a private cache on each worker machine and verified on use (issue #31). A task that fails
+    (a killed worker, a lost scheduler, a refused FMU cache) is an infrastructure row (issue
+    #18 S5).
 
 Connecting to a scheduler is bounded (issue #18 S8): :meth:`DaskBackend.connect` first asks
 the address for its identity within ``timeout`` seconds, in a thread of its own
@@ -140,7 +147,8 @@ class LocalBackend(Backend):
         """
         self.pools += 1
         pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self.context,
-                                   initializer=init_worker, initargs=(self._log(),))
+                                   initializer=init_worker,
+                                   initargs=(self._log(), os.getpid()))
         in_flight: Dict[Any, Dict[str, Any]] = {}
         submitted = 0
         try:
@@ -202,7 +210,7 @@ class LocalBackend(Backend):
                     recv, send = self.context.Pipe(duplex=False)
                     proc = self.context.Process(target=_run_alone,
                                                 args=(self.case_function, p, send,
-                                                      self._log()), daemon=True)
+                                                      self._log(), os.getpid()), daemon=True)
                     proc.start()
                     send.close()
                     running.append([proc, recv, p, None])
@@ -236,9 +244,10 @@ class LocalBackend(Backend):
 
 
 def _run_alone(case_function: Callable[[Dict[str, Any]], Dict[str, Any]],
-               payload: Dict[str, Any], conn: Any, log_file: Optional[str]) -> None:
-    """Body of an isolated process: run the case, send the result."""
-    init_worker(log_file)
+               payload: Dict[str, Any], conn: Any, log_file: Optional[str],
+               parent: Optional[int] = None) -> None:
+    """Body of an isolated process: run the case, send the result (dies with ``parent``)."""
+    init_worker(log_file, parent)
     conn.send(case_function(payload))
     conn.close()
 

@@ -23,34 +23,52 @@ orchestrator.study.worker IN.json OUT.json`` process: Dask's worker processes ar
 (they cannot start multiprocessing children) and run tasks in threads, while pythonfmu wants the
 FMUs' Python code in a process of its own; a crash of that process is a failed row, the Dask
 worker lives on. The FMU files arrive as bytes (scattered once to every worker) and are written
-once per worker machine into ``$TMPDIR/auv_cosim_study_fmus/<sha256>/``.
+once per worker machine and user into ``$TMPDIR/auv-cosim-study-fmus-<uid>/<sha256>/``, a
+private cache verified on use (:func:`_materialize`, issue #31): a file there is loaded only
+if its bytes have the SHA-256 the study sent, and a folder that is not this user's with mode
+0700 (or is a symbolic link) is refused (:class:`FmuCacheError`, an infrastructure row).
+
+Every worker process, local or the Dask task's, dies with the process that started it
+(:func:`die_with_parent`: a parent-death signal and a watchdog; issue #31).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any, Dict, Optional
 
+from orchestrator.core.errors import AuvCosimError
 from orchestrator.study.columns import INFRASTRUCTURE
 
-__all__ = ["EXIT_WRITE_FAILED", "KILLED_FROM_OUTSIDE", "died", "died_result", "failed_result",
-           "infrastructure_result", "init_worker", "os_error_reason", "run_case",
-           "run_case_in_subprocess"]
+__all__ = ["EXIT_ORPHANED", "EXIT_WRITE_FAILED", "FmuCacheError", "KILLED_FROM_OUTSIDE",
+           "ORPHAN_GRACE", "PARENT_POLL", "die_with_parent", "died", "died_result",
+           "failed_result", "fmu_cache_root", "infrastructure_result", "init_worker",
+           "os_error_reason", "run_case", "run_case_in_subprocess"]
+
+log = logging.getLogger("auv_cosim.study")
 
 #: Signals that end a worker from outside (not the case's own crash): issue #18 S5.
 KILLED_FROM_OUTSIDE = tuple(getattr(signal, n) for n in ("SIGKILL", "SIGTERM", "SIGHUP")
                             if hasattr(signal, n))
 #: Exit status of ``python -m orchestrator.study.worker`` that could not write its result.
 EXIT_WRITE_FAILED = 75  # EX_TEMPFAIL
+#: Exit status of a worker whose parent died (:func:`die_with_parent`).
+EXIT_ORPHANED = 70  # EX_SOFTWARE: nobody is left to read it
+PARENT_POLL = 0.5   # s between two looks of the watchdog at the worker's parent
+ORPHAN_GRACE = 3.0  # s for an orphaned worker's case to stop between two steps, then it exits
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 class _QuietFileHandler(logging.FileHandler):
@@ -60,20 +78,30 @@ class _QuietFileHandler(logging.FileHandler):
         """Drop the record."""
 
 
-def init_worker(log_file: Optional[str] = None) -> None:
-    """Initializer of a worker process: signals and where its log messages go.
+def init_worker(log_file: Optional[str] = None, parent: Optional[int] = None) -> None:
+    """Initializer of a worker process: signals, its parent's death, where its log goes.
 
     The terminal sends SIGINT to every process of the foreground group; a worker ignores it (so
     :func:`orchestrator.core.signals.deferred_interrupts` leaves it alone) and is stopped by the
     main process with SIGTERM, which the run handles between two steps (a second SIGTERM, from
-    the pool's teardown, ends the worker at once without the interactive message). Log messages
-    (warnings and the FMUs' errors, which the rows quote too) go to ``log_file`` (appended),
-    not to the terminal under the progress bar; without a file they are dropped.
+    the pool's teardown, ends the worker at once without the interactive message). A worker
+    dies with its parent (:func:`die_with_parent`, issue #31: the main process killed by
+    SIGKILL leaves no worker behind). Log messages (warnings and the FMUs' errors, which the
+    rows quote too) go to ``log_file`` (appended), not to the terminal under the progress bar;
+    without a file they are dropped.
+
+    Parameters
+    ----------
+    log_file : str, optional
+        The workers' log file.
+    parent : int, optional
+        The process id of the process that started this one (default: ``os.getppid()`` now).
     """
     from orchestrator.core.signals import QUIET_SECOND_SIGNAL
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     QUIET_SECOND_SIGNAL[0] = True  # the pool's teardown may send SIGTERM twice: no message
+    die_with_parent(os.getppid() if parent is None else parent)
     root = logging.getLogger()
     handler: logging.Handler = logging.NullHandler()
     if log_file:
@@ -86,6 +114,60 @@ def init_worker(log_file: Optional[str] = None) -> None:
                 "%(asctime)s pid %(process)d %(levelname)s %(name)s: %(message)s"))
             root.setLevel(logging.WARNING)
     root.addHandler(handler)
+
+
+def _parent_death_signal(signum: int) -> bool:
+    """Ask Linux to send ``signum`` to this process when its parent dies; whether it did."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(PR_SET_PDEATHSIG, int(signum), 0, 0, 0) == 0
+    except (OSError, AttributeError):  # no prctl in this C library
+        return False
+
+
+def die_with_parent(parent: int) -> None:
+    """Make this worker end when the process ``parent`` (the one that started it) dies.
+
+    Issue #31: a study's main process killed by SIGKILL (the out-of-memory killer, an
+    operator) left its workers running, and the multiprocessing resource tracker with them
+    (it ends when the last of them closes its pipe). Two mechanisms, on the local pool's
+    workers, its isolated processes and the Dask task's ``python -m
+    orchestrator.study.worker`` process alike:
+
+    * on Linux, ``prctl(PR_SET_PDEATHSIG, SIGTERM)``: the kernel sends SIGTERM when the parent
+      dies; an idle worker dies of it, a running case stops between two steps as on any
+      SIGTERM (its FMUs freed, its temporary folders removed);
+    * a watchdog thread looks at ``os.getppid()`` every :data:`PARENT_POLL` seconds (the
+      parent-death signal's only mechanism where there is no ``prctl``); once the parent is
+      gone it sends the SIGTERM itself if the kernel could not, and ends the process
+      (``os._exit(EXIT_ORPHANED)``) :data:`ORPHAN_GRACE` seconds later: a pool worker whose
+      case stopped would otherwise wait for its next task for ever.
+
+    A parent that died before this call (``os.getppid()`` is no longer ``parent``) ends the
+    process at once.
+
+    Parameters
+    ----------
+    parent : int
+        The parent's process id, taken by the parent (or before anything can have died).
+    """
+    by_kernel = _parent_death_signal(signal.SIGTERM)
+    if os.getppid() != parent:  # it died before the request: nobody will send the signal
+        os._exit(EXIT_ORPHANED)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL)
+        if not by_kernel:
+            os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(ORPHAN_GRACE)
+        os._exit(EXIT_ORPHANED)
+
+    threading.Thread(target=watch, name="auv-cosim-parent-watchdog", daemon=True).start()
 
 
 def failed_result(case_id: str, error: str, wall_time: Optional[float] = None) -> Dict[str, Any]:
@@ -211,23 +293,158 @@ def run_case(payload: Dict[str, Any]) -> Dict[str, Any]:
 
 
 # -- Dask -------------------------------------------------------------------------------------
-FMU_CACHE = "auv_cosim_study_fmus"
+FMU_CACHE = "auv-cosim-study-fmus"  # <tmp>/auv-cosim-study-fmus-<uid>/<sha256>/<file name>
+_SHA256 = frozenset("0123456789abcdef")
+_CHUNK = 1 << 20
 
 
-def _materialize(fmus: Dict[str, Dict[str, str]], blobs: Dict[str, bytes]) -> Dict[str, Path]:
-    """Write each FMU once into this machine's cache; instance -> local path."""
-    root = Path(tempfile.gettempdir()) / FMU_CACHE
+class FmuCacheError(AuvCosimError, OSError):
+    """A Dask worker's FMU cache cannot be trusted: one line naming the folder and the fault.
+
+    An ``OSError`` (the worker machine's environment, not the case): the task's row is an
+    infrastructure failure, run again by the next run of the study (issue #18 S5).
+    """
+
+
+def _uid() -> Optional[int]:
+    """The effective user id of this process (None where the platform has none)."""
+    return os.geteuid() if hasattr(os, "geteuid") else None
+
+
+def _refuse(path: Path, fault: str) -> FmuCacheError:
+    return FmuCacheError(f"FMU cache {path}: {fault}; refused (remove it, or make it a "
+                         "folder of this user's with mode 0700)")
+
+
+def _check_private(path: Path) -> None:
+    """Refuse ``path`` unless it is a real folder of this user's that nobody else may write.
+
+    ``os.lstat``: a symbolic link is refused, never followed.
+    """
+    st = os.lstat(path)
+    if stat.S_ISLNK(st.st_mode):
+        raise _refuse(path, "is a symbolic link")
+    if not stat.S_ISDIR(st.st_mode):
+        raise _refuse(path, "is not a folder")
+    uid = _uid()
+    if uid is not None and st.st_uid != uid:
+        raise _refuse(path, f"is owned by user id {st.st_uid}, not by this user ({uid})")
+    if uid is not None and st.st_mode & 0o077:
+        raise _refuse(path, f"has mode {stat.S_IMODE(st.st_mode):04o}, not 0700 (other users "
+                            "could read or replace the FMUs in it)")
+
+
+def _private_folder(path: Path) -> Path:
+    """``path`` made (mode 0700) if it does not exist, then checked (:func:`_check_private`)."""
+    try:
+        os.mkdir(path, 0o700)
+    except FileExistsError:
+        pass
+    else:
+        os.chmod(path, 0o700)  # whatever the umask
+    _check_private(path)
+    return path
+
+
+def fmu_cache_root(base: Optional[Path] = None) -> Path:
+    """The FMU cache of this user on this machine, private (issue #31), made if need be.
+
+    ``<base>/auv-cosim-study-fmus-<uid>`` (``base``: default ``tempfile.gettempdir()``); the
+    user id in the name, so that users of one machine never share (nor block) a cache.
+
+    Raises
+    ------
+    FmuCacheError
+        ``base`` is writable by others without the sticky bit (another user could rename the
+        cache away and put theirs in its place), or the cache is a symbolic link, not a
+        folder, another user's, or of a mode other than 0700: refused, nothing is loaded
+        from it. It is not re-created: a folder of another user's cannot be removed, and one
+        of this user's with a wider mode was not made by this code; what to do with it is
+        the user's decision (the line says what is wrong).
+    """
+    base = Path(tempfile.gettempdir()) if base is None else Path(base)
+    uid = _uid()
+    st = os.stat(base)
+    if uid is not None and st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not (
+            st.st_mode & stat.S_ISVTX):
+        raise FmuCacheError(f"FMU cache: the temporary folder {base} is writable by other "
+                            "users and has no sticky bit; refused (set TMPDIR to a folder of "
+                            "this user's)")
+    return _private_folder(base / (FMU_CACHE if uid is None else f"{FMU_CACHE}-{uid}"))
+
+
+def _file_digest(path: Path) -> Optional[str]:
+    """SHA-256 of the regular file ``path`` of this user's, read through one descriptor.
+
+    None when there is no such file: missing, a symbolic link (``O_NOFOLLOW``: never
+    followed), not a regular file (a FIFO is not waited for: ``O_NONBLOCK``), not this user's.
+    """
+    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError:  # missing; ELOOP: a symbolic link
+        return None
+    st = os.fstat(fd)
+    uid = _uid()
+    if not stat.S_ISREG(st.st_mode) or (uid is not None and st.st_uid != uid):
+        os.close(fd)
+        return None
+    with os.fdopen(fd, "rb") as fh:
+        digest = hashlib.sha256()
+        for chunk in iter(lambda: fh.read(_CHUNK), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _materialize(fmus: Dict[str, Dict[str, str]], blobs: Dict[str, bytes],
+                 base: Optional[Path] = None) -> Dict[str, Path]:
+    """Each FMU in this machine's private cache, verified; instance -> local path.
+
+    The cache is content-addressed, ``<root>/<sha256>/<name>`` (:func:`fmu_cache_root`, each
+    folder checked private: mode 0700, this user's, no symbolic link). A file found there is
+    used only if the SHA-256 of its bytes, read through a descriptor opened without following
+    links, is the one the study sent; anything else (other bytes, a symbolic link, a file of
+    another user's or not a regular file) is replaced, atomically, by the study's bytes
+    (themselves checked against their SHA-256 first), with a warning. Only this user can
+    change the folders afterwards, so the FMU loaded by path is the one verified.
+
+    Raises
+    ------
+    FmuCacheError
+        A folder of the cache is refused (:func:`fmu_cache_root`), a name or digest of the
+        payload is malformed, the bytes sent do not have their digest, or the cache cannot
+        be written: one line naming the file.
+    """
+    root = fmu_cache_root(base)
     paths: Dict[str, Path] = {}
     for instance, info in fmus.items():
-        path = root / info["sha"] / info["name"]
-        if not path.is_file():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        sha, name = str(info["sha"]), str(info["name"])
+        if len(sha) != 64 or not set(sha) <= _SHA256 or name in ("", ".", "..") or \
+                Path(name).name != name or "/" in name or os.sep in name:
+            raise FmuCacheError(f"FMU cache {root}: instance {instance!r}: the FMU "
+                                f"{name!r} or its digest {sha!r} is malformed")
+        blob = blobs[sha]
+        if hashlib.sha256(blob).hexdigest() != sha:
+            raise FmuCacheError(f"FMU cache {root}: the bytes sent for {name} do not have "
+                                f"the SHA-256 {sha}; refused")
+        path = _private_folder(root / sha) / name
+        found = _file_digest(path)
+        if found != sha:
+            if os.path.lexists(path):
+                log.warning("FMU cache: %s is not the FMU of SHA-256 %s (%s); replaced", path,
+                            sha, "other bytes" if found else "a link, not a regular file "
+                                                              "or not this user's")
+            fd, tmp = tempfile.mkstemp(prefix=f".{name}.{os.getpid()}.", suffix=".tmp",
+                                       dir=path.parent)
             try:
-                tmp.write_bytes(blobs[info["sha"]])
+                with os.fdopen(fd, "wb") as fh:
+                    fh.write(blob)
                 os.replace(tmp, path)
-            except OSError:  # a full disk: no partial file stays (issue #18 S5)
-                tmp.unlink(missing_ok=True)
+            except OSError as exc:  # a full disk: no partial file stays (issue #18 S5)
+                Path(tmp).unlink(missing_ok=True)
+                if isinstance(exc, (IsADirectoryError, PermissionError)):
+                    raise FmuCacheError(f"FMU cache {path}: cannot be replaced "
+                                        f"({exc.strerror or exc}); refused") from None
                 raise
         paths[instance] = path
     return paths
@@ -247,7 +464,7 @@ def run_case_in_subprocess(payload: Dict[str, Any], blobs: Dict[str, bytes]) -> 
         src, dst = Path(tmp) / "case.json", Path(tmp) / "result.json"
         src.write_text(json.dumps(payload))
         proc = subprocess.run([sys.executable, "-m", "orchestrator.study.worker", str(src),
-                               str(dst)], env=env, stdout=subprocess.DEVNULL,
+                               str(dst), str(os.getpid())], env=env, stdout=subprocess.DEVNULL,
                               stderr=subprocess.PIPE, text=True)
         try:
             result = json.loads(dst.read_text())
@@ -263,9 +480,13 @@ def run_case_in_subprocess(payload: Dict[str, Any], blobs: Dict[str, bytes]) -> 
 
 
 def main(argv: Optional[list] = None) -> int:
-    """``python -m orchestrator.study.worker CASE.json RESULT.json``: run one case."""
+    """``python -m orchestrator.study.worker CASE.json RESULT.json [PARENT]``: run one case.
+
+    ``PARENT``: the process id of the process that started this one; the case stops if it dies
+    (:func:`die_with_parent`; default: the parent at the start of this function).
+    """
     args = sys.argv[1:] if argv is None else argv
-    init_worker()
+    init_worker(parent=int(args[2]) if len(args) > 2 else None)
     payload = json.loads(Path(args[0]).read_text())
     result = run_case(payload)
     tmp = Path(args[1] + ".tmp")
