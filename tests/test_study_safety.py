@@ -666,3 +666,27 @@ def test_31_the_dask_tasks_case_process_dies_with_the_dask_worker(tmp_path, fmu_
     assert len(kids) == 1 and "orchestrator.study.worker" in next(iter(kids.values())), kids
     left = _kill_and_wait_for_orphans(proc, kids)
     assert not left, f"alive {ORPHAN_BOUND:g} s after its parent's SIGKILL: {left}"
+
+
+def test_31_the_ecos_programs_cache_must_be_private(tempdir):
+    """The other cache in a shared temporary folder (ECOS's programs, which are run): a
+    folder of mode 0755 or a symbolic link in its place is refused, not used."""
+    pytest.importorskip("ecospy")
+    from orchestrator.interop import ecos_run
+
+    cache = tempdir / f"auv-cosim-ecospy-{os.getuid()}"
+    try:
+        first = ecos_run.ecos_binaries()
+    except ecos_run.EcosError as exc:  # no ECOS programs for this platform
+        pytest.skip(str(exc))
+    if first != cache:
+        pytest.skip("the installed ECOS programs are executable: no cache is used")
+    cache.chmod(0o755)
+    with pytest.raises(ecos_run.EcosError, match=f"{re.escape(str(cache))} is not a private "
+                                                 "folder of this user's .* mode 0755"):
+        ecos_run.ecos_binaries()
+    cache.rename(tempdir / "moved")
+    (tempdir / "moved").chmod(0o700)
+    cache.symlink_to(tempdir / "moved")
+    with pytest.raises(ecos_run.EcosError, match="is not a private folder"):
+        ecos_run.ecos_binaries()

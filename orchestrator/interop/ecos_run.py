@@ -44,6 +44,7 @@ import csv
 import logging
 import os
 import shutil
+import stat
 import subprocess
 import tempfile
 import time as _time
@@ -112,8 +113,12 @@ def ecos_binaries() -> Path:
         return pkg
     cache = Path(tempfile.gettempdir()) / f"auv-cosim-ecospy-{os.getuid()}"
     cache.mkdir(mode=0o700, exist_ok=True)
-    if cache.stat().st_uid != os.getuid() or cache.is_symlink():
-        raise EcosError(f"{cache} is not this user's folder; cannot place the ECOS programs")
+    st = os.lstat(cache)  # a link is refused, not followed (issue #31)
+    if stat.S_ISLNK(st.st_mode) or not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid() \
+            or st.st_mode & 0o077:  # others could replace the programs it runs
+        raise EcosError(f"{cache} is not a private folder of this user's (a link, another "
+                        f"user's, or mode {stat.S_IMODE(st.st_mode):04o}, not 0700); cannot "
+                        "place the ECOS programs")
     for name in BINARIES:
         src, dst = pkg / name, cache / name
         st = src.stat()
