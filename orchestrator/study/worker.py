@@ -148,7 +148,9 @@ def die_with_parent(parent: int) -> None:
       case stopped would otherwise wait for its next task for ever.
 
     A parent that died before this call (``os.getppid()`` is no longer ``parent``) ends the
-    process at once.
+    process at once. Linux's "parent" is the thread that started the process: the pool's
+    workers are started by the study's main thread, an isolated process by the thread that
+    waits for it, the Dask task's process by the task's thread, which waits for it too.
 
     Parameters
     ----------
