@@ -25,7 +25,7 @@ status 2), left no results folder. A case that accepts its input (a mutation tha
 be valid) passes the same way. The results file (``bad-inputs.json`` and ``.md``) gives the
 counts by kind and outcome and every failing case with its command and stderr.
 
-The FMUs are built once into the output folder's ``fmus/`` (or ``--fmu-dir``). Measured on
+The FMUs are built once into a temporary folder (or taken from ``--fmu-dir``). Measured on
 the 2-core machine: about 1 s per case (the interpreter's start and imports), 2 at a time.
 """
 
@@ -286,10 +286,11 @@ def run_campaign(n: int, out: Path, fmu_dir: Optional[Path] = None, seed: int = 
     """Run ``n`` cases; return the summary (counts, failing cases)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    if fmu_dir is None:
-        fmu_dir = out / "fmus"
+    built = None
+    if fmu_dir is None:  # built for the campaign, removed after it
         from fmus.build import build_all
 
+        built = fmu_dir = Path(tempfile.mkdtemp(prefix="bad-inputs-fmus-"))
         build_all(fmu_dir)
     campaign = Campaign(out, Path(fmu_dir), seed)
     try:
@@ -300,6 +301,8 @@ def run_campaign(n: int, out: Path, fmu_dir: Optional[Path] = None, seed: int = 
         wall = time.monotonic() - t0
     finally:
         shutil.rmtree(campaign.work, ignore_errors=True)
+        if built is not None:
+            shutil.rmtree(built, ignore_errors=True)
     counts: Dict[str, Dict[str, int]] = {}
     for r in results:
         by = counts.setdefault(r["kind"], {})
