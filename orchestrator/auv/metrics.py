@@ -413,8 +413,10 @@ class MetricsObserver(Observer):
         if isinstance(values, dict):  # saved with no events, or before an entry existed
             for name, default in cls._OPTIONAL_STATE.items():
                 values.setdefault(name, default)
-        if not isinstance(values, dict) or sorted(values) != sorted(cls._STATE):
-            got = sorted(values) if isinstance(values, dict) else type(values).__name__
+        if not isinstance(values, dict) or set(values) != set(cls._STATE):
+            # (keys of any type: a crafted tree may hold an integer key)
+            got = sorted(values, key=repr) if isinstance(values, dict) else \
+                type(values).__name__
             return None, f"expected the entries {', '.join(cls._STATE)}, found {got}"
         if not isinstance(values["kpis"], TrackingAccumulator):
             return None, (f"kpis: expected a TrackingAccumulator, found "
