@@ -358,6 +358,11 @@ CRAFTED = {
     "MetricsObserver deleted": (_observers(lambda o: o.pop("MetricsObserver")),
                                 ["no saved state of observer 'MetricsObserver'",
                                  "could not go on as the unbroken one"]),
+    # the bad-input campaign (benchmarks/bad_inputs.py): a key of the metrics' tree made an
+    # integer (sorted() of str and int raised a TypeError traceback)
+    "metrics tree with an integer key": (
+        _metrics_tree(lambda v: v.__setitem__(-1, v.pop("t_last"))),
+        ["key 'observers.MetricsObserver': expected the entries", "-1"]),
     "an observer the run does not have": (
         _observers(lambda o: o.update(Benchmark={"a": 1})),
         ["the state of observer 'Benchmark', which this run does not have"]),
