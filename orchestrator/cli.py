@@ -4,7 +4,9 @@ Sub-commands: ``build [--out DIR]`` builds the FMUs (default ``build/fmus/``);
 ``validate [DIR]`` prints the fmpy validation of each FMU and exits non-zero on any problem;
 ``run [SCENARIO]`` runs a scenario (default: the paper's case) and writes results, summary and
 figures; ``export [SCENARIO] --format ssp|osp`` writes it for libcosim and other tools;
-``plot DIR`` redraws the figures of a results folder; ``run --save-state T FILE`` and
+``plot DIR`` redraws the figures of a results folder; ``view DIR`` writes a 3-D replay of a
+run or of a study's representative cases as one offline HTML file (docs/replay.md);
+``run --save-state T FILE`` and
 ``run --from-state FILE`` save the system at a communication point and go on from it
 (orchestrator/core/state.py); ``study STUDY.toml --out DIR`` runs a
 study's cases in parallel (local processes or Dask) into DIR/kpis.csv and DIR/report.md
@@ -467,6 +469,28 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from orchestrator.auv.view import NoPlotlyError, replay_run
+    from orchestrator.study.replay import is_study, replay_study
+
+    folder = Path(args.dir)
+    out = Path(args.out) if args.out else None
+    try:
+        if is_study(folder):
+            path = replay_study(folder, out, args.scenario, args.frames)
+        elif args.scenario:
+            print(f"error: {folder}: --scenario is for a study's folder (with study.json)",
+                  file=sys.stderr)
+            return EXIT_BAD_INPUT
+        else:
+            path = replay_run(folder, out, args.frames)
+    except NoPlotlyError as exc:  # the optional extra is missing: one line, how to install it
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"wrote {path}")
+    return EXIT_OK
+
+
 def _version_text() -> str:
     """``auv-cosim <version> (Python x.y, fmpy v, pythonfmu v)``."""
     from importlib import metadata
@@ -599,7 +623,26 @@ def make_parser() -> argparse.ArgumentParser:
                                           "their tracking errors in one figure")
     p.add_argument("--out", help="the overlay's PNG file (default compare.png)")
     p.set_defaults(func=_cmd_plot)
+    p = sub.add_parser("view", help="write a 3-D replay of a run, or of a study's "
+                                    "representative cases, as one HTML file (docs/replay.md)")
+    p.add_argument("dir", help="a run's results folder, or a study's folder (with study.json)")
+    p.add_argument("--out", help="the HTML file (default DIR/replay.html)")
+    p.add_argument("--scenario", help="a study: the scenario to replay (default its first)")
+    p.add_argument("--frames", type=_positive_int, default=300, metavar="N",
+                   help="at most N animation frames (default 300)")
+    p.set_defaults(func=_cmd_view)
     return parser
+
+
+def _positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not >= 1")
+    return value
 
 
 def _backend(args: argparse.Namespace, timeout: Optional[float]) -> Any:
