@@ -28,8 +28,10 @@ from typing import Any, Dict, List, Mapping, Optional
 __all__ = ["RunResult", "StudyResult", "run", "study", "tune", "DEFAULT_FMU_DIR"]
 
 log = logging.getLogger("auv_cosim.api")
-#: where run() finds (and builds) the FMUs: $AUV_COSIM_FMU_DIR, else build/fmus
-DEFAULT_FMU_DIR = Path(os.environ.get("AUV_COSIM_FMU_DIR") or Path("build") / "fmus")
+#: where run() finds (and builds) the FMUs: $AUV_COSIM_FMU_DIR if set, else None: this user's
+#: FMU cache (orchestrator/fmu_cache.py; ``$AUV_COSIM_CACHE`` moves it)
+DEFAULT_FMU_DIR: Optional[Path] = (Path(os.environ["AUV_COSIM_FMU_DIR"])
+                                   if os.environ.get("AUV_COSIM_FMU_DIR") else None)
 
 
 def ensure_fmus(fmu_dir: Path, announce: Optional[Any] = None) -> None:
@@ -37,15 +39,12 @@ def ensure_fmus(fmu_dir: Path, announce: Optional[Any] = None) -> None:
 
     ``announce(text)`` is told before a build (default: a log message); a
     :class:`~fmus.build.BuildError` says why a build failed, an
-    :class:`~orchestrator.core.output.OutputDirError` that the folder cannot be written.
+    :class:`~orchestrator.core.output.OutputDirError` that the folder cannot be written
+    (:func:`orchestrator.fmu_cache.ensure_fmus`).
     """
-    from fmus.build import build_all, is_stale
-    from orchestrator.core.output import prepare_output_dir
+    from orchestrator.fmu_cache import ensure_fmus as ensure
 
-    if is_stale(fmu_dir):
-        prepare_output_dir(fmu_dir)  # an unwritable folder: one line, before building
-        (announce or log.warning)(f"building the FMUs into {fmu_dir} (missing or stale) ...")
-        build_all(fmu_dir)
+    ensure(Path(fmu_dir), announce)
 
 
 @dataclass
@@ -116,7 +115,7 @@ class RunResult:
 def run(scenario: Any = "paper", *, set: Optional[Mapping[str, Any]] = None,
         stop: Optional[float] = None, step: Optional[float] = None,
         scheme: Optional[str] = None, out: Optional[Path] = None,
-        fmu_dir: Path = DEFAULT_FMU_DIR, build: bool = True, figures: bool = False,
+        fmu_dir: Optional[Path] = DEFAULT_FMU_DIR, build: bool = True, figures: bool = False,
         progress: bool = False) -> RunResult:
     """Run a scenario through the FMUs (``auv-cosim run`` as a function).
 
@@ -134,10 +133,12 @@ def run(scenario: Any = "paper", *, set: Optional[Mapping[str, Any]] = None,
     out : Path, optional
         Where results.csv and summary.json go (default: a temporary folder kept as long as
         the result is).
-    fmu_dir : Path
-        Folder of the built FMUs (default ``build/fmus``).
+    fmu_dir : Path, optional
+        Folder of the built FMUs (default ``$AUV_COSIM_FMU_DIR``, else this user's FMU cache,
+        built once per version of the sources: docs/building.md, "The FMU cache").
     build : bool
-        Build the FMUs there when they are missing or stale.
+        Build the FMUs there when they are missing or stale (in the cache: missing or
+        changed; False refuses them then).
     figures : bool
         Also draw the figures (into ``out/figures``).
     progress : bool
@@ -158,12 +159,11 @@ def run(scenario: Any = "paper", *, set: Optional[Mapping[str, Any]] = None,
 
     from orchestrator.auv.plots import load_results
     from orchestrator.core.scenario import load_scenario
+    from orchestrator.fmu_cache import fmu_dir_for
     from orchestrator.run import run_scenario
 
     sc = load_scenario(scenario, {"stop": stop, "step": step, "scheme": scheme}, set)
-    fmu_dir = Path(fmu_dir)
-    if build:
-        ensure_fmus(fmu_dir)
+    fmu_dir = fmu_dir_for(fmu_dir, build)
     tmp = None
     if out is None:
         tmp = tempfile.TemporaryDirectory(prefix="auv_cosim_api_")
@@ -204,12 +204,13 @@ def study(path: Any, out: Path, *, workers: Optional[int] = None,
     workers : int, optional
         Local worker processes (default: the CPUs).
     fmu_dir : Path, optional
-        Folder of the built FMUs (default ``out/fmus``).
+        Folder of the built FMUs (default: this user's FMU cache, as for :func:`run`).
     build : bool
         Build the FMUs there when missing or stale.
     max_cases : int, optional
         Allow a study of up to this many cases (default 10,000).
     """
+    from orchestrator.fmu_cache import fmu_dir_for
     from orchestrator.study.cases import MAX_CASES, check_cases, check_size, expand
     from orchestrator.study.columns import read_rows
     from orchestrator.study.execute import LocalBackend
@@ -224,9 +225,7 @@ def study(path: Any, out: Path, *, workers: Optional[int] = None,
 
     out = Path(out)
     prepare_output_dir(out)
-    fmus = Path(fmu_dir) if fmu_dir else out / "fmus"
-    if build:
-        ensure_fmus(fmus)
+    fmus = fmu_dir_for(fmu_dir, build)
     check_cases(spec, cases, fmus)
     backend = LocalBackend(workers)
     try:
@@ -253,7 +252,7 @@ def tune(path: Any, out: Path, *, trials: Optional[int] = None, seed: Optional[i
     workers : int, optional
         Local worker processes for each trial's cases (default: the CPUs).
     fmu_dir : Path, optional
-        Folder of the built FMUs (default ``out/fmus``).
+        Folder of the built FMUs (default: this user's FMU cache, as for :func:`run`).
     build : bool
         Build the FMUs there when missing or stale.
 
@@ -263,6 +262,7 @@ def tune(path: Any, out: Path, *, trials: Optional[int] = None, seed: Optional[i
         The trials, the best one (``best["params"]``, ``best["value"]``) and the untuned value.
     """
     from orchestrator.core.output import prepare_output_dir
+    from orchestrator.fmu_cache import fmu_dir_for
     from orchestrator.study.execute import LocalBackend
     from orchestrator.study.tune import load_tune, run_tune
 
@@ -272,9 +272,7 @@ def tune(path: Any, out: Path, *, trials: Optional[int] = None, seed: Optional[i
             setattr(spec, key, value)
     out = Path(out)
     prepare_output_dir(out)
-    fmus = Path(fmu_dir) if fmu_dir else out / "fmus"
-    if build:
-        ensure_fmus(fmus)
+    fmus = fmu_dir_for(fmu_dir, build)
     backend = LocalBackend(workers)
     try:
         return run_tune(spec, out, fmus, backend)

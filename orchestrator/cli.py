@@ -1,7 +1,9 @@
 """Command-line interface ``auv-cosim``.
 
-Sub-commands: ``build [--out DIR]`` builds the FMUs (default ``build/fmus/``);
-``validate [DIR]`` prints the fmpy validation of each FMU and exits non-zero on any problem;
+Sub-commands: ``build [--out DIR]`` builds the FMUs (default: into this user's FMU cache,
+which ``run``, ``export``, ``study`` and ``tune`` use unless given ``--fmu-dir``;
+orchestrator/fmu_cache.py); ``validate [DIR]`` prints the fmpy validation of each FMU and
+exits non-zero on any problem;
 ``run [SCENARIO]`` runs a scenario (default: the paper's case) and writes results, summary and
 figures; ``export [SCENARIO] --format ssp|osp`` writes it for libcosim and other tools;
 ``plot DIR`` redraws the figures of a results folder; ``run --save-state T FILE`` and
@@ -43,9 +45,14 @@ EXIT_INTERRUPTED = 130
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
-    from fmus.build import build_all
+    from fmus.build import SPECS, build_all
     from orchestrator.core.output import prepare_output_dir
 
+    if args.out is None:  # the cache: built once for these sources, verified
+        folder = _fmu_dir(None, build=True)
+        for spec in SPECS:
+            print(f"built {folder / (spec.model_identifier + '.fmu')}")
+        return 0
     prepare_output_dir(Path(args.out))  # an unwritable folder: one line, before building
     paths = build_all(Path(args.out))
     for p in paths:
@@ -59,7 +66,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from fmus.build import BuildError
     from orchestrator.core.fmi import FmuFileError, read_fmu
 
-    folder = Path(args.dir)
+    folder = Path(args.dir) if args.dir else _fmu_dir(None, build=False)
     fmus = [folder] if folder.suffix == ".fmu" and folder.is_file() else sorted(
         folder.glob("*.fmu"))
     if not fmus:
@@ -83,10 +90,12 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return EXIT_BAD_INPUT if unusable else EXIT_FAILED if bad else EXIT_OK
 
 
-def _ensure_fmus(fmu_dir: Path) -> None:
-    from orchestrator.api import ensure_fmus
+def _fmu_dir(fmu_dir: Optional[str], build: bool) -> Path:
+    """``--fmu-dir`` (built there when stale) or this user's FMU cache (built once, verified)."""
+    from orchestrator.fmu_cache import fmu_dir_for
 
-    ensure_fmus(fmu_dir, announce=lambda text: print(text, file=sys.stderr))
+    return fmu_dir_for(Path(fmu_dir) if fmu_dir else None, build,
+                       announce=lambda text: print(text, file=sys.stderr))
 
 
 def _print_metrics(summary: dict) -> None:
@@ -217,9 +226,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     # FMUs, their GUIDs and states, is checked once they are loaded; refused, no folder stays)
     resume = (read_state(Path(args.from_state), scenario, observers=state_observers())
               if args.from_state else None)
-    fmu_dir = Path(args.fmu_dir)
-    if not args.no_build:
-        _ensure_fmus(fmu_dir)
+    fmu_dir = _fmu_dir(args.fmu_dir, not args.no_build)
     # the default folder is the file's name: a copied paper.toml does not write into
     # results/paper; a folder holding another scenario's results is refused unless --force
     out = Path(args.out) if args.out else Path("results") / Path(scenario.path).stem
@@ -315,9 +322,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
         print(f"note: {scenario.name} is Gauss-Seidel; {args.format.upper()} carries only the "
               "Jacobi scheme (step all, then transfer): exported as Jacobi (give --scheme "
               "jacobi to say so, or see docs/controller-fmu.md)", file=sys.stderr)
-    fmu_dir = Path(args.fmu_dir)
-    if not args.no_build:
-        _ensure_fmus(fmu_dir)
+    fmu_dir = _fmu_dir(args.fmu_dir, not args.no_build)
     default = Path("build") / "export" / (f"{scenario.name}.ssp" if args.format == "ssp"
                                           else f"{scenario.name}_osp")
     path = export(scenario, args.format, Path(args.out) if args.out else default, fmu_dir,
@@ -355,18 +360,16 @@ def _cmd_study(args: argparse.Namespace) -> int:
             return EXIT_BAD_INPUT
         try:
             created = prepare_output_dir(out)
-            # issue #18 S4: one writer in the folder for the whole study (the FMUs it builds
-            # there included); run_study goes on under this lock, it is not taken twice
+            # issue #18 S4: one writer in the folder for the whole study; run_study goes on
+            # under this lock, it is not taken twice (the FMU cache has a lock of its own)
             with study_lock(out, study.name):
                 check_study_folder(out, study)  # another study's rows are not dropped
-                fmu_dir = Path(args.fmu_dir) if args.fmu_dir else out / "fmus"
-                if not args.no_build:
-                    _ensure_fmus(fmu_dir)
+                fmu_dir = _fmu_dir(args.fmu_dir, not args.no_build)
                 try:
                     check_cases(study, cases, fmu_dir)  # FMUs, parameters, wiring: before a run
                 except ScenarioError:
-                    remove_created(created)  # nothing ran: no empty study folder stays (its
-                    raise                    # built FMUs do, for the next attempt)
+                    remove_created(created)  # nothing ran: no empty study folder stays
+                    raise
                 run = run_study(study, cases, out, fmu_dir, backend,
                                 keep_results=args.keep_results, progress=not args.quiet)
         finally:
@@ -424,9 +427,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
     try:
         prepare_output_dir(out)
-        fmu_dir = Path(args.fmu_dir) if args.fmu_dir else out / "fmus"
-        if not args.no_build:
-            _ensure_fmus(fmu_dir)
+        fmu_dir = _fmu_dir(args.fmu_dir, not args.no_build)
         print(f"tune {spec.name}: {spec.label} on {spec.study.path}, {spec.trials} trials "
               f"({spec.sampler}, seed {spec.seed}) into {out}", flush=True)
         result = run_tune(spec, out, fmu_dir, backend, on_trial=said)
@@ -508,10 +509,11 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("list", help="list the bundled scenarios and studies")
     p.set_defaults(func=_cmd_list)
     p = sub.add_parser("build", help="build the FMUs")
-    p.add_argument("--out", default="build/fmus", help="output folder (default build/fmus)")
+    p.add_argument("--out", help="output folder (default: this user's FMU cache, "
+                                 "docs/building.md)")
     p.set_defaults(func=_cmd_build)
     p = sub.add_parser("validate", help="validate the FMUs of a folder with fmpy")
-    p.add_argument("dir", nargs="?", default="build/fmus", help="folder (default build/fmus)")
+    p.add_argument("dir", nargs="?", help="folder or .fmu file (default: the FMU cache's)")
     p.set_defaults(func=_cmd_validate)
     p = sub.add_parser("run", help="run a scenario through the FMUs (default: the paper's case)")
     p.add_argument("scenario", nargs="?", default="paper",
@@ -528,7 +530,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--step", type=float, help="communication step [s] (overrides the file)")
     p.add_argument("--stop", type=float, help="stop time [s] (overrides the file)")
     p.add_argument("--scheme", choices=["gs", "jacobi"], help="coupling scheme")
-    p.add_argument("--fmu-dir", default="build/fmus", help="folder of the built FMUs")
+    p.add_argument("--fmu-dir", help="folder of the built FMUs (default: this user's FMU "
+                                     "cache, built once)")
     p.add_argument("--no-build", action="store_true", help="do not (re)build stale FMUs")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -548,7 +551,8 @@ def make_parser() -> argparse.ArgumentParser:
                    help="coupling scheme (both formats carry only jacobi)")
     p.add_argument("--step", type=float, help="communication step [s]")
     p.add_argument("--stop", type=float, help="stop time [s]")
-    p.add_argument("--fmu-dir", default="build/fmus", help="folder of the built FMUs")
+    p.add_argument("--fmu-dir", help="folder of the built FMUs (default: this user's FMU "
+                                     "cache, built once)")
     p.add_argument("--no-build", action="store_true", help="do not (re)build stale FMUs")
     p.add_argument("--force", action="store_true", help="overwrite an existing target")
     p.add_argument("--system-outputs", action="store_true",
@@ -571,7 +575,8 @@ def make_parser() -> argparse.ArgumentParser:
                         "refused before it is expanded)")
     p.add_argument("--keep-results", action="store_true",
                    help="keep each case's results folder in DIR/cases/<id>/")
-    p.add_argument("--fmu-dir", help="folder of the built FMUs (default DIR/fmus)")
+    p.add_argument("--fmu-dir", help="folder of the built FMUs (default: this user's FMU "
+                                     "cache, built once)")
     p.add_argument("--no-build", action="store_true", help="do not (re)build stale FMUs")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_study)
@@ -589,7 +594,8 @@ def make_parser() -> argparse.ArgumentParser:
                    help="run the trials' cases on this Dask scheduler instead")
     p.add_argument("--scheduler-timeout", type=float, metavar="SECONDS",
                    help="give up on a scheduler that does not answer within SECONDS")
-    p.add_argument("--fmu-dir", help="folder of the built FMUs (default DIR/fmus)")
+    p.add_argument("--fmu-dir", help="folder of the built FMUs (default: this user's FMU "
+                                     "cache, built once)")
     p.add_argument("--no-build", action="store_true", help="do not (re)build stale FMUs")
     p.add_argument("-q", "--quiet", action="store_true", help="no line per trial")
     p.set_defaults(func=_cmd_tune)

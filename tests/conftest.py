@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import random
 import shutil
 import subprocess
@@ -21,6 +22,19 @@ def _pythonfmu_exit_guard() -> None:
     from orchestrator.core.signals import reset_pythonfmu_at_exit
 
     reset_pythonfmu_at_exit()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_fmu_cache(tmp_path_factory: pytest.TempPathFactory):
+    """$AUV_COSIM_CACHE in a temporary folder: no test builds into or reads the user's cache
+    (orchestrator/fmu_cache.py); subprocesses inherit it."""
+    old = os.environ.get("AUV_COSIM_CACHE")
+    os.environ["AUV_COSIM_CACHE"] = str(tmp_path_factory.mktemp("auv-cosim-cache"))
+    yield
+    if old is None:
+        os.environ.pop("AUV_COSIM_CACHE", None)
+    else:
+        os.environ["AUV_COSIM_CACHE"] = old
 
 
 @pytest.fixture(scope="session")

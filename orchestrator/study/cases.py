@@ -632,7 +632,7 @@ def _built_hint(fmu_dir: Path, fmu: str) -> str:
     built = [s.model_identifier for s in SPECS]
     if fmu in built:
         return (f" (built by `auv-cosim build`: rebuild {fmu_dir} with `auv-cosim build --out "
-                f"{fmu_dir}`, or let `auv-cosim study` build into DIR/fmus)")
+                f"{fmu_dir}`, or leave out --fmu-dir: the FMU cache is built once)")
     return (f" ({fmu!r} is not one of the FMUs `auv-cosim build` builds: "
             f"{', '.join(built)}{_suggest(fmu, built)}; or give a path to an .fmu)")
 

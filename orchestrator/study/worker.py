@@ -40,7 +40,6 @@ import logging
 import os
 import shutil
 import signal
-import stat
 import subprocess
 import sys
 import tempfile
@@ -50,6 +49,7 @@ from pathlib import Path
 from typing import Any, Dict, Optional
 
 from orchestrator.core.errors import AuvCosimError
+from orchestrator.core.private import check_base, file_digest, private_folder, uid
 from orchestrator.study.columns import INFRASTRUCTURE
 
 __all__ = ["EXIT_ORPHANED", "EXIT_WRITE_FAILED", "FmuCacheError", "KILLED_FROM_OUTSIDE",
@@ -297,7 +297,6 @@ def run_case(payload: Dict[str, Any]) -> Dict[str, Any]:
 # -- Dask -------------------------------------------------------------------------------------
 FMU_CACHE = "auv-cosim-study-fmus"  # <tmp>/auv-cosim-study-fmus-<uid>/<sha256>/<file name>
 _SHA256 = frozenset("0123456789abcdef")
-_CHUNK = 1 << 20
 
 
 class FmuCacheError(AuvCosimError, OSError):
@@ -308,44 +307,14 @@ class FmuCacheError(AuvCosimError, OSError):
     """
 
 
-def _uid() -> Optional[int]:
-    """The effective user id of this process (None where the platform has none)."""
-    return os.geteuid() if hasattr(os, "geteuid") else None
-
-
 def _refuse(path: Path, fault: str) -> FmuCacheError:
     return FmuCacheError(f"FMU cache {path}: {fault}; refused (remove it, or make it a "
                          "folder of this user's with mode 0700)")
 
 
-def _check_private(path: Path) -> None:
-    """Refuse ``path`` unless it is a real folder of this user's that nobody else may write.
-
-    ``os.lstat``: a symbolic link is refused, never followed.
-    """
-    st = os.lstat(path)
-    if stat.S_ISLNK(st.st_mode):
-        raise _refuse(path, "is a symbolic link")
-    if not stat.S_ISDIR(st.st_mode):
-        raise _refuse(path, "is not a folder")
-    uid = _uid()
-    if uid is not None and st.st_uid != uid:
-        raise _refuse(path, f"is owned by user id {st.st_uid}, not by this user ({uid})")
-    if uid is not None and st.st_mode & 0o077:
-        raise _refuse(path, f"has mode {stat.S_IMODE(st.st_mode):04o}, not 0700 (other users "
-                            "could read or replace the FMUs in it)")
-
-
 def _private_folder(path: Path) -> Path:
-    """``path`` made (mode 0700) if it does not exist, then checked (:func:`_check_private`)."""
-    try:
-        os.mkdir(path, 0o700)
-    except FileExistsError:
-        pass
-    else:
-        os.chmod(path, 0o700)  # whatever the umask
-    _check_private(path)
-    return path
+    """``path`` made (mode 0700) if need be, then checked (:mod:`orchestrator.core.private`)."""
+    return private_folder(path, _refuse)
 
 
 def fmu_cache_root(base: Optional[Path] = None) -> Path:
@@ -365,37 +334,14 @@ def fmu_cache_root(base: Optional[Path] = None) -> Path:
         the user's decision (the line says what is wrong).
     """
     base = Path(tempfile.gettempdir()) if base is None else Path(base)
-    uid = _uid()
-    st = os.stat(base)
-    if uid is not None and st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not (
-            st.st_mode & stat.S_ISVTX):
-        raise FmuCacheError(f"FMU cache: the temporary folder {base} is writable by other "
-                            "users and has no sticky bit; refused (set TMPDIR to a folder of "
-                            "this user's)")
-    return _private_folder(base / (FMU_CACHE if uid is None else f"{FMU_CACHE}-{uid}"))
+    me = uid()
 
+    def unsafe_base(path: Path, fault: str) -> FmuCacheError:
+        return FmuCacheError(f"FMU cache: the temporary folder {path} {fault}; refused (set "
+                             "TMPDIR to a folder of this user's)")
 
-def _file_digest(path: Path) -> Optional[str]:
-    """SHA-256 of the regular file ``path`` of this user's, read through one descriptor.
-
-    None when there is no such file: missing, a symbolic link (``O_NOFOLLOW``: never
-    followed), not a regular file (a FIFO is not waited for: ``O_NONBLOCK``), not this user's.
-    """
-    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
-    try:
-        fd = os.open(path, flags)
-    except OSError:  # missing; ELOOP: a symbolic link
-        return None
-    st = os.fstat(fd)
-    uid = _uid()
-    if not stat.S_ISREG(st.st_mode) or (uid is not None and st.st_uid != uid):
-        os.close(fd)
-        return None
-    with os.fdopen(fd, "rb") as fh:
-        digest = hashlib.sha256()
-        for chunk in iter(lambda: fh.read(_CHUNK), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
+    check_base(base, unsafe_base)
+    return _private_folder(base / (FMU_CACHE if me is None else f"{FMU_CACHE}-{me}"))
 
 
 def _materialize(fmus: Dict[str, Dict[str, str]], blobs: Dict[str, bytes],
@@ -430,7 +376,7 @@ def _materialize(fmus: Dict[str, Dict[str, str]], blobs: Dict[str, bytes],
             raise FmuCacheError(f"FMU cache {root}: the bytes sent for {name} do not have "
                                 f"the SHA-256 {sha}; refused")
         path = _private_folder(root / sha) / name
-        found = _file_digest(path)
+        found = file_digest(path)
         if found != sha:
             if os.path.lexists(path):
                 log.warning("FMU cache: %s is not the FMU of SHA-256 %s (%s); replaced", path,
