@@ -389,7 +389,8 @@ def _cmd_study(args: argparse.Namespace) -> int:
         print(f"interrupted: {done} of {run.total} cases finished (in {out / 'kpis.csv'}); "
               "rerun the same command to run the others", file=sys.stderr)
         return EXIT_INTERRUPTED
-    print(f"wrote {out / 'kpis.csv'}, {out / 'report.md'}, {out / 'figures'}/"
+    print(f"wrote {out / 'kpis.csv'}, {out / 'ranking.csv'}, {out / 'report.md'}, "
+          f"{out / 'figures'}/"
           + (f", {out / 'cases'}/" if args.keep_results else ""))
     if run.infrastructure:  # issue #18 S5: not the controller's; not results; rerun them
         n, first = len(run.infrastructure), run.infrastructure[0]

@@ -533,6 +533,76 @@ def test_report_html_opens_in_headless_chromium(smoke_local):
     assert "ranks first overall" in got["text"] and "Ranking" in got["text"]
 
 
+def _row(case, scenario, controller, verdict, iae, status="completed"):
+    return {"case": case, "scenario": scenario, "controller": controller, "duration": "10.0",
+            "status": status, "verdict": verdict, "iae_delta": iae, "iae_alpha": "0.0",
+            "iae_beta": "0.0", "time_out_of_band": "0.0"}
+
+
+def test_kpis_csv_gets_the_score_and_the_rank_when_it_is_finished(tmp_path):
+    """Issue #32 row 6: each row's score (the report's) and its controller's rank in its
+    scenario are cells of kpis.csv, filled for every row when the file is finished (kept rows
+    of an older file too); an infrastructure row has neither."""
+    from orchestrator.study.analysis import annotate
+    from orchestrator.study.columns import KpiFile, columns
+    from orchestrator.study.score import case_score
+
+    header = columns(["scenario", "controller"])
+    assert header.index("reason") < header.index("score") < header.index("rank") \
+        < header.index("settling_time")
+    kpis = KpiFile(tmp_path / "kpis.csv", header)
+    kept = {"c1": {h: _row("c1", "s", "a", "tracked", "0.5").get(h, "") for h in header}}
+    kpis.start(kept)  # a row of an older file: no score yet
+    kpis.add({**_row("c2", "s", "b", "tracked", "0.1"), "score": 999.0})  # recomputed
+    kpis.add(_row("c3", "t", "a", "lost", "0.1", status="failed"))
+    kpis.add(_row("c4", "t", "b", "tracked", "0.2"))
+    kpis.add(_row("c5", "t", "b", "", "", status="infrastructure"))
+    kpis.finish(derive=annotate)
+    rows = {r["case"]: r for r in read_rows(tmp_path / "kpis.csv")}
+    for cid in ("c1", "c2", "c3", "c4"):
+        assert rows[cid]["score"] == repr(case_score(rows[cid])), cid
+    assert float(rows["c1"]["score"]) == pytest.approx(0.5 / 0.05 / 10)
+    assert float(rows["c3"]["score"]) == pytest.approx(0.1 / 0.05 / 10 + 100)  # the penalty
+    assert [rows[c]["rank"] for c in ("c1", "c2", "c3", "c4")] == ["2", "1", "2", "1"]
+    assert rows["c5"]["score"] == rows["c5"]["rank"] == ""
+
+
+def test_ranking_csv_is_the_reports_ranking_table(tmp_path):
+    from orchestrator.study.analysis import RANKING_COLUMNS, rank, write_ranking
+
+    rows = [_row("1", "s", "a", "tracked", "0.5"), _row("2", "s", "b", "tracked", "0.1"),
+            _row("3", "t", "a", "lost", "0.1", status="failed"),
+            _row("4", "t", "b", "tracked", "0.2")]
+    write_ranking(tmp_path / "ranking.csv", rank(rows, ["a", "b"], ["s", "t"]))
+    with open(tmp_path / "ranking.csv", newline="") as fh:
+        got = list(csv.DictReader(fh))
+    assert tuple(got[0]) == RANKING_COLUMNS == (
+        "rank", "controller", "score", "mean_rank", "first_in", "scenarios", "ok", "cases")
+    assert [(r["rank"], r["controller"], r["mean_rank"], r["first_in"], r["scenarios"],
+             r["ok"], r["cases"]) for r in got] == [("1", "b", "1.0", "2", "2", "2", "2"),
+                                                    ("2", "a", "2.0", "0", "2", "1", "2")]
+    assert float(got[0]["score"]) == pytest.approx((0.1 + 0.2) / 0.05 / 10 / 2)
+
+
+@pytest.mark.closed_loop
+def test_the_smoke_studys_score_rank_and_ranking_csv(smoke_local):
+    from orchestrator.study.score import case_score
+
+    rows = read_rows(smoke_local.out / "kpis.csv")
+    assert all(r["score"] == repr(case_score(r)) for r in rows)
+    assert all(r["score"] != "" for r in smoke_local.after_first)  # an interrupted study too
+    by = {(r["scenario"], r["controller"]): r["rank"] for r in rows}
+    assert by[("lateral-current", "antsmc-robust")] == "1"  # the paper mode goes singular
+    assert by[("lateral-current", "antsmc-paper")] == "2"
+    with open(smoke_local.out / "ranking.csv", newline="") as fh:
+        ranking = list(csv.DictReader(fh))
+    report = (smoke_local.out / "report.md").read_text()
+    for r in ranking:  # the report's ranking table, row by row
+        assert f"| {r['rank']} | `{r['controller']}` | {float(r['mean_rank']):.2f} | " \
+               f"{r['first_in']} of {r['scenarios']} | {r['ok']} of {r['cases']} |" in report
+    assert ranking[0]["controller"] == "antsmc-robust"
+
+
 @pytest.mark.closed_loop
 def test_a_rerun_skips_finished_cases(smoke_local, capsys):
     s = smoke_local

@@ -16,6 +16,11 @@ study pairs them by construction). Per scenario, the mean of d = x_C - x_R over 
 95 % percentile bootstrap interval (:data:`BOOTSTRAP` resamples of the pairs with replacement,
 numpy's PCG64 seeded from the scenario and controller names, so the report is reproducible);
 with one pair (a deterministic scenario) the difference alone.
+
+Machine-readable (issue #32): :func:`annotate` writes each case's score and its controller's
+rank in its scenario into the ``score`` and ``rank`` cells of kpis.csv, and
+:func:`write_ranking` the overall ranking of the report as ``ranking.csv``
+(:data:`RANKING_COLUMNS`), both from :func:`rank`, so that the files and the report agree.
 """
 
 from __future__ import annotations
@@ -23,12 +28,14 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 from orchestrator.study.score import BENCHMARK, Objective, case_score
 
-__all__ = ["BOOTSTRAP", "CONFIDENCE", "Pair", "RANK_RULE", "Ranking", "bootstrap_ci",
-           "headline", "paired", "pair_key", "rank", "relative_margin"]
+__all__ = ["BOOTSTRAP", "CONFIDENCE", "Pair", "RANKING_COLUMNS", "RANK_RULE", "Ranking",
+           "annotate", "bootstrap_ci", "headline", "paired", "pair_key", "rank",
+           "ranking_rows", "relative_margin", "write_ranking"]
 
 BOOTSTRAP = 2000       # resamples of the pairs
 CONFIDENCE = 0.95      # two-sided percentile interval
@@ -107,6 +114,72 @@ def rank(rows: Sequence[Row], controllers: Sequence[str], scenarios: Sequence[st
     order = sorted(controllers, key=lambda c: (mean_rank[c], mean_all[c]))
     overall = [(c, mean_rank[c], mean_all[c], success[c], count[c]) for c in order]
     return Ranking(list(controllers), list(scenarios), by, overall)
+
+
+#: The columns of ``ranking.csv``, one row per controller in the overall order (the report's
+#: ranking table): its position, the mean score over all its cases, the mean of its
+#: per-scenario ranks, the scenarios it ranks first in (of how many), its cases tracked or
+#: recovered (the objective's ``ok``) and all its cases.
+RANKING_COLUMNS = ("rank", "controller", "score", "mean_rank", "first_in", "scenarios", "ok",
+                   "cases")
+
+
+def ranking_rows(ranking: Ranking) -> List[Dict[str, object]]:
+    """The rows of ``ranking.csv`` (:data:`RANKING_COLUMNS`), numbers as numbers."""
+    wins = ranking.winners()
+    rows: List[Dict[str, object]] = []
+    for i, (c, mean_rank, mean_score, ok, n) in enumerate(ranking.overall, 1):
+        first = sum(1 for s in ranking.scenarios if c in wins.get(s, []))
+        rows.append({"rank": i, "controller": c,
+                     "score": mean_score if math.isfinite(mean_score) else None,
+                     "mean_rank": mean_rank if math.isfinite(mean_rank) else None,
+                     "first_in": first, "scenarios": len(ranking.scenarios), "ok": ok,
+                     "cases": n})
+    return rows
+
+
+def write_ranking(path: Path, ranking: Ranking) -> Path:
+    """Write ``ranking.csv`` at ``path`` (atomically; numbers exact, empty: no value).
+
+    Raises
+    ------
+    OutputWriteError
+        The file could not be written (names it).
+    """
+    import csv
+    import io
+
+    from orchestrator.core.output import write_text_atomic
+    from orchestrator.study.columns import fmt
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(RANKING_COLUMNS)
+    for row in ranking_rows(ranking):
+        w.writerow([fmt(row[k]) for k in RANKING_COLUMNS])
+    write_text_atomic(path, buf.getvalue())
+    return path
+
+
+def annotate(rows: Sequence[Dict[str, str]], objective: Objective = BENCHMARK) -> None:
+    """Fill the ``score`` and ``rank`` cells of kpis.csv rows (strings), in place.
+
+    ``score``: :func:`~orchestrator.study.score.case_score` (empty for a row that is no
+    result); ``rank``: the rank of the row's controller in the row's scenario by
+    :data:`RANK_RULE`, over the rows that are results (the report's per-scenario ranking;
+    empty for an infrastructure row).
+    """
+    from orchestrator.study.columns import INFRASTRUCTURE, fmt
+
+    results = [r for r in rows if r.get("status") != INFRASTRUCTURE]
+    controllers = list(dict.fromkeys(r.get("controller", "") for r in results))
+    scenarios = list(dict.fromkeys(r.get("scenario", "") for r in results))
+    ranking = rank(results, controllers, scenarios, objective)
+    for r in rows:
+        r["score"] = fmt(case_score(r, objective))
+        cell = (ranking.by_scenario.get(r.get("scenario", ""), {}).get(r.get("controller", ""))
+                if r.get("status") != INFRASTRUCTURE else None)
+        r["rank"] = str(cell[0]) if cell else ""
 
 
 def pair_key(row: Row, factor_columns: Sequence[str]) -> Tuple[str, ...]:

@@ -2,7 +2,8 @@
 
 One row per case: ``case`` (the case id), the factor columns of the study
 (:meth:`Study.factor_columns`), ``duration`` (stop - start [s]), ``status``, ``verdict``,
-``verdict_time``, ``reason``, the KPI columns of :data:`KPIS` and ``wall_time``. Every KPI is
+``verdict_time``, ``reason``, ``score`` and ``rank`` (:data:`DERIVED_COLUMNS`), the KPI
+columns of :data:`KPIS` and ``wall_time``. Every KPI is
 taken from the run's streaming metrics (``summary["metrics"]``, :mod:`orchestrator.auv.kpis`,
 computed at every communication point), never recomputed from recorded rows. Numbers are
 written with ``repr`` (exact); an absent value (no settling, no limit, a case that died) is
@@ -10,7 +11,8 @@ an empty cell.
 
 :class:`KpiFile` appends each finished row at once (flushed to disk), so an interrupted study
 keeps its finished cases; :meth:`KpiFile.finish` rewrites the file sorted by case id, so the
-same study gives the same file whatever the order the cases finished in.
+same study gives the same file whatever the order the cases finished in; it fills the
+:data:`DERIVED_COLUMNS` of every row then (its ``derive`` argument).
 
 Statuses: ``completed`` and ``failed`` (the run's own outcome: kept on a rerun, see
 :data:`FINISHED`); ``infrastructure`` (:data:`INFRASTRUCTURE`, issue #18 S5: the case's files
@@ -30,13 +32,13 @@ import os
 import stat
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 from orchestrator.auv.kpis import CONTROL_NAMES
 from orchestrator.core.output import OutputWriteError, create_new, refuse_link, temporary
 
-__all__ = ["CASE_COLUMNS", "Column", "KPIS", "MAIN_KPIS", "RESULT_COLUMNS", "FINISHED",
-           "INFRASTRUCTURE", "KpiFile", "case_columns", "columns", "fmt", "kpi_values",
+__all__ = ["CASE_COLUMNS", "Column", "DERIVED_COLUMNS", "KPIS", "MAIN_KPIS", "RESULT_COLUMNS",
+           "FINISHED", "INFRASTRUCTURE", "KpiFile", "case_columns", "columns", "fmt", "kpi_values",
            "read_rows", "result_row"]
 
 
@@ -161,6 +163,11 @@ RESULT_COLUMNS = ("status", "verdict", "verdict_time", "reason")
 #: score's terms per second of run need it; issue #22).
 CASE_COLUMNS = ("duration",)
 TIMING_COLUMNS = ("wall_time",)
+#: Columns derived from the rows (issue #32): ``score``, the case's score
+#: (:func:`orchestrator.study.score.case_score`, the report's; lower is better), and
+#: ``rank``, its controller's rank in its scenario (the report's per-scenario ranking,
+#: :func:`orchestrator.study.analysis.annotate`), filled when the file is finished.
+DERIVED_COLUMNS = ("score", "rank")
 #: Statuses of a case that is done (kept on a rerun); ``interrupted`` and
 #: :data:`INFRASTRUCTURE` cases run again.
 FINISHED = ("completed", "failed")
@@ -170,8 +177,8 @@ INFRASTRUCTURE = "infrastructure"
 
 def columns(factor_columns: Sequence[str]) -> List[str]:
     """The header of kpis.csv for a study with these factor columns."""
-    return (["case", *factor_columns, *CASE_COLUMNS, *RESULT_COLUMNS, *(c.name for c in KPIS),
-             *TIMING_COLUMNS])
+    return (["case", *factor_columns, *CASE_COLUMNS, *RESULT_COLUMNS, *DERIVED_COLUMNS,
+             *(c.name for c in KPIS), *TIMING_COLUMNS])
 
 
 def case_columns(scenario: Any) -> Dict[str, Any]:
@@ -333,8 +340,11 @@ class KpiFile:
                 f"the rows of the {len(self.rows) - 1} case(s) finished before are in it")
             ) from None
 
-    def finish(self) -> None:
+    def finish(self, derive: Optional[Callable[[List[Dict[str, str]]], None]] = None) -> None:
         """Close the file and rewrite it sorted by case id.
+
+        ``derive(rows)``, if given, first fills the cells of the :data:`DERIVED_COLUMNS` of
+        every row (kept and new) in place.
 
         Raises
         ------
@@ -342,6 +352,8 @@ class KpiFile:
             The sorted file could not be written: the appended one stays as it is.
         """
         self._close()
+        if derive is not None:
+            derive(list(self.rows.values()))
         self._rewrite("its rows stay as they were appended (unsorted)")
 
     def _close(self) -> None:

@@ -214,6 +214,9 @@ def write_report(study: Study, out: Path, total: Optional[int] = None,
         reference = controllers[0]
     factor_columns = meta.get("factor_columns") or study.factor_columns()
     ranking = rank(rows, controllers, scenarios, objective)
+    from orchestrator.study.analysis import write_ranking  # the ranking table as a CSV (#32)
+
+    write_ranking(out / "ranking.csv", ranking)
     pairs = paired(rows, reference, controllers, scenarios, factor_columns, "score", objective)
     figures: List[Path] = []
     _headline_blocks(doc, ranking, pairs, reference, objective)

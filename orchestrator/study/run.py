@@ -56,6 +56,7 @@ from typing import Any, Callable, Dict, Iterator, List, Optional
 from orchestrator.core.lock import output_lock
 from orchestrator.core.output import OutputDirError, OutputWriteError
 from orchestrator.core.reading import json_or_none
+from orchestrator.study.analysis import annotate
 from orchestrator.study.cases import Case
 from orchestrator.study.columns import (
     INFRASTRUCTURE,
@@ -67,6 +68,7 @@ from orchestrator.study.columns import (
 )
 from orchestrator.study.execute import Backend, DaskBackend, LocalBackend
 from orchestrator.study.model import Study
+from orchestrator.study.score import case_score
 
 __all__ = ["StudyFolderError", "StudyRun", "check_study_folder", "payload", "run_study",
            "study_lock"]
@@ -363,6 +365,7 @@ def _run_locked(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
         if trace:  # the representative case's run (issue #22), beside the rows
             write_trace(out / TRACES / f"{case.id}.csv", trace)
         row = result_row(case.id, {**case.factors, **case_columns(case.scenario)}, result)
+        row["score"] = case_score(row)  # the rank: when the file is finished (all rows)
         kpis.add(row)  # OutputWriteError (a full disk): the study stops (#18 S5)
         run.ran += 1
         run.results.append(result)
@@ -400,7 +403,7 @@ def _run_locked(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
         write_error = exc
     finally:
         try:
-            kpis.finish()
+            kpis.finish(derive=annotate)
         except OutputWriteError as exc:
             write_error = write_error or exc
         if bar is not None:
