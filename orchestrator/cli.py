@@ -457,11 +457,12 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 def _cmd_plot(args: argparse.Namespace) -> int:
     from orchestrator.auv.plots import plot_overlay, plot_results
 
+    window = {"t_from": args.t_from, "t_to": args.t_to, "log_time": args.log_time}
     if len(args.dir) == 1 and not args.out:
-        paths = plot_results(Path(args.dir[0]))
+        paths = plot_results(Path(args.dir[0]), **window)
     else:  # several runs: one figure of their tracking errors over each other
         paths = [plot_overlay([Path(d) for d in args.dir],
-                              Path(args.out) if args.out else Path("compare.png"))]
+                              Path(args.out) if args.out else Path("compare.png"), **window)]
     for p in paths:
         print(f"wrote {p}")
     return 0
@@ -598,6 +599,15 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("dir", nargs="+", help="results folder(s) (with results.csv); two or more: "
                                           "their tracking errors in one figure")
     p.add_argument("--out", help="the overlay's PNG file (default compare.png)")
+    p.add_argument("--from", dest="t_from", type=float, metavar="T0",
+                   help="draw from time T0 [s] (default: the start; several runs: the times "
+                        "they all cover)")
+    p.add_argument("--to", dest="t_to", type=float, metavar="T1",
+                   help="draw up to time T1 [s] (default: the end; several runs: the end of "
+                        "the shortest)")
+    p.add_argument("--log-time", action="store_true",
+                   help="a logarithmic time axis (linear up to 1 s): the first seconds of a "
+                        "long run, where the transient is, are not flattened")
     p.set_defaults(func=_cmd_plot)
     return parser
 

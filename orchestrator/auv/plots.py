@@ -1,4 +1,10 @@
-"""Figures 5-10 of the paper from a results folder (``auv-cosim plot DIR``)."""
+"""Figures 5-10 of the paper from a results folder (``auv-cosim plot DIR``).
+
+``auv-cosim plot DIR [DIR2 ...] [--from T0] [--to T1] [--log-time]``: the time range drawn and
+a symmetric-log time axis (:data:`LOG_TIME_LINEAR`), for a long run whose transient is in its
+first seconds. Each ``build_*`` function returns the figures unsaved (the tests inspect them);
+:func:`plot_results` and :func:`plot_overlay` save them.
+"""
 
 from __future__ import annotations
 
@@ -164,15 +170,86 @@ def _events(summary: Dict[str, Any]) -> List[Tuple[float, str]]:
         return []
 
 
-def plot_results(out_dir: Path) -> List[Path]:
-    """Draw Figures 5-10 into ``out_dir/figures`` and return the PNG paths.
+#: The linear stretch of ``--log-time`` [s]: the time axis is symmetric-log (linear from 0 to
+#: this, logarithmic beyond), so t = 0 stays on the axis and the first seconds, where the
+#: transient is, get as much width as the last hundreds.
+LOG_TIME_LINEAR = 1.0
+
+
+class TimeRangeError(ResultsError):
+    """A ``--from``/``--to`` range that is empty or holds no recorded row (names the range)."""
+
+
+def check_bounds(t_from: Optional[float], t_to: Optional[float]) -> None:
+    """Raise :class:`TimeRangeError` for a bound that is not finite or ``t_from >= t_to``."""
+    import math
+
+    for name, v in (("--from", t_from), ("--to", t_to)):
+        if v is not None and not math.isfinite(v):
+            raise TimeRangeError(f"{name} {v}: must be a finite time [s]")
+    if t_from is not None and t_to is not None and t_from >= t_to:
+        raise TimeRangeError(f"--from {t_from:g} s must be before --to {t_to:g} s")
+
+
+def time_window(t: Any, t_from: Optional[float], t_to: Optional[float], where: str) -> Any:
+    """The rows of ``t`` in ``[t_from, t_to]`` (a boolean mask; None: that end open).
+
+    Raises
+    ------
+    TimeRangeError
+        ``t_from >= t_to``, a bound that is not finite, or no recorded time in the range.
+    """
+    import numpy as np
+
+    check_bounds(t_from, t_to)
+    mask = np.ones(len(t), dtype=bool)
+    if t_from is not None:
+        mask &= t >= t_from
+    if t_to is not None:
+        mask &= t <= t_to
+    if not mask.any():
+        lo = "-inf" if t_from is None else f"{t_from:g}"
+        hi = "inf" if t_to is None else f"{t_to:g}"
+        raise TimeRangeError(f"{where}: no recorded row in [{lo}, {hi}] s (the run covers "
+                             f"[{float(t[0]):g}, {float(t[-1]):g}] s)")
+    return mask
+
+
+def _sliced(r: Dict[str, Any], mask: Any) -> Dict[str, Any]:
+    """Every column of ``r`` at the rows of ``mask`` (all columns have one value a row)."""
+    return {k: v[mask] for k, v in r.items()}
+
+
+def _time_axis(ax: Any, lo: float, hi: float, log_time: bool) -> None:
+    """The x axis of a time panel: [lo, hi] s, symmetric-log with ``log_time``."""
+    if log_time:
+        from matplotlib.ticker import FuncFormatter
+
+        ax.set_xscale("symlog", linthresh=LOG_TIME_LINEAR, linscale=0.5)
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))  # 1, 10, 100
+    if hi > lo:
+        ax.set_xlim(lo, hi)
+
+
+def build_figures(out_dir: Path, t_from: Optional[float] = None, t_to: Optional[float] = None,
+                  log_time: bool = False) -> List[Tuple[str, Any]]:
+    """Figures 5-10 of a results folder as (file name, matplotlib Figure), not saved.
+
+    Parameters
+    ----------
+    out_dir : Path
+        The results folder (``results.csv`` or ``results.partial.csv``, ``summary.json``).
+    t_from, t_to : float, optional
+        The time range drawn [s] (``plot --from/--to``): every figure shows the rows in it
+        alone (Figure 5 the trajectories over it; the others their time axes limited to it).
+    log_time : bool
+        A symmetric-log time axis (``plot --log-time``; :data:`LOG_TIME_LINEAR`).
 
     Raises
     ------
     ResultsError
-        No readable results, or columns missing.
-    OutputDirError, OutputWriteError
-        The figures folder cannot be written, or a figure could not be saved.
+        No readable results, or columns missing; :class:`TimeRangeError` for a range without
+        a recorded row.
     """
     import matplotlib
 
@@ -186,46 +263,57 @@ def plot_results(out_dir: Path) -> List[Path]:
     missing = [c for c in NEEDED if c not in r]
     if missing:
         raise ResultsError(f"{out_dir}: results lack the columns {', '.join(missing)}")
-    fig_dir = out_dir / "figures"
-    prepare_output_dir(fig_dir)  # OutputDirError: one line naming the folder
+    if t_from is not None or t_to is not None:
+        r = _sliced(r, time_window(r["time"], t_from, t_to, str(out_dir)))
     t = r["time"]
-    paths: List[Path] = []
+    lo = float(t[0]) if t_from is None else float(t_from)
+    hi = float(t[-1]) if t_to is None else float(t_to)
+    figures: List[Tuple[str, Any]] = []
+    events = [(t_e, label) for t_e, label in _events(summary) if lo <= t_e <= hi]
 
-    events = _events(summary)
-
-    def save(fig: object, name: str) -> None:
-        path = fig_dir / name
-        if events and name != FIGURES[0]:  # time axes: a marker at each scenario event
+    def done(fig: Any, name: str) -> None:
+        if name != FIGURES[0]:  # time axes: the range, the scale, the scenario events
             for j, ax in enumerate(fig.axes):
+                _time_axis(ax, lo, hi, log_time)
                 for t_e, label in events:
                     ax.axvline(t_e, color="0.45", ls=":", lw=0.9, zorder=0)
                     if j == 0:
                         ax.annotate(label, (t_e, 1.0), xycoords=("data", "axes fraction"),
                                     rotation=90, va="top", ha="right", fontsize=7,
                                     color="0.35")
+            if log_time:
+                for ax in fig.axes:
+                    if ax.get_xlabel():
+                        ax.set_xlabel(f"{ax.get_xlabel()} (log scale beyond "
+                                      f"{LOG_TIME_LINEAR:g} s)")
         if not any(getattr(a, "name", "") == "3d" for a in fig.axes):
             fig.tight_layout()  # (a 3-D panel's figure sets its margins itself)
-        paths.append(save_png(fig, path, dpi=110))  # a full disk: no half figure stays
+        figures.append((name, fig))
 
     # Figure 5: trajectories
-    # the 3-D panel gets more width and its z label room: it overlapped panel (b)'s y label
-    fig = plt.figure(figsize=(15.5, 4.8))
-    grid = fig.add_gridspec(1, 3, width_ratios=(1.3, 1.0, 1.0), wspace=0.28, left=0.01,
+    # the 3-D panel gets more width, few ticks and its labels set off from them (issue #32:
+    # "xi [m]" ran into the tick labels, and the eta ticks into each other)
+    fig = plt.figure(figsize=(16.0, 5.0))
+    grid = fig.add_gridspec(1, 3, width_ratios=(1.45, 1.0, 1.0), wspace=0.3, left=0.0,
                             right=0.98, top=0.9, bottom=0.12)
     ax = fig.add_subplot(grid[0, 0], projection="3d")
     ax.plot(r["plant.xi"], r["plant.eta"], r["plant.zeta"], label="AUV")
     ax.plot(r["target.xi_d"], r["target.eta_d"], r["target.zeta_d"], "--", label="target")
-    ax.set_xlabel("xi [m]")
-    ax.set_ylabel("eta [m]")
+    for axis, n in ((ax.xaxis, 4), (ax.yaxis, 3), (ax.zaxis, 3)):
+        axis.set_major_locator(MaxNLocator(n))  # ticks that do not crowd (short axes: 3)
+    ax.tick_params(labelsize=8, pad=1)
+    ax.set_xlabel("xi [m]", labelpad=8)
+    ax.set_ylabel("eta [m]", labelpad=8)
     # no z label: beside panel (b) it ran into that panel's y label; the title says it
-    ax.zaxis.set_major_locator(MaxNLocator(4))  # depth ticks that do not crowd
     ax.invert_zaxis()
     spans = [max(max(r[f"plant.{k}"].max(), r[f"target.{k}_d"].max())
                  - min(r[f"plant.{k}"].min(), r[f"target.{k}_d"].min()), 1e-3)
              for k in ("xi", "eta", "zeta")]
-    ax.set_box_aspect(spans, zoom=0.85)  # equal scales: the 3-D geometry is not distorted
-    ax.set_title("(a) 3-D space: xi, eta, zeta [m] (down), equal scales")
-    ax.legend()
+    ax.set_box_aspect(spans, zoom=0.9)  # equal scales: the 3-D geometry is not distorted
+    ax.view_init(elev=25, azim=-55)
+    span = "" if t_from is None and t_to is None else f", t in [{lo:g}, {hi:g}] s"
+    ax.set_title(f"(a) 3-D space: xi, eta, zeta [m] (down), equal scales{span}")
+    ax.legend(loc="upper right")
     for i, (yk, lab, title) in enumerate((("eta", "eta [m]", "(b) horizontal plane"),
                                           ("zeta", "zeta [m] (down)", "(c) vertical plane"))):
         ax = fig.add_subplot(grid[0, i + 1])
@@ -237,7 +325,7 @@ def plot_results(out_dir: Path) -> List[Path]:
             ax.invert_yaxis()
         ax.set_title(title)
         ax.legend()
-    save(fig, "fig5_trajectories.png")
+    done(fig, "fig5_trajectories.png")
 
     # Figure 6: velocities
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
@@ -253,34 +341,36 @@ def plot_results(out_dir: Path) -> List[Path]:
         a.set_xlabel("t [s]")
         a.legend()
         a.grid(alpha=0.3)
-    save(fig, "fig6_velocities.png")
+    done(fig, "fig6_velocities.png")
 
     # Figure 7: tracking errors; left as the paper draws them, right |error| on a log scale
     # with the paper's band and the settling time, so that the band is seen to hold
     d0 = _delta_0(summary)
     band, settled = _band_and_settling(summary)
     fig, axes = plt.subplots(3, 2, figsize=(12, 7), sharex=True)
-    for row, (y, lab, title, b) in enumerate((
-            (r["target.delta_true"] - d0, "delta - delta_0 [m]", "(a) distance error", band[0]),
-            (r["target.beta_true"], "beta [rad]", "(b) bearing, vertical plane", band[2]),
-            (r["target.alpha_true"], "alpha [rad]", "(c) bearing, horizontal plane", band[1]))):
+    for row, (y, name, unit, title, b) in enumerate((
+            (r["target.delta_true"] - d0, "delta - delta_0", "m", "(a) distance error",
+             band[0]),
+            (r["target.beta_true"], "beta", "rad", "(b) bearing, vertical plane", band[2]),
+            (r["target.alpha_true"], "alpha", "rad", "(c) bearing, horizontal plane",
+             band[1]))):
         a, z = axes[row]
         a.plot(t, y)
-        a.set_ylabel(lab)
+        a.set_ylabel(f"{name} [{unit}]")
         a.set_title(title)
         a.grid(alpha=0.3)
         z.semilogy(t, [abs(v) + 1e-12 for v in y], lw=0.8)
-        z.axhline(b, color="r", ls="--", lw=0.8, label=f"band {b:g}")
-        if settled is not None:
+        z.axhline(b, color="r", ls="--", lw=0.8, label=f"band {b:g} {unit}")
+        if settled is not None and lo <= settled <= hi:
             z.axvline(settled, color="k", ls=":", lw=0.8, label=f"settled {settled:.1f} s")
         z.set_ylim(1e-7, max(10.0 * b, 1e-6))
-        z.set_ylabel(f"|{lab.split(' [')[0]}|")
+        z.set_ylabel(f"|{name}| [{unit}]")  # issue #32: the right column had no units
         z.set_title(f"{title}: magnitude and the paper's band", fontsize=9)
         z.legend(loc="upper right", fontsize="small")
         z.grid(alpha=0.3, which="both")
     for a in axes[-1]:
         a.set_xlabel("t [s]")
-    save(fig, "fig7_tracking_errors.png")
+    done(fig, "fig7_tracking_errors.png")
 
     # Figures 8 and 9: control efforts and network estimates
     adaptive = all(c in r for c in ADAPTIVE)
@@ -308,10 +398,10 @@ def plot_results(out_dir: Path) -> List[Path]:
             a.set_title(title)
             a.grid(alpha=0.3)
         axes[-1].set_xlabel("t [s]")
-        save(fig, name)
+        done(fig, name)
 
     if not adaptive:
-        return paths
+        return figures
     # Figure 10: adaptive gains
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
     for a, g, title in ((axes[0], "lambda_hat", "(a) lambda-gains"),
@@ -322,24 +412,42 @@ def plot_results(out_dir: Path) -> List[Path]:
         a.set_xlabel("t [s]")
         a.legend()
         a.grid(alpha=0.3)
-    save(fig, "fig10_adaptive_gains.png")
-    return paths
+    done(fig, "fig10_adaptive_gains.png")
+    return figures
 
 
-def plot_overlay(run_dirs: Sequence[Path], out: Path) -> Path:
-    """The tracking errors of several runs over each other (``auv-cosim plot A B ...``).
+def plot_results(out_dir: Path, t_from: Optional[float] = None, t_to: Optional[float] = None,
+                 log_time: bool = False) -> List[Path]:
+    """Draw Figures 5-10 into ``out_dir/figures`` and return the PNG paths.
 
-    One panel per error (delta - delta_0 [m], alpha [rad], beta [rad]) against time, one
-    line per run labelled by its folder's name, the band of the first run dashed; each run's
-    scenario events marked. Written to ``out`` (a PNG file) through a temporary file.
+    ``t_from``, ``t_to`` and ``log_time`` as in :func:`build_figures` (``auv-cosim plot DIR
+    --from T0 --to T1 --log-time``); the defaults draw the whole run on a linear axis.
 
     Raises
     ------
     ResultsError
-        A folder without readable results or without the tracking columns, naming it.
-    OutputWriteError
-        The figure could not be written.
+        No readable results, or columns missing (:class:`TimeRangeError`: an empty range).
+    OutputDirError, OutputWriteError
+        The figures folder cannot be written, or a figure could not be saved.
     """
+    import matplotlib.pyplot as plt
+
+    figures = build_figures(out_dir, t_from, t_to, log_time)
+    paths: List[Path] = []
+    try:
+        fig_dir = Path(out_dir) / "figures"
+        prepare_output_dir(fig_dir)  # OutputDirError: one line naming the folder
+        for name, fig in figures:
+            paths.append(save_png(fig, fig_dir / name, dpi=110))  # a full disk: no half figure
+    finally:
+        for _, fig in figures:
+            plt.close(fig)
+    return paths
+
+
+def build_overlay(run_dirs: Sequence[Path], t_from: Optional[float] = None,
+                  t_to: Optional[float] = None, log_time: bool = False) -> Any:
+    """The figure of :func:`plot_overlay` (a matplotlib Figure, not saved)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -349,34 +457,85 @@ def plot_overlay(run_dirs: Sequence[Path], out: Path) -> Path:
     for d in run_dirs:
         summary = _summary(Path(d))
         r = by_role(load_results(Path(d)), _roles(summary))
-        missing = [c for c in ("target.delta_true", "target.alpha_true", "target.beta_true")
-                   if c not in r]
+        missing = [c for c in ("time", "target.delta_true", "target.alpha_true",
+                               "target.beta_true") if c not in r]
         if missing:
             raise ResultsError(f"{d}: results lack the columns {', '.join(missing)}")
         runs.append((Path(d), r, summary))
+    spans = [(float(r["time"][0]), float(r["time"][-1])) for _, r, _ in runs]
+    # the default range: the times every run covers (a 600 s run beside a 3000 s one is not
+    # squeezed into a fifth of the width; --from/--to choose another)
+    common = (max(a for a, _ in spans), min(b for _, b in spans))
+    check_bounds(t_from, t_to)
+    lo = common[0] if t_from is None else float(t_from)
+    hi = common[1] if t_to is None else float(t_to)
+    if hi <= lo:
+        covered = ", ".join(f"{d.name}: {a:g} to {b:g} s" for (d, _, _), (a, b)
+                            in zip(runs, spans))
+        raise TimeRangeError(f"the runs cover no common time ({covered}): give --from and "
+                             "--to")
     band, _ = _band_and_settling(runs[0][2])
     delta_0 = _delta_0(runs[0][2])
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     labels = ("delta - delta_0 [m]", "alpha [rad]", "beta [rad]")
-    for i, (d, r, summary) in enumerate(runs):
-        t = r["time"]
-        series = (r["target.delta_true"] - delta_0, r["target.alpha_true"],
-                  r["target.beta_true"])
+    differ = len(set(spans)) > 1
+    shown = 0
+    for i, ((d, r, summary), (a, b)) in enumerate(zip(runs, spans)):
+        mask = (r["time"] >= lo) & (r["time"] <= hi)
+        t = r["time"][mask]
+        name = d.name or str(d)
+        label = f"{name} (runs {a:g} to {b:g} s)" if differ else name
+        if not mask.any():
+            label += ": nothing in the range"
+        shown += bool(mask.any())
+        series = (r["target.delta_true"][mask] - delta_0, r["target.alpha_true"][mask],
+                  r["target.beta_true"][mask])
         for ax, y in zip(axes, series):
-            ax.plot(t, y, lw=0.9, color=f"C{i % 10}", label=d.name or str(d))
+            ax.plot(t, y, lw=0.9, color=f"C{i % 10}", label=label)
         for t_e, _ in _events(summary):
-            for ax in axes:
-                ax.axvline(t_e, color=f"C{i % 10}", ls=":", lw=0.8)
+            if lo <= t_e <= hi:
+                for ax in axes:
+                    ax.axvline(t_e, color=f"C{i % 10}", ls=":", lw=0.8)
+    if not shown:
+        raise TimeRangeError(f"no run has a recorded row in [{lo:g}, {hi:g}] s")
     for ax, label, b in zip(axes, labels, band):
         for sign in (1, -1):
             ax.axhline(sign * b, color="0.4", ls="--", lw=0.7)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
+        _time_axis(ax, lo, hi, log_time)
     axes[0].legend(fontsize="small", loc="upper right")
-    axes[0].set_title(f"tracking errors of {len(runs)} runs (dashed: the band of "
+    rng = (f"t from {lo:g} to {hi:g} s" + (": the range every run covers"
+                                           if differ and t_from is None and t_to is None
+                                           else ""))
+    axes[0].set_title(f"tracking errors of {len(runs)} runs, {rng}\n(dashed: the band of "
                       f"{runs[0][0].name})", fontsize=10)
-    axes[-1].set_xlabel("t [s]")
+    axes[-1].set_xlabel("t [s]" + (f" (log scale beyond {LOG_TIME_LINEAR:g} s)"
+                                   if log_time else ""))
     fig.tight_layout()
+    return fig
+
+
+def plot_overlay(run_dirs: Sequence[Path], out: Path, t_from: Optional[float] = None,
+                 t_to: Optional[float] = None, log_time: bool = False) -> Path:
+    """The tracking errors of several runs over each other (``auv-cosim plot A B ...``).
+
+    One panel per error (delta - delta_0 [m], alpha [rad], beta [rad]) against time, one
+    line per run labelled by its folder's name, the band of the first run dashed; each run's
+    scenario events marked. By default over the times every run covers (runs of different
+    lengths: the legend says each one's span); ``t_from``/``t_to`` choose the range [s],
+    ``log_time`` a symmetric-log time axis. Written to ``out`` (a PNG file) through a
+    temporary file.
+
+    Raises
+    ------
+    ResultsError
+        A folder without readable results or without the tracking columns, naming it;
+        :class:`TimeRangeError` for a range no run has a row in.
+    OutputWriteError
+        The figure could not be written.
+    """
+    fig = build_overlay(run_dirs, t_from, t_to, log_time)
     out = Path(out)
     if out.parent != Path("."):
         prepare_output_dir(out.parent)

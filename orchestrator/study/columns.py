@@ -27,6 +27,7 @@ import errno
 import io
 import math
 import os
+import re
 import stat
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,18 +38,50 @@ from orchestrator.core.output import OutputWriteError, create_new, refuse_link, 
 
 __all__ = ["CASE_COLUMNS", "Column", "KPIS", "MAIN_KPIS", "RESULT_COLUMNS", "FINISHED",
            "INFRASTRUCTURE", "KpiFile", "case_columns", "columns", "fmt", "kpi_values",
-           "read_rows", "result_row"]
+           "read_rows", "result_row", "si_unit"]
 
 
 @dataclass(frozen=True)
 class Column:
-    """A KPI column: its name, where it is in ``summary["metrics"]``, unit and meaning."""
+    """A KPI column: its name, where it is in ``summary["metrics"]``, unit and meaning.
+
+    Attributes
+    ----------
+    unit : str
+        In the FMUs' notation (``N.m``, ``N2.m2.s``: a dot multiplies, a digit is a power);
+        :attr:`si` renders it for a reader.
+    not_applicable : str
+        When not empty, an empty cell means the KPI does not apply to the case (it says why:
+        "no actuator limit"), not a missing value; the report shows it apart (a grey "n/a").
+    """
 
     name: str
     path: Tuple[str, ...]
     unit: str
     meaning: str
     main: bool = False   # in report.md and the figures
+    not_applicable: str = ""
+
+    @property
+    def si(self) -> str:
+        """The unit in SI notation (:func:`si_unit`): ``N2.m2.s`` -> ``N² m² s``."""
+        return si_unit(self.unit)
+
+
+_SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
+
+
+def si_unit(unit: str) -> str:
+    """A unit of the FMUs' notation in SI notation: powers raised, a space between factors.
+
+    ``N.m`` -> ``N m``, ``N2.m2.s`` -> ``N² m² s``, ``m.s2`` -> ``m s²``; ``1`` (a
+    number) and ``""`` stay as they are.
+    """
+    factors = []
+    for f in unit.split("."):
+        m = re.fullmatch(r"([A-Za-z]+)(-?\d+)", f)
+        factors.append(m.group(1) + m.group(2).translate(_SUPERSCRIPT) if m else f)
+    return " ".join(factors)
 
 
 _ERRORS = (("delta", "delta_minus_delta0", "m", "|delta - delta_0|"),
@@ -111,7 +144,7 @@ def _kpis() -> Tuple[Column, ...]:
                    f"total variation sum |{name}_k+1 - {name}_k| (chattering)", True),
             Column(f"at_limit_{name}", ("controls", name, "fraction_at_limit"), "1",
                    f"fraction of points with |{name}| >= 0.999 of its limit (empty: no "
-                   "limit)", True),
+                   "limit)", True, not_applicable="no actuator limit"),
         ]
     out.append(Column("min_range", ("min_range",), "m", "minimum range to the target", True))
     out += [  # safety (issue #28, docs/verdicts.md)

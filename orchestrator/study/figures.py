@@ -1,15 +1,20 @@
 """The report's figures (matplotlib, Agg), each written through a temporary file.
 
 * ``success_rate.png``: bars per controller and scenario, each labelled k/n;
-* ``kpi_<group>.png``: one panel per scenario, one column of points per controller (each case
-  a point; a box over them from 5 cases on); a case without a value (failed, never settled) is
-  a red ``x`` at the top of the panel and the tick label says ``k of n`` (issue #22: a
-  controller that completed 1 case of 4 is not drawn as one that completed 4);
+* ``kpi_<group>.png``: one panel per scenario, all on one y scale (the same KPI; plain tick
+  labels, no offset), one column of points per controller (each case a point; a box over them
+  from 5 cases on); a case without a value (failed, never settled) is a red ``x`` at the top of
+  the panel and the tick label says ``k of n`` (issue #22: a controller that completed 1 case
+  of 4 is not drawn as one that completed 4); a case the KPI does not apply to (no actuator
+  limit) a grey "n/a" (issue #32); the score's cap a dashed line;
 * ``paired_<reference>.png``: the paired score differences against the reference controller
   per scenario, with their bootstrap intervals (:mod:`orchestrator.study.analysis`);
 * ``trajectory_<scenario>.png``: the representative case of every controller
-  (:mod:`orchestrator.study.traces`): the horizontal path of the vehicle and the target, and
-  the errors |delta - delta_0|, |alpha|, |beta| against time with the band.
+  (:mod:`orchestrator.study.traces`): the horizontal path of the vehicle and of its own target
+  (each case's), and the errors |delta - delta_0|, |alpha|, |beta| against time with the band.
+
+Each ``build_*`` function returns the matplotlib figure unsaved (the tests inspect it); the
+function of the same name without ``build_`` saves it.
 """
 
 from __future__ import annotations
@@ -17,14 +22,16 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
 from orchestrator.auv.plots import save_png
 
-__all__ = ["kpi_figure", "paired_figure", "safe_stem", "success_figure", "trajectory_figure"]
+__all__ = ["build_kpi_figure", "build_paired_figure", "build_trajectory_figure", "kpi_figure",
+           "paired_figure", "safe_stem", "success_figure", "trajectory_figure"]
 
 Row = Mapping[str, str]
 FAILED_COLOR = "#d62728"
+NA_COLOR = "0.55"
 
 
 def _plt() -> Any:
@@ -79,28 +86,36 @@ def _grid(n: int) -> Tuple[int, int]:
     return int(math.ceil(n / cols)), cols
 
 
-def kpi_figure(values: Mapping[Tuple[str, str], Tuple[List[float], int]],
-               controllers: Sequence[str], scenarios: Sequence[str], title: str,
-               unit: str, path: Path) -> Path:
-    """Per scenario, the values of one KPI per controller; cases without a value marked.
+def _flat_axis(ax: Any) -> None:
+    """Plain tick labels on a linear y axis: 23.51, 23.52, never "+2.351e1" and offsets."""
+    from matplotlib.ticker import MaxNLocator, ScalarFormatter
 
-    ``values[(scenario, controller)] = (values, cases)``: the values of the cases that have one
-    and the number of cases of that group.
-    """
+    fmt = ScalarFormatter(useOffset=False)
+    fmt.set_powerlimits((-3, 4))
+    ax.yaxis.set_major_formatter(fmt)
+    ax.yaxis.set_major_locator(MaxNLocator(5))
+
+
+def build_kpi_figure(values: Mapping[Tuple[str, str], Sequence[Any]],
+                     controllers: Sequence[str], scenarios: Sequence[str], title: str,
+                     unit: str, cap: Optional[float] = None, not_applicable: str = "") -> Any:
+    """The figure of :func:`kpi_figure` (a matplotlib Figure, not saved)."""
     plt = _plt()
     nr, nc = _grid(len(scenarios))
-    fig, axes = plt.subplots(nr, nc, figsize=(max(3.3 * nc + 0.6, 7.0), 2.5 * nr + 1.1),
-                             squeeze=False)
+    fig, axes = plt.subplots(nr, nc, figsize=(max(3.3 * nc + 0.6, 7.0), 2.6 * nr + 1.2),
+                             squeeze=False, sharey=True)
+    every = [v for vs, *_ in values.values() for v in vs]
+    top = max(every) if every else 1.0
+    bottom = min(every) if every else 0.0
+    # one y scale for the KPI in every panel (issue #32): log when it spans decades
+    use_log = bool(every) and bottom > 0 and top / bottom > 100.0
     for k, s in enumerate(scenarios):
         ax = axes[k // nc][k % nc]
         ticks = []
-        flat = [v for c in controllers for v in values.get((s, c), ([], 0))[0]]
-        top = max(flat) if flat else 1.0
-        bottom = min(flat) if flat else 0.0
-        use_log = bool(flat) and bottom > 0 and top / bottom > 100.0
         for j, c in enumerate(controllers):
-            vs, n = values.get((s, c), ([], 0))
-            ticks.append(f"{c}\n{len(vs)} of {n}")
+            vs, n, *rest = values.get((s, c), ([], 0))
+            na = int(rest[0]) if rest else 0
+            ticks.append(f"{c}\n{len(vs)} of {n}" + (f"\n{na} n/a" if na else ""))
             if not n:
                 continue
             if len(vs) >= 5:
@@ -111,31 +126,90 @@ def kpi_figure(values: Mapping[Tuple[str, str], Tuple[List[float], int]],
                            for i in range(len(vs))]
                 ax.plot([j + o for o in offsets], vs, "o", ms=3.5, color=f"C{j % 10}",
                         alpha=0.8, ls="none")
-            if len(vs) < n:  # the cases without a value: never dropped silently
+            if na:  # the KPI does not apply (no actuator limit): grey, not a failure
+                ax.text(j, 0.5, "n/a", transform=ax.get_xaxis_transform(), ha="center",
+                        va="center", fontsize=8, color=NA_COLOR, gid="not-applicable")
+            if len(vs) + na < n:  # the cases without a value: never dropped silently
                 ax.plot([j], [1.0], "x", ms=8, mew=2, color=FAILED_COLOR,
-                        transform=ax.get_xaxis_transform(), clip_on=False)
-                ax.annotate(f"{n - len(vs)}", (j, 1.0), xycoords=("data", "axes fraction"),
-                            xytext=(6, -4), textcoords="offset points", fontsize=7,
-                            color=FAILED_COLOR)
+                        transform=ax.get_xaxis_transform(), clip_on=False, gid="no-value")
+                ax.annotate(f"{n - len(vs) - na}", (j, 1.0),
+                            xycoords=("data", "axes fraction"), xytext=(6, -4),
+                            textcoords="offset points", fontsize=7, color=FAILED_COLOR)
+        if cap is not None and math.isfinite(cap) and every and top >= cap:
+            ax.axhline(cap, color="0.4", ls="--", lw=0.8, gid="cap")
         ax.set_xticks(range(len(controllers)))
         ax.set_xticklabels(ticks, fontsize=6.5)
         ax.set_xlim(-0.6, len(controllers) - 0.4)
-        if use_log:
-            ax.set_yscale("log")
-        ax.tick_params(axis="y", labelsize=7)
-        ax.set_title(s, fontsize=8.5)
+        ax.tick_params(axis="y", labelsize=8, labelleft=True)
+        ax.set_title(s, fontsize=9)
         ax.grid(axis="y", alpha=0.3)
+    first = axes[0][0]
+    if use_log:
+        first.set_yscale("log")
+    elif every:
+        _flat_axis(first)
+        if top == bottom:  # one value everywhere: a visible range around it
+            pad = abs(top) * 0.05 or 1.0
+            first.set_ylim(bottom - pad, top + pad)
     for k in range(len(scenarios), nr * nc):
         axes[k // nc][k % nc].axis("off")
-    fig.suptitle(f"{title} [{unit}] per scenario, one point per case\nred x: the cases without "
-                 "a value (failed, not settled), counted in 'k of n'", fontsize=9.5)
-    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.55 / (2.5 * nr + 1.1)))
+    notes = ["red x: the cases without a value (failed, not settled), counted in 'k of n'"]
+    if not_applicable:
+        notes.append(f"grey n/a: does not apply ({not_applicable})")
+    if cap is not None and math.isfinite(cap):
+        notes.append(f"each case's score capped at {cap:g} (dashed)")
+    fig.suptitle(f"{title} [{unit}] per scenario, one point per case, one y scale\n"
+                 + "; ".join(notes), fontsize=9.5)
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.55 / (2.6 * nr + 1.2)))
+    return fig
+
+
+def kpi_figure(values: Mapping[Tuple[str, str], Sequence[Any]],
+               controllers: Sequence[str], scenarios: Sequence[str], title: str,
+               unit: str, path: Path, cap: Optional[float] = None,
+               not_applicable: str = "") -> Path:
+    """Per scenario, the values of one KPI per controller; cases without a value marked.
+
+    Parameters
+    ----------
+    values : mapping
+        ``values[(scenario, controller)] = (values, cases)`` or ``(values, cases, n_a)``: the
+        values of the cases that have one, the number of cases of that group, and how many of
+        them the KPI does not apply to (drawn as a grey "n/a", not as a red missing value).
+    controllers, scenarios : sequence of str
+        The columns of each panel and the panels, in order.
+    title, unit : str
+        The KPI's name and its unit (SI notation).
+    path : Path
+        The PNG file.
+    cap : float, optional
+        The score's cap (a dashed line where a value reaches it).
+    not_applicable : str
+        Why the KPI may not apply (said in the title when given).
+
+    Returns
+    -------
+    Path
+        ``path``. Every panel shares one y scale (the same KPI), with plain tick labels.
+    """
+    fig = build_kpi_figure(values, controllers, scenarios, title, unit, cap, not_applicable)
     return save_png(fig, path, dpi=90)
 
 
 def paired_figure(pairs: Sequence[Any], reference: str, controllers: Sequence[str],
-                  scenarios: Sequence[str], path: Path) -> Path:
-    """The paired score differences against ``reference`` with their intervals, per scenario."""
+                  scenarios: Sequence[str], path: Path, cap: Optional[float] = None) -> Path:
+    """The paired score differences against ``reference`` with their intervals, per scenario.
+
+    ``cap``: the cap of each case's score (said in the title), so differences stay within
+    +-cap.
+    """
+    fig = build_paired_figure(pairs, reference, controllers, scenarios, cap)
+    return save_png(fig, path, dpi=90)
+
+
+def build_paired_figure(pairs: Sequence[Any], reference: str, controllers: Sequence[str],
+                        scenarios: Sequence[str], cap: Optional[float] = None) -> Any:
+    """The figure of :func:`paired_figure` (a matplotlib Figure, not saved)."""
     plt = _plt()
     others = [c for c in controllers if c != reference]
     fig, ax = plt.subplots(figsize=(8.5, 0.32 * len(scenarios) * max(1, len(others)) / 2
@@ -166,12 +240,14 @@ def paired_figure(pairs: Sequence[Any], reference: str, controllers: Sequence[st
         ax.set_xscale("symlog", linthresh=1.0)
     ax.set_xlabel(f"score - score of {reference} (paired cases; < 0: better than the "
                   "reference)", fontsize=8.5)
+    capped = (f"; each case's score capped at {cap:g}"
+              if cap is not None and math.isfinite(cap) else "")
     ax.set_title(f"paired differences against {reference}: mean and 95 % bootstrap interval "
-                 "over the paired seeds (none: one pair)", fontsize=9)
+                 f"over the paired seeds (none: one pair){capped}", fontsize=9)
     ax.grid(axis="x", alpha=0.3)
     ax.legend(fontsize=7.5, loc="best")
     fig.tight_layout()
-    return save_png(fig, path, dpi=90)
+    return fig
 
 
 def trajectory_figure(scenario: str, traces: Mapping[str, Optional[Dict[str, Any]]],
@@ -181,12 +257,21 @@ def trajectory_figure(scenario: str, traces: Mapping[str, Optional[Dict[str, Any
 
     ``traces[controller]`` is its trace (:func:`~orchestrator.study.traces.read_trace`) or None
     (said in the legend); ``delta_0[controller]`` its stand-off range [m]; ``band`` the
-    verdict's band (m, rad, rad).
+    verdict's band (m, rad, rad). Each controller's own target path is drawn (dashed, in its
+    colour): the target may differ from case to case, and a run that failed early has a short
+    one.
     """
+    fig = build_trajectory_figure(scenario, traces, verdicts, delta_0, band)
+    return save_png(fig, path, dpi=80)
+
+
+def build_trajectory_figure(scenario: str, traces: Mapping[str, Optional[Dict[str, Any]]],
+                            verdicts: Mapping[str, str], delta_0: Mapping[str, float],
+                            band: Tuple[float, float, float]) -> Any:
+    """The figure of :func:`trajectory_figure` (a matplotlib Figure, not saved)."""
     plt = _plt()
     fig, axes = plt.subplots(2, 2, figsize=(11.0, 7.0))
     ax_path, ax_d, ax_a, ax_b = axes[0][0], axes[0][1], axes[1][0], axes[1][1]
-    target_drawn = False
     for j, (c, tr) in enumerate(traces.items()):
         color = f"C{j % 10}"
         label = f"{c}: {verdicts.get(c) or 'no verdict'}"
@@ -196,10 +281,9 @@ def trajectory_figure(scenario: str, traces: Mapping[str, Optional[Dict[str, Any
         t = tr["time"]
         if "plant.xi" in tr and "plant.eta" in tr:
             ax_path.plot(tr["plant.xi"], tr["plant.eta"], color=color, lw=1.0, label=label)
-        if not target_drawn and "target.xi_d" in tr and "target.eta_d" in tr:
-            ax_path.plot(tr["target.xi_d"], tr["target.eta_d"], "--", color="k", lw=0.9,
-                         label="target")
-            target_drawn = True
+        if "target.xi_d" in tr and "target.eta_d" in tr:  # this case's own target
+            ax_path.plot(tr["target.xi_d"], tr["target.eta_d"], "--", color=color, lw=0.9,
+                         alpha=0.8, gid=f"target:{c}")
         for ax, col, off in ((ax_d, "target.delta_true", delta_0.get(c, 0.0)),
                              (ax_a, "target.alpha_true", 0.0), (ax_b, "target.beta_true", 0.0)):
             if col in tr:
@@ -207,7 +291,7 @@ def trajectory_figure(scenario: str, traces: Mapping[str, Optional[Dict[str, Any
                 ax.plot(t, y, color=color, lw=0.9)
     ax_path.set_xlabel("xi [m]")
     ax_path.set_ylabel("eta [m]")
-    ax_path.set_title("horizontal plane (vehicle solid, target dashed)", fontsize=9)
+    ax_path.set_title("horizontal plane (vehicle solid, its target dashed)", fontsize=9)
     ax_path.legend(fontsize=7, loc="best")
     ax_path.grid(alpha=0.3)
     for ax, name, b in ((ax_d, "|delta - delta_0| [m]", band[0]), (ax_a, "|alpha| [rad]",
@@ -221,4 +305,4 @@ def trajectory_figure(scenario: str, traces: Mapping[str, Optional[Dict[str, Any
     ax_d.set_title("errors (dashed: the band)", fontsize=9)
     fig.suptitle(f"{scenario}: the representative case of each controller", fontsize=10)
     fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.96))
-    return save_png(fig, path, dpi=80)
+    return fig

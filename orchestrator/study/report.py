@@ -37,13 +37,14 @@ from orchestrator.core.output import OutputWriteError, write_text_atomic
 from orchestrator.core.reading import json_or_none
 from orchestrator.study import figures as figs
 from orchestrator.study.analysis import RANK_RULE, Pair, Ranking, headline, paired, rank
-from orchestrator.study.columns import INFRASTRUCTURE, KPIS, MAIN_KPIS, read_rows
+from orchestrator.study.columns import INFRASTRUCTURE, KPIS, MAIN_KPIS, Column, read_rows
 from orchestrator.study.doc import Details, Doc, Figure, Heading, Paragraph, Table
 from orchestrator.study.model import Study
-from orchestrator.study.score import BENCHMARK, Objective, case_score
+from orchestrator.study.score import BENCHMARK, SCORE_CAP_FACTOR, Objective, case_score
 from orchestrator.study.traces import TRACES, read_trace
 
-__all__ = ["PER_SCENARIO", "group_rows", "quartiles", "write_report", "FIGURE_GROUPS"]
+__all__ = ["PER_SCENARIO", "group_rows", "not_applicable", "quartiles", "write_report",
+           "FIGURE_GROUPS"]
 
 VERDICT_ORDER = ("tracked", "recovered", "not settled", "collided", "lost", "diverged",
                  "singular", "interrupted", "infrastructure")
@@ -111,16 +112,31 @@ def _values(rows: Sequence[Dict[str, str]], column: str) -> List[float]:
                         if r.get("status") == "completed") if v is not None]
 
 
-def _cell(rows: Sequence[Dict[str, str]], column: str) -> str:
-    values = _values(rows, column)
+def not_applicable(rows: Sequence[Dict[str, str]], column: Optional[Column]) -> int:
+    """How many of ``rows`` the KPI does not apply to (an empty cell of such a column).
+
+    A column that declares :attr:`~orchestrator.study.columns.Column.not_applicable` (the
+    share of time at an actuator limit, for a vehicle without a limit) has an empty cell when
+    it cannot apply: that is not a missing value, and the report shows it apart ("n/a").
+    """
+    if column is None or not column.not_applicable:
+        return 0
+    return sum(1 for r in rows if r.get(column.name, "") in ("", None))
+
+
+def _cell(rows: Sequence[Dict[str, str]], column: Column) -> str:
+    values = _values(rows, column.name)
+    na = not_applicable(rows, column)
     if not values:
-        return "-"
+        return "n/a" if na and na == len(rows) else "-"
     if len(values) == 1:
         text = _g(values[0])
     else:
         q1, med, q3 = quartiles(values)
         text = f"{_g(med)} [{_g(q1)}, {_g(q3)}]"
-    return text if len(values) == len(rows) else f"{text} ({len(values)}/{len(rows)})"
+    if len(values) == len(rows):
+        return text
+    return f"{text} ({len(values)}/{len(rows)}" + (f", {na} n/a)" if na else ")")
 
 
 def _success(rows: Sequence[Dict[str, str]]) -> str:
@@ -216,7 +232,7 @@ def write_report(study: Study, out: Path, total: Optional[int] = None,
     ranking = rank(rows, controllers, scenarios, objective)
     pairs = paired(rows, reference, controllers, scenarios, factor_columns, "score", objective)
     figures: List[Path] = []
-    _headline_blocks(doc, ranking, pairs, reference, objective)
+    _headline_blocks(doc, rows, ranking, pairs, reference, objective)
     _ranking_blocks(doc, ranking, objective)
     _paired_blocks(doc, rows, ranking, pairs, reference, factor_columns, objective, folder,
                    figures)
@@ -224,8 +240,8 @@ def write_report(study: Study, out: Path, total: Optional[int] = None,
     _per_scenario_blocks(doc, rows, controllers, scenarios, groups, objective, folder, figures)
     _trajectory_blocks(doc, out, meta, rows, controllers, scenarios, folder, figures)
     for col in MAIN_KPIS:
-        doc.add(Heading(2, f"`{col.name}` [{col.unit}]: {col.meaning}"))
-        body = [[s] + [_cell(groups.get((c, s), []), col.name) if groups.get((c, s)) else "-"
+        doc.add(Heading(2, f"`{col.name}` [{col.si}]: {col.meaning}"))
+        body = [[s] + [_cell(groups.get((c, s), []), col) if groups.get((c, s)) else "-"
                        for c in controllers] for s in scenarios]
         doc.add(Table(["scenario"] + [f"`{c}`" for c in controllers], body))
     _reason_blocks(doc, rows, factor_columns)
@@ -247,13 +263,20 @@ def _write(doc: Doc, out: Path, figures: List[Path]) -> List[Path]:
     return [out / "report.md", out / "report.html", *figures]
 
 
-def _headline_blocks(doc: Doc, ranking: Ranking, pairs: Sequence[Pair], reference: str,
-                     objective: Objective) -> None:
+def _headline_blocks(doc: Doc, rows: Sequence[Dict[str, str]], ranking: Ranking,
+                     pairs: Sequence[Pair], reference: str, objective: Objective) -> None:
     doc.add(Heading(2, "Headline"))
     doc.add(Paragraph(" ".join(headline(ranking, pairs, reference, objective))))
+    capped = sum(1 for r in rows if case_score(r, objective) == objective.cap)
+    cap = (f" The cap ({objective.cap:g}, {SCORE_CAP_FACTOR:g} x the penalty; "
+           "orchestrator/study/score.py, SCORE_CAP_FACTOR) keeps one run that blew up from "
+           "swamping every mean it enters: a case at the cap has failed by ten penalties, and "
+           "a larger number would say nothing more. "
+           + (f"{capped} case(s) of this study reach it." if capped else
+              "No case of this study reaches it.")) if math.isfinite(objective.cap) else ""
     doc.add(Paragraph(f"Score of a case (lower is better): {objective.text()}, with T the "
                       f"case's duration [s] ({objective.description}; docs/studies.md, "
-                      "'The report')."))
+                      f"'The report').{cap}"))
 
 
 def _ranking_blocks(doc: Doc, ranking: Ranking, objective: Objective) -> None:
@@ -308,8 +331,10 @@ def _paired_blocks(doc: Doc, rows: Sequence[Dict[str, str]], ranking: Ranking,
                     "settling_time", objective)
     iae = paired(rows, reference, ranking.controllers, ranking.scenarios, factor_columns,
                  "iae_delta", objective)
-    for title, table in (("score", pairs), ("settling_time [s]", settle),
-                         ("iae_delta [m.s]", iae)):
+    by_name = {c.name: c for c in KPIS}
+    for title, table in (("score", pairs), (f"settling_time [{by_name['settling_time'].si}]",
+                                            settle),
+                         (f"iae_delta [{by_name['iae_delta'].si}]", iae)):
         body = []
         for s in ranking.scenarios:
             row = [s]
@@ -320,7 +345,8 @@ def _paired_blocks(doc: Doc, rows: Sequence[Dict[str, str]], ranking: Ranking,
         doc.add(Paragraph(f"**{title}**"),
                 Table(["scenario"] + [f"`{c}` - `{reference}`" for c in others], body))
     path = figs.paired_figure(pairs, reference, ranking.controllers, ranking.scenarios,
-                              folder / f"paired_{figs.safe_stem(reference)}.png")
+                              folder / f"paired_{figs.safe_stem(reference)}.png",
+                              cap=objective.cap)
     figures.append(path)
     doc.add(Figure(path, f"paired score differences against {reference}"))
 
@@ -354,22 +380,27 @@ def _per_scenario_blocks(doc: Doc, rows: Sequence[Dict[str, str]], controllers: 
                          objective: Objective, folder: Path, figures: List[Path]) -> None:
     by_name = {c.name: c for c in KPIS}
     doc.add(Heading(2, "Per scenario"), Paragraph(
-        "One panel per scenario, one column per controller, each case a point (a box over "
-        "them from 5 cases on). A red x at the top of a panel counts the cases of that "
-        "controller without a value (a failed run, a run that never settled); the tick label "
-        "says k of n. The score has a value for every result."))
+        "One figure per KPI: one panel per scenario on one y scale (the same KPI, compared "
+        "across scenarios at a glance), one column per controller, each case a point (a box "
+        "over them from 5 cases on). A red x at the top of a panel counts the cases of that "
+        "controller without a value (a failed run, a run that never settled); a grey n/a marks "
+        "the cases the KPI does not apply to (e.g. the time at the actuator limit of a vehicle "
+        "without a limit); the tick label says k of n. The score has a value for every result, "
+        "capped (a dashed line at the cap)."))
     for name in PER_SCENARIO:
-        values: Dict[Tuple[str, str], Tuple[List[float], int]] = {}
+        col = by_name.get(name)
+        values: Dict[Tuple[str, str], Tuple[List[float], int, int]] = {}
         for (c, s), mine in groups.items():
             if name == "score":
                 vs = [x for x in (case_score(r, objective) for r in mine) if x is not None]
             else:
                 vs = _values(mine, name)
-            values[(s, c)] = (vs, len(mine))
-        col = by_name.get(name)
-        title, unit = (("score", "1") if col is None else (name, col.unit))
+            values[(s, c)] = (vs, len(mine), not_applicable(mine, col))
+        title, unit = (("score", "1") if col is None else (name, col.si))
         path = figs.kpi_figure(values, controllers, scenarios, title, unit,
-                               folder / f"kpi_{name}.png")
+                               folder / f"kpi_{name}.png",
+                               cap=objective.cap if name == "score" else None,
+                               not_applicable=col.not_applicable if col is not None else "")
         figures.append(path)
         doc.add(Figure(path, f"{title} per scenario"))
 

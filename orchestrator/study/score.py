@@ -21,6 +21,12 @@ tuning (docs/baselines.md, ``benchmarks/tune_baselines.py``) written with the st
 so a case that is not tracked costs 100, some 30 times a tracked case's score (about 3 on the
 suite): the heavy penalty of issue #22. ``recovered`` counts as success: it is the best verdict
 a fault scenario can give when the fault pushes the errors out of the band.
+
+A case's score is **capped** at :data:`SCORE_CAP_FACTOR` times the penalty (1000 for the
+benchmark; :attr:`Objective.cap`): a run that blew up (``singular``: IAE and energy of
+10^7 and more up to its failure) would otherwise score 3.6e8 and swamp every mean it enters
+(issue #32 row 8). At the cap a case has failed by ten penalties; a larger number says nothing
+more about it.
 """
 
 from __future__ import annotations
@@ -31,8 +37,13 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from orchestrator.core.errors import AuvCosimError
 
-__all__ = ["BENCHMARK", "Objective", "ObjectiveError", "Term", "case_score", "mean_score",
-           "objective_from_table"]
+__all__ = ["BENCHMARK", "SCORE_CAP_FACTOR", "Objective", "ObjectiveError", "Term", "case_score",
+           "mean_score", "objective_from_table"]
+
+#: A case's score is at most this many times the objective's penalty (module notes): one
+#: diverged run (a score of 3.6e8 uncapped) must not swamp the mean over a scenario's cases,
+#: and ten penalties already say "failed badly". The report states it (docs/studies.md).
+SCORE_CAP_FACTOR = 10.0
 
 
 class ObjectiveError(AuvCosimError, ValueError):
@@ -75,14 +86,22 @@ class Objective:
     description: str = ""
     extra: Dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def cap(self) -> float:
+        """The largest score of a case: :data:`SCORE_CAP_FACTOR` x the penalty (no penalty: inf)."""
+        return SCORE_CAP_FACTOR * self.penalty if self.penalty > 0 else math.inf
+
     def text(self) -> str:
-        """The formula in one line (for reports and best.toml)."""
+        """The formula in one line (for reports and best.toml), with its cap."""
         parts = []
         for t in self.terms:
             div = f"{t.scale:g}" + (" T" if t.per_duration else "")
             parts.append(f"{t.weight:g} {t.kpi} / ({div})")
         ok = " or ".join(self.ok)
-        return " + ".join(parts) + f" + {self.penalty:g} [verdict not {ok}]"
+        text = " + ".join(parts) + f" + {self.penalty:g} [verdict not {ok}]"
+        if math.isfinite(self.cap):
+            text += f", capped at {self.cap:g} ({SCORE_CAP_FACTOR:g} x the penalty)"
+        return text
 
 
 _BAND = (("delta", 0.05), ("alpha", 0.01), ("beta", 0.01))
@@ -124,8 +143,8 @@ def case_score(row: Mapping[str, Any], objective: Objective = BENCHMARK) -> Opti
     Returns
     -------
     float or None
-        None for an infrastructure row (not a result) or a row without a duration where a
-        term needs it.
+        At most ``objective.cap`` (:data:`SCORE_CAP_FACTOR`); None for an infrastructure row
+        (not a result) or a row without a duration where a term needs it.
     """
     if row.get("status") not in ("completed", "failed"):
         return None
@@ -143,7 +162,7 @@ def case_score(row: Mapping[str, Any], objective: Objective = BENCHMARK) -> Opti
         total += t.weight * value / t.scale
     if row.get("verdict") not in objective.ok:
         total += objective.penalty
-    return total
+    return min(total, objective.cap)
 
 
 def mean_score(rows: Sequence[Mapping[str, Any]], objective: Objective = BENCHMARK
