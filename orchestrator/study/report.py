@@ -40,7 +40,7 @@ from orchestrator.study.analysis import RANK_RULE, Pair, Ranking, headline, pair
 from orchestrator.study.columns import INFRASTRUCTURE, KPIS, MAIN_KPIS, Column, read_rows
 from orchestrator.study.doc import Details, Doc, Figure, Heading, Paragraph, Table
 from orchestrator.study.model import Study
-from orchestrator.study.score import BENCHMARK, SCORE_CAP_FACTOR, Objective, case_score
+from orchestrator.study.score import BENCHMARK, Objective, case_score
 from orchestrator.study.traces import TRACES, read_trace
 
 __all__ = ["PER_SCENARIO", "group_rows", "not_applicable", "quartiles", "write_report",
@@ -268,8 +268,8 @@ def _headline_blocks(doc: Doc, rows: Sequence[Dict[str, str]], ranking: Ranking,
     doc.add(Heading(2, "Headline"))
     doc.add(Paragraph(" ".join(headline(ranking, pairs, reference, objective))))
     capped = sum(1 for r in rows if case_score(r, objective) == objective.cap)
-    cap = (f" The cap ({objective.cap:g}, {SCORE_CAP_FACTOR:g} x the penalty; "
-           "orchestrator/study/score.py, SCORE_CAP_FACTOR) keeps one run that blew up from "
+    cap = (" The cap (orchestrator/study/score.py, SCORE_CAP_FACTOR) keeps one run that blew "
+           "up from "
            "swamping every mean it enters: a case at the cap has failed by ten penalties, and "
            "a larger number would say nothing more. "
            + (f"{capped} case(s) of this study reach it." if capped else
