@@ -237,10 +237,13 @@ def build_paired_figure(pairs: Sequence[Any], reference: str, controllers: Seque
     ax.set_yticklabels(scenarios, fontsize=7.5)
     ax.invert_yaxis()
     if use_symlog:
+        from matplotlib.ticker import FuncFormatter
+
         ax.set_xscale("symlog", linthresh=1.0)
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))  # -1000 ... 1000
     ax.set_xlabel(f"score - score of {reference} (paired cases; < 0: better than the "
                   "reference)", fontsize=8.5)
-    capped = (f"; each case's score capped at {cap:g}"
+    capped = (f"\neach case's score capped at {cap:g}"
               if cap is not None and math.isfinite(cap) else "")
     ax.set_title(f"paired differences against {reference}: mean and 95 % bootstrap interval "
                  f"over the paired seeds (none: one pair){capped}", fontsize=9)
