@@ -481,6 +481,7 @@ def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> 
                             f"{c.dst}.{c.dst_var}", unit_of(dst, dv), factor, offset)
         index = src.outputs[sv.type].names.index(c.src_var)
         pending[c.dst][sv.type].append((dv.valueReference, src, index))
+    _log_unitless(scenario, instances)
     driven = {(c.dst, c.dst_var) for c in scenario.connections}
     for name, types in pending.items():
         inst = instances[name]
@@ -512,6 +513,39 @@ def load_system(scenario: Scenario, fmu_dir: Path, instantiate: bool = True) -> 
             free_system(system)
             raise
     return system
+
+
+def unitless_connected(scenario: Scenario, instances: Dict[str, Instance]
+                       ) -> Dict[str, List[str]]:
+    """Per instance, its connected Real variables that declare no unit (file order).
+
+    Only instances that have some; a variable connected twice is named once.
+    """
+    out: Dict[str, List[str]] = {}
+    tables = {name: inst.variables for name, inst in instances.items()}
+    for c in scenario.connections:
+        for name, var in ((c.src, c.src_var), (c.dst, c.dst_var)):
+            inst = instances[name]
+            v = tables[name].get(var)
+            if v is not None and v.type == "Real" and not unit_of(inst, v):
+                names = out.setdefault(name, [])
+                if var not in names:
+                    names.append(var)
+    return out
+
+
+def _log_unitless(scenario: Scenario, instances: Dict[str, Instance]) -> None:
+    """One info line per instance whose connected Real variables declare no unit.
+
+    A connection with a unit on one side only is not checked (:func:`unit_conversion`): an
+    FMU that declares none (pythonfmu writes no units: a user's own controller) runs
+    without a hint otherwise.
+    """
+    for name, names in unitless_connected(scenario, instances).items():
+        log.info("%s: instance %r (%s): its connected variables declare no unit: %s; their "
+                 "connections are not checked for units nor converted (declare the units: "
+                 "docs/byo-controller.md)", _instance_where(scenario, name), name,
+                 instances[name].fmu_path.name, ", ".join(names))
 
 
 def _instance_where(scenario: Scenario, name: str) -> str:

@@ -202,11 +202,13 @@ def _scalar(value: Any, where: str, what: str) -> Any:
 def _fmu_path(key: str, value: Any, loc: Located) -> Any:
     """A relative ``.fmu`` path of an ``instances.<name>.fmu`` key, from the study's folder.
 
-    A model identifier (no ``.fmu``) stays as it is.
+    A model identifier (no ``.fmu``) stays as it is. The path is made absolute: a study
+    given by a relative name (``auv-cosim study study.toml``) has the folder ``.``, and a
+    path left relative to it would be read from the base scenario's folder.
     """
     if (key.endswith(".fmu") and isinstance(value, str) and value.endswith(".fmu")
             and not Path(value).is_absolute() and loc.path is not None):
-        return os.path.normpath(loc.path.parent / value)
+        return os.path.abspath(loc.path.parent / value)
     return value
 
 
