@@ -84,4 +84,5 @@ class MyController(Fmi2Slave):
         return out
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        """Move from ``current_time`` by ``step_size``: nothing to integrate."""
         return True  # no state: the outputs follow the inputs
