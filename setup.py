@@ -3,8 +3,10 @@
 Every package under ``components``, ``fmus`` and ``orchestrator`` is found automatically; the
 scenario and study files of ``scenarios/`` (a data folder at the top of the repository) are
 installed as the package data of ``orchestrator.bundled`` (and its subfolders), where
-``orchestrator.core.scenario.scenario_dir`` finds them in a wheel. Everything else is in
-pyproject.toml.
+``orchestrator.core.scenario.scenario_dir`` finds them in a wheel; the documents of ``docs/``
+(``*.md``), which the help, the messages and the reports name, as the package data of
+``orchestrator.docs``, where ``orchestrator.cli.docs_dir`` finds them (``auv-cosim --help``
+prints the folder). Everything else is in pyproject.toml.
 """
 
 from pathlib import Path
@@ -24,9 +26,12 @@ def bundled_packages() -> dict:
 
 
 BUNDLED = bundled_packages()
+DOCS = {"orchestrator.docs": "docs"}  # docs/*.md, named by the help and the reports
 setup(
     packages=find_packages(include=["components", "components.*", "fmus", "fmus.*",
-                                    "orchestrator", "orchestrator.*"]) + sorted(BUNDLED),
-    package_dir=BUNDLED,
-    package_data={"fmus": ["*.c", "*.h"], **{name: ["*.toml"] for name in BUNDLED}},
+                                    "orchestrator", "orchestrator.*"]) + sorted(BUNDLED)
+    + sorted(DOCS),
+    package_dir={**BUNDLED, **DOCS},
+    package_data={"fmus": ["*.c", "*.h"], **{name: ["*.toml"] for name in BUNDLED},
+                  "orchestrator.docs": ["*.md"]},
 )

@@ -54,6 +54,7 @@ from .variables import InputError, ParameterError, boolean, check_finite, intege
 NAME = "plant"
 
 _P = "parameter"
+V_C_MAX = 3.0  # m/s: the largest |component| of the current parameters V_c_* (below)
 PARAMETERS = (
     # Table 1 of the paper
     real("m", _P, 83.7, "kg", "vehicle mass m", "Table 1", low=0.0, low_open=True),
@@ -93,13 +94,18 @@ PARAMETERS = (
     real("N_uv", _P, 30.2, "kg", "body/fin lift moment (d_r += N_uv u v)", "(2), chosen"),
     real("N_ur", _P, -8.1, "kg.m", "fin lift moment, rate (d_r += N_ur u r)", "(2), chosen"),
     real("N_vv", _P, -9.1, "kg", "cross-flow moment (d_r += N_vv v|v|)", "(2), chosen"),
-    # Ocean current (paper: steady, (0.5, 0, 0) m/s)
-    real("V_c_xi", _P, 0.5, "m/s", "ocean current velocity, xi component in {I}",
-         "Simulation section", tunable=True),
-    real("V_c_eta", _P, 0.0, "m/s", "ocean current velocity, eta component in {I}",
-         "Simulation section", tunable=True),
-    real("V_c_zeta", _P, 0.0, "m/s", "ocean current velocity, zeta component in {I}",
-         "Simulation section", tunable=True),
+    # Ocean current (paper: steady, (0.5, 0, 0) m/s). Each component within +-V_C_MAX: the
+    # strongest ocean currents (the Gulf Stream's core, tidal races) run at about 2.5 m/s,
+    # faster than this vehicle can swim; a value beyond is a typo (-1e9 blew up at t = 0)
+    real("V_c_xi", _P, 0.5, "m/s", "ocean current velocity, xi component in {I} (|V_c_xi| <= "
+         "3 m/s: the strongest ocean currents run at about 2.5 m/s)", "Simulation section",
+         tunable=True, low=-V_C_MAX, high=V_C_MAX),
+    real("V_c_eta", _P, 0.0, "m/s", "ocean current velocity, eta component in {I} "
+         "(|V_c_eta| <= 3 m/s)", "Simulation section", tunable=True, low=-V_C_MAX,
+         high=V_C_MAX),
+    real("V_c_zeta", _P, 0.0, "m/s", "ocean current velocity, zeta component in {I} "
+         "(|V_c_zeta| <= 3 m/s)", "Simulation section", tunable=True, low=-V_C_MAX,
+         high=V_C_MAX),
     integer("current_model", 0, "how the current acts: 0 physical relative velocity with "
             "drift; 1 additive tau_e forces, no drift", "(2), design note",
             choices={0: "relative velocity", 1: "additive tau_e"}),

@@ -45,7 +45,7 @@ from types import SimpleNamespace
 from typing import Any, Callable, List, Mapping, Optional, Sequence, Tuple
 
 from .integrators import partitioned_euler_step, rk4_step, substeps_for
-from .plant import PlantDomainError
+from .plant import V_C_MAX, PlantDomainError
 from .variables import InputError, ParameterError, boolean, check_finite, integer, make_params, real
 
 NAME = "remus100"
@@ -141,16 +141,20 @@ PARAMETERS = (
     integer("current_rotation", 0, "how the current is put into {b}: 0 by the yaw angle only "
             "(as the reference; exact for phi = theta = 0); 1 by the whole R(phi, theta, psi)",
             "(V13)", choices={0: "yaw only", 1: "full rotation"}),
-    real("V_c", _P, 0.0, "m/s", "current speed (current_source = 0)", "(V13)", low=0.0,
-         tunable=True),
+    # the current within V_C_MAX = 3 m/s (the strongest ocean currents run at about 2.5 m/s)
+    real("V_c", _P, 0.0, "m/s", "current speed (current_source = 0; <= 3 m/s)", "(V13)",
+         low=0.0, high=V_C_MAX, tunable=True),
     real("beta_c", _P, 0.0, "rad", "current direction, the direction it flows to, from north "
          "(current_source = 0)", "(V13)", tunable=True),
     real("V_c_xi", _P, 0.0, "m/s", "current velocity, north (x) component in NED "
-         "(current_source = 1)", "(V13)", tunable=True),
+         "(current_source = 1; |V_c_xi| <= 3 m/s)", "(V13)", tunable=True, low=-V_C_MAX,
+         high=V_C_MAX),
     real("V_c_eta", _P, 0.0, "m/s", "current velocity, east (y) component in NED "
-         "(current_source = 1)", "(V13)", tunable=True),
+         "(current_source = 1; |V_c_eta| <= 3 m/s)", "(V13)", tunable=True, low=-V_C_MAX,
+         high=V_C_MAX),
     real("V_c_zeta", _P, 0.0, "m/s", "current velocity, down (z) component in NED "
-         "(current_source = 1)", "(V13)", tunable=True),
+         "(current_source = 1; |V_c_zeta| <= 3 m/s)", "(V13)", tunable=True, low=-V_C_MAX,
+         high=V_C_MAX),
     # -- initial conditions (the reference: at rest at the origin)
     real("x_0", _P, 0.0, "m", "initial north position", "(V1)"),
     real("y_0", _P, 0.0, "m", "initial east position", "(V1)"),

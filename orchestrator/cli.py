@@ -140,12 +140,56 @@ def _print_metrics(summary: dict) -> None:
                      else f"{100 * r['bound_share']:5.1f}%"))
 
 
-def _verdict_line(summary: Optional[dict]) -> str:
-    """``verdict: <verdict> (<reason>)`` from a summary (``verdict: none (...)`` if absent)."""
+def _verdict_line(summary: Optional[dict], said: str = "") -> str:
+    """``verdict: <verdict> (<reason>)`` from a summary (``verdict: none (...)`` if absent).
+
+    ``said``: an FMU's message the error line has just printed; the reason names it instead
+    of repeating it (summary.json keeps the whole reason).
+    """
     v = (summary or {}).get("verdict")
     if not v:
         return "verdict: none (no tracking signals to judge)"
-    return f"verdict: {v['verdict']} ({v['reason']})"
+    reason = str(v["reason"])
+    if said and said in reason:
+        reason = reason.replace(said, "the FMU's message above")
+    return f"verdict: {v['verdict']} ({reason})"
+
+
+class _HeldFmuErrors(logging.Filter):
+    """Holds back the FMUs' ERROR and FATAL log records of a run (logger ``auv_cosim.fmu``).
+
+    A failed call's message is in the run's error line (the master puts the FMU's last
+    message into :class:`MasterError`); printed as it came as well, a failed run showed it
+    three times (the log line, the error line, the verdict line). :meth:`release` gives the
+    held records to the handlers afterwards, except the one the error line has printed.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.held: List[logging.LogRecord] = []
+        self.logger = logging.getLogger("auv_cosim.fmu")
+
+    def __enter__(self) -> _HeldFmuErrors:
+        self.logger.addFilter(self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.logger.removeFilter(self)
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        """Hold ERROR and worse; let the rest through."""
+        if record.levelno >= logging.ERROR:
+            self.held.append(record)
+            return False
+        return True
+
+    def release(self, said: str = "") -> None:
+        """Emit the held records, but not those whose message is ``said`` (already printed)."""
+        self.logger.removeFilter(self)
+        for record in self.held:
+            if not (said and record.getMessage().endswith(said)):
+                self.logger.handle(record)
+        self.held = []
 
 
 def exit_status(summary: dict) -> int:
@@ -234,16 +278,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise OutputDirError(f"{out}: holds the results of {other}; choose another --out "
                                  "or give --force to replace them")
     created = prepare_output_dir(out)  # OutputDirError (status 2) before anything runs
+    held = _HeldFmuErrors()  # a failed call's message: printed once, in the error line
     try:
-        result = run_scenario(scenario, out, fmu_dir, progress=not args.quiet,
-                              figures=not args.no_figures, save_state=save_state,
-                              resume=resume, max_output=max_output)
+        with held:
+            result = run_scenario(scenario, out, fmu_dir, progress=not args.quiet,
+                                  figures=not args.no_figures, save_state=save_state,
+                                  resume=resume, max_output=max_output)
     except ScenarioError:  # found while loading (a bad FMU, wiring): nothing was written
+        held.release()
         remove_created(created)
         raise
     except MasterError as exc:
         print(f"error: the run failed: {exc}", file=sys.stderr)
-        print(_verdict_line(_read_summary(out)))
+        held.release(exc.fmu_message)
+        print(_verdict_line(_read_summary(out), said=exc.fmu_message))
         print(f"partial results and summary.json are in {out}", file=sys.stderr)
         return EXIT_FAILED
     except OutputLockedError as exc:  # another writer holds the folder: nothing ran
@@ -258,6 +306,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if getattr(exc, "summary_written", False):
             print(_verdict_line(_read_summary(out)))
         return EXIT_FAILED
+    finally:
+        held.release()  # nothing held is lost (an error an FMU logged without failing)
     _print_metrics(result.summary)
     print(_verdict_line(result.summary))
     saved = result.summary.get("state_saved")
@@ -497,11 +547,25 @@ def _cmd_list(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def docs_dir() -> Path:
+    """The folder of the ``docs/*.md`` the help, the messages and the reports name.
+
+    ``docs/`` of a source checkout, else the copy a wheel installs as the package data
+    ``orchestrator/docs/`` (setup.py).
+    """
+    checkout = Path(__file__).resolve().parents[1] / "docs"
+    if (checkout / "README.md").is_file():
+        return checkout
+    return Path(__file__).resolve().parent / "docs"
+
+
 def make_parser() -> argparse.ArgumentParser:
     """The argument parser of ``auv-cosim``."""
     parser = argparse.ArgumentParser(
         prog="auv-cosim",
-        description="ANTSMC AUV target tracking (Cao et al. 2020) as FMI 2.0 co-simulation FMUs")
+        description="ANTSMC AUV target tracking (Cao et al. 2020) as FMI 2.0 co-simulation FMUs",
+        epilog=f"The docs/*.md files the help, the messages and the reports name are in "
+               f"{docs_dir()} (docs/README.md is their index).")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
     parser.add_argument("--version", action="version", version=_version_text())
     sub = parser.add_subparsers(dest="command", required=True)

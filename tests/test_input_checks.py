@@ -78,6 +78,10 @@ CASES = {  # label: (table, line to add, text the message must hold)
     "S10 rate": ("instances.controller", "rate = 9223372036854775807",
                  "is more than the run's 60000 steps"),
     "S9 step": ("simulation", "step = 5e-324", "cannot count the run"),
+    # issue #32: an ocean current of -1e9 m/s passed and blew up at t = 0
+    "current beyond 3 m/s": ("instances.plant.parameters", "V_c_xi = -1e9",
+                             "V_c_xi = -1000000000.0: outside the range the FMU declares "
+                             "(min = -3.0"),
 }
 
 
@@ -108,6 +112,21 @@ def test_integer_ranges_are_in_the_model_description(built_fmus):
     md = read_model_description(str(built_fmus["AntsmcController"]))
     mode = next(v for v in md.modelVariables if v.name == "mode")
     assert (mode.min, mode.max) == ("0", "1")
+
+
+def test_the_current_parameters_have_a_declared_range(built_fmus):
+    """|V_c_*| <= 3 m/s reaches the modelDescription of both plants (issue #32)."""
+    from fmpy import read_model_description
+
+    for fmu, names in (("AuvPlant", ("V_c_xi", "V_c_eta", "V_c_zeta")),
+                       ("Remus100Plant", ("V_c_xi", "V_c_eta", "V_c_zeta"))):
+        md = read_model_description(str(built_fmus[fmu]))
+        by = {v.name: v for v in md.modelVariables}
+        for n in names:
+            assert (float(by[n].min), float(by[n].max)) == (-3.0, 3.0), (fmu, n)
+    md = read_model_description(str(built_fmus["Remus100Plant"]))
+    v_c = next(v for v in md.modelVariables if v.name == "V_c")
+    assert (float(v_c.min), float(v_c.max)) == (0.0, 3.0)
 
 
 def test_the_declared_checks_are_the_adapters():
