@@ -157,3 +157,19 @@ def test_the_contract_units_are_this_projects_controllers(built_fmus):
     for name, (_, unit, _) in _contract().items():
         if name in units:
             assert unit == units[name], name
+
+
+@pytest.mark.fmu
+def test_a_study_named_by_a_relative_path_finds_its_fmu(example, monkeypatch):
+    """``auv-cosim study study.toml`` from the study's folder: the FMU path is the study's.
+
+    It was left relative to ``.`` and then read from the base scenario's folder
+    (``scenarios/suite/build/MyController.fmu ... does not exist``).
+    """
+    from orchestrator.study.spec import load_study
+
+    monkeypatch.chdir(example)
+    fmu = Path(load_study(Path("study.toml")).controllers["mine"].fmu)
+    assert fmu.is_absolute() and fmu == example / "build" / "MyController.fmu"
+    case = _case_of_mine(Path("study.toml"))
+    assert Path(case.scenario.instances["controller"].fmu) == fmu
