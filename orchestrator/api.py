@@ -175,6 +175,14 @@ def run(scenario: Any = "paper", *, set: Optional[Mapping[str, Any]] = None,
     return RunResult(result.status, verdict, result.summary, columns, Path(out), tmp)
 
 
+def _study_fmu_dir(fmu_dir: Optional[Path], out: Path) -> Path:
+    """A study's FMU folder: ``fmu_dir``, else ``$AUV_COSIM_FMU_DIR``, else ``out/fmus``."""
+    if fmu_dir:
+        return Path(fmu_dir)
+    return Path(os.environ["AUV_COSIM_FMU_DIR"]) if os.environ.get("AUV_COSIM_FMU_DIR") \
+        else out / "fmus"
+
+
 @dataclass
 class StudyResult:
     """What :func:`study` returns: the rows of kpis.csv and where the study wrote."""
@@ -204,7 +212,7 @@ def study(path: Any, out: Path, *, workers: Optional[int] = None,
     workers : int, optional
         Local worker processes (default: the CPUs).
     fmu_dir : Path, optional
-        Folder of the built FMUs (default ``out/fmus``).
+        Folder of the built FMUs (default ``$AUV_COSIM_FMU_DIR`` if set, else ``out/fmus``).
     build : bool
         Build the FMUs there when missing or stale.
     max_cases : int, optional
@@ -224,7 +232,7 @@ def study(path: Any, out: Path, *, workers: Optional[int] = None,
 
     out = Path(out)
     prepare_output_dir(out)
-    fmus = Path(fmu_dir) if fmu_dir else out / "fmus"
+    fmus = _study_fmu_dir(fmu_dir, out)
     if build:
         ensure_fmus(fmus)
     check_cases(spec, cases, fmus)
@@ -253,7 +261,7 @@ def tune(path: Any, out: Path, *, trials: Optional[int] = None, seed: Optional[i
     workers : int, optional
         Local worker processes for each trial's cases (default: the CPUs).
     fmu_dir : Path, optional
-        Folder of the built FMUs (default ``out/fmus``).
+        Folder of the built FMUs (default ``$AUV_COSIM_FMU_DIR`` if set, else ``out/fmus``).
     build : bool
         Build the FMUs there when missing or stale.
 
@@ -272,7 +280,7 @@ def tune(path: Any, out: Path, *, trials: Optional[int] = None, seed: Optional[i
             setattr(spec, key, value)
     out = Path(out)
     prepare_output_dir(out)
-    fmus = Path(fmu_dir) if fmu_dir else out / "fmus"
+    fmus = _study_fmu_dir(fmu_dir, out)
     if build:
         ensure_fmus(fmus)
     backend = LocalBackend(workers)

@@ -661,15 +661,16 @@ def _echo(payload):
     return {"id": payload["id"], "status": "completed"}
 
 
-@pytest.mark.parametrize("plan, pools, failed", [
+@pytest.mark.parametrize("plan, pools, unrun", [
     ([1, None], 2, []),        # broke at the 2nd submit: that case runs in the next pool
-    ([0, 0, 0], 1, ["a", "b", "c"]),  # broken before any case: each case fails, no retry loop
+    ([0, 0, 0], 1, ["a", "b", "c"]),  # broken before any case: no case ran, no retry loop
 ])
-def test_a_pool_that_breaks_at_submit(monkeypatch, plan, pools, failed):
+def test_a_pool_that_breaks_at_submit(monkeypatch, plan, pools, unrun):
     """BrokenProcessPool raised by ``submit`` (the pool broke since the last wait) is not an
     error of the study: the case was never started and goes to a fresh pool; a pool that is
-    broken before its first case (a failing worker initializer) fails the cases instead of
-    starting pools forever."""
+    broken before its first case (a failing worker initializer) ends the cases as
+    infrastructure rows (not started: run again next time, issue #32) instead of starting
+    pools forever."""
     from orchestrator.study import execute
 
     _FakePool.plan, _FakePool.made = list(plan), []
@@ -678,5 +679,6 @@ def test_a_pool_that_breaks_at_submit(monkeypatch, plan, pools, failed):
     results = []
     backend.run([{"id": i} for i in "abc"], results.append, lambda: False)
     assert sorted(r["id"] for r in results) == ["a", "b", "c"]  # each case once
-    assert sorted(r["id"] for r in results if r["status"] == "failed") == failed
+    assert sorted(r["id"] for r in results if r["status"] == "infrastructure") == unrun
+    assert not [r for r in results if r["status"] == "failed"]
     assert backend.pools == len(_FakePool.made) == pools

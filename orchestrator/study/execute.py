@@ -14,7 +14,16 @@ Both take the cases' payloads (plain data, :mod:`orchestrator.study.worker`), ca
     case that kills its process is a failed row (``the worker process died (...)``) and the
     others get their real results; the study goes on with a fresh pool. A process killed from
     outside (SIGKILL, e.g. the out-of-memory killer) is an infrastructure row instead, run
-    again by the next run (issue #18 S5; :func:`~orchestrator.study.worker.died_result`).
+    again by the next run (issue #18 S5; :func:`~orchestrator.study.worker.died_result`),
+    and so is a worker that dies while it starts, before its case runs (issue #32: an
+    isolated process says so before it runs the case; a pool broken before any case started
+    fails no case either): the environment's fault, never a verdict on the case.
+    The workers never run the caller's ``__main__`` module (issue #32): ``spawn`` would
+    re-run a plain script that calls :func:`orchestrator.api.study` without an
+    ``if __name__ == "__main__":`` guard in every worker (each one running the script's
+    study again, and dying on the study folder's lock); :class:`CleanSpawnContext` starts
+    them from the ``spawn`` context with the main module's path and name left out of what a
+    child is told to prepare.
     Every worker dies with the main process (:func:`~orchestrator.study.worker.die_with_parent`,
     issue #31): killed by SIGKILL, it leaves no worker running, and the multiprocessing
     resource tracker, whose pipe the workers hold too, ends with the last of them.
@@ -47,14 +56,16 @@ import logging
 import math
 import multiprocessing
 import os
+import sys
 import threading
 import time
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from multiprocessing.connection import wait as wait_ready
 from pathlib import Path
-from typing import Any, Callable, Deque, Dict, List, Optional, Sequence
+from typing import Any, Callable, Deque, Dict, Iterator, List, Optional, Sequence
 
 from orchestrator.core.errors import AuvCosimError
 from orchestrator.study.worker import (
@@ -64,10 +75,11 @@ from orchestrator.study.worker import (
     init_worker,
     os_error_reason,
     run_case,
+    started_result,
 )
 
-__all__ = ["Backend", "DaskBackend", "LocalBackend", "SchedulerError", "CLOSE_TIMEOUT",
-           "CONNECT_TIMEOUT"]
+__all__ = ["Backend", "CleanSpawnContext", "DaskBackend", "LocalBackend", "SchedulerError",
+           "CLOSE_TIMEOUT", "CONNECT_TIMEOUT", "STARTED", "main_module_hidden"]
 
 log = logging.getLogger("auv_cosim.study")
 
@@ -81,6 +93,56 @@ CLOSE_TIMEOUT = 2.0     # s to close a Dask client (and the grace after a bounde
 
 class SchedulerError(AuvCosimError, RuntimeError):
     """The Dask scheduler cannot be reached (names the address and the reason)."""
+
+
+#: What an isolated process sends before it runs its case (then its result).
+STARTED = "auv-cosim-worker-started"
+_MAIN_LOCK = threading.Lock()
+
+
+@contextmanager
+def main_module_hidden() -> Iterator[None]:
+    """Hide the ``__main__`` module's path and name while a process is being spawned.
+
+    ``multiprocessing.spawn.get_preparation_data`` tells a child to run the parent's main
+    module again (``init_main_from_path``: a script's ``__file__``; ``init_main_from_name``:
+    ``__spec__.name`` of ``python -m pkg.mod``), as ``__mp_main__``; a script without an
+    ``if __name__ == "__main__":`` guard then runs its whole body in every worker (issue #32).
+    The workers need nothing from it (their functions are importable by name), so both are
+    hidden for the moment the preparation data is taken, under a lock, then put back.
+    """
+    main = sys.modules.get("__main__")
+    if main is None:
+        yield
+        return
+    with _MAIN_LOCK:
+        saved = {k: main.__dict__[k] for k in ("__file__", "__spec__") if k in main.__dict__}
+        main.__dict__.pop("__file__", None)
+        main.__spec__ = None
+        try:
+            yield
+        finally:
+            main.__dict__.pop("__spec__", None)
+            main.__dict__.update(saved)
+
+
+class _CleanSpawnProcess(multiprocessing.context.SpawnProcess):
+    """A ``spawn`` process that does not re-run the parent's main module."""
+
+    @staticmethod
+    def _Popen(process_obj: Any) -> Any:  # noqa: N802 - multiprocessing's name
+        with main_module_hidden():
+            return multiprocessing.context.SpawnProcess._Popen(process_obj)
+
+
+class CleanSpawnContext(multiprocessing.context.SpawnContext):
+    """The ``spawn`` context whose processes never run the caller's ``__main__`` (#32).
+
+    Every function a child runs must then be importable by name from a module other than
+    ``__main__`` (the pool's and the study's are).
+    """
+
+    Process = _CleanSpawnProcess
 
 
 class Backend:
@@ -122,7 +184,10 @@ class LocalBackend(Backend):
         self.workers = max(1, int(workers or os.cpu_count() or 1))
         self.case_function = case_function
         self.log_file = log_file
-        self.context = multiprocessing.get_context("spawn")
+        # a case function of the caller's own script needs its __main__ in the workers
+        self.context = (multiprocessing.get_context("spawn")
+                        if getattr(case_function, "__module__", None) == "__main__"
+                        else CleanSpawnContext())
         self.pools = 0  # pools started (1 + the number of broken pools)
 
     def run(self, payloads: List[Dict[str, Any]], on_result: OnResult,
@@ -162,8 +227,10 @@ class LocalBackend(Backend):
                         submitted += 1
                     except BrokenProcessPool:  # broke since the last wait: p never started
                         if not submitted:  # a pool that breaks before any case: no retry
-                            on_result(failed_result(p["id"], "the worker pool broke before "
-                                                             "the case started"))
+                            # here; its workers could not start: not the case's (#32)
+                            on_result(infrastructure_result(
+                                p["id"], "the worker pool broke before the case started "
+                                         "(a worker process could not start)"))
                             continue
                         queue.appendleft(p)
                         suspects = list(in_flight.values())
@@ -200,9 +267,15 @@ class LocalBackend(Backend):
 
     def _isolated(self, payloads: List[Dict[str, Any]], on_result: OnResult,
                   should_stop: ShouldStop) -> None:
-        """Run each payload in a process of its own (at most ``workers`` at a time)."""
+        """Run each payload in a process of its own (at most ``workers`` at a time).
+
+        The process sends :data:`STARTED` before it runs the case, then the result: one that
+        dies before saying it started died while starting (an infrastructure row, run again
+        next time: issue #32), one that dies after it is the case's crash
+        (:func:`~orchestrator.study.worker.died_result`).
+        """
         pending = deque(payloads)
-        running: List[List[Any]] = []  # [process, connection, payload, result]
+        running: List[List[Any]] = []  # [process, connection, payload, result, started]
         try:
             while pending or running:
                 while pending and len(running) < self.workers:
@@ -213,28 +286,27 @@ class LocalBackend(Backend):
                                                       self._log(), os.getpid()), daemon=True)
                     proc.start()
                     send.close()
-                    running.append([proc, recv, p, None])
+                    running.append([proc, recv, p, None, False])
                 ready = wait_ready([r[1] for r in running if r[3] is None]
                                    + [r[0].sentinel for r in running], timeout=POLL)
                 if should_stop():
                     raise KeyboardInterrupt
                 for entry in list(running):
-                    proc, recv, p, result = entry
-                    if result is None and recv in ready:
-                        try:
-                            entry[3] = recv.recv()
-                        except (EOFError, OSError):
-                            entry[3] = False  # the process died before sending
+                    proc, recv, p = entry[:3]
+                    if entry[3] is None and recv in ready:
+                        _receive(entry)
                     if proc.sentinel in ready or not proc.is_alive():
                         proc.join()
-                        if entry[3] is None and recv.poll():
-                            try:
-                                entry[3] = recv.recv()
-                            except (EOFError, OSError):
-                                entry[3] = False
+                        while entry[3] is None and recv.poll():
+                            _receive(entry)
                         recv.close()
                         running.remove(entry)
-                        on_result(entry[3] or died_result(p["id"], proc.exitcode))
+                        if entry[3]:
+                            on_result(entry[3])
+                        elif entry[4]:
+                            on_result(died_result(p["id"], proc.exitcode))
+                        else:
+                            on_result(started_result(p["id"], proc.exitcode))
         except BaseException:
             for proc, *_ in running:
                 proc.terminate()
@@ -243,11 +315,28 @@ class LocalBackend(Backend):
             raise
 
 
+def _receive(entry: List[Any]) -> None:
+    """Read one message of an isolated process into its entry (:meth:`LocalBackend._isolated`)."""
+    try:
+        message = entry[1].recv()
+    except (EOFError, OSError):
+        entry[3] = False  # the process died before sending
+        return
+    if message == STARTED:
+        entry[4] = True
+    else:
+        entry[3] = message
+
+
 def _run_alone(case_function: Callable[[Dict[str, Any]], Dict[str, Any]],
                payload: Dict[str, Any], conn: Any, log_file: Optional[str],
                parent: Optional[int] = None) -> None:
-    """Body of an isolated process: run the case, send the result (dies with ``parent``)."""
+    """Body of an isolated process: say it started, run the case, send the result.
+
+    It dies with ``parent`` (:func:`~orchestrator.study.worker.die_with_parent`).
+    """
     init_worker(log_file, parent)
+    conn.send(STARTED)
     conn.send(case_function(payload))
     conn.close()
 

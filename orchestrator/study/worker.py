@@ -16,7 +16,9 @@ process was killed from outside (SIGKILL: the out-of-memory killer, an operator;
 SIGHUP) or whose Dask task was lost has status :data:`~orchestrator.study.columns.INFRASTRUCTURE`,
 no verdict and no KPIs, and a reason naming the file (or the signal) and the cause. Such a row
 is not a finished case: the next run of the same study runs it again. A process that crashes by
-itself (a segfault, a non-zero exit) stays a ``failed`` case: that is the case's own doing.
+itself (a segfault, a non-zero exit) while running its case stays a ``failed`` case: that is
+the case's own doing; one that dies while it starts, before the case runs, is infrastructure
+(:func:`started_result`, issue #32).
 
 On Dask, :func:`run_case_in_subprocess` runs the case in a fresh ``python -m
 orchestrator.study.worker IN.json OUT.json`` process: Dask's worker processes are daemonic
@@ -55,7 +57,7 @@ from orchestrator.study.columns import INFRASTRUCTURE
 __all__ = ["EXIT_ORPHANED", "EXIT_WRITE_FAILED", "FmuCacheError", "KILLED_FROM_OUTSIDE",
            "ORPHAN_GRACE", "PARENT_POLL", "die_with_parent", "died", "died_result",
            "failed_result", "fmu_cache_root", "infrastructure_result", "init_worker",
-           "os_error_reason", "run_case", "run_case_in_subprocess"]
+           "os_error_reason", "run_case", "run_case_in_subprocess", "started_result"]
 
 log = logging.getLogger("auv_cosim.study")
 
@@ -69,6 +71,8 @@ EXIT_ORPHANED = 70  # EX_SOFTWARE: nobody is left to read it
 PARENT_POLL = 0.5   # s between two looks of the watchdog at the worker's parent
 ORPHAN_GRACE = 3.0  # s for an orphaned worker's case to stop between two steps, then it exits
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
+#: Beside RESULT.json of ``python -m orchestrator.study.worker``: the case started (#32).
+STARTED_SUFFIX = ".started"
 
 
 class _QuietFileHandler(logging.FileHandler):
@@ -234,6 +238,22 @@ def died_result(case_id: str, exitcode: Optional[int],
             case_id, f"the worker process was killed by {name} from outside (e.g. the "
                      "out-of-memory killer, an operator) while running the case", wall_time)
     return failed_result(case_id, died(exitcode), wall_time)
+
+
+def started_result(case_id: str, exitcode: Optional[int],
+                   wall_time: Optional[float] = None) -> Dict[str, Any]:
+    """The result of a case whose worker process died while starting, before the case ran.
+
+    An infrastructure failure (issue #32), whatever the exit status: the case never ran, so
+    this says nothing about it (an import that fails in a fresh interpreter, the caller's
+    script run again by ``spawn``, a missing library); the next run of the study runs it
+    again.
+    """
+    how = died(exitcode).replace("died", "died while starting").replace(
+        " while running the case", "")
+    return infrastructure_result(
+        case_id, f"{how}, before running the case (see workers.log); the next run runs it "
+                 "again", wall_time)
 
 
 def _read_summary(out: Path) -> Optional[Dict[str, Any]]:
@@ -476,6 +496,8 @@ def run_case_in_subprocess(payload: Dict[str, Any], blobs: Dict[str, bytes]) -> 
                 return infrastructure_result(
                     payload["id"], lines[-1] if lines else f"cannot write {dst}",
                     time.perf_counter() - t0)
+            if not Path(str(dst) + STARTED_SUFFIX).exists():  # died while starting (#32)
+                return started_result(payload["id"], proc.returncode, time.perf_counter() - t0)
             return died_result(payload["id"], proc.returncode, time.perf_counter() - t0)
     result["wall_time"] = time.perf_counter() - t0  # with the process start: the task's cost
     return result
@@ -490,6 +512,7 @@ def main(argv: Optional[list] = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     init_worker(parent=int(args[2]) if len(args) > 2 else None)
     payload = json.loads(Path(args[0]).read_text())
+    Path(args[1] + STARTED_SUFFIX).touch()  # the case runs: a crash from here is the case's
     result = run_case(payload)
     tmp = Path(args[1] + ".tmp")
     try:
