@@ -5,7 +5,6 @@ before folders, progress lines off a terminal, typed study rows, the small API e
 from __future__ import annotations
 
 import csv
-import io
 import os
 import re
 import subprocess
@@ -88,3 +87,27 @@ def test_a_worker_that_dies_while_starting_is_infrastructure(tmp_path, monkeypat
     assert {r["status"] for r in results} == {"infrastructure"}, results
     assert all("while starting" in r["error"] and "before running the case" in r["error"]
                for r in results)
+
+
+# -- row 2: a folder named like a bundled scenario or study ---------------------------------
+def test_bundled_names_come_before_folders_of_that_name(tmp_path, monkeypatch):
+    """``mkdir paper; auv-cosim run paper`` and ``study("smoke", out="smoke")`` twice: the
+    folder hid the bundled file and was read as a file ('Is a directory')."""
+    from orchestrator.core.scenario import SCENARIO_DIR, ScenarioError, load_scenario
+    from orchestrator.study import StudyError, load_study
+
+    monkeypatch.chdir(tmp_path)
+    for name in ("paper", "smoke", "suite/line"):
+        (tmp_path / name).mkdir(parents=True)
+    assert load_scenario("paper").path == SCENARIO_DIR / "paper.toml"
+    assert load_scenario("suite/line").path == SCENARIO_DIR / "suite" / "line.toml"
+    assert load_study("smoke").path == SCENARIO_DIR / "studies" / "smoke.toml"
+    # a file of that name still comes first; a folder of no bundled name is never read
+    (tmp_path / "mine").mkdir()
+    with pytest.raises(ScenarioError, match=r"^mine: is a folder, not a scenario file"):
+        load_scenario("mine")
+    with pytest.raises(StudyError, match=r"^mine: is a folder, not a study file"):
+        load_study("mine")
+    study = tmp_path / "s.toml"
+    study.write_text('name = "s"\nscenarios = ["paper"]\n')
+    assert load_study(study).scenarios == [SCENARIO_DIR / "paper.toml"]

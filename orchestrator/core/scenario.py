@@ -623,9 +623,14 @@ def parse_value(text: str, what: str = "value") -> Any:
 
 
 def resolve_scenario_path(path: Any) -> Path:
-    """A path as given, or the bundled ``<name>.toml`` for a name (``paper``, ``suite/line``)."""
+    """A path as given, or the bundled ``<name>.toml`` for a name (``paper``, ``suite/line``).
+
+    A file of that name comes first; a bundled name comes before anything else of that name
+    that is not a file (issue #32: a folder ``paper`` made by ``--out paper`` hid the bundled
+    scenario, then was read as a file).
+    """
     p = Path(path)
-    if not p.exists() and p.suffix == "" and (SCENARIO_DIR / f"{p}.toml").is_file():
+    if not p.is_file() and p.suffix == "" and (SCENARIO_DIR / f"{p}.toml").is_file():
         return SCENARIO_DIR / f"{p}.toml"
     return p
 

@@ -228,12 +228,15 @@ def _scenario_files(raw: Any, loc: Located) -> List[Path]:
             continue
         p = Path(item)
         candidate = p if p.is_absolute() else base / p
-        if candidate.exists():
+        if candidate.is_file():
             files.append(candidate)
             continue
         named = resolve_scenario_path(item)
-        if named.exists() and SCENARIO_DIR in named.parents:
+        if named.is_file() and SCENARIO_DIR in named.parents:
             files.append(named)
+            continue
+        if candidate.exists():  # a folder (or else) of that name: its read says what it is
+            files.append(candidate)
             continue
         raise StudyError(f"{where}: scenarios: {item!r}: no such file ({candidate}) and no "
                          "bundled scenario of that name")
@@ -522,10 +525,12 @@ def load_study(path: Any) -> Study:
         If the file is missing, not UTF-8 TOML, or malformed.
     """
     path = Path(path)
-    if not path.exists() and path.suffix == "":  # a bundled study by name ("smoke")
+    # a bundled study by name ("smoke"), before a folder of that name (its --out; #32)
+    if not path.is_file() and path.suffix == "":
         named = bundled("studies").get(str(path))
-        if named is None:
+        if named is not None:
+            path = named
+        elif not path.exists():
             raise StudyError(missing_file_hint(path, "studies"))
-        path = named
     data, text = read_toml(path, "study", StudyError)
     return parse_study(data, path, text)

@@ -263,7 +263,7 @@ def load_tune(path: Any) -> TuneSpec:
         raise TuneError(f"{loc.at()}: a tune file needs study = \"<study file>\" (its "
                         "scenarios and seeds are the training cases)")
     study_path = Path(raw_study)
-    if not study_path.is_absolute() and (path.parent / study_path).exists():
+    if not study_path.is_absolute() and (path.parent / study_path).is_file():
         study_path = path.parent / study_path
     study = load_study(study_path)
     raw_ctrl = data.get("controller")
