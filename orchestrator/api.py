@@ -23,13 +23,83 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional
+from typing import Any, Dict, List, Mapping, Optional, Union
 
-__all__ = ["RunResult", "StudyResult", "run", "study", "tune", "DEFAULT_FMU_DIR"]
+from orchestrator.core.errors import AuvCosimError
+
+__all__ = ["RunResult", "StudyResult", "run", "study", "tune", "typed_rows", "DEFAULT_FMU_DIR",
+           "MissingExtraError", "TEXT_COLUMNS"]
 
 log = logging.getLogger("auv_cosim.api")
 #: where run() finds (and builds) the FMUs: $AUV_COSIM_FMU_DIR, else build/fmus
 DEFAULT_FMU_DIR = Path(os.environ.get("AUV_COSIM_FMU_DIR") or Path("build") / "fmus")
+
+
+#: kpis.csv's columns that are text whatever they hold (a case id may be all digits, or
+#: ``1e5...``); every other column whose cells are all numbers (or empty) is typed
+TEXT_COLUMNS = frozenset({"case", "scenario", "controller", "status", "verdict", "reason"})
+Cell = Union[None, int, float, str]
+
+
+class MissingExtraError(AuvCosimError, ImportError):
+    """An optional package the call needs is not installed (one line: what to install)."""
+
+
+def _pandas(what: str) -> Any:
+    """pandas, or a :class:`MissingExtraError` saying how to install it."""
+    try:
+        import pandas
+    except ImportError:
+        raise MissingExtraError(f"{what} needs pandas, an optional extra: pip install pandas "
+                                "(or the project with its extra: pip install "
+                                "'antsmc-auv[pandas]')") from None
+    return pandas
+
+
+def _number(text: str) -> Union[int, float, None]:
+    """``text`` as an int or a float, None if it is not a number (``1_000`` is not)."""
+    if "_" in text:
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
+def typed_rows(rows: List[Dict[str, str]]) -> List[Dict[str, Cell]]:
+    """kpis.csv's rows (strings) typed: numbers as int or float, empty cells as None.
+
+    Column by column: a column is numeric when every non-empty cell of it is a number; it is
+    then int if every one is an integer (``band_exits``, ``seed``), else float. The columns of
+    :data:`TEXT_COLUMNS`, and any column with a cell that is not a number, stay ``str``. New
+    numeric columns are typed the same way, with no list to keep.
+    """
+    names = list(rows[0]) if rows else []
+    kinds: Dict[str, Any] = {}
+    for name in names:
+        cells = [r[name] for r in rows if r.get(name) not in (None, "")]
+        numbers = [_number(c) for c in cells]
+        if name in TEXT_COLUMNS or any(n is None for n in numbers):
+            kinds[name] = str
+        else:
+            kinds[name] = int if all(isinstance(n, int) for n in numbers) else float
+    out: List[Dict[str, Cell]] = []
+    for r in rows:
+        typed: Dict[str, Cell] = {}
+        for name, cell in r.items():
+            kind = kinds.get(name, str)
+            if cell in (None, ""):
+                typed[name] = None
+            elif kind is str:
+                typed[name] = cell
+            else:
+                typed[name] = kind(cell)
+        out.append(typed)
+    return out
 
 
 def ensure_fmus(fmu_dir: Path, announce: Optional[Any] = None) -> None:
@@ -90,10 +160,23 @@ class RunResult:
         """The recorded times [s]."""
         return self.columns["time"]
 
-    def to_pandas(self) -> Any:
-        """The columns as a pandas DataFrame indexed by time (pandas must be installed)."""
-        import pandas as pd
+    def __repr__(self) -> str:
+        """One line: status, verdict, the settling time, the columns' count and the folder."""
+        settling = (self.summary.get("metrics") or {}).get("settling_time")
+        rows = len(self.columns.get("time", ()))
+        return (f"RunResult(status={self.status!r}, verdict={self.verdict!r}, "
+                f"settling_time={settling!r}, columns={len(self.columns)}, rows={rows}, "
+                f"out={str(self.out)!r})")
 
+    def to_pandas(self) -> Any:
+        """The columns as a pandas DataFrame indexed by time.
+
+        Raises
+        ------
+        MissingExtraError
+            pandas is not installed (one line: how to install it).
+        """
+        pd = _pandas("RunResult.to_pandas()")
         return pd.DataFrame(self.columns).set_index("time")
 
     def plot(self, folder: Optional[Path] = None) -> List[Path]:
@@ -160,7 +243,7 @@ def run(scenario: Any = "paper", *, set: Optional[Mapping[str, Any]] = None,
     from orchestrator.core.scenario import load_scenario
     from orchestrator.run import run_scenario
 
-    sc = load_scenario(scenario, {"stop": stop, "step": step, "scheme": scheme}, set)
+    sc = load_scenario(scenario, {"stop": stop, "step": step, "scheme": scheme}, set, api=True)
     fmu_dir = Path(fmu_dir)
     if build:
         ensure_fmus(fmu_dir)
@@ -185,17 +268,39 @@ def _study_fmu_dir(fmu_dir: Optional[Path], out: Path) -> Path:
 
 @dataclass
 class StudyResult:
-    """What :func:`study` returns: the rows of kpis.csv and where the study wrote."""
+    """What :func:`study` returns: the rows of kpis.csv, typed, and where the study wrote.
 
-    rows: List[Dict[str, str]]
+    Attributes
+    ----------
+    rows : list of dict
+        kpis.csv's rows, one per case, in its order; numbers are ``int`` or ``float``, an
+        empty cell (no settling, a case that failed) ``None``, the text columns ``str``
+        (:func:`typed_rows`).
+    out : Path
+        The study's folder (kpis.csv, report.md, figures/).
+    counts : dict of str to int
+        The cases of this call by verdict (or status).
+    """
+
+    rows: List[Dict[str, Cell]]
     out: Path
     counts: Dict[str, int]
 
-    def to_pandas(self) -> Any:
-        """kpis.csv as a pandas DataFrame (pandas must be installed)."""
-        import pandas as pd
+    def __repr__(self) -> str:
+        """One line: the number of rows, the counts and the folder."""
+        return (f"StudyResult(rows={len(self.rows)}, counts={self.counts!r}, "
+                f"out={str(self.out)!r})")
 
-        return pd.read_csv(self.out / "kpis.csv")
+    def to_pandas(self) -> Any:
+        """kpis.csv as a pandas DataFrame, typed as :attr:`rows` (None as NaN).
+
+        Raises
+        ------
+        MissingExtraError
+            pandas is not installed (one line: how to install it).
+        """
+        pd = _pandas("StudyResult.to_pandas()")
+        return pd.DataFrame(self.rows, columns=list(self.rows[0]) if self.rows else None)
 
 
 def study(path: Any, out: Path, *, workers: Optional[int] = None,
@@ -241,7 +346,7 @@ def study(path: Any, out: Path, *, workers: Optional[int] = None,
         done = run_study(spec, cases, out, fmus, backend, progress=False)
     finally:
         backend.close()
-    return StudyResult(read_rows(out / "kpis.csv"), out, dict(done.counts))
+    return StudyResult(typed_rows(read_rows(out / "kpis.csv")), out, dict(done.counts))
 
 
 def tune(path: Any, out: Path, *, trials: Optional[int] = None, seed: Optional[int] = None,

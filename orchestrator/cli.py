@@ -519,7 +519,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="results folder (default results/<scenario file's name>)")
     p.add_argument("--set", action="append", default=[], metavar="INSTANCE.PARAMETER=VALUE",
                    help="set a parameter over the file's (repeatable; a TOML value: 0.3, 7, "
-                        "true, \"text\"), checked like the file's own")
+                        "true, \"text\"), checked like the file's own; also simulation.stop, "
+                        ".step, .record_interval, .scheme")
     p.add_argument("--force", action="store_true",
                    help="write into --out even if it holds another scenario's results")
     p.add_argument("--max-output", metavar="SIZE",
@@ -557,7 +558,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_export)
     p = sub.add_parser("study", help="run a study: many cases in parallel, kpis.csv and a "
                                      "report (docs/studies.md)")
-    p.add_argument("study", help="study file (.toml)")
+    p.add_argument("study", help="study file (.toml), or the name of a bundled one (smoke, "
+                                 "benchmark, ...: auv-cosim list)")
     p.add_argument("--out", help="study folder (default results/<study name>)")
     p.add_argument("--workers", type=int,
                    help="local worker processes (default: the number of CPUs)")

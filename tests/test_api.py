@@ -54,7 +54,8 @@ def test_run_without_out_keeps_a_temporary_folder_while_the_result_lives(built_f
 
 
 def test_bad_input_is_the_command_lines_error(built_fmus):
-    with pytest.raises(ScenarioError, match=r"--set plant.V_c_xii: .*did you mean 'V_c_xi'"):
+    with pytest.raises(ScenarioError,
+                       match=r"set\['plant.V_c_xii'\]: .*did you mean 'V_c_xi'"):
         run("paper", stop=2.0, set={"plant.V_c_xii": 0.3}, fmu_dir=_fmu_dir(built_fmus),
             build=False)
     with pytest.raises(ScenarioError, match=r"no instance 'plnt' \(did you mean 'plant'\?\)"):

@@ -1,5 +1,10 @@
 """Recorders of a run: its rows to memory or to results.csv, and the progress bar.
 
+Progress (issue #32): a tqdm bar only when the stream (stderr) is a terminal; otherwise (a
+file, a pipe, a CI log) :class:`ProgressLines`, a plain line every :data:`PROGRESS_STEP` %
+(``paper: 40 % (24000 of 60000 steps)``), so a log holds no carriage-return bars
+(:func:`progress_bar`, used by the run's :class:`ProgressObserver` and the study's bar).
+
 File safety: the CSV is streamed to ``results.csv.part`` and flushed every ``flush_rows`` rows;
 the recorder keeps only those unflushed rows, so its memory does not grow with the run's length
 (:class:`MemoryRecorder` keeps every row, for tests and direct comparisons). A completed run
@@ -35,9 +40,10 @@ from __future__ import annotations
 import logging
 import math
 import os
+import sys
 from array import array
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, List, Optional, Sequence, Tuple
+from typing import IO, TYPE_CHECKING, Any, List, Optional, Sequence, Tuple
 
 from orchestrator.core import output
 from orchestrator.core.observer import Observer, SavedPoint
@@ -532,20 +538,117 @@ class CsvRecorder(_RowObserver):
                 f"{where}" if self.rows_written else f"no rows reached {where}")
 
 
-class ProgressObserver(Observer):
-    """A tqdm progress bar updated every 1 % of the run."""
+#: Off a terminal, a progress line every this many percent.
+PROGRESS_STEP = 10
 
-    def __init__(self, total_steps: int, desc: str = "co-simulation") -> None:
+
+class ProgressLines:
+    """A progress display for a stream that is not a terminal: a line every 10 %.
+
+    The part of tqdm's interface the project uses (:meth:`update`, :meth:`set_postfix_str`,
+    :meth:`close`). A line says the description, the percentage, the count and the postfix:
+    ``smoke: 50 % (4 of 8 cases; completed 3, failed 1)``. A jump over several marks gives
+    one line; the starting count (a resumed run or study) gives none.
+
+    Parameters
+    ----------
+    total : int
+        The count at 100 %.
+    desc : str
+        What progresses (the scenario's or the study's name).
+    unit : str
+        The counted thing, singular (``step``, ``case``).
+    initial : int
+        The count at the start.
+    stream : file, optional
+        Where the lines go (default ``sys.stderr``, where tqdm writes).
+    """
+
+    def __init__(self, total: int, desc: str, unit: str, initial: int = 0,
+                 stream: Optional[IO[str]] = None) -> None:
+        self.total, self.desc, self.unit = max(0, int(total)), desc, unit
+        self.n = int(initial)
+        self.stream = stream
+        self.postfix = ""
+        self.mark = self._mark()
+
+    def _mark(self) -> int:
+        return (100 * self.n // self.total) // PROGRESS_STEP if self.total else 0
+
+    def update(self, n: int = 1) -> None:
+        """Count ``n`` more; a line when a new 10 % mark is passed."""
+        self.n += n
+        mark = self._mark()
+        if mark > self.mark:
+            self.mark = mark
+            self._line()
+
+    def set_postfix_str(self, text: str = "", refresh: bool = True) -> None:
+        """What the next line adds after the count (``completed 3, failed 1``)."""
+        self.postfix = text
+
+    def _line(self) -> None:
+        percent = min(100, 100 * self.n // self.total) if self.total else 100
+        unit = self.unit if self.total == 1 else f"{self.unit}s"
+        tail = f"; {self.postfix}" if self.postfix else ""
+        try:
+            stream = self.stream or sys.stderr
+            stream.write(f"{self.desc}: {percent} % ({self.n} of {self.total} {unit}{tail})\n")
+            stream.flush()
+        except (OSError, ValueError):  # a closed or full stream costs the line, not the run
+            pass
+
+    def close(self) -> None:
+        """Nothing to clear: the lines stay."""
+
+
+def is_terminal(stream: Any) -> bool:
+    """Whether ``stream`` is a terminal (a file, a pipe, a closed stream: no)."""
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, OSError, ValueError):
+        return False
+
+
+def progress_bar(total: int, desc: str, unit: str, initial: int = 0,
+                 stream: Optional[IO[str]] = None, **tqdm_options: Any) -> Any:
+    """A tqdm bar on a terminal, else :class:`ProgressLines` (issue #32).
+
+    Parameters
+    ----------
+    total, desc, unit, initial
+        As :class:`ProgressLines`.
+    stream : file, optional
+        Where it is shown (default ``sys.stderr``).
+    **tqdm_options
+        For the bar only (``leave``, ``mininterval``, ``dynamic_ncols``).
+    """
+    stream = stream or sys.stderr
+    if not is_terminal(stream):
+        return ProgressLines(total, desc, unit, initial, stream)
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, initial=initial, file=stream,
+                **tqdm_options)
+
+
+class ProgressObserver(Observer):
+    """The run's progress, updated every 1 % of it (:func:`progress_bar`).
+
+    A tqdm bar on a terminal, a line every 10 % otherwise; ``stream``: default stderr.
+    """
+
+    def __init__(self, total_steps: int, desc: str = "co-simulation",
+                 stream: Optional[IO[str]] = None) -> None:
         self.total = total_steps
         self.desc = desc
+        self.stream = stream
         self.bar: Any = None
         self.chunk = max(1, total_steps // 100)
 
     def start(self, system: System, columns: Sequence[str]) -> None:
-        from tqdm import tqdm
-
-        self.bar = tqdm(total=self.total, desc=self.desc, unit="step", leave=False,
-                        mininterval=0.5)
+        self.bar = progress_bar(self.total, self.desc, "step", stream=self.stream,
+                                leave=False, mininterval=0.5)
 
     def observe(self, k: int, t: float, master: Master) -> None:
         if k and k % self.chunk == 0 and self.bar is not None:

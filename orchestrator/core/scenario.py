@@ -135,6 +135,11 @@ class Scenario:
     tables: Dict[str, Any] = field(default_factory=dict)  # the domains' tables (register_table)
     events: List[Event] = field(default_factory=list)  # time-ordered (orchestrator/core/events.py)
     set_here: Dict[str, Any] = field(default_factory=dict)  # "instance.parameter" set by --set
+    set_by_api: bool = False  # set_here came from the Python API's set= (its messages say so)
+
+    def set_name(self, key: str) -> str:
+        """How a value of :attr:`set_here` is named: ``--set key`` or the API's ``set['key']``."""
+        return set_name(key, self.set_by_api)
 
     @property
     def record_interval(self) -> float:
@@ -296,6 +301,14 @@ def _plain(value: Any) -> Any:
 
 
 _TOP = {"name", "simulation", "instances", "connections", "events"}
+#: [simulation] keys ``--set simulation.KEY=VALUE`` (and the API's ``set=``) may give, as a
+#: study's ``[set]`` does (issue #32); checked like the file's own
+SET_SIMULATION = ("stop", "step", "record_interval", "scheme")
+
+
+def set_name(key: str, api: bool = False) -> str:
+    """A ``set`` key as the caller wrote it: ``--set key`` (command line) or ``set['key']``."""
+    return f"set[{key!r}]" if api else f"--set {key}"
 _SIM = {"start", "stop", "step", "scheme", "order", "record_interval"}
 _INST = {"fmu", "rate", "parameters"}
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
@@ -531,7 +544,8 @@ def read_toml(path: Path, kind: str, error: type = ScenarioError) -> Tuple[Dict[
 
 
 def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None,
-                  parameters: Optional[Mapping[str, Any]] = None) -> Scenario:
+                  parameters: Optional[Mapping[str, Any]] = None, *,
+                  api: bool = False) -> Scenario:
     """Read and check a scenario file.
 
     Parameters
@@ -543,6 +557,11 @@ def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None,
     parameters : mapping, optional
         ``{"instance.parameter": value}`` set over the file's (``auv-cosim run --set``, the
         Python API's ``set=``); checked exactly like the file's own, the errors naming them.
+        ``simulation.KEY`` sets a key of :data:`SET_SIMULATION` of the file's ``[simulation]``
+        (as a study's ``[set]`` does).
+    api : bool
+        The values come from the Python API (``run(set=..., stop=...)``): the messages name
+        its arguments (``set['plant.m']``), not the command line's options.
 
     Raises
     ------
@@ -554,30 +573,54 @@ def load_scenario(path: Path, overrides: Optional[Mapping[str, Any]] = None,
         raise ScenarioError(missing_file_hint(path))
     data, text = read_toml(path, "scenario")
     given = {k: v for k, v in (overrides or {}).items() if v is not None}
-    if given:
-        sim = data.setdefault("simulation", {})
+    wants_sim = given or any(str(k).startswith("simulation.") for k in (parameters or {}))
+    sim = data.setdefault("simulation", {}) if wants_sim else data.get("simulation")
+    if given and isinstance(sim, dict):
         sim.update(given)
     instances = data.get("instances") if isinstance(data.get("instances"), dict) else {}
+    named: Dict[str, str] = {}  # a [simulation] key given by set -> how it was given
     for key, value in (parameters or {}).items():
         inst, _, name = str(key).partition(".")
+        what = set_name(str(key), api)
         if not name or not _IDENTIFIER.match(inst) or not _IDENTIFIER.match(name):
-            raise ScenarioError(f"--set {key}: expected instance.parameter=value (e.g. "
-                                "plant.V_c_xi=0.3)")
+            raise ScenarioError(f"{what}: expected instance.parameter=value (e.g. "
+                                "plant.V_c_xi=0.3) or simulation.KEY=value")
+        if inst == "simulation" and inst not in instances:
+            if name not in SET_SIMULATION:
+                close = difflib.get_close_matches(name, SET_SIMULATION, n=1)
+                raise ScenarioError(f"{what}: [simulation] has no key {name!r} to set"
+                                    + (f" (did you mean {close[0]!r}?)" if close else "")
+                                    + f"; these can be set: {', '.join(SET_SIMULATION)}")
+            if name in given:
+                raise ScenarioError(f"{what}: {name} is given twice (and by "
+                                    f"{'stop=/step=/scheme=' if api else '--' + name})")
+            if isinstance(sim, dict):
+                sim[name] = value
+            named[name] = what
+            continue
         if inst not in instances:
             close = difflib.get_close_matches(inst, list(instances), n=1)
-            raise ScenarioError(f"--set {key}: {path} has no instance {inst!r}"
+            raise ScenarioError(f"{what}: {path} has no instance {inst!r}"
                                 + (f" (did you mean {close[0]!r}?)" if close else "")
-                                + f"; its instances are {', '.join(instances)}")
+                                + f"; its instances are {', '.join(instances)}, or "
+                                  "simulation.KEY")
         instances[inst].setdefault("parameters", {})[name] = value
     try:
         scenario = parse_scenario(data, path, text)
     except ScenarioError as exc:
+        by = "as an argument of run()" if api else "on the command line"
         for key in given:
             if f" {key} = " in str(exc):
-                raise type(exc)(f"{exc} (the value of {key} was given on the command line, "
-                                "overriding the file)") from None
+                raise type(exc)(f"{exc} (the value of {key} was given {by}, overriding the "
+                                "file)") from None
+        for key, what in named.items():
+            if f" {key} = " in str(exc):
+                raise type(exc)(f"{exc} (the value of {key} was given by {what}, overriding "
+                                "the file)") from None
         raise
-    scenario.set_here = {str(k): v for k, v in (parameters or {}).items()}
+    scenario.set_by_api = api
+    scenario.set_here = {str(k): v for k, v in (parameters or {}).items()
+                         if str(k) not in {f"simulation.{n}" for n in named}}
     return scenario
 
 

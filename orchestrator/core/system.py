@@ -295,9 +295,9 @@ def declared_spec(inst: Instance) -> Any:
 
 
 def _parameter_where(scenario: Scenario, inst: Instance, name: str) -> str:
-    """``file:line`` of a parameter's value in the scenario, or ``--set inst.name``."""
+    """``file:line`` of a parameter's value, or ``--set inst.name`` (API: ``set['inst.name']``)."""
     if f"{inst.name}.{name}" in scenario.set_here:
-        return f"--set {inst.name}.{name}"
+        return scenario.set_name(f"{inst.name}.{name}")
     line = key_line(scenario.text, f"instances.{inst.name}.parameters", name)
     return f"{scenario.path or '<scenario>'}:{line}"
 

@@ -285,7 +285,7 @@ def run_study(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
     keep_results : bool
         Keep each case's results folder in ``out/cases/<id>/``.
     progress : bool
-        A progress bar over the cases (tqdm).
+        A progress bar over the cases (tqdm on a terminal, else a line per 10 %).
     report : bool
         Write report.md, report.html and the figures at the end.
     on_row : callable, optional
@@ -349,11 +349,11 @@ def _run_locked(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
     _write_study_json(study, cases, out, fmu_dir, reps)
     kpis.start(kept)
     bar = None
-    if progress:
-        from tqdm import tqdm
+    if progress:  # a bar on a terminal, a line per 10 % in a log (issue #32)
+        from orchestrator.core.recorder import progress_bar
 
-        bar = tqdm(total=len(cases), initial=len(kept), desc=study.name, unit="case",
-                   dynamic_ncols=True)
+        bar = progress_bar(len(cases), study.name, "case", initial=len(kept),
+                           dynamic_ncols=True)
 
     def on_result(result: Dict[str, Any]) -> None:
         if result.get("status") == "interrupted":  # stopped by us: it runs again next time
@@ -374,10 +374,10 @@ def _run_locked(study: Study, cases: List[Case], out: Path, fmu_dir: Path,
         run.counts[key] = run.counts.get(key, 0) + 1
         if on_row is not None:
             on_row(row)
-        if bar is not None:
-            bar.update(1)
+        if bar is not None:  # the counts first: a progress line shows them at the update
             bar.set_postfix_str(", ".join(f"{k} {n}" for k, n in sorted(run.counts.items())),
                                 refresh=False)
+            bar.update(1)
 
     payloads = [payload(c, out, fmu_dir, keep_results, trace=c.id in traced) for c in todo]
     write_error: Optional[OutputWriteError] = None
