@@ -9,11 +9,16 @@ line), builds the FMUs if they are missing or stale, runs the co-simulation and 
 :class:`RunResult` with the recorded columns as numpy arrays, the summary (``summary.json``)
 and the verdict. Without ``out`` the files go to a temporary folder that lives as long as the
 result (its :meth:`RunResult.plot` draws the paper's figures there, or into a folder given).
-:func:`study` runs a study (a file or a bundled name) and returns its kpis.csv rows; :func:`tune`
-tunes a controller on a study's cases (issue #22).
-Errors are the command line's: :class:`~orchestrator.core.scenario.ScenarioError` for bad input
-(naming the file and line, or the ``set`` key), :class:`~orchestrator.core.master.MasterError`
-for a run that failed (its files and summary are still written).
+:func:`study` runs a study (a file or a bundled name) and returns its kpis.csv rows, typed
+(:func:`typed_rows`: numbers, None for an empty cell); :func:`tune` tunes a controller on a
+study's cases (issue #22). Both work from a plain script with no ``__main__`` guard: their
+workers never run the caller's main module (:class:`~orchestrator.study.execute.CleanSpawnContext`,
+issue #32).
+Errors are the command line's, naming this API's arguments:
+:class:`~orchestrator.core.scenario.ScenarioError` for bad input (naming the file and line, or
+the ``set`` key as ``set['plant.m']``), :class:`~orchestrator.core.master.MasterError` for a
+run that failed (its files and summary are still written), :class:`MissingExtraError` for
+``to_pandas()`` without pandas.
 """
 
 from __future__ import annotations
