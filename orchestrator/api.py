@@ -9,11 +9,16 @@ line), builds the FMUs if they are missing or stale, runs the co-simulation and 
 :class:`RunResult` with the recorded columns as numpy arrays, the summary (``summary.json``)
 and the verdict. Without ``out`` the files go to a temporary folder that lives as long as the
 result (its :meth:`RunResult.plot` draws the paper's figures there, or into a folder given).
-:func:`study` runs a study (a file or a bundled name) and returns its kpis.csv rows; :func:`tune`
-tunes a controller on a study's cases (issue #22).
-Errors are the command line's: :class:`~orchestrator.core.scenario.ScenarioError` for bad input
-(naming the file and line, or the ``set`` key), :class:`~orchestrator.core.master.MasterError`
-for a run that failed (its files and summary are still written).
+:func:`study` runs a study (a file or a bundled name) and returns its kpis.csv rows, typed
+(:func:`typed_rows`: numbers, None for an empty cell); :func:`tune` tunes a controller on a
+study's cases (issue #22). Both work from a plain script with no ``__main__`` guard: their
+workers never run the caller's main module (:class:`~orchestrator.study.execute.CleanSpawnContext`,
+issue #32).
+Errors are the command line's, naming this API's arguments:
+:class:`~orchestrator.core.scenario.ScenarioError` for bad input (naming the file and line, or
+the ``set`` key as ``set['plant.m']``), :class:`~orchestrator.core.master.MasterError` for a
+run that failed (its files and summary are still written), :class:`MissingExtraError` for
+``to_pandas()`` without pandas.
 """
 
 from __future__ import annotations
@@ -23,15 +28,85 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional
+from typing import Any, Dict, List, Mapping, Optional, Union
 
-__all__ = ["RunResult", "StudyResult", "run", "study", "tune", "DEFAULT_FMU_DIR"]
+from orchestrator.core.errors import AuvCosimError
+
+__all__ = ["RunResult", "StudyResult", "run", "study", "tune", "typed_rows", "DEFAULT_FMU_DIR",
+           "MissingExtraError", "TEXT_COLUMNS"]
 
 log = logging.getLogger("auv_cosim.api")
 #: where run() finds (and builds) the FMUs: $AUV_COSIM_FMU_DIR if set, else None: this user's
 #: FMU cache (orchestrator/fmu_cache.py; ``$AUV_COSIM_CACHE`` moves it)
 DEFAULT_FMU_DIR: Optional[Path] = (Path(os.environ["AUV_COSIM_FMU_DIR"])
                                    if os.environ.get("AUV_COSIM_FMU_DIR") else None)
+
+
+#: kpis.csv's columns that are text whatever they hold (a case id may be all digits, or
+#: ``1e5...``); every other column whose cells are all numbers (or empty) is typed
+TEXT_COLUMNS = frozenset({"case", "scenario", "controller", "status", "verdict", "reason"})
+Cell = Union[None, int, float, str]
+
+
+class MissingExtraError(AuvCosimError, ImportError):
+    """An optional package the call needs is not installed (one line: what to install)."""
+
+
+def _pandas(what: str) -> Any:
+    """pandas, or a :class:`MissingExtraError` saying how to install it."""
+    try:
+        import pandas
+    except ImportError:
+        raise MissingExtraError(f"{what} needs pandas, an optional extra: pip install pandas "
+                                "(or the project with its extra: pip install "
+                                "'antsmc-auv[pandas]')") from None
+    return pandas
+
+
+def _number(text: str) -> Union[int, float, None]:
+    """``text`` as an int or a float, None if it is not a number (``1_000`` is not)."""
+    if "_" in text:
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
+def typed_rows(rows: List[Dict[str, str]]) -> List[Dict[str, Cell]]:
+    """kpis.csv's rows (strings) typed: numbers as int or float, empty cells as None.
+
+    Column by column: a column is numeric when every non-empty cell of it is a number; it is
+    then int if every one is an integer (``band_exits``, ``seed``), else float. The columns of
+    :data:`TEXT_COLUMNS`, and any column with a cell that is not a number, stay ``str``. New
+    numeric columns are typed the same way, with no list to keep.
+    """
+    names = list(rows[0]) if rows else []
+    kinds: Dict[str, Any] = {}
+    for name in names:
+        cells = [r[name] for r in rows if r.get(name) not in (None, "")]
+        numbers = [_number(c) for c in cells]
+        if name in TEXT_COLUMNS or any(n is None for n in numbers):
+            kinds[name] = str
+        else:
+            kinds[name] = int if all(isinstance(n, int) for n in numbers) else float
+    out: List[Dict[str, Cell]] = []
+    for r in rows:
+        typed: Dict[str, Cell] = {}
+        for name, cell in r.items():
+            kind = kinds.get(name, str)
+            if cell in (None, ""):
+                typed[name] = None
+            elif kind is str:
+                typed[name] = cell
+            else:
+                typed[name] = kind(cell)
+        out.append(typed)
+    return out
 
 
 def ensure_fmus(fmu_dir: Path, announce: Optional[Any] = None) -> None:
@@ -89,10 +164,23 @@ class RunResult:
         """The recorded times [s]."""
         return self.columns["time"]
 
-    def to_pandas(self) -> Any:
-        """The columns as a pandas DataFrame indexed by time (pandas must be installed)."""
-        import pandas as pd
+    def __repr__(self) -> str:
+        """One line: status, verdict, the settling time, the columns' count and the folder."""
+        settling = (self.summary.get("metrics") or {}).get("settling_time")
+        rows = len(self.columns.get("time", ()))
+        return (f"RunResult(status={self.status!r}, verdict={self.verdict!r}, "
+                f"settling_time={settling!r}, columns={len(self.columns)}, rows={rows}, "
+                f"out={str(self.out)!r})")
 
+    def to_pandas(self) -> Any:
+        """The columns as a pandas DataFrame indexed by time.
+
+        Raises
+        ------
+        MissingExtraError
+            pandas is not installed (one line: how to install it).
+        """
+        pd = _pandas("RunResult.to_pandas()")
         return pd.DataFrame(self.columns).set_index("time")
 
     def plot(self, folder: Optional[Path] = None) -> List[Path]:
@@ -162,7 +250,7 @@ def run(scenario: Any = "paper", *, set: Optional[Mapping[str, Any]] = None,
     from orchestrator.fmu_cache import fmu_dir_for
     from orchestrator.run import run_scenario
 
-    sc = load_scenario(scenario, {"stop": stop, "step": step, "scheme": scheme}, set)
+    sc = load_scenario(scenario, {"stop": stop, "step": step, "scheme": scheme}, set, api=True)
     fmu_dir = fmu_dir_for(fmu_dir, build)
     tmp = None
     if out is None:
@@ -175,19 +263,49 @@ def run(scenario: Any = "paper", *, set: Optional[Mapping[str, Any]] = None,
     return RunResult(result.status, verdict, result.summary, columns, Path(out), tmp)
 
 
+def _study_fmu_dir(fmu_dir: Optional[Path]) -> Optional[Path]:
+    """A study's FMU folder: ``fmu_dir``, else ``$AUV_COSIM_FMU_DIR``, else None (the cache)."""
+    if fmu_dir:
+        return Path(fmu_dir)
+    return Path(os.environ["AUV_COSIM_FMU_DIR"]) if os.environ.get("AUV_COSIM_FMU_DIR") \
+        else None
+
+
 @dataclass
 class StudyResult:
-    """What :func:`study` returns: the rows of kpis.csv and where the study wrote."""
+    """What :func:`study` returns: the rows of kpis.csv, typed, and where the study wrote.
 
-    rows: List[Dict[str, str]]
+    Attributes
+    ----------
+    rows : list of dict
+        kpis.csv's rows, one per case, in its order; numbers are ``int`` or ``float``, an
+        empty cell (no settling, a case that failed) ``None``, the text columns ``str``
+        (:func:`typed_rows`).
+    out : Path
+        The study's folder (kpis.csv, report.md, figures/).
+    counts : dict of str to int
+        The cases of this call by verdict (or status).
+    """
+
+    rows: List[Dict[str, Cell]]
     out: Path
     counts: Dict[str, int]
 
-    def to_pandas(self) -> Any:
-        """kpis.csv as a pandas DataFrame (pandas must be installed)."""
-        import pandas as pd
+    def __repr__(self) -> str:
+        """One line: the number of rows, the counts and the folder."""
+        return (f"StudyResult(rows={len(self.rows)}, counts={self.counts!r}, "
+                f"out={str(self.out)!r})")
 
-        return pd.read_csv(self.out / "kpis.csv")
+    def to_pandas(self) -> Any:
+        """kpis.csv as a pandas DataFrame, typed as :attr:`rows` (None as NaN).
+
+        Raises
+        ------
+        MissingExtraError
+            pandas is not installed (one line: how to install it).
+        """
+        pd = _pandas("StudyResult.to_pandas()")
+        return pd.DataFrame(self.rows, columns=list(self.rows[0]) if self.rows else None)
 
 
 def study(path: Any, out: Path, *, workers: Optional[int] = None,
@@ -204,7 +322,8 @@ def study(path: Any, out: Path, *, workers: Optional[int] = None,
     workers : int, optional
         Local worker processes (default: the CPUs).
     fmu_dir : Path, optional
-        Folder of the built FMUs (default: this user's FMU cache, as for :func:`run`).
+        Folder of the built FMUs (default ``$AUV_COSIM_FMU_DIR`` if set, else this user's FMU
+        cache, as for :func:`run`).
     build : bool
         Build the FMUs there when missing or stale.
     max_cases : int, optional
@@ -225,14 +344,14 @@ def study(path: Any, out: Path, *, workers: Optional[int] = None,
 
     out = Path(out)
     prepare_output_dir(out)
-    fmus = fmu_dir_for(fmu_dir, build)
+    fmus = fmu_dir_for(_study_fmu_dir(fmu_dir), build)
     check_cases(spec, cases, fmus)
     backend = LocalBackend(workers)
     try:
         done = run_study(spec, cases, out, fmus, backend, progress=False)
     finally:
         backend.close()
-    return StudyResult(read_rows(out / "kpis.csv"), out, dict(done.counts))
+    return StudyResult(typed_rows(read_rows(out / "kpis.csv")), out, dict(done.counts))
 
 
 def tune(path: Any, out: Path, *, trials: Optional[int] = None, seed: Optional[int] = None,
@@ -252,7 +371,8 @@ def tune(path: Any, out: Path, *, trials: Optional[int] = None, seed: Optional[i
     workers : int, optional
         Local worker processes for each trial's cases (default: the CPUs).
     fmu_dir : Path, optional
-        Folder of the built FMUs (default: this user's FMU cache, as for :func:`run`).
+        Folder of the built FMUs (default ``$AUV_COSIM_FMU_DIR`` if set, else this user's FMU
+        cache, as for :func:`run`).
     build : bool
         Build the FMUs there when missing or stale.
 
@@ -272,7 +392,7 @@ def tune(path: Any, out: Path, *, trials: Optional[int] = None, seed: Optional[i
             setattr(spec, key, value)
     out = Path(out)
     prepare_output_dir(out)
-    fmus = fmu_dir_for(fmu_dir, build)
+    fmus = fmu_dir_for(_study_fmu_dir(fmu_dir), build)
     backend = LocalBackend(workers)
     try:
         return run_tune(spec, out, fmus, backend)
