@@ -267,3 +267,20 @@ def test_plot_of_runs_of_different_lengths_uses_the_common_range(tmp_path, capsy
     err = capsys.readouterr().err
     assert "--from 50 s must be before --to 10 s" in err
     assert "no recorded row in [100, inf] s (the run covers [0, 60] s)" in err
+
+
+def test_report_md_links_its_figures_relative_to_itself_whatever_the_cwd(tmp_path,
+                                                                         monkeypatch):
+    """Issue #32 row 3: with a relative --out (results/smoke) the report's images were
+    written as results/smoke/figures/x.png inside results/smoke/report.md: broken. Now each
+    link is relative to the report's folder, for a relative and an absolute --out alike."""
+    from orchestrator.study.doc import Doc, Figure
+
+    monkeypatch.chdir(tmp_path)
+    for out in (Path("results") / "smoke", tmp_path / "abs" / "smoke"):
+        (out / "figures").mkdir(parents=True)
+        (out / "figures" / "x.png").write_bytes(b"png")
+        md = Doc("t").add(Figure(out / "figures" / "x.png", "x")).markdown(out)
+        assert "![x](figures/x.png)" in md, md
+        link = md.split("](")[1].split(")")[0]
+        assert (out / link).is_file()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import base64
 import html
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -128,10 +129,9 @@ class Doc:
                 lines.append("|" + "---|" * len(b.head))
                 lines += ["| " + " | ".join(_cell_md(c) for c in row) + " |" for row in b.body]
                 lines.append("")
-            elif isinstance(b, Figure):
-                rel = b.path.relative_to(base).as_posix() if b.path.is_absolute() and \
-                    base in b.path.parents else b.path.as_posix()
-                lines += [f"![{b.caption}]({rel})", ""]
+            elif isinstance(b, Figure):  # relative to the report, whatever the cwd (#32 row 3)
+                rel = Path(os.path.relpath(Path(b.path).absolute(), Path(base).absolute()))
+                lines += [f"![{b.caption}]({rel.as_posix()})", ""]
             elif isinstance(b, Details):
                 lines += [f"**{b.summary}**", ""]
                 self._md(b.blocks, lines, base)
