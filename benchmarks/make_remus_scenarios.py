@@ -170,7 +170,7 @@ def scenario(name: str, sensor_a: bool) -> str:
     sensing = ("sensor A (range and bearings, 0.1 m / 0.01 rad at 10 Hz, lag-0.1.toml's) and "
                "the target estimator" if sensor_a else "the ideal sensor (exact range, "
                "bearings and target velocity, robust.toml's wiring)")
-    lines = [f"# REMUS 100 (issue #29, docs/remus-scenarios.md): {what}; {sensing};",
+    lines = [f"# REMUS 100 (docs/remus-scenarios.md): {what}; {sensing};",
              "# Remus100Plant behind the ControlAllocation, a 0.3 m/s current against the "
              "motion, 600 s;",
              "# the ANTSMC robust mode told the REMUS's facts (components/remus_facts.py).",

@@ -26,6 +26,8 @@ import stat
 from pathlib import Path
 from typing import Any, List, Tuple
 
+from orchestrator.core.errors import AuvCosimError
+
 __all__ = ["MAX_DEPTH", "check_depth", "json_or_none", "read_bounded"]
 
 MAX_DEPTH = 64      # nesting of tables and arrays in any file we read (ours need 6 at most)
@@ -123,8 +125,8 @@ def check_depth(tree: Any, where: str, error: type, limit: int = MAX_DEPTH) -> N
             stack.extend((v, depth + 1) for v in node)
 
 
-class _Unreadable(Exception):
-    """Internal: a file :func:`json_or_none` cannot use."""
+class _Unreadable(AuvCosimError):
+    """Internal: a file :func:`json_or_none` cannot use (never leaves this module)."""
 
 
 def json_or_none(path: Path, limit: int = 16 * 1024 ** 2) -> Any:
