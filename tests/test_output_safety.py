@@ -38,7 +38,9 @@ UNIGNORE = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int
 
 
 def _cmd(fmu_dir: Path, out: Path, *extra: str) -> list:
-    return [sys.executable, "-c", UNIGNORE + "from orchestrator.cli import main; "
+    # the console script's entry (orchestrator/__main__.py: signals handled from its first
+    # instruction, issue #31 row 8)
+    return [sys.executable, "-c", UNIGNORE + "from orchestrator.__main__ import main; "
             "sys.exit(main(sys.argv[1:]))", "run", "--fmu-dir", str(fmu_dir), "--no-build",
             "-q", "--out", str(out), *extra]
 
@@ -176,7 +178,7 @@ def test_a_signal_in_the_first_second_is_a_clean_exit(built_fmus, tmp_path, sign
             assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
 
 
-def _wait_exec(proc: subprocess.Popen, marker: bytes = b"orchestrator.cli") -> None:
+def _wait_exec(proc: subprocess.Popen, marker: bytes = b"orchestrator.__main__") -> None:
     """Until the child runs the command (its /proc cmdline is ours, no longer the forked
     test process's): a signal sent between fork and exec goes to the copy of the test
     process, whose handler takes it, and the command never sees it."""
