@@ -375,8 +375,9 @@ def _cmd_export(args: argparse.Namespace) -> int:
               "Jacobi scheme (step all, then transfer): exported as Jacobi (give --scheme "
               "jacobi to say so, or see docs/controller-fmu.md)", file=sys.stderr)
     fmu_dir = _fmu_dir(args.fmu_dir, not args.no_build)
-    default = Path("build") / "export" / (f"{scenario.name}.ssp" if args.format == "ssp"
-                                          else f"{scenario.name}_osp")
+    # beside results/ (as run writes), never under build/ (setuptools' and pip's folder)
+    default = Path("exports") / (f"{scenario.name}.ssp" if args.format == "ssp"
+                                 else f"{scenario.name}_osp")
     path = export(scenario, args.format, Path(args.out) if args.out else default, fmu_dir,
                   force=args.force, system_outputs=args.system_outputs)
     print(f"wrote {path}")
@@ -637,7 +638,7 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", nargs="?", default="paper",
                    help="scenario file, or the name of a bundled one (default: paper)")
     p.add_argument("--format", choices=["ssp", "osp"], required=True, help="target format")
-    p.add_argument("--out", help="the .ssp file or the OSP folder (default build/export/...)")
+    p.add_argument("--out", help="the .ssp file or the OSP folder (default exports/...)")
     p.add_argument("--scheme", choices=["gs", "jacobi"],
                    help="coupling scheme (both formats carry only jacobi)")
     p.add_argument("--step", type=float, help="communication step [s]")

@@ -257,3 +257,17 @@ def test_the_default_cache_is_outside_the_checkout_and_the_cwd(monkeypatch, tmp_
     monkeypatch.chdir(ROOT)
     home = cache_home()
     assert home.is_absolute() and ROOT not in home.parents and home != ROOT / "build"
+
+
+@pytest.mark.fmu
+def test_an_export_without_out_writes_exports_not_build(built_fmus, tmp_path, monkeypatch,
+                                                        capsys):
+    """Issue #32 row 5: nothing under build/ (setuptools' and pip's folder) appears where a
+    command is run; an export without --out goes to exports/, beside results/."""
+    from orchestrator.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["export", "paper", "--format", "ssp", "--scheme", "jacobi", "--fmu-dir",
+                 str(next(iter(built_fmus.values())).parent), "--no-build"]) == 0
+    assert "wrote exports/paper.ssp" in capsys.readouterr().out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["exports"]
