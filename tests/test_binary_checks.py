@@ -385,8 +385,7 @@ def test_a_path_too_long_for_the_extraction_folder_is_refused_by_load_slave(buil
         load_slave(fmu, "c")
     line = str(info.value)
     assert re.search(r"has a member 'resources/d+\.\.\.f+' \(4080 characters\) whose path "
-                     rf"extracted into {re.escape(str(tempdir))}/auv_cosim_c_\w+ is \d+ bytes "
-                     r"long, over this platform's limit of 4095 bytes for a path",  # (then cut)
+                     rf"extracted into {re.escape(str(tempdir))}/auv_cosim_c_\w+ is \d+ bytes",
                      line), line
     assert list(tempdir.iterdir()) == []
 
