@@ -70,6 +70,14 @@ def create_new(path: Path, mode: int = 0o644) -> int:
     return os.open(path, _NEW, mode)
 
 
+def _link_target(path: Path) -> str:
+    """Where the symbolic link ``path`` points (``?`` if it cannot be read)."""
+    try:
+        return os.readlink(path)
+    except OSError:
+        return "?"
+
+
 def refuse_link(path: Path) -> None:
     """Refuse to write at ``path`` if it is a symbolic link.
 
@@ -80,10 +88,7 @@ def refuse_link(path: Path) -> None:
     """
     path = Path(path)
     if path.is_symlink():
-        try:
-            target = os.readlink(path)
-        except OSError:
-            target = "?"
+        target = _link_target(path)
         raise OutputWriteError(path, OSError(errno.ELOOP, (
             f"is a symbolic link (to {target}); output files are never written through "
             "a link: remove it, or choose another folder")))
@@ -102,11 +107,8 @@ def check_no_links(folder: Path, names: Sequence[str]) -> None:
     for name in names:
         path = Path(folder) / name
         if path.is_symlink():
-            try:
-                target = os.readlink(path)
-            except OSError:
-                target = "?"
-            raise OutputDirError(f"{folder}: {name} is a symbolic link (to {target}); output "
+            raise OutputDirError(f"{folder}: {name} is a symbolic link (to "
+                                 f"{_link_target(path)}); output "
                                  "files are never written through a link: remove it, or "
                                  "choose another folder")
 

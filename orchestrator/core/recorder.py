@@ -75,12 +75,18 @@ def extreme_columns(column: str) -> Tuple[str, str]:
 def output_size_warning(n_rows: int, n_columns: int, limit: float = WARN_BYTES
                         ) -> Optional[str]:
     """The warning for a ``results.csv`` estimated above ``limit`` bytes (None: below)."""
-    size = float(n_rows) * n_columns * BYTES_PER_VALUE
+    size, about = _estimate(n_rows, n_columns)
     if size <= limit:
         return None
-    return (f"{RESULTS} will be about {_bytes(size)} ({n_rows:.4g} rows x {n_columns} columns "
-            f"x ~{BYTES_PER_VALUE} bytes), more than {_bytes(limit)}; a larger record_interval "
+    return (f"{RESULTS} will be {about}, more than {_bytes(limit)}; a larger record_interval "
             "writes fewer rows")
+
+
+def _estimate(n_rows: int, n_columns: int) -> Tuple[float, str]:
+    """results.csv's estimated size [bytes] and its text (rows x columns x BYTES_PER_VALUE)."""
+    size = float(n_rows) * n_columns * BYTES_PER_VALUE
+    return size, (f"about {_bytes(size)} ({n_rows:.4g} rows x {n_columns} columns x "
+                  f"~{BYTES_PER_VALUE} bytes)")
 
 
 def output_budget_problem(n_rows: int, n_columns: int, limit: float = MAX_OUTPUT_BYTES
@@ -90,11 +96,10 @@ def output_budget_problem(n_rows: int, n_columns: int, limit: float = MAX_OUTPUT
     The estimate is :func:`output_size_warning`'s (rows x columns x :data:`BYTES_PER_VALUE`);
     ``limit`` [bytes] is the run's budget (:data:`MAX_OUTPUT_BYTES`, or ``--max-output``).
     """
-    size = float(n_rows) * n_columns * BYTES_PER_VALUE
+    size, about = _estimate(n_rows, n_columns)
     if size <= limit:
         return None
-    return (f"{RESULTS} would be about {_bytes(size)} ({n_rows:.4g} rows x {n_columns} columns "
-            f"x ~{BYTES_PER_VALUE} bytes), more than the {_bytes(limit)} a run may write; a "
+    return (f"{RESULTS} would be {about}, more than the {_bytes(limit)} a run may write; a "
             "larger record_interval writes fewer rows, --max-output SIZE allows more")
 
 
