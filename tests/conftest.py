@@ -1,4 +1,5 @@
-"""Shared fixtures: FMUs built once per test session into a temporary folder."""
+"""Shared fixtures: FMUs built once per test run into a temporary folder (shared by xdist's
+workers)."""
 
 from __future__ import annotations
 
@@ -37,14 +38,43 @@ def _private_fmu_cache(tmp_path_factory: pytest.TempPathFactory):
         os.environ["AUV_COSIM_CACHE"] = old
 
 
-@pytest.fixture(scope="session")
-def built_fmus(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """Build the three FMUs once into a temporary folder; map model identifier -> path."""
-    from fmus.build import build_all
+def run_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A temporary folder of this test run that all its xdist workers share: the folder above
+    each worker's own (``pytest-N/`` above ``pytest-N/popen-gw0/``), or without xdist the base
+    temporary folder itself. A new one for every run (pytest makes it, xdist's workers do not)."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
 
-    out = tmp_path_factory.mktemp("fmus")
-    paths = build_all(out)
-    return {p.stem: p for p in paths}
+
+@pytest.fixture(scope="session")
+def built_fmus(tmp_path_factory: pytest.TempPathFactory):
+    """The FMUs, built once per test run; map model identifier -> path.
+
+    Built into ``shared-fmus/`` of the run's folder (:func:`run_folder`) by the first xdist
+    worker that needs them, under an exclusive lock: the other workers wait for that build and
+    use it (a build is the same bytes wherever and whenever it runs, tests/test_reproducible.py).
+    Built into a temporary sibling and renamed, so a failed build leaves nothing half-made. No
+    test may change these files: each worker checks their SHA-256 when its session ends.
+    """
+    from fmus.build import SPECS, build_all
+    from orchestrator.core.private import file_digest
+    from orchestrator.fmu_cache import _build_lock
+
+    run = run_folder(tmp_path_factory)
+    out = run / "shared-fmus"
+    with _build_lock(run / ".shared-fmus.lock", lambda _text: None):
+        if not (out / "manifest.json").is_file():
+            tmp = Path(tempfile.mkdtemp(prefix=".shared-fmus.", suffix=".tmp", dir=run))
+            try:
+                build_all(tmp)
+                os.rename(tmp, out)
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
+    paths = {s.model_identifier: out / f"{s.model_identifier}.fmu" for s in SPECS}
+    before = {name: file_digest(p) for name, p in paths.items()}
+    yield paths
+    changed = [name for name, p in paths.items() if file_digest(p) != before[name]]
+    assert not changed, f"a test changed the session's FMUs in {out}: {changed}"
 
 
 @pytest.fixture(scope="session")
