@@ -1,7 +1,7 @@
 """Reproducible FMU builds (issue #20 item 2; docs/building.md).
 
 Every FMU is built four times, two builds at a time in fresh processes (as ``auv-cosim
-build``): twice without ``SOURCE_DATE_EPOCH`` and twice with the same value, each pair once
+build``; one of the four is the test run's own build, ``built_fmus``): twice without ``SOURCE_DATE_EPOCH`` and twice with the same value, each pair once
 from the repository and once from another working directory. Two builds with the same inputs
 give byte-identical ``.fmu`` files; another ``SOURCE_DATE_EPOCH`` changes only the
 timestamps; the GUID is derived from the content (the same in every build, another per FMU);
@@ -61,19 +61,31 @@ def _start_build(out: Path, epoch: Optional[int], cwd: Path) -> subprocess.Popen
 
 
 @pytest.fixture(scope="module")
-def builds(tmp_path_factory: pytest.TempPathFactory) -> Dict[str, List[Path]]:
+def builds(tmp_path_factory: pytest.TempPathFactory, built_fmus) -> Dict[str, List[Path]]:
     """``{"unset": [dir, dir], "epoch": [dir, dir]}``: four builds of every FMU (two at a
-    time: the builds spend most of their time in the C compiler)."""
+    time: the builds spend most of their time in the C compiler).
+
+    The first build without SOURCE_DATE_EPOCH from the repository is the test run's own
+    (``built_fmus``: ``python -m fmus.build`` in a fresh process, from the repository, by
+    fmus.build.build_all) when this process has no SOURCE_DATE_EPOCH; it is the same build,
+    made earlier in the run, so the comparisons still set four independent builds side by
+    side. With SOURCE_DATE_EPOCH set, that build is made here as well.
+    """
     base = tmp_path_factory.mktemp("reproducible")
     elsewhere = base / "cwd"
     elsewhere.mkdir()
     out: Dict[str, List[Path]] = {"unset": [], "epoch": []}
+    todo = []
     for i, cwd in enumerate((ROOT, elsewhere)):  # the working directory must not matter
-        procs = []
         for key, epoch in (("unset", None), ("epoch", EPOCH)):
+            if (key, i) == ("unset", 0) and "SOURCE_DATE_EPOCH" not in os.environ:
+                out[key].append(built_fmus["AuvPlant"].parent)
+                continue
             folder = base / f"{key}{i}"
             out[key].append(folder)
-            procs.append((folder, _start_build(folder, epoch, cwd)))
+            todo.append((folder, epoch, cwd))
+    for wave in (todo[:2], todo[2:]):
+        procs = [(folder, _start_build(folder, epoch, cwd)) for folder, epoch, cwd in wave]
         for folder, proc in procs:
             _, stderr = proc.communicate(timeout=600)
             assert proc.returncode == 0, f"building into {folder} failed:\n{stderr[-3000:]}"
