@@ -1,8 +1,9 @@
 """Reproducible FMU builds (issue #20 item 2; docs/building.md).
 
 Every FMU is built four times, two builds at a time in fresh processes (as ``auv-cosim
-build``; one of the four is the test run's own build, ``built_fmus``): twice without ``SOURCE_DATE_EPOCH`` and twice with the same value, each pair once
-from the repository and once from another working directory. Two builds with the same inputs
+build``; one of the four is the test run's own build, ``built_fmus``): twice without
+``SOURCE_DATE_EPOCH`` and twice with the same value, each pair once from the repository and
+once from another working directory. Two builds with the same inputs
 give byte-identical ``.fmu`` files; another ``SOURCE_DATE_EPOCH`` changes only the
 timestamps; the GUID is derived from the content (the same in every build, another per FMU);
 the status shim compiled twice is byte-identical; and the smoke study run with one build and
