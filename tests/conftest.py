@@ -27,10 +27,12 @@ def _pythonfmu_exit_guard() -> None:
 
 @pytest.fixture(scope="session", autouse=True)
 def _private_fmu_cache(tmp_path_factory: pytest.TempPathFactory):
-    """$AUV_COSIM_CACHE in a temporary folder: no test builds into or reads the user's cache
-    (orchestrator/fmu_cache.py); subprocesses inherit it."""
+    """$AUV_COSIM_CACHE in a temporary folder of this test run (:func:`run_folder`, shared by
+    its xdist workers; the cache takes its own lock to build): no test builds into or reads the
+    user's cache (orchestrator/fmu_cache.py); subprocesses inherit it. ``built_fmus`` puts its
+    build there (:func:`_seed_cache`)."""
     old = os.environ.get("AUV_COSIM_CACHE")
-    os.environ["AUV_COSIM_CACHE"] = str(tmp_path_factory.mktemp("auv-cosim-cache"))
+    os.environ["AUV_COSIM_CACHE"] = str(run_folder(tmp_path_factory) / "auv-cosim-cache")
     yield
     if old is None:
         os.environ.pop("AUV_COSIM_CACHE", None)
@@ -71,10 +73,38 @@ def built_fmus(tmp_path_factory: pytest.TempPathFactory):
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
     paths = {s.model_identifier: out / f"{s.model_identifier}.fmu" for s in SPECS}
+    _seed_cache(out)
     before = {name: file_digest(p) for name, p in paths.items()}
     yield paths
     changed = [name for name, p in paths.items() if file_digest(p) != before[name]]
     assert not changed, f"a test changed the session's FMUs in {out}: {changed}"
+
+
+def _seed_cache(fmu_dir: Path) -> None:
+    """The test run's FMU cache ($AUV_COSIM_CACHE) filled with a copy of the build in
+    ``fmu_dir`` instead of a build of its own, by the cache's own code (its lock, its record,
+    its checks; orchestrator/fmu_cache.py) with fmus.build.build_all replaced by the copy for
+    the call: a build is the same bytes wherever it is made (tests/test_reproducible.py), so a
+    command that uses the cache finds the FMUs it would have built. A no-op when the cache is
+    already filled (by another xdist worker)."""
+    import fmus.build
+    from orchestrator.fmu_cache import cached_fmu_dir
+
+    def copy_build(out: Path) -> list:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(fmu_dir / "manifest.json", out / "manifest.json")
+        names = [f"{s.model_identifier}.fmu" for s in fmus.build.SPECS]
+        for name in names:
+            shutil.copy2(fmu_dir / name, out / name)
+        return [out / name for name in names]
+
+    real = fmus.build.build_all
+    fmus.build.build_all = copy_build
+    try:
+        cached_fmu_dir(announce=lambda _text: None)
+    finally:
+        fmus.build.build_all = real
 
 
 @pytest.fixture(scope="session")
