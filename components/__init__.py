@@ -16,3 +16,9 @@ into each FMU's resources.
 """
 
 __version__ = "0.1.0"
+
+# the route of the compiled modules (components/native.py): chosen once, before any of them
+# is imported
+from . import native as _native  # noqa: E402
+
+_native.install(__name__, __path__[0])

@@ -484,7 +484,7 @@ class AntsmcController:
             self._sums_in = nn_input_sums(u, v, w, q, r, theta)
         return self._laws
 
-    def evaluate(self, inputs: Sequence[float], check: bool = True) -> Tuple[Any, ...]:
+    def evaluate(self, inputs: Sequence[float], check: bool = True) -> Sequence[Any]:
         """Controller outputs at the current instant.
 
         Parameters

@@ -500,6 +500,15 @@ class PlantModel:
         """The closure of :meth:`dynamics` for ``tau_e`` (built anew: not cached here)."""
         # constants of the step, bound once (the stages below only read locals); the current
         # is held over the step (C9): for a uniform current (2) in nu_r is unchanged
+        # C doubles where the components are compiled (Cython reads these annotations;
+        # Python does not evaluate a local's annotation): the closure's constants
+        a: float; b: float; c: float  # noqa: E702
+        X_u: float; X_uu: float; Y_v: float; Y_vv: float; Y_uv: float; Y_ur: float  # noqa: E702
+        Y_rr: float; Z_w: float; Z_ww: float; Z_uw: float; Z_uq: float; Z_qq: float  # noqa: E702
+        M_q: float; M_qq: float; M_uw: float; M_uq: float; M_ww: float; N_r: float  # noqa: E702
+        N_rr: float; N_uv: float; N_ur: float; N_vv: float  # noqa: E702
+        m11: float; m22: float; m33: float; m55: float; m66: float; mgh: float  # noqa: E702
+        eu: float; ev: float; ew: float; eq: float; er: float  # noqa: E702
         a, b, c = self._current if current is None else current
         (X_u, X_uu, Y_v, Y_vv, Y_uv, Y_ur, Y_rr, Z_w, Z_ww, Z_uw, Z_uq, Z_qq, M_q, M_qq, M_uw,
          M_uq, M_ww, N_r, N_rr, N_uv, N_ur, N_vv) = self._damping
@@ -511,6 +520,7 @@ class PlantModel:
 
         def g(t: float, theta: float, psi: float, us: float, vs: float, ws: float, q: float,
               r: float, tu: float, tq: float, tr: float) -> Tuple[float, ...]:
+            ct: float; st: float; cp: float; sp: float  # noqa: E702 - C doubles if compiled
             ct, st, cp, sp = cos(theta), sin(theta), cos(psi), sin(psi)
             if abs(ct) < COS_THETA_MIN:
                 raise SingularPitchError(
@@ -783,6 +793,15 @@ def rk4_substep_held(g: Callable[..., Tuple[float, ...]], t: float, x: Sequence[
     list of float
         State at ``t + h`` (the actuator states copied from ``x``).
     """
+    # C doubles where compiled (components/native.py); Python ignores a local's annotation
+    x0: float; x1: float; x2: float; th: float; ps: float; us: float; vs: float  # noqa: E702
+    ws: float; q: float; r: float; fu: float; fq: float; fr: float; hh: float  # noqa: E702
+    a0: float; a1: float; a2: float; a3: float; a4: float; a5: float; a6: float  # noqa: E702
+    a7: float; a8: float; a9: float; b0: float; b1: float; b2: float; b3: float  # noqa: E702
+    b4: float; b5: float; b6: float; b7: float; b8: float; b9: float; c0: float  # noqa: E702
+    c1: float; c2: float; c3: float; c4: float; c5: float; c6: float; c7: float  # noqa: E702
+    c8: float; c9: float; d0: float; d1: float; d2: float; d3: float; d4: float  # noqa: E702
+    d5: float; d6: float; d7: float; d8: float; d9: float; h6: float  # noqa: E702
     x0, x1, x2, th, ps, us, vs, ws, q, r, tu, tq, tr = x
     fu, fq, fr = forces  # held: ideal actuators
     hh = 0.5 * h

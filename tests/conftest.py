@@ -13,6 +13,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+# the pure route of the components in this process and its children, whatever the user's
+# cache holds (components/native.py); tests/test_compiled.py sets the route of its children
+os.environ.setdefault("AUV_COSIM_PURE", "1")
 
 
 @pytest.fixture(scope="session", autouse=True)

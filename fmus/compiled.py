@@ -1,0 +1,156 @@
+"""Compile the components of :data:`components.native.COMPILED` from their own source (Cython).
+
+The same ``.py`` files the pure route runs are compiled by Cython 3 (pure-Python mode: the
+functions and methods become C; the classes stay Python classes, so the FMU state, copies and
+pickles are unchanged). Where it pays, a hot function's locals are annotated ``float``, which
+Cython compiles to C doubles and Python ignores. The C is compiled with ``-O2
+-ffp-contract=off -fno-fast-math``: no fused multiply-add and no reassociation, so each
+operation rounds as Python's does; ``math.exp``, ``sin``, ``cos``, ``tanh``, ``sqrt`` and ``**``
+call the same C library functions as CPython, so the compiled route gives the same doubles
+(tests/test_compiled.py compares the bundled scenarios' results.csv byte for byte).
+
+:func:`compile_into` (``python -m fmus.compiled``) writes ``<module>-<key><suffix>`` files
+into the user's cache (:func:`components.native.compiled_home`); the key hashes the source,
+so an edited module is never run stale. The compiled modules import each other relatively
+and load under any package name (tests/test_compiled.py loads them from a copy named as an
+FMU's bundle), which is what bundling them into the FMUs (issue #33, not yet built) needs.
+
+Cython and a C compiler are needed at build time only; without them the build says why and
+the pure route is used (``auv-cosim build --pure`` asks for it).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Dict, Optional, Sequence
+
+from components import native
+
+log = logging.getLogger(__name__)
+
+ROOT = Path(__file__).resolve().parent.parent
+COMPONENTS_DIR = ROOT / "components"
+CFLAGS = ("-O2", "-ffp-contract=off", "-fno-fast-math")
+# cpow: ``a ** b`` of doubles is C pow(), a double (as Python's for a >= 0), not the complex
+# power of Cython's Python-3 default (which rounded tau_u 1 ulp off at t = 0)
+DIRECTIVES = {"language_level": 3, "binding": True, "cpow": True}
+
+#: the child that compiles (a fresh process: setuptools and Cython stay out of the caller)
+_CHILD = r"""
+import json, os, sys
+from setuptools import Distribution, Extension
+from Cython.Build import cythonize
+stage, out, jobs = sys.argv[1], sys.argv[2], int(sys.argv[3])
+mods = json.loads(sys.argv[4]); directives = json.loads(sys.argv[5])
+os.chdir(stage)
+exts = [Extension(f"components.{m}", [f"components/{m}.py"]) for m in mods]
+exts = cythonize(exts, compiler_directives=directives, quiet=True, nthreads=jobs)
+dist = Distribution({"ext_modules": exts, "script_name": "compile", "name": "components"})
+cmd = dist.get_command_obj("build_ext")
+cmd.build_lib, cmd.build_temp, cmd.parallel, cmd.inplace = out, "tmp", jobs, False
+dist.run_command("build_ext")
+"""
+
+
+class CompileError(RuntimeError):
+    """The components could not be compiled: one message naming why (the pure route stays)."""
+
+
+def unavailable() -> Optional[str]:
+    """Why the components cannot be compiled here (None: Cython 3 and a C compiler are found)."""
+    try:
+        import Cython
+    except ImportError:
+        return "Cython is not installed (pip install 'Cython>=3')"
+    if int(Cython.__version__.split(".")[0]) < 3:
+        return f"Cython {Cython.__version__} is older than 3"
+    cc = os.environ.get("CC", "").split()[:1] or ["cc"]
+    if not shutil.which(cc[0]) and not shutil.which("gcc"):
+        return f"no C compiler ({cc[0]}) on PATH"
+    return None
+
+
+def _run_compile(modules: Sequence[str], tmp: Path, jobs: int) -> Dict[str, Path]:
+    why = unavailable()
+    if why:
+        raise CompileError(f"the components cannot be compiled: {why}")
+    stage = tmp / "stage"
+    (stage / "components").mkdir(parents=True)
+    (stage / "components" / "__init__.py").write_text("")
+    for mod in modules:
+        shutil.copy2(COMPONENTS_DIR / f"{mod}.py", stage / "components" / f"{mod}.py")
+    out = tmp / "out"
+    env = dict(os.environ)
+    env["CFLAGS"] = " ".join(CFLAGS + tuple(env.get("CFLAGS", "").split()))
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-c", _CHILD, str(stage), str(out), str(jobs), json.dumps(list(modules)),
+         json.dumps(DIRECTIVES)], cwd=stage, env=env, capture_output=True, text=True,
+        timeout=1800)
+    if proc.returncode != 0:
+        raise CompileError("compiling the components failed:\n" + proc.stderr[-3000:])
+    found = {}
+    for mod in modules:
+        hits = list((out / "components").glob(f"{mod}{native.suffix()}"))
+        if not hits:
+            raise CompileError(f"compiling components/{mod}.py wrote no {mod}{native.suffix()}")
+        found[mod] = hits[0]
+    log.info("compiled %d modules in %.0f s", len(found), time.perf_counter() - t0)
+    return found
+
+
+def compile_into(home: Optional[Path] = None, modules: Sequence[str] = native.COMPILED,
+                 jobs: int = 2) -> Dict[str, Path]:
+    """Compile the modules whose current source has no compiled file in ``home``.
+
+    ``home`` defaults to :func:`components.native.compiled_home` (made private: mode 0700).
+    Returns module -> file for all of ``modules``; each file is written under a temporary
+    name and renamed, and the files of older sources of the same modules are removed.
+    """
+    home = Path(home) if home is not None else native.compiled_home()
+    home.mkdir(mode=0o700, parents=True, exist_ok=True)
+    os.chmod(home, 0o700)
+    fault = native._unsafe(home, folder=True)
+    if fault:
+        raise CompileError(f"the compiled modules' folder cannot be used: {fault}")
+    want = {mod: home / f"{mod}-{native.module_key((COMPONENTS_DIR / f'{mod}.py').read_bytes())}"
+            f"{native.suffix()}" for mod in modules}
+    todo = [mod for mod, path in want.items() if not path.is_file()]
+    if todo:
+        with tempfile.TemporaryDirectory(prefix="antsmc_cc_") as tmp:
+            for mod, path in _run_compile(todo, Path(tmp), jobs).items():
+                part = want[mod].with_name(f".{want[mod].name}.{os.getpid()}.part")
+                shutil.copyfile(path, part)
+                os.chmod(part, 0o600)
+                os.replace(part, want[mod])
+    for mod, path in want.items():  # another key of the same module: an older source's
+        for old in home.glob(f"{mod}-*{native.suffix()}"):
+            if old != path and not old.is_symlink():
+                old.unlink()
+    return want
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """``python -m fmus.compiled [--home DIR]``: compile the components into the cache."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m fmus.compiled", description=__doc__.split("\n")[0])
+    ap.add_argument("--home", type=Path, default=None, help="folder (default: the user cache)")
+    ap.add_argument("--jobs", type=int, default=2)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    for mod, path in compile_into(args.home, jobs=args.jobs).items():
+        print(f"{mod}: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
