@@ -45,7 +45,7 @@ COMPILED = ("antsmc_law", "controller", "guidance", "plant", "rbf", "sensor", "t
 PURE_ENV = "AUV_COSIM_PURE"
 CACHE_ENV = "AUV_COSIM_CACHE"
 #: What a compiled module is made with; part of its key (a change rebuilds every module).
-COMPILE_TAG = "cython3 -O2 -ffp-contract=off -fno-fast-math language_level=3 cpow v1"
+COMPILE_TAG = "cython3 -O2 -ffp-contract=off -fno-fast-math -g0 language_level=3 cpow v1"
 
 _ROUTES: Dict[str, Dict[str, str]] = {}  # package -> module -> "compiled: <file>" / "pure: why"
 

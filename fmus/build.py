@@ -65,6 +65,7 @@ from components import (
     controller,
     current,
     estimator,
+    native,
     pid,
     plant,
     remus100,
@@ -275,10 +276,13 @@ _guard_interrupts(_os.path.dirname(_os.path.dirname(_os.path.abspath(__file__)))
 
 
 
-def _stage(spec: FmuSpec, stage: Path, package: str) -> Path:
+def _stage(spec: FmuSpec, stage: Path, package: str,
+           compiled: Optional[Dict[str, Path]] = None) -> Path:
     pkg = stage / package
     shutil.copytree(COMPONENTS_DIR, pkg / "components",
-                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.so", "*.pyd"))
+    for mod, path in (compiled or {}).items():  # beside its source (components/native.py)
+        shutil.copyfile(path, pkg / "components" / f"{mod}{native.suffix()}")
     (pkg / "__init__.py").write_text(BUNDLE_INIT.format(version=__version__))
     for module in BUNDLED_FMUS_MODULES:
         text = (FMUS_DIR / module).read_text()
@@ -752,11 +756,12 @@ def _forget_modules(names: Iterable[str]) -> None:
 
 
 def build_fmu(spec: FmuSpec, out: Path, digest: Optional[str] = None,
-              epoch: Optional[int] = None) -> Path:
+              epoch: Optional[int] = None, compiled: Optional[Dict[str, Path]] = None) -> Path:
     """Build one FMU into ``out`` and return its path (see the module notes).
 
     ``digest`` is :func:`source_digest` (computed if None), ``epoch`` the time it is stamped
-    with (default :func:`build_epoch`: ``SOURCE_DATE_EPOCH`` or 1980-01-01).
+    with (default :func:`build_epoch`: ``SOURCE_DATE_EPOCH`` or 1980-01-01); ``compiled``:
+    module -> its compiled file (:func:`compiled_modules`), bundled beside the sources.
     """
     from pythonfmu import FmuBuilder  # heavy import only when building
 
@@ -765,7 +770,7 @@ def build_fmu(spec: FmuSpec, out: Path, digest: Optional[str] = None,
     with tempfile.TemporaryDirectory(prefix="antsmc_stage_") as tmp:
         stage = Path(tmp) / "src"
         stage.mkdir()
-        script = _stage(spec, stage, package)
+        script = _stage(spec, stage, package, compiled)
         docs = Path(tmp) / "documentation"
         _documentation(spec, docs)
         try:
@@ -785,8 +790,40 @@ def build_fmu(spec: FmuSpec, out: Path, digest: Optional[str] = None,
     return path
 
 
-def build_all_in_process(out: Path = DEFAULT_OUT) -> List[Path]:
-    """Build every FMU of SPECS into ``out`` in this interpreter (see :func:`build_all`)."""
+def build_route(pure: Optional[bool] = None) -> Tuple[str, str]:
+    """``("compiled", "")`` or ``("pure", why)``: the route the FMUs are built with.
+
+    ``pure`` None: pure if ``$AUV_COSIM_PURE`` asks for it (components/native.py), else
+    compiled where Cython and a C compiler are found (:func:`fmus.compiled.unavailable`).
+    """
+    if pure if pure is not None else native.pure_forced():
+        return "pure", "asked for (--pure or $AUV_COSIM_PURE)"
+    from fmus.compiled import unavailable
+
+    why = unavailable()
+    return ("pure", why) if why else ("compiled", "")
+
+
+def compiled_modules() -> Dict[str, Path]:
+    """The compiled components of today's sources: module -> file.
+
+    Compiled into the user's cache if need be (:func:`fmus.compiled.compile_into`).
+    """
+    from fmus.compiled import CompileError, compile_into
+
+    try:
+        return compile_into()
+    except CompileError as exc:
+        raise BuildError(str(exc)) from None
+
+
+def build_all_in_process(out: Path = DEFAULT_OUT, pure: Optional[bool] = None) -> List[Path]:
+    """Build every FMU of SPECS into ``out`` in this interpreter (see :func:`build_all`).
+
+    ``pure``: see :func:`build_route`; the compiled route bundles the compiled components
+    beside their sources in each FMU (one compile for all; a host whose Python has another
+    ABI runs the sources).
+    """
     import pythonfmu
     from pythonfmu import FmuBuilder
 
@@ -796,15 +833,21 @@ def build_all_in_process(out: Path = DEFAULT_OUT) -> List[Path]:
     out = Path(out)
     digest = source_digest()
     epoch = build_epoch()  # a malformed SOURCE_DATE_EPOCH fails before anything is built
-    paths = [build_fmu(spec, out, digest, epoch) for spec in SPECS]
+    route, why = build_route(pure)
+    if why and pure is None and not native.pure_forced():
+        log.warning("the FMUs are built with the pure route: %s", why)
+    compiled = compiled_modules() if route == "compiled" else None
+    paths = [build_fmu(spec, out, digest, epoch, compiled) for spec in SPECS]
     manifest = {"version": __version__, "digest": digest,
                 "python": asdict(build_python_runtime()),
+                "route": {"components": route, **({"why": why} if why else {}),
+                          "compiled": sorted(compiled or {})},
                 "fmus": {p.stem: p.name for p in paths}}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return paths
 
 
-def build_all(out: Path = DEFAULT_OUT) -> List[Path]:
+def build_all(out: Path = DEFAULT_OUT, pure: Optional[bool] = None) -> List[Path]:
     """Build every FMU of SPECS into ``out`` and write ``manifest.json``; return their paths.
 
     The build runs in a fresh Python process: pythonfmu's builder imports the FMU scripts and
@@ -817,8 +860,10 @@ def build_all(out: Path = DEFAULT_OUT) -> List[Path]:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]]
                                                        if env.get("PYTHONPATH") else []))
+    if pure is not None:
+        env[native.PURE_ENV] = "1" if pure else "0"
     proc = subprocess.run([sys.executable, "-m", "fmus.build", "--out", str(out)], cwd=ROOT,
-                          env=env, capture_output=True, text=True, timeout=600)
+                          env=env, capture_output=True, text=True, timeout=1800)
     if proc.returncode != 0:
         raise BuildError(f"building the FMUs into {out} failed:\n{proc.stderr[-3000:]}")
     return [out / f"{spec.model_identifier}.fmu" for spec in SPECS]
@@ -844,10 +889,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     parser = argparse.ArgumentParser(prog="python -m fmus.build")
     parser.add_argument("--out", default=str(DEFAULT_OUT))
+    parser.add_argument("--pure", action="store_true", default=None,
+                        help="bundle the pure sources only (default: compiled where possible)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     try:
-        for path in build_all_in_process(Path(args.out)):
+        for path in build_all_in_process(Path(args.out), args.pure):
             print(path)
     except BuildError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -38,7 +38,7 @@ log = logging.getLogger(__name__)
 
 ROOT = Path(__file__).resolve().parent.parent
 COMPONENTS_DIR = ROOT / "components"
-CFLAGS = ("-O2", "-ffp-contract=off", "-fno-fast-math")
+CFLAGS = ("-O2", "-ffp-contract=off", "-fno-fast-math", "-g0")  # -g0: no debug information (size)
 # cpow: ``a ** b`` of doubles is C pow(), a double (as Python's for a >= 0), not the complex
 # power of Cython's Python-3 default (which rounded tau_u 1 ulp off at t = 0)
 DIRECTIVES = {"language_level": 3, "binding": True, "cpow": True}

@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -50,6 +51,10 @@ def _cmd_build(args: argparse.Namespace) -> int:
     from fmus.build import SPECS, build_all
     from orchestrator.core.output import prepare_output_dir
 
+    if args.pure:  # this process's route, and the build's (components/native.py)
+        from components import native
+
+        os.environ[native.PURE_ENV] = "1"
     if args.out is None:  # the cache: built once for these sources, verified
         folder = _fmu_dir(None, build=True)
         for spec in SPECS:
@@ -602,6 +607,9 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("build", help="build the FMUs")
     p.add_argument("--out", help="output folder (default: this user's FMU cache, "
                                  "docs/building.md)")
+    p.add_argument("--pure", action="store_true",
+                   help="bundle the pure-Python components only (default: compiled with "
+                        "Cython where a C compiler is found, docs/compiled.md)")
     p.set_defaults(func=_cmd_build)
     p = sub.add_parser("validate", help="validate the FMUs of a folder with fmpy")
     p.add_argument("dir", nargs="?", help="folder or .fmu file (default: the FMU cache's)")

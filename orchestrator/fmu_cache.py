@@ -95,14 +95,15 @@ def build_key() -> str:
     from dataclasses import asdict
     from importlib import metadata
 
-    from fmus.build import build_epoch, build_python_runtime, source_digest
+    from fmus.build import build_epoch, build_python_runtime, build_route, source_digest
 
     try:
         pythonfmu = metadata.version("pythonfmu")
     except metadata.PackageNotFoundError:  # pragma: no cover - a dependency
         pythonfmu = "?"
     made_by = {"python": asdict(build_python_runtime()), "pythonfmu": pythonfmu,
-               "epoch": build_epoch(), "cc": os.environ.get("CC", "")}
+               "epoch": build_epoch(), "cc": os.environ.get("CC", ""),
+               "route": build_route()[0]}  # compiled or pure components (--pure)
     extra = hashlib.sha256(json.dumps(made_by, sort_keys=True).encode()).hexdigest()[:8]
     return f"{source_digest()}-{extra}"
 

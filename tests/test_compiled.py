@@ -59,16 +59,64 @@ def _child(env_extra: dict) -> dict:
 
 
 @pytest.fixture(scope="module")
-def compiled_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A cache folder (``$AUV_COSIM_CACHE``) holding the compiled modules of today's sources."""
+def compiled_cache() -> Path:
+    """The test session's cache folder (``$AUV_COSIM_CACHE``, tests/conftest.py) holding the
+    compiled modules of today's sources (compiled once; the FMU build below reuses them)."""
     from fmus.compiled import compile_into, unavailable
 
     why = unavailable()
     assert why is None, f"the compiled route cannot be tested here: {why}"
-    cache = tmp_path_factory.mktemp("compiled-cache")
-    os.chmod(cache, 0o700)
-    compile_into(cache / "compiled")
-    return cache
+    compile_into(native.compiled_home())
+    return native.cache_home()
+
+
+@pytest.fixture(scope="module")
+def compiled_fmus(compiled_cache: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Every FMU built with the compiled route (the modules beside their sources)."""
+    from fmus.build import build_all
+
+    out = tmp_path_factory.mktemp("fmus-compiled")
+    build_all(out, pure=False)
+    return out
+
+
+# the fingerprints (tests/fingerprint.py) of every bundled scenario through the FMUs, and the
+# route each FMU's bundle took
+_FMU_CHILD = r"""
+import json, sys
+sys.path.insert(0, sys.argv[1])
+from fingerprint import main
+main([sys.argv[2], sys.argv[3]])
+routes = {name: mod.route(name.rsplit(".", 1)[0]) for name, mod in list(sys.modules.items())
+          if name.startswith("antsmc_") and name.endswith(".components.native")}
+print(json.dumps(routes))
+"""
+
+
+@pytest.mark.fmu
+def test_every_bundled_scenario_through_compiled_fmus_has_the_committed_fingerprint(
+        compiled_fmus, tmp_path):
+    """tests/test_fingerprints.py on the compiled route: results.csv, metrics and verdict of
+    every bundled scenario, SHA-256 equal to tests/data/fingerprints.json (made by the pure
+    code before issue #21); the bundles report the compiled modules as loaded."""
+    from fingerprint import platform_key
+
+    saved = json.loads((ROOT / "tests" / "data" / "fingerprints.json").read_text())
+    if platform_key() != saved["platform"]:
+        pytest.skip(f"fingerprints made on {saved['platform']}, this is {platform_key()}")
+    out = tmp_path / "fp.json"
+    env = dict(os.environ, AUV_COSIM_PURE="0", PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, "-c", _FMU_CHILD, str(ROOT / "tests"), str(out),
+                           str(compiled_fmus)], env=env, capture_output=True, text=True,
+                          timeout=1800, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    routes = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert len(routes) >= 5, routes  # the bundles of the FMUs the scenarios load
+    for pkg, route in routes.items():
+        assert route and all(v.startswith("compiled: ") for v in route.values()), (pkg, route)
+    got = json.loads(out.read_text())["scenarios"]
+    differ = sorted(n for n in saved["scenarios"] if got.get(n) != saved["scenarios"][n])
+    assert not differ, f"the compiled FMUs differ from the committed fingerprints on {differ}"
 
 
 def test_every_direct_scenario_is_byte_identical_between_the_routes(compiled_cache):

@@ -1,0 +1,150 @@
+"""Pure vs compiled components, side by side in one command (issue #33, item 4).
+
+``python -m benchmarks.compiled [--reps N] [--stop T] [--out DIR]`` compiles the components
+(:mod:`fmus.compiled`, into a private temporary cache; the compile time is reported), then
+times the direct loop of the paper's case (``orchestrator.auv.direct.run_direct``, ``--stop``
+s of simulated time, h = 0.01 s) and each component's share, the two routes alternating in
+ABBA order, one child process per run (the route is chosen once per process). Every figure
+is the median over the repetitions of the child's CPU time (``time.process_time``: less
+exposed than wall time to the other core's load) per macro step. The routes' recorded doubles
+are compared too (a digest of the rows; they must be equal). Writes ``compiled.json`` and
+``compiled.md`` into ``--out`` (default ``benchmarks/results``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# one run of the direct loop in a child: CPU time per step, and per component (a profile of
+# the calls into each module would change the timings, so the components are timed by
+# wrapping the few entry points the loop calls, in a second run)
+_CHILD = r"""
+import hashlib, json, sys, time
+sys.path.insert(0, sys.argv[1])
+from orchestrator.core.scenario import load_scenario
+from orchestrator.auv.direct import run_direct
+from components import native
+sc = load_scenario("paper", {"stop": float(sys.argv[2])})
+t0 = time.process_time()
+res = run_direct(sc)
+cpu = time.process_time() - t0
+# the components' shares: the same run with the entry points timed
+import components.controller as C, components.plant as P
+spent = {"controller": 0.0, "plant": 0.0}
+def timed(cls, name, key):
+    f = getattr(cls, name)
+    def g(*a, **k):
+        t = time.process_time()
+        try:
+            return f(*a, **k)
+        finally:
+            spent[key] += time.process_time() - t
+    setattr(cls, name, g)
+timed(C.AntsmcController, "evaluate", "controller")
+timed(C.AntsmcController, "advance", "controller")
+timed(P.PlantModel, "step", "plant")
+run_direct(sc)
+n = sc.n_steps
+print(json.dumps({"us_per_step": cpu / n * 1e6,
+                  "parts_us": {**{k: v / n * 1e6 for k, v in spent.items()}},
+                  "digest": hashlib.sha256(res.data.tobytes()).hexdigest(),
+                  "route": native.route()}))
+"""
+
+
+def _run(cache: Path, pure: bool, stop: float) -> Dict[str, Any]:
+    env = dict(os.environ, AUV_COSIM_PURE="1" if pure else "0", AUV_COSIM_CACHE=str(cache))
+    env.pop("PYTHONPATH", None)
+    proc = subprocess.run([sys.executable, "-c", _CHILD, str(ROOT), str(stop)], env=env,
+                          capture_output=True, text=True, timeout=1800, cwd=ROOT)
+    if proc.returncode != 0:
+        raise RuntimeError(f"the {'pure' if pure else 'compiled'} child failed:\n"
+                           + proc.stderr[-3000:])
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def measure(reps: int, stop: float) -> Dict[str, Any]:
+    """Compile, then time both routes ``reps`` times each (ABBA); see the module notes."""
+    from components import native
+    from fmus.compiled import compile_into
+
+    with tempfile.TemporaryDirectory(prefix="auv-bench-cc-") as tmp:
+        cache = Path(tmp)
+        os.chmod(cache, 0o700)
+        t0 = time.perf_counter()
+        files = compile_into(cache / "compiled")
+        compile_s = time.perf_counter() - t0
+        sizes = {m: p.stat().st_size for m, p in files.items()}
+        runs: Dict[str, List[Dict[str, Any]]] = {"pure": [], "compiled": []}
+        for k in range(reps):
+            order = ("pure", "compiled") if k % 2 == 0 else ("compiled", "pure")
+            for route in order:
+                runs[route].append(_run(cache, route == "pure", stop))
+    med = {route: statistics.median(r["us_per_step"] for r in rs) for route, rs in runs.items()}
+    parts = {route: {k: statistics.median(r["parts_us"][k] for r in rs)
+                     for k in rs[0]["parts_us"]} for route, rs in runs.items()}
+    digests = {route: sorted({r["digest"] for r in rs}) for route, rs in runs.items()}
+    return {
+        "when": time.strftime("%Y-%m-%d %H:%M:%S"), "machine": platform.machine(),
+        "python": platform.python_version(), "cpus": os.cpu_count(), "reps": reps,
+        "stop_s": stop, "modules": list(native.COMPILED), "compile_s": compile_s,
+        "sizes_bytes": sizes, "us_per_step": med, "parts_us": parts,
+        "speedup": med["pure"] / med["compiled"],
+        "identical": digests["pure"] == digests["compiled"] and len(digests["pure"]) == 1,
+        "route_compiled": runs["compiled"][0]["route"],
+    }
+
+
+def markdown(r: Dict[str, Any]) -> str:
+    """The results as a Markdown page."""
+    lines = [
+        "# Pure vs compiled components (issue #33)", "",
+        f"`python -m benchmarks.compiled --reps {r['reps']} --stop {r['stop_s']:g}`, "
+        f"{r['when']}, {r['machine']}, Python {r['python']}, {r['cpus']} CPUs. Direct loop of "
+        f"the paper's case, {r['stop_s']:g} s at h = 0.01 s; medians of {r['reps']} child "
+        "processes per route (ABBA order), CPU time per macro step.", "",
+        f"Compiled modules: {', '.join(r['modules'])}; compiled in {r['compile_s']:.0f} s "
+        f"({sum(r['sizes_bytes'].values()) / 1e6:.1f} MB in all).", "",
+        "| | pure [us/step] | compiled [us/step] | ratio |", "|---|---|---|---|",
+        f"| whole step | {r['us_per_step']['pure']:.1f} | {r['us_per_step']['compiled']:.1f} "
+        f"| {r['speedup']:.2f} |"]
+    for k in r["parts_us"]["pure"]:
+        p, c = r["parts_us"]["pure"][k], r["parts_us"]["compiled"][k]
+        lines.append(f"| {k} | {p:.1f} | {c:.1f} | {p / c:.2f} |")
+    lines += ["", f"Recorded doubles identical between the routes: **{r['identical']}**.", "",
+              "The component shares are timed in a second run of each child with the entry "
+              "points wrapped (controller: evaluate and advance; plant: step; the wrappers' own "
+              "cost is inside them)."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run the benchmark and write its results."""
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.compiled",
+                                 description=__doc__.split("\n")[0])
+    ap.add_argument("--reps", type=int, default=6)
+    ap.add_argument("--stop", type=float, default=60.0)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    args = ap.parse_args(argv)
+    r = measure(args.reps, args.stop)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "compiled.json").write_text(json.dumps(r, indent=2) + "\n")
+    (args.out / "compiled.md").write_text(markdown(r))
+    print(markdown(r))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
