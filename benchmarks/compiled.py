@@ -64,6 +64,37 @@ print(json.dumps({"us_per_step": cpu / n * 1e6,
 """
 
 
+# one run of the master (auv-cosim run's, through the FMUs of ``fmu_dir``) in a child
+_MASTER_CHILD = r"""
+import hashlib, json, sys, time
+sys.path.insert(0, sys.argv[1])
+from orchestrator.api import run
+# the steady per-step cost: after a first run (the imports), a run of STOP s less a run of 1 s
+# (FMU loading and set-up cancel out)
+run("paper", stop=1.0, fmu_dir=sys.argv[3], build=False)  # warm: the imports of a first run
+cpu = []
+for stop in (1.0, float(sys.argv[2])):
+    t0 = time.process_time()
+    r = run("paper", stop=stop, fmu_dir=sys.argv[3], build=False)
+    cpu.append(time.process_time() - t0)
+n = round((float(sys.argv[2]) - 1.0) / 0.01)
+print(json.dumps({"us_per_step": (cpu[1] - cpu[0]) / n * 1e6, "status": r.status,
+                  "digest": hashlib.sha256((r.out / "results.csv").read_bytes()).hexdigest()}))
+"""
+
+
+def _master(cache: Path, pure: bool, stop: float, fmu_dir: Path) -> Dict[str, Any]:
+    env = dict(os.environ, AUV_COSIM_PURE="1" if pure else "0", AUV_COSIM_CACHE=str(cache))
+    env.pop("PYTHONPATH", None)
+    proc = subprocess.run([sys.executable, "-c", _MASTER_CHILD, str(ROOT), str(stop),
+                           str(fmu_dir)], env=env, capture_output=True, text=True,
+                          timeout=1800, cwd=ROOT)
+    if proc.returncode != 0:
+        raise RuntimeError(f"the {'pure' if pure else 'compiled'} master child failed:\n"
+                           + proc.stderr[-3000:])
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def _run(cache: Path, pure: bool, stop: float) -> Dict[str, Any]:
     env = dict(os.environ, AUV_COSIM_PURE="1" if pure else "0", AUV_COSIM_CACHE=str(cache))
     env.pop("PYTHONPATH", None)
@@ -78,6 +109,7 @@ def _run(cache: Path, pure: bool, stop: float) -> Dict[str, Any]:
 def measure(reps: int, stop: float) -> Dict[str, Any]:
     """Compile, then time both routes ``reps`` times each (ABBA); see the module notes."""
     from components import native
+    from fmus.build import build_all
     from fmus.compiled import compile_into
 
     with tempfile.TemporaryDirectory(prefix="auv-bench-cc-") as tmp:
@@ -87,15 +119,29 @@ def measure(reps: int, stop: float) -> Dict[str, Any]:
         files = compile_into(cache / "compiled")
         compile_s = time.perf_counter() - t0
         sizes = {m: p.stat().st_size for m, p in files.items()}
+        os.environ["AUV_COSIM_CACHE"] = str(cache)  # the FMU build reuses the compile
+        fmu_dirs, build_s, fmu_bytes = {}, {}, {}
+        for route in ("pure", "compiled"):
+            fmu_dirs[route] = cache / f"fmus-{route}"
+            t0 = time.perf_counter()
+            paths = build_all(fmu_dirs[route], pure=route == "pure")
+            build_s[route] = time.perf_counter() - t0
+            fmu_bytes[route] = {p.stem: p.stat().st_size for p in paths}
         runs: Dict[str, List[Dict[str, Any]]] = {"pure": [], "compiled": []}
+        master: Dict[str, List[Dict[str, Any]]] = {"pure": [], "compiled": []}
         for k in range(reps):
             order = ("pure", "compiled") if k % 2 == 0 else ("compiled", "pure")
             for route in order:
                 runs[route].append(_run(cache, route == "pure", stop))
+            for route in reversed(order):
+                master[route].append(_master(cache, route == "pure", stop, fmu_dirs[route]))
     med = {route: statistics.median(r["us_per_step"] for r in rs) for route, rs in runs.items()}
     parts = {route: {k: statistics.median(r["parts_us"][k] for r in rs)
                      for k in rs[0]["parts_us"]} for route, rs in runs.items()}
     digests = {route: sorted({r["digest"] for r in rs}) for route, rs in runs.items()}
+    m_med = {route: statistics.median(r["us_per_step"] for r in rs)
+             for route, rs in master.items()}
+    m_digests = {route: sorted({r["digest"] for r in rs}) for route, rs in master.items()}
     return {
         "when": time.strftime("%Y-%m-%d %H:%M:%S"), "machine": platform.machine(),
         "python": platform.python_version(), "cpus": os.cpu_count(), "reps": reps,
@@ -104,6 +150,10 @@ def measure(reps: int, stop: float) -> Dict[str, Any]:
         "speedup": med["pure"] / med["compiled"],
         "identical": digests["pure"] == digests["compiled"] and len(digests["pure"]) == 1,
         "route_compiled": runs["compiled"][0]["route"],
+        "master_us_per_step": m_med, "master_speedup": m_med["pure"] / m_med["compiled"],
+        "master_identical": m_digests["pure"] == m_digests["compiled"]
+        and len(m_digests["pure"]) == 1,
+        "fmu_build_s": build_s, "fmu_bytes": fmu_bytes,
     }
 
 
@@ -123,7 +173,19 @@ def markdown(r: Dict[str, Any]) -> str:
     for k in r["parts_us"]["pure"]:
         p, c = r["parts_us"]["pure"][k], r["parts_us"]["compiled"][k]
         lines.append(f"| {k} | {p:.1f} | {c:.1f} | {p / c:.2f} |")
-    lines += ["", f"Recorded doubles identical between the routes: **{r['identical']}**.", "",
+    mp, mc = r["master_us_per_step"]["pure"], r["master_us_per_step"]["compiled"]
+    lines.append(f"| master step (FMUs, Gauss-Seidel, recorder) | {mp:.1f} | {mc:.1f} "
+                 f"| {r['master_speedup']:.2f} |")
+    lines += ["", f"Recorded doubles identical between the routes: direct loop "
+              f"**{r['identical']}**, results.csv of the master **{r['master_identical']}**.",
+              "", "| FMUs | build [s] | total size [MB] |", "|---|---|---|"]
+    for route in ("pure", "compiled"):
+        lines.append(f"| {route} | {r['fmu_build_s'][route]:.0f} "
+                     f"| {sum(r['fmu_bytes'][route].values()) / 1e6:.1f} |")
+    lines += ["", "The compiled FMUs' build time includes no compile (the modules compiled "
+              "above are reused); the master figure is the CPU time per step of `auv-cosim run`'s "
+              "master (the API's run: FMUs, recorder, observers): in one child, after a first "
+              "run, a run of STOP s less one of 1 s (FMU loading and set-up cancel out).", "",
               "The component shares are timed in a second run of each child with the entry "
               "points wrapped (controller: evaluate and advance; plant: step; the wrappers' own "
               "cost is inside them)."]

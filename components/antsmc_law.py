@@ -147,12 +147,16 @@ def channel_law(ch: Channel, x: float, s1: float, s2: float, use_nn: bool
     velocity ``x`` and the sums ``s1``, ``s2`` of the network inputs (:func:`nn_sums`;
     ``sigma`` is None without the network).
     """
-    e = x - ch.x_cf                                             # (21)
+    # C doubles where compiled (components/native.py); Python ignores a local's annotation
+    e: float; s_term: float; rho: float; cancel: float; S: float; th: float  # noqa: E702
+    f_hat: float; x_cf: float; integral: float; M: float; lam: float; k: float  # noqa: E702
+    x_cf, integral, M, lam, k = ch.x_cf, ch.integral, ch.M, ch.lam, ch.k
+    e = x - x_cf                                                # (21)
     s_term, rho, cancel = ntsm_terms(e, ch.mu, ch.ratio)
-    S = ch.integral + s_term                                    # (24)
+    S = integral + s_term                                       # (24)
     th = math.tanh(ch.gamma * S)
     if use_nn:
         sigma, f_hat = ch.net.estimate(s1, s2)                  # (39), (40)
     else:
         sigma, f_hat = None, 0.0
-    return e, S, th, rho, sigma, f_hat, -ch.M * cancel - ch.lam * th - ch.k * S + f_hat  # (41)
+    return e, S, th, rho, sigma, f_hat, -M * cancel - lam * th - k * S + f_hat  # (41)

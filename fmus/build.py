@@ -835,7 +835,7 @@ def build_all_in_process(out: Path = DEFAULT_OUT, pure: Optional[bool] = None) -
     epoch = build_epoch()  # a malformed SOURCE_DATE_EPOCH fails before anything is built
     route, why = build_route(pure)
     if why and pure is None and not native.pure_forced():
-        log.warning("the FMUs are built with the pure route: %s", why)
+        log.info("the FMUs are built with the pure route: %s", why)
     compiled = compiled_modules() if route == "compiled" else None
     paths = [build_fmu(spec, out, digest, epoch, compiled) for spec in SPECS]
     manifest = {"version": __version__, "digest": digest,
