@@ -72,6 +72,10 @@ def unavailable() -> Optional[str]:
         return "Cython is not installed (pip install 'Cython>=3')"
     if int(Cython.__version__.split(".")[0]) < 3:
         return f"Cython {Cython.__version__} is older than 3"
+    try:
+        import setuptools  # noqa: F401 - the compile's driver (not in every venv since 3.12)
+    except ImportError:
+        return "setuptools is not installed (pip install setuptools)"
     cc = os.environ.get("CC", "").split()[:1] or ["cc"]
     if not shutil.which(cc[0]) and not shutil.which("gcc"):
         return f"no C compiler ({cc[0]}) on PATH"
