@@ -41,13 +41,13 @@ import json
 import logging
 import os
 import shutil
-import sys
 import tempfile
 import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Dict, Iterator, Optional
 
+from components import native
 from fmus.build import SPECS, BuildError
 from orchestrator.core.private import check_base, check_private, file_digest, private_folder
 
@@ -57,7 +57,7 @@ __all__ = ["ENV_VAR", "FmuCacheError", "RECORD", "build_key", "cache_home", "cac
 log = logging.getLogger("auv_cosim.fmu_cache")
 
 #: The environment variable that moves the cache (tests set it to a temporary folder).
-ENV_VAR = "AUV_COSIM_CACHE"
+ENV_VAR = native.CACHE_ENV  # AUV_COSIM_CACHE
 #: The file of a key folder that records each FMU's SHA-256 at build time.
 RECORD = "cache.json"
 MISSING = "is not built yet"
@@ -74,19 +74,11 @@ def _refuse(path: Path, fault: str) -> FmuCacheError:
 
 
 def cache_home() -> Path:
-    """The cache folder of auv-cosim for this user (see the module notes); not made here."""
-    env = os.environ.get(ENV_VAR)
-    if env:
-        return Path(env).expanduser()
-    home = Path.home()
-    if sys.platform == "win32":
-        base = Path(os.environ.get("LOCALAPPDATA") or home / "AppData" / "Local")
-        return base / "auv-cosim" / "Cache"
-    if sys.platform == "darwin":
-        return home / "Library" / "Caches" / "auv-cosim"
-    xdg = os.environ.get("XDG_CACHE_HOME", "")
-    base = Path(xdg) if xdg and os.path.isabs(xdg) else home / ".cache"  # XDG: relative ignored
-    return base / "auv-cosim"
+    """The cache folder of auv-cosim for this user (see the module notes); not made here.
+
+    One definition for the FMUs and the compiled components: :func:`components.native.cache_home`.
+    """
+    return native.cache_home()
 
 
 def build_key() -> str:
