@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import json
 import os
+import platform
+import re
 import shutil
 import subprocess
 import sys
@@ -237,3 +239,61 @@ def test_the_route_is_logged_once(compiled_cache):
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("components: ")]
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith("components: compiled " + ", ".join(sorted(native.COMPILED)))
+
+
+# a second interpreter of the build's version: Debian's CPython beside the build's (pyenv)
+SECOND_LIBPYTHON = Path(f"/usr/lib/x86_64-linux-gnu/libpython{sys.version_info.major}."
+                        f"{sys.version_info.minor}.so.1.0")
+
+
+def _compiled_case(compiled_fmus: Path, built_fmus: dict, tmp_path: Path):
+    """test_thirdparty's hosted controller (its inputs and recorded outputs, made with the
+    pure FMUs), with the binary and resources of the compiled FMU."""
+    from fmpy import extract, read_model_description
+    from test_thirdparty import HostCase, host_case
+
+    (tmp_path / "hosted").mkdir()
+    case = host_case("AntsmcController", built_fmus, tmp_path / "hosted", {})
+    fmu = compiled_fmus / "AntsmcController.fmu"
+    unzipped = Path(extract(str(fmu), unzipdir=str(tmp_path / "unzipped")))
+    return HostCase(case.ident, fmu, unzipped / "binaries" / "linux64" / "AntsmcController.so",
+                    (unzipped / "resources").as_uri(), read_model_description(str(fmu)).guid,
+                    case.script, case.expected)
+
+
+def _loaded(stderr: str, module: str) -> str:
+    """How PYTHONVERBOSE says ``<bundle>.components.<module>`` was imported."""
+    hits = [ln for ln in stderr.splitlines()
+            if f".components.{module}'" in ln and ln.startswith("import ")]
+    assert hits, stderr[-3000:]
+    return hits[0]
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("python", ["build", "second"])
+def test_the_compiled_controller_in_a_c_host_is_bit_identical_and_falls_back(
+        python, compiled_fmus, built_fmus, c_host, tmp_path):
+    """The compiled controller FMU in the C host with no Python set-up (tests/test_thirdparty),
+    on the build's Python and on a second CPython of the same version (Debian's, through
+    AUV_FMU_LIBPYTHON and AUV_FMU_PYTHONHOME): its compiled modules load (the same ABI) and the
+    outputs over 5 s equal the pure FMUs' co-simulation bit for bit; with AUV_COSIM_PURE=1 the
+    same FMU runs its sources (the fallback, forced), with the same outputs."""
+    from test_thirdparty import _native_env, assert_reproduces, run_host
+
+    if python == "second" and not SECOND_LIBPYTHON.exists():
+        pytest.skip(f"no second CPython {sys.version_info[:2]} here ({SECOND_LIBPYTHON}); the "
+                    "fallback is tested on the build's Python")
+    extra = {"PYTHONVERBOSE": "1"}
+    if python == "second":
+        extra.update(AUV_FMU_LIBPYTHON=str(SECOND_LIBPYTHON), AUV_FMU_PYTHONHOME="/usr")
+    case = _compiled_case(compiled_fmus, built_fmus, tmp_path)
+    for pure, loader in (("0", "ExtensionFileLoader"), ("1", "SourceFileLoader")):
+        out = tmp_path / f"out-{pure}.txt"
+        proc = run_host(c_host, case, out, _native_env({**extra, "AUV_COSIM_PURE": pure}))
+        assert_reproduces(proc, case, out)
+        for module in ("controller", "rbf", "antsmc_law"):
+            assert loader in _loaded(proc.stderr, module)
+        if python == "second":  # that interpreter ran it, and it is not the build's
+            runtime = re.search(r"Python runtime: (\S+) \(Python ([0-9.]+)\)", proc.stderr)
+            assert runtime and runtime.group(1) == str(SECOND_LIBPYTHON), proc.stderr[-2000:]
+            assert runtime.group(2) != platform.python_version(), runtime.group(0)

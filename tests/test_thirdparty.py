@@ -398,40 +398,45 @@ def _hosted_scenario(ident: str):
     return sc
 
 
+def host_case(ident: str, built_fmus: Dict[str, Path], folder: Path,
+              recordings: Dict[str, tuple]) -> HostCase:
+    """The recorded co-simulation of ``ident`` (:func:`_hosted_scenario`, kept in
+    ``recordings`` by scenario) and its host script in ``folder``."""
+    inst = HOSTED[ident]
+    sc = _hosted_scenario(ident)
+    if sc.name not in recordings:
+        order = tuple(load_system(sc, fmu_dir(built_fmus), instantiate=False).order)
+        recordings[sc.name] = (order, master_run(built_fmus, sc))
+    order, rec = recordings[sc.name]
+    assert sc.instances[inst].fmu == ident
+    md = read_model_description(str(built_fmus[ident]))
+    unzipped = Path(extract(str(built_fmus[ident]), unzipdir=str(folder / ident)))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    wires = [c for c in sc.connections if c.dst == inst]
+    columns = []
+    for w in wires:
+        delay = int(order.index(w.src) > order.index(inst))
+        values = np.array(rec.column(f"{w.src}.{w.src_var}"))
+        columns.append(np.concatenate([values[:1], values[:-1]]) if delay else values)
+    rows = np.array(columns).T
+    outs = [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    lines = [f"{len(wires)} {len(outs)} 0.01 0.0 {len(rows)}",
+             " ".join(str(vr[w.dst_var]) for w in wires), " ".join(str(vr[n]) for n in outs)]
+    lines += [" ".join(repr(float(x)) for x in r) for r in rows]
+    script = folder / f"{ident}.txt"
+    script.write_text("\n".join(lines) + "\n")
+    expected = np.array([rec.column(f"{inst}.{n}") for n in outs]).T
+    binary = unzipped / "binaries" / "linux64" / f"{ident}.so"
+    return HostCase(ident, built_fmus[ident], binary, (unzipped / "resources").as_uri(),
+                    md.guid, script, expected)
+
+
 @pytest.fixture(scope="module")
 def host_cases(built_fmus, tmp_path_factory) -> Dict[str, HostCase]:
     """A recorded co-simulation (:func:`_hosted_scenario`) and a host script per FMU."""
     recordings: Dict[str, tuple] = {}
     folder = tmp_path_factory.mktemp("hosted")
-    cases = {}
-    for ident, inst in HOSTED.items():
-        sc = _hosted_scenario(ident)
-        if sc.name not in recordings:
-            order = tuple(load_system(sc, fmu_dir(built_fmus), instantiate=False).order)
-            recordings[sc.name] = (order, master_run(built_fmus, sc))
-        order, rec = recordings[sc.name]
-        assert sc.instances[inst].fmu == ident
-        md = read_model_description(str(built_fmus[ident]))
-        unzipped = Path(extract(str(built_fmus[ident]), unzipdir=str(folder / ident)))
-        vr = {v.name: v.valueReference for v in md.modelVariables}
-        wires = [c for c in sc.connections if c.dst == inst]
-        columns = []
-        for w in wires:
-            delay = int(order.index(w.src) > order.index(inst))
-            values = np.array(rec.column(f"{w.src}.{w.src_var}"))
-            columns.append(np.concatenate([values[:1], values[:-1]]) if delay else values)
-        rows = np.array(columns).T
-        outs = [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
-        lines = [f"{len(wires)} {len(outs)} 0.01 0.0 {len(rows)}",
-                 " ".join(str(vr[w.dst_var]) for w in wires), " ".join(str(vr[n]) for n in outs)]
-        lines += [" ".join(repr(float(x)) for x in r) for r in rows]
-        script = folder / f"{ident}.txt"
-        script.write_text("\n".join(lines) + "\n")
-        expected = np.array([rec.column(f"{inst}.{n}") for n in outs]).T
-        binary = unzipped / "binaries" / "linux64" / f"{ident}.so"
-        cases[ident] = HostCase(ident, built_fmus[ident], binary,
-                                (unzipped / "resources").as_uri(), md.guid, script, expected)
-    return cases
+    return {ident: host_case(ident, built_fmus, folder, recordings) for ident in HOSTED}
 
 
 def run_host(c_host: Path, case: HostCase, out: Path, env: Dict[str, str],
