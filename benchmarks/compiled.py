@@ -36,6 +36,7 @@ sys.path.insert(0, sys.argv[1])
 from orchestrator.core.scenario import load_scenario
 from orchestrator.auv.direct import run_direct
 from components import native
+run_direct(load_scenario("paper", {"stop": 1.0}))  # warm: what a first run loads
 sc = load_scenario("paper", {"stop": float(sys.argv[2])})
 t0 = time.process_time()
 res = run_direct(sc)
@@ -164,7 +165,8 @@ def markdown(r: Dict[str, Any]) -> str:
         f"`python -m benchmarks.compiled --reps {r['reps']} --stop {r['stop_s']:g}`, "
         f"{r['when']}, {r['machine']}, Python {r['python']}, {r['cpus']} CPUs. Direct loop of "
         f"the paper's case, {r['stop_s']:g} s at h = 0.01 s; medians of {r['reps']} child "
-        "processes per route (ABBA order), CPU time per macro step.", "",
+        "processes per route (ABBA order), CPU time per macro step (each child times a run "
+        "after a first one of 1 s).", "",
         f"Compiled modules: {', '.join(r['modules'])}; compiled in {r['compile_s']:.0f} s "
         f"({sum(r['sizes_bytes'].values()) / 1e6:.1f} MB in all).", "",
         "| | pure [us/step] | compiled [us/step] | ratio |", "|---|---|---|---|",
