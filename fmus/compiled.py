@@ -115,16 +115,23 @@ def compile_into(home: Optional[Path] = None, modules: Sequence[str] = native.CO
                  jobs: int = 2) -> Dict[str, Path]:
     """Compile the modules whose current source has no compiled file in ``home``.
 
-    ``home`` defaults to :func:`components.native.compiled_home` (made private: mode 0700).
+    ``home`` defaults to :func:`components.native.compiled_home`; it (and the cache folder
+    above it, when made here) is made with mode 0700 and checked as the FMU cache's folders are.
     Returns module -> file for all of ``modules``; each file is written under a temporary
     name and renamed, and the files of older sources of the same modules are removed.
     """
-    home = Path(home) if home is not None else native.compiled_home()
-    home.mkdir(mode=0o700, parents=True, exist_ok=True)
-    os.chmod(home, 0o700)
-    fault = native._unsafe(home, folder=True)
-    if fault:
-        raise CompileError(f"the compiled modules' folder cannot be used: {fault}")
+    from orchestrator.core.private import check_base, private_folder
+
+    def refuse(path: Path, fault: str) -> CompileError:
+        return CompileError(f"the compiled modules' folder {path} {fault}; refused")
+
+    if home is None:  # the cache's folders made as the FMU cache makes them: 0700, checked
+        root = native.cache_home()
+        root.parent.mkdir(parents=True, exist_ok=True)
+        check_base(root.parent, refuse)
+        home = private_folder(private_folder(root, refuse) / "compiled", refuse)
+    else:
+        home = private_folder(Path(home), refuse)
     want = {mod: home / f"{mod}-{native.module_key((COMPONENTS_DIR / f'{mod}.py').read_bytes())}"
             f"{native.suffix()}" for mod in modules}
     todo = [mod for mod, path in want.items() if not path.is_file()]

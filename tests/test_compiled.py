@@ -68,7 +68,7 @@ def compiled_cache() -> Path:
 
     why = unavailable()
     assert why is None, f"the compiled route cannot be tested here: {why}"
-    compile_into(native.compiled_home())
+    compile_into()  # into native.compiled_home(), its folders made private
     return native.cache_home()
 
 
@@ -246,12 +246,15 @@ SECOND_LIBPYTHON = Path(f"/usr/lib/x86_64-linux-gnu/libpython{sys.version_info.m
                         f"{sys.version_info.minor}.so.1.0")
 
 
-def _compiled_case(compiled_fmus: Path, built_fmus: dict, tmp_path: Path):
+@pytest.fixture(scope="module")
+def compiled_case(compiled_fmus: Path, built_fmus: dict,
+                  tmp_path_factory: pytest.TempPathFactory):
     """test_thirdparty's hosted controller (its inputs and recorded outputs, made with the
     pure FMUs), with the binary and resources of the compiled FMU."""
     from fmpy import extract, read_model_description
     from test_thirdparty import HostCase, host_case
 
+    tmp_path = tmp_path_factory.mktemp("compiled-host")
     (tmp_path / "hosted").mkdir()
     case = host_case("AntsmcController", built_fmus, tmp_path / "hosted", {})
     fmu = compiled_fmus / "AntsmcController.fmu"
@@ -272,7 +275,7 @@ def _loaded(stderr: str, module: str) -> str:
 @pytest.mark.fmu
 @pytest.mark.parametrize("python", ["build", "second"])
 def test_the_compiled_controller_in_a_c_host_is_bit_identical_and_falls_back(
-        python, compiled_fmus, built_fmus, c_host, tmp_path):
+        python, compiled_case, c_host, tmp_path):
     """The compiled controller FMU in the C host with no Python set-up (tests/test_thirdparty),
     on the build's Python and on a second CPython of the same version (Debian's, through
     AUV_FMU_LIBPYTHON and AUV_FMU_PYTHONHOME): its compiled modules load (the same ABI) and the
@@ -286,7 +289,7 @@ def test_the_compiled_controller_in_a_c_host_is_bit_identical_and_falls_back(
     extra = {"PYTHONVERBOSE": "1"}
     if python == "second":
         extra.update(AUV_FMU_LIBPYTHON=str(SECOND_LIBPYTHON), AUV_FMU_PYTHONHOME="/usr")
-    case = _compiled_case(compiled_fmus, built_fmus, tmp_path)
+    case = compiled_case
     for pure, loader in (("0", "ExtensionFileLoader"), ("1", "SourceFileLoader")):
         out = tmp_path / f"out-{pure}.txt"
         proc = run_host(c_host, case, out, _native_env({**extra, "AUV_COSIM_PURE": pure}))
@@ -297,3 +300,18 @@ def test_the_compiled_controller_in_a_c_host_is_bit_identical_and_falls_back(
             runtime = re.search(r"Python runtime: (\S+) \(Python ([0-9.]+)\)", proc.stderr)
             assert runtime and runtime.group(1) == str(SECOND_LIBPYTHON), proc.stderr[-2000:]
             assert runtime.group(2) != platform.python_version(), runtime.group(0)
+
+
+def test_compiling_first_leaves_a_cache_the_fmu_cache_accepts(tmp_path, monkeypatch):
+    """compile_into on a fresh machine makes the cache folder itself (mode 0700, as the FMU
+    cache makes it), so a later FMU build there is not refused (before: made 0755 by mkdir's
+    parents, and the FMU cache refused it)."""
+    from fmus.compiled import compile_into
+    from orchestrator.fmu_cache import cached_fmu_dir
+
+    root = tmp_path / "home" / "auv-cosim"
+    monkeypatch.setenv("AUV_COSIM_CACHE", str(root))
+    files = compile_into(modules=("guidance",))
+    assert files["guidance"].parent == root / "compiled" and files["guidance"].is_file()
+    assert os.stat(root).st_mode & 0o777 == os.stat(root / "compiled").st_mode & 0o777 == 0o700
+    assert cached_fmu_dir(build=False) == root / "fmus" / cached_fmu_dir(build=False).name
