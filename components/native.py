@@ -44,8 +44,15 @@ COMPILED = ("antsmc_law", "controller", "guidance", "plant", "rbf", "sensor", "t
 #: Set (not "" or "0"): the pure source for every module, compiled files present or not.
 PURE_ENV = "AUV_COSIM_PURE"
 CACHE_ENV = "AUV_COSIM_CACHE"
-#: What a compiled module is made with; part of its key (a change rebuilds every module).
-COMPILE_TAG = "cython3 -O2 -ffp-contract=off -fno-fast-math -g0 language_level=3 cpow v1"
+#: How :mod:`fmus.compiled` compiles: the C compiler's flags (no fused multiply-add, no
+#: reassociation: each operation rounds as Python's; -g0: no debug information) and Cython's
+#: directives (cpow: ``a ** b`` of doubles is C pow(), a double, as Python's for a >= 0, not
+#: the complex power of Cython's Python-3 default, which rounded tau_u 1 ulp off at t = 0)
+CFLAGS = ("-O2", "-ffp-contract=off", "-fno-fast-math", "-g0")
+DIRECTIVES = {"language_level": 3, "binding": True, "cpow": True}
+#: What a compiled module is made with, part of its key: a change rebuilds every module.
+COMPILE_TAG = " ".join(("cython3",) + CFLAGS + tuple(f"{k}={v}" for k, v in
+                                                     sorted(DIRECTIVES.items())))
 
 _ROUTES: Dict[str, Dict[str, str]] = {}  # package -> module -> "compiled: <file>" / "pure: why"
 

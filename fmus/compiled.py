@@ -38,10 +38,7 @@ log = logging.getLogger(__name__)
 
 ROOT = Path(__file__).resolve().parent.parent
 COMPONENTS_DIR = ROOT / "components"
-CFLAGS = ("-O2", "-ffp-contract=off", "-fno-fast-math", "-g0")  # -g0: no debug information (size)
-# cpow: ``a ** b`` of doubles is C pow(), a double (as Python's for a >= 0), not the complex
-# power of Cython's Python-3 default (which rounded tau_u 1 ulp off at t = 0)
-DIRECTIVES = {"language_level": 3, "binding": True, "cpow": True}
+CFLAGS, DIRECTIVES = native.CFLAGS, native.DIRECTIVES  # declared once, with the key's tag
 
 #: the child that compiles (a fresh process: setuptools and Cython stay out of the caller)
 _CHILD = r"""
@@ -103,10 +100,9 @@ def _run_compile(modules: Sequence[str], tmp: Path, jobs: int) -> Dict[str, Path
         raise CompileError("compiling the components failed:\n" + proc.stderr[-3000:])
     found = {}
     for mod in modules:
-        hits = list((out / "components").glob(f"{mod}{native.suffix()}"))
-        if not hits:
-            raise CompileError(f"compiling components/{mod}.py wrote no {mod}{native.suffix()}")
-        found[mod] = hits[0]
+        found[mod] = out / "components" / f"{mod}{native.suffix()}"
+        if not found[mod].is_file():
+            raise CompileError(f"compiling components/{mod}.py wrote no {found[mod].name}")
     log.info("compiled %d modules in %.0f s", len(found), time.perf_counter() - t0)
     return found
 
