@@ -44,18 +44,21 @@ cpu = time.process_time() - t0
 # the components' shares: the same run with the entry points timed
 import components.controller as C, components.plant as P
 spent = {"controller": 0.0, "plant": 0.0}
-def timed(cls, name, key):
-    f = getattr(cls, name)
-    def g(*a, **k):
-        t = time.process_time()
-        try:
-            return f(*a, **k)
-        finally:
-            spent[key] += time.process_time() - t
-    setattr(cls, name, g)
-timed(C.AntsmcController, "evaluate", "controller")
-timed(C.AntsmcController, "advance", "controller")
-timed(P.PlantModel, "step", "plant")
+def timed(cls, names, key):
+    # a subclass whose entry points are timed, put where the direct loop looks the class up
+    # (the compiled classes are extension types, whose methods cannot be patched in place)
+    def wrap(name):
+        f = getattr(cls, name)
+        def g(self, *a, **k):
+            t = time.process_time()
+            try:
+                return f(self, *a, **k)
+            finally:
+                spent[key] += time.process_time() - t
+        return g
+    return type(cls.__name__, (cls,), {n: wrap(n) for n in names})
+C.AntsmcController = timed(C.AntsmcController, ("evaluate", "advance"), "controller")
+P.PlantModel = timed(P.PlantModel, ("step",), "plant")
 run_direct(sc)
 n = sc.n_steps
 print(json.dumps({"us_per_step": cpu / n * 1e6,

@@ -534,12 +534,13 @@ class AntsmcController:
                                                                 use_nn)
         self._last = ((u_c, e_u, S_u, th_u, rho_u, sig_u), (q_c, e_q, S_q, th_q, rho_q, sig_q),
                       (r_c, e_r, S_r, th_r, rho_r, sig_r))
-        return ControllerOutputs(
+        # tuple.__new__, as the named tuple's own __new__ makes it (one C call where compiled)
+        return tuple.__new__(ControllerOutputs, (
             tau_u, tau_q, tau_r,
             u_c, cu.x_cf, du, e_u, S_u, cu.lam, cu.k, f_u,
             q_c, cq.x_cf, dq, e_q, S_q, cq.lam, cq.k, f_q,
             r_c, cr.x_cf, dr, e_r, S_r, cr.lam, cr.k, f_r,
-            tau_u, tau_q, tau_r, cu.W_norm, cq.W_norm, cr.W_norm, guard, 0)
+            tau_u, tau_q, tau_r, cu.W_norm, cq.W_norm, cr.W_norm, guard, 0))
 
     def advance(self, h: float) -> None:
         """Move the state from the current instant to the next one, ``h`` later.
@@ -561,9 +562,10 @@ class AntsmcController:
                  (cq.x_cf, cq.integral, cq.lam, cq.k, cq.W_norm, cq.net.weights),
                  (cr.x_cf, cr.integral, cr.lam, cr.k, cr.W_norm, cr.net.weights))
         last, started, lp = self._last, self.started, self.tau_u_lp
+        robust = self.robust  # the fallback and the delivery model move in the robust mode only
         fb = self.fallback
-        held = fb.saved()
-        delivered_prev = self.delivery.saved()
+        held = fb.saved() if robust else None
+        delivered_prev = self.delivery.saved() if robust else None
         self._advance(h)
         # one sum: a NaN or an infinity in any state makes it non-finite
         if not math.isfinite(cu.x_cf + cu.integral + cu.lam + cu.k + cu.W_norm
@@ -574,8 +576,9 @@ class AntsmcController:
                 for ch, old in zip(chans, saved):  # back to the last good instant
                     ch.x_cf, ch.integral, ch.lam, ch.k, ch.W_norm, ch.net.weights = old
                 self._last, self.started, self.tau_u_lp = last, started, lp
-                fb.restore(held)
-                self.delivery.restore(delivered_prev)
+                if robust:
+                    fb.restore(held)
+                    self.delivery.restore(delivered_prev)
                 raise OutputError(f"{NAME}: the step of h = {h!r} s would make {bad} "
                                   "non-finite (overflow); the state stays at the last good "
                                   "instant")

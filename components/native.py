@@ -50,9 +50,12 @@ CACHE_ENV = "AUV_COSIM_CACHE"
 #: the complex power of Cython's Python-3 default, which rounded tau_u 1 ulp off at t = 0)
 CFLAGS = ("-O2", "-ffp-contract=off", "-fno-fast-math", "-g0")
 DIRECTIVES = {"language_level": 3, "binding": True, "cpow": True}
+#: The package name the modules are compiled under: their classes' ``__module__`` and the
+#: name Cython registers each in ``sys.modules`` by (docs/compiled.md, "Known limits").
+COMPILE_PACKAGE = "components"
 #: What a compiled module is made with, part of its key: a change rebuilds every module.
-COMPILE_TAG = " ".join(("cython3",) + CFLAGS + tuple(f"{k}={v}" for k, v in
-                                                     sorted(DIRECTIVES.items())))
+COMPILE_TAG = " ".join(("cython3", f"package={COMPILE_PACKAGE}") + CFLAGS
+                       + tuple(f"{k}={v}" for k, v in sorted(DIRECTIVES.items())))
 
 _ROUTES: Dict[str, Dict[str, str]] = {}  # package -> module -> "compiled: <file>" / "pure: why"
 
@@ -62,9 +65,24 @@ def pure_forced() -> bool:
     return os.environ.get(PURE_ENV, "") not in ("", "0")
 
 
-def module_key(source: bytes) -> str:
-    """The key of a module's compiled file: SHA-256 (16 hex) of :data:`COMPILE_TAG` and source."""
-    return hashlib.sha256(COMPILE_TAG.encode() + b"\0" + source).hexdigest()[:16]
+def module_key(folder: Union[str, Path], mod: str) -> str:
+    """The key of ``mod``'s compiled file: SHA-256 (16 hex) of what it is compiled from.
+
+    :data:`COMPILE_TAG`, the module's source ``<folder>/<mod>.py`` and its Cython declarations
+    ``<folder>/<mod>.pxd`` when there is one (:mod:`fmus.compiled` compiles each module with
+    its own ``.pxd`` and no other's).
+
+    Raises
+    ------
+    OSError
+        If a file cannot be read.
+    """
+    folder = Path(folder)
+    digest = hashlib.sha256(COMPILE_TAG.encode() + b"\0" + (folder / f"{mod}.py").read_bytes())
+    pxd = folder / f"{mod}.pxd"
+    if pxd.is_file():
+        digest.update(b"\0pxd\0" + pxd.read_bytes())
+    return digest.hexdigest()[:16]
 
 
 def cache_home() -> Path:
@@ -160,7 +178,7 @@ class _Finder(importlib.abc.MetaPathFinder):
             return "not compiled into this FMU (auv-cosim build --pure)"
         home = compiled_home()
         try:
-            key = module_key((self.folder / f"{mod}.py").read_bytes())
+            key = module_key(self.folder, mod)
         except OSError as exc:
             return f"source unreadable: {exc}"
         cand = home / f"{mod}-{key}{suffix()}"

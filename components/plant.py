@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import math
 import struct
+from math import degrees, pi, radians  # not in C's math.h (plant.pxd: math is C's)
 from types import SimpleNamespace
 from typing import Any, Callable, List, Mapping, Optional, Sequence, Tuple
 
@@ -137,7 +138,7 @@ PARAMETERS = (
     real("eta_0", _P, 95.0, "m", "initial eta position", "Simulation section"),
     real("zeta_0", _P, 95.0, "m", "initial zeta position (depth)", "Simulation section"),
     real("theta_0", _P, 0.0, "rad", "initial pitch angle", "Simulation section",
-         low=-math.pi / 2, high=math.pi / 2, low_open=True, high_open=True),
+         low=-pi / 2, high=pi / 2, low_open=True, high_open=True),
     real("psi_0", _P, 0.0, "rad", "initial yaw angle", "Simulation section"),
     real("u_0", _P, 0.0, "m/s", "initial surge velocity over ground", "Simulation section"),
     real("v_0", _P, 0.0, "m/s", "initial sway velocity over ground", "Simulation section"),
@@ -155,10 +156,10 @@ PARAMETERS = (
     # at 89 deg but 2e-4 rad at 89.9 deg. Within the limit the model is trustworthy; the check
     # stops the run there. paper.toml peaks at 78.8 deg, paper-prestero-mqq.toml at 85.0 deg;
     # paper-additive-current.toml reaches 89.48 deg and stops at the limit (docs/plant.md).
-    real("theta_limit", _P, math.radians(89.0), "rad", "pitch limit of the model (89 deg): a "
+    real("theta_limit", _P, radians(89.0), "rad", "pitch limit of the model (89 deg): a "
          "sub-step that ends with |theta| >= theta_limit stops the run with an error, before "
          "the singularity of (1) at +-pi/2", "(1), chosen",
-         low=0.0, high=math.pi / 2, low_open=True, high_open=True),
+         low=0.0, high=pi / 2, low_open=True, high_open=True),
     boolean("wrap_psi", False, "wrap the yaw output to (-pi, pi] (default: continuous yaw)"),
 )
 
@@ -254,7 +255,7 @@ def check_params(p: Any) -> None:
     if not abs(p.theta_0) < p.theta_limit:
         raise ParameterError(
             f"{NAME}: |theta_0| = {abs(p.theta_0):.6g} rad must be below theta_limit = "
-            f"{p.theta_limit:.6g} rad ({math.degrees(p.theta_limit):.2f} deg)")
+            f"{p.theta_limit:.6g} rad ({degrees(p.theta_limit):.2f} deg)")
 
 
 def make_plant_params(overrides: Optional[Mapping[str, Any]] = None) -> SimpleNamespace:
@@ -524,7 +525,7 @@ class PlantModel:
             ct, st, cp, sp = cos(theta), sin(theta), cos(psi), sin(psi)
             if abs(ct) < COS_THETA_MIN:
                 raise SingularPitchError(
-                    f"{NAME}: pitch angle theta = {theta!r} rad ({math.degrees(theta):.2f} deg) "
+                    f"{NAME}: pitch angle theta = {theta!r} rad ({degrees(theta):.2f} deg) "
                     f"reached +-pi/2 at t = {t!r} s, where the Euler-angle kinematics (1) are "
                     "singular", theta)
             ctcp, ctsp, stcp, stsp = ct * cp, ct * sp, st * cp, st * sp  # entries of R
@@ -830,9 +831,9 @@ _PACK_TAU_E_CURRENT = struct.Struct("8d").pack  # with the current V_c given (C9
 
 def _blown_up(theta: float) -> bool:
     """True if ``theta`` [rad] is non-finite or more than half a turn: a blow-up, not a pitch."""
-    return not abs(theta) <= math.pi
+    return not abs(theta) <= pi
 
 
 def _angle(theta: float) -> str:
     """``'-1.5533 rad (-89.00 deg)'``: an angle for error messages."""
-    return f"{theta:.4f} rad ({math.degrees(theta):.2f} deg)"
+    return f"{theta:.4f} rad ({degrees(theta):.2f} deg)"

@@ -1,13 +1,18 @@
 """Compile the components of :data:`components.native.COMPILED` from their own source (Cython).
 
-The same ``.py`` files the pure route runs are compiled by Cython 3 (pure-Python mode: the
-functions and methods become C; the classes stay Python classes, so the FMU state, copies and
-pickles are unchanged). Where it pays, a hot function's locals are annotated ``float``, which
-Cython compiles to C doubles and Python ignores. The C is compiled with ``-O2
+The same ``.py`` files the pure route runs are compiled by Cython 3 (pure-Python mode), with
+the C types of their augmenting ``.pxd`` files beside them (the controller's, channels' and
+networks' fields, ``from libc cimport math``: docs/compiled.md); where it pays, a hot
+function's locals are annotated ``float``, which Cython compiles to C doubles and Python
+ignores. The C is compiled with ``-O2
 -ffp-contract=off -fno-fast-math``: no fused multiply-add and no reassociation, so each
 operation rounds as Python's does; ``math.exp``, ``sin``, ``cos``, ``tanh``, ``sqrt`` and ``**``
 call the same C library functions as CPython, so the compiled route gives the same doubles
-(tests/test_compiled.py compares the bundled scenarios' results.csv byte for byte).
+(tests/test_compiled.py compares the bundled scenarios' results.csv byte for byte). A
+module's ``.pxd`` is compiled with it and is part of its key
+(:func:`components.native.module_key`); each module is compiled alone, seeing no other's
+``.pxd``, so no module imports another's C types (they would be looked up by the absolute
+name ``components.<module>``, which an FMU's bundle lacks).
 
 :func:`compile_into` (``python -m fmus.compiled``) writes ``<module>-<key><suffix>`` files
 into the user's cache (:func:`components.native.compiled_home`); the key hashes the source,
@@ -38,7 +43,8 @@ log = logging.getLogger(__name__)
 
 ROOT = Path(__file__).resolve().parent.parent
 COMPONENTS_DIR = ROOT / "components"
-CFLAGS, DIRECTIVES = native.CFLAGS, native.DIRECTIVES  # declared once, with the key's tag
+# declared once, with the key's tag
+CFLAGS, DIRECTIVES, COMPILE_PACKAGE = native.CFLAGS, native.DIRECTIVES, native.COMPILE_PACKAGE
 
 #: the child that compiles (a fresh process: setuptools and Cython stay out of the caller)
 _CHILD = r"""
@@ -46,11 +52,14 @@ import json, os, sys
 from setuptools import Distribution, Extension
 from Cython.Build import cythonize
 stage, out, jobs = sys.argv[1], sys.argv[2], int(sys.argv[3])
-mods = json.loads(sys.argv[4]); directives = json.loads(sys.argv[5])
+mods = json.loads(sys.argv[4]); directives = json.loads(sys.argv[5]); pkg = sys.argv[6]
+exts = []
+for m in mods:  # each module from its own stage: its .py and its own .pxd, no other's
+    os.chdir(os.path.join(stage, m))
+    ext = Extension(f"{pkg}.{m}", [os.path.join(stage, m, pkg, f"{m}.py")])
+    exts += cythonize([ext], compiler_directives=directives, quiet=True)
 os.chdir(stage)
-exts = [Extension(f"components.{m}", [f"components/{m}.py"]) for m in mods]
-exts = cythonize(exts, compiler_directives=directives, quiet=True, nthreads=jobs)
-dist = Distribution({"ext_modules": exts, "script_name": "compile", "name": "components"})
+dist = Distribution({"ext_modules": exts, "script_name": "compile", "name": pkg})
 cmd = dist.get_command_obj("build_ext")
 cmd.build_lib, cmd.build_temp, cmd.parallel, cmd.inplace = out, "tmp", jobs, False
 dist.run_command("build_ext")
@@ -84,23 +93,29 @@ def _run_compile(modules: Sequence[str], tmp: Path, jobs: int) -> Dict[str, Path
     if why:
         raise CompileError(f"the components cannot be compiled: {why}")
     stage = tmp / "stage"
-    (stage / "components").mkdir(parents=True)
-    (stage / "components" / "__init__.py").write_text("")
     for mod in modules:
-        shutil.copy2(COMPONENTS_DIR / f"{mod}.py", stage / "components" / f"{mod}.py")
+        # a stage of its own per module, with its .pxd and no other's: given another module's
+        # .pxd declaring a class, Cython would turn ``from .rbf import RbfNetwork`` into a C
+        # import of that type by its absolute compile-time name, which no bundle has
+        folder = stage / mod / COMPILE_PACKAGE
+        folder.mkdir(parents=True)
+        (folder / "__init__.py").write_text("")
+        shutil.copy2(COMPONENTS_DIR / f"{mod}.py", folder / f"{mod}.py")
+        if (COMPONENTS_DIR / f"{mod}.pxd").is_file():
+            shutil.copy2(COMPONENTS_DIR / f"{mod}.pxd", folder / f"{mod}.pxd")
     out = tmp / "out"
     env = dict(os.environ)
     env["CFLAGS"] = " ".join(CFLAGS + tuple(env.get("CFLAGS", "").split()))
     t0 = time.perf_counter()
     proc = subprocess.run(
         [sys.executable, "-c", _CHILD, str(stage), str(out), str(jobs), json.dumps(list(modules)),
-         json.dumps(DIRECTIVES)], cwd=stage, env=env, capture_output=True, text=True,
-        timeout=1800)
+         json.dumps(DIRECTIVES), COMPILE_PACKAGE], cwd=stage, env=env, capture_output=True,
+        text=True, timeout=1800)
     if proc.returncode != 0:
         raise CompileError("compiling the components failed:\n" + proc.stderr[-3000:])
     found = {}
     for mod in modules:
-        found[mod] = out / "components" / f"{mod}{native.suffix()}"
+        found[mod] = out / COMPILE_PACKAGE / f"{mod}{native.suffix()}"
         if not found[mod].is_file():
             raise CompileError(f"compiling components/{mod}.py wrote no {found[mod].name}")
     log.info("compiled %d modules in %.0f s", len(found), time.perf_counter() - t0)
@@ -128,8 +143,8 @@ def compile_into(home: Optional[Path] = None, modules: Sequence[str] = native.CO
         home = private_folder(private_folder(root, refuse) / "compiled", refuse)
     else:
         home = private_folder(Path(home), refuse)
-    want = {mod: home / f"{mod}-{native.module_key((COMPONENTS_DIR / f'{mod}.py').read_bytes())}"
-            f"{native.suffix()}" for mod in modules}
+    want = {mod: home / f"{mod}-{native.module_key(COMPONENTS_DIR, mod)}{native.suffix()}"
+            for mod in modules}
     todo = [mod for mod, path in want.items() if not path.is_file()]
     if todo:
         with tempfile.TemporaryDirectory(prefix="antsmc_cc_") as tmp:

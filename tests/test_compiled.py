@@ -178,7 +178,7 @@ def _bundle(tmp_path: Path, compiled_cache: Path, name: str) -> Path:
     shutil.copytree(ROOT / "components", pkg / "components",
                     ignore=shutil.ignore_patterns("__pycache__"))
     (pkg / "__init__.py").write_text("")
-    key = native.module_key((ROOT / "components" / "rbf.py").read_bytes())
+    key = native.module_key(ROOT / "components", "rbf")
     shutil.copyfile(compiled_cache / "compiled" / f"rbf-{key}{native.suffix()}",
                     pkg / "components" / f"rbf{native.suffix()}")
     return pkg / "components"
@@ -206,7 +206,7 @@ def test_an_unsafe_or_stale_cache_file_is_not_loaded(tmp_path, compiled_cache):
     cache = tmp_path / "cache"
     shutil.copytree(compiled_cache, cache)
     os.chmod(cache / "compiled", 0o700)
-    key = native.module_key((ROOT / "components" / "rbf.py").read_bytes())
+    key = native.module_key(ROOT / "components", "rbf")
     so = cache / "compiled" / f"rbf-{key}{native.suffix()}"
     os.chmod(so, 0o666)  # writable by anyone: could have been replaced
     got = _route_in(ROOT / "components", {native.PURE_ENV: "0", "AUV_COSIM_CACHE": str(cache)})
