@@ -28,7 +28,7 @@ from orchestrator.auv.roles import Roles, resolve_roles, roles_of_system
 from orchestrator.auv.verdict import Evidence, VerdictCriteria, decide
 from orchestrator.core.events import EventSchedule
 from orchestrator.core.master import Master, MasterError
-from orchestrator.core.observer import Observer, SavedPoint
+from orchestrator.core.observer import Observer, SavedPoint, reader_of
 from orchestrator.core.system import System
 
 __all__ = ["MetricsObserver", "delta_0_of", "extremes", "failure_kind_of", "parameter_value"]
@@ -279,6 +279,9 @@ class MetricsObserver(Observer):
         self.t_first: Optional[float] = None
         self.status = "not started"
         self.error: Optional[BaseException] = None
+        #: (master, reader of the signals, the commands and the demands), made at the first
+        #: point a master is seen (not state)
+        self._read: Optional[Tuple[Any, Any]] = None
 
     def columns_every_step(self) -> Sequence[str]:
         base = self.signals + self.controls + self.demand_columns + (self.phi_column,) \
@@ -324,6 +327,7 @@ class MetricsObserver(Observer):
         self.lost_range = None
         self.t_last = None
         self.t_first = None
+        self._read = None
 
     def observe(self, k: int, t: float, master: Master) -> None:
         self.t_last = t
@@ -332,20 +336,23 @@ class MetricsObserver(Observer):
         if not self.enabled:
             return
         value = master.value
-        s, c = self.signals, self.controls
-        d = value(s[0])
+        read = self._read
+        if read is None or read[0] is not master:  # the master's reader, made once
+            read = self._read = (master, reader_of(
+                master, self.signals + self.controls + self.demands))
+        values = read[1]()  # delta, alpha, beta, the three commands, the demands
+        d = values[0]
         if self.lost_range is None:  # first point: the default lost range needs delta(t0)
             self.lost_range = self.criteria.lost_range_for(self.delta_0, d)
             self.kpis.range_alarm = self.lost_range
-        alpha, beta = value(s[1]), value(s[2])
+        alpha, beta = values[1], values[2]
         errors = (d - self.delta_0, alpha, beta)
         estimate = self._estimate(value, d, alpha, beta) if self.with_estimator else None
         if self.phi is not None:
             phi = abs(value(self.phi))
             if self.max_abs_phi is None or phi > self.max_abs_phi or phi != phi:
                 self.max_abs_phi = phi
-        self.kpis.update(t, errors, (value(c[0]), value(c[1]), value(c[2])),
-                         [value(x) for x in self.demands], d, estimate)
+        self.kpis.update(t, errors, values[3:6], values[6:], d, estimate)
         if self.recovery is not None:
             rec = self.recovery
             rec.update(t, errors)
@@ -373,6 +380,7 @@ class MetricsObserver(Observer):
 
     def finish(self, status: str, error: Optional[BaseException]) -> None:
         self.status, self.error = status, error
+        self._read = None  # the run's master is not kept
 
     _STATE = ("kpis", "lost_range", "t_first", "t_last", "recovery", "nis_last", "max_abs_phi")
     _STATE_PACKAGES = ("orchestrator.auv.kpis",)

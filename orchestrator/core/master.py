@@ -59,6 +59,7 @@ import logging
 import time as _time
 from dataclasses import dataclass
 from functools import partial
+from operator import itemgetter
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 from orchestrator.core.errors import MasterError
@@ -124,6 +125,52 @@ def _input_runs(type_: str, vals: Any, sources: Sequence[Tuple[Instance, int]],
                                                            p * ctypes.sizeof(src_values._type_))
         return view, []
     return vals, [tuple(r) for r in runs]
+
+
+def slot_reader(slots: Sequence[Tuple[Any, int]]) -> Callable[[], Tuple[Any, ...]]:
+    """A reader of cached values: ``read()`` -> the tuple ``(buffer[p] for buffer, p in slots)``.
+
+    Each run of consecutive slots in one buffer (a port's ctypes array of cached outputs) is
+    one :func:`operator.itemgetter` call (the values are read in C, with no per-value Python
+    call or name lookup); a reader of one buffer is that call alone. The values are read when
+    the reader is called, so they are the buffers' values at that moment.
+
+    Parameters
+    ----------
+    slots : sequence of (buffer, int)
+        Per value, its buffer (indexable) and its position in it, in the order wanted.
+
+    Returns
+    -------
+    callable
+        ``read()`` -> tuple of the values, in the order of ``slots`` (``()`` for no slots).
+    """
+    groups: List[Tuple[Any, List[int]]] = []
+    for buffer, p in slots:
+        if groups and groups[-1][0] is buffer:
+            groups[-1][1].append(p)
+        else:
+            groups.append((buffer, [p]))
+    getters = [partial(itemgetter(*pos), buffer) if len(pos) > 1
+               else partial(_one, buffer, pos[0]) for buffer, pos in groups]
+    if not getters:
+        return tuple
+    if len(getters) == 1:
+        return getters[0]
+    if len(getters) == 2:
+        first, second = getters
+        return lambda: first() + second()
+
+    def read() -> Tuple[Any, ...]:
+        out: Tuple[Any, ...] = ()
+        for get in getters:
+            out += get()
+        return out
+    return read
+
+
+def _one(buffer: Any, p: int) -> Tuple[Any]:
+    return (buffer[p],)
 
 
 @dataclass(frozen=True)
@@ -260,6 +307,25 @@ class Master:
             for port in inst.outputs.values():
                 for name, p in zip(port.names, port.pos):
                     self._value_at[f"{inst.name}.{name}"] = (port.values, p)
+        # the row (System.columns order) read by one reader, built once
+        row_slots = []
+        for inst in self.order:
+            for t in RECORDED_TYPES:
+                port = inst.outputs.get(t)
+                if port is not None:
+                    row_slots.extend((port.values, p) for p in port.pos)
+        self._row_reader = slot_reader(row_slots)
+        self._bind_steps()
+
+    def _bind_steps(self) -> None:
+        """The plans' calls as flat tuples for :meth:`step`'s loop (no attribute lookups).
+
+        Built from :attr:`_plans` (the same objects: an event's modifications, made in place
+        in a plan's lists, are seen here too); call it again after replacing a plan's calls.
+        """
+        self._steps = [(plan.inst, plan.sets, plan.do_step, plan.hot, plan.full)
+                       for plan in self._plan_order]
+        self._unit_rates = all(plan.rate == 1 for plan in self._plan_order)
 
     def _fail(self, inst: Instance, call: str, status: int, t: float) -> None:
         label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
@@ -357,7 +423,25 @@ class Master:
                 full = True
                 break
         # the loops of transfer, _do_step and read, inlined (the hot path of a run)
-        if self.scheme == "gs":
+        if self.scheme == "gs" and self._unit_rates:  # every instance steps, with step h
+            for inst, sets, do_step, hot, full_reads in self._steps:
+                for call, vals, runs, name, mods in sets:
+                    for a, b, src_values, p, q in runs:
+                        vals[a:b] = src_values[p:q]
+                    if mods:
+                        for i, mod in mods:
+                            vals[i] = mod.apply(vals[i])
+                    status = call()
+                    if status > 1:
+                        self._fail(inst, name, status, t)
+                status = do_step(t, h, 1)
+                if status > 1:
+                    self._fail(inst, "fmi2DoStep", status, t)
+                for call, name in full_reads if full else hot:
+                    status = call()
+                    if status > 1:
+                        self._fail(inst, name, status, t1)
+        elif self.scheme == "gs":
             for plan in self._plan_order:
                 if k % plan.rate == 0:
                     for call, vals, runs, name, mods in plan.sets:
@@ -407,19 +491,25 @@ class Master:
         Complete only at points where an observer's :meth:`Observer.wants_row` was true
         (otherwise the outputs not needed every step hold older values).
         """
-        out: List[float] = []
-        for inst in self.order:
-            for t in RECORDED_TYPES:
-                port = inst.outputs.get(t)
-                if port is not None:
-                    values = port.values
-                    out.extend([values[p] for p in port.pos])
-        return out
+        return list(self._row_reader())
 
     def value(self, column: str) -> float:
         """Cached value of ``instance.variable`` (current for every-step columns)."""
         values, p = self._value_at[column]
         return values[p]
+
+    def reader(self, columns: Sequence[str]) -> Callable[[], Tuple[Any, ...]]:
+        """A reader of the cached values of ``columns``: ``read()`` -> their tuple, now.
+
+        What :meth:`value` gives for each column, read in one go (:func:`slot_reader`): an
+        observer that reads the same columns at every point makes its reader once.
+
+        Raises
+        ------
+        KeyError
+            A column that is not an output of the system.
+        """
+        return slot_reader([self._value_at[c] for c in columns])
 
     def run(self) -> RunInfo:
         """Initialize, step to the stop time, terminate; observers see every point.

@@ -9,13 +9,13 @@ never writes files: observers do. Generic: nothing here knows the domain.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, NamedTuple, Optional, Sequence
+from typing import TYPE_CHECKING, Any, Callable, NamedTuple, Optional, Sequence, Tuple
 
 if TYPE_CHECKING:  # type hints only: the master imports this module
     from orchestrator.core.master import Master
     from orchestrator.core.system import System
 
-__all__ = ["Observer", "SavedPoint", "has_state"]
+__all__ = ["Observer", "SavedPoint", "has_state", "reader_of"]
 
 
 class SavedPoint(NamedTuple):
@@ -84,3 +84,17 @@ class Observer:
 def has_state(observer: Observer) -> bool:
     """True if ``observer`` carries a state across a state file (its class has :meth:`state`)."""
     return type(observer).state is not Observer.state
+
+
+def reader_of(master: Any, columns: Sequence[str]) -> Callable[[], Tuple[Any, ...]]:
+    """``read()`` -> the tuple of ``master.value(c)`` for each of ``columns``, at the call.
+
+    The master's own reader (:meth:`orchestrator.core.master.Master.reader`: one C call per
+    buffer, made once) where it has one; else (a stand-in with only ``value``, e.g. a replay
+    or a test's) the values one by one through ``master.value``, in the order of ``columns``.
+    """
+    reader = getattr(master, "reader", None)
+    if reader is not None:
+        return reader(columns)
+    value, columns = master.value, tuple(columns)
+    return lambda: tuple([value(c) for c in columns])

@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, List, Optional, Sequence, Tuple
 
 from orchestrator.core import output
-from orchestrator.core.observer import Observer, SavedPoint
+from orchestrator.core.observer import Observer, SavedPoint, reader_of
 from orchestrator.core.output import OutputWriteError
 from orchestrator.core.system import System
 
@@ -147,6 +147,7 @@ class _RowObserver(Observer):
         self._hi: List[float] = []
         self._nan: List[bool] = []
         self._last_row: Tuple[int, List[float]] = (-1, [])  # (k, row) of the newest row
+        self._read: Optional[Tuple[Any, Any]] = None  # (master, reader of the extremes)
 
     def columns_every_step(self) -> Sequence[str]:
         return self.extremes_wanted
@@ -158,6 +159,7 @@ class _RowObserver(Observer):
         for c in self.extremes:
             self.columns.extend(extreme_columns(c))
         self._reset_extremes()
+        self._read = None
 
     def _reset_extremes(self) -> None:
         n = len(self.extremes)
@@ -168,16 +170,24 @@ class _RowObserver(Observer):
 
     def observe(self, k: int, t: float, master: Master) -> None:
         if self.extremes:
-            lo, hi, nan = self._lo, self._hi, self._nan
-            value = master.value
-            for i, c in enumerate(self.extremes):
-                v = value(c)
+            read = self._read
+            if read is None or read[0] is not master:  # the master's reader, made once
+                read = self._read = (master, reader_of(master, self.extremes))
+            values = read[1]()
+            lo, hi = self._lo, self._hi
+            i = 0
+            for v in values:
                 if v < lo[i]:
                     lo[i] = v
                 if v > hi[i]:
                     hi[i] = v
-                if v != v:
-                    nan[i] = True
+                i += 1
+            total = sum(values)
+            if total != total:  # a NaN among them (or inf - inf): which ones
+                nan = self._nan
+                for i, v in enumerate(values):
+                    if v != v:
+                        nan[i] = True
         if k % self.every == 0:
             row = [t]
             row.extend(master.row())
@@ -191,6 +201,9 @@ class _RowObserver(Observer):
 
     def _row(self, row: List[float]) -> None:
         raise NotImplementedError
+
+    def finish(self, status: str, error: Optional[BaseException]) -> None:
+        self._read = None  # the run's master is not kept
 
     def state(self) -> Optional[Any]:
         """The extremes since the last row, and that row with its k (``--save-state``)."""
@@ -515,6 +528,7 @@ class CsvRecorder(_RowObserver):
         return self.write_error
 
     def finish(self, status: str, error: Optional[BaseException]) -> None:
+        super().finish(status, error)
         if not self._opened:
             return
         if self._fh is not None:
