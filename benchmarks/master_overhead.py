@@ -35,7 +35,8 @@ timers (timers change what they time: the split is a share, the total is the CPU
 The floor is :func:`benchmarks.run.bench_fmi_floor` (this tree's harness): the 9 calls of a
 step (set, doStep, get per FMU) into a do-nothing pythonfmu FMU, and the same calls at the
 numbers of values the real calls move into an FMU whose accessors do no work (the bridge
-floor); these are wall-time loops of a few microseconds.
+floor), timed here in CPU time (the harness's loops with their clock replaced by
+``time.process_time``; medians of 7 interleaved rounds).
 
 With valgrind (``--instructions``, default when it is installed), the instructions per macro
 step of the API's observer set (recorder and metrics) and of the bare master are counted for
@@ -231,9 +232,11 @@ print("RESULT " + json.dumps({"cpu_us": cpu / n * 1e6, "wall_timed_us": wall / n
 
 # the floor: this tree's harness, the do-nothing FMU and the bridge FMU (benchmarks/run.py)
 _FLOOR_CHILD = r"""
-import json, runpy, sys, tempfile
+import json, runpy, sys, tempfile, time, types
 from pathlib import Path
 h = runpy.run_path(sys.argv[1])
+# timed in CPU time, as everything else here (the harness's loops use perf_counter)
+h["_time_calls"].__globals__["time"] = types.SimpleNamespace(perf_counter=time.process_time)
 with tempfile.TemporaryDirectory() as work:
     f = h["bench_fmi_floor"](Path(work), int(sys.argv[2]))
     values = json.loads(sys.argv[3])
@@ -519,7 +522,7 @@ def markdown(r: Dict[str, Any]) -> str:
               f"{f['do_nothing_9_calls']:.1f} us per step; the same calls at the numbers of "
               f"values the real calls move, into an FMU whose accessors do no work (the "
               f"bridge floor: ctypes and pythonfmu's C++ alone): {f['bridge_at_values']:.1f} "
-              "us (wall-time loops, this tree's harness, benchmarks/run.py). The FMI calls' "
+              "us (CPU time, this tree's harness, benchmarks/run.py). The FMI calls' "
               "part above is to be read against the bridge floor; the adapters' and the "
               "master's parts are what lies above it and the components."]
     if "instructions_per_step" in r:
