@@ -32,6 +32,7 @@ setup(
                                     "orchestrator", "orchestrator.*"]) + sorted(BUNDLED)
     + sorted(DOCS),
     package_dir={**BUNDLED, **DOCS},
-    package_data={"fmus": ["*.c", "*.h"], **{name: ["*.toml"] for name in BUNDLED},
-                  "orchestrator.docs": ["*.md"]},
+    # components/*.pxd: the compiled route's C declarations (docs/compiled.md)
+    package_data={"fmus": ["*.c", "*.h"], "components": ["*.pxd"],
+                  **{name: ["*.toml"] for name in BUNDLED}, "orchestrator.docs": ["*.md"]},
 )
