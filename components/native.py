@@ -29,6 +29,7 @@ import logging
 import os
 import stat
 import sys
+import types
 from pathlib import Path
 from typing import Dict, Optional, Union
 
@@ -50,9 +51,14 @@ CACHE_ENV = "AUV_COSIM_CACHE"
 #: the complex power of Cython's Python-3 default, which rounded tau_u 1 ulp off at t = 0)
 CFLAGS = ("-O2", "-ffp-contract=off", "-fno-fast-math", "-g0")
 DIRECTIVES = {"language_level": 3, "binding": True, "cpow": True}
-#: The package name the modules are compiled under: their classes' ``__module__`` and the
-#: name Cython registers each in ``sys.modules`` by (docs/compiled.md, "Known limits").
-COMPILE_PACKAGE = "components"
+#: The package name the modules are compiled under, which no module is ever imported by.
+#: Cython bakes a module's compile-time name in: at its import it enters itself in
+#: ``sys.modules`` under that name (when absent), finds ``from .antsmc_law import channel_law``
+#: by that name first, and gives it to the classes it defines as ``__module__``. Compiled as
+#: ``components.*``, an FMU bundle's controller bound the host's own ``components.antsmc_law``
+#: (or another FMU's) and its classes were not its bundle's, so the FMU state refused them.
+#: :class:`_CompiledLoader` undoes all three (the name is unique to make that safe).
+COMPILE_PACKAGE = "_auv_cosim_compiled"
 #: What a compiled module is made with, part of its key: a change rebuilds every module.
 COMPILE_TAG = " ".join(("cython3", f"package={COMPILE_PACKAGE}") + CFLAGS
                        + tuple(f"{k}={v}" for k, v in sorted(DIRECTIVES.items())))
@@ -136,6 +142,28 @@ def _unsafe(path: Path, folder: bool) -> Optional[str]:
     return None
 
 
+class _CompiledLoader(importlib.machinery.ExtensionFileLoader):
+    """Loads a compiled module as the module it is loaded as, not by its compile-time name.
+
+    After the module runs: its entry in ``sys.modules`` under :data:`COMPILE_PACKAGE` is
+    removed (so the next compiled module's relative imports resolve in its own package), and
+    its classes' ``__module__`` is the name it was loaded by (what ``components/state.py``
+    records, and pickle finds).
+    """
+
+    def exec_module(self, module: types.ModuleType) -> None:  # noqa: D102 - the ABC's
+        super().exec_module(module)
+        baked = f"{COMPILE_PACKAGE}.{module.__name__.rpartition('.')[2]}"
+        if baked != module.__name__ and sys.modules.get(baked) is module:
+            del sys.modules[baked]
+        for value in list(vars(module).values()):
+            if isinstance(value, type) and value.__module__ == baked:
+                try:
+                    value.__module__ = module.__name__
+                except TypeError:  # an extension type's name is fixed (none is compiled here)
+                    pass
+
+
 class _Finder(importlib.abc.MetaPathFinder):
     """Imports ``<package>.<module>`` of :data:`COMPILED` by the route chosen at install."""
 
@@ -160,8 +188,7 @@ class _Finder(importlib.abc.MetaPathFinder):
             return None
         chosen = self.choice[mod]
         if isinstance(chosen, Path):
-            loader: importlib.abc.Loader = importlib.machinery.ExtensionFileLoader(
-                fullname, str(chosen))
+            loader: importlib.abc.Loader = _CompiledLoader(fullname, str(chosen))
             return importlib.util.spec_from_file_location(fullname, str(chosen), loader=loader)
         source = str(self.folder / f"{mod}.py")
         loader = importlib.machinery.SourceFileLoader(fullname, source)

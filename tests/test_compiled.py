@@ -315,3 +315,70 @@ def test_compiling_first_leaves_a_cache_the_fmu_cache_accepts(tmp_path, monkeypa
     assert files["guidance"].parent == root / "compiled" and files["guidance"].is_file()
     assert os.stat(root).st_mode & 0o777 == os.stat(root / "compiled").st_mode & 0o777 == 0o700
     assert cached_fmu_dir(build=False) == root / "fmus" / cached_fmu_dir(build=False).name
+
+
+# a host process that has imported this package's compiled components, then drives the
+# compiled controller FMU: its bundle's modules, and its state saved, restored, continued
+_STATE_CHILD = r"""
+import json, sys
+import components.controller as host
+from components import native
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+fmu = sys.argv[1]
+md = read_model_description(fmu)
+vr = {v.name: v.valueReference for v in md.modelVariables}
+outs = [vr[n] for n in ("tau_u", "tau_q", "tau_r", "S_u", "lambda_hat_q", "W_norm_r")]
+ins = [vr[n] for n in ("delta", "alpha", "beta", "u", "q", "r")]
+def make(name):
+    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu), instanceName=name,
+                  modelIdentifier=md.coSimulation.modelIdentifier)
+    s.instantiate(); s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode(); s.exitInitializationMode()
+    return s
+def run(s, k0, k1):
+    rows = []
+    for k in range(k0, k1):
+        s.setReal(ins, [10.0 - 0.02 * k, 0.1, 0.05, 0.01 * k, 0.001, -0.002])
+        rows.append(s.getReal(outs))
+        s.doStep(k * 0.01, 0.01)
+    return rows
+a = make("a")
+run(a, 0, 50)
+state = bytes(a.serializeFMUstate(a.getFMUstate()))
+rest = run(a, 50, 100)
+b = make("b")
+b.setFMUstate(b.deSerializeFMUstate(state))
+again = run(b, 50, 100)
+bundle = {k.rsplit(".", 1)[1]: m for k, m in sys.modules.items()
+          if k.startswith("antsmc_") and k.endswith((".controller", ".antsmc_law"))}
+ctrl, law = bundle["controller"], bundle["antsmc_law"]
+print(json.dumps({
+    "same": rest == again, "rows": len(again),
+    "own": ctrl.channel_law is law.channel_law and ctrl.Channel is law.Channel,
+    "not_host": ctrl.channel_law is not host.channel_law,
+    "class_module": ctrl.AntsmcController.__module__ == ctrl.__name__,
+    "compiled": [m.__file__.endswith(native.suffix()) for m in (ctrl, law, host)],
+    "baked": sorted(k for k in sys.modules if k.startswith(native.COMPILE_PACKAGE))}))
+"""
+
+
+@pytest.mark.fmu
+def test_a_compiled_fmu_runs_its_own_modules_and_keeps_its_state(compiled_fmus, compiled_cache):
+    """Cython bakes a module's compile-time name in: it enters the module in ``sys.modules``
+    by that name, resolves ``from .antsmc_law import ...`` by it first, and names its classes'
+    module by it. Compiled as ``components.*``, the controller FMU's bundle, in a host that had
+    imported this package, bound the host's ``components.antsmc_law``, and fmi2GetFMUstate
+    failed: its classes were not its bundle's (found in the review of issue #33; the tests of
+    FMU state ran pure). Here, in such a host: the bundle's modules are its own, compiled, no
+    compile-time name is left in ``sys.modules``, and the state saved at 0.5 s, restored in a
+    fresh instance and continued gives the same 50 rows, bit for bit."""
+    env = dict(os.environ, AUV_COSIM_PURE="0", AUV_COSIM_CACHE=str(compiled_cache))
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + env.get("PYTHONPATH", "").split(os.pathsep))
+    proc = subprocess.run([sys.executable, "-c", _STATE_CHILD,
+                           str(compiled_fmus / "AntsmcController.fmu")], env=env,
+                          capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got == {"same": True, "rows": 50, "own": True, "not_host": True,
+                   "class_module": True, "compiled": [True, True, True], "baked": []}, got
