@@ -290,7 +290,8 @@ def test_the_compiled_controller_in_a_c_host_is_bit_identical_and_falls_back(
     if python == "second":
         extra.update(AUV_FMU_LIBPYTHON=str(SECOND_LIBPYTHON), AUV_FMU_PYTHONHOME="/usr")
     case = compiled_case
-    for pure, loader in (("0", "ExtensionFileLoader"), ("1", "SourceFileLoader")):
+    # compiled: components.native's _CompiledLoader, an ExtensionFileLoader
+    for pure, loader in (("0", "native._CompiledLoader"), ("1", "SourceFileLoader")):
         out = tmp_path / f"out-{pure}.txt"
         proc = run_host(c_host, case, out, _native_env({**extra, "AUV_COSIM_PURE": pure}))
         assert_reproduces(proc, case, out)
