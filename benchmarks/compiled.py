@@ -110,8 +110,12 @@ def _run(cache: Path, pure: bool, stop: float) -> Dict[str, Any]:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def measure(reps: int, stop: float) -> Dict[str, Any]:
-    """Compile, then time both routes ``reps`` times each (ABBA); see the module notes."""
+def measure(reps: int, stop: float, instructions: bool = False) -> Dict[str, Any]:
+    """Compile, then time both routes ``reps`` times each (ABBA); see the module notes.
+
+    ``instructions``: also count each route's instructions per macro step with callgrind
+    (:func:`benchmarks.instructions.count_instructions`: the master and the in-process loop).
+    """
     from components import native
     from fmus.build import build_all
     from fmus.compiled import compile_into
@@ -139,6 +143,15 @@ def measure(reps: int, stop: float) -> Dict[str, Any]:
                 runs[route].append(_run(cache, route == "pure", stop))
             for route in reversed(order):
                 master[route].append(_master(cache, route == "pure", stop, fmu_dirs[route]))
+        counted = None
+        if instructions:  # callgrind: figures the machine's load cannot move
+            from benchmarks.instructions import count_instructions
+
+            counted = count_instructions(
+                {"pure": ROOT, "compiled": ROOT}, fmu_dirs, [], None,
+                whats=("master_gs", "components"),
+                envs={route: {"AUV_COSIM_PURE": "1" if route == "pure" else "0",
+                              "AUV_COSIM_CACHE": str(cache)} for route in fmu_dirs})
     med = {route: statistics.median(r["us_per_step"] for r in rs) for route, rs in runs.items()}
     parts = {route: {k: statistics.median(r["parts_us"][k] for r in rs)
                      for k in rs[0]["parts_us"]} for route, rs in runs.items()}
@@ -157,7 +170,7 @@ def measure(reps: int, stop: float) -> Dict[str, Any]:
         "master_us_per_step": m_med, "master_speedup": m_med["pure"] / m_med["compiled"],
         "master_identical": m_digests["pure"] == m_digests["compiled"]
         and len(m_digests["pure"]) == 1,
-        "fmu_build_s": build_s, "fmu_bytes": fmu_bytes,
+        "fmu_build_s": build_s, "fmu_bytes": fmu_bytes, "instructions": counted,
     }
 
 
@@ -194,6 +207,21 @@ def markdown(r: Dict[str, Any]) -> str:
               "The component shares are timed in a second run of each child with the entry "
               "points wrapped (controller: evaluate and advance; plant: step; the wrappers' own "
               "cost is inside them)."]
+    ins = r.get("instructions")
+    if ins:
+        lines += ["", f"## Instructions per macro step (callgrind, steps {ins['k_on']} to "
+                  f"{ins['k_off']})", "", "Counted by `benchmarks/instructions.py` (the "
+                  "machine's load cannot move them; instructions are not time). Thousands of "
+                  "instructions per step.", "", "| | pure | compiled | ratio |",
+                  "|---|---|---|---|"]
+        for name, key in (("components in-process (Gauss-Seidel order)", "components"),
+                          ("master through the FMUs (Gauss-Seidel, recorder)", "master_gs")):
+            p, c = ins["pure"][key], ins["compiled"][key]
+            lines.append(f"| {name} | {p / 1e3:.1f} | {c / 1e3:.1f} | {p / c:.2f} |")
+        p = ins["pure"]["master_gs"] - ins["pure"]["components"]
+        c = ins["compiled"]["master_gs"] - ins["compiled"]["components"]
+        lines.append(f"| the FMI route above the components (master - components) | "
+                     f"{p / 1e3:.1f} | {c / 1e3:.1f} | {p / c:.2f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -204,8 +232,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--reps", type=int, default=6)
     ap.add_argument("--stop", type=float, default=60.0)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    ap.add_argument("--instructions", action=argparse.BooleanOptionalAction,
+                    default=None, help="also count instructions with callgrind (default: "
+                    "where valgrind is found)")
     args = ap.parse_args(argv)
-    r = measure(args.reps, args.stop)
+    if args.instructions is None:
+        from benchmarks.instructions import available
+
+        args.instructions = available() is None
+    r = measure(args.reps, args.stop, args.instructions)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "compiled.json").write_text(json.dumps(r, indent=2) + "\n")
     (args.out / "compiled.md").write_text(markdown(r))

@@ -139,10 +139,11 @@ def _toggle_library(work: Path) -> Path:
     return lib
 
 
-def _count(tree: Path, code: str, work: Path, label: str) -> int:
+def _count(tree: Path, code: str, work: Path, label: str,
+           env_extra: Optional[Dict[str, str]] = None) -> int:
     """Instructions collected by callgrind in one child (``code`` run from ``tree``)."""
     out = work / f"callgrind.{label}.out"
-    env = dict(os.environ, PYTHONPATH=str(tree), PYTHONHASHSEED="0")
+    env = dict(os.environ, PYTHONPATH=str(tree), PYTHONHASHSEED="0", **(env_extra or {}))
     proc = subprocess.run(
         ["valgrind", "--tool=callgrind", "--collect-atstart=no",
          f"--callgrind-out-file={out}", sys.executable, "-c", code],
@@ -163,7 +164,8 @@ WHATS = ("master_gs", "master_jacobi", "components")
 def count_instructions(trees: Dict[str, Path], fmu_dirs: Dict[str, Path],
                        counts: List[List[int]], bridge_fmu: Optional[Path],
                        k_on: int = K_ON, k_off: int = K_OFF,
-                       whats: Sequence[str] = WHATS) -> Dict[str, Any]:
+                       whats: Sequence[str] = WHATS,
+                       envs: Optional[Dict[str, Dict[str, str]]] = None) -> Dict[str, Any]:
     """Instructions per macro step of each tree (master GS, Jacobi, components) and the floor.
 
     Parameters
@@ -180,6 +182,9 @@ def count_instructions(trees: Dict[str, Path], fmu_dirs: Dict[str, Path],
         Counted: the macro steps after ``k_on`` up to ``k_off``.
     whats : sequence of str
         The figures of each tree (of :data:`WHATS`).
+    envs : dict, optional
+        Label -> environment variables of that label's children (e.g. the components'
+        route, ``AUV_COSIM_PURE``), over this process's.
 
     Returns
     -------
@@ -203,7 +208,8 @@ def count_instructions(trees: Dict[str, Path], fmu_dirs: Dict[str, Path],
                 counts=counts, bridge=str(bridge_fmu), harness=HARNESS)))
         # callgrind's counts do not depend on what else runs: use both cores
         with ThreadPoolExecutor(max_workers=max(1, min(2, os.cpu_count() or 1))) as pool:
-            got = list(pool.map(lambda j: _count(j[2], j[3], work, f"{j[0]}-{j[1]}"), jobs))
+            got = list(pool.map(lambda j: _count(j[2], j[3], work, f"{j[0]}-{j[1]}",
+                                                 (envs or {}).get(j[0])), jobs))
     res: Dict[str, Any] = {"steps": steps, "k_on": k_on, "k_off": k_off}
     for (label, what, _, _), n in zip(jobs, got):
         if label == "floor":
