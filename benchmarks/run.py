@@ -212,9 +212,17 @@ def bench_profile(fmu_dir: Path, stop: float) -> Dict[str, Any]:
     n = sc.n_steps
     top = sorted(((v[2], f"{Path(k[0]).name}:{k[2]}") for k, v in stats.stats.items()),
                  reverse=True)[:12]
+    note = "cProfile inflates Python call costs; compare the shares, not the absolute us"
+    if inside == 0.0:  # the entry points never showed: compiled (Cython's are not profiled)
+        return {"simulated_s": stop, "steps": n, "us_per_step_profiled": 1e6 * total / n,
+                "us_per_step_by_part": None, "us_per_step_fmi_layers": None,
+                "share_components_pct": None, "share_fmi_layers_pct": None,
+                "note": "the FMUs' components run compiled, which cProfile does not see: no "
+                        "shares (build the FMUs with auv-cosim build --pure to profile them)",
+                "top_self_time": [{"function": name, "us_per_step": 1e6 * tt / n}
+                                  for tt, name in top]}
     return {
-        "simulated_s": stop, "steps": n,
-        "note": "cProfile inflates Python call costs; compare the shares, not the absolute us",
+        "simulated_s": stop, "steps": n, "note": note,
         "us_per_step_profiled": 1e6 * total / n,
         "us_per_step_by_part": {k: 1e6 * v / n for k, v in parts.items()},
         "us_per_step_fmi_layers": 1e6 * (total - inside) / n,
@@ -738,7 +746,9 @@ def markdown(res: Dict[str, Any]) -> str:
     rtf = s["runs"]["a_master_gs"]["real_time_factor"]
     lines.append(f"| real-time factor, master GS | {rtf:.0f} | >= 300 |")
     p = res.get("profile")
-    if p:
+    if p and p["share_components_pct"] is None:
+        lines += ["", f"Where the time goes (cProfile): not measured: {p['note']}."]
+    elif p:
         lines += ["", f"Where the time goes (cProfile, {p['simulated_s']:g} s): components "
                   f"{p['share_components_pct']:.0f} %, FMI layers "
                   f"{p['share_fmi_layers_pct']:.0f} % of {p['us_per_step_profiled']:.0f} "

@@ -9,6 +9,8 @@ import json
 
 import pytest
 
+from components import native
+
 pytestmark = pytest.mark.fmu
 
 
@@ -24,9 +26,12 @@ def test_benchmark_harness_quick(tmp_path):
         assert runs[name]["median"] > 0 and runs[name]["real_time_factor"] > 0
     assert "a_over_b (master GS / direct)" in res["speed"]["ratios"]
     prof = res["profile"]
-    assert 0 < prof["share_components_pct"] < 100
-    assert set(prof["us_per_step_by_part"]) == {"plant (RK4 step)", "target + sensor",
-                                                "controller evaluate", "controller advance"}
+    if native.pure_forced():  # the FMUs run their sources: cProfile sees the components
+        assert 0 < prof["share_components_pct"] < 100
+        assert set(prof["us_per_step_by_part"]) == {"plant (RK4 step)", "target + sensor",
+                                                    "controller evaluate", "controller advance"}
+    else:  # compiled components are invisible to cProfile: no share is made up
+        assert prof["share_components_pct"] is None and "compiled" in prof["note"], prof
     calls = res["calls"]
     assert set(calls["fmu_us_per_step"]) == {f"{i} {c}" for i in ("plant", "target", "controller")
                                              for c in ("set", "doStep", "get")}
