@@ -83,6 +83,25 @@ def built_fmus(tmp_path_factory: pytest.TempPathFactory):
     assert not changed, f"a test changed the session's FMUs in {out}: {changed}"
 
 
+@pytest.fixture(scope="session")
+def compiled_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The test run's cache folder (``$AUV_COSIM_CACHE``, :func:`_private_fmu_cache`) holding
+    the compiled modules of today's sources (tests/test_compiled.py,
+    tests/test_compiled_fmus.py): compiled once per test run by the first xdist worker that
+    needs them, under an exclusive lock, as ``built_fmus`` is built; the other workers wait
+    for that compile and use it (``fmus.compiled.compile_into`` compiles only the modules
+    whose file is missing, and writes each under a temporary name, renamed)."""
+    from components import native
+    from fmus.compiled import compile_into, unavailable
+    from orchestrator.fmu_cache import _build_lock
+
+    why = unavailable()
+    assert why is None, f"the compiled route cannot be tested here: {why}"
+    with _build_lock(run_folder(tmp_path_factory) / ".compiled.lock", lambda _text: None):
+        compile_into()  # into native.compiled_home(), its folders made private
+    return native.cache_home()
+
+
 def _seed_cache(fmu_dir: Path) -> None:
     """The test run's FMU cache ($AUV_COSIM_CACHE) filled with a copy of the build in
     ``fmu_dir`` instead of a build of its own, by the cache's own code (its lock, its record,

@@ -1,7 +1,9 @@
 """The compiled route of the components (issue #33): the same doubles as the pure route.
 
-The modules of ``components.native.COMPILED`` are compiled once for this module by
-``fmus.compiled`` (Cython, ``-ffp-contract=off``) into a private cache folder; each route
+The modules of ``components.native.COMPILED`` are compiled once per test run by
+``fmus.compiled`` (Cython, ``-ffp-contract=off``) into the run's private cache folder
+(tests/conftest.py ``compiled_cache``, shared with tests/test_compiled_fmus.py, where the
+FMUs built with them are checked); each route
 then runs in its own child process (the route is chosen once per process, at the import of
 ``components``). The comparisons are exact (bytes of the recorded doubles): the compiled
 code performs the same IEEE operations in the same order and calls the same C library, so
@@ -13,8 +15,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
-import re
 import shutil
 import subprocess
 import sys
@@ -58,67 +58,6 @@ def _child(env_extra: dict) -> dict:
                           timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])
-
-
-@pytest.fixture(scope="module")
-def compiled_cache() -> Path:
-    """The test session's cache folder (``$AUV_COSIM_CACHE``, tests/conftest.py) holding the
-    compiled modules of today's sources (compiled once; the FMU build below reuses them)."""
-    from fmus.compiled import compile_into, unavailable
-
-    why = unavailable()
-    assert why is None, f"the compiled route cannot be tested here: {why}"
-    compile_into()  # into native.compiled_home(), its folders made private
-    return native.cache_home()
-
-
-@pytest.fixture(scope="module")
-def compiled_fmus(compiled_cache: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Every FMU built with the compiled route (the modules beside their sources)."""
-    from fmus.build import build_all
-
-    out = tmp_path_factory.mktemp("fmus-compiled")
-    build_all(out, pure=False)
-    return out
-
-
-# the fingerprints (tests/fingerprint.py) of every bundled scenario through the FMUs, and the
-# route each FMU's bundle took
-_FMU_CHILD = r"""
-import json, sys
-sys.path.insert(0, sys.argv[1])
-from fingerprint import main
-main([sys.argv[2], sys.argv[3]])
-routes = {name: mod.route(name.rsplit(".", 1)[0]) for name, mod in list(sys.modules.items())
-          if name.startswith("antsmc_") and name.endswith(".components.native")}
-print(json.dumps(routes))
-"""
-
-
-@pytest.mark.fmu
-def test_every_bundled_scenario_through_compiled_fmus_has_the_committed_fingerprint(
-        compiled_fmus, tmp_path):
-    """tests/test_fingerprints.py on the compiled route: results.csv, metrics and verdict of
-    every bundled scenario, SHA-256 equal to tests/data/fingerprints.json (made by the pure
-    code before issue #21); the bundles report the compiled modules as loaded."""
-    from fingerprint import platform_key
-
-    saved = json.loads((ROOT / "tests" / "data" / "fingerprints.json").read_text())
-    if platform_key() != saved["platform"]:
-        pytest.skip(f"fingerprints made on {saved['platform']}, this is {platform_key()}")
-    out = tmp_path / "fp.json"
-    env = dict(os.environ, AUV_COSIM_PURE="0", PYTHONPATH=str(ROOT))
-    proc = subprocess.run([sys.executable, "-c", _FMU_CHILD, str(ROOT / "tests"), str(out),
-                           str(compiled_fmus)], env=env, capture_output=True, text=True,
-                          timeout=1800, cwd=ROOT)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    routes = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert len(routes) >= 5, routes  # the bundles of the FMUs the scenarios load
-    for pkg, route in routes.items():
-        assert route and all(v.startswith("compiled: ") for v in route.values()), (pkg, route)
-    got = json.loads(out.read_text())["scenarios"]
-    differ = sorted(n for n in saved["scenarios"] if got.get(n) != saved["scenarios"][n])
-    assert not differ, f"the compiled FMUs differ from the committed fingerprints on {differ}"
 
 
 def test_every_direct_scenario_is_byte_identical_between_the_routes(compiled_cache):
@@ -239,67 +178,6 @@ def test_the_route_is_logged_once(compiled_cache):
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("components: ")]
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith("components: compiled " + ", ".join(sorted(native.COMPILED)))
-
-
-# a second interpreter of the build's version: Debian's CPython beside the build's (pyenv)
-SECOND_LIBPYTHON = Path(f"/usr/lib/x86_64-linux-gnu/libpython{sys.version_info.major}."
-                        f"{sys.version_info.minor}.so.1.0")
-
-
-@pytest.fixture(scope="module")
-def compiled_case(compiled_fmus: Path, built_fmus: dict,
-                  tmp_path_factory: pytest.TempPathFactory):
-    """test_thirdparty's hosted controller (its inputs and recorded outputs, made with the
-    pure FMUs), with the binary and resources of the compiled FMU."""
-    from fmpy import extract, read_model_description
-    from test_thirdparty import HostCase, host_case
-
-    tmp_path = tmp_path_factory.mktemp("compiled-host")
-    (tmp_path / "hosted").mkdir()
-    case = host_case("AntsmcController", built_fmus, tmp_path / "hosted", {})
-    fmu = compiled_fmus / "AntsmcController.fmu"
-    unzipped = Path(extract(str(fmu), unzipdir=str(tmp_path / "unzipped")))
-    return HostCase(case.ident, fmu, unzipped / "binaries" / "linux64" / "AntsmcController.so",
-                    (unzipped / "resources").as_uri(), read_model_description(str(fmu)).guid,
-                    case.script, case.expected)
-
-
-def _loaded(stderr: str, module: str) -> str:
-    """How PYTHONVERBOSE says ``<bundle>.components.<module>`` was imported."""
-    hits = [ln for ln in stderr.splitlines()
-            if f".components.{module}'" in ln and ln.startswith("import ")]
-    assert hits, stderr[-3000:]
-    return hits[0]
-
-
-@pytest.mark.fmu
-@pytest.mark.parametrize("python", ["build", "second"])
-def test_the_compiled_controller_in_a_c_host_is_bit_identical_and_falls_back(
-        python, compiled_case, c_host, tmp_path):
-    """The compiled controller FMU in the C host with no Python set-up (tests/test_thirdparty),
-    on the build's Python and on a second CPython of the same version (Debian's, through
-    AUV_FMU_LIBPYTHON and AUV_FMU_PYTHONHOME): its compiled modules load (the same ABI) and the
-    outputs over 5 s equal the pure FMUs' co-simulation bit for bit; with AUV_COSIM_PURE=1 the
-    same FMU runs its sources (the fallback, forced), with the same outputs."""
-    from test_thirdparty import _native_env, assert_reproduces, run_host
-
-    if python == "second" and not SECOND_LIBPYTHON.exists():
-        pytest.skip(f"no second CPython {sys.version_info[:2]} here ({SECOND_LIBPYTHON}); the "
-                    "fallback is tested on the build's Python")
-    extra = {"PYTHONVERBOSE": "1"}
-    if python == "second":
-        extra.update(AUV_FMU_LIBPYTHON=str(SECOND_LIBPYTHON), AUV_FMU_PYTHONHOME="/usr")
-    case = compiled_case
-    for pure, loader in (("0", "ExtensionFileLoader"), ("1", "SourceFileLoader")):
-        out = tmp_path / f"out-{pure}.txt"
-        proc = run_host(c_host, case, out, _native_env({**extra, "AUV_COSIM_PURE": pure}))
-        assert_reproduces(proc, case, out)
-        for module in ("controller", "rbf", "antsmc_law"):
-            assert loader in _loaded(proc.stderr, module)
-        if python == "second":  # that interpreter ran it, and it is not the build's
-            runtime = re.search(r"Python runtime: (\S+) \(Python ([0-9.]+)\)", proc.stderr)
-            assert runtime and runtime.group(1) == str(SECOND_LIBPYTHON), proc.stderr[-2000:]
-            assert runtime.group(2) != platform.python_version(), runtime.group(0)
 
 
 def test_compiling_first_leaves_a_cache_the_fmu_cache_accepts(tmp_path, monkeypatch):
