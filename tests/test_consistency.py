@@ -17,7 +17,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers import master_run
-from scipy.stats import chi2
 from test_estimator import EVERY, OUT, H, inputs, measure, simulate_truth, vehicle
 
 from components import consistency as mon
@@ -56,6 +55,8 @@ def _run(est, seconds, seed=1, true_sigmas=SIGMAS, q_a=0.01, r0=(20.0, 5.0, 3.0)
 def test_chi_square_quantiles_against_scipy(dof):
     """chi2_cdf and chi2_ppf against scipy.stats.chi2; tolerance 1e-9 relative: the series and
     continued fraction converge to ~1e-15 and the bisection stops at 1e-13 relative."""
+    from scipy.stats import chi2  # not at collection
+
     for p in (0.0005, 0.005, 0.025, 0.5, 0.975, 0.995, 0.9995):
         x = mon.chi2_ppf(p, dof)
         assert x == pytest.approx(chi2.ppf(p, dof), rel=1e-9), (p, dof)
@@ -69,6 +70,8 @@ def test_chi_square_quantiles_against_scipy(dof):
 def test_acceptance_region_is_the_two_sided_region_of_the_mean():
     """(M2): [chi2inv(a/2, 3N), chi2inv(1 - a/2, 3N)] / N (BLK 5.4.2); the defaults N = 20,
     a = 0.01 give [1.78, 4.60]."""
+    from scipy.stats import chi2  # not at collection
+
     lo, hi = mon.acceptance_region(20, 0.01)
     assert (lo, hi) == pytest.approx(tuple(chi2.ppf([0.005, 0.995], 60) / 20), rel=1e-9)
     assert (round(lo, 2), round(hi, 2)) == (1.78, 4.60)

@@ -13,8 +13,6 @@ import math
 
 import numpy as np
 import pytest
-from filterpy.kalman import ExtendedKalmanFilter
-from scipy.stats import chi2
 
 from components import estimator as es
 from components import state as st
@@ -205,6 +203,8 @@ def test_agrees_with_filterpy_extended_kalman_filter():
     estimator symmetrises P and sums in another order: tolerance 1e-9 relative to the largest
     entry (the differences are round-off, ~1e-14 relative, growing slowly over 800 steps).
     """
+    from filterpy.kalman import ExtendedKalmanFilter  # not at collection
+
     p = es.make_estimator_params({"gate": 0.0, "q_a": 0.05, "own_motion": 0,  # v_I held
                                   "adapt": 0})                    # R_z as declared (M3)
     est = TargetEstimator(p)
@@ -272,6 +272,8 @@ def test_monte_carlo_consistency_nees_and_nis():
     their dof (a biased filter fails both). Measured with this seed: NEES 95.9 % inside (mean
     6.18), NIS 92.4 % (mean 3.10); over 8 seeds 89-96 % and 92-99 %, means within 3.5 %.
     """
+    from scipy.stats import chi2  # not at collection
+
     p = es.make_estimator_params({"sigma_v0": 0.3, "q_a": 0.01, "own_motion": 0,  # as truth
                                   "adapt": 0})  # the EKF itself; (M3): test_consistency.py
     gen = np.random.default_rng(2020)

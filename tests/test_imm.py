@@ -15,7 +15,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.stats import chi2
 
 from components import estimator as es
 from components import imm
@@ -197,6 +196,8 @@ def test_monte_carlo_consistency_on_turning_targets(case):
     printed line and docs/estimator.md): over a minute the IMM is conservative (NEES ~4-6,
     decreasing with time), the CT mode alone (mu_ct = 1) is not.
     """
+    from scipy.stats import chi2  # not at collection
+
     n = int(T_MC / H_MC)
     k0 = int(T0_MC / H_MC)
     nees = np.zeros((N_RUNS, n - k0))

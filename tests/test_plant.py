@@ -6,7 +6,6 @@ import math
 import re
 
 import pytest
-from scipy.integrate import solve_ivp
 
 from components import plant
 from components.integrators import integrate
@@ -144,6 +143,8 @@ def test_one_communication_step_is_accurate(h):
     Measured: 4e-13 (h = 0.01) and 2e-12 (h = 0.05). Tolerance 1e-10: it fails for a single
     RK4 step over h = 0.05 without sub-steps (1.4e-9) and for an Euler step (4e-5 to 1e-3).
     """
+    from scipy.integrate import solve_ivp  # not at collection
+
     model = PlantModel()
     x0 = model.initial_state()
     x0[plant.U:plant.R + 1] = [0.8, 0.1, -0.2, 0.05, -0.1]
