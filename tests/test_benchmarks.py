@@ -6,10 +6,38 @@ It asserts the fields, never the timings (timings belong to benchmarks/results/)
 from __future__ import annotations
 
 import json
+import os
+import shutil
+from pathlib import Path
 
 import pytest
 
 pytestmark = pytest.mark.fmu
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module", autouse=True)
+def checkout_fmus(built_fmus) -> Path:
+    """The checkout's ``build/fmus``, which the harness runs on (benchmarks/run.py,
+    benchmarks/speed_ab.py and benchmarks/instructions.py build it there when it is stale):
+    when stale, filled with a copy of the test run's build (``built_fmus``) instead of a build
+    of its own, as the test run's FMU cache is (tests/conftest.py ``_seed_cache``): a build is
+    the same bytes wherever it is made (tests/test_reproducible.py), and ``built_fmus`` is
+    built as the harness builds (``fmus.build.build_all``, this process's route). Each file is
+    written under a temporary name and renamed, the manifest last, so a copy that stops half
+    way is still stale."""
+    from fmus.build import SPECS, is_stale
+
+    out = ROOT / "build" / "fmus"
+    if is_stale(out):
+        src = next(iter(built_fmus.values())).parent
+        out.mkdir(parents=True, exist_ok=True)
+        for name in [f"{s.model_identifier}.fmu" for s in SPECS] + ["manifest.json"]:
+            part = out / f".{name}.{os.getpid()}.part"
+            shutil.copy2(src / name, part)
+            os.replace(part, out / name)
+        assert not is_stale(out), out
+    return out
 
 
 def test_benchmark_harness_quick(tmp_path):
