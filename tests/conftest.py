@@ -19,6 +19,39 @@ ROOT = Path(__file__).resolve().parent.parent
 os.environ.setdefault("AUV_COSIM_PURE", "1")
 
 
+# The longest test files first (CPU seconds, files and their subprocesses, of one whole run on
+# 2 workers at 6ae1c8e: 96, 69, 69, 67, 53, ... 15). With ``--dist loadfile`` each file runs
+# whole on one xdist worker, and without xdist's reordering (:func:`pytest_configure`, as
+# ``--no-loadscope-reorder``) the workers are given the files in collection order, which
+# :func:`pytest_collection_modifyitems` makes this list's, then every other file as collected:
+# the long files start at once and the short ones fill in at the end (longest first), instead
+# of xdist's default order, by number of tests, which hands out the few-test, long files (the
+# compiled route's, the benchmarks') last. Only the order changes; a file missing from the
+# list, or a list out of date, costs balance, never a result.
+LONGEST_FIRST = (
+    "test_compiled.py", "test_tune.py", "test_fuzz.py", "test_compiled_fmus.py",
+    "test_robust_closed_loop.py", "test_study.py", "test_interrupts.py", "test_imm.py",
+    "test_reproducible.py", "test_benchmarks.py", "test_fingerprints.py", "test_first_hour.py",
+    "test_master.py", "test_thirdparty.py", "test_fmu_state.py", "test_docs.py",
+    "test_events.py", "test_data_safety.py", "test_output_safety.py", "test_api.py",
+    "test_study_safety.py", "test_ecos.py", "test_figures.py", "test_state_fuzz.py",
+)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """xdist's scheduler takes the files in collection order (``--no-loadscope-reorder``);
+    this conftest is loaded before it schedules (it is in ``testpaths``)."""
+    if hasattr(config.option, "loadscopereorder"):  # pytest-xdist is installed
+        config.option.loadscopereorder = False
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list) -> None:
+    """The files of :data:`LONGEST_FIRST` first, in its order (a stable sort: each file's
+    tests stay together and in their order, and so do the other files)."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_FIRST)))
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _pythonfmu_exit_guard() -> None:
     """Protect the test process from pythonfmu 0.7's at-exit use-after-free
