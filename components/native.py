@@ -12,9 +12,9 @@ level INFO); it is standard library only, and never compiled.
   one of ``importlib.machinery.EXTENSION_SUFFIXES``); another Python falls back to the source.
 * otherwise (the package as installed or checked out) a compiled module in the user's cache,
   ``<cache>/compiled/<module>-<key><suffix>``, where ``<key>`` hashes the module's source
-  (:func:`module_key`), so an edited source never runs stale code; the cache folder is the
-  FMU cache's (:func:`cache_home`), and it and the file must be this user's and not writable
-  by others, or the source is used and the reason logged.
+  and its ``.pxd`` (:func:`module_key`), so an edited source never runs stale code; the
+  cache folder is the FMU cache's (:func:`cache_home`), and it and the file must be this
+  user's and not writable by others, or the source is used and the reason logged.
 
 :func:`route` tells what was chosen (the FMU adapters write it to the FMU's log once).
 """

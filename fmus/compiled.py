@@ -1,24 +1,22 @@
 """Compile the components of :data:`components.native.COMPILED` from their own source (Cython).
 
 The same ``.py`` files the pure route runs are compiled by Cython 3 (pure-Python mode), with
-the C types of their augmenting ``.pxd`` files beside them (the controller's, channels' and
-networks' fields, ``from libc cimport math``: docs/compiled.md); where it pays, a hot
-function's locals are annotated ``float``, which Cython compiles to C doubles and Python
-ignores. The C is compiled with ``-O2
--ffp-contract=off -fno-fast-math``: no fused multiply-add and no reassociation, so each
-operation rounds as Python's does; ``math.exp``, ``sin``, ``cos``, ``tanh``, ``sqrt`` and ``**``
-call the same C library functions as CPython, so the compiled route gives the same doubles
-(tests/test_compiled.py compares the bundled scenarios' results.csv byte for byte). A
-module's ``.pxd`` is compiled with it and is part of its key
-(:func:`components.native.module_key`); each module is compiled alone, seeing no other's
-``.pxd``, so no module imports another's C types (they would be looked up by the absolute
-name ``components.<module>``, which an FMU's bundle lacks).
+their augmenting ``.pxd`` files where there is one (``from libc cimport math``: the math
+module's functions called as C functions, docs/compiled.md); where it pays, a hot function's
+locals are annotated ``float``, which Cython compiles to C doubles and Python ignores. The C is
+compiled with ``-O2 -ffp-contract=off -fno-fast-math``: no fused multiply-add and no
+reassociation, so each operation rounds as Python's does; ``math.exp``, ``sin``, ``cos``,
+``tanh``, ``sqrt`` and ``**`` call the same C library functions as CPython, so the compiled
+route gives the same doubles (tests/test_compiled_fmus.py: every bundled scenario's
+fingerprint through the compiled FMUs). Each module is compiled alone, with its own ``.pxd``
+and no other's, under the package name :data:`components.native.COMPILE_PACKAGE`, which no
+module is imported by (``components.native`` loads the modules as their bundle's or this
+package's own: see there).
 
 :func:`compile_into` (``python -m fmus.compiled``) writes ``<module>-<key><suffix>`` files
 into the user's cache (:func:`components.native.compiled_home`); the key hashes the source,
-so an edited module is never run stale. The compiled modules import each other relatively
-and load under any package name (tests/test_compiled.py loads them from a copy named as an
-FMU's bundle), which is what bundling them into the FMUs (issue #33, not yet built) needs.
+its ``.pxd`` and the compile settings (:func:`components.native.module_key`), so an edited
+module is never run stale. The FMU build bundles the same files beside the sources.
 
 Cython and a C compiler are needed at build time only; without them the build says why and
 the pure route is used (``auv-cosim build --pure`` asks for it).
