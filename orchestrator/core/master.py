@@ -323,9 +323,8 @@ class Master:
         Built from :attr:`_plans` (the same objects: an event's modifications, made in place
         in a plan's lists, are seen here too); call it again after replacing a plan's calls.
         """
-        self._steps = [(plan.inst, plan.sets, plan.do_step, plan.hot, plan.full)
+        self._steps = [(plan.inst, plan.rate, plan.sets, plan.do_step, plan.hot, plan.full)
                        for plan in self._plan_order]
-        self._unit_rates = all(plan.rate == 1 for plan in self._plan_order)
 
     def _fail(self, inst: Instance, call: str, status: int, t: float) -> None:
         label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
@@ -423,28 +422,10 @@ class Master:
                 full = True
                 break
         # the loops of transfer, _do_step and read, inlined (the hot path of a run)
-        if self.scheme == "gs" and self._unit_rates:  # every instance steps, with step h
-            for inst, sets, do_step, hot, full_reads in self._steps:
-                for call, vals, runs, name, mods in sets:
-                    for a, b, src_values, p, q in runs:
-                        vals[a:b] = src_values[p:q]
-                    if mods:
-                        for i, mod in mods:
-                            vals[i] = mod.apply(vals[i])
-                    status = call()
-                    if status > 1:
-                        self._fail(inst, name, status, t)
-                status = do_step(t, h, 1)
-                if status > 1:
-                    self._fail(inst, "fmi2DoStep", status, t)
-                for call, name in full_reads if full else hot:
-                    status = call()
-                    if status > 1:
-                        self._fail(inst, name, status, t1)
-        elif self.scheme == "gs":
-            for plan in self._plan_order:
-                if k % plan.rate == 0:
-                    for call, vals, runs, name, mods in plan.sets:
+        if self.scheme == "gs":
+            for inst, rate, sets, do_step, hot, full_reads in self._steps:
+                if k % rate == 0:
+                    for call, vals, runs, name, mods in sets:
                         for a, b, src_values, p, q in runs:
                             vals[a:b] = src_values[p:q]
                         if mods:
@@ -452,15 +433,15 @@ class Master:
                                 vals[i] = mod.apply(vals[i])
                         status = call()
                         if status > 1:
-                            self._fail(plan.inst, name, status, t)
-                    status = plan.do_step(t, plan.rate * h, 1)
+                            self._fail(inst, name, status, t)
+                    status = do_step(t, rate * h, 1)
                     if status > 1:
-                        self._fail(plan.inst, "fmi2DoStep", status, t)
-                if (k + 1) % plan.rate == 0:
-                    for call, name in plan.full if full else plan.hot:
+                        self._fail(inst, "fmi2DoStep", status, t)
+                if (k + 1) % rate == 0:
+                    for call, name in full_reads if full else hot:
                         status = call()
                         if status > 1:
-                            self._fail(plan.inst, name, status, t1)
+                            self._fail(inst, name, status, t1)
         else:
             active = [plan for plan in self._plan_order if k % plan.rate == 0]
             for plan in active:
