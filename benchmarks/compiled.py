@@ -227,19 +227,17 @@ def markdown(r: Dict[str, Any]) -> str:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run the benchmark and write its results."""
+    from benchmarks.instructions import available
+
     ap = argparse.ArgumentParser(prog="python -m benchmarks.compiled",
                                  description=__doc__.split("\n")[0])
     ap.add_argument("--reps", type=int, default=6)
     ap.add_argument("--stop", type=float, default=60.0)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--instructions", action=argparse.BooleanOptionalAction,
-                    default=None, help="also count instructions with callgrind (default: "
-                    "where valgrind is found)")
+                    default=available() is None, help="also count instructions with callgrind "
+                    "(default: where valgrind is found)")
     args = ap.parse_args(argv)
-    if args.instructions is None:
-        from benchmarks.instructions import available
-
-        args.instructions = available() is None
     r = measure(args.reps, args.stop, args.instructions)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "compiled.json").write_text(json.dumps(r, indent=2) + "\n")
